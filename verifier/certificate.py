@@ -1,0 +1,339 @@
+"""The certificate document, format ``lyapcert/v1``: the one source of truth for the weights format.
+
+A certificate states a claim: a closed-loop discrete-time system, a Lyapunov network V, a controller
+network pi (with an output clamp), a box region and the margins ``eps1``/``eps2``.  The claim is
+
+* positivity: ``V(x) >= eps1 * ||x||_1`` for every x in the region, and
+* decrease:   ``V(f(x)) <= (1 - eps2) * V(x)`` for every x in the region,
+
+with ``f(x) = A x + B u(x)`` (paper eq. 5 for the platoon).  These models are imported by the verifier,
+the API and the trainer alike; ``Certificate.model_json_schema()`` is the published JSON Schema.
+
+Layout conventions (PyTorch's): a layer's ``weight`` is ``[out][in]``; a missing or null ``bias`` is zero;
+a network applies its activation after every layer but the last.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+FORMAT = "lyapcert/v1"
+
+_STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+class CertificateError(ValueError):
+    """A certificate document that cannot be used; ``errors`` lists ``(field path, message)`` pairs."""
+
+    def __init__(self, errors: list[tuple[str, str]]):
+        self.errors = errors
+        super().__init__("; ".join(f"{loc}: {msg}" if loc else msg for loc, msg in errors))
+
+
+class Activation(BaseModel):
+    """Leaky ReLU ``sigma(z) = max(negative_slope * z, z)``; ``negative_slope = 0`` (or kind relu) is ReLU."""
+
+    model_config = _STRICT
+    kind: Literal["leaky_relu", "relu"] = "leaky_relu"
+    negative_slope: float = Field(0.0, ge=0.0, lt=1.0)
+
+    @property
+    def slope(self) -> float:
+        """The slope on the negative half-line (0 for ``relu``)."""
+        return 0.0 if self.kind == "relu" else self.negative_slope
+
+
+class Layer(BaseModel):
+    """An affine layer ``z = weight @ y + bias``; ``weight`` is ``[out][in]``."""
+
+    model_config = _STRICT
+    weight: list[list[float]] = Field(min_length=1)
+    bias: list[float] | None = None
+
+    @model_validator(mode="after")
+    def _rectangular(self) -> Layer:
+        width = len(self.weight[0])
+        if width == 0:
+            raise ValueError("weight: rows must not be empty")
+        for i, row in enumerate(self.weight):
+            if len(row) != width:
+                raise ValueError(f"weight: row {i} has {len(row)} entries, row 0 has {width}")
+        if self.bias is not None and len(self.bias) != len(self.weight):
+            raise ValueError(f"bias: has {len(self.bias)} entries, weight has {len(self.weight)} rows")
+        return self
+
+    @property
+    def in_features(self) -> int:
+        return len(self.weight[0])
+
+    @property
+    def out_features(self) -> int:
+        return len(self.weight)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(W, b)`` as float64 arrays of shapes ``(out, in)`` and ``(out,)`` (zero bias if null)."""
+        W = np.asarray(self.weight, dtype=np.float64)
+        b = np.zeros(W.shape[0]) if self.bias is None else np.asarray(self.bias, dtype=np.float64)
+        return W, b
+
+
+class Network(BaseModel):
+    """A feed-forward network: activation after every layer but the last."""
+
+    model_config = _STRICT
+    activation: Activation = Field(default_factory=Activation)
+    layers: list[Layer] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _chained(self) -> Network:
+        for k in range(1, len(self.layers)):
+            prev, cur = self.layers[k - 1], self.layers[k]
+            if cur.in_features != prev.out_features:
+                raise ValueError(
+                    f"layers[{k}].weight: has {cur.in_features} columns, "
+                    f"layers[{k - 1}] has {prev.out_features} outputs"
+                )
+        return self
+
+    @property
+    def in_features(self) -> int:
+        return self.layers[0].in_features
+
+    @property
+    def out_features(self) -> int:
+        return self.layers[-1].out_features
+
+    @property
+    def has_bias(self) -> bool:
+        """True when some layer has a non-zero bias."""
+        return any(lay.bias is not None and any(v != 0.0 for v in lay.bias) for lay in self.layers)
+
+    def arrays(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The layers as float64 ``(W, b)`` pairs."""
+        return [lay.arrays() for lay in self.layers]
+
+
+class OutputBounds(BaseModel):
+    """Elementwise clamp of the controller's output to ``[lower, upper]`` (m/s^2 for the platoon)."""
+
+    model_config = _STRICT
+    lower: list[float] = Field(min_length=1)
+    upper: list[float] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> OutputBounds:
+        if len(self.lower) != len(self.upper):
+            raise ValueError(f"lower has {len(self.lower)} entries, upper has {len(self.upper)}")
+        for i, (lo, hi) in enumerate(zip(self.lower, self.upper, strict=True)):
+            if lo > hi:
+                raise ValueError(f"lower[{i}] = {lo} exceeds upper[{i}] = {hi}")
+        return self
+
+
+class ControllerNetwork(Network):
+    """The controller: ``clamp(net(x), output_bounds.lower, output_bounds.upper)`` (no clamp if null)."""
+
+    output_bounds: OutputBounds | None = None
+
+
+class PlatoonSystem(BaseModel):
+    """A predecessor-following platoon of N vehicles in error coordinates (paper eq. 5).
+
+    State x = (x_1, ..., x_N), x_i = (p_{i-1} - p_i - d [m], v_{i-1} - v_i [m/s]); u_i = pi(x_i) [m/s^2];
+    x_i(k+1) = A x_i + B (u_{i-1} - u_i), u_0 = 0, A = [[1, dt], [0, 1]], B = [0, dt]^T.
+    """
+
+    model_config = _STRICT
+    kind: Literal["platoon"]
+    vehicles: int = Field(ge=1, le=1000)
+    dt: float = Field(0.1, gt=0.0, le=10.0)
+
+    @property
+    def state_dim(self) -> int:
+        return 2 * self.vehicles
+
+
+class LinearSystem(BaseModel):
+    """``x(k+1) = A x + B pi(x)`` with the controller seeing the whole state."""
+
+    model_config = _STRICT
+    kind: Literal["linear"]
+    A: list[list[float]] = Field(min_length=1)
+    B: list[list[float]] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _shapes(self) -> LinearSystem:
+        n = len(self.A)
+        for i, row in enumerate(self.A):
+            if len(row) != n:
+                raise ValueError(f"A: must be square ({n} x {n}); row {i} has {len(row)} entries")
+        if len(self.B) != n:
+            raise ValueError(f"B: has {len(self.B)} rows, A has {n}")
+        m = len(self.B[0])
+        if m == 0:
+            raise ValueError("B: rows must not be empty")
+        for i, row in enumerate(self.B):
+            if len(row) != m:
+                raise ValueError(f"B: row {i} has {len(row)} entries, row 0 has {m}")
+        return self
+
+    @property
+    def state_dim(self) -> int:
+        return len(self.A)
+
+
+System = Annotated[PlatoonSystem | LinearSystem, Field(discriminator="kind")]
+
+
+class Region(BaseModel):
+    """The box ``{x : lower <= x <= upper}`` on which both conditions are claimed."""
+
+    model_config = _STRICT
+    lower: list[float] = Field(min_length=1)
+    upper: list[float] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _nonempty(self) -> Region:
+        if len(self.lower) != len(self.upper):
+            raise ValueError(f"lower has {len(self.lower)} entries, upper has {len(self.upper)}")
+        for i, (lo, hi) in enumerate(zip(self.lower, self.upper, strict=True)):
+            if not lo < hi:
+                raise ValueError(f"lower[{i}] = {lo} must be below upper[{i}] = {hi} (empty or flat box)")
+        return self
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.asarray(self.lower, dtype=np.float64), np.asarray(self.upper, dtype=np.float64)
+
+
+class Certificate(BaseModel):
+    """A ``lyapcert/v1`` claim: the closed loop is exponentially stable on ``region`` (see module doc)."""
+
+    model_config = _STRICT
+    format: Literal["lyapcert/v1"] = FORMAT
+    system: System
+    lyapunov: Network
+    controller: ControllerNetwork
+    region: Region
+    eps1: float = Field(0.01, ge=0.0)
+    eps2: float = Field(0.01, ge=0.0, lt=1.0)
+    metadata: dict[str, Any] | None = Field(
+        None, description="Free-form provenance (training command, seed, history); ignored by the verifier."
+    )
+
+    @field_validator("metadata")
+    @classmethod
+    def _metadata_json(cls, v: dict[str, Any] | None) -> dict[str, Any] | None:
+        if v is not None:
+            try:
+                json.dumps(v, allow_nan=False)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"must be plain JSON without NaN/inf ({exc})") from None
+        return v
+
+    @model_validator(mode="after")
+    def _dimensions(self) -> Certificate:
+        n = self.state_dim
+        if isinstance(self.system, PlatoonSystem):
+            ctrl_in, ctrl_out, what = 2, 1, "2 (each vehicle's own error state)"
+        else:
+            ctrl_in, ctrl_out, what = n, len(self.system.B[0]), f"{n} (the state dimension)"
+        checks = [
+            (len(self.region.lower), n, "region.lower", f"the state dimension {n}"),
+            (self.lyapunov.in_features, n, "lyapunov.layers[0].weight", f"columns = state dimension {n}"),
+            (self.lyapunov.out_features, 1, "lyapunov.layers[-1].weight", "rows = 1 (V is scalar)"),
+            (self.controller.in_features, ctrl_in, "controller.layers[0].weight", f"columns = {what}"),
+            (self.controller.out_features, ctrl_out, "controller.layers[-1].weight", f"rows = {ctrl_out}"),
+        ]
+        if self.controller.output_bounds is not None:
+            checks.append(
+                (len(self.controller.output_bounds.lower), ctrl_out, "controller.output_bounds.lower",
+                 f"{ctrl_out} entries (the controller's outputs)")
+            )
+        for got, want, field, expected in checks:
+            if got != want:
+                raise ValueError(f"{field}: expected {expected}, got {got}")
+        return self
+
+    @property
+    def state_dim(self) -> int:
+        """n: 2N for a platoon, the size of A for a linear system."""
+        return self.system.state_dim
+
+
+def _loc(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in ("platoon", "linear", "function-after"):
+            continue
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def errors_from_validation(exc: ValidationError) -> list[tuple[str, str]]:
+    """Turn a pydantic error into ``(field path, message)`` pairs that name the field."""
+    out = []
+    for err in exc.errors():
+        msg = err["msg"].removeprefix("Value error, ")
+        loc = _loc(err["loc"])
+        # model-level validators already start their message with the sub-field they mean
+        if ": " in msg and msg.split(": ", 1)[0].replace("[", "").replace("]", "").replace(".", "").replace(
+            "-", ""
+        ).replace("_", "").isalnum():
+            head, rest = msg.split(": ", 1)
+            loc, msg = (f"{loc}.{head}" if loc else head), rest
+        out.append((loc, msg))
+    return out
+
+
+def parse_certificate(data: Any) -> Certificate:
+    """Validate a decoded JSON document; raises ``CertificateError`` naming every bad field."""
+    if not isinstance(data, dict):
+        raise CertificateError([("", f"the document must be a JSON object, got {type(data).__name__}")])
+    fmt = data.get("format", FORMAT)
+    if fmt != FORMAT:
+        raise CertificateError([("format", f"unsupported format {fmt!r}; this verifier reads {FORMAT!r}")])
+    try:
+        return Certificate.model_validate(data)
+    except ValidationError as exc:
+        raise CertificateError(errors_from_validation(exc)) from None
+
+
+def _reject_constant(token: str) -> float:
+    raise ValueError(f"{token} is not a number JSON allows")
+
+
+def load_certificate(path: str | Path) -> Certificate:
+    """Read and validate a certificate file; raises ``CertificateError`` (never a traceback) on bad input."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise CertificateError([("", f"cannot read {path}: {exc.strerror or exc}")]) from None
+    except UnicodeDecodeError:
+        raise CertificateError([("", f"{path} is not UTF-8 text")]) from None
+    try:
+        data = json.loads(text, parse_constant=_reject_constant)
+    except ValueError as exc:
+        raise CertificateError([("", f"{path} is not valid JSON: {exc}")]) from None
+    return parse_certificate(data)
+
+
+def certificate_to_json(cert: Certificate, indent: int | None = 1) -> str:
+    """Serialise a certificate (floats round-trip exactly)."""
+    return cert.model_dump_json(indent=indent, exclude_none=False)
+
+
+def json_schema() -> dict[str, Any]:
+    """The published JSON Schema of ``lyapcert/v1``."""
+    schema = Certificate.model_json_schema()
+    schema["$id"] = "https://lyapcert.dev/schema/lyapcert-v1.json"
+    schema["title"] = "lyapcert/v1 certificate"
+    return schema

@@ -1,0 +1,175 @@
+"""``python -m verifier``: verify one certificate, check a tree of them, or print the JSON Schema.
+
+Exit codes: 0 verified, 1 violated, 3 unknown, 2 bad input or usage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+from verifier.certificate import CertificateError, load_certificate
+from verifier.results import CONDITIONS, Progress, Status, VerificationReport, VerifyOptions
+
+EXIT_BAD_INPUT = 2
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _add_solver_flags(p: argparse.ArgumentParser, default_time_limit: float | None) -> None:
+    p.add_argument("--mode", choices=("prove", "worst"), default="prove",
+                   help="prove: stop at a proof or the first counterexample; worst: the worst-case point")
+    p.add_argument("--time-limit", type=_positive_float, default=default_time_limit, metavar="S",
+                   help="seconds per condition (default: %(default)s)")
+    p.add_argument("--bounds", choices=("ibp", "symbolic", "lp"), default="lp",
+                   help="pre-activation bounds (default: lp = symbolic intervals + LP tightening)")
+    p.add_argument("--split", choices=("auto", "none"), default="auto",
+                   help="auto: reduce to box faces/slabs where positive homogeneity allows (default)")
+    p.add_argument("--no-cutoff", action="store_true", help="plain maximisation (the naive baseline)")
+    p.add_argument("--workers", type=_positive_int, default=1, help="parallel sub-problems (threads)")
+    p.add_argument("--tolerance", type=_positive_float, default=1e-6,
+                   help="verified means proven max violation <= this (default: %(default)g)")
+    p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m verifier", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    v = sub.add_parser("verify", help="verify one certificate")
+    v.add_argument("file", help="a lyapcert/v1 JSON certificate")
+    v.add_argument("--condition", choices=("positivity", "decrease", "both"), default="both")
+    v.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    _add_solver_flags(v, None)
+    c = sub.add_parser("check", help="verify every *.json certificate under the paths; exit 0 iff all verified")
+    c.add_argument("paths", nargs="+")
+    _add_solver_flags(c, 1800.0)
+    sub.add_parser("schema", help="print the lyapcert/v1 JSON Schema")
+    return parser
+
+
+def _options(args: argparse.Namespace, conditions: tuple[str, ...]) -> VerifyOptions:
+    progress = None
+    if not args.quiet and sys.stderr.isatty():
+        def progress(p: Progress) -> None:
+            bound = "-" if p.best_bound is None else f"{p.best_bound:.3g}"
+            best = "-" if p.best_violation is None else f"{p.best_violation:.3g}"
+            print(f"\r  {p.condition}: {p.elapsed_s:6.1f}s  bound {bound}  best {best}  nodes {p.nodes}   ",
+                  end="", file=sys.stderr, flush=True)
+    return VerifyOptions(
+        conditions=conditions,  # type: ignore[arg-type]
+        mode=args.mode, time_limit_s=args.time_limit, tolerance=args.tolerance, bounds=args.bounds,
+        use_cutoff=not args.no_cutoff, split=args.split, workers=args.workers, progress=progress,
+    )
+
+
+def _summary(report: VerificationReport) -> str:
+    lines = []
+    for name, r in report.conditions.items():
+        line = f"{name:10s} {r.status.value:9s} time {r.solve_time_s:7.2f}s  binaries {r.binaries:5d}  nodes {r.nodes:7d}"
+        if r.max_violation is not None and r.status is Status.VIOLATED:
+            line += f"  max_violation {r.max_violation:.6g} at {[round(v, 6) for v in r.counterexample or []]}"
+        elif r.upper_bound is not None:
+            line += f"  upper_bound {r.upper_bound:.3g}"
+        lines.append(line + f"\n           {r.message}")
+    if report.region_of_attraction is not None:
+        roa = report.region_of_attraction
+        lines.append(f"region of attraction: V(x) <= {roa.rho:.6g} ({100 * roa.box_fraction:.1f}% of the box)")
+    lines.append("VERIFIED" if report.verified else "NOT VERIFIED")
+    return "\n".join(lines)
+
+
+def _verify(args: argparse.Namespace) -> int:
+    try:
+        cert = load_certificate(args.file)
+    except CertificateError as exc:
+        if args.json:
+            print(json.dumps({"error": str(exc), "fields": [{"field": f, "message": m} for f, m in exc.errors]}))
+        print(f"error: {args.file}: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    conditions = CONDITIONS if args.condition == "both" else (args.condition,)
+    report = _run(cert, _options(args, conditions))
+    if args.json:
+        print(json.dumps(report.model_dump(mode="json")))
+    else:
+        print(_summary(report))
+    return report.exit_code
+
+
+def _run(cert, options: VerifyOptions) -> VerificationReport:
+    from verifier.verify import verify_certificate
+
+    try:
+        return verify_certificate(cert, options)
+    finally:
+        if options.progress is not None:
+            print("", file=sys.stderr)
+
+
+def _check(args: argparse.Namespace) -> int:
+    files: list[Path] = []
+    for p in map(Path, args.paths):
+        if p.is_dir():
+            files.extend(sorted(p.rglob("*.json")))
+        elif p.is_file():
+            files.append(p)
+        else:
+            print(f"error: {p}: no such file or directory", file=sys.stderr)
+            return EXIT_BAD_INPUT
+    if not files:
+        print("error: no *.json certificates under " + ", ".join(args.paths), file=sys.stderr)
+        return EXIT_BAD_INPUT
+    print(f"{'certificate':48s} {'system':12s} {'positivity':10s} {'decrease':10s} {'time_s':>8s}  rho")
+    worst = 0
+    for f in files:
+        try:
+            cert = load_certificate(f)
+        except CertificateError as exc:
+            print(f"{str(f):48s} {'-':12s} {'bad input':10s} {'bad input':10s} {'-':>8s}  {exc}")
+            worst = EXIT_BAD_INPUT
+            continue
+        system = cert.system.kind + (f" N={cert.system.vehicles}" if cert.system.kind == "platoon" else "")
+        t0 = time.perf_counter()
+        report = _run(cert, _options(args, CONDITIONS))
+        roa = report.region_of_attraction
+        rho = "-" if roa is None else f"{roa.rho:.4g} ({100 * roa.box_fraction:.1f}% of box)"
+        pos, dec = report.conditions["positivity"].status.value, report.conditions["decrease"].status.value
+        print(f"{str(f):48s} {system:12s} {pos:10s} {dec:10s} {time.perf_counter() - t0:8.1f}  {rho}", flush=True)
+        if not report.verified and worst == 0:
+            worst = report.exit_code
+    print("all verified" if worst == 0 else "NOT all verified")
+    return worst
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    args = build_parser().parse_args(argv)
+    if args.command == "schema":
+        from verifier.certificate import json_schema
+
+        print(json.dumps(json_schema(), indent=1))
+        return 0
+    if args.command == "verify":
+        return _verify(args)
+    return _check(args)

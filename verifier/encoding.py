@@ -1,0 +1,142 @@
+"""How networks become MILP constraints (the paper's appendix): leaky ReLU, clamp, l1 norm.
+
+Every encoder takes the builder, an input ``Expr`` and sound bounds, and returns the output ``Expr``.
+Stable neurons (bounds on one side of 0) get no binary and no variable: they are affine in their input.
+An unstable neuron ``y = max(a z, z)`` with ``l < 0 < u`` gets a variable ``y`` and a binary ``d``:
+
+    y >= z,   y >= a z,   y <= a z + (1 - a) u d,   y <= z - (1 - a) l (1 - d)      (appendix C)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from verifier.bounds import interval_affine, interval_leaky_relu, lp_tighten
+from verifier.milp import Expr, MilpBuilder
+from verifier.results import BoundsMethod
+
+
+@dataclass
+class EncodingStats:
+    """Counts over one MILP: neurons seen, unstable ones (= binaries), LPs solved for bounds."""
+
+    neurons: int = 0
+    unstable: int = 0
+    lps: int = 0
+    stable_by_lp: int = 0
+    layer_bounds: list[tuple[str, np.ndarray, np.ndarray]] = field(default_factory=list)
+
+
+@dataclass
+class Encoder:
+    """Encodes networks into ``builder`` with bounds from ``method`` (see ``verifier.bounds``)."""
+
+    builder: MilpBuilder
+    method: BoundsMethod = "lp"
+    stats: EncodingStats = field(default_factory=EncodingStats)
+
+    def bounds(self, z: Expr, ibp: tuple[np.ndarray, np.ndarray], name: str) -> tuple[np.ndarray, np.ndarray]:
+        """Sound bounds of ``z``: IBP, intersected with symbolic and LP bounds when the method asks."""
+        lo, hi = ibp
+        if self.method in ("symbolic", "lp"):
+            slo, shi = self.builder.interval(z)
+            lo, hi = np.maximum(lo, slo), np.minimum(hi, shi)
+        if self.method == "lp":
+            unstable = np.flatnonzero((lo < 0.0) & (hi > 0.0))
+            before = unstable.size
+            lo, hi, solved = lp_tighten(self.builder, z, lo, hi, unstable)
+            self.stats.lps += solved
+            self.stats.stable_by_lp += before - int(((lo < 0.0) & (hi > 0.0)).sum())
+        hi = np.maximum(hi, lo)
+        self.stats.layer_bounds.append((name, lo, hi))
+        return lo, hi
+
+    def leaky_relu(self, z: Expr, lo: np.ndarray, hi: np.ndarray, slope: float) -> Expr:
+        """``y = max(slope z, z)`` elementwise, exact given ``lo <= z <= hi``."""
+        k = z.size
+        self.stats.neurons += k
+        scale = np.where(hi <= 0.0, slope, 1.0)
+        y = z.scale(scale)
+        unstable = np.flatnonzero((lo < 0.0) & (hi > 0.0))
+        if unstable.size == 0:
+            return y
+        self.stats.unstable += unstable.size
+        b = self.builder
+        l, u = lo[unstable], hi[unstable]
+        zu = z.rows(unstable)
+        yv = b.add_vars(np.maximum(slope * l, l), u)
+        d = b.add_binaries(unstable.size)
+        b.add_constraints(yv + zu.scale(-1.0), 0.0, np.inf)
+        b.add_constraints(yv + zu.scale(-slope), 0.0, np.inf)
+        b.add_constraints(yv + zu.scale(-slope) + d.scale(-(1.0 - slope) * u), -np.inf, 0.0)
+        b.add_constraints(yv + zu.scale(-1.0) + d.scale(-(1.0 - slope) * l), -np.inf, -(1.0 - slope) * l)
+        n = b.num_cols
+        coef = y.padded(n).copy()
+        const = y.const.copy()
+        coef[unstable] = yv.padded(n)
+        const[unstable] = 0.0
+        return Expr(coef, const)
+
+    def network(
+        self,
+        layers: list[tuple[np.ndarray, np.ndarray]],
+        slope: float,
+        x: Expr,
+        x_lo: np.ndarray,
+        x_hi: np.ndarray,
+        name: str,
+    ) -> tuple[Expr, tuple[np.ndarray, np.ndarray]]:
+        """Encode ``net(x)``; ``[x_lo, x_hi]`` bounds ``x`` (IBP starts there).
+
+        Returns the output expression and its bounds.
+        """
+        lo, hi = x_lo, x_hi
+        for k, (W, b) in enumerate(layers):
+            z = x.affine(W, b)
+            zlo, zhi = self.bounds(z, interval_affine(W, b, lo, hi), f"{name}.layers[{k}]")
+            if k == len(layers) - 1:
+                return z, (zlo, zhi)
+            x = self.leaky_relu(z, zlo, zhi, slope)
+            lo, hi = interval_leaky_relu(zlo, zhi, slope)
+        raise AssertionError("unreachable: a network has at least one layer")
+
+    def clamp(
+        self, r: Expr, lo: np.ndarray, hi: np.ndarray, lower: np.ndarray, upper: np.ndarray
+    ) -> tuple[Expr, tuple[np.ndarray, np.ndarray]]:
+        """``clamp(r, lower, upper) = upper - relu(upper - (relu(r - lower) + lower))`` (appendix A).
+
+        Rows whose bounds ``[lo, hi]`` already lie inside ``[lower, upper]`` cost nothing.
+        """
+        s = self.leaky_relu(r + Expr.constant(-lower), lo - lower, hi - lower, 0.0) + Expr.constant(lower)
+        s_lo, s_hi = np.maximum(lo, lower), np.maximum(hi, lower)
+        t_lo, t_hi = upper - s_hi, upper - s_lo
+        t = self.leaky_relu(s.scale(-1.0) + Expr.constant(upper), t_lo, t_hi, 0.0)
+        out = t.scale(-1.0) + Expr.constant(upper)
+        return out, (np.minimum(s_lo, upper), np.minimum(s_hi, upper))
+
+    def l1_norm(self, x: Expr, lo: np.ndarray, hi: np.ndarray) -> Expr:
+        """``||x||_1`` as a 1-row expression (appendix B): ``t_i = |x_i|`` with a binary where needed."""
+        k = x.size
+        sign = np.where(hi <= 0.0, -1.0, 1.0)
+        t = x.scale(sign)
+        mixed = np.flatnonzero((lo < 0.0) & (hi > 0.0))
+        if mixed.size:
+            b = self.builder
+            l, u = lo[mixed], hi[mixed]
+            xm = x.rows(mixed)
+            tv = b.add_vars(np.zeros(mixed.size), np.maximum(-l, u))
+            a = b.add_binaries(mixed.size)
+            b.add_constraints(tv + xm.scale(-1.0), 0.0, np.inf)  # t >= x
+            b.add_constraints(tv + xm, 0.0, np.inf)  # t >= -x
+            b.add_constraints(tv + xm.scale(-1.0) + a.scale(-2.0 * l), -np.inf, -2.0 * l)  # t <= x + 2l(a-1)
+            b.add_constraints(tv + xm + a.scale(-2.0 * u), -np.inf, 0.0)  # t <= 2ua - x
+            n = b.num_cols
+            coef = t.padded(n).copy()
+            const = t.const.copy()
+            coef[mixed] = tv.padded(n)
+            const[mixed] = 0.0
+            t = Expr(coef, const)
+            self.stats.unstable += mixed.size
+        return t.affine(np.ones((1, k)))

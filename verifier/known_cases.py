@@ -1,0 +1,128 @@
+"""Certificates whose answer is known in closed form (used by the tests and the benchmarks).
+
+A linear controller ``u = K x`` and an l1-norm Lyapunov function ``V(x) = ||T x||_1`` are both exact
+leaky-ReLU networks (slope a):
+
+* ``(sigma(z) - sigma(-z)) / (1 + a) = z``  and  ``(sigma(z) + sigma(-z)) / (1 - a) = |z|``.
+
+With ``M = A + B K`` (the clamp inactive on the box) and ``w = T x``:
+
+* decrease holds on any box around 0 iff ``||T M T^-1||_1 <= 1 - eps2`` (induced l1 norm, the max
+  absolute column sum), since ``max_w ||T M T^-1 w||_1 / ||w||_1`` is attained along a unit vector;
+* positivity holds iff ``eps1 <= 1 / ||T^-1||_1``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from verifier.certificate import Certificate
+from verifier.closed_loop import platoon_matrices
+
+LINEAR_GAIN = (1.0, 2.0)  # the paper's k = (1, 2)
+
+
+def induced_l1(M: np.ndarray) -> float:
+    """The induced l1 norm: the max absolute column sum."""
+    return float(np.abs(M).sum(axis=0).max())
+
+
+def l1_lyapunov_layers(T: np.ndarray, slope: float) -> list[dict]:
+    """Layers of ``V(x) = ||T x||_1`` (no biases): hidden ``[T; -T]``, output ``1/(1-a)``."""
+    k = T.shape[0]
+    return [
+        {"weight": np.vstack([T, -T]).tolist(), "bias": None},
+        {"weight": [[1.0 / (1.0 - slope)] * (2 * k)], "bias": None},
+    ]
+
+
+def linear_controller_layers(K: np.ndarray, slope: float) -> list[dict]:
+    """Layers of ``u = K x`` (no biases): hidden ``[K; -K]``, output ``[I, -I] / (1 + a)``."""
+    m = K.shape[0]
+    out = np.hstack([np.eye(m), -np.eye(m)]) / (1.0 + slope)
+    return [{"weight": np.vstack([K, -K]).tolist(), "bias": None}, {"weight": out.tolist(), "bias": None}]
+
+
+def platoon_closed_loop(vehicles: int, dt: float, k: tuple[float, float] = LINEAR_GAIN) -> np.ndarray:
+    """``A_bar + B_bar K_bar`` of the platoon with ``u_i = k^T x_i`` (the sign of eq. 5's B_bar)."""
+    A, B = platoon_matrices(vehicles, dt)
+    K = np.kron(np.eye(vehicles), np.asarray(k)[None, :])
+    return A + B @ K
+
+
+def platoon_lyapunov_transform(vehicles: int, dt: float, k: tuple[float, float] = LINEAR_GAIN,
+                               coupling: float = 0.05, jordan_eps: float = 0.02) -> np.ndarray:
+    """A T with small ``||T M T^-1||_1`` for the platoon loop M (block lower-triangular, diagonal blocks
+    ``A - B k^T``): the real Jordan basis of each block scaled by ``jordan_eps``, vehicle i by
+    ``coupling^i`` to damp the sub-diagonal coupling."""
+    M0 = platoon_closed_loop(1, dt, k)
+    lam, vecs = np.linalg.eig(M0)
+    if np.iscomplexobj(lam) and np.abs(lam.imag).max() > 1e-9:
+        v = vecs[:, 0]
+        P = np.column_stack([v.real, v.imag])
+    elif abs(lam[0] - lam[1]) < 1e-6:  # defective: Jordan chain (M0 - l I) p2 = p1
+        l0 = lam[0].real
+        p1 = np.real(vecs[:, 0])
+        p2 = np.linalg.lstsq(M0 - l0 * np.eye(2), p1, rcond=None)[0]
+        P = np.column_stack([p1, p2 * jordan_eps])
+    else:
+        P = np.real(vecs)
+    T0 = np.linalg.inv(P)
+    return np.kron(np.diag(coupling ** np.arange(vehicles, dtype=float)), T0)
+
+
+@dataclass(frozen=True)
+class KnownCase:
+    """A certificate and the verdicts it must get: ``expected[condition]`` is True if it holds."""
+
+    name: str
+    certificate: Certificate
+    expected: dict[str, bool]
+    decrease_rate: float  # ||T M T^-1||_1
+    positivity_limit: float  # 1 / ||T^-1||_1
+
+
+def platoon_case(vehicles: int, holds: bool, box: float = 0.5, dt: float = 0.1, slope: float = 0.1,
+                 margin: float = 2e-3, clamp: float = 100.0) -> KnownCase:
+    """A platoon with ``u_i = k^T x_i`` and ``V = ||T x||_1``; eps2 sits ``margin`` on the side ``holds``.
+
+    ``clamp`` bounds u (m/s^2); it is chosen inactive on the box so the closed form applies.
+    """
+    T = platoon_lyapunov_transform(vehicles, dt)
+    M = platoon_closed_loop(vehicles, dt)
+    rate = induced_l1(T @ M @ np.linalg.inv(T))
+    pos_limit = 1.0 / induced_l1(np.linalg.inv(T))
+    eps2 = (1.0 - rate) - margin if holds else (1.0 - rate) + margin
+    eps1 = pos_limit * (0.5 if holds else 1.05)
+    doc = {
+        "format": "lyapcert/v1",
+        "system": {"kind": "platoon", "vehicles": vehicles, "dt": dt},
+        "lyapunov": {"activation": {"kind": "leaky_relu", "negative_slope": slope},
+                     "layers": l1_lyapunov_layers(T, slope)},
+        "controller": {"activation": {"kind": "leaky_relu", "negative_slope": slope},
+                       "layers": linear_controller_layers(np.asarray([LINEAR_GAIN]), slope),
+                       "output_bounds": {"lower": [-clamp], "upper": [clamp]}},
+        "region": {"lower": [-box] * (2 * vehicles), "upper": [box] * (2 * vehicles)},
+        "eps1": eps1, "eps2": eps2,
+    }
+    name = f"platoon-N{vehicles}-{'holds' if holds else 'fails'}"
+    return KnownCase(name, Certificate.model_validate(doc), {"positivity": holds, "decrease": holds}, rate,
+                     pos_limit)
+
+
+def scalar_case(a: float, b: float, k: float, c: float, eps2: float, lower: float = -1.0, upper: float = 1.0,
+                slope: float = 0.1) -> tuple[Certificate, float]:
+    """1-D linear system ``x+ = a x + b u``, ``u = k x``, ``V = c |x|``; returns the certificate and the
+    exact max of the decrease violation ``c (|a + b k| - 1 + eps2) max(-lower, upper)`` (0 if negative)."""
+    doc = {
+        "system": {"kind": "linear", "A": [[a]], "B": [[b]]},
+        "lyapunov": {"activation": {"negative_slope": slope}, "layers": l1_lyapunov_layers(np.array([[c]]), slope)},
+        "controller": {"activation": {"negative_slope": slope},
+                       "layers": linear_controller_layers(np.array([[k]]), slope)},
+        "region": {"lower": [lower], "upper": [upper]},
+        "eps1": 0.0, "eps2": eps2,
+    }
+    worst = c * (abs(a + b * k) - 1.0 + eps2) * max(-lower, upper)
+    return Certificate.model_validate(doc), max(worst, 0.0)

@@ -1,0 +1,112 @@
+"""Typed options and outcomes of a verification (what the CLI prints with ``--json`` and the API returns)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import Enum
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Condition = Literal["positivity", "decrease"]
+CONDITIONS: tuple[Condition, ...] = ("positivity", "decrease")
+Mode = Literal["prove", "worst"]
+BoundsMethod = Literal["ibp", "symbolic", "lp"]
+
+
+class Status(str, Enum):
+    """``verified``: proven max <= tolerance; ``violated``: a float64-checked point with violation > 0;
+    ``unknown``: neither (time limit, or a solver point that did not survive the re-check)."""
+
+    VERIFIED = "verified"
+    VIOLATED = "violated"
+    UNKNOWN = "unknown"
+
+
+class ConditionResult(BaseModel):
+    """The outcome for one condition.  Violations are in the units of V (see ``Certificate``)."""
+
+    model_config = ConfigDict(extra="forbid")
+    status: Status
+    max_violation: float | None = Field(
+        None, description="float64 re-evaluated objective at `counterexample` (> 0 means violated)"
+    )
+    upper_bound: float | None = Field(None, description="solver-proven upper bound on the maximum violation")
+    counterexample: list[float] | None = Field(None, description="the worst (or first, in prove mode) point")
+    solve_time_s: float = Field(description="wall-clock seconds for this condition (bounds + MILPs)")
+    mode: Mode
+    tolerance: float = Field(description="verified means: proven max violation <= tolerance")
+    binaries: int = Field(0, description="binary variables over all MILPs solved for this condition")
+    nodes: int = Field(0, description="branch-and-bound nodes over all MILPs")
+    subproblems: int = Field(1, description="MILPs solved (1 for the whole box)")
+    bounds: BoundsMethod = "ibp"
+    message: str = ""
+
+
+class RegionOfAttraction(BaseModel):
+    """``{x : V(x) <= rho}``, rho = min of V on the box boundary (a lower bound proven by MILP)."""
+
+    model_config = ConfigDict(extra="forbid")
+    rho: float
+    box_fraction: float = Field(description="Monte-Carlo estimate of the box volume fraction in the set")
+    claim: str
+
+
+class VerificationReport(BaseModel):
+    """``verified`` is true only when every requested condition is ``verified``."""
+
+    model_config = ConfigDict(extra="forbid")
+    verified: bool
+    conditions: dict[str, ConditionResult]
+    region_of_attraction: RegionOfAttraction | None = None
+    solver: str = "highs"
+
+    @property
+    def exit_code(self) -> int:
+        """CLI exit code: 0 verified, 1 some condition violated, 3 otherwise (unknown)."""
+        if self.verified:
+            return 0
+        if any(r.status is Status.VIOLATED for r in self.conditions.values()):
+            return 1
+        return 3
+
+
+@dataclass(frozen=True)
+class Progress:
+    """A progress report during a solve: the best proven bound and best violation found so far."""
+
+    condition: Condition
+    elapsed_s: float
+    best_bound: float | None
+    best_violation: float | None
+    nodes: int
+
+
+ProgressCallback = Callable[[Progress], None]
+
+
+@dataclass(frozen=True)
+class VerifyOptions:
+    """How to verify.
+
+    ``mode``: ``prove`` stops at a proof or at the first counterexample (cutoff + target);
+    ``worst`` returns the exact worst-case counterexample.  ``time_limit_s`` bounds each condition
+    (None: no limit).  ``tolerance``: verified means the proven max violation is <= this.
+    ``bounds``: pre-activation bounds, ``ibp`` (interval), ``symbolic`` (intervals on the MILP's affine
+    expressions, successor state through A x + B u) or ``lp`` (symbolic, then LP tightening of the neurons
+    still unstable).  ``use_cutoff``: False gives the plain maximisation (the benchmarks' naive baseline).
+    ``split``: ``none`` solves the whole box; ``auto`` uses the box faces / origin hole when the
+    homogeneity premises hold.  ``workers``: parallel sub-problems (1 = in-process, sequential).
+    """
+
+    conditions: tuple[Condition, ...] = CONDITIONS
+    mode: Mode = "prove"
+    time_limit_s: float | None = None
+    tolerance: float = 1e-6
+    bounds: BoundsMethod = "lp"
+    use_cutoff: bool = True
+    split: Literal["none", "auto"] = "auto"
+    workers: int = 1
+    threads: int = 1
+    progress: ProgressCallback | None = None

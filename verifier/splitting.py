@@ -1,0 +1,139 @@
+"""Sound reductions of a condition on a box to sub-boxes (faces, slabs) by positive homogeneity.
+
+If ``L(t x) = t L(x)`` for ``t >= 0`` on a box ``H`` that contains the origin, then ``max_H L <= 0``
+follows from ``max L <= 0`` on the boundary of H (every x in H is ``t y`` with y on the boundary,
+``0 <= t <= 1``), and the worst violation on H, when positive, is attained on its boundary.
+
+* positivity, ``eps1 ||x||_1 - V(x)``: homogeneous on all of R^n when V has no biases.
+* decrease, ``V(f(x)) - (1 - eps2) V(x)``: homogeneous on H when V has no biases and the controller is
+  positively homogeneous on H.  That holds when pi(0) = 0 exactly, the clamp is inactive on H, and every
+  hidden neuron either has pre-activation exactly 0 at x = 0 or keeps its sign on H (by induction each
+  neuron is then ``h(x) + y(0)`` with h homogeneous).  We check these premises with sound bounds on
+  ``H = s * region`` and take the largest ``s`` that passes (bisection).
+
+With ``s = 1`` the region reduces to its faces; with ``s < 1`` to the slabs ``{x in region : x_k >=
+s u_k}`` and ``{x_k <= s l_k}``, which cover the region outside the interior of H (the hole) and H's
+boundary.  Faces or slabs where the bound is 0 are dropped (they are not needed to reach every point).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from verifier.certificate import Certificate
+from verifier.closed_loop import closed_loop
+from verifier.encoding import Encoder
+from verifier.forward import controller_forward, network_forward
+from verifier.milp import MilpBuilder
+from verifier.results import BoundsMethod, Condition
+
+BISECTION_STEPS = 12
+# Below this hole scale the slabs cost more than the whole box (measured: r = 0.003 took 7x longer).
+MIN_USEFUL_SCALE = 0.25
+
+
+@dataclass(frozen=True)
+class SplitPlan:
+    """Boxes to solve, ``(lower, upper)`` pairs, and why they cover the condition on the region."""
+
+    boxes: list[tuple[np.ndarray, np.ndarray]]
+    kind: str  # "whole", "faces" or "slabs"
+    scale: float  # s: the homogeneous hole is s * region (0: none)
+    reason: str
+
+
+def contains_origin(lower: np.ndarray, upper: np.ndarray) -> bool:
+    return bool(np.all(lower <= 0.0) and np.all(upper >= 0.0))
+
+
+def slab_boxes(lower: np.ndarray, upper: np.ndarray, s: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The 2n slabs of the region outside ``s * region`` (faces when s = 1), skipping zero bounds."""
+    boxes = []
+    for k in range(lower.shape[0]):
+        for bound, is_upper in ((upper[k], True), (lower[k], False)):
+            if bound == 0.0:
+                continue
+            lo, hi = lower.copy(), upper.copy()
+            if is_upper:
+                lo[k] = s * bound
+            else:
+                hi[k] = s * bound
+            boxes.append((lo, hi))
+    return boxes
+
+
+def controller_homogeneous_on(cert: Certificate, s: float, method: BoundsMethod) -> bool:
+    """Whether the premises of homogeneity hold for every controller copy on ``s * region``."""
+    net = cert.controller
+    layers, slope = net.arrays(), net.activation.slope
+    lower, upper = cert.region.arrays()
+    seen: set[bytes] = set()
+    for idx in closed_loop(cert).inputs:
+        lo, hi = s * lower[idx], s * upper[idx]
+        key = np.concatenate([lo, hi]).tobytes()
+        if key in seen:
+            continue
+        seen.add(key)
+        builder = MilpBuilder()
+        enc = Encoder(builder, method)
+        x = builder.add_vars(lo, hi)
+        enc.network(layers, slope, x, lo, hi, "controller")
+        # pre-activations at x = 0, layer by layer, in float64
+        z0 = []
+        y = np.zeros((1, len(idx)))
+        for W, b in layers:
+            z = y @ W.T + b
+            z0.append(z[0])
+            y = np.maximum(z, slope * z)
+        for k, (_, zlo, zhi) in enumerate(enc.stats.layer_bounds[:-1]):
+            keeps_sign = np.where(z0[k] > 0, zlo >= 0.0, np.where(z0[k] < 0, zhi <= 0.0, True))
+            if not np.all(keeps_sign):
+                return False
+        if net.output_bounds is not None:
+            _, rlo, rhi = enc.stats.layer_bounds[-1]
+            ob = net.output_bounds
+            if np.any(rlo < np.asarray(ob.lower)) or np.any(rhi > np.asarray(ob.upper)):
+                return False
+    return True
+
+
+def homogeneous_scale(cert: Certificate, method: BoundsMethod) -> float:
+    """The largest s in (0, 1] (to 2^-12) with the controller homogeneous on ``s * region``; 0 if none."""
+    if network_forward(cert.controller, np.zeros(cert.controller.in_features)).any():
+        return 0.0
+    if controller_forward(cert.controller, np.zeros(cert.controller.in_features)).any():
+        return 0.0
+    if controller_homogeneous_on(cert, 1.0, method):
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(BISECTION_STEPS):
+        mid = 0.5 * (lo + hi)
+        if controller_homogeneous_on(cert, mid, method):
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def plan_split(cert: Certificate, condition: Condition, method: BoundsMethod, enabled: bool) -> SplitPlan:
+    """Choose the sub-boxes for ``condition``: faces, slabs around a homogeneous hole, or the whole box."""
+    lower, upper = cert.region.arrays()
+    whole = [(lower, upper)]
+    if not enabled:
+        return SplitPlan(whole, "whole", 0.0, "splitting disabled")
+    if cert.lyapunov.has_bias:
+        return SplitPlan(whole, "whole", 0.0, "V has biases: not positively homogeneous")
+    if not contains_origin(lower, upper):
+        return SplitPlan(whole, "whole", 0.0, "the region does not contain the origin")
+    if condition == "positivity":
+        return SplitPlan(slab_boxes(lower, upper, 1.0), "faces", 1.0, "V has no biases: homogeneous")
+    s = homogeneous_scale(cert, method)
+    if s >= 1.0:
+        return SplitPlan(slab_boxes(lower, upper, 1.0), "faces", 1.0,
+                         "closed loop positively homogeneous on the whole region")
+    if s >= MIN_USEFUL_SCALE:
+        return SplitPlan(slab_boxes(lower, upper, s), "slabs", s,
+                         f"closed loop positively homogeneous on the hole {s:.4g} * region")
+    return SplitPlan(whole, "whole", s, f"homogeneous hole too small to pay (scale {s:.3g})")
