@@ -87,7 +87,8 @@ def _options(args: argparse.Namespace, conditions: tuple[str, ...]) -> VerifyOpt
 def _summary(report: VerificationReport) -> str:
     lines = []
     for name, r in report.conditions.items():
-        line = f"{name:10s} {r.status.value:9s} time {r.solve_time_s:7.2f}s  binaries {r.binaries:5d}  nodes {r.nodes:7d}"
+        line = (f"{name:10s} {r.status.value:9s} time {r.solve_time_s:7.2f}s  binaries {r.binaries:5d}  "
+                f"nodes {r.nodes:7d}")
         if r.max_violation is not None and r.status is Status.VIOLATED:
             line += f"  max_violation {r.max_violation:.6g} at {[round(v, 6) for v in r.counterexample or []]}"
         elif r.upper_bound is not None:

@@ -64,14 +64,14 @@ class Encoder:
             return y
         self.stats.unstable += unstable.size
         b = self.builder
-        l, u = lo[unstable], hi[unstable]
+        lb, ub = lo[unstable], hi[unstable]
         zu = z.rows(unstable)
-        yv = b.add_vars(np.maximum(slope * l, l), u)
+        yv = b.add_vars(np.maximum(slope * lb, lb), ub)
         d = b.add_binaries(unstable.size)
         b.add_constraints(yv + zu.scale(-1.0), 0.0, np.inf)
         b.add_constraints(yv + zu.scale(-slope), 0.0, np.inf)
-        b.add_constraints(yv + zu.scale(-slope) + d.scale(-(1.0 - slope) * u), -np.inf, 0.0)
-        b.add_constraints(yv + zu.scale(-1.0) + d.scale(-(1.0 - slope) * l), -np.inf, -(1.0 - slope) * l)
+        b.add_constraints(yv + zu.scale(-slope) + d.scale(-(1.0 - slope) * ub), -np.inf, 0.0)
+        b.add_constraints(yv + zu.scale(-1.0) + d.scale(-(1.0 - slope) * lb), -np.inf, -(1.0 - slope) * lb)
         n = b.num_cols
         coef = y.padded(n).copy()
         const = y.const.copy()
@@ -124,14 +124,14 @@ class Encoder:
         mixed = np.flatnonzero((lo < 0.0) & (hi > 0.0))
         if mixed.size:
             b = self.builder
-            l, u = lo[mixed], hi[mixed]
+            lb, ub = lo[mixed], hi[mixed]
             xm = x.rows(mixed)
-            tv = b.add_vars(np.zeros(mixed.size), np.maximum(-l, u))
+            tv = b.add_vars(np.zeros(mixed.size), np.maximum(-lb, ub))
             a = b.add_binaries(mixed.size)
             b.add_constraints(tv + xm.scale(-1.0), 0.0, np.inf)  # t >= x
             b.add_constraints(tv + xm, 0.0, np.inf)  # t >= -x
-            b.add_constraints(tv + xm.scale(-1.0) + a.scale(-2.0 * l), -np.inf, -2.0 * l)  # t <= x + 2l(a-1)
-            b.add_constraints(tv + xm + a.scale(-2.0 * u), -np.inf, 0.0)  # t <= 2ua - x
+            b.add_constraints(tv + xm.scale(-1.0) + a.scale(-2.0 * lb), -np.inf, -2.0 * lb)  # t <= x + 2l(a-1)
+            b.add_constraints(tv + xm + a.scale(-2.0 * ub), -np.inf, 0.0)  # t <= 2ua - x
             n = b.num_cols
             coef = t.padded(n).copy()
             const = t.const.copy()

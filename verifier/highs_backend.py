@@ -15,7 +15,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 import highspy
 import numpy as np
@@ -29,7 +29,7 @@ DUAL_FEASIBILITY_TOL = 1e-9
 MIP_ABS_GAP = 1e-9
 
 
-class SolveStatus(str, Enum):
+class SolveStatus(StrEnum):
     """What HiGHS established, in max-space terms."""
 
     OPTIMAL = "optimal"  # incumbent is optimal (max f == incumbent within mip_abs_gap)

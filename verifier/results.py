@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -15,7 +15,7 @@ Mode = Literal["prove", "worst"]
 BoundsMethod = Literal["ibp", "symbolic", "lp"]
 
 
-class Status(str, Enum):
+class Status(StrEnum):
     """``verified``: proven max <= tolerance; ``violated``: a float64-checked point with violation > 0;
     ``unknown``: neither (time limit, or a solver point that did not survive the re-check)."""
 

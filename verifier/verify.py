@@ -125,13 +125,15 @@ def _solve_box(
     with shared.lock:
         shared.nodes += result.nodes
         proven = result.status in PROVEN
-        if result.status is SolveStatus.OPTIMAL and result.objective is not None and result.objective > tol:
-            if violation is None or violation <= 0.0:
-                proven = False
-                shared.notes.append(
-                    f"solver optimum {result.objective:.3g} did not survive the float64 re-check "
-                    f"({violation}); treated as unproven"
-                )
+        optimum_above_tol = (
+            result.status is SolveStatus.OPTIMAL and result.objective is not None and result.objective > tol
+        )
+        if optimum_above_tol and (violation is None or violation <= 0.0):
+            proven = False
+            shared.notes.append(
+                f"solver optimum {result.objective:.3g} did not survive the float64 re-check "
+                f"({violation}); treated as unproven"
+            )
         shared.bounds.append(result.upper_bound)
         shared.proven.append(proven)
         if result.status is SolveStatus.TIME_LIMIT:

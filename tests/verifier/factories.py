@@ -1,0 +1,53 @@
+"""Random small certificates (seeded) for the verifier tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from verifier.certificate import Certificate
+
+
+def random_layers(rng: np.random.Generator, sizes: list[int], bias: bool, scale: float = 1.0) -> list[dict]:
+    layers = []
+    for i, o in zip(sizes[:-1], sizes[1:], strict=True):
+        W = rng.normal(size=(o, i)) * scale / np.sqrt(i)
+        layers.append({"weight": W.tolist(), "bias": (rng.normal(size=o) * 0.1).tolist() if bias else None})
+    return layers
+
+
+def random_certificate(
+    seed: int,
+    system: dict | None = None,
+    hidden: int = 4,
+    box: float = 1.0,
+    v_bias: bool = False,
+    c_bias: bool = True,
+    clamp: float = 0.5,
+    slope: float = 0.1,
+    eps1: float = 0.01,
+    eps2: float = 0.01,
+) -> Certificate:
+    """A random certificate: V and pi with two hidden layers of ``hidden`` neurons."""
+    rng = np.random.default_rng(seed)
+    system = system or {"kind": "platoon", "vehicles": 1, "dt": 0.1}
+    if system["kind"] == "platoon":
+        n, c_in, c_out = 2 * system["vehicles"], 2, 1
+    else:
+        n, c_in, c_out = len(system["A"]), len(system["A"]), len(system["B"][0])
+    act = {"kind": "leaky_relu", "negative_slope": slope}
+    doc = {
+        "system": system,
+        "lyapunov": {"activation": act, "layers": random_layers(rng, [n, hidden, hidden, 1], v_bias)},
+        "controller": {
+            "activation": act,
+            "layers": random_layers(rng, [c_in, hidden, hidden, c_out], c_bias, scale=2.0),
+            "output_bounds": {"lower": [-clamp] * c_out, "upper": [clamp] * c_out},
+        },
+        "region": {"lower": [-box] * n, "upper": [box] * n},
+        "eps1": eps1,
+        "eps2": eps2,
+    }
+    return Certificate.model_validate(doc)
+
+
+LINEAR_2D = {"kind": "linear", "A": [[1.0, 0.1], [-0.05, 0.95]], "B": [[0.0], [0.1]]}

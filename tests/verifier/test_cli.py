@@ -1,0 +1,109 @@
+"""``python -m verifier`` as a user runs it: exit codes, ``--json`` shape, ``check`` tables, errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from verifier.certificate import certificate_to_json
+from verifier.known_cases import platoon_case
+
+
+def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "verifier", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("certs")
+    out = {}
+    for holds in (True, False):
+        case = platoon_case(1, holds)
+        p = d / f"{case.name}.json"
+        p.write_text(certificate_to_json(case.certificate))
+        out["ok" if holds else "bad"] = p
+    return out
+
+
+def test_verify_json_verified(files):
+    r = run("verify", str(files["ok"]), "--json")
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert report["verified"] is True
+    for name in ("positivity", "decrease"):
+        res = report["conditions"][name]
+        assert res["status"] == "verified"
+        assert {"max_violation", "upper_bound", "counterexample", "solve_time_s"} <= set(res)
+    assert report["region_of_attraction"]["rho"] > 0
+
+
+def test_verify_json_violated_worst(files):
+    r = run("verify", str(files["bad"]), "--json", "--mode", "worst", "--condition", "decrease")
+    assert r.returncode == 1
+    report = json.loads(r.stdout)
+    assert list(report["conditions"]) == ["decrease"]
+    res = report["conditions"]["decrease"]
+    assert res["status"] == "violated" and res["max_violation"] > 0 and len(res["counterexample"]) == 2
+
+
+def test_verify_unknown_on_time_limit(tmp_path):
+    case = platoon_case(3, True)
+    p = tmp_path / "n3.json"
+    p.write_text(certificate_to_json(case.certificate))
+    r = run("verify", str(p), "--json", "--condition", "decrease", "--time-limit", "0.05", "--split", "none")
+    assert r.returncode == 3, r.stdout
+    assert json.loads(r.stdout)["conditions"]["decrease"]["status"] == "unknown"
+
+
+def test_verify_human_output(files):
+    r = run("verify", str(files["ok"]))
+    assert r.returncode == 0 and "VERIFIED" in r.stdout
+
+
+@pytest.mark.parametrize(
+    ("content", "needle"),
+    [("{", "not valid JSON"), ('{"format": "lyapcert/v1"}', "system"), ("[]", "JSON object")],
+)
+def test_bad_input_exits_2_without_traceback(tmp_path, content, needle):
+    p = tmp_path / "bad.json"
+    p.write_text(content)
+    r = run("verify", str(p))
+    assert r.returncode == 2
+    assert needle in r.stderr and "Traceback" not in r.stderr
+
+
+def test_bad_input_json_mode_prints_error_object(tmp_path):
+    p = tmp_path / "bad.json"
+    p.write_text('{"format": "lyapcert/v1"}')
+    r = run("verify", str(p), "--json")
+    assert r.returncode == 2
+    assert "system" in {f["field"] for f in json.loads(r.stdout)["fields"]}
+
+
+def test_usage_errors_exit_2(files):
+    assert run("verify", str(files["ok"]), "--mode", "fast").returncode == 2
+    assert run("verify", str(files["ok"]), "--time-limit", "-1").returncode == 2
+    assert run("verify", "/nonexistent.json").returncode == 2
+
+
+def test_check_table_and_exit_codes(files, tmp_path):
+    ok_dir = tmp_path / "ok"
+    ok_dir.mkdir()
+    (ok_dir / "a.json").write_text(files["ok"].read_text())
+    r = run("check", str(ok_dir))
+    assert r.returncode == 0 and "all verified" in r.stdout and "a.json" in r.stdout
+    r = run("check", str(files["ok"]), str(files["bad"]))
+    assert r.returncode == 1 and "NOT all verified" in r.stdout
+    (ok_dir / "broken.json").write_text("{")
+    assert run("check", str(ok_dir)).returncode == 2
+    assert run("check", str(tmp_path / "empty-does-not-exist")).returncode == 2
+
+
+def test_schema_command():
+    r = run("schema")
+    assert r.returncode == 0 and json.loads(r.stdout)["title"] == "lyapcert/v1 certificate"

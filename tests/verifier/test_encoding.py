@@ -1,0 +1,131 @@
+"""Each encoding against the exact function on dense samples; every bound contains sampled values."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.verifier.factories import LINEAR_2D, random_certificate
+from verifier.bounds import ibp_network
+from verifier.conditions import build_condition, controller_outputs
+from verifier.encoding import Encoder
+from verifier.forward import controller_forward, network_forward
+from verifier.highs_backend import SolveOptions, SolveStatus, solve_milp
+from verifier.milp import Expr, MilpBuilder
+
+METHODS = ("ibp", "symbolic", "lp")
+
+
+def _solve_value(builder: MilpBuilder, out: Expr, sign: float) -> float:
+    r = solve_milp(builder.build(out.scale(sign)), SolveOptions())
+    assert r.status is SolveStatus.OPTIMAL
+    return sign * r.objective
+
+
+def _pin(x: np.ndarray):
+    """Encode with the input fixed at x (column bounds lo = hi = x)."""
+    builder = MilpBuilder()
+    xv = builder.add_vars(x, x)
+    return builder, xv
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_network_encoding_is_exact_at_sampled_points(method, rng):
+    cert = random_certificate(3, hidden=6)
+    net = cert.lyapunov
+    box_lo, box_hi = cert.region.arrays()
+    for x in rng.uniform(box_lo, box_hi, size=(8, 2)):
+        builder, xv = _pin(x)
+        enc = Encoder(builder, method)
+        out, _ = enc.network(net.arrays(), net.activation.slope, xv, box_lo, box_hi, "V")
+        exact = network_forward(net, x)[0, 0]
+        # the encoding's feasible output set at a fixed input is the single exact value
+        assert _solve_value(builder, out, 1.0) == pytest.approx(exact, abs=1e-7)
+        assert _solve_value(builder, out, -1.0) == pytest.approx(exact, abs=1e-7)
+
+
+@pytest.mark.parametrize("clamp", [0.05, 0.5, 100.0])
+def test_clamped_controller_encoding_is_exact(clamp, rng):
+    cert = random_certificate(5, clamp=clamp)
+    lo, hi = cert.region.arrays()
+    for x in rng.uniform(lo, hi, size=(8, 2)):
+        builder, xv = _pin(x)
+        enc = Encoder(builder, "lp")
+        u, _, _ = controller_outputs(enc, cert, xv, lo, hi)
+        exact = controller_forward(cert.controller, x)[0, 0]
+        assert _solve_value(builder, u, 1.0) == pytest.approx(exact, abs=1e-7)
+        assert _solve_value(builder, u, -1.0) == pytest.approx(exact, abs=1e-7)
+
+
+def test_l1_encoding_is_exact(rng):
+    lo, hi = np.array([-1.0, -2.0, 0.0, -3.0]), np.array([2.0, 0.0, 1.0, 3.0])
+    for x in rng.uniform(lo, hi, size=(10, 4)):
+        builder, xv = _pin(x)
+        t = Encoder(builder).l1_norm(xv, lo, hi)
+        assert _solve_value(builder, t, 1.0) == pytest.approx(np.abs(x).sum(), abs=1e-7)
+        assert _solve_value(builder, t, -1.0) == pytest.approx(np.abs(x).sum(), abs=1e-7)
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("condition", ["positivity", "decrease"])
+def test_condition_milp_value_matches_forward_pass(method, condition, rng):
+    from verifier.forward import VIOLATIONS
+
+    cert = random_certificate(11, system=LINEAR_2D)
+    for x in rng.uniform(-1.0, 1.0, size=(4, 2)):
+        p = build_condition(cert, condition, x, x, method)
+        r = solve_milp(p.milp, SolveOptions())
+        assert r.objective == pytest.approx(VIOLATIONS[condition](cert, x)[0], abs=1e-7)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_pre_activation_bounds_contain_sampled_values(method, rng):
+    cert = random_certificate(7, system={"kind": "platoon", "vehicles": 2, "dt": 0.1}, hidden=6)
+    lo, hi = cert.region.arrays()
+    p = build_condition(cert, "decrease", lo, hi, method)
+    X = rng.uniform(lo, hi, size=(20000, 4))
+    # recompute every pre-activation of the named networks on the samples
+    from verifier.forward import successor
+
+    def pre_activations(net, inputs):
+        out, Y = [], inputs
+        layers = net.arrays()
+        for W, b in layers:
+            Z = Y @ W.T + b
+            out.append(Z)
+            Y = np.maximum(Z, net.activation.slope * Z)
+        return out
+
+    samples = {
+        "lyapunov(x)": pre_activations(cert.lyapunov, X),
+        "lyapunov(f(x))": pre_activations(cert.lyapunov, successor(cert, X)),
+        "controller[0]": pre_activations(cert.controller, X[:, :2]),
+        "controller[1]": pre_activations(cert.controller, X[:, 2:]),
+    }
+    checked = 0
+    for name, blo, bhi in p.stats.layer_bounds:
+        net, k = name.split(".layers[")
+        Z = samples[net][int(k[:-1])]
+        assert np.all(blo - 1e-9 <= Z) and np.all(bhi + 1e-9 >= Z), name
+        checked += 1
+    assert checked == 12
+
+
+def test_tighter_methods_are_no_looser_than_ibp():
+    cert = random_certificate(7, system={"kind": "platoon", "vehicles": 2, "dt": 0.1}, hidden=6)
+    widths = {}
+    for method in METHODS:
+        p = build_condition(cert, "decrease", method=method)
+        widths[method] = [float((hi - lo).sum()) for _, lo, hi in p.stats.layer_bounds]
+        widths[method + "_bin"] = p.milp.num_binaries
+    for a, b in (("ibp", "symbolic"), ("symbolic", "lp")):
+        assert all(wb <= wa + 1e-9 for wa, wb in zip(widths[a], widths[b], strict=True))
+        assert widths[b + "_bin"] <= widths[a + "_bin"]
+    assert sum(widths["lp"]) < 0.9 * sum(widths["ibp"])
+
+
+def test_ibp_matches_interval_arithmetic_by_hand():
+    layers = [(np.array([[1.0, -2.0]]), np.array([0.5])), (np.array([[3.0]]), np.array([0.0]))]
+    (l1, u1), (l2, u2) = ibp_network(layers, 0.1, np.array([-1.0, -1.0]), np.array([1.0, 1.0]))
+    assert (l1[0], u1[0]) == (-2.5, 3.5)
+    assert (l2[0], u2[0]) == pytest.approx((3 * -0.25, 3 * 3.5))

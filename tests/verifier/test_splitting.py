@@ -1,0 +1,71 @@
+"""The homogeneity reductions: premises checked soundly, plans chosen honestly, verdicts unchanged."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.verifier.factories import random_certificate
+from verifier.forward import VIOLATIONS, controller_forward
+from verifier.known_cases import platoon_case
+from verifier.results import Status, VerifyOptions
+from verifier.splitting import homogeneous_scale, plan_split, slab_boxes
+from verifier.verify import verify_certificate
+
+
+def test_bias_free_unclamped_loop_reduces_to_faces():
+    cert = platoon_case(2, True).certificate
+    plan = plan_split(cert, "decrease", "lp", True)
+    assert plan.kind == "faces" and len(plan.boxes) == 8
+    assert plan_split(cert, "positivity", "lp", True).kind == "faces"
+
+
+def test_biased_lyapunov_is_never_split():
+    cert = random_certificate(1, v_bias=True)
+    for cond in ("positivity", "decrease"):
+        assert plan_split(cert, cond, "lp", True).kind == "whole"
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_homogeneous_scale_is_sound(seed, rng):
+    """On s * region the controller must satisfy pi(t x) = t pi(x) (sampled check of the premises)."""
+    cert = random_certificate(seed, c_bias=seed % 2 == 0, clamp=0.3 + 0.2 * seed)
+    s = homogeneous_scale(cert, "lp")
+    if s == 0.0:
+        return
+    lo, hi = cert.region.arrays()
+    X = rng.uniform(s * lo, s * hi, size=(5000, 2))
+    t = rng.uniform(0, 1, size=(5000, 1))
+    assert np.allclose(controller_forward(cert.controller, t * X), t * controller_forward(cert.controller, X),
+                       atol=1e-12)
+
+
+def test_pi_of_zero_nonzero_means_no_hole():
+    cert = random_certificate(3, c_bias=True)
+    assert controller_forward(cert.controller, np.zeros(2))[0, 0] != 0.0
+    assert homogeneous_scale(cert, "lp") == 0.0
+    assert plan_split(cert, "decrease", "lp", True).kind == "whole"
+
+
+def test_slabs_cover_the_region_outside_the_hole(rng):
+    lo, hi = np.array([-1.0, -2.0, 0.0]), np.array([1.0, 0.5, 3.0])
+    boxes = slab_boxes(lo, hi, 0.4)
+    X = rng.uniform(lo, hi, size=(20000, 3))
+    in_hole = np.all((0.4 * lo <= X) & (0.4 * hi >= X), axis=1)  # handled by homogeneity
+    covered = np.zeros(len(X), bool)
+    for blo, bhi in boxes:
+        covered |= np.all((blo <= X) & (bhi >= X), axis=1)
+    assert np.all(covered | in_hole)
+    assert len(boxes) == 5  # the face x_3 = 0 has a zero bound and is not needed
+
+
+@pytest.mark.parametrize("seed", [31, 32, 33, 34])
+def test_split_and_whole_box_agree_on_worst_violation(seed):
+    cert = random_certificate(seed, c_bias=False, clamp=5.0, hidden=4)
+    for cond in ("positivity", "decrease"):
+        a = verify_certificate(cert, VerifyOptions(conditions=(cond,), mode="worst", split="auto")).conditions[cond]
+        b = verify_certificate(cert, VerifyOptions(conditions=(cond,), mode="worst", split="none")).conditions[cond]
+        assert a.status == b.status
+        if a.status is Status.VIOLATED:
+            assert a.max_violation == pytest.approx(b.max_violation, abs=1e-6)
+            assert VIOLATIONS[cond](cert, np.array(a.counterexample))[0] == pytest.approx(a.max_violation)
