@@ -28,13 +28,13 @@ def _positive_float(text: str) -> float:
     return value
 
 
-def _positive_int(text: str) -> int:
+def _nonnegative_int(text: str) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
     return value
 
 
@@ -48,7 +48,10 @@ def _add_solver_flags(p: argparse.ArgumentParser, default_time_limit: float | No
     p.add_argument("--split", choices=("auto", "none"), default="auto",
                    help="auto: reduce to box faces/slabs where positive homogeneity allows (default)")
     p.add_argument("--no-cutoff", action="store_true", help="plain maximisation (the naive baseline)")
-    p.add_argument("--workers", type=_positive_int, default=1, help="parallel sub-problems (threads)")
+    p.add_argument("--workers", type=_nonnegative_int, default=0,
+                   help="sub-problems solved in parallel (threads); 0 = one per CPU core (default)")
+    p.add_argument("--split-after", type=_positive_float, default=None, metavar="S",
+                   help="input-space branch and bound: halve a sub-box whose MILP is not done after S seconds")
     p.add_argument("--tolerance", type=_positive_float, default=1e-6,
                    help="verified means proven max violation <= this (default: %(default)g)")
     p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
@@ -81,6 +84,7 @@ def _options(args: argparse.Namespace, conditions: tuple[str, ...]) -> VerifyOpt
         conditions=conditions,  # type: ignore[arg-type]
         mode=args.mode, time_limit_s=args.time_limit, tolerance=args.tolerance, bounds=args.bounds,
         use_cutoff=not args.no_cutoff, split=args.split, workers=args.workers, progress=progress,
+        leaf_time_s=args.split_after,
     )
 
 

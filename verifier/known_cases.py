@@ -29,20 +29,24 @@ def induced_l1(M: np.ndarray) -> float:
     return float(np.abs(M).sum(axis=0).max())
 
 
-def l1_lyapunov_layers(T: np.ndarray, slope: float) -> list[dict]:
-    """Layers of ``V(x) = ||T x||_1`` (no biases): hidden ``[T; -T]``, output ``1/(1-a)``."""
+def l1_lyapunov_layers(T: np.ndarray, slope: float, copies: int = 1) -> list[dict]:
+    """Layers of ``V(x) = ||T x||_1`` (no biases): hidden ``[T; -T]`` (``copies`` times, each scaled by
+    ``1/copies``: the same function with more neurons), output ``1/(1-a)``."""
     k = T.shape[0]
+    hidden = np.vstack([T, -T] * copies) / copies
     return [
-        {"weight": np.vstack([T, -T]).tolist(), "bias": None},
-        {"weight": [[1.0 / (1.0 - slope)] * (2 * k)], "bias": None},
+        {"weight": hidden.tolist(), "bias": None},
+        {"weight": [[1.0 / (1.0 - slope)] * (2 * k * copies)], "bias": None},
     ]
 
 
-def linear_controller_layers(K: np.ndarray, slope: float) -> list[dict]:
-    """Layers of ``u = K x`` (no biases): hidden ``[K; -K]``, output ``[I, -I] / (1 + a)``."""
+def linear_controller_layers(K: np.ndarray, slope: float, copies: int = 1) -> list[dict]:
+    """Layers of ``u = K x`` (no biases): hidden ``[K; -K]`` (``copies`` times, scaled by ``1/copies``),
+    output ``[I, -I] / (1 + a)``."""
     m = K.shape[0]
-    out = np.hstack([np.eye(m), -np.eye(m)]) / (1.0 + slope)
-    return [{"weight": np.vstack([K, -K]).tolist(), "bias": None}, {"weight": out.tolist(), "bias": None}]
+    out = np.hstack([np.eye(m), -np.eye(m)] * copies) / (1.0 + slope)
+    hidden = np.vstack([K, -K] * copies) / copies
+    return [{"weight": hidden.tolist(), "bias": None}, {"weight": out.tolist(), "bias": None}]
 
 
 def platoon_closed_loop(vehicles: int, dt: float, k: tuple[float, float] = LINEAR_GAIN) -> np.ndarray:
@@ -85,10 +89,11 @@ class KnownCase:
 
 
 def platoon_case(vehicles: int, holds: bool, box: float = 0.5, dt: float = 0.1, slope: float = 0.1,
-                 margin: float = 2e-3, clamp: float = 100.0) -> KnownCase:
+                 margin: float = 2e-3, clamp: float = 100.0, v_copies: int = 1, c_copies: int = 1) -> KnownCase:
     """A platoon with ``u_i = k^T x_i`` and ``V = ||T x||_1``; eps2 sits ``margin`` on the side ``holds``.
 
-    ``clamp`` bounds u (m/s^2); it is chosen inactive on the box so the closed form applies.
+    ``clamp`` bounds u (m/s^2); it is chosen inactive on the box so the closed form applies.  V has
+    ``4 N v_copies`` hidden neurons, the controller ``2 c_copies`` (same functions, more binaries).
     """
     T = platoon_lyapunov_transform(vehicles, dt)
     M = platoon_closed_loop(vehicles, dt)
@@ -100,14 +105,16 @@ def platoon_case(vehicles: int, holds: bool, box: float = 0.5, dt: float = 0.1, 
         "format": "lyapcert/v1",
         "system": {"kind": "platoon", "vehicles": vehicles, "dt": dt},
         "lyapunov": {"activation": {"kind": "leaky_relu", "negative_slope": slope},
-                     "layers": l1_lyapunov_layers(T, slope)},
+                     "layers": l1_lyapunov_layers(T, slope, v_copies)},
         "controller": {"activation": {"kind": "leaky_relu", "negative_slope": slope},
-                       "layers": linear_controller_layers(np.asarray([LINEAR_GAIN]), slope),
+                       "layers": linear_controller_layers(np.asarray([LINEAR_GAIN]), slope, c_copies),
                        "output_bounds": {"lower": [-clamp], "upper": [clamp]}},
         "region": {"lower": [-box] * (2 * vehicles), "upper": [box] * (2 * vehicles)},
         "eps1": eps1, "eps2": eps2,
     }
     name = f"platoon-N{vehicles}-{'holds' if holds else 'fails'}"
+    if v_copies > 1 or c_copies > 1:
+        name += f"-V{4 * vehicles * v_copies}-pi{2 * c_copies}"
     return KnownCase(name, Certificate.model_validate(doc), {"positivity": holds, "decrease": holds}, rate,
                      pos_limit)
 

@@ -97,7 +97,11 @@ class VerifyOptions:
     expressions, successor state through A x + B u) or ``lp`` (symbolic, then LP tightening of the neurons
     still unstable).  ``use_cutoff``: False gives the plain maximisation (the benchmarks' naive baseline).
     ``split``: ``none`` solves the whole box; ``auto`` uses the box faces / origin hole when the
-    homogeneity premises hold.  ``workers``: parallel sub-problems (1 = in-process, sequential).
+    homogeneity premises hold.  ``workers``: sub-problems solved in parallel threads (HiGHS releases the
+    GIL); 0 means one per CPU core, 1 sequential.  ``leaf_time_s`` (None: off, the default;
+    measured on the N=3 closed-form case: 1 s leaves took 470 s against 32 s unsplit): a sub-box whose
+    MILP is not done after this many seconds is halved along its most influential coordinate (input-space
+    branch and bound) and its halves solved instead, up to ``max_split_depth`` halvings.
     """
 
     conditions: tuple[Condition, ...] = CONDITIONS
@@ -107,6 +111,8 @@ class VerifyOptions:
     bounds: BoundsMethod = "lp"
     use_cutoff: bool = True
     split: Literal["none", "auto"] = "auto"
-    workers: int = 1
+    workers: int = 0
+    leaf_time_s: float | None = None
+    max_split_depth: int = 10
     threads: int = 1
     progress: ProgressCallback | None = None

@@ -15,9 +15,10 @@ threads (HiGHS releases the GIL), and re-evaluate every solver point in float64
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -58,6 +59,7 @@ class _Shared:
     lock: threading.Lock = field(default_factory=threading.Lock)
     nodes: int = 0
     binaries: int = 0
+    splits: int = 0
     bounds: list[float | None] = field(default_factory=list)
     proven: list[bool] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
@@ -71,21 +73,41 @@ def _recheck(cert: Certificate, condition: Condition, x: np.ndarray, lo: np.ndar
     return x, float(VIOLATIONS[condition](cert, x)[0])
 
 
+Box = tuple[np.ndarray, np.ndarray, int]  # lower, upper, split depth
+
+
+def split_box(cert: Certificate, lo: np.ndarray, hi: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """Halve a box along its most influential free coordinate: width times the l1 norm of the first-layer
+    weights that read it (V's and the controller's)."""
+    W_v = np.abs(cert.lyapunov.layers[0].arrays()[0]).sum(axis=0)
+    W_c = np.abs(cert.controller.layers[0].arrays()[0]).sum(axis=0)
+    reads = W_v + (np.tile(W_c, cert.state_dim // W_c.shape[0]) if cert.system.kind == "platoon" else W_c)
+    score = (hi - lo) * reads
+    k = int(np.argmax(score))
+    mid = 0.5 * (lo[k] + hi[k])
+    left_hi, right_lo = hi.copy(), lo.copy()
+    left_hi[k], right_lo[k] = mid, mid
+    return (lo, left_hi), (right_lo, hi)
+
+
 def _solve_box(
     cert: Certificate,
     condition: Condition,
-    box: tuple[np.ndarray, np.ndarray],
+    box: Box,
     options: VerifyOptions,
     deadline: float | None,
     shared: _Shared,
     started: float,
-) -> None:
-    lo, hi = box
+) -> list[Box]:
+    """Solve one sub-box; returns its halves instead when its leaf budget ran out (input splitting)."""
+    lo, hi, depth = box
     if shared.stop.is_set():
         with shared.lock:
             shared.bounds.append(None)
             shared.proven.append(False)
-        return
+        return []
+    splittable = options.split == "auto" and options.leaf_time_s is not None and depth < options.max_split_depth
+    leaf_budget = options.leaf_time_s if splittable else None
     problem = build_condition(cert, condition, lo, hi, options.bounds)
     tol = options.tolerance
     with shared.lock:
@@ -103,6 +125,10 @@ def _solve_box(
 
     for attempt in range(2):
         remaining = None if deadline is None else max(deadline - time.perf_counter(), 1e-3)
+        if leaf_budget is not None and (remaining is None or remaining > 2 * leaf_budget):
+            remaining = leaf_budget
+        else:
+            leaf_budget = None
         result = solve_milp(
             problem.milp,
             SolveOptions(cutoff=cutoff, target=target, time_limit_s=remaining, threads=options.threads),
@@ -122,6 +148,12 @@ def _solve_box(
             shared.notes.append("a target incumbent failed the float64 re-check; re-solved for the worst")
             continue
         break
+    found = violation is not None and violation > 0.0
+    if result.status is SolveStatus.TIME_LIMIT and leaf_budget is not None and not found:
+        with shared.lock:
+            shared.nodes += result.nodes
+            shared.splits += 1
+        return [(a, b, depth + 1) for a, b in split_box(cert, lo, hi)]
     with shared.lock:
         shared.nodes += result.nodes
         proven = result.status in PROVEN
@@ -138,6 +170,31 @@ def _solve_box(
         shared.proven.append(proven)
         if result.status is SolveStatus.TIME_LIMIT:
             shared.notes.append("time limit reached")
+    return []
+
+
+def _run_queue(
+    cert: Certificate, condition: Condition, boxes: list[Box], options: VerifyOptions, deadline: float | None,
+    shared: _Shared, started: float,
+) -> int:
+    """Solve every box, and the halves of those that ran out of their leaf budget; returns the count."""
+    solved = 0
+    workers = options.workers or (os.cpu_count() or 1)
+    if workers == 1:
+        stack = list(reversed(boxes))
+        while stack:
+            solved += 1
+            stack.extend(reversed(_solve_box(cert, condition, stack.pop(), options, deadline, shared, started)))
+        return solved
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        pending = {pool.submit(_solve_box, cert, condition, b, options, deadline, shared, started) for b in boxes}
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                solved += 1
+                for child in fut.result():
+                    pending.add(pool.submit(_solve_box, cert, condition, child, options, deadline, shared, started))
+    return solved
 
 
 def verify_condition(cert: Certificate, condition: Condition, options: VerifyOptions) -> ConditionResult:
@@ -148,17 +205,7 @@ def verify_condition(cert: Certificate, condition: Condition, options: VerifyOpt
     shared = _Shared()
     # the largest boxes first: they hold the hardest sub-problems
     boxes = sorted(plan.boxes, key=lambda b: -float(np.prod(np.maximum(b[1] - b[0], 1e-12))))
-    if options.workers > 1 and len(boxes) > 1:
-        with ThreadPoolExecutor(max_workers=options.workers) as pool:
-            futures = [
-                pool.submit(_solve_box, cert, condition, box, options, deadline, shared, started)
-                for box in boxes
-            ]
-            for fut in futures:
-                fut.result()
-    else:
-        for box in boxes:
-            _solve_box(cert, condition, box, options, deadline, shared, started)
+    solved = _run_queue(cert, condition, [(lo, hi, 0) for lo, hi in boxes], options, deadline, shared, started)
     tol = options.tolerance
     elapsed = time.perf_counter() - started
     point = None if shared.best_point is None else [float(v) for v in shared.best_point]
@@ -167,9 +214,11 @@ def verify_condition(cert: Certificate, condition: Condition, options: VerifyOpt
     upper = None if any(b is None for b in bounds) or not bounds else max(bounds)
     common = dict(
         mode=options.mode, tolerance=tol, binaries=shared.binaries, nodes=shared.nodes,
-        subproblems=len(boxes), bounds=options.bounds, solve_time_s=elapsed,
+        subproblems=solved, bounds=options.bounds, solve_time_s=elapsed,
     )
     split_note = f"{plan.kind}: {plan.reason}"
+    if shared.splits:
+        split_note += f"; {shared.splits} sub-boxes split in halves after {options.leaf_time_s:g} s each"
     if max_violation is not None and max_violation > 0.0:
         worst = options.mode == "worst" and all(shared.proven)
         msg = "worst case (proven)" if worst else "a counterexample (not proven worst)"

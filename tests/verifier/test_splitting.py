@@ -69,3 +69,30 @@ def test_split_and_whole_box_agree_on_worst_violation(seed):
         if a.status is Status.VIOLATED:
             assert a.max_violation == pytest.approx(b.max_violation, abs=1e-6)
             assert VIOLATIONS[cond](cert, np.array(a.counterexample))[0] == pytest.approx(a.max_violation)
+
+
+def test_split_box_halves_cover_the_parent():
+    from verifier.verify import split_box
+
+    cert = platoon_case(2, True).certificate
+    lo, hi = cert.region.arrays()
+    lo[1] = hi[1] = 0.5  # a face: the fixed coordinate is never split
+    (alo, ahi), (blo, bhi) = split_box(cert, lo, hi)
+    k = int(np.flatnonzero(ahi != hi)[0])
+    assert k != 1 and ahi[k] == blo[k] == 0.5 * (lo[k] + hi[k])
+    assert np.array_equal(alo, lo) and np.array_equal(bhi, hi)
+
+
+@pytest.mark.parametrize("holds", [True, False])
+def test_input_splitting_keeps_the_verdict(holds):
+    case = platoon_case(2, holds)
+    opts = VerifyOptions(conditions=("decrease",), mode="worst", leaf_time_s=0.01, max_split_depth=2)
+    res = verify_certificate(case.certificate, opts).conditions["decrease"]
+    ref = verify_certificate(case.certificate, VerifyOptions(conditions=("decrease",), mode="worst")).conditions[
+        "decrease"
+    ]
+    assert res.status is ref.status
+    if holds:
+        assert "split in halves" in res.message and res.subproblems > 8
+    else:
+        assert res.max_violation == pytest.approx(ref.max_violation, abs=1e-9)

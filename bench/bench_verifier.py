@@ -1,0 +1,115 @@
+"""Verifier benchmark: the naive formulation against the improved one, side by side, same time limit.
+
+naive    = IBP bounds, whole box, plain maximisation (no cutoff), one thread;
+improved = symbolic + LP-tightened bounds, face/slab reduction where homogeneity allows, HiGHS cutoff,
+           sub-problems in parallel (one thread per core).
+
+Suite: the closed-form platoon cases for N = 1..6 (verified and violated), the same functions widened to
+8/16-neuron controllers for N = 1..3, and every certificate under checkpoints/.  Results go to
+``bench/results/verifier.json`` and a markdown table ``bench/results/verifier.md``.
+
+    python bench/bench_verifier.py --time-limit 120
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import highspy
+
+from verifier.certificate import Certificate, load_certificate
+from verifier.known_cases import platoon_case
+from verifier.results import VerifyOptions
+from verifier.verify import verify_certificate
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CONFIGS = {
+    "naive": dict(bounds="ibp", split="none", use_cutoff=False, workers=1),
+    "improved": dict(bounds="lp", split="auto", use_cutoff=True, workers=0),
+}
+
+
+def suite(include_checkpoints: bool) -> list[tuple[str, Certificate]]:
+    cases = []
+    for n in range(1, 7):
+        for holds in (True, False):
+            c = platoon_case(n, holds)
+            cases.append((c.name, c.certificate))
+    for n in (1, 2, 3):
+        for copies in (4, 8):
+            for holds in (True, False):
+                c = platoon_case(n, holds, c_copies=copies)
+                cases.append((c.name, c.certificate))
+    if include_checkpoints:
+        for p in sorted((ROOT / "checkpoints").rglob("*.json")):
+            cases.append((f"checkpoint:{p.relative_to(ROOT / 'checkpoints')}", load_certificate(p)))
+    return cases
+
+
+def run_case(name: str, cert: Certificate, time_limit: float) -> list[dict]:
+    rows = []
+    for condition in ("positivity", "decrease"):
+        row = {"case": name, "condition": condition, "state_dim": cert.state_dim}
+        for config, opts in CONFIGS.items():
+            t0 = time.perf_counter()
+            res = verify_certificate(
+                cert, VerifyOptions(conditions=(condition,), mode="prove", time_limit_s=time_limit, **opts)
+            ).conditions[condition]
+            row[config] = {
+                "status": res.status.value, "binaries": res.binaries, "nodes": res.nodes,
+                "subproblems": res.subproblems, "time_s": round(time.perf_counter() - t0, 3),
+                "max_violation": res.max_violation, "upper_bound": res.upper_bound,
+            }
+        row["ratio"] = round(row["naive"]["time_s"] / max(row["improved"]["time_s"], 1e-9), 2)
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    return rows
+
+
+def markdown(rows: list[dict], time_limit: float) -> str:
+    lines = [
+        f"time limit {time_limit:g} s per condition and configuration; ratio = naive time / improved time "
+        "(a time-limited naive run makes the ratio a lower bound, marked >=)",
+        "",
+        "| case | cond | naive: verdict, binaries, nodes, time s | improved: verdict, binaries (subproblems), "
+        "nodes, time s | ratio |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        a, b = r["naive"], r["improved"]
+        ratio = (">=" if a["status"] == "unknown" else "") + f"{r['ratio']:g}"
+        lines.append(
+            f"| {r['case']} | {r['condition'][:3]} | {a['status']}, {a['binaries']}, {a['nodes']}, {a['time_s']:.2f} "
+            f"| {b['status']}, {b['binaries']} ({b['subproblems']}), {b['nodes']}, {b['time_s']:.2f} | {ratio} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--time-limit", type=float, default=120.0)
+    ap.add_argument("--only", default="", help="run only cases whose name contains this")
+    ap.add_argument("--no-checkpoints", action="store_true")
+    ap.add_argument("--out", default=str(ROOT / "bench" / "results"))
+    args = ap.parse_args()
+    rows = []
+    for name, cert in suite(not args.no_checkpoints):
+        if args.only in name:
+            rows.extend(run_case(name, cert, args.time_limit))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {"python": sys.version.split()[0], "highs": highspy.Highs().version(), "machine": platform.machine(),
+            "command": " ".join(["python", *sys.argv]), "time_limit_s": args.time_limit}
+    (out / "verifier.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    (out / "verifier.md").write_text(f"command: `{meta['command']}`\n\n" + markdown(rows, args.time_limit))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Platoon controllers: linear feedback, DMPC and a certified neural network (``registry`` parses specs)."""

@@ -1,0 +1,27 @@
+"""The linear feedback baseline ``u_i = k^T x_i`` with the paper's gains k = (1, 2)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from platoon.controllers.base import FeedbackController
+
+PAPER_GAINS = (1.0, 2.0)
+"""k = (k_p [1/s^2], k_v [1/s]) used for every experiment in the paper."""
+
+
+class LinearFeedback(FeedbackController):
+    """``u_i = k_p (p_{i-1} - p_i - d) + k_v (v_{i-1} - v_i)`` [m/s^2], optionally clipped to ``bounds``."""
+
+    def __init__(self, gains: tuple[float, float] = PAPER_GAINS, bounds: tuple[float, float] | None = None,
+                 name: str = "linear"):
+        super().__init__()
+        self.gains = np.asarray(gains, dtype=np.float64)
+        if self.gains.shape != (2,):
+            raise ValueError(f"gains must be (k_p, k_v), got {gains!r}")
+        self.bounds = bounds
+        self.name = name
+
+    def accel(self, x: np.ndarray) -> np.ndarray:
+        u = x @ self.gains
+        return u if self.bounds is None else np.clip(u, *self.bounds)

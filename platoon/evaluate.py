@@ -1,0 +1,102 @@
+"""The paper's study in one call: every controller on one scenario, results.json and the figures."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from platoon.controllers.base import Controller
+from platoon.metrics import Metrics, evaluate_rollout
+from platoon.plots import plot_rmse, plot_trajectories
+from platoon.scenarios import Scenario
+from platoon.simulator import Rollout, simulate
+
+log = logging.getLogger(__name__)
+
+RESULTS_FORMAT = "lyapcert-platoon-results/v1"
+
+
+@dataclass(frozen=True)
+class StudyResult:
+    """Per controller (in the order given) its metrics and rollout."""
+
+    scenario: Scenario
+    seed: int
+    trials: int
+    metrics: dict[str, Metrics]
+    rollouts: dict[str, Rollout]
+
+
+def scenario_json(scenario: Scenario, tau: np.ndarray) -> dict[str, object]:
+    """The scenario's parameters and the fleet's tau (N,) [s] as plain JSON."""
+    data = dataclasses.asdict(scenario)
+    data["profile"] = {"kind": type(scenario.profile).__name__, **dataclasses.asdict(scenario.profile)}
+    data["steps"] = scenario.steps
+    data["tau"] = [float(x) for x in tau]
+    return data
+
+
+def run_study(
+    scenario: Scenario, controllers: list[Controller], trials: int, seed: int = 0, progress: bool = False
+) -> StudyResult:
+    """Simulate every controller on the same fleet and noise (``trials`` trials, seeded by ``seed``)."""
+    metrics: dict[str, Metrics] = {}
+    rollouts: dict[str, Rollout] = {}
+    for ctrl in controllers:
+        rollout = simulate(scenario, ctrl, trials=trials, seed=seed, progress=progress)
+        rollouts[ctrl.name] = rollout
+        metrics[ctrl.name] = evaluate_rollout(rollout)
+        extra = _solver_json(ctrl)
+        if extra:
+            log.info("%s solver: %s", ctrl.name, extra)
+    return StudyResult(scenario=scenario, seed=seed, trials=trials, metrics=metrics, rollouts=rollouts)
+
+
+def _solver_json(ctrl: Controller) -> dict[str, object]:
+    """DMPC's solve counters and step times, empty for the feedback controllers."""
+    stats = getattr(ctrl, "stats", None)
+    steps = getattr(ctrl, "step_seconds", None)
+    if stats is None or not steps:
+        return {}
+    return {**dataclasses.asdict(stats), "median_step_ms": 1e3 * float(np.median(steps))}
+
+
+def results_json(
+    result: StudyResult, solver: dict[str, dict[str, object]] | None = None
+) -> dict[str, object]:
+    """The ``results.json`` document (see docs/platoon.md)."""
+    any_rollout = next(iter(result.rollouts.values()))
+    controllers = {}
+    for name, m in result.metrics.items():
+        controllers[name] = m.to_json()
+        if solver and solver.get(name):
+            controllers[name]["solver"] = solver[name]
+    return {
+        "format": RESULTS_FORMAT,
+        "scenario": scenario_json(result.scenario, any_rollout.tau),
+        "seed": result.seed,
+        "trials": result.trials,
+        "controllers": controllers,
+    }
+
+
+def write_outputs(
+    result: StudyResult, out: Path, controllers: list[Controller] | None = None, plots: bool = True
+) -> list[Path]:
+    """Write ``out/results.json``, ``out/trajectories_<name>.png`` (trial 0) and ``out/rmse.png``."""
+    out.mkdir(parents=True, exist_ok=True)
+    solver = {c.name: _solver_json(c) for c in controllers or []}
+    paths = [out / "results.json"]
+    paths[0].write_text(json.dumps(results_json(result, solver), indent=1, allow_nan=False) + "\n")
+    if plots:
+        for name, rollout in result.rollouts.items():
+            safe = name.replace(":", "_").replace("/", "_")
+            paths.append(plot_trajectories(rollout, out / f"trajectories_{safe}.png"))
+        paths.append(plot_rmse(result.metrics, out / "rmse.png",
+                               title=f"{result.scenario.name}: {result.trials} trials, seed {result.seed}"))
+    return paths

@@ -1,0 +1,88 @@
+"""python -m platoon: outputs, exit codes and one-line errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from platoon.cli import main
+
+SMALL = ["--vehicles", "4", "--duration", "3", "--horizon", "10", "--no-progress"]
+
+
+def test_evaluate_writes_results_and_figures(tmp_path: Path, linear_certificate: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out"
+    rc = main(["evaluate", "--controllers", f"linear,dmpc,neural:{linear_certificate}", "--scenario",
+               "sinusoid", "--trials", "3", "--out", str(out), *SMALL])
+    assert rc == 0
+    data = json.loads((out / "results.json").read_text())
+    assert data["trials"] == 3 and data["scenario"]["name"] == "sinusoid"
+    assert set(data["controllers"]) == {"linear", "dmpc", "neural"}
+    for res in data["controllers"].values():
+        for key in ("rmse_spacing", "rmse_velocity", "rmse_spacing_ci95", "rmse_velocity_ci95"):
+            assert len(res[key]) == 4 and all(np.isfinite(res[key]))
+        assert isinstance(res["collisions"], int) and isinstance(res["min_gap"], float)
+    np.testing.assert_allclose(data["controllers"]["neural"]["rmse_spacing"],
+                               data["controllers"]["linear"]["rmse_spacing"], atol=1e-9)
+    assert "median_step_ms" in data["controllers"]["dmpc"]["solver"]
+    for name in ("rmse.png", "trajectories_linear.png", "trajectories_dmpc.png", "trajectories_neural.png"):
+        assert (out / name).stat().st_size > 1000
+    assert "dmpc" in capsys.readouterr().out
+
+
+def test_simulate_writes_one_trial(tmp_path: Path) -> None:
+    args = ["simulate", "--controller", "linear", "--scenario", "hardware-5", "--out", str(tmp_path)]
+    rc = main([*args, *SMALL])
+    assert rc == 0
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert data["trials"] == 1 and data["controllers"]["linear"]["rmse_spacing_ci95"] == [None] * 4
+    with np.load(tmp_path / "rollout.npz") as z:
+        assert z["p"].shape == (31, 4) and z["u"].shape == (30, 4)
+    assert (tmp_path / "trajectories_linear.png").exists()
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["evaluate", "--scenario", "nope"], "unknown scenario 'nope'"),
+    (["evaluate", "--controllers", "linear,pid"], "unknown controller 'pid'"),
+    (["evaluate", "--controllers", "neural"], "neural:PATH"),
+    (["evaluate", "--controllers", "neural:/does/not/exist.json"], "cannot read"),
+    (["evaluate", "--trials", "0"], "positive integer"),
+    (["simulate", "--controller", "linear,dmpc"], "one controller"),
+])
+def test_bad_input_exits_2_with_one_line(args: list[str], needle: str, tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        raise SystemExit(main([*args, "--out", str(tmp_path / "o")]))
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1 and "Traceback" not in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_unreadable_certificate_content(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "cert.json"
+    bad.write_text(json.dumps({"format": "lyapcert/v1", "system": {"kind": "platoon", "vehicles": 0}}))
+    assert main(["evaluate", "--controllers", f"neural:{bad}", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "system.vehicles" in err and err.count("\n") == 1
+
+
+def test_module_entry_point_help() -> None:
+    proc = subprocess.run([sys.executable, "-m", "platoon", "evaluate", "--help"], capture_output=True,
+                          text=True, timeout=60, check=False)
+    assert proc.returncode == 0
+    assert "--controllers" in proc.stdout and "paper-100" in proc.stdout
+
+
+def test_import_is_light() -> None:
+    """Importing the package, the simulator and the CLI pulls in neither matplotlib nor torch nor cvxpy."""
+    code = ("import sys, platoon, platoon.cli, platoon.simulator, platoon.evaluate; "
+            "print(sorted(m for m in ('matplotlib', 'torch', 'cvxpy') if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert proc.stdout.strip() == "[]"
