@@ -1,8 +1,9 @@
 """Verifier benchmark: the naive formulation against the improved one, side by side, same time limit.
 
-naive    = IBP bounds, whole box, plain maximisation (no cutoff), one thread;
-improved = symbolic + LP-tightened bounds, face/slab reduction where homogeneity allows, HiGHS cutoff,
-           sub-problems in parallel (one thread per core).
+naive    = IBP bounds, one binary per unstable neuron, whole box, plain maximisation (no cutoff), one
+           thread (the paper's formulation);
+improved = symbolic + LP-tightened bounds, binary-free convex last layer of V where exact, face/slab
+           reduction where homogeneity allows, HiGHS cutoff, sub-problems in parallel (one thread per core).
 
 Suite: the closed-form platoon cases for N = 1..6 (verified and violated), the same functions widened to
 8/16-neuron controllers for N = 1..3, and every certificate under checkpoints/.  Results go to
@@ -30,7 +31,7 @@ from verifier.verify import verify_certificate
 ROOT = Path(__file__).resolve().parents[1]
 
 CONFIGS = {
-    "naive": dict(bounds="ibp", split="none", use_cutoff=False, workers=1),
+    "naive": dict(bounds="ibp", split="none", use_cutoff=False, workers=1, convex_relax=False),
     "improved": dict(bounds="lp", split="auto", use_cutoff=True, workers=0),
 }
 

@@ -24,6 +24,20 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 FORMAT = "lyapcert/v1"
 
+MAX_METADATA_DEPTH = 32
+
+
+def _depth(value: Any, level: int = 0) -> int:
+    """Nesting depth of a JSON value (stops counting past the limit)."""
+    if level > MAX_METADATA_DEPTH:
+        return level
+    if isinstance(value, dict):
+        return max((_depth(v, level + 1) for v in value.values()), default=level + 1)
+    if isinstance(value, list):
+        return max((_depth(v, level + 1) for v in value), default=level + 1)
+    return level
+
+
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
 
@@ -229,6 +243,8 @@ class Certificate(BaseModel):
     @classmethod
     def _metadata_json(cls, v: dict[str, Any] | None) -> dict[str, Any] | None:
         if v is not None:
+            if _depth(v) > MAX_METADATA_DEPTH:
+                raise ValueError(f"nested deeper than {MAX_METADATA_DEPTH} levels")
             try:
                 json.dumps(v, allow_nan=False)
             except (TypeError, ValueError) as exc:

@@ -33,8 +33,9 @@ class ConditionMilp:
     stats: EncodingStats
 
 
-def _lyapunov(enc: Encoder, cert: Certificate, x: Expr, lo: np.ndarray, hi: np.ndarray, name: str) -> Expr:
-    V, _ = enc.network(cert.lyapunov.arrays(), cert.lyapunov.activation.slope, x, lo, hi, name)
+def _lyapunov(enc: Encoder, cert: Certificate, x: Expr, lo: np.ndarray, hi: np.ndarray, name: str,
+              objective_sign: float) -> Expr:
+    V, _ = enc.network(cert.lyapunov.arrays(), cert.lyapunov.activation.slope, x, lo, hi, name, objective_sign)
     return V
 
 
@@ -64,18 +65,21 @@ def build_condition(
     lower: np.ndarray | None = None,
     upper: np.ndarray | None = None,
     method: BoundsMethod = "lp",
+    convex_relax: bool = True,
 ) -> ConditionMilp:
     """The MILP of ``condition`` on the box ``[lower, upper]`` (default: the certificate's region).
 
-    A face or slab is a box too (``lower[k] == upper[k]`` fixes x_k).
+    A face or slab is a box too (``lower[k] == upper[k]`` fixes x_k).  ``convex_relax``: V's last hidden
+    layer is encoded without binaries where the objective's sign makes that exact (positivity and the
+    ``-(1 - eps2) V(x)`` term for positive output weights, ``V(f(x))`` for negative ones).
     """
     if lower is None or upper is None:
         lower, upper = cert.region.arrays()
     n = cert.state_dim
     builder = MilpBuilder()
-    enc = Encoder(builder, method)
+    enc = Encoder(builder, method, convex_relax)
     x = builder.add_vars(lower, upper)
-    Vx = _lyapunov(enc, cert, x, lower, upper, "lyapunov(x)")
+    Vx = _lyapunov(enc, cert, x, lower, upper, "lyapunov(x)", -1.0)
     if condition == "positivity":
         objective = enc.l1_norm(x, lower, upper).scale(cert.eps1) + Vx.scale(-1.0)
     elif condition == "decrease":
@@ -89,7 +93,7 @@ def build_condition(
         if method != "ibp":
             slo, shi = builder.interval(x_next)
             nlo, nhi = np.maximum(nlo, slo), np.minimum(nhi, shi)
-        V_next = _lyapunov(enc, cert, x_next, nlo, nhi, "lyapunov(f(x))")
+        V_next = _lyapunov(enc, cert, x_next, nlo, nhi, "lyapunov(f(x))", 1.0)
         objective = V_next + Vx.scale(-(1.0 - cert.eps2))
     else:
         raise ValueError(f"unknown condition {condition!r}")

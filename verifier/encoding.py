@@ -20,21 +20,25 @@ from verifier.results import BoundsMethod
 
 @dataclass
 class EncodingStats:
-    """Counts over one MILP: neurons seen, unstable ones (= binaries), LPs solved for bounds."""
+    """Counts over one MILP: neurons seen, binaries for unstable neurons, unstable neurons encoded
+    without a binary (exact convex relaxation), LPs solved for bounds."""
 
     neurons: int = 0
     unstable: int = 0
     lps: int = 0
     stable_by_lp: int = 0
+    convex_relaxed: int = 0
     layer_bounds: list[tuple[str, np.ndarray, np.ndarray]] = field(default_factory=list)
 
 
 @dataclass
 class Encoder:
-    """Encodes networks into ``builder`` with bounds from ``method`` (see ``verifier.bounds``)."""
+    """Encodes networks into ``builder`` with bounds from ``method`` (see ``verifier.bounds``);
+    ``convex_relax`` allows binary-free last layers where the objective's sign makes them exact."""
 
     builder: MilpBuilder
     method: BoundsMethod = "lp"
+    convex_relax: bool = True
     stats: EncodingStats = field(default_factory=EncodingStats)
 
     def bounds(self, z: Expr, ibp: tuple[np.ndarray, np.ndarray], name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -53,8 +57,15 @@ class Encoder:
         self.stats.layer_bounds.append((name, lo, hi))
         return lo, hi
 
-    def leaky_relu(self, z: Expr, lo: np.ndarray, hi: np.ndarray, slope: float) -> Expr:
-        """``y = max(slope z, z)`` elementwise, exact given ``lo <= z <= hi``."""
+    def leaky_relu(
+        self, z: Expr, lo: np.ndarray, hi: np.ndarray, slope: float, convex_ok: np.ndarray | None = None
+    ) -> Expr:
+        """``y = max(slope z, z)`` elementwise, exact given ``lo <= z <= hi``.
+
+        ``convex_ok[i]`` True means the maximised objective is non-increasing in ``y_i`` and ``y_i`` feeds
+        nothing else: then ``y_i >= z_i, y_i >= slope z_i`` alone is exact (the optimum pushes ``y_i`` down
+        onto the convex ``sigma(z_i)``), and the neuron needs no binary.
+        """
         k = z.size
         self.stats.neurons += k
         scale = np.where(hi <= 0.0, slope, 1.0)
@@ -62,16 +73,22 @@ class Encoder:
         unstable = np.flatnonzero((lo < 0.0) & (hi > 0.0))
         if unstable.size == 0:
             return y
-        self.stats.unstable += unstable.size
         b = self.builder
         lb, ub = lo[unstable], hi[unstable]
         zu = z.rows(unstable)
         yv = b.add_vars(np.maximum(slope * lb, lb), ub)
-        d = b.add_binaries(unstable.size)
         b.add_constraints(yv + zu.scale(-1.0), 0.0, np.inf)
         b.add_constraints(yv + zu.scale(-slope), 0.0, np.inf)
-        b.add_constraints(yv + zu.scale(-slope) + d.scale(-(1.0 - slope) * ub), -np.inf, 0.0)
-        b.add_constraints(yv + zu.scale(-1.0) + d.scale(-(1.0 - slope) * lb), -np.inf, -(1.0 - slope) * lb)
+        need = np.ones(unstable.size, bool) if convex_ok is None else ~convex_ok[unstable]
+        self.stats.unstable += int(need.sum())
+        self.stats.convex_relaxed += int((~need).sum())
+        if need.any():
+            rows = np.flatnonzero(need)
+            yb, zb = yv.rows(rows), zu.rows(rows)
+            lbn, ubn = lb[rows], ub[rows]
+            d = b.add_binaries(rows.size)
+            b.add_constraints(yb + zb.scale(-slope) + d.scale(-(1.0 - slope) * ubn), -np.inf, 0.0)
+            b.add_constraints(yb + zb.scale(-1.0) + d.scale(-(1.0 - slope) * lbn), -np.inf, -(1.0 - slope) * lbn)
         n = b.num_cols
         coef = y.padded(n).copy()
         const = y.const.copy()
@@ -87,9 +104,13 @@ class Encoder:
         x_lo: np.ndarray,
         x_hi: np.ndarray,
         name: str,
+        objective_sign: float | None = None,
     ) -> tuple[Expr, tuple[np.ndarray, np.ndarray]]:
         """Encode ``net(x)``; ``[x_lo, x_hi]`` bounds ``x`` (IBP starts there).
 
+        ``objective_sign``: for a scalar network whose output enters the maximised objective only as
+        ``objective_sign * net(x)`` (with ``self.convex_relax``), last-layer neurons whose output weight
+        makes the objective non-increasing in them get no binary (see ``leaky_relu``).
         Returns the output expression and its bounds.
         """
         lo, hi = x_lo, x_hi
@@ -98,7 +119,10 @@ class Encoder:
             zlo, zhi = self.bounds(z, interval_affine(W, b, lo, hi), f"{name}.layers[{k}]")
             if k == len(layers) - 1:
                 return z, (zlo, zhi)
-            x = self.leaky_relu(z, zlo, zhi, slope)
+            convex_ok = None
+            if self.convex_relax and objective_sign is not None and k == len(layers) - 2:
+                convex_ok = objective_sign * layers[-1][0][0] <= 0.0
+            x = self.leaky_relu(z, zlo, zhi, slope, convex_ok)
             lo, hi = interval_leaky_relu(zlo, zhi, slope)
         raise AssertionError("unreachable: a network has at least one layer")
 

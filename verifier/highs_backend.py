@@ -171,7 +171,10 @@ def solve_milp(
     S = highspy.HighsModelStatus
     if model_status == S.kOptimal:
         status = SolveStatus.OPTIMAL
-        bound = objective if bound is None else max(bound, objective if objective is not None else bound)
+        if milp.num_binaries == 0 or bound is None:  # a pure LP: HiGHS reports no MIP dual bound
+            bound = objective
+        elif objective is not None:
+            bound = max(bound, objective)
     elif model_status in (S.kInfeasible, S.kObjectiveBound) and options.cutoff is not None and not has_point:
         status, bound = SolveStatus.CUTOFF, float(options.cutoff)
     elif model_status == S.kObjectiveTarget:

@@ -113,6 +113,7 @@ class VerifyOptions:
     split: Literal["none", "auto"] = "auto"
     workers: int = 0
     leaf_time_s: float | None = None
+    convex_relax: bool = True
     max_split_depth: int = 10
     threads: int = 1
     progress: ProgressCallback | None = None

@@ -4,10 +4,13 @@ For V without biases, ``V(t x) = t V(x)``: the set is star-shaped, and it lies i
 outside would have a boundary point ``t x``, t < 1, with ``V = t V(x) < rho``).  With decrease verified on
 the box it is forward invariant and every trajectory from it converges exponentially to the origin
 (positivity gives ``V >= eps1 ||x||_1``).  rho is a proven lower bound: the min over faces of
-``-(upper bound of max -V)`` from HiGHS.  Where V has biases no claim is made.
+``-(upper bound of max -V)`` from HiGHS (30 s per face at most, and ``time_limit_s`` in all when set).
+Where V has biases no claim is made.
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -23,14 +26,15 @@ SAMPLES = 20000
 FACE_TIME_LIMIT_S = 30.0
 
 
-def min_lyapunov_on_box(cert: Certificate, lo: np.ndarray, hi: np.ndarray, options: VerifyOptions) -> float | None:
+def min_lyapunov_on_box(cert: Certificate, lo: np.ndarray, hi: np.ndarray, options: VerifyOptions,
+                        time_limit_s: float = FACE_TIME_LIMIT_S) -> float | None:
     """A proven lower bound on ``min V`` over the box (None if HiGHS proved nothing)."""
     builder = MilpBuilder()
-    enc = Encoder(builder, options.bounds)
+    enc = Encoder(builder, options.bounds, options.convex_relax)
     x = builder.add_vars(lo, hi)
-    V, _ = enc.network(cert.lyapunov.arrays(), cert.lyapunov.activation.slope, x, lo, hi, "lyapunov(x)")
+    V, _ = enc.network(cert.lyapunov.arrays(), cert.lyapunov.activation.slope, x, lo, hi, "lyapunov(x)", -1.0)
     milp = builder.build(V.scale(-1.0))
-    result = solve_milp(milp, SolveOptions(time_limit_s=FACE_TIME_LIMIT_S, threads=options.threads))
+    result = solve_milp(milp, SolveOptions(time_limit_s=time_limit_s, threads=options.threads))
     return None if result.upper_bound is None else -result.upper_bound
 
 
@@ -39,7 +43,15 @@ def region_of_attraction(cert: Certificate, options: VerifyOptions) -> RegionOfA
     lower, upper = cert.region.arrays()
     if cert.lyapunov.has_bias or not contains_origin(lower, upper):
         return None
-    values = [min_lyapunov_on_box(cert, lo, hi, options) for lo, hi in slab_boxes(lower, upper, 1.0)]
+    faces = slab_boxes(lower, upper, 1.0)
+    budget = FACE_TIME_LIMIT_S * len(faces) if options.time_limit_s is None else options.time_limit_s
+    deadline = time.perf_counter() + budget
+    values = []
+    for lo, hi in faces:
+        remaining = deadline - time.perf_counter()
+        if remaining <= 0:
+            return None
+        values.append(min_lyapunov_on_box(cert, lo, hi, options, min(FACE_TIME_LIMIT_S, remaining)))
     if any(v is None for v in values) or not values:
         return None
     rho = float(min(values))

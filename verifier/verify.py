@@ -108,7 +108,7 @@ def _solve_box(
         return []
     splittable = options.split == "auto" and options.leaf_time_s is not None and depth < options.max_split_depth
     leaf_budget = options.leaf_time_s if splittable else None
-    problem = build_condition(cert, condition, lo, hi, options.bounds)
+    problem = build_condition(cert, condition, lo, hi, options.bounds, options.convex_relax)
     tol = options.tolerance
     with shared.lock:
         shared.binaries += problem.milp.num_binaries

@@ -58,3 +58,12 @@ def test_target_stops_at_an_incumbent_above_it():
     r = solve_milp(_max_abs_problem(), SolveOptions(cutoff=0.0, target=0.0))
     assert r.objective is not None and r.objective > 0.0
     assert r.status in (SolveStatus.TARGET, SolveStatus.OPTIMAL)
+
+
+def test_pure_lp_reports_its_optimum_as_the_bound():
+    """A model with no binaries is an LP: HiGHS leaves the MIP dual bound unset (regression)."""
+    b = MilpBuilder()
+    x = b.add_vars(np.array([-1.0]), np.array([2.0]))
+    r = solve_milp(b.build(x.scale(-1.0) + Expr.constant(np.array([-0.5]))), SolveOptions())
+    assert r.status is SolveStatus.OPTIMAL
+    assert r.objective == pytest.approx(0.5) and r.upper_bound == pytest.approx(0.5)

@@ -1,0 +1,17 @@
+"""The lyapcert verification service: ``lyapcert/v1`` certificates in over HTTP, verification reports out.
+
+Layout (FastAPI's larger-application shape; HTTP ends in ``api/``, nothing here solves anything):
+
+* ``settings``  typed settings from flags and ``LYAPCERT_API_*`` environment variables
+* ``app``       the app factory; its lifespan builds the worker pool and the job store
+* ``routers/``  one router per resource: health, schema, verify, jobs
+* ``schemas``   request/response bodies and the parsing of a request into a ``TaskSpec``
+* ``errors``    the one JSON error shape and its handlers; ``limits``: the body-size middleware
+* ``auth``      the optional bearer token, as a dependency
+* ``pool``      the bounded pool of worker processes (cancellation kills and replaces a worker)
+* ``worker``    what runs inside a worker process (calls ``verifier.verify.verify_certificate``)
+* ``store``     the SQLite job store; ``jobs``: ties store and pool together (submit, cancel, recover)
+* ``testing``   ``serve()``: a real server in a subprocess for tests
+
+Importing this package does no work; ``python -m api`` starts the server.
+"""

@@ -1,0 +1,104 @@
+"""Jobs: the pool's tasks, persisted in the ``JobStore`` so that they outlive the server process.
+
+``JobManager.submit`` writes the job, then queues it; the pool's callbacks (run on its slot threads)
+move the row through ``running`` (with throttled progress) to its final state.  ``recover`` runs at
+startup and queues again whatever a previous server left unfinished.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+import uuid
+from collections.abc import Callable
+
+from api.pool import PoolClosedError, PoolFullError, Task, TaskOutcome, WorkerPool
+from api.schemas import spec_from_json, spec_to_json
+from api.store import JobRecord, JobStore
+from api.worker import TaskSpec
+from verifier.results import Progress
+
+log = logging.getLogger(__name__)
+
+PROGRESS_WRITE_INTERVAL_S = 0.25
+"""A running job's progress is written to SQLite at most this often (s)."""
+
+
+class JobManager:
+    """Submit, cancel and recover jobs (``store`` is the truth; ``pool`` does the work)."""
+
+    def __init__(self, store: JobStore, pool: WorkerPool, max_attempts: int):
+        self.store, self.pool, self.max_attempts = store, pool, max_attempts
+
+    def submit(self, spec: TaskSpec) -> JobRecord:
+        """Persist and queue a job; raises ``PoolFullError`` over capacity and ``PoolClosedError`` during
+        shutdown (and then persists nothing)."""
+        job_id = uuid.uuid4().hex
+        record = self.store.create(job_id, spec_to_json(spec))
+        try:
+            self._queue(job_id, spec, force=False)
+        except (PoolFullError, PoolClosedError):
+            self.store.delete(job_id)
+            raise
+        return record
+
+    def cancel(self, job_id: str) -> bool:
+        """Cancel a queued or running job; False when it had already finished."""
+        if not self.store.finish(job_id, "cancelled"):
+            return False
+        self.pool.cancel(job_id)
+        log.info("job %s cancelled", job_id)
+        return True
+
+    def recover(self) -> None:
+        """Re-queue the jobs an earlier server left queued or running (see ``JobStore.recover``)."""
+        requeued, failed = self.store.recover(self.max_attempts)
+        for record in requeued:
+            self._queue(record.id, spec_from_json(record.request), force=True)
+        if requeued or failed:
+            log.info("recovered jobs: %d re-queued, %d failed as interrupted", len(requeued), failed)
+
+    def purge(self) -> int:
+        """Delete finished jobs past the result expiry."""
+        removed = self.store.purge()
+        if removed:
+            log.info("expired %d finished jobs", removed)
+        return removed
+
+    def _queue(self, job_id: str, spec: TaskSpec, force: bool) -> Task:
+        task = self.pool.submit(
+            spec,
+            task_id=job_id,
+            on_start=lambda: self._started(job_id),
+            on_progress=self._progress_writer(job_id),
+            force=force,
+        )
+        task.future.add_done_callback(lambda fut: self._finished(job_id, fut.result()))
+        return task
+
+    def _started(self, job_id: str) -> None:
+        self.store.mark_running(job_id)
+        log.info("job %s started", job_id)
+
+    def _progress_writer(self, job_id: str) -> Callable[[Progress], None]:
+        last = 0.0
+
+        def write(progress: Progress) -> None:
+            nonlocal last
+            now = time.monotonic()
+            if now - last >= PROGRESS_WRITE_INTERVAL_S:
+                last = now
+                self.store.set_progress(job_id, dataclasses.asdict(progress))
+
+        return write
+
+    def _finished(self, job_id: str, outcome: TaskOutcome) -> None:
+        if outcome.error is not None and outcome.error.code == "shutdown":
+            return  # left queued/running in the store: the next server re-queues it
+        error = None
+        if outcome.error is not None:
+            error = dataclasses.asdict(outcome.error)
+            error["errors"] = [list(e) for e in outcome.error.errors]
+        if self.store.finish(job_id, outcome.status, result=outcome.report, error=error):
+            log.info("job %s %s", job_id, outcome.status)

@@ -1,0 +1,59 @@
+"""What the routers share: the documented request body, error responses and the pool-full answer."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from api.errors import ApiError, ErrorBody
+from api.pool import PoolFullError
+
+RETRY_AFTER_S = 2
+
+EXAMPLE_BODY: dict[str, Any] = {
+    "format": "lyapcert/v1",
+    "system": {"kind": "linear", "A": [[0.5]], "B": [[0.0]]},
+    "lyapunov": {
+        "activation": {"kind": "leaky_relu", "negative_slope": 0.5},
+        "layers": [{"weight": [[1.0], [-1.0]]}, {"weight": [[2.0, 2.0]]}],
+    },
+    "controller": {"layers": [{"weight": [[0.0]]}]},
+    "region": {"lower": [-1.0], "upper": [1.0]},
+    "eps1": 0.01,
+    "eps2": 0.01,
+    "conditions": ["positivity", "decrease"],
+    "mode": "prove",
+    "time_limit_s": 1.0,
+}
+"""x+ = 0.5 x, V(x) = |x| (a leaky-ReLU network): verified."""
+
+VERIFY_BODY: dict[str, Any] = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "application/json": {
+                "schema": {"$ref": "#/components/schemas/VerifyRequest"},
+                "example": EXAMPLE_BODY,
+            }
+        },
+    }
+}
+"""``openapi_extra`` for routes that read a ``VerifyRequest`` body themselves (so errors name fields)."""
+
+
+def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    descriptions = {
+        400: "malformed JSON",
+        401: "missing or wrong bearer token",
+        404: "no such job (or it expired)",
+        409: "the job has already finished",
+        413: "the body is larger than the server's limit",
+        422: "the body is not a valid request; `errors` names the fields",
+        500: "the verifier failed on this input (a bug: please report it with the certificate)",
+        503: "every worker is busy and the queue is full; retry after `Retry-After` seconds",
+        504: "the solve ran past its time limit plus the server's grace and was killed",
+    }
+    return {code: {"model": ErrorBody, "description": descriptions[code]} for code in codes}
+
+
+def over_capacity(exc: PoolFullError) -> ApiError:
+    return ApiError(503, f"over capacity: {exc}", headers={"Retry-After": str(RETRY_AFTER_S)})

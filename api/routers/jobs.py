@@ -1,0 +1,72 @@
+"""``/jobs``: long solves as jobs that can be polled (with progress) and cancelled."""
+
+from __future__ import annotations
+
+import time
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Path, Request
+from fastapi.responses import JSONResponse
+from starlette.concurrency import run_in_threadpool
+
+from api.deps import Authorized, JobsDep, SettingsDep
+from api.errors import ApiError
+from api.pool import PoolClosedError, PoolFullError
+from api.routers.common import VERIFY_BODY, error_responses, over_capacity
+from api.schemas import JobView, parse_verify_request
+from api.store import JobRecord
+
+router = APIRouter(prefix="/jobs", tags=["jobs"], dependencies=[Authorized])
+
+JobId = Annotated[str, Path(description="the id `POST /jobs` returned", pattern=r"^[0-9a-f]{32}$")]
+
+
+def view(record: JobRecord) -> dict[str, Any]:
+    """The job as JSON; ``result`` is the stored report exactly as the verifier produced it."""
+    data = JobView.from_record(record, time.time()).model_dump(mode="json")
+    data["result"] = record.result
+    return data
+
+
+def _get(jobs: JobsDep, job_id: str) -> JobRecord:
+    record = jobs.store.get(job_id)
+    if record is None:
+        raise ApiError(404, f"no job {job_id} (unknown, or its result expired)", [("job_id", "not found")])
+    return record
+
+
+@router.post(
+    "",
+    status_code=202,
+    openapi_extra=VERIFY_BODY,
+    response_model=JobView,
+    responses=error_responses(400, 401, 413, 422, 503),
+)
+async def submit_job(request: Request, settings: SettingsDep, jobs: JobsDep) -> JSONResponse:
+    """Queue a verification (same body as ``POST /verify``); 202 with the job and its ``Location``."""
+    spec = await parse_verify_request(await request.body(), settings)
+    try:
+        record = await run_in_threadpool(jobs.submit, spec)
+    except PoolFullError as exc:
+        raise over_capacity(exc) from None
+    except PoolClosedError:
+        raise ApiError(503, "the server is shutting down") from None
+    return JSONResponse(view(record), status_code=202, headers={"Location": f"/jobs/{record.id}"})
+
+
+@router.get("/{job_id}", response_model=JobView, responses=error_responses(401, 404))
+def get_job(job_id: JobId, jobs: JobsDep) -> JSONResponse:
+    """The job's status (queued, running, done, failed, cancelled), progress and, once done, result."""
+    return JSONResponse(view(_get(jobs, job_id)))
+
+
+@router.delete("/{job_id}", response_model=JobView, responses=error_responses(401, 404, 409))
+def cancel_job(job_id: JobId, jobs: JobsDep) -> JSONResponse:
+    """Cancel a queued or running job: the solve is stopped (its worker process killed and replaced)."""
+    record = _get(jobs, job_id)
+    if record.status != "cancelled" and not jobs.cancel(job_id):
+        record = _get(jobs, job_id)
+        raise ApiError(
+            409, f"job {job_id} has already finished ({record.status})", [("job_id", record.status)]
+        )
+    return JSONResponse(view(_get(jobs, job_id)))

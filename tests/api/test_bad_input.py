@@ -1,0 +1,142 @@
+"""Every class of bad input gets a 4xx JSON answer naming the field, on both ``/verify`` and ``/jobs``,
+and leaves the server healthy with every worker ready."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import httpx
+import pytest
+
+ENDPOINTS = ["/verify", "/jobs"]
+
+
+def _set(path: list[Any], value: Any) -> Callable[[dict[str, Any]], None]:
+    def edit(cert: dict[str, Any]) -> None:
+        target = cert
+        for key in path[:-1]:
+            target = target[key]
+        target[path[-1]] = value
+
+    return edit
+
+
+def _drop(key: str) -> Callable[[dict[str, Any]], None]:
+    return lambda cert: cert.pop(key)
+
+
+def _wide_lyapunov(cert: dict[str, Any]) -> None:
+    width = 100  # the stub server accepts 64 hidden neurons
+    cert["lyapunov"]["layers"] = [{"weight": [[1.0]] * width}, {"weight": [[1.0] * width]}]
+
+
+def _deep_metadata(cert: dict[str, Any]) -> None:
+    nested: Any = 1
+    for _ in range(500):  # valid JSON, but pydantic's dump and pickle give up at this depth
+        nested = {"a": nested}
+    cert["metadata"] = nested
+
+
+# (case id, edit of a valid certificate, expected status, expected field (prefix))
+SCHEMA_CASES = [
+    ("missing-field", _drop("lyapunov"), 422, "lyapunov"),
+    ("unknown-field", _set(["bogus"], 1), 422, "bogus"),
+    ("wrong-type", _set(["region", "lower"], "abc"), 422, "region.lower"),
+    ("bad-format", _set(["format"], "lyapcert/v2"), 422, "format"),
+    ("bad-kind", _set(["system", "kind"], "quadrotor"), 422, "system"),
+    ("eps2-range", _set(["eps2"], 1.5), 422, "eps2"),
+    ("nan-weight", _set(["lyapunov", "layers", 0, "weight", 0, 0], float("nan")), 422,
+     "lyapunov.layers[0].weight[0][0]"),
+    ("inf-matrix", _set(["system", "A", 0, 0], float("inf")), 422, "system.A[0][0]"),
+    ("ragged-weight", _set(["lyapunov", "layers", 0, "weight"], [[1.0], [1.0, 2.0]]), 422,
+     "lyapunov.layers[0].weight"),
+    ("mismatched-chain", _set(["lyapunov", "layers", 1, "weight"], [[1.0, 1.0, 1.0]]), 422,
+     "lyapunov.layers[1].weight"),
+    ("mismatched-state", _set(["lyapunov", "layers", 0, "weight"], [[1.0, 0.0], [-1.0, 0.0]]), 422,
+     "lyapunov.layers[0].weight"),
+    ("region-dims", _set(["region", "upper"], [1.0, 1.0]), 422, "region"),
+    ("empty-box", _set(["region", "upper"], [-1.0]), 422, "region"),
+    ("bad-condition", _set(["conditions"], ["stability"]), 422, "conditions[0]"),
+    ("repeated-condition", _set(["conditions"], ["decrease", "decrease"]), 422, "conditions"),
+    ("bad-mode", _set(["mode"], "fastest"), 422, "mode"),
+    ("negative-time", _set(["time_limit_s"], -1), 422, "time_limit_s"),
+    ("time-over-cap", _set(["time_limit_s"], 3600), 422, "time_limit_s"),
+    ("nan-time", _set(["time_limit_s"], float("nan")), 422, "time_limit_s"),
+    ("network-too-big", _wide_lyapunov, 422, "lyapunov.layers"),
+    ("deep-metadata", _deep_metadata, 422, "metadata.a.a"),
+]
+
+
+@pytest.fixture(scope="module")
+def http(stub_url: str) -> Iterator[httpx.Client]:
+    with httpx.Client(base_url=stub_url, timeout=30.0) as client:
+        yield client
+
+
+def _assert_error(response: httpx.Response, status: int, field: str | None = None) -> dict[str, Any]:
+    assert response.status_code == status, response.text
+    assert response.headers["content-type"].startswith("application/json")
+    body = response.json()
+    assert isinstance(body["detail"], str) and body["detail"]
+    if field is not None:
+        fields = [e["field"] for e in body["errors"]]
+        assert any(f.startswith(field) for f in fields), (field, body)
+    return body
+
+
+@pytest.mark.parametrize("endpoint", ENDPOINTS)
+@pytest.mark.parametrize(("case", "edit", "status", "field"), SCHEMA_CASES, ids=[c[0] for c in SCHEMA_CASES])
+def test_schema_violations_name_the_field(http, make_cert, endpoint, case, edit, status, field):
+    cert = make_cert()
+    edit(cert)
+    # allow_nan: NaN/Infinity literals reach the server, which must name the field holding them
+    response = http.post(endpoint, content=json.dumps(cert, allow_nan=True),
+                         headers={"content-type": "application/json"})
+    _assert_error(response, status, field)
+
+
+@pytest.mark.parametrize("endpoint", ENDPOINTS)
+@pytest.mark.parametrize(
+    ("body", "status"),
+    [(b"{not json", 400), (b"", 400), (b"\xff\xfe", 400), (b"[1, 2]", 422), (b'"text"', 422),
+     (b"[" * 100_000 + b"]" * 100_000, 413), (b"[" * 20_000 + b"]" * 20_000, 400)],
+    ids=["malformed", "empty", "not-utf8", "array", "string", "too-big-nested", "deep-nesting"],
+)
+def test_malformed_bodies(http, endpoint, body, status):
+    _assert_error(http.post(endpoint, content=body, headers={"content-type": "application/json"}), status)
+
+
+@pytest.mark.parametrize("endpoint", ENDPOINTS)
+def test_oversized_body_with_content_length(http, make_cert, endpoint):
+    cert = make_cert(metadata={"padding": "x" * 100_000})
+    body = _assert_error(http.post(endpoint, json=cert), 413)
+    assert "limit" in body["detail"]
+
+
+@pytest.mark.parametrize("endpoint", ENDPOINTS)
+def test_oversized_streamed_body(http, endpoint):
+    def chunks() -> Iterator[bytes]:
+        yield b'{"metadata": {"padding": "'
+        for _ in range(200):
+            yield b"x" * 1024
+        yield b'"}}'
+
+    _assert_error(http.post(endpoint, content=chunks(), headers={"content-type": "application/json"}), 413)
+
+
+def test_unknown_and_malformed_job_ids(http):
+    _assert_error(http.get("/jobs/" + "0" * 32), 404, "job_id")
+    _assert_error(http.delete("/jobs/" + "0" * 32), 404, "job_id")
+    _assert_error(http.get("/jobs/not-a-job-id"), 422, "job_id")
+
+
+def test_unknown_route_and_method(http):
+    _assert_error(http.get("/nowhere"), 404)
+    _assert_error(http.get("/verify"), 405)
+
+
+def test_server_is_healthy_after_bad_input(http):
+    health = http.get("/health").json()
+    assert health["ready"] == health["workers"] and health["busy"] == 0 and health["queued"] == 0

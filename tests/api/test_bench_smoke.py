@@ -1,0 +1,24 @@
+"""The load test script still runs end to end (tiny: 8 requests, real verifier when available)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_bench_api_load_runs(tmp_path):
+    args = ["--requests", "8", "--concurrency", "4", "--workers", "1", "--control-requests", "0",
+            "--max-seconds", "60", "--output", str(tmp_path / "api.md"), "--json", str(tmp_path / "api.json")]
+    if importlib.util.find_spec("verifier.verify") is None:
+        args.append("--stub")
+    done = subprocess.run([sys.executable, "bench/bench_api_load.py", *args], cwd=REPO_ROOT,
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    result = json.loads((tmp_path / "api.json").read_text())["result"]
+    assert result["outcomes"] == {"correct": 8}
+    assert "| service: POST /verify" in (tmp_path / "api.md").read_text()
