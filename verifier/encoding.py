@@ -28,6 +28,7 @@ class EncodingStats:
     lps: int = 0
     stable_by_lp: int = 0
     convex_relaxed: int = 0
+    shared_binaries: int = 0
     layer_bounds: list[tuple[str, np.ndarray, np.ndarray]] = field(default_factory=list)
 
 
@@ -86,7 +87,7 @@ class Encoder:
             rows = np.flatnonzero(need)
             yb, zb = yv.rows(rows), zu.rows(rows)
             lbn, ubn = lb[rows], ub[rows]
-            d = b.add_binaries(rows.size)
+            d = self._phase_indicators(zb)
             b.add_constraints(yb + zb.scale(-slope) + d.scale(-(1.0 - slope) * ubn), -np.inf, 0.0)
             b.add_constraints(yb + zb.scale(-1.0) + d.scale(-(1.0 - slope) * lbn), -np.inf, -(1.0 - slope) * lbn)
         n = b.num_cols
@@ -94,6 +95,43 @@ class Encoder:
         const = y.const.copy()
         coef[unstable] = yv.padded(n)
         const[unstable] = 0.0
+        return Expr(coef, const)
+
+    def _phase_indicators(self, z: Expr) -> Expr:
+        """One binary ``d_i`` per row (``d_i = 1`` iff ``z_i >= 0``), shared between rows whose
+        pre-activations are positive multiples of each other (``d_j = d_i``) or negative ones
+        (``d_j = 1 - d_i``, e.g. the ``sigma(w x), sigma(-w x)`` pairs of |w x|).  Sound: at ``z = 0`` both
+        phases give the same ``y``, elsewhere the phases of such rows are equal or opposite."""
+        n = self.builder.num_cols
+        C = np.hstack([z.padded(n), z.const[:, None]])
+        scale = np.abs(C).max(axis=1, keepdims=True)
+        scale[scale == 0.0] = 1.0
+        key_rows = C / scale  # exact matches only: no tolerance, so no point is ever cut off
+        first: dict[bytes, int] = {}
+        owner = np.full(z.size, -1)
+        sign = np.ones(z.size)
+        for i, row in enumerate(key_rows):
+            for s in (1.0, -1.0):
+                j = first.get((s * row + 0.0).tobytes())
+                if j is not None:
+                    owner[i], sign[i] = j, s
+                    break
+            else:
+                first[row.tobytes()] = i
+        own = np.flatnonzero(owner < 0)
+        d_own = self.builder.add_binaries(own.size)
+        slot = np.full(z.size, -1)
+        slot[own] = np.arange(own.size)
+        coef = np.zeros((z.size, self.builder.num_cols))
+        const = np.zeros(z.size)
+        D = d_own.padded(self.builder.num_cols)
+        for i in range(z.size):
+            k = slot[i] if owner[i] < 0 else slot[owner[i]]
+            if sign[i] > 0:
+                coef[i] = D[k]
+            else:  # opposite phase: 1 - d
+                coef[i], const[i] = -D[k], 1.0
+        self.stats.shared_binaries += z.size - own.size
         return Expr(coef, const)
 
     def network(

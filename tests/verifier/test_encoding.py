@@ -129,3 +129,21 @@ def test_ibp_matches_interval_arithmetic_by_hand():
     (l1, u1), (l2, u2) = ibp_network(layers, 0.1, np.array([-1.0, -1.0]), np.array([1.0, 1.0]))
     assert (l1[0], u1[0]) == (-2.5, 3.5)
     assert (l2[0], u2[0]) == pytest.approx((3 * -0.25, 3 * 3.5))
+
+
+def test_mirrored_and_duplicated_neurons_share_one_binary(rng):
+    """sigma(w x), sigma(-w x), sigma(2 w x): one phase binary, and the encoding stays exact."""
+    w = np.array([[0.7, -1.3]])
+    W1 = np.vstack([w, -w, 2 * w, np.array([[1.0, 1.0]])])
+    layers = [(W1, np.zeros(4)), (np.array([[1.0, 2.0, -0.5, 1.5]]), np.zeros(1))]
+    lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    for x in rng.uniform(lo, hi, size=(10, 2)):
+        builder, xv = _pin(x)
+        enc = Encoder(builder, "ibp")
+        out, _ = enc.network(layers, 0.1, xv, lo, hi, "net")
+        milp = builder.build(out)
+        assert milp.num_binaries == 2 and enc.stats.shared_binaries == 2
+        Y = W1 @ x
+        exact = layers[1][0] @ np.maximum(Y, 0.1 * Y)
+        assert _solve_value(builder, out, 1.0) == pytest.approx(exact[0], abs=1e-7)
+        assert _solve_value(builder, out, -1.0) == pytest.approx(exact[0], abs=1e-7)
