@@ -162,6 +162,7 @@ def parse_verify_body(raw: bytes, settings: Settings) -> TaskSpec:
         conditions=tuple(c for c in CONDITIONS if c in wanted),
         mode=params.mode,
         time_limit_s=limit,
+        ray_address=settings.ray_address,
     )
 
 
@@ -172,6 +173,7 @@ def spec_to_json(spec: TaskSpec) -> dict[str, Any]:
         "conditions": list(spec.conditions),
         "mode": spec.mode,
         "time_limit_s": spec.time_limit_s,
+        "ray_address": spec.ray_address,
     }
 
 
@@ -181,6 +183,7 @@ def spec_from_json(data: dict[str, Any]) -> TaskSpec:
         conditions=tuple(data["conditions"]),
         mode=data["mode"],
         time_limit_s=float(data["time_limit_s"]),
+        ray_address=data.get("ray_address"),
     )
 
 

@@ -52,6 +52,9 @@ class Settings(BaseModel):
         pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$",
         description="module:function run in the workers (tests point it at api.testing:stub_verify)",
     )
+    ray_address: str | None = Field(
+        None, description="run each solve's sub-problems on this Ray cluster ('local', 'auto' or ray://host:port)"
+    )
     log_level: Literal["debug", "info", "warning", "error"] = "info"
     access_log: bool = True
 

@@ -42,9 +42,11 @@ class TaskSpec:
     conditions: tuple[Condition, ...]
     mode: Mode
     time_limit_s: float
+    ray_address: str | None = None
 
     def options(self, progress: Any = None) -> VerifyOptions:
-        """The verifier options: single-threaded, in-process (the pool provides the parallelism)."""
+        """The verifier options: single-threaded, in-process (the pool provides the parallelism), or the
+        sub-problems on the server's Ray cluster when one is configured."""
         return VerifyOptions(
             conditions=self.conditions,
             mode=self.mode,
@@ -52,6 +54,7 @@ class TaskSpec:
             workers=1,
             threads=1,
             progress=progress,
+            ray_address=self.ray_address,
         )
 
     def wall_budget_s(self, grace_s: float) -> float:

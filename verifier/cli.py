@@ -50,6 +50,8 @@ def _add_solver_flags(p: argparse.ArgumentParser, default_time_limit: float | No
     p.add_argument("--no-cutoff", action="store_true", help="plain maximisation (the naive baseline)")
     p.add_argument("--workers", type=_nonnegative_int, default=0,
                    help="sub-problems solved in parallel (threads); 0 = one per CPU core (default)")
+    p.add_argument("--ray-address", default=None, metavar="ADDR",
+                   help="solve sub-problems on a Ray cluster: 'local', 'auto' or ray://host:port")
     p.add_argument("--split-after", type=_positive_float, default=None, metavar="S",
                    help="input-space branch and bound: halve a sub-box whose MILP is not done after S seconds")
     p.add_argument("--tolerance", type=_positive_float, default=1e-6,
@@ -84,7 +86,7 @@ def _options(args: argparse.Namespace, conditions: tuple[str, ...]) -> VerifyOpt
         conditions=conditions,  # type: ignore[arg-type]
         mode=args.mode, time_limit_s=args.time_limit, tolerance=args.tolerance, bounds=args.bounds,
         use_cutoff=not args.no_cutoff, split=args.split, workers=args.workers, progress=progress,
-        leaf_time_s=args.split_after,
+        leaf_time_s=args.split_after, ray_address=args.ray_address,
     )
 
 

@@ -114,6 +114,7 @@ class VerifyOptions:
     workers: int = 0
     leaf_time_s: float | None = None
     convex_relax: bool = True
+    ray_address: str | None = None
     max_split_depth: int = 10
     threads: int = 1
     progress: ProgressCallback | None = None

@@ -13,8 +13,10 @@ import pytest
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
-STABLE = ("status", "mode", "tolerance", "bounds", "subproblems")
+STABLE = ("status", "mode", "tolerance", "bounds")
 """Fields that must agree exactly; ``max_violation`` agrees to 1e-9.  Not compared: timings, node counts,
+sub-problem counts (in prove mode, how many faces had started when the first counterexample stopped the
+search depends on the number of parallel workers: the service runs 1 per process, the CLI 1 per core),
 counterexample coordinates (symmetric ties may break either way) and ``upper_bound`` of a violated
 condition (prove mode stops at the first counterexample, so whether a bound was proven by then varies)."""
 

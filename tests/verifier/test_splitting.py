@@ -72,7 +72,7 @@ def test_split_and_whole_box_agree_on_worst_violation(seed):
 
 
 def test_split_box_halves_cover_the_parent():
-    from verifier.verify import split_box
+    from verifier.subproblem import split_box
 
     cert = platoon_case(2, True).certificate
     lo, hi = cert.region.arrays()
