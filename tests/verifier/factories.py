@@ -7,10 +7,15 @@ import numpy as np
 from verifier.certificate import Certificate
 
 
-def random_layers(rng: np.random.Generator, sizes: list[int], bias: bool, scale: float = 1.0) -> list[dict]:
+def random_layers(rng: np.random.Generator, sizes: list[int], bias: bool, scale: float = 1.0,
+                  mirror: bool = False) -> list[dict]:
+    """Random layers; ``mirror`` makes every hidden layer's second half the negation of its first half
+    (pairs ``sigma(z), sigma(-z)``, which the encoder gives shared phase binaries)."""
     layers = []
-    for i, o in zip(sizes[:-1], sizes[1:], strict=True):
+    for k, (i, o) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
         W = rng.normal(size=(o, i)) * scale / np.sqrt(i)
+        if mirror and k < len(sizes) - 2 and o % 2 == 0:
+            W[o // 2:] = -W[: o // 2]
         layers.append({"weight": W.tolist(), "bias": (rng.normal(size=o) * 0.1).tolist() if bias else None})
     return layers
 
@@ -26,6 +31,7 @@ def random_certificate(
     slope: float = 0.1,
     eps1: float = 0.01,
     eps2: float = 0.01,
+    mirror: bool = False,
 ) -> Certificate:
     """A random certificate: V and pi with two hidden layers of ``hidden`` neurons."""
     rng = np.random.default_rng(seed)
@@ -37,10 +43,10 @@ def random_certificate(
     act = {"kind": "leaky_relu", "negative_slope": slope}
     doc = {
         "system": system,
-        "lyapunov": {"activation": act, "layers": random_layers(rng, [n, hidden, hidden, 1], v_bias)},
+        "lyapunov": {"activation": act, "layers": random_layers(rng, [n, hidden, hidden, 1], v_bias, mirror=mirror)},
         "controller": {
             "activation": act,
-            "layers": random_layers(rng, [c_in, hidden, hidden, c_out], c_bias, scale=2.0),
+            "layers": random_layers(rng, [c_in, hidden, hidden, c_out], c_bias, scale=2.0, mirror=mirror),
             "output_bounds": {"lower": [-clamp] * c_out, "upper": [clamp] * c_out},
         },
         "region": {"lower": [-box] * n, "upper": [box] * n},

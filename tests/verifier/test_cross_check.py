@@ -17,6 +17,8 @@ CASES = [
     dict(seed=3, v_bias=True, clamp=0.2),
     dict(seed=4, system=LINEAR_2D),
     dict(seed=5, system={"kind": "platoon", "vehicles": 2, "dt": 0.1}, hidden=3),
+    dict(seed=6, mirror=True, c_bias=False),
+    dict(seed=7, mirror=True, system={"kind": "platoon", "vehicles": 2, "dt": 0.1}),
 ]
 
 
