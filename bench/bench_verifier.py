@@ -31,7 +31,7 @@ from verifier.verify import verify_certificate
 ROOT = Path(__file__).resolve().parents[1]
 
 CONFIGS = {
-    "naive": dict(bounds="ibp", split="none", use_cutoff=False, workers=1, convex_relax=False),
+    "naive": dict(bounds="ibp", split="none", use_cutoff=False, workers=1, reduce_binaries=False),
     "improved": dict(bounds="lp", split="auto", use_cutoff=True, workers=0),
 }
 

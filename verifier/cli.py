@@ -45,8 +45,9 @@ def _add_solver_flags(p: argparse.ArgumentParser, default_time_limit: float | No
                    help="seconds per condition (default: %(default)s)")
     p.add_argument("--bounds", choices=("ibp", "symbolic", "lp"), default="lp",
                    help="pre-activation bounds (default: lp = symbolic intervals + LP tightening)")
-    p.add_argument("--split", choices=("auto", "none"), default="auto",
-                   help="auto: reduce to box faces/slabs where positive homogeneity allows (default)")
+    p.add_argument("--split", choices=("auto", "faces", "none"), default="auto",
+                   help="faces: reduce to box faces/slabs where positive homogeneity allows; none: whole box; "
+                        "auto (default): race both and take the first conclusive answer")
     p.add_argument("--no-cutoff", action="store_true", help="plain maximisation (the naive baseline)")
     p.add_argument("--workers", type=_nonnegative_int, default=0,
                    help="sub-problems solved in parallel (threads); 0 = one per CPU core (default)")

@@ -65,19 +65,20 @@ def build_condition(
     lower: np.ndarray | None = None,
     upper: np.ndarray | None = None,
     method: BoundsMethod = "lp",
-    convex_relax: bool = True,
+    reduce_binaries: bool = True,
 ) -> ConditionMilp:
     """The MILP of ``condition`` on the box ``[lower, upper]`` (default: the certificate's region).
 
-    A face or slab is a box too (``lower[k] == upper[k]`` fixes x_k).  ``convex_relax``: V's last hidden
+    A face or slab is a box too (``lower[k] == upper[k]`` fixes x_k).  ``reduce_binaries``: V's last hidden
     layer is encoded without binaries where the objective's sign makes that exact (positivity and the
-    ``-(1 - eps2) V(x)`` term for positive output weights, ``V(f(x))`` for negative ones).
+    ``-(1 - eps2) V(x)`` term for positive output weights, ``V(f(x))`` for negative ones), and parallel
+    neurons share phase binaries (see ``verifier.encoding``).
     """
     if lower is None or upper is None:
         lower, upper = cert.region.arrays()
     n = cert.state_dim
     builder = MilpBuilder()
-    enc = Encoder(builder, method, convex_relax)
+    enc = Encoder(builder, method, reduce_binaries)
     x = builder.add_vars(lower, upper)
     Vx = _lyapunov(enc, cert, x, lower, upper, "lyapunov(x)", -1.0)
     if condition == "positivity":

@@ -35,11 +35,12 @@ class EncodingStats:
 @dataclass
 class Encoder:
     """Encodes networks into ``builder`` with bounds from ``method`` (see ``verifier.bounds``);
-    ``convex_relax`` allows binary-free last layers where the objective's sign makes them exact."""
+    ``reduce_binaries`` allows binary-free last layers where the objective's sign makes them exact and
+    shared phase binaries between parallel neurons (False: one binary per unstable neuron, the paper's)."""
 
     builder: MilpBuilder
     method: BoundsMethod = "lp"
-    convex_relax: bool = True
+    reduce_binaries: bool = True
     stats: EncodingStats = field(default_factory=EncodingStats)
 
     def bounds(self, z: Expr, ibp: tuple[np.ndarray, np.ndarray], name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -87,7 +88,7 @@ class Encoder:
             rows = np.flatnonzero(need)
             yb, zb = yv.rows(rows), zu.rows(rows)
             lbn, ubn = lb[rows], ub[rows]
-            d = self._phase_indicators(zb)
+            d = self._phase_indicators(zb) if self.reduce_binaries else b.add_binaries(rows.size)
             b.add_constraints(yb + zb.scale(-slope) + d.scale(-(1.0 - slope) * ubn), -np.inf, 0.0)
             b.add_constraints(yb + zb.scale(-1.0) + d.scale(-(1.0 - slope) * lbn), -np.inf, -(1.0 - slope) * lbn)
         n = b.num_cols
@@ -147,7 +148,7 @@ class Encoder:
         """Encode ``net(x)``; ``[x_lo, x_hi]`` bounds ``x`` (IBP starts there).
 
         ``objective_sign``: for a scalar network whose output enters the maximised objective only as
-        ``objective_sign * net(x)`` (with ``self.convex_relax``), last-layer neurons whose output weight
+        ``objective_sign * net(x)`` (with ``self.reduce_binaries``), last-layer neurons whose output weight
         makes the objective non-increasing in them get no binary (see ``leaky_relu``).
         Returns the output expression and its bounds.
         """
@@ -158,7 +159,7 @@ class Encoder:
             if k == len(layers) - 1:
                 return z, (zlo, zhi)
             convex_ok = None
-            if self.convex_relax and objective_sign is not None and k == len(layers) - 2:
+            if self.reduce_binaries and objective_sign is not None and k == len(layers) - 2:
                 convex_ok = objective_sign * layers[-1][0][0] <= 0.0
             x = self.leaky_relu(z, zlo, zhi, slope, convex_ok)
             lo, hi = interval_leaky_relu(zlo, zhi, slope)

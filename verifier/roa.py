@@ -30,7 +30,7 @@ def min_lyapunov_on_box(cert: Certificate, lo: np.ndarray, hi: np.ndarray, optio
                         time_limit_s: float = FACE_TIME_LIMIT_S) -> float | None:
     """A proven lower bound on ``min V`` over the box (None if HiGHS proved nothing)."""
     builder = MilpBuilder()
-    enc = Encoder(builder, options.bounds, options.convex_relax)
+    enc = Encoder(builder, options.bounds, options.reduce_binaries)
     x = builder.add_vars(lo, hi)
     V, _ = enc.network(cert.lyapunov.arrays(), cert.lyapunov.activation.slope, x, lo, hi, "lyapunov(x)", -1.0)
     milp = builder.build(V.scale(-1.0))

@@ -80,10 +80,10 @@ def solve_box(
     lo, hi = task.lower, task.upper
     tol = options.tolerance
     splittable = (
-        options.split == "auto" and options.leaf_time_s is not None and task.depth < options.max_split_depth
+        options.split != "none" and options.leaf_time_s is not None and task.depth < options.max_split_depth
     )
     leaf_budget = options.leaf_time_s if splittable else None
-    problem = build_condition(cert, condition, lo, hi, options.bounds, options.convex_relax)
+    problem = build_condition(cert, condition, lo, hi, options.bounds, options.reduce_binaries)
     target = tol if (options.mode == "prove" and cutoff is not None) else None
     notes: list[str] = []
     start = time.perf_counter()

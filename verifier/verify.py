@@ -33,7 +33,7 @@ from verifier.results import (
     VerifyOptions,
 )
 from verifier.roa import region_of_attraction
-from verifier.splitting import plan_split
+from verifier.splitting import SplitPlan, plan_split
 from verifier.subproblem import BoxOutcome, BoxTask, solve_box
 
 log = logging.getLogger(__name__)
@@ -125,20 +125,70 @@ def run_threads(driver: Driver, tasks: list[BoxTask], workers: int) -> None:
                 pending.update(pool.submit(driver.run, child) for child in fut.result())
 
 
+def conclusive(driver: Driver) -> bool:
+    """A definitive answer: a confirmed counterexample, or every sub-problem proven within tolerance."""
+    if driver.best_violation > 0.0:
+        return True
+    bounds = driver.bounds
+    return bool(bounds) and all(driver.proven) and all(
+        b is not None and b <= driver.options.tolerance for b in bounds
+    )
+
+
+def _race(
+    cert: Certificate, condition: Condition, options: VerifyOptions, started: float, tasks: list[BoxTask],
+    whole: BoxTask, workers: int,
+) -> tuple[Driver, str]:
+    """Solve the whole box (one thread) and the faces/slabs (the other threads) at once; the first
+    conclusive side stops the other.  Measured: neither dominates (the whole box won on l1-structured
+    networks after the binary reductions, the faces on the trained 8-neuron pairs of issue 6)."""
+    sides = {"whole box": (Driver(cert, condition, options, started), [whole], 1),
+             "faces/slabs": (Driver(cert, condition, options, started), tasks, max(1, workers - 1))}
+    finished: list[str] = []
+    lock = threading.Lock()
+
+    def go(name: str) -> None:
+        driver, side_tasks, w = sides[name]
+        run_threads(driver, side_tasks, w)
+        with lock:
+            finished.append(name)
+            if conclusive(driver):
+                for other, (d, _, _) in sides.items():
+                    if other != name:
+                        d.stop.set()
+
+    threads = [threading.Thread(target=go, args=(name,), daemon=True) for name in sides]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    winner = next((n for n in finished if conclusive(sides[n][0])), "faces/slabs")
+    return sides[winner][0], winner
+
+
 def verify_condition(cert: Certificate, condition: Condition, options: VerifyOptions) -> ConditionResult:
     """Verify one condition on the certificate's region (see the module doc for the verdict rules)."""
     started = time.perf_counter()
-    plan = plan_split(cert, condition, options.bounds, options.split == "auto")
+    plan = plan_split(cert, condition, options.bounds, options.split != "none")
     # the largest boxes first: they hold the hardest sub-problems
     boxes = sorted(plan.boxes, key=lambda b: -float(np.prod(np.maximum(b[1] - b[0], 1e-12))))
     tasks = [BoxTask(lo, hi) for lo, hi in boxes]
-    shared = Driver(cert, condition, options, started)
+    workers = options.workers or (os.cpu_count() or 1)
+    race_note = ""
     if options.ray_address is not None:
         from verifier.ray_executor import run_ray
 
+        shared = Driver(cert, condition, options, started)
         run_ray(shared, tasks, options.ray_address)
+    elif options.split == "auto" and plan.kind != "whole" and workers > 1:
+        lower, upper = cert.region.arrays()
+        shared, winner = _race(cert, condition, options, started, tasks, BoxTask(lower, upper), workers)
+        race_note = f"; raced the whole box against the {plan.kind}: {winner} finished first"
+        if winner == "whole box":
+            plan = SplitPlan([(lower, upper)], "whole", plan.scale, plan.reason)
     else:
-        run_threads(shared, tasks, options.workers or (os.cpu_count() or 1))
+        shared = Driver(cert, condition, options, started)
+        run_threads(shared, tasks, workers)
     solved = shared.solved
     tol = options.tolerance
     elapsed = time.perf_counter() - started
@@ -150,7 +200,7 @@ def verify_condition(cert: Certificate, condition: Condition, options: VerifyOpt
         mode=options.mode, tolerance=tol, binaries=shared.binaries, nodes=shared.nodes,
         subproblems=solved, bounds=options.bounds, solve_time_s=elapsed,
     )
-    split_note = f"{plan.kind}: {plan.reason}"
+    split_note = f"{plan.kind}: {plan.reason}{race_note}"
     if shared.splits:
         split_note += f"; {shared.splits} sub-boxes split in halves after {options.leaf_time_s:g} s each"
     if max_violation is not None and max_violation > 0.0:

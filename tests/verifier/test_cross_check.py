@@ -29,7 +29,8 @@ def test_native_and_cvxpy_agree_on_random_networks(kwargs, condition):
     ref = solve_with_cvxpy(cert, condition)
     assert ref.status == "optimal"
     res = verify_certificate(
-        cert, VerifyOptions(conditions=(condition,), mode="worst", split="none", use_cutoff=False)
+        cert, VerifyOptions(conditions=(condition,), mode="worst", split="none", use_cutoff=False,
+                            reduce_binaries=False)
     ).conditions[condition]
     assert res.upper_bound == pytest.approx(ref.value, abs=1e-6)
     if ref.value > 1e-6:
@@ -41,7 +42,7 @@ def test_native_and_cvxpy_agree_on_random_networks(kwargs, condition):
 
 @pytest.mark.parametrize("kwargs", CASES, ids=lambda k: f"seed{k['seed']}")
 @pytest.mark.parametrize("condition", ["positivity", "decrease"])
-@pytest.mark.parametrize("split", ["none", "auto"])
+@pytest.mark.parametrize("split", ["none", "faces", "auto"])
 def test_no_sampled_point_beats_a_proven_bound(kwargs, condition, split, rng):
     cert = random_certificate(**kwargs)
     res = verify_certificate(cert, VerifyOptions(conditions=(condition,), mode="worst", split=split)).conditions[

@@ -12,8 +12,10 @@ from verifier.verify import verify_certificate
 SETTINGS = [
     dict(mode="prove", split="auto", bounds="lp"),
     dict(mode="worst", split="auto", bounds="lp"),
+    dict(mode="prove", split="faces", bounds="lp", workers=1),
+    dict(mode="worst", split="faces", bounds="symbolic"),
     dict(mode="prove", split="none", bounds="ibp"),
-    dict(mode="worst", split="none", bounds="ibp", use_cutoff=False),
+    dict(mode="worst", split="none", bounds="ibp", use_cutoff=False, reduce_binaries=False),
 ]
 
 
@@ -66,3 +68,11 @@ def test_scalar_linear_case_exact_value(a, b, k, eps2, lower, upper, mode):
             assert res.upper_bound == pytest.approx(worst, rel=1e-7)
     else:
         assert res.status is Status.VERIFIED
+
+
+def test_race_reports_the_winner_and_keeps_the_verdict():
+    case = platoon_case(2, True)
+    res = verify_certificate(case.certificate, VerifyOptions(conditions=("decrease",), workers=2)).conditions[
+        "decrease"
+    ]
+    assert res.status is Status.VERIFIED and "finished first" in res.message

@@ -25,7 +25,7 @@ def local_cluster():
 def test_ray_matches_threads(local_cluster, mode, holds):
     case = platoon_case(2, holds)
     on_ray = verify_certificate(case.certificate, VerifyOptions(mode=mode, ray_address="local"))
-    local = verify_certificate(case.certificate, VerifyOptions(mode=mode))
+    local = verify_certificate(case.certificate, VerifyOptions(mode=mode, split="faces"))
     assert on_ray.verified is local.verified is holds
     for name, res in on_ray.conditions.items():
         ref = local.conditions[name]

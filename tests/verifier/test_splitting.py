@@ -63,7 +63,7 @@ def test_slabs_cover_the_region_outside_the_hole(rng):
 def test_split_and_whole_box_agree_on_worst_violation(seed):
     cert = random_certificate(seed, c_bias=False, clamp=5.0, hidden=4)
     for cond in ("positivity", "decrease"):
-        a = verify_certificate(cert, VerifyOptions(conditions=(cond,), mode="worst", split="auto")).conditions[cond]
+        a = verify_certificate(cert, VerifyOptions(conditions=(cond,), mode="worst", split="faces")).conditions[cond]
         b = verify_certificate(cert, VerifyOptions(conditions=(cond,), mode="worst", split="none")).conditions[cond]
         assert a.status == b.status
         if a.status is Status.VIOLATED:
@@ -86,7 +86,8 @@ def test_split_box_halves_cover_the_parent():
 @pytest.mark.parametrize("holds", [True, False])
 def test_input_splitting_keeps_the_verdict(holds):
     case = platoon_case(2, holds)
-    opts = VerifyOptions(conditions=("decrease",), mode="worst", leaf_time_s=0.01, max_split_depth=2)
+    opts = VerifyOptions(conditions=("decrease",), mode="worst", leaf_time_s=0.01, max_split_depth=2,
+                         split="faces")
     res = verify_certificate(case.certificate, opts).conditions["decrease"]
     ref = verify_certificate(case.certificate, VerifyOptions(conditions=("decrease",), mode="worst")).conditions[
         "decrease"
