@@ -73,6 +73,24 @@ def run_case(name: str, cert: Certificate, time_limit: float) -> list[dict]:
     return rows
 
 
+def scale_up(max_n: int, time_limit: float) -> list[dict]:
+    """The improved verifier alone on the verified closed-form cases for N = 7 .. max_n (how far it goes)."""
+    rows = []
+    for n in range(7, max_n + 1):
+        case = platoon_case(n, True)
+        t0 = time.perf_counter()
+        report = verify_certificate(case.certificate, VerifyOptions(time_limit_s=time_limit, **CONFIGS["improved"]))
+        row = {"case": case.name, "state_dim": 2 * n, "verified": report.verified,
+               "time_s": round(time.perf_counter() - t0, 2),
+               "conditions": {k: {"status": v.status.value, "binaries": v.binaries, "nodes": v.nodes,
+                                  "time_s": round(v.solve_time_s, 2)} for k, v in report.conditions.items()}}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+        if not report.verified:
+            break
+    return rows
+
+
 def markdown(rows: list[dict], time_limit: float) -> str:
     lines = [
         f"time limit {time_limit:g} s per condition and configuration; ratio = naive time / improved time "
@@ -98,17 +116,30 @@ def main() -> int:
     ap.add_argument("--only", default="", help="run only cases whose name contains this")
     ap.add_argument("--no-checkpoints", action="store_true")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results"))
+    ap.add_argument("--scale-to", type=int, default=0, metavar="N",
+                    help="then run the improved verifier alone on the closed-form cases N = 7..N")
+    ap.add_argument("--no-suite", action="store_true", help="skip the side-by-side suite")
     args = ap.parse_args()
     rows = []
-    for name, cert in suite(not args.no_checkpoints):
+    for name, cert in ([] if args.no_suite else suite(not args.no_checkpoints)):
         if args.only in name:
             rows.extend(run_case(name, cert, args.time_limit))
+    scale = scale_up(args.scale_to, args.time_limit) if args.scale_to else []
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"python": sys.version.split()[0], "highs": highspy.Highs().version(), "machine": platform.machine(),
             "command": " ".join(["python", *sys.argv]), "time_limit_s": args.time_limit}
-    (out / "verifier.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
-    (out / "verifier.md").write_text(f"command: `{meta['command']}`\n\n" + markdown(rows, args.time_limit))
+    stem = "verifier_scale" if args.no_suite else "verifier"
+    (out / f"{stem}.json").write_text(json.dumps({"meta": meta, "rows": rows, "scale": scale}, indent=1))
+    text = f"command: `{meta['command']}`\n\n" + (markdown(rows, args.time_limit) if rows else "")
+    if scale:
+        text += "\n| case | state dim | verified | positivity s | decrease s (binaries, nodes) | total s |\n"
+        text += "|---|---|---|---|---|---|\n"
+        for r in scale:
+            p, d = r["conditions"]["positivity"], r["conditions"]["decrease"]
+            text += (f"| {r['case']} | {r['state_dim']} | {r['verified']} | {p['time_s']} | {d['time_s']} "
+                     f"({d['binaries']}, {d['nodes']}) | {r['time_s']} |\n")
+    (out / f"{stem}.md").write_text(text)
     return 0
 
 

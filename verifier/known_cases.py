@@ -60,7 +60,7 @@ def platoon_lyapunov_transform(vehicles: int, dt: float, k: tuple[float, float] 
                                coupling: float = 0.05, jordan_eps: float = 0.02) -> np.ndarray:
     """A T with small ``||T M T^-1||_1`` for the platoon loop M (block lower-triangular, diagonal blocks
     ``A - B k^T``): the real Jordan basis of each block scaled by ``jordan_eps``, vehicle i by
-    ``coupling^i`` to damp the sub-diagonal coupling."""
+    ``coupling^i`` to damp the sub-diagonal coupling, then normalised (geometric-mean column norm 1)."""
     M0 = platoon_closed_loop(1, dt, k)
     lam, vecs = np.linalg.eig(M0)
     if np.iscomplexobj(lam) and np.abs(lam.imag).max() > 1e-9:
@@ -74,7 +74,11 @@ def platoon_lyapunov_transform(vehicles: int, dt: float, k: tuple[float, float] 
     else:
         P = np.real(vecs)
     T0 = np.linalg.inv(P)
-    return np.kron(np.diag(coupling ** np.arange(vehicles, dtype=float)), T0)
+    T = np.kron(np.diag(coupling ** np.arange(vehicles, dtype=float)), T0)
+    # scale so that the geometric mean of T's column norms is 1: V's values (and violations) stay far
+    # above the verifier's tolerance for every vehicle's directions as N grows (a constant factor
+    # changes neither the decrease rate nor the positivity ratio's sign)
+    return T / np.exp(np.mean(np.log(np.abs(T).sum(axis=0))))
 
 
 @dataclass(frozen=True)
@@ -100,7 +104,7 @@ def platoon_case(vehicles: int, holds: bool, box: float = 0.5, dt: float = 0.1, 
     rate = induced_l1(T @ M @ np.linalg.inv(T))
     pos_limit = 1.0 / induced_l1(np.linalg.inv(T))
     eps2 = (1.0 - rate) - margin if holds else (1.0 - rate) + margin
-    eps1 = pos_limit * (0.5 if holds else 1.05)
+    eps1 = pos_limit * (0.5 if holds else 1.5)
     doc = {
         "format": "lyapcert/v1",
         "system": {"kind": "platoon", "vehicles": vehicles, "dt": dt},
