@@ -1,0 +1,133 @@
+"""Algorithm 1 end to end (N=1, tiny box): certified against the in-process verifier, survives a dead
+verifier without claiming anything, resumes."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+
+from tests.trainer.conftest import tiny_config
+from tests.trainer.test_oracle import closed_port
+from trainer.loop import Trainer
+from trainer.oracle import HttpOracle, InProcessOracle, RetryPolicy
+from verifier.certificate import load_certificate
+
+
+def _rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _verify(path):
+    from verifier.results import VerifyOptions
+    from verifier.verify import verify_certificate
+
+    return verify_certificate(load_certificate(path), VerifyOptions(time_limit_s=30.0))
+
+
+def test_short_run_in_process_is_certified(tmp_path):
+    result = Trainer(tiny_config(), InProcessOracle(time_limit_s=20.0), tmp_path).run()
+    assert result.certified and result.certified_scale == 1.0
+    cert = load_certificate(tmp_path / "checkpoint.json")
+    assert cert.metadata["verified"] is True
+    assert cert.region.upper == [0.5, 0.5]
+    assert _verify(tmp_path / "checkpoint.json").verified
+    rows = _rows(tmp_path / "history.csv")
+    assert len(rows) == result.episodes and rows[-1]["verified"] == "True"
+    assert (tmp_path / "verification.png").stat().st_size > 0
+    assert (tmp_path / "state.pt").exists()
+
+
+def test_dead_verifier_keeps_progress_and_claims_nothing(tmp_path):
+    dead = HttpOracle(
+        f"http://127.0.0.1:{closed_port()}", retry=RetryPolicy(retries=1, base_s=0.0), sleep=lambda s: None
+    )
+    cfg = tiny_config(episodes=2, precheck=False)
+    result = Trainer(cfg, dead, tmp_path).run()
+    assert not result.certified and result.certified_scale == 0.0 and result.episodes == 2
+    rows = _rows(tmp_path / "history.csv")
+    assert [r["pos_status"] for r in rows] == ["unavailable", "unavailable"]
+    assert all(r["verified"] == "False" for r in rows)
+    assert load_certificate(tmp_path / "checkpoint.json").metadata["verified"] is False
+
+    # the verifier is back: resume where the run stopped, with more episodes allowed
+    trainer = Trainer.resume(tmp_path, InProcessOracle(time_limit_s=20.0), episodes=8)
+    assert trainer.episode == 2
+    result = trainer.run()
+    assert result.certified and result.episodes > 2
+    rows = _rows(tmp_path / "history.csv")
+    assert [int(r["episode"]) for r in rows] == list(range(1, result.episodes + 1))
+    assert _verify(tmp_path / "checkpoint.json").verified
+
+
+def test_no_verify_trains_and_claims_nothing(tmp_path):
+    result = Trainer(tiny_config(episodes=3), None, tmp_path).run()
+    assert not result.certified and result.episodes == 3
+    assert {r["pos_status"] for r in _rows(tmp_path / "history.csv")} <= {"skipped", "sampled", "unchecked"}
+    assert load_certificate(tmp_path / "checkpoint.json").metadata["verified"] is False
+
+
+@pytest.mark.parametrize("bias", [True])
+def test_biased_controller_exports_pi_zero_and_trains(tmp_path, bias):
+    cfg = tiny_config(episodes=2)
+    from dataclasses import replace
+
+    cfg = replace(cfg, nets=replace(cfg.nets, controller_bias=bias))
+    Trainer(cfg, None, tmp_path).run()
+    from verifier.forward import control_inputs
+
+    cert = load_certificate(tmp_path / "checkpoint.json")
+    assert cert.controller.layers[0].bias is not None
+    assert control_inputs(cert, [0.0, 0.0]).tolist() == [[0.0]]
+
+
+class _ScriptedOracle:
+    """Answers verified, then violated (with a counterexample) forever."""
+
+    name = "scripted"
+
+    def __init__(self):
+        self.calls = 0
+
+    def verify(self, cert):
+        from trainer.oracle import VerifierAnswer
+        from verifier.results import ConditionResult, Status, VerificationReport
+
+        self.calls += 1
+        ok = self.calls == 1
+        res = ConditionResult(
+            status=Status.VERIFIED if ok else Status.VIOLATED,
+            solve_time_s=0.0,
+            mode="worst",
+            tolerance=1e-6,
+            max_violation=None if ok else 0.5,
+            counterexample=None if ok else [0.1] * cert.state_dim,
+        )
+        report = VerificationReport(verified=ok, conditions={"positivity": res, "decrease": res})
+        return VerifierAnswer(report, 0.0)
+
+
+def test_rollback_to_the_latest_verified_networks(tmp_path):
+    import torch
+
+    cfg = tiny_config(episodes=3, rollback_after=2, precheck=False)
+    trainer = Trainer(cfg, _ScriptedOracle(), tmp_path)
+    trainer.run_episode()  # verified: the anchor
+    anchor = {k: v.clone() for k, v in trainer.pi.state_dict().items()}
+    trainer.run_episode()  # violated: trains on D, moves away
+    assert any(not torch.equal(anchor[k], v) for k, v in trainer.pi.state_dict().items())
+    record = trainer.run_episode()  # violated again: rolled back
+    assert "rolled back to the networks of episode 1" in record.note
+    assert all(torch.equal(anchor[k], v) for k, v in trainer.pi.state_dict().items())
+    assert not record.verified
+
+
+def test_jump_to_target_certifies_the_target_box_early(tmp_path):
+    cfg = tiny_config(initial_scale=0.25, growth=1.1, episodes=6, jump_to_target=True)
+    result = Trainer(cfg, InProcessOracle(time_limit_s=20.0), tmp_path).run()
+    assert result.certified and result.certified_scale == 1.0
+    rows = _rows(tmp_path / "history.csv")
+    assert "the same networks verified on the target box" in rows[-1]["note"]
+    cert = load_certificate(tmp_path / "checkpoint.json")
+    assert cert.region.upper == [0.5, 0.5] and cert.metadata["verified"] is True

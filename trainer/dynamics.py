@@ -1,0 +1,36 @@
+"""The platoon's error dynamics in torch (paper eq. 5), the same matrices as ``verifier.closed_loop``.
+
+x = (x_1, ..., x_N), x_i = (spacing error [m], velocity error [m/s]) with respect to the predecessor;
+x_i(k+1) = A x_i + B (u_{i-1} - u_i), u_0 = 0 (the leader's reference), dt in s.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from trainer.models import DTYPE, ControllerNet
+from verifier.closed_loop import platoon_matrices
+
+
+class PlatoonDynamics:
+    """``step(x, u)``: (batch, 2N), (batch, N) -> (batch, 2N); ``controls(pi, x)``: (batch, N)."""
+
+    def __init__(self, vehicles: int, dt: float):
+        A, B = platoon_matrices(vehicles, dt)
+        self.vehicles = vehicles
+        self.dt = dt
+        self.A = torch.as_tensor(A, dtype=DTYPE)
+        self.B = torch.as_tensor(B, dtype=DTYPE)
+
+    def controls(self, pi: ControllerNet, x: torch.Tensor) -> torch.Tensor:
+        """Every vehicle's ``u_i = pi(x_i)``: one batched pass over the (batch * N, 2) error states."""
+        batch = x.shape[0]
+        return pi(x.reshape(batch * self.vehicles, 2)).reshape(batch, self.vehicles)
+
+    def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """``A x + B u``."""
+        return x @ self.A.T + u @ self.B.T
+
+    def closed_loop(self, pi: ControllerNet, x: torch.Tensor) -> torch.Tensor:
+        """``f(x) = A x + B pi(x)``."""
+        return self.step(x, self.controls(pi, x))

@@ -1,0 +1,143 @@
+"""The torch networks: the Lyapunov network V and the clamped controller pi (float64 throughout).
+
+Layout matches ``lyapcert/v1`` (PyTorch's ``weight [out][in]``): two hidden layers with leaky ReLU,
+a linear output layer.  V has no biases, so V(0) = 0.  The controller's forward pass subtracts its own
+value at 0 before the clamp, ``pi(x) = clamp(net(x) - net(0), -u_max, u_max)``, which is exactly what
+the export folds into the last bias, so pi(0) = 0 in training and in the certificate alike.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+DTYPE = torch.float64
+
+
+class LeakyMLP(nn.Module):
+    """``in -> hidden -> hidden -> out`` with leaky ReLU after the two hidden layers."""
+
+    def __init__(self, n_in: int, hidden: int, n_out: int, negative_slope: float, bias: bool):
+        super().__init__()
+        self.negative_slope = negative_slope
+        self.layers = nn.ModuleList(
+            [
+                nn.Linear(n_in, hidden, bias=bias, dtype=DTYPE),
+                nn.Linear(hidden, hidden, bias=bias, dtype=DTYPE),
+                nn.Linear(hidden, n_out, bias=bias, dtype=DTYPE),
+            ]
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x`` (batch, in) -> (batch, out)."""
+        for k, layer in enumerate(self.layers):
+            x = layer(x)
+            if k < len(self.layers) - 1:
+                x = nn.functional.leaky_relu(x, self.negative_slope)
+        return x
+
+    def set_weights(self, weights: list[np.ndarray], biases: list[np.ndarray] | None = None) -> None:
+        """Copy float64 arrays into the layers (biases default to zero)."""
+        with torch.no_grad():
+            for k, layer in enumerate(self.layers):
+                layer.weight.copy_(torch.as_tensor(weights[k], dtype=DTYPE))
+                if layer.bias is not None:
+                    b = np.zeros(layer.out_features) if biases is None else biases[k]
+                    layer.bias.copy_(torch.as_tensor(b, dtype=DTYPE))
+
+    def arrays(self) -> list[tuple[np.ndarray, np.ndarray | None]]:
+        """The layers as float64 ``(W (out, in), b (out,) or None)``."""
+        out = []
+        for layer in self.layers:
+            W = layer.weight.detach().cpu().numpy().astype(np.float64)
+            b = None if layer.bias is None else layer.bias.detach().cpu().numpy().astype(np.float64)
+            out.append((W, b))
+        return out
+
+
+class LyapunovNet(LeakyMLP):
+    """V: (batch, 2N) -> (batch,), bias-free."""
+
+    def __init__(self, n_state: int, hidden: int, negative_slope: float):
+        super().__init__(n_state, hidden, 1, negative_slope, bias=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return super().forward(x)[:, 0]
+
+
+class L1LyapunovNet(LyapunovNet):
+    """V = ||T x||_1 as a tied leaky-ReLU network: only ``T`` (m, 2N) is trained.
+
+    The three layers are derived from T (see ``trainer.linear_init.lyapunov_layers``): first ``[T; -T; 0]``,
+    second adds each pair ``sigma(z) + sigma(-z) = (1 - a) |z| >= 0``, output ``1 / (1 - a)``.  Training
+    keeps the structure, so the exported V stays a norm whose second-layer neurons are provably active,
+    and the verifier's MILPs stay as small as at the start.  Needs ``hidden >= 2 m``.
+    """
+
+    def __init__(self, n_state: int, hidden: int, negative_slope: float, rows: int | None = None):
+        super().__init__(n_state, hidden, negative_slope)
+        rows = n_state if rows is None else rows
+        if hidden < 2 * rows:
+            raise ValueError(
+                f"V = ||T x||_1 with T of {rows} rows needs {2 * rows} neurons per hidden layer, got {hidden} "
+                f"(pass --lyapunov-hidden {2 * rows})"
+            )
+        for layer in self.layers:
+            layer.weight.requires_grad_(False)
+        self.T = nn.Parameter(torch.randn(rows, n_state, dtype=DTYPE) / n_state)
+        self._sync()
+
+    def _derived(self) -> list[torch.Tensor]:
+        m, n = self.T.shape
+        h = self.layers[0].out_features
+        zeros = self.T.new_zeros(h - 2 * m, n)
+        W1 = torch.cat([self.T, -self.T, zeros])
+        W2 = self.T.new_zeros(h, h)
+        idx = torch.arange(m)
+        W2[idx, idx] = 1.0
+        W2[idx, m + idx] = 1.0
+        W3 = self.T.new_zeros(1, h)
+        W3[0, :m] = 1.0 / (1.0 - self.negative_slope)
+        return [W1, W2, W3]
+
+    def _sync(self) -> None:
+        with torch.no_grad():
+            for layer, W in zip(self.layers, self._derived(), strict=True):
+                layer.weight.copy_(W)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        W1, W2, W3 = self._derived()
+        a = self.negative_slope
+        y = nn.functional.leaky_relu(x @ W1.T, a)
+        y = nn.functional.leaky_relu(y @ W2.T, a)
+        return (y @ W3.T)[:, 0]
+
+    def set_weights(self, weights: list[np.ndarray], biases: list[np.ndarray] | None = None) -> None:
+        """Take T from a first layer ``[T; -T; ...]`` (the form this class exports)."""
+        m = self.T.shape[0]
+        with torch.no_grad():
+            self.T.copy_(torch.as_tensor(np.asarray(weights[0])[:m], dtype=DTYPE))
+        self._sync()
+
+    def arrays(self) -> list[tuple[np.ndarray, np.ndarray | None]]:
+        self._sync()
+        return super().arrays()
+
+
+class ControllerNet(LeakyMLP):
+    """pi: each vehicle's error state (batch, 2) [m, m/s] -> acceleration (batch,) [m/s^2], clamped."""
+
+    def __init__(self, hidden: int, negative_slope: float, bias: bool, u_max: float):
+        super().__init__(2, hidden, 1, negative_slope, bias=bias)
+        self.u_max = u_max
+
+    def raw(self, x: torch.Tensor) -> torch.Tensor:
+        """``net(x) - net(0)`` before the clamp: (batch,)."""
+        out = super().forward(x)[:, 0]
+        if self.layers[0].bias is not None:
+            out = out - super().forward(torch.zeros(1, 2, dtype=x.dtype))[:, 0]
+        return out
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.clamp(self.raw(x), -self.u_max, self.u_max)

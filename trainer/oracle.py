@@ -1,0 +1,186 @@
+"""The verifier as the trainer's oracle: over HTTP (the service) or in-process, same answers.
+
+``Oracle.verify(cert)`` returns a ``VerifierAnswer``: the ``VerificationReport`` when the verifier
+answered, else ``report=None`` and the reason.  Transient failures (connection refused or reset,
+timeouts, HTTP 408/429/5xx) are retried with exponential back-off; a 4xx answer is the trainer's bug
+and is not retried.  Nothing here ever turns a failure or an ``unknown`` into ``verified``: callers
+use ``VerifierAnswer.verified``, true only for a report whose ``verified`` is true.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+from verifier.certificate import Certificate
+from verifier.results import Condition, VerificationReport
+
+log = logging.getLogger(__name__)
+
+RETRIABLE_STATUS = frozenset({408, 425, 429, 500, 502, 503, 504})
+
+
+@dataclass(frozen=True)
+class VerifierAnswer:
+    """``report``: the verifier's answer, or None with ``error`` saying why; ``elapsed_s`` wall seconds,
+    retries included; ``attempts`` calls made."""
+
+    report: VerificationReport | None
+    elapsed_s: float
+    attempts: int = 1
+    error: str = ""
+
+    @property
+    def verified(self) -> bool:
+        return self.report is not None and self.report.verified
+
+
+class Oracle(Protocol):
+    """Anything that verifies a certificate."""
+
+    name: str
+
+    def verify(self, cert: Certificate) -> VerifierAnswer: ...
+
+
+@dataclass(frozen=True)
+class RetryPolicy:
+    """``retries`` extra attempts after the first, sleeping ``base_s * factor^k`` (at most ``max_s``)."""
+
+    retries: int = 4
+    base_s: float = 1.0
+    factor: float = 2.0
+    max_s: float = 30.0
+
+    def delay(self, attempt: int) -> float:
+        return min(self.max_s, self.base_s * self.factor**attempt)
+
+
+class HttpOracle:
+    """``POST {url}/verify`` with the certificate document plus ``conditions``, ``mode``, ``time_limit_s``."""
+
+    name = "http"
+
+    def __init__(
+        self,
+        url: str,
+        conditions: tuple[Condition, ...] = ("positivity", "decrease"),
+        mode: str = "worst",
+        time_limit_s: float = 120.0,
+        retry: RetryPolicy | None = None,
+        connect_timeout_s: float = 5.0,
+        token: str | None = None,
+        sleep: Callable[[float], None] = time.sleep,
+    ):
+        self.url = url.rstrip("/")
+        self.headers = {"Authorization": f"Bearer {token}"} if token else {}
+        self.conditions = conditions
+        self.mode = mode
+        self.time_limit_s = time_limit_s
+        self.retry = retry or RetryPolicy()
+        self.connect_timeout_s = connect_timeout_s
+        self._sleep = sleep
+
+    def _body(self, cert: Certificate) -> dict:
+        body = cert.model_dump(mode="json")
+        body.pop("metadata", None)
+        body.update(conditions=list(self.conditions), mode=self.mode, time_limit_s=self.time_limit_s)
+        return body
+
+    def health(self) -> bool:
+        """True when ``GET /health`` answers 200."""
+        import httpx
+
+        try:
+            return httpx.get(f"{self.url}/health", timeout=self.connect_timeout_s).status_code == 200
+        except httpx.HTTPError:
+            return False
+
+    def verify(self, cert: Certificate) -> VerifierAnswer:
+        import httpx
+
+        # the server may take time_limit_s per condition, plus queueing and bounds
+        read_timeout = self.time_limit_s * len(self.conditions) * 1.5 + 30.0
+        timeout = httpx.Timeout(read_timeout, connect=self.connect_timeout_s)
+        body = self._body(cert)
+        start = time.monotonic()
+        error = ""
+        retry_after = 0.0
+        for attempt in range(self.retry.retries + 1):
+            if attempt:
+                wait = max(self.retry.delay(attempt - 1), min(retry_after, self.retry.max_s))
+                log.warning(
+                    "verifier at %s: %s; retry %d/%d in %.1f s",
+                    self.url,
+                    error,
+                    attempt,
+                    self.retry.retries,
+                    wait,
+                )
+                self._sleep(wait)
+            try:
+                resp = httpx.post(f"{self.url}/verify", json=body, headers=self.headers, timeout=timeout)
+            except httpx.TimeoutException as exc:
+                error = f"timed out ({type(exc).__name__})"
+                continue
+            except httpx.HTTPError as exc:
+                error = f"unreachable ({type(exc).__name__}: {exc})"
+                continue
+            if resp.status_code == 200:
+                try:
+                    report = VerificationReport.model_validate(resp.json())
+                except ValueError as exc:
+                    error = f"answered something that is not a VerificationReport ({exc})"
+                    continue
+                return VerifierAnswer(report, time.monotonic() - start, attempt + 1)
+            error = f"HTTP {resp.status_code}: {resp.text[:300]}"
+            retry_after = _retry_after(resp.headers.get("Retry-After"))
+            if resp.status_code not in RETRIABLE_STATUS:
+                log.error("verifier rejected the certificate: %s", error)
+                return VerifierAnswer(None, time.monotonic() - start, attempt + 1, error)
+        log.error("verifier at %s gave no answer after %d attempts: %s", self.url, self.retry.retries + 1, error)
+        return VerifierAnswer(None, time.monotonic() - start, self.retry.retries + 1, error)
+
+
+def _retry_after(value: str | None) -> float:
+    """Seconds of a ``Retry-After`` header given in seconds (0 if absent or a date)."""
+    try:
+        return max(0.0, float(value)) if value else 0.0
+    except ValueError:
+        return 0.0
+
+
+class InProcessOracle:
+    """The same verifier, called in this process (``verifier.verify.verify_certificate``)."""
+
+    name = "in-process"
+
+    def __init__(
+        self,
+        conditions: tuple[Condition, ...] = ("positivity", "decrease"),
+        mode: str = "worst",
+        time_limit_s: float = 120.0,
+        workers: int = 1,
+    ):
+        self.conditions = conditions
+        self.mode = mode
+        self.time_limit_s = time_limit_s
+        self.workers = workers
+
+    def verify(self, cert: Certificate) -> VerifierAnswer:
+        from verifier.results import VerifyOptions
+        from verifier.verify import verify_certificate
+
+        options = VerifyOptions(
+            conditions=self.conditions, mode=self.mode, time_limit_s=self.time_limit_s, workers=self.workers
+        )
+        start = time.monotonic()
+        try:
+            report = verify_certificate(cert, options)
+        except Exception as exc:  # a verifier crash must not cost the training run
+            log.exception("in-process verifier failed")
+            return VerifierAnswer(None, time.monotonic() - start, 1, f"{type(exc).__name__}: {exc}")
+        return VerifierAnswer(report, time.monotonic() - start, 1)
