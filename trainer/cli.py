@@ -36,6 +36,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="V's neurons per hidden layer (default: --hidden; the l1-norm start needs 4N)",
     )
     p.add_argument(
+        "--mirrored-controller",
+        action="store_true",
+        help="controller hidden neurons in exact mirrored pairs (bias-free; one verifier binary per pair)",
+    )
+    p.add_argument(
         "--lyapunov-form",
         choices=["l1", "mlp"],
         default="l1",
@@ -140,6 +145,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         lyapunov_form=args.lyapunov_form,
         negative_slope=args.negative_slope,
         controller_bias=args.controller_bias,
+        mirrored_controller=args.mirrored_controller,
         init=args.init,
         init_noise=args.init_noise,
     )

@@ -31,6 +31,8 @@ class NetworkConfig:
     starts from u = k^T x_i (``gains`` k) and V = ||T x||_1 with ``||T M T^-1||_1 <= contraction_target``
     where the grid reaches it (see ``linear_init``), ``random`` from PyTorch's default.  ``lyapunov_form``:
     ``l1`` trains V = ||T x||_1 (tied weights, needs ``lyapunov_hidden >= 4N``), ``mlp`` every weight.
+    ``mirrored_controller``: hidden neurons in exact mirrored pairs (``models.MirroredControllerNet``),
+    which the verifier encodes with one binary per pair.
     """
 
     hidden: int = 8
@@ -38,6 +40,7 @@ class NetworkConfig:
     lyapunov_form: LyapunovForm = "l1"
     negative_slope: float = 0.1
     controller_bias: bool = False
+    mirrored_controller: bool = False
     u_max: float = 3.0
     init: InitKind = "linear"
     gains: tuple[float, float] = (1.0, 2.0)

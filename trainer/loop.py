@@ -75,7 +75,7 @@ class Trainer:
         import torch
 
         from trainer.dynamics import PlatoonDynamics
-        from trainer.models import ControllerNet, L1LyapunovNet, LyapunovNet
+        from trainer.models import ControllerNet, L1LyapunovNet, LyapunovNet, MirroredControllerNet
 
         self.cfg = config
         self.oracle = oracle
@@ -89,7 +89,10 @@ class Trainer:
             self.V = L1LyapunovNet(config.state_dim, nets.lyapunov_hidden, nets.negative_slope)
         else:
             self.V = LyapunovNet(config.state_dim, nets.lyapunov_hidden, nets.negative_slope)
-        self.pi = ControllerNet(nets.hidden, nets.negative_slope, nets.controller_bias, nets.u_max)
+        if nets.mirrored_controller:
+            self.pi = MirroredControllerNet(nets.hidden, nets.negative_slope, nets.u_max)
+        else:
+            self.pi = ControllerNet(nets.hidden, nets.negative_slope, nets.controller_bias, nets.u_max)
         if nets.init == "linear":
             self._linear_init()
         self.dyn = PlatoonDynamics(config.vehicles, config.dt)

@@ -141,3 +141,60 @@ class ControllerNet(LeakyMLP):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.clamp(self.raw(x), -self.u_max, self.u_max)
+
+
+class MirroredControllerNet(ControllerNet):
+    """A bias-free controller whose hidden layers come in exact mirrored pairs: hidden neuron ``i + h/2``
+    has the negated weights of neuron ``i`` (layer 1 ``[W1; -W1]``, layer 2 ``[W2; -W2]``; the output
+    layer is free).  A pair gives ``sigma(z)`` and ``sigma(-z)``, so it loses nothing against a free layer
+    of half the width, and the verifier gives each pair one shared phase binary (exact negatives only:
+    a free network that is merely close to mirrored gets none).  Needs an even ``hidden``.
+    """
+
+    def __init__(self, hidden: int, negative_slope: float, u_max: float):
+        if hidden % 2:
+            raise ValueError(f"a mirrored controller needs an even number of neurons, got {hidden}")
+        super().__init__(hidden, negative_slope, False, u_max)
+        for layer in self.layers[:2]:
+            layer.weight.requires_grad_(False)
+        half = hidden // 2
+        self.W1 = nn.Parameter(torch.randn(half, 2, dtype=DTYPE) / 2.0)
+        self.W2 = nn.Parameter(torch.randn(half, hidden, dtype=DTYPE) / hidden)
+        self._sync()
+
+    def _derived(self) -> list[torch.Tensor]:
+        return [torch.cat([self.W1, -self.W1]), torch.cat([self.W2, -self.W2]), self.layers[2].weight]
+
+    def _sync(self) -> None:
+        with torch.no_grad():
+            for layer, W in zip(self.layers[:2], self._derived()[:2], strict=True):
+                layer.weight.copy_(W)
+
+    def raw(self, x: torch.Tensor) -> torch.Tensor:
+        W1, W2, W3 = self._derived()
+        a = self.negative_slope
+        y = nn.functional.leaky_relu(x @ W1.T, a)
+        y = nn.functional.leaky_relu(y @ W2.T, a)
+        return (y @ W3.T)[:, 0]
+
+    def set_weights(self, weights: list[np.ndarray], biases: list[np.ndarray] | None = None) -> None:
+        """Take weights whose hidden neurons come in mirrored pairs ``(2j, 2j + 1)`` (the linear start's
+        layout, zero rows included) and move pair j to ``(j, j + h/2)``."""
+        h = self.layers[0].out_features
+        half = h // 2
+        perm = np.empty(h, dtype=int)
+        perm[:half] = np.arange(0, h, 2)
+        perm[half:] = np.arange(1, h, 2)
+        W1, W2, W3 = (np.asarray(w, dtype=np.float64) for w in weights)
+        W1, W2, W3 = W1[perm], W2[perm][:, perm], W3[:, perm]
+        if not (np.array_equal(W1[half:], -W1[:half]) and np.array_equal(W2[half:], -W2[:half])):
+            raise ValueError("the weights are not in mirrored pairs (2j, 2j + 1)")
+        with torch.no_grad():
+            self.W1.copy_(torch.as_tensor(W1[:half], dtype=DTYPE))
+            self.W2.copy_(torch.as_tensor(W2[:half], dtype=DTYPE))
+            self.layers[2].weight.copy_(torch.as_tensor(W3, dtype=DTYPE))
+        self._sync()
+
+    def arrays(self) -> list[tuple[np.ndarray, np.ndarray | None]]:
+        self._sync()
+        return super().arrays()
