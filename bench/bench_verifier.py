@@ -9,7 +9,9 @@ Suite: the closed-form platoon cases for N = 1..6 (verified and violated), the s
 8/16-neuron controllers for N = 1..3, and every certificate under checkpoints/.  Results go to
 ``bench/results/verifier.json`` and a markdown table ``bench/results/verifier.md``.
 
-    python bench/bench_verifier.py --time-limit 120
+    python bench/bench_verifier.py --time-limit 300                 # the side-by-side suite
+    python bench/bench_verifier.py --ablation CERT.json             # each change on top of the last
+    python bench/bench_verifier.py --no-suite --scale-to 10         # improved only, N = 7..10
 """
 
 from __future__ import annotations
@@ -91,6 +93,33 @@ def scale_up(max_n: int, time_limit: float) -> list[dict]:
     return rows
 
 
+ABLATION = [
+    ("naive (paper)", dict(bounds="ibp", split="none", use_cutoff=False, workers=1, reduce_binaries=False)),
+    ("+ LP-tightened bounds", dict(bounds="lp", split="none", use_cutoff=False, workers=1, reduce_binaries=False)),
+    ("+ cutoff", dict(bounds="lp", split="none", use_cutoff=True, workers=1, reduce_binaries=False)),
+    ("+ faces, 1 thread", dict(bounds="lp", split="faces", use_cutoff=True, workers=1, reduce_binaries=False)),
+    ("+ faces, 2 threads", dict(bounds="lp", split="faces", use_cutoff=True, workers=2, reduce_binaries=False)),
+    ("+ binary reductions (faces, 2 threads)", dict(bounds="lp", split="faces", use_cutoff=True, workers=2)),
+    ("+ binary reductions (whole box, 1 thread)", dict(bounds="lp", split="none", use_cutoff=True, workers=1)),
+    ("race whole box vs faces (default)", dict(bounds="lp", split="auto", use_cutoff=True, workers=2)),
+]
+
+
+def ablation(cases: list[tuple[str, Certificate]], time_limit: float) -> list[dict]:
+    """Each change on top of the previous one, decrease condition, prove mode."""
+    rows = []
+    for name, cert in cases:
+        for label, opts in ABLATION:
+            res = verify_certificate(
+                cert, VerifyOptions(conditions=("decrease",), time_limit_s=time_limit, **opts)
+            ).conditions["decrease"]
+            row = {"case": name, "config": label, "status": res.status.value, "binaries": res.binaries,
+                   "nodes": res.nodes, "time_s": round(res.solve_time_s, 2)}
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    return rows
+
+
 def markdown(rows: list[dict], time_limit: float) -> str:
     lines = [
         f"time limit {time_limit:g} s per condition and configuration; ratio = naive time / improved time "
@@ -119,7 +148,28 @@ def main() -> int:
     ap.add_argument("--scale-to", type=int, default=0, metavar="N",
                     help="then run the improved verifier alone on the closed-form cases N = 7..N")
     ap.add_argument("--no-suite", action="store_true", help="skip the side-by-side suite")
+    ap.add_argument("--ablation", nargs="*", metavar="CERT",
+                    help="instead: each change on top of the previous one, on the N=3 closed-form case and "
+                         "these certificates")
     args = ap.parse_args()
+    if args.ablation is not None:
+        cases = [("platoon-N3-holds", platoon_case(3, True).certificate)]
+        cases += [(Path(p).name, load_certificate(p)) for p in args.ablation]
+        rows = ablation(cases, args.time_limit)
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        lines = [f"command: `python {' '.join(sys.argv)}`", "",
+                 "| case | configuration | verdict | binaries | nodes | time s | vs previous | vs naive |",
+                 "|---|---|---|---|---|---|---|---|"]
+        for i, r in enumerate(rows):
+            first = next(x for x in rows if x["case"] == r["case"])
+            prev = rows[i - 1] if i and rows[i - 1]["case"] == r["case"] else r
+            lines.append(f"| {r['case']} | {r['config']} | {r['status']} | {r['binaries']} | {r['nodes']} | "
+                         f"{r['time_s']} | {prev['time_s'] / max(r['time_s'], 1e-9):.2f}x | "
+                         f"{first['time_s'] / max(r['time_s'], 1e-9):.2f}x |")
+        (out / "verifier_ablation.md").write_text("\n".join(lines) + "\n")
+        (out / "verifier_ablation.json").write_text(json.dumps(rows, indent=1))
+        return 0
     rows = []
     for name, cert in ([] if args.no_suite else suite(not args.no_checkpoints)):
         if args.only in name:
