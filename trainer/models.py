@@ -56,6 +56,22 @@ class LeakyMLP(nn.Module):
         return out
 
 
+def derived_forward(weights: list[torch.Tensor], negative_slope: float, x: torch.Tensor) -> torch.Tensor:
+    """The two-hidden-layer bias-free forward pass with the given (derived) weights: (batch,)."""
+    W1, W2, W3 = weights
+    y = nn.functional.leaky_relu(x @ W1.T, negative_slope)
+    y = nn.functional.leaky_relu(y @ W2.T, negative_slope)
+    return (y @ W3.T)[:, 0]
+
+
+def copy_weights(layers: nn.ModuleList, weights: list[torch.Tensor]) -> None:
+    """Write derived weights into the exported layers (no gradient)."""
+    with torch.no_grad():
+        for layer, W in zip(layers, weights, strict=True):
+            if layer.weight is not W:
+                layer.weight.copy_(W)
+
+
 class LyapunovNet(LeakyMLP):
     """V: (batch, 2N) -> (batch,), bias-free."""
 
@@ -102,16 +118,10 @@ class L1LyapunovNet(LyapunovNet):
         return [W1, W2, W3]
 
     def _sync(self) -> None:
-        with torch.no_grad():
-            for layer, W in zip(self.layers, self._derived(), strict=True):
-                layer.weight.copy_(W)
+        copy_weights(self.layers, self._derived())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        W1, W2, W3 = self._derived()
-        a = self.negative_slope
-        y = nn.functional.leaky_relu(x @ W1.T, a)
-        y = nn.functional.leaky_relu(y @ W2.T, a)
-        return (y @ W3.T)[:, 0]
+        return derived_forward(self._derived(), self.negative_slope, x)
 
     def set_weights(self, weights: list[np.ndarray], biases: list[np.ndarray] | None = None) -> None:
         """Take T from a first layer ``[T; -T; ...]`` (the form this class exports)."""
@@ -166,16 +176,10 @@ class MirroredControllerNet(ControllerNet):
         return [torch.cat([self.W1, -self.W1]), torch.cat([self.W2, -self.W2]), self.layers[2].weight]
 
     def _sync(self) -> None:
-        with torch.no_grad():
-            for layer, W in zip(self.layers[:2], self._derived()[:2], strict=True):
-                layer.weight.copy_(W)
+        copy_weights(self.layers, self._derived())
 
     def raw(self, x: torch.Tensor) -> torch.Tensor:
-        W1, W2, W3 = self._derived()
-        a = self.negative_slope
-        y = nn.functional.leaky_relu(x @ W1.T, a)
-        y = nn.functional.leaky_relu(y @ W2.T, a)
-        return (y @ W3.T)[:, 0]
+        return derived_forward(self._derived(), self.negative_slope, x)
 
     def set_weights(self, weights: list[np.ndarray], biases: list[np.ndarray] | None = None) -> None:
         """Take weights whose hidden neurons come in mirrored pairs ``(2j, 2j + 1)`` (the linear start's
