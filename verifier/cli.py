@@ -49,6 +49,8 @@ def _add_solver_flags(p: argparse.ArgumentParser, default_time_limit: float | No
                    help="faces: reduce to box faces/slabs where positive homogeneity allows; none: whole box; "
                         "auto (default): race both and take the first conclusive answer")
     p.add_argument("--no-cutoff", action="store_true", help="plain maximisation (the naive baseline)")
+    p.add_argument("--no-reductions", action="store_true",
+                   help="one binary per unstable neuron, as in the paper (no convex last layer, no shared phases)")
     p.add_argument("--workers", type=_nonnegative_int, default=0,
                    help="sub-problems solved in parallel (threads); 0 = one per CPU core (default)")
     p.add_argument("--ray-address", default=None, metavar="ADDR",
@@ -87,7 +89,7 @@ def _options(args: argparse.Namespace, conditions: tuple[str, ...]) -> VerifyOpt
         conditions=conditions,  # type: ignore[arg-type]
         mode=args.mode, time_limit_s=args.time_limit, tolerance=args.tolerance, bounds=args.bounds,
         use_cutoff=not args.no_cutoff, split=args.split, workers=args.workers, progress=progress,
-        leaf_time_s=args.split_after, ray_address=args.ray_address,
+        leaf_time_s=args.split_after, ray_address=args.ray_address, reduce_binaries=not args.no_reductions,
     )
 
 
