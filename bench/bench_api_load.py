@@ -241,13 +241,14 @@ def markdown(result: dict, args: argparse.Namespace, control: dict[str, Any] | N
 
 def large_certificate(target_bytes: int, sleep_s: float, seed: int = 0) -> bytes:
     """A valid certificate of about ``target_bytes`` of JSON: x+ = 0.5 x in 2-D, V a leaky-ReLU network
-    2 -> H -> H -> 1 with random float64 weights (their repr is ~19 characters), and ``metadata.stub`` asking
-    ``api.testing.stub_verify`` to "solve" for ``sleep_s`` seconds."""
+    2 -> H -> H -> 1 with random one-decimal weights (``-0.3, ``: about 5.5 bytes per number, so many numbers
+    per byte, the costly case for a parser), and ``metadata.stub`` asking ``api.testing.stub_verify`` to
+    "solve" for ``sleep_s`` seconds."""
     rng = random.Random(seed)
-    width = max(2, int((target_bytes / 20.5) ** 0.5))
+    width = max(2, int((target_bytes / 5.5) ** 0.5))
 
     def matrix(rows: int, cols: int) -> list[list[float]]:
-        return [[rng.uniform(-1.0, 1.0) for _ in range(cols)] for _ in range(rows)]
+        return [[round(rng.uniform(-1.0, 1.0), 1) for _ in range(cols)] for _ in range(rows)]
 
     doc = {
         "format": "lyapcert/v1",
