@@ -20,7 +20,9 @@ import uvicorn
 from pydantic import ValidationError
 
 from api.app import create_app
+from api.limits import header_timeout_protocol
 from api.settings import Settings, env_name
+from api.store import JobStore, StoreError
 
 log = logging.getLogger("api")
 
@@ -55,6 +57,20 @@ def _bind(host: str, port: int) -> socket.socket:
     return sock
 
 
+LOOPBACK_HOSTS = ("127.0.0.1", "::1", "localhost")
+
+
+def auth_warning(settings: Settings, environ: typing.Mapping[str, str]) -> str | None:
+    """The start-up warning when no token protects ``/verify`` and ``/jobs`` on a host reachable from
+    other machines (any web page a visitor opens could then start solves), or None."""
+    if settings.token is not None or settings.host in LOOPBACK_HOSTS or settings.host.startswith("127."):
+        return None
+    empty = env_name("token") in environ and not environ[env_name("token")].strip()
+    why = f"{env_name('token')} is set but empty, so " if empty else ""
+    return (f"{why}authentication is off while listening on {settings.host}: anyone who can reach this port "
+            f"can start solves; set {env_name('token')} (or --token)")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     overrides = {k: v for k, v in vars(args).items() if k != "port_file" and v is not None}
@@ -66,7 +82,19 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(
         level=settings.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"
     )
-    sock = _bind(settings.host, settings.port)
+    try:  # before listening: a store that cannot work is a configuration error, not a crash later
+        JobStore(settings.db_path).close()
+    except StoreError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    warning = auth_warning(settings, os.environ)
+    if warning is not None:
+        log.warning("%s", warning)
+    try:
+        sock = _bind(settings.host, settings.port)
+    except OSError as exc:
+        print(f"error: cannot listen on {settings.host}:{settings.port}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     port = sock.getsockname()[1]
     if args.port_file is not None:
         tmp = args.port_file.with_suffix(".tmp")
@@ -79,6 +107,8 @@ def main(argv: list[str] | None = None) -> int:
         log_level=settings.log_level,
         access_log=settings.access_log,
         limit_concurrency=settings.max_connections,
+        timeout_keep_alive=settings.keep_alive_s,
+        http=header_timeout_protocol(settings.header_timeout_s),
         timeout_graceful_shutdown=5,
         log_config=None,
     )

@@ -1,5 +1,5 @@
 """The app factory.  The lifespan opens the job store, starts the worker pool, recovers unfinished jobs
-and expires old results; nothing happens at import time."""
+and applies the store's retention (age and size) every minute; nothing happens at import time."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from api.errors import install_error_handlers
 from api.jobs import JobManager
 from api.limits import BodySizeLimit
 from api.pool import WorkerPool
-from api.routers import health, jobs, schema, verify
+from api.routers import docs, health, jobs, schema, verify
 from api.schemas import VerifyRequest
 from api.settings import Settings
 from api.store import JobStore
@@ -38,11 +38,11 @@ async def _expire_periodically(manager: JobManager, every_s: float) -> None:
 @contextlib.asynccontextmanager
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     settings: Settings = app.state.settings
-    store = JobStore(settings.db_path, settings.result_ttl_s)
+    store = JobStore(settings.db_path, settings.result_ttl_s, settings.max_store_bytes)
     pool = WorkerPool(
         settings.workers, settings.queue_size, settings.verify_target, settings.deadline_grace_s
     )
-    manager = JobManager(store, pool, settings.max_attempts)
+    manager = JobManager(store, pool, settings)
     manager.purge()
     pool.start()
     manager.recover()
@@ -81,11 +81,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=VERSION,
         description="Verify `lyapcert/v1` certificates (neural Lyapunov functions) by MILP.",
         lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
     )
     app.state.settings = settings
     install_error_handlers(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     for module in (health, schema, verify, jobs):
         app.include_router(module.router)
+    docs.install(app)
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
     return app

@@ -2,7 +2,8 @@
 
 ``JobManager.submit`` writes the job, then queues it; the pool's callbacks (run on its slot threads)
 move the row through ``running`` (with throttled progress) to its final state.  ``recover`` runs at
-startup and queues again whatever a previous server left unfinished.
+startup and queues again whatever a previous server left unfinished, checked against the limits of the
+server that recovers it (a job over them fails as ``invalid``, naming the field and the limit).
 """
 
 from __future__ import annotations
@@ -14,9 +15,10 @@ import uuid
 from collections.abc import Callable
 
 from api.pool import PoolClosedError, PoolFullError, Task, TaskOutcome, WorkerPool
-from api.schemas import spec_from_json, spec_to_json
+from api.schemas import limit_errors
+from api.settings import Settings
 from api.store import JobRecord, JobStore
-from api.worker import TaskSpec
+from api.tasks import TaskSpec
 from verifier.results import Progress
 
 log = logging.getLogger(__name__)
@@ -28,14 +30,14 @@ PROGRESS_WRITE_INTERVAL_S = 0.25
 class JobManager:
     """Submit, cancel and recover jobs (``store`` is the truth; ``pool`` does the work)."""
 
-    def __init__(self, store: JobStore, pool: WorkerPool, max_attempts: int):
-        self.store, self.pool, self.max_attempts = store, pool, max_attempts
+    def __init__(self, store: JobStore, pool: WorkerPool, settings: Settings):
+        self.store, self.pool, self.settings = store, pool, settings
 
     def submit(self, spec: TaskSpec) -> JobRecord:
         """Persist and queue a job; raises ``PoolFullError`` over capacity and ``PoolClosedError`` during
         shutdown (and then persists nothing)."""
         job_id = uuid.uuid4().hex
-        record = self.store.create(job_id, spec_to_json(spec))
+        record = self.store.create(job_id, spec)
         try:
             self._queue(job_id, spec, force=False)
         except (PoolFullError, PoolClosedError):
@@ -53,11 +55,24 @@ class JobManager:
 
     def recover(self) -> None:
         """Re-queue the jobs an earlier server left queued or running (see ``JobStore.recover``)."""
-        requeued, failed = self.store.recover(self.max_attempts)
+        requeued, failed = self.store.recover(self.settings.max_attempts)
+        over = 0
         for record in requeued:
-            self._queue(record.id, spec_from_json(record.request), force=True)
+            spec = self.store.spec(record)
+            errors = [] if spec is None else limit_errors(spec.time_limit_s, spec.neurons, self.settings)
+            if spec is None or errors:
+                over += 1
+                message = ("after a restart, this job exceeds the server's current limits" if errors
+                           else "the job's certificate is missing from the store")
+                error = {"code": "invalid", "message": message, "errors": [list(e) for e in errors]}
+                self.store.finish(record.id, "failed", error=error)
+                log.warning("job %s not recovered: %s %s", record.id, message, errors)
+                continue
+            spec = dataclasses.replace(spec, ray_address=self.settings.ray_address)
+            self._queue(record.id, spec, force=True)
         if requeued or failed:
-            log.info("recovered jobs: %d re-queued, %d failed as interrupted", len(requeued), failed)
+            log.info("recovered jobs: %d re-queued, %d failed as interrupted, %d over the current limits",
+                     len(requeued) - over, failed, over)
 
     def purge(self) -> int:
         """Delete finished jobs past the result expiry."""

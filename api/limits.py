@@ -1,10 +1,14 @@
-"""ASGI middleware capping the request body size (413), whether or not ``Content-Length`` is sent."""
+"""Limits at the edge: ASGI middleware capping the request body size (413), whether or not
+``Content-Length`` is sent, and uvicorn's HTTP protocol with a timeout on slow request heads."""
 
 from __future__ import annotations
 
+import asyncio
 import json
+from typing import Any
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from uvicorn.protocols.http.h11_impl import H11Protocol
 
 from api.errors import error_body
 
@@ -69,3 +73,53 @@ class BodySizeLimit:
             await self._reply(send, 413, f"the body exceeds the limit of {self.max_bytes} bytes")
 
 
+
+
+class HeaderTimeoutProtocol(H11Protocol):
+    """uvicorn's h11 protocol, closing a connection whose request head (request line and headers) is not
+    complete ``header_timeout_s`` after its first byte (or after the connection opened), so slow-header
+    clients cannot hold connections open (uvicorn itself only times out idle keep-alive connections).
+    Use ``header_timeout_protocol(seconds)`` for a class with the timeout set."""
+
+    header_timeout_s = 10.0
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self._head_timer: asyncio.TimerHandle | None = None
+        self._head_cycle: object = None
+
+    def _arm(self) -> None:
+        self._head_cycle = self.cycle
+        self._head_timer = self.loop.call_later(self.header_timeout_s, self._head_timed_out)
+
+    def _disarm(self) -> None:
+        if self._head_timer is not None:
+            self._head_timer.cancel()
+            self._head_timer = None
+
+    def _head_timed_out(self) -> None:
+        self._head_timer = None
+        if not self.transport.is_closing():
+            self.logger.warning("closing a connection: no complete request head in %g s", self.header_timeout_s)
+            self.transport.close()
+
+    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+        super().connection_made(transport)
+        self._arm()
+
+    def data_received(self, data: bytes) -> None:
+        between_requests = self.cycle is None or self.cycle.response_complete
+        if self._head_timer is None and between_requests:
+            self._arm()  # the first bytes of the next request on a keep-alive connection
+        super().data_received(data)
+        if self.cycle is not self._head_cycle:
+            self._disarm()  # h11 parsed a whole request head: a new request cycle started
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._disarm()
+        super().connection_lost(exc)
+
+
+def header_timeout_protocol(timeout_s: float) -> type[HeaderTimeoutProtocol]:
+    """``HeaderTimeoutProtocol`` with ``header_timeout_s = timeout_s`` (for ``uvicorn.Config(http=...)``)."""
+    return type("HeaderTimeoutProtocol", (HeaderTimeoutProtocol,), {"header_timeout_s": timeout_s})

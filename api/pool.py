@@ -8,6 +8,11 @@ worker is never left stuck.  The event loop only ever awaits futures; it never r
 
 Capacity: a task is accepted while the waiting tasks number fewer than the idle workers plus
 ``queue_size``; beyond that ``submit`` raises ``PoolFullError`` (the HTTP layer answers 503).
+
+Dead workers: an idle slot checks its worker every ``HEALTH_CHECK_S`` and before each dispatch, and starts
+a fresh one when it died (also when the forkserver died: multiprocessing starts a new one).  A worker that
+dies after receiving a task but before acknowledging it never began the solve, so the task goes back to
+the head of the queue (at most ``MAX_DISPATCHES`` times) instead of failing.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from __future__ import annotations
 import concurrent.futures
 import logging
 import multiprocessing
+import os
 import threading
 import time
 import uuid
@@ -24,13 +30,34 @@ from dataclasses import dataclass, field
 from multiprocessing.connection import wait
 from typing import Any, Literal
 
-from api.worker import TaskError, TaskSpec, worker_main
+from api.tasks import ErrorCode, TaskError, TaskSpec
+from api.worker import worker_main
 from verifier.results import Progress
 
 log = logging.getLogger(__name__)
 
 READY_TIMEOUT_S = 120.0
 """How long a fresh worker may take to import the verifier and say ready."""
+
+HEALTH_CHECK_S = 1.0
+"""An idle slot checks that its worker process is alive this often (s)."""
+
+ACK_TIMEOUT_S = 10.0
+"""How long a worker may take to acknowledge a task it was sent (s)."""
+
+MAX_DISPATCHES = 3
+"""Times a task is sent to a worker that dies before starting it, before the task fails as crashed."""
+
+
+def _pid_alive(pid: int) -> bool:
+    """The process exists (signal 0 checks without sending anything)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 class PoolFullError(Exception):
@@ -44,15 +71,15 @@ class PoolClosedError(Exception):
 @dataclass(frozen=True)
 class TaskOutcome:
     """How a task ended.  ``done``: ``report`` is the verifier's JSON report; ``failed``: ``error`` says
-    why (codes of ``TaskError`` plus ``crashed``, ``deadline`` and ``shutdown``); ``cancelled``."""
+    why (see ``api.tasks.ErrorCode``); ``cancelled``."""
 
     status: Literal["done", "failed", "cancelled"]
     report: dict[str, Any] | None = None
     error: TaskError | None = None
 
     @classmethod
-    def failed(cls, code: str, message: str, errors: list[tuple[str, str]] | None = None) -> TaskOutcome:
-        return cls("failed", error=TaskError(code, message, errors or []))  # type: ignore[arg-type]
+    def failed(cls, code: ErrorCode, message: str, errors: list[tuple[str, str]] | None = None) -> TaskOutcome:
+        return cls("failed", error=TaskError(code, message, errors or []))
 
 
 @dataclass(eq=False)
@@ -67,6 +94,7 @@ class Task:
     future: concurrent.futures.Future[TaskOutcome] = field(default_factory=concurrent.futures.Future)
     cancel_requested: bool = False
     state: Literal["queued", "running", "finished"] = "queued"
+    dispatches: int = 0
 
     def resolve(self, outcome: TaskOutcome) -> None:
         self.state = "finished"
@@ -101,6 +129,7 @@ class _Worker:
         return True
 
     def alive(self) -> bool:
+        """The process runs (False also once the forkserver that started it died: the slot replaces it)."""
         return self.process.is_alive()
 
     def kill(self) -> None:
@@ -159,6 +188,8 @@ class WorkerPool:
             task.resolve(TaskOutcome.failed("shutdown", "the server is shutting down"))
         for worker in running:
             worker.process.kill()  # the slot threads reap them
+        with self._cv:
+            self._cv.notify_all()
         for thread in self._threads:
             thread.join(timeout=timeout_s)
 
@@ -178,10 +209,8 @@ class WorkerPool:
         with self._cv:
             if self._closed:
                 raise PoolClosedError("the pool is shut down")
-            if not force and len(self._pending) >= self._idle + self.queue_size:
-                raise PoolFullError(
-                    f"all {self.size} workers are busy and {len(self._pending)} solves are waiting"
-                )
+            if not force:
+                self._check_room()
             self._pending.append(task)
             self._tasks[task.id] = task
             self._cv.notify()
@@ -206,11 +235,25 @@ class WorkerPool:
             worker.process.kill()  # the slot thread sees the death, reaps and replaces the worker
         return True
 
-    def stats(self) -> dict[str, Any]:
-        """Counts for ``/health``: workers, ready (idle or busy), busy, queued, and the worker pids."""
+    def check_room(self) -> None:
+        """Raise what ``submit`` would raise now (``PoolFullError``, ``PoolClosedError``); the HTTP layer
+        calls it before it reads a request body."""
         with self._cv:
-            pids = [pid for pid in self._pids.values() if pid is not None]
+            self._check_room()
+
+    def _check_room(self) -> None:
+        if self._closed:
+            raise PoolClosedError("the pool is shut down")
+        if len(self._pending) >= self._idle + self.queue_size:
+            raise PoolFullError(f"all {self.size} workers are busy and {len(self._pending)} solves are waiting")
+
+    def stats(self) -> dict[str, Any]:
+        """Counts for ``/health``: workers, ready (live, idle or busy), busy, queued, the live worker pids,
+        and ``status``: ``degraded`` while fewer workers are ready than configured."""
+        with self._cv:
+            pids = [pid for pid in self._pids.values() if pid is not None and _pid_alive(pid)]
             return {
+                "status": "ok" if len(pids) == self.size else "degraded",
                 "workers": self.size,
                 "ready": len(pids),
                 "busy": len(self._running),
@@ -239,45 +282,73 @@ class WorkerPool:
             delay = min(delay * 2, 30.0)
         return None
 
-    def _take(self) -> Task | None:
+    def _take(self, worker: _Worker) -> Task | None:
+        """The next task, or None when the pool closes or ``worker`` died while idle (checked every
+        ``HEALTH_CHECK_S`` and before handing out a task)."""
         with self._cv:
             self._idle += 1
             try:
-                while not self._pending and not self._closed:
-                    self._cv.wait()
-                if self._closed:
-                    return None
-                task = self._pending.popleft()
-                task.state = "running"
-                return task
+                while not self._closed:
+                    if not worker.alive():
+                        return None
+                    if self._pending:
+                        task = self._pending.popleft()
+                        task.state = "running"
+                        self._running[task.id] = worker
+                        return task
+                    self._cv.wait(timeout=HEALTH_CHECK_S)
+                return None
             finally:
                 self._idle -= 1
+
+    def _requeue(self, task: Task) -> bool:
+        """Put a task that never started back at the head of the queue; False if it was cancelled."""
+        with self._cv:
+            self._running.pop(task.id, None)
+            if task.cancel_requested or self._closed:
+                return False
+            task.state = "queued"
+            self._pending.appendleft(task)
+            self._cv.notify()
+            return True
 
     def _slot(self, slot: int) -> None:
         worker: _Worker | None = None
         while not self._closed:
             if worker is None or not worker.alive():
                 if worker is not None:
+                    log.warning("slot %d: worker %s died while idle; starting a new one", slot, worker.pid)
+                    with self._cv:
+                        self._pids[slot] = None
                     worker.kill()
                 worker = self._spawn(slot)
                 if worker is None:
                     break
-            task = self._take()
+            task = self._take(worker)
             if task is None:
-                break
-            with self._cv:
-                self._running[task.id] = worker
+                continue
             try:
                 outcome, worker_ok = self._run(worker, task)
             except Exception as exc:  # noqa: BLE001 - e.g. a failing callback: fail the task, not the slot
                 log.exception("slot %d: task %s failed in the pool", slot, task.id)
                 outcome, worker_ok = TaskOutcome.failed("internal", f"{type(exc).__name__}: {exc}"), False
+            if outcome is None:  # the worker died before it started the task: run it on a fresh one
+                log.warning("slot %d: worker %s died before starting task %s; retrying it", slot, worker.pid,
+                            task.id)
+                with self._cv:
+                    self._pids[slot] = None
+                worker.kill()
+                worker = None
+                if self._requeue(task):
+                    continue
+                outcome = TaskOutcome("cancelled") if task.cancel_requested else TaskOutcome.failed(
+                    "shutdown", "the server is shutting down")
             with self._cv:
                 self._running.pop(task.id, None)
                 self._tasks.pop(task.id, None)
             if self._closed and outcome.status != "done":
                 outcome = TaskOutcome.failed("shutdown", "the server shut down during the solve")
-            if not worker_ok:
+            if not worker_ok and worker is not None:
                 with self._cv:
                     self._pids[slot] = None
                 worker.kill()
@@ -286,16 +357,30 @@ class WorkerPool:
         if worker is not None:
             worker.kill()
 
-    def _run(self, worker: _Worker, task: Task) -> tuple[TaskOutcome, bool]:
-        """Run one task on ``worker``; returns the outcome and whether the worker is still usable."""
-        if task.cancel_requested:
-            return TaskOutcome("cancelled"), True
-        if task.on_start is not None:
-            task.on_start()
+    def _dispatch(self, worker: _Worker, task: Task) -> bool:
+        """Send the task and wait for the worker's acknowledgement; False when the worker died first."""
+        task.dispatches += 1
         try:
             worker.conn.send(("run", task.id, task.spec))
-        except (OSError, ValueError):
-            return TaskOutcome.failed("crashed", "the worker process died before the solve started"), False
+            if not worker.conn.poll(ACK_TIMEOUT_S):
+                return False
+            message = worker.conn.recv()
+        except (EOFError, OSError, ValueError):
+            return False
+        return message[0] == "started"
+
+    def _run(self, worker: _Worker, task: Task) -> tuple[TaskOutcome | None, bool]:
+        """Run one task on ``worker``; returns the outcome (None: the worker died before starting it, so
+        it may run elsewhere) and whether the worker is still usable."""
+        if task.cancel_requested:
+            return TaskOutcome("cancelled"), True
+        if not self._dispatch(worker, task):
+            if task.dispatches < MAX_DISPATCHES:
+                return None, False
+            return TaskOutcome.failed(
+                "crashed", f"{task.dispatches} worker processes died before starting the solve"), False
+        if task.on_start is not None:
+            task.on_start()
         deadline = time.monotonic() + task.spec.wall_budget_s(self.deadline_grace_s)
         while True:
             remaining = deadline - time.monotonic()

@@ -8,7 +8,9 @@ field.  ``VerifyRequest`` exists only to document the body in the OpenAPI schema
 
 from __future__ import annotations
 
+import asyncio
 import json
+import re
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
@@ -17,23 +19,25 @@ from starlette.concurrency import run_in_threadpool
 from api.errors import ApiError
 from api.settings import Settings
 from api.store import JobRecord, JobStatus
-from api.worker import TaskSpec
+from api.tasks import ErrorCode, TaskSpec, compress_certificate
 from verifier.certificate import (
+    MAX_METADATA_DEPTH,
     Certificate,
     CertificateError,
     PlatoonSystem,
     errors_from_validation,
     parse_certificate,
 )
-from verifier.results import CONDITIONS, Condition, Mode, VerificationReport
+from verifier.results import CONDITIONS, Condition, Mode, Progress, VerificationReport
 
 OPTION_KEYS = ("conditions", "mode", "time_limit_s")
 
 
 class VerifyParams(BaseModel):
-    """The request's options (the keys a body may carry beside the certificate's)."""
+    """The request's options (the keys a body may carry beside the certificate's).  Strict: a number must
+    be a JSON number (not ``"5"`` or ``true``)."""
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
     conditions: list[Condition] | None = Field(
         None, min_length=1, max_length=2, description="conditions to check (default both)"
     )
@@ -67,9 +71,13 @@ def hidden_neurons(cert: Certificate) -> tuple[int, int]:
     return lyap, ctrl
 
 
+_DIGITS = re.compile(r"\((\d+) digits\)")
+
+
 def decode_json(raw: bytes) -> Any:
-    """Decode a body; raises ``ApiError(400)`` on anything that is not JSON.  NaN/Infinity decode to
-    floats here so that validation can name the field that holds them."""
+    """Decode a body; raises ``ApiError(400)`` on anything that is not JSON (or holds an integer literal
+    longer than Python converts, 4300 digits).  NaN/Infinity decode to floats here so that validation can
+    name the field that holds them."""
     if not raw.strip():
         raise ApiError(400, "the request body is empty; send a lyapcert/v1 certificate as JSON")
     try:
@@ -82,6 +90,11 @@ def decode_json(raw: bytes) -> Any:
             "the request body is not valid JSON",
             [("", f"{exc.msg} (line {exc.lineno}, column {exc.colno})")],
         ) from None
+    except ValueError as exc:  # int("9" * 5000): Python's integer-string conversion limit
+        found = _DIGITS.search(str(exc))
+        limit = f" (at most {found.group(1)} digits)" if found else ""
+        raise ApiError(400, f"the request body holds an integer literal too long to convert{limit}",
+                       [("", "write large numbers in exponent notation, e.g. 1e300")]) from None
     except RecursionError:
         raise ApiError(400, "the request body is nested too deeply") from None
 
@@ -90,16 +103,28 @@ INLINE_PARSE_BYTES = 64 * 1024
 """Bodies up to this size are validated on the event loop (well under a millisecond); larger ones in the
 thread pool, so a multi-megabyte certificate never stalls ``/health``."""
 
+PARSE_SLOTS = 2
+"""Large bodies validated at the same time; the rest wait.  Validation holds about 20x a body's size in
+Python objects for a moment, so this bounds the server's peak memory (about PARSE_SLOTS x 20 x
+``max_body_bytes``) whatever the number of clients."""
+
+_parse_slots: asyncio.Semaphore | None = None
+
 
 async def parse_verify_request(raw: bytes, settings: Settings) -> TaskSpec:
-    """``parse_verify_body``, off the event loop for large bodies."""
+    """``parse_verify_body``, off the event loop for large bodies (at most ``PARSE_SLOTS`` at once)."""
+    global _parse_slots
     if len(raw) <= INLINE_PARSE_BYTES:
         return parse_verify_body(raw, settings)
-    return await run_in_threadpool(parse_verify_body, raw, settings)
+    if _parse_slots is None:
+        _parse_slots = asyncio.Semaphore(PARSE_SLOTS)
+    async with _parse_slots:
+        return await run_in_threadpool(parse_verify_body, raw, settings)
 
 
-MAX_DEPTH = 64
-"""JSON nesting allowed in a body (a certificate needs about 6 levels; the rest is for ``metadata``)."""
+MAX_DEPTH = MAX_METADATA_DEPTH + 1
+"""JSON nesting allowed in a body: ``metadata`` sits one level below the top and may nest
+``MAX_METADATA_DEPTH`` levels (the certificate's own limit); the rest of a certificate needs about 4."""
 
 
 def too_deep(data: Any, limit: int = MAX_DEPTH) -> str | None:
@@ -118,6 +143,22 @@ def too_deep(data: Any, limit: int = MAX_DEPTH) -> str | None:
     return None
 
 
+def limit_errors(
+    time_limit_s: float | None, neurons: int, settings: Settings, field: str = "lyapunov.layers", split: str = ""
+) -> list[tuple[str, str]]:
+    """What a request (or a recovered job) exceeds among the server's caps: ``time_limit_s`` (s, per
+    condition; None: the default) and ``neurons``, the hidden neurons counted against ``max_neurons``
+    (reported on ``field``, with ``split`` saying how they divide between the networks)."""
+    errors: list[tuple[str, str]] = []
+    if time_limit_s is not None and time_limit_s > settings.max_time_limit_s:
+        errors.append(("time_limit_s", f"{time_limit_s:g} s exceeds this server's cap of "
+                                       f"{settings.max_time_limit_s:g} s"))
+    if neurons > settings.max_neurons:
+        errors.append((field, f"the networks have {neurons} hidden neurons{split}; this server accepts at "
+                              f"most {settings.max_neurons}"))
+    return errors
+
+
 def parse_verify_body(raw: bytes, settings: Settings) -> TaskSpec:
     """Validate a ``/verify`` or ``/jobs`` body into a ``TaskSpec``; raises ``ApiError`` (400/422)."""
     data = decode_json(raw)
@@ -128,6 +169,7 @@ def parse_verify_body(raw: bytes, settings: Settings) -> TaskSpec:
     if deep is not None:
         raise ApiError(422, "the body is nested too deeply", [(deep, f"nests deeper than {MAX_DEPTH} levels")])
     body = dict(data)
+    del data
     options = {key: body.pop(key) for key in OPTION_KEYS if key in body}
     errors: list[tuple[str, str]] = []
     params = None
@@ -142,69 +184,35 @@ def parse_verify_body(raw: bytes, settings: Settings) -> TaskSpec:
         errors += exc.errors
     except RecursionError:
         errors.append(("", "the document is nested too deeply"))
+    del body
     if errors or params is None or cert is None:
         raise ApiError(422, "the body is not a valid verification request", errors)
 
-    if params.time_limit_s is not None and params.time_limit_s > settings.max_time_limit_s:
-        errors.append(("time_limit_s", f"{params.time_limit_s:g} s exceeds this server's cap of "
-                                       f"{settings.max_time_limit_s:g} s"))
     lyap, ctrl = hidden_neurons(cert)
-    if lyap + ctrl > settings.max_neurons:
-        field = "lyapunov.layers" if lyap >= ctrl else "controller.layers"
-        errors.append((field, f"the networks have {lyap + ctrl} hidden neurons (V: {lyap}, controller: "
-                              f"{ctrl}); this server accepts at most {settings.max_neurons}"))
+    field = "lyapunov.layers" if lyap >= ctrl else "controller.layers"
+    errors = limit_errors(params.time_limit_s, lyap + ctrl, settings, field, f" (V: {lyap}, controller: {ctrl})")
     if errors:
         raise ApiError(422, "the request exceeds this server's limits", errors)
     wanted = params.conditions or list(CONDITIONS)
     limit = params.time_limit_s if params.time_limit_s is not None else settings.time_limit_default_s
     return TaskSpec(
-        certificate=cert.model_dump(mode="json"),
+        certificate=compress_certificate(cert.model_dump_json().encode()),
         conditions=tuple(c for c in CONDITIONS if c in wanted),
         mode=params.mode,
         time_limit_s=limit,
+        neurons=lyap + ctrl,
         ray_address=settings.ray_address,
-    )
-
-
-def spec_to_json(spec: TaskSpec) -> dict[str, Any]:
-    """A ``TaskSpec`` as JSON data (stored with the job, so a restarted server can run it again)."""
-    return {
-        "certificate": spec.certificate,
-        "conditions": list(spec.conditions),
-        "mode": spec.mode,
-        "time_limit_s": spec.time_limit_s,
-        "ray_address": spec.ray_address,
-    }
-
-
-def spec_from_json(data: dict[str, Any]) -> TaskSpec:
-    return TaskSpec(
-        certificate=data["certificate"],
-        conditions=tuple(data["conditions"]),
-        mode=data["mode"],
-        time_limit_s=float(data["time_limit_s"]),
-        ray_address=data.get("ray_address"),
     )
 
 
 # -- responses ----------------------------------------------------------------------------------------
 
 
-class JobProgress(BaseModel):
-    """The latest progress report of a running job (V units; seconds since the condition started)."""
-
-    condition: Condition
-    elapsed_s: float
-    best_bound: float | None = Field(None, description="best proven upper bound on the violation so far")
-    best_violation: float | None = Field(None, description="largest violation found so far (> 0: violated)")
-    nodes: int = 0
-
-
 class JobError(BaseModel):
     """Why a job failed: ``code`` is one of invalid, unavailable, internal, crashed, deadline, shutdown,
     interrupted."""
 
-    code: str
+    code: ErrorCode
     message: str
     errors: list[dict[str, str]] = Field(default_factory=list)
 
@@ -223,7 +231,10 @@ class JobView(BaseModel):
     conditions: list[Condition]
     mode: Mode
     time_limit_s: float
-    progress: JobProgress | None = None
+    progress: Progress | None = Field(
+        None, description="the verifier's latest progress report while running (V units; s since the "
+        "condition started): best_bound is proven for the whole condition, best_violation is confirmed or null"
+    )
     result: VerificationReport | None = Field(None, description="the verification report, once done")
     error: JobError | None = None
 
@@ -247,9 +258,9 @@ class JobView(BaseModel):
             finished_at=record.finished_at,
             elapsed_s=elapsed,
             attempts=record.attempts,
-            conditions=record.request["conditions"],
-            mode=record.request["mode"],
-            time_limit_s=record.request["time_limit_s"],
+            conditions=record.conditions,
+            mode=record.mode,
+            time_limit_s=record.time_limit_s,
             progress=record.progress,
             result=record.result,
             error=error,
@@ -257,9 +268,10 @@ class JobView(BaseModel):
 
 
 class Health(BaseModel):
-    """``GET /health``: the pool's state (``ready`` workers are started; ``busy`` are solving)."""
+    """``GET /health``: the pool's state (``ready`` workers are live processes; ``busy`` are solving;
+    ``status`` is ``degraded`` while fewer are ready than configured, e.g. just after a worker died)."""
 
-    status: Literal["ok"] = "ok"
+    status: Literal["ok", "degraded"] = "ok"
     workers: int
     ready: int
     busy: int

@@ -37,16 +37,24 @@ class Settings(BaseModel):
     max_body_bytes: int = Field(4_000_000, ge=1024, description="cap on a request body; larger gets 413")
     token: SecretStr | None = Field(None, description="bearer token required on /verify and /jobs if set")
     db_path: Path = Field(Path("lyapcert-jobs.sqlite3"), description="SQLite file holding jobs and results")
-    result_ttl_s: float = Field(7 * 86400.0, gt=0, description="finished jobs are deleted after this long")
+    result_ttl_s: float = Field(86400.0, gt=0, description="finished jobs are deleted this long after they finish")
+    max_store_bytes: int = Field(
+        256 * 1024 * 1024, ge=1024 * 1024,
+        description="past this size of the job store, the oldest finished jobs are deleted (space given back)",
+    )
     max_attempts: int = Field(
         2, ge=1, description="times a job may start; a job interrupted on its last attempt is failed"
     )
     deadline_grace_s: float = Field(
         30.0, gt=0, description="a solve is killed after time_limit_s x (conditions + 1) plus this"
     )
-    max_connections: int | None = Field(
-        None, ge=1, description="concurrent HTTP connections before uvicorn answers 503 (default: no cap)"
+    max_connections: int = Field(
+        256, ge=1, description="concurrent HTTP connections and requests before uvicorn answers 503"
     )
+    header_timeout_s: float = Field(
+        10.0, gt=0, description="a connection that has not sent a whole request head within this is closed"
+    )
+    keep_alive_s: float = Field(5.0, gt=0, description="an idle keep-alive connection is closed after this")
     verify_target: str = Field(
         "verifier.verify:verify_certificate",
         pattern=r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$",

@@ -1,14 +1,25 @@
 """The SQLite job store: every job, its request, progress and result survive a server restart.
 
-One table, ``jobs``; times are Unix seconds (float).  Status moves only forward,
-``queued -> running -> done | failed | cancelled`` (and ``running -> queued`` when a restarted server
-re-queues an interrupted job), and every transition is a conditional ``UPDATE`` so that a cancel racing
-a finishing solve has exactly one winner.  Access is serialised by a lock on one connection (WAL mode).
+Two tables.  ``jobs`` holds one small row per job: status, the request's options, times, progress, result
+and error; every status read touches only this table.  ``specs`` holds the one compact copy of an active
+job's certificate (zlib-compressed JSON, see ``api.tasks``), written once at submission and deleted when
+the job finishes, so a finished job keeps only its answer.  Times are Unix seconds (float).
+
+Status moves only forward, ``queued -> running -> done | failed | cancelled`` (and ``running -> queued``
+when a restarted server re-queues an interrupted job), and every transition is a conditional ``UPDATE`` so
+that a cancel racing a finishing solve has exactly one winner.  Access is serialised by a lock on one
+connection (WAL mode).
+
+Retention: finished jobs are deleted ``result_ttl_s`` after they finish, and the oldest finished jobs go
+first whenever the file passes ``max_bytes``.  Space is given back to the file system: the database uses
+incremental auto-vacuum and the write-ahead log is truncated after each purge.
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import os
 import sqlite3
 import threading
 import time
@@ -16,35 +27,67 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from api.tasks import TaskSpec
+
+log = logging.getLogger(__name__)
+
 JobStatus = Literal["queued", "running", "done", "failed", "cancelled"]
-ACTIVE: tuple[JobStatus, ...] = ("queued", "running")
 FINISHED: tuple[JobStatus, ...] = ("done", "failed", "cancelled")
+
+SCHEMA_VERSION = 2
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS jobs (
-    id          TEXT PRIMARY KEY,
-    status      TEXT NOT NULL,
-    request     TEXT NOT NULL,
-    created_at  REAL NOT NULL,
-    started_at  REAL,
-    finished_at REAL,
-    attempts    INTEGER NOT NULL DEFAULT 0,
-    progress    TEXT,
-    result      TEXT,
-    error       TEXT
+    id           TEXT PRIMARY KEY,
+    status       TEXT NOT NULL,
+    conditions   TEXT NOT NULL,
+    mode         TEXT NOT NULL,
+    time_limit_s REAL NOT NULL,
+    neurons      INTEGER NOT NULL,
+    ray_address  TEXT,
+    spec_bytes   INTEGER NOT NULL,
+    created_at   REAL NOT NULL,
+    started_at   REAL,
+    finished_at  REAL,
+    attempts     INTEGER NOT NULL DEFAULT 0,
+    progress     TEXT,
+    result       TEXT,
+    error        TEXT
 );
 CREATE INDEX IF NOT EXISTS jobs_status ON jobs (status, created_at);
+CREATE INDEX IF NOT EXISTS jobs_finished ON jobs (finished_at);
+CREATE TABLE IF NOT EXISTS specs (
+    id          TEXT PRIMARY KEY,
+    certificate BLOB NOT NULL
+);
 """
+
+_COLUMNS = (
+    "id, status, conditions, mode, time_limit_s, neurons, ray_address, spec_bytes, created_at, started_at, "
+    "finished_at, attempts, progress, result, error"
+)
+
+WAL_LIMIT_BYTES = 4 * 1024 * 1024
+"""The write-ahead log is truncated to this after a checkpoint (SQLite's ``journal_size_limit``)."""
+
+
+class StoreError(Exception):
+    """The job store cannot be opened or written; the message names the path and the reason."""
 
 
 @dataclass(frozen=True)
 class JobRecord:
-    """One row of ``jobs``, decoded.  ``request`` is the ``TaskSpec`` as JSON data; ``error`` is
-    ``{"code", "message", "errors"}``."""
+    """One row of ``jobs``, decoded (without the certificate: see ``JobStore.spec``).  ``error`` is
+    ``{"code", "message", "errors"}``; ``spec_bytes`` is the size of the stored certificate."""
 
     id: str
     status: JobStatus
-    request: dict[str, Any]
+    conditions: list[str]
+    mode: str
+    time_limit_s: float
+    neurons: int
+    ray_address: str | None
+    spec_bytes: int
     created_at: float
     started_at: float | None
     finished_at: float | None
@@ -61,7 +104,12 @@ class JobRecord:
         return cls(
             id=row["id"],
             status=row["status"],
-            request=json.loads(row["request"]),
+            conditions=json.loads(row["conditions"]),
+            mode=row["mode"],
+            time_limit_s=row["time_limit_s"],
+            neurons=row["neurons"],
+            ray_address=row["ray_address"],
+            spec_bytes=row["spec_bytes"],
             created_at=row["created_at"],
             started_at=row["started_at"],
             finished_at=row["finished_at"],
@@ -76,21 +124,92 @@ def _dump(value: Any) -> str | None:
     return None if value is None else json.dumps(value, allow_nan=False)
 
 
+def _check_path(path: Path) -> None:
+    """Raise ``StoreError`` for a store path that cannot work, before SQLite gives a vaguer answer."""
+    if path.is_dir():
+        raise StoreError(f"job store {path}: is a directory, not a file")
+    parent = path.parent
+    for ancestor in (parent, *parent.parents):
+        if ancestor.exists():
+            if not ancestor.is_dir():
+                raise StoreError(f"job store {path}: {ancestor} is a file, not a directory")
+            break
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StoreError(f"job store {path}: cannot create {parent}: {exc.strerror or exc}") from None
+    if path.exists() and not os.access(path, os.R_OK | os.W_OK):
+        raise StoreError(f"job store {path}: the file is not readable and writable by this user")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise StoreError(f"job store {path}: the directory {parent} is not writable (SQLite needs its WAL there)")
+
+
 class JobStore:
     """Jobs in one SQLite file (``path``; ``:memory:`` for a throwaway store).  Finished jobs older than
-    ``result_ttl_s`` are invisible at once and deleted by ``purge``."""
+    ``result_ttl_s`` are invisible at once and deleted by ``purge``, which also deletes the oldest finished
+    jobs while the file is larger than ``max_bytes``.  Raises ``StoreError`` when the file cannot be
+    opened and written."""
 
-    def __init__(self, path: str | Path, result_ttl_s: float = float("inf")):
-        self.result_ttl_s = result_ttl_s
-        if str(path) != ":memory:":
-            Path(path).parent.mkdir(parents=True, exist_ok=True)
-        self._db = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None, timeout=30)
-        self._db.row_factory = sqlite3.Row
+    def __init__(self, path: str | Path, result_ttl_s: float = float("inf"), max_bytes: int | None = None):
+        self.path, self.result_ttl_s, self.max_bytes = str(path), result_ttl_s, max_bytes
+        if self.path != ":memory:":
+            _check_path(Path(path))
         self._lock = threading.Lock()
-        with self._lock:
-            self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=NORMAL")
-            self._db.executescript(_SCHEMA)
+        try:
+            self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=30)
+            self._db.row_factory = sqlite3.Row
+            with self._lock:
+                self._open()
+        except sqlite3.Error as exc:
+            raise StoreError(f"job store {path}: {exc}") from None
+
+    def _open(self) -> None:
+        db = self._db
+        old = db.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'jobs'").fetchone()
+        version = db.execute("PRAGMA user_version").fetchone()[0]
+        if old is None:
+            db.execute("PRAGMA auto_vacuum = INCREMENTAL")  # only takes effect before the first table
+        db.execute("PRAGMA journal_mode = WAL")
+        db.execute("PRAGMA synchronous = NORMAL")
+        db.execute(f"PRAGMA journal_size_limit = {WAL_LIMIT_BYTES}")
+        db.execute("BEGIN IMMEDIATE")  # fails here, not on the first job, when the file is read-only
+        try:
+            if old is not None and version < SCHEMA_VERSION:
+                self._migrate_v1()
+            for statement in _SCHEMA.split(";"):
+                if statement.strip():
+                    db.execute(statement)
+            db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+            db.execute("COMMIT")
+        except BaseException:
+            db.execute("ROLLBACK")
+            raise
+
+    def _migrate_v1(self) -> None:
+        """A store of version 1 (one table with the request as JSON text): finished jobs keep their
+        answers; unfinished ones are failed (their requests are not carried over: submit them again)."""
+        db = self._db
+        db.execute("ALTER TABLE jobs RENAME TO jobs_v1")
+        db.execute("DROP INDEX IF EXISTS jobs_status")
+        for statement in _SCHEMA.split(";"):
+            if statement.strip():
+                db.execute(statement)
+        now = time.time()
+        error = _dump({"code": "interrupted", "message": "the job store was upgraded while this job was "
+                       "unfinished; submit it again", "errors": []})
+        rows = db.execute("SELECT * FROM jobs_v1").fetchall()
+        for row in rows:
+            request = json.loads(row["request"])
+            finished = row["status"] in FINISHED
+            db.execute(
+                f"INSERT INTO jobs ({_COLUMNS}) VALUES (?, ?, ?, ?, ?, 0, ?, 0, ?, ?, ?, ?, NULL, ?, ?)",
+                (row["id"], row["status"] if finished else "failed", json.dumps(request["conditions"]),
+                 request["mode"], request["time_limit_s"], request.get("ray_address"), row["created_at"],
+                 row["started_at"], row["finished_at"] if finished else now, row["attempts"], row["result"],
+                 row["error"] if finished else error),
+            )
+        db.execute("DROP TABLE jobs_v1")
+        log.warning("job store %s upgraded to version %d (%d jobs)", self.path, SCHEMA_VERSION, len(rows))
 
     def close(self) -> None:
         with self._lock:
@@ -100,28 +219,56 @@ class JobStore:
         with self._lock:
             return self._db.execute(sql, params)
 
-    def create(self, job_id: str, request: dict[str, Any], now: float | None = None) -> JobRecord:
-        """Insert a queued job."""
+    def create(self, job_id: str, spec: TaskSpec, now: float | None = None) -> JobRecord:
+        """Insert a queued job and its certificate."""
         now = time.time() if now is None else now
-        self._execute(
-            "INSERT INTO jobs (id, status, request, created_at) VALUES (?, 'queued', ?, ?)",
-            (job_id, _dump(request), now),
-        )
+        with self._lock:
+            self._db.execute("BEGIN")
+            try:
+                self._db.execute(
+                    "INSERT INTO jobs (id, status, conditions, mode, time_limit_s, neurons, ray_address, "
+                    "spec_bytes, created_at) VALUES (?, 'queued', ?, ?, ?, ?, ?, ?, ?)",
+                    (job_id, json.dumps(list(spec.conditions)), spec.mode, spec.time_limit_s, spec.neurons,
+                     spec.ray_address, len(spec.certificate), now),
+                )
+                self._db.execute("INSERT INTO specs (id, certificate) VALUES (?, ?)", (job_id, spec.certificate))
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
         record = self.get(job_id)
         assert record is not None
         return record
 
     def get(self, job_id: str, now: float | None = None) -> JobRecord | None:
-        """The job, or None when unknown or expired."""
+        """The job (never its certificate), or None when unknown or expired."""
         now = time.time() if now is None else now
         with self._lock:
-            row = self._db.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
+            row = self._db.execute(f"SELECT {_COLUMNS} FROM jobs WHERE id = ?", (job_id,)).fetchone()
         if row is None or (row["finished_at"] is not None and row["finished_at"] < now - self.result_ttl_s):
             return None
         return JobRecord.from_row(row)
 
+    def spec(self, record: JobRecord) -> TaskSpec | None:
+        """The job's ``TaskSpec``, or None once its certificate is gone (the job finished)."""
+        with self._lock:
+            row = self._db.execute("SELECT certificate FROM specs WHERE id = ?", (record.id,)).fetchone()
+        if row is None:
+            return None
+        return TaskSpec(
+            certificate=bytes(row["certificate"]),
+            conditions=tuple(record.conditions),  # type: ignore[arg-type]
+            mode=record.mode,  # type: ignore[arg-type]
+            time_limit_s=record.time_limit_s,
+            neurons=record.neurons,
+            ray_address=record.ray_address,
+        )
+
     def delete(self, job_id: str) -> None:
-        self._execute("DELETE FROM jobs WHERE id = ?", (job_id,))
+        with self._lock:
+            self._db.execute("DELETE FROM specs WHERE id = ?", (job_id,))
+            self._db.execute("DELETE FROM jobs WHERE id = ?", (job_id,))
+            self._db.execute("PRAGMA incremental_vacuum")
 
     def mark_running(self, job_id: str, now: float | None = None) -> bool:
         """``queued -> running``; counts an attempt and clears stale progress."""
@@ -146,15 +293,21 @@ class JobStore:
         error: dict[str, Any] | None = None,
         now: float | None = None,
     ) -> bool:
-        """An active job becomes ``done``/``failed``/``cancelled``; False if it had finished already."""
+        """An active job becomes ``done``/``failed``/``cancelled`` and its certificate is deleted (its
+        space given back); False if it had finished already."""
         assert status in FINISHED
         now = time.time() if now is None else now
-        cur = self._execute(
-            "UPDATE jobs SET status = ?, finished_at = ?, result = ?, error = ? "
-            "WHERE id = ? AND status IN ('queued', 'running')",
-            (status, now, _dump(result), _dump(error), job_id),
-        )
-        return cur.rowcount == 1
+        with self._lock:
+            cur = self._db.execute(
+                "UPDATE jobs SET status = ?, finished_at = ?, result = ?, error = ? "
+                "WHERE id = ? AND status IN ('queued', 'running')",
+                (status, now, _dump(result), _dump(error), job_id),
+            )
+            if cur.rowcount != 1:
+                return False
+            self._db.execute("DELETE FROM specs WHERE id = ?", (job_id,))
+            self._db.execute("PRAGMA incremental_vacuum")
+        return True
 
     def recover(self, max_attempts: int, now: float | None = None) -> tuple[list[JobRecord], int]:
         """After a restart: jobs left ``running`` are re-queued, or failed as interrupted once they have
@@ -171,22 +324,48 @@ class JobStore:
                 "WHERE status = 'running' AND attempts >= ?",
                 (now, error, max_attempts),
             ).rowcount
+            self._db.execute("DELETE FROM specs WHERE id IN (SELECT id FROM jobs WHERE status IN "
+                             "('done', 'failed', 'cancelled'))")
             self._db.execute("UPDATE jobs SET status = 'queued' WHERE status = 'running'")
             rows = self._db.execute(
-                "SELECT * FROM jobs WHERE status = 'queued' ORDER BY created_at"
+                f"SELECT {_COLUMNS} FROM jobs WHERE status = 'queued' ORDER BY created_at"
             ).fetchall()
         return [JobRecord.from_row(r) for r in rows], failed
 
+    def size_bytes(self) -> int:
+        """The bytes the store uses in its file (pages in use; the write-ahead log aside)."""
+        with self._lock:
+            pages = self._db.execute("PRAGMA page_count").fetchone()[0]
+            free = self._db.execute("PRAGMA freelist_count").fetchone()[0]
+            size = self._db.execute("PRAGMA page_size").fetchone()[0]
+        return (pages - free) * size
+
     def purge(self, now: float | None = None) -> int:
-        """Delete finished jobs older than ``result_ttl_s``; returns how many."""
+        """Delete finished jobs older than ``result_ttl_s``, then the oldest finished jobs while the store
+        is over ``max_bytes``; give the space back.  Returns how many jobs were deleted."""
         now = time.time() if now is None else now
-        if self.result_ttl_s == float("inf"):
-            return 0
-        cur = self._execute(
-            "DELETE FROM jobs WHERE status IN ('done', 'failed', 'cancelled') AND finished_at < ?",
-            (now - self.result_ttl_s,),
-        )
-        return cur.rowcount
+        removed = 0
+        with self._lock:
+            if self.result_ttl_s != float("inf"):
+                removed += self._db.execute(
+                    "DELETE FROM jobs WHERE status IN ('done', 'failed', 'cancelled') AND finished_at < ?",
+                    (now - self.result_ttl_s,),
+                ).rowcount
+        while self.max_bytes is not None and self.size_bytes() > self.max_bytes:
+            with self._lock:
+                oldest = self._db.execute(
+                    "SELECT id FROM jobs WHERE status IN ('done', 'failed', 'cancelled') "
+                    "ORDER BY finished_at LIMIT 64"
+                ).fetchall()
+                if not oldest:
+                    break
+                self._db.executemany("DELETE FROM jobs WHERE id = ?", [(r["id"],) for r in oldest])
+                self._db.execute("PRAGMA incremental_vacuum")
+            removed += len(oldest)
+        with self._lock:
+            self._db.execute("PRAGMA incremental_vacuum")
+            self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        return removed
 
     def counts(self) -> dict[str, int]:
         with self._lock:

@@ -3,8 +3,10 @@
 Protocol over one duplex ``multiprocessing`` connection (all messages are tuples):
 
 * parent -> worker: ``("run", task_id, TaskSpec)`` or ``("stop",)``
-* worker -> parent: ``("ready", pid)`` once, then per task any number of ``("progress", task_id, Progress)``
-  and exactly one ``("done", task_id, report_json)`` or ``("error", task_id, TaskError)``.
+* worker -> parent: ``("ready", pid)`` once, then per task ``("started", task_id, None)`` as soon as the
+  task is received, any number of ``("progress", task_id, Progress)`` and exactly one
+  ``("done", task_id, report_json)`` or ``("error", task_id, TaskError)``.  A worker that dies before
+  ``started`` never began the task, so the pool runs it on another worker.
 
 A second, one-way *lifeline* pipe is held open by the parent; when the parent dies (even by SIGKILL) the
 worker sees end-of-file on it and exits, so no orphaned solve keeps running.  Cancellation is done by the
@@ -14,6 +16,7 @@ parent killing this process, so nothing here needs to be interruptible.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import importlib
 import logging
 import math
@@ -21,56 +24,17 @@ import os
 import threading
 import time
 import traceback
-from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
-from typing import Any, Literal
+from typing import Any
 
+from api.tasks import TaskError, TaskSpec
 from verifier.certificate import CertificateError, parse_certificate
-from verifier.results import Condition, Mode, Progress, VerificationReport, VerifyOptions
+from verifier.results import Progress, VerificationReport
 
 log = logging.getLogger(__name__)
 
 PROGRESS_INTERVAL_S = 0.2
 """Progress messages are sent at most this often (s); the latest one always wins."""
-
-
-@dataclass(frozen=True)
-class TaskSpec:
-    """One verification to run: the validated certificate (as JSON data) and the request's options."""
-
-    certificate: dict[str, Any]
-    conditions: tuple[Condition, ...]
-    mode: Mode
-    time_limit_s: float
-    ray_address: str | None = None
-
-    def options(self, progress: Any = None) -> VerifyOptions:
-        """The verifier options: single-threaded, in-process (the pool provides the parallelism), or the
-        sub-problems on the server's Ray cluster when one is configured."""
-        return VerifyOptions(
-            conditions=self.conditions,
-            mode=self.mode,
-            time_limit_s=self.time_limit_s,
-            workers=1,
-            threads=1,
-            progress=progress,
-            ray_address=self.ray_address,
-        )
-
-    def wall_budget_s(self, grace_s: float) -> float:
-        """Seconds after which the parent kills the solve: the time limit for each condition and one more
-        for the region-of-attraction estimate that follows a full proof, plus ``grace_s``."""
-        return self.time_limit_s * (len(self.conditions) + 1) + grace_s
-
-
-@dataclass(frozen=True)
-class TaskError:
-    """Why a task failed: ``code`` is ``invalid`` (the verifier rejected the input, ``errors`` names the
-    fields), ``unavailable`` (the verifier could not be loaded) or ``internal`` (a bug)."""
-
-    code: Literal["invalid", "unavailable", "internal"]
-    message: str
-    errors: list[tuple[str, str]] = field(default_factory=list)
 
 
 def resolve_target(target: str) -> Any:
@@ -95,8 +59,8 @@ class _ProgressSender:
         if now - self._last < PROGRESS_INTERVAL_S:
             return
         self._last = now
-        clean = Progress(
-            condition=progress.condition,
+        clean = dataclasses.replace(
+            progress,
             elapsed_s=float(progress.elapsed_s),
             best_bound=_finite(progress.best_bound),
             best_violation=_finite(progress.best_violation),
@@ -120,7 +84,7 @@ def _watch_lifeline(lifeline: Connection) -> None:
 
 def _run(verify: Any, spec: TaskSpec, progress: _ProgressSender) -> tuple[str, Any]:
     try:
-        cert = parse_certificate(spec.certificate)
+        cert = parse_certificate(spec.document())
         report = verify(cert, spec.options(progress))
         if not isinstance(report, VerificationReport):
             raise TypeError(f"the verifier returned {type(report).__name__}, not a VerificationReport")
@@ -155,6 +119,11 @@ def worker_main(conn: Connection, lifeline: Connection, target: str) -> None:
         if message[0] != "run":
             return
         _, task_id, spec = message
+        try:
+            with send_lock:
+                conn.send(("started", task_id, None))
+        except (OSError, ValueError):
+            return
         if verify is None:
             kind, payload = "error", TaskError("unavailable", load_error)
         else:

@@ -26,6 +26,24 @@ FORMAT = "lyapcert/v1"
 
 MAX_METADATA_DEPTH = 32
 
+MAX_MAGNITUDE = 1e6
+"""The largest absolute value a certificate's numbers may take (weights, biases, A, B, the region, the
+controller's output bounds, eps1).  The MILP carries products of these (big-M bounds of every neuron over
+the region); past about 1e6 per entry they approach HiGHS's infinity (1e20) and its absolute tolerances
+(1e-6 to 1e-9) stop being meaningful, so such a claim could not be decided soundly."""
+
+
+def _too_large(value: Any, path: str) -> tuple[str, float] | None:
+    """The path and value of the first number in ``value`` (nested lists) with ``|x| > MAX_MAGNITUDE``."""
+    stack: list[tuple[Any, str]] = [(value, path)]
+    while stack:
+        item, where = stack.pop()
+        if isinstance(item, list):
+            stack.extend((child, f"{where}[{i}]") for i, child in reversed(list(enumerate(item))))
+        elif isinstance(item, float | int) and abs(item) > MAX_MAGNITUDE:
+            return where, float(item)
+    return None
+
 
 def _depth(value: Any, level: int = 0) -> int:
     """Nesting depth of a JSON value (stops counting past the limit)."""
@@ -275,6 +293,26 @@ class Certificate(BaseModel):
                 raise ValueError(f"{field}: expected {expected}, got {got}")
         return self
 
+    @model_validator(mode="after")
+    def _magnitudes(self) -> Certificate:
+        numbers: list[tuple[Any, str]] = [(self.eps1, "eps1")]
+        for name, net in (("lyapunov", self.lyapunov), ("controller", self.controller)):
+            for k, layer in enumerate(net.layers):
+                numbers += [(layer.weight, f"{name}.layers[{k}].weight"), (layer.bias, f"{name}.layers[{k}].bias")]
+        if isinstance(self.system, LinearSystem):
+            numbers += [(self.system.A, "system.A"), (self.system.B, "system.B")]
+        numbers += [(self.region.lower, "region.lower"), (self.region.upper, "region.upper")]
+        if self.controller.output_bounds is not None:
+            bounds = self.controller.output_bounds
+            numbers += [(bounds.lower, "controller.output_bounds.lower"),
+                        (bounds.upper, "controller.output_bounds.upper")]
+        for value, path in numbers:
+            found = None if value is None else _too_large(value, path)
+            if found is not None:
+                raise ValueError(f"{found[0]}: |{found[1]:g}| exceeds {MAX_MAGNITUDE:g}, the largest magnitude "
+                                 "the verifier can solve soundly (rescale the state or the networks)")
+        return self
+
     @property
     def state_dim(self) -> int:
         """n: 2N for a platoon, the size of A for a linear system."""
@@ -310,14 +348,15 @@ def errors_from_validation(exc: ValidationError) -> list[tuple[str, str]]:
 
 
 def parse_certificate(data: Any) -> Certificate:
-    """Validate a decoded JSON document; raises ``CertificateError`` naming every bad field."""
+    """Validate a decoded JSON document; raises ``CertificateError`` naming every bad field.  Types are
+    strict: a number must be a JSON number (``"5"`` and ``true`` are errors, not 5.0 and 1.0)."""
     if not isinstance(data, dict):
         raise CertificateError([("", f"the document must be a JSON object, got {type(data).__name__}")])
     fmt = data.get("format", FORMAT)
     if fmt != FORMAT:
         raise CertificateError([("format", f"unsupported format {fmt!r}; this verifier reads {FORMAT!r}")])
     try:
-        return Certificate.model_validate(data)
+        return Certificate.model_validate(data, strict=True)
     except ValidationError as exc:
         raise CertificateError(errors_from_validation(exc)) from None
 

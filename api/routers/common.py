@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
+from fastapi import Request
+
 from api.errors import ApiError, ErrorBody
-from api.pool import PoolFullError
+from api.pool import PoolClosedError, PoolFullError, WorkerPool
 
 RETRY_AFTER_S = 2
 
@@ -47,6 +49,7 @@ def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
         404: "no such job (or it expired)",
         409: "the job has already finished",
         413: "the body is larger than the server's limit",
+        415: "the body is not sent as `Content-Type: application/json`",
         422: "the body is not a valid request; `errors` names the fields",
         500: "the verifier failed on this input (a bug: please report it with the certificate)",
         503: "every worker is busy and the queue is full; retry after `Retry-After` seconds",
@@ -57,3 +60,31 @@ def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
 
 def over_capacity(exc: PoolFullError) -> ApiError:
     return ApiError(503, f"over capacity: {exc}", headers={"Retry-After": str(RETRY_AFTER_S)})
+
+
+def capacity_error(exc: PoolFullError | PoolClosedError) -> ApiError:
+    if isinstance(exc, PoolClosedError):
+        return ApiError(503, "the server is shutting down", headers={"Retry-After": str(RETRY_AFTER_S)})
+    return over_capacity(exc)
+
+
+async def _discard_body(request: Request) -> None:
+    async for _ in request.stream():  # read and drop, chunk by chunk: nothing is kept or parsed
+        pass
+
+
+async def read_json_body(request: Request, pool: WorkerPool) -> bytes:
+    """The raw body of a ``/verify`` or ``/jobs`` request, after the checks that need no parsing: 415
+    unless it is sent as ``application/json`` (so a plain cross-site form or text POST cannot start a
+    solve), and 503 when the pool has no room; the body is then discarded unread."""
+    media_type = request.headers.get("content-type", "").split(";", 1)[0].strip().lower()
+    if media_type != "application/json":
+        await _discard_body(request)
+        raise ApiError(415, f"send the body as Content-Type: application/json (got {media_type or 'none'!r})",
+                       [("content-type", "must be application/json")])
+    try:
+        pool.check_room()
+    except (PoolFullError, PoolClosedError) as exc:
+        await _discard_body(request)
+        raise capacity_error(exc) from None
+    return await request.body()

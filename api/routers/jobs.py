@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 from typing import Annotated, Any
 
@@ -9,16 +10,18 @@ from fastapi import APIRouter, Path, Request
 from fastapi.responses import JSONResponse
 from starlette.concurrency import run_in_threadpool
 
-from api.deps import Authorized, JobsDep, SettingsDep
+from api.deps import Authorized, JobsDep, PoolDep, SettingsDep
 from api.errors import ApiError
 from api.pool import PoolClosedError, PoolFullError
-from api.routers.common import VERIFY_BODY, error_responses, over_capacity
+from api.routers.common import VERIFY_BODY, capacity_error, error_responses, read_json_body
 from api.schemas import JobView, parse_verify_request
 from api.store import JobRecord
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], dependencies=[Authorized])
 
-JobId = Annotated[str, Path(description="the id `POST /jobs` returned", pattern=r"^[0-9a-f]{32}$")]
+JobId = Annotated[str, Path(description="the id `POST /jobs` returned (32 hex digits)")]
+
+_JOB_ID = re.compile(r"^[0-9a-f]{32}$")
 
 
 def view(record: JobRecord) -> dict[str, Any]:
@@ -29,7 +32,8 @@ def view(record: JobRecord) -> dict[str, Any]:
 
 
 def _get(jobs: JobsDep, job_id: str) -> JobRecord:
-    record = jobs.store.get(job_id)
+    """The job; 404 for an unknown, expired or malformed id alike (an id that cannot exist is unknown)."""
+    record = jobs.store.get(job_id) if _JOB_ID.match(job_id) else None
     if record is None:
         raise ApiError(404, f"no job {job_id} (unknown, or its result expired)", [("job_id", "not found")])
     return record
@@ -40,17 +44,15 @@ def _get(jobs: JobsDep, job_id: str) -> JobRecord:
     status_code=202,
     openapi_extra=VERIFY_BODY,
     response_model=JobView,
-    responses=error_responses(400, 401, 413, 422, 503),
+    responses=error_responses(400, 401, 413, 415, 422, 503),
 )
-async def submit_job(request: Request, settings: SettingsDep, jobs: JobsDep) -> JSONResponse:
+async def submit_job(request: Request, settings: SettingsDep, jobs: JobsDep, pool: PoolDep) -> JSONResponse:
     """Queue a verification (same body as ``POST /verify``); 202 with the job and its ``Location``."""
-    spec = await parse_verify_request(await request.body(), settings)
+    spec = await parse_verify_request(await read_json_body(request, pool), settings)
     try:
         record = await run_in_threadpool(jobs.submit, spec)
-    except PoolFullError as exc:
-        raise over_capacity(exc) from None
-    except PoolClosedError:
-        raise ApiError(503, "the server is shutting down") from None
+    except (PoolFullError, PoolClosedError) as exc:
+        raise capacity_error(exc) from None
     return JSONResponse(view(record), status_code=202, headers={"Location": f"/jobs/{record.id}"})
 
 

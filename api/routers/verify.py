@@ -10,7 +10,7 @@ from fastapi.responses import JSONResponse
 from api.deps import Authorized, PoolDep, SettingsDep
 from api.errors import ApiError
 from api.pool import PoolClosedError, PoolFullError, TaskOutcome
-from api.routers.common import VERIFY_BODY, error_responses, over_capacity
+from api.routers.common import VERIFY_BODY, capacity_error, error_responses, read_json_body
 from api.schemas import parse_verify_request
 from verifier.results import VerificationReport
 
@@ -38,19 +38,17 @@ def outcome_response(outcome: TaskOutcome) -> JSONResponse:
     openapi_extra=VERIFY_BODY,
     responses={
         200: {"model": VerificationReport, "description": "what `python -m verifier verify --json` prints"},
-        **error_responses(400, 401, 413, 422, 500, 503, 504),
+        **error_responses(400, 401, 413, 415, 422, 500, 503, 504),
     },
 )
 async def verify(request: Request, settings: SettingsDep, pool: PoolDep) -> JSONResponse:
     """Verify the certificate in the body (optionally ``conditions``, ``mode``, ``time_limit_s``) and wait
     for the report.  Use ``POST /jobs`` for solves that may take long."""
-    spec = await parse_verify_request(await request.body(), settings)
+    spec = await parse_verify_request(await read_json_body(request, pool), settings)
     try:
         task = pool.submit(spec)
-    except PoolFullError as exc:
-        raise over_capacity(exc) from None
-    except PoolClosedError:
-        raise ApiError(503, "the server is shutting down") from None
+    except (PoolFullError, PoolClosedError) as exc:
+        raise capacity_error(exc) from None
     result = asyncio.wrap_future(task.future)
     gone = asyncio.ensure_future(_disconnected(request))
     gone.add_done_callback(lambda t: t.cancelled() or t.exception())  # never an unretrieved exception

@@ -66,6 +66,16 @@ SCHEMA_CASES = [
     ("nan-time", _set(["time_limit_s"], float("nan")), 422, "time_limit_s"),
     ("network-too-big", _wide_lyapunov, 422, "lyapunov.layers"),
     ("deep-metadata", _deep_metadata, 422, "metadata.a.a"),
+    # issue 11 item 4: finite but unsolvable magnitudes are the certificate's error, naming field and limit
+    ("huge-region", _set(["region", "upper"], [1e15]), 422, "region.upper[0]"),
+    ("huge-weight", _set(["lyapunov", "layers", 1, "weight", 0, 1], 1e25), 422, "lyapunov.layers[1].weight[0][1]"),
+    ("huge-matrix", _set(["system", "A", 0, 0], 1e308), 422, "system.A[0][0]"),
+    ("huge-bias", _set(["controller", "layers", 0, "bias"], [-2e6]), 422, "controller.layers[0].bias[0]"),
+    # issue 11 item 8: strict types, no coercion of strings or booleans to numbers
+    ("string-time", _set(["time_limit_s"], "5"), 422, "time_limit_s"),
+    ("bool-time", _set(["time_limit_s"], True), 422, "time_limit_s"),
+    ("string-weight", _set(["lyapunov", "layers", 0, "weight", 0, 0], "1.0"), 422, "lyapunov.layers[0].weight[0][0]"),
+    ("bool-eps", _set(["eps1"], True), 422, "eps1"),
 ]
 
 
@@ -126,10 +136,46 @@ def test_oversized_streamed_body(http, endpoint):
     _assert_error(http.post(endpoint, content=chunks(), headers={"content-type": "application/json"}), 413)
 
 
+def test_magnitude_error_names_the_limit(http, make_cert):
+    cert = make_cert()
+    cert["region"]["upper"] = [1e15]
+    body = _assert_error(http.post("/verify", json=cert), 422, "region.upper[0]")
+    assert "1e+06" in json.dumps(body)
+
+
+@pytest.mark.parametrize("endpoint", ENDPOINTS)
+@pytest.mark.parametrize("where", ["metadata", "weight"])
+def test_integer_literal_over_python_limit(http, make_cert, endpoint, where):
+    """issue 11 item 5: 5000 digits exceed Python's int conversion limit (4300): a 400, not a 500."""
+    cert = make_cert(metadata={"big": 0})
+    text = json.dumps(cert)
+    if where == "metadata":
+        text = text.replace('"big": 0', '"big": ' + "9" * 5000)
+    else:
+        text = text.replace('"weight": [[1.0], [-1.0]]', '"weight": [[' + "1" * 5000 + '], [-1.0]]')
+    body = _assert_error(http.post(endpoint, content=text, headers={"content-type": "application/json"}), 400)
+    assert "4300 digits" in body["detail"]
+
+
+@pytest.mark.parametrize("endpoint", ENDPOINTS)
+@pytest.mark.parametrize(
+    "content_type", ["text/plain", "application/x-www-form-urlencoded", "multipart/form-data; boundary=x", None]
+)
+def test_only_json_bodies(http, make_cert, endpoint, content_type):
+    """issue 11 item 8: a cross-site form or text POST (no CORS preflight) must not start a solve."""
+    headers = {} if content_type is None else {"content-type": content_type}
+    response = http.post(endpoint, content=json.dumps(make_cert()), headers=headers)
+    _assert_error(response, 415, "content-type")
+    ok = http.post(endpoint, content=json.dumps(make_cert()),
+                   headers={"content-type": "application/json; charset=utf-8"})
+    assert ok.status_code in (200, 202), ok.text
+
+
 def test_unknown_and_malformed_job_ids(http):
     _assert_error(http.get("/jobs/" + "0" * 32), 404, "job_id")
     _assert_error(http.delete("/jobs/" + "0" * 32), 404, "job_id")
-    _assert_error(http.get("/jobs/not-a-job-id"), 422, "job_id")
+    _assert_error(http.get("/jobs/not-a-job-id"), 404, "job_id")  # malformed is unknown too (issue 14)
+    _assert_error(http.delete("/jobs/not-a-job-id"), 404, "job_id")
 
 
 def test_unknown_route_and_method(http):

@@ -1,0 +1,83 @@
+"""What a task is, shared by the HTTP layer, the pool, the worker and the job store.
+
+A ``TaskSpec`` holds one compact copy of a validated request: the certificate as zlib-compressed canonical
+JSON (``Certificate.model_dump_json``; floats round-trip exactly) and the request's options.  Nothing here
+holds parsed models, so a queued job costs about the compressed size of its certificate.
+"""
+
+from __future__ import annotations
+
+import json
+import zlib
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from verifier.results import Condition, Mode, ProgressCallback, VerifyOptions
+
+COMPRESSION_LEVEL = 1
+"""zlib level for stored certificates: level 1 is several times faster than the default for most of the
+size gain on weight matrices."""
+
+
+def compress_certificate(certificate_json: bytes) -> bytes:
+    """The stored form of a certificate's JSON text."""
+    return zlib.compress(certificate_json, COMPRESSION_LEVEL)
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """One verification to run.  ``certificate`` is the validated certificate as zlib-compressed JSON
+    (``compress_certificate``); ``neurons`` is its hidden-neuron count as the server's cap counts it (V
+    plus the controller once per copy in the loop), kept so limits can be checked again without parsing."""
+
+    certificate: bytes
+    conditions: tuple[Condition, ...]
+    mode: Mode
+    time_limit_s: float
+    neurons: int
+    ray_address: str | None = None
+
+    def document(self) -> dict[str, Any]:
+        """The certificate as JSON data (decompressed and decoded; validate it with ``parse_certificate``)."""
+        return json.loads(zlib.decompress(self.certificate))
+
+    def options(self, progress: ProgressCallback | None = None) -> VerifyOptions:
+        """The verifier options: single-threaded, in-process (the pool provides the parallelism), or the
+        sub-problems on the server's Ray cluster when one is configured."""
+        return VerifyOptions(
+            conditions=self.conditions,
+            mode=self.mode,
+            time_limit_s=self.time_limit_s,
+            workers=1,
+            threads=1,
+            progress=progress,
+            ray_address=self.ray_address,
+        )
+
+    def wall_budget_s(self, grace_s: float) -> float:
+        """Seconds after which the parent kills the solve: the time limit for each condition and one more
+        for the region-of-attraction estimate that follows a full proof, plus ``grace_s``."""
+        return self.time_limit_s * (len(self.conditions) + 1) + grace_s
+
+
+ErrorCode = Literal["invalid", "unavailable", "internal", "crashed", "deadline", "shutdown", "interrupted"]
+"""Why a task failed:
+
+* ``invalid``: the verifier (or, for a recovered job, the server's current limits) rejected the input;
+  ``errors`` names the fields;
+* ``unavailable``: the verifier could not be loaded;
+* ``internal``: a bug in the verifier or the service;
+* ``crashed``: the worker process died during the solve;
+* ``deadline``: the solve ran past its time limits plus the grace and was killed;
+* ``shutdown``: the server stopped (a job is then left for the next server);
+* ``interrupted``: a job was running when the server stopped on its last allowed attempt.
+"""
+
+
+@dataclass(frozen=True)
+class TaskError:
+    """Why a task failed (``code``: see ``ErrorCode``); ``errors`` are ``(field, message)`` pairs."""
+
+    code: ErrorCode
+    message: str
+    errors: list[tuple[str, str]] = field(default_factory=list)
