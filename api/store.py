@@ -268,7 +268,7 @@ class JobStore:
         with self._lock:
             self._db.execute("DELETE FROM specs WHERE id = ?", (job_id,))
             self._db.execute("DELETE FROM jobs WHERE id = ?", (job_id,))
-            self._db.execute("PRAGMA incremental_vacuum")
+            self._db.executescript("PRAGMA incremental_vacuum;")  # execute() would free one page
 
     def mark_running(self, job_id: str, now: float | None = None) -> bool:
         """``queued -> running``; counts an attempt and clears stale progress."""
@@ -306,7 +306,7 @@ class JobStore:
             if cur.rowcount != 1:
                 return False
             self._db.execute("DELETE FROM specs WHERE id = ?", (job_id,))
-            self._db.execute("PRAGMA incremental_vacuum")
+            self._db.executescript("PRAGMA incremental_vacuum;")  # execute() would free one page
         return True
 
     def recover(self, max_attempts: int, now: float | None = None) -> tuple[list[JobRecord], int]:
@@ -355,15 +355,15 @@ class JobStore:
             with self._lock:
                 oldest = self._db.execute(
                     "SELECT id FROM jobs WHERE status IN ('done', 'failed', 'cancelled') "
-                    "ORDER BY finished_at LIMIT 64"
+                    "ORDER BY finished_at LIMIT 8"
                 ).fetchall()
                 if not oldest:
                     break
                 self._db.executemany("DELETE FROM jobs WHERE id = ?", [(r["id"],) for r in oldest])
-                self._db.execute("PRAGMA incremental_vacuum")
+                self._db.executescript("PRAGMA incremental_vacuum;")  # execute() would free one page
             removed += len(oldest)
         with self._lock:
-            self._db.execute("PRAGMA incremental_vacuum")
+            self._db.executescript("PRAGMA incremental_vacuum;")  # execute() would free one page
             self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
         return removed
 

@@ -1,0 +1,228 @@
+"""Regression tests for issue 11 (service hardening), each against a real uvicorn on 127.0.0.1."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import httpx
+import pytest
+
+from api.__main__ import auth_warning
+from api.schemas import parse_verify_body
+from api.settings import Settings
+from api.testing import REPO_ROOT, ServerProcess
+
+STUB = {"verify_target": "api.testing:stub_verify", "access_log": False, "deadline_grace_s": 1}
+
+
+def _children(pid: int) -> list[int]:
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True, check=False)
+    return [int(p) for p in out.stdout.split()]
+
+
+def _kill(pid: int) -> None:
+    with contextlib.suppress(ProcessLookupError):
+        os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.parametrize("with_forkserver", [False, True])
+def test_dead_idle_workers_are_replaced_and_no_request_fails(tmp_path, make_cert, poll, with_forkserver):
+    """Item 1: kill -9 the idle workers (and the forkserver): /health stops listing them, says degraded
+    until replaced, and every request right after the kill still succeeds."""
+    server = ServerProcess(tmp_path, STUB | {"workers": 2})
+    url = server.start()
+    try:
+        with httpx.Client(base_url=url, timeout=30) as http:
+            old = http.get("/health").json()["worker_pids"]
+            assert len(old) == 2
+            forkservers = [p for p in _children(server.pid) if p not in old] if with_forkserver else []
+            for pid in old + forkservers:
+                _kill(pid)
+            answers = [http.post("/verify", json=make_cert()) for _ in range(4)]  # at once, before any check
+            assert [a.status_code for a in answers] == [200] * 4, [a.text for a in answers]
+            health = poll(lambda: (h := http.get("/health").json())["ready"] == 2 and h, timeout_s=30)
+            assert health["status"] == "ok" and not set(health["worker_pids"]) & set(old)
+            job = http.post("/jobs", json=make_cert()).json()["id"]
+            assert poll(lambda: http.get(f"/jobs/{job}").json()["status"] == "done")
+    finally:
+        server.stop()
+
+
+def test_health_reports_only_live_workers(tmp_path, poll):
+    server = ServerProcess(tmp_path, STUB | {"workers": 1})
+    url = server.start()
+    try:
+        with httpx.Client(base_url=url, timeout=30) as http:
+            (pid,) = http.get("/health").json()["worker_pids"]
+            _kill(pid)
+            seen = poll(lambda: (h := http.get("/health").json())["worker_pids"] != [pid] and h, timeout_s=10)
+            assert pid not in seen["worker_pids"]
+            assert seen["status"] == "degraded" or seen["ready"] == 1
+    finally:
+        server.stop()
+
+
+def test_over_capacity_answers_503_before_parsing(tmp_path, make_cert, poll):
+    """Item 2: with the queue full, a body (here one that is not even JSON) gets 503, not 400."""
+    server = ServerProcess(tmp_path, STUB | {"workers": 1, "queue_size": 0})
+    url = server.start()
+    try:
+        with httpx.Client(base_url=url, timeout=30) as http:
+            busy = http.post("/jobs", json=make_cert(stub={"sleep_s": 30})).json()["id"]
+            poll(lambda: http.get("/health").json()["busy"] == 1)
+            junk = b"{" + b" " * 50_000  # would be a 400 if parsed
+            for endpoint in ("/verify", "/jobs"):
+                response = http.post(endpoint, content=junk, headers={"content-type": "application/json"})
+                assert response.status_code == 503, response.text
+                assert response.headers["retry-after"]
+            assert http.delete(f"/jobs/{busy}").status_code == 200
+    finally:
+        server.stop()
+
+
+def test_a_queued_job_holds_one_compressed_copy():
+    """Item 2: the parsed request is a TaskSpec holding only compressed JSON bytes (no models)."""
+    doc = {
+        "system": {"kind": "linear", "A": [[0.5, 0.0], [0.0, 0.5]], "B": [[0.0], [0.0]]},
+        "lyapunov": {"layers": [{"weight": [[0.1 * (i % 7), -0.2] for i in range(200)]},
+                                {"weight": [[1.0] * 200]}]},
+        "controller": {"layers": [{"weight": [[0.0, 0.0]]}]},
+        "region": {"lower": [-1.0, -1.0], "upper": [1.0, 1.0]},
+        "eps1": 0.01, "eps2": 0.01,
+    }
+    raw = json.dumps(doc).encode()
+    spec = parse_verify_body(raw, Settings())
+    assert isinstance(spec.certificate, bytes) and len(spec.certificate) < len(raw)
+    assert spec.document()["lyapunov"]["layers"][0]["weight"][3] == [0.30000000000000004, -0.2]
+    assert spec.neurons == 200
+
+
+def test_submit_and_cancel_does_not_grow_the_store(tmp_path, make_cert):
+    """Item 3: cancelled jobs keep no specification; status reads stay fast."""
+    db = tmp_path / "jobs.sqlite3"
+    server = ServerProcess(tmp_path, STUB | {"workers": 1, "max_body_bytes": 1_000_000, "db_path": db})
+    url = server.start()
+    padding = {"padding": [round(0.001 * i, 3) for i in range(100_000)]}  # ~700 kB
+    try:
+        with httpx.Client(base_url=url, timeout=30) as http:
+            http.post("/jobs", json=make_cert(stub={"sleep_s": 60}))  # keep the worker busy: jobs stay queued
+            size = sum(p.stat().st_size for p in tmp_path.glob("jobs.sqlite3*"))
+            for _ in range(10):
+                job = http.post("/jobs", json=make_cert(metadata=padding)).json()["id"]
+                started = time.perf_counter()
+                assert http.get(f"/jobs/{job}").status_code == 200
+                assert time.perf_counter() - started < 0.5
+                assert http.delete(f"/jobs/{job}").status_code == 200
+        server.stop()
+        grown = sum(p.stat().st_size for p in tmp_path.glob("jobs.sqlite3*")) - size
+        assert grown < 1_000_000, grown  # one job's worth at most; before: ~2.5x the body per cycle, kept
+    finally:
+        server.stop()
+
+
+def test_recovered_jobs_obey_the_new_limits(tmp_path, make_cert, poll):
+    """Item 7: a job queued under generous limits fails clearly after a restart with tighter ones."""
+    first = ServerProcess(tmp_path, STUB | {"workers": 1, "max_time_limit_s": 120})
+    url = first.start()
+    try:
+        with httpx.Client(base_url=url, timeout=30) as http:
+            http.post("/jobs", json=make_cert(stub={"sleep_s": 60}))
+            poll(lambda: http.get("/health").json()["busy"] == 1)
+            long_job = http.post("/jobs", json=make_cert() | {"time_limit_s": 120}).json()["id"]
+            fine_job = http.post("/jobs", json=make_cert() | {"time_limit_s": 2}).json()["id"]
+    finally:
+        first.kill()
+    second = ServerProcess(tmp_path, STUB | {"workers": 1, "max_time_limit_s": 5})
+    url = second.start()
+    try:
+        with httpx.Client(base_url=url, timeout=30) as http:
+            job = http.get(f"/jobs/{long_job}").json()
+            assert job["status"] == "failed" and job["error"]["code"] == "invalid", job
+            assert job["error"]["errors"][0]["field"] == "time_limit_s"
+            assert "5 s" in job["error"]["errors"][0]["message"]
+            assert poll(lambda: http.get(f"/jobs/{fine_job}").json()["status"] == "done")
+    finally:
+        second.stop()
+
+
+@pytest.mark.parametrize("case", ["directory", "under-a-file"])
+def test_bad_store_path_is_one_line_and_exit_2(tmp_path, case):
+    """Item 6: checked before listening; no traceback, no port file."""
+    if case == "directory":
+        db = tmp_path / "store"
+        db.mkdir()
+    else:
+        (tmp_path / "file").write_text("x")
+        db = tmp_path / "file" / "jobs.sqlite3"
+    port_file = tmp_path / "port"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("LYAPCERT_API_")}
+    env |= {"LYAPCERT_API_DB_PATH": str(db), "PYTHONPATH": os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")])}
+    done = subprocess.run(
+        [sys.executable, "-m", "api", "--host", "127.0.0.1", "--port", "0", "--port-file", str(port_file)],
+        env=env, cwd=tmp_path, capture_output=True, text=True, timeout=60, check=False,
+    )
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(db) in lines[0] and "Traceback" not in done.stderr, done.stderr
+    assert not port_file.exists()
+
+
+def test_slow_request_head_is_cut_off(tmp_path):
+    """Item 8: a client that never finishes its headers is disconnected after header_timeout_s."""
+    server = ServerProcess(tmp_path, STUB | {"workers": 1, "header_timeout_s": 1.0})
+    url = server.start()
+    try:
+        port = int(url.rsplit(":", 1)[1])
+        with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
+            sock.sendall(b"POST /verify HTTP/1.1\r\nHost: 127.0.0.1\r\n")
+            started = time.monotonic()
+            assert sock.recv(1024) == b""  # closed by the server (a timeout here would raise)
+            assert time.monotonic() - started < 5
+        with httpx.Client(base_url=url, timeout=10) as http:  # complete requests are unaffected
+            assert http.get("/health").status_code == 200
+    finally:
+        server.stop()
+
+
+def test_connection_limits_are_on_by_default():
+    settings = Settings()
+    assert settings.max_connections is not None and settings.header_timeout_s > 0 and settings.keep_alive_s > 0
+
+
+def test_auth_off_on_a_public_host_warns():
+    """Item 8: no token (or an empty LYAPCERT_API_TOKEN) on a non-loopback host is warned about."""
+    assert auth_warning(Settings(host="127.0.0.1"), {}) is None
+    assert auth_warning(Settings(host="0.0.0.0", token="s3cret"), {}) is None
+    assert "authentication is off" in auth_warning(Settings(host="0.0.0.0"), {})
+    assert "set but empty" in auth_warning(Settings.from_env({"LYAPCERT_API_TOKEN": "", "LYAPCERT_API_HOST": "::"}),
+                                           {"LYAPCERT_API_TOKEN": ""})
+
+
+def test_docs_work_offline(tmp_path):
+    """Issue 14 item 9: /docs and /redoc reference only assets this server serves itself."""
+    server = ServerProcess(tmp_path, STUB | {"workers": 1})
+    url = server.start()
+    try:
+        with httpx.Client(base_url=url, timeout=30) as http:
+            for page in ("/docs", "/redoc"):
+                response = http.get(page)
+                assert response.status_code == 200
+                html = response.text
+                assert "http://" not in html and "https://" not in html, html
+                refs = [part.split('"', 1)[0] for part in html.split('src="')[1:] + html.split('href="')[1:]]
+                refs += [part.split("'", 1)[0] for part in html.split("url: '")[1:]]
+                assert refs, html
+                for ref in refs:
+                    assert ref.startswith("/"), ref
+                    assert http.get(ref).status_code == 200, ref
+            assert http.get("/openapi.json").status_code == 200
+    finally:
+        server.stop()
+
