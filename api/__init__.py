@@ -4,10 +4,12 @@ Layout (FastAPI's larger-application shape; HTTP ends in ``api/``, nothing here 
 
 * ``settings``  typed settings from flags and ``LYAPCERT_API_*`` environment variables
 * ``app``       the app factory; its lifespan builds the worker pool and the job store
-* ``routers/``  one router per resource: health, schema, verify, jobs
+* ``routers/``  one router per resource: health, schema, verify, jobs, and the offline docs pages
 * ``schemas``   request/response bodies and the parsing of a request into a ``TaskSpec``
-* ``errors``    the one JSON error shape and its handlers; ``limits``: the body-size middleware
-* ``auth``      the optional bearer token, as a dependency
+* ``tasks``     ``TaskSpec`` (one compact copy of a validated request) and ``TaskError``
+* ``errors``    the one JSON error shape and its handlers
+* ``limits``    the body-size middleware and the HTTP protocol with a request-head timeout
+* ``deps``      dependencies as typed aliases, among them the optional bearer token
 * ``pool``      the bounded pool of worker processes (cancellation kills and replaces a worker)
 * ``worker``    what runs inside a worker process (calls ``verifier.verify.verify_certificate``)
 * ``store``     the SQLite job store; ``jobs``: ties store and pool together (submit, cancel, recover)

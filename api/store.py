@@ -25,9 +25,10 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 from api.tasks import TaskSpec
+from verifier.results import Condition, Mode
 
 log = logging.getLogger(__name__)
 
@@ -257,8 +258,8 @@ class JobStore:
             return None
         return TaskSpec(
             certificate=bytes(row["certificate"]),
-            conditions=tuple(record.conditions),  # type: ignore[arg-type]
-            mode=record.mode,  # type: ignore[arg-type]
+            conditions=cast("tuple[Condition, ...]", tuple(record.conditions)),
+            mode=cast("Mode", record.mode),
             time_limit_s=record.time_limit_s,
             neurons=record.neurons,
             ray_address=record.ray_address,

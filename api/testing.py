@@ -178,7 +178,7 @@ def stub_verify(cert: Any, options: Any) -> Any:
         while (elapsed := time.monotonic() - start) < budget:
             nodes += 1
             if options.progress is not None:
-                options.progress(Progress(condition, elapsed, 1.0 / nodes, -1.0, nodes))
+                options.progress(Progress(condition, elapsed, 1.0 / nodes, None, nodes))
             time.sleep(min(0.05, max(0.0, budget - elapsed)))
         finished = limit is None or sleep_s <= limit
         results[condition] = ConditionResult(

@@ -59,6 +59,24 @@ def test_job_runs_with_progress_and_returns_the_report(http, make_cert, poll):
     assert done["conditions"] == ["decrease"] and done["time_limit_s"] == 5
 
 
+def test_job_progress_is_the_verifiers_report_unchanged(http, make_cert, poll):
+    """Issue 14 item 4, job side: each progress the job shows is one report of the verifier, whole (the
+    stub reports best_bound = 1/nodes and no violation), so the bound only moves toward the answer and
+    best_violation stays null for a run that finds none."""
+    job_id = _submit(http, make_cert(stub={"sleep_s": 1.5}) | {"conditions": ["decrease"], "time_limit_s": 5})
+    seen = []
+    deadline = time.monotonic() + 20
+    while (job := _job(http, job_id))["status"] != "done" and time.monotonic() < deadline:
+        if job["progress"] is not None:
+            seen.append(job["progress"])
+        time.sleep(0.1)
+    assert len(seen) >= 3, seen
+    for progress in seen:
+        assert progress["best_bound"] == pytest.approx(1.0 / progress["nodes"]) and progress["best_violation"] is None
+    bounds = [p["best_bound"] for p in seen]
+    assert bounds == sorted(bounds, reverse=True)
+
+
 def test_violated_job(http, make_cert, poll):
     job_id = _submit(http, make_cert(stub={"status": "violated"}))
     done = _until_status(http, job_id, ("done",), poll)
