@@ -9,6 +9,8 @@ field.  ``VerifyRequest`` exists only to document the body in the OpenAPI schema
 from __future__ import annotations
 
 import asyncio
+import ctypes
+import gc
 import json
 import re
 from typing import Any, Literal
@@ -111,15 +113,33 @@ Python objects for a moment, so this bounds the server's peak memory (about PARS
 _parse_slots: asyncio.Semaphore | None = None
 
 
+def _trim_heap() -> None:
+    """Hand the heap's free memory back to the operating system (glibc's ``malloc_trim``; a no-op on
+    other C libraries).  Without it the tens of MB that validating a large body frees stay in the
+    process's resident memory."""
+    trim = getattr(ctypes.CDLL(None), "malloc_trim", None)
+    if trim is not None:
+        trim(0)
+
+
+def _parse_large(raw: bytes, settings: Settings) -> TaskSpec:
+    try:
+        return parse_verify_body(raw, settings)
+    finally:
+        gc.collect(0)
+        _trim_heap()
+
+
 async def parse_verify_request(raw: bytes, settings: Settings) -> TaskSpec:
-    """``parse_verify_body``, off the event loop for large bodies (at most ``PARSE_SLOTS`` at once)."""
+    """``parse_verify_body``, off the event loop for large bodies (at most ``PARSE_SLOTS`` at once, the
+    freed memory given back after each)."""
     global _parse_slots
     if len(raw) <= INLINE_PARSE_BYTES:
         return parse_verify_body(raw, settings)
     if _parse_slots is None:
         _parse_slots = asyncio.Semaphore(PARSE_SLOTS)
     async with _parse_slots:
-        return await run_in_threadpool(parse_verify_body, raw, settings)
+        return await run_in_threadpool(_parse_large, raw, settings)
 
 
 MAX_DEPTH = MAX_METADATA_DEPTH + 1
