@@ -42,6 +42,8 @@ def _deep_metadata(cert: dict[str, Any]) -> None:
 # (case id, edit of a valid certificate, expected status, expected field (prefix))
 SCHEMA_CASES = [
     ("missing-field", _drop("lyapunov"), 422, "lyapunov"),
+    ("missing-eps1", _drop("eps1"), 422, "eps1"),  # issue 14 item 7: the margins are the user's to state
+    ("missing-eps2", _drop("eps2"), 422, "eps2"),
     ("unknown-field", _set(["bogus"], 1), 422, "bogus"),
     ("wrong-type", _set(["region", "lower"], "abc"), 422, "region.lower"),
     ("bad-format", _set(["format"], "lyapcert/v2"), 422, "format"),
