@@ -4,11 +4,15 @@ and leaves the server healthy with every worker ready."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from collections.abc import Callable, Iterator
 from typing import Any
 
 import httpx
 import pytest
+
+from api.testing import REPO_ROOT
 
 ENDPOINTS = ["/verify", "/jobs"]
 
@@ -188,3 +192,16 @@ def test_unknown_route_and_method(http):
 def test_server_is_healthy_after_bad_input(http):
     health = http.get("/health").json()
     assert health["ready"] == health["workers"] and health["busy"] == 0 and health["queued"] == 0
+
+
+def test_the_cli_has_the_same_magnitude_limit(make_cert, tmp_path):
+    """Issue 11 item 4: the limit lives in the certificate model, so ``python -m verifier`` has it too."""
+    cert = make_cert()
+    cert["lyapunov"]["layers"][1]["weight"][0][1] = 1e25
+    path = tmp_path / "cert.json"
+    path.write_text(json.dumps(cert))
+    done = subprocess.run([sys.executable, "-m", "verifier", "verify", "--quiet", str(path)], cwd=REPO_ROOT,
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert "lyapunov.layers[1].weight[0][1]" in done.stderr and "1e+06" in done.stderr
+    assert "Traceback" not in done.stderr
