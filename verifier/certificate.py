@@ -26,11 +26,15 @@ FORMAT = "lyapcert/v1"
 
 MAX_METADATA_DEPTH = 32
 
-MAX_MAGNITUDE = 1e6
+MAX_MAGNITUDE = 1e12
 """The largest absolute value a certificate's numbers may take (weights, biases, A, B, the region, the
-controller's output bounds, eps1).  The MILP carries products of these (big-M bounds of every neuron over
-the region); past about 1e6 per entry they approach HiGHS's infinity (1e20) and its absolute tolerances
-(1e-6 to 1e-9) stop being meaningful, so such a claim could not be decided soundly."""
+controller's output bounds, eps1)."""
+
+MAX_INTERVAL_BOUND = 1e15
+"""The largest interval bound a network's pre-activations may reach over the region.  The MILP's big-M
+bounds are these interval bounds; HiGHS treats 1e20 as infinite and its tolerances stop meaning anything
+well before, so a claim past this could not be decided soundly.  Together with ``MAX_MAGNITUDE`` this
+leaves room for V in any units from 1e-8 to 1e8 (the claims are homogeneous in V and eps1)."""
 
 
 def _too_large(value: Any, path: str) -> tuple[str, float] | None:
@@ -311,6 +315,17 @@ class Certificate(BaseModel):
             if found is not None:
                 raise ValueError(f"{found[0]}: |{found[1]:g}| exceeds {MAX_MAGNITUDE:g}, the largest magnitude "
                                  "the verifier can solve soundly (rescale the state or the networks)")
+        lower, upper = self.region.arrays()
+        radius = float(np.max(np.maximum(np.abs(lower), np.abs(upper))))
+        for name, net in (("lyapunov", self.lyapunov), ("controller", self.controller)):
+            bound = np.full(net.in_features, radius)
+            for k, (W, b) in enumerate(net.arrays()):
+                bound = np.abs(W) @ bound + np.abs(b)  # |leaky_relu(z)| <= |z|, so this bounds every layer
+                if not float(np.max(bound)) <= MAX_INTERVAL_BOUND:
+                    raise ValueError(
+                        f"{name}.layers[{k}].weight: its outputs reach {float(np.max(bound)):.3g} in interval "
+                        f"arithmetic over the region, above {MAX_INTERVAL_BOUND:g}, the largest the verifier "
+                        "can solve soundly (rescale the state or the networks)")
         return self
 
     @property

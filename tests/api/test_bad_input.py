@@ -36,6 +36,12 @@ def _wide_lyapunov(cert: dict[str, Any]) -> None:
     cert["lyapunov"]["layers"] = [{"weight": [[1.0]] * width}, {"weight": [[1.0] * width]}]
 
 
+def _big_interval(cert: dict[str, Any]) -> None:
+    """Every entry under the magnitude cap, but V's first layer reaches 1e16 over the region."""
+    cert["lyapunov"]["layers"][0]["weight"] = [[1e12], [-1e12]]
+    cert["region"] = {"lower": [-1e4], "upper": [1e4]}
+
+
 def _deep_metadata(cert: dict[str, Any]) -> None:
     nested: Any = 1
     for _ in range(500):  # valid JSON, but pydantic's dump and pickle give up at this depth
@@ -76,7 +82,8 @@ SCHEMA_CASES = [
     ("huge-region", _set(["region", "upper"], [1e15]), 422, "region.upper[0]"),
     ("huge-weight", _set(["lyapunov", "layers", 1, "weight", 0, 1], 1e25), 422, "lyapunov.layers[1].weight[0][1]"),
     ("huge-matrix", _set(["system", "A", 0, 0], 1e308), 422, "system.A[0][0]"),
-    ("huge-bias", _set(["controller", "layers", 0, "bias"], [-2e6]), 422, "controller.layers[0].bias[0]"),
+    ("huge-bias", _set(["controller", "layers", 0, "bias"], [-2e13]), 422, "controller.layers[0].bias[0]"),
+    ("huge-interval", _big_interval, 422, "lyapunov.layers[0]"),
     # issue 11 item 8: strict types, no coercion of strings or booleans to numbers
     ("string-time", _set(["time_limit_s"], "5"), 422, "time_limit_s"),
     ("bool-time", _set(["time_limit_s"], True), 422, "time_limit_s"),
@@ -146,7 +153,7 @@ def test_magnitude_error_names_the_limit(http, make_cert):
     cert = make_cert()
     cert["region"]["upper"] = [1e15]
     body = _assert_error(http.post("/verify", json=cert), 422, "region.upper[0]")
-    assert "1e+06" in json.dumps(body)
+    assert "1e+12" in json.dumps(body)
 
 
 @pytest.mark.parametrize("endpoint", ENDPOINTS)
@@ -203,5 +210,5 @@ def test_the_cli_has_the_same_magnitude_limit(make_cert, tmp_path):
     done = subprocess.run([sys.executable, "-m", "verifier", "verify", "--quiet", str(path)], cwd=REPO_ROOT,
                           capture_output=True, text=True, timeout=120, check=False)
     assert done.returncode == 2, done.stdout + done.stderr
-    assert "lyapunov.layers[1].weight[0][1]" in done.stderr and "1e+06" in done.stderr
+    assert "lyapunov.layers[1].weight[0][1]" in done.stderr and "1e+12" in done.stderr
     assert "Traceback" not in done.stderr
