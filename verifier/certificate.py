@@ -38,15 +38,15 @@ leaves room for V in any units from 1e-8 to 1e8 (the claims are homogeneous in V
 
 
 def _too_large(value: Any, path: str) -> tuple[str, float] | None:
-    """The path and value of the first number in ``value`` (nested lists) with ``|x| > MAX_MAGNITUDE``."""
-    stack: list[tuple[Any, str]] = [(value, path)]
-    while stack:
-        item, where = stack.pop()
-        if isinstance(item, list):
-            stack.extend((child, f"{where}[{i}]") for i, child in reversed(list(enumerate(item))))
-        elif isinstance(item, float | int) and abs(item) > MAX_MAGNITUDE:
-            return where, float(item)
-    return None
+    """The path and value of the largest number in ``value`` (a number or rectangular nested lists) when
+    it exceeds ``MAX_MAGNITUDE`` in absolute value, else None."""
+    array = np.asarray(value, dtype=np.float64)
+    if array.size == 0:
+        return None
+    index = np.unravel_index(int(np.argmax(np.abs(array))), array.shape)
+    if not abs(float(array[index])) > MAX_MAGNITUDE:
+        return None
+    return path + "".join(f"[{int(i)}]" for i in index), float(array[index])
 
 
 def _depth(value: Any, level: int = 0) -> int:
