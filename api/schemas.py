@@ -21,11 +21,12 @@ from api.worker import TaskSpec
 from verifier.certificate import (
     Certificate,
     CertificateError,
-    PlatoonSystem,
     errors_from_validation,
     parse_certificate,
 )
-from verifier.results import CONDITIONS, Condition, Mode, VerificationReport
+from verifier.options import CONDITIONS, Condition, Mode
+from verifier.problem import Problem
+from verifier.results import VerificationReport
 
 OPTION_KEYS = ("conditions", "mode", "time_limit_s")
 
@@ -61,10 +62,7 @@ class VerifyRequest(Certificate):
 def hidden_neurons(cert: Certificate) -> tuple[int, int]:
     """Hidden (activated) neurons of V and of the controller, the latter once per copy in the loop
     (N copies for an N-vehicle platoon)."""
-    copies = cert.system.vehicles if isinstance(cert.system, PlatoonSystem) else 1
-    lyap = sum(layer.out_features for layer in cert.lyapunov.layers[:-1])
-    ctrl = sum(layer.out_features for layer in cert.controller.layers[:-1]) * copies
-    return lyap, ctrl
+    return Problem.from_certificate(cert).hidden_neurons()
 
 
 def decode_json(raw: bytes) -> Any:

@@ -170,15 +170,15 @@ def stub_verify(cert: Any, options: Any) -> Any:
     sleep_s = float(stub.get("sleep_s", 0.0))
     status = Status(stub.get("status", "verified"))
     results = {}
-    for condition in options.conditions:
+    for condition in options.claim.conditions:
         start = time.monotonic()
-        limit = None if stub.get("ignore_time_limit") else options.time_limit_s
+        limit = None if stub.get("ignore_time_limit") else options.search.time_limit_s
         budget = sleep_s if limit is None else min(sleep_s, limit)
         nodes = 0
         while (elapsed := time.monotonic() - start) < budget:
             nodes += 1
-            if options.progress is not None:
-                options.progress(Progress(condition, elapsed, 1.0 / nodes, -1.0, nodes))
+            if options.execution.progress is not None:
+                options.execution.progress(Progress(condition, elapsed, 1.0 / nodes, -1.0, nodes))
             time.sleep(min(0.05, max(0.0, budget - elapsed)))
         finished = limit is None or sleep_s <= limit
         results[condition] = ConditionResult(
@@ -187,8 +187,8 @@ def stub_verify(cert: Any, options: Any) -> Any:
             upper_bound=0.0 if status is Status.VERIFIED and finished else None,
             counterexample=[0.0] * cert.state_dim if status is Status.VIOLATED and finished else None,
             solve_time_s=time.monotonic() - start,
-            mode=options.mode,
-            tolerance=options.tolerance,
+            mode=options.claim.mode,
+            tolerance=options.claim.tolerance,
             message="stub verifier",
         )
     return VerificationReport(

@@ -26,7 +26,8 @@ from multiprocessing.connection import Connection
 from typing import Any, Literal
 
 from verifier.certificate import CertificateError, parse_certificate
-from verifier.results import Condition, Mode, Progress, VerificationReport, VerifyOptions
+from verifier.options import Condition, Mode, VerifyOptions
+from verifier.results import Progress, VerificationReport
 
 log = logging.getLogger(__name__)
 
@@ -47,7 +48,7 @@ class TaskSpec:
     def options(self, progress: Any = None) -> VerifyOptions:
         """The verifier options: single-threaded, in-process (the pool provides the parallelism), or the
         sub-problems on the server's Ray cluster when one is configured."""
-        return VerifyOptions(
+        return VerifyOptions.of(
             conditions=self.conditions,
             mode=self.mode,
             time_limit_s=self.time_limit_s,

@@ -36,7 +36,7 @@ import httpx
 from api.testing import serve
 from verifier.certificate import parse_certificate
 from verifier.known_cases import platoon_case
-from verifier.results import VerifyOptions
+from verifier.options import VerifyOptions
 
 log = logging.getLogger("bench_api_load")
 
@@ -84,7 +84,7 @@ def _solve_s(report: dict[str, Any]) -> float:
 def _verify_document(doc: dict[str, Any]) -> tuple[bool, float]:
     from verifier.verify import verify_certificate
 
-    report = verify_certificate(parse_certificate(doc), VerifyOptions(workers=1, threads=1, time_limit_s=60))
+    report = verify_certificate(parse_certificate(doc), VerifyOptions.of(workers=1, threads=1, time_limit_s=60))
     return report.verified, _solve_s(report.model_dump(mode="json"))
 
 

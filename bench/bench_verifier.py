@@ -27,14 +27,14 @@ import highspy
 
 from verifier.certificate import Certificate, load_certificate
 from verifier.known_cases import platoon_case
-from verifier.results import VerifyOptions
+from verifier.options import VerifyOptions
 from verifier.verify import verify_certificate
 
 ROOT = Path(__file__).resolve().parents[1]
 
 CONFIGS = {
-    "naive": dict(bounds="ibp", split="none", use_cutoff=False, workers=1, reduce_binaries=False),
-    "improved": dict(bounds="lp", split="auto", use_cutoff=True, workers=0),
+    "naive": dict(bounds="ibp", split="none", cutoff=False, workers=1, reductions=False),
+    "improved": dict(bounds="lp", split="auto", cutoff=True, workers=0),
 }
 
 
@@ -62,7 +62,7 @@ def run_case(name: str, cert: Certificate, time_limit: float) -> list[dict]:
         for config, opts in CONFIGS.items():
             t0 = time.perf_counter()
             res = verify_certificate(
-                cert, VerifyOptions(conditions=(condition,), mode="prove", time_limit_s=time_limit, **opts)
+                cert, VerifyOptions.of(conditions=(condition,), mode="prove", time_limit_s=time_limit, **opts)
             ).conditions[condition]
             row[config] = {
                 "status": res.status.value, "binaries": res.binaries, "nodes": res.nodes,
@@ -81,7 +81,7 @@ def scale_up(max_n: int, time_limit: float) -> list[dict]:
     for n in range(7, max_n + 1):
         case = platoon_case(n, True)
         t0 = time.perf_counter()
-        report = verify_certificate(case.certificate, VerifyOptions(time_limit_s=time_limit, **CONFIGS["improved"]))
+        report = verify_certificate(case.certificate, VerifyOptions.of(time_limit_s=time_limit, **CONFIGS["improved"]))
         row = {"case": case.name, "state_dim": 2 * n, "verified": report.verified,
                "time_s": round(time.perf_counter() - t0, 2),
                "conditions": {k: {"status": v.status.value, "binaries": v.binaries, "nodes": v.nodes,
@@ -94,14 +94,14 @@ def scale_up(max_n: int, time_limit: float) -> list[dict]:
 
 
 ABLATION = [
-    ("naive (paper)", dict(bounds="ibp", split="none", use_cutoff=False, workers=1, reduce_binaries=False)),
-    ("+ LP-tightened bounds", dict(bounds="lp", split="none", use_cutoff=False, workers=1, reduce_binaries=False)),
-    ("+ cutoff", dict(bounds="lp", split="none", use_cutoff=True, workers=1, reduce_binaries=False)),
-    ("+ faces, 1 thread", dict(bounds="lp", split="faces", use_cutoff=True, workers=1, reduce_binaries=False)),
-    ("+ faces, 2 threads", dict(bounds="lp", split="faces", use_cutoff=True, workers=2, reduce_binaries=False)),
-    ("+ binary reductions (faces, 2 threads)", dict(bounds="lp", split="faces", use_cutoff=True, workers=2)),
-    ("+ binary reductions (whole box, 1 thread)", dict(bounds="lp", split="none", use_cutoff=True, workers=1)),
-    ("race whole box vs faces (default)", dict(bounds="lp", split="auto", use_cutoff=True, workers=2)),
+    ("naive (paper)", dict(bounds="ibp", split="none", cutoff=False, workers=1, reductions=False)),
+    ("+ LP-tightened bounds", dict(bounds="lp", split="none", cutoff=False, workers=1, reductions=False)),
+    ("+ cutoff", dict(bounds="lp", split="none", cutoff=True, workers=1, reductions=False)),
+    ("+ faces, 1 thread", dict(bounds="lp", split="faces", cutoff=True, workers=1, reductions=False)),
+    ("+ faces, 2 threads", dict(bounds="lp", split="faces", cutoff=True, workers=2, reductions=False)),
+    ("+ binary reductions (faces, 2 threads)", dict(bounds="lp", split="faces", cutoff=True, workers=2)),
+    ("+ binary reductions (whole box, 1 thread)", dict(bounds="lp", split="none", cutoff=True, workers=1)),
+    ("race whole box vs faces (default)", dict(bounds="lp", split="auto", cutoff=True, workers=2)),
 ]
 
 
@@ -111,7 +111,7 @@ def ablation(cases: list[tuple[str, Certificate]], time_limit: float) -> list[di
     for name, cert in cases:
         for label, opts in ABLATION:
             res = verify_certificate(
-                cert, VerifyOptions(conditions=("decrease",), time_limit_s=time_limit, **opts)
+                cert, VerifyOptions.of(conditions=("decrease",), time_limit_s=time_limit, **opts)
             ).conditions["decrease"]
             row = {"case": name, "config": label, "status": res.status.value, "binaries": res.binaries,
                    "nodes": res.nodes, "time_s": round(res.solve_time_s, 2)}

@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 
 from trainer.models import DTYPE, ControllerNet
-from verifier.closed_loop import platoon_matrices
+from verifier.linear import platoon_matrices
 
 
 class PlatoonDynamics:

@@ -1,7 +1,7 @@
 """Networks <-> ``lyapcert/v1`` certificates, through ``verifier.certificate``'s models (one source of truth).
 
 The exported controller has pi(0) = 0 exactly: the offset ``net(0)`` is folded into the last bias (and
-re-folded until the float64 forward pass of ``verifier.forward`` gives 0 at the origin).
+re-folded until the float64 forward pass of ``verifier.problem`` gives 0 at the origin).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from verifier.certificate import (
     PlatoonSystem,
     Region,
 )
-from verifier.forward import network_forward
+from verifier.problem import CompiledNetwork
 
 
 def _layers(arrays: list[tuple[np.ndarray, np.ndarray | None]]) -> list[Layer]:
@@ -31,7 +31,7 @@ def _layers(arrays: list[tuple[np.ndarray, np.ndarray | None]]) -> list[Layer]:
 def _fold_offset(net: Network) -> Network:
     """Subtract ``net(0)`` from the last bias until ``net(0) == 0`` in float64 (at most a few passes)."""
     for _ in range(4):
-        offset = network_forward(net, np.zeros(net.in_features))[0]
+        offset = CompiledNetwork.from_model(net).raw(np.zeros(net.in_features))[0]
         if not np.any(offset):
             break
         layers = list(net.layers)

@@ -21,7 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from verifier.closed_loop import platoon_matrices
+from verifier.linear import PAPER_GAINS, closed_loop_matrix, induced_l1, jordan_basis, linear_network_weights
+
+__all__ = ["LinearLyapunov", "closed_loop_matrix", "controller_layers", "critically_damped_gains", "induced_l1",
+           "l1_lyapunov", "lyapunov_layers"]
 
 
 @dataclass(frozen=True)
@@ -33,38 +36,8 @@ class LinearLyapunov:
     positivity: float
 
 
-def closed_loop_matrix(vehicles: int, dt: float, k: tuple[float, float]) -> np.ndarray:
-    """``A + B K`` (2N, 2N) of the platoon under ``u_i = k[0] x_i1 + k[1] x_i2`` (gains in 1/s^2, 1/s)."""
-    A, B = platoon_matrices(vehicles, dt)
-    K = np.kron(np.eye(vehicles), np.asarray(k, dtype=np.float64)[None, :])
-    return A + B @ K
-
-
-def induced_l1(M: np.ndarray) -> float:
-    """The induced l1 norm of ``M``: its largest absolute column sum."""
-    return float(np.abs(M).sum(axis=0).max())
-
-
-def _jordan_basis(M0: np.ndarray, eps: float) -> np.ndarray:
-    """Columns (v, eps w) with ``M0 v = lam v``, ``(M0 - lam) w = v`` (a real double eigenvalue), or the
-    eigenvectors when ``M0`` has distinct real eigenvalues; raises on complex eigenvalues."""
-    tr, det = float(np.trace(M0)), float(np.linalg.det(M0))
-    disc = tr * tr - 4.0 * det
-    if disc < -1e-9:
-        raise ValueError("the linear controller's closed-loop block has complex eigenvalues; choose other gains")
-    if disc > 1e-9:
-        _, vecs = np.linalg.eig(M0)
-        return vecs.real
-    lam = tr / 2.0  # a double eigenvalue: the (scaled) Jordan chain
-    N0 = M0 - lam * np.eye(2)
-    col = int(np.argmax(np.abs(N0).sum(axis=0)))
-    w = np.eye(2)[:, col]
-    v = N0 @ w
-    return np.column_stack([v, eps * w])
-
-
 def l1_lyapunov(
-    vehicles: int, dt: float, k: tuple[float, float] = (1.0, 2.0), target: float = 0.95, eps1: float = 0.01
+    vehicles: int, dt: float, k: tuple[float, float] = PAPER_GAINS, target: float = 0.95, eps1: float = 0.01
 ) -> LinearLyapunov:
     """A block-diagonal ``T`` with ``||T (A + B K) T^{-1}||_1 <= target`` (if the grid reaches it), the
     largest coupling ratio ``rho`` that does, scaled so that ``||T x||_1 >= 4 eps1 ||x||_1``."""
@@ -73,7 +46,7 @@ def l1_lyapunov(
     best: tuple[float, float, np.ndarray] | None = None
     for rho in np.linspace(1.0, 0.02, 50):
         for eps in np.geomspace(0.3, 0.003, 40):
-            Ti0 = _jordan_basis(M0, eps)
+            Ti0 = jordan_basis(M0, eps)
             T0 = np.linalg.inv(Ti0)
             T = np.kron(np.diag(rho ** np.arange(vehicles)), T0)
             c = induced_l1(T @ M @ np.linalg.inv(T))
@@ -98,14 +71,7 @@ def controller_layers(k: tuple[float, float], hidden: int, slope: float) -> list
     """Bias-free weights ``[W1 (h, 2), W2 (h, h), W3 (1, h)]`` with ``net(x) = k^T x`` exactly (h >= 2)."""
     if hidden < 2:
         raise ValueError("the linear controller needs at least 2 neurons per hidden layer")
-    W1 = np.zeros((hidden, 2))
-    W1[0], W1[1] = k, -np.asarray(k)
-    W2 = np.zeros((hidden, hidden))
-    W2[0, :2] = np.array([1.0, -1.0]) / (1.0 + slope)
-    W2[1, :2] = -W2[0, :2]
-    W3 = np.zeros((1, hidden))
-    W3[0, :2] = np.array([1.0, -1.0]) / (1.0 + slope)
-    return [W1, W2, W3]
+    return linear_network_weights(np.asarray([k], dtype=np.float64), slope, hidden_layers=2, width=hidden)
 
 
 def lyapunov_layers(T: np.ndarray, hidden: int, slope: float) -> list[np.ndarray]:

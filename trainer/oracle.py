@@ -171,10 +171,10 @@ class InProcessOracle:
         self.workers = workers
 
     def verify(self, cert: Certificate) -> VerifierAnswer:
-        from verifier.results import VerifyOptions
+        from verifier.options import VerifyOptions
         from verifier.verify import verify_certificate
 
-        options = VerifyOptions(
+        options = VerifyOptions.of(
             conditions=self.conditions, mode=self.mode, time_limit_s=self.time_limit_s, workers=self.workers
         )
         start = time.monotonic()

@@ -1,6 +1,6 @@
 """Points of a box and sampled (falsifying, never proving) checks of a certificate in float64.
 
-A sampled violation is a real counterexample (re-evaluated by ``verifier.forward``); a sampled check that
+A sampled violation is a real counterexample (re-evaluated by ``verifier.problem``); a sampled check that
 finds none proves nothing and only decides whether a MILP call is worth its time.
 """
 
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from verifier.certificate import Certificate
-from verifier.forward import decrease_violation, positivity_violation
+from verifier.problem import Problem
 
 
 def uniform(rng: np.random.Generator, lower: np.ndarray, upper: np.ndarray, count: int) -> np.ndarray:
@@ -37,7 +37,7 @@ def vertices_sample(rng: np.random.Generator, lower: np.ndarray, upper: np.ndarr
 
 @dataclass(frozen=True)
 class SampledCheck:
-    """Worst sampled violations and their points (float64, forward.py)."""
+    """Worst sampled violations and their points (float64, ``Problem``)."""
 
     positivity: float
     decrease: float
@@ -60,7 +60,8 @@ def sampled_check(cert: Certificate, count: int, seed: int) -> SampledCheck:
             vertices_sample(rng, lo, hi, 64),
         ]
     )
-    pos = positivity_violation(cert, X)
-    dec = decrease_violation(cert, X)
+    problem = Problem.from_certificate(cert)
+    pos = problem.positivity_violation(X)
+    dec = problem.decrease_violation(X)
     ip, idec = int(np.argmax(pos)), int(np.argmax(dec))
     return SampledCheck(float(pos[ip]), float(dec[idec]), X[ip], X[idec])

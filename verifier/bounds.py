@@ -1,102 +1,107 @@
-"""Where pre-activation bounds come from: interval arithmetic (IBP) and LP tightening.
+"""Where pre-activation bounds come from, and which method uses which (this module does not import a solver).
 
 Three sound sources, intersected (each is an over-approximation, so their intersection is one too):
 
-* ``interval_affine``: interval bound propagation through ``W y + b`` (Gowal et al. 2018), the paper's
-  choice; layer by layer from the input box.
-* ``MilpBuilder.interval``: intervals of the MILP's affine expressions over its columns ("symbolic":
-  stable neurons are eliminated, so correlations through them and through ``A x + B u`` are kept).
-* ``lp_tighten``: the LP relaxation of the partial MILP minimised and maximised per unstable neuron
-  (progressive: only neurons that the cheaper bounds leave unstable are solved).
+* IBP: interval bound propagation through each operator (``verifier.operators``, Gowal et al. 2018),
+  the paper's choice; layer by layer from the input box (``ibp_network``).
+* symbolic: ``MilpBuilder.interval``, intervals of the MILP's affine expressions over its columns
+  (stable neurons are eliminated, so correlations through them and through ``A x + B u`` are kept).
+* LP: ``lp_tighten``, the LP relaxation of the partial MILP minimised and maximised per unstable neuron
+  (progressive: only neurons that the cheaper bounds leave unstable are solved), through any solver that
+  implements the small ``LpSolver`` protocol (``verifier.highs_backend.HighsSolver`` does).
+
+``method`` ``ibp`` uses the first, ``symbolic`` the first two, ``lp`` all three (``tighten``).
 """
 
 from __future__ import annotations
 
 import logging
+from typing import Protocol
 
-import highspy
 import numpy as np
 
-from verifier.highs_backend import new_highs, run_highs
-from verifier.milp import Expr, MilpBuilder
+from verifier.milp import Expr, Milp, MilpBuilder
+from verifier.operators import EncodingStats, LeakyReLU, interval_affine, unstable_rows
+from verifier.options import BoundsMethod
 
 log = logging.getLogger(__name__)
 
-# LP optima are exact only up to HiGHS's feasibility tolerances; widen every LP bound by this much
+# LP optima are exact only up to the solver's feasibility tolerances; widen every LP bound by this much
 # (absolute + relative) so the bound stays sound.
 LP_BOUND_PAD = 1e-7
 
 
-def interval_affine(W: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds of ``W y + b`` for ``lo <= y <= hi``; shapes ``(out, in)``, ``(out,)``, ``(in,)``."""
-    pos, neg = np.maximum(W, 0.0), np.minimum(W, 0.0)
-    return pos @ lo + neg @ hi + b, pos @ hi + neg @ lo + b
+class LpRelaxation(Protocol):
+    """An LP opened once and re-solved with new costs."""
+
+    def minimize(self, cost: np.ndarray) -> float | None:
+        """``min cost @ v`` (cost of shape ``(num_cols,)``); None when the solve did not end optimal."""
+        ...
 
 
-def interval_leaky_relu(lo: np.ndarray, hi: np.ndarray, slope: float) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds of ``max(slope * z, z)`` (monotone) for ``lo <= z <= hi``."""
-    return np.maximum(slope * lo, lo), np.maximum(slope * hi, hi)
+class LpSolver(Protocol):
+    """What LP tightening needs from a solver."""
+
+    def solve_lp(self, milp: Milp) -> LpRelaxation:
+        """The LP relaxation of ``milp`` (integrality dropped; its objective is ignored)."""
+        ...
 
 
-def ibp_network(
-    layers: list[tuple[np.ndarray, np.ndarray]], slope: float, lo: np.ndarray, hi: np.ndarray
-) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Pre-activation bounds of every layer (the last is the output's), by IBP from the box [lo, hi]."""
+def ibp_network(layers: list[tuple[np.ndarray, np.ndarray]], negative_slope: float, lower: np.ndarray,
+                upper: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Pre-activation bounds of every layer (the last is the output's), by IBP from ``[lower, upper]``."""
+    act = LeakyReLU(negative_slope)
     out = []
     for k, (W, b) in enumerate(layers):
-        zl, zu = interval_affine(W, b, lo, hi)
+        zl, zu = interval_affine(W, b, lower, upper)
         out.append((zl, zu))
         if k < len(layers) - 1:
-            lo, hi = interval_leaky_relu(zl, zu, slope)
+            lower, upper = act.interval(zl, zu)
     return out
 
 
-def _highs_lp(builder: MilpBuilder) -> highspy.Highs:
-    model = builder.build(Expr.constant(np.zeros(1)))
-    h = new_highs()
-    h.setOptionValue("threads", 1)
-    A = model.A.tocsc()
-    h.passModel(
-        int(model.num_cols), int(model.num_rows), int(A.nnz), int(highspy.MatrixFormat.kColwise),
-        int(highspy.ObjSense.kMinimize), 0.0,
-        np.zeros(model.num_cols), model.col_lower, model.col_upper, model.row_lower, model.row_upper,
-        A.indptr.astype(np.int32), A.indices.astype(np.int32), A.data,
-        np.zeros(model.num_cols, dtype=np.int32),  # all continuous: the LP relaxation
-    )
-    return h
+def lp_tighten(builder: MilpBuilder, expr: Expr, lower: np.ndarray, upper: np.ndarray, which: np.ndarray,
+               solver: LpSolver) -> tuple[np.ndarray, np.ndarray, int]:
+    """Tighten ``[lower, upper]`` of the rows ``which`` of ``expr`` with the LP relaxation of the model so far.
 
-
-def lp_tighten(
-    builder: MilpBuilder, expr: Expr, lo: np.ndarray, hi: np.ndarray, which: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, int]:
-    """Tighten ``[lo, hi]`` of the rows ``which`` of ``expr`` with the LP relaxation of the model so far.
-
-    Returns the new ``(lo, hi)`` and the number of LPs solved.  A row is skipped once it is stable
+    Returns the new ``(lower, upper)`` and the number of LPs solved.  A row is skipped once it is stable
     (after its lower bound is found >= 0 its upper bound is not needed to decide stability, and vice
     versa), which is the progressive part.  Failed LPs leave the bound unchanged.
     """
-    lo, hi = lo.copy(), hi.copy()
+    lower, upper = lower.copy(), upper.copy()
     if which.size == 0:
-        return lo, hi, 0
-    h = _highs_lp(builder)
-    n = builder.num_cols
-    C = expr.padded(n)
-    idx = np.arange(n, dtype=np.int32)
+        return lower, upper, 0
+    lp = solver.solve_lp(builder.build(Expr.constant(np.zeros(1))))
+    C = expr.padded(builder.num_cols)
     solved = 0
     for i in which:
         for sign in (1.0, -1.0):  # min z, then max z (as min -z)
-            if lo[i] >= 0.0 or hi[i] <= 0.0:
+            if lower[i] >= 0.0 or upper[i] <= 0.0:
                 break
-            h.changeColsCost(n, idx, sign * C[i])
-            run_highs(h)
+            opt = lp.minimize(sign * C[i])
             solved += 1
-            if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
-                log.debug("LP bound for row %d ended %s", i, h.modelStatusToString(h.getModelStatus()))
+            if opt is None:
+                log.debug("LP bound for row %d not proven; the bound stays", i)
                 continue
-            val = sign * h.getInfo().objective_function_value + expr.const[i]
+            val = sign * opt + expr.const[i]
             pad = LP_BOUND_PAD * (1.0 + abs(val))
             if sign > 0:
-                lo[i] = max(lo[i], val - pad)
+                lower[i] = max(lower[i], val - pad)
             else:
-                hi[i] = min(hi[i], val + pad)
-    return lo, hi, solved
+                upper[i] = min(upper[i], val + pad)
+    return lower, upper, solved
+
+
+def tighten(method: BoundsMethod, builder: MilpBuilder, z: Expr, ibp: tuple[np.ndarray, np.ndarray],
+            solver: LpSolver, stats: EncodingStats) -> tuple[np.ndarray, np.ndarray]:
+    """Sound bounds of ``z``: its IBP bounds, intersected with the symbolic and LP bounds as ``method`` asks."""
+    lower, upper = ibp
+    if method in ("symbolic", "lp"):
+        slo, shi = builder.interval(z)
+        lower, upper = np.maximum(lower, slo), np.minimum(upper, shi)
+    if method == "lp":
+        unstable = unstable_rows(lower, upper)
+        lower, upper, solved = lp_tighten(builder, z, lower, upper, unstable, solver)
+        stats.lps += solved
+        stats.stable_by_lp += unstable.size - unstable_rows(lower, upper).size
+    return lower, np.maximum(upper, lower)

@@ -6,16 +6,23 @@ Exit codes: 0 verified, 1 violated, 3 unknown, 2 bad input or usage.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import sys
 import time
+import typing
 from pathlib import Path
+from typing import Any
 
-from verifier.certificate import CertificateError, load_certificate
-from verifier.results import CONDITIONS, Progress, Status, VerificationReport, VerifyOptions
+from verifier.certificate import Certificate, CertificateError, json_schema, load_certificate
+from verifier.options import CONDITIONS, GROUPS, BoundsMethod, Mode, SplitKind, VerifyOptions
+from verifier.results import Progress, Status, VerificationReport
+from verifier.verify import verify_certificate
 
 EXIT_BAD_INPUT = 2
+CHECK_TIME_LIMIT_S = 1800.0
+"""``check``'s default time limit per condition (s): CI must end."""
 
 
 def _positive_float(text: str) -> float:
@@ -38,27 +45,36 @@ def _nonnegative_int(text: str) -> int:
     return value
 
 
-def _add_solver_flags(p: argparse.ArgumentParser, default_time_limit: float | None) -> None:
-    p.add_argument("--mode", choices=("prove", "worst"), default="prove",
-                   help="prove: stop at a proof or the first counterexample; worst: the worst-case point")
-    p.add_argument("--time-limit", type=_positive_float, default=default_time_limit, metavar="S",
-                   help="seconds per condition (default: %(default)s)")
-    p.add_argument("--bounds", choices=("ibp", "symbolic", "lp"), default="lp",
-                   help="pre-activation bounds (default: lp = symbolic intervals + LP tightening)")
-    p.add_argument("--split", choices=("auto", "faces", "none"), default="auto",
-                   help="faces: reduce to box faces/slabs where positive homogeneity allows; none: whole box; "
-                        "auto (default): race both and take the first conclusive answer")
-    p.add_argument("--no-cutoff", action="store_true", help="plain maximisation (the naive baseline)")
-    p.add_argument("--no-reductions", action="store_true",
-                   help="one binary per unstable neuron, as in the paper (no convex last layer, no shared phases)")
-    p.add_argument("--workers", type=_nonnegative_int, default=0,
-                   help="sub-problems solved in parallel (threads); 0 = one per CPU core (default)")
-    p.add_argument("--ray-address", default=None, metavar="ADDR",
-                   help="solve sub-problems on a Ray cluster: 'local', 'auto' or ray://host:port")
-    p.add_argument("--split-after", type=_positive_float, default=None, metavar="S",
-                   help="input-space branch and bound: halve a sub-box whose MILP is not done after S seconds")
-    p.add_argument("--tolerance", type=_positive_float, default=1e-6,
-                   help="verified means proven max violation <= this (default: %(default)g)")
+def _flag_spec(f: dataclasses.Field) -> dict[str, Any]:
+    """argparse keywords for an options field: choices for a Literal, checked numbers, on/off for a bool."""
+    hint = f.type if isinstance(f.type, str) else str(f.type)
+    if hint == "bool":
+        return {"action": argparse.BooleanOptionalAction}
+    if hint.startswith("Literal") or hint in ("Mode", "BoundsMethod", "SplitKind"):
+        return {"choices": typing.get_args(_LITERALS[hint])}
+    if hint.startswith("float"):
+        return {"type": _positive_float, "metavar": "S" if f.name.endswith("_s") else "X"}
+    if hint.startswith("int"):
+        return {"type": _nonnegative_int, "metavar": "K"}
+    return {"metavar": "ADDR" if "address" in f.name else "VALUE"}
+
+
+_LITERALS = {"Mode": Mode, "BoundsMethod": BoundsMethod, "SplitKind": SplitKind}
+
+
+def _add_option_flags(p: argparse.ArgumentParser, defaults: dict[str, Any] | None = None) -> None:
+    """One flag per field of the option groups (``--time-limit-s`` for ``time_limit_s``, aliases from
+    the field's metadata), defaults from the dataclasses unless ``defaults`` overrides them."""
+    defaults = defaults or {}
+    for group, cls in GROUPS.items():
+        section = p.add_argument_group(f"{group} options")
+        for f in dataclasses.fields(cls):
+            if not f.metadata.get("flag", True):
+                continue
+            default = defaults.get(f.name, f.default)
+            flags = ["--" + f.name.replace("_", "-"), *f.metadata.get("aliases", ())]
+            section.add_argument(*flags, dest=f.name, default=default,
+                                 help=f"{f.metadata['help']} (default: {default})", **_flag_spec(f))
     p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
 
 
@@ -69,10 +85,10 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("file", help="a lyapcert/v1 JSON certificate")
     v.add_argument("--condition", choices=("positivity", "decrease", "both"), default="both")
     v.add_argument("--json", action="store_true", help="print the report as one JSON object")
-    _add_solver_flags(v, None)
+    _add_option_flags(v)
     c = sub.add_parser("check", help="verify every *.json certificate under the paths; exit 0 iff all verified")
     c.add_argument("paths", nargs="+")
-    _add_solver_flags(c, 1800.0)
+    _add_option_flags(c, {"time_limit_s": CHECK_TIME_LIMIT_S})
     sub.add_parser("schema", help="print the lyapcert/v1 JSON Schema")
     return parser
 
@@ -85,12 +101,11 @@ def _options(args: argparse.Namespace, conditions: tuple[str, ...]) -> VerifyOpt
             best = "-" if p.best_violation is None else f"{p.best_violation:.3g}"
             print(f"\r  {p.condition}: {p.elapsed_s:6.1f}s  bound {bound}  best {best}  nodes {p.nodes}   ",
                   end="", file=sys.stderr, flush=True)
-    return VerifyOptions(
-        conditions=conditions,  # type: ignore[arg-type]
-        mode=args.mode, time_limit_s=args.time_limit, tolerance=args.tolerance, bounds=args.bounds,
-        use_cutoff=not args.no_cutoff, split=args.split, workers=args.workers, progress=progress,
-        leaf_time_s=args.split_after, ray_address=args.ray_address, reduce_binaries=not args.no_reductions,
-    )
+    values = {
+        f.name: getattr(args, f.name)
+        for cls in GROUPS.values() for f in dataclasses.fields(cls) if f.metadata.get("flag", True)
+    }
+    return VerifyOptions.of(conditions=conditions, progress=progress, **values)
 
 
 def _summary(report: VerificationReport) -> str:
@@ -127,13 +142,11 @@ def _verify(args: argparse.Namespace) -> int:
     return report.exit_code
 
 
-def _run(cert, options: VerifyOptions) -> VerificationReport:
-    from verifier.verify import verify_certificate
-
+def _run(cert: Certificate, options: VerifyOptions) -> VerificationReport:
     try:
         return verify_certificate(cert, options)
     finally:
-        if options.progress is not None:
+        if options.execution.progress is not None:
             print("", file=sys.stderr)
 
 
@@ -176,8 +189,6 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     args = build_parser().parse_args(argv)
     if args.command == "schema":
-        from verifier.certificate import json_schema
-
         print(json.dumps(json_schema(), indent=1))
         return 0
     if args.command == "verify":

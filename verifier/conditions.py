@@ -13,12 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from verifier.bounds import interval_affine
-from verifier.certificate import Certificate
-from verifier.closed_loop import closed_loop
 from verifier.encoding import Encoder, EncodingStats
 from verifier.milp import Expr, Milp, MilpBuilder
-from verifier.results import BoundsMethod, Condition
+from verifier.operators import L1Norm, interval_affine
+from verifier.options import BoundsMethod, Condition
+from verifier.problem import Problem
 
 
 @dataclass(frozen=True)
@@ -33,26 +32,24 @@ class ConditionMilp:
     stats: EncodingStats
 
 
-def _lyapunov(enc: Encoder, cert: Certificate, x: Expr, lo: np.ndarray, hi: np.ndarray, name: str,
+def _lyapunov(enc: Encoder, problem: Problem, x: Expr, lower: np.ndarray, upper: np.ndarray, name: str,
               objective_sign: float) -> Expr:
-    V, _ = enc.network(cert.lyapunov.arrays(), cert.lyapunov.activation.slope, x, lo, hi, name, objective_sign)
-    return V
+    V = problem.lyapunov
+    out, _ = enc.network(V.layers, V.negative_slope, x, lower, upper, name, objective_sign)
+    return out
 
 
 def controller_outputs(
-    enc: Encoder, cert: Certificate, x: Expr, lower: np.ndarray, upper: np.ndarray
+    enc: Encoder, problem: Problem, x: Expr, lower: np.ndarray, upper: np.ndarray
 ) -> tuple[Expr, np.ndarray, np.ndarray]:
     """Encode every controller copy with its clamp: the stacked ``u`` and its bounds (shape (m_total,))."""
-    loop = closed_loop(cert)
-    net = cert.controller
-    layers, slope = net.arrays(), net.activation.slope
+    net = problem.controller
     outs, los, his = [], [], []
-    for j, idx in enumerate(loop.inputs):
-        r, (rlo, rhi) = enc.network(layers, slope, x.rows(idx), lower[idx], upper[idx], f"controller[{j}]")
-        if net.output_bounds is not None:
-            lb = np.asarray(net.output_bounds.lower, dtype=np.float64)
-            ub = np.asarray(net.output_bounds.upper, dtype=np.float64)
-            r, (rlo, rhi) = enc.clamp(r, rlo, rhi, lb, ub)
+    for j, idx in enumerate(problem.inputs):
+        r, (rlo, rhi) = enc.network(net.layers, net.negative_slope, x.rows(idx), lower[idx], upper[idx],
+                                    f"controller[{j}]")
+        if net.clamp is not None:
+            r, (rlo, rhi) = net.clamp.encode(enc.builder, r, rlo, rhi, enc.stats, share_phases=enc.reductions)
         outs.append(r)
         los.append(rlo)
         his.append(rhi)
@@ -60,42 +57,41 @@ def controller_outputs(
 
 
 def build_condition(
-    cert: Certificate,
+    problem: Problem,
     condition: Condition,
     lower: np.ndarray | None = None,
     upper: np.ndarray | None = None,
     method: BoundsMethod = "lp",
-    reduce_binaries: bool = True,
+    reductions: bool = True,
 ) -> ConditionMilp:
-    """The MILP of ``condition`` on the box ``[lower, upper]`` (default: the certificate's region).
+    """The MILP of ``condition`` on the box ``[lower, upper]`` (default: the problem's region).
 
-    A face or slab is a box too (``lower[k] == upper[k]`` fixes x_k).  ``reduce_binaries``: V's last hidden
+    A face or slab is a box too (``lower[k] == upper[k]`` fixes x_k).  ``reductions``: V's last hidden
     layer is encoded without binaries where the objective's sign makes that exact (positivity and the
     ``-(1 - eps2) V(x)`` term for positive output weights, ``V(f(x))`` for negative ones), and parallel
-    neurons share phase binaries (see ``verifier.encoding``).
+    neurons share phase binaries (see ``verifier.operators``).
     """
     if lower is None or upper is None:
-        lower, upper = cert.region.arrays()
-    n = cert.state_dim
+        lower, upper = problem.lower, problem.upper
+    n = problem.state_dim
     builder = MilpBuilder()
-    enc = Encoder(builder, method, reduce_binaries)
+    enc = Encoder(builder, method, reductions)
     x = builder.add_vars(lower, upper)
-    Vx = _lyapunov(enc, cert, x, lower, upper, "lyapunov(x)", -1.0)
+    Vx = _lyapunov(enc, problem, x, lower, upper, "lyapunov(x)", -1.0)
     if condition == "positivity":
-        objective = enc.l1_norm(x, lower, upper).scale(cert.eps1) + Vx.scale(-1.0)
+        objective = L1Norm.encode(builder, x, lower, upper, enc.stats).scale(problem.eps1) + Vx.scale(-1.0)
     elif condition == "decrease":
-        loop = closed_loop(cert)
-        u, ulo, uhi = controller_outputs(enc, cert, x, lower, upper)
-        x_next = x.affine(loop.A) + u.affine(loop.B)
-        # IBP of the successor by intervals (the naive bound); the encoder intersects it with the
-        # symbolic bound of A x + B u when its method asks.
-        AB = np.hstack([loop.A, loop.B])
+        u, ulo, uhi = controller_outputs(enc, problem, x, lower, upper)
+        x_next = x.affine(problem.A) + u.affine(problem.B)
+        # IBP of the successor by intervals (the naive bound); intersected with the symbolic bound of
+        # A x + B u when the method asks.
+        AB = np.hstack([problem.A, problem.B])
         nlo, nhi = interval_affine(AB, np.zeros(n), np.concatenate([lower, ulo]), np.concatenate([upper, uhi]))
         if method != "ibp":
             slo, shi = builder.interval(x_next)
             nlo, nhi = np.maximum(nlo, slo), np.minimum(nhi, shi)
-        V_next = _lyapunov(enc, cert, x_next, nlo, nhi, "lyapunov(f(x))", 1.0)
-        objective = V_next + Vx.scale(-(1.0 - cert.eps2))
+        V_next = _lyapunov(enc, problem, x_next, nlo, nhi, "lyapunov(f(x))", 1.0)
+        objective = V_next + Vx.scale(-(1.0 - problem.eps2))
     else:
         raise ValueError(f"unknown condition {condition!r}")
     return ConditionMilp(condition, builder.build(objective), n, lower, upper, enc.stats)

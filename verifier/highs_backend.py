@@ -1,4 +1,11 @@
-"""How the solver is called and its answer read: a ``Milp`` handed to HiGHS (highspy) in one pass.
+"""How the solver is called and its answer read: ``HighsSolver``, the one seam to HiGHS (highspy).
+
+``to_highs`` hands a ``Milp`` to HiGHS in one ``passModel`` call (``relax=True``: its LP relaxation);
+``solve`` maximises it and maps HiGHS's model status through one table (``STATUS_TABLE``, then the
+cutoff rule below); ``solve_lp`` opens the LP relaxation for repeated re-costed solves (the bounds'
+``LpSolver`` protocol).  HiGHS prints nothing: ``output_flag`` is off, the banner that the first
+instance prints is swallowed, and ``verbose=True`` sends the solver log to stderr.
+
 
 HiGHS minimises ``g = -f`` (f the violation being maximised).  ``objective_bound`` acts as a cutoff in
 that minimisation space only: with ``objective_bound = -cutoff`` HiGHS prunes every node whose dual
@@ -9,18 +16,23 @@ fewer nodes than a plain solve).  ``objective_target`` stops at the first incumb
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import ClassVar
 
 import highspy
 import numpy as np
 
 from verifier.milp import Milp
+
+log = logging.getLogger(__name__)
 
 # Tolerances every answer is subject to (stated with every proof).
 MIP_FEASIBILITY_TOL = 1e-9
@@ -64,128 +76,188 @@ class SolveOptions:
     threads: int = 1
 
 
+S = highspy.HighsModelStatus
+STATUS_TABLE: dict[highspy.HighsModelStatus, SolveStatus] = {
+    S.kOptimal: SolveStatus.OPTIMAL,
+    S.kInfeasible: SolveStatus.CUTOFF,  # only under a cutoff and without a point; else ERROR (see solve)
+    S.kObjectiveBound: SolveStatus.CUTOFF,
+    S.kObjectiveTarget: SolveStatus.TARGET,
+    S.kTimeLimit: SolveStatus.TIME_LIMIT,
+    S.kInterrupt: SolveStatus.INTERRUPTED,
+}
+"""HiGHS model status -> what it establishes in max space; any status not listed is ``ERROR``."""
+
+ProgressHook = Callable[[float | None, float | None, int, float], None]
+
 _banner_lock = threading.Lock()
 _banner_done = False
 
 
-def new_highs() -> highspy.Highs:
-    """A silent ``Highs``.  HiGHS prints its banner on stdout when the first instance is made; that would
-    corrupt ``--json`` output, so the first construction runs with fd 1 pointed at stderr."""
+def _new_highs() -> highspy.Highs:
+    """A ``Highs``.  The first instance in a process prints HiGHS's banner straight to fd 1, before any
+    option can be set; that construction runs with fds 1 and 2 pointed at /dev/null."""
     global _banner_done
     with _banner_lock:
         if _banner_done:
+            return highspy.Highs()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        saved = os.dup(1), os.dup(2)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, 1)
+            os.dup2(devnull, 2)
             h = highspy.Highs()
-        else:
-            sys.stdout.flush()
-            saved = os.dup(1)
-            try:
-                os.dup2(2, 1)
-                h = highspy.Highs()
-            finally:
-                os.dup2(saved, 1)
-                os.close(saved)
-            _banner_done = True
-    h.setOptionValue("output_flag", False)
-    return h
+        finally:
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in (*saved, devnull):
+                os.close(fd)
+        _banner_done = True
+        return h
 
 
-def run_highs(h: highspy.Highs) -> None:
-    """``h.run()``, once more after resetting this thread's scheduler if HiGHS refused to start (another
-    HiGHS user in this thread, e.g. CVXPY, initialised it with another thread count)."""
-    if h.run() == highspy.HighsStatus.kError and h.getModelStatus() == highspy.HighsModelStatus.kNotset:
-        h.resetThreadScheduler(True)
-        h.run()
+class HighsLp:
+    """The LP relaxation of one model, re-costed and re-solved in place (warm starts)."""
+
+    def __init__(self, h: highspy.Highs, num_cols: int):
+        self._h, self._n = h, num_cols
+        self._idx = np.arange(num_cols, dtype=np.int32)
+
+    def minimize(self, cost: np.ndarray) -> float | None:
+        """``min cost @ v`` over the relaxation; None unless HiGHS ends optimal."""
+        h = self._h
+        h.changeColsCost(self._n, self._idx, cost)
+        HighsSolver.run(h)
+        if h.getModelStatus() != S.kOptimal:
+            log.debug("LP ended %s", h.modelStatusToString(h.getModelStatus()))
+            return None
+        return float(h.getInfo().objective_function_value)
 
 
-def _make_highs(milp: Milp, options: SolveOptions) -> highspy.Highs:
-    h = new_highs()
-    h.setOptionValue("output_flag", False)
-    h.setOptionValue("threads", int(options.threads))
-    h.setOptionValue("mip_rel_gap", 0.0)
-    h.setOptionValue("mip_abs_gap", MIP_ABS_GAP)
-    h.setOptionValue("mip_feasibility_tolerance", MIP_FEASIBILITY_TOL)
-    h.setOptionValue("primal_feasibility_tolerance", PRIMAL_FEASIBILITY_TOL)
-    h.setOptionValue("dual_feasibility_tolerance", DUAL_FEASIBILITY_TOL)
-    if options.time_limit_s is not None:
-        h.setOptionValue("time_limit", max(float(options.time_limit_s), 1e-3))
-    if options.cutoff is not None:
-        h.setOptionValue("objective_bound", -float(options.cutoff))
-    if options.target is not None:
-        h.setOptionValue("objective_target", -float(options.target))
-    A = milp.A.tocsc()
-    A.sort_indices()
-    status = h.passModel(
-        int(milp.num_cols), int(milp.num_rows), int(A.nnz), int(highspy.MatrixFormat.kColwise),
-        int(highspy.ObjSense.kMinimize), -float(milp.offset),
-        -milp.c, milp.col_lower, milp.col_upper, milp.row_lower, milp.row_upper,
-        A.indptr.astype(np.int32), A.indices.astype(np.int32), A.data.astype(np.float64),
-        milp.integrality.astype(np.int32),
-    )
-    if status == highspy.HighsStatus.kError:
-        raise RuntimeError("HiGHS rejected the model")
-    return h
+@dataclass(frozen=True)
+class HighsSolver:
+    """HiGHS through highspy.  ``verbose``: the solver log on stderr (off: HiGHS prints nothing)."""
+
+    verbose: bool = False
+    name: ClassVar[str] = "highs"
+    supports_cutoff: ClassVar[bool] = True
+    supports_target: ClassVar[bool] = True
+
+    def to_highs(self, milp: Milp, relax: bool = False, options: SolveOptions | None = None) -> highspy.Highs:
+        """A ``Highs`` holding ``milp`` as ``min -c @ v - offset`` (``relax``: every column continuous,
+        HiGHS's default LP tolerances, one thread).  The only ``passModel`` of the verifier."""
+        options = options or SolveOptions()
+        h = _new_highs()
+        h.setOptionValue("output_flag", bool(self.verbose))
+        if self.verbose:
+            h.setOptionValue("log_to_console", False)
+            h.setOptionValue("log_file", "/dev/stderr")
+        h.setOptionValue("threads", 1 if relax else int(options.threads))
+        if not relax:
+            h.setOptionValue("mip_rel_gap", 0.0)
+            h.setOptionValue("mip_abs_gap", MIP_ABS_GAP)
+            h.setOptionValue("mip_feasibility_tolerance", MIP_FEASIBILITY_TOL)
+            h.setOptionValue("primal_feasibility_tolerance", PRIMAL_FEASIBILITY_TOL)
+            h.setOptionValue("dual_feasibility_tolerance", DUAL_FEASIBILITY_TOL)
+            if options.time_limit_s is not None:
+                h.setOptionValue("time_limit", max(float(options.time_limit_s), 1e-3))
+            if options.cutoff is not None:
+                h.setOptionValue("objective_bound", -float(options.cutoff))
+            if options.target is not None:
+                h.setOptionValue("objective_target", -float(options.target))
+        A = milp.A.tocsc()
+        A.sort_indices()
+        integrality = np.zeros(milp.num_cols, dtype=np.int32) if relax else milp.integrality.astype(np.int32)
+        status = h.passModel(
+            int(milp.num_cols), int(milp.num_rows), int(A.nnz), int(highspy.MatrixFormat.kColwise),
+            int(highspy.ObjSense.kMinimize), -float(milp.offset),
+            -milp.c, milp.col_lower, milp.col_upper, milp.row_lower, milp.row_upper,
+            A.indptr.astype(np.int32), A.indices.astype(np.int32), A.data.astype(np.float64),
+            integrality,
+        )
+        if status == highspy.HighsStatus.kError:
+            raise RuntimeError("HiGHS rejected the model")
+        return h
+
+    @staticmethod
+    def run(h: highspy.Highs) -> None:
+        """``h.run()``, once more after resetting this thread's scheduler if HiGHS refused to start
+        (another HiGHS user in this thread, e.g. CVXPY, initialised it with another thread count)."""
+        if h.run() == highspy.HighsStatus.kError and h.getModelStatus() == S.kNotset:
+            h.resetThreadScheduler(True)
+            h.run()
+
+    def solve_lp(self, milp: Milp) -> HighsLp:
+        """The LP relaxation of ``milp``, ready for ``minimize(cost)`` calls."""
+        return HighsLp(self.to_highs(milp, relax=True), milp.num_cols)
+
+    def solve(
+        self,
+        milp: Milp,
+        options: SolveOptions,
+        on_progress: ProgressHook | None = None,
+        stop: threading.Event | None = None,
+    ) -> SolveResult:
+        """Maximise ``milp``.
+
+        ``on_progress(best_bound, best_objective, nodes, elapsed_s)`` is called (throttled, max-space
+        values, None where unknown) during the search; setting ``stop`` interrupts the solve.
+        """
+        h = self.to_highs(milp, options=options)
+        start = time.perf_counter()
+        last = [0.0]
+
+        def _interrupt(e) -> None:  # noqa: ANN001 (highspy callback data)
+            if stop is not None and stop.is_set():
+                e.interrupt()
+            if on_progress is None:
+                return
+            now = time.perf_counter()
+            if now - last[0] < 0.5:
+                return
+            last[0] = now
+            d = e.data_out
+            bound = -d.mip_dual_bound if math.isfinite(d.mip_dual_bound) else None
+            prim = -d.mip_primal_bound if math.isfinite(d.mip_primal_bound) else None
+            on_progress(bound, prim, int(d.mip_node_count), now - start)
+
+        if on_progress is not None or stop is not None:
+            h.cbMipInterrupt.subscribe(_interrupt)
+        self.run(h)
+        elapsed = time.perf_counter() - start
+        return self._read(h, milp, options, elapsed)
+
+    @staticmethod
+    def _read(h: highspy.Highs, milp: Milp, options: SolveOptions, elapsed: float) -> SolveResult:
+        """The answer in max-space terms: status from ``STATUS_TABLE``; a cutoff is claimed only when
+        one was set and HiGHS has no point; the bound never claims less than the cutoff."""
+        model_status = h.getModelStatus()
+        info = h.getInfo()
+        nodes = int(info.mip_node_count) if info.mip_node_count >= 0 else 0
+        has_point = info.primal_solution_status == 2  # kSolutionStatusFeasible
+        solution = np.asarray(h.getSolution().col_value, dtype=np.float64) if has_point else None
+        objective = -float(info.objective_function_value) if has_point else None
+        dual = float(info.mip_dual_bound)
+        bound = -dual if math.isfinite(dual) else None
+        status = STATUS_TABLE.get(model_status, SolveStatus.ERROR)
+        if status is SolveStatus.CUTOFF:
+            if options.cutoff is None or has_point:
+                status = SolveStatus.ERROR
+            else:
+                bound = float(options.cutoff)
+        elif status is SolveStatus.OPTIMAL:
+            if milp.num_binaries == 0 or bound is None:  # a pure LP: HiGHS reports no MIP dual bound
+                bound = objective
+            elif objective is not None:
+                bound = max(bound, objective)
+        if options.cutoff is not None and bound is not None:
+            # nodes pruned by the cutoff are only known to satisfy f <= cutoff: never claim a tighter bound
+            bound = max(bound, float(options.cutoff))
+        return SolveResult(status, objective, bound, solution, nodes, elapsed, h.modelStatusToString(model_status))
 
 
-def solve_milp(
-    milp: Milp,
-    options: SolveOptions,
-    on_progress=None,
-    stop: threading.Event | None = None,
-) -> SolveResult:
-    """Maximise ``milp`` with HiGHS.
-
-    ``on_progress(best_bound, best_objective, nodes, elapsed_s)`` is called (throttled, max-space
-    values, None where unknown) during the search; setting ``stop`` interrupts the solve.
-    """
-    h = _make_highs(milp, options)
-    start = time.perf_counter()
-    last = [0.0]
-
-    def _interrupt(e) -> None:
-        if stop is not None and stop.is_set():
-            e.interrupt()
-        if on_progress is None:
-            return
-        now = time.perf_counter()
-        if now - last[0] < 0.5:
-            return
-        last[0] = now
-        d = e.data_out
-        bound = -d.mip_dual_bound if math.isfinite(d.mip_dual_bound) else None
-        prim = -d.mip_primal_bound if math.isfinite(d.mip_primal_bound) else None
-        on_progress(bound, prim, int(d.mip_node_count), now - start)
-
-    if on_progress is not None or stop is not None:
-        h.cbMipInterrupt.subscribe(_interrupt)
-    run_highs(h)
-    elapsed = time.perf_counter() - start
-    model_status = h.getModelStatus()
-    info = h.getInfo()
-    nodes = int(info.mip_node_count) if info.mip_node_count >= 0 else 0
-    raw = h.modelStatusToString(model_status)
-    has_point = info.primal_solution_status == 2  # kSolutionStatusFeasible
-    solution = np.asarray(h.getSolution().col_value, dtype=np.float64) if has_point else None
-    objective = -float(info.objective_function_value) if has_point else None
-    dual = float(info.mip_dual_bound)
-    bound = -dual if math.isfinite(dual) else None
-    S = highspy.HighsModelStatus
-    if model_status == S.kOptimal:
-        status = SolveStatus.OPTIMAL
-        if milp.num_binaries == 0 or bound is None:  # a pure LP: HiGHS reports no MIP dual bound
-            bound = objective
-        elif objective is not None:
-            bound = max(bound, objective)
-    elif model_status in (S.kInfeasible, S.kObjectiveBound) and options.cutoff is not None and not has_point:
-        status, bound = SolveStatus.CUTOFF, float(options.cutoff)
-    elif model_status == S.kObjectiveTarget:
-        status = SolveStatus.TARGET
-    elif model_status == S.kTimeLimit:
-        status = SolveStatus.TIME_LIMIT
-    elif model_status == S.kInterrupt:
-        status = SolveStatus.INTERRUPTED
-    else:
-        status = SolveStatus.ERROR
-    if options.cutoff is not None and bound is not None:
-        # nodes pruned by the cutoff are only known to satisfy f <= cutoff: never claim a tighter bound
-        bound = max(bound, float(options.cutoff))
-    return SolveResult(status, objective, bound, solution, nodes, elapsed, raw)
+def solve_milp(milp: Milp, options: SolveOptions, on_progress: ProgressHook | None = None,
+               stop: threading.Event | None = None, verbose: bool = False) -> SolveResult:
+    """``HighsSolver(verbose).solve(...)``: maximise ``milp`` with HiGHS."""
+    return HighsSolver(verbose).solve(milp, options, on_progress, stop)

@@ -19,14 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from verifier.certificate import Certificate
-from verifier.closed_loop import platoon_matrices
+from verifier.linear import PAPER_GAINS, closed_loop_matrix, induced_l1, jordan_basis, linear_network_weights
 
-LINEAR_GAIN = (1.0, 2.0)  # the paper's k = (1, 2)
-
-
-def induced_l1(M: np.ndarray) -> float:
-    """The induced l1 norm: the max absolute column sum."""
-    return float(np.abs(M).sum(axis=0).max())
+__all__ = ["KnownCase", "induced_l1", "platoon_case", "platoon_closed_loop", "platoon_lyapunov_transform",
+           "scalar_case"]
 
 
 def l1_lyapunov_layers(T: np.ndarray, slope: float, copies: int = 1) -> list[dict]:
@@ -41,39 +37,21 @@ def l1_lyapunov_layers(T: np.ndarray, slope: float, copies: int = 1) -> list[dic
 
 
 def linear_controller_layers(K: np.ndarray, slope: float, copies: int = 1) -> list[dict]:
-    """Layers of ``u = K x`` (no biases): hidden ``[K; -K]`` (``copies`` times, scaled by ``1/copies``),
-    output ``[I, -I] / (1 + a)``."""
-    m = K.shape[0]
-    out = np.hstack([np.eye(m), -np.eye(m)] * copies) / (1.0 + slope)
-    hidden = np.vstack([K, -K] * copies) / copies
-    return [{"weight": hidden.tolist(), "bias": None}, {"weight": out.tolist(), "bias": None}]
+    """Layers of ``u = K x`` (no biases, one hidden layer; see ``verifier.linear.linear_network_weights``)."""
+    return [{"weight": W.tolist(), "bias": None} for W in linear_network_weights(K, slope, copies=copies)]
 
 
-def platoon_closed_loop(vehicles: int, dt: float, k: tuple[float, float] = LINEAR_GAIN) -> np.ndarray:
+def platoon_closed_loop(vehicles: int, dt: float, k: tuple[float, float] = PAPER_GAINS) -> np.ndarray:
     """``A_bar + B_bar K_bar`` of the platoon with ``u_i = k^T x_i`` (the sign of eq. 5's B_bar)."""
-    A, B = platoon_matrices(vehicles, dt)
-    K = np.kron(np.eye(vehicles), np.asarray(k)[None, :])
-    return A + B @ K
+    return closed_loop_matrix(vehicles, dt, k)
 
 
-def platoon_lyapunov_transform(vehicles: int, dt: float, k: tuple[float, float] = LINEAR_GAIN,
+def platoon_lyapunov_transform(vehicles: int, dt: float, k: tuple[float, float] = PAPER_GAINS,
                                coupling: float = 0.05, jordan_eps: float = 0.02) -> np.ndarray:
     """A T with small ``||T M T^-1||_1`` for the platoon loop M (block lower-triangular, diagonal blocks
     ``A - B k^T``): the real Jordan basis of each block scaled by ``jordan_eps``, vehicle i by
     ``coupling^i`` to damp the sub-diagonal coupling, then normalised (geometric-mean column norm 1)."""
-    M0 = platoon_closed_loop(1, dt, k)
-    lam, vecs = np.linalg.eig(M0)
-    if np.iscomplexobj(lam) and np.abs(lam.imag).max() > 1e-9:
-        v = vecs[:, 0]
-        P = np.column_stack([v.real, v.imag])
-    elif abs(lam[0] - lam[1]) < 1e-6:  # defective: Jordan chain (M0 - l I) p2 = p1
-        l0 = lam[0].real
-        p1 = np.real(vecs[:, 0])
-        p2 = np.linalg.lstsq(M0 - l0 * np.eye(2), p1, rcond=None)[0]
-        P = np.column_stack([p1, p2 * jordan_eps])
-    else:
-        P = np.real(vecs)
-    T0 = np.linalg.inv(P)
+    T0 = np.linalg.inv(jordan_basis(platoon_closed_loop(1, dt, k), jordan_eps))
     T = np.kron(np.diag(coupling ** np.arange(vehicles, dtype=float)), T0)
     # scale so that the geometric mean of T's column norms is 1: V's values (and violations) stay far
     # above the verifier's tolerance for every vehicle's directions as N grows (a constant factor
@@ -111,7 +89,7 @@ def platoon_case(vehicles: int, holds: bool, box: float = 0.5, dt: float = 0.1, 
         "lyapunov": {"activation": {"kind": "leaky_relu", "negative_slope": slope},
                      "layers": l1_lyapunov_layers(T, slope, v_copies)},
         "controller": {"activation": {"kind": "leaky_relu", "negative_slope": slope},
-                       "layers": linear_controller_layers(np.asarray([LINEAR_GAIN]), slope, c_copies),
+                       "layers": linear_controller_layers(np.asarray([PAPER_GAINS]), slope, c_copies),
                        "output_bounds": {"lower": [-clamp], "upper": [clamp]}},
         "region": {"lower": [-box] * (2 * vehicles), "upper": [box] * (2 * vehicles)},
         "eps1": eps1, "eps2": eps2,

@@ -14,6 +14,15 @@ import numpy as np
 import scipy.sparse as sp
 
 
+def pad_columns(C: np.ndarray, ncols: int) -> np.ndarray:
+    """``C`` (k, c) widened with zero columns to ``(k, ncols)`` (``C`` itself when already that wide)."""
+    if C.shape[1] == ncols:
+        return C
+    out = np.zeros((C.shape[0], ncols))
+    out[:, : C.shape[1]] = C
+    return out
+
+
 @dataclass(frozen=True)
 class Expr:
     """``k`` affine forms ``coef @ v[:ncols] + const`` over the first ``ncols`` builder columns.
@@ -30,11 +39,7 @@ class Expr:
 
     def padded(self, ncols: int) -> np.ndarray:
         """``coef`` widened with zero columns to ``ncols``."""
-        if self.coef.shape[1] == ncols:
-            return self.coef
-        out = np.zeros((self.coef.shape[0], ncols))
-        out[:, : self.coef.shape[1]] = self.coef
-        return out
+        return pad_columns(self.coef, ncols)
 
     def affine(self, W: np.ndarray, b: np.ndarray | None = None) -> Expr:
         """``W @ self + b``; ``W`` has shape ``(k', k)``."""
@@ -144,19 +149,11 @@ class MilpBuilder:
         lower, upper = self.col_bounds()
         integrality = np.concatenate(self._integer) if self._integer else np.zeros(0, bool)
         if self._blocks:
-            A = sp.vstack([sp.csr_matrix(self._pad(C, n)) for C, _, _ in self._blocks], format="csr")
+            A = sp.vstack([sp.csr_matrix(pad_columns(C, n)) for C, _, _ in self._blocks], format="csr")
             row_lower = np.concatenate([lo for _, lo, _ in self._blocks])
             row_upper = np.concatenate([hi for _, _, hi in self._blocks])
         else:
             A, row_lower, row_upper = sp.csr_matrix((0, n)), np.zeros(0), np.zeros(0)
         A.eliminate_zeros()
-        c = self._pad(objective.coef, n)[0]
+        c = pad_columns(objective.coef, n)[0]
         return Milp(c, float(objective.const[0]), lower, upper, integrality, A, row_lower, row_upper)
-
-    @staticmethod
-    def _pad(C: np.ndarray, n: int) -> np.ndarray:
-        if C.shape[1] == n:
-            return C
-        out = np.zeros((C.shape[0], n))
-        out[:, : C.shape[1]] = C
-        return out

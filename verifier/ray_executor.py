@@ -3,36 +3,38 @@
 The driver (``verifier.verify.Driver``) stays in this process: each task gets the cutoff and the time
 left when it is submitted, outcomes are merged as they arrive, halves of split boxes are submitted in
 turn, and in prove mode the remaining tasks are cancelled once a counterexample is confirmed.  The
-certificate travels once, as JSON, through Ray's object store.  The verdict does not depend on where
-or in which order tasks run (worst mode: the best violation found so far only tightens the cutoffs of
-tasks not yet submitted).
+compiled ``Problem`` travels once through Ray's object store.  The verdict does not depend on where or
+in which order tasks run (worst mode: the best violation found so far only tightens the cutoffs of
+tasks not yet submitted).  Ray itself is imported only when a cluster is asked for.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
+from typing import TYPE_CHECKING, Any
 
-from verifier.certificate import Certificate, certificate_to_json, parse_certificate
-from verifier.results import Condition, VerifyOptions
+from verifier.options import Condition, VerifyOptions
+from verifier.problem import Problem
 from verifier.subproblem import BoxOutcome, BoxTask, solve_box
+
+if TYPE_CHECKING:
+    from verifier.verify import Driver
 
 log = logging.getLogger(__name__)
 
 
-def _solve_remote(cert_json: str, condition: Condition, task: BoxTask, options: VerifyOptions,
+def _solve_remote(problem: Problem, condition: Condition, task: BoxTask, options: VerifyOptions,
                   cutoff: float | None, time_limit_s: float | None) -> BoxOutcome:
-    import json
-
-    cert: Certificate = parse_certificate(json.loads(cert_json))
-    return solve_box(cert, condition, task, options, cutoff, time_limit_s)
+    return solve_box(problem, condition, task, options, cutoff, time_limit_s)
 
 
-def connect(address: str):
+def connect(address: str) -> Any:
     """``ray.init`` once: "local" starts a single-machine cluster in this process, anything else is an
     existing cluster's address (``ray://host:10001`` or ``auto``)."""
     try:
-        import ray
+        import ray  # optional dependency: the 'ray' extra
     except ImportError:
         raise RuntimeError("--ray-address needs Ray: pip install 'lyapcert[ray]'") from None
     if not ray.is_initialized():
@@ -43,17 +45,17 @@ def connect(address: str):
     return ray
 
 
-def run_ray(driver, tasks: list[BoxTask], address: str) -> None:
+def run_ray(driver: Driver, tasks: list[BoxTask], address: str) -> None:
     """Solve every task (and the halves of split ones) as Ray tasks; merges into ``driver``."""
     ray = connect(address)
     remote = ray.remote(num_cpus=1)(_solve_remote)
-    options = driver.options
     # progress callbacks and the stop event do not cross processes
-    options = VerifyOptions(**{**options.__dict__, "progress": None, "ray_address": None, "workers": 1})
-    cert_ref = ray.put(certificate_to_json(driver.cert, indent=None))
+    execution = dataclasses.replace(driver.options.execution, progress=None, ray_address=None, workers=1)
+    options = dataclasses.replace(driver.options, execution=execution)
+    problem_ref = ray.put(driver.problem)
 
-    def submit(task: BoxTask):
-        return remote.remote(cert_ref, driver.condition, task, options, driver.cutoff(), driver.time_left())
+    def submit(task: BoxTask) -> Any:
+        return remote.remote(problem_ref, driver.condition, task, options, driver.cutoff(), driver.time_left())
 
     pending = [submit(t) for t in tasks]
     while pending:

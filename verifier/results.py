@@ -1,18 +1,13 @@
-"""Typed options and outcomes of a verification (what the CLI prints with ``--json`` and the API returns)."""
+"""Typed outcomes of a verification (what the CLI prints with ``--json`` and the API returns)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-Condition = Literal["positivity", "decrease"]
-CONDITIONS: tuple[Condition, ...] = ("positivity", "decrease")
-Mode = Literal["prove", "worst"]
-BoundsMethod = Literal["ibp", "symbolic", "lp"]
+from verifier.options import BoundsMethod, Condition, Mode
 
 
 class Status(StrEnum):
@@ -82,45 +77,3 @@ class Progress:
     best_violation: float | None
     nodes: int
 
-
-ProgressCallback = Callable[[Progress], None]
-
-
-@dataclass(frozen=True)
-class VerifyOptions:
-    """How to verify.
-
-    ``mode``: ``prove`` stops at a proof or at the first counterexample (cutoff + target);
-    ``worst`` returns the exact worst-case counterexample.  ``time_limit_s`` bounds each condition
-    (None: no limit).  ``tolerance``: verified means the proven max violation is <= this.
-    ``bounds``: pre-activation bounds, ``ibp`` (interval), ``symbolic`` (intervals on the MILP's affine
-    expressions, successor state through A x + B u) or ``lp`` (symbolic, then LP tightening of the neurons
-    still unstable).  ``use_cutoff``: False gives the plain maximisation (the benchmarks' naive baseline).
-    ``reduce_binaries``: exact reductions of the binaries (a binary-free convex last layer of V where the
-    objective's sign allows it, shared phase binaries between parallel or mirrored neurons); False gives
-    one binary per unstable neuron, the paper's encoding.  ``ray_address``: solve the sub-problems as
-    tasks on this Ray cluster ("local" starts one in-process) instead of in local threads.
-    ``split``: ``none`` solves the whole box; ``faces`` the box faces / slabs around a homogeneous hole
-    when the premises hold (else the whole box); ``auto`` (default) races both, whole box in one thread and
-    faces in the others, and takes the first conclusive answer (faces only when ``workers`` is 1).
-    ``workers``: sub-problems solved in parallel threads (HiGHS releases the GIL); 0 means one per CPU
-    core, 1 sequential.  ``leaf_time_s`` (None: off, the default;
-    measured on the N=3 closed-form case: 1 s leaves took 470 s against 32 s unsplit): a sub-box whose
-    MILP is not done after this many seconds is halved along its most influential coordinate (input-space
-    branch and bound) and its halves solved instead, up to ``max_split_depth`` halvings.
-    """
-
-    conditions: tuple[Condition, ...] = CONDITIONS
-    mode: Mode = "prove"
-    time_limit_s: float | None = None
-    tolerance: float = 1e-6
-    bounds: BoundsMethod = "lp"
-    use_cutoff: bool = True
-    split: Literal["none", "faces", "auto"] = "auto"
-    workers: int = 0
-    leaf_time_s: float | None = None
-    reduce_binaries: bool = True
-    ray_address: str | None = None
-    max_split_depth: int = 10
-    threads: int = 1
-    progress: ProgressCallback | None = None

@@ -14,44 +14,48 @@ import time
 
 import numpy as np
 
-from verifier.certificate import Certificate
 from verifier.encoding import Encoder
-from verifier.forward import lyapunov_values
-from verifier.highs_backend import SolveOptions, solve_milp
+from verifier.highs_backend import HighsSolver, SolveOptions
 from verifier.milp import MilpBuilder
-from verifier.results import RegionOfAttraction, VerifyOptions
+from verifier.options import VerifyOptions
+from verifier.problem import Problem
+from verifier.results import RegionOfAttraction
 from verifier.splitting import contains_origin, slab_boxes
 
 SAMPLES = 20000
 FACE_TIME_LIMIT_S = 30.0
 
 
-def min_lyapunov_on_box(cert: Certificate, lo: np.ndarray, hi: np.ndarray, options: VerifyOptions,
+def min_lyapunov_on_box(problem: Problem, lower: np.ndarray, upper: np.ndarray, options: VerifyOptions,
                         time_limit_s: float = FACE_TIME_LIMIT_S) -> float | None:
     """A proven lower bound on ``min V`` over the box (None if HiGHS proved nothing)."""
     builder = MilpBuilder()
-    enc = Encoder(builder, options.bounds, options.reduce_binaries)
-    x = builder.add_vars(lo, hi)
-    V, _ = enc.network(cert.lyapunov.arrays(), cert.lyapunov.activation.slope, x, lo, hi, "lyapunov(x)", -1.0)
-    milp = builder.build(V.scale(-1.0))
-    result = solve_milp(milp, SolveOptions(time_limit_s=time_limit_s, threads=options.threads))
+    enc = Encoder(builder, options.encoding.bounds, options.encoding.reductions)
+    x = builder.add_vars(lower, upper)
+    V = problem.lyapunov
+    out, _ = enc.network(V.layers, V.negative_slope, x, lower, upper, "lyapunov(x)", -1.0)
+    milp = builder.build(out.scale(-1.0))
+    result = HighsSolver(options.execution.verbose).solve(
+        milp, SolveOptions(time_limit_s=time_limit_s, threads=options.execution.threads)
+    )
     return None if result.upper_bound is None else -result.upper_bound
 
 
-def region_of_attraction(cert: Certificate, options: VerifyOptions) -> RegionOfAttraction | None:
+def region_of_attraction(problem: Problem, options: VerifyOptions) -> RegionOfAttraction | None:
     """rho and the sampled fraction of the box inside ``{V <= rho}``; None when no claim can be made."""
-    lower, upper = cert.region.arrays()
-    if cert.lyapunov.has_bias or not contains_origin(lower, upper):
+    lower, upper = problem.lower, problem.upper
+    if problem.lyapunov.has_bias or not contains_origin(lower, upper):
         return None
     faces = slab_boxes(lower, upper, 1.0)
-    budget = FACE_TIME_LIMIT_S * len(faces) if options.time_limit_s is None else options.time_limit_s
+    limit = options.search.time_limit_s
+    budget = FACE_TIME_LIMIT_S * len(faces) if limit is None else limit
     deadline = time.perf_counter() + budget
     values = []
     for lo, hi in faces:
         remaining = deadline - time.perf_counter()
         if remaining <= 0:
             return None
-        values.append(min_lyapunov_on_box(cert, lo, hi, options, min(FACE_TIME_LIMIT_S, remaining)))
+        values.append(min_lyapunov_on_box(problem, lo, hi, options, min(FACE_TIME_LIMIT_S, remaining)))
     if any(v is None for v in values) or not values:
         return None
     rho = float(min(values))
@@ -59,7 +63,7 @@ def region_of_attraction(cert: Certificate, options: VerifyOptions) -> RegionOfA
         return None
     rng = np.random.default_rng(0)
     X = rng.uniform(lower, upper, size=(SAMPLES, lower.shape[0]))
-    fraction = float(np.mean(lyapunov_values(cert, X) <= rho))
+    fraction = float(np.mean(problem.V(X) <= rho))
     return RegionOfAttraction(
         rho=rho,
         box_fraction=fraction,

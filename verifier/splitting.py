@@ -22,12 +22,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from verifier.certificate import Certificate
-from verifier.closed_loop import closed_loop
 from verifier.encoding import Encoder
-from verifier.forward import controller_forward, network_forward
 from verifier.milp import MilpBuilder
-from verifier.results import BoundsMethod, Condition
+from verifier.operators import Affine, LeakyReLU
+from verifier.options import BoundsMethod, Condition
+from verifier.problem import Problem
 
 BISECTION_STEPS = 12
 # Below this hole scale the slabs cost more than the whole box (measured: r = 0.003 took 7x longer).
@@ -64,13 +63,24 @@ def slab_boxes(lower: np.ndarray, upper: np.ndarray, s: float) -> list[tuple[np.
     return boxes
 
 
-def controller_homogeneous_on(cert: Certificate, s: float, method: BoundsMethod) -> bool:
+def split_box(problem: Problem, lower: np.ndarray, upper: np.ndarray
+              ) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """Halve a box along its most influential free coordinate: width times the l1 norm of the first-layer
+    weights that read it (V's and every controller copy's)."""
+    k = int(np.argmax((upper - lower) * problem.input_weight()))
+    mid = 0.5 * (lower[k] + upper[k])
+    left_upper, right_lower = upper.copy(), lower.copy()
+    left_upper[k], right_lower[k] = mid, mid
+    return (lower, left_upper), (right_lower, upper)
+
+
+def controller_homogeneous_on(problem: Problem, s: float, method: BoundsMethod) -> bool:
     """Whether the premises of homogeneity hold for every controller copy on ``s * region``."""
-    net = cert.controller
-    layers, slope = net.arrays(), net.activation.slope
-    lower, upper = cert.region.arrays()
+    net = problem.controller
+    layers, slope = list(net.layers), net.negative_slope
+    lower, upper = problem.lower, problem.upper
     seen: set[bytes] = set()
-    for idx in closed_loop(cert).inputs:
+    for idx in problem.inputs:
         lo, hi = s * lower[idx], s * upper[idx]
         key = np.concatenate([lo, hi]).tobytes()
         if key in seen:
@@ -84,52 +94,50 @@ def controller_homogeneous_on(cert: Certificate, s: float, method: BoundsMethod)
         z0 = []
         y = np.zeros((1, len(idx)))
         for W, b in layers:
-            z = y @ W.T + b
+            z = Affine(W, b).forward(y)
             z0.append(z[0])
-            y = np.maximum(z, slope * z)
+            y = LeakyReLU(slope).forward(z)
         for k, (_, zlo, zhi) in enumerate(enc.stats.layer_bounds[:-1]):
             keeps_sign = np.where(z0[k] > 0, zlo >= 0.0, np.where(z0[k] < 0, zhi <= 0.0, True))
             if not np.all(keeps_sign):
                 return False
-        if net.output_bounds is not None:
+        if net.clamp is not None:
             _, rlo, rhi = enc.stats.layer_bounds[-1]
-            ob = net.output_bounds
-            if np.any(rlo < np.asarray(ob.lower)) or np.any(rhi > np.asarray(ob.upper)):
+            if np.any(rlo < net.clamp.lower) or np.any(rhi > net.clamp.upper):
                 return False
     return True
 
 
-def homogeneous_scale(cert: Certificate, method: BoundsMethod) -> float:
+def homogeneous_scale(problem: Problem, method: BoundsMethod) -> float:
     """The largest s in (0, 1] (to 2^-12) with the controller homogeneous on ``s * region``; 0 if none."""
-    if network_forward(cert.controller, np.zeros(cert.controller.in_features)).any():
+    origin = np.zeros(problem.controller.in_features)
+    if problem.controller.raw(origin).any() or problem.controller(origin).any():
         return 0.0
-    if controller_forward(cert.controller, np.zeros(cert.controller.in_features)).any():
-        return 0.0
-    if controller_homogeneous_on(cert, 1.0, method):
+    if controller_homogeneous_on(problem, 1.0, method):
         return 1.0
     lo, hi = 0.0, 1.0
     for _ in range(BISECTION_STEPS):
         mid = 0.5 * (lo + hi)
-        if controller_homogeneous_on(cert, mid, method):
+        if controller_homogeneous_on(problem, mid, method):
             lo = mid
         else:
             hi = mid
     return lo
 
 
-def plan_split(cert: Certificate, condition: Condition, method: BoundsMethod, enabled: bool) -> SplitPlan:
+def plan_split(problem: Problem, condition: Condition, method: BoundsMethod, enabled: bool) -> SplitPlan:
     """Choose the sub-boxes for ``condition``: faces, slabs around a homogeneous hole, or the whole box."""
-    lower, upper = cert.region.arrays()
+    lower, upper = problem.lower, problem.upper
     whole = [(lower, upper)]
     if not enabled:
         return SplitPlan(whole, "whole", 0.0, "splitting disabled")
-    if cert.lyapunov.has_bias:
+    if problem.lyapunov.has_bias:
         return SplitPlan(whole, "whole", 0.0, "V has biases: not positively homogeneous")
     if not contains_origin(lower, upper):
         return SplitPlan(whole, "whole", 0.0, "the region does not contain the origin")
     if condition == "positivity":
         return SplitPlan(slab_boxes(lower, upper, 1.0), "faces", 1.0, "V has no biases: homogeneous")
-    s = homogeneous_scale(cert, method)
+    s = homogeneous_scale(problem, method)
     if s >= 1.0:
         return SplitPlan(slab_boxes(lower, upper, 1.0), "faces", 1.0,
                          "closed loop positively homogeneous on the whole region")

@@ -9,16 +9,15 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from verifier.certificate import Certificate
 from verifier.conditions import build_condition
-from verifier.forward import VIOLATIONS
-from verifier.highs_backend import SolveOptions, SolveStatus, solve_milp
-from verifier.results import Condition, VerifyOptions
+from verifier.highs_backend import HighsSolver, ProgressHook, SolveOptions, SolveStatus
+from verifier.options import Condition, VerifyOptions
+from verifier.problem import Problem
+from verifier.splitting import split_box
 
 PROVEN = (SolveStatus.OPTIMAL, SolveStatus.CUTOFF)
 
@@ -53,38 +52,27 @@ class BoxOutcome:
     notes: tuple[str, ...] = ()
 
 
-def split_box(cert: Certificate, lo: np.ndarray, hi: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
-    """Halve a box along its most influential free coordinate: width times the l1 norm of the first-layer
-    weights that read it (V's and the controller's)."""
-    W_v = np.abs(cert.lyapunov.layers[0].arrays()[0]).sum(axis=0)
-    W_c = np.abs(cert.controller.layers[0].arrays()[0]).sum(axis=0)
-    reads = W_v + (np.tile(W_c, cert.state_dim // W_c.shape[0]) if cert.system.kind == "platoon" else W_c)
-    k = int(np.argmax((hi - lo) * reads))
-    mid = 0.5 * (lo[k] + hi[k])
-    left_hi, right_lo = hi.copy(), lo.copy()
-    left_hi[k], right_lo[k] = mid, mid
-    return (lo, left_hi), (right_lo, hi)
-
-
 def solve_box(
-    cert: Certificate,
+    problem: Problem,
     condition: Condition,
     task: BoxTask,
     options: VerifyOptions,
     cutoff: float | None,
     time_limit_s: float | None,
     stop: threading.Event | None = None,
-    on_progress: Callable[[float | None, float | None, int, float], None] | None = None,
+    on_progress: ProgressHook | None = None,
 ) -> BoxOutcome:
     """Solve ``condition`` on ``task``'s box with HiGHS (``cutoff`` in max space, None: plain max)."""
     lo, hi = task.lower, task.upper
-    tol = options.tolerance
+    claim, search, execution = options.claim, options.search, options.execution
+    tol = claim.tolerance
     splittable = (
-        options.split != "none" and options.leaf_time_s is not None and task.depth < options.max_split_depth
+        search.split != "none" and search.split_after_s is not None and task.depth < search.max_split_depth
     )
-    leaf_budget = options.leaf_time_s if splittable else None
-    problem = build_condition(cert, condition, lo, hi, options.bounds, options.reduce_binaries)
-    target = tol if (options.mode == "prove" and cutoff is not None) else None
+    leaf_budget = search.split_after_s if splittable else None
+    built = build_condition(problem, condition, lo, hi, options.encoding.bounds, options.encoding.reductions)
+    solver = HighsSolver(verbose=execution.verbose)
+    target = tol if (claim.mode == "prove" and cutoff is not None) else None
     notes: list[str] = []
     start = time.perf_counter()
     nodes = 0
@@ -94,26 +82,26 @@ def solve_box(
             remaining = leaf_budget
         else:
             leaf_budget = None
-        result = solve_milp(
-            problem.milp,
-            SolveOptions(cutoff=cutoff, target=target, time_limit_s=remaining, threads=options.threads),
+        result = solver.solve(
+            built.milp,
+            SolveOptions(cutoff=cutoff, target=target, time_limit_s=remaining, threads=execution.threads),
             on_progress,
             stop,
         )
         nodes += result.nodes
         point = violation = None
         if result.solution is not None:
-            point = np.clip(result.solution[: problem.n], lo, hi)
-            violation = float(VIOLATIONS[condition](cert, point)[0])
+            point = np.clip(result.solution[: built.n], lo, hi)
+            violation = float(problem.violation(condition, point)[0])
         found = violation is not None and violation > 0.0
         if result.status is SolveStatus.TARGET and not found and attempt == 0:
             target = None  # the first incumbent did not survive the re-check: search for the worst
             notes.append("a target incumbent failed the float64 re-check; re-solved for the worst")
             continue
         break
-    binaries = problem.milp.num_binaries
+    binaries = built.milp.num_binaries
     if result.status is SolveStatus.TIME_LIMIT and leaf_budget is not None and not found:
-        halves = tuple(BoxTask(a, b, task.depth + 1) for a, b in split_box(cert, lo, hi))
+        halves = tuple(BoxTask(a, b, task.depth + 1) for a, b in split_box(problem, lo, hi))
         return BoxOutcome(point, violation, None, False, nodes, binaries, halves, tuple(notes))
     proven = result.status in PROVEN
     above_tol = result.status is SolveStatus.OPTIMAL and result.objective is not None and result.objective > tol

@@ -3,7 +3,7 @@
 For each condition: plan the sub-boxes (``verifier.splitting``), build each MILP
 (``verifier.conditions``), solve them with HiGHS (``verifier.highs_backend``), in parallel threads
 (HiGHS releases the GIL) or on a Ray cluster (``verifier.ray_executor``), and re-evaluate every solver point in float64
-(``verifier.forward``).  The verdict rules:
+(``verifier.problem``).  The verdict rules:
 
 * ``violated``: some point's float64 re-evaluated violation is > 0 (a refutation, whatever the solver
   status);
@@ -24,14 +24,10 @@ import numpy as np
 
 from verifier.certificate import Certificate
 from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL
-from verifier.results import (
-    Condition,
-    ConditionResult,
-    Progress,
-    Status,
-    VerificationReport,
-    VerifyOptions,
-)
+from verifier.options import Condition, VerifyOptions
+from verifier.problem import Problem
+from verifier.ray_executor import run_ray
+from verifier.results import ConditionResult, Progress, Status, VerificationReport
 from verifier.roa import region_of_attraction
 from verifier.splitting import SplitPlan, plan_split
 from verifier.subproblem import BoxOutcome, BoxTask, solve_box
@@ -46,9 +42,10 @@ class Driver:
     outcome (from any thread); ``stop`` is set once a counterexample is confirmed in prove mode.
     """
 
-    def __init__(self, cert: Certificate, condition: Condition, options: VerifyOptions, started: float):
-        self.cert, self.condition, self.options, self.started = cert, condition, options, started
-        self.deadline = None if options.time_limit_s is None else started + options.time_limit_s
+    def __init__(self, problem: Problem, condition: Condition, options: VerifyOptions, started: float):
+        self.problem, self.condition, self.options, self.started = problem, condition, options, started
+        limit = options.search.time_limit_s
+        self.deadline = None if limit is None else started + limit
         self.best_violation = -np.inf
         self.best_point: np.ndarray | None = None
         self.stop = threading.Event()
@@ -60,11 +57,11 @@ class Driver:
 
     def cutoff(self) -> float | None:
         """Prove mode: the tolerance; worst mode: a sub-problem only needs to beat the best so far."""
-        if not self.options.use_cutoff:
+        if not self.options.search.cutoff:
             return None
-        tol = self.options.tolerance
+        tol = self.options.claim.tolerance
         with self.lock:
-            return tol if self.options.mode == "prove" else max(tol, self.best_violation)
+            return tol if self.options.claim.mode == "prove" else max(tol, self.best_violation)
 
     def time_left(self) -> float | None:
         return None if self.deadline is None else max(self.deadline - time.perf_counter(), 1e-3)
@@ -89,13 +86,14 @@ class Driver:
                 return outcome.children
             self.bounds.append(outcome.upper_bound)
             self.proven.append(outcome.proven)
-        if self.options.mode == "prove" and outcome.violation is not None and outcome.violation > 0.0:
+        if self.options.claim.mode == "prove" and outcome.violation is not None and outcome.violation > 0.0:
             self.stop.set()
         return ()
 
     def on_progress(self, bound: float | None, best: float | None, nodes: int, elapsed: float) -> None:
-        if self.options.progress is not None:
-            self.options.progress(Progress(self.condition, time.perf_counter() - self.started, bound, best, nodes))
+        if self.options.execution.progress is not None:
+            elapsed_s = time.perf_counter() - self.started
+            self.options.execution.progress(Progress(self.condition, elapsed_s, bound, best, nodes))
 
     def run(self, task: BoxTask) -> tuple[BoxTask, ...]:
         """Solve one task in this process (threads executor)."""
@@ -103,8 +101,8 @@ class Driver:
             self.skipped()
             return ()
         outcome = solve_box(
-            self.cert, self.condition, task, self.options, self.cutoff(), self.time_left(), self.stop,
-            self.on_progress if self.options.progress is not None else None,
+            self.problem, self.condition, task, self.options, self.cutoff(), self.time_left(), self.stop,
+            self.on_progress if self.options.execution.progress is not None else None,
         )
         return self.record(outcome)
 
@@ -131,19 +129,19 @@ def conclusive(driver: Driver) -> bool:
         return True
     bounds = driver.bounds
     return bool(bounds) and all(driver.proven) and all(
-        b is not None and b <= driver.options.tolerance for b in bounds
+        b is not None and b <= driver.options.claim.tolerance for b in bounds
     )
 
 
 def _race(
-    cert: Certificate, condition: Condition, options: VerifyOptions, started: float, tasks: list[BoxTask],
+    problem: Problem, condition: Condition, options: VerifyOptions, started: float, tasks: list[BoxTask],
     whole: BoxTask, workers: int,
 ) -> tuple[Driver, str]:
     """Solve the whole box (one thread) and the faces/slabs (the other threads) at once; the first
     conclusive side stops the other.  Measured: neither dominates (the whole box won on l1-structured
     networks after the binary reductions, the faces on the trained 8-neuron pairs of issue 6)."""
-    sides = {"whole box": (Driver(cert, condition, options, started), [whole], 1),
-             "faces/slabs": (Driver(cert, condition, options, started), tasks, max(1, workers - 1))}
+    sides = {"whole box": (Driver(problem, condition, options, started), [whole], 1),
+             "faces/slabs": (Driver(problem, condition, options, started), tasks, max(1, workers - 1))}
     finished: list[str] = []
     lock = threading.Lock()
 
@@ -166,45 +164,44 @@ def _race(
     return sides[winner][0], winner
 
 
-def verify_condition(cert: Certificate, condition: Condition, options: VerifyOptions) -> ConditionResult:
-    """Verify one condition on the certificate's region (see the module doc for the verdict rules)."""
+def verify_condition(problem: Problem, condition: Condition, options: VerifyOptions) -> ConditionResult:
+    """Verify one condition on the problem's region (see the module doc for the verdict rules)."""
     started = time.perf_counter()
-    plan = plan_split(cert, condition, options.bounds, options.split != "none")
+    claim, search, execution = options.claim, options.search, options.execution
+    plan = plan_split(problem, condition, options.encoding.bounds, search.split != "none")
     # the largest boxes first: they hold the hardest sub-problems
     boxes = sorted(plan.boxes, key=lambda b: -float(np.prod(np.maximum(b[1] - b[0], 1e-12))))
     tasks = [BoxTask(lo, hi) for lo, hi in boxes]
-    workers = options.workers or (os.cpu_count() or 1)
+    workers = execution.workers or (os.cpu_count() or 1)
     race_note = ""
-    if options.ray_address is not None:
-        from verifier.ray_executor import run_ray
-
-        shared = Driver(cert, condition, options, started)
-        run_ray(shared, tasks, options.ray_address)
-    elif options.split == "auto" and plan.kind != "whole" and workers > 1:
-        lower, upper = cert.region.arrays()
-        shared, winner = _race(cert, condition, options, started, tasks, BoxTask(lower, upper), workers)
+    if execution.ray_address is not None:
+        shared = Driver(problem, condition, options, started)
+        run_ray(shared, tasks, execution.ray_address)
+    elif search.split == "auto" and plan.kind != "whole" and workers > 1:
+        lower, upper = problem.lower, problem.upper
+        shared, winner = _race(problem, condition, options, started, tasks, BoxTask(lower, upper), workers)
         race_note = f"; raced the whole box against the {plan.kind}: {winner} finished first"
         if winner == "whole box":
             plan = SplitPlan([(lower, upper)], "whole", plan.scale, plan.reason)
     else:
-        shared = Driver(cert, condition, options, started)
+        shared = Driver(problem, condition, options, started)
         run_threads(shared, tasks, workers)
     solved = shared.solved
-    tol = options.tolerance
+    tol = claim.tolerance
     elapsed = time.perf_counter() - started
     point = None if shared.best_point is None else [float(v) for v in shared.best_point]
     max_violation = None if shared.best_point is None else shared.best_violation
     bounds = shared.bounds
     upper = None if any(b is None for b in bounds) or not bounds else max(bounds)
     common = dict(
-        mode=options.mode, tolerance=tol, binaries=shared.binaries, nodes=shared.nodes,
-        subproblems=solved, bounds=options.bounds, solve_time_s=elapsed,
+        mode=claim.mode, tolerance=tol, binaries=shared.binaries, nodes=shared.nodes,
+        subproblems=solved, bounds=options.encoding.bounds, solve_time_s=elapsed,
     )
     split_note = f"{plan.kind}: {plan.reason}{race_note}"
     if shared.splits:
-        split_note += f"; {shared.splits} sub-boxes split in halves after {options.leaf_time_s:g} s each"
+        split_note += f"; {shared.splits} sub-boxes split in halves after {search.split_after_s:g} s each"
     if max_violation is not None and max_violation > 0.0:
-        worst = options.mode == "worst" and all(shared.proven)
+        worst = claim.mode == "worst" and all(shared.proven)
         msg = "worst case (proven)" if worst else "a counterexample (not proven worst)"
         return ConditionResult(
             status=Status.VIOLATED, max_violation=max_violation, upper_bound=upper, counterexample=point,
@@ -226,12 +223,15 @@ def verify_condition(cert: Certificate, condition: Condition, options: VerifyOpt
     )
 
 
-def verify_certificate(cert: Certificate, options: VerifyOptions | None = None) -> VerificationReport:
-    """Verify the requested conditions of ``cert``; see ``VerifyOptions`` for the knobs."""
+def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | None = None) -> VerificationReport:
+    """Verify the requested conditions of ``cert`` (compiled once into a ``Problem``); see
+    ``verifier.options`` for the knobs."""
     options = options or VerifyOptions()
-    results = {c: verify_condition(cert, c, options) for c in options.conditions}
+    problem = cert if isinstance(cert, Problem) else Problem.from_certificate(cert)
+    conditions = options.claim.conditions
+    results = {c: verify_condition(problem, c, options) for c in conditions}
     verified = all(r.status is Status.VERIFIED for r in results.values())
     roa = None
-    if verified and set(options.conditions) == {"positivity", "decrease"}:
-        roa = region_of_attraction(cert, options)
+    if verified and set(conditions) == {"positivity", "decrease"}:
+        roa = region_of_attraction(problem, options)
     return VerificationReport(verified=verified, conditions=results, region_of_attraction=roa)

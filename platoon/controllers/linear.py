@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from platoon.controllers.base import FeedbackController
+from verifier.linear import PAPER_GAINS
 
-PAPER_GAINS = (1.0, 2.0)
-"""k = (k_p [1/s^2], k_v [1/s]) used for every experiment in the paper."""
+__all__ = ["PAPER_GAINS", "LinearFeedback"]
 
 
 class LinearFeedback(FeedbackController):

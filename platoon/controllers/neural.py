@@ -1,6 +1,6 @@
 """The learned controller of a ``lyapcert/v1`` certificate, run on every vehicle with its clamp.
 
-One batched ``controller_forward`` call per time step covers all vehicles of all trials.
+One batched ``CompiledNetwork`` call per time step covers all vehicles of all trials.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from verifier.certificate import (
     PlatoonSystem,
     load_certificate,
 )
-from verifier.forward import controller_forward
+from verifier.problem import CompiledNetwork
 
 log = logging.getLogger(__name__)
 
@@ -38,6 +38,7 @@ class NeuralController(FeedbackController):
                 f"{net.in_features} inputs and {net.out_features} outputs",
             )])
         self.net = net
+        self._compiled = CompiledNetwork.from_model(net)
         self.name = name
 
     @classmethod
@@ -56,7 +57,7 @@ class NeuralController(FeedbackController):
                         self.name, self.certified_dt, setup.scenario.dt)
 
     def accel(self, x: np.ndarray) -> np.ndarray:
-        return controller_forward(self.net, x.reshape(-1, 2)).reshape(x.shape[:-1])
+        return self._compiled(x.reshape(-1, 2)).reshape(x.shape[:-1])
 
 
 def linear_feedback_network(

@@ -20,10 +20,10 @@ def _rows(path):
 
 
 def _verify(path):
-    from verifier.results import VerifyOptions
+    from verifier.options import VerifyOptions
     from verifier.verify import verify_certificate
 
-    return verify_certificate(load_certificate(path), VerifyOptions(time_limit_s=30.0))
+    return verify_certificate(load_certificate(path), VerifyOptions.of(time_limit_s=30.0))
 
 
 def test_short_run_in_process_is_certified(tmp_path):
@@ -75,11 +75,11 @@ def test_biased_controller_exports_pi_zero_and_trains(tmp_path, bias):
 
     cfg = replace(cfg, nets=replace(cfg.nets, controller_bias=bias))
     Trainer(cfg, None, tmp_path).run()
-    from verifier.forward import control_inputs
+    from verifier.problem import Problem
 
     cert = load_certificate(tmp_path / "checkpoint.json")
     assert cert.controller.layers[0].bias is not None
-    assert control_inputs(cert, [0.0, 0.0]).tolist() == [[0.0]]
+    assert Problem.from_certificate(cert).u([0.0, 0.0]).tolist() == [[0.0]]
 
 
 class _ScriptedOracle:

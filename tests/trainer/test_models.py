@@ -10,8 +10,8 @@ from trainer.dynamics import PlatoonDynamics
 from trainer.export import load_networks, to_certificate
 from trainer.models import DTYPE, ControllerNet, LyapunovNet
 from verifier.certificate import certificate_to_json, parse_certificate
-from verifier.closed_loop import platoon_matrices
-from verifier.forward import control_inputs, decrease_violation, lyapunov_values, positivity_violation, successor
+from verifier.linear import platoon_matrices
+from verifier.problem import Problem
 
 
 def _nets(N, bias, seed=0):
@@ -43,14 +43,15 @@ def test_torch_closed_loop_matches_forward_py(N, bias):
     with torch.no_grad():
         u = dyn.controls(pi, x).numpy()
         assert np.abs(u).max() == pytest.approx(3.0)  # the clamp is exercised
-        np.testing.assert_allclose(u, control_inputs(cert, X), atol=1e-12)
-        np.testing.assert_allclose(dyn.closed_loop(pi, x).numpy(), successor(cert, X), atol=1e-12)
-        np.testing.assert_allclose(V(x).numpy(), lyapunov_values(cert, X), atol=1e-12)
+        problem = Problem.from_certificate(cert)
+        np.testing.assert_allclose(u, problem.u(X), atol=1e-12)
+        np.testing.assert_allclose(dyn.closed_loop(pi, x).numpy(), problem.f(X), atol=1e-12)
+        np.testing.assert_allclose(V(x).numpy(), problem.V(X), atol=1e-12)
         from trainer.losses import decrease_violation as tdec
         from trainer.losses import positivity_violation as tpos
 
-        np.testing.assert_allclose(tpos(V, x, 0.01).numpy(), positivity_violation(cert, X), atol=1e-12)
-        np.testing.assert_allclose(tdec(V, pi, dyn, x, 0.01).numpy(), decrease_violation(cert, X), atol=1e-12)
+        np.testing.assert_allclose(tpos(V, x, 0.01).numpy(), problem.positivity_violation(X), atol=1e-12)
+        np.testing.assert_allclose(tdec(V, pi, dyn, x, 0.01).numpy(), problem.decrease_violation(X), atol=1e-12)
 
 
 def test_exported_controller_is_zero_at_the_origin_exactly():
@@ -59,7 +60,7 @@ def test_exported_controller_is_zero_at_the_origin_exactly():
         for layer in pi.layers:
             layer.bias.uniform_(-0.7, 0.7)
     cert = to_certificate(V, pi, 2, 0.1, -np.ones(4), np.ones(4), 0.01, 0.01)
-    assert control_inputs(cert, np.zeros(4)).tolist() == [[0.0, 0.0]]
+    assert Problem.from_certificate(cert).u(np.zeros(4)).tolist() == [[0.0, 0.0]]
     assert cert.lyapunov.has_bias is False
     assert cert.controller.output_bounds.upper == [3.0]
 
@@ -98,7 +99,7 @@ def test_l1_lyapunov_keeps_its_structure_through_training_and_export():
     assert not np.allclose(T, lin.T)
     cert = to_certificate(V, pi, 2, 0.1, -np.ones(4), np.ones(4), 0.01, 0.01)
     X = x.numpy()
-    np.testing.assert_allclose(lyapunov_values(cert, X), np.abs(X @ T.T).sum(axis=1), rtol=1e-12)
+    np.testing.assert_allclose(Problem.from_certificate(cert).V(X), np.abs(X @ T.T).sum(axis=1), rtol=1e-12)
     W1 = np.asarray(cert.lyapunov.layers[0].weight)
     np.testing.assert_array_equal(W1[:4], -W1[4:])
     V2 = L1LyapunovNet(4, 8, 0.1)

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from tests.verifier.factories import LINEAR_2D, random_certificate
-from verifier.cvxpy_backend import solve_with_cvxpy
-from verifier.forward import VIOLATIONS
-from verifier.results import Status, VerifyOptions
+from verifier.crosscheck_cvxpy import solve_with_cvxpy
+from verifier.options import VerifyOptions
+from verifier.problem import Problem
+from verifier.results import Status
 from verifier.verify import verify_certificate
 
 CASES = [
@@ -29,15 +30,15 @@ def test_native_and_cvxpy_agree_on_random_networks(kwargs, condition):
     ref = solve_with_cvxpy(cert, condition)
     assert ref.status == "optimal"
     res = verify_certificate(
-        cert, VerifyOptions(conditions=(condition,), mode="worst", split="none", use_cutoff=False,
-                            reduce_binaries=False)
+        cert, VerifyOptions.of(conditions=(condition,), mode="worst", split="none", cutoff=False,
+                            reductions=False)
     ).conditions[condition]
     assert res.upper_bound == pytest.approx(ref.value, abs=1e-6)
     if ref.value > 1e-6:
         assert res.status is Status.VIOLATED
         assert res.max_violation == pytest.approx(ref.value, abs=1e-6)
     # the CVXPY maximiser, re-evaluated, is a real point of the same value
-    assert VIOLATIONS[condition](cert, ref.x)[0] == pytest.approx(ref.value, abs=1e-6)
+    assert Problem.from_certificate(cert).violation(condition, ref.x)[0] == pytest.approx(ref.value, abs=1e-6)
 
 
 @pytest.mark.parametrize("kwargs", CASES, ids=lambda k: f"seed{k['seed']}")
@@ -45,12 +46,12 @@ def test_native_and_cvxpy_agree_on_random_networks(kwargs, condition):
 @pytest.mark.parametrize("split", ["none", "faces", "auto"])
 def test_no_sampled_point_beats_a_proven_bound(kwargs, condition, split, rng):
     cert = random_certificate(**kwargs)
-    res = verify_certificate(cert, VerifyOptions(conditions=(condition,), mode="worst", split=split)).conditions[
+    res = verify_certificate(cert, VerifyOptions.of(conditions=(condition,), mode="worst", split=split)).conditions[
         condition
     ]
     lo, hi = cert.region.arrays()
     X = rng.uniform(lo, hi, size=(20000, lo.shape[0]))
-    sampled = VIOLATIONS[condition](cert, X).max()
+    sampled = Problem.from_certificate(cert).violation(condition, X).max()
     assert res.upper_bound is not None
     assert sampled <= res.upper_bound + 1e-9
     if res.status is Status.VERIFIED:
@@ -64,10 +65,10 @@ def test_no_sampled_point_beats_a_proven_bound(kwargs, condition, split, rng):
 def test_brute_force_grid_in_two_dimensions(seed, condition):
     """N = 1 (a 2-D state): a 301 x 301 grid never beats the proven worst case, and comes close to it."""
     cert = random_certificate(seed, hidden=5, c_bias=seed % 2 == 0)
-    res = verify_certificate(cert, VerifyOptions(conditions=(condition,), mode="worst")).conditions[condition]
+    res = verify_certificate(cert, VerifyOptions.of(conditions=(condition,), mode="worst")).conditions[condition]
     g = np.linspace(-1.0, 1.0, 301)
     X = np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
-    grid_max = VIOLATIONS[condition](cert, X).max()
+    grid_max = Problem.from_certificate(cert).violation(condition, X).max()
     assert grid_max <= res.upper_bound + 1e-9
     if res.status is Status.VIOLATED:
         # the violation is piecewise linear with modest slopes: the grid (step 0.0067) gets close
@@ -80,5 +81,5 @@ def test_a_verified_random_certificate_exists_in_the_suite():
     """Guard against a suite that only ever sees violations: a contractive known-safe random case."""
     from verifier.known_cases import platoon_case
 
-    report = verify_certificate(platoon_case(1, True).certificate, VerifyOptions(mode="worst"))
+    report = verify_certificate(platoon_case(1, True).certificate, VerifyOptions.of(mode="worst"))
     assert report.verified

@@ -9,15 +9,16 @@ from tests.verifier.factories import LINEAR_2D, random_certificate
 from verifier.bounds import ibp_network
 from verifier.conditions import build_condition, controller_outputs
 from verifier.encoding import Encoder
-from verifier.forward import controller_forward, network_forward
-from verifier.highs_backend import SolveOptions, SolveStatus, solve_milp
+from verifier.highs_backend import HighsSolver, SolveOptions, SolveStatus
 from verifier.milp import Expr, MilpBuilder
+from verifier.operators import EncodingStats, L1Norm
+from verifier.problem import CompiledNetwork, Problem
 
 METHODS = ("ibp", "symbolic", "lp")
 
 
 def _solve_value(builder: MilpBuilder, out: Expr, sign: float) -> float:
-    r = solve_milp(builder.build(out.scale(sign)), SolveOptions())
+    r = HighsSolver().solve(builder.build(out.scale(sign)), SolveOptions())
     assert r.status is SolveStatus.OPTIMAL
     return sign * r.objective
 
@@ -38,7 +39,7 @@ def test_network_encoding_is_exact_at_sampled_points(method, rng):
         builder, xv = _pin(x)
         enc = Encoder(builder, method)
         out, _ = enc.network(net.arrays(), net.activation.slope, xv, box_lo, box_hi, "V")
-        exact = network_forward(net, x)[0, 0]
+        exact = CompiledNetwork.from_model(net).raw(x)[0, 0]
         # the encoding's feasible output set at a fixed input is the single exact value
         assert _solve_value(builder, out, 1.0) == pytest.approx(exact, abs=1e-7)
         assert _solve_value(builder, out, -1.0) == pytest.approx(exact, abs=1e-7)
@@ -51,8 +52,8 @@ def test_clamped_controller_encoding_is_exact(clamp, rng):
     for x in rng.uniform(lo, hi, size=(8, 2)):
         builder, xv = _pin(x)
         enc = Encoder(builder, "lp")
-        u, _, _ = controller_outputs(enc, cert, xv, lo, hi)
-        exact = controller_forward(cert.controller, x)[0, 0]
+        u, _, _ = controller_outputs(enc, Problem.from_certificate(cert), xv, lo, hi)
+        exact = CompiledNetwork.from_model(cert.controller)(x)[0, 0]
         assert _solve_value(builder, u, 1.0) == pytest.approx(exact, abs=1e-7)
         assert _solve_value(builder, u, -1.0) == pytest.approx(exact, abs=1e-7)
 
@@ -61,7 +62,7 @@ def test_l1_encoding_is_exact(rng):
     lo, hi = np.array([-1.0, -2.0, 0.0, -3.0]), np.array([2.0, 0.0, 1.0, 3.0])
     for x in rng.uniform(lo, hi, size=(10, 4)):
         builder, xv = _pin(x)
-        t = Encoder(builder).l1_norm(xv, lo, hi)
+        t = L1Norm.encode(builder, xv, lo, hi, EncodingStats())
         assert _solve_value(builder, t, 1.0) == pytest.approx(np.abs(x).sum(), abs=1e-7)
         assert _solve_value(builder, t, -1.0) == pytest.approx(np.abs(x).sum(), abs=1e-7)
 
@@ -69,23 +70,20 @@ def test_l1_encoding_is_exact(rng):
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("condition", ["positivity", "decrease"])
 def test_condition_milp_value_matches_forward_pass(method, condition, rng):
-    from verifier.forward import VIOLATIONS
-
     cert = random_certificate(11, system=LINEAR_2D)
     for x in rng.uniform(-1.0, 1.0, size=(4, 2)):
-        p = build_condition(cert, condition, x, x, method)
-        r = solve_milp(p.milp, SolveOptions())
-        assert r.objective == pytest.approx(VIOLATIONS[condition](cert, x)[0], abs=1e-7)
+        p = build_condition(Problem.from_certificate(cert), condition, x, x, method)
+        r = HighsSolver().solve(p.milp, SolveOptions())
+        assert r.objective == pytest.approx(Problem.from_certificate(cert).violation(condition, x)[0], abs=1e-7)
 
 
 @pytest.mark.parametrize("method", METHODS)
 def test_pre_activation_bounds_contain_sampled_values(method, rng):
     cert = random_certificate(7, system={"kind": "platoon", "vehicles": 2, "dt": 0.1}, hidden=6)
     lo, hi = cert.region.arrays()
-    p = build_condition(cert, "decrease", lo, hi, method)
+    p = build_condition(Problem.from_certificate(cert), "decrease", lo, hi, method)
     X = rng.uniform(lo, hi, size=(20000, 4))
     # recompute every pre-activation of the named networks on the samples
-    from verifier.forward import successor
 
     def pre_activations(net, inputs):
         out, Y = [], inputs
@@ -98,7 +96,7 @@ def test_pre_activation_bounds_contain_sampled_values(method, rng):
 
     samples = {
         "lyapunov(x)": pre_activations(cert.lyapunov, X),
-        "lyapunov(f(x))": pre_activations(cert.lyapunov, successor(cert, X)),
+        "lyapunov(f(x))": pre_activations(cert.lyapunov, Problem.from_certificate(cert).f(X)),
         "controller[0]": pre_activations(cert.controller, X[:, :2]),
         "controller[1]": pre_activations(cert.controller, X[:, 2:]),
     }
@@ -115,7 +113,7 @@ def test_tighter_methods_are_no_looser_than_ibp():
     cert = random_certificate(7, system={"kind": "platoon", "vehicles": 2, "dt": 0.1}, hidden=6)
     widths = {}
     for method in METHODS:
-        p = build_condition(cert, "decrease", method=method)
+        p = build_condition(Problem.from_certificate(cert), "decrease", method=method)
         widths[method] = [float((hi - lo).sum()) for _, lo, hi in p.stats.layer_bounds]
         widths[method + "_bin"] = p.milp.num_binaries
     for a, b in (("ibp", "symbolic"), ("symbolic", "lp")):

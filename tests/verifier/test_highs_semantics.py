@@ -5,22 +5,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from verifier.highs_backend import SolveOptions, SolveStatus, solve_milp
+from verifier.highs_backend import HighsSolver, SolveOptions, SolveStatus
 from verifier.milp import Expr, MilpBuilder
+from verifier.operators import EncodingStats, L1Norm
 
 
 def _max_abs_problem(offset: float = 0.0):
     """max |x| - 0.3 + offset over x in [-1, 2] (optimum 1.7 + offset at x = 2), needing a binary."""
-    from verifier.encoding import Encoder
-
     b = MilpBuilder()
     x = b.add_vars(np.array([-1.0]), np.array([2.0]))
-    t = Encoder(b).l1_norm(x, np.array([-1.0]), np.array([2.0]))
+    t = L1Norm.encode(b, x, np.array([-1.0]), np.array([2.0]), EncodingStats())
     return b.build(t + Expr.constant(np.array([offset - 0.3])))
 
 
 def test_plain_maximisation_includes_offset():
-    r = solve_milp(_max_abs_problem(offset=5.0), SolveOptions())
+    r = HighsSolver().solve(_max_abs_problem(offset=5.0), SolveOptions())
     assert r.status is SolveStatus.OPTIMAL
     assert r.objective == pytest.approx(6.7)
     assert r.upper_bound == pytest.approx(6.7)
@@ -28,20 +27,20 @@ def test_plain_maximisation_includes_offset():
 
 
 def test_cutoff_above_optimum_proves_the_bound():
-    r = solve_milp(_max_abs_problem(), SolveOptions(cutoff=1.8))
+    r = HighsSolver().solve(_max_abs_problem(), SolveOptions(cutoff=1.8))
     assert r.status is SolveStatus.CUTOFF
     assert r.upper_bound == 1.8 and r.solution is None
 
 
 def test_cutoff_includes_the_offset():
     # optimum 1.7 + 5: a cutoff of 6 (between 1.7 and 6.7) must not prune the optimum
-    r = solve_milp(_max_abs_problem(offset=5.0), SolveOptions(cutoff=6.0))
+    r = HighsSolver().solve(_max_abs_problem(offset=5.0), SolveOptions(cutoff=6.0))
     assert r.status is SolveStatus.OPTIMAL
     assert r.objective == pytest.approx(6.7)
 
 
 def test_cutoff_below_optimum_still_finds_it():
-    r = solve_milp(_max_abs_problem(), SolveOptions(cutoff=0.5))
+    r = HighsSolver().solve(_max_abs_problem(), SolveOptions(cutoff=0.5))
     assert r.status is SolveStatus.OPTIMAL
     assert r.objective == pytest.approx(1.7)
 
@@ -50,12 +49,12 @@ def test_reported_bound_never_below_the_cutoff():
     # the optimum -0.3 lies below the cutoff 0: nodes pruned by the cutoff only prove f <= 0
     b = MilpBuilder()
     x = b.add_vars(np.array([0.0]), np.array([0.0]))
-    r = solve_milp(b.build(x + Expr.constant(np.array([-0.3]))), SolveOptions(cutoff=0.0))
+    r = HighsSolver().solve(b.build(x + Expr.constant(np.array([-0.3]))), SolveOptions(cutoff=0.0))
     assert r.upper_bound is None or r.upper_bound >= 0.0
 
 
 def test_target_stops_at_an_incumbent_above_it():
-    r = solve_milp(_max_abs_problem(), SolveOptions(cutoff=0.0, target=0.0))
+    r = HighsSolver().solve(_max_abs_problem(), SolveOptions(cutoff=0.0, target=0.0))
     assert r.objective is not None and r.objective > 0.0
     assert r.status in (SolveStatus.TARGET, SolveStatus.OPTIMAL)
 
@@ -64,6 +63,6 @@ def test_pure_lp_reports_its_optimum_as_the_bound():
     """A model with no binaries is an LP: HiGHS leaves the MIP dual bound unset (regression)."""
     b = MilpBuilder()
     x = b.add_vars(np.array([-1.0]), np.array([2.0]))
-    r = solve_milp(b.build(x.scale(-1.0) + Expr.constant(np.array([-0.5]))), SolveOptions())
+    r = HighsSolver().solve(b.build(x.scale(-1.0) + Expr.constant(np.array([-0.5]))), SolveOptions())
     assert r.status is SolveStatus.OPTIMAL
     assert r.objective == pytest.approx(0.5) and r.upper_bound == pytest.approx(0.5)

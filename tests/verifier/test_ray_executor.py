@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 
 from verifier.known_cases import platoon_case
-from verifier.results import Status, VerifyOptions
+from verifier.options import VerifyOptions
+from verifier.results import Status
 from verifier.verify import verify_certificate
 
 ray = pytest.importorskip("ray")
@@ -24,8 +25,8 @@ def local_cluster():
 @pytest.mark.parametrize("holds", [True, False])
 def test_ray_matches_threads(local_cluster, mode, holds):
     case = platoon_case(2, holds)
-    on_ray = verify_certificate(case.certificate, VerifyOptions(mode=mode, ray_address="local"))
-    local = verify_certificate(case.certificate, VerifyOptions(mode=mode, split="faces"))
+    on_ray = verify_certificate(case.certificate, VerifyOptions.of(mode=mode, ray_address="local"))
+    local = verify_certificate(case.certificate, VerifyOptions.of(mode=mode, split="faces"))
     assert on_ray.verified is local.verified is holds
     for name, res in on_ray.conditions.items():
         ref = local.conditions[name]

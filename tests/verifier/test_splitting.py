@@ -6,45 +6,46 @@ import numpy as np
 import pytest
 
 from tests.verifier.factories import random_certificate
-from verifier.forward import VIOLATIONS, controller_forward
 from verifier.known_cases import platoon_case
-from verifier.results import Status, VerifyOptions
-from verifier.splitting import homogeneous_scale, plan_split, slab_boxes
+from verifier.options import VerifyOptions
+from verifier.problem import CompiledNetwork, Problem
+from verifier.results import Status
+from verifier.splitting import homogeneous_scale, plan_split, slab_boxes, split_box
 from verifier.verify import verify_certificate
 
 
 def test_bias_free_unclamped_loop_reduces_to_faces():
     cert = platoon_case(2, True).certificate
-    plan = plan_split(cert, "decrease", "lp", True)
+    plan = plan_split(Problem.from_certificate(cert), "decrease", "lp", True)
     assert plan.kind == "faces" and len(plan.boxes) == 8
-    assert plan_split(cert, "positivity", "lp", True).kind == "faces"
+    assert plan_split(Problem.from_certificate(cert), "positivity", "lp", True).kind == "faces"
 
 
 def test_biased_lyapunov_is_never_split():
     cert = random_certificate(1, v_bias=True)
     for cond in ("positivity", "decrease"):
-        assert plan_split(cert, cond, "lp", True).kind == "whole"
+        assert plan_split(Problem.from_certificate(cert), cond, "lp", True).kind == "whole"
 
 
 @pytest.mark.parametrize("seed", range(6))
 def test_homogeneous_scale_is_sound(seed, rng):
     """On s * region the controller must satisfy pi(t x) = t pi(x) (sampled check of the premises)."""
     cert = random_certificate(seed, c_bias=seed % 2 == 0, clamp=0.3 + 0.2 * seed)
-    s = homogeneous_scale(cert, "lp")
+    s = homogeneous_scale(Problem.from_certificate(cert), "lp")
     if s == 0.0:
         return
     lo, hi = cert.region.arrays()
     X = rng.uniform(s * lo, s * hi, size=(5000, 2))
     t = rng.uniform(0, 1, size=(5000, 1))
-    assert np.allclose(controller_forward(cert.controller, t * X), t * controller_forward(cert.controller, X),
-                       atol=1e-12)
+    pi = CompiledNetwork.from_model(cert.controller)
+    assert np.allclose(pi(t * X), t * pi(X), atol=1e-12)
 
 
 def test_pi_of_zero_nonzero_means_no_hole():
     cert = random_certificate(3, c_bias=True)
-    assert controller_forward(cert.controller, np.zeros(2))[0, 0] != 0.0
-    assert homogeneous_scale(cert, "lp") == 0.0
-    assert plan_split(cert, "decrease", "lp", True).kind == "whole"
+    assert CompiledNetwork.from_model(cert.controller)(np.zeros(2))[0, 0] != 0.0
+    assert homogeneous_scale(Problem.from_certificate(cert), "lp") == 0.0
+    assert plan_split(Problem.from_certificate(cert), "decrease", "lp", True).kind == "whole"
 
 
 def test_slabs_cover_the_region_outside_the_hole(rng):
@@ -63,21 +64,21 @@ def test_slabs_cover_the_region_outside_the_hole(rng):
 def test_split_and_whole_box_agree_on_worst_violation(seed):
     cert = random_certificate(seed, c_bias=False, clamp=5.0, hidden=4)
     for cond in ("positivity", "decrease"):
-        a = verify_certificate(cert, VerifyOptions(conditions=(cond,), mode="worst", split="faces")).conditions[cond]
-        b = verify_certificate(cert, VerifyOptions(conditions=(cond,), mode="worst", split="none")).conditions[cond]
+        a = verify_certificate(cert, VerifyOptions.of(conditions=(cond,), mode="worst", split="faces")).conditions[cond]
+        b = verify_certificate(cert, VerifyOptions.of(conditions=(cond,), mode="worst", split="none")).conditions[cond]
         assert a.status == b.status
         if a.status is Status.VIOLATED:
             assert a.max_violation == pytest.approx(b.max_violation, abs=1e-6)
-            assert VIOLATIONS[cond](cert, np.array(a.counterexample))[0] == pytest.approx(a.max_violation)
+            at = Problem.from_certificate(cert).violation(cond, np.array(a.counterexample))[0]
+            assert at == pytest.approx(a.max_violation)
 
 
 def test_split_box_halves_cover_the_parent():
-    from verifier.subproblem import split_box
 
     cert = platoon_case(2, True).certificate
     lo, hi = cert.region.arrays()
     lo[1] = hi[1] = 0.5  # a face: the fixed coordinate is never split
-    (alo, ahi), (blo, bhi) = split_box(cert, lo, hi)
+    (alo, ahi), (blo, bhi) = split_box(Problem.from_certificate(cert), lo, hi)
     k = int(np.flatnonzero(ahi != hi)[0])
     assert k != 1 and ahi[k] == blo[k] == 0.5 * (lo[k] + hi[k])
     assert np.array_equal(alo, lo) and np.array_equal(bhi, hi)
@@ -86,10 +87,10 @@ def test_split_box_halves_cover_the_parent():
 @pytest.mark.parametrize("holds", [True, False])
 def test_input_splitting_keeps_the_verdict(holds):
     case = platoon_case(2, holds)
-    opts = VerifyOptions(conditions=("decrease",), mode="worst", leaf_time_s=0.01, max_split_depth=2,
+    opts = VerifyOptions.of(conditions=("decrease",), mode="worst", split_after_s=0.01, max_split_depth=2,
                          split="faces")
     res = verify_certificate(case.certificate, opts).conditions["decrease"]
-    ref = verify_certificate(case.certificate, VerifyOptions(conditions=("decrease",), mode="worst")).conditions[
+    ref = verify_certificate(case.certificate, VerifyOptions.of(conditions=("decrease",), mode="worst")).conditions[
         "decrease"
     ]
     assert res.status is ref.status

@@ -13,13 +13,13 @@ from platoon.controllers.neural import NeuralController, linear_feedback_network
 from platoon.scenarios import get_scenario
 from platoon.simulator import simulate
 from verifier.certificate import CertificateError
-from verifier.forward import controller_forward
+from verifier.problem import CompiledNetwork
 
 
 @pytest.mark.parametrize("slope", [0.0, 0.1, 0.5])
 def test_network_is_exactly_linear(slope: float) -> None:
     X = np.random.default_rng(0).normal(0, 10, (200, 2))
-    U = controller_forward(linear_feedback_network(PAPER_GAINS, negative_slope=slope), X)[:, 0]
+    U = CompiledNetwork.from_model(linear_feedback_network(PAPER_GAINS)(negative_slope=slope), X)[:, 0]
     np.testing.assert_allclose(U, X @ np.array(PAPER_GAINS), rtol=1e-13, atol=1e-12)
 
 
