@@ -107,3 +107,38 @@ def test_check_table_and_exit_codes(files, tmp_path):
 def test_schema_command():
     r = run("schema")
     assert r.returncode == 0 and json.loads(r.stdout)["title"] == "lyapcert/v1 certificate"
+
+
+@pytest.mark.parametrize("command", ["verify", "check"])
+def test_highs_prints_nothing(files, command):
+    """HiGHS's banner and log never reach the terminal (stdout or stderr), with or without --quiet."""
+    for extra in ((), ("--quiet",)):
+        r = run(command, str(files["ok"]), *extra)
+        assert r.returncode == 0, r.stderr
+        out = r.stdout + r.stderr
+        for needle in ("Running HiGHS", "Copyright", "THIRD_PARTY", "Coefficient ranges", "MIP has", "LP has"):
+            assert needle not in out  # the banner and the solver log (our own messages name HiGHS's tolerances)
+
+
+def test_verbose_sends_the_solver_log_to_stderr(files):
+    r = run("verify", str(files["ok"]), "--json", "--condition", "positivity", "--verbose")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["verified"] is True  # stdout stays one JSON object
+    assert "MIP has" in r.stderr or "Solving" in r.stderr or "LP has" in r.stderr
+
+
+def test_flags_are_derived_from_the_option_fields():
+    """Every option field with a flag is reachable under its own name; old spellings are aliases."""
+    import dataclasses
+
+    from verifier.cli import build_parser
+    from verifier.options import GROUPS
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command").choices["verify"]
+    flags = {s for a in sub._actions for s in a.option_strings}
+    for cls in GROUPS.values():
+        for f in dataclasses.fields(cls):
+            if f.metadata.get("flag", True):
+                assert "--" + f.name.replace("_", "-") in flags
+    assert {"--time-limit", "--split-after", "--no-cutoff", "--no-reductions"} <= flags
