@@ -18,6 +18,8 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from verifier.certificate import format_location
+
 log = logging.getLogger(__name__)
 
 
@@ -62,11 +64,7 @@ def error_response(
 
 
 def _param_path(loc: tuple[Any, ...]) -> str:
-    parts = [p for p in loc if p not in ("body", "path", "query", "header")]
-    out = ""
-    for part in parts:
-        out += f"[{part}]" if isinstance(part, int) else ("." if out else "") + str(part)
-    return out
+    return format_location(loc, skip=("body", "path", "query", "header"))
 
 
 async def _api_error(_: Request, exc: Exception) -> JSONResponse:

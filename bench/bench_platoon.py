@@ -26,16 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from platoon.controllers.dmpc import DMPC  # noqa: E402
-from platoon.controllers.linear import PAPER_GAINS, LinearFeedback  # noqa: E402
-from platoon.controllers.neural import NeuralController, linear_feedback_network  # noqa: E402
-from platoon.metrics import evaluate_rollout  # noqa: E402
-from platoon.scenarios import get_scenario  # noqa: E402
-from platoon.simulator import simulate  # noqa: E402
-from verifier.certificate import (  # noqa: E402
+from platoon.controllers.dmpc import DMPC
+from platoon.controllers.linear import PAPER_GAINS, LinearFeedback
+from platoon.controllers.neural import NeuralController, linear_feedback_network
+from platoon.metrics import evaluate_rollout
+from platoon.scenarios import get_scenario
+from platoon.simulator import simulate
+from verifier.certificate import (
     Certificate,
     Layer,
     Network,
@@ -44,6 +41,7 @@ from verifier.certificate import (  # noqa: E402
     certificate_to_json,
 )
 
+ROOT = Path(__file__).resolve().parents[1]
 
 def neural_certificate(tmp: Path) -> tuple[Path, str]:
     """A certificate path and how it was obtained."""

@@ -281,12 +281,18 @@ class Certificate(BaseModel):
         return self.system.state_dim
 
 
-def _loc(loc: tuple[Any, ...]) -> str:
+TAGS = ("platoon", "linear", "function-after")
+"""pydantic location parts that name a union member or validator, not a field."""
+
+
+def format_location(loc: tuple[Any, ...], skip: tuple[str, ...] = TAGS) -> str:
+    """A pydantic error location as a field path: ``("lyapunov", "layers", 0, "weight")`` ->
+    ``lyapunov.layers[0].weight`` (parts in ``skip`` left out).  The one location formatter."""
     out = ""
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif part in ("platoon", "linear", "function-after"):
+        elif part in skip:
             continue
         else:
             out += ("." if out else "") + str(part)
@@ -298,7 +304,7 @@ def errors_from_validation(exc: ValidationError) -> list[tuple[str, str]]:
     out = []
     for err in exc.errors():
         msg = err["msg"].removeprefix("Value error, ")
-        loc = _loc(err["loc"])
+        loc = format_location(err["loc"])
         # model-level validators already start their message with the sub-field they mean
         if ": " in msg and msg.split(": ", 1)[0].replace("[", "").replace("]", "").replace(".", "").replace(
             "-", ""

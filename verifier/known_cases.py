@@ -25,20 +25,20 @@ __all__ = ["KnownCase", "induced_l1", "platoon_case", "platoon_closed_loop", "pl
            "scalar_case"]
 
 
-def l1_lyapunov_layers(T: np.ndarray, slope: float, copies: int = 1) -> list[dict]:
+def l1_lyapunov_layers(T: np.ndarray, negative_slope: float, copies: int = 1) -> list[dict]:
     """Layers of ``V(x) = ||T x||_1`` (no biases): hidden ``[T; -T]`` (``copies`` times, each scaled by
     ``1/copies``: the same function with more neurons), output ``1/(1-a)``."""
     k = T.shape[0]
     hidden = np.vstack([T, -T] * copies) / copies
     return [
         {"weight": hidden.tolist(), "bias": None},
-        {"weight": [[1.0 / (1.0 - slope)] * (2 * k * copies)], "bias": None},
+        {"weight": [[1.0 / (1.0 - negative_slope)] * (2 * k * copies)], "bias": None},
     ]
 
 
-def linear_controller_layers(K: np.ndarray, slope: float, copies: int = 1) -> list[dict]:
+def linear_controller_layers(K: np.ndarray, negative_slope: float, copies: int = 1) -> list[dict]:
     """Layers of ``u = K x`` (no biases, one hidden layer; see ``verifier.linear.linear_network_weights``)."""
-    return [{"weight": W.tolist(), "bias": None} for W in linear_network_weights(K, slope, copies=copies)]
+    return [{"weight": W.tolist(), "bias": None} for W in linear_network_weights(K, negative_slope, copies=copies)]
 
 
 def platoon_closed_loop(vehicles: int, dt: float, k: tuple[float, float] = PAPER_GAINS) -> np.ndarray:
@@ -70,7 +70,7 @@ class KnownCase:
     positivity_limit: float  # 1 / ||T^-1||_1
 
 
-def platoon_case(vehicles: int, holds: bool, box: float = 0.5, dt: float = 0.1, slope: float = 0.1,
+def platoon_case(vehicles: int, holds: bool, box: float = 0.5, dt: float = 0.1, negative_slope: float = 0.1,
                  margin: float = 2e-3, clamp: float = 100.0, v_copies: int = 1, c_copies: int = 1) -> KnownCase:
     """A platoon with ``u_i = k^T x_i`` and ``V = ||T x||_1``; eps2 sits ``margin`` on the side ``holds``.
 
@@ -86,10 +86,10 @@ def platoon_case(vehicles: int, holds: bool, box: float = 0.5, dt: float = 0.1, 
     doc = {
         "format": "lyapcert/v1",
         "system": {"kind": "platoon", "vehicles": vehicles, "dt": dt},
-        "lyapunov": {"activation": {"kind": "leaky_relu", "negative_slope": slope},
-                     "layers": l1_lyapunov_layers(T, slope, v_copies)},
-        "controller": {"activation": {"kind": "leaky_relu", "negative_slope": slope},
-                       "layers": linear_controller_layers(np.asarray([PAPER_GAINS]), slope, c_copies),
+        "lyapunov": {"activation": {"kind": "leaky_relu", "negative_slope": negative_slope},
+                     "layers": l1_lyapunov_layers(T, negative_slope, v_copies)},
+        "controller": {"activation": {"kind": "leaky_relu", "negative_slope": negative_slope},
+                       "layers": linear_controller_layers(np.asarray([PAPER_GAINS]), negative_slope, c_copies),
                        "output_bounds": {"lower": [-clamp], "upper": [clamp]}},
         "region": {"lower": [-box] * (2 * vehicles), "upper": [box] * (2 * vehicles)},
         "eps1": eps1, "eps2": eps2,
@@ -102,14 +102,15 @@ def platoon_case(vehicles: int, holds: bool, box: float = 0.5, dt: float = 0.1, 
 
 
 def scalar_case(a: float, b: float, k: float, c: float, eps2: float, lower: float = -1.0, upper: float = 1.0,
-                slope: float = 0.1) -> tuple[Certificate, float]:
+                negative_slope: float = 0.1) -> tuple[Certificate, float]:
     """1-D linear system ``x+ = a x + b u``, ``u = k x``, ``V = c |x|``; returns the certificate and the
     exact max of the decrease violation ``c (|a + b k| - 1 + eps2) max(-lower, upper)`` (0 if negative)."""
     doc = {
         "system": {"kind": "linear", "A": [[a]], "B": [[b]]},
-        "lyapunov": {"activation": {"negative_slope": slope}, "layers": l1_lyapunov_layers(np.array([[c]]), slope)},
-        "controller": {"activation": {"negative_slope": slope},
-                       "layers": linear_controller_layers(np.array([[k]]), slope)},
+        "lyapunov": {"activation": {"negative_slope": negative_slope},
+                     "layers": l1_lyapunov_layers(np.array([[c]]), negative_slope)},
+        "controller": {"activation": {"negative_slope": negative_slope},
+                       "layers": linear_controller_layers(np.array([[k]]), negative_slope)},
         "region": {"lower": [lower], "upper": [upper]},
         "eps1": 0.0, "eps2": eps2,
     }

@@ -67,7 +67,7 @@ def jordan_basis(M0: np.ndarray, eps: float) -> np.ndarray:
     return np.column_stack([v, eps * w])
 
 
-def linear_network_weights(K: np.ndarray, slope: float, hidden_layers: int = 1, width: int | None = None,
+def linear_network_weights(K: np.ndarray, negative_slope: float, hidden_layers: int = 1, width: int | None = None,
                            copies: int = 1) -> list[np.ndarray]:
     """Bias-free weights ``[W_1, ..., W_L, W_out]`` of a leaky-ReLU network equal to ``x -> K x`` exactly.
 
@@ -84,13 +84,13 @@ def linear_network_weights(K: np.ndarray, slope: float, hidden_layers: int = 1, 
         raise ValueError(f"a linear map with {m} outputs needs at least {h0} neurons per hidden layer, got {width}")
     W1 = np.zeros((width, n))
     W1[:h0] = np.vstack([K, -K] * copies) / copies
-    pair = np.hstack([np.eye(m), -np.eye(m)] * copies) / (1.0 + slope)  # (m, h0): sums the copies into y
+    pair = np.hstack([np.eye(m), -np.eye(m)] * copies) / (1.0 + negative_slope)  # (m, h0): sums the copies into y
     weights = [W1]
     for _ in range(hidden_layers - 1):
         W = np.zeros((width, width))
         W[:m, :h0], W[m : 2 * m, :h0] = pair, -pair
         weights.append(W)
-        pair = np.hstack([np.eye(m), -np.eye(m)]) / (1.0 + slope)
+        pair = np.hstack([np.eye(m), -np.eye(m)]) / (1.0 + negative_slope)
         h0 = 2 * m
     out = np.zeros((m, width))
     out[:, :h0] = pair

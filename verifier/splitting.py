@@ -77,7 +77,7 @@ def split_box(problem: Problem, lower: np.ndarray, upper: np.ndarray
 def controller_homogeneous_on(problem: Problem, s: float, method: BoundsMethod) -> bool:
     """Whether the premises of homogeneity hold for every controller copy on ``s * region``."""
     net = problem.controller
-    layers, slope = list(net.layers), net.negative_slope
+    layers, negative_slope = list(net.layers), net.negative_slope
     lower, upper = problem.lower, problem.upper
     seen: set[bytes] = set()
     for idx in problem.inputs:
@@ -89,14 +89,14 @@ def controller_homogeneous_on(problem: Problem, s: float, method: BoundsMethod) 
         builder = MilpBuilder()
         enc = Encoder(builder, method)
         x = builder.add_vars(lo, hi)
-        enc.network(layers, slope, x, lo, hi, "controller")
+        enc.network(layers, negative_slope, x, lo, hi, "controller")
         # pre-activations at x = 0, layer by layer, in float64
         z0 = []
         y = np.zeros((1, len(idx)))
         for W, b in layers:
             z = Affine(W, b).forward(y)
             z0.append(z[0])
-            y = LeakyReLU(slope).forward(z)
+            y = LeakyReLU(negative_slope).forward(z)
         for k, (_, zlo, zhi) in enumerate(enc.stats.layer_bounds[:-1]):
             keeps_sign = np.where(z0[k] > 0, zlo >= 0.0, np.where(z0[k] < 0, zhi <= 0.0, True))
             if not np.all(keeps_sign):
