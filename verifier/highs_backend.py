@@ -256,8 +256,3 @@ class HighsSolver:
             bound = max(bound, float(options.cutoff))
         return SolveResult(status, objective, bound, solution, nodes, elapsed, h.modelStatusToString(model_status))
 
-
-def solve_milp(milp: Milp, options: SolveOptions, on_progress: ProgressHook | None = None,
-               stop: threading.Event | None = None, verbose: bool = False) -> SolveResult:
-    """``HighsSolver(verbose).solve(...)``: maximise ``milp`` with HiGHS."""
-    return HighsSolver(verbose).solve(milp, options, on_progress, stop)
