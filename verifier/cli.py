@@ -17,6 +17,7 @@ from typing import Any
 
 from verifier.certificate import Certificate, CertificateError, json_schema, load_certificate
 from verifier.options import CONDITIONS, GROUPS, BoundsMethod, Mode, SplitKind, VerifyOptions
+from verifier.problem import Problem
 from verifier.results import Progress, Status, VerificationReport
 from verifier.verify import verify_certificate
 
@@ -142,7 +143,7 @@ def _verify(args: argparse.Namespace) -> int:
     return report.exit_code
 
 
-def _run(cert: Certificate, options: VerifyOptions) -> VerificationReport:
+def _run(cert: Certificate | Problem, options: VerifyOptions) -> VerificationReport:
     try:
         return verify_certificate(cert, options)
     finally:
@@ -172,9 +173,10 @@ def _check(args: argparse.Namespace) -> int:
             print(f"{str(f):48s} {'-':12s} {'bad input':10s} {'bad input':10s} {'-':>8s}  {exc}")
             worst = EXIT_BAD_INPUT
             continue
-        system = cert.system.kind + (f" N={cert.system.vehicles}" if cert.system.kind == "platoon" else "")
         t0 = time.perf_counter()
-        report = _run(cert, _options(args, CONDITIONS))
+        problem = Problem.from_certificate(cert)
+        system = problem.system
+        report = _run(problem, _options(args, CONDITIONS))
         roa = report.region_of_attraction
         rho = "-" if roa is None else f"{roa.rho:.4g} ({100 * roa.box_fraction:.1f}% of box)"
         pos, dec = report.conditions["positivity"].status.value, report.conditions["decrease"].status.value

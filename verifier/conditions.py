@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from verifier.encoding import Encoder, EncodingStats
+from verifier.encoding import Encoder
 from verifier.milp import Expr, Milp, MilpBuilder
-from verifier.operators import L1Norm, interval_affine
+from verifier.operators import EncodingStats, L1Norm, interval_affine
 from verifier.options import BoundsMethod, Condition
 from verifier.problem import Problem
 

@@ -19,8 +19,6 @@ from verifier.milp import Expr, MilpBuilder
 from verifier.operators import Affine, EncodingStats, LeakyReLU
 from verifier.options import BoundsMethod
 
-__all__ = ["Encoder", "EncodingStats"]
-
 
 @dataclass
 class Encoder:

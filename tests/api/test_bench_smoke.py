@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -16,7 +17,8 @@ def test_bench_api_load_runs(tmp_path):
             "--max-seconds", "60", "--output", str(tmp_path / "api.md"), "--json", str(tmp_path / "api.json")]
     if importlib.util.find_spec("verifier.verify") is None:
         args.append("--stub")
-    done = subprocess.run([sys.executable, "bench/bench_api_load.py", *args], cwd=REPO_ROOT,
+    env = {**os.environ, "PYTHONPATH": str(REPO_ROOT)}  # this checkout's packages, not another editable install
+    done = subprocess.run([sys.executable, "bench/bench_api_load.py", *args], cwd=REPO_ROOT, env=env,
                           capture_output=True, text=True, timeout=120, check=False)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
     result = json.loads((tmp_path / "api.json").read_text())["result"]
