@@ -19,7 +19,7 @@ from verifier.problem import CompiledNetwork
 @pytest.mark.parametrize("slope", [0.0, 0.1, 0.5])
 def test_network_is_exactly_linear(slope: float) -> None:
     X = np.random.default_rng(0).normal(0, 10, (200, 2))
-    U = CompiledNetwork.from_model(linear_feedback_network(PAPER_GAINS)(negative_slope=slope), X)[:, 0]
+    U = CompiledNetwork.from_model(linear_feedback_network(PAPER_GAINS, negative_slope=slope))(X)[:, 0]
     np.testing.assert_allclose(U, X @ np.array(PAPER_GAINS), rtol=1e-13, atol=1e-12)
 
 
