@@ -10,15 +10,15 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 RUN useradd --create-home --uid 10001 lyapcert
 WORKDIR /src
-COPY pyproject.toml README.md constraints.txt ./
+COPY pyproject.toml README.md requirements.lock ./
 COPY verifier/ verifier/
 
 # --- the trainer (CPU torch only), for docker/compose.yaml --------------------------------------------
 FROM base AS trainer
-RUN pip install --no-cache-dir --index-url https://download.pytorch.org/whl/cpu "torch==2.13.0"
 COPY trainer/ trainer/
 COPY platoon/ platoon/
-RUN pip install --no-cache-dir -c constraints.txt ".[train]" \
+# requirements.lock pins the CPU build of torch (2.13.0+cpu), which lives on PyTorch's own index.
+RUN pip install --no-cache-dir --extra-index-url https://download.pytorch.org/whl/cpu -c requirements.lock ".[train]" \
     && mkdir /runs && chown lyapcert /runs
 USER 10001
 WORKDIR /runs
@@ -27,7 +27,7 @@ ENTRYPOINT ["python", "-m", "trainer"]
 # --- the verification service (last stage: the default target) ---------------------------------------
 FROM base AS api
 COPY api/ api/
-RUN pip install --no-cache-dir -c constraints.txt ".[api]" \
+RUN pip install --no-cache-dir -c requirements.lock ".[api]" \
     && mkdir /data && chown lyapcert /data
 USER 10001
 WORKDIR /data

@@ -6,16 +6,15 @@ jobs:
   test:
     runs-on: ubuntu-latest
     timeout-minutes: 90
+    env:
+      # requirements.lock pins the CPU build of torch: its wheel lives on PyTorch's own index.
+      PIP_EXTRA_INDEX_URL: https://download.pytorch.org/whl/cpu
     steps:
       - uses: actions/checkout@v4
       - uses: actions/setup-python@v5
         with:
           python-version: "3.11"
-      - name: Install (torch pinned through constraints.txt)
-        run: python -m pip install -c constraints.txt -e '.[dev]'
+      - name: Fresh venv, locked install, tests, checkpoint re-verification (.ci/run)
+        run: bash .ci/run
       - name: Lint
-        run: ruff check .
-      - name: Tests
-        run: python -m pytest -q
-      - name: Re-verify the committed checkpoints
-        run: python -m verifier check checkpoints/ --quiet
+        run: .venv-ci/bin/ruff check .
