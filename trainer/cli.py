@@ -2,119 +2,194 @@
 
 Exit code 0 when the target box is certified (or, with --no-verify, when the episodes ran), 3 when it
 is not (the largest certified box, if any, is in DIR/checkpoint.json), 2 on bad arguments.
+
+The option flags are derived from the fields of ``trainer.config``'s dataclasses (help text and default
+written once, there).  Precedence: the dataclass defaults, then ``--config FILE`` (TOML), then the flags
+given.  ``--resume`` continues the saved configuration; only ``--episodes`` and the verifier options
+may change then.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
-import os
 import shlex
 import sys
+import tomllib
+import types
+import typing
+from dataclasses import Field, replace
 from pathlib import Path
+from typing import Any
 
-from trainer.config import LossConfig, NetworkConfig, TrainConfig, paper_box, uniform_box
+import torch
+
+from trainer.config import (
+    SECTIONS,
+    LossConfig,
+    NetworkConfig,
+    OracleConfig,
+    TrainConfig,
+    option_fields,
+    paper_box,
+    uniform_box,
+)
+from trainer.linear_init import critically_damped_gains
+from trainer.loop import Trainer
+from trainer.oracle import build_oracle
+from trainer.progress import ProgressDisplay
+from trainer.state import load_state
+
+DEFAULT_VEHICLES = 2
+DEFAULT_BOX = "1.0"
+
+GROUPS: dict[str, str] = {
+    "claim": "platoon and certified claim",
+    "training": "training (Algorithm 1)",
+    "curriculum": "box curriculum and rollback",
+    "nets": "networks and their start",
+    "losses": "losses (paper eqs. 8 and 9)",
+    "verifier": "verifier",
+}
+"""``--help`` sections: a field's ``metadata["group"]``, else its section's name (``SECTIONS``)."""
+
+SECTION_GROUP = {"nets": "nets", "losses": "losses", "oracle": "verifier"}
+RESUMABLE = frozenset({"episodes", "verify"} | {f"oracle.{f.name}" for f in option_fields(OracleConfig)})
+"""What ``--resume`` may change (dests): the episode budget and whether and how the verifier is reached."""
 
 
 def _floats(text: str) -> list[float]:
     return [float(v) for v in text.replace(",", " ").split()]
 
 
+def _all_options() -> list[tuple[str, Field[Any], Any]]:
+    """(section, field, type hint) of every option: "" for ``TrainConfig``'s own fields."""
+    out: list[tuple[str, Field[Any], Any]] = []
+    for section, cls in [("", TrainConfig), *SECTIONS.items()]:
+        hints = typing.get_type_hints(cls)
+        out += [(section, f, hints[f.name]) for f in option_fields(cls)]
+    return out
+
+
+def _base(hint: Any) -> Any:
+    """``X | None`` -> ``X``."""
+    if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        return args[0]
+    return hint
+
+
+def _coerce(hint: Any, value: Any, where: str) -> Any:
+    """``value`` (from argparse or TOML) as the field's type; ValueError naming ``where`` otherwise."""
+    hint = _base(hint)
+    origin = typing.get_origin(hint)
+    if origin is typing.Literal:
+        if value not in typing.get_args(hint):
+            raise ValueError(f"{where}: expected one of {', '.join(map(str, typing.get_args(hint)))}, got {value!r}")
+        return value
+    if origin is tuple:
+        items = value if isinstance(value, list | tuple) else [value]
+        try:
+            numbers = [v for item in items for v in (_floats(item) if isinstance(item, str) else [float(item)])]
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: expected numbers, got {value!r}") from None
+        args = typing.get_args(hint)
+        if args[-1] is not Ellipsis and len(numbers) != len(args):
+            raise ValueError(f"{where} needs {len(args)} numbers, got {len(numbers)}")
+        return tuple(numbers)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if hint is float and isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    if hint is int and isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if hint is str and isinstance(value, str):
+        return value
+    raise ValueError(f"{where}: expected {hint.__name__}, got {value!r}")
+
+
+METAVARS: dict[type, str] = {int: "N", float: "X", str: "TEXT"}
+
+
+def _flag(f: Field[Any]) -> str:
+    if "flag" in f.metadata:
+        return f.metadata["flag"]
+    name = f.name.replace("_", "-")
+    return f"--no-{name}" if f.default is True else f"--{name}"
+
+
+def _shown(default: Any) -> str:
+    if isinstance(default, tuple):
+        return " ".join(str(v) for v in default)
+    return str(default)
+
+
+def _add_option(group: argparse._ArgumentGroup, section: str, f: Field[Any], hint: Any) -> None:
+    dest = f"{section}.{f.name}" if section else f.name
+    names = [_flag(f), *f.metadata.get("aliases", ())]
+    kwargs: dict[str, Any] = {"dest": dest, "default": argparse.SUPPRESS}
+    base = _base(hint)
+    shown = f.metadata.get("shown", _shown(f.default))
+    if base is bool:
+        kwargs.update(action="store_const", const=not f.default)
+        shown = "on; this flag turns it off" if f.default else "off"
+    elif typing.get_origin(base) is typing.Literal:
+        kwargs["choices"] = typing.get_args(base)
+    elif typing.get_origin(base) is tuple:
+        kwargs.update(nargs="+", metavar=f.metadata.get("metavar", "X"))
+    else:
+        kwargs.update(type=base, metavar=f.metadata.get("metavar", METAVARS[base]))
+    group.add_argument(*names, help=f"{f.metadata['help']} (default: {shown})", **kwargs)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m trainer", description=__doc__.split("\n\n")[0])
-    p.add_argument("--verifier-url", help="the service, e.g. http://127.0.0.1:8000 (default: in-process)")
-    p.add_argument("--no-verify", action="store_true", help="guide loss and sampled Lyapunov losses only")
-    p.add_argument("--vehicles", "-N", type=int, default=2)
-    p.add_argument("--episodes", type=int, help="most outer iterations (default 50; with --resume: as saved)")
-    p.add_argument("--out", type=Path, required=True, help="run directory")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from its state.pt")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--hidden", type=int, default=8, help="neurons per hidden layer (two hidden layers)")
-    p.add_argument(
-        "--lyapunov-hidden",
-        type=int,
-        help="V's neurons per hidden layer (default: --hidden; the l1-norm start needs 4N)",
+    p = argparse.ArgumentParser(
+        prog="python -m trainer",
+        description=__doc__.split("\n\n")[0],
+        epilog="Flags, TOML keys and the config fields are the same names (TOML tables: [nets], [losses], "
+        "[oracle]); see docs/trainer.md.",
     )
-    p.add_argument(
-        "--mirrored-controller",
-        action="store_true",
-        help="controller hidden neurons in exact mirrored pairs (bias-free; one verifier binary per pair)",
+    run = p.add_argument_group("run directory and output")
+    run.add_argument("--out", type=Path, required=True, help="run directory (required)")
+    run.add_argument("--resume", action="store_true", help="continue the run in --out from its state.pt (default: off)")
+    run.add_argument(
+        "--config", type=Path, metavar="FILE", help="TOML file of options; flags given override it (default: none)"
     )
-    p.add_argument(
-        "--lyapunov-form",
-        choices=["l1", "mlp"],
-        default="l1",
-        help="l1: V = ||T x||_1 with T trained (tied weights, needs 4N neurons); mlp: a free network",
+    run.add_argument("--quiet", action="store_true", help="no progress display (default: off)")
+    run.add_argument("-v", "--verbose", action="store_true", help="debug logging (default: off)")
+    groups = {key: p.add_argument_group(title) for key, title in GROUPS.items()}
+    claim = groups["claim"]
+    claim.add_argument(
+        "--vehicles", "-N", type=int, default=argparse.SUPPRESS, help=f"platoon size N (default: {DEFAULT_VEHICLES})"
     )
-    p.add_argument("--negative-slope", type=float, default=0.1)
-    p.add_argument("--controller-bias", action="store_true", help="biased controller (default: bias-free)")
-    p.add_argument("--init", choices=["linear", "random"], default="linear")
-    p.add_argument("--gains", help="linear start u = k1 e_p + k2 e_v: 'k1,k2' (default 1,2)")
-    p.add_argument(
+    claim.add_argument(
+        "--box",
+        default=argparse.SUPPRESS,
+        help="target box: 'paper' (2 m, 2 m/s; leader 5 m/s), a half-width h for [-h, h]^2N, "
+        f"or 2N comma-separated half-widths (default: {DEFAULT_BOX})",
+    )
+    groups["nets"].add_argument(
         "--pole",
         type=float,
-        help="linear start with the critically damped gains of this "
-        "double closed-loop pole (0.9 gives k = (1, 2) at dt = 0.1)",
+        default=argparse.SUPPRESS,
+        help="linear start with the critically damped gains of this double closed-loop pole "
+        "(0.9 gives k = (1, 2) at dt = 0.1; instead of --init-gains) (default: none)",
     )
-    p.add_argument(
-        "--contraction-target",
-        type=float,
-        default=0.95,
-        help="the l1-norm start's target ||T M T^-1||_1 (smaller: more ill-conditioned T)",
-    )
-    p.add_argument("--init-noise", type=float, default=0.0, help="relative noise on the linear start")
-    p.add_argument(
-        "--box",
-        default="1.0",
-        help="target box: 'paper' (2 m, 2 m/s; leader 5 m/s), a half-width h for [-h, h]^2N, "
-        "or 2N comma-separated half-widths",
-    )
-    p.add_argument("--initial-scale", type=float, default=0.25, help="first curriculum box / target box")
-    p.add_argument("--growth", type=float, default=1.5, help="box scale factor after a certificate")
-    p.add_argument("--eps1", type=float, default=0.01)
-    p.add_argument("--eps2", type=float, default=0.01)
-    p.add_argument("--dt", type=float, default=0.1, help="s")
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--inner-steps", type=int, default=60)
-    p.add_argument("--train-epochs", type=int, default=30)
-    p.add_argument("--guide-weight", type=float, default=0.05)
-    p.add_argument("--dec-margin", type=float, default=0.02, help="decrease trained at eps2 + this")
-    p.add_argument("--pos-margin", type=float, default=2.0, help="positivity trained at eps1 * this")
-    p.add_argument("--weight-decay", type=float, default=1e-6)
-    p.add_argument("--clamp-weight", type=float, default=1.0, help="keep the clamp inactive on the box")
-    p.add_argument(
-        "--rollback-after",
-        type=int,
-        default=4,
-        help="consecutive uncertified episodes before going back to the latest verified networks (0: never)",
-    )
-    p.add_argument("--rollback-lr-factor", type=float, default=0.5, help="learning-rate factor at a rollback")
-    p.add_argument(
-        "--jump-to-target",
-        action="store_true",
-        help="after each certificate on a smaller box, try the same networks on the target box",
-    )
-    p.add_argument("--time-limit", type=float, default=120.0, help="verifier seconds per condition")
-    p.add_argument(
-        "--mode",
-        choices=["worst", "prove"],
-        default="worst",
-        help="verifier mode: worst-case counterexamples (the paper), or prove (stop at the first "
-        "counterexample: much faster on violated networks)",
-    )
-    p.add_argument("--workers", type=int, default=1, help="in-process verifier: parallel sub-problems")
-    p.add_argument("--token", help="bearer token of the service (default: $LYAPCERT_TOKEN)")
-    p.add_argument("--retries", type=int, default=4, help="verifier retries (exponential back-off)")
-    p.add_argument("--no-precheck", action="store_true", help="call the verifier even if samples violate")
-    p.add_argument("--quiet", action="store_true", help="no progress display")
-    p.add_argument("-v", "--verbose", action="store_true")
+    for section, f, hint in _all_options():
+        key = f.metadata.get("group") or SECTION_GROUP[section]
+        _add_option(groups[key], section, f, hint)
     return p
 
 
-def _box(spec: str, vehicles: int) -> tuple[list[float], list[float]]:
+def _box(spec: Any, vehicles: int) -> tuple[list[float], list[float]]:
     if spec == "paper":
         return paper_box(vehicles)
-    widths = _floats(spec)
+    if isinstance(spec, str):
+        widths = _floats(spec)
+    else:
+        widths = [float(w) for w in (spec if isinstance(spec, list) else [spec])]
     if len(widths) == 1:
         return uniform_box(vehicles, widths[0])
     if len(widths) != 2 * vehicles:
@@ -122,63 +197,111 @@ def _box(spec: str, vehicles: int) -> tuple[list[float], list[float]]:
     return [-w for w in widths], widths
 
 
-def config_from_args(args: argparse.Namespace) -> TrainConfig:
-    lower, upper = _box(args.box, args.vehicles)
-    gains = (1.0, 2.0)
-    if args.gains and args.pole:
-        raise ValueError("pass --gains or --pole, not both")
-    if args.gains:
-        g = _floats(args.gains)
-        if len(g) != 2:
-            raise ValueError("--gains needs two numbers k1,k2")
-        gains = (g[0], g[1])
-    elif args.pole:
-        from trainer.linear_init import critically_damped_gains
+def _toml_values(path: Path) -> dict[str, Any]:
+    """The options of a TOML file as ``{dest: value}`` (keys checked, values typed)."""
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ValueError(f"--config {path}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"--config {path}: not TOML ({exc})") from None
+    hints = {(s, f.name): h for s, f, h in _all_options()}
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if key in SECTIONS:
+            if not isinstance(value, dict):
+                raise ValueError(f"{path}: [{key}] must be a table")
+            for sub, v in value.items():
+                if sub == "pole" and key == "nets":
+                    out["pole"] = _coerce(float, v, f"{path}: nets.pole")
+                elif (key, sub) in hints:
+                    out[f"{key}.{sub}"] = _coerce(hints[(key, sub)], v, f"{path}: {key}.{sub}")
+                else:
+                    raise ValueError(f"{path}: unknown key {sub!r} in [{key}]")
+        elif key == "vehicles":
+            out[key] = _coerce(int, value, f"{path}: vehicles")
+        elif key == "box":
+            out[key] = value
+        elif ("", key) in hints:
+            out[key] = _coerce(hints[("", key)], value, f"{path}: {key}")
+        else:
+            raise ValueError(f"{path}: unknown key {key!r} (tables: {', '.join(f'[{s}]' for s in SECTIONS)})")
+    return out
 
-        gains = critically_damped_gains(args.pole, args.dt)
-    nets = NetworkConfig(
-        gains=gains,
-        contraction_target=args.contraction_target,
-        hidden=args.hidden,
-        lyapunov_hidden=args.lyapunov_hidden
-        or max(args.hidden, 4 * args.vehicles if args.lyapunov_form == "l1" else 0),
-        lyapunov_form=args.lyapunov_form,
-        negative_slope=args.negative_slope,
-        controller_bias=args.controller_bias,
-        mirrored_controller=args.mirrored_controller,
-        init=args.init,
-        init_noise=args.init_noise,
-    )
-    losses = LossConfig(
-        guide_weight=args.guide_weight,
-        dec_margin=args.dec_margin,
-        pos_margin=args.pos_margin,
-        weight_decay=args.weight_decay,
-        clamp_weight=args.clamp_weight,
-    )
+
+def _given(args: argparse.Namespace) -> dict[str, Any]:
+    """The option values given on the command line, as ``{dest: typed value}``."""
+    hints = {(f"{s}.{f.name}" if s else f.name): (f, h) for s, f, h in _all_options()}
+    out: dict[str, Any] = {}
+    for dest, value in vars(args).items():
+        if dest in hints:
+            f, hint = hints[dest]
+            out[dest] = _coerce(hint, value, _flag(f))
+        elif dest in ("vehicles", "box", "pole"):
+            out[dest] = value
+    return out
+
+
+def config_from_values(values: dict[str, Any]) -> TrainConfig:
+    """A ``TrainConfig`` from ``{dest: value}`` (``nets.hidden`` etc.; missing ones take the defaults)."""
+    vehicles = values.get("vehicles", DEFAULT_VEHICLES)
+    lower, upper = _box(values.get("box", DEFAULT_BOX), vehicles)
+    sections: dict[str, dict[str, Any]] = {s: {} for s in SECTIONS}
+    top: dict[str, Any] = {}
+    for dest, value in values.items():
+        section, _, name = dest.rpartition(".")
+        if section:
+            sections[section][name] = value
+        elif dest not in ("vehicles", "box", "pole"):
+            top[dest] = value
+    if "pole" in values:
+        if "gains" in sections["nets"]:
+            raise ValueError("pass --init-gains or --pole, not both")
+        dt = top.get("dt", TrainConfig.__dataclass_fields__["dt"].default)
+        sections["nets"]["gains"] = critically_damped_gains(values["pole"], dt)
     return TrainConfig(
-        vehicles=args.vehicles,
+        vehicles=vehicles,
         box_lower=tuple(lower),
         box_upper=tuple(upper),
-        dt=args.dt,
-        eps1=args.eps1,
-        eps2=args.eps2,
-        episodes=args.episodes or 50,
-        seed=args.seed,
-        lr=args.lr,
-        inner_steps=args.inner_steps,
-        train_epochs=args.train_epochs,
-        initial_scale=args.initial_scale,
-        growth=args.growth,
-        precheck=not args.no_precheck,
-        verify=not args.no_verify,
-        time_limit_s=args.time_limit,
-        rollback_after=args.rollback_after,
-        rollback_lr_factor=args.rollback_lr_factor,
-        jump_to_target=args.jump_to_target,
-        nets=nets,
-        losses=losses,
+        **top,
+        nets=NetworkConfig(**sections["nets"]),
+        losses=LossConfig(**sections["losses"]),
+        oracle=OracleConfig(**sections["oracle"]),
     )
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """Defaults, then ``--config FILE``, then the flags given (not for ``--resume``)."""
+    values = _toml_values(args.config) if args.config is not None else {}
+    values.update(_given(args))
+    return config_from_values(values)
+
+
+def resumed_config(args: argparse.Namespace) -> TrainConfig:
+    """The saved configuration of ``--out`` with the verifier options and ``--episodes`` given."""
+    if args.config is not None:
+        raise ValueError("--resume continues the saved configuration; it takes no --config")
+    given = _given(args)
+    fixed = sorted(dest for dest in given if dest not in RESUMABLE)
+    if fixed:
+        raise ValueError(
+            f"--resume continues the saved configuration; these options cannot change it: {', '.join(fixed)}"
+        )
+    saved = TrainConfig.from_dict(load_state(args.out)["config"])
+    oracle = {name.partition(".")[2]: v for name, v in given.items() if name.startswith("oracle.")}
+    top = {k: v for k, v in given.items() if "." not in k}
+    return replace(saved, **top, oracle=replace(saved.oracle, **oracle))
+
+
+def _command(argv: list[str]) -> str:
+    """The command line as recorded in the metadata, without the token's value."""
+    shown = list(argv)
+    for i, arg in enumerate(shown):
+        if arg == "--token" and i + 1 < len(shown):
+            shown[i + 1] = "***"
+        elif arg.startswith("--token="):
+            shown[i] = "--token=***"
+    return "python -m trainer " + shlex.join(shown)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -188,37 +311,19 @@ def main(argv: list[str] | None = None) -> int:
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    import torch
-
     torch.set_num_threads(1)
-    from trainer.loop import Trainer
-    from trainer.oracle import HttpOracle, InProcessOracle, RetryPolicy
-    from trainer.progress import ProgressDisplay
-
-    oracle = None
-    if not args.no_verify:
-        if args.verifier_url:
-            oracle = HttpOracle(
-                args.verifier_url,
-                time_limit_s=args.time_limit,
-                mode=args.mode,
-                retry=RetryPolicy(retries=args.retries),
-                token=args.token or os.environ.get("LYAPCERT_TOKEN"),
-            )
-        else:
-            oracle = InProcessOracle(time_limit_s=args.time_limit, workers=args.workers, mode=args.mode)
-    command = "python -m trainer " + shlex.join(argv)
     try:
-        config = None if args.resume else config_from_args(args)
-    except ValueError as exc:
+        config = resumed_config(args) if args.resume else config_from_args(args)
+    except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    display = None if args.quiet else ProgressDisplay(args.episodes or 50)
+    oracle = build_oracle(config)
+    display = None if args.quiet else ProgressDisplay(config.episodes)
+    command = _command(argv)
     try:
         if args.resume:
-            trainer = Trainer.resume(args.out, oracle, command, display, episodes=args.episodes)
+            trainer = Trainer.resume(args.out, oracle, command, display, config=config)
         else:
-            assert config is not None
             trainer = Trainer(config, oracle, args.out, command, display)
         result = trainer.run()
     except (ValueError, FileNotFoundError) as exc:
@@ -233,6 +338,6 @@ def main(argv: list[str] | None = None) -> int:
         else "no certificate"
     )
     print(f"{result.episodes} episodes, {result.wall_s:.1f} s: {what}; {result.checkpoint}", file=sys.stderr)
-    if args.no_verify:
+    if not config.verify:
         return 0
     return 0 if result.certified and result.certified_scale >= 1.0 else 3

@@ -1,14 +1,31 @@
-"""Typed options of a training run (frozen dataclasses; the CLI builds them, nothing else parses flags)."""
+"""Typed options of a training run (frozen dataclasses; ``trainer.cli`` derives its flags from them).
+
+Each field carries its help text in ``metadata["help"]`` and is its own single default: the CLI, the
+``--config FILE`` (TOML) reader and the docs all read them from here.  Optional ``metadata`` keys:
+``flag`` (the CLI spelling when it is not ``--field-name``), ``aliases`` (older spellings kept so the
+committed checkpoints' commands still run), ``group`` (the ``--help`` section), ``metavar``.
+"""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal
 
 import numpy as np
 
 InitKind = Literal["linear", "random"]
 LyapunovForm = Literal["l1", "mlp"]
+VerifierMode = Literal["worst", "prove"]
+
+TOKEN_ENV = "LYAPCERT_API_TOKEN"
+"""The service's bearer token variable (the service reads the same name)."""
+TOKEN_ENV_DEPRECATED = "LYAPCERT_TOKEN"
+"""The trainer's older name for it, still read when ``TOKEN_ENV`` is unset (deprecated)."""
+
+
+def opt(default: Any, help: str, **meta: Any) -> Any:
+    """A dataclass field with its default and its CLI metadata (``help``, ``flag``, ``aliases``, ``group``)."""
+    return field(default=default, metadata={"help": help, **meta})
 
 
 def paper_box(vehicles: int) -> tuple[list[float], list[float]]:
@@ -24,124 +41,183 @@ def uniform_box(vehicles: int, half_width: float) -> tuple[list[float], list[flo
 
 @dataclass(frozen=True)
 class NetworkConfig:
-    """Architecture: two hidden layers each, leaky ReLU ``negative_slope``; V never has biases.
+    """Architecture and start: two hidden layers each, leaky ReLU; V never has biases (see the help texts)."""
 
-    ``controller_bias``: False gives the certification-friendly bias-free controller (positively
-    homogeneous up to its clamp).  ``u_max``: the clamp |u| <= u_max [m/s^2].  ``init``: ``linear``
-    starts from u = k^T x_i (``gains`` k) and V = ||T x||_1 with ``||T M T^-1||_1 <= contraction_target``
-    where the grid reaches it (see ``linear_init``), ``random`` from PyTorch's default.  ``lyapunov_form``:
-    ``l1`` trains V = ||T x||_1 (tied weights, needs ``lyapunov_hidden >= 4N``), ``mlp`` every weight.
-    ``mirrored_controller``: hidden neurons in exact mirrored pairs (``models.MirroredControllerNet``),
-    which the verifier encodes with one binary per pair.
-    """
-
-    hidden: int = 8
-    lyapunov_hidden: int = 8
-    lyapunov_form: LyapunovForm = "l1"
-    negative_slope: float = 0.1
-    controller_bias: bool = False
-    mirrored_controller: bool = False
-    u_max: float = 3.0
-    init: InitKind = "linear"
-    gains: tuple[float, float] = (1.0, 2.0)
-    contraction_target: float = 0.95
-    init_noise: float = 0.0
+    hidden: int = opt(8, "controller neurons per hidden layer (two hidden layers)")
+    lyapunov_hidden: int | None = opt(
+        None, "V's neurons per hidden layer (the l1 form needs 4N)", shown="--hidden, at least 4N for l1"
+    )
+    lyapunov_form: LyapunovForm = opt(
+        "l1", "l1: V = ||T x||_1 with T trained (tied weights, needs 4N neurons); mlp: a free network"
+    )
+    negative_slope: float = opt(0.1, "leaky-ReLU slope of both networks")
+    controller_bias: bool = opt(False, "a biased controller (off: bias-free, positively homogeneous below the clamp)")
+    mirrored_controller: bool = opt(
+        False, "controller hidden neurons in exact mirrored pairs (bias-free; one verifier binary per pair)"
+    )
+    u_max: float = opt(3.0, "the controller's clamp |u| <= u_max [m/s^2]")
+    init: InitKind = opt("linear", "linear: start from u = k^T x_i and V = ||T x||_1; random: PyTorch's init")
+    gains: tuple[float, float] = opt(
+        (1.0, 2.0),
+        "the linear start's gains k = (k1 [1/s^2], k2 [1/s]): u = k1 e_p + k2 e_v",
+        flag="--init-gains",
+        aliases=("--gains",),
+        metavar="K",
+    )
+    contraction_target: float = opt(0.95, "the l1-norm start's target ||T M T^-1||_1 (smaller: more ill-conditioned T)")
+    init_noise: float = opt(0.0, "relative noise on the linear start")
 
 
 @dataclass(frozen=True)
 class LossConfig:
-    """Weights and margins of L_V (paper eq. 8) and L_pi (eq. 9).
+    """Weights and margins of L_V (paper eq. 8) and L_pi (eq. 9); positivity is trained at ``eps1 *
+    pos_margin`` and decrease at ``eps2 + dec_margin`` (larger than the certified margins)."""
 
-    The trained margins are larger than the certified ``eps1``/``eps2``: positivity is trained with
-    ``eps1 * pos_margin`` and decrease with ``eps2 + dec_margin``.  ``horizon`` H steps of dt.
-    ``safe_distance`` and ``desired_distance`` in m (hardware section: 0.25 and 0.75).
-    """
+    lambda1: float = opt(1.0, "weight of the positivity hinge in L_V")
+    lambda2: float = opt(10.0, "weight of the decrease hinge in L_V")
+    pos_margin: float = opt(2.0, "positivity trained at eps1 * this")
+    dec_margin: float = opt(0.02, "decrease trained at eps2 + this")
+    guide_weight: float = opt(0.05, "weight of the guide loss L_pi against L_V")
+    horizon: int = opt(10, "L_pi's horizon in steps of dt")
+    safe_distance: float = opt(0.25, "L_safe's safety distance [m]")
+    desired_distance: float = opt(0.75, "the desired gap [m] (spacing error 0)")
+    w_safe: float = opt(10.0, "weight of L_safe in L_pi")
+    w_accel: float = opt(0.01, "weight of u^2 in L_comf")
+    w_jerk: float = opt(0.1, "weight of (u(k) - u(k-1))^2 in L_comf")
+    w_stab: float = opt(1.0, "weight of L_stab (error growth) in L_pi")
+    clamp_weight: float = opt(1.0, "weight of L_clamp: keep the clamp inactive on the target box (0: off)")
+    clamp_headroom: float = opt(0.05, "L_clamp penalises |net(x_i)| above (1 - this) u_max")
+    weight_decay: float = opt(1e-6, "Adam's weight decay on both networks")
 
-    lambda1: float = 1.0
-    lambda2: float = 10.0
-    pos_margin: float = 2.0
-    dec_margin: float = 0.02
-    guide_weight: float = 0.05
-    horizon: int = 10
-    safe_distance: float = 0.25
-    desired_distance: float = 0.75
-    w_safe: float = 10.0
-    w_accel: float = 0.01
-    w_jerk: float = 0.1
-    w_stab: float = 1.0
-    clamp_weight: float = 1.0
-    clamp_headroom: float = 0.05
-    weight_decay: float = 1e-6
+
+@dataclass(frozen=True)
+class OracleConfig:
+    """How the trainer reaches the verifier.  ``token`` is never written to disk (not in ``as_dict``):
+    on ``--resume`` it comes again from ``--token`` or the environment."""
+
+    verifier_url: str | None = opt(
+        None, "the service, e.g. http://127.0.0.1:8000", metavar="URL", shown="the in-process verifier"
+    )
+    mode: VerifierMode = opt(
+        "worst",
+        "worst: the worst-case counterexamples (the paper); prove: stop at the first counterexample "
+        "(much faster on violated networks)",
+    )
+    time_limit_s: float = opt(120.0, "verifier seconds per condition", aliases=("--time-limit",))
+    workers: int = opt(1, "in-process verifier: sub-problems solved in parallel")
+    retries: int = opt(4, "HTTP retries per call (exponential back-off)")
+    token: str | None = opt(
+        None,
+        "the service's bearer token (never written to disk)",
+        shown=f"${TOKEN_ENV}, or the deprecated ${TOKEN_ENV_DEPRECATED}",
+    )
 
 
 @dataclass(frozen=True)
 class TrainConfig:
     """A training run: Algorithm 1 with a box curriculum.
 
-    ``box_lower``/``box_upper``: the target box (2N,) in (m, m/s) per vehicle; ``initial_scale``: the
-    first curriculum box is this fraction of it, grown by ``growth`` after each certified episode.
-    ``episodes``: the most outer iterations.  ``inner_steps``: the most simulation steps per episode
-    (stops earlier once ``||x||_1 < stop_norm``).  ``train_epochs`` on D after a failed verification.
-    ``time_limit_s`` per verifier call and condition; ``verify``: False trains without the verifier.
-    ``rollback_after``: after this many consecutive episodes without a certificate, go back to the latest
-    verified networks (0: never), multiplying the learning rate by ``rollback_lr_factor`` (at least lr/64).
-    ``jump_to_target``: after each certificate on a smaller box, also verify the same networks on the target.
+    ``box_lower``/``box_upper``: the target box (2N,) in (m, m/s) per vehicle; the first curriculum box is
+    ``initial_scale`` of it, grown by ``growth`` after each certified episode.  ``verify`` False trains
+    without the verifier (nothing is claimed); ``oracle`` says how the verifier is reached.
     """
 
     vehicles: int
     box_lower: tuple[float, ...]
     box_upper: tuple[float, ...]
-    dt: float = 0.1
-    eps1: float = 0.01
-    eps2: float = 0.01
-    episodes: int = 50
-    seed: int = 0
-    lr: float = 1e-3
-    inner_steps: int = 60
-    stop_norm: float = 1e-2
-    batch: int = 256
-    train_epochs: int = 30
-    neighbourhood: int = 32
-    neighbourhood_radius: float = 0.05
-    dataset_max: int = 20000
-    initial_scale: float = 0.25
-    growth: float = 1.5
-    sampled_checks: int = 4096
-    precheck: bool = True
-    verify: bool = True
-    time_limit_s: float = 120.0
-    rollback_after: int = 4
-    rollback_lr_factor: float = 0.5
-    jump_to_target: bool = False
+    dt: float = opt(0.1, "sampling time [s]", group="claim")
+    eps1: float = opt(0.01, "certified positivity margin: V(x) >= eps1 ||x||_1", group="claim")
+    eps2: float = opt(0.01, "certified decrease margin: V(f(x)) <= (1 - eps2) V(x)", group="claim")
+    episodes: int = opt(50, "most outer iterations (with --resume: as saved unless given)", group="training")
+    seed: int = opt(0, "torch and numpy seeds", group="training")
+    lr: float = opt(1e-3, "Adam's learning rate", group="training")
+    inner_steps: int = opt(60, "most simulation (optimiser) steps per episode", group="training")
+    stop_norm: float = opt(
+        1e-2, "the inner loop stops once ||x||_1 < this * the box's largest half-width", group="training"
+    )
+    batch: int = opt(256, "minibatch size", group="training")
+    train_epochs: int = opt(30, "epochs of train(D) after a failed verification", group="training")
+    neighbourhood: int = opt(32, "points added to D around each counterexample", group="training")
+    neighbourhood_radius: float = opt(
+        0.05, "the neighbourhood's half-width, a fraction of the box's width", group="training"
+    )
+    dataset_max: int = opt(20000, "the most points kept in D (oldest dropped first)", group="training")
+    sampled_checks: int = opt(4096, "points of the sampled float64 pre-check", group="training")
+    precheck: bool = opt(
+        True, "the sampled check first: skip the verifier when it finds a real violation", group="training"
+    )
+    initial_scale: float = opt(0.25, "first curriculum box / target box", group="curriculum")
+    growth: float = opt(1.5, "box scale factor after a certificate", group="curriculum")
+    jump_to_target: bool = opt(
+        False, "after each certificate on a smaller box, try the same networks on the target box", group="curriculum"
+    )
+    rollback_after: int = opt(
+        4,
+        "consecutive uncertified episodes before going back to the latest verified networks (0: never)",
+        group="curriculum",
+    )
+    rollback_lr_factor: float = opt(0.5, "learning-rate factor at a rollback (floor: lr/64)", group="curriculum")
+    verify: bool = opt(
+        True, "ask the verifier (off: guide loss and sampled checks only, nothing claimed)", group="verifier"
+    )
     nets: NetworkConfig = field(default_factory=NetworkConfig)
     losses: LossConfig = field(default_factory=LossConfig)
+    oracle: OracleConfig = field(default_factory=OracleConfig)
 
     def __post_init__(self) -> None:
         n = 2 * self.vehicles
+        if self.vehicles < 1:
+            raise ValueError(f"vehicles must be at least 1, got {self.vehicles}")
         if len(self.box_lower) != n or len(self.box_upper) != n:
             raise ValueError(f"the box needs {n} entries per bound for {self.vehicles} vehicles")
         if any(lo >= 0 or hi <= 0 for lo, hi in zip(self.box_lower, self.box_upper, strict=True)):
             raise ValueError("the box must contain the origin in its interior")
         if not 0 < self.initial_scale <= 1 or self.growth <= 1:
             raise ValueError("need 0 < initial_scale <= 1 and growth > 1")
+        if self.nets.lyapunov_hidden is None:  # resolved once, so saved configs hold the width used
+            need = 4 * self.vehicles if self.nets.lyapunov_form == "l1" else 0
+            object.__setattr__(self, "nets", replace(self.nets, lyapunov_hidden=max(self.nets.hidden, need)))
 
     @property
     def state_dim(self) -> int:
         return 2 * self.vehicles
+
+    @property
+    def lyapunov_hidden(self) -> int:
+        """V's resolved width (never None after ``__post_init__``)."""
+        assert self.nets.lyapunov_hidden is not None
+        return self.nets.lyapunov_hidden
 
     def box(self, scale: float) -> tuple[np.ndarray, np.ndarray]:
         """The curriculum box at ``scale`` (float64 arrays (2N,))."""
         return scale * np.asarray(self.box_lower), scale * np.asarray(self.box_upper)
 
     def as_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict (for the certificate's metadata and the resume state)."""
-        return asdict(self)
+        """Plain JSON-able dict (the certificate's metadata, the resume state); the token is left out."""
+        data = asdict(self)
+        data["oracle"].pop("token")
+        return data
 
     @staticmethod
     def from_dict(data: dict[str, Any]) -> TrainConfig:
+        """Inverse of ``as_dict``; also reads the layout before ``oracle`` existed (top-level
+        ``time_limit_s``, no oracle settings), as in the committed checkpoints' metadata."""
         data = dict(data)
-        raw_nets = data.pop("nets")
-        nets = NetworkConfig(**{**raw_nets, "gains": tuple(raw_nets["gains"])})
+        raw_nets = dict(data.pop("nets"))
+        raw_nets["gains"] = tuple(raw_nets["gains"])
+        raw_oracle = dict(data.pop("oracle", {}))
+        if "time_limit_s" in data:
+            raw_oracle.setdefault("time_limit_s", data.pop("time_limit_s"))
         losses = LossConfig(**data.pop("losses"))
         data["box_lower"], data["box_upper"] = tuple(data["box_lower"]), tuple(data["box_upper"])
-        return TrainConfig(**data, nets=nets, losses=losses)
+        return TrainConfig(**data, nets=NetworkConfig(**raw_nets), losses=losses, oracle=OracleConfig(**raw_oracle))
+
+
+SECTIONS: dict[str, type] = {"nets": NetworkConfig, "losses": LossConfig, "oracle": OracleConfig}
+"""The nested option groups of ``TrainConfig`` (attribute -> dataclass): a new group (e.g. a guide
+loss's options) is one more field of ``TrainConfig`` and one entry here."""
+
+
+def option_fields(cls: type) -> list[Any]:
+    """The fields of ``cls`` that are options (those with help text): (dataclasses.Field, ...)."""
+    return [f for f in fields(cls) if "help" in f.metadata]

@@ -94,7 +94,3 @@ def plot(history_csv: Path, out_png: Path) -> None:
     fig.tight_layout()
     fig.savefig(out_png, dpi=120)
     plt.close(fig)
-
-
-def as_dicts(records: list[EpisodeRecord]) -> list[dict]:
-    return [asdict(r) for r in records]

@@ -8,9 +8,18 @@ the export folds into the last bias, so pi(0) = 0 in training and in the certifi
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 from torch import nn
+
+from trainer.config import TrainConfig
+from trainer.linear_init import controller_layers, l1_lyapunov, lyapunov_layers
+
+log = logging.getLogger(__name__)
 
 DTYPE = torch.float64
 
@@ -202,3 +211,58 @@ class MirroredControllerNet(ControllerNet):
     def arrays(self) -> list[tuple[np.ndarray, np.ndarray | None]]:
         self._sync()
         return super().arrays()
+
+
+@dataclass
+class Networks:
+    """The trained pair: ``V`` ((batch, 2N) -> (batch,)) and ``pi`` ((batch, 2) -> (batch,) [m/s^2])."""
+
+    V: LyapunovNet
+    pi: ControllerNet
+
+    def parameters(self) -> list[nn.Parameter]:
+        """Every trainable parameter, V's first (the optimiser's order)."""
+        return list(self.V.parameters()) + list(self.pi.parameters())
+
+
+LYAPUNOV_FORMS: dict[str, Callable[[TrainConfig], LyapunovNet]] = {
+    "l1": lambda cfg: L1LyapunovNet(cfg.state_dim, cfg.lyapunov_hidden, cfg.nets.negative_slope),
+    "mlp": lambda cfg: LyapunovNet(cfg.state_dim, cfg.lyapunov_hidden, cfg.nets.negative_slope),
+}
+"""V's forms (``NetworkConfig.lyapunov_form``): a new form is one entry here (and its linear start below)."""
+
+
+def build_controller(cfg: TrainConfig) -> ControllerNet:
+    """The clamped controller of ``cfg.nets`` (free or mirrored), PyTorch's initial weights."""
+    nets = cfg.nets
+    if nets.mirrored_controller:
+        return MirroredControllerNet(nets.hidden, nets.negative_slope, nets.u_max)
+    return ControllerNet(nets.hidden, nets.negative_slope, nets.controller_bias, nets.u_max)
+
+
+def linear_start(cfg: TrainConfig, networks: Networks) -> None:
+    """Write the closed-form start into ``networks``: u = k^T x_i and V = ||T x||_1 (``trainer.linear_init``),
+    plus ``init_noise`` relative noise (torch's RNG)."""
+    nets = cfg.nets
+    lin = l1_lyapunov(cfg.vehicles, cfg.dt, nets.gains, target=nets.contraction_target, eps1=cfg.eps1)
+    log.info(
+        "linear init: k = %s, ||T M T^-1||_1 = %.4f, V >= %.4f ||x||_1", nets.gains, lin.contraction, lin.positivity
+    )
+    networks.V.set_weights(lyapunov_layers(lin.T, cfg.lyapunov_hidden, nets.negative_slope))
+    networks.pi.set_weights(controller_layers(nets.gains, nets.hidden, nets.negative_slope))
+    if nets.init_noise > 0:
+        with torch.no_grad():
+            for p in networks.parameters():
+                p.add_(nets.init_noise * p.abs().max() * torch.randn_like(p))
+
+
+def build(cfg: TrainConfig, start: bool = True) -> Networks:
+    """V and pi of ``cfg`` (torch's RNG must be seeded by the caller).  ``start``: apply ``cfg.nets.init``
+    (False when the weights come from a saved state anyway, e.g. on ``--resume``)."""
+    form = cfg.nets.lyapunov_form
+    if form not in LYAPUNOV_FORMS:
+        raise ValueError(f"unknown lyapunov_form {form!r}; known: {', '.join(LYAPUNOV_FORMS)}")
+    networks = Networks(V=LYAPUNOV_FORMS[form](cfg), pi=build_controller(cfg))
+    if start and cfg.nets.init == "linear":
+        linear_start(cfg, networks)
+    return networks

@@ -10,13 +10,18 @@ use ``VerifierAnswer.verified``, true only for a report whose ``verified`` is tr
 from __future__ import annotations
 
 import logging
+import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
+import httpx
+
+from trainer.config import TOKEN_ENV, TOKEN_ENV_DEPRECATED, TrainConfig
 from verifier.certificate import Certificate
-from verifier.results import Condition, VerificationReport
+from verifier.results import Condition, VerificationReport, VerifyOptions
+from verifier.verify import verify_certificate
 
 log = logging.getLogger(__name__)
 
@@ -90,18 +95,7 @@ class HttpOracle:
         body.update(conditions=list(self.conditions), mode=self.mode, time_limit_s=self.time_limit_s)
         return body
 
-    def health(self) -> bool:
-        """True when ``GET /health`` answers 200."""
-        import httpx
-
-        try:
-            return httpx.get(f"{self.url}/health", timeout=self.connect_timeout_s).status_code == 200
-        except httpx.HTTPError:
-            return False
-
     def verify(self, cert: Certificate) -> VerifierAnswer:
-        import httpx
-
         # the server may take time_limit_s per condition, plus queueing and bounds
         read_timeout = self.time_limit_s * len(self.conditions) * 1.5 + 30.0
         timeout = httpx.Timeout(read_timeout, connect=self.connect_timeout_s)
@@ -171,9 +165,6 @@ class InProcessOracle:
         self.workers = workers
 
     def verify(self, cert: Certificate) -> VerifierAnswer:
-        from verifier.results import VerifyOptions
-        from verifier.verify import verify_certificate
-
         options = VerifyOptions(
             conditions=self.conditions, mode=self.mode, time_limit_s=self.time_limit_s, workers=self.workers
         )
@@ -184,3 +175,33 @@ class InProcessOracle:
             log.exception("in-process verifier failed")
             return VerifierAnswer(None, time.monotonic() - start, 1, f"{type(exc).__name__}: {exc}")
         return VerifierAnswer(report, time.monotonic() - start, 1)
+
+
+def resolve_token(token: str | None, environ: Mapping[str, str]) -> str | None:
+    """``token``, else ``$LYAPCERT_API_TOKEN`` (the service's name), else the deprecated ``$LYAPCERT_TOKEN``
+    (with a warning)."""
+    if token:
+        return token
+    if environ.get(TOKEN_ENV):
+        return environ[TOKEN_ENV]
+    if environ.get(TOKEN_ENV_DEPRECATED):
+        log.warning("$%s is deprecated: set $%s (the service's name) instead", TOKEN_ENV_DEPRECATED, TOKEN_ENV)
+        return environ[TOKEN_ENV_DEPRECATED]
+    return None
+
+
+def build_oracle(cfg: TrainConfig, environ: Mapping[str, str] | None = None) -> Oracle | None:
+    """The oracle that ``cfg.oracle`` describes (None when ``cfg.verify`` is off): the service at
+    ``verifier_url`` over HTTP, else the in-process verifier."""
+    if not cfg.verify:
+        return None
+    oc = cfg.oracle
+    if oc.verifier_url:
+        return HttpOracle(
+            oc.verifier_url,
+            mode=oc.mode,
+            time_limit_s=oc.time_limit_s,
+            retry=RetryPolicy(retries=oc.retries),
+            token=resolve_token(oc.token, os.environ if environ is None else environ),
+        )
+    return InProcessOracle(mode=oc.mode, time_limit_s=oc.time_limit_s, workers=oc.workers)

@@ -14,7 +14,7 @@ def _one_thread():
 
 def tiny_config(**overrides):
     """N=1 on a small box, few episodes: finishes in seconds."""
-    from trainer.config import TrainConfig, uniform_box
+    from trainer.config import OracleConfig, TrainConfig, uniform_box
 
     lo, hi = uniform_box(1, 0.5)
     base = dict(
@@ -27,7 +27,7 @@ def tiny_config(**overrides):
         initial_scale=0.5,
         growth=2.0,
         sampled_checks=512,
-        time_limit_s=20.0,
+        oracle=OracleConfig(time_limit_s=20.0),
         batch=64,
     )
     base.update(overrides)
