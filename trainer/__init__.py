@@ -5,10 +5,12 @@ its acceleration [m/s^2]) together with a Lyapunov network ``V`` ((2N,) -> scala
 (the HTTP service, or the same verifier in-process) for worst-case counterexamples, and exports
 ``lyapcert/v1`` certificates.  Importing this package does no work and does not import torch.
 
-Modules, one job each: ``config`` (typed options), ``linear_init`` (closed-form linear controller and
-l1-norm Lyapunov weights), ``models`` (torch networks), ``dynamics`` (torch error dynamics, paper eq. 5),
-``losses`` (L_V, L_pi), ``sampling`` (box points, sampled checks), ``dataset`` (the set D),
+Modules, one job each (docs/trainer.md has the table): ``config`` (typed options; the CLI's flags are
+derived from them), ``cli`` (the command line), ``models`` (torch networks, ``models.build``),
+``linear_init`` (closed-form linear controller and l1-norm Lyapunov weights), ``dynamics`` (torch error
+dynamics, paper eq. 5), ``losses`` (L_V, L_pi, L_clamp), ``learner`` (loss assembly, inner loop,
+``train(D)``), ``outcome`` (per-condition outcomes, the verdict rule), ``state`` (``TrainState``, resume),
+``checkpoint`` (export, atomic writes), ``sampling`` (box points, sampled checks), ``dataset`` (the set D),
 ``curriculum`` (box growth), ``export`` (networks <-> certificate), ``oracle`` (HTTP / in-process
-verifier with retries), ``history`` (history.csv, verification.png), ``state`` (resume), ``loop``
-(Algorithm 1), ``cli`` (the command line).
+verifier), ``history`` (history.csv, verification.png), ``progress`` (the display), ``loop`` (Algorithm 1).
 """

@@ -6,6 +6,8 @@ import csv
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
+from matplotlib.figure import Figure
+
 
 @dataclass
 class EpisodeRecord:
@@ -64,11 +66,6 @@ def truncate(path: Path, episodes: int) -> None:
 
 def plot(history_csv: Path, out_png: Path) -> None:
     """Per-episode worst violations (positivity, decrease; clipped at 1e-8 for the log axis) and box scale."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     rows = read_rows(history_csv)
     if not rows:
         return
@@ -77,7 +74,8 @@ def plot(history_csv: Path, out_png: Path) -> None:
     def series(key: str) -> list[float]:
         return [max(float(r[key]), 1e-8) if r[key] not in ("", None) else float("nan") for r in rows]
 
-    fig, ax = plt.subplots(figsize=(7, 3.5))
+    fig = Figure(figsize=(7, 3.5))
+    ax = fig.subplots()
     ax.semilogy(ep, series("pos_violation"), "o-", ms=3, label="positivity (eq. 7a)")
     ax.semilogy(ep, series("dec_violation"), "s-", ms=3, label="decrease (eq. 7b)")
     for e, r in zip(ep, rows, strict=True):
@@ -93,4 +91,3 @@ def plot(history_csv: Path, out_png: Path) -> None:
     ax.set_title("verifier's worst violations per episode (green: verified on that box)")
     fig.tight_layout()
     fig.savefig(out_png, dpi=120)
-    plt.close(fig)

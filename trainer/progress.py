@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import sys
 
+from tqdm import tqdm
+
 from trainer.history import EpisodeRecord
 
 
@@ -15,8 +17,6 @@ class ProgressDisplay:
     """A tqdm bar over episodes (plain lines when stderr is not a terminal)."""
 
     def __init__(self, episodes: int):
-        from tqdm import tqdm
-
         self.bar = tqdm(total=episodes, file=sys.stderr, unit="ep", dynamic_ncols=True, disable=not sys.stderr.isatty())
         self.tty = sys.stderr.isatty()
 
