@@ -26,8 +26,6 @@ import torch
 
 from trainer.config import (
     SECTIONS,
-    LossConfig,
-    NetworkConfig,
     OracleConfig,
     TrainConfig,
     option_fields,
@@ -178,7 +176,9 @@ def build_parser() -> argparse.ArgumentParser:
         "(0.9 gives k = (1, 2) at dt = 0.1; instead of --init-gains) (default: none)",
     )
     for section, f, hint in _all_options():
-        key = f.metadata.get("group") or SECTION_GROUP[section]
+        key = f.metadata.get("group") or SECTION_GROUP.get(section, section)
+        if key not in groups:
+            groups[key] = p.add_argument_group(key)
         _add_option(groups[key], section, f, hint)
     return p
 
@@ -264,9 +264,7 @@ def config_from_values(values: dict[str, Any]) -> TrainConfig:
         box_lower=tuple(lower),
         box_upper=tuple(upper),
         **top,
-        nets=NetworkConfig(**sections["nets"]),
-        losses=LossConfig(**sections["losses"]),
-        oracle=OracleConfig(**sections["oracle"]),
+        **{name: cls(**sections[name]) for name, cls in SECTIONS.items()},
     )
 
 

@@ -203,19 +203,22 @@ class TrainConfig:
         """Inverse of ``as_dict``; also reads the layout before ``oracle`` existed (top-level
         ``time_limit_s``, no oracle settings), as in the committed checkpoints' metadata."""
         data = dict(data)
-        raw_nets = dict(data.pop("nets"))
-        raw_nets["gains"] = tuple(raw_nets["gains"])
-        raw_oracle = dict(data.pop("oracle", {}))
+        raw = {name: dict(data.pop(name, {})) for name in SECTIONS}
         if "time_limit_s" in data:
-            raw_oracle.setdefault("time_limit_s", data.pop("time_limit_s"))
-        losses = LossConfig(**data.pop("losses"))
+            raw["oracle"].setdefault("time_limit_s", data.pop("time_limit_s"))
         data["box_lower"], data["box_upper"] = tuple(data["box_lower"]), tuple(data["box_upper"])
-        return TrainConfig(**data, nets=NetworkConfig(**raw_nets), losses=losses, oracle=OracleConfig(**raw_oracle))
+        sections = {
+            name: cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw[name].items()})
+            for name, cls in SECTIONS.items()
+        }
+        return TrainConfig(**data, **sections)
 
 
 SECTIONS: dict[str, type] = {"nets": NetworkConfig, "losses": LossConfig, "oracle": OracleConfig}
 """The nested option groups of ``TrainConfig`` (attribute -> dataclass): a new group (e.g. a guide
-loss's options) is one more field of ``TrainConfig`` and one entry here."""
+loss's options) is one more field of ``TrainConfig`` and one entry here; its flags (``--help`` section
+named after the attribute unless ``cli.GROUPS`` has a title for it), TOML table, resume and metadata
+follow.  A saved configuration without the group gets its defaults."""
 
 
 def option_fields(cls: type) -> list[Any]:
