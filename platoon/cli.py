@@ -135,11 +135,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+SUMMARY_COLUMNS = (
+    ("collisions", 11), ("min gap [m]", 12), ("spacing RMSE [m]", 17), ("last vehicle [m]", 17),
+    ("velocity RMSE [m/s]", 20), ("RMS jerk [m/s^3]", 17), ("wall [s]", 9),
+)
+"""The ``evaluate`` table's columns after the controller name: (header, width)."""
+
+
 def _summary(result) -> None:  # noqa: ANN001 - platoon.evaluate.StudyResult
+    """Print the table: means over vehicles (last vehicle: vehicle N) of the trials' means."""
     scen = result.scenario
     print(f"{scen.name}: N={scen.vehicles}, {result.trials} trial(s), seed {result.seed}")
-    print(f"{'controller':<14}{'spacing RMSE [m]':>18}{'last vehicle':>14}{'collisions':>12}"
-          f"{'min gap [m]':>13}{'wall [s]':>10}")
+    width = max(12, *(len(name) + 2 for name in result.metrics))
+    print(f"{'controller':<{width}}" + "".join(f"{h:>{w}}" for h, w in SUMMARY_COLUMNS))
     for name, m in result.metrics.items():
-        print(f"{name:<14}{m.rmse_spacing.mean():>18.4g}{m.rmse_spacing[-1]:>14.4g}{m.collisions:>12d}"
-              f"{m.min_gap:>13.4g}{m.wall_seconds:>10.2f}")
+        cells = (f"{m.collisions:d}", f"{m.min_gap:.4g}", f"{m.rmse_spacing_mean:.4g}",
+                 f"{m.rmse_spacing[-1]:.4g}", f"{m.rmse_velocity_mean:.4g}", f"{m.rms_jerk_mean:.4g}",
+                 f"{m.wall_seconds:.2f}")
+        print(f"{name:<{width}}" + "".join(f"{c:>{w}}" for c, (_, w) in zip(cells, SUMMARY_COLUMNS, strict=True)))

@@ -1,5 +1,5 @@
 """The paper's measures: per-vehicle RMSE over time with 95% confidence intervals over trials, collisions
-and the minimum gap.
+and the minimum gap, plus the RMS jerk ``(u(k) - u(k-1)) / dt`` [m/s^3] as a comfort measure.
 
 A collision is a gap ``p_{i-1} - p_i <= 0`` to the predecessor (vehicle 1's predecessor is the reference,
 counted like a vehicle).  ``collisions`` counts (trial, vehicle) pairs that collide at least once.
@@ -21,7 +21,10 @@ class Metrics:
     """One controller's results; per-vehicle arrays have shape (N,).
 
     ``rmse_spacing`` [m] / ``rmse_velocity`` [m/s]: mean over trials of each trial's RMSE over time of
-    x_i's components; ``*_ci95``: the 95% confidence half-widths (Student t, NaN for one trial);
+    x_i's components; ``rms_jerk`` [m/s^3]: mean over trials of each trial's RMS over time of the jerk
+    ``(u_i(k) - u_i(k-1)) / dt`` of the applied acceleration (eq. 3), k = 1..K-1 (NaN when K < 2);
+    ``*_mean``: the mean over vehicles (a scalar; its CI is over the trials' vehicle means);
+    ``*_ci95``: the 95% confidence half-widths (Student t, NaN for one trial);
     ``collisions``: colliding (trial, vehicle) pairs; ``min_gap`` [m]: over trials, time and vehicles.
     """
 
@@ -29,6 +32,14 @@ class Metrics:
     rmse_spacing_ci95: np.ndarray
     rmse_velocity: np.ndarray
     rmse_velocity_ci95: np.ndarray
+    rms_jerk: np.ndarray
+    rms_jerk_ci95: np.ndarray
+    rmse_spacing_mean: float
+    rmse_spacing_mean_ci95: float
+    rmse_velocity_mean: float
+    rmse_velocity_mean_ci95: float
+    rms_jerk_mean: float
+    rms_jerk_mean_ci95: float
     collisions: int
     collisions_per_vehicle: np.ndarray
     min_gap: float
@@ -38,26 +49,51 @@ class Metrics:
 
     def to_json(self) -> dict[str, object]:
         """Plain JSON values (NaN becomes ``None``)."""
-        def vec(a: np.ndarray) -> list[float | None]:
-            return [None if not np.isfinite(x) else float(x) for x in a]
-
         return {
-            "rmse_spacing": vec(self.rmse_spacing),
-            "rmse_spacing_ci95": vec(self.rmse_spacing_ci95),
-            "rmse_velocity": vec(self.rmse_velocity),
-            "rmse_velocity_ci95": vec(self.rmse_velocity_ci95),
+            "rmse_spacing": _vec(self.rmse_spacing),
+            "rmse_spacing_ci95": _vec(self.rmse_spacing_ci95),
+            "rmse_velocity": _vec(self.rmse_velocity),
+            "rmse_velocity_ci95": _vec(self.rmse_velocity_ci95),
+            "rms_jerk": _vec(self.rms_jerk),
+            "rms_jerk_ci95": _vec(self.rms_jerk_ci95),
+            "rmse_spacing_mean": _num(self.rmse_spacing_mean),
+            "rmse_spacing_mean_ci95": _num(self.rmse_spacing_mean_ci95),
+            "rmse_velocity_mean": _num(self.rmse_velocity_mean),
+            "rmse_velocity_mean_ci95": _num(self.rmse_velocity_mean_ci95),
+            "rms_jerk_mean": _num(self.rms_jerk_mean),
+            "rms_jerk_mean_ci95": _num(self.rms_jerk_mean_ci95),
             "collisions": self.collisions,
             "collisions_per_vehicle": [int(c) for c in self.collisions_per_vehicle],
             "min_gap": float(self.min_gap),
-            "min_gap_per_vehicle": vec(self.min_gap_per_vehicle),
+            "min_gap_per_vehicle": _vec(self.min_gap_per_vehicle),
             "trials": self.trials,
             "wall_seconds": self.wall_seconds,
         }
 
 
+def _num(x: float) -> float | None:
+    """A JSON number, ``None`` for NaN or infinity."""
+    return float(x) if np.isfinite(x) else None
+
+
+def _vec(a: np.ndarray) -> list[float | None]:
+    return [_num(x) for x in a]
+
+
 def rmse_over_time(err: np.ndarray) -> np.ndarray:
     """Root mean square over the time axis: (trials, K+1, N) -> (trials, N)."""
     return np.sqrt(np.mean(np.square(err), axis=1))
+
+
+def rms_jerk_over_time(u: np.ndarray, dt: float) -> np.ndarray:
+    """RMS over time of the jerk ``(u(k) - u(k-1)) / dt`` [m/s^3]: u (trials, K, N) [m/s^2] -> (trials, N).
+
+    The K - 1 differences within the run are used (the acceleration before the start is not known);
+    with K < 2 the result is NaN.
+    """
+    if u.shape[1] < 2:
+        return np.full((u.shape[0], u.shape[2]), np.nan)
+    return rmse_over_time(np.diff(u, axis=1) / dt)
 
 
 def mean_ci95(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -70,15 +106,25 @@ def mean_ci95(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mean, half
 
 
+def _summarise(per_trial: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """(trials, N) values -> per-vehicle mean and CI (N,), then the vehicle mean's mean and CI (scalars)."""
+    mean, half = mean_ci95(per_trial)
+    vmean, vhalf = mean_ci95(per_trial.mean(axis=1))
+    return mean, half, float(vmean), float(vhalf)
+
+
 def evaluate_rollout(rollout: Rollout) -> Metrics:
     """The measures of one rollout."""
     err = rollout.errors()
-    rs, rs_ci = mean_ci95(rmse_over_time(err[..., 0]))
-    rv, rv_ci = mean_ci95(rmse_over_time(err[..., 1]))
+    rs, rs_ci, rs_m, rs_m_ci = _summarise(rmse_over_time(err[..., 0]))
+    rv, rv_ci, rv_m, rv_m_ci = _summarise(rmse_over_time(err[..., 1]))
+    rj, rj_ci, rj_m, rj_m_ci = _summarise(rms_jerk_over_time(rollout.u, rollout.scenario.dt))
     g = gaps(rollout.reference.p, rollout.p)  # (trials, K+1, N)
     collided = (g <= 0.0).any(axis=1)  # (trials, N)
     return Metrics(
         rmse_spacing=rs, rmse_spacing_ci95=rs_ci, rmse_velocity=rv, rmse_velocity_ci95=rv_ci,
+        rms_jerk=rj, rms_jerk_ci95=rj_ci, rmse_spacing_mean=rs_m, rmse_spacing_mean_ci95=rs_m_ci,
+        rmse_velocity_mean=rv_m, rmse_velocity_mean_ci95=rv_m_ci, rms_jerk_mean=rj_m, rms_jerk_mean_ci95=rj_m_ci,
         collisions=int(collided.sum()), collisions_per_vehicle=collided.sum(axis=0),
         min_gap=float(g.min()), min_gap_per_vehicle=g.min(axis=(0, 1)), trials=rollout.trials,
         wall_seconds=rollout.wall_seconds,

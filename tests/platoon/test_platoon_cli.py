@@ -25,15 +25,27 @@ def test_evaluate_writes_results_and_figures(tmp_path: Path, linear_certificate:
     assert data["trials"] == 3 and data["scenario"]["name"] == "sinusoid"
     assert set(data["controllers"]) == {"linear", "dmpc", "neural"}
     for res in data["controllers"].values():
-        for key in ("rmse_spacing", "rmse_velocity", "rmse_spacing_ci95", "rmse_velocity_ci95"):
-            assert len(res[key]) == 4 and all(np.isfinite(res[key]))
+        for key in ("rmse_spacing", "rmse_velocity", "rms_jerk"):
+            for name in (key, f"{key}_ci95"):
+                assert len(res[name]) == 4 and all(np.isfinite(res[name]))
+            assert res[f"{key}_mean"] == pytest.approx(np.mean(res[key]))
+            assert res[f"{key}_mean_ci95"] > 0.0
         assert isinstance(res["collisions"], int) and isinstance(res["min_gap"], float)
-    np.testing.assert_allclose(data["controllers"]["neural"]["rmse_spacing"],
-                               data["controllers"]["linear"]["rmse_spacing"], atol=1e-9)
+    for key in ("rmse_spacing", "rms_jerk"):
+        np.testing.assert_allclose(data["controllers"]["neural"][key], data["controllers"]["linear"][key],
+                                   atol=1e-9)
     assert "median_step_ms" in data["controllers"]["dmpc"]["solver"]
     for name in ("rmse.png", "trajectories_linear.png", "trajectories_dmpc.png", "trajectories_neural.png"):
         assert (out / name).stat().st_size > 1000
-    assert "dmpc" in capsys.readouterr().out
+    table = capsys.readouterr().out.splitlines()
+    header = next(line for line in table if line.startswith("controller"))
+    for column in ("collisions", "min gap [m]", "spacing RMSE [m]", "last vehicle [m]", "velocity RMSE [m/s]",
+                   "RMS jerk [m/s^3]"):
+        assert column in header
+    row = next(line for line in table if line.startswith("dmpc")).split()
+    dmpc = data["controllers"]["dmpc"]
+    assert float(row[6]) == pytest.approx(dmpc["rms_jerk_mean"], rel=1e-3)
+    assert float(row[4]) == pytest.approx(dmpc["rmse_spacing"][-1], rel=1e-3)
 
 
 def test_simulate_writes_one_trial(tmp_path: Path) -> None:
