@@ -84,4 +84,4 @@ def test_means_over_vehicles_match_per_vehicle_values() -> None:
     assert m.rmse_spacing_mean == pytest.approx(m.rmse_spacing.mean())
     assert m.rmse_velocity_mean == pytest.approx(m.rmse_velocity.mean())
     assert m.rms_jerk_mean == pytest.approx(m.rms_jerk.mean())
-    assert 0.0 < m.rmse_spacing_mean_ci95 and 0.0 < m.rms_jerk_mean_ci95
+    assert m.rmse_spacing_mean_ci95 > 0.0 and m.rms_jerk_mean_ci95 > 0.0
