@@ -137,13 +137,24 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 SUMMARY_COLUMNS = (
     ("collisions", 11), ("min gap [m]", 12), ("spacing RMSE [m]", 17), ("last vehicle [m]", 17),
-    ("velocity RMSE [m/s]", 20), ("RMS jerk [m/s^3]", 17), ("wall [s]", 9),
+    ("velocity RMSE [m/s]", 20), ("RMS jerk [m/s^3]", 17), ("cert. N", 11), ("outside box", 12),
+    ("wall [s]", 9),
 )
 """The ``evaluate`` table's columns after the controller name: (header, width)."""
 
 
+def _claim_cells(result, name: str) -> tuple[str, str]:  # noqa: ANN001 - platoon.evaluate.StudyResult
+    """The certificate columns: its N (with the run's N when they differ) and the share outside its box."""
+    cov = result.coverage.get(name)
+    if cov is None:
+        return "-", "-"
+    n = f"{cov.vehicles}" if cov.vehicles_match else f"{cov.vehicles} (run {result.scenario.vehicles})"
+    return n, f"{100.0 * cov.outside_share:.3g}%"
+
+
 def _summary(result) -> None:  # noqa: ANN001 - platoon.evaluate.StudyResult
-    """Print the table: means over vehicles (last vehicle: vehicle N) of the trials' means."""
+    """Print the table: means over vehicles (last vehicle: vehicle N) of the trials' means; for a
+    certificate its N and the share of (vehicle, step) states outside its box."""
     scen = result.scenario
     print(f"{scen.name}: N={scen.vehicles}, {result.trials} trial(s), seed {result.seed}")
     width = max(12, *(len(name) + 2 for name in result.metrics))
@@ -151,5 +162,5 @@ def _summary(result) -> None:  # noqa: ANN001 - platoon.evaluate.StudyResult
     for name, m in result.metrics.items():
         cells = (f"{m.collisions:d}", f"{m.min_gap:.4g}", f"{m.rmse_spacing_mean:.4g}",
                  f"{m.rmse_spacing[-1]:.4g}", f"{m.rmse_velocity_mean:.4g}", f"{m.rms_jerk_mean:.4g}",
-                 f"{m.wall_seconds:.2f}")
+                 *_claim_cells(result, name), f"{m.wall_seconds:.2f}")
         print(f"{name:<{width}}" + "".join(f"{c:>{w}}" for c, (_, w) in zip(cells, SUMMARY_COLUMNS, strict=True)))

@@ -5,13 +5,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from platoon.controllers.base import Controller
-from platoon.metrics import Metrics, evaluate_rollout
+from platoon.controllers.base import Controller, ControllerSource
+from platoon.metrics import ClaimCoverage, Metrics, claim_coverage, evaluate_rollout
 from platoon.plots import plot_rmse, plot_trajectories
 from platoon.scenarios import Scenario
 from platoon.simulator import Rollout, simulate
@@ -23,13 +23,16 @@ RESULTS_FORMAT = "lyapcert-platoon-results/v1"
 
 @dataclass(frozen=True)
 class StudyResult:
-    """Per controller (in the order given) its metrics and rollout."""
+    """Per controller (in the order given) its metrics, rollout and source, and for a controller from a
+    certificate how much of the run its claim covers."""
 
     scenario: Scenario
     seed: int
     trials: int
     metrics: dict[str, Metrics]
     rollouts: dict[str, Rollout]
+    sources: dict[str, ControllerSource] = field(default_factory=dict)
+    coverage: dict[str, ClaimCoverage] = field(default_factory=dict)
 
 
 def scenario_json(scenario: Scenario, tau: np.ndarray) -> dict[str, object]:
@@ -44,17 +47,31 @@ def scenario_json(scenario: Scenario, tau: np.ndarray) -> dict[str, object]:
 def run_study(
     scenario: Scenario, controllers: list[Controller], trials: int, seed: int = 0, progress: bool = False
 ) -> StudyResult:
-    """Simulate every controller on the same fleet and noise (``trials`` trials, seeded by ``seed``)."""
+    """Simulate every controller on the same fleet and noise (``trials`` trials, seeded by ``seed``).
+
+    A controller with a certificate claim (``claim`` attribute) whose run has another N or leaves the
+    certified box gets a warning on the ``platoon.evaluate`` logger.
+    """
     metrics: dict[str, Metrics] = {}
     rollouts: dict[str, Rollout] = {}
+    sources: dict[str, ControllerSource] = {}
+    coverage: dict[str, ClaimCoverage] = {}
     for ctrl in controllers:
         rollout = simulate(scenario, ctrl, trials=trials, seed=seed, progress=progress)
         rollouts[ctrl.name] = rollout
         metrics[ctrl.name] = evaluate_rollout(rollout)
+        sources[ctrl.name] = ctrl.source
+        claim = getattr(ctrl, "claim", None)
+        if claim is not None:
+            coverage[ctrl.name] = claim_coverage(rollout, claim)
+            warning = coverage[ctrl.name].warning(ctrl.name, scenario.vehicles)
+            if warning:
+                log.warning("%s", warning)
         extra = _solver_json(ctrl)
         if extra:
             log.info("%s solver: %s", ctrl.name, extra)
-    return StudyResult(scenario=scenario, seed=seed, trials=trials, metrics=metrics, rollouts=rollouts)
+    return StudyResult(scenario=scenario, seed=seed, trials=trials, metrics=metrics, rollouts=rollouts,
+                       sources=sources, coverage=coverage)
 
 
 def _solver_json(ctrl: Controller) -> dict[str, object]:
@@ -73,7 +90,12 @@ def results_json(
     any_rollout = next(iter(result.rollouts.values()))
     controllers = {}
     for name, m in result.metrics.items():
-        controllers[name] = m.to_json()
+        controllers[name] = {}
+        if name in result.sources:
+            controllers[name]["source"] = result.sources[name].to_json()
+        if name in result.coverage:
+            controllers[name]["certificate"] = result.coverage[name].to_json()
+        controllers[name].update(m.to_json())
         if solver and solver.get(name):
             controllers[name]["solver"] = solver[name]
     return {

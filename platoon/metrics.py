@@ -8,12 +8,16 @@ counted like a vehicle).  ``collisions`` counts (trial, vehicle) pairs that coll
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import stats
 
 from platoon.model import gaps
 from platoon.simulator import Rollout
+
+if TYPE_CHECKING:
+    from platoon.controllers.neural import CertifiedClaim
 
 
 @dataclass(frozen=True)
@@ -128,4 +132,60 @@ def evaluate_rollout(rollout: Rollout) -> Metrics:
         collisions=int(collided.sum()), collisions_per_vehicle=collided.sum(axis=0),
         min_gap=float(g.min()), min_gap_per_vehicle=g.min(axis=(0, 1)), trials=rollout.trials,
         wall_seconds=rollout.wall_seconds,
+    )
+
+
+@dataclass(frozen=True)
+class ClaimCoverage:
+    """How much of a run a certificate's claim covers.
+
+    ``vehicles``: the certificate's N_c; ``vehicles_match``: N_c equals the run's N; ``dt_match``: the
+    same step; ``verified``: the certificate's ``metadata.verified``; ``outside_share``: the share of
+    (trial, step, vehicle) true error states x_i(k), k = 0..K, outside vehicle i's box (vehicles beyond
+    N_c are held to vehicle N_c's box); ``outside_share_per_vehicle``: (N,) the same per vehicle;
+    ``outside_any_share``: the share of (trial, step) at which at least one vehicle is outside.
+    """
+
+    vehicles: int
+    vehicles_match: bool
+    dt_match: bool
+    verified: bool | None
+    outside_share: float
+    outside_share_per_vehicle: np.ndarray
+    outside_any_share: float
+
+    def warning(self, name: str, run_vehicles: int) -> str | None:
+        """A one-line warning when the run has another N or leaves the box, else ``None``.
+
+        (A dt mismatch is warned about when the controller is reset.)
+        """
+        parts = []
+        if not self.vehicles_match:
+            parts.append(f"the certificate is for N = {self.vehicles}, the run has N = {run_vehicles}")
+        if self.outside_share > 0.0:
+            parts.append(f"{100.0 * self.outside_share:.3g}% of (vehicle, step) states lie outside its box")
+        if not parts:
+            return None
+        return f"{name}: its certificate's claim does not cover this run: {'; '.join(parts)}"
+
+    def to_json(self) -> dict[str, object]:
+        """Plain JSON values."""
+        return {
+            "vehicles": self.vehicles, "vehicles_match": self.vehicles_match, "dt_match": self.dt_match,
+            "verified": self.verified, "outside_region_share": self.outside_share,
+            "outside_region_share_per_vehicle": _vec(self.outside_share_per_vehicle),
+            "outside_region_any_vehicle_share": self.outside_any_share,
+        }
+
+
+def claim_coverage(rollout: Rollout, claim: CertifiedClaim) -> ClaimCoverage:
+    """Where the rollout's true error states (eq. 2) lie with respect to the certificate's box."""
+    x = rollout.errors()  # (trials, K+1, N, 2)
+    lower, upper = claim.vehicle_box(rollout.scenario.vehicles)  # (N, 2) each
+    outside = ((x < lower) | (x > upper)).any(axis=-1)  # (trials, K+1, N)
+    return ClaimCoverage(
+        vehicles=claim.vehicles, vehicles_match=claim.vehicles == rollout.scenario.vehicles,
+        dt_match=abs(claim.dt - rollout.scenario.dt) <= 1e-12, verified=claim.verified,
+        outside_share=float(outside.mean()), outside_share_per_vehicle=outside.mean(axis=(0, 1)),
+        outside_any_share=float(outside.any(axis=-1).mean()),
     )

@@ -6,6 +6,7 @@ velocities of all vehicles in all trials at once: arrays are ``(trials, N)``.
 
 from __future__ import annotations
 
+import dataclasses
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Protocol
@@ -42,10 +43,33 @@ class Observation:
     v_est: np.ndarray
 
 
+@dataclass(frozen=True)
+class ControllerSource:
+    """Where a controller comes from, as ``results.json`` records it.
+
+    ``spec``: the command-line spec (``linear``, ``dmpc``, ``neural:PATH``); ``description``: the law in
+    one line; for a certificate its ``path`` and the ``sha256`` of the file's bytes.
+    """
+
+    spec: str
+    description: str
+    path: str | None = None
+    sha256: str | None = None
+
+    def to_json(self) -> dict[str, str]:
+        """The fields that are set, as plain JSON."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
+
+
 class Controller(Protocol):
     """A platoon controller: ``reset`` once, then ``command`` each step."""
 
     name: str
+
+    @property
+    def source(self) -> ControllerSource:
+        """Where the controller comes from (for ``results.json``)."""
+        ...
 
     def reset(self, setup: Setup) -> None:
         """Prepare for a run (precompute, clear any plans)."""

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from platoon.controllers.base import Observation, Setup
+from platoon.controllers.base import ControllerSource, Observation, Setup
 from platoon.controllers.dmpc_qp import (
     CondensedQP,
     DMPCWeights,
@@ -59,6 +59,12 @@ class DMPC:
         self._setup: Setup | None = None
         self._ref: Reference | None = None
         self._plans: np.ndarray | None = None  # (trials, N, H, 2), absolute positions
+
+    @property
+    def source(self) -> ControllerSource:
+        w = self.weights
+        return ControllerSource(spec="dmpc", description=f"distributed MPC, horizon H = {w.horizon}, soft terminal "
+                                f"cost{'' if self.screen else ', every QP through DAQP'}")
 
     def reset(self, setup: Setup) -> None:
         self._setup = setup

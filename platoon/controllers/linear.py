@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from platoon.controllers.base import FeedbackController
+from platoon.controllers.base import ControllerSource, FeedbackController
 
 PAPER_GAINS = (1.0, 2.0)
 """k = (k_p [1/s^2], k_v [1/s]) used for every experiment in the paper."""
@@ -25,3 +25,9 @@ class LinearFeedback(FeedbackController):
     def accel(self, x: np.ndarray) -> np.ndarray:
         u = x @ self.gains
         return u if self.bounds is None else np.clip(u, *self.bounds)
+
+    @property
+    def source(self) -> ControllerSource:
+        kp, kv = (float(g) for g in self.gains)
+        clip = "" if self.bounds is None else f", clipped to [{self.bounds[0]:g}, {self.bounds[1]:g}] m/s^2"
+        return ControllerSource(spec="linear", description=f"linear feedback u = k^T x, k = ({kp:g}, {kv:g}){clip}")

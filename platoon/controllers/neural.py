@@ -1,16 +1,20 @@
 """The learned controller of a ``lyapcert/v1`` certificate, run on every vehicle with its clamp.
 
-One batched ``controller_forward`` call per time step covers all vehicles of all trials.
+One batched ``controller_forward`` call per time step covers all vehicles of all trials.  The
+certificate's claim (N, dt, the box) travels with the controller as a ``CertifiedClaim`` so that an
+evaluation can say how much of a run the claim covers (``platoon.metrics.claim_coverage``).
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from platoon.controllers.base import FeedbackController, Setup
+from platoon.controllers.base import ControllerSource, FeedbackController, Setup
 from verifier.certificate import (
     Activation,
     CertificateError,
@@ -25,12 +29,40 @@ from verifier.forward import controller_forward
 log = logging.getLogger(__name__)
 
 
-class NeuralController(FeedbackController):
-    """``u_i = clamp(pi(x_i))`` [m/s^2] for a network with 2 inputs (x_i, eq. 2) and 1 output."""
+@dataclass(frozen=True)
+class CertifiedClaim:
+    """What a platoon certificate claims: stability of ``vehicles`` (N_c) vehicles stepped with ``dt`` [s]
+    on the box ``lower <= x <= upper``, here split per vehicle: ``lower``, ``upper`` (N_c, 2) [m, m/s]
+    (vehicle i's spacing and velocity error, eq. 2).  ``verified``: the certificate's
+    ``metadata.verified`` (``None`` when it does not say).
+    """
 
-    def __init__(self, net: ControllerNetwork, name: str = "neural", certified_dt: float | None = None):
+    vehicles: int
+    dt: float
+    lower: np.ndarray
+    upper: np.ndarray
+    verified: bool | None = None
+
+    def vehicle_box(self, vehicles: int) -> tuple[np.ndarray, np.ndarray]:
+        """The box of each of ``vehicles`` vehicles: two (vehicles, 2) arrays [m, m/s].
+
+        Vehicles beyond N_c, which the claim does not cover, are given vehicle N_c's box as a stand-in.
+        """
+        idx = np.minimum(np.arange(vehicles), self.vehicles - 1)
+        return self.lower[idx], self.upper[idx]
+
+
+class NeuralController(FeedbackController):
+    """``u_i = clamp(pi(x_i))`` [m/s^2] for a network with 2 inputs (x_i, eq. 2) and 1 output.
+
+    ``claim``: the certificate's claim, if the network came from one; ``source``: where it came from.
+    """
+
+    def __init__(self, net: ControllerNetwork, name: str = "neural", claim: CertifiedClaim | None = None,
+                 source: ControllerSource | None = None):
         super().__init__()
-        self.certified_dt = certified_dt
+        self.claim = claim
+        self._source = source or ControllerSource(spec="neural", description="a leaky-ReLU controller network")
         if net.in_features != 2 or net.out_features != 1:
             raise CertificateError([(
                 "controller",
@@ -47,13 +79,29 @@ class NeuralController(FeedbackController):
         if not isinstance(cert.system, PlatoonSystem):
             raise CertificateError([("system.kind", f"{path} certifies a {cert.system.kind!r} system, "
                                                     "not a platoon")])
-        return cls(cert.controller, name=name, certified_dt=cert.system.dt)
+        lower, upper = cert.region.arrays()
+        verified = (cert.metadata or {}).get("verified")
+        claim = CertifiedClaim(vehicles=cert.system.vehicles, dt=cert.system.dt, lower=lower.reshape(-1, 2),
+                               upper=upper.reshape(-1, 2), verified=verified if isinstance(verified, bool) else None)
+        net = cert.controller
+        widths = "-".join(str(len(layer.weight)) for layer in net.layers[:-1])
+        clamp = "" if net.output_bounds is None else (
+            f", clamp [{net.output_bounds.lower[0]:g}, {net.output_bounds.upper[0]:g}] m/s^2")
+        source = ControllerSource(
+            spec=f"neural:{path}", path=str(path), sha256=hashlib.sha256(Path(path).read_bytes()).hexdigest(),
+            description=f"certificate for N = {claim.vehicles}, dt = {claim.dt:g} s, hidden {widths or 'none'}"
+            f"{clamp}; metadata.verified = {claim.verified}")
+        return cls(net, name=name, claim=claim, source=source)
+
+    @property
+    def source(self) -> ControllerSource:
+        return self._source
 
     def reset(self, setup: Setup) -> None:
         super().reset(setup)
-        if self.certified_dt is not None and abs(self.certified_dt - setup.scenario.dt) > 1e-12:
+        if self.claim is not None and abs(self.claim.dt - setup.scenario.dt) > 1e-12:
             log.warning("%s: certificate is for dt = %g s, the scenario steps dt = %g s",
-                        self.name, self.certified_dt, setup.scenario.dt)
+                        self.name, self.claim.dt, setup.scenario.dt)
 
     def accel(self, x: np.ndarray) -> np.ndarray:
         return controller_forward(self.net, x.reshape(-1, 2)).reshape(x.shape[:-1])

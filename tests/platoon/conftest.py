@@ -11,13 +11,22 @@ from platoon.controllers.neural import linear_feedback_network
 from verifier.certificate import Certificate, Layer, Network, PlatoonSystem, Region, certificate_to_json
 
 
-def write_linear_certificate(path: Path, bound: float | None = 1e6, negative_slope: float = 0.1) -> Path:
-    """A lyapcert/v1 file (N=1) whose controller reproduces the paper's linear feedback inside its clamp."""
+def write_linear_certificate(path: Path, bound: float | None = 1e6, negative_slope: float = 0.1,
+                             vehicles: int = 1, box: list[float] | None = None,
+                             metadata: dict[str, object] | None = None) -> Path:
+    """A lyapcert/v1 file whose controller reproduces the paper's linear feedback inside its clamp.
+
+    ``box``: the region's upper corner (2 N values; the lower is its negative), default all 1.
+    (The Lyapunov network is a placeholder: these files are for simulation, not for the verifier.)
+    """
+    upper = [1.0] * (2 * vehicles) if box is None else box
     cert = Certificate(
-        system=PlatoonSystem(kind="platoon", vehicles=1, dt=0.1),
-        lyapunov=Network(layers=[Layer(weight=[[1.0, 0.5], [-1.0, -0.5]]), Layer(weight=[[1.0, 1.0]])]),
+        system=PlatoonSystem(kind="platoon", vehicles=vehicles, dt=0.1),
+        lyapunov=Network(layers=[Layer(weight=[[1.0, 0.5] * vehicles, [-1.0, -0.5] * vehicles]),
+                                 Layer(weight=[[1.0, 1.0]])]),
         controller=linear_feedback_network(PAPER_GAINS, negative_slope=negative_slope, bound=bound),
-        region=Region(lower=[-1.0, -1.0], upper=[1.0, 1.0]),
+        region=Region(lower=[-u for u in upper], upper=upper),
+        metadata=metadata,
     )
     path.write_text(certificate_to_json(cert))
     return path
