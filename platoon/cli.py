@@ -60,7 +60,8 @@ def _common(p: argparse.ArgumentParser, default_scenario: str) -> None:
                    help="multiply every noise standard deviation (0 turns noise off)")
     p.add_argument("--horizon", type=_positive_int, metavar="STEPS", help="DMPC horizon H (default 50)")
     p.add_argument("--no-plots", action="store_true", help="write results.json only")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress on stderr (a bar on a terminal, else a few plain lines)")
     p.add_argument("-v", "--verbose", action="store_true", help="log timings and solver counters")
 
 

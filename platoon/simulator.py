@@ -12,11 +12,11 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from tqdm import tqdm
 
 from platoon.controllers.base import Controller, Observation, Setup
 from platoon.model import PlatoonModel, accel_from_v_des, error_state
 from platoon.profiles import Reference
+from platoon.progress import StepProgress
 from platoon.scenarios import Scenario
 
 log = logging.getLogger(__name__)
@@ -76,7 +76,10 @@ def simulate(
     seed: int = 0,
     progress: bool = False,
 ) -> Rollout:
-    """Run ``trials`` trials of ``controller`` on ``scenario``; deterministic for a given ``seed``."""
+    """Run ``trials`` trials of ``controller`` on ``scenario``; deterministic for a given ``seed``.
+
+    ``progress``: report the steps on stderr (a bar on a terminal, a few lines otherwise; ``StepProgress``).
+    """
     if trials < 1:
         raise ValueError(f"trials must be at least 1, got {trials}")
     start = time.perf_counter()
@@ -91,17 +94,17 @@ def simulate(
     p, v = initial_state(scenario, ref, trials)
     P[:, 0], V[:, 0] = p, v
     controller.reset(Setup(scenario=scenario, tau=tau, trials=trials))
-    steps = tqdm(range(K), desc=f"{controller.name} on {scenario.name}", unit="step", disable=not progress,
-                 leave=False)
-    for k in steps:
-        sense = noise[:, k, :, 2:]
-        x = error_state(ref.p[k], ref.v[k], p, v, scenario.headway) + sense
-        obs = Observation(k=k, x=x, v=v, p_est=p - sense[..., 0], v_est=v - sense[..., 1])
-        v_des = controller.command(obs)
-        U[:, k] = accel_from_v_des(v, v_des, tau)
-        p, v = model.step(p, v, v_des)
-        p, v = p + noise[:, k, :, 0], v + noise[:, k, :, 1]
-        P[:, k + 1], V[:, k + 1] = p, v
+    with StepProgress(K, f"{controller.name} on {scenario.name}", enabled=progress) as bar:
+        for k in range(K):
+            sense = noise[:, k, :, 2:]
+            x = error_state(ref.p[k], ref.v[k], p, v, scenario.headway) + sense
+            obs = Observation(k=k, x=x, v=v, p_est=p - sense[..., 0], v_est=v - sense[..., 1])
+            v_des = controller.command(obs)
+            U[:, k] = accel_from_v_des(v, v_des, tau)
+            p, v = model.step(p, v, v_des)
+            p, v = p + noise[:, k, :, 0], v + noise[:, k, :, 1]
+            P[:, k + 1], V[:, k + 1] = p, v
+            bar.update()
     wall = time.perf_counter() - start
     log.info("%s on %s: %d trials x %d steps in %.2f s", controller.name, scenario.name, trials, K, wall)
     return Rollout(scenario=scenario, controller=controller.name, seed=seed, tau=tau, reference=ref,
