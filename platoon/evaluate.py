@@ -12,7 +12,7 @@ import numpy as np
 
 from platoon.controllers.base import Controller, ControllerSource
 from platoon.metrics import ClaimCoverage, Metrics, claim_coverage, evaluate_rollout
-from platoon.plots import plot_rmse, plot_trajectories
+from platoon.plots import plot_rmse, plot_trajectories, spacing_error_limits
 from platoon.scenarios import Scenario
 from platoon.simulator import Rollout, simulate
 
@@ -116,9 +116,10 @@ def write_outputs(
     paths = [out / "results.json"]
     paths[0].write_text(json.dumps(results_json(result, solver), indent=1, allow_nan=False) + "\n")
     if plots:
+        limits = spacing_error_limits(result.rollouts.values())
         for name, rollout in result.rollouts.items():
             safe = name.replace(":", "_").replace("/", "_")
-            paths.append(plot_trajectories(rollout, out / f"trajectories_{safe}.png"))
+            paths.append(plot_trajectories(rollout, out / f"trajectories_{safe}.png", spacing_limits=limits))
         paths.append(plot_rmse(result.metrics, out / "rmse.png",
                                title=f"{result.scenario.name}: {result.trials} trials, seed {result.seed}"))
     return paths

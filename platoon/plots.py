@@ -1,11 +1,12 @@
-"""Figures: a trial's trajectories (the paper's 100-vehicle figure) and the per-vehicle RMSE comparison.
+"""Figures: a trial's trajectories (the paper's 100-vehicle figure) and the per-vehicle RMSE comparison,
+with its companion panels (velocity RMSE, RMS jerk).
 
 matplotlib is imported inside the functions, with the non-interactive Agg backend.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -33,52 +34,116 @@ def _pyplot():  # noqa: ANN202 - the matplotlib.pyplot module
     return plt
 
 
-def plot_trajectories(rollout: Rollout, path: str | Path, trial: int = 0) -> Path:
-    """Positions (with faded desired positions), velocities and spacing errors of one trial; saves ``path``.
+def drawn_until_collision(g: np.ndarray) -> np.ndarray:
+    """Which samples of a trial to draw: (K+1, N) True up to and including each vehicle's first collision.
 
-    The position and velocity axes are limited to the reference's band plus a margin, so a diverging
-    platoon does not hide the others; the spacing-error panel turns symmetric-log beyond twice the headway.
+    ``g``: (K+1, N) gaps to the predecessor [m].  A vehicle whose gap closed (``g <= 0``) no longer drives
+    in a real platoon; the simulation carries it on, the figure stops it there.
     """
-    plt = _pyplot()
+    hit = np.cumsum(g <= 0.0, axis=0)
+    return (hit == 0) | ((hit == 1) & (g <= 0.0))
+
+
+def spacing_error_limits(rollouts: Iterable[Rollout], trial: int = 0) -> tuple[float, float]:
+    """One spacing-error axis [m] for every controller of a study: the range of the drawn samples of
+    trial ``trial`` (see ``drawn_until_collision``), widened to show the collision line at -d."""
+    lo, hi = np.inf, -np.inf
+    for r in rollouts:
+        g = gaps(r.reference.p, r.p[trial])
+        e = g[drawn_until_collision(g)] - r.scenario.headway
+        lo, hi = min(lo, float(e.min()), -1.1 * r.scenario.headway), max(hi, float(e.max()))
+    pad = 0.05 * (hi - lo)
+    return lo - pad, hi + pad
+
+
+def plot_trajectories(
+    rollout: Rollout, path: str | Path, trial: int = 0, spacing_limits: tuple[float, float] | None = None
+) -> Path:
+    """Positions (faded dashed: the desired positions p_0 - i d), velocities and spacing errors of one
+    trial, coloured by vehicle index (colour bar); saves ``path``.
+
+    Every vehicle is drawn up to its first collision (a red cross), so the axes hold all that is drawn
+    and nothing is clipped.  The spacing-error axis is linear, from ``spacing_limits`` [m] when given
+    (``spacing_error_limits`` gives one axis for all controllers of a study), with the collision line
+    x_i,1 = -d.
+    """
+    plt, tk = _pyplot(), _ticker()
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+
     scen, ref = rollout.scenario, rollout.reference
-    t, N = ref.t, scen.vehicles
-    i = np.arange(1, N + 1)
-    colors = plt.cm.viridis(np.linspace(0.0, 1.0, N))
-    fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
-    desired = ref.p[:, None] - i * scen.headway
+    t, N, d = ref.t, scen.vehicles, scen.headway
+    colors = plt.get_cmap("viridis")(np.linspace(0.0, 1.0, N))  # vehicle i: colors[i - 1]
+    cmap, norm = ListedColormap(colors), BoundaryNorm(np.arange(0.5, N + 1.0), N)
+    g = gaps(ref.p, rollout.p[trial])  # (K+1, N)
+    drawn = drawn_until_collision(g)
+    collided = (g <= 0.0).any(axis=0)
+    first = np.argmax(g <= 0.0, axis=0)  # (N,), the first colliding step where ``collided``
+    panels = (rollout.p[trial], rollout.v[trial], g - d)
+    lw = 1.0 if N <= 10 else 0.6
+    fig, axes = plt.subplots(3, 1, figsize=(7.5, 8.0), sharex=True, layout="constrained")
+    desired = ref.p[:, None] - np.arange(1, N + 1) * d
     for n in range(N):
-        axes[0].plot(t, desired[:, n], color=colors[n], alpha=0.25, lw=0.8, ls="--")
-        axes[0].plot(t, rollout.p[trial, :, n], color=colors[n], lw=0.8)
-        axes[1].plot(t, rollout.v[trial, :, n], color=colors[n], lw=0.8)
-    axes[0].plot(t, ref.p, color="k", lw=1.2, label="reference")
-    axes[1].plot(t, ref.v, color="k", lw=1.2, ls="--", label="reference")
-    margin = 5.0 * scen.headway
-    axes[0].set_ylim(desired.min() - margin, ref.p.max() + margin)
-    vspan = max(np.ptp(ref.v), 1.0)
-    v_lo = max(rollout.v[trial].min(), ref.v.min() - 2.0 * vspan)
-    v_hi = min(rollout.v[trial].max(), ref.v.max() + 2.0 * vspan)
-    axes[1].set_ylim(v_lo - 0.1 * vspan, v_hi + 0.1 * vspan)
-    g = gaps(ref.p, rollout.p[trial]) - scen.headway
-    for n in range(N):
-        axes[2].plot(t, g[:, n], color=colors[n], lw=0.8)
-    axes[2].axhline(-scen.headway, color="r", lw=0.8, ls=":", label="collision")
-    if np.abs(g).max() > 2.0 * scen.headway:
-        axes[2].set_yscale("symlog", linthresh=scen.headway)
-    axes[0].set_ylabel("position p_i [m]")
-    axes[1].set_ylabel("velocity v_i [m/s]")
-    axes[2].set_ylabel("spacing error x_i,1 [m]")
+        axes[0].plot(t, desired[:, n], color=colors[n], alpha=0.3, lw=0.5, ls="--")
+        for ax, y in zip(axes, panels, strict=True):
+            ax.plot(t[drawn[:, n]], y[drawn[:, n], n], color=colors[n], lw=lw)
+    axes[0].plot(t, ref.p, color="k", lw=1.2, label="reference $p_0$")
+    axes[1].plot(t, ref.v, color="k", lw=1.2, ls="--", label="reference $v_0$")
+    axes[2].axhline(-d, color="r", lw=0.9, ls=":")
+    axes[2].axhline(0.0, color="0.5", lw=0.6)
+    if collided.any():
+        k, i = first[collided], np.nonzero(collided)[0]
+        for ax, y in zip(axes, panels, strict=True):
+            ax.plot(t[k], y[k, i], ls="none", marker="x", ms=4, mew=1.0, color="r",
+                    label="first collision" if ax is axes[0] else None)
+    axes[2].set_xlim(t[0], t[-1])
+    if spacing_limits is not None:
+        axes[2].set_ylim(*spacing_limits)
+        own = (g - d)[drawn]
+        span = max(float(own.max() - own.min()), 1e-9)
+        if span < 0.25 * (spacing_limits[1] - spacing_limits[0]):
+            _zoom_inset(axes[2], t, g - d, drawn, colors, lw, (own.min() - 0.1 * span, own.max() + 0.1 * span))
+    axes[0].set_ylabel("position $p_i$ [m]")
+    axes[1].set_ylabel("velocity $v_i$ [m/s]")
+    axes[2].set_ylabel("spacing error $x_{i,1}$ [m]")
     axes[2].set_xlabel("time [s]")
+    axes[2].text(0.005, -d, f" collision: $x_{{i,1}} = -d = -{d:g}$ m", transform=axes[2].get_yaxis_transform(),
+                 ha="left", va="top", color="r", fontsize=8)
+    for ax in axes[:2]:
+        ax.legend(loc="best", fontsize=8, framealpha=0.85)
     for ax in axes:
-        ax.legend(loc="upper left", fontsize=8)
         ax.grid(alpha=0.3)
-    collided = int((gaps(ref.p, rollout.p[trial]) <= 0).any(axis=0).sum())
-    axes[0].set_title(f"{rollout.controller} on {scen.name} (trial {trial}, {N} vehicles, "
-                      f"{collided} collided; dashed: desired positions)")
-    fig.tight_layout()
+        ax.yaxis.set_major_locator(tk.MaxNLocator(nbins=6))
+    cbar = fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=axes, shrink=0.6, aspect=30, pad=0.02)
+    cbar.set_label("vehicle i")
+    cbar.locator = tk.MaxNLocator(integer=True, steps=[1, 2, 5, 10])
+    cbar.update_ticks()
+    cbar.ax.minorticks_off()
+    n_hit = int(collided.sum())
+    fate = (f"{n_hit} of {N} vehicles collided (x: first collision, drawn up to it)" if n_hit
+            else f"no collision among {N} vehicles")
+    axes[0].set_title(f"{rollout.controller} on {scen.name}, trial {trial}: {fate}", fontsize=10)
     path = Path(path)
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=150)
     plt.close(fig)
     return path
+
+
+def _zoom_inset(ax, t: np.ndarray, y: np.ndarray, drawn: np.ndarray, colors: np.ndarray, lw: float,  # noqa: ANN001
+                ylim: tuple[float, float]) -> None:
+    """An inset in the upper part of ``ax`` that repeats the lines ``y`` (K+1, N) on the range ``ylim``."""
+    tk = _ticker()
+    ins = ax.inset_axes((0.36, 0.47, 0.62, 0.49))
+    for n in range(y.shape[1]):
+        ins.plot(t[drawn[:, n]], y[drawn[:, n], n], color=colors[n], lw=lw)
+    ins.axhline(0.0, color="0.5", lw=0.6)
+    ins.set_ylim(*ylim)
+    ins.set_xlim(t[0], t[-1])
+    ins.tick_params(labelsize=7)
+    ins.yaxis.set_major_locator(tk.MaxNLocator(nbins=4))
+    ins.set_title("zoom", fontsize=7, pad=2)
+    ins.grid(alpha=0.3)
+    ins.xaxis.set_major_locator(tk.MaxNLocator(nbins=6))
 
 
 def _value_axis(ax, means: np.ndarray, uppers: np.ndarray) -> None:  # noqa: ANN001 - a matplotlib Axes
