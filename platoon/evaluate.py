@@ -60,7 +60,8 @@ def run_study(
         rollout = simulate(scenario, ctrl, trials=trials, seed=seed, progress=progress)
         rollouts[ctrl.name] = rollout
         metrics[ctrl.name] = evaluate_rollout(rollout)
-        sources[ctrl.name] = ctrl.source
+        sources[ctrl.name] = getattr(ctrl, "source", None) or ControllerSource(
+            spec=ctrl.name, description=f"a {type(ctrl).__name__} given in Python")
         claim = getattr(ctrl, "claim", None)
         if claim is not None:
             coverage[ctrl.name] = claim_coverage(rollout, claim)

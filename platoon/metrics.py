@@ -155,11 +155,14 @@ class ClaimCoverage:
     outside_any_share: float
 
     def warning(self, name: str, run_vehicles: int) -> str | None:
-        """A one-line warning when the run has another N or leaves the box, else ``None``.
+        """A one-line warning when the certificate is marked unverified, the run has another N or leaves
+        the box, else ``None``.
 
         (A dt mismatch is warned about when the controller is reset.)
         """
         parts = []
+        if self.verified is False:
+            parts.append("its metadata says it is not verified")
         if not self.vehicles_match:
             parts.append(f"the certificate is for N = {self.vehicles}, the run has N = {run_vehicles}")
         if self.outside_share > 0.0:

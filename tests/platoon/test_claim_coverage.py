@@ -82,3 +82,12 @@ def test_results_table_and_warning(tmp_path: Path) -> None:
     assert "2 (run 3)" in row and f"{100 * claim['outside_region_share']:.3g}%" in row
     warning = [line for line in proc.stderr.splitlines() if "WARNING" in line]
     assert len(warning) == 1 and "N = 2, the run has N = 3" in warning[0] and "outside its box" in warning[0]
+
+
+def test_unverified_certificate_is_named_in_the_warning(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    cert = write_linear_certificate(tmp_path / "c.json", vehicles=3, box=[50.0] * 6, metadata={"verified": False})
+    scen = get_scenario("hardware-5").with_overrides(vehicles=3, duration=5.0)
+    with caplog.at_level(logging.WARNING):
+        result = run_study(scen, [NeuralController.from_certificate(cert)], trials=1)
+    assert result.coverage["neural"].verified is False and result.coverage["neural"].outside_share == 0.0
+    assert "not verified" in caplog.text and "N = " not in caplog.text
