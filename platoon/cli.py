@@ -74,8 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev = sub.add_parser(
         "evaluate", help="run several controllers over many trials; results.json and figures",
         description="Simulate each controller on the same fleet and noise for --trials trials; write "
-        "DIR/results.json (per-vehicle spacing/velocity RMSE with 95% CI half-widths, collisions, minimum "
-        "gap), DIR/trajectories_<controller>.png (trial 0) and DIR/rmse.png.", epilog=EXAMPLE)
+        "DIR/results.json (each controller's source; per-vehicle spacing/velocity RMSE and RMS jerk with 95% "
+        "CI half-widths, collisions, minimum gap; for a certificate, the share of states outside its box and "
+        "whether its N matches), DIR/trajectories_<controller>.png (trial 0) and DIR/rmse.png.", epilog=EXAMPLE)
     ev.add_argument("--controllers", default="linear,dmpc", metavar="LIST",
                     help="comma-separated: linear (u = x_1 + 2 x_2), dmpc, neural:PATH (a lyapcert/v1 "
                     "certificate); default linear,dmpc")
