@@ -152,7 +152,9 @@ def _value_axis(ax, means: np.ndarray, uppers: np.ndarray) -> None:  # noqa: ANN
     from 0."""
     tk = _ticker()
     finite = means[np.isfinite(means) & (means > 0)]
-    top = np.nanmax(np.concatenate([means, uppers])) if means.size else 1.0
+    values = np.concatenate([means, uppers])
+    values = values[np.isfinite(values)]
+    top = float(values.max()) if values.size else 1.0
     if finite.size and finite.max() > 20.0 * finite.min():
         ax.set_yscale("log")
         ax.set_ylim(finite.min() / 3.0, 3.0 * top)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -51,4 +52,15 @@ def test_write_outputs_gives_every_controller_the_same_axis(tmp_path: Path,
     monkeypatch.setattr(evaluate, "plot_trajectories", spy)
     paths = evaluate.write_outputs(result, tmp_path)
     assert len(seen) == 2 and seen[0] == seen[1] == spacing_error_limits(result.rollouts.values())
+    assert all(p.stat().st_size > 1000 for p in paths)
+
+
+def test_one_step_run_plots_without_numpy_warnings(tmp_path: Path) -> None:
+    """One step: no jerk (NaN) and no CI; the figures are still written, with no RuntimeWarning."""
+    scen = get_scenario("hardware-5").with_overrides(vehicles=2, duration=0.1)
+    result = evaluate.run_study(scen, [LinearFeedback()], trials=1)
+    assert np.isnan(result.metrics["linear"].rms_jerk).all()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        paths = evaluate.write_outputs(result, tmp_path)
     assert all(p.stat().st_size > 1000 for p in paths)
