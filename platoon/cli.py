@@ -60,7 +60,8 @@ def _common(p: argparse.ArgumentParser, default_scenario: str) -> None:
                    help="multiply every noise standard deviation (0 turns noise off)")
     p.add_argument("--horizon", type=_positive_int, metavar="STEPS", help="DMPC horizon H (default 50)")
     p.add_argument("--no-plots", action="store_true", help="write results.json only")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress on stderr (a bar on a terminal, else a few plain lines)")
     p.add_argument("-v", "--verbose", action="store_true", help="log timings and solver counters")
 
 
@@ -73,8 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev = sub.add_parser(
         "evaluate", help="run several controllers over many trials; results.json and figures",
         description="Simulate each controller on the same fleet and noise for --trials trials; write "
-        "DIR/results.json (per-vehicle spacing/velocity RMSE with 95% CI half-widths, collisions, minimum "
-        "gap), DIR/trajectories_<controller>.png (trial 0) and DIR/rmse.png.", epilog=EXAMPLE)
+        "DIR/results.json (each controller's source; per-vehicle spacing/velocity RMSE and RMS jerk with 95% "
+        "CI half-widths, collisions, minimum gap; for a certificate, the share of states outside its box and "
+        "whether its N matches), DIR/trajectories_<controller>.png (trial 0) and DIR/rmse.png.", epilog=EXAMPLE)
     ev.add_argument("--controllers", default="linear,dmpc", metavar="LIST",
                     help="comma-separated: linear (u = x_1 + 2 x_2), dmpc, neural:PATH (a lyapcert/v1 "
                     "certificate); default linear,dmpc")
@@ -135,11 +137,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+SUMMARY_COLUMNS = (
+    ("collisions", 11), ("min gap [m]", 12), ("spacing RMSE [m]", 17), ("last vehicle [m]", 17),
+    ("velocity RMSE [m/s]", 20), ("RMS jerk [m/s^3]", 17), ("cert. N", 11), ("outside box", 12),
+    ("wall [s]", 9),
+)
+"""The ``evaluate`` table's columns after the controller name: (header, width)."""
+
+
+def _claim_cells(result, name: str) -> tuple[str, str]:  # noqa: ANN001 - platoon.evaluate.StudyResult
+    """The certificate columns: its N (with the run's N when they differ) and the share outside its box."""
+    cov = result.coverage.get(name)
+    if cov is None:
+        return "-", "-"
+    n = f"{cov.vehicles}" if cov.vehicles_match else f"{cov.vehicles} (run {result.scenario.vehicles})"
+    return n, f"{100.0 * cov.outside_share:.3g}%"
+
+
 def _summary(result) -> None:  # noqa: ANN001 - platoon.evaluate.StudyResult
+    """Print the table: means over vehicles (last vehicle: vehicle N) of the trials' means; for a
+    certificate its N and the share of (vehicle, step) states outside its box."""
     scen = result.scenario
     print(f"{scen.name}: N={scen.vehicles}, {result.trials} trial(s), seed {result.seed}")
-    print(f"{'controller':<14}{'spacing RMSE [m]':>18}{'last vehicle':>14}{'collisions':>12}"
-          f"{'min gap [m]':>13}{'wall [s]':>10}")
+    width = max(12, *(len(name) + 2 for name in result.metrics))
+    print(f"{'controller':<{width}}" + "".join(f"{h:>{w}}" for h, w in SUMMARY_COLUMNS))
     for name, m in result.metrics.items():
-        print(f"{name:<14}{m.rmse_spacing.mean():>18.4g}{m.rmse_spacing[-1]:>14.4g}{m.collisions:>12d}"
-              f"{m.min_gap:>13.4g}{m.wall_seconds:>10.2f}")
+        cells = (f"{m.collisions:d}", f"{m.min_gap:.4g}", f"{m.rmse_spacing_mean:.4g}",
+                 f"{m.rmse_spacing[-1]:.4g}", f"{m.rmse_velocity_mean:.4g}", f"{m.rms_jerk_mean:.4g}",
+                 *_claim_cells(result, name), f"{m.wall_seconds:.2f}")
+        print(f"{name:<{width}}" + "".join(f"{c:>{w}}" for c, (_, w) in zip(cells, SUMMARY_COLUMNS, strict=True)))
