@@ -8,6 +8,8 @@ wall time, ``metadata.verifier`` the verifier's per-condition answers.
 
 from __future__ import annotations
 
+import json
+import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +24,15 @@ from trainer.oracle import VerifierAnswer
 from verifier.certificate import Certificate, certificate_to_json
 
 CHECKPOINT_FILE = "checkpoint.json"
+UNVERIFIED_FILE = "checkpoint.unverified.json"
+RUN_FILES = ("history.csv", "state.pt", "state.pt.tmp", "verification.png", UNVERIFIED_FILE, CHECKPOINT_FILE + ".tmp")
+"""What ``--overwrite`` removes (``checkpoint.json`` stays until replaced, see ``write_checkpoint``)."""
+
+log = logging.getLogger(__name__)
+
+
+class RunDirectoryError(ValueError):
+    """The run directory holds another run (exit 2 from the CLI)."""
 
 
 def write_text_atomic(path: Path, text: str) -> Path:
@@ -85,7 +96,43 @@ def certificate(
     return to_certificate(networks.V, networks.pi, cfg.vehicles, cfg.dt, lo, hi, cfg.eps1, cfg.eps2, meta)
 
 
-def write_checkpoint(out_dir: Path, cert: Certificate | str) -> Path:
-    """Write ``out_dir/checkpoint.json`` atomically (a certificate, or its JSON text)."""
+def holds_verified(path: Path) -> bool:
+    """True when ``path`` is a certificate file whose ``metadata.verified`` is true."""
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8")).get("metadata") or {}
+    except (OSError, ValueError, AttributeError):
+        return False
+    return isinstance(meta, dict) and meta.get("verified") is True
+
+
+def write_checkpoint(out_dir: Path, cert: Certificate | str, verified: bool) -> Path:
+    """Write ``out_dir/checkpoint.json`` atomically (a certificate, or its JSON text); returns the path.
+
+    A verified checkpoint is never replaced by an unverified one: that one goes to
+    ``checkpoint.unverified.json`` instead (with a warning)."""
     text = cert if isinstance(cert, str) else certificate_to_json(cert)
-    return write_text_atomic(out_dir / CHECKPOINT_FILE, text)
+    path = out_dir / CHECKPOINT_FILE
+    if not verified and holds_verified(path):
+        path = out_dir / UNVERIFIED_FILE
+        log.warning("%s holds a verified certificate; the unverified one is written to %s", CHECKPOINT_FILE, path)
+    return write_text_atomic(path, text)
+
+
+def prepare_run_dir(out_dir: Path, overwrite: bool) -> None:
+    """Make ``out_dir`` ready for a fresh run.  A non-empty directory is refused (``RunDirectoryError``)
+    unless ``overwrite``; then the previous run's history, state and figure are removed, and its
+    checkpoint is kept until this run writes one (a verified one is only ever replaced by a verified one)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    entries = sorted(p.name for p in out_dir.iterdir())
+    if not entries:
+        return
+    if not overwrite:
+        what = ", ".join(entries[:5]) + (", ..." if len(entries) > 5 else "")
+        verified = " (its checkpoint.json is verified)" if holds_verified(out_dir / CHECKPOINT_FILE) else ""
+        raise RunDirectoryError(
+            f"{out_dir} is not empty{verified}: {what}; pass --resume to continue that run or --overwrite to "
+            "start a new one there"
+        )
+    for name in RUN_FILES:
+        (out_dir / name).unlink(missing_ok=True)
+    log.info("--overwrite: removed the previous run's files in %s", out_dir)

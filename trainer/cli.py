@@ -1,7 +1,9 @@
 """``python -m trainer``: train a platoon controller and its Lyapunov network (Algorithm 1).
 
 Exit code 0 when the target box is certified (or, with --no-verify, when the episodes ran), 3 when it
-is not (the largest certified box, if any, is in DIR/checkpoint.json), 2 on bad arguments.
+is not (the largest certified box, if any, is in DIR/checkpoint.json), 2 on bad arguments (a non-empty
+DIR without --resume or --overwrite included), 4 when the run paused because the verifier gave no answer
+(state saved: --resume continues it).
 
 The option flags are derived from the fields of ``trainer.config``'s dataclasses (help text and default
 written once, there).  Precedence: the dataclass defaults, then ``--config FILE`` (TOML), then the flags
@@ -39,6 +41,7 @@ from trainer.progress import ProgressDisplay
 from trainer.state import load_state
 
 DEFAULT_VEHICLES = 2
+EXIT_PAUSED = 4
 DEFAULT_BOX = "1.0"
 
 GROUPS: dict[str, str] = {
@@ -151,7 +154,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run = p.add_argument_group("run directory and output")
     run.add_argument("--out", type=Path, required=True, help="run directory (required)")
-    run.add_argument("--resume", action="store_true", help="continue the run in --out from its state.pt (default: off)")
+    start = run.add_mutually_exclusive_group()
+    start.add_argument(
+        "--resume", action="store_true", help="continue the run in --out from its state.pt (default: off)"
+    )
+    start.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start a new run in a non-empty --out, replacing its history and state; a verified checkpoint.json "
+        "is only replaced by a verified one (default: off: a non-empty --out is refused)",
+    )
     run.add_argument(
         "--config", type=Path, metavar="FILE", help="TOML file of options; flags given override it (default: none)"
     )
@@ -322,7 +334,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.resume:
             trainer = Trainer.resume(args.out, oracle, command, display, config=config)
         else:
-            trainer = Trainer(config, oracle, args.out, command, display)
+            trainer = Trainer(config, oracle, args.out, command, display, overwrite=args.overwrite)
         result = trainer.run()
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -336,6 +348,9 @@ def main(argv: list[str] | None = None) -> int:
         else "no certificate"
     )
     print(f"{result.episodes} episodes, {result.wall_s:.1f} s: {what}; {result.checkpoint}", file=sys.stderr)
+    if result.stopped:
+        print(f"paused: {result.stopped}", file=sys.stderr)
+        return EXIT_PAUSED
     if not config.verify:
         return 0
     return 0 if result.certified and result.certified_scale >= 1.0 else 3

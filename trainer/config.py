@@ -106,6 +106,11 @@ class OracleConfig:
     time_limit_s: float = opt(120.0, "verifier seconds per condition", aliases=("--time-limit",))
     workers: int = opt(1, "in-process verifier: sub-problems solved in parallel")
     retries: int = opt(4, "HTTP retries per call (exponential back-off)")
+    outage_wait_s: float = opt(
+        600.0,
+        "how long an episode waits for an unavailable service, asking again with back-off (5 s doubling to "
+        "60 s), before the run pauses (state saved; --resume continues; 0: pause at once)",
+    )
     token: str | None = opt(
         None,
         "the service's bearer token (never written to disk)",

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from trainer import models
-from trainer.checkpoint import RunInfo, certificate, metadata, write_checkpoint
+from trainer.checkpoint import RunInfo, certificate, metadata, prepare_run_dir, write_checkpoint
 from trainer.config import TrainConfig
 from trainer.history import EpisodeRecord, append_row, plot, truncate
 from trainer.learner import Learner, extra_terms
@@ -46,10 +46,15 @@ log = logging.getLogger(__name__)
 
 ProgressFn = Callable[[EpisodeRecord], None]
 
+OUTAGE_FIRST_WAIT_S = 5.0
+OUTAGE_MAX_WAIT_S = 60.0
+
 
 @dataclass(frozen=True)
 class TrainResult:
-    """``certified_scale``: the largest certified box scale (0: none); ``checkpoint``: DIR/checkpoint.json."""
+    """``certified_scale``: the largest certified box scale (0: none); ``checkpoint``: the file written
+    (DIR/checkpoint.json, or DIR/checkpoint.unverified.json next to a verified one); ``stopped``: why the
+    run paused before its episodes ran out ("" if it did not)."""
 
     certified: bool
     certified_scale: float
@@ -57,11 +62,14 @@ class TrainResult:
     episode_certified: int | None
     wall_s: float
     checkpoint: Path | None
+    stopped: str = ""
 
 
 class Trainer:
     """One training run in ``out_dir`` (see the module doc); ``oracle=None`` trains without verifying.
-    ``start=False`` skips the networks' initial weights (``resume`` loads them from the state)."""
+    ``start=False`` skips the networks' initial weights (``resume`` loads them from the state);
+    ``overwrite``: a fresh run may replace another run's files in ``out_dir`` (else a non-empty directory
+    is refused); ``sleep``: how the trainer waits for an unavailable verifier (tests pass a fake)."""
 
     def __init__(
         self,
@@ -71,8 +79,13 @@ class Trainer:
         command: str = "",
         progress: ProgressFn | None = None,
         start: bool = True,
+        overwrite: bool = False,
+        sleep: Callable[[float], None] = time.sleep,
     ):
         self.cfg = config
+        self.overwrite = overwrite
+        self._sleep = sleep
+        self.stopped = ""
         self.oracle = oracle
         self.out_dir = Path(out_dir)
         self.progress = progress
@@ -103,6 +116,7 @@ class Trainer:
         progress: ProgressFn | None = None,
         episodes: int | None = None,
         config: TrainConfig | None = None,
+        sleep: Callable[[float], None] = time.sleep,
     ) -> Trainer:
         """Rebuild a run from ``out_dir/state.pt``: its own config (or ``config``, e.g. with other verifier
         settings), ``episodes`` replaced if given; history rows past the saved episode are dropped."""
@@ -111,7 +125,7 @@ class Trainer:
             config = TrainConfig.from_dict(saved["config"])
         if episodes is not None:
             config = replace(config, episodes=episodes)
-        trainer = cls(config, oracle, out_dir, command, progress, start=False)
+        trainer = cls(config, oracle, out_dir, command, progress, start=False, sleep=sleep)
         trainer.state.load(saved, trainer.networks, trainer.learner.opt)
         truncate(trainer.out_dir / "history.csv", trainer.episode)
         log.info("resumed %s at episode %d, box scale %.3f", out_dir, trainer.episode, trainer.state.curriculum.scale)
@@ -143,12 +157,34 @@ class Trainer:
             return EpisodeCheck.sampled(sampled), sampled
         if self.oracle is None:
             return EpisodeCheck.skipped(sampled), sampled
-        check = EpisodeCheck.from_answer(self.oracle.verify(cert))
-        if check.unavailable:
+        answer = self.oracle.verify(cert)
+        if answer.report is None and answer.transient:
+            answer = self._await_verifier(cert, answer)
+        return EpisodeCheck.from_answer(answer), sampled
+
+    def _await_verifier(self, cert: Certificate, answer: VerifierAnswer) -> VerifierAnswer:
+        """Ask an unavailable verifier again with back-off (5 s doubling to 60 s) for up to
+        ``oracle.outage_wait_s``; the answer (or the last failure) with the whole wait in ``elapsed_s``."""
+        assert self.oracle is not None
+        budget = self.cfg.oracle.outage_wait_s
+        waited, delay, elapsed, attempts = 0.0, OUTAGE_FIRST_WAIT_S, answer.elapsed_s, answer.attempts
+        while waited < budget and answer.report is None and answer.transient:
+            wait = min(delay, budget - waited)
             log.warning(
-                "episode %d: verifier gave no answer (%s); not verified, training goes on", self.episode, check.note
+                "episode %d: verifier unavailable (%s); asking again in %.0f s (waited %.0f of %.0f s)",
+                self.episode,
+                answer.error,
+                wait,
+                waited,
+                budget,
             )
-        return check, sampled
+            self._sleep(wait)
+            waited += wait
+            delay = min(2.0 * delay, OUTAGE_MAX_WAIT_S)
+            answer = self.oracle.verify(cert)
+            elapsed += wait + answer.elapsed_s
+            attempts += answer.attempts
+        return replace(answer, elapsed_s=elapsed, attempts=attempts)
 
     def _certified(self, check: EpisodeCheck, lo: np.ndarray, hi: np.ndarray, scale: float) -> None:
         """Record a certificate on the current box: checkpoint, rollback anchor, curriculum."""
@@ -158,7 +194,7 @@ class Trainer:
         st.best_cert_json = text
         st.snapshot(self.networks)
         st.failures = 0
-        write_checkpoint(self.out_dir, text)
+        write_checkpoint(self.out_dir, text, verified=True)
         log.info("episode %d: certified on box scale %.3f", st.episode, scale)
 
     # -- the outer loop -----------------------------------------------------------------------------
@@ -188,7 +224,15 @@ class Trainer:
         elif self.oracle is None and not sampled.violated:
             st.curriculum.advance()  # --no-verify: the sampled check drives the curriculum, nothing is claimed
         t_train = time.monotonic()
-        if not check.verified:
+        if check.unavailable:  # an outage is no failed verification: no count, no rollback, nothing learnt
+            st.unavailable += 1
+            self.stopped = (
+                f"the verifier gave no answer in episode {st.episode} ({check.note}); the run is paused with its "
+                "state saved: continue it with --resume"
+            )
+            note = (note + " (verifier unavailable: not counted, run paused)").strip()
+            log.error("%s", self.stopped)
+        elif not check.verified:
             st.failures += 1
             cexs = check.counterexamples
             if cfg.rollback_after and st.anchor is not None and st.failures >= cfg.rollback_after:
@@ -236,7 +280,7 @@ class Trainer:
             return False, check.verifier_s
         text = certificate_to_json(self.certificate(lo, hi, self._metadata(check.answer, True, 1.0)))
         self.state.best_cert_json = text
-        write_checkpoint(self.out_dir, text)
+        write_checkpoint(self.out_dir, text, verified=True)
         self.state.curriculum.scale = 1.0
         self.state.curriculum.certified()
         log.info("episode %d: the same networks verified on the target box", self.episode)
@@ -255,27 +299,27 @@ class Trainer:
         """checkpoint.json: the latest certified networks if any, else the final ones marked unverified."""
         st = self.state
         if st.best_cert_json is not None:
-            return write_checkpoint(self.out_dir, st.best_cert_json)
+            return write_checkpoint(self.out_dir, st.best_cert_json, verified=True)
         lo, hi = self.cfg.box(st.curriculum.scale)
         meta = self._metadata(None, False, st.curriculum.scale)
-        return write_checkpoint(self.out_dir, self.certificate(lo, hi, meta))
+        return write_checkpoint(self.out_dir, self.certificate(lo, hi, meta), verified=False)
 
     def run(self) -> TrainResult:
         """Episodes until the target box is certified or ``episodes`` have run."""
         st = self.state
-        self.out_dir.mkdir(parents=True, exist_ok=True)
+        if st.episode == 0:
+            prepare_run_dir(self.out_dir, self.overwrite)
         history = self.out_dir / "history.csv"
-        if st.episode == 0 and history.exists():  # a fresh run in a used directory starts a new history
-            history.unlink()
         converged = st.curriculum.certified_scale >= 1.0
-        while not converged and st.episode < self.cfg.episodes:
+        self.stopped = ""
+        while not converged and not self.stopped and st.counted < self.cfg.episodes:
             record = self.run_episode()
             converged = record.verified and st.curriculum.certified_scale >= 1.0
             append_row(history, record)
             save_state(self.out_dir, st.to_dict(self.cfg, self.networks, self.learner.opt))
             if self.progress is not None:
                 self.progress(record)
-        self._write_final()
+        checkpoint = self._write_final()
         try:
             plot(history, self.out_dir / "verification.png")
         except Exception:  # the figure is a convenience; never lose a run over it
@@ -286,5 +330,6 @@ class Trainer:
             episodes=st.episode,
             episode_certified=st.episode_certified,
             wall_s=st.elapsed_s,
-            checkpoint=self.out_dir / "checkpoint.json",
+            checkpoint=checkpoint,
+            stopped=self.stopped,
         )

@@ -31,12 +31,14 @@ RETRIABLE_STATUS = frozenset({408, 425, 429, 500, 502, 503, 504})
 @dataclass(frozen=True)
 class VerifierAnswer:
     """``report``: the verifier's answer, or None with ``error`` saying why; ``elapsed_s`` wall seconds,
-    retries included; ``attempts`` calls made."""
+    retries included; ``attempts`` calls made; ``transient``: for no answer, whether asking again later
+    may help (an outage: unreachable, timed out, 5xx), not for a rejected request or a crash."""
 
     report: VerificationReport | None
     elapsed_s: float
     attempts: int = 1
     error: str = ""
+    transient: bool = True
 
     @property
     def verified(self) -> bool:
@@ -134,7 +136,7 @@ class HttpOracle:
             retry_after = _retry_after(resp.headers.get("Retry-After"))
             if resp.status_code not in RETRIABLE_STATUS:
                 log.error("verifier rejected the certificate: %s", error)
-                return VerifierAnswer(None, time.monotonic() - start, attempt + 1, error)
+                return VerifierAnswer(None, time.monotonic() - start, attempt + 1, error, transient=False)
         log.error("verifier at %s gave no answer after %d attempts: %s", self.url, self.retry.retries + 1, error)
         return VerifierAnswer(None, time.monotonic() - start, self.retry.retries + 1, error)
 
@@ -173,7 +175,7 @@ class InProcessOracle:
             report = verify_certificate(cert, options)
         except Exception as exc:  # a verifier crash must not cost the training run
             log.exception("in-process verifier failed")
-            return VerifierAnswer(None, time.monotonic() - start, 1, f"{type(exc).__name__}: {exc}")
+            return VerifierAnswer(None, time.monotonic() - start, 1, f"{type(exc).__name__}: {exc}", transient=False)
         return VerifierAnswer(report, time.monotonic() - start, 1)
 
 

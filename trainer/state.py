@@ -31,7 +31,8 @@ class TrainState:
     ``pending``: counterexamples (2N,) still to start an episode from; ``elapsed_s``: training wall
     seconds so far; ``best_cert_json``: the latest verified certificate (None: none yet); ``anchor``: the
     networks of that certificate (the rollback target); ``failures``: consecutive episodes whose
-    verification failed since the last certificate (an unavailable verifier is no failure).
+    verification failed since the last certificate (an unavailable verifier is no failure);
+    ``unavailable``: episodes without a verifier answer, which do not count towards ``episodes``.
     """
 
     D: ViolationSet
@@ -44,6 +45,12 @@ class TrainState:
     best_cert_json: str | None = None
     anchor: dict[str, Any] | None = None
     failures: int = 0
+    unavailable: int = 0
+
+    @property
+    def counted(self) -> int:
+        """Episodes that count towards ``TrainConfig.episodes`` (those with a check of their own)."""
+        return self.episode - self.unavailable
 
     @classmethod
     def fresh(cls, cfg: TrainConfig) -> TrainState:
@@ -77,6 +84,7 @@ class TrainState:
             "best_cert_json": self.best_cert_json,
             "anchor": self.anchor,
             "failures": self.failures,
+            "unavailable": self.unavailable,
             "np_rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
         }
@@ -95,6 +103,7 @@ class TrainState:
         self.best_cert_json = data["best_cert_json"]
         self.anchor = data.get("anchor")
         self.failures = data.get("failures", 0)
+        self.unavailable = data.get("unavailable", 0)
         self.rng.bit_generator.state = data["np_rng"]
         torch.set_rng_state(data["torch_rng"])
 

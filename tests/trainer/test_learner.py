@@ -73,7 +73,7 @@ def test_build_follows_the_config():
 def test_checkpoint_writes_are_atomic(tmp_path, monkeypatch):
     cfg = tiny_config()
     cert = certificate(cfg, models.build(cfg), *cfg.box(1.0), meta={"verified": True})
-    write_checkpoint(tmp_path, cert)
+    write_checkpoint(tmp_path, cert, verified=True)
     good = (tmp_path / "checkpoint.json").read_text()
 
     def broken(self, *args, **kwargs):  # the disk fills up half-way through the temporary file
@@ -81,7 +81,7 @@ def test_checkpoint_writes_are_atomic(tmp_path, monkeypatch):
 
     monkeypatch.setattr(type(tmp_path), "write_text", broken)
     with pytest.raises(OSError):
-        write_checkpoint(tmp_path, cert.model_copy(update={"metadata": {"verified": False}}))
+        write_checkpoint(tmp_path, cert.model_copy(update={"metadata": {"verified": True, "episode": 2}}), True)
     monkeypatch.undo()
     assert (tmp_path / "checkpoint.json").read_text() == good
     assert load_certificate(tmp_path / "checkpoint.json").metadata == json.loads(good)["metadata"]

@@ -4,6 +4,7 @@ verifier without claiming anything, resumes."""
 from __future__ import annotations
 
 import csv
+from dataclasses import replace
 
 import pytest
 
@@ -39,23 +40,25 @@ def test_short_run_in_process_is_certified(tmp_path):
     assert (tmp_path / "state.pt").exists()
 
 
-def test_dead_verifier_keeps_progress_and_claims_nothing(tmp_path):
+def test_dead_verifier_pauses_the_run_keeps_progress_and_claims_nothing(tmp_path):
     dead = HttpOracle(
         f"http://127.0.0.1:{closed_port()}", retry=RetryPolicy(retries=1, base_s=0.0), sleep=lambda s: None
     )
     cfg = tiny_config(episodes=2, precheck=False)
+    cfg = replace(cfg, oracle=replace(cfg.oracle, outage_wait_s=0.0))
     result = Trainer(cfg, dead, tmp_path).run()
-    assert not result.certified and result.certified_scale == 0.0 and result.episodes == 2
+    assert not result.certified and result.certified_scale == 0.0 and result.episodes == 1
+    assert "gave no answer in episode 1" in result.stopped
     rows = _rows(tmp_path / "history.csv")
-    assert [r["pos_status"] for r in rows] == ["unavailable", "unavailable"]
+    assert [r["pos_status"] for r in rows] == ["unavailable"]
     assert all(r["verified"] == "False" for r in rows)
     assert load_certificate(tmp_path / "checkpoint.json").metadata["verified"] is False
 
     # the verifier is back: resume where the run stopped, with more episodes allowed
     trainer = Trainer.resume(tmp_path, InProcessOracle(time_limit_s=20.0), episodes=8)
-    assert trainer.episode == 2
+    assert trainer.episode == 1 and trainer.state.counted == 0
     result = trainer.run()
-    assert result.certified and result.episodes > 2
+    assert result.certified and result.episodes > 1 and not result.stopped
     rows = _rows(tmp_path / "history.csv")
     assert [int(r["episode"]) for r in rows] == list(range(1, result.episodes + 1))
     assert _verify(tmp_path / "checkpoint.json").verified
@@ -71,8 +74,6 @@ def test_no_verify_trains_and_claims_nothing(tmp_path):
 @pytest.mark.parametrize("bias", [True])
 def test_biased_controller_exports_pi_zero_and_trains(tmp_path, bias):
     cfg = tiny_config(episodes=2)
-    from dataclasses import replace
-
     cfg = replace(cfg, nets=replace(cfg.nets, controller_bias=bias))
     Trainer(cfg, None, tmp_path).run()
     from verifier.forward import control_inputs
