@@ -4,6 +4,7 @@ checkpoints' commands, --resume restoring the verifier options, the token."""
 from __future__ import annotations
 
 import json
+import logging
 import shlex
 from dataclasses import fields
 from pathlib import Path
@@ -100,13 +101,17 @@ def test_a_bad_toml_config_is_exit_2_naming_the_key(tmp_path, capsys, text, mess
     assert message in err and "Traceback" not in err
 
 
-def test_resume_restores_the_verifier_options_and_refuses_other_changes(tmp_path, capsys):
+def test_resume_restores_the_verifier_options_and_refuses_other_changes(tmp_path, capsys, caplog):
     out = tmp_path / "run"
     argv = ["--out", str(out), "--vehicles", "1", "--box", "0.5", "--episodes", "1", "--inner-steps", "2"]
     argv += ["--train-epochs", "1", "--mode", "prove", "--workers", "2", "--time-limit", "7", "--quiet"]
     main(argv)
     saved = TrainConfig.from_dict(load_state(out)["config"])
     assert saved.oracle == OracleConfig(mode="prove", workers=2, time_limit_s=7.0)
+    caplog.clear()
+    with caplog.at_level(logging.INFO):
+        assert main(["--out", str(out), "--resume", "--episodes", "1", "--quiet"]) == 3
+    assert "resumed" in caplog.text and "linear init" not in caplog.text  # the saved networks, no new start
     args = build_parser().parse_args(["--out", str(out), "--resume", "--episodes", "3"])
     cfg = resumed_config(args)
     assert cfg.oracle == saved.oracle and cfg.episodes == 3
