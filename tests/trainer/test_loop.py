@@ -7,12 +7,16 @@ import csv
 from dataclasses import replace
 
 import pytest
+import torch
 
 from tests.trainer.conftest import tiny_config
 from tests.trainer.test_oracle import closed_port
 from trainer.loop import Trainer
-from trainer.oracle import HttpOracle, InProcessOracle, RetryPolicy
+from trainer.oracle import HttpOracle, InProcessOracle, RetryPolicy, VerifierAnswer
 from verifier.certificate import load_certificate
+from verifier.forward import control_inputs
+from verifier.results import ConditionResult, Status, VerificationReport, VerifyOptions
+from verifier.verify import verify_certificate
 
 
 def _rows(path):
@@ -21,9 +25,6 @@ def _rows(path):
 
 
 def _verify(path):
-    from verifier.results import VerifyOptions
-    from verifier.verify import verify_certificate
-
     return verify_certificate(load_certificate(path), VerifyOptions(time_limit_s=30.0))
 
 
@@ -76,8 +77,6 @@ def test_biased_controller_exports_pi_zero_and_trains(tmp_path, bias):
     cfg = tiny_config(episodes=2)
     cfg = replace(cfg, nets=replace(cfg.nets, controller_bias=bias))
     Trainer(cfg, None, tmp_path).run()
-    from verifier.forward import control_inputs
-
     cert = load_certificate(tmp_path / "checkpoint.json")
     assert cert.controller.layers[0].bias is not None
     assert control_inputs(cert, [0.0, 0.0]).tolist() == [[0.0]]
@@ -92,9 +91,6 @@ class _ScriptedOracle:
         self.calls = 0
 
     def verify(self, cert):
-        from trainer.oracle import VerifierAnswer
-        from verifier.results import ConditionResult, Status, VerificationReport
-
         self.calls += 1
         ok = self.calls == 1
         res = ConditionResult(
@@ -110,8 +106,6 @@ class _ScriptedOracle:
 
 
 def test_rollback_to_the_latest_verified_networks(tmp_path):
-    import torch
-
     cfg = tiny_config(episodes=3, rollback_after=2, precheck=False)
     trainer = Trainer(cfg, _ScriptedOracle(), tmp_path)
     trainer.run_episode()  # verified: the anchor

@@ -6,6 +6,7 @@ import torch
 
 from trainer.config import LossConfig
 from trainer.dynamics import PlatoonDynamics
+from trainer.linear_init import controller_layers, l1_lyapunov, lyapunov_layers
 from trainer.losses import clamp_headroom_loss, guide_loss, lyapunov_loss
 from trainer.models import DTYPE, ControllerNet, LyapunovNet
 
@@ -29,8 +30,6 @@ def test_gradients_flow_to_both_networks():
 
 
 def test_lyapunov_loss_is_zero_for_the_linear_start():
-    from trainer.linear_init import controller_layers, l1_lyapunov, lyapunov_layers
-
     V, pi = LyapunovNet(4, 8, 0.1), ControllerNet(8, 0.1, bias=False, u_max=3.0)
     V.set_weights(lyapunov_layers(l1_lyapunov(2, 0.1).T, 8, 0.1))
     pi.set_weights(controller_layers((1.0, 2.0), 8, 0.1))

@@ -6,9 +6,14 @@ import numpy as np
 import pytest
 import torch
 
+from trainer.config import LossConfig
 from trainer.dynamics import PlatoonDynamics
 from trainer.export import load_networks, to_certificate
-from trainer.models import DTYPE, ControllerNet, LyapunovNet
+from trainer.linear_init import l1_lyapunov, lyapunov_layers
+from trainer.losses import decrease_violation as tdec
+from trainer.losses import lyapunov_loss
+from trainer.losses import positivity_violation as tpos
+from trainer.models import DTYPE, ControllerNet, L1LyapunovNet, LyapunovNet
 from verifier.certificate import certificate_to_json, parse_certificate
 from verifier.closed_loop import platoon_matrices
 from verifier.forward import control_inputs, decrease_violation, lyapunov_values, positivity_violation, successor
@@ -46,9 +51,6 @@ def test_torch_closed_loop_matches_forward_py(N, bias):
         np.testing.assert_allclose(u, control_inputs(cert, X), atol=1e-12)
         np.testing.assert_allclose(dyn.closed_loop(pi, x).numpy(), successor(cert, X), atol=1e-12)
         np.testing.assert_allclose(V(x).numpy(), lyapunov_values(cert, X), atol=1e-12)
-        from trainer.losses import decrease_violation as tdec
-        from trainer.losses import positivity_violation as tpos
-
         np.testing.assert_allclose(tpos(V, x, 0.01).numpy(), positivity_violation(cert, X), atol=1e-12)
         np.testing.assert_allclose(tdec(V, pi, dyn, x, 0.01).numpy(), decrease_violation(cert, X), atol=1e-12)
 
@@ -78,11 +80,6 @@ def test_certificate_round_trips_through_json_and_back_into_models():
 
 
 def test_l1_lyapunov_keeps_its_structure_through_training_and_export():
-    from trainer.config import LossConfig
-    from trainer.linear_init import l1_lyapunov, lyapunov_layers
-    from trainer.losses import lyapunov_loss
-    from trainer.models import L1LyapunovNet
-
     lin = l1_lyapunov(2, 0.1)
     V = L1LyapunovNet(4, 8, 0.1)
     V.set_weights(lyapunov_layers(lin.T, 8, 0.1))

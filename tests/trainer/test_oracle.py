@@ -8,18 +8,18 @@ import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
+import httpx
 import numpy as np
 import pytest
 
+from trainer.export import to_certificate
+from trainer.models import ControllerNet, LyapunovNet
 from trainer.oracle import HttpOracle, RetryPolicy
 from verifier.certificate import Certificate
 from verifier.results import ConditionResult, Status, VerificationReport
 
 
 def _cert() -> Certificate:
-    from trainer.export import to_certificate
-    from trainer.models import ControllerNet, LyapunovNet
-
     return to_certificate(
         LyapunovNet(2, 8, 0.1), ControllerNet(8, 0.1, False, 3.0), 1, 0.1, -np.ones(2), np.ones(2), 0.01, 0.01
     )
@@ -119,8 +119,6 @@ def test_a_rejected_certificate_is_not_retried(scripted_server):
 
 
 def test_a_verifier_that_times_out_is_survived(scripted_server, monkeypatch):
-    import httpx
-
     url, _ = scripted_server([(200, _report(Status.VERIFIED), 3.0)])
     real_post = httpx.post
 
