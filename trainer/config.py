@@ -23,9 +23,10 @@ TOKEN_ENV_DEPRECATED = "LYAPCERT_TOKEN"
 """The trainer's older name for it, still read when ``TOKEN_ENV`` is unset (deprecated)."""
 
 
-def opt(default: Any, help: str, **meta: Any) -> Any:
-    """A dataclass field with its default and its CLI metadata (``help``, ``flag``, ``aliases``, ``group``)."""
-    return field(default=default, metadata={"help": help, **meta})
+def opt(default: Any, help: str, *, secret: bool = False, **meta: Any) -> Any:
+    """A dataclass field with its default and its CLI metadata (``help``, ``flag``, ``aliases``, ``group``,
+    ``metavar``, ``shown``: the default as ``--help`` shows it); ``secret``: left out of the repr."""
+    return field(default=default, repr=not secret, metadata={"help": help, **meta})
 
 
 def paper_box(vehicles: int) -> tuple[list[float], list[float]]:
@@ -114,6 +115,7 @@ class OracleConfig:
     token: str | None = opt(
         None,
         "the service's bearer token (never written to disk)",
+        secret=True,
         shown=f"${TOKEN_ENV}, or the deprecated ${TOKEN_ENV_DEPRECATED}",
     )
 

@@ -129,7 +129,7 @@ def test_resume_restores_the_verifier_options_and_refuses_other_changes(tmp_path
 
 def test_the_token_is_never_written_and_has_one_env_name(tmp_path, caplog):
     cfg = _config(["--out", "x", "--verifier-url", "http://127.0.0.1:1", "--token", "s3cret"])
-    assert cfg.oracle.token == "s3cret" and "s3cret" not in json.dumps(cfg.as_dict())
+    assert cfg.oracle.token == "s3cret" and "s3cret" not in json.dumps(cfg.as_dict()) and "s3cret" not in repr(cfg)
     assert "s3cret" not in _command(["--token", "s3cret", "--token=s3cret"])
     oracle = build_oracle(cfg, environ={})
     assert isinstance(oracle, HttpOracle) and oracle.headers["Authorization"] == "Bearer s3cret"
