@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any, Literal, cast
 
 from api.tasks import TaskSpec
-from verifier.results import Condition, Mode
+from verifier.options import Condition, Mode
 
 log = logging.getLogger(__name__)
 

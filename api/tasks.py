@@ -12,7 +12,7 @@ import zlib
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from verifier.results import Condition, Mode, ProgressCallback, VerifyOptions
+from verifier.options import Condition, Mode, ProgressCallback, VerifyOptions
 
 COMPRESSION_LEVEL = 1
 """zlib level for stored certificates: level 1 is several times faster than the default for most of the
@@ -44,7 +44,7 @@ class TaskSpec:
     def options(self, progress: ProgressCallback | None = None) -> VerifyOptions:
         """The verifier options: single-threaded, in-process (the pool provides the parallelism), or the
         sub-problems on the server's Ray cluster when one is configured."""
-        return VerifyOptions(
+        return VerifyOptions.of(
             conditions=self.conditions,
             mode=self.mode,
             time_limit_s=self.time_limit_s,
