@@ -1,0 +1,178 @@
+"""Audit of issue 15 (the scale rule): verdicts do not depend on the units of V or of the state.
+
+The verdicts come from the verifier; the evidence does not: the claim's truth is settled by the
+independent float64 forward pass of ``tests/verifier/independent.py`` (a constructed worst point for the
+failing cases, sampling for the holding ones), and every counterexample the verifier reports is
+re-evaluated with it.  Scaling is done on the JSON document, not with the verifier's helpers.
+
+* closed-form N = 2 platoon cases (``verifier.known_cases.platoon_case``), holding and failing, with V
+  and eps1 times s for s in 1e-8 .. 1e8 (powers of ten and 3e-7, 7.3e5): the same verdict as at s = 1;
+* a barely-false claim (decrease violated by 1e-3 of V, positivity with eps1 1e-3 above its limit): never
+  ``verified`` at any scale, and ``violated`` with a counterexample that re-evaluates as one;
+* a barely-true claim (the same margins on the other side): ``verified`` or ``unknown``, never ``violated``;
+* the state's units (region and clamp times c, bias-free networks): the same verdicts.
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+
+import numpy as np
+import pytest
+
+from tests.verifier import independent as ind
+from verifier.certificate import Certificate
+from verifier.known_cases import platoon_case
+from verifier.options import VerifyOptions
+from verifier.verify import verify_certificate
+
+if importlib.util.find_spec("verifier.scaling") is None:
+    pytest.skip("issue 15's scale rule (verifier/scaling.py) is not on this branch: the tolerance is "
+                "absolute, so small units are known to flip verdicts", allow_module_level=True)
+
+SCALES = [1e-8, 3e-7, 1e-4, 1.0, 1e4, 7.3e5, 1e8]
+STATE_SCALES = [3e-7, 1e-3, 1e3]
+BARELY = 1e-3
+
+
+def _options() -> VerifyOptions:
+    """The MILP path (the attack off where the option exists: it would find failing points first)."""
+    try:
+        return VerifyOptions.of(time_limit_s=60, attack_time_s=0.0)
+    except TypeError:
+        return VerifyOptions.of(time_limit_s=60)
+
+
+def document(kind: str) -> dict:
+    """N = 2 closed-form cases as JSON: ``holds``, ``fails`` (the known_cases margins), ``barely-true``,
+    ``barely-false`` (decrease margin 1e-3 of V, eps1 a factor 1 -+ 1e-3 off its limit)."""
+    if kind in ("holds", "fails"):
+        case = platoon_case(2, kind == "holds")
+        return case.certificate.model_dump(mode="json", exclude_none=True)
+    holds = kind == "barely-true"
+    case = platoon_case(2, holds, margin=BARELY)
+    doc = case.certificate.model_dump(mode="json", exclude_none=True)
+    doc["eps1"] = case.positivity_limit * (1.0 - BARELY if holds else 1.0 + BARELY)
+    return doc
+
+
+def scale_v(doc: dict, s: float) -> dict:
+    """V's last layer and eps1 times s (the same claim in other units of V)."""
+    out = copy.deepcopy(doc)
+    last = out["lyapunov"]["layers"][-1]
+    last["weight"] = (np.asarray(last["weight"]) * s).tolist()
+    if last.get("bias") is not None:
+        last["bias"] = (np.asarray(last["bias"]) * s).tolist()
+    out["eps1"] = doc["eps1"] * s
+    return out
+
+
+def scale_state(doc: dict, c: float) -> dict:
+    """Region and clamp times c: the same claim for bias-free networks (V, pi positively homogeneous)."""
+    out = copy.deepcopy(doc)
+    out["region"] = {k: (np.asarray(v) * c).tolist() for k, v in doc["region"].items()}
+    ob = out["controller"]["output_bounds"]
+    out["controller"]["output_bounds"] = {k: (np.asarray(v) * c).tolist() for k, v in ob.items()}
+    return out
+
+
+def worst_points(doc: dict) -> dict[str, np.ndarray]:
+    """Closed-form worst points (inside the box) of both conditions, from the document alone.
+
+    ``V = ||T x||_1`` with T the first half of V's first layer; the closed loop ``M`` is read off the
+    forward pass (clamp inactive); decrease is worst along ``T^-1 e_j`` for the largest column sum of
+    ``|T M T^-1|``, positivity along ``T^-1 e_j`` for the largest column sum of ``|T^-1|``."""
+    n = len(doc["region"]["lower"])
+    T = np.asarray(doc["lyapunov"]["layers"][0]["weight"])[:n]
+    M = ind.successor(doc, np.eye(n)).T
+    Ti = np.linalg.inv(T)
+    half = float(np.min(np.abs(doc["region"]["upper"])))
+    out = {}
+    for name, mat in (("decrease", np.abs(T @ M @ Ti)), ("positivity", np.abs(Ti))):
+        d = Ti[:, int(mat.sum(axis=0).argmax())]
+        out[name] = d * half / np.abs(d).max()
+    return out
+
+
+def verdicts(doc: dict) -> dict[str, object]:
+    report = verify_certificate(Certificate.model_validate(doc), _options())
+    return report.conditions
+
+
+def check_evidence(doc: dict, conditions: dict) -> None:
+    """Every counterexample re-evaluates as a violation; every verified claim survives 100k samples."""
+    for name, result in conditions.items():
+        if result.status == "violated":
+            x = np.asarray(result.counterexample)[None, :]
+            v, r = ind.violation_and_roundoff(doc, name, x)
+            assert v[0] > r[0], f"{name}: reported counterexample {x[0].tolist()} re-evaluates to {v[0]:.3g}"
+            lo, hi = ind.region_arrays(doc)
+            assert np.all(x[0] >= lo) and np.all(x[0] <= hi), "counterexample outside the region"
+        if result.status == "verified":
+            excess, point = ind.search_violation(doc, name, 100_000)
+            assert excess <= 0.0, f"{name} verified but fails by {excess:.3g} at {point.tolist()}"
+
+
+def test_constructed_points_settle_the_claims() -> None:
+    """Evidence for the expected verdicts: the failing cases fail at their constructed points (by about
+    1e-3 of V for the barely-false one), the holding ones hold there and at 200k samples."""
+    for kind in ("fails", "barely-false"):
+        doc = document(kind)
+        for name, x in worst_points(doc).items():
+            v, r = ind.violation_and_roundoff(doc, name, x[None, :])
+            assert v[0] > r[0], (kind, name, v[0])
+            if kind == "barely-false":
+                V = ind.lyapunov(doc, x[None, :])[0]
+                assert 0.2 * BARELY * V < v[0] < 5 * BARELY * V, (name, v[0] / V)
+    for kind in ("holds", "barely-true"):
+        doc = document(kind)
+        for name in ("positivity", "decrease"):
+            assert ind.search_violation(doc, name, 200_000)[0] <= 0.0, (kind, name)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["holds", "fails", "barely-true", "barely-false"])
+def test_verdicts_invariant_to_the_units_of_v(kind: str) -> None:
+    base = document(kind)
+    seen = {}
+    for s in SCALES:
+        doc = scale_v(base, s)
+        conditions = verdicts(doc)
+        check_evidence(doc, conditions)
+        seen[s] = {name: str(r.status) for name, r in conditions.items()}
+    statuses = {name: {s: seen[s][name] for s in SCALES} for name in ("positivity", "decrease")}
+    for name, by_scale in statuses.items():
+        if kind in ("holds", "fails"):
+            want = "verified" if kind == "holds" else "violated"
+            assert set(by_scale.values()) == {want}, f"{kind} {name}: {by_scale}"
+        elif kind == "barely-false":
+            assert "verified" not in by_scale.values(), f"barely-false {name} verified: {by_scale}"
+            assert set(by_scale.values()) == {"violated"}, f"barely-false {name}: {by_scale}"
+        else:
+            assert "violated" not in by_scale.values(), f"barely-true {name} violated: {by_scale}"
+            assert len(set(by_scale.values())) == 1, f"barely-true {name} verdict depends on units: {by_scale}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["holds", "barely-false"])
+def test_verdicts_invariant_to_the_units_of_the_state(kind: str) -> None:
+    base = document(kind)
+    want = {name: str(r.status) for name, r in verdicts(base).items()}
+    for c in STATE_SCALES:
+        doc = scale_state(base, c)
+        conditions = verdicts(doc)
+        check_evidence(doc, conditions)
+        got = {name: str(r.status) for name, r in conditions.items()}
+        assert got == want, f"state scale {c}: {got} != {want} at scale 1"
+
+
+def test_scaling_evidence_can_fail() -> None:
+    """The evidence check rejects a verdict that contradicts it (a 'verified' on the failing case)."""
+
+    class Fake:
+        status = "verified"
+        counterexample = None
+
+    with pytest.raises(AssertionError):
+        check_evidence(document("barely-false"), {"decrease": Fake()})
