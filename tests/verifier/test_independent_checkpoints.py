@@ -69,7 +69,8 @@ def test_sparse_windows_agree_with_full_states() -> None:
         N = ind.vehicles(doc)
         lo, hi = ind.region_arrays(doc)
         for start, width in [(0, 1), (0, 2), (1, 2), (N // 2, 2), (N - 2, 2), (N - 1, 1)]:
-            Xw = rng.uniform(lo[2 * start: 2 * (start + width)], hi[2 * start: 2 * (start + width)], size=(50, 2 * width))
+            cols = slice(2 * start, 2 * (start + width))
+            Xw = rng.uniform(lo[cols], hi[cols], size=(50, 2 * width))
             full = np.zeros((50, 2 * N))
             full[:, 2 * start: 2 * (start + width)] = Xw
             for condition in ("positivity", "decrease"):
