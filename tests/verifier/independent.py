@@ -157,9 +157,9 @@ def positivity_condition(doc: dict, i: int, Z: np.ndarray) -> np.ndarray:
 # ---- sampling ----------------------------------------------------------------------------------------
 
 def box_points(lo: np.ndarray, hi: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
-    """``count`` points of the box [lo, hi]: its corners (up to 4096), a point per face (each coordinate at
-    a bound, the others uniform), uniform samples, and uniform samples pushed to within 1e-3 of the
-    boundary (one random coordinate); shape (count', n) with count' >= count."""
+    """``count`` points of the box [lo, hi]: its corners (up to 4096), the centre moved to each face, a
+    point per face (each coordinate at a bound, the others uniform), uniform samples, and uniform samples
+    pushed to within 1e-3 of the boundary (one random coordinate); shape (count', n) with count' >= count."""
     n = lo.shape[0]
     parts = []
     if n <= 12:
@@ -167,6 +167,11 @@ def box_points(lo: np.ndarray, hi: np.ndarray, count: int, rng: np.random.Genera
         parts.append(np.where(bits == 1, hi, lo))
     else:
         parts.append(np.where(rng.integers(0, 2, size=(4096, n)) == 1, hi, lo))
+    centre = np.clip(np.zeros(n), lo, hi)
+    axis = np.repeat(centre[None, :], 2 * n, axis=0)  # the centre with one coordinate at a bound
+    axis[np.arange(n), np.arange(n)] = lo
+    axis[n + np.arange(n), np.arange(n)] = hi
+    parts.append(axis)
     faces = rng.uniform(lo, hi, size=(2 * n, n))
     faces[np.arange(n), np.arange(n)] = lo
     faces[n + np.arange(n), np.arange(n)] = hi
@@ -308,3 +313,15 @@ def search_violation(doc: dict, condition: str, samples: int, seed: int = 0) -> 
                 full[2 * s: 2 * (s + width)] = Xw[k]
                 best = (float(val[k] - rr[k]), full)
     return best
+
+
+def proven_excess(doc: dict, condition: str, proven: object, samples: int, seed: int = 0) -> float:
+    """The largest sampled violation of the claim a verified result says it *proved* (issue 15's
+    ``ConditionResult.proven``: the certificate's eps lowered to ``proven.eps``, or the additive form
+    ``violation <= proven.slack``), beyond float64 rounding; > 0: the proven claim is false."""
+    eps = getattr(proven, "eps", None)
+    if eps is not None:
+        lowered = dict(doc, **{"eps1" if condition == "positivity" else "eps2": float(eps)})
+        return search_violation(lowered, condition, samples, seed)[0]
+    slack = float(getattr(proven, "slack", 0.0))
+    return search_violation(doc, condition, samples, seed)[0] - slack

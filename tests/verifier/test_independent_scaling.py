@@ -112,6 +112,10 @@ def check_evidence(doc: dict, conditions: dict) -> None:
         if result.status == "verified":
             excess, point = ind.search_violation(doc, name, 100_000)
             assert excess <= 0.0, f"{name} verified but fails by {excess:.3g} at {point.tolist()}"
+            proven = getattr(result, "proven", None)
+            if proven is not None:
+                gap = ind.proven_excess(doc, name, proven, 100_000, seed=7)
+                assert gap <= 0.0, f"{name}: the claim proven ({proven.statement}) fails by {gap:.3g}"
 
 
 def test_constructed_points_settle_the_claims() -> None:
@@ -176,3 +180,34 @@ def test_scaling_evidence_can_fail() -> None:
 
     with pytest.raises(AssertionError):
         check_evidence(document("barely-false"), {"decrease": Fake()})
+
+
+def anisotropic_document(big: float, eps1: float) -> dict:
+    """Linear 2-D, ``A = 0.5 I``, ``B = 0``, ``V = big |x_1| + |x_2|`` on [-1, 1]^2: positivity holds iff
+    ``eps1 <= 1`` (worst at x = (0, 1), where V = 1)."""
+    T = np.diag([big, 1.0])
+    act = {"kind": "leaky_relu", "negative_slope": 0.0}
+    return {
+        "format": "lyapcert/v1", "system": {"kind": "linear", "A": [[0.5, 0.0], [0.0, 0.5]], "B": [[0.0], [0.0]]},
+        "lyapunov": {"activation": act, "layers": [{"weight": np.vstack([T, -T]).tolist(), "bias": None},
+                                                   {"weight": [[1.0, 1.0, 1.0, 1.0]], "bias": None}]},
+        "controller": {"activation": act, "layers": [{"weight": [[0.0, 0.0]], "bias": None}],
+                       "output_bounds": {"lower": [-1.0], "upper": [1.0]}},
+        "region": {"lower": [-1.0, -1.0], "upper": [1.0, 1.0]}, "eps1": eps1, "eps2": 0.01,
+    }
+
+
+@pytest.mark.parametrize("big", [1e3, 1e6])
+def test_anisotropic_barely_false_is_not_verified(big: float) -> None:
+    """A claim false by 1e-3 of V where V is small is not ``verified`` because V is large elsewhere."""
+    doc = anisotropic_document(big, 1.0 + BARELY)
+    x = np.array([[0.0, 1.0]])
+    v, r = ind.violation_and_roundoff(doc, "positivity", x)
+    assert v[0] > r[0] and abs(v[0] - BARELY) < 1e-9  # the evidence: fails by 1e-3 at (0, 1), V = 1 there
+    result = verdicts(doc)["positivity"]
+    if str(result.status) == "violated":
+        check_evidence(doc, {"positivity": result})
+    assert ind.search_violation(doc, "positivity", 10_000)[0] > 0.0  # the sampler sees it too
+    assert str(result.status) != "verified", (
+        f"V = {big:g}|x1| + |x2|: positivity verified for a false claim (fails by 1e-3 at (0, 1)); proven: "
+        f"{getattr(getattr(result, 'proven', None), 'statement', None)}")
