@@ -95,6 +95,32 @@ def check_parts(doc: dict, report, samples: int = 100_000) -> None:
                     f"> tolerance {part.tolerance:.3g}")
 
 
+def boundary_points(doc: dict, count: int, rng: np.random.Generator) -> np.ndarray:
+    """States on the region's boundary (batch, 2N): sampled states with one coordinate moved to a bound."""
+    X = ind.platoon_points(doc, count, rng)
+    lo, hi = ind.region_arrays(doc)
+    j = rng.integers(0, lo.shape[0], size=X.shape[0])
+    side = rng.integers(0, 2, size=X.shape[0]) == 1
+    X[np.arange(X.shape[0]), j] = np.where(side, hi[j], lo[j])
+    return X
+
+
+def check_region_of_attraction(doc: dict, report, samples: int = 20_000) -> None:
+    """``rho`` is claimed to be a lower bound of V on the region's boundary: no boundary sample is lower."""
+    roa = report.region_of_attraction
+    if roa is None:
+        return
+    X = boundary_points(doc, samples, np.random.default_rng(8))
+    V = ind.lyapunov(doc, X) if ind.vehicles(doc) <= ind.FULL_STATE_LIMIT else None
+    if V is None:  # large N: sparse boundary states, one vehicle on its box's boundary, exactly
+        c = np.asarray(doc["lyapunov"]["weights"], dtype=np.float64)
+        boxes = ind.vehicle_boxes(doc)
+        V = np.concatenate([c[i] * ind.forward(doc["lyapunov"], boundary_points(
+            {"region": {"lower": boxes[i][0].tolist(), "upper": boxes[i][1].tolist()}, "system": {"vehicles": 1}},
+            200, np.random.default_rng(i)))[:, 0] for i in range(c.shape[0])])
+    assert V.min() >= roa.rho * (1 - 1e-9), f"V = {V.min():.6g} < rho = {roa.rho:.6g} on the boundary"
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("path", SEPARABLE, ids=lambda p: p.name)
 def test_separable_checkpoints_and_truncations(path: Path) -> None:
@@ -108,6 +134,7 @@ def test_separable_checkpoints_and_truncations(path: Path) -> None:
         check_counterexamples(sub, report)
         check_claims(sub, report, 200_000 if ind.vehicles(doc) == N else 50_000)
         check_parts(sub, report, 50_000)
+        check_region_of_attraction(sub, report)
 
 
 def test_no_separable_checkpoint_is_an_unchecked_gap() -> None:
@@ -147,10 +174,29 @@ def test_twins_get_their_verdicts() -> None:
                 assert ind.search_violation(doc, cond, 50_000)[0] > 0.0, f"{name}: sampling finds no violation"
 
 
+def controller_variants() -> list[tuple[str, dict]]:
+    """The N = 3 holding twin with a controller bias, active clamps (symmetric and not)."""
+    from verifier import known_cases
+
+    if not hasattr(known_cases, "separable_case"):
+        return []
+    base = known_cases.separable_case(3, "holds").certificate.model_dump(mode="json", exclude_none=True)
+    out = []
+    doc = copy.deepcopy(base)
+    doc["controller"]["layers"][-1]["bias"] = [0.01]
+    out.append(("twin-N3-controller-bias", doc))
+    for lo, hi in ((-0.5, 0.5), (-0.05, 0.05), (-0.3, 0.05)):
+        doc = copy.deepcopy(base)
+        doc["controller"]["output_bounds"] = {"lower": [lo], "upper": [hi]}
+        out.append((f"twin-N3-clamp[{lo},{hi}]", doc))
+    return out
+
+
 @pytest.mark.slow
 def test_monolithic_never_contradicts_compositional() -> None:
     docs = [(f"{p.name}[:{N}]", truncate(ind.load(p), N)) for p in SEPARABLE for N in (2, 3)]
     docs += [(n, d) for n, d, _ in twin_documents() if ind.vehicles(d) <= 3]
+    docs += controller_variants()
     counts = {"same verdict": 0, "compositional unknown, monolithic verified": 0}
     for name, doc in docs:
         comp = verify(doc, strategy="compositional")
