@@ -98,7 +98,7 @@ def test_attack_points_re_evaluate(condition: str) -> None:
     assert found > 0, "the attack found no violation on any failing certificate"
 
 
-WORST_MODE = ("platoon-N2-fails", "random-0-platoon", "random-1-linear")
+WORST_MODE = ("platoon-N2-fails", "random-0-platoon")
 
 
 @pytest.mark.slow

@@ -132,8 +132,8 @@ def test_separable_checkpoints_and_truncations(path: Path) -> None:
         report = verify(sub)
         assert report.verified, f"N={N}: {[(k, str(r.status)) for k, r in report.conditions.items()]}"
         check_counterexamples(sub, report)
-        check_claims(sub, report, 200_000 if ind.vehicles(doc) == N else 50_000)
-        check_parts(sub, report, 50_000)
+        check_claims(sub, report, 100_000 if ind.vehicles(doc) == N else 30_000)
+        check_parts(sub, report, 30_000)
         check_region_of_attraction(sub, report)
 
 

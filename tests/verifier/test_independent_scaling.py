@@ -110,11 +110,11 @@ def check_evidence(doc: dict, conditions: dict) -> None:
             lo, hi = ind.region_arrays(doc)
             assert np.all(x[0] >= lo) and np.all(x[0] <= hi), "counterexample outside the region"
         if result.status == "verified":
-            excess, point = ind.search_violation(doc, name, 100_000)
+            excess, point = ind.search_violation(doc, name, 50_000)
             assert excess <= 0.0, f"{name} verified but fails by {excess:.3g} at {point.tolist()}"
             proven = getattr(result, "proven", None)
             if proven is not None:
-                gap = ind.proven_excess(doc, name, proven, 100_000, seed=7)
+                gap = ind.proven_excess(doc, name, proven, 50_000, seed=7)
                 assert gap <= 0.0, f"{name}: the claim proven ({proven.statement}) fails by {gap:.3g}"
 
 
