@@ -100,6 +100,11 @@ def verdicts(doc: dict) -> dict[str, object]:
     return report.conditions
 
 
+def default_verdicts(doc: dict) -> dict[str, object]:
+    """The verdicts with the default options (the attack on), as ``python -m verifier verify`` gives."""
+    return verify_certificate(Certificate.model_validate(doc), VerifyOptions.of(time_limit_s=60)).conditions
+
+
 def check_evidence(doc: dict, conditions: dict) -> None:
     """Every counterexample re-evaluates as a violation; every verified claim survives 100k samples."""
     for name, result in conditions.items():
@@ -182,13 +187,13 @@ def test_scaling_evidence_can_fail() -> None:
         check_evidence(document("barely-false"), {"decrease": Fake()})
 
 
-def anisotropic_document(big: float, eps1: float) -> dict:
-    """Linear 2-D, ``A = 0.5 I``, ``B = 0``, ``V = big |x_1| + |x_2|`` on [-1, 1]^2: positivity holds iff
-    ``eps1 <= 1`` (worst at x = (0, 1), where V = 1)."""
+def anisotropic_document(big: float, eps1: float, a22: float = 0.5) -> dict:
+    """Linear 2-D, ``A = diag(0.5, a22)``, ``B = 0``, ``V = big |x_1| + |x_2|`` on [-1, 1]^2, eps2 0.01:
+    positivity holds iff ``eps1 <= 1``, decrease iff ``a22 <= 0.99`` (both worst at x = (0, 1), V = 1)."""
     T = np.diag([big, 1.0])
     act = {"kind": "leaky_relu", "negative_slope": 0.0}
     return {
-        "format": "lyapcert/v1", "system": {"kind": "linear", "A": [[0.5, 0.0], [0.0, 0.5]], "B": [[0.0], [0.0]]},
+        "format": "lyapcert/v1", "system": {"kind": "linear", "A": [[0.5, 0.0], [0.0, a22]], "B": [[0.0], [0.0]]},
         "lyapunov": {"activation": act, "layers": [{"weight": np.vstack([T, -T]).tolist(), "bias": None},
                                                    {"weight": [[1.0, 1.0, 1.0, 1.0]], "bias": None}]},
         "controller": {"activation": act, "layers": [{"weight": [[0.0, 0.0]], "bias": None}],
@@ -204,10 +209,26 @@ def test_anisotropic_barely_false_is_not_verified(big: float) -> None:
     x = np.array([[0.0, 1.0]])
     v, r = ind.violation_and_roundoff(doc, "positivity", x)
     assert v[0] > r[0] and abs(v[0] - BARELY) < 1e-9  # the evidence: fails by 1e-3 at (0, 1), V = 1 there
-    result = verdicts(doc)["positivity"]
+    result = default_verdicts(doc)["positivity"]
     if str(result.status) == "violated":
         check_evidence(doc, {"positivity": result})
     assert ind.search_violation(doc, "positivity", 10_000)[0] > 0.0  # the sampler sees it too
     assert str(result.status) != "verified", (
         f"V = {big:g}|x1| + |x2|: positivity verified for a false claim (fails by 1e-3 at (0, 1)); proven: "
+        f"{getattr(getattr(result, 'proven', None), 'statement', None)}")
+
+
+@pytest.mark.parametrize("big", [1e3, 1e7])
+def test_anisotropic_barely_false_decrease_is_not_verified(big: float) -> None:
+    """The decrease, false by 1e-3 of V at (0, 1), is not ``verified`` because V is large elsewhere."""
+    doc = anisotropic_document(big, 0.5, a22=0.99 + BARELY)
+    x = np.array([[0.0, 1.0]])
+    v, r = ind.violation_and_roundoff(doc, "decrease", x)
+    assert v[0] > r[0] and abs(v[0] - BARELY) < 1e-9  # the evidence
+    assert ind.search_violation(doc, "decrease", 10_000)[0] > 0.0
+    result = default_verdicts(doc)["decrease"]
+    if str(result.status) == "violated":
+        check_evidence(doc, {"decrease": result})
+    assert str(result.status) != "verified", (
+        f"V = {big:g}|x1| + |x2|: decrease verified for a false claim (fails by 1e-3 at (0, 1)); proven: "
         f"{getattr(getattr(result, 'proven', None), 'statement', None)}")
