@@ -1,4 +1,4 @@
-"""The platoon's error dynamics in torch (paper eq. 5), the same matrices as ``verifier.closed_loop``.
+"""The platoon's error dynamics in torch (paper eq. 5), the same matrices as ``verifier.linear``.
 
 x = (x_1, ..., x_N), x_i = (spacing error [m], velocity error [m/s]) with respect to the predecessor;
 x_i(k+1) = A x_i + B (u_{i-1} - u_i), u_0 = 0 (the leader's reference), dt in s.
@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 
 from trainer.models import DTYPE, ControllerNet
-from verifier.closed_loop import platoon_matrices
+from verifier.linear import platoon_matrices
 
 
 class PlatoonDynamics:

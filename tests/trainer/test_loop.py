@@ -14,8 +14,9 @@ from tests.trainer.test_oracle import closed_port
 from trainer.loop import Trainer
 from trainer.oracle import HttpOracle, InProcessOracle, RetryPolicy, VerifierAnswer
 from verifier.certificate import load_certificate
-from verifier.forward import control_inputs
-from verifier.results import ConditionResult, Status, VerificationReport, VerifyOptions
+from verifier.options import VerifyOptions
+from verifier.problem import Problem
+from verifier.results import ConditionResult, Status, VerificationReport
 from verifier.verify import verify_certificate
 
 
@@ -25,7 +26,7 @@ def _rows(path):
 
 
 def _verify(path):
-    return verify_certificate(load_certificate(path), VerifyOptions(time_limit_s=30.0))
+    return verify_certificate(load_certificate(path), VerifyOptions.of(time_limit_s=30.0))
 
 
 def test_short_run_in_process_is_certified(tmp_path):
@@ -79,7 +80,7 @@ def test_biased_controller_exports_pi_zero_and_trains(tmp_path, bias):
     Trainer(cfg, None, tmp_path).run()
     cert = load_certificate(tmp_path / "checkpoint.json")
     assert cert.controller.layers[0].bias is not None
-    assert control_inputs(cert, [0.0, 0.0]).tolist() == [[0.0]]
+    assert Problem.from_certificate(cert).u([0.0, 0.0]).tolist() == [[0.0]]
 
 
 class _ScriptedOracle:
