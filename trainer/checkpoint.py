@@ -122,6 +122,8 @@ def prepare_run_dir(out_dir: Path, overwrite: bool) -> None:
     """Make ``out_dir`` ready for a fresh run.  A non-empty directory is refused (``RunDirectoryError``)
     unless ``overwrite``; then the previous run's history, state and figure are removed, and its
     checkpoint is kept until this run writes one (a verified one is only ever replaced by a verified one)."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise RunDirectoryError(f"{out_dir} is a file, not a run directory")
     out_dir.mkdir(parents=True, exist_ok=True)
     entries = sorted(p.name for p in out_dir.iterdir())
     if not entries:

@@ -75,6 +75,8 @@ def test_a_non_empty_run_directory_is_refused(tmp_path, capsys):
     (tmp_path / "other" / "notes.txt").write_text("mine")
     with pytest.raises(RunDirectoryError, match="notes.txt"):
         Trainer(tiny_config(), None, tmp_path / "other").run()
+    assert main(["--out", str(tmp_path / "other" / "notes.txt"), "--quiet", "--no-verify"]) == 2
+    assert "is a file, not a run directory" in capsys.readouterr().err
 
 
 def test_overwrite_never_replaces_a_verified_checkpoint_with_an_unverified_one(tmp_path):
