@@ -27,7 +27,9 @@ services:
       dockerfile: docker/Dockerfile
       target: trainer
     image: lyapcert-trainer
-    command: ["--verifier-url", "http://api:8000", "--vehicles", "2", "--out", "/runs/compose"]
+    # --overwrite: a second `up` starts a fresh run in the same volume (a verified checkpoint.json is never
+    # replaced by an unverified one); use --resume instead to continue the previous run.
+    command: ["--verifier-url", "http://api:8000", "--vehicles", "2", "--out", "/runs/compose", "--overwrite"]
     volumes:
       - runs:/runs
     depends_on:
