@@ -56,12 +56,16 @@ class SolveResult:
 @dataclass(frozen=True)
 class SolveOptions:
     """``cutoff``: prune nodes proving f <= cutoff (None: plain maximisation).  ``target``: stop at the
-    first incumbent with f > target.  ``time_limit_s``: None for no limit."""
+    first incumbent with f > target.  ``time_limit_s``: None for no limit.  ``start``: values of the
+    first ``len(start)`` columns (the state x) of a starting point, e.g. the attack's
+    (``verifier.attack``); HiGHS completes the other columns itself (``setSolution`` with a partial
+    solution) and uses the point as its first incumbent."""
 
     cutoff: float | None = None
     target: float | None = None
     time_limit_s: float | None = None
     threads: int = 1
+    start: np.ndarray | None = None
 
 
 _banner_lock = threading.Lock()
@@ -123,6 +127,9 @@ def _make_highs(milp: Milp, options: SolveOptions) -> highspy.Highs:
     )
     if status == highspy.HighsStatus.kError:
         raise RuntimeError("HiGHS rejected the model")
+    if options.start is not None:
+        k = int(options.start.shape[0])
+        h.setSolution(k, np.arange(k, dtype=np.int32), np.asarray(options.start, dtype=np.float64))
     return h
 
 

@@ -24,6 +24,24 @@ class Status(StrEnum):
     UNKNOWN = "unknown"
 
 
+class ProvenClaim(BaseModel):
+    """What a ``verified`` answer proves, exactly (issue 15; derivation in docs/verifier.md).
+
+    ``slack`` (V's units, >= 0): the solver-proven bound on the violation, i.e. ``eps1 ||x||_1 - V(x) <=
+    slack`` (positivity) or ``V(f(x)) - (1 - eps2) V(x) <= slack`` (decrease) for every x in the region.
+    ``eps``: where positive homogeneity turns the slack into a rate, the eps1 (positivity) or eps2
+    (decrease) the claim is proven with on the whole region (the certificate's value when ``slack`` is 0,
+    else lower by a soundly rounded ``delta``); None when only the additive form is proven.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+    statement: str
+    eps: float | None = None
+    delta: float | None = Field(None, description="the certificate's eps minus `eps` (rounded up)")
+    slack: float = 0.0
+    as_stated: bool = Field(description="the certificate's claim itself is proven (slack 0)")
+
+
 class ConditionResult(BaseModel):
     """The outcome for one condition.  Violations are in the units of V (see ``Certificate``)."""
 
@@ -36,7 +54,11 @@ class ConditionResult(BaseModel):
     counterexample: list[float] | None = Field(None, description="the worst (or first, in prove mode) point")
     solve_time_s: float = Field(description="wall-clock seconds for this condition (bounds + MILPs)")
     mode: Mode
-    tolerance: float = Field(description="verified means: proven max violation <= tolerance")
+    tolerance: float = Field(
+        description="verified means: proven max violation <= tolerance (V's units: VerifyOptions.tolerance * scale)"
+    )
+    scale: float = Field(1.0, description="V's scale on the region (a power of two): the unit of the tolerance")
+    proven: ProvenClaim | None = Field(None, description="the claim actually proven (verified only)")
     binaries: int = Field(0, description="binary variables over all MILPs solved for this condition")
     nodes: int = Field(0, description="branch-and-bound nodes over all MILPs")
     subproblems: int = Field(1, description="MILPs solved (1 for the whole box)")
@@ -92,7 +114,10 @@ class VerifyOptions:
 
     ``mode``: ``prove`` stops at a proof or at the first counterexample (cutoff + target);
     ``worst`` returns the exact worst-case counterexample.  ``time_limit_s`` bounds each condition
-    (None: no limit).  ``tolerance``: verified means the proven max violation is <= this.
+    (None: no limit).  ``tolerance``: verified means the proven max violation is <= this, relative to
+    V's scale on the region (``verifier.scaling``: the MILPs are solved in units where V is about 1).
+    ``attack_time_s``: seconds of sampling and projected gradient on the float64 forward pass before the
+    MILPs (``verifier.attack``; 0 turns it off).
     ``bounds``: pre-activation bounds, ``ibp`` (interval), ``symbolic`` (intervals on the MILP's affine
     expressions, successor state through A x + B u) or ``lp`` (symbolic, then LP tightening of the neurons
     still unstable).  ``use_cutoff``: False gives the plain maximisation (the benchmarks' naive baseline).
@@ -114,6 +139,7 @@ class VerifyOptions:
     mode: Mode = "prove"
     time_limit_s: float | None = None
     tolerance: float = 1e-6
+    attack_time_s: float = 2.0
     bounds: BoundsMethod = "lp"
     use_cutoff: bool = True
     split: Literal["none", "faces", "auto"] = "auto"

@@ -75,8 +75,12 @@ def solve_box(
     time_limit_s: float | None,
     stop: threading.Event | None = None,
     on_progress: Callable[[float | None, float | None, int, float], None] | None = None,
+    start: np.ndarray | None = None,
 ) -> BoxOutcome:
-    """Solve ``condition`` on ``task``'s box with HiGHS (``cutoff`` in max space, None: plain max)."""
+    """Solve ``condition`` on ``task``'s box with HiGHS (``cutoff`` in max space, None: plain max).
+
+    ``start``: a point x of shape ``(n,)`` (the best so far, e.g. the attack's) handed to HiGHS as its
+    starting solution when it lies in the box."""
     lo, hi = task.lower, task.upper
     tol = options.tolerance
     splittable = (
@@ -86,17 +90,19 @@ def solve_box(
     problem = build_condition(cert, condition, lo, hi, options.bounds, options.reduce_binaries)
     target = tol if (options.mode == "prove" and cutoff is not None) else None
     notes: list[str] = []
-    start = time.perf_counter()
+    if start is not None and not (np.all(start >= lo) and np.all(start <= hi)):
+        start = None
+    started = time.perf_counter()
     nodes = 0
     for attempt in range(2):
-        remaining = None if time_limit_s is None else max(time_limit_s - (time.perf_counter() - start), 1e-3)
+        remaining = None if time_limit_s is None else max(time_limit_s - (time.perf_counter() - started), 1e-3)
         if leaf_budget is not None and (remaining is None or remaining > 2 * leaf_budget):
             remaining = leaf_budget
         else:
             leaf_budget = None
         result = solve_milp(
             problem.milp,
-            SolveOptions(cutoff=cutoff, target=target, time_limit_s=remaining, threads=options.threads),
+            SolveOptions(cutoff=cutoff, target=target, time_limit_s=remaining, threads=options.threads, start=start),
             on_progress,
             stop,
         )

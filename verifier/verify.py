@@ -22,9 +22,13 @@ from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
 import numpy as np
 
+from verifier.attack import AttackResult, attack
 from verifier.certificate import Certificate
+from verifier.claims import decrease_claim, positivity_claim
+from verifier.forward import VIOLATIONS
 from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL
 from verifier.results import (
+    CONDITIONS,
     Condition,
     ConditionResult,
     Progress,
@@ -33,6 +37,7 @@ from verifier.results import (
     VerifyOptions,
 )
 from verifier.roa import region_of_attraction
+from verifier.scaling import Units, normalise, normalised
 from verifier.splitting import SplitPlan, plan_split
 from verifier.subproblem import BoxOutcome, BoxTask, solve_box
 
@@ -46,11 +51,14 @@ class Driver:
     outcome (from any thread); ``stop`` is set once a counterexample is confirmed in prove mode.
     """
 
-    def __init__(self, cert: Certificate, condition: Condition, options: VerifyOptions, started: float):
+    def __init__(self, cert: Certificate, condition: Condition, options: VerifyOptions, started: float,
+                 found: AttackResult | None = None):
         self.cert, self.condition, self.options, self.started = cert, condition, options, started
         self.deadline = None if options.time_limit_s is None else started + options.time_limit_s
         self.best_violation = -np.inf
         self.best_point: np.ndarray | None = None
+        if found is not None and found.point is not None:  # the attack's point: a float64-checked incumbent
+            self.best_violation, self.best_point = found.violation, found.point
         self.stop = threading.Event()
         self.lock = threading.Lock()
         self.nodes = self.binaries = self.splits = self.solved = 0
@@ -102,9 +110,11 @@ class Driver:
         if self.stop.is_set():
             self.skipped()
             return ()
+        with self.lock:
+            start = self.best_point if self.options.mode == "worst" else None
         outcome = solve_box(
             self.cert, self.condition, task, self.options, self.cutoff(), self.time_left(), self.stop,
-            self.on_progress if self.options.progress is not None else None,
+            self.on_progress if self.options.progress is not None else None, start,
         )
         return self.record(outcome)
 
@@ -137,13 +147,13 @@ def conclusive(driver: Driver) -> bool:
 
 def _race(
     cert: Certificate, condition: Condition, options: VerifyOptions, started: float, tasks: list[BoxTask],
-    whole: BoxTask, workers: int,
+    whole: BoxTask, workers: int, found: AttackResult | None,
 ) -> tuple[Driver, str]:
     """Solve the whole box (one thread) and the faces/slabs (the other threads) at once; the first
     conclusive side stops the other.  Measured: neither dominates (the whole box won on l1-structured
     networks after the binary reductions, the faces on the trained 8-neuron pairs of issue 6)."""
-    sides = {"whole box": (Driver(cert, condition, options, started), [whole], 1),
-             "faces/slabs": (Driver(cert, condition, options, started), tasks, max(1, workers - 1))}
+    sides = {"whole box": (Driver(cert, condition, options, started, found), [whole], 1),
+             "faces/slabs": (Driver(cert, condition, options, started, found), tasks, max(1, workers - 1))}
     finished: list[str] = []
     lock = threading.Lock()
 
@@ -166,9 +176,44 @@ def _race(
     return sides[winner][0], winner
 
 
-def verify_condition(cert: Certificate, condition: Condition, options: VerifyOptions) -> ConditionResult:
-    """Verify one condition on the certificate's region (see the module doc for the verdict rules)."""
+def _attack(cert: Certificate, condition: Condition, options: VerifyOptions, started: float) -> AttackResult | None:
+    """The attack on the whole region (``verifier.attack``), a quarter of the time limit at most."""
+    budget = options.attack_time_s
+    if options.time_limit_s is not None:
+        budget = min(budget, 0.25 * options.time_limit_s)
+    if not budget > 0.0:
+        return None
+    lower, upper = cert.region.arrays()
+    found = attack(cert, condition, lower, upper, budget, stop_at_violation=options.mode == "prove")
+    if options.progress is not None and found.point is not None:
+        options.progress(Progress(condition, time.perf_counter() - started, None, found.violation, 0))
+    return found
+
+
+def verify_condition(cert: Certificate, condition: Condition, options: VerifyOptions,
+                     units: Units | None = None, eps1_proven: float | None = None) -> ConditionResult:
+    """Verify one condition on the certificate's region (see the module doc for the verdict rules).
+
+    The MILPs are solved in the units ``units`` (default ``verifier.scaling.normalised``: box and V of
+    size about 1; given units must be exact for ``cert``); the result is in the certificate's own units.
+    ``eps1_proven``: the eps1 that positivity was proven with in this run, which lets a verified decrease
+    state its claim as a rate (``verifier.claims``).
+    """
     started = time.perf_counter()
+    original = cert
+    if units is None:
+        units, cert = normalised(original)
+    else:
+        cert = normalise(original, units)
+    found = _attack(cert, condition, options, started)
+    if options.mode == "prove" and found is not None and found.violation > 0.0:
+        return _in_units(original, condition, units, ConditionResult(
+            status=Status.VIOLATED, max_violation=found.violation, counterexample=[float(v) for v in found.point],
+            mode=options.mode, tolerance=options.tolerance, solve_time_s=time.perf_counter() - started,
+            subproblems=0, bounds=options.bounds,
+            message=(f"a counterexample found by the attack (sampling + projected gradient, {found.evaluations} "
+                     f"points in {found.time_s:.2f} s); no MILP solved"),
+        ), None)
     plan = plan_split(cert, condition, options.bounds, options.split != "none")
     # the largest boxes first: they hold the hardest sub-problems
     boxes = sorted(plan.boxes, key=lambda b: -float(np.prod(np.maximum(b[1] - b[0], 1e-12))))
@@ -178,16 +223,16 @@ def verify_condition(cert: Certificate, condition: Condition, options: VerifyOpt
     if options.ray_address is not None:
         from verifier.ray_executor import run_ray
 
-        shared = Driver(cert, condition, options, started)
+        shared = Driver(cert, condition, options, started, found)
         run_ray(shared, tasks, options.ray_address)
     elif options.split == "auto" and plan.kind != "whole" and workers > 1:
         lower, upper = cert.region.arrays()
-        shared, winner = _race(cert, condition, options, started, tasks, BoxTask(lower, upper), workers)
+        shared, winner = _race(cert, condition, options, started, tasks, BoxTask(lower, upper), workers, found)
         race_note = f"; raced the whole box against the {plan.kind}: {winner} finished first"
         if winner == "whole box":
             plan = SplitPlan([(lower, upper)], "whole", plan.scale, plan.reason)
     else:
-        shared = Driver(cert, condition, options, started)
+        shared = Driver(cert, condition, options, started, found)
         run_threads(shared, tasks, workers)
     solved = shared.solved
     tol = options.tolerance
@@ -203,35 +248,73 @@ def verify_condition(cert: Certificate, condition: Condition, options: VerifyOpt
     split_note = f"{plan.kind}: {plan.reason}{race_note}"
     if shared.splits:
         split_note += f"; {shared.splits} sub-boxes split in halves after {options.leaf_time_s:g} s each"
+    if found is not None and found.point is not None:
+        by = "the attack" if shared.best_point is found.point else "the MILP"
+        split_note += (f"; attack: best {found.violation:.4g} in {found.time_s:.2f} s ({found.evaluations} points), "
+                       f"best point from {by}")
     if max_violation is not None and max_violation > 0.0:
         worst = options.mode == "worst" and all(shared.proven)
         msg = "worst case (proven)" if worst else "a counterexample (not proven worst)"
-        return ConditionResult(
+        result = ConditionResult(
             status=Status.VIOLATED, max_violation=max_violation, upper_bound=upper, counterexample=point,
             message=f"{msg}; {split_note}", **common,
         )
-    if all(shared.proven) and upper is not None and upper <= tol:
-        return ConditionResult(
+    elif all(shared.proven) and upper is not None and upper <= tol:
+        result = ConditionResult(
             status=Status.VERIFIED, max_violation=max_violation, upper_bound=upper, counterexample=point,
             message=(
-                f"proven max violation <= {tol:g} (HiGHS mip_abs_gap {MIP_ABS_GAP:g}, feasibility "
-                f"tolerance {MIP_FEASIBILITY_TOL:g}); {split_note}"
+                f"proven max violation <= {tol:g} x V's scale {units.v_scale:g} (HiGHS mip_abs_gap "
+                f"{MIP_ABS_GAP:g}, feasibility tolerance {MIP_FEASIBILITY_TOL:g}, in units where the box and V "
+                f"are about 1); {split_note}"
             ),
             **common,
         )
-    notes = "; ".join(dict.fromkeys(shared.notes)) or "not proven"
-    return ConditionResult(
-        status=Status.UNKNOWN, max_violation=max_violation, upper_bound=upper, counterexample=point,
-        message=f"{notes}; {split_note}", **common,
-    )
+    else:
+        notes = "; ".join(dict.fromkeys(shared.notes)) or "not proven"
+        result = ConditionResult(
+            status=Status.UNKNOWN, max_violation=max_violation, upper_bound=upper, counterexample=point,
+            message=f"{notes}; {split_note}", **common,
+        )
+    scale = plan.scale if plan.kind != "whole" or plan.scale > 0 else 0.0
+    return _in_units(original, condition, units, result, (scale, eps1_proven))
+
+
+def _in_units(cert: Certificate, condition: Condition, units: Units, result: ConditionResult,
+              claim_inputs: tuple[float, float | None] | None) -> ConditionResult:
+    """``result`` (in the normalised units) in ``cert``'s own units, the point re-evaluated in float64 on
+    ``cert`` itself, and for a verified result the claim it proves (``verifier.claims``)."""
+    c, s = units.x_scale, units.v_scale
+    update: dict = {"tolerance": result.tolerance * s, "scale": s}
+    if result.counterexample is not None:
+        x = np.asarray(result.counterexample) * c
+        update["counterexample"] = [float(v) for v in x]
+        update["max_violation"] = float(VIOLATIONS[condition](cert, x)[0])
+    if result.upper_bound is not None:
+        update["upper_bound"] = result.upper_bound * s
+    if result.status is Status.VERIFIED and update.get("upper_bound") is not None and claim_inputs is not None:
+        ub = update["upper_bound"]
+        if condition == "positivity":
+            update["proven"] = positivity_claim(cert, ub)
+        else:
+            update["proven"] = decrease_claim(cert, ub, *claim_inputs)
+    return result.model_copy(update=update)
 
 
 def verify_certificate(cert: Certificate, options: VerifyOptions | None = None) -> VerificationReport:
     """Verify the requested conditions of ``cert``; see ``VerifyOptions`` for the knobs."""
     options = options or VerifyOptions()
-    results = {c: verify_condition(cert, c, options) for c in options.conditions}
+    units, ncert = normalised(cert)
+    results: dict[str, ConditionResult] = {}
+    eps1_proven = None
+    for c in sorted(options.conditions, key=CONDITIONS.index):  # positivity first: decrease's claim uses it
+        results[c] = verify_condition(cert, c, options, units, eps1_proven)
+        proven = results[c].proven
+        if c == "positivity" and proven is not None:
+            eps1_proven = proven.eps
     verified = all(r.status is Status.VERIFIED for r in results.values())
     roa = None
     if verified and set(options.conditions) == {"positivity", "decrease"}:
-        roa = region_of_attraction(cert, options)
+        roa = region_of_attraction(ncert, options)
+        if roa is not None:
+            roa = roa.model_copy(update={"rho": roa.rho * units.v_scale})
     return VerificationReport(verified=verified, conditions=results, region_of_attraction=roa)

@@ -1,0 +1,225 @@
+"""The attack: counterexamples by sampling and projected gradient ascent on the float64 forward pass.
+
+Run before the MILPs (issue 15), as the strongest network verifiers do (alpha-beta-CROWN runs PGD before
+its branch and bound): a point found here ends a prove-mode run at once, and in worst mode it is the
+MILP's starting solution and cutoff, so branch and bound only has to beat it.  Soundness is untouched:
+the attack only ever *proposes* points; every point it returns is re-evaluated in float64 by
+``verifier.forward`` (the same function the solver's points are checked with).
+
+The search, all vectorised with numpy (the service image has no torch):
+
+1. ``SAMPLES`` seeded uniform points of the box plus random corners (violations of piecewise-linear
+   conditions on a box are often at corners);
+2. projected sign-gradient ascent (the l_inf PGD of Madry et al.) from the best ``STARTS`` of them,
+   steps ``step * (upper - lower)`` decaying geometrically, projection by clipping to the box; the
+   gradients are exact almost everywhere (the networks are piecewise linear) and hand-written below;
+3. a coordinate search from the best points: each coordinate moved to its bounds, or by +-half of the
+   last step, kept when the float64 violation improves;
+
+repeated with fresh samples until the time budget is spent (prove mode: until a violation > 0).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from verifier.certificate import Certificate, Network
+from verifier.closed_loop import closed_loop
+from verifier.forward import VIOLATIONS
+from verifier.results import Condition
+
+SAMPLES = 4096
+CORNERS = 1024
+STARTS = 64
+STEPS = 120
+STEP0, STEP_END = 0.05, 5e-4
+
+
+class _Net:
+    """A network's float64 forward pass on a batch with the vector-Jacobian product (piecewise linear)."""
+
+    def __init__(self, net: Network, clamp: tuple[np.ndarray, np.ndarray] | None = None):
+        self.layers = net.arrays()
+        self.slope = net.activation.slope
+        self.clamp = clamp
+
+    def forward(self, X: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        """``net(X)`` (clamped, if a clamp is given) for ``X`` of shape ``(b, in)``; returns the output
+        ``(b, out)`` and the slopes of every activation (and of the clamp), for ``vjp``."""
+        masks = []
+        Y = X
+        for k, (W, b) in enumerate(self.layers):
+            Y = Y @ W.T + b
+            if k < len(self.layers) - 1:
+                m = np.where(Y >= 0.0, 1.0, self.slope)
+                masks.append(m)
+                Y = Y * m
+        if self.clamp is not None:
+            lo, hi = self.clamp
+            masks.append(((lo < Y) & (hi > Y)).astype(np.float64))
+            Y = np.clip(Y, lo, hi)
+        return Y, masks
+
+    def vjp(self, G: np.ndarray, masks: list[np.ndarray]) -> np.ndarray:
+        """``G @ d net / d X`` for the cotangent ``G`` of shape ``(b, out)``: shape ``(b, in)``."""
+        if self.clamp is not None:
+            G = G * masks[-1]
+        hidden = masks[: len(self.layers) - 1]
+        for k in range(len(self.layers) - 1, -1, -1):
+            G = G @ self.layers[k][0]
+            if k > 0:
+                G = G * hidden[k - 1]
+        return G
+
+
+class Objective:
+    """A condition's violation ``L(X)`` (shape ``(b,)``) and its gradient (shape ``(b, n)``) in float64."""
+
+    def __init__(self, cert: Certificate, condition: Condition):
+        self.cert, self.condition = cert, condition
+        self.V = _Net(cert.lyapunov)
+        ob = cert.controller.output_bounds
+        clamp = None if ob is None else (np.asarray(ob.lower, float), np.asarray(ob.upper, float))
+        self.pi = _Net(cert.controller, clamp)
+        loop = closed_loop(cert)
+        self.A, self.B, self.inputs = loop.A, loop.B, loop.inputs
+        self.m = cert.controller.out_features
+
+    def value_and_grad(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        b = X.shape[0]
+        Vx, mx = self.V.forward(X)
+        ones = np.ones((b, 1))
+        gVx = self.V.vjp(ones, mx)
+        if self.condition == "positivity":
+            eps1 = self.cert.eps1
+            return eps1 * np.abs(X).sum(axis=1) - Vx[:, 0], eps1 * np.sign(X) - gVx
+        copies = len(self.inputs)
+        Xc = np.concatenate([X[:, idx] for idx in self.inputs], axis=0)  # (copies * b, in)
+        U, mu = self.pi.forward(Xc)
+        U = np.concatenate([U[j * b:(j + 1) * b] for j in range(copies)], axis=1)  # (b, copies * m)
+        Xn = X @ self.A.T + U @ self.B.T
+        Vn, mn = self.V.forward(Xn)
+        gVn = self.V.vjp(ones, mn)  # (b, n)
+        gU = gVn @ self.B  # (b, copies * m)
+        gUc = np.concatenate([gU[:, j * self.m:(j + 1) * self.m] for j in range(copies)], axis=0)
+        gXc = self.pi.vjp(gUc, mu)
+        grad = gVn @ self.A - (1.0 - self.cert.eps2) * gVx
+        for j, idx in enumerate(self.inputs):
+            grad[:, idx] += gXc[j * b:(j + 1) * b]
+        return Vn[:, 0] - (1.0 - self.cert.eps2) * Vx[:, 0], grad
+
+    def value(self, X: np.ndarray) -> np.ndarray:
+        """The reference float64 violation (``verifier.forward``), the one every answer is judged by."""
+        return VIOLATIONS[self.condition](self.cert, X)
+
+
+@dataclass(frozen=True)
+class AttackResult:
+    """The best point found (shape ``(n,)``, in the box; None if nothing was evaluated), its float64
+    violation (``verifier.forward``), the number of points evaluated and the seconds spent."""
+
+    point: np.ndarray | None
+    violation: float
+    evaluations: int
+    time_s: float
+    first_violation_s: float | None  # seconds to the first point with violation > 0 (None: none found)
+
+
+def _pgd(obj: Objective, X: np.ndarray, lo: np.ndarray, hi: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Projected sign-gradient ascent from every row of ``X``; returns each start's best point and value."""
+    width = hi - lo
+    best_x, best_v = X.copy(), np.full(X.shape[0], -np.inf)
+    decay = (STEP_END / STEP0) ** (1.0 / max(steps - 1, 1))
+    step = STEP0
+    for _ in range(steps):
+        v, g = obj.value_and_grad(X)
+        better = v > best_v
+        best_x[better], best_v[better] = X[better], v[better]
+        X = np.clip(X + step * width * np.sign(g), lo, hi)
+        step *= decay
+    v, _ = obj.value_and_grad(X)
+    better = v > best_v
+    best_x[better], best_v[better] = X[better], v[better]
+    return best_x, best_v
+
+
+def _coordinate_search(obj: Objective, X: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Greedy passes over the coordinates of every row of ``X``: try the two bounds and +-STEP_END of the
+    width, keep what improves the violation."""
+    n = X.shape[1]
+    best = obj.value_and_grad(X)[0]
+    for _ in range(2):
+        improved = False
+        for k in range(n):
+            for move in ("lower", "upper", "up", "down"):
+                Y = X.copy()
+                if move == "lower":
+                    Y[:, k] = lo[k]
+                elif move == "upper":
+                    Y[:, k] = hi[k]
+                else:
+                    delta = STEP_END * (hi[k] - lo[k]) * (1.0 if move == "up" else -1.0)
+                    Y[:, k] = np.clip(Y[:, k] + delta, lo[k], hi[k])
+                v = obj.value_and_grad(Y)[0]
+                better = v > best
+                if better.any():
+                    improved = True
+                    X[better], best[better] = Y[better], v[better]
+        if not improved:
+            break
+    return X
+
+
+def attack(cert: Certificate, condition: Condition, lower: np.ndarray, upper: np.ndarray, time_s: float,
+           stop_at_violation: bool = False, seed: int = 0) -> AttackResult:
+    """Search the box ``[lower, upper]`` for the largest violation of ``condition`` for about ``time_s``
+    seconds (at least one round).  ``stop_at_violation``: return at the first point with violation > 0
+    (prove mode).  The returned violation is the reference float64 value at the returned point."""
+    start = time.perf_counter()
+    obj = Objective(cert, condition)
+    rng = np.random.default_rng(seed)
+    lo, hi = np.asarray(lower, float), np.asarray(upper, float)
+    n = lo.shape[0]
+    best_x: np.ndarray | None = None
+    best_v = -np.inf
+    evaluations = 0
+    first: float | None = None
+
+    def offer(X: np.ndarray, v: np.ndarray) -> bool:
+        """Keep the best row (re-evaluated by the reference pass); True if it violates."""
+        nonlocal best_x, best_v, first
+        i = int(np.argmax(v))
+        x = X[i].copy()
+        ref = float(obj.value(x)[0])
+        if ref > best_v:
+            best_x, best_v = x, ref
+        if first is None and best_v > 0.0:
+            first = time.perf_counter() - start
+        return best_v > 0.0
+
+    while True:
+        corners = np.where(rng.random((CORNERS, n)) < 0.5, lo, hi)
+        X = np.vstack([rng.uniform(lo, hi, size=(SAMPLES, n)), corners])
+        v = obj.value_and_grad(X)[0]
+        evaluations += X.shape[0]
+        if offer(X, v) and stop_at_violation:
+            break
+        top = np.argsort(v)[-STARTS:]
+        starts = X[top]
+        if best_x is not None:
+            starts[0] = best_x
+        P, pv = _pgd(obj, starts, lo, hi, STEPS)
+        evaluations += STARTS * (STEPS + 1)
+        if offer(P, pv) and stop_at_violation:
+            break
+        keep = np.argsort(pv)[-8:]
+        C = _coordinate_search(obj, P[keep], lo, hi)
+        evaluations += 8 * 4 * n * 2
+        if offer(C, obj.value_and_grad(C)[0]) and stop_at_violation:
+            break
+        if time.perf_counter() - start >= time_s:
+            break
+    return AttackResult(best_x, best_v, evaluations, time.perf_counter() - start, first)

@@ -1,0 +1,112 @@
+"""What a ``verified`` answer proves, exactly: the certificate's claim, or it with a lowered eps (issue 15).
+
+A MILP proves ``max L <= ub`` over the region, ``ub`` at most the tolerance (an *additive* slack in V's
+units).  Where positive homogeneity holds the slack becomes a rate (derivation in docs/verifier.md):
+
+* positivity, V bias-free, 0 in the region: every x != 0 is ``t y`` with ``t`` in [0, 1] and y on a face
+  at a non-zero bound, where ``||y||_1 >= r`` (r = the smallest non-zero |bound|).  ``eps1 ||y||_1 - V(y)
+  <= ub <= (ub / r) ||y||_1`` there, so ``V(x) >= (eps1 - ub / r) ||x||_1`` on the region.
+* decrease, V bias-free, the closed loop homogeneous on ``H = s region`` (``verifier.splitting``), and
+  positivity proven with ``eps1' > 0``: every x outside H, and every y on H's faces at non-zero bounds,
+  has ``||.||_1 >= s r`` hence ``V >= eps1' s r``, so ``V(f) - (1 - eps2) V <= ub <= ub / (eps1' s r) V``
+  there, and inside H by homogeneity: decrease holds with ``eps2 - ub / (eps1' s r)``.
+
+Otherwise only the additive form is claimed.  Every delta is rounded up, every eps down.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from verifier.certificate import Certificate
+from verifier.results import ProvenClaim
+from verifier.splitting import contains_origin
+
+
+def _div_up(a: float, b: float) -> float:
+    """``a / b`` rounded towards +inf (a >= 0, b > 0)."""
+    return math.nextafter(a / b, math.inf)
+
+
+def _sub_down(a: float, b: float) -> float:
+    """``a - b`` rounded towards -inf."""
+    return math.nextafter(a - b, -math.inf)
+
+
+def smallest_nonzero_bound(cert: Certificate) -> float:
+    """r: the smallest non-zero |bound| of the region (0 if every bound is 0)."""
+    lower, upper = cert.region.arrays()
+    b = np.abs(np.concatenate([lower, upper]))
+    b = b[b > 0.0]
+    return float(b.min()) if b.size else 0.0
+
+
+def _homogeneous_box(cert: Certificate) -> str | None:
+    """Why no rate can be derived (None: V is bias-free and the region contains the origin)."""
+    lower, upper = cert.region.arrays()
+    if cert.lyapunov.has_bias:
+        return "V has biases"
+    if not contains_origin(lower, upper):
+        return "the region does not contain the origin"
+    if smallest_nonzero_bound(cert) <= 0.0:
+        return "the region is the origin"
+    return None
+
+
+def positivity_claim(cert: Certificate, upper_bound: float) -> ProvenClaim:
+    """The claim proven by ``max (eps1 ||x||_1 - V(x)) <= upper_bound`` over ``cert``'s region (V's units)."""
+    slack = max(float(upper_bound), 0.0)
+    if slack == 0.0:
+        return ProvenClaim(statement=f"V(x) >= {cert.eps1:.6g} ||x||_1 on the region, as stated",
+                           eps=cert.eps1, delta=0.0, slack=0.0, as_stated=True)
+    why = _homogeneous_box(cert)
+    if why is None:
+        delta = _div_up(slack, smallest_nonzero_bound(cert))
+        eps = _sub_down(cert.eps1, delta)
+        return ProvenClaim(
+            statement=(f"V(x) >= {eps:.6g} ||x||_1 on the region (eps1 {cert.eps1:.6g} lowered by {delta:.3g}: "
+                       f"the solver's bound {slack:.3g} over the smallest non-zero |bound|)"),
+            eps=eps, delta=delta, slack=slack, as_stated=False,
+        )
+    return ProvenClaim(
+        statement=f"V(x) >= {cert.eps1:.6g} ||x||_1 - {slack:.3g} on the region (additive only: {why})",
+        slack=slack, as_stated=False,
+    )
+
+
+def decrease_claim(cert: Certificate, upper_bound: float, homogeneous_scale: float,
+                   eps1_proven: float | None) -> ProvenClaim:
+    """The claim proven by ``max (V(f(x)) - (1 - eps2) V(x)) <= upper_bound`` over the region (V's units).
+
+    ``homogeneous_scale``: s with the closed loop positively homogeneous on ``s * region`` (0: none);
+    ``eps1_proven``: the eps1 positivity was proven with in the same run (None: not proven).
+    """
+    slack = max(float(upper_bound), 0.0)
+    if slack == 0.0:
+        return ProvenClaim(statement=f"V(f(x)) <= (1 - {cert.eps2:.6g}) V(x) on the region, as stated",
+                           eps=cert.eps2, delta=0.0, slack=0.0, as_stated=True)
+    why = _homogeneous_box(cert)
+    if why is None and not homogeneous_scale > 0.0:
+        why = "the closed loop is not positively homogeneous around 0"
+    if why is None and (eps1_proven is None or not eps1_proven > 0.0):
+        why = "positivity with eps1 > 0 was not proven in this run"
+    if why is None:
+        assert eps1_proven is not None
+        floor = eps1_proven * homogeneous_scale * smallest_nonzero_bound(cert)  # V >= floor off the hole
+        floor = math.nextafter(floor, -math.inf)
+        delta = _div_up(slack, floor) if floor > 0.0 else math.inf
+        if math.isfinite(delta):
+            eps = _sub_down(cert.eps2, delta)
+            return ProvenClaim(
+                statement=(f"V(f(x)) <= (1 - {eps:.6g}) V(x) on the region (eps2 {cert.eps2:.6g} lowered by "
+                           f"{delta:.3g}: the solver's bound {slack:.3g} over min V >= {floor:.3g} off the "
+                           f"homogeneous hole {homogeneous_scale:.4g} * region)"),
+                eps=eps, delta=delta, slack=slack, as_stated=False,
+            )
+        why = "the lower bound of V off the hole underflows"
+    return ProvenClaim(
+        statement=f"V(f(x)) <= (1 - {cert.eps2:.6g}) V(x) + {slack:.3g} on the region (additive only: {why})",
+        slack=slack, as_stated=False,
+    )

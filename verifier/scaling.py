@@ -1,0 +1,144 @@
+"""Units: every certificate is verified in units where its box and its V are of size about 1 (issue 15).
+
+Both claims are homogeneous in V: multiplying V and eps1 by ``s > 0`` changes neither, it multiplies both
+violations by ``s``.  For bias-free networks and a scaled clamp, scaling the state by ``c > 0`` is a
+symmetry too.  The solver's tolerances are absolute, so the verifier first changes units, exactly:
+
+    x = c y,   V(x) = s V_n(y),   u(x) = c u_n(y)     (c, s powers of two)
+
+The normalised certificate has the region ``region / c``; V's first-layer weights times ``c`` and its
+last layer (weights and bias) divided by ``s``; the controller's first-layer weights times ``c``, its
+last layer and clamp divided by ``c``; ``eps1 c / s``; the same ``eps2``, ``A``, ``B`` (the platoon's
+``dt``).  Then ``y+ = A y + B u_n(y)`` is the same closed loop and both violations are ``s`` times the
+normalised ones.  Multiplying a float by a power of two is exact (barring overflow and subnormals, which
+``normalise`` checks by a round trip), and so is every float64 forward pass of the normalised networks,
+so the normalised problem is *the same* problem in other units, not an approximation of it.
+
+``c`` is the power of two nearest the box's largest |bound|, ``s`` the power of two nearest V's scale
+on the box: the largest of ``|V(x)|`` and ``eps1 ||x||_1`` over a fixed set of points (the box's corners
+along each axis, its centre and 512 seeded uniform samples).  The tolerance of ``verified`` is then
+relative: ``tolerance * s`` in V's units.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from verifier.certificate import Certificate, Layer, Network, OutputBounds
+from verifier.forward import lyapunov_values
+
+SCALE_SAMPLES = 512
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Units:
+    """``x = x_scale * y`` (state, and the controller's output), ``V = v_scale * V_n``; powers of two."""
+
+    x_scale: float = 1.0
+    v_scale: float = 1.0
+
+    @property
+    def identity(self) -> bool:
+        return self.x_scale == 1.0 and self.v_scale == 1.0
+
+
+def power_of_two(value: float) -> float:
+    """The power of two nearest ``value`` (in log scale); 1 for 0, inf or NaN."""
+    if not math.isfinite(value) or value <= 0.0:
+        return 1.0
+    return math.ldexp(1.0, round(math.log2(value)))
+
+
+def scale_points(cert: Certificate) -> np.ndarray:
+    """Points of the region at which V's scale is measured: shape ``(2n + 1 + SCALE_SAMPLES, n)``."""
+    lower, upper = cert.region.arrays()
+    n = lower.shape[0]
+    centre = np.clip(np.zeros(n), lower, upper)
+    axis = np.repeat(centre[None, :], 2 * n, axis=0)
+    axis[np.arange(n), np.arange(n)] = upper
+    axis[n + np.arange(n), np.arange(n)] = lower
+    rng = np.random.default_rng(0)
+    return np.vstack([axis, centre[None, :], rng.uniform(lower, upper, size=(SCALE_SAMPLES, n))])
+
+
+def choose_units(cert: Certificate) -> Units:
+    """The units ``normalise`` uses: box and V of size about 1 (see the module doc)."""
+    lower, upper = cert.region.arrays()
+    x_scale = power_of_two(float(np.max(np.maximum(np.abs(lower), np.abs(upper)))))
+    X = scale_points(cert)
+    v = float(np.max(np.abs(lyapunov_values(cert, X))))
+    v = max(v, float(cert.eps1 * np.abs(X).sum(axis=1).max()))
+    return Units(x_scale, power_of_two(v))
+
+
+def _scaled_layers(net: Network, first: float, last: float) -> list[Layer]:
+    """``net``'s layers with the first layer's weights times ``first`` and the last layer divided by
+    ``last`` (weights and bias)."""
+    arrays = net.arrays()
+    out = []
+    for k, (W, b) in enumerate(arrays):
+        W = W * first if k == 0 else W
+        has_bias = net.layers[k].bias is not None
+        if k == len(arrays) - 1:
+            W, b = W / last, b / last
+        out.append(Layer(weight=W.tolist(), bias=b.tolist() if has_bias else None))
+    return out
+
+
+def _same(a: Network, b: Network, first: float, last: float) -> bool:
+    """``b`` maps back onto ``a`` exactly (no overflow, no precision lost to subnormals)."""
+    for k, ((Wa, ba), (Wb, bb)) in enumerate(zip(a.arrays(), b.arrays(), strict=True)):
+        f = first if k == 0 else 1.0
+        g = last if k == len(a.layers) - 1 else 1.0
+        if not (np.array_equal(Wb * g / f, Wa) and np.array_equal(bb * g, ba)):
+            return False
+    return True
+
+
+def normalise(cert: Certificate, units: Units) -> Certificate:
+    """The same certificate in the units ``units`` (module doc); ``cert`` itself where they are the identity.
+
+    Raises ``ValueError`` if a weight would overflow or lose bits (the caller then keeps ``cert``'s units).
+    """
+    if units.identity:
+        return cert
+    c, s = units.x_scale, units.v_scale
+    lower, upper = cert.region.arrays()
+    lyap = cert.lyapunov.model_copy(update={"layers": _scaled_layers(cert.lyapunov, c, s)})
+    ctrl_layers = _scaled_layers(cert.controller, c, c)
+    ob = cert.controller.output_bounds
+    bounds = None if ob is None else OutputBounds(
+        lower=[v / c for v in ob.lower], upper=[v / c for v in ob.upper]
+    )
+    ctrl = cert.controller.model_copy(update={"layers": ctrl_layers, "output_bounds": bounds})
+    region = cert.region.model_copy(update={"lower": (lower / c).tolist(), "upper": (upper / c).tolist()})
+    out = cert.model_copy(update={"lyapunov": lyap, "controller": ctrl, "region": region,
+                                  "eps1": cert.eps1 * c / s})
+    exact = (
+        _same(cert.lyapunov, lyap, c, s) and _same(cert.controller, ctrl, c, c)
+        and np.array_equal(out.region.arrays()[0] * c, lower) and np.array_equal(out.region.arrays()[1] * c, upper)
+        and out.eps1 * s / c == cert.eps1
+        and (ob is None or all(v * c == w for v, w in zip(bounds.lower + bounds.upper, ob.lower + ob.upper,
+                                                             strict=True)))
+    )
+    if not exact:
+        raise ValueError(f"the units x = {c:g} y, V = {s:g} V_n are not exact for this certificate")
+    return out
+
+
+
+def normalised(cert: Certificate) -> tuple[Units, Certificate]:
+    """``choose_units(cert)`` and the certificate in them, or the identity units and ``cert`` itself
+    where those are not exact (a warning is logged)."""
+    units = choose_units(cert)
+    try:
+        return units, normalise(cert, units)
+    except ValueError as exc:
+        log.warning("%s: verifying in the certificate's own units", exc)
+        return Units(), cert
