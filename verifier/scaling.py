@@ -9,9 +9,12 @@ symmetry too.  The solver's tolerances are absolute, so the verifier first chang
 The normalised certificate has the region ``region / c``; V's first-layer weights times ``c`` and its
 last layer (weights and bias) divided by ``s``; the controller's first-layer weights times ``c``, its
 last layer and clamp divided by ``c``; ``eps1 c / s``; the same ``eps2``, ``A``, ``B`` (the platoon's
-``dt``).  Then ``y+ = A y + B u_n(y)`` is the same closed loop and both violations are ``s`` times the
-normalised ones.  Multiplying a float by a power of two is exact (barring overflow and subnormals, which
-``normalise`` checks by a round trip), and so is every float64 forward pass of the normalised networks,
+``dt``).  Every hidden neuron is rescaled too (its row and bias times a power of two r, its column in
+the next layer divided by r: ``sigma(r z) = r sigma(z)``), so that its pre-activation on the box is
+about 1 as well; otherwise a network whose hidden units are tiny keeps them tiny.  Then
+``y+ = A y + B u_n(y)`` is the same closed loop and both violations are ``s`` times the normalised ones.
+Multiplying a float by a power of two is exact (barring overflow and subnormals, which ``normalise``
+checks by a round trip), and so is every float64 forward pass of the normalised networks,
 so the normalised problem is *the same* problem in other units, not an approximation of it.
 
 ``c`` is the power of two nearest the box's largest |bound|, ``s`` the power of two nearest V's scale
@@ -29,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from verifier.certificate import Certificate, Layer, Network, OutputBounds
+from verifier.closed_loop import closed_loop
 from verifier.forward import lyapunov_values
 
 SCALE_SAMPLES = 512
@@ -77,28 +81,30 @@ def choose_units(cert: Certificate) -> Units:
     return Units(x_scale, power_of_two(v))
 
 
-def _scaled_layers(net: Network, first: float, last: float) -> list[Layer]:
-    """``net``'s layers with the first layer's weights times ``first`` and the last layer divided by
-    ``last`` (weights and bias)."""
+def _rescaled(net: Network, in_scale: float, out_scale: float, Y: np.ndarray) -> Network:
+    """``net`` for inputs ``y = x / in_scale`` and outputs divided by ``out_scale``, every hidden neuron
+    rescaled by a power of two so that its pre-activation on the points ``Y`` (shape ``(b, in)``) is at
+    most about 1: row i of layer k and its bias times ``r_i``, column i of layer k+1 divided by it
+    (``sigma(r z) = r sigma(z)`` for r > 0).  Raises ``ValueError`` if a weight does not map back exactly."""
     arrays = net.arrays()
+    slope = net.activation.slope
+    prev = np.full(arrays[0][0].shape[1], 1.0 / in_scale)  # r_{-1}: y = x r_{-1}
     out = []
     for k, (W, b) in enumerate(arrays):
-        W = W * first if k == 0 else W
-        has_bias = net.layers[k].bias is not None
         if k == len(arrays) - 1:
-            W, b = W / last, b / last
-        out.append(Layer(weight=W.tolist(), bias=b.tolist() if has_bias else None))
-    return out
-
-
-def _same(a: Network, b: Network, first: float, last: float) -> bool:
-    """``b`` maps back onto ``a`` exactly (no overflow, no precision lost to subnormals)."""
-    for k, ((Wa, ba), (Wb, bb)) in enumerate(zip(a.arrays(), b.arrays(), strict=True)):
-        f = first if k == 0 else 1.0
-        g = last if k == len(a.layers) - 1 else 1.0
-        if not (np.array_equal(Wb * g / f, Wa) and np.array_equal(bb * g, ba)):
-            return False
-    return True
+            r = np.full(W.shape[0], 1.0 / out_scale)
+        else:
+            z = Y @ (W / prev[None, :]).T + b
+            r = np.array([1.0 / power_of_two(float(m)) if m > 0 else 1.0 for m in np.abs(z).max(axis=0)])
+        Wn, bn = W * r[:, None] / prev[None, :], b * r
+        if not (np.array_equal(Wn / r[:, None] * prev[None, :], W) and np.array_equal(bn / r, b)):
+            raise ValueError(f"the units x = {in_scale:g} y are not exact for this certificate")
+        if k < len(arrays) - 1:
+            zn = Y @ Wn.T + bn
+            Y = np.maximum(zn, slope * zn)
+        out.append(Layer(weight=Wn.tolist(), bias=bn.tolist() if net.layers[k].bias is not None else None))
+        prev = r
+    return net.model_copy(update={"layers": out})
 
 
 def normalise(cert: Certificate, units: Units) -> Certificate:
@@ -110,26 +116,23 @@ def normalise(cert: Certificate, units: Units) -> Certificate:
         return cert
     c, s = units.x_scale, units.v_scale
     lower, upper = cert.region.arrays()
-    lyap = cert.lyapunov.model_copy(update={"layers": _scaled_layers(cert.lyapunov, c, s)})
-    ctrl_layers = _scaled_layers(cert.controller, c, c)
+    Y = scale_points(cert) / c  # points of the normalised box
+    lyap = _rescaled(cert.lyapunov, c, s, Y)
+    loop_inputs = closed_loop(cert).inputs
+    Yc = np.vstack([Y[:, idx] for idx in loop_inputs])
+    ctrl = _rescaled(cert.controller, c, c, Yc)
     ob = cert.controller.output_bounds
-    bounds = None if ob is None else OutputBounds(
-        lower=[v / c for v in ob.lower], upper=[v / c for v in ob.upper]
-    )
-    ctrl = cert.controller.model_copy(update={"layers": ctrl_layers, "output_bounds": bounds})
+    if ob is not None:
+        bounds = OutputBounds(lower=[v / c for v in ob.lower], upper=[v / c for v in ob.upper])
+        if not all(v * c == w for v, w in zip(bounds.lower + bounds.upper, ob.lower + ob.upper, strict=True)):
+            raise ValueError(f"the units x = {c:g} y are not exact for the clamp")
+        ctrl = ctrl.model_copy(update={"output_bounds": bounds})
     region = cert.region.model_copy(update={"lower": (lower / c).tolist(), "upper": (upper / c).tolist()})
-    out = cert.model_copy(update={"lyapunov": lyap, "controller": ctrl, "region": region,
-                                  "eps1": cert.eps1 * c / s})
-    exact = (
-        _same(cert.lyapunov, lyap, c, s) and _same(cert.controller, ctrl, c, c)
-        and np.array_equal(out.region.arrays()[0] * c, lower) and np.array_equal(out.region.arrays()[1] * c, upper)
-        and out.eps1 * s / c == cert.eps1
-        and (ob is None or all(v * c == w for v, w in zip(bounds.lower + bounds.upper, ob.lower + ob.upper,
-                                                             strict=True)))
-    )
-    if not exact:
-        raise ValueError(f"the units x = {c:g} y, V = {s:g} V_n are not exact for this certificate")
-    return out
+    nlo, nhi = region.arrays()
+    eps1 = cert.eps1 * c / s
+    if not (np.array_equal(nlo * c, lower) and np.array_equal(nhi * c, upper) and eps1 * s / c == cert.eps1):
+        raise ValueError(f"the units x = {c:g} y, V = {s:g} V_n are not exact for the region or eps1")
+    return cert.model_copy(update={"lyapunov": lyap, "controller": ctrl, "region": region, "eps1": eps1})
 
 
 
