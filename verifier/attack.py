@@ -17,18 +17,27 @@ The search, all vectorised with numpy (the service image has no torch):
    last step, kept when the float64 violation improves;
 
 repeated with fresh samples until the time budget is spent (prove mode: until a violation > 0).
+
+``polish`` then (worst mode) searches neighbourhoods of the best point exactly: the condition's MILP on
+the box ``x* +- rho (upper - lower)`` (intersected with the region) for growing rho, recentred at every
+improvement.  Small boxes have few unstable neurons, so these MILPs solve in milliseconds to a second;
+measured on the reference certificates, sampling and PGD alone stop 4% below the worst of t05 (a local
+maximum), the neighbourhood MILPs reach it.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from verifier.certificate import Certificate, Network
 from verifier.closed_loop import closed_loop
+from verifier.conditions import build_condition
 from verifier.forward import VIOLATIONS
+from verifier.highs_backend import SolveOptions, SolveStatus, solve_milp
 from verifier.results import Condition
 
 SAMPLES = 4096
@@ -36,6 +45,8 @@ CORNERS = 1024
 STARTS = 64
 STEPS = 120
 STEP0, STEP_END = 0.05, 5e-4
+POLISH_RADII = (0.05, 0.1, 0.2, 0.4)  # neighbourhood half-widths, fractions of the box's widths
+POLISH_SOLVE_S = 2.0  # time limit of one neighbourhood MILP
 
 
 class _Net:
@@ -174,10 +185,12 @@ def _coordinate_search(obj: Objective, X: np.ndarray, lo: np.ndarray, hi: np.nda
 
 
 def attack(cert: Certificate, condition: Condition, lower: np.ndarray, upper: np.ndarray, time_s: float,
-           stop_at_violation: bool = False, seed: int = 0) -> AttackResult:
+           stop_at_violation: bool = False, seed: int = 0, rounds: int | None = None,
+           on_improve: Callable[[float], None] | None = None) -> AttackResult:
     """Search the box ``[lower, upper]`` for the largest violation of ``condition`` for about ``time_s``
-    seconds (at least one round).  ``stop_at_violation``: return at the first point with violation > 0
-    (prove mode).  The returned violation is the reference float64 value at the returned point."""
+    seconds (at least one round, at most ``rounds``).  ``stop_at_violation``: return at the first point
+    with violation > 0 (prove mode).  The returned violation is the reference float64 value at the
+    returned point.  ``on_improve(violation)`` is called at every improvement of the best."""
     start = time.perf_counter()
     obj = Objective(cert, condition)
     rng = np.random.default_rng(seed)
@@ -187,6 +200,7 @@ def attack(cert: Certificate, condition: Condition, lower: np.ndarray, upper: np
     best_v = -np.inf
     evaluations = 0
     first: float | None = None
+    done = 0
 
     def offer(X: np.ndarray, v: np.ndarray) -> bool:
         """Keep the best row (re-evaluated by the reference pass); True if it violates."""
@@ -196,6 +210,8 @@ def attack(cert: Certificate, condition: Condition, lower: np.ndarray, upper: np
         ref = float(obj.value(x)[0])
         if ref > best_v:
             best_x, best_v = x, ref
+            if on_improve is not None:
+                on_improve(ref)
         if first is None and best_v > 0.0:
             first = time.perf_counter() - start
         return best_v > 0.0
@@ -220,6 +236,47 @@ def attack(cert: Certificate, condition: Condition, lower: np.ndarray, upper: np
         evaluations += 8 * 4 * n * 2
         if offer(C, obj.value_and_grad(C)[0]) and stop_at_violation:
             break
-        if time.perf_counter() - start >= time_s:
+        done += 1
+        if time.perf_counter() - start >= time_s or (rounds is not None and done >= rounds):
             break
     return AttackResult(best_x, best_v, evaluations, time.perf_counter() - start, first)
+
+
+def polish(cert: Certificate, condition: Condition, found: AttackResult, lower: np.ndarray, upper: np.ndarray,
+           time_s: float, on_improve: Callable[[float], None] | None = None) -> AttackResult:
+    """Improve ``found`` by exact MILPs on neighbourhoods of its point (module doc) for about ``time_s``
+    seconds: radii ``POLISH_RADII`` in turn, the same radius again after an improvement, stopping at a
+    neighbourhood MILP that runs out of time.  Returns ``found`` itself if nothing better was found; the
+    violation is, as always, the reference float64 value at the point."""
+    if found.point is None or not time_s > 0.0:
+        return found
+    start = time.perf_counter()
+    x, v = found.point, found.violation
+    evaluations = 0
+    radii = list(POLISH_RADII)
+    while radii:
+        left = time_s - (time.perf_counter() - start)
+        if left <= 0.0:
+            break
+        rho = radii[0]
+        lo = np.maximum(lower, x - rho * (upper - lower))
+        hi = np.minimum(upper, x + rho * (upper - lower))
+        problem = build_condition(cert, condition, lo, hi, "symbolic")
+        result = solve_milp(problem.milp, SolveOptions(cutoff=v, start=x, time_limit_s=min(POLISH_SOLVE_S, left)))
+        evaluations += 1
+        improved = False
+        if result.solution is not None:
+            p = np.clip(result.solution[: problem.n], lo, hi)
+            pv = float(VIOLATIONS[condition](cert, p)[0])
+            if pv > v:
+                x, v, improved = p, pv, True
+                if on_improve is not None:
+                    on_improve(pv)
+        if result.status is SolveStatus.TIME_LIMIT and not improved:
+            break
+        if not improved:
+            radii.pop(0)
+    if v <= found.violation:
+        return found
+    return AttackResult(x, v, found.evaluations + evaluations, found.time_s + time.perf_counter() - start,
+                        found.first_violation_s)

@@ -8,8 +8,10 @@ units).  Where positive homogeneity holds the slack becomes a rate (derivation i
   <= ub <= (ub / r) ||y||_1`` there, so ``V(x) >= (eps1 - ub / r) ||x||_1`` on the region.
 * decrease, V bias-free, the closed loop homogeneous on ``H = s region`` (``verifier.splitting``), and
   positivity proven with ``eps1' > 0``: every x outside H, and every y on H's faces at non-zero bounds,
-  has ``||.||_1 >= s r`` hence ``V >= eps1' s r``, so ``V(f) - (1 - eps2) V <= ub <= ub / (eps1' s r) V``
-  there, and inside H by homogeneity: decrease holds with ``eps2 - ub / (eps1' s r)``.
+  is ``t z`` with z on the region's faces at non-zero bounds and ``t >= s``, so ``V >= s m`` there,
+  m = ``max(eps1' r, rho)`` a lower bound of V on those faces (rho: the region of attraction's proven
+  min of V on them, where computed).  So ``V(f) - (1 - eps2) V <= ub <= ub / (s m) V`` there, and inside
+  H by homogeneity: decrease holds with ``eps2 - ub / (s m)``.
 
 Otherwise only the additive form is claimed.  Every delta is rounded up, every eps down.
 """
@@ -77,11 +79,13 @@ def positivity_claim(cert: Certificate, upper_bound: float) -> ProvenClaim:
 
 
 def decrease_claim(cert: Certificate, upper_bound: float, homogeneous_scale: float,
-                   eps1_proven: float | None) -> ProvenClaim:
+                   eps1_proven: float | None, boundary_min_v: float | None = None) -> ProvenClaim:
     """The claim proven by ``max (V(f(x)) - (1 - eps2) V(x)) <= upper_bound`` over the region (V's units).
 
     ``homogeneous_scale``: s with the closed loop positively homogeneous on ``s * region`` (0: none);
-    ``eps1_proven``: the eps1 positivity was proven with in the same run (None: not proven).
+    ``eps1_proven``: the eps1 positivity was proven with in the same run (None: not proven);
+    ``boundary_min_v``: a proven lower bound of V on the faces at non-zero bounds (the region of
+    attraction's rho), a better floor than ``eps1_proven * r`` where known.
     """
     slack = max(float(upper_bound), 0.0)
     if slack == 0.0:
@@ -94,7 +98,8 @@ def decrease_claim(cert: Certificate, upper_bound: float, homogeneous_scale: flo
         why = "positivity with eps1 > 0 was not proven in this run"
     if why is None:
         assert eps1_proven is not None
-        floor = eps1_proven * homogeneous_scale * smallest_nonzero_bound(cert)  # V >= floor off the hole
+        on_faces = max(eps1_proven * smallest_nonzero_bound(cert), boundary_min_v or 0.0)
+        floor = homogeneous_scale * on_faces  # V >= floor off the hole
         floor = math.nextafter(floor, -math.inf)
         delta = _div_up(slack, floor) if floor > 0.0 else math.inf
         if math.isfinite(delta):
@@ -103,7 +108,7 @@ def decrease_claim(cert: Certificate, upper_bound: float, homogeneous_scale: flo
                 statement=(f"V(f(x)) <= (1 - {eps:.6g}) V(x) on the region (eps2 {cert.eps2:.6g} lowered by "
                            f"{delta:.3g}: the solver's bound {slack:.3g} over min V >= {floor:.3g} off the "
                            f"homogeneous hole {homogeneous_scale:.4g} * region)"),
-                eps=eps, delta=delta, slack=slack, as_stated=False,
+                eps=eps, delta=delta, slack=slack, as_stated=False, hole_scale=homogeneous_scale,
             )
         why = "the lower bound of V off the hole underflows"
     return ProvenClaim(

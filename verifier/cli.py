@@ -28,6 +28,16 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _nonnegative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
 def _nonnegative_int(text: str) -> int:
     try:
         value = int(text)
@@ -58,7 +68,9 @@ def _add_solver_flags(p: argparse.ArgumentParser, default_time_limit: float | No
     p.add_argument("--split-after", type=_positive_float, default=None, metavar="S",
                    help="input-space branch and bound: halve a sub-box whose MILP is not done after S seconds")
     p.add_argument("--tolerance", type=_positive_float, default=1e-6,
-                   help="verified means proven max violation <= this (default: %(default)g)")
+                   help="verified means proven max violation <= this times V's scale on the box (default: %(default)g)")
+    p.add_argument("--attack-time", type=_nonnegative_float, default=VerifyOptions.attack_time_s, metavar="S",
+                   help="seconds of sampling + projected gradient before the MILPs; 0: off (default: %(default)g)")
     p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
 
 
@@ -90,6 +102,7 @@ def _options(args: argparse.Namespace, conditions: tuple[str, ...]) -> VerifyOpt
         mode=args.mode, time_limit_s=args.time_limit, tolerance=args.tolerance, bounds=args.bounds,
         use_cutoff=not args.no_cutoff, split=args.split, workers=args.workers, progress=progress,
         leaf_time_s=args.split_after, ray_address=args.ray_address, reduce_binaries=not args.no_reductions,
+        attack_time_s=args.attack_time,
     )
 
 
@@ -103,6 +116,8 @@ def _summary(report: VerificationReport) -> str:
         elif r.upper_bound is not None:
             line += f"  upper_bound {r.upper_bound:.3g}"
         lines.append(line + f"\n           {r.message}")
+        if r.proven is not None:
+            lines.append(f"           proven: {r.proven.statement}")
     if report.region_of_attraction is not None:
         roa = report.region_of_attraction
         lines.append(f"region of attraction: V(x) <= {roa.rho:.6g} ({100 * roa.box_fraction:.1f}% of the box)")

@@ -128,9 +128,27 @@ def _make_highs(milp: Milp, options: SolveOptions) -> highspy.Highs:
     if status == highspy.HighsStatus.kError:
         raise RuntimeError("HiGHS rejected the model")
     if options.start is not None:
-        k = int(options.start.shape[0])
-        h.setSolution(k, np.arange(k, dtype=np.int32), np.asarray(options.start, dtype=np.float64))
+        full = complete_start(milp, options.start)
+        if full is not None:
+            h.setSolution(full.shape[0], np.arange(full.shape[0], dtype=np.int32), full)
     return h
+
+
+def complete_start(milp: Milp, x: np.ndarray, time_limit_s: float = 1.0) -> np.ndarray | None:
+    """Every column's value at the point whose first ``len(x)`` columns are ``x``: the MILP with those
+    columns fixed, solved (milliseconds: the binaries are then determined).  HiGHS's own completion of a
+    partial ``setSolution`` was measured to take seconds, beyond the time limit, and then not be used.
+    None if the fixed model has no solution within ``time_limit_s``."""
+    k = int(x.shape[0])
+    lower, upper = milp.col_lower.copy(), milp.col_upper.copy()
+    x = np.clip(np.asarray(x, dtype=np.float64), lower[:k], upper[:k])
+    lower[:k] = upper[:k] = x
+    fixed = Milp(milp.c, milp.offset, lower, upper, milp.integrality, milp.A, milp.row_lower, milp.row_upper)
+    h = _make_highs(fixed, SolveOptions(time_limit_s=time_limit_s))
+    run_highs(h)
+    if h.getInfo().primal_solution_status != 2:  # kSolutionStatusFeasible
+        return None
+    return np.asarray(h.getSolution().col_value, dtype=np.float64)
 
 
 def solve_milp(

@@ -40,6 +40,8 @@ class ProvenClaim(BaseModel):
     delta: float | None = Field(None, description="the certificate's eps minus `eps` (rounded up)")
     slack: float = 0.0
     as_stated: bool = Field(description="the certificate's claim itself is proven (slack 0)")
+    hole_scale: float | None = Field(None, description="decrease: the closed loop is positively homogeneous "
+                                                       "on hole_scale * region (what the rate relies on)")
 
 
 class ConditionResult(BaseModel):
@@ -116,8 +118,9 @@ class VerifyOptions:
     ``worst`` returns the exact worst-case counterexample.  ``time_limit_s`` bounds each condition
     (None: no limit).  ``tolerance``: verified means the proven max violation is <= this, relative to
     V's scale on the region (``verifier.scaling``: the MILPs are solved in units where V is about 1).
-    ``attack_time_s``: seconds of sampling and projected gradient on the float64 forward pass before the
-    MILPs (``verifier.attack``; 0 turns it off).
+    ``attack_time_s``: seconds of attack before the MILPs (``verifier.attack``: sampling and projected
+    gradient on the float64 forward pass, then in worst mode exact MILPs on neighbourhoods of the best
+    point; prove mode runs one round of sampling only), at most a quarter of ``time_limit_s``; 0: off.
     ``bounds``: pre-activation bounds, ``ibp`` (interval), ``symbolic`` (intervals on the MILP's affine
     expressions, successor state through A x + B u) or ``lp`` (symbolic, then LP tightening of the neurons
     still unstable).  ``use_cutoff``: False gives the plain maximisation (the benchmarks' naive baseline).
@@ -139,7 +142,7 @@ class VerifyOptions:
     mode: Mode = "prove"
     time_limit_s: float | None = None
     tolerance: float = 1e-6
-    attack_time_s: float = 2.0
+    attack_time_s: float = 4.0
     bounds: BoundsMethod = "lp"
     use_cutoff: bool = True
     split: Literal["none", "faces", "auto"] = "auto"

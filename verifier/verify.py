@@ -14,6 +14,7 @@ For each condition: plan the sub-boxes (``verifier.splitting``), build each MILP
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import threading
@@ -22,7 +23,7 @@ from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
 import numpy as np
 
-from verifier.attack import AttackResult, attack
+from verifier.attack import AttackResult, attack, polish
 from verifier.certificate import Certificate
 from verifier.claims import decrease_claim, positivity_claim
 from verifier.forward import VIOLATIONS
@@ -32,6 +33,7 @@ from verifier.results import (
     Condition,
     ConditionResult,
     Progress,
+    ProgressCallback,
     Status,
     VerificationReport,
     VerifyOptions,
@@ -177,17 +179,24 @@ def _race(
 
 
 def _attack(cert: Certificate, condition: Condition, options: VerifyOptions, started: float) -> AttackResult | None:
-    """The attack on the whole region (``verifier.attack``), a quarter of the time limit at most."""
+    """The attack on the whole region (``verifier.attack``) within ``attack_time_s`` (a quarter of the time
+    limit at most): prove mode one round of sampling and PGD; worst mode sampling and PGD for 40% of the
+    budget, then the neighbourhood MILPs (``polish``)."""
     budget = options.attack_time_s
     if options.time_limit_s is not None:
         budget = min(budget, 0.25 * options.time_limit_s)
     if not budget > 0.0:
         return None
     lower, upper = cert.region.arrays()
-    found = attack(cert, condition, lower, upper, budget, stop_at_violation=options.mode == "prove")
-    if options.progress is not None and found.point is not None:
-        options.progress(Progress(condition, time.perf_counter() - started, None, found.violation, 0))
-    return found
+
+    def improved(violation: float) -> None:
+        if options.progress is not None:
+            options.progress(Progress(condition, time.perf_counter() - started, None, violation, 0))
+
+    if options.mode == "prove":  # one round: a certificate that holds should not pay for the search
+        return attack(cert, condition, lower, upper, budget, stop_at_violation=True, rounds=1, on_improve=improved)
+    found = attack(cert, condition, lower, upper, 0.4 * budget, on_improve=improved)
+    return polish(cert, condition, found, lower, upper, budget - (time.perf_counter() - started), improved)
 
 
 def verify_condition(cert: Certificate, condition: Condition, options: VerifyOptions,
@@ -205,6 +214,8 @@ def verify_condition(cert: Certificate, condition: Condition, options: VerifyOpt
         units, cert = normalised(original)
     else:
         cert = normalise(original, units)
+    if options.progress is not None and units.v_scale != 1.0:
+        options = dataclasses.replace(options, progress=_in_v_units(options.progress, units.v_scale))
     found = _attack(cert, condition, options, started)
     if options.mode == "prove" and found is not None and found.violation > 0.0:
         return _in_units(original, condition, units, ConditionResult(
@@ -212,7 +223,7 @@ def verify_condition(cert: Certificate, condition: Condition, options: VerifyOpt
             mode=options.mode, tolerance=options.tolerance, solve_time_s=time.perf_counter() - started,
             subproblems=0, bounds=options.bounds,
             message=(f"a counterexample found by the attack (sampling + projected gradient, {found.evaluations} "
-                     f"points in {found.time_s:.2f} s); no MILP solved"),
+                     f"evaluations in {found.time_s:.2f} s); no MILP solved"),
         ), None)
     plan = plan_split(cert, condition, options.bounds, options.split != "none")
     # the largest boxes first: they hold the hardest sub-problems
@@ -250,8 +261,8 @@ def verify_condition(cert: Certificate, condition: Condition, options: VerifyOpt
         split_note += f"; {shared.splits} sub-boxes split in halves after {options.leaf_time_s:g} s each"
     if found is not None and found.point is not None:
         by = "the attack" if shared.best_point is found.point else "the MILP"
-        split_note += (f"; attack: best {found.violation:.4g} in {found.time_s:.2f} s ({found.evaluations} points), "
-                       f"best point from {by}")
+        split_note += (f"; attack: best {found.violation * units.v_scale:.6g} in {found.time_s:.2f} s "
+                       f"({found.evaluations} evaluations), best point from {by}")
     if max_violation is not None and max_violation > 0.0:
         worst = options.mode == "worst" and all(shared.proven)
         msg = "worst case (proven)" if worst else "a counterexample (not proven worst)"
@@ -277,6 +288,18 @@ def verify_condition(cert: Certificate, condition: Condition, options: VerifyOpt
         )
     scale = plan.scale if plan.kind != "whole" or plan.scale > 0 else 0.0
     return _in_units(original, condition, units, result, (scale, eps1_proven))
+
+
+def _in_v_units(progress: ProgressCallback, v_scale: float) -> ProgressCallback:
+    """``progress`` fed with bounds and violations in V's own units (the solver works in V / v_scale)."""
+
+    def scale(v: float | None) -> float | None:
+        return None if v is None else v * v_scale
+
+    def report(p: Progress) -> None:
+        progress(dataclasses.replace(p, best_bound=scale(p.best_bound), best_violation=scale(p.best_violation)))
+
+    return report
 
 
 def _in_units(cert: Certificate, condition: Condition, units: Units, result: ConditionResult,
@@ -317,4 +340,9 @@ def verify_certificate(cert: Certificate, options: VerifyOptions | None = None) 
         roa = region_of_attraction(ncert, options)
         if roa is not None:
             roa = roa.model_copy(update={"rho": roa.rho * units.v_scale})
+            dec = results["decrease"]
+            if dec.proven is not None and dec.proven.hole_scale is not None and dec.upper_bound is not None:
+                # rho bounds V on the faces far better than eps1 * r: a sharper rate (verifier.claims)
+                sharper = decrease_claim(cert, dec.upper_bound, dec.proven.hole_scale, eps1_proven, roa.rho)
+                results["decrease"] = dec.model_copy(update={"proven": sharper})
     return VerificationReport(verified=verified, conditions=results, region_of_attraction=roa)

@@ -1,0 +1,92 @@
+"""The attack (sampling + projected gradient on the float64 forward pass) and its use by the verifier."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from verifier.attack import Objective, attack
+from verifier.certificate import load_certificate
+from verifier.forward import VIOLATIONS
+from verifier.known_cases import platoon_case, scalar_case
+from verifier.results import Status, VerifyOptions
+from verifier.verify import verify_certificate
+
+from .factories import LINEAR_2D, random_certificate
+
+DATA = Path(__file__).resolve().parent / "data"
+KNOWN_WORST = {"worst-mode-r17": 0.51305, "worst-mode-t05": 1.22381}  # Gurobi-proven (data/README.md)
+
+
+def _certs():
+    return [random_certificate(1), random_certificate(2, v_bias=True, clamp=0.1),
+            random_certificate(3, system=LINEAR_2D), random_certificate(4, system={"kind": "platoon", "vehicles": 3,
+                                                                                   "dt": 0.2}),
+            load_certificate(DATA / "worst-mode-t05.json")]
+
+
+@pytest.mark.parametrize("condition", ["positivity", "decrease"])
+@pytest.mark.parametrize("cert", _certs(), ids=["platoon", "v-bias-clamped", "linear", "platoon3", "t05"])
+def test_objective_matches_the_reference_pass_and_finite_differences(cert, condition, rng):
+    obj = Objective(cert, condition)
+    lo, hi = cert.region.arrays()
+    X = rng.uniform(lo, hi, size=(300, lo.shape[0]))
+    v, g = obj.value_and_grad(X)
+    np.testing.assert_array_equal(v, VIOLATIONS[condition](cert, X))
+    h = 1e-7
+    E = np.eye(lo.shape[0])
+    fd = np.stack([(obj.value(X + h * E[k]) - obj.value(X - h * E[k])) / (2 * h) for k in range(lo.shape[0])], 1)
+    # piecewise linear: the gradient is exact away from kinks, which a few samples may straddle
+    close = np.all(np.abs(fd - g) <= 1e-5 * (1 + np.abs(g)), axis=1)
+    assert close.mean() > 0.9
+
+
+@pytest.mark.parametrize("cert", _certs(), ids=["platoon", "v-bias-clamped", "linear", "platoon3", "t05"])
+def test_attack_returns_a_point_in_the_box_with_its_float64_value(cert):
+    lo, hi = cert.region.arrays()
+    for condition in ("positivity", "decrease"):
+        r = attack(cert, condition, lo, hi, 0.0)
+        assert r.point is not None and np.all(r.point >= lo) and np.all(r.point <= hi)
+        assert r.violation == float(VIOLATIONS[condition](cert, r.point)[0])
+        # better than the samples it started from
+        X = np.random.default_rng(0).uniform(lo, hi, size=(2000, lo.shape[0]))
+        assert r.violation >= VIOLATIONS[condition](cert, X).max() - 1e-12
+
+
+def test_attack_reaches_the_closed_form_worst_of_a_scalar_system():
+    cert, worst = scalar_case(0.9, 0.2, 0.5, 2.0, eps2=0.05)
+    r = attack(cert, "decrease", *cert.region.arrays(), 0.0)
+    assert r.violation == pytest.approx(worst, rel=1e-9)
+
+
+@pytest.mark.parametrize("name", sorted(KNOWN_WORST))
+def test_reference_cases_worst_mode_within_one_percent(name):
+    """Issue 15: worst mode used to return unknown (r17, 0.0 after 120 s) or 0.104 (t05, worst 1.224)."""
+    cert = load_certificate(DATA / f"{name}.json")
+    report = verify_certificate(cert, VerifyOptions(conditions=("decrease",), mode="worst", time_limit_s=60))
+    r = report.conditions["decrease"]
+    assert r.status is Status.VIOLATED
+    assert r.max_violation == float(VIOLATIONS["decrease"](cert, np.asarray(r.counterexample))[0])
+    assert r.max_violation <= KNOWN_WORST[name] * (1 + 1e-4)  # never above a proven optimum
+    assert r.max_violation >= 0.99 * KNOWN_WORST[name]
+
+
+def test_prove_mode_stops_at_the_attacks_counterexample():
+    case = platoon_case(2, holds=False)
+    report = verify_certificate(case.certificate, VerifyOptions(mode="prove", time_limit_s=60))
+    for name, r in report.conditions.items():
+        assert r.status is Status.VIOLATED
+        assert r.subproblems == 0 and "attack" in r.message
+        x = np.asarray(r.counterexample)
+        assert r.max_violation == float(VIOLATIONS[name](case.certificate, x)[0]) > 0
+
+
+def test_attack_never_turns_a_holding_case_violated():
+    for vehicles in (1, 2):
+        case = platoon_case(vehicles, holds=True)
+        report = verify_certificate(case.certificate, VerifyOptions(mode="worst", time_limit_s=60))
+        assert report.verified, report
+        for r in report.conditions.values():
+            assert r.max_violation is None or r.max_violation <= 0.0
