@@ -2,14 +2,18 @@
 worst value against the known optimum (issue 15).
 
 Cases: the two Gurobi-proven reference certificates (``tests/verifier/data/worst-mode-*.json``, copies of
-``../shared/cases``) and the closed-form violated platoon cases ``platoon-N{n}-fails`` (their worst decrease
-violation is not known in closed form: the column reports the best value any run found).  Each case runs
+``../shared/cases``) and the closed-form violated platoon cases ``platoon-N{n}-fails`` of the benchmark suite
+(their worst decrease violation is not known in closed form; a "worst case (proven)" run gives it).  Each case runs
 ``verify --mode worst --condition decrease`` with the given time limit; the time to the first counterexample
 is when the progress callback first reports a violation > 0 (the MILP incumbent, or the attack's float64
-point).  Results go to ``bench/results/attack.json`` and a markdown table ``bench/results/attack.md``.
+point; a MILP incumbent may still fail the float64 re-check, the final status says what survived).  Then
+the same in prove mode: its verdict and wall time.  Results go to ``bench/results/attack_LABEL.json`` and a
+markdown table ``bench/results/attack_LABEL.md``.
 
-    python bench/bench_attack.py --time-limit 120 --label after
+    PYTHONPATH=. python bench/bench_attack.py --time-limit 120 --label after
     PYTHONPATH=/path/to/old/tree python bench/bench_attack.py --time-limit 120 --label before
+
+(``PYTHONPATH`` picks the tree whose ``verifier`` is measured; without it the installed one is used.)
 """
 
 from __future__ import annotations
@@ -58,8 +62,12 @@ def run(name: str, cert: Certificate, known: float | None, time_limit: float) ->
     wall = time.perf_counter() - start
     if res.max_violation is not None and res.max_violation > 0.0 and not first:
         first.append(wall)  # found without a progress report (a fast solve)
+    t0 = time.perf_counter()
+    prove = verify_certificate(cert, VerifyOptions(conditions=("decrease",), mode="prove", time_limit_s=time_limit))
+    prove_s = time.perf_counter() - t0
     row = dict(case=name, status=res.status.value, worst=res.max_violation, known=known,
-               first_cex_s=first[0] if first else None, time_s=wall, message=res.message)
+               first_cex_s=first[0] if first else None, time_s=wall, message=res.message,
+               prove_status=prove.conditions["decrease"].status.value, prove_s=prove_s)
     if known is not None and res.max_violation is not None:
         row["gap_pct"] = 100.0 * (known - res.max_violation) / known
     return row
@@ -68,7 +76,7 @@ def run(name: str, cert: Certificate, known: float | None, time_limit: float) ->
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--time-limit", type=float, default=120.0)
-    p.add_argument("--closed-form", type=int, nargs="*", default=[1, 2, 3], metavar="N")
+    p.add_argument("--closed-form", type=int, nargs="*", default=[1, 2, 3, 4, 5, 6], metavar="N")
     p.add_argument("--label", default="after", help="a name for this run (before/after)")
     p.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
     args = p.parse_args()
@@ -82,14 +90,16 @@ def main() -> None:
                 highspy=version("highspy"), cores=os.cpu_count())
     path = args.out / f"attack_{args.label}.json"
     path.write_text(json.dumps(dict(meta=meta, rows=rows), indent=1) + "\n")
-    lines = [f"label {args.label}, time limit {args.time_limit:g} s, worst mode, decrease", "",
-             "| case | status | worst | known | gap % | first cex s | time s |", "|---|---|---|---|---|---|---|"]
+    lines = [f"label {args.label}, time limit {args.time_limit:g} s, decrease", "",
+             "| case | worst: status | worst | known | gap % | first cex s | time s | prove: status, time s |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         gap = "-" if r.get("gap_pct") is None else f"{r['gap_pct']:.2f}"
         worst = "-" if r["worst"] is None else f"{r['worst']:.5g}"
         known = "-" if r["known"] is None else f"{r['known']:.5g}"
         first = "-" if r["first_cex_s"] is None else f"{r['first_cex_s']:.2f}"
-        lines.append(f"| {r['case']} | {r['status']} | {worst} | {known} | {gap} | {first} | {r['time_s']:.1f} |")
+        lines.append(f"| {r['case']} | {r['status']} | {worst} | {known} | {gap} | {first} | {r['time_s']:.1f} | "
+                     f"{r['prove_status']}, {r['prove_s']:.2f} |")
     (args.out / f"attack_{args.label}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

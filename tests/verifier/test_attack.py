@@ -65,7 +65,7 @@ def test_attack_reaches_the_closed_form_worst_of_a_scalar_system():
 def test_reference_cases_worst_mode_within_one_percent(name):
     """Issue 15: worst mode used to return unknown (r17, 0.0 after 120 s) or 0.104 (t05, worst 1.224)."""
     cert = load_certificate(DATA / f"{name}.json")
-    report = verify_certificate(cert, VerifyOptions(conditions=("decrease",), mode="worst", time_limit_s=60))
+    report = verify_certificate(cert, VerifyOptions(conditions=("decrease",), mode="worst", time_limit_s=16))
     r = report.conditions["decrease"]
     assert r.status is Status.VIOLATED
     assert r.max_violation == float(VIOLATIONS["decrease"](cert, np.asarray(r.counterexample))[0])
