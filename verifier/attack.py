@@ -186,10 +186,11 @@ def _coordinate_search(obj: Objective, X: np.ndarray, lo: np.ndarray, hi: np.nda
 
 def attack(cert: Certificate, condition: Condition, lower: np.ndarray, upper: np.ndarray, time_s: float,
            stop_at_violation: bool = False, seed: int = 0, rounds: int | None = None,
-           on_improve: Callable[[float], None] | None = None) -> AttackResult:
+           patience: int | None = None, on_improve: Callable[[float], None] | None = None) -> AttackResult:
     """Search the box ``[lower, upper]`` for the largest violation of ``condition`` for about ``time_s``
-    seconds (at least one round, at most ``rounds``).  ``stop_at_violation``: return at the first point
-    with violation > 0 (prove mode).  The returned violation is the reference float64 value at the
+    seconds (at least one round, at most ``rounds``, and no more after ``patience`` rounds in a row that
+    did not improve the best).  ``stop_at_violation``: return at the first point with violation > 0
+    (prove mode).  The returned violation is the reference float64 value at the
     returned point.  ``on_improve(violation)`` is called at every improvement of the best."""
     start = time.perf_counter()
     obj = Objective(cert, condition)
@@ -200,7 +201,7 @@ def attack(cert: Certificate, condition: Condition, lower: np.ndarray, upper: np
     best_v = -np.inf
     evaluations = 0
     first: float | None = None
-    done = 0
+    done = stale = 0
 
     def offer(X: np.ndarray, v: np.ndarray) -> bool:
         """Keep the best row (re-evaluated by the reference pass); True if it violates."""
@@ -217,6 +218,7 @@ def attack(cert: Certificate, condition: Condition, lower: np.ndarray, upper: np
         return best_v > 0.0
 
     while True:
+        before = best_v
         corners = np.where(rng.random((CORNERS, n)) < 0.5, lo, hi)
         X = np.vstack([rng.uniform(lo, hi, size=(SAMPLES, n)), corners])
         v = obj.value_and_grad(X)[0]
@@ -237,7 +239,10 @@ def attack(cert: Certificate, condition: Condition, lower: np.ndarray, upper: np
         if offer(C, obj.value_and_grad(C)[0]) and stop_at_violation:
             break
         done += 1
+        stale = stale + 1 if best_v <= before else 0
         if time.perf_counter() - start >= time_s or (rounds is not None and done >= rounds):
+            break
+        if patience is not None and stale >= patience:
             break
     return AttackResult(best_x, best_v, evaluations, time.perf_counter() - start, first)
 

@@ -180,8 +180,9 @@ def _race(
 
 def _attack(cert: Certificate, condition: Condition, options: VerifyOptions, started: float) -> AttackResult | None:
     """The attack on the whole region (``verifier.attack``) within ``attack_time_s`` (a quarter of the time
-    limit at most): prove mode one round of sampling and PGD; worst mode sampling and PGD for 40% of the
-    budget, then the neighbourhood MILPs (``polish``)."""
+    limit at most): prove mode one round of sampling and PGD; worst mode rounds of sampling and PGD (at
+    most 40% of the budget, until two rounds in a row find nothing better), then, where that found a
+    violation, the neighbourhood MILPs (``polish``) to improve it."""
     budget = options.attack_time_s
     if options.time_limit_s is not None:
         budget = min(budget, 0.25 * options.time_limit_s)
@@ -195,7 +196,9 @@ def _attack(cert: Certificate, condition: Condition, options: VerifyOptions, sta
 
     if options.mode == "prove":  # one round: a certificate that holds should not pay for the search
         return attack(cert, condition, lower, upper, budget, stop_at_violation=True, rounds=1, on_improve=improved)
-    found = attack(cert, condition, lower, upper, 0.4 * budget, on_improve=improved)
+    found = attack(cert, condition, lower, upper, 0.4 * budget, patience=2, on_improve=improved)
+    if not found.violation > 0.0:  # nothing to improve: the MILPs decide
+        return found
     return polish(cert, condition, found, lower, upper, budget - (time.perf_counter() - started), improved)
 
 

@@ -38,7 +38,9 @@ def test_verify_json_verified(files):
     for name in ("positivity", "decrease"):
         res = report["conditions"][name]
         assert res["status"] == "verified"
-        assert {"max_violation", "upper_bound", "counterexample", "solve_time_s"} <= set(res)
+        assert {"max_violation", "upper_bound", "counterexample", "solve_time_s", "scale", "proven"} <= set(res)
+        assert res["tolerance"] == 1e-6 * res["scale"]
+        assert res["proven"]["eps"] is not None and res["proven"]["statement"]
     assert report["region_of_attraction"]["rho"] > 0
 
 
@@ -62,7 +64,17 @@ def test_verify_unknown_on_time_limit(tmp_path):
 
 def test_verify_human_output(files):
     r = run("verify", str(files["ok"]))
-    assert r.returncode == 0 and "VERIFIED" in r.stdout
+    assert r.returncode == 0 and "VERIFIED" in r.stdout and "proven: V(x) >= " in r.stdout
+
+
+def test_attack_time_flag(files):
+    r = run("verify", str(files["bad"]), "--json", "--condition", "decrease", "--attack-time", "0")
+    assert r.returncode == 1
+    res = json.loads(r.stdout)["conditions"]["decrease"]
+    assert res["status"] == "violated" and "attack" not in res["message"]  # found by the MILP
+    r = run("verify", str(files["bad"]), "--json", "--condition", "decrease")
+    assert "found by the attack" in json.loads(r.stdout)["conditions"]["decrease"]["message"]
+    assert run("verify", str(files["bad"]), "--attack-time", "-1").returncode == 2
 
 
 @pytest.mark.parametrize(
