@@ -47,6 +47,7 @@ STEPS = 120
 STEP0, STEP_END = 0.05, 5e-4
 POLISH_RADII = (0.05, 0.1, 0.2, 0.4)  # neighbourhood half-widths, fractions of the box's widths
 POLISH_SOLVE_S = 2.0  # time limit of one neighbourhood MILP
+POLISH_GAIN = 1e-9  # a neighbourhood's point counts as better if it gains this much (units where V ~ 1)
 
 
 class _Net:
@@ -273,7 +274,7 @@ def polish(cert: Certificate, condition: Condition, found: AttackResult, lower: 
         if result.solution is not None:
             p = np.clip(result.solution[: problem.n], lo, hi)
             pv = float(VIOLATIONS[condition](cert, p)[0])
-            if pv > v:
+            if pv > v + POLISH_GAIN * max(1.0, abs(v)):  # not the same optimum, re-evaluated a hair higher
                 x, v, improved = p, pv, True
                 if on_improve is not None:
                     on_improve(pv)
