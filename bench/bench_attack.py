@@ -2,12 +2,13 @@
 worst value against the known optimum (issue 15).
 
 Cases: the two Gurobi-proven reference certificates (``tests/verifier/data/worst-mode-*.json``, copies of
-``../shared/cases``) and the closed-form violated platoon cases ``platoon-N{n}-fails`` of the benchmark suite
-(their worst decrease violation is not known in closed form; a "worst case (proven)" run gives it).  Each case runs
-``verify --mode worst --condition decrease`` with the given time limit; the time to the first counterexample
-is when the progress callback first reports a violation > 0 (the MILP incumbent, or the attack's float64
-point; a MILP incumbent may still fail the float64 re-check, the final status says what survived).  Then
-the same in prove mode: its verdict and wall time.  Results go to ``bench/results/attack_LABEL.json`` and a
+``../shared/cases``) and the closed-form violated platoon cases ``platoon-N{n}-fails`` of the benchmark
+suite (their worst decrease violation is not known in closed form; a "worst case (proven)" run gives it).
+Each case runs ``verify --mode worst --condition decrease`` with the given time limit.  The time to the
+first counterexample is when the progress callback first reports a violation > 0, the time to within 1%
+when it first reports >= 99% of the known worst (the MILP incumbent, or the attack's float64 point; a
+MILP incumbent may still fail the float64 re-check, the final status says what survived).  Then the
+same in prove mode: its verdict and wall time.  Results go to ``bench/results/attack_LABEL.json`` and a
 markdown table ``bench/results/attack_LABEL.md``.
 
     PYTHONPATH=. python bench/bench_attack.py --time-limit 120 --label after
@@ -49,11 +50,14 @@ def cases(closed_form: list[int]) -> list[tuple[str, Certificate, float | None]]
 
 def run(name: str, cert: Certificate, known: float | None, time_limit: float) -> dict:
     first: list[float] = []
+    near: list[float] = []  # time to within 1% of the known worst
     start = time.perf_counter()
 
     def progress(p: Progress) -> None:
         if not first and p.best_violation is not None and p.best_violation > 0.0:
             first.append(time.perf_counter() - start)
+        if known is not None and not near and p.best_violation is not None and p.best_violation >= 0.99 * known:
+            near.append(time.perf_counter() - start)
 
     report = verify_certificate(
         cert, VerifyOptions(conditions=("decrease",), mode="worst", time_limit_s=time_limit, progress=progress)
@@ -66,7 +70,8 @@ def run(name: str, cert: Certificate, known: float | None, time_limit: float) ->
     prove = verify_certificate(cert, VerifyOptions(conditions=("decrease",), mode="prove", time_limit_s=time_limit))
     prove_s = time.perf_counter() - t0
     row = dict(case=name, status=res.status.value, worst=res.max_violation, known=known,
-               first_cex_s=first[0] if first else None, time_s=wall, message=res.message,
+               first_cex_s=first[0] if first else None, within_1pct_s=near[0] if near else None, time_s=wall,
+               message=res.message,
                prove_status=prove.conditions["decrease"].status.value, prove_s=prove_s)
     if known is not None and res.max_violation is not None:
         row["gap_pct"] = 100.0 * (known - res.max_violation) / known
@@ -91,15 +96,17 @@ def main() -> None:
     path = args.out / f"attack_{args.label}.json"
     path.write_text(json.dumps(dict(meta=meta, rows=rows), indent=1) + "\n")
     lines = [f"label {args.label}, time limit {args.time_limit:g} s, decrease", "",
-             "| case | worst: status | worst | known | gap % | first cex s | time s | prove: status, time s |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| case | worst: status | worst | known | gap % | first cex s | within 1% s | time s "
+             "| prove: status, time s |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         gap = "-" if r.get("gap_pct") is None else f"{r['gap_pct']:.2f}"
         worst = "-" if r["worst"] is None else f"{r['worst']:.5g}"
         known = "-" if r["known"] is None else f"{r['known']:.5g}"
         first = "-" if r["first_cex_s"] is None else f"{r['first_cex_s']:.2f}"
-        lines.append(f"| {r['case']} | {r['status']} | {worst} | {known} | {gap} | {first} | {r['time_s']:.1f} | "
-                     f"{r['prove_status']}, {r['prove_s']:.2f} |")
+        near = "-" if r["within_1pct_s"] is None else f"{r['within_1pct_s']:.2f}"
+        lines.append(f"| {r['case']} | {r['status']} | {worst} | {known} | {gap} | {first} | {near} "
+                     f"| {r['time_s']:.1f} | {r['prove_status']}, {r['prove_s']:.2f} |")
     (args.out / f"attack_{args.label}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
