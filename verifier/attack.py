@@ -4,7 +4,7 @@ Run before the MILPs (issue 15), as the strongest network verifiers do (alpha-be
 its branch and bound): a point found here ends a prove-mode run at once, and in worst mode it is the
 MILP's starting solution and cutoff, so branch and bound only has to beat it.  Soundness is untouched:
 the attack only ever *proposes* points; every point it returns is re-evaluated in float64 by
-``verifier.forward`` (the same function the solver's points are checked with).
+``Problem.violation`` (the same function the solver's points are checked with).
 
 The search, all vectorised with numpy (the service image has no torch):
 
@@ -33,12 +33,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from verifier.certificate import Certificate, Network
-from verifier.closed_loop import closed_loop
 from verifier.conditions import build_condition
-from verifier.forward import VIOLATIONS
-from verifier.highs_backend import SolveOptions, SolveStatus, solve_milp
-from verifier.results import Condition
+from verifier.highs_backend import HighsSolver, SolveOptions, SolveStatus
+from verifier.options import Condition
+from verifier.problem import CompiledNetwork, Problem
 
 SAMPLES = 4096
 CORNERS = 1024
@@ -53,10 +51,10 @@ POLISH_GAIN = 1e-9  # a neighbourhood's point counts as better if it gains this 
 class _Net:
     """A network's float64 forward pass on a batch with the vector-Jacobian product (piecewise linear)."""
 
-    def __init__(self, net: Network, clamp: tuple[np.ndarray, np.ndarray] | None = None):
-        self.layers = net.arrays()
-        self.slope = net.activation.slope
-        self.clamp = clamp
+    def __init__(self, net: CompiledNetwork):
+        self.layers = net.layers
+        self.slope = net.negative_slope
+        self.clamp = None if net.clamp is None else (net.clamp.lower, net.clamp.upper)
 
     def forward(self, X: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
         """``net(X)`` (clamped, if a clamp is given) for ``X`` of shape ``(b, in)``; returns the output
@@ -90,15 +88,12 @@ class _Net:
 class Objective:
     """A condition's violation ``L(X)`` (shape ``(b,)``) and its gradient (shape ``(b, n)``) in float64."""
 
-    def __init__(self, cert: Certificate, condition: Condition):
-        self.cert, self.condition = cert, condition
-        self.V = _Net(cert.lyapunov)
-        ob = cert.controller.output_bounds
-        clamp = None if ob is None else (np.asarray(ob.lower, float), np.asarray(ob.upper, float))
-        self.pi = _Net(cert.controller, clamp)
-        loop = closed_loop(cert)
-        self.A, self.B, self.inputs = loop.A, loop.B, loop.inputs
-        self.m = cert.controller.out_features
+    def __init__(self, problem: Problem, condition: Condition):
+        self.problem, self.condition = problem, condition
+        self.V = _Net(problem.lyapunov)
+        self.pi = _Net(problem.controller)
+        self.A, self.B, self.inputs = problem.A, problem.B, problem.inputs
+        self.m = problem.controller.layers[-1][0].shape[0]
 
     def value_and_grad(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         b = X.shape[0]
@@ -106,7 +101,7 @@ class Objective:
         ones = np.ones((b, 1))
         gVx = self.V.vjp(ones, mx)
         if self.condition == "positivity":
-            eps1 = self.cert.eps1
+            eps1 = self.problem.eps1
             return eps1 * np.abs(X).sum(axis=1) - Vx[:, 0], eps1 * np.sign(X) - gVx
         copies = len(self.inputs)
         Xc = np.concatenate([X[:, idx] for idx in self.inputs], axis=0)  # (copies * b, in)
@@ -118,20 +113,20 @@ class Objective:
         gU = gVn @ self.B  # (b, copies * m)
         gUc = np.concatenate([gU[:, j * self.m:(j + 1) * self.m] for j in range(copies)], axis=0)
         gXc = self.pi.vjp(gUc, mu)
-        grad = gVn @ self.A - (1.0 - self.cert.eps2) * gVx
+        grad = gVn @ self.A - (1.0 - self.problem.eps2) * gVx
         for j, idx in enumerate(self.inputs):
             grad[:, idx] += gXc[j * b:(j + 1) * b]
-        return Vn[:, 0] - (1.0 - self.cert.eps2) * Vx[:, 0], grad
+        return Vn[:, 0] - (1.0 - self.problem.eps2) * Vx[:, 0], grad
 
     def value(self, X: np.ndarray) -> np.ndarray:
-        """The reference float64 violation (``verifier.forward``), the one every answer is judged by."""
-        return VIOLATIONS[self.condition](self.cert, X)
+        """The reference float64 violation (``Problem.violation``), the one every answer is judged by."""
+        return self.problem.violation(self.condition, X)
 
 
 @dataclass(frozen=True)
 class AttackResult:
     """The best point found (shape ``(n,)``, in the box; None if nothing was evaluated), its float64
-    violation (``verifier.forward``), the number of points evaluated and the seconds spent."""
+    violation (``Problem.violation``), the number of points evaluated and the seconds spent."""
 
     point: np.ndarray | None
     violation: float
@@ -185,7 +180,7 @@ def _coordinate_search(obj: Objective, X: np.ndarray, lo: np.ndarray, hi: np.nda
     return X
 
 
-def attack(cert: Certificate, condition: Condition, lower: np.ndarray, upper: np.ndarray, time_s: float,
+def attack(problem: Problem, condition: Condition, lower: np.ndarray, upper: np.ndarray, time_s: float,
            stop_at_violation: bool = False, seed: int = 0, rounds: int | None = None,
            patience: int | None = None, on_improve: Callable[[float], None] | None = None) -> AttackResult:
     """Search the box ``[lower, upper]`` for the largest violation of ``condition`` for about ``time_s``
@@ -194,7 +189,7 @@ def attack(cert: Certificate, condition: Condition, lower: np.ndarray, upper: np
     (prove mode).  The returned violation is the reference float64 value at the
     returned point.  ``on_improve(violation)`` is called at every improvement of the best."""
     start = time.perf_counter()
-    obj = Objective(cert, condition)
+    obj = Objective(problem, condition)
     rng = np.random.default_rng(seed)
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
     n = lo.shape[0]
@@ -248,7 +243,7 @@ def attack(cert: Certificate, condition: Condition, lower: np.ndarray, upper: np
     return AttackResult(best_x, best_v, evaluations, time.perf_counter() - start, first)
 
 
-def polish(cert: Certificate, condition: Condition, found: AttackResult, lower: np.ndarray, upper: np.ndarray,
+def polish(problem: Problem, condition: Condition, found: AttackResult, lower: np.ndarray, upper: np.ndarray,
            time_s: float, on_improve: Callable[[float], None] | None = None) -> AttackResult:
     """Improve ``found`` by exact MILPs on neighbourhoods of its point (module doc) for about ``time_s``
     seconds: radii ``POLISH_RADII`` in turn, the same radius again after an improvement, stopping at a
@@ -259,6 +254,7 @@ def polish(cert: Certificate, condition: Condition, found: AttackResult, lower: 
     start = time.perf_counter()
     x, v = found.point, found.violation
     evaluations = 0
+    solver = HighsSolver()
     radii = list(POLISH_RADII)
     while radii:
         left = time_s - (time.perf_counter() - start)
@@ -267,13 +263,13 @@ def polish(cert: Certificate, condition: Condition, found: AttackResult, lower: 
         rho = radii[0]
         lo = np.maximum(lower, x - rho * (upper - lower))
         hi = np.minimum(upper, x + rho * (upper - lower))
-        problem = build_condition(cert, condition, lo, hi, "symbolic")
-        result = solve_milp(problem.milp, SolveOptions(cutoff=v, start=x, time_limit_s=min(POLISH_SOLVE_S, left)))
+        built = build_condition(problem, condition, lo, hi, "symbolic")
+        result = solver.solve(built.milp, SolveOptions(cutoff=v, start=x, time_limit_s=min(POLISH_SOLVE_S, left)))
         evaluations += 1
         improved = False
         if result.solution is not None:
-            p = np.clip(result.solution[: problem.n], lo, hi)
-            pv = float(VIOLATIONS[condition](cert, p)[0])
+            p = np.clip(result.solution[: built.n], lo, hi)
+            pv = float(problem.violation(condition, p)[0])
             if pv > v + POLISH_GAIN * max(1.0, abs(v)):  # not the same optimum, re-evaluated a hair higher
                 x, v, improved = p, pv, True
                 if on_improve is not None:

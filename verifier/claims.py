@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from verifier.certificate import Certificate
+from verifier.problem import Problem
 from verifier.results import ProvenClaim
 from verifier.splitting import contains_origin
 
@@ -37,48 +37,46 @@ def _sub_down(a: float, b: float) -> float:
     return math.nextafter(a - b, -math.inf)
 
 
-def smallest_nonzero_bound(cert: Certificate) -> float:
+def smallest_nonzero_bound(problem: Problem) -> float:
     """r: the smallest non-zero |bound| of the region (0 if every bound is 0)."""
-    lower, upper = cert.region.arrays()
-    b = np.abs(np.concatenate([lower, upper]))
+    b = np.abs(np.concatenate([problem.lower, problem.upper]))
     b = b[b > 0.0]
     return float(b.min()) if b.size else 0.0
 
 
-def _homogeneous_box(cert: Certificate) -> str | None:
+def _homogeneous_box(problem: Problem) -> str | None:
     """Why no rate can be derived (None: V is bias-free and the region contains the origin)."""
-    lower, upper = cert.region.arrays()
-    if cert.lyapunov.has_bias:
+    if problem.lyapunov.has_bias:
         return "V has biases"
-    if not contains_origin(lower, upper):
+    if not contains_origin(problem.lower, problem.upper):
         return "the region does not contain the origin"
-    if smallest_nonzero_bound(cert) <= 0.0:
+    if smallest_nonzero_bound(problem) <= 0.0:
         return "the region is the origin"
     return None
 
 
-def positivity_claim(cert: Certificate, upper_bound: float) -> ProvenClaim:
-    """The claim proven by ``max (eps1 ||x||_1 - V(x)) <= upper_bound`` over ``cert``'s region (V's units)."""
+def positivity_claim(problem: Problem, upper_bound: float) -> ProvenClaim:
+    """The claim proven by ``max (eps1 ||x||_1 - V(x)) <= upper_bound`` over the problem's region (V's units)."""
     slack = max(float(upper_bound), 0.0)
     if slack == 0.0:
-        return ProvenClaim(statement=f"V(x) >= {cert.eps1:.6g} ||x||_1 on the region, as stated",
-                           eps=cert.eps1, delta=0.0, slack=0.0, as_stated=True)
-    why = _homogeneous_box(cert)
+        return ProvenClaim(statement=f"V(x) >= {problem.eps1:.6g} ||x||_1 on the region, as stated",
+                           eps=problem.eps1, delta=0.0, slack=0.0, as_stated=True)
+    why = _homogeneous_box(problem)
     if why is None:
-        delta = _div_up(slack, smallest_nonzero_bound(cert))
-        eps = _sub_down(cert.eps1, delta)
+        delta = _div_up(slack, smallest_nonzero_bound(problem))
+        eps = _sub_down(problem.eps1, delta)
         return ProvenClaim(
-            statement=(f"V(x) >= {eps:.6g} ||x||_1 on the region (eps1 {cert.eps1:.6g} lowered by {delta:.3g}: "
+            statement=(f"V(x) >= {eps:.6g} ||x||_1 on the region (eps1 {problem.eps1:.6g} lowered by {delta:.3g}: "
                        f"the solver's bound {slack:.3g} over the smallest non-zero |bound|)"),
             eps=eps, delta=delta, slack=slack, as_stated=False,
         )
     return ProvenClaim(
-        statement=f"V(x) >= {cert.eps1:.6g} ||x||_1 - {slack:.3g} on the region (additive only: {why})",
+        statement=f"V(x) >= {problem.eps1:.6g} ||x||_1 - {slack:.3g} on the region (additive only: {why})",
         slack=slack, as_stated=False,
     )
 
 
-def decrease_claim(cert: Certificate, upper_bound: float, homogeneous_scale: float,
+def decrease_claim(problem: Problem, upper_bound: float, homogeneous_scale: float,
                    eps1_proven: float | None, boundary_min_v: float | None = None) -> ProvenClaim:
     """The claim proven by ``max (V(f(x)) - (1 - eps2) V(x)) <= upper_bound`` over the region (V's units).
 
@@ -89,29 +87,29 @@ def decrease_claim(cert: Certificate, upper_bound: float, homogeneous_scale: flo
     """
     slack = max(float(upper_bound), 0.0)
     if slack == 0.0:
-        return ProvenClaim(statement=f"V(f(x)) <= (1 - {cert.eps2:.6g}) V(x) on the region, as stated",
-                           eps=cert.eps2, delta=0.0, slack=0.0, as_stated=True)
-    why = _homogeneous_box(cert)
+        return ProvenClaim(statement=f"V(f(x)) <= (1 - {problem.eps2:.6g}) V(x) on the region, as stated",
+                           eps=problem.eps2, delta=0.0, slack=0.0, as_stated=True)
+    why = _homogeneous_box(problem)
     if why is None and not homogeneous_scale > 0.0:
         why = "the closed loop is not positively homogeneous around 0"
     if why is None and (eps1_proven is None or not eps1_proven > 0.0):
         why = "positivity with eps1 > 0 was not proven in this run"
     if why is None:
         assert eps1_proven is not None
-        on_faces = max(eps1_proven * smallest_nonzero_bound(cert), boundary_min_v or 0.0)
+        on_faces = max(eps1_proven * smallest_nonzero_bound(problem), boundary_min_v or 0.0)
         floor = homogeneous_scale * on_faces  # V >= floor off the hole
         floor = math.nextafter(floor, -math.inf)
         delta = _div_up(slack, floor) if floor > 0.0 else math.inf
         if math.isfinite(delta):
-            eps = _sub_down(cert.eps2, delta)
+            eps = _sub_down(problem.eps2, delta)
             return ProvenClaim(
-                statement=(f"V(f(x)) <= (1 - {eps:.6g}) V(x) on the region (eps2 {cert.eps2:.6g} lowered by "
+                statement=(f"V(f(x)) <= (1 - {eps:.6g}) V(x) on the region (eps2 {problem.eps2:.6g} lowered by "
                            f"{delta:.3g}: the solver's bound {slack:.3g} over min V >= {floor:.3g} off the "
                            f"homogeneous hole {homogeneous_scale:.4g} * region)"),
                 eps=eps, delta=delta, slack=slack, as_stated=False, hole_scale=homogeneous_scale,
             )
         why = "the lower bound of V off the hole underflows"
     return ProvenClaim(
-        statement=f"V(f(x)) <= (1 - {cert.eps2:.6g}) V(x) + {slack:.3g} on the region (additive only: {why})",
+        statement=f"V(f(x)) <= (1 - {problem.eps2:.6g}) V(x) + {slack:.3g} on the region (additive only: {why})",
         slack=slack, as_stated=False,
     )

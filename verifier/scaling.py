@@ -6,16 +6,16 @@ symmetry too.  The solver's tolerances are absolute, so the verifier first chang
 
     x = c y,   V(x) = s V_n(y),   u(x) = c u_n(y)     (c, s powers of two)
 
-The normalised certificate has the region ``region / c``; V's first-layer weights times ``c`` and its
-last layer (weights and bias) divided by ``s``; the controller's first-layer weights times ``c``, its
-last layer and clamp divided by ``c``; ``eps1 c / s``; the same ``eps2``, ``A``, ``B`` (the platoon's
-``dt``).  Every hidden neuron is rescaled too (its row and bias times a power of two r, its column in
-the next layer divided by r: ``sigma(r z) = r sigma(z)``), so that its pre-activation on the box is
-about 1 as well; otherwise a network whose hidden units are tiny keeps them tiny.  Then
-``y+ = A y + B u_n(y)`` is the same closed loop and both violations are ``s`` times the normalised ones.
-Multiplying a float by a power of two is exact (barring overflow and subnormals, which ``normalise``
-checks by a round trip), and so is every float64 forward pass of the normalised networks,
-so the normalised problem is *the same* problem in other units, not an approximation of it.
+The normalised problem (``verifier.problem.Problem``, the compiled certificate) has the region ``region /
+c``; V's first-layer weights times ``c`` and its last layer (weights and bias) divided by ``s``; the
+controller's first-layer weights times ``c``, its last layer and clamp divided by ``c``; ``eps1 c / s``; the
+same ``eps2``, ``A``, ``B`` (the platoon's ``dt``). Every hidden neuron is rescaled too (its row and bias
+times a power of two r, its column in the next layer divided by r: ``sigma(r z) = r sigma(z)``), so that its
+pre-activation on the box is about 1 as well; otherwise a network whose hidden units are tiny keeps them
+tiny. Then ``y+ = A y + B u_n(y)`` is the same closed loop and both violations are ``s`` times the
+normalised ones. Multiplying a float by a power of two is exact (barring overflow and subnormals, which
+``normalise`` checks by a round trip), and so is every float64 forward pass of the normalised networks, so
+the normalised problem is *the same* problem in other units, not an approximation of it.
 
 ``c`` is the power of two nearest the box's largest |bound|, ``s`` the power of two nearest V's scale
 on the box: the largest of ``|V(x)|`` and ``eps1 ||x||_1`` over a fixed set of points (the box's corners
@@ -25,15 +25,15 @@ relative: ``tolerance * s`` in V's units.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from verifier.certificate import Certificate, Layer, Network, OutputBounds
-from verifier.closed_loop import closed_loop
-from verifier.forward import lyapunov_values
+from verifier.operators import Clamp
+from verifier.problem import CompiledNetwork, Problem
 
 SCALE_SAMPLES = 512
 
@@ -59,9 +59,9 @@ def power_of_two(value: float) -> float:
     return math.ldexp(1.0, round(math.log2(value)))
 
 
-def scale_points(cert: Certificate) -> np.ndarray:
+def scale_points(problem: Problem) -> np.ndarray:
     """Points of the region at which V's scale is measured: shape ``(2n + 1 + SCALE_SAMPLES, n)``."""
-    lower, upper = cert.region.arrays()
+    lower, upper = problem.lower, problem.upper
     n = lower.shape[0]
     centre = np.clip(np.zeros(n), lower, upper)
     axis = np.repeat(centre[None, :], 2 * n, axis=0)
@@ -71,77 +71,71 @@ def scale_points(cert: Certificate) -> np.ndarray:
     return np.vstack([axis, centre[None, :], rng.uniform(lower, upper, size=(SCALE_SAMPLES, n))])
 
 
-def choose_units(cert: Certificate) -> Units:
+def choose_units(problem: Problem) -> Units:
     """The units ``normalise`` uses: box and V of size about 1 (see the module doc)."""
-    lower, upper = cert.region.arrays()
-    x_scale = power_of_two(float(np.max(np.maximum(np.abs(lower), np.abs(upper)))))
-    X = scale_points(cert)
-    v = float(np.max(np.abs(lyapunov_values(cert, X))))
-    v = max(v, float(cert.eps1 * np.abs(X).sum(axis=1).max()))
+    x_scale = power_of_two(float(np.max(np.maximum(np.abs(problem.lower), np.abs(problem.upper)))))
+    X = scale_points(problem)
+    v = float(np.max(np.abs(problem.V(X))))
+    v = max(v, float(problem.eps1 * np.abs(X).sum(axis=1).max()))
     return Units(x_scale, power_of_two(v))
 
 
-def _rescaled(net: Network, in_scale: float, out_scale: float, Y: np.ndarray) -> Network:
+def _rescaled(net: CompiledNetwork, in_scale: float, out_scale: float, Y: np.ndarray) -> CompiledNetwork:
     """``net`` for inputs ``y = x / in_scale`` and outputs divided by ``out_scale``, every hidden neuron
     rescaled by a power of two so that its pre-activation on the points ``Y`` (shape ``(b, in)``) is at
     most about 1: row i of layer k and its bias times ``r_i``, column i of layer k+1 divided by it
-    (``sigma(r z) = r sigma(z)`` for r > 0).  Raises ``ValueError`` if a weight does not map back exactly."""
-    arrays = net.arrays()
-    slope = net.activation.slope
-    prev = np.full(arrays[0][0].shape[1], 1.0 / in_scale)  # r_{-1}: y = x r_{-1}
+    (``sigma(r z) = r sigma(z)`` for r > 0).  The clamp is divided by ``out_scale`` too.  Raises
+    ``ValueError`` if a weight does not map back exactly."""
+    layers = net.layers
+    slope = net.negative_slope
+    prev = np.full(layers[0][0].shape[1], 1.0 / in_scale)  # r_{-1}: y = x r_{-1}
     out = []
-    for k, (W, b) in enumerate(arrays):
-        if k == len(arrays) - 1:
+    for k, (W, b) in enumerate(layers):
+        if k == len(layers) - 1:
             r = np.full(W.shape[0], 1.0 / out_scale)
         else:
             z = Y @ (W / prev[None, :]).T + b
             r = np.array([1.0 / power_of_two(float(m)) if m > 0 else 1.0 for m in np.abs(z).max(axis=0)])
         Wn, bn = W * r[:, None] / prev[None, :], b * r
         if not (np.array_equal(Wn / r[:, None] * prev[None, :], W) and np.array_equal(bn / r, b)):
-            raise ValueError(f"the units x = {in_scale:g} y are not exact for this certificate")
-        if k < len(arrays) - 1:
+            raise ValueError(f"the units x = {in_scale:g} y are not exact for this network")
+        if k < len(layers) - 1:
             zn = Y @ Wn.T + bn
             Y = np.maximum(zn, slope * zn)
-        out.append(Layer(weight=Wn.tolist(), bias=bn.tolist() if net.layers[k].bias is not None else None))
+        out.append((Wn, bn))
         prev = r
-    return net.model_copy(update={"layers": out})
+    clamp = None
+    if net.clamp is not None:
+        clamp = Clamp(net.clamp.lower / out_scale, net.clamp.upper / out_scale)
+        if not (np.array_equal(clamp.lower * out_scale, net.clamp.lower)
+                and np.array_equal(clamp.upper * out_scale, net.clamp.upper)):
+            raise ValueError(f"the units u = {out_scale:g} u_n are not exact for the clamp")
+    return dataclasses.replace(net, layers=tuple(out), clamp=clamp)
 
 
-def normalise(cert: Certificate, units: Units) -> Certificate:
-    """The same certificate in the units ``units`` (module doc); ``cert`` itself where they are the identity.
+def normalise(problem: Problem, units: Units) -> Problem:
+    """The same problem in the units ``units`` (module doc); ``problem`` itself where they are the identity.
 
-    Raises ``ValueError`` if a weight would overflow or lose bits (the caller then keeps ``cert``'s units).
-    """
+    Raises ``ValueError`` if a weight would overflow or lose bits (the caller then keeps the units)."""
     if units.identity:
-        return cert
+        return problem
     c, s = units.x_scale, units.v_scale
-    lower, upper = cert.region.arrays()
-    Y = scale_points(cert) / c  # points of the normalised box
-    lyap = _rescaled(cert.lyapunov, c, s, Y)
-    loop_inputs = closed_loop(cert).inputs
-    Yc = np.vstack([Y[:, idx] for idx in loop_inputs])
-    ctrl = _rescaled(cert.controller, c, c, Yc)
-    ob = cert.controller.output_bounds
-    if ob is not None:
-        bounds = OutputBounds(lower=[v / c for v in ob.lower], upper=[v / c for v in ob.upper])
-        if not all(v * c == w for v, w in zip(bounds.lower + bounds.upper, ob.lower + ob.upper, strict=True)):
-            raise ValueError(f"the units x = {c:g} y are not exact for the clamp")
-        ctrl = ctrl.model_copy(update={"output_bounds": bounds})
-    region = cert.region.model_copy(update={"lower": (lower / c).tolist(), "upper": (upper / c).tolist()})
-    nlo, nhi = region.arrays()
-    eps1 = cert.eps1 * c / s
-    if not (np.array_equal(nlo * c, lower) and np.array_equal(nhi * c, upper) and eps1 * s / c == cert.eps1):
+    Y = scale_points(problem) / c  # points of the normalised box
+    lyap = _rescaled(problem.lyapunov, c, s, Y)
+    ctrl = _rescaled(problem.controller, c, c, np.vstack([Y[:, idx] for idx in problem.inputs]))
+    lower, upper, eps1 = problem.lower / c, problem.upper / c, problem.eps1 * c / s
+    if not (np.array_equal(lower * c, problem.lower) and np.array_equal(upper * c, problem.upper)
+            and eps1 * s / c == problem.eps1):
         raise ValueError(f"the units x = {c:g} y, V = {s:g} V_n are not exact for the region or eps1")
-    return cert.model_copy(update={"lyapunov": lyap, "controller": ctrl, "region": region, "eps1": eps1})
+    return dataclasses.replace(problem, lyapunov=lyap, controller=ctrl, lower=lower, upper=upper, eps1=eps1)
 
 
-
-def normalised(cert: Certificate) -> tuple[Units, Certificate]:
-    """``choose_units(cert)`` and the certificate in them, or the identity units and ``cert`` itself
+def normalised(problem: Problem) -> tuple[Units, Problem]:
+    """``choose_units(problem)`` and the problem in them, or the identity units and ``problem`` itself
     where those are not exact (a warning is logged)."""
-    units = choose_units(cert)
+    units = choose_units(problem)
     try:
-        return units, normalise(cert, units)
+        return units, normalise(problem, units)
     except ValueError as exc:
         log.warning("%s: verifying in the certificate's own units", exc)
-        return Units(), cert
+        return Units(), problem

@@ -3,7 +3,7 @@
 For each condition: plan the sub-boxes (``verifier.splitting``), build each MILP
 (``verifier.conditions``), solve them with HiGHS (``verifier.highs_backend``), in parallel threads
 (HiGHS releases the GIL) or on a Ray cluster (``verifier.ray_executor``), and re-evaluate every solver point in float64
-(``verifier.forward``).  The verdict rules:
+(``verifier.problem``).  The verdict rules:
 
 * ``violated``: some point's float64 re-evaluated violation is > 0 (a refutation, whatever the solver
   status);
@@ -26,18 +26,11 @@ import numpy as np
 from verifier.attack import AttackResult, attack, polish
 from verifier.certificate import Certificate
 from verifier.claims import decrease_claim, positivity_claim
-from verifier.forward import VIOLATIONS
 from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL
-from verifier.results import (
-    CONDITIONS,
-    Condition,
-    ConditionResult,
-    Progress,
-    ProgressCallback,
-    Status,
-    VerificationReport,
-    VerifyOptions,
-)
+from verifier.options import CONDITIONS, Condition, ProgressCallback, VerifyOptions
+from verifier.problem import Problem
+from verifier.ray_executor import run_ray
+from verifier.results import ConditionResult, Progress, Status, VerificationReport
 from verifier.roa import region_of_attraction
 from verifier.scaling import Units, normalise, normalised
 from verifier.splitting import SplitPlan, plan_split
@@ -53,10 +46,11 @@ class Driver:
     outcome (from any thread); ``stop`` is set once a counterexample is confirmed in prove mode.
     """
 
-    def __init__(self, cert: Certificate, condition: Condition, options: VerifyOptions, started: float,
+    def __init__(self, problem: Problem, condition: Condition, options: VerifyOptions, started: float,
                  found: AttackResult | None = None):
-        self.cert, self.condition, self.options, self.started = cert, condition, options, started
-        self.deadline = None if options.time_limit_s is None else started + options.time_limit_s
+        self.problem, self.condition, self.options, self.started = problem, condition, options, started
+        limit = options.search.time_limit_s
+        self.deadline = None if limit is None else started + limit
         self.best_violation = -np.inf
         self.best_point: np.ndarray | None = None
         if found is not None and found.point is not None:  # the attack's point: a float64-checked incumbent
@@ -70,11 +64,11 @@ class Driver:
 
     def cutoff(self) -> float | None:
         """Prove mode: the tolerance; worst mode: a sub-problem only needs to beat the best so far."""
-        if not self.options.use_cutoff:
+        if not self.options.search.cutoff:
             return None
-        tol = self.options.tolerance
+        tol = self.options.claim.tolerance
         with self.lock:
-            return tol if self.options.mode == "prove" else max(tol, self.best_violation)
+            return tol if self.options.claim.mode == "prove" else max(tol, self.best_violation)
 
     def time_left(self) -> float | None:
         return None if self.deadline is None else max(self.deadline - time.perf_counter(), 1e-3)
@@ -99,13 +93,14 @@ class Driver:
                 return outcome.children
             self.bounds.append(outcome.upper_bound)
             self.proven.append(outcome.proven)
-        if self.options.mode == "prove" and outcome.violation is not None and outcome.violation > 0.0:
+        if self.options.claim.mode == "prove" and outcome.violation is not None and outcome.violation > 0.0:
             self.stop.set()
         return ()
 
     def on_progress(self, bound: float | None, best: float | None, nodes: int, elapsed: float) -> None:
-        if self.options.progress is not None:
-            self.options.progress(Progress(self.condition, time.perf_counter() - self.started, bound, best, nodes))
+        if self.options.execution.progress is not None:
+            elapsed_s = time.perf_counter() - self.started
+            self.options.execution.progress(Progress(self.condition, elapsed_s, bound, best, nodes))
 
     def run(self, task: BoxTask) -> tuple[BoxTask, ...]:
         """Solve one task in this process (threads executor)."""
@@ -113,10 +108,10 @@ class Driver:
             self.skipped()
             return ()
         with self.lock:
-            start = self.best_point if self.options.mode == "worst" else None
+            start = self.best_point if self.options.claim.mode == "worst" else None
         outcome = solve_box(
-            self.cert, self.condition, task, self.options, self.cutoff(), self.time_left(), self.stop,
-            self.on_progress if self.options.progress is not None else None, start,
+            self.problem, self.condition, task, self.options, self.cutoff(), self.time_left(), self.stop,
+            self.on_progress if self.options.execution.progress is not None else None, start,
         )
         return self.record(outcome)
 
@@ -143,19 +138,19 @@ def conclusive(driver: Driver) -> bool:
         return True
     bounds = driver.bounds
     return bool(bounds) and all(driver.proven) and all(
-        b is not None and b <= driver.options.tolerance for b in bounds
+        b is not None and b <= driver.options.claim.tolerance for b in bounds
     )
 
 
 def _race(
-    cert: Certificate, condition: Condition, options: VerifyOptions, started: float, tasks: list[BoxTask],
+    problem: Problem, condition: Condition, options: VerifyOptions, started: float, tasks: list[BoxTask],
     whole: BoxTask, workers: int, found: AttackResult | None,
 ) -> tuple[Driver, str]:
     """Solve the whole box (one thread) and the faces/slabs (the other threads) at once; the first
     conclusive side stops the other.  Measured: neither dominates (the whole box won on l1-structured
     networks after the binary reductions, the faces on the trained 8-neuron pairs of issue 6)."""
-    sides = {"whole box": (Driver(cert, condition, options, started, found), [whole], 1),
-             "faces/slabs": (Driver(cert, condition, options, started, found), tasks, max(1, workers - 1))}
+    sides = {"whole box": (Driver(problem, condition, options, started, found), [whole], 1),
+             "faces/slabs": (Driver(problem, condition, options, started, found), tasks, max(1, workers - 1))}
     finished: list[str] = []
     lock = threading.Lock()
 
@@ -178,96 +173,98 @@ def _race(
     return sides[winner][0], winner
 
 
-def _attack(cert: Certificate, condition: Condition, options: VerifyOptions, started: float) -> AttackResult | None:
+def _attack(problem: Problem, condition: Condition, options: VerifyOptions, started: float) -> AttackResult | None:
     """The attack on the whole region (``verifier.attack``) within ``attack_time_s`` (a quarter of the time
     limit at most): prove mode one round of sampling and PGD; worst mode rounds of sampling and PGD (at
     most 40% of the budget, until two rounds in a row find nothing better), then, where that found a
     violation, the neighbourhood MILPs (``polish``) to improve it."""
-    budget = options.attack_time_s
-    if options.time_limit_s is not None:
-        budget = min(budget, 0.25 * options.time_limit_s)
+    budget = options.search.attack_time_s
+    if options.search.time_limit_s is not None:
+        budget = min(budget, 0.25 * options.search.time_limit_s)
     if not budget > 0.0:
         return None
-    lower, upper = cert.region.arrays()
+    lower, upper = problem.lower, problem.upper
+    progress = options.execution.progress
 
     def improved(violation: float) -> None:
-        if options.progress is not None:
-            options.progress(Progress(condition, time.perf_counter() - started, None, violation, 0))
+        if progress is not None:
+            progress(Progress(condition, time.perf_counter() - started, None, violation, 0))
 
-    if options.mode == "prove":  # one round: a certificate that holds should not pay for the search
-        return attack(cert, condition, lower, upper, budget, stop_at_violation=True, rounds=1, on_improve=improved)
-    found = attack(cert, condition, lower, upper, 0.4 * budget, patience=2, on_improve=improved)
+    if options.claim.mode == "prove":  # one round: a certificate that holds should not pay for the search
+        return attack(problem, condition, lower, upper, budget, stop_at_violation=True, rounds=1,
+                      on_improve=improved)
+    found = attack(problem, condition, lower, upper, 0.4 * budget, patience=2, on_improve=improved)
     if not found.violation > 0.0:  # nothing to improve: the MILPs decide
         return found
-    return polish(cert, condition, found, lower, upper, budget - (time.perf_counter() - started), improved)
+    return polish(problem, condition, found, lower, upper, budget - (time.perf_counter() - started), improved)
 
 
-def verify_condition(cert: Certificate, condition: Condition, options: VerifyOptions,
+def verify_condition(problem: Problem, condition: Condition, options: VerifyOptions,
                      units: Units | None = None, eps1_proven: float | None = None) -> ConditionResult:
-    """Verify one condition on the certificate's region (see the module doc for the verdict rules).
+    """Verify one condition on the problem's region (see the module doc for the verdict rules).
 
     The MILPs are solved in the units ``units`` (default ``verifier.scaling.normalised``: box and V of
-    size about 1; given units must be exact for ``cert``); the result is in the certificate's own units.
+    size about 1; given units must be exact for ``problem``); the result is in the problem's own units.
     ``eps1_proven``: the eps1 that positivity was proven with in this run, which lets a verified decrease
     state its claim as a rate (``verifier.claims``).
     """
     started = time.perf_counter()
-    original = cert
+    original = problem
     if units is None:
-        units, cert = normalised(original)
+        units, problem = normalised(original)
     else:
-        cert = normalise(original, units)
-    if options.progress is not None and units.v_scale != 1.0:
-        options = dataclasses.replace(options, progress=_in_v_units(options.progress, units.v_scale))
-    found = _attack(cert, condition, options, started)
-    if options.mode == "prove" and found is not None and found.violation > 0.0:
+        problem = normalise(original, units)
+    if options.execution.progress is not None and units.v_scale != 1.0:
+        options = options.replace(progress=_in_v_units(options.execution.progress, units.v_scale))
+    claim, search, execution = options.claim, options.search, options.execution
+    found = _attack(problem, condition, options, started)
+    if claim.mode == "prove" and found is not None and found.violation > 0.0:
         return _in_units(original, condition, units, ConditionResult(
             status=Status.VIOLATED, max_violation=found.violation, counterexample=[float(v) for v in found.point],
-            mode=options.mode, tolerance=options.tolerance, solve_time_s=time.perf_counter() - started,
-            subproblems=0, bounds=options.bounds,
+            mode=claim.mode, tolerance=claim.tolerance, solve_time_s=time.perf_counter() - started,
+            subproblems=0, bounds=options.encoding.bounds,
             message=(f"a counterexample found by the attack (sampling + projected gradient, {found.evaluations} "
                      f"evaluations in {found.time_s:.2f} s); no MILP solved"),
         ), None)
-    plan = plan_split(cert, condition, options.bounds, options.split != "none")
+    plan = plan_split(problem, condition, options.encoding.bounds, search.split != "none")
     # the largest boxes first: they hold the hardest sub-problems
     boxes = sorted(plan.boxes, key=lambda b: -float(np.prod(np.maximum(b[1] - b[0], 1e-12))))
     tasks = [BoxTask(lo, hi) for lo, hi in boxes]
-    workers = options.workers or (os.cpu_count() or 1)
+    workers = execution.workers or (os.cpu_count() or 1)
     race_note = ""
-    if options.ray_address is not None:
-        from verifier.ray_executor import run_ray
-
-        shared = Driver(cert, condition, options, started, found)
-        run_ray(shared, tasks, options.ray_address)
-    elif options.split == "auto" and plan.kind != "whole" and workers > 1:
-        lower, upper = cert.region.arrays()
-        shared, winner = _race(cert, condition, options, started, tasks, BoxTask(lower, upper), workers, found)
+    if execution.ray_address is not None:
+        shared = Driver(problem, condition, options, started, found)
+        run_ray(shared, tasks, execution.ray_address)
+    elif search.split == "auto" and plan.kind != "whole" and workers > 1:
+        lower, upper = problem.lower, problem.upper
+        shared, winner = _race(problem, condition, options, started, tasks, BoxTask(lower, upper), workers,
+                               found)
         race_note = f"; raced the whole box against the {plan.kind}: {winner} finished first"
         if winner == "whole box":
             plan = SplitPlan([(lower, upper)], "whole", plan.scale, plan.reason)
     else:
-        shared = Driver(cert, condition, options, started, found)
+        shared = Driver(problem, condition, options, started, found)
         run_threads(shared, tasks, workers)
     solved = shared.solved
-    tol = options.tolerance
+    tol = claim.tolerance
     elapsed = time.perf_counter() - started
     point = None if shared.best_point is None else [float(v) for v in shared.best_point]
     max_violation = None if shared.best_point is None else shared.best_violation
     bounds = shared.bounds
     upper = None if any(b is None for b in bounds) or not bounds else max(bounds)
     common = dict(
-        mode=options.mode, tolerance=tol, binaries=shared.binaries, nodes=shared.nodes,
-        subproblems=solved, bounds=options.bounds, solve_time_s=elapsed,
+        mode=claim.mode, tolerance=tol, binaries=shared.binaries, nodes=shared.nodes,
+        subproblems=solved, bounds=options.encoding.bounds, solve_time_s=elapsed,
     )
     split_note = f"{plan.kind}: {plan.reason}{race_note}"
     if shared.splits:
-        split_note += f"; {shared.splits} sub-boxes split in halves after {options.leaf_time_s:g} s each"
+        split_note += f"; {shared.splits} sub-boxes split in halves after {search.split_after_s:g} s each"
     if found is not None and found.point is not None:
         by = "the attack" if shared.best_point is found.point else "the MILP"
         split_note += (f"; attack: best {found.violation * units.v_scale:.6g} in {found.time_s:.2f} s "
                        f"({found.evaluations} evaluations), best point from {by}")
     if max_violation is not None and max_violation > 0.0:
-        worst = options.mode == "worst" and all(shared.proven)
+        worst = claim.mode == "worst" and all(shared.proven)
         msg = "worst case (proven)" if worst else "a counterexample (not proven worst)"
         result = ConditionResult(
             status=Status.VIOLATED, max_violation=max_violation, upper_bound=upper, counterexample=point,
@@ -289,8 +286,7 @@ def verify_condition(cert: Certificate, condition: Condition, options: VerifyOpt
             status=Status.UNKNOWN, max_violation=max_violation, upper_bound=upper, counterexample=point,
             message=f"{notes}; {split_note}", **common,
         )
-    scale = plan.scale if plan.kind != "whole" or plan.scale > 0 else 0.0
-    return _in_units(original, condition, units, result, (scale, eps1_proven))
+    return _in_units(original, condition, units, result, (plan.scale, eps1_proven))
 
 
 def _in_v_units(progress: ProgressCallback, v_scale: float) -> ProgressCallback:
@@ -305,47 +301,50 @@ def _in_v_units(progress: ProgressCallback, v_scale: float) -> ProgressCallback:
     return report
 
 
-def _in_units(cert: Certificate, condition: Condition, units: Units, result: ConditionResult,
+def _in_units(problem: Problem, condition: Condition, units: Units, result: ConditionResult,
               claim_inputs: tuple[float, float | None] | None) -> ConditionResult:
-    """``result`` (in the normalised units) in ``cert``'s own units, the point re-evaluated in float64 on
-    ``cert`` itself, and for a verified result the claim it proves (``verifier.claims``)."""
+    """``result`` (in the normalised units) in ``problem``'s own units, the point re-evaluated in float64
+    on ``problem`` itself, and for a verified result the claim it proves (``verifier.claims``)."""
     c, s = units.x_scale, units.v_scale
     update: dict = {"tolerance": result.tolerance * s, "scale": s}
     if result.counterexample is not None:
         x = np.asarray(result.counterexample) * c
         update["counterexample"] = [float(v) for v in x]
-        update["max_violation"] = float(VIOLATIONS[condition](cert, x)[0])
+        update["max_violation"] = float(problem.violation(condition, x)[0])
     if result.upper_bound is not None:
         update["upper_bound"] = result.upper_bound * s
     if result.status is Status.VERIFIED and update.get("upper_bound") is not None and claim_inputs is not None:
         ub = update["upper_bound"]
         if condition == "positivity":
-            update["proven"] = positivity_claim(cert, ub)
+            update["proven"] = positivity_claim(problem, ub)
         else:
-            update["proven"] = decrease_claim(cert, ub, *claim_inputs)
+            update["proven"] = decrease_claim(problem, ub, *claim_inputs)
     return result.model_copy(update=update)
 
 
-def verify_certificate(cert: Certificate, options: VerifyOptions | None = None) -> VerificationReport:
-    """Verify the requested conditions of ``cert``; see ``VerifyOptions`` for the knobs."""
+def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | None = None) -> VerificationReport:
+    """Verify the requested conditions of ``cert`` (compiled once into a ``Problem``); see
+    ``verifier.options`` for the knobs."""
     options = options or VerifyOptions()
-    units, ncert = normalised(cert)
+    problem = cert if isinstance(cert, Problem) else Problem.from_certificate(cert)
+    units, nproblem = normalised(problem)
+    conditions = options.claim.conditions
     results: dict[str, ConditionResult] = {}
     eps1_proven = None
-    for c in sorted(options.conditions, key=CONDITIONS.index):  # positivity first: decrease's claim uses it
-        results[c] = verify_condition(cert, c, options, units, eps1_proven)
+    for c in sorted(conditions, key=CONDITIONS.index):  # positivity first: decrease's claim uses it
+        results[c] = verify_condition(problem, c, options, units, eps1_proven)
         proven = results[c].proven
         if c == "positivity" and proven is not None:
             eps1_proven = proven.eps
     verified = all(r.status is Status.VERIFIED for r in results.values())
     roa = None
-    if verified and set(options.conditions) == {"positivity", "decrease"}:
-        roa = region_of_attraction(ncert, options)
+    if verified and set(conditions) == {"positivity", "decrease"}:
+        roa = region_of_attraction(nproblem, options)
         if roa is not None:
             roa = roa.model_copy(update={"rho": roa.rho * units.v_scale})
             dec = results["decrease"]
             if dec.proven is not None and dec.proven.hole_scale is not None and dec.upper_bound is not None:
                 # rho bounds V on the faces far better than eps1 * r: a sharper rate (verifier.claims)
-                sharper = decrease_claim(cert, dec.upper_bound, dec.proven.hole_scale, eps1_proven, roa.rho)
+                sharper = decrease_claim(problem, dec.upper_bound, dec.proven.hole_scale, eps1_proven, roa.rho)
                 results["decrease"] = dec.model_copy(update={"proven": sharper})
     return VerificationReport(verified=verified, conditions=results, region_of_attraction=roa)

@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 
 from verifier.certificate import Certificate, Layer, OutputBounds, load_certificate
-from verifier.forward import VIOLATIONS
 from verifier.known_cases import platoon_case, scalar_case
-from verifier.results import Status, VerifyOptions
+from verifier.options import VerifyOptions
+from verifier.problem import Problem
+from verifier.results import Status
 from verifier.scaling import Units, choose_units, normalise, normalised, power_of_two, scale_points
 from verifier.verify import verify_certificate
 
@@ -49,7 +50,7 @@ def scale_state(cert: Certificate, c: float) -> Certificate:
 
 
 def _statuses(cert: Certificate, **options) -> dict[str, Status]:
-    report = verify_certificate(cert, VerifyOptions(**options))
+    report = verify_certificate(cert, VerifyOptions.of(**options))
     return {name: r.status for name, r in report.conditions.items()}
 
 
@@ -74,13 +75,14 @@ def test_issue_15_table_just_violated_n2_is_never_verified(s):
     """The issue's table: at s = 1e-7 both conditions used to be reported verified."""
     case = platoon_case(2, holds=False)
     cert = scale_v(case.certificate, s)
-    report = verify_certificate(cert, VerifyOptions(mode="worst", **MILP_ONLY))
+    report = verify_certificate(cert, VerifyOptions.of(mode="worst", **MILP_ONLY))
     assert not report.verified
     for name, r in report.conditions.items():
         assert r.status is Status.VIOLATED, (name, r)
-        assert r.max_violation == pytest.approx(float(VIOLATIONS[name](cert, np.asarray(r.counterexample))[0]))
+        x = np.asarray(r.counterexample)
+        assert r.max_violation == pytest.approx(float(Problem.from_certificate(cert).violation(name, x)[0]))
     # the worst violations are s times the unscaled ones (0.0102 and 8.1e-3 at s = 1)
-    ref = verify_certificate(case.certificate, VerifyOptions(mode="worst", **MILP_ONLY))
+    ref = verify_certificate(case.certificate, VerifyOptions.of(mode="worst", **MILP_ONLY))
     for name in ("positivity", "decrease"):
         assert report.conditions[name].max_violation == pytest.approx(s * ref.conditions[name].max_violation,
                                                                       rel=1e-6)
@@ -91,7 +93,7 @@ def test_scalar_worst_value_scales_with_v(s):
     """x+ = 0.9 x + 0.2 u, u = 0.5 x, V = 2 |x|: the worst decrease violation in closed form, times s."""
     cert, worst = scalar_case(0.9, 0.2, 0.5, 2.0, eps2=0.05)
     assert worst > 0
-    report = verify_certificate(scale_v(cert, s), VerifyOptions(conditions=("decrease",), mode="worst", **MILP_ONLY))
+    report = verify_certificate(scale_v(cert, s), VerifyOptions.of(conditions=("decrease",), mode="worst", **MILP_ONLY))
     r = report.conditions["decrease"]
     assert r.status is Status.VIOLATED
     assert r.max_violation == pytest.approx(s * worst, rel=1e-6)
@@ -101,8 +103,8 @@ def test_scalar_worst_value_scales_with_v(s):
 
 def test_tolerance_is_relative_to_the_scale_of_v():
     case = platoon_case(1, holds=True)
-    base = verify_certificate(case.certificate, VerifyOptions(**MILP_ONLY))
-    small = verify_certificate(scale_v(case.certificate, 2.0**-30), VerifyOptions(**MILP_ONLY))
+    base = verify_certificate(case.certificate, VerifyOptions.of(**MILP_ONLY))
+    small = verify_certificate(scale_v(case.certificate, 2.0**-30), VerifyOptions.of(**MILP_ONLY))
     for name in ("positivity", "decrease"):
         a, b = base.conditions[name], small.conditions[name]
         assert b.scale == a.scale * 2.0**-30
@@ -121,22 +123,22 @@ def _random_certs():
 def test_normalised_problem_is_the_same_problem(cert, s):
     """The normalised certificate's violations at y are exactly ``v_scale`` times the original's at
     ``x_scale * y`` (bit for bit: powers of two), and the units put the box and V near 1."""
-    cert = scale_v(cert, s)
-    units, ncert = normalised(cert)
-    assert units == choose_units(cert)
-    nlo, nhi = ncert.region.arrays()
-    assert 0.5 <= np.max(np.maximum(np.abs(nlo), np.abs(nhi))) <= 2.0
-    Y = scale_points(ncert)
-    for name, fn in VIOLATIONS.items():
-        assert np.array_equal(fn(cert, Y * units.x_scale), units.v_scale * fn(ncert, Y)), name
-    v = np.abs(VIOLATIONS["positivity"](ncert, Y) - ncert.eps1 * np.abs(Y).sum(axis=1))  # |V_n|
-    assert 0.5 <= max(v.max(), ncert.eps1 * np.abs(Y).sum(axis=1).max()) <= 2.0
+    problem = Problem.from_certificate(scale_v(cert, s))
+    units, normal = normalised(problem)
+    assert units == choose_units(problem)
+    assert 0.5 <= np.max(np.maximum(np.abs(normal.lower), np.abs(normal.upper))) <= 2.0
+    Y = scale_points(normal)
+    for name in ("positivity", "decrease"):
+        got = problem.violation(name, Y * units.x_scale)
+        assert np.array_equal(got, units.v_scale * normal.violation(name, Y)), name
+    v = np.abs(normal.V(Y))
+    assert 0.5 <= max(v.max(), normal.eps1 * np.abs(Y).sum(axis=1).max()) <= 2.0
 
 
 def test_units_refuse_an_inexact_change():
     case = platoon_case(1, holds=True)
     with pytest.raises(ValueError, match="not exact"):
-        normalise(case.certificate, Units(1.0, 2.0**1023))  # eps1 and V would become subnormal
+        normalise(Problem.from_certificate(case.certificate), Units(1.0, 2.0**1023))  # eps1, V: subnormal
 
 
 def test_power_of_two():
