@@ -29,7 +29,8 @@ from pathlib import Path
 
 from verifier.certificate import Certificate, load_certificate
 from verifier.known_cases import platoon_case
-from verifier.results import Progress, VerifyOptions
+from verifier.options import VerifyOptions
+from verifier.results import Progress
 from verifier.verify import verify_certificate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,14 +61,14 @@ def run(name: str, cert: Certificate, known: float | None, time_limit: float) ->
             near.append(time.perf_counter() - start)
 
     report = verify_certificate(
-        cert, VerifyOptions(conditions=("decrease",), mode="worst", time_limit_s=time_limit, progress=progress)
+        cert, VerifyOptions.of(conditions=("decrease",), mode="worst", time_limit_s=time_limit, progress=progress)
     )
     res = report.conditions["decrease"]
     wall = time.perf_counter() - start
     if res.max_violation is not None and res.max_violation > 0.0 and not first:
         first.append(wall)  # found without a progress report (a fast solve)
     t0 = time.perf_counter()
-    prove = verify_certificate(cert, VerifyOptions(conditions=("decrease",), mode="prove", time_limit_s=time_limit))
+    prove = verify_certificate(cert, VerifyOptions.of(conditions=("decrease",), mode="prove", time_limit_s=time_limit))
     prove_s = time.perf_counter() - t0
     row = dict(case=name, status=res.status.value, worst=res.max_violation, known=known,
                first_cex_s=first[0] if first else None, within_1pct_s=near[0] if near else None, time_s=wall,
