@@ -187,7 +187,7 @@ def _attack(problem: Problem, condition: Condition, options: VerifyOptions, star
     progress = options.execution.progress
 
     def improved(violation: float) -> None:
-        if progress is not None:
+        if progress is not None and violation > 0.0:  # a float64-confirmed violation, as Progress reports
             progress(Progress(condition, time.perf_counter() - started, None, violation, 0))
 
     if options.claim.mode == "prove":  # one round: a certificate that holds should not pay for the search
