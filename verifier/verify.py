@@ -311,6 +311,10 @@ def _in_units(problem: Problem, condition: Condition, units: Units, result: Cond
         x = np.asarray(result.counterexample) * c
         update["counterexample"] = [float(v) for v in x]
         update["max_violation"] = float(problem.violation(condition, x)[0])
+        if result.status is Status.VIOLATED and not update["max_violation"] > 0.0:  # never, if the units are exact
+            update["status"] = Status.UNKNOWN
+            update["message"] = "the counterexample did not survive the re-check in the certificate's units; " + (
+                result.message)
     if result.upper_bound is not None:
         update["upper_bound"] = result.upper_bound * s
     if result.status is Status.VERIFIED and update.get("upper_bound") is not None and claim_inputs is not None:
