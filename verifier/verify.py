@@ -14,6 +14,7 @@ For each condition: plan the sub-boxes (``verifier.splitting``), build each MILP
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import threading
@@ -22,13 +23,16 @@ from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
 import numpy as np
 
+from verifier.attack import AttackResult, attack, polish
 from verifier.certificate import Certificate
+from verifier.claims import decrease_claim, positivity_claim
 from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL
-from verifier.options import Condition, VerifyOptions
+from verifier.options import CONDITIONS, Condition, ProgressCallback, VerifyOptions
 from verifier.problem import Problem
 from verifier.ray_executor import run_ray
 from verifier.results import ConditionResult, Progress, Status, VerificationReport
 from verifier.roa import region_of_attraction
+from verifier.scaling import Units, normalise, normalised
 from verifier.splitting import SplitPlan, plan_split
 from verifier.subproblem import BoxOutcome, BoxTask, solve_box
 
@@ -42,12 +46,15 @@ class Driver:
     outcome (from any thread); ``stop`` is set once a counterexample is confirmed in prove mode.
     """
 
-    def __init__(self, problem: Problem, condition: Condition, options: VerifyOptions, started: float):
+    def __init__(self, problem: Problem, condition: Condition, options: VerifyOptions, started: float,
+                 found: AttackResult | None = None):
         self.problem, self.condition, self.options, self.started = problem, condition, options, started
         limit = options.search.time_limit_s
         self.deadline = None if limit is None else started + limit
         self.best_violation = -np.inf
         self.best_point: np.ndarray | None = None
+        if found is not None and found.point is not None:  # the attack's point: a float64-checked incumbent
+            self.best_violation, self.best_point = found.violation, found.point
         self.stop = threading.Event()
         self.lock = threading.Lock()
         self.nodes = self.binaries = self.splits = self.solved = 0
@@ -100,9 +107,11 @@ class Driver:
         if self.stop.is_set():
             self.skipped()
             return ()
+        with self.lock:
+            start = self.best_point if self.options.claim.mode == "worst" else None
         outcome = solve_box(
             self.problem, self.condition, task, self.options, self.cutoff(), self.time_left(), self.stop,
-            self.on_progress if self.options.execution.progress is not None else None,
+            self.on_progress if self.options.execution.progress is not None else None, start,
         )
         return self.record(outcome)
 
@@ -135,13 +144,13 @@ def conclusive(driver: Driver) -> bool:
 
 def _race(
     problem: Problem, condition: Condition, options: VerifyOptions, started: float, tasks: list[BoxTask],
-    whole: BoxTask, workers: int,
+    whole: BoxTask, workers: int, found: AttackResult | None,
 ) -> tuple[Driver, str]:
     """Solve the whole box (one thread) and the faces/slabs (the other threads) at once; the first
     conclusive side stops the other.  Measured: neither dominates (the whole box won on l1-structured
     networks after the binary reductions, the faces on the trained 8-neuron pairs of issue 6)."""
-    sides = {"whole box": (Driver(problem, condition, options, started), [whole], 1),
-             "faces/slabs": (Driver(problem, condition, options, started), tasks, max(1, workers - 1))}
+    sides = {"whole box": (Driver(problem, condition, options, started, found), [whole], 1),
+             "faces/slabs": (Driver(problem, condition, options, started, found), tasks, max(1, workers - 1))}
     finished: list[str] = []
     lock = threading.Lock()
 
@@ -164,10 +173,59 @@ def _race(
     return sides[winner][0], winner
 
 
-def verify_condition(problem: Problem, condition: Condition, options: VerifyOptions) -> ConditionResult:
-    """Verify one condition on the problem's region (see the module doc for the verdict rules)."""
+def _attack(problem: Problem, condition: Condition, options: VerifyOptions, started: float) -> AttackResult | None:
+    """The attack on the whole region (``verifier.attack``) within ``attack_time_s`` (a quarter of the time
+    limit at most): prove mode one round of sampling and PGD; worst mode rounds of sampling and PGD (at
+    most 40% of the budget, until two rounds in a row find nothing better), then, where that found a
+    violation, the neighbourhood MILPs (``polish``) to improve it."""
+    budget = options.search.attack_time_s
+    if options.search.time_limit_s is not None:
+        budget = min(budget, 0.25 * options.search.time_limit_s)
+    if not budget > 0.0:
+        return None
+    lower, upper = problem.lower, problem.upper
+    progress = options.execution.progress
+
+    def improved(violation: float) -> None:
+        if progress is not None and violation > 0.0:  # a float64-confirmed violation, as Progress reports
+            progress(Progress(condition, time.perf_counter() - started, None, violation, 0))
+
+    if options.claim.mode == "prove":  # one round: a certificate that holds should not pay for the search
+        return attack(problem, condition, lower, upper, budget, stop_at_violation=True, rounds=1,
+                      on_improve=improved)
+    found = attack(problem, condition, lower, upper, 0.4 * budget, patience=2, on_improve=improved)
+    if not found.violation > 0.0:  # nothing to improve: the MILPs decide
+        return found
+    return polish(problem, condition, found, lower, upper, budget - (time.perf_counter() - started), improved)
+
+
+def verify_condition(problem: Problem, condition: Condition, options: VerifyOptions,
+                     units: Units | None = None, eps1_proven: float | None = None) -> ConditionResult:
+    """Verify one condition on the problem's region (see the module doc for the verdict rules).
+
+    The MILPs are solved in the units ``units`` (default ``verifier.scaling.normalised``: box and V of
+    size about 1; given units must be exact for ``problem``); the result is in the problem's own units.
+    ``eps1_proven``: the eps1 that positivity was proven with in this run, which lets a verified decrease
+    state its claim as a rate (``verifier.claims``).
+    """
     started = time.perf_counter()
+    original = problem
+    if units is None:
+        units, problem = normalised(original)
+    else:
+        problem = normalise(original, units)
+    if options.execution.progress is not None and units.v_scale != 1.0:
+        options = options.replace(progress=_in_v_units(options.execution.progress, units.v_scale))
     claim, search, execution = options.claim, options.search, options.execution
+    found = _attack(problem, condition, options, started)
+    if claim.mode == "prove" and found is not None and found.violation > 0.0:
+        return _in_units(original, condition, units, ConditionResult(
+            status=Status.VIOLATED, max_violation=found.violation, counterexample=[float(v) for v in found.point],
+            mode=claim.mode, tolerance=claim.tolerance, solve_time_s=time.perf_counter() - started,
+            subproblems=0, bounds=options.encoding.bounds,
+            message=(f"a counterexample found by the attack (sampling + projected gradient, {found.evaluations} "
+                     f"evaluations in {found.time_s:.2f} s); no MILP solved"),
+        ), None)
     plan = plan_split(problem, condition, options.encoding.bounds, search.split != "none")
     # the largest boxes first: they hold the hardest sub-problems
     boxes = sorted(plan.boxes, key=lambda b: -float(np.prod(np.maximum(b[1] - b[0], 1e-12))))
@@ -175,16 +233,17 @@ def verify_condition(problem: Problem, condition: Condition, options: VerifyOpti
     workers = execution.workers or (os.cpu_count() or 1)
     race_note = ""
     if execution.ray_address is not None:
-        shared = Driver(problem, condition, options, started)
+        shared = Driver(problem, condition, options, started, found)
         run_ray(shared, tasks, execution.ray_address)
     elif search.split == "auto" and plan.kind != "whole" and workers > 1:
         lower, upper = problem.lower, problem.upper
-        shared, winner = _race(problem, condition, options, started, tasks, BoxTask(lower, upper), workers)
+        shared, winner = _race(problem, condition, options, started, tasks, BoxTask(lower, upper), workers,
+                               found)
         race_note = f"; raced the whole box against the {plan.kind}: {winner} finished first"
         if winner == "whole box":
             plan = SplitPlan([(lower, upper)], "whole", plan.scale, plan.reason)
     else:
-        shared = Driver(problem, condition, options, started)
+        shared = Driver(problem, condition, options, started, found)
         run_threads(shared, tasks, workers)
     solved = shared.solved
     tol = claim.tolerance
@@ -200,27 +259,71 @@ def verify_condition(problem: Problem, condition: Condition, options: VerifyOpti
     split_note = f"{plan.kind}: {plan.reason}{race_note}"
     if shared.splits:
         split_note += f"; {shared.splits} sub-boxes split in halves after {search.split_after_s:g} s each"
+    if found is not None and found.point is not None:
+        by = "the attack" if shared.best_point is found.point else "the MILP"
+        split_note += (f"; attack: best {found.violation * units.v_scale:.6g} in {found.time_s:.2f} s "
+                       f"({found.evaluations} evaluations), best point from {by}")
     if max_violation is not None and max_violation > 0.0:
         worst = claim.mode == "worst" and all(shared.proven)
         msg = "worst case (proven)" if worst else "a counterexample (not proven worst)"
-        return ConditionResult(
+        result = ConditionResult(
             status=Status.VIOLATED, max_violation=max_violation, upper_bound=upper, counterexample=point,
             message=f"{msg}; {split_note}", **common,
         )
-    if all(shared.proven) and upper is not None and upper <= tol:
-        return ConditionResult(
+    elif all(shared.proven) and upper is not None and upper <= tol:
+        result = ConditionResult(
             status=Status.VERIFIED, max_violation=max_violation, upper_bound=upper, counterexample=point,
             message=(
-                f"proven max violation <= {tol:g} (HiGHS mip_abs_gap {MIP_ABS_GAP:g}, feasibility "
-                f"tolerance {MIP_FEASIBILITY_TOL:g}); {split_note}"
+                f"proven max violation <= {tol:g} x V's scale {units.v_scale:g} (HiGHS mip_abs_gap "
+                f"{MIP_ABS_GAP:g}, feasibility tolerance {MIP_FEASIBILITY_TOL:g}, in units where the box and V "
+                f"are about 1); {split_note}"
             ),
             **common,
         )
-    notes = "; ".join(dict.fromkeys(shared.notes)) or "not proven"
-    return ConditionResult(
-        status=Status.UNKNOWN, max_violation=max_violation, upper_bound=upper, counterexample=point,
-        message=f"{notes}; {split_note}", **common,
-    )
+    else:
+        notes = "; ".join(dict.fromkeys(shared.notes)) or "not proven"
+        result = ConditionResult(
+            status=Status.UNKNOWN, max_violation=max_violation, upper_bound=upper, counterexample=point,
+            message=f"{notes}; {split_note}", **common,
+        )
+    return _in_units(original, condition, units, result, (plan.scale, eps1_proven))
+
+
+def _in_v_units(progress: ProgressCallback, v_scale: float) -> ProgressCallback:
+    """``progress`` fed with bounds and violations in V's own units (the solver works in V / v_scale)."""
+
+    def scale(v: float | None) -> float | None:
+        return None if v is None else v * v_scale
+
+    def report(p: Progress) -> None:
+        progress(dataclasses.replace(p, best_bound=scale(p.best_bound), best_violation=scale(p.best_violation)))
+
+    return report
+
+
+def _in_units(problem: Problem, condition: Condition, units: Units, result: ConditionResult,
+              claim_inputs: tuple[float, float | None] | None) -> ConditionResult:
+    """``result`` (in the normalised units) in ``problem``'s own units, the point re-evaluated in float64
+    on ``problem`` itself, and for a verified result the claim it proves (``verifier.claims``)."""
+    c, s = units.x_scale, units.v_scale
+    update: dict = {"tolerance": result.tolerance * s, "scale": s}
+    if result.counterexample is not None:
+        x = np.asarray(result.counterexample) * c
+        update["counterexample"] = [float(v) for v in x]
+        update["max_violation"] = float(problem.violation(condition, x)[0])
+        if result.status is Status.VIOLATED and not update["max_violation"] > 0.0:  # never, if the units are exact
+            update["status"] = Status.UNKNOWN
+            update["message"] = "the counterexample did not survive the re-check in the certificate's units; " + (
+                result.message)
+    if result.upper_bound is not None:
+        update["upper_bound"] = result.upper_bound * s
+    if result.status is Status.VERIFIED and update.get("upper_bound") is not None and claim_inputs is not None:
+        ub = update["upper_bound"]
+        if condition == "positivity":
+            update["proven"] = positivity_claim(problem, ub)
+        else:
+            update["proven"] = decrease_claim(problem, ub, *claim_inputs)
+    return result.model_copy(update=update)
 
 
 def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | None = None) -> VerificationReport:
@@ -228,10 +331,24 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
     ``verifier.options`` for the knobs."""
     options = options or VerifyOptions()
     problem = cert if isinstance(cert, Problem) else Problem.from_certificate(cert)
+    units, nproblem = normalised(problem)
     conditions = options.claim.conditions
-    results = {c: verify_condition(problem, c, options) for c in conditions}
+    results: dict[str, ConditionResult] = {}
+    eps1_proven = None
+    for c in sorted(conditions, key=CONDITIONS.index):  # positivity first: decrease's claim uses it
+        results[c] = verify_condition(problem, c, options, units, eps1_proven)
+        proven = results[c].proven
+        if c == "positivity" and proven is not None:
+            eps1_proven = proven.eps
     verified = all(r.status is Status.VERIFIED for r in results.values())
     roa = None
     if verified and set(conditions) == {"positivity", "decrease"}:
-        roa = region_of_attraction(problem, options)
+        roa = region_of_attraction(nproblem, options)
+        if roa is not None:
+            roa = roa.model_copy(update={"rho": roa.rho * units.v_scale})
+            dec = results["decrease"]
+            if dec.proven is not None and dec.proven.hole_scale is not None and dec.upper_bound is not None:
+                # rho bounds V on the faces far better than eps1 * r: a sharper rate (verifier.claims)
+                sharper = decrease_claim(problem, dec.upper_bound, dec.proven.hole_scale, eps1_proven, roa.rho)
+                results["decrease"] = dec.model_copy(update={"proven": sharper})
     return VerificationReport(verified=verified, conditions=results, region_of_attraction=roa)
