@@ -4,8 +4,11 @@ For V without biases, ``V(t x) = t V(x)``: the set is star-shaped, and it lies i
 outside would have a boundary point ``t x``, t < 1, with ``V = t V(x) < rho``).  With decrease verified on
 the box it is forward invariant and every trajectory from it converges exponentially to the origin
 (positivity gives ``V >= eps1 ||x||_1``).  rho is a proven lower bound: the min over faces of
-``-(upper bound of max -V)`` from HiGHS (30 s per face at most, and ``time_limit_s`` in all when set).
-Where V has biases no claim is made.
+``-(upper bound of max -V)`` from HiGHS (30 s per face at most, and ``time_limit_s`` in all when set),
+lowered by the claim's ``tolerance`` (in the normalised units ``verify`` passes, where V's scale on the box is
+about 1): HiGHS's dual bounds hold only up to its feasibility tolerances, which a big-M model can turn into
+a bound slightly above the true minimum.  Where V has biases, or rho minus the tolerance is not positive, no
+claim is made.
 """
 
 from __future__ import annotations
@@ -58,7 +61,7 @@ def region_of_attraction(problem: Problem, options: VerifyOptions) -> RegionOfAt
         values.append(min_lyapunov_on_box(problem, lo, hi, options, min(FACE_TIME_LIMIT_S, remaining)))
     if any(v is None for v in values) or not values:
         return None
-    rho = float(min(values))
+    rho = float(min(values)) - options.claim.tolerance
     if rho <= 0.0:
         return None
     rng = np.random.default_rng(0)
