@@ -53,6 +53,8 @@ def neural_certificate(tmp: Path) -> tuple[Path, str]:
         lyapunov=Network(layers=[Layer(weight=[[1.0, 0.5], [-1.0, -0.5]]), Layer(weight=[[1.0, 1.0]])]),
         controller=linear_feedback_network(PAPER_GAINS, negative_slope=0.1, bound=3.0),
         region=Region(lower=[-1.0, -1.0], upper=[1.0, 1.0]),
+        eps1=0.01,
+        eps2=0.01,
     )
     path = tmp / "linear_clamped.json"
     path.write_text(certificate_to_json(cert))

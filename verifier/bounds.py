@@ -16,6 +16,7 @@ Three sound sources, intersected (each is an over-approximation, so their inters
 from __future__ import annotations
 
 import logging
+import time
 from typing import Protocol
 
 import numpy as np
@@ -61,12 +62,13 @@ def ibp_network(layers: list[tuple[np.ndarray, np.ndarray]], negative_slope: flo
 
 
 def lp_tighten(builder: MilpBuilder, expr: Expr, lower: np.ndarray, upper: np.ndarray, which: np.ndarray,
-               solver: LpSolver) -> tuple[np.ndarray, np.ndarray, int]:
+               solver: LpSolver, deadline: float | None = None) -> tuple[np.ndarray, np.ndarray, int]:
     """Tighten ``[lower, upper]`` of the rows ``which`` of ``expr`` with the LP relaxation of the model so far.
 
     Returns the new ``(lower, upper)`` and the number of LPs solved.  A row is skipped once it is stable
     (after its lower bound is found >= 0 its upper bound is not needed to decide stability, and vice
-    versa), which is the progressive part.  Failed LPs leave the bound unchanged.
+    versa), which is the progressive part.  Failed LPs leave the bound unchanged, and so does running
+    past ``deadline`` (``time.perf_counter()``): the remaining rows keep their (sound) bounds.
     """
     lower, upper = lower.copy(), upper.copy()
     if which.size == 0:
@@ -75,6 +77,8 @@ def lp_tighten(builder: MilpBuilder, expr: Expr, lower: np.ndarray, upper: np.nd
     C = expr.padded(builder.num_cols)
     solved = 0
     for i in which:
+        if deadline is not None and time.perf_counter() >= deadline:
+            break
         for sign in (1.0, -1.0):  # min z, then max z (as min -z)
             if lower[i] >= 0.0 or upper[i] <= 0.0:
                 break
@@ -93,15 +97,18 @@ def lp_tighten(builder: MilpBuilder, expr: Expr, lower: np.ndarray, upper: np.nd
 
 
 def tighten(method: BoundsMethod, builder: MilpBuilder, z: Expr, ibp: tuple[np.ndarray, np.ndarray],
-            solver: LpSolver, stats: EncodingStats) -> tuple[np.ndarray, np.ndarray]:
-    """Sound bounds of ``z``: its IBP bounds, intersected with the symbolic and LP bounds as ``method`` asks."""
+            solver: LpSolver, stats: EncodingStats, deadline: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Sound bounds of ``z``: its IBP bounds, intersected with the symbolic and LP bounds as ``method`` asks.
+
+    Past ``deadline`` (a ``time.perf_counter()`` value) the LP step is skipped: the looser bounds are still
+    sound, and the time limit holds."""
     lower, upper = ibp
     if method in ("symbolic", "lp"):
         slo, shi = builder.interval(z)
         lower, upper = np.maximum(lower, slo), np.minimum(upper, shi)
-    if method == "lp":
+    if method == "lp" and (deadline is None or time.perf_counter() < deadline):
         unstable = unstable_rows(lower, upper)
-        lower, upper, solved = lp_tighten(builder, z, lower, upper, unstable, solver)
+        lower, upper, solved = lp_tighten(builder, z, lower, upper, unstable, solver, deadline)
         stats.lps += solved
         stats.stable_by_lp += unstable.size - unstable_rows(lower, upper).size
     return lower, np.maximum(upper, lower)

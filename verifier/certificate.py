@@ -233,8 +233,8 @@ class Certificate(BaseModel):
     lyapunov: Network
     controller: ControllerNetwork
     region: Region
-    eps1: float = Field(0.01, ge=0.0)
-    eps2: float = Field(0.01, ge=0.0, lt=1.0)
+    eps1: float = Field(ge=0.0, description="positivity margin: V(x) >= eps1 ||x||_1 (paper eq. 7a)")
+    eps2: float = Field(ge=0.0, lt=1.0, description="decrease rate: V(f(x)) <= (1 - eps2) V(x) (paper eq. 7b)")
     metadata: dict[str, Any] | None = Field(
         None, description="Free-form provenance (training command, seed, history); ignored by the verifier."
     )

@@ -1,6 +1,7 @@
 """``python -m verifier``: verify one certificate, check a tree of them, or print the JSON Schema.
 
-Exit codes: 0 verified, 1 violated, 3 unknown, 2 bad input or usage.
+Exit codes: 0 verified, 1 violated, 3 unknown (these three only for verdicts), 2 bad input or usage,
+4 an internal or environment error (e.g. an unreachable Ray cluster), with a one-line message.
 """
 
 from __future__ import annotations
@@ -18,10 +19,15 @@ from typing import Any
 from verifier.certificate import Certificate, CertificateError, json_schema, load_certificate
 from verifier.options import CONDITIONS, GROUPS, BoundsMethod, Mode, SplitKind, VerifyOptions
 from verifier.problem import Problem
+from verifier.ray_executor import ExecutionError
 from verifier.results import Progress, Status, VerificationReport
 from verifier.verify import verify_certificate
 
+log = logging.getLogger(__name__)
+
 EXIT_BAD_INPUT = 2
+EXIT_ERROR = 4
+"""Not a verdict: the verifier could not run (environment, e.g. Ray unreachable, or an internal error)."""
 CHECK_TIME_LIMIT_S = 1800.0
 """``check``'s default time limit per condition (s): CI must end."""
 
@@ -63,6 +69,12 @@ def _flag_spec(f: dataclasses.Field) -> dict[str, Any]:
 _LITERALS = {"Mode": Mode, "BoundsMethod": BoundsMethod, "SplitKind": SplitKind}
 
 
+def _shown(name: str, default: Any) -> str:
+    if default is None:
+        return "no limit" if name.endswith("_s") else "none"
+    return str(default)
+
+
 def _add_option_flags(p: argparse.ArgumentParser, defaults: dict[str, Any] | None = None) -> None:
     """One flag per field of the option groups (``--time-limit-s`` for ``time_limit_s``, aliases from
     the field's metadata), defaults from the dataclasses unless ``defaults`` overrides them."""
@@ -75,7 +87,8 @@ def _add_option_flags(p: argparse.ArgumentParser, defaults: dict[str, Any] | Non
             default = defaults.get(f.name, f.default)
             flags = ["--" + f.name.replace("_", "-"), *f.metadata.get("aliases", ())]
             section.add_argument(*flags, dest=f.name, default=default,
-                                 help=f"{f.metadata['help']} (default: {default})", **_flag_spec(f))
+                                 help=f"{f.metadata['help']} (default: {_shown(f.name, default)})",
+                                 **_flag_spec(f))
     p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
 
 
@@ -84,7 +97,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     v = sub.add_parser("verify", help="verify one certificate")
     v.add_argument("file", help="a lyapcert/v1 JSON certificate")
-    v.add_argument("--condition", choices=("positivity", "decrease", "both"), default="both")
+    v.add_argument("--condition", choices=("positivity", "decrease", "both"), default="both",
+                   help="which condition to verify: positivity V(x) >= eps1 ||x||_1, decrease "
+                        "V(f(x)) <= (1 - eps2) V(x), or both (default: both)")
     v.add_argument("--json", action="store_true", help="print the report as one JSON object")
     _add_option_flags(v)
     c = sub.add_parser("check", help="verify every *.json certificate under the paths; exit 0 iff all verified")
@@ -99,8 +114,8 @@ def _options(args: argparse.Namespace, conditions: tuple[str, ...]) -> VerifyOpt
     if not args.quiet and sys.stderr.isatty():
         def progress(p: Progress) -> None:
             bound = "-" if p.best_bound is None else f"{p.best_bound:.3g}"
-            best = "-" if p.best_violation is None else f"{p.best_violation:.3g}"
-            print(f"\r  {p.condition}: {p.elapsed_s:6.1f}s  bound {bound}  best {best}  nodes {p.nodes}   ",
+            best = "none" if p.best_violation is None else f"{p.best_violation:.3g}"
+            print(f"\r  {p.condition}: {p.elapsed_s:6.1f}s  bound {bound}  violation {best}  nodes {p.nodes}   ",
                   end="", file=sys.stderr, flush=True)
     values = {
         f.name: getattr(args, f.name)
@@ -126,13 +141,20 @@ def _summary(report: VerificationReport) -> str:
     return "\n".join(lines)
 
 
+def _named(path: str | Path, exc: CertificateError) -> str:
+    """The error with the file named once (file-level messages already name it)."""
+    text = str(exc)
+    return text if str(path) in text else f"{path}: {text}"
+
+
 def _verify(args: argparse.Namespace) -> int:
     try:
         cert = load_certificate(args.file)
     except CertificateError as exc:
         if args.json:
-            print(json.dumps({"error": str(exc), "fields": [{"field": f, "message": m} for f, m in exc.errors]}))
-        print(f"error: {args.file}: {exc}", file=sys.stderr)
+            print(json.dumps({"error": str(exc), "code": "invalid",
+                              "fields": [{"field": f, "message": m} for f, m in exc.errors]}))
+        print(f"error: {_named(args.file, exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     conditions = CONDITIONS if args.condition == "both" else (args.condition,)
     report = _run(cert, _options(args, conditions))
@@ -170,7 +192,8 @@ def _check(args: argparse.Namespace) -> int:
         try:
             cert = load_certificate(f)
         except CertificateError as exc:
-            print(f"{str(f):48s} {'-':12s} {'bad input':10s} {'bad input':10s} {'-':>8s}  {exc}")
+            print(f"{str(f):48s} {'-':12s} {'bad input':10s} {'bad input':10s} {'-':>8s}  -", flush=True)
+            print(f"error: {_named(f, exc)}", file=sys.stderr)
             worst = EXIT_BAD_INPUT
             continue
         t0 = time.perf_counter()
@@ -187,12 +210,39 @@ def _check(args: argparse.Namespace) -> int:
     return worst
 
 
-def main(argv: list[str] | None = None) -> int:
-    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    args = build_parser().parse_args(argv)
+def _command(args: argparse.Namespace) -> int:
     if args.command == "schema":
         print(json.dumps(json_schema(), indent=1))
         return 0
     if args.command == "verify":
         return _verify(args)
     return _check(args)
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 300 else text[:297] + "..."
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI; returns the exit code (never raises, except for ``SystemExit`` from argparse)."""
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    args = build_parser().parse_args(argv)
+    try:
+        return _command(args)
+    except KeyboardInterrupt:
+        print("\ninterrupted", file=sys.stderr)
+        return 130
+    except ExecutionError as exc:  # the environment: Ray unreachable or missing
+        message = _one_line(exc)
+        code = "environment"
+    except Exception as exc:  # a bug: one line for the user, the traceback only with --verbose
+        log.debug("internal error", exc_info=True)
+        message = f"internal error ({type(exc).__name__}): {_one_line(exc)}"
+        code = "internal"
+        if getattr(args, "verbose", False):
+            logging.getLogger("verifier").exception("internal error")
+    if getattr(args, "json", False):
+        print(json.dumps({"error": message, "code": code}))
+    print(f"error: {message}", file=sys.stderr)
+    return EXIT_ERROR

@@ -63,19 +63,21 @@ def build_condition(
     upper: np.ndarray | None = None,
     method: BoundsMethod = "lp",
     reductions: bool = True,
+    deadline: float | None = None,
 ) -> ConditionMilp:
     """The MILP of ``condition`` on the box ``[lower, upper]`` (default: the problem's region).
 
     A face or slab is a box too (``lower[k] == upper[k]`` fixes x_k).  ``reductions``: V's last hidden
     layer is encoded without binaries where the objective's sign makes that exact (positivity and the
     ``-(1 - eps2) V(x)`` term for positive output weights, ``V(f(x))`` for negative ones), and parallel
-    neurons share phase binaries (see ``verifier.operators``).
+    neurons share phase binaries (see ``verifier.operators``).  ``deadline`` (``time.perf_counter()``):
+    no LP bound tightening after it (the bounds stay sound, only looser).
     """
     if lower is None or upper is None:
         lower, upper = problem.lower, problem.upper
     n = problem.state_dim
     builder = MilpBuilder()
-    enc = Encoder(builder, method, reductions)
+    enc = Encoder(builder, method, reductions, deadline=deadline)
     x = builder.add_vars(lower, upper)
     Vx = _lyapunov(enc, problem, x, lower, upper, "lyapunov(x)", -1.0)
     if condition == "positivity":

@@ -32,10 +32,11 @@ class Encoder:
     reductions: bool = True
     lp_solver: LpSolver = field(default_factory=HighsSolver)
     stats: EncodingStats = field(default_factory=EncodingStats)
+    deadline: float | None = None  # a time.perf_counter() value: no LP bounds after it (see bounds.tighten)
 
     def bounds(self, z: Expr, ibp: tuple[np.ndarray, np.ndarray], name: str) -> tuple[np.ndarray, np.ndarray]:
         """Sound bounds of ``z`` (recorded in ``stats.layer_bounds`` under ``name``)."""
-        lower, upper = tighten(self.method, self.builder, z, ibp, self.lp_solver, self.stats)
+        lower, upper = tighten(self.method, self.builder, z, ibp, self.lp_solver, self.stats, self.deadline)
         self.stats.layer_bounds.append((name, lower, upper))
         return lower, upper
 

@@ -81,13 +81,15 @@ class SearchOptions:
 class ExecutionOptions:
     """``workers``: sub-problems solved in parallel threads (HiGHS releases the GIL); 0 means one per CPU
     core, 1 sequential.  ``threads``: HiGHS threads per MILP.  ``ray_address``: solve the sub-problems as
-    tasks on this Ray cluster ("local" starts one in-process) instead of in local threads.
+    tasks on this Ray cluster ("local" starts one in-process) instead of in local threads, reached within
+    ``ray_connect_timeout_s`` seconds or not at all (``verifier.ray_executor.ExecutionError``).
     ``verbose``: HiGHS's log of every MILP on stderr.  ``progress``: called with a
     ``verifier.results.Progress`` during long solves."""
 
     workers: int = _opt(0, "sub-problems solved in parallel (threads); 0 = one per CPU core")
     threads: int = _opt(1, "HiGHS threads per MILP")
     ray_address: str | None = _opt(None, "solve sub-problems on a Ray cluster: 'local', 'auto' or ray://host:port")
+    ray_connect_timeout_s: float = _opt(10.0, "seconds to reach the Ray cluster before giving up (exit 4)")
     verbose: bool = _opt(False, "print HiGHS's solver log on stderr (default: HiGHS prints nothing)")
     progress: ProgressCallback | None = _opt(None, "progress callback", flag=False)
 

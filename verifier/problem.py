@@ -18,7 +18,7 @@ import numpy as np
 
 from verifier.certificate import Certificate, ControllerNetwork, Network, PlatoonSystem
 from verifier.linear import platoon_matrices
-from verifier.operators import Clamp, L1Norm, network_forward
+from verifier.operators import Clamp, L1Norm, LeakyReLU, interval_affine, network_forward
 from verifier.options import Condition
 
 
@@ -65,6 +65,15 @@ class CompiledNetwork:
         """``clamp(net(X))``: shape ``(batch, out)``."""
         Y = self.raw(X)
         return Y if self.clamp is None else self.clamp.forward(Y)
+
+    def interval(self, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Sound bounds of ``clamp(net(x))`` for ``lower <= x <= upper``, by IBP (shapes ``(out,)``)."""
+        act = LeakyReLU(self.negative_slope)
+        for k, (W, b) in enumerate(self.layers):
+            lower, upper = interval_affine(W, b, lower, upper)
+            if k < len(self.layers) - 1:
+                lower, upper = act.interval(lower, upper)
+        return (lower, upper) if self.clamp is None else self.clamp.interval(lower, upper)
 
 
 @dataclass(frozen=True)
@@ -144,6 +153,18 @@ class Problem:
         """``V(f(x)) - (1 - eps2) V(x)`` (paper eq. 7b): shape ``(batch,)``; > 0 means violated."""
         X = _batch(X)
         return self.V(self.f(X)) - (1.0 - self.eps2) * self.V(X)
+
+    def violation_bound(self, condition: Condition, lower: np.ndarray, upper: np.ndarray) -> float:
+        """A sound upper bound on the max violation of ``condition`` over the box, by interval arithmetic
+        (cheap and loose: what is known about a sub-problem before its MILP has run)."""
+        V_lo = self.lyapunov.interval(lower, upper)[0][0]
+        if condition == "positivity":
+            return float(self.eps1 * L1Norm.interval(lower, upper)[1][0] - V_lo)
+        u = [self.controller.interval(lower[idx], upper[idx]) for idx in self.inputs]
+        AB = np.hstack([self.A, self.B])
+        n_lo, n_hi = interval_affine(AB, np.zeros(self.state_dim), np.concatenate([lower, *[lo for lo, _ in u]]),
+                                     np.concatenate([upper, *[hi for _, hi in u]]))
+        return float(self.lyapunov.interval(n_lo, n_hi)[1][0] - (1.0 - self.eps2) * V_lo)
 
     def violation(self, condition: Condition, X: np.ndarray) -> np.ndarray:
         """The violation of ``condition`` at every row of ``X``: shape ``(batch,)``."""

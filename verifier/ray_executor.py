@@ -13,6 +13,8 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
+import socket
+import threading
 from typing import TYPE_CHECKING, Any
 
 from verifier.options import Condition, VerifyOptions
@@ -30,24 +32,78 @@ def _solve_remote(problem: Problem, condition: Condition, task: BoxTask, options
     return solve_box(problem, condition, task, options, cutoff, time_limit_s)
 
 
-def connect(address: str) -> Any:
-    """``ray.init`` once: "local" starts a single-machine cluster in this process, anything else is an
-    existing cluster's address (``ray://host:10001`` or ``auto``)."""
+class ExecutionError(RuntimeError):
+    """The verifier could not run where it was asked to (Ray missing, unreachable or refusing): not a
+    verdict.  The CLI exits 4 with this one-line message."""
+
+
+def _host_port(address: str) -> tuple[str, int] | None:
+    """``(host, port)`` of ``HOST:PORT`` or ``ray://HOST:PORT``; None for ``auto``/``local``/other forms."""
+    rest = address.removeprefix("ray://")
+    host, sep, port = rest.rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        return None
+    return host.strip("[]"), int(port)
+
+
+def _reachable(host: str, port: int, timeout_s: float) -> str | None:
+    """None if a TCP connection to ``host:port`` opens within ``timeout_s``, else why not."""
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            return None
+    except OSError as exc:
+        return exc.strerror or str(exc) or type(exc).__name__
+
+
+def connect(address: str, timeout_s: float = 10.0) -> Any:
+    """``ray.init`` once and return the ``ray`` module.
+
+    Address forms: ``local`` starts a single-machine cluster in this process (even if another one runs);
+    ``auto`` joins the cluster started on this machine with ``ray start --head``; ``HOST:PORT`` joins a
+    cluster by its GCS address (``ray start --head --port 6379`` gives ``HOST:6379``); ``ray://HOST:PORT``
+    uses the Ray Client (needs ``ray[client]``; the head's client port, 10001 by default).  Raises
+    ``ExecutionError`` within about ``timeout_s`` seconds when the cluster cannot be reached.
+    """
     try:
         import ray  # optional dependency: the 'ray' extra
     except ImportError:
-        raise RuntimeError("--ray-address needs Ray: pip install 'lyapcert[ray]'") from None
-    if not ray.is_initialized():
-        if address == "local":
-            ray.init(num_cpus=os.cpu_count() or 1, include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(address=address, log_to_driver=False)
+        raise ExecutionError("--ray-address needs Ray: pip install 'lyapcert[ray]'") from None
+    if ray.is_initialized():
+        return ray
+    target = _host_port(address)
+    if target is not None:
+        why = _reachable(*target, timeout_s)
+        if why is not None:
+            raise ExecutionError(
+                f"cannot reach a Ray cluster at {address} within {timeout_s:g} s ({why}); start one with "
+                "`ray start --head`, or use --ray-address local"
+            )
+    if address == "local":
+        kwargs: dict[str, Any] = {"address": "local", "num_cpus": os.cpu_count() or 1, "include_dashboard": False}
+    else:
+        kwargs = {"address": address}
+    failure: list[BaseException] = []
+
+    def init() -> None:
+        try:
+            ray.init(log_to_driver=False, logging_level=logging.ERROR, **kwargs)
+        except BaseException as exc:  # reported to the caller below  # noqa: BLE001
+            failure.append(exc)
+
+    worker = threading.Thread(target=init, daemon=True, name="ray-connect")
+    worker.start()
+    worker.join(timeout_s if address != "local" else None)
+    if worker.is_alive():
+        raise ExecutionError(f"no answer from the Ray cluster at {address} within {timeout_s:g} s")
+    if failure:
+        first = " ".join(str(failure[0]).split())[:200]
+        raise ExecutionError(f"Ray could not connect to {address!r}: {first}") from None
     return ray
 
 
 def run_ray(driver: Driver, tasks: list[BoxTask], address: str) -> None:
     """Solve every task (and the halves of split ones) as Ray tasks; merges into ``driver``."""
-    ray = connect(address)
+    ray = connect(address, driver.options.execution.ray_connect_timeout_s)
     remote = ray.remote(num_cpus=1)(_solve_remote)
     # progress callbacks and the stop event do not cross processes
     execution = dataclasses.replace(driver.options.execution, progress=None, ray_address=None, workers=1)
@@ -57,15 +113,23 @@ def run_ray(driver: Driver, tasks: list[BoxTask], address: str) -> None:
     def submit(task: BoxTask) -> Any:
         return remote.remote(problem_ref, driver.condition, task, options, driver.cutoff(), driver.time_left())
 
-    pending = [submit(t) for t in tasks]
+    driver.register(tasks)
+    task_of: dict[Any, BoxTask] = {}
+
+    def start(task: BoxTask) -> Any:
+        ref = submit(task)
+        task_of[ref] = task
+        return ref
+
+    pending = [start(t) for t in tasks]
     while pending:
         done, pending = ray.wait(pending, num_returns=1)
         for ref in done:
-            children = driver.record(ray.get(ref))
+            children = driver.record(ray.get(ref), task_of.pop(ref))
             if driver.stop.is_set():
                 for other in pending:
                     ray.cancel(other, force=True)
-                    driver.skipped()
+                    driver.skipped(task_of.pop(other))
                 pending = []
                 break
-            pending.extend(submit(c) for c in children)
+            pending.extend(start(c) for c in children)

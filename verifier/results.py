@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -25,10 +26,18 @@ class ConditionResult(BaseModel):
     model_config = ConfigDict(extra="forbid")
     status: Status
     max_violation: float | None = Field(
-        None, description="float64 re-evaluated objective at `counterexample` (> 0 means violated)"
+        None, description="float64 re-evaluated violation at `counterexample` or `worst_point` (> 0 means violated)"
     )
-    upper_bound: float | None = Field(None, description="solver-proven upper bound on the maximum violation")
-    counterexample: list[float] | None = Field(None, description="the worst (or first, in prove mode) point")
+    upper_bound: float | None = Field(
+        None, description="an upper bound on the maximum violation valid for the whole region (proven for verified)"
+    )
+    counterexample: list[float] | None = Field(
+        None, description="a point that violates the condition (float64 violation > 0): the worst, or the first in "
+        "prove mode; only for status violated"
+    )
+    worst_point: list[float] | None = Field(
+        None, description="not violated: the point with the largest violation the solver found (<= 0), if any"
+    )
     solve_time_s: float = Field(description="wall-clock seconds for this condition (bounds + MILPs)")
     mode: Mode
     tolerance: float = Field(description="verified means: proven max violation <= tolerance")
@@ -36,6 +45,7 @@ class ConditionResult(BaseModel):
     nodes: int = Field(0, description="branch-and-bound nodes over all MILPs")
     subproblems: int = Field(1, description="MILPs solved (1 for the whole box)")
     bounds: BoundsMethod = "ibp"
+    ran_out: Literal["time_limit"] | None = Field(None, description="what ran out before a verdict (unknown only)")
     message: str = ""
 
 
@@ -69,7 +79,9 @@ class VerificationReport(BaseModel):
 
 @dataclass(frozen=True)
 class Progress:
-    """A progress report during a solve: the best proven bound and best violation found so far."""
+    """A progress report during a solve.  ``best_bound``: an upper bound on the violation valid for the whole
+    condition, non-increasing over a run; ``best_violation``: the largest float64-confirmed violation
+    (> 0), or None while no counterexample is confirmed."""
 
     condition: Condition
     elapsed_s: float

@@ -18,6 +18,7 @@ boundary.  Faces or slabs where the bound is 0 are dropped (they are not needed 
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,7 +75,7 @@ def split_box(problem: Problem, lower: np.ndarray, upper: np.ndarray
     return (lower, left_upper), (right_lower, upper)
 
 
-def controller_homogeneous_on(problem: Problem, s: float, method: BoundsMethod) -> bool:
+def controller_homogeneous_on(problem: Problem, s: float, method: BoundsMethod, deadline: float | None = None) -> bool:
     """Whether the premises of homogeneity hold for every controller copy on ``s * region``."""
     net = problem.controller
     layers, negative_slope = list(net.layers), net.negative_slope
@@ -87,7 +88,7 @@ def controller_homogeneous_on(problem: Problem, s: float, method: BoundsMethod) 
             continue
         seen.add(key)
         builder = MilpBuilder()
-        enc = Encoder(builder, method)
+        enc = Encoder(builder, method, deadline=deadline)
         x = builder.add_vars(lo, hi)
         enc.network(layers, negative_slope, x, lo, hi, "controller")
         # pre-activations at x = 0, layer by layer, in float64
@@ -108,24 +109,28 @@ def controller_homogeneous_on(problem: Problem, s: float, method: BoundsMethod) 
     return True
 
 
-def homogeneous_scale(problem: Problem, method: BoundsMethod) -> float:
-    """The largest s in (0, 1] (to 2^-12) with the controller homogeneous on ``s * region``; 0 if none."""
+def homogeneous_scale(problem: Problem, method: BoundsMethod, deadline: float | None = None) -> float:
+    """The largest s in (0, 1] (to 2^-12) with the controller homogeneous on ``s * region``; 0 if none.
+    Past ``deadline`` the bisection stops at the largest scale proven so far (still sound)."""
     origin = np.zeros(problem.controller.in_features)
     if problem.controller.raw(origin).any() or problem.controller(origin).any():
         return 0.0
-    if controller_homogeneous_on(problem, 1.0, method):
+    if controller_homogeneous_on(problem, 1.0, method, deadline):
         return 1.0
     lo, hi = 0.0, 1.0
     for _ in range(BISECTION_STEPS):
         mid = 0.5 * (lo + hi)
-        if controller_homogeneous_on(problem, mid, method):
+        if deadline is not None and time.perf_counter() >= deadline:
+            break
+        if controller_homogeneous_on(problem, mid, method, deadline):
             lo = mid
         else:
             hi = mid
     return lo
 
 
-def plan_split(problem: Problem, condition: Condition, method: BoundsMethod, enabled: bool) -> SplitPlan:
+def plan_split(problem: Problem, condition: Condition, method: BoundsMethod, enabled: bool,
+               deadline: float | None = None) -> SplitPlan:
     """Choose the sub-boxes for ``condition``: faces, slabs around a homogeneous hole, or the whole box."""
     lower, upper = problem.lower, problem.upper
     whole = [(lower, upper)]
@@ -137,7 +142,7 @@ def plan_split(problem: Problem, condition: Condition, method: BoundsMethod, ena
         return SplitPlan(whole, "whole", 0.0, "the region does not contain the origin")
     if condition == "positivity":
         return SplitPlan(slab_boxes(lower, upper, 1.0), "faces", 1.0, "V has no biases: homogeneous")
-    s = homogeneous_scale(problem, method)
+    s = homogeneous_scale(problem, method, deadline)
     if s >= 1.0:
         return SplitPlan(slab_boxes(lower, upper, 1.0), "faces", 1.0,
                          "closed loop positively homogeneous on the whole region")

@@ -70,11 +70,13 @@ def solve_box(
         search.split != "none" and search.split_after_s is not None and task.depth < search.max_split_depth
     )
     leaf_budget = search.split_after_s if splittable else None
-    built = build_condition(problem, condition, lo, hi, options.encoding.bounds, options.encoding.reductions)
+    start = time.perf_counter()  # the time limit covers building the MILP (LP bounds) too
+    deadline = None if time_limit_s is None else start + time_limit_s
+    built = build_condition(problem, condition, lo, hi, options.encoding.bounds, options.encoding.reductions,
+                            deadline)
     solver = HighsSolver(verbose=execution.verbose)
     target = tol if (claim.mode == "prove" and cutoff is not None) else None
     notes: list[str] = []
-    start = time.perf_counter()
     nodes = 0
     for attempt in range(2):
         remaining = None if time_limit_s is None else max(time_limit_s - (time.perf_counter() - start), 1e-3)

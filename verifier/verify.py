@@ -23,8 +23,8 @@ from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 import numpy as np
 
 from verifier.certificate import Certificate
-from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL
-from verifier.options import Condition, VerifyOptions
+from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, ProgressHook
+from verifier.options import Condition, ProgressCallback, VerifyOptions
 from verifier.problem import Problem
 from verifier.ray_executor import run_ray
 from verifier.results import ConditionResult, Progress, Status, VerificationReport
@@ -35,14 +35,45 @@ from verifier.subproblem import BoxOutcome, BoxTask, solve_box
 log = logging.getLogger(__name__)
 
 
-class Driver:
-    """The shared state of one condition's sub-problems: best violation, cutoffs, verdict inputs.
+class ProgressReporter:
+    """What the user hears about one condition while it runs (the terminal line, the service's job progress).
 
-    Executors call ``cutoff()`` and ``time_left()`` when they start a task and ``record()`` with its
-    outcome (from any thread); ``stop`` is set once a counterexample is confirmed in prove mode.
+    ``best_violation``: the largest float64-CONFIRMED violation (> 0) so far, or None: a solver incumbent
+    is never reported before its re-check.  ``best_bound``: an upper bound on the violation valid for the
+    whole condition (the max over its sub-problems of their current bounds; in a race, the smaller of the
+    two sides'), reported non-increasing: each report is the min of all valid bounds seen so far.
     """
 
-    def __init__(self, problem: Problem, condition: Condition, options: VerifyOptions, started: float):
+    def __init__(self, condition: Condition, started: float, callback: ProgressCallback | None):
+        self.condition, self.started, self.callback = condition, started, callback
+        self.drivers: list[Driver] = []
+        self.best_bound: float | None = None
+        self.lock = threading.Lock()
+
+    def report(self) -> None:
+        if self.callback is None:
+            return
+        with self.lock:
+            bound = min(d.condition_bound() for d in self.drivers)
+            self.best_bound = bound if self.best_bound is None else min(self.best_bound, bound)
+            violation = max(d.best_violation for d in self.drivers)
+            nodes = sum(d.nodes + d.nodes_in_flight() for d in self.drivers)
+            progress = Progress(self.condition, time.perf_counter() - self.started, self.best_bound,
+                                violation if violation > 0.0 else None, nodes)
+        self.callback(progress)
+
+
+class Driver:
+    """The shared state of one condition's sub-problems: best violation, cutoffs, bounds, verdict inputs.
+
+    Executors call ``cutoff()`` and ``time_left()`` when they start a task and ``record()`` with its
+    outcome (from any thread); ``stop`` is set once a counterexample is confirmed in prove mode.  Every
+    task known to the driver has a valid bound at all times: its interval (IBP) bound when registered,
+    then the solver's dual bounds as they improve, then its outcome's bound (halves inherit the parent's).
+    """
+
+    def __init__(self, problem: Problem, condition: Condition, options: VerifyOptions, started: float,
+                 reporter: ProgressReporter | None = None):
         self.problem, self.condition, self.options, self.started = problem, condition, options, started
         limit = options.search.time_limit_s
         self.deadline = None if limit is None else started + limit
@@ -51,9 +82,29 @@ class Driver:
         self.stop = threading.Event()
         self.lock = threading.Lock()
         self.nodes = self.binaries = self.splits = self.solved = 0
-        self.bounds: list[float | None] = []
+        self.open: dict[int, float] = {}
+        self.in_flight: dict[int, int] = {}
+        self.bounds: list[float] = []
         self.proven: list[bool] = []
         self.notes: list[str] = []
+        self.reporter = reporter or ProgressReporter(condition, started, None)
+        self.reporter.drivers.append(self)
+
+    def register(self, tasks: tuple[BoxTask, ...] | list[BoxTask], inherited: float | None = None) -> None:
+        """Tasks that will be solved: each starts with its interval bound (or ``inherited``, if tighter)."""
+        with self.lock:
+            for t in tasks:
+                b = self.problem.violation_bound(self.condition, t.lower, t.upper)
+                self.open[id(t)] = b if inherited is None else min(b, inherited)
+
+    def condition_bound(self) -> float:
+        """An upper bound on the violation over the whole region: max over closed and open sub-problems."""
+        with self.lock:
+            return max([*self.bounds, *self.open.values()], default=-np.inf)
+
+    def nodes_in_flight(self) -> int:
+        with self.lock:
+            return sum(self.in_flight.values())
 
     def cutoff(self) -> float | None:
         """Prove mode: the tolerance; worst mode: a sub-problem only needs to beat the best so far."""
@@ -66,50 +117,72 @@ class Driver:
     def time_left(self) -> float | None:
         return None if self.deadline is None else max(self.deadline - time.perf_counter(), 1e-3)
 
-    def skipped(self) -> None:
-        """A task not run because the search stopped: it proves nothing."""
+    def out_of_time(self) -> bool:
+        return self.deadline is not None and time.perf_counter() >= self.deadline
+
+    def skipped(self, task: BoxTask) -> None:
+        """A task not run (the search stopped or the time ran out): it proves nothing; its bound stays."""
         with self.lock:
-            self.bounds.append(None)
+            self.bounds.append(self.open.pop(id(task), np.inf))
             self.proven.append(False)
 
-    def record(self, outcome: BoxOutcome) -> tuple[BoxTask, ...]:
+    def record(self, outcome: BoxOutcome, task: BoxTask) -> tuple[BoxTask, ...]:
         """Merge one outcome; returns the tasks it asks for instead (its halves), if any."""
         with self.lock:
             self.solved += 1
             self.nodes += outcome.nodes
             self.binaries += outcome.binaries
             self.notes.extend(outcome.notes)
+            self.in_flight.pop(id(task), None)
+            before = self.open.pop(id(task), np.inf)
+            bound = before if outcome.upper_bound is None else min(before, outcome.upper_bound)
             if outcome.violation is not None and outcome.violation > self.best_violation:
                 self.best_violation, self.best_point = outcome.violation, outcome.point
-            if outcome.children:
+        if outcome.children:
+            with self.lock:
                 self.splits += 1
-                return outcome.children
-            self.bounds.append(outcome.upper_bound)
+            self.register(outcome.children, inherited=bound)
+            return outcome.children
+        with self.lock:
+            self.bounds.append(bound)
             self.proven.append(outcome.proven)
         if self.options.claim.mode == "prove" and outcome.violation is not None and outcome.violation > 0.0:
             self.stop.set()
+        self.reporter.report()
         return ()
 
-    def on_progress(self, bound: float | None, best: float | None, nodes: int, elapsed: float) -> None:
-        if self.options.execution.progress is not None:
-            elapsed_s = time.perf_counter() - self.started
-            self.options.execution.progress(Progress(self.condition, elapsed_s, bound, best, nodes))
+    def task_progress(self, task: BoxTask) -> ProgressHook:
+        """The solver's progress hook for ``task``: its dual bound tightens the task's bound."""
+        key = id(task)
+
+        def hook(bound: float | None, best: float | None, nodes: int, elapsed: float) -> None:
+            with self.lock:
+                self.in_flight[key] = nodes
+                if bound is not None and key in self.open:
+                    self.open[key] = min(self.open[key], bound)
+            self.reporter.report()
+
+        return hook
 
     def run(self, task: BoxTask) -> tuple[BoxTask, ...]:
         """Solve one task in this process (threads executor)."""
-        if self.stop.is_set():
-            self.skipped()
+        if self.stop.is_set() or self.out_of_time():
+            if self.out_of_time():
+                with self.lock:
+                    self.notes.append("time limit reached")
+            self.skipped(task)
             return ()
+        hook = self.task_progress(task) if self.reporter.callback is not None else None
         outcome = solve_box(
-            self.problem, self.condition, task, self.options, self.cutoff(), self.time_left(), self.stop,
-            self.on_progress if self.options.execution.progress is not None else None,
+            self.problem, self.condition, task, self.options, self.cutoff(), self.time_left(), self.stop, hook
         )
-        return self.record(outcome)
+        return self.record(outcome, task)
 
 
 def run_threads(driver: Driver, tasks: list[BoxTask], workers: int) -> None:
     """Solve every task, and the halves of those that ran out of their leaf budget, in ``workers`` threads
     (HiGHS releases the GIL, so threads run in parallel)."""
+    driver.register(tasks)
     if workers == 1:
         stack = list(reversed(tasks))
         while stack:
@@ -135,13 +208,13 @@ def conclusive(driver: Driver) -> bool:
 
 def _race(
     problem: Problem, condition: Condition, options: VerifyOptions, started: float, tasks: list[BoxTask],
-    whole: BoxTask, workers: int,
+    whole: BoxTask, workers: int, reporter: ProgressReporter,
 ) -> tuple[Driver, str]:
     """Solve the whole box (one thread) and the faces/slabs (the other threads) at once; the first
     conclusive side stops the other.  Measured: neither dominates (the whole box won on l1-structured
     networks after the binary reductions, the faces on the trained 8-neuron pairs of issue 6)."""
-    sides = {"whole box": (Driver(problem, condition, options, started), [whole], 1),
-             "faces/slabs": (Driver(problem, condition, options, started), tasks, max(1, workers - 1))}
+    sides = {"whole box": (Driver(problem, condition, options, started, reporter), [whole], 1),
+             "faces/slabs": (Driver(problem, condition, options, started, reporter), tasks, max(1, workers - 1))}
     finished: list[str] = []
     lock = threading.Lock()
 
@@ -160,67 +233,81 @@ def _race(
         t.start()
     for t in threads:
         t.join()
-    winner = next((n for n in finished if conclusive(sides[n][0])), "faces/slabs")
+    winner = next((n for n in finished if conclusive(sides[n][0])), None)
+    if winner is None:  # neither side concluded: keep the one with the tighter valid bound
+        winner = min(sides, key=lambda n: sides[n][0].condition_bound())
     return sides[winner][0], winner
 
 
 def verify_condition(problem: Problem, condition: Condition, options: VerifyOptions) -> ConditionResult:
     """Verify one condition on the problem's region (see the module doc for the verdict rules)."""
     started = time.perf_counter()
-    claim, search, execution = options.claim, options.search, options.execution
-    plan = plan_split(problem, condition, options.encoding.bounds, search.split != "none")
+    search, execution = options.search, options.execution
+    deadline = None if search.time_limit_s is None else started + search.time_limit_s
+    plan = plan_split(problem, condition, options.encoding.bounds, search.split != "none", deadline)
     # the largest boxes first: they hold the hardest sub-problems
     boxes = sorted(plan.boxes, key=lambda b: -float(np.prod(np.maximum(b[1] - b[0], 1e-12))))
     tasks = [BoxTask(lo, hi) for lo, hi in boxes]
     workers = execution.workers or (os.cpu_count() or 1)
     race_note = ""
+    reporter = ProgressReporter(condition, started, execution.progress)
     if execution.ray_address is not None:
-        shared = Driver(problem, condition, options, started)
+        shared = Driver(problem, condition, options, started, reporter)
         run_ray(shared, tasks, execution.ray_address)
     elif search.split == "auto" and plan.kind != "whole" and workers > 1:
         lower, upper = problem.lower, problem.upper
-        shared, winner = _race(problem, condition, options, started, tasks, BoxTask(lower, upper), workers)
-        race_note = f"; raced the whole box against the {plan.kind}: {winner} finished first"
+        shared, winner = _race(problem, condition, options, started, tasks, BoxTask(lower, upper), workers,
+                               reporter)
+        outcome = "finished first" if conclusive(shared) else "had the tighter bound"
+        race_note = f"; raced the whole box against the {plan.kind}: {winner} {outcome}"
         if winner == "whole box":
             plan = SplitPlan([(lower, upper)], "whole", plan.scale, plan.reason)
     else:
-        shared = Driver(problem, condition, options, started)
+        shared = Driver(problem, condition, options, started, reporter)
         run_threads(shared, tasks, workers)
-    solved = shared.solved
+    return _result(shared, plan, race_note, time.perf_counter() - started)
+
+
+def _result(shared: Driver, plan: SplitPlan, race_note: str, elapsed: float) -> ConditionResult:
+    """The verdict of one condition from its driver (see the module doc for the rules)."""
+    options = shared.options
+    claim, search = options.claim, options.search
     tol = claim.tolerance
-    elapsed = time.perf_counter() - started
     point = None if shared.best_point is None else [float(v) for v in shared.best_point]
-    max_violation = None if shared.best_point is None else shared.best_violation
-    bounds = shared.bounds
-    upper = None if any(b is None for b in bounds) or not bounds else max(bounds)
+    value = None if shared.best_point is None else float(shared.best_violation)
+    violated = value is not None and value > 0.0
+    upper = max(shared.bounds) if shared.bounds else None
+    upper = None if upper is None or not np.isfinite(upper) else float(upper)
     common = dict(
         mode=claim.mode, tolerance=tol, binaries=shared.binaries, nodes=shared.nodes,
-        subproblems=solved, bounds=options.encoding.bounds, solve_time_s=elapsed,
+        subproblems=shared.solved, bounds=options.encoding.bounds, solve_time_s=elapsed, max_violation=value,
+        upper_bound=upper, counterexample=point if violated else None, worst_point=None if violated else point,
     )
     split_note = f"{plan.kind}: {plan.reason}{race_note}"
     if shared.splits:
         split_note += f"; {shared.splits} sub-boxes split in halves after {search.split_after_s:g} s each"
-    if max_violation is not None and max_violation > 0.0:
+    if violated:
         worst = claim.mode == "worst" and all(shared.proven)
         msg = "worst case (proven)" if worst else "a counterexample (not proven worst)"
-        return ConditionResult(
-            status=Status.VIOLATED, max_violation=max_violation, upper_bound=upper, counterexample=point,
-            message=f"{msg}; {split_note}", **common,
-        )
+        return ConditionResult(status=Status.VIOLATED, message=f"{msg}; {split_note}", **common)
     if all(shared.proven) and upper is not None and upper <= tol:
         return ConditionResult(
-            status=Status.VERIFIED, max_violation=max_violation, upper_bound=upper, counterexample=point,
+            status=Status.VERIFIED,
             message=(
                 f"proven max violation <= {tol:g} (HiGHS mip_abs_gap {MIP_ABS_GAP:g}, feasibility "
                 f"tolerance {MIP_FEASIBILITY_TOL:g}); {split_note}"
             ),
             **common,
         )
-    notes = "; ".join(dict.fromkeys(shared.notes)) or "not proven"
-    return ConditionResult(
-        status=Status.UNKNOWN, max_violation=max_violation, upper_bound=upper, counterexample=point,
-        message=f"{notes}; {split_note}", **common,
-    )
+    notes = list(dict.fromkeys(shared.notes))
+    ran_out = "time_limit" if shared.out_of_time() or "time limit reached" in notes else None
+    if ran_out:
+        notes = [n for n in notes if n != "time limit reached"]
+        bound = "no bound" if upper is None else f"best valid bound {upper:.3g}"
+        notes.insert(0, f"time limit of {search.time_limit_s:g} s reached ({bound}, {shared.solved} "
+                        f"sub-problems solved)")
+    text = "; ".join(notes) or "not proven"
+    return ConditionResult(status=Status.UNKNOWN, message=f"{text}; {split_note}", ran_out=ran_out, **common)
 
 
 def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | None = None) -> VerificationReport:

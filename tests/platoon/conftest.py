@@ -18,6 +18,8 @@ def write_linear_certificate(path: Path, bound: float | None = 1e6, negative_slo
         lyapunov=Network(layers=[Layer(weight=[[1.0, 0.5], [-1.0, -0.5]]), Layer(weight=[[1.0, 1.0]])]),
         controller=linear_feedback_network(PAPER_GAINS, negative_slope=negative_slope, bound=bound),
         region=Region(lower=[-1.0, -1.0], upper=[1.0, 1.0]),
+        eps1=0.01,
+        eps2=0.01,
     )
     path.write_text(certificate_to_json(cert))
     return path

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -142,3 +144,80 @@ def test_flags_are_derived_from_the_option_fields():
             if f.metadata.get("flag", True):
                 assert "--" + f.name.replace("_", "-") in flags
     assert {"--time-limit", "--split-after", "--no-cutoff", "--no-reductions"} <= flags
+
+
+def _silent_listener() -> socket.socket:
+    """A loopback TCP port that accepts connections and never answers (a wrong address, not a Ray cluster)."""
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    s.listen(8)
+    return s
+
+
+@pytest.mark.parametrize("form", ["{host}:{port}", "ray://{host}:{port}"])
+def test_ray_refused_exits_4_with_one_line(files, form):
+    with socket.socket() as s:  # a free port with nobody listening
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    r = run("verify", str(files["ok"]), "--ray-address", form.format(host="127.0.0.1", port=port))
+    assert r.returncode == 4, r.stderr
+    assert "Traceback" not in r.stderr and "cannot reach a Ray cluster" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_ray_silent_port_times_out_with_exit_4(files):
+    listener = _silent_listener()
+    try:
+        port = listener.getsockname()[1]
+        start = time.monotonic()
+        r = run("verify", str(files["ok"]), "--json", "--ray-address", f"127.0.0.1:{port}",
+                "--ray-connect-timeout-s", "2")
+        elapsed = time.monotonic() - start
+    finally:
+        listener.close()
+    assert r.returncode == 4, r.stderr
+    expected = f"no answer from the Ray cluster at 127.0.0.1:{port} within 2 s"
+    assert json.loads(r.stdout) == {"error": expected, "code": "environment"}
+    assert "Traceback" not in r.stderr
+    assert elapsed < 60  # the timeout, not Ray's minutes of retries (slack for interpreter start-up under load)
+
+
+def test_internal_error_exits_4_with_one_line(files, monkeypatch, capsys):
+    import verifier.cli as cli
+
+    def boom(*_args, **_kwargs):
+        raise RuntimeError("solver state lost\nsecond line")
+
+    monkeypatch.setattr(cli, "verify_certificate", boom)
+    assert cli.main(["verify", str(files["ok"]), "--quiet"]) == 4
+    err = capsys.readouterr().err
+    assert err == "error: internal error (RuntimeError): solver state lost second line\n"
+
+
+def test_missing_eps_is_bad_input_naming_the_field(files, tmp_path):
+    doc = json.loads(files["ok"].read_text())
+    del doc["eps2"]
+    p = tmp_path / "no_eps2.json"
+    p.write_text(json.dumps(doc))
+    r = run("verify", str(p), "--json")
+    assert r.returncode == 2
+    assert {"field": "eps2", "message": "Field required"} in json.loads(r.stdout)["fields"]
+
+
+def test_check_keeps_errors_out_of_the_table(files, tmp_path):
+    (tmp_path / "broken.json").write_text("{")
+    r = run("check", str(tmp_path))
+    assert r.returncode == 2
+    row = next(line for line in r.stdout.splitlines() if "broken.json" in line)
+    assert row.split()[-1] == "-" and "JSON" not in r.stdout
+    assert "not valid JSON" in r.stderr and r.stderr.count("broken.json") == 1
+
+
+def test_verified_report_has_no_counterexample(files):
+    report = json.loads(run("verify", str(files["ok"]), "--json", "--mode", "worst").stdout)
+    for res in report["conditions"].values():
+        assert res["status"] == "verified" and res["counterexample"] is None
+        assert res["worst_point"] is None or res["max_violation"] <= res["tolerance"]
+    bad = json.loads(run("verify", str(files["bad"]), "--json", "--condition", "decrease").stdout)
+    res = bad["conditions"]["decrease"]
+    assert res["status"] == "violated" and res["counterexample"] and res["worst_point"] is None
