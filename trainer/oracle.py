@@ -10,13 +10,19 @@ use ``VerifierAnswer.verified``, true only for a report whose ``verified`` is tr
 from __future__ import annotations
 
 import logging
+import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
+import httpx
+
+from trainer.config import TOKEN_ENV, TOKEN_ENV_DEPRECATED, TrainConfig
 from verifier.certificate import Certificate
-from verifier.results import Condition, VerificationReport
+from verifier.options import Condition, VerifyOptions
+from verifier.results import VerificationReport
+from verifier.verify import verify_certificate
 
 log = logging.getLogger(__name__)
 
@@ -26,12 +32,14 @@ RETRIABLE_STATUS = frozenset({408, 425, 429, 500, 502, 503, 504})
 @dataclass(frozen=True)
 class VerifierAnswer:
     """``report``: the verifier's answer, or None with ``error`` saying why; ``elapsed_s`` wall seconds,
-    retries included; ``attempts`` calls made."""
+    retries included; ``attempts`` calls made; ``transient``: for no answer, whether asking again later
+    may help (an outage: unreachable, timed out, 5xx), not for a rejected request or a crash."""
 
     report: VerificationReport | None
     elapsed_s: float
     attempts: int = 1
     error: str = ""
+    transient: bool = True
 
     @property
     def verified(self) -> bool:
@@ -90,18 +98,7 @@ class HttpOracle:
         body.update(conditions=list(self.conditions), mode=self.mode, time_limit_s=self.time_limit_s)
         return body
 
-    def health(self) -> bool:
-        """True when ``GET /health`` answers 200."""
-        import httpx
-
-        try:
-            return httpx.get(f"{self.url}/health", timeout=self.connect_timeout_s).status_code == 200
-        except httpx.HTTPError:
-            return False
-
     def verify(self, cert: Certificate) -> VerifierAnswer:
-        import httpx
-
         # the server may take time_limit_s per condition, plus queueing and bounds
         read_timeout = self.time_limit_s * len(self.conditions) * 1.5 + 30.0
         timeout = httpx.Timeout(read_timeout, connect=self.connect_timeout_s)
@@ -140,7 +137,7 @@ class HttpOracle:
             retry_after = _retry_after(resp.headers.get("Retry-After"))
             if resp.status_code not in RETRIABLE_STATUS:
                 log.error("verifier rejected the certificate: %s", error)
-                return VerifierAnswer(None, time.monotonic() - start, attempt + 1, error)
+                return VerifierAnswer(None, time.monotonic() - start, attempt + 1, error, transient=False)
         log.error("verifier at %s gave no answer after %d attempts: %s", self.url, self.retry.retries + 1, error)
         return VerifierAnswer(None, time.monotonic() - start, self.retry.retries + 1, error)
 
@@ -171,9 +168,6 @@ class InProcessOracle:
         self.workers = workers
 
     def verify(self, cert: Certificate) -> VerifierAnswer:
-        from verifier.options import VerifyOptions
-        from verifier.verify import verify_certificate
-
         options = VerifyOptions.of(
             conditions=self.conditions, mode=self.mode, time_limit_s=self.time_limit_s, workers=self.workers
         )
@@ -182,5 +176,35 @@ class InProcessOracle:
             report = verify_certificate(cert, options)
         except Exception as exc:  # a verifier crash must not cost the training run
             log.exception("in-process verifier failed")
-            return VerifierAnswer(None, time.monotonic() - start, 1, f"{type(exc).__name__}: {exc}")
+            return VerifierAnswer(None, time.monotonic() - start, 1, f"{type(exc).__name__}: {exc}", transient=False)
         return VerifierAnswer(report, time.monotonic() - start, 1)
+
+
+def resolve_token(token: str | None, environ: Mapping[str, str]) -> str | None:
+    """``token``, else ``$LYAPCERT_API_TOKEN`` (the service's name), else the deprecated ``$LYAPCERT_TOKEN``
+    (with a warning)."""
+    if token:
+        return token
+    if environ.get(TOKEN_ENV):
+        return environ[TOKEN_ENV]
+    if environ.get(TOKEN_ENV_DEPRECATED):
+        log.warning("$%s is deprecated: set $%s (the service's name) instead", TOKEN_ENV_DEPRECATED, TOKEN_ENV)
+        return environ[TOKEN_ENV_DEPRECATED]
+    return None
+
+
+def build_oracle(cfg: TrainConfig, environ: Mapping[str, str] | None = None) -> Oracle | None:
+    """The oracle that ``cfg.oracle`` describes (None when ``cfg.verify`` is off): the service at
+    ``verifier_url`` over HTTP, else the in-process verifier."""
+    if not cfg.verify:
+        return None
+    oc = cfg.oracle
+    if oc.verifier_url:
+        return HttpOracle(
+            oc.verifier_url,
+            mode=oc.mode,
+            time_limit_s=oc.time_limit_s,
+            retry=RetryPolicy(retries=oc.retries),
+            token=resolve_token(oc.token, os.environ if environ is None else environ),
+        )
+    return InProcessOracle(mode=oc.mode, time_limit_s=oc.time_limit_s, workers=oc.workers)
