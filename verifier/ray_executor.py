@@ -55,6 +55,10 @@ def _reachable(host: str, port: int, timeout_s: float) -> str | None:
         return exc.strerror or str(exc) or type(exc).__name__
 
 
+def _first_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())[:200] or type(exc).__name__
+
+
 def connect(address: str, timeout_s: float = 10.0) -> Any:
     """``ray.init`` once and return the ``ray`` module.
 
@@ -78,26 +82,28 @@ def connect(address: str, timeout_s: float = 10.0) -> Any:
                 f"cannot reach a Ray cluster at {address} within {timeout_s:g} s ({why}); start one with "
                 "`ray start --head`, or use --ray-address local"
             )
-    if address == "local":
-        kwargs: dict[str, Any] = {"address": "local", "num_cpus": os.cpu_count() or 1, "include_dashboard": False}
-    else:
-        kwargs = {"address": address}
+    if address == "local":  # starting one here cannot hang on an address; Ray wants the main thread for it
+        try:
+            ray.init(address="local", num_cpus=os.cpu_count() or 1, include_dashboard=False, log_to_driver=False,
+                     logging_level=logging.ERROR)
+        except Exception as exc:  # noqa: BLE001 - reported as one line
+            raise ExecutionError(f"Ray could not start a local cluster: {_first_line(exc)}") from None
+        return ray
     failure: list[BaseException] = []
 
     def init() -> None:
         try:
-            ray.init(log_to_driver=False, logging_level=logging.ERROR, **kwargs)
+            ray.init(address=address, log_to_driver=False, logging_level=logging.ERROR)
         except BaseException as exc:  # reported to the caller below  # noqa: BLE001
             failure.append(exc)
 
     worker = threading.Thread(target=init, daemon=True, name="ray-connect")
     worker.start()
-    worker.join(timeout_s if address != "local" else None)
+    worker.join(timeout_s)
     if worker.is_alive():
         raise ExecutionError(f"no answer from the Ray cluster at {address} within {timeout_s:g} s")
     if failure:
-        first = " ".join(str(failure[0]).split())[:200]
-        raise ExecutionError(f"Ray could not connect to {address!r}: {first}") from None
+        raise ExecutionError(f"Ray could not connect to {address!r}: {_first_line(failure[0])}") from None
     return ray
 
 

@@ -40,7 +40,7 @@ def test_progress_bound_is_monotone_valid_and_violations_confirmed(holds, split)
 
 @pytest.mark.parametrize("split", ["none", "auto"])
 def test_time_limit_holds_and_unknown_carries_a_valid_bound(split):
-    case = platoon_case(3, True)  # its decrease MILP takes tens of seconds unsplit
+    case = platoon_case(5, True)  # its decrease MILP takes minutes
     limit = 1.0
     start = time.perf_counter()
     res = verify_certificate(case.certificate, VerifyOptions.of(
