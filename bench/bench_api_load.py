@@ -48,6 +48,8 @@ def _abs_certificate(a: float) -> dict[str, Any]:
                      "layers": [{"weight": [[1.0], [-1.0]]}, {"weight": [[2.0, 2.0]]}]},
         "controller": {"layers": [{"weight": [[0.0]]}]},
         "region": {"lower": [-1.0], "upper": [1.0]},
+        "eps1": 0.01,
+        "eps2": 0.01,
     }
 
 

@@ -83,6 +83,8 @@ def test_platoon_certificate(real_url, client):
         },
         "controller": {"layers": [{"weight": [[-0.5, -1.0]]}], "output_bounds": {"lower": [-3], "upper": [3]}},
         "region": {"lower": [-1, -1], "upper": [1, 1]},
+        "eps1": 0.01,
+        "eps2": 0.01,
     }
     response = client.post(f"{real_url}/verify", json=cert | {"time_limit_s": 10})
     assert response.status_code == 200, response.text
