@@ -26,6 +26,28 @@ FORMAT = "lyapcert/v1"
 
 MAX_METADATA_DEPTH = 32
 
+MAX_MAGNITUDE = 1e12
+"""The largest absolute value a certificate's numbers may take (weights, biases, A, B, the region, the
+controller's output bounds, eps1)."""
+
+MAX_INTERVAL_BOUND = 1e15
+"""The largest interval bound a network's pre-activations may reach over the region.  The MILP's big-M
+bounds are these interval bounds; HiGHS treats 1e20 as infinite and its tolerances stop meaning anything
+well before, so a claim past this could not be decided soundly.  Together with ``MAX_MAGNITUDE`` this
+leaves room for V in any units from 1e-8 to 1e8 (the claims are homogeneous in V and eps1)."""
+
+
+def _too_large(value: Any, path: str) -> tuple[str, float] | None:
+    """The path and value of the largest number in ``value`` (a number or rectangular nested lists) when
+    it exceeds ``MAX_MAGNITUDE`` in absolute value, else None."""
+    array = np.asarray(value, dtype=np.float64)
+    if array.size == 0:
+        return None
+    index = np.unravel_index(int(np.argmax(np.abs(array))), array.shape)
+    if not abs(float(array[index])) > MAX_MAGNITUDE:
+        return None
+    return path + "".join(f"[{int(i)}]" for i in index), float(array[index])
+
 
 def _depth(value: Any, level: int = 0) -> int:
     """Nesting depth of a JSON value (stops counting past the limit)."""
@@ -275,6 +297,37 @@ class Certificate(BaseModel):
                 raise ValueError(f"{field}: expected {expected}, got {got}")
         return self
 
+    @model_validator(mode="after")
+    def _magnitudes(self) -> Certificate:
+        numbers: list[tuple[Any, str]] = [(self.eps1, "eps1")]
+        for name, net in (("lyapunov", self.lyapunov), ("controller", self.controller)):
+            for k, layer in enumerate(net.layers):
+                numbers += [(layer.weight, f"{name}.layers[{k}].weight"), (layer.bias, f"{name}.layers[{k}].bias")]
+        if isinstance(self.system, LinearSystem):
+            numbers += [(self.system.A, "system.A"), (self.system.B, "system.B")]
+        numbers += [(self.region.lower, "region.lower"), (self.region.upper, "region.upper")]
+        if self.controller.output_bounds is not None:
+            bounds = self.controller.output_bounds
+            numbers += [(bounds.lower, "controller.output_bounds.lower"),
+                        (bounds.upper, "controller.output_bounds.upper")]
+        for value, path in numbers:
+            found = None if value is None else _too_large(value, path)
+            if found is not None:
+                raise ValueError(f"{found[0]}: |{found[1]:g}| exceeds {MAX_MAGNITUDE:g}, the largest magnitude "
+                                 "the verifier can solve soundly (rescale the state or the networks)")
+        lower, upper = self.region.arrays()
+        radius = float(np.max(np.maximum(np.abs(lower), np.abs(upper))))
+        for name, net in (("lyapunov", self.lyapunov), ("controller", self.controller)):
+            bound = np.full(net.in_features, radius)
+            for k, (W, b) in enumerate(net.arrays()):
+                bound = np.abs(W) @ bound + np.abs(b)  # |leaky_relu(z)| <= |z|, so this bounds every layer
+                if not float(np.max(bound)) <= MAX_INTERVAL_BOUND:
+                    raise ValueError(
+                        f"{name}.layers[{k}].weight: its outputs reach {float(np.max(bound)):.3g} in interval "
+                        f"arithmetic over the region, above {MAX_INTERVAL_BOUND:g}, the largest the verifier "
+                        "can solve soundly (rescale the state or the networks)")
+        return self
+
     @property
     def state_dim(self) -> int:
         """n: 2N for a platoon, the size of A for a linear system."""
@@ -316,14 +369,15 @@ def errors_from_validation(exc: ValidationError) -> list[tuple[str, str]]:
 
 
 def parse_certificate(data: Any) -> Certificate:
-    """Validate a decoded JSON document; raises ``CertificateError`` naming every bad field."""
+    """Validate a decoded JSON document; raises ``CertificateError`` naming every bad field.  Types are
+    strict: a number must be a JSON number (``"5"`` and ``true`` are errors, not 5.0 and 1.0)."""
     if not isinstance(data, dict):
         raise CertificateError([("", f"the document must be a JSON object, got {type(data).__name__}")])
     fmt = data.get("format", FORMAT)
     if fmt != FORMAT:
         raise CertificateError([("format", f"unsupported format {fmt!r}; this verifier reads {FORMAT!r}")])
     try:
-        return Certificate.model_validate(data)
+        return Certificate.model_validate(data, strict=True)
     except ValidationError as exc:
         raise CertificateError(errors_from_validation(exc)) from None
 
