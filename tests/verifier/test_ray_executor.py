@@ -34,3 +34,15 @@ def test_ray_matches_threads(local_cluster, mode, holds):
         assert res.subproblems == ref.subproblems or mode == "prove"
         if mode == "worst" and res.status is Status.VIOLATED:
             assert res.max_violation == pytest.approx(ref.max_violation, abs=1e-9)
+
+
+def test_ray_reports_progress(local_cluster):
+    """Under Ray the progress callback hears each finished task: a valid bound that only moves down."""
+    seen = []
+    case = platoon_case(2, True)
+    res = verify_certificate(case.certificate, VerifyOptions.of(
+        conditions=("decrease",), mode="worst", ray_address="local", progress=seen.append)).conditions["decrease"]
+    assert res.status is Status.VERIFIED and len(seen) >= res.subproblems
+    bounds = [p.best_bound for p in seen]
+    assert all(b is not None for b in bounds) and all(b2 <= b1 for b1, b2 in zip(bounds, bounds[1:], strict=False))
+    assert bounds[-1] <= res.tolerance and all(p.best_violation is None for p in seen)
