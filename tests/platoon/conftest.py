@@ -26,6 +26,8 @@ def write_linear_certificate(path: Path, bound: float | None = 1e6, negative_slo
                                  Layer(weight=[[1.0, 1.0]])]),
         controller=linear_feedback_network(PAPER_GAINS, negative_slope=negative_slope, bound=bound),
         region=Region(lower=[-u for u in upper], upper=upper),
+        eps1=0.01,
+        eps2=0.01,
         metadata=metadata,
     )
     path.write_text(certificate_to_json(cert))
