@@ -16,6 +16,7 @@ fewer nodes than a plain solve).  ``objective_target`` stops at the first incumb
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -68,12 +69,16 @@ class SolveResult:
 @dataclass(frozen=True)
 class SolveOptions:
     """``cutoff``: prune nodes proving f <= cutoff (None: plain maximisation).  ``target``: stop at the
-    first incumbent with f > target.  ``time_limit_s``: None for no limit."""
+    first incumbent with f > target.  ``time_limit_s``: None for no limit.  ``start``: values of the
+    first ``len(start)`` columns (the state x) of a starting point, e.g. the attack's
+    (``verifier.attack``): the other columns are completed (``HighsSolver.complete``) and the point is
+    HiGHS's first incumbent (``setSolution``)."""
 
     cutoff: float | None = None
     target: float | None = None
     time_limit_s: float | None = None
     threads: int = 1
+    start: np.ndarray | None = None
 
 
 S = highspy.HighsModelStatus
@@ -192,6 +197,22 @@ class HighsSolver:
         """The LP relaxation of ``milp``, ready for ``minimize(cost)`` calls."""
         return HighsLp(self.to_highs(milp, relax=True), milp.num_cols)
 
+    def complete(self, milp: Milp, x: np.ndarray, time_limit_s: float = 1.0) -> np.ndarray | None:
+        """Every column's value at the point whose first ``len(x)`` columns are ``x``: the MILP with those
+        columns fixed, solved (milliseconds: the binaries are then determined).  HiGHS's own completion
+        of a partial ``setSolution`` was measured to take seconds, beyond the time limit, and then not be
+        used.  None if the fixed model has no solution within ``time_limit_s``."""
+        k = int(x.shape[0])
+        lower, upper = milp.col_lower.copy(), milp.col_upper.copy()
+        x = np.clip(np.asarray(x, dtype=np.float64), lower[:k], upper[:k])
+        lower[:k] = upper[:k] = x
+        fixed = dataclasses.replace(milp, col_lower=lower, col_upper=upper)
+        h = self.to_highs(fixed, options=SolveOptions(time_limit_s=time_limit_s))
+        self.run(h)
+        if h.getInfo().primal_solution_status != 2:  # kSolutionStatusFeasible
+            return None
+        return np.asarray(h.getSolution().col_value, dtype=np.float64)
+
     def solve(
         self,
         milp: Milp,
@@ -205,6 +226,10 @@ class HighsSolver:
         values, None where unknown) during the search; setting ``stop`` interrupts the solve.
         """
         h = self.to_highs(milp, options=options)
+        if options.start is not None:
+            full = self.complete(milp, options.start)
+            if full is not None:
+                h.setSolution(full.shape[0], np.arange(full.shape[0], dtype=np.int32), full)
         start = time.perf_counter()
         last = [0.0]
 

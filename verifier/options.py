@@ -29,19 +29,20 @@ SplitKind = Literal["auto", "faces", "none"]
 ProgressCallback = Callable[["Progress"], None]
 
 
-def _opt(default: Any, help: str, flag: bool = True, aliases: tuple[str, ...] = ()) -> Any:
-    return field(default=default, metadata={"help": help, "flag": flag, "aliases": aliases})
+def _opt(default: Any, help: str, flag: bool = True, aliases: tuple[str, ...] = (), zero_ok: bool = False) -> Any:
+    return field(default=default, metadata={"help": help, "flag": flag, "aliases": aliases, "zero_ok": zero_ok})
 
 
 @dataclass(frozen=True)
 class ClaimOptions:
     """What is claimed: ``conditions``; ``mode`` ``prove`` stops at a proof or at the first counterexample
     (cutoff + target), ``worst`` returns the exact worst-case counterexample; ``tolerance``: verified
-    means the proven max violation is <= this (in the units of V)."""
+    means the proven max violation is <= this, relative to V's scale on the region (``verifier.scaling``:
+    the MILPs are solved in exactly equivalent units where the box and V are about 1)."""
 
     conditions: tuple[Condition, ...] = _opt(CONDITIONS, "conditions to verify", flag=False)
     mode: Mode = _opt("prove", "prove: stop at a proof or the first counterexample; worst: the worst-case point")
-    tolerance: float = _opt(1e-6, "verified means proven max violation <= this")
+    tolerance: float = _opt(1e-6, "verified means proven max violation <= this times V's scale on the box")
 
 
 @dataclass(frozen=True)
@@ -66,7 +67,10 @@ class SearchOptions:
     (faces only when ``workers`` is 1).  ``split_after_s`` (None: off; measured on the N=3 closed-form
     case: 1 s leaves took 470 s against 32 s unsplit): a sub-box whose MILP is not done after this many
     seconds is halved along its most influential coordinate (input-space branch and bound) and its
-    halves solved instead, up to ``max_split_depth`` halvings."""
+    halves solved instead, up to ``max_split_depth`` halvings.  ``attack_time_s``: seconds of attack
+    before the MILPs (``verifier.attack``: sampling and projected gradient on the float64 forward pass,
+    then in worst mode exact MILPs on neighbourhoods of the best point; prove mode runs one round of
+    sampling only), at most a quarter of ``time_limit_s``; 0: off."""
 
     time_limit_s: float | None = _opt(None, "seconds per condition", aliases=("--time-limit",))
     cutoff: bool = _opt(True, "prune with the cutoff (--no-cutoff: plain maximisation, the naive baseline)")
@@ -75,19 +79,23 @@ class SearchOptions:
     split_after_s: float | None = _opt(None, "input-space branch and bound: halve a sub-box whose MILP is not "
                                              "done after S seconds", aliases=("--split-after",))
     max_split_depth: int = _opt(10, "at most this many halvings of a sub-box")
+    attack_time_s: float = _opt(4.0, "seconds of sampling + projected gradient (worst mode: + neighbourhood MILPs) "
+                                     "before the MILPs; 0: off", aliases=("--attack-time",), zero_ok=True)
 
 
 @dataclass(frozen=True)
 class ExecutionOptions:
     """``workers``: sub-problems solved in parallel threads (HiGHS releases the GIL); 0 means one per CPU
     core, 1 sequential.  ``threads``: HiGHS threads per MILP.  ``ray_address``: solve the sub-problems as
-    tasks on this Ray cluster ("local" starts one in-process) instead of in local threads.
+    tasks on this Ray cluster ("local" starts one in-process) instead of in local threads, reached within
+    ``ray_connect_timeout_s`` seconds or not at all (``verifier.ray_executor.ExecutionError``).
     ``verbose``: HiGHS's log of every MILP on stderr.  ``progress``: called with a
     ``verifier.results.Progress`` during long solves."""
 
     workers: int = _opt(0, "sub-problems solved in parallel (threads); 0 = one per CPU core")
     threads: int = _opt(1, "HiGHS threads per MILP")
     ray_address: str | None = _opt(None, "solve sub-problems on a Ray cluster: 'local', 'auto' or ray://host:port")
+    ray_connect_timeout_s: float = _opt(10.0, "seconds to reach the Ray cluster before giving up (exit 4)")
     verbose: bool = _opt(False, "print HiGHS's solver log on stderr (default: HiGHS prints nothing)")
     progress: ProgressCallback | None = _opt(None, "progress callback", flag=False)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -19,23 +20,56 @@ class Status(StrEnum):
     UNKNOWN = "unknown"
 
 
+class ProvenClaim(BaseModel):
+    """What a ``verified`` answer proves, exactly (issue 15; derivation in docs/verifier.md).
+
+    ``slack`` (V's units, >= 0): the solver-proven bound on the violation, i.e. ``eps1 ||x||_1 - V(x) <=
+    slack`` (positivity) or ``V(f(x)) - (1 - eps2) V(x) <= slack`` (decrease) for every x in the region.
+    ``eps``: where positive homogeneity turns the slack into a rate, the eps1 (positivity) or eps2
+    (decrease) the claim is proven with on the whole region (the certificate's value when ``slack`` is 0,
+    else lower by a soundly rounded ``delta``); None when only the additive form is proven.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+    statement: str
+    eps: float | None = None
+    delta: float | None = Field(None, description="the certificate's eps minus `eps` (rounded up)")
+    slack: float = 0.0
+    as_stated: bool = Field(description="the certificate's claim itself is proven (slack 0)")
+    hole_scale: float | None = Field(None, description="decrease: the closed loop is positively homogeneous "
+                                                       "on hole_scale * region (what the rate relies on)")
+
+
 class ConditionResult(BaseModel):
     """The outcome for one condition.  Violations are in the units of V (see ``Certificate``)."""
 
     model_config = ConfigDict(extra="forbid")
     status: Status
     max_violation: float | None = Field(
-        None, description="float64 re-evaluated objective at `counterexample` (> 0 means violated)"
+        None, description="float64 re-evaluated violation at `counterexample` or `worst_point` (> 0 means violated)"
     )
-    upper_bound: float | None = Field(None, description="solver-proven upper bound on the maximum violation")
-    counterexample: list[float] | None = Field(None, description="the worst (or first, in prove mode) point")
+    upper_bound: float | None = Field(
+        None, description="an upper bound on the maximum violation valid for the whole region (proven for verified)"
+    )
+    counterexample: list[float] | None = Field(
+        None, description="a point that violates the condition (float64 violation > 0): the worst, or the first in "
+        "prove mode; only for status violated"
+    )
+    worst_point: list[float] | None = Field(
+        None, description="not violated: the point with the largest violation the solver found (<= 0), if any"
+    )
     solve_time_s: float = Field(description="wall-clock seconds for this condition (bounds + MILPs)")
     mode: Mode
-    tolerance: float = Field(description="verified means: proven max violation <= tolerance")
+    tolerance: float = Field(
+        description="verified means: proven max violation <= tolerance (V's units: VerifyOptions.tolerance * scale)"
+    )
+    scale: float = Field(1.0, description="V's scale on the region (a power of two): the unit of the tolerance")
+    proven: ProvenClaim | None = Field(None, description="the claim actually proven (verified only)")
     binaries: int = Field(0, description="binary variables over all MILPs solved for this condition")
     nodes: int = Field(0, description="branch-and-bound nodes over all MILPs")
     subproblems: int = Field(1, description="MILPs solved (1 for the whole box)")
     bounds: BoundsMethod = "ibp"
+    ran_out: Literal["time_limit"] | None = Field(None, description="what ran out before a verdict (unknown only)")
     message: str = ""
 
 
@@ -69,7 +103,9 @@ class VerificationReport(BaseModel):
 
 @dataclass(frozen=True)
 class Progress:
-    """A progress report during a solve: the best proven bound and best violation found so far."""
+    """A progress report during a solve.  ``best_bound``: an upper bound on the violation valid for the whole
+    condition, non-increasing over a run; ``best_violation``: the largest float64-confirmed violation
+    (> 0), or None while no counterexample is confirmed."""
 
     condition: Condition
     elapsed_s: float

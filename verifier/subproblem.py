@@ -61,8 +61,12 @@ def solve_box(
     time_limit_s: float | None,
     stop: threading.Event | None = None,
     on_progress: ProgressHook | None = None,
+    start: np.ndarray | None = None,
 ) -> BoxOutcome:
-    """Solve ``condition`` on ``task``'s box with HiGHS (``cutoff`` in max space, None: plain max)."""
+    """Solve ``condition`` on ``task``'s box with HiGHS (``cutoff`` in max space, None: plain max).
+
+    ``start``: a point x of shape ``(n,)`` (the best so far, e.g. the attack's) handed to HiGHS as its
+    starting solution when it lies in the box."""
     lo, hi = task.lower, task.upper
     claim, search, execution = options.claim, options.search, options.execution
     tol = claim.tolerance
@@ -70,21 +74,26 @@ def solve_box(
         search.split != "none" and search.split_after_s is not None and task.depth < search.max_split_depth
     )
     leaf_budget = search.split_after_s if splittable else None
-    built = build_condition(problem, condition, lo, hi, options.encoding.bounds, options.encoding.reductions)
+    started = time.perf_counter()  # the time limit covers building the MILP (LP bounds) too
+    deadline = None if time_limit_s is None else started + time_limit_s
+    built = build_condition(problem, condition, lo, hi, options.encoding.bounds, options.encoding.reductions,
+                            deadline)
     solver = HighsSolver(verbose=execution.verbose)
     target = tol if (claim.mode == "prove" and cutoff is not None) else None
     notes: list[str] = []
-    start = time.perf_counter()
+    if start is not None and not (np.all(start >= lo) and np.all(start <= hi)):
+        start = None
     nodes = 0
     for attempt in range(2):
-        remaining = None if time_limit_s is None else max(time_limit_s - (time.perf_counter() - start), 1e-3)
+        remaining = None if time_limit_s is None else max(time_limit_s - (time.perf_counter() - started), 1e-3)
         if leaf_budget is not None and (remaining is None or remaining > 2 * leaf_budget):
             remaining = leaf_budget
         else:
             leaf_budget = None
         result = solver.solve(
             built.milp,
-            SolveOptions(cutoff=cutoff, target=target, time_limit_s=remaining, threads=execution.threads),
+            SolveOptions(cutoff=cutoff, target=target, time_limit_s=remaining, threads=execution.threads,
+                         start=start),
             on_progress,
             stop,
         )
