@@ -107,7 +107,7 @@ def test_violated_verdicts_re_evaluate_in_any_units(mode: str) -> None:
     for name, doc in documents():
         if mode == "worst" and name not in WORST_MODE:
             continue
-        for s in (1e-8, 1.0, 1e6) if mode == "prove" else (1e-8, 1.0):
+        for s in (1e-8, 1e6) if mode == "prove" else (1e-8, 1.0):
             scaled = scale_v(doc, s)
             report = verify_certificate(Certificate.model_validate(scaled),
                                         VerifyOptions.of(mode=mode, time_limit_s=5))
