@@ -38,11 +38,16 @@ class ClaimOptions:
     """What is claimed: ``conditions``; ``mode`` ``prove`` stops at a proof or at the first counterexample
     (cutoff + target), ``worst`` returns the exact worst-case counterexample; ``tolerance``: verified
     means the proven max violation is <= this, relative to V's scale on the region (``verifier.scaling``:
-    the MILPs are solved in exactly equivalent units where the box and V are about 1)."""
+    the MILPs are solved in exactly equivalent units where the box and V are about 1); ``max_eps_loss``:
+    where that slack becomes a lowered rate (``verifier.claims``), verified also needs the proven eps to be
+    positive and at least ``(1 - max_eps_loss)`` times the stated one, so a slack that is small against V's
+    largest values but large against the claim's own margin (an anisotropic box) never reads as verified."""
 
     conditions: tuple[Condition, ...] = _opt(CONDITIONS, "conditions to verify", flag=False)
     mode: Mode = _opt("prove", "prove: stop at a proof or the first counterexample; worst: the worst-case point")
     tolerance: float = _opt(1e-6, "verified means proven max violation <= this times V's scale on the box")
+    max_eps_loss: float = _opt(0.01, "verified also needs the proven eps1/eps2 (the stated one lowered by the "
+                                     "solver's slack) within this fraction of the stated one, else unknown")
 
 
 @dataclass(frozen=True)

@@ -449,4 +449,29 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
                 # rho bounds V on the faces far better than eps1 * r: a sharper rate (verifier.claims)
                 sharper = decrease_claim(problem, dec.upper_bound, dec.proven.hole_scale, eps1_proven, roa.rho)
                 results["decrease"] = dec.model_copy(update={"proven": sharper})
+    results = {c: _within_claim(c, r, problem, options) for c, r in results.items()}
+    if not all(r.status is Status.VERIFIED for r in results.values()):
+        verified, roa = False, None
     return VerificationReport(verified=verified, conditions=results, region_of_attraction=roa)
+
+
+def _within_claim(condition: Condition, result: ConditionResult, problem: Problem,
+                  options: VerifyOptions) -> ConditionResult:
+    """``verified`` only where the proven claim is the stated one up to ``max_eps_loss`` (``ClaimOptions``):
+    a proven eps (``result.proven.eps``) that is not positive, or lower than ``(1 - max_eps_loss)`` times the
+    stated eps1 / eps2, makes the result ``unknown``, with the claim that was proven in the message.  A claim
+    proven only in additive form (no rate derivable: V with biases, no homogeneous hole, positivity not
+    proven in the run) keeps the verdict of the tolerance rule and states its slack in ``proven``."""
+    proven = result.proven
+    if result.status is not Status.VERIFIED or proven is None or proven.eps is None or proven.as_stated:
+        return result
+    stated = problem.eps1 if condition == "positivity" else problem.eps2
+    floor = (1.0 - options.claim.max_eps_loss) * stated
+    if proven.eps > 0.0 and proven.eps >= floor:
+        return result
+    return result.model_copy(update={
+        "status": Status.UNKNOWN, "proven": None,
+        "message": (f"not proven as stated: the solver's bound {proven.slack:.3g} only proves {proven.statement}, "
+                    f"more than max_eps_loss {options.claim.max_eps_loss:g} below the stated eps {stated:.6g}; "
+                    + result.message),
+    })
