@@ -51,6 +51,7 @@ GROUPS: dict[str, str] = {
     "nets": "networks and their start",
     "losses": "losses (paper eqs. 8 and 9)",
     "verifier": "verifier",
+    "long_guide": "long-platoon guide loss (trainer.guide; TOML table [long_guide])",
 }
 """``--help`` sections: a field's ``metadata["group"]``, else its section's name (``SECTIONS``)."""
 

@@ -13,6 +13,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+from trainer.guide import GuideConfig
+
 InitKind = Literal["linear", "random"]
 LyapunovForm = Literal["l1", "mlp"]
 VerifierMode = Literal["worst", "prove"]
@@ -168,6 +170,7 @@ class TrainConfig:
     nets: NetworkConfig = field(default_factory=NetworkConfig)
     losses: LossConfig = field(default_factory=LossConfig)
     oracle: OracleConfig = field(default_factory=OracleConfig)
+    long_guide: GuideConfig = field(default_factory=GuideConfig)
 
     def __post_init__(self) -> None:
         n = 2 * self.vehicles
@@ -219,7 +222,12 @@ class TrainConfig:
         return TrainConfig(**data, **sections)
 
 
-SECTIONS: dict[str, type] = {"nets": NetworkConfig, "losses": LossConfig, "oracle": OracleConfig}
+SECTIONS: dict[str, type] = {
+    "nets": NetworkConfig,
+    "losses": LossConfig,
+    "oracle": OracleConfig,
+    "long_guide": GuideConfig,
+}
 """The nested option groups of ``TrainConfig`` (attribute -> dataclass): a new group (e.g. a guide
 loss's options) is one more field of ``TrainConfig`` and one entry here; its flags (``--help`` section
 named after the attribute unless ``cli.GROUPS`` has a title for it), TOML table, resume and metadata

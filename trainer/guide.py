@@ -36,14 +36,25 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 import torch
 
-from trainer.models import DTYPE
+DTYPE = torch.float64
+"""The trainer's dtype (``trainer.models.DTYPE``; not imported from there: ``trainer.config`` imports this module)."""
 
 log = logging.getLogger(__name__)
+
+FLAG_PREFIX = "--long-guide-"
+"""The CLI spelling of this group's options: ``--long-guide-vehicles`` etc. (TOML table ``[long_guide]``)."""
+
+
+def _opt(default: Any, flag: str, help: str) -> Any:
+    """A field with ``trainer.config.opt``'s metadata (help, flag); the group's flags carry ``FLAG_PREFIX``."""
+    return field(default=default, metadata={"help": help, "flag": FLAG_PREFIX + flag})
+
 
 Policy = Callable[[torch.Tensor], torch.Tensor]
 """A controller: error states (M, 2) [m, m/s] -> accelerations (M,) [m/s^2] (its clamp included)."""
@@ -53,8 +64,9 @@ Policy = Callable[[torch.Tensor], torch.Tensor]
 class GuideConfig:
     """The guide platoon, its random leader, its noise and the loss weights (defaults: the paper's 5 m setting).
 
+    ``weight``: the term's weight in the inner loop (0: off).
     Platoon: ``vehicles`` N_g; ``episodes`` rolled out in parallel per loss evaluation; ``duration`` [s]
-    with step ``dt`` [s]; ``headway`` d [m]; ``tau_range`` tau_i ~ U[lo, hi] [s], drawn per episode;
+    (the step is the training run's dt); ``headway`` d [m]; ``tau_range`` tau_i ~ U[lo, hi] [s], drawn per episode;
     ``v0`` the initial speed [m/s]; ``init_spacing``/``init_velocity``: initial errors ~ U[-h, h]
     [m, m/s] per vehicle.
     Leader: acceleration pulses arrive at ``pulse_rate`` per second (Poisson), each of amplitude
@@ -67,37 +79,37 @@ class GuideConfig:
     ``string_floor`` [m], ``string_stride`` (vehicles) and the weights ``w_*``.
     """
 
-    vehicles: int = 50
-    episodes: int = 4
-    duration: float = 20.0
-    dt: float = 0.1
-    headway: float = 5.0
-    tau_range: tuple[float, float] = (0.2, 0.8)
-    v0: float = 20.0
-    init_spacing: float = 0.0
-    init_velocity: float = 0.0
-    pulse_rate: float = 0.15
-    pulse_accel: float = 1.5
-    pulse_duration: tuple[float, float] = (1.0, 4.0)
-    brake_probability: float = 0.5
-    brake_decel: tuple[float, float] = (2.0, 4.0)
-    brake_duration: tuple[float, float] = (1.0, 3.0)
-    speed_range: tuple[float, float] = (0.0, 40.0)
-    dyn_pos: float = 0.01
-    dyn_vel: float = 0.01
-    sense_pos: float = 0.05
-    sense_vel: float = 0.05
-    safe_gap: float = 2.0
-    accel_free: float = 1.2
-    jerk_free: float = 1.0
-    string_floor: float = 0.01
-    string_stride: int = 10
-    w_safe: float = 10.0
-    w_spacing: float = 1.0
-    w_velocity: float = 0.1
-    w_accel: float = 0.1
-    w_jerk: float = 0.002
-    w_string: float = 1.0
+    weight: float = _opt(0.0, "weight", "weight of the long-platoon guide loss in the inner loop (0: off)")
+    vehicles: int = _opt(50, "vehicles", "N_g, the guide platoon's vehicles")
+    episodes: int = _opt(4, "episodes", "episodes rolled out in parallel per loss evaluation")
+    duration: float = _opt(20.0, "duration", "each episode's length [s]")
+    headway: float = _opt(5.0, "headway", "the guide platoon's headway d [m]")
+    tau_range: tuple[float, float] = _opt((0.2, 0.8), "tau-range", "tau_i ~ U[lo, hi] [s], drawn per episode")
+    v0: float = _opt(20.0, "v0", "the initial speed [m/s]")
+    init_spacing: float = _opt(0.0, "init-spacing", "initial spacing errors ~ U[-this, this] [m]")
+    init_velocity: float = _opt(0.0, "init-velocity", "initial velocity errors ~ U[-this, this] [m/s]")
+    pulse_rate: float = _opt(0.15, "pulse-rate", "the leader's acceleration pulses per second (Poisson)")
+    pulse_accel: float = _opt(1.5, "pulse-accel", "a pulse's amplitude ~ U[-this, this] [m/s^2]")
+    pulse_duration: tuple[float, float] = _opt((1.0, 4.0), "pulse-duration", "a pulse's length ~ U[lo, hi] [s]")
+    brake_probability: float = _opt(0.5, "brake-probability", "probability of one braking per episode")
+    brake_decel: tuple[float, float] = _opt((2.0, 4.0), "brake-decel", "the braking's deceleration ~ U[lo, hi] [m/s^2]")
+    brake_duration: tuple[float, float] = _opt((1.0, 3.0), "brake-duration", "the braking's length ~ U[lo, hi] [s]")
+    speed_range: tuple[float, float] = _opt((0.0, 40.0), "speed-range", "the leader's speed is kept in [lo, hi] [m/s]")
+    dyn_pos: float = _opt(0.01, "dyn-pos", "dynamics noise on positions, std per step [m]")
+    dyn_vel: float = _opt(0.01, "dyn-vel", "dynamics noise on velocities, std per step [m/s]")
+    sense_pos: float = _opt(0.05, "sense-pos", "sensing noise on the spacing error, std [m]")
+    sense_vel: float = _opt(0.05, "sense-vel", "sensing noise on the velocity error, std [m/s]")
+    safe_gap: float = _opt(2.0, "safe-gap", "the safety hinge acts below this gap [m]")
+    accel_free: float = _opt(1.2, "accel-free", "the comfort hinge on |u| is free below this [m/s^2]")
+    jerk_free: float = _opt(1.0, "jerk-free", "the comfort hinge on the jerk is free below this [m/s^3]")
+    string_floor: float = _opt(0.01, "string-floor", "c in the string term's log(r + c) [m]")
+    string_stride: int = _opt(10, "string-stride", "the string term compares vehicles i and i + this")
+    w_safe: float = _opt(10.0, "w-safe", "weight of the safety hinge")
+    w_spacing: float = _opt(3.0, "w-spacing", "weight of the spacing error squared")
+    w_velocity: float = _opt(0.1, "w-velocity", "weight of the velocity error squared")
+    w_accel: float = _opt(0.1, "w-accel", "weight of the |u| hinge squared")
+    w_jerk: float = _opt(0.0008, "w-jerk", "weight of the jerk hinge squared")
+    w_string: float = _opt(1.0, "w-string", "weight of the string-amplification term")
 
     def __post_init__(self) -> None:
         def check(ok: bool, what: str) -> None:
@@ -106,7 +118,7 @@ class GuideConfig:
 
         check(self.vehicles >= 2, f"vehicles must be at least 2, got {self.vehicles}")
         check(self.episodes >= 1, f"episodes must be at least 1, got {self.episodes}")
-        check(self.dt > 0 and self.duration >= 2 * self.dt, "need dt > 0 and duration >= 2 dt")
+        check(self.duration > 0, f"duration must be positive, got {self.duration}")
         check(self.headway > 0, f"headway must be positive, got {self.headway}")
         check(0 < self.tau_range[0] <= self.tau_range[1], f"tau_range must satisfy 0 < lo <= hi, got {self.tau_range}")
         for name in ("pulse_duration", "brake_decel", "brake_duration", "speed_range"):
@@ -121,10 +133,9 @@ class GuideConfig:
             if isinstance(value, float) and (not np.isfinite(value) or (f.name != "v0" and value < 0)):
                 raise ValueError(f"guide: {f.name} must be finite and non-negative, got {value}")
 
-    @property
-    def steps(self) -> int:
-        """K = round(duration / dt)."""
-        return int(round(self.duration / self.dt))
+    def steps(self, dt: float) -> int:
+        """K = round(duration / dt), at least 2 (the jerk needs two controls)."""
+        return max(2, int(round(self.duration / dt)))
 
 
 @dataclass(frozen=True)
@@ -179,13 +190,15 @@ class GuideTerms:
         return {f.name: float(getattr(self, f.name).detach()) for f in fields(self)}
 
 
-def leader_velocities(cfg: GuideConfig, rng: np.random.Generator, episodes: int | None = None) -> np.ndarray:
+def leader_velocities(
+    cfg: GuideConfig, dt: float, rng: np.random.Generator, episodes: int | None = None
+) -> np.ndarray:
     """Random leader speeds (E, K+1) [m/s]: ``v0``, then random acceleration pulses and (maybe) one braking.
 
     The acceleration ``a(k)`` is the sum of the active pulses; ``v(k+1) = clip(v(k) + dt a(k), speed_range)``.
     """
     E = cfg.episodes if episodes is None else episodes
-    K, dt = cfg.steps, cfg.dt
+    K = cfg.steps(dt)
     t = dt * np.arange(K)
     v = np.empty((E, K + 1))
     for e in range(E):
@@ -204,15 +217,15 @@ def leader_velocities(cfg: GuideConfig, rng: np.random.Generator, episodes: int 
     return v
 
 
-def sample_episodes(cfg: GuideConfig, rng: np.random.Generator) -> GuideEpisodes:
-    """Draw a batch of ``cfg.episodes`` episodes (leader, fleet, noise, initial errors)."""
-    E, K, N = cfg.episodes, cfg.steps, cfg.vehicles
+def sample_episodes(cfg: GuideConfig, dt: float, rng: np.random.Generator) -> GuideEpisodes:
+    """Draw a batch of ``cfg.episodes`` episodes (leader, fleet, noise, initial errors) at step ``dt`` [s]."""
+    E, K, N = cfg.episodes, cfg.steps(dt), cfg.vehicles
     lo, hi = cfg.tau_range
     stds = np.array([cfg.dyn_pos, cfg.dyn_vel, cfg.sense_pos, cfg.sense_vel])
     x0 = np.stack([rng.uniform(-cfg.init_spacing, cfg.init_spacing, (E, N)),
                    rng.uniform(-cfg.init_velocity, cfg.init_velocity, (E, N))], axis=-1)
     return GuideEpisodes(
-        leader_v=leader_velocities(cfg, rng, E),
+        leader_v=leader_velocities(cfg, dt, rng, E),
         tau=rng.uniform(lo, hi, (E, N)),
         noise=rng.standard_normal((E, K, N, 4)) * stds,
         x0=x0,
@@ -255,12 +268,12 @@ def rollout(pi: Policy, episodes: GuideEpisodes, headway: float, dt: float) -> G
                         u=torch.stack(U, dim=1))
 
 
-def guide_terms(traj: GuideRollout, cfg: GuideConfig) -> GuideTerms:
-    """The weighted loss terms of a rollout (see the module doc)."""
+def guide_terms(traj: GuideRollout, cfg: GuideConfig, dt: float) -> GuideTerms:
+    """The weighted loss terms of a rollout at step ``dt`` [s] (see the module doc); ``weight`` not applied."""
     gap = traj.gaps()[:, 1:]  # the states the controls produced
     e_p = gap - cfg.headway
     e_v = traj.velocity_errors()[:, 1:]
-    jerk = torch.diff(traj.u, dim=1) / cfg.dt
+    jerk = torch.diff(traj.u, dim=1) / dt
     r = torch.sqrt(e_p.pow(2).mean(dim=1) + 1e-12)  # (E, N) RMS spacing error per vehicle
     s, c = cfg.string_stride, cfg.string_floor
     growth = (torch.log(r[:, s:] + c) - torch.log(r[:, :-s] + c)) / s
@@ -274,6 +287,27 @@ def guide_terms(traj: GuideRollout, cfg: GuideConfig) -> GuideTerms:
     )
 
 
-def long_platoon_loss(pi: Policy, cfg: GuideConfig, rng: np.random.Generator) -> GuideTerms:
-    """One evaluation of the guide loss on ``cfg.episodes`` fresh random episodes."""
-    return guide_terms(rollout(pi, sample_episodes(cfg, rng), cfg.headway, cfg.dt), cfg)
+def long_platoon_loss(pi: Policy, cfg: GuideConfig, dt: float, rng: np.random.Generator) -> GuideTerms:
+    """One evaluation of the guide loss on ``cfg.episodes`` fresh random episodes (``weight`` not applied)."""
+    return guide_terms(rollout(pi, sample_episodes(cfg, dt, rng), cfg.headway, dt), cfg, dt)
+
+
+class LongPlatoonGuide:
+    """The guide loss as a ``trainer.learner.ExtraTerm``: ``weight * long_platoon_loss(pi).total`` on fresh
+    episodes drawn from the run's RNG at every call; not part of ``train(D)`` (``in_repair`` False)."""
+
+    name = "long_guide"
+    in_repair = False
+
+    def __init__(self, cfg: GuideConfig, dt: float, rng: np.random.Generator):
+        self.cfg = cfg
+        self.dt = dt
+        self.rng = rng
+        self.last: dict[str, float] = {}
+
+    def __call__(self, networks: Any) -> torch.Tensor:
+        """``networks``: a ``trainer.models.Networks`` (its controller ``pi`` is rolled out)."""
+        terms = long_platoon_loss(networks.pi, self.cfg, self.dt, self.rng)
+        self.last = terms.as_floats()
+        log.debug("long-platoon guide terms: %s", self.last)
+        return self.cfg.weight * terms.total

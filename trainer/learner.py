@@ -22,6 +22,7 @@ import torch
 from trainer.config import TrainConfig
 from trainer.dataset import ViolationSet
 from trainer.dynamics import PlatoonDynamics
+from trainer.guide import LongPlatoonGuide
 from trainer.losses import clamp_headroom_loss, decrease_violation, guide_loss, lyapunov_loss, positivity_violation
 from trainer.models import DTYPE, Networks
 from trainer.sampling import on_faces, uniform
@@ -115,9 +116,10 @@ class Learner:
         return np.concatenate(pts)
 
     # -- losses -------------------------------------------------------------------------------------
-    def terms(self, X_state: np.ndarray, X_guide: np.ndarray) -> LossTerms:
+    def terms(self, X_state: np.ndarray, X_guide: np.ndarray, repair: bool = False) -> LossTerms:
         """The loss assembly: L_V on ``X_state`` (k, 2N), L_pi from ``X_guide`` (g, 2N), L_clamp on each
-        vehicle's target box, then the extra terms."""
+        vehicle's target box, then the extra terms (with ``repair``: only those ``in_repair``, the others
+        are not evaluated)."""
         cfg, lc, nets = self.cfg, self.cfg.losses, self.networks
         x = tensor(X_state)
         lv = lyapunov_loss(nets.V, nets.pi, self.dyn, x, cfg.eps1, cfg.eps2, lc)
@@ -126,7 +128,7 @@ class Learner:
             lclamp = lc.clamp_weight * clamp_headroom_loss(nets.pi, tensor(self.vehicle_boundary(16)), lc)
         else:
             lclamp = x.new_zeros(())
-        extra = {term.name: term(nets) for term in self.extra_terms}
+        extra = {term.name: term(nets) for term in self.extra_terms if term.in_repair or not repair}
         repair = tuple(term.name for term in self.extra_terms if term.in_repair)
         return LossTerms(lv, lpi, lclamp, extra, repair)
 
@@ -179,7 +181,7 @@ class Learner:
             order = self.rng.permutation(pool.shape[0])
             for start in range(0, pool.shape[0], cfg.batch):
                 X = pool[order[start : start + cfg.batch]]
-                self._step(self.terms(X, uniform(self.rng, lo, hi, 16)).repair)
+                self._step(self.terms(X, uniform(self.rng, lo, hi, 16), repair=True).repair)
 
     def rollback(self, anchor: dict[str, dict[str, torch.Tensor]]) -> None:
         """Back to the networks of ``anchor`` (``TrainState.snapshot``): fresh optimiser moments and the
@@ -191,8 +193,10 @@ class Learner:
             group["lr"] = max(group["lr"] * self.cfg.rollback_lr_factor, self.cfg.lr / 64.0)
 
 
-def extra_terms(cfg: TrainConfig) -> list[ExtraTerm]:
-    """The extra loss terms that ``cfg`` asks for (none today).  The place where an option group adds its
-    term, e.g. ``if cfg.guide.weight > 0: terms.append(LongPlatoonGuide(cfg.guide))``."""
-    del cfg
-    return []
+def extra_terms(cfg: TrainConfig, rng: np.random.Generator) -> list[ExtraTerm]:
+    """The extra loss terms that ``cfg`` asks for, drawing from the run's RNG ``rng``: the long-platoon
+    guide loss (``trainer.guide``) when ``cfg.long_guide.weight > 0``."""
+    terms: list[ExtraTerm] = []
+    if cfg.long_guide.weight > 0:
+        terms.append(LongPlatoonGuide(cfg.long_guide, cfg.dt, rng))
+    return terms

@@ -93,7 +93,7 @@ class Trainer:
         torch.manual_seed(config.seed)
         self.state = TrainState.fresh(config)
         self.networks = models.build(config, start=start)
-        self.learner = Learner(config, self.networks, self.state.rng, extra_terms(config))
+        self.learner = Learner(config, self.networks, self.state.rng, extra_terms(config, self.state.rng))
 
     @property
     def V(self) -> LyapunovNet:

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from trainer.cli import _command, build_parser, config_from_args, main, resumed_config
-from trainer.config import LossConfig, NetworkConfig, OracleConfig, TrainConfig
+from trainer.config import SECTIONS, LossConfig, NetworkConfig, OracleConfig, TrainConfig
 from trainer.oracle import HttpOracle, InProcessOracle, build_oracle, resolve_token
 from trainer.state import load_state
 
@@ -34,9 +34,9 @@ def test_every_flag_has_help_and_shows_its_default():
 def test_every_config_field_is_a_flag_with_the_dataclass_default():
     parser = build_parser()
     dests = {a.dest for a in parser._actions}
-    for section, cls in [("", TrainConfig), ("nets", NetworkConfig), ("losses", LossConfig), ("oracle", OracleConfig)]:
+    for section, cls in [("", TrainConfig), *SECTIONS.items()]:
         for f in fields(cls):
-            if f.name in ("vehicles", "box_lower", "box_upper", "nets", "losses", "oracle"):
+            if f.name in ("vehicles", "box_lower", "box_upper", *SECTIONS):
                 continue
             assert (f"{section}.{f.name}" if section else f.name) in dests, f.name
     # no flag given: exactly the dataclass defaults (written once, in trainer.config)

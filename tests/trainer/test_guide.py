@@ -24,6 +24,7 @@ from trainer.guide import (
 from trainer.linear_init import controller_layers
 from trainer.models import DTYPE, ControllerNet
 
+DT = 0.1
 SMALL = GuideConfig(vehicles=6, episodes=3, duration=4.0, string_stride=2)
 
 
@@ -58,27 +59,29 @@ def test_rollout_matches_the_platoon_simulator():
 
 
 def test_initial_error_state_is_x0():
-    cfg = dataclasses.replace(SMALL, dyn_pos=0.0, dyn_vel=0.0, sense_pos=0.0, sense_vel=0.0)
-    eps = sample_episodes(cfg, np.random.default_rng(1))
+    cfg = dataclasses.replace(SMALL, dyn_pos=0.0, dyn_vel=0.0, sense_pos=0.0, sense_vel=0.0,
+                              init_spacing=0.3, init_velocity=0.2)
+    eps = sample_episodes(cfg, DT, np.random.default_rng(1))
+    assert np.abs(eps.x0).min() > 0
     with torch.no_grad():
-        traj = rollout(linear_pi((1.2, 8.0)), eps, cfg.headway, cfg.dt)
+        traj = rollout(linear_pi((1.2, 8.0)), eps, cfg.headway, DT)
     np.testing.assert_allclose(traj.gaps()[:, 0].numpy() - cfg.headway, eps.x0[..., 0], atol=1e-12)
     np.testing.assert_allclose(traj.velocity_errors()[:, 0].numpy(), eps.x0[..., 1], atol=1e-12)
 
 
 def test_leader_profiles_are_random_pulses_within_limits():
     cfg = GuideConfig(episodes=64, duration=20.0, brake_probability=1.0)
-    v = leader_velocities(cfg, np.random.default_rng(0))
-    assert v.shape == (64, cfg.steps + 1)
+    v = leader_velocities(cfg, DT, np.random.default_rng(0))
+    assert v.shape == (64, cfg.steps(DT) + 1)
     assert np.all(v[:, 0] == cfg.v0)
-    a = np.diff(v, axis=1) / cfg.dt
+    a = np.diff(v, axis=1) / DT
     bound = cfg.pulse_accel * 8 + cfg.brake_decel[1]  # a few overlapping pulses at most
     assert np.all(np.abs(a) <= bound + 1e-9)
     assert np.all(v >= cfg.speed_range[0]) and np.all(v <= cfg.speed_range[1])
     # every episode brakes; a pulse can overlap the braking, so most (not all) reach the braking's rate
     assert (a.min(axis=1) < 0).all() and (a.min(axis=1) <= -cfg.brake_decel[0] + 1e-9).mean() > 0.75
     assert len({round(float(x), 6) for x in v[:, -1]}) > 50  # distinct episodes
-    again = leader_velocities(cfg, np.random.default_rng(0))
+    again = leader_velocities(cfg, DT, np.random.default_rng(0))
     np.testing.assert_array_equal(v, again)
 
 
@@ -87,8 +90,8 @@ def test_string_term_separates_string_stable_from_unstable_gains():
     cfg = GuideConfig(vehicles=50, episodes=4, duration=20.0)
     rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
     with torch.no_grad():
-        stiff = long_platoon_loss(linear_pi((1.2, 8.0)), cfg, rng_a)
-        soft = long_platoon_loss(linear_pi((2.0, 3.0)), cfg, rng_b)
+        stiff = long_platoon_loss(linear_pi((1.2, 8.0)), cfg, DT, rng_a)
+        soft = long_platoon_loss(linear_pi((2.0, 3.0)), cfg, DT, rng_b)
     assert soft.string.item() > 2 * stiff.string.item()
     assert soft.spacing.item() > 10 * stiff.spacing.item()
 
@@ -96,11 +99,11 @@ def test_string_term_separates_string_stable_from_unstable_gains():
 def test_safety_hinge_is_zero_with_room_and_positive_when_close():
     cfg = dataclasses.replace(SMALL, dyn_pos=0.0, dyn_vel=0.0, sense_pos=0.0, sense_vel=0.0,
                               pulse_rate=0.0, brake_probability=0.0, init_spacing=0.0, init_velocity=0.0)
-    eps = sample_episodes(cfg, np.random.default_rng(0))
+    eps = sample_episodes(cfg, DT, np.random.default_rng(0))
     with torch.no_grad():
-        calm = guide_terms(rollout(linear_pi((1.2, 8.0)), eps, cfg.headway, cfg.dt), cfg)
+        calm = guide_terms(rollout(linear_pi((1.2, 8.0)), eps, cfg.headway, DT), cfg, DT)
         close = dataclasses.replace(eps, x0=np.broadcast_to([-4.0, -1.0], eps.x0.shape).copy())
-        tight = guide_terms(rollout(linear_pi((1.2, 8.0)), close, cfg.headway, cfg.dt), cfg)
+        tight = guide_terms(rollout(linear_pi((1.2, 8.0)), close, cfg.headway, DT), cfg, DT)
     assert calm.safety.item() == 0.0 and calm.spacing.item() == 0.0 and calm.accel.item() == 0.0
     assert tight.safety.item() > 0.0
 
@@ -108,12 +111,12 @@ def test_safety_hinge_is_zero_with_room_and_positive_when_close():
 def test_comfort_hinges_are_free_below_their_thresholds():
     cfg = dataclasses.replace(SMALL, dyn_pos=0.0, dyn_vel=0.0, sense_pos=0.0, sense_vel=0.0,
                               pulse_rate=0.0, brake_probability=0.0, init_velocity=0.0, init_spacing=0.1)
-    eps = sample_episodes(cfg, np.random.default_rng(0))
+    eps = sample_episodes(cfg, DT, np.random.default_rng(0))
     with torch.no_grad():
-        gentle = guide_terms(rollout(linear_pi((0.5, 2.0)), eps, cfg.headway, cfg.dt), cfg)
+        gentle = guide_terms(rollout(linear_pi((0.5, 2.0)), eps, cfg.headway, DT), cfg, DT)
         noisy_cfg = dataclasses.replace(cfg, sense_vel=0.2)
-        noisy_eps = sample_episodes(noisy_cfg, np.random.default_rng(0))
-        jumpy = guide_terms(rollout(linear_pi((0.5, 8.0)), noisy_eps, cfg.headway, cfg.dt), noisy_cfg)
+        noisy_eps = sample_episodes(noisy_cfg, DT, np.random.default_rng(0))
+        jumpy = guide_terms(rollout(linear_pi((0.5, 8.0)), noisy_eps, cfg.headway, DT), noisy_cfg, DT)
     # |u| <= 0.5 * 0.1 * 6 and the jerk of that start stays below 1 m/s^3 here
     assert gentle.accel.item() == 0.0
     assert jumpy.jerk.item() > 0.0 and jumpy.accel.item() > 0.0
@@ -122,7 +125,7 @@ def test_comfort_hinges_are_free_below_their_thresholds():
 def test_gradient_reaches_the_controller_and_an_episode_takes_seconds():
     pi = linear_pi((1.2, 8.0), hidden=32)
     terms = long_platoon_loss(pi, GuideConfig(vehicles=30, episodes=2, duration=15.0, init_spacing=0.3),
-                              np.random.default_rng(0))
+                              DT, np.random.default_rng(0))
     terms.total.backward()
     assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in pi.parameters())
     assert sum(float(p.grad.abs().sum()) for p in pi.parameters()) > 0
@@ -131,7 +134,7 @@ def test_gradient_reaches_the_controller_and_an_episode_takes_seconds():
 
 @pytest.mark.parametrize(
     "change",
-    [{"vehicles": 1}, {"tau_range": (0.5, 0.2)}, {"w_safe": -1.0}, {"duration": 0.1},
+    [{"vehicles": 1}, {"tau_range": (0.5, 0.2)}, {"w_safe": -1.0}, {"duration": 0.0},
      {"brake_probability": 2.0}, {"headway": 0.0}, {"vehicles": 10, "string_stride": 10}],
 )
 def test_bad_options_are_refused(change):
@@ -140,8 +143,8 @@ def test_bad_options_are_refused(change):
 
 
 def test_episodes_shapes_are_checked():
-    eps = sample_episodes(SMALL, np.random.default_rng(0))
+    eps = sample_episodes(SMALL, DT, np.random.default_rng(0))
     bad = dataclasses.replace(eps, tau=eps.tau[:, :-1])
     with pytest.raises(ValueError, match="disagree"):
-        rollout(linear_pi((1.2, 8.0)), bad, SMALL.headway, SMALL.dt)
+        rollout(linear_pi((1.2, 8.0)), bad, SMALL.headway, DT)
     assert torch.as_tensor(eps.noise).dtype == DTYPE
