@@ -148,3 +148,59 @@ def test_episodes_shapes_are_checked():
     with pytest.raises(ValueError, match="disagree"):
         rollout(linear_pi((1.2, 8.0)), bad, SMALL.headway, DT)
     assert torch.as_tensor(eps.noise).dtype == DTYPE
+
+
+# -- wiring into the trainer ------------------------------------------------------------------------
+
+
+def test_flags_and_toml_set_the_long_guide_group(tmp_path):
+    from trainer.cli import build_parser, config_from_args
+
+    argv = ["--out", "x", "--long-guide-weight", "0.5", "--long-guide-vehicles", "30",
+            "--long-guide-tau-range", "0.3", "0.6", "--long-guide-w-jerk", "0.001"]
+    cfg = config_from_args(build_parser().parse_args(argv))
+    assert cfg.long_guide == GuideConfig(weight=0.5, vehicles=30, tau_range=(0.3, 0.6), w_jerk=0.001)
+    toml = tmp_path / "c.toml"
+    toml.write_text("[long_guide]\nweight = 0.5\nvehicles = 30\ntau_range = [0.3, 0.6]\nw_jerk = 0.001\n")
+    assert config_from_args(build_parser().parse_args(["--out", "x", "--config", str(toml)])) == cfg
+    assert config_from_args(build_parser().parse_args(["--out", "x"])).long_guide == GuideConfig()
+    from trainer.config import TrainConfig
+
+    assert TrainConfig.from_dict(cfg.as_dict()) == cfg  # resume and metadata round trip
+
+
+def test_bad_long_guide_option_is_exit_2(tmp_path, capsys):
+    from trainer.cli import main
+
+    assert main(["--out", str(tmp_path / "r"), "--long-guide-vehicles", "1", "--quiet"]) == 2
+    assert "guide: vehicles must be at least 2" in capsys.readouterr().err
+
+
+def test_the_learner_adds_the_term_only_when_weighted_and_never_in_repair():
+    from tests.trainer.conftest import tiny_config
+    from trainer.learner import Learner, extra_terms
+    from trainer.models import build
+
+    rng = np.random.default_rng(0)
+    assert extra_terms(tiny_config(), rng) == []
+    cfg = tiny_config(long_guide=GuideConfig(weight=2.0, vehicles=12, episodes=2, duration=3.0, string_stride=3))
+    nets = build(cfg)
+    terms = extra_terms(cfg, rng)
+    assert [t.name for t in terms] == ["long_guide"] and not terms[0].in_repair
+    learner = Learner(cfg, nets, rng, terms)
+    X = np.zeros((4, 2))
+    full = learner.terms(X, X)
+    assert set(full.extra) == {"long_guide"} and full.extra["long_guide"].item() > 0
+    assert full.total.item() >= full.extra["long_guide"].item()
+    # the weight is applied once: the term equals weight * the guide loss on the same episodes
+    rng_a, rng_b = np.random.default_rng(3), np.random.default_rng(3)
+    with torch.no_grad():
+        weighted = extra_terms(cfg, rng_a)[0](nets).item()
+        plain = long_platoon_loss(nets.pi, cfg.long_guide, cfg.dt, rng_b).total.item()
+    assert weighted == pytest.approx(2.0 * plain, rel=1e-12)
+    # train(D) minimises the repair terms only and does not even evaluate the guide rollout
+    terms[0].last = {}
+    repair = learner.terms(X, X, repair=True)
+    assert repair.extra == {} and terms[0].last == {}
+    learner.terms(X, X)
+    assert set(terms[0].last) == {"safety", "spacing", "velocity", "accel", "jerk", "string"}
