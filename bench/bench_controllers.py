@@ -29,13 +29,16 @@ from pathlib import Path
 
 import numpy as np
 
-from platoon.controllers.neural import linear_feedback_network
-from platoon.controllers.registry import build_controllers
-from platoon.evaluate import run_study
-from platoon.profiles import RampProfile
-from platoon.scenarios import get_scenario
-from trainer.guide import GuideConfig, leader_velocities
-from verifier.certificate import (
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from platoon.controllers.neural import linear_feedback_network  # noqa: E402
+from platoon.controllers.registry import build_controllers  # noqa: E402
+from platoon.evaluate import run_study  # noqa: E402
+from platoon.profiles import RampProfile  # noqa: E402
+from platoon.scenarios import get_scenario  # noqa: E402
+from trainer.guide import GuideConfig, leader_velocities  # noqa: E402
+from verifier.certificate import (  # noqa: E402
     Certificate,
     Network,
     PlatoonSystem,

@@ -14,9 +14,13 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import sys
 from pathlib import Path
 
-from verifier.certificate import Network, certificate_to_json, load_certificate
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from verifier.certificate import Network, certificate_to_json, load_certificate  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
