@@ -25,7 +25,7 @@ import numpy as np
 
 from verifier.attack import AttackResult, attack, polish
 from verifier.certificate import Certificate
-from verifier.claims import decrease_claim, positivity_claim
+from verifier.claims import decrease_claim, positivity_claim, smallest_nonzero_bound
 from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, ProgressHook
 from verifier.options import CONDITIONS, Condition, ProgressCallback, VerifyOptions
 from verifier.problem import Problem
@@ -304,6 +304,10 @@ def verify_condition(problem: Problem, condition: Condition, options: VerifyOpti
         ), None)
     deadline = None if search.time_limit_s is None else started + search.time_limit_s
     plan = plan_split(problem, condition, options.encoding.bounds, search.split != "none", deadline)
+    tolerance = _claim_tolerance(original, condition, options, units, plan.scale, eps1_proven)
+    if tolerance < claim.tolerance:
+        options = options.replace(tolerance=tolerance)
+        claim = options.claim
     # the largest boxes first: they hold the hardest sub-problems
     boxes = sorted(plan.boxes, key=lambda b: -float(np.prod(np.maximum(b[1] - b[0], 1e-12))))
     tasks = [BoxTask(lo, hi) for lo, hi in boxes]
@@ -374,6 +378,34 @@ def _result(shared: Driver, plan: SplitPlan, race_note: str, elapsed: float, v_s
                         f"sub-problems solved)")
     text = "; ".join(notes) or "not proven"
     return ConditionResult(status=Status.UNKNOWN, message=f"{text}; {split_note}", ran_out=ran_out, **common)
+
+
+MIN_TOLERANCE = 1e-8
+"""The tightest tolerance (in the normalised units, where V's scale is about 1) ``_claim_tolerance`` asks of
+HiGHS: ten times its ``mip_abs_gap``."""
+
+
+def _claim_tolerance(original: Problem, condition: Condition, options: VerifyOptions, units: Units,
+                     hole_scale: float, eps1_proven: float | None) -> float:
+    """The tolerance (normalised units) that keeps a verified claim within ``max_eps_loss`` of the stated one.
+
+    ``verifier.claims`` turns a proven bound ``ub`` into eps lowered by ``ub / r`` (positivity) or
+    ``ub / (hole_scale eps1' r)`` (decrease); asking the MILP for ``ub <= max_eps_loss eps1 r`` (resp.
+    ``max_eps_loss eps2 hole_scale eps1' r``) makes that loss at most ``max_eps_loss eps``.  The result is the
+    smaller of this and ``options.claim.tolerance``, never below ``MIN_TOLERANCE``; where no rate can be
+    derived the tolerance is unchanged."""
+    tol = options.claim.tolerance
+    r = smallest_nonzero_bound(original)
+    if original.lyapunov.has_bias or not r > 0.0:
+        return tol
+    loss = options.claim.max_eps_loss
+    if condition == "positivity":
+        cap = loss * original.eps1 * r
+    elif eps1_proven is not None and eps1_proven > 0.0 and hole_scale > 0.0:
+        cap = loss * original.eps2 * hole_scale * eps1_proven * r
+    else:
+        return tol
+    return min(tol, max(cap / units.v_scale, MIN_TOLERANCE))
 
 
 def _in_v_units(progress: ProgressCallback, v_scale: float) -> ProgressCallback:
