@@ -390,15 +390,15 @@ def _claim_tolerance(original: Problem, condition: Condition, options: VerifyOpt
     """The tolerance (normalised units) that keeps a verified claim within ``max_eps_loss`` of the stated one.
 
     ``verifier.claims`` turns a proven bound ``ub`` into eps lowered by ``ub / r`` (positivity) or
-    ``ub / (hole_scale eps1' r)`` (decrease); asking the MILP for ``ub <= max_eps_loss eps1 r`` (resp.
-    ``max_eps_loss eps2 hole_scale eps1' r``) makes that loss at most ``max_eps_loss eps``.  The result is the
+    ``ub / (hole_scale eps1' r)`` (decrease); asking the MILP for ``ub <= max_eps_loss eps1 r / 2`` (resp.
+    ``max_eps_loss eps2 hole_scale eps1' r / 2``) makes that loss at most half of ``max_eps_loss eps``.  The result is the
     smaller of this and ``options.claim.tolerance``, never below ``MIN_TOLERANCE``; where no rate can be
     derived the tolerance is unchanged."""
     tol = options.claim.tolerance
     r = smallest_nonzero_bound(original)
     if original.lyapunov.has_bias or not r > 0.0:
         return tol
-    loss = options.claim.max_eps_loss
+    loss = 0.5 * options.claim.max_eps_loss  # half: the claim's rounding (verifier.claims) stays inside
     if condition == "positivity":
         cap = loss * original.eps1 * r
     elif eps1_proven is not None and eps1_proven > 0.0 and hole_scale > 0.0:
