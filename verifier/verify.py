@@ -392,8 +392,8 @@ def _claim_tolerance(original: Problem, condition: Condition, options: VerifyOpt
     ``verifier.claims`` turns a proven bound ``ub`` into eps lowered by ``ub / r`` (positivity) or
     ``ub / (hole_scale eps1' r)`` (decrease); asking the MILP for ``ub <= max_eps_loss eps1 r / 2`` (resp.
     ``max_eps_loss eps2 hole_scale eps1' r / 2``) makes that loss at most half of ``max_eps_loss eps``.
-    The result is the smaller of this and ``options.claim.tolerance``, never below ``MIN_TOLERANCE``; where no rate can be
-    derived the tolerance is unchanged."""
+    The result is the smaller of this and ``options.claim.tolerance``, never below ``MIN_TOLERANCE``;
+    where no rate can be derived the tolerance is unchanged."""
     tol = options.claim.tolerance
     r = smallest_nonzero_bound(original)
     if original.lyapunov.has_bias or not r > 0.0:
