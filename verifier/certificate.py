@@ -1,12 +1,15 @@
 """The certificate document, format ``lyapcert/v1``: the one source of truth for the weights format.
 
-A certificate states a claim: a closed-loop discrete-time system, a Lyapunov network V, a controller
+A certificate states a claim: a closed-loop discrete-time system, a Lyapunov function V, a controller
 network pi (with an output clamp), a box region and the margins ``eps1``/``eps2``.  The claim is
 
 * positivity: ``V(x) >= eps1 * ||x||_1`` for every x in the region, and
 * decrease:   ``V(f(x)) <= (1 - eps2) * V(x)`` for every x in the region,
 
-with ``f(x) = A x + B u(x)`` (paper eq. 5 for the platoon).  These models are imported by the verifier,
+with ``f(x) = A x + B u(x)`` (paper eq. 5 for the platoon).  V is one of two kinds: a network
+``R^n -> R`` (``kind`` absent or ``"network"``, the default), or, for a platoon, a separable
+``V(x) = sum_i c_i W(x_i)`` (``kind: "separable"``) with a shared per-vehicle network W, positive weights
+``c_1..c_N`` and a supply network h, the witness of the compositional proof (``verifier.compositional``).  These models are imported by the verifier,
 the API and the trainer alike; ``Certificate.model_json_schema()`` is the published JSON Schema.
 
 Layout conventions (PyTorch's): a layer's ``weight`` is ``[out][in]``; a missing or null ``bias`` is zero;
@@ -20,7 +23,16 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 FORMAT = "lyapcert/v1"
 
@@ -96,6 +108,16 @@ class Layer(BaseModel):
         return W, b
 
 
+def _check_chain(layers: list[Layer]) -> None:
+    """Each layer's input width is the previous layer's output width (raises ``ValueError``)."""
+    for k in range(1, len(layers)):
+        prev, cur = layers[k - 1], layers[k]
+        if cur.in_features != prev.out_features:
+            raise ValueError(
+                f"layers[{k}].weight: has {cur.in_features} columns, layers[{k - 1}] has {prev.out_features} outputs"
+            )
+
+
 class Network(BaseModel):
     """A feed-forward network: activation after every layer but the last."""
 
@@ -105,13 +127,7 @@ class Network(BaseModel):
 
     @model_validator(mode="after")
     def _chained(self) -> Network:
-        for k in range(1, len(self.layers)):
-            prev, cur = self.layers[k - 1], self.layers[k]
-            if cur.in_features != prev.out_features:
-                raise ValueError(
-                    f"layers[{k}].weight: has {cur.in_features} columns, "
-                    f"layers[{k - 1}] has {prev.out_features} outputs"
-                )
+        _check_chain(self.layers)
         return self
 
     @property
@@ -153,6 +169,70 @@ class ControllerNetwork(Network):
     """The controller: ``clamp(net(x), output_bounds.lower, output_bounds.upper)`` (no clamp if null)."""
 
     output_bounds: OutputBounds | None = None
+
+
+class SeparableLyapunov(BaseModel):
+    """``V(x) = sum_i c_i W(x_i)`` for an N-vehicle platoon, x_i = x[2i:2i+2] (paper eq. 5's ordering).
+
+    ``activation``/``layers``: W, a bias-free scalar network ``R^2 -> R`` shared by all vehicles;
+    ``weights``: ``c_1..c_N > 0`` (one per vehicle, leader's follower first); ``supply``: h, a bias-free
+    scalar network ``R^2 -> R`` that the proof needs to be >= 0 on every vehicle's box.  The decay ratios
+    ``q_i = c_{i+1} / c_i`` (``q_N = 0``) enter the pair conditions of ``verifier.compositional``.
+    """
+
+    model_config = _STRICT
+    kind: Literal["separable"]
+    activation: Activation = Field(default_factory=Activation)
+    layers: list[Layer] = Field(min_length=1)
+    weights: list[float] = Field(min_length=1, description="c_1..c_N, all > 0")
+    supply: Network
+
+    @model_validator(mode="after")
+    def _shapes(self) -> SeparableLyapunov:
+        _check_chain(self.layers)
+        for name, net in (("layers", self.network), ("supply.layers", self.supply)):
+            if net.in_features != 2:
+                raise ValueError(f"{name}[0].weight: expected 2 columns (one vehicle's error state), "
+                                 f"got {net.in_features}")
+            if net.out_features != 1:
+                raise ValueError(f"{name}[-1].weight: expected 1 row (a scalar), got {net.out_features}")
+            if net.has_bias:
+                raise ValueError(f"{name}: must be bias-free (every bias null or zero)")
+        for i, c in enumerate(self.weights):
+            if not c > 0.0:
+                raise ValueError(f"weights[{i}]: must be > 0, got {c}")
+        return self
+
+    @property
+    def network(self) -> Network:
+        """W as an ordinary network (validates the layer chain)."""
+        return Network(activation=self.activation, layers=self.layers)
+
+    @property
+    def in_features(self) -> int:
+        return 2 * len(self.weights)
+
+    @property
+    def out_features(self) -> int:
+        return 1
+
+    @property
+    def has_bias(self) -> bool:
+        return False
+
+
+def _lyapunov_kind(value: Any) -> str:
+    """The tag of a ``lyapunov`` value: ``kind`` when given, else the monolithic network."""
+    if isinstance(value, dict):
+        kind = value.get("kind", "network")
+        return kind if isinstance(kind, str) else "network"
+    return "separable" if isinstance(value, SeparableLyapunov) else "network"
+
+
+Lyapunov = Annotated[
+    Annotated[Network, Tag("network")] | Annotated[SeparableLyapunov, Tag("separable")],
+    Discriminator(_lyapunov_kind),
+]
 
 
 class PlatoonSystem(BaseModel):
@@ -230,7 +310,7 @@ class Certificate(BaseModel):
     model_config = _STRICT
     format: Literal["lyapcert/v1"] = FORMAT
     system: System
-    lyapunov: Network
+    lyapunov: Lyapunov
     controller: ControllerNetwork
     region: Region
     eps1: float = Field(0.01, ge=0.0)
@@ -251,9 +331,25 @@ class Certificate(BaseModel):
                 raise ValueError(f"must be plain JSON without NaN/inf ({exc})") from None
         return v
 
+    @model_validator(mode="before")
+    @classmethod
+    def _default_kind(cls, data: Any) -> Any:
+        """``lyapunov.kind: "network"`` is the default kind spelt out: the network model has no field."""
+        if isinstance(data, dict) and isinstance(data.get("lyapunov"), dict):
+            lyap = data["lyapunov"]
+            if lyap.get("kind") == "network":
+                data = {**data, "lyapunov": {k: v for k, v in lyap.items() if k != "kind"}}
+        return data
+
     @model_validator(mode="after")
     def _dimensions(self) -> Certificate:
         n = self.state_dim
+        if isinstance(self.lyapunov, SeparableLyapunov):
+            if not isinstance(self.system, PlatoonSystem):
+                raise ValueError("lyapunov.kind: separable needs a platoon system (one W per vehicle)")
+            if len(self.lyapunov.weights) != self.system.vehicles:
+                raise ValueError(f"lyapunov.weights: expected {self.system.vehicles} entries (one per "
+                                 f"vehicle), got {len(self.lyapunov.weights)}")
         if isinstance(self.system, PlatoonSystem):
             ctrl_in, ctrl_out, what = 2, 1, "2 (each vehicle's own error state)"
         else:
@@ -286,7 +382,7 @@ def _loc(loc: tuple[Any, ...]) -> str:
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif part in ("platoon", "linear", "function-after"):
+        elif part in ("platoon", "linear", "network", "separable", "function-after"):
             continue
         else:
             out += ("." if out else "") + str(part)
