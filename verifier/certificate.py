@@ -9,8 +9,9 @@ network pi (with an output clamp), a box region and the margins ``eps1``/``eps2`
 with ``f(x) = A x + B u(x)`` (paper eq. 5 for the platoon).  V is one of two kinds: a network
 ``R^n -> R`` (``kind`` absent or ``"network"``, the default), or, for a platoon, a separable
 ``V(x) = sum_i c_i W(x_i)`` (``kind: "separable"``) with a shared per-vehicle network W, positive weights
-``c_1..c_N`` and a supply network h, the witness of the compositional proof (``verifier.compositional``).  These models are imported by the verifier,
-the API and the trainer alike; ``Certificate.model_json_schema()`` is the published JSON Schema.
+``c_1..c_N`` and a supply network h, the witness of the compositional proof (``verifier.compositional``).
+These models are imported by the verifier, the API and the trainer alike;
+``Certificate.model_json_schema()`` is the published JSON Schema.
 
 Layout conventions (PyTorch's): a layer's ``weight`` is ``[out][in]``; a missing or null ``bias`` is zero;
 a network applies its activation after every layer but the last.

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from verifier.certificate import Certificate, ControllerNetwork, Network
+from verifier.certificate import Certificate, ControllerNetwork, Network, SeparableLyapunov
 from verifier.closed_loop import closed_loop
 
 
@@ -37,8 +37,18 @@ def controller_forward(net: ControllerNetwork, X: np.ndarray) -> np.ndarray:
     return U
 
 
+def separable_values(lyap: SeparableLyapunov, X: np.ndarray) -> np.ndarray:
+    """``sum_i c_i W(x_i)`` with x_i = X[:, 2i:2i+2]: shape ``(batch,)``."""
+    X = _batch(X)
+    N = len(lyap.weights)
+    per = network_forward(lyap.network, X.reshape(-1, 2))[:, 0].reshape(X.shape[0], N)
+    return per @ np.asarray(lyap.weights, dtype=np.float64)
+
+
 def lyapunov_values(cert: Certificate, X: np.ndarray) -> np.ndarray:
     """``V(X)``: shape ``(batch,)``."""
+    if isinstance(cert.lyapunov, SeparableLyapunov):
+        return separable_values(cert.lyapunov, X)
     return network_forward(cert.lyapunov, X)[:, 0]
 
 

@@ -137,3 +137,106 @@ def scalar_case(a: float, b: float, k: float, c: float, eps2: float, lower: floa
     }
     worst = c * (abs(a + b * k) - 1.0 + eps2) * max(-lower, upper)
     return Certificate.model_validate(doc), max(worst, 0.0)
+
+
+# ---- separable twins (compositional proofs, verifier.compositional) ------------------------------------
+
+def vehicle_loop(dt: float, k: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """One follower with ``u = k^T x``: ``z' = M z + E y`` with ``M = A - B k^T`` (own) and ``E = B k^T``
+    (the predecessor's control), paper eq. 5 for one vehicle."""
+    A = np.array([[1.0, dt], [0.0, 1.0]])
+    Bk = np.array([[0.0], [dt]]) @ np.asarray(k, dtype=np.float64)[None, :]
+    return A - Bk, Bk
+
+
+def modal_transform(dt: float, k: tuple[float, float]) -> np.ndarray:
+    """``T = V^-1`` for the eigenvectors V (unit columns, real eigenvalues, slow mode first) of M."""
+    M, _ = vehicle_loop(dt, k)
+    lam, vecs = np.linalg.eig(M)
+    if np.iscomplexobj(lam) and np.abs(lam.imag).max() > 1e-12:
+        raise ValueError(f"complex closed-loop eigenvalues {lam} for k = {k}")
+    order = np.argsort(-np.abs(lam.real))
+    return np.linalg.inv(np.real(vecs[:, order]))
+
+
+def separable_document(vehicles: int, P_w: np.ndarray, P_h: np.ndarray, weights: np.ndarray,
+                       k: tuple[float, float], box: tuple[list[float], list[float]] | float,
+                       eps1: float, eps2: float, dt: float = 0.1, clamp: float | None = 100.0,
+                       slope: float = 0.0) -> dict:
+    """A separable certificate document: ``W = ||P_w z||_1``, ``h = ||P_h z||_1``, ``u = k^T z`` (one
+    linear layer), clamp +-``clamp`` (None: none), region: ``box`` per vehicle (a half-width, or
+    ``(lower, upper)`` of vehicle 1 then of the others, each of length 2)."""
+    act = {"kind": "leaky_relu", "negative_slope": slope}
+    if isinstance(box, float | int):
+        first = rest = ([-float(box)] * 2, [float(box)] * 2)
+    else:
+        first, rest = (box[0][:2], box[1][:2]), (box[0][2:], box[1][2:])
+    lower = list(first[0]) + list(rest[0]) * (vehicles - 1)
+    upper = list(first[1]) + list(rest[1]) * (vehicles - 1)
+    controller: dict = {"activation": act, "layers": [{"weight": [list(map(float, k))], "bias": None}]}
+    if clamp is not None:
+        controller["output_bounds"] = {"lower": [-clamp], "upper": [clamp]}
+    return {
+        "format": "lyapcert/v1",
+        "system": {"kind": "platoon", "vehicles": vehicles, "dt": dt},
+        "lyapunov": {"kind": "separable", "activation": act, "layers": l1_lyapunov_layers(P_w, slope),
+                     "weights": [float(c) for c in weights],
+                     "supply": {"activation": act, "layers": l1_lyapunov_layers(P_h, slope)}},
+        "controller": controller,
+        "region": {"lower": lower, "upper": upper},
+        "eps1": eps1, "eps2": eps2,
+    }
+
+
+@dataclass(frozen=True)
+class SeparableCase:
+    """A separable twin: ``W = ||P z||_1``, ``h = s W`` with ``s = ||P E P^-1||_1``, linear controller.
+
+    The pair condition holds on any box around 0 iff ``a + q s <= 1 - eps2`` (``a = ||P M P^-1||_1``): by
+    the triangle inequality, and with y = 0 along the worst column of ``P M P^-1`` for the converse.
+    ``q_limit = (1 - eps2 - a) / s``; ``point``: a constructed state (2N,) that violates the claim (or
+    the failing pair condition, ``pair_point`` = (y, z)), None when it holds.
+    """
+
+    name: str
+    certificate: Certificate
+    expected: dict[str, bool]
+    q: float
+    q_limit: float
+    point: np.ndarray | None
+    pair_point: np.ndarray | None
+
+
+def separable_case(vehicles: int, kind: str = "holds", k: tuple[float, float] = (1.2, 8.0), dt: float = 0.1,
+                   box: float = 0.3, eps2: float = 0.005, margin: float = 0.02) -> SeparableCase:
+    """Twins of ``platoon_case``: ``holds`` (q = (1 - margin) q_limit), ``pair-fails`` (q = (1 + margin)
+    q_limit: the pair condition fails at (0, z), the claim may still hold), ``decrease-fails`` (eps2 above
+    1 - a: vehicle N alone along the worst direction violates the claim), ``positivity-fails`` (eps1 above
+    c_N / ||P^-1||_1: vehicle N alone along the worst column of P^-1)."""
+    M, E = vehicle_loop(dt, k)
+    P = modal_transform(dt, k)
+    Pinv = np.linalg.inv(P)
+    a = induced_l1(P @ M @ Pinv)
+    s = induced_l1(P @ E @ Pinv)
+    eps2_used = eps2 if kind != "decrease-fails" else (1.0 - a) + 0.01
+    q_limit = (1.0 - eps2 - a) / s
+    q = q_limit * (1.0 + margin if kind == "pair-fails" else 1.0 - margin)
+    c = q ** np.arange(vehicles, dtype=float)
+    pos_limit = float(c.min()) / induced_l1(Pinv)
+    eps1 = pos_limit * (1.5 if kind == "positivity-fails" else 0.5)
+    doc = separable_document(vehicles, P, s * P, c, k, box, eps1, eps2_used, dt)
+    cert = Certificate.model_validate(doc)
+    expected = {"positivity": kind != "positivity-fails", "decrease": kind not in ("decrease-fails",)}
+    point = pair_point = None
+    j_m = int(np.abs(P @ M @ Pinv).sum(axis=0).argmax())
+    z_m = Pinv[:, j_m] * box / np.abs(Pinv[:, j_m]).max()
+    if kind == "pair-fails":
+        pair_point = np.concatenate([np.zeros(2), z_m])
+    elif kind == "decrease-fails":
+        point = np.zeros(2 * vehicles)
+        point[-2:] = z_m
+    elif kind == "positivity-fails":
+        j = int(np.abs(Pinv).sum(axis=0).argmax())
+        point = np.zeros(2 * vehicles)
+        point[-2:] = Pinv[:, j] * box / np.abs(Pinv[:, j]).max()
+    return SeparableCase(f"separable-N{vehicles}-{kind}", cert, expected, q, q_limit, point, pair_point)

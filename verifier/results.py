@@ -10,6 +10,8 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 Condition = Literal["positivity", "decrease"]
+PartKind = Literal["pair", "supply", "positivity"]
+Strategy = Literal["auto", "compositional", "monolithic"]
 CONDITIONS: tuple[Condition, ...] = ("positivity", "decrease")
 Mode = Literal["prove", "worst"]
 BoundsMethod = Literal["ibp", "symbolic", "lp"]
@@ -22,6 +24,32 @@ class Status(StrEnum):
     VERIFIED = "verified"
     VIOLATED = "violated"
     UNKNOWN = "unknown"
+
+
+class PartResult(BaseModel):
+    """One small MILP of a compositional proof (``verifier.compositional``), in the units of W.
+
+    ``kind``: ``pair`` (``g(y, z) - h(y) + q h(z) <= 0`` for the vehicles listed), ``supply`` (``h(z) >= 0``,
+    value ``-h(z)``) or ``positivity`` (``(eps1 / c) ||z||_1 - W(z) <= 0``).  ``worst_y`` is the
+    predecessor's error state (None for vehicle 1, whose predecessor is the leader), ``worst_z`` the
+    vehicle's; both are (spacing error [m], speed error [m/s]).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+    name: str
+    kind: PartKind
+    vehicles: list[int] = Field(description="the vehicles (1-based) this MILP covers")
+    status: Status
+    q: float | None = Field(None, description="the decay ratio the pair condition is proven with")
+    worst_value: float | None = Field(None, description="float64 re-evaluated value at the worst point")
+    upper_bound: float | None = Field(None, description="solver-proven upper bound on the value")
+    worst_y: list[float] | None = None
+    worst_z: list[float] | None = None
+    tolerance: float = Field(description="this part holds when its proven upper bound is <= tolerance")
+    binaries: int = 0
+    nodes: int = 0
+    solve_time_s: float = 0.0
+    message: str = ""
 
 
 class ConditionResult(BaseModel):
@@ -42,6 +70,9 @@ class ConditionResult(BaseModel):
     subproblems: int = Field(1, description="MILPs solved (1 for the whole box)")
     bounds: BoundsMethod = "ibp"
     message: str = ""
+    parts: list[PartResult] | None = Field(
+        None, description="compositional proofs: the small MILPs the condition follows from"
+    )
 
 
 class RegionOfAttraction(BaseModel):
@@ -51,6 +82,12 @@ class RegionOfAttraction(BaseModel):
     rho: float
     box_fraction: float = Field(description="Monte-Carlo estimate of the box volume fraction in the set")
     claim: str
+    decay_q: float | None = Field(
+        None, description="separable V: max c_{i+1} / c_i, the decay the pair conditions are proven with"
+    )
+    vehicle_levels: list[float] | None = Field(
+        None, description="separable V: rho / c_i, the level of W(x_i) vehicle i may start at, others at rest"
+    )
 
 
 class VerificationReport(BaseModel):
@@ -61,6 +98,7 @@ class VerificationReport(BaseModel):
     conditions: dict[str, ConditionResult]
     region_of_attraction: RegionOfAttraction | None = None
     solver: str = "highs"
+    strategy: Literal["monolithic", "compositional"] = "monolithic"
 
     @property
     def exit_code(self) -> int:
@@ -103,6 +141,9 @@ class VerifyOptions:
     ``split``: ``none`` solves the whole box; ``faces`` the box faces / slabs around a homogeneous hole
     when the premises hold (else the whole box); ``auto`` (default) races both, whole box in one thread and
     faces in the others, and takes the first conclusive answer (faces only when ``workers`` is 1).
+    ``strategy``: ``compositional`` proves a separable V by its pair MILPs (``verifier.compositional``),
+    ``monolithic`` expands it into one network and solves today's MILPs; ``auto`` (default) picks
+    compositional for a separable V and monolithic for a network.
     ``workers``: sub-problems solved in parallel threads (HiGHS releases the GIL); 0 means one per CPU
     core, 1 sequential.  ``leaf_time_s`` (None: off, the default;
     measured on the N=3 closed-form case: 1 s leaves took 470 s against 32 s unsplit): a sub-box whose
@@ -123,4 +164,5 @@ class VerifyOptions:
     ray_address: str | None = None
     max_split_depth: int = 10
     threads: int = 1
+    strategy: Strategy = "auto"
     progress: ProgressCallback | None = None

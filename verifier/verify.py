@@ -22,7 +22,8 @@ from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
 import numpy as np
 
-from verifier.certificate import Certificate
+from verifier.certificate import Certificate, SeparableLyapunov
+from verifier.compositional import expand, verify_compositional
 from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL
 from verifier.results import (
     Condition,
@@ -227,8 +228,19 @@ def verify_condition(cert: Certificate, condition: Condition, options: VerifyOpt
 
 
 def verify_certificate(cert: Certificate, options: VerifyOptions | None = None) -> VerificationReport:
-    """Verify the requested conditions of ``cert``; see ``VerifyOptions`` for the knobs."""
+    """Verify the requested conditions of ``cert``; see ``VerifyOptions`` for the knobs.
+
+    A separable V is proven compositionally (``verifier.compositional``) unless ``options.strategy`` is
+    ``monolithic``, which expands it into one network first; ``compositional`` for a network V raises
+    ``ValueError``.
+    """
     options = options or VerifyOptions()
+    if isinstance(cert.lyapunov, SeparableLyapunov):
+        if options.strategy != "monolithic":
+            return verify_compositional(cert, options)
+        cert = expand(cert)
+    elif options.strategy == "compositional":
+        raise ValueError("--strategy compositional needs a separable V (lyapunov.kind: separable)")
     results = {c: verify_condition(cert, c, options) for c in options.conditions}
     verified = all(r.status is Status.VERIFIED for r in results.values())
     roa = None

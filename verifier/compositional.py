@@ -1,0 +1,540 @@
+"""Compositional (cascade) proofs of a separable certificate: a few MILPs in 4 variables, whatever N is.
+
+A platoon's vehicle i evolves as ``x_i(k+1) = A x_i + B (pi(x_{i-1}) - pi(x_i))`` (paper eq. 5, with
+``pi(x_0) = 0`` for the leader), so with ``V(x) = sum_i c_i W(x_i)`` the decrease splits into vehicle
+terms ``c_i g(x_{i-1}, x_i)``, where
+
+    g(y, z) = W(A z + B (pi(y) - pi(z))) - (1 - eps2) W(z).
+
+Theorem (``docs/verifier.md``).  Let ``q_i = c_{i+1} / c_i`` (``q_N = 0``), ``B_i`` vehicle i's box, and
+``Q_i >= q_i`` the decay a pair MILP proves for vehicle i.  If
+
+1. pair:       ``g(y, z) <= h(y) - Q_i h(z)`` on ``B_{i-1} x B_i`` (vehicle 1: ``y = 0``, ``pi(y) = 0``,
+   ``h(y) = 0``),
+2. supply:     ``h >= 0`` on every ``B_i``,
+3. positivity: ``c_i W(z) >= eps1 ||z||_1`` on ``B_i``,
+
+then ``V(x) >= eps1 ||x||_1`` and ``V(f(x)) <= (1 - eps2) V(x)`` on the region.  Proof: summing (1) with
+weights c_i gives ``sum_i c_i g <= sum_{i>=2} c_i h(x_{i-1}) - sum_i c_i Q_i h(x_i)
+<= sum_{i>=2} c_i h(x_{i-1}) - sum_{i<N} c_{i+1} h(x_i) = 0`` (by (2), ``c_i Q_i >= c_{i+1}``); summing
+(3) gives positivity.  With tolerances: each pair and supply MILP is proven ``<= t`` and each positivity
+MILP ``<= t'`` (W units), so the decrease holds up to ``t (sum c_i + sum c_i Q_i) <= 2 t sum c_i`` and the
+positivity up to ``t' sum c_i``; ``t = tol / (2 sum c_i)`` and ``t' = tol / sum c_i`` make both ``<= tol``,
+the monolithic verifier's meaning of verified.
+
+Vehicles are grouped by their pair of boxes ``(B_{i-1}, B_i)``: one MILP per group, proven with the
+group's largest ``q_i`` (a larger Q is the stronger claim, since ``h >= 0``), so the paper's box needs
+three pair MILPs (vehicle 1, vehicle 2, vehicles 3..N), one supply and two positivity MILPs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from verifier.certificate import Certificate, Layer, Network, PlatoonSystem, SeparableLyapunov
+from verifier.encoding import Encoder
+from verifier.forward import (
+    controller_forward,
+    decrease_violation,
+    lyapunov_values,
+    network_forward,
+    positivity_violation,
+)
+from verifier.highs_backend import MIP_ABS_GAP, SolveOptions, SolveStatus, solve_milp
+from verifier.milp import Expr, Milp, MilpBuilder
+from verifier.results import (
+    ConditionResult,
+    PartKind,
+    PartResult,
+    RegionOfAttraction,
+    Status,
+    VerificationReport,
+    VerifyOptions,
+)
+from verifier.roa import FACE_TIME_LIMIT_S, SAMPLES
+from verifier.splitting import contains_origin, slab_boxes
+from verifier.subproblem import BoxTask, solve_box
+
+log = logging.getLogger(__name__)
+
+Box = tuple[np.ndarray, np.ndarray]
+
+
+@dataclass(frozen=True)
+class Part:
+    """One small MILP to solve: its kind, the vehicles (1-based) it covers and its boxes.
+
+    ``pred``: the predecessor's box (None: vehicle 1, predecessor the leader); ``box``: the vehicle's;
+    ``q``: the decay of a pair condition; ``scale``: ``eps1 / c`` of a positivity condition.
+    """
+
+    kind: PartKind
+    vehicles: tuple[int, ...]
+    pred: Box | None
+    box: Box
+    q: float = 0.0
+    scale: float = 0.0
+
+    @property
+    def name(self) -> str:
+        v = self.vehicles
+        span = f"vehicle {v[0]}" if len(v) == 1 else f"vehicles {_ranges(v)}"
+        return f"{self.kind} {span}"
+
+
+def _ranges(v: tuple[int, ...]) -> str:
+    """``1-3,5`` for (1, 2, 3, 5)."""
+    out, start = [], v[0]
+    for a, b in zip(v, v[1:] + (None,), strict=True):
+        if b != a + 1:
+            out.append(str(start) if start == a else f"{start}-{a}")
+            start = b
+    return ",".join(out)
+
+
+def separable(cert: Certificate) -> SeparableLyapunov:
+    """The separable V of ``cert``; raises ``ValueError`` for a network V."""
+    if not isinstance(cert.lyapunov, SeparableLyapunov) or not isinstance(cert.system, PlatoonSystem):
+        raise ValueError("the compositional strategy needs a separable V (lyapunov.kind: separable)")
+    return cert.lyapunov
+
+
+def vehicle_boxes(cert: Certificate) -> list[Box]:
+    """``B_i`` for i = 1..N: the region's coordinates ``2(i-1), 2(i-1)+1``."""
+    lower, upper = cert.region.arrays()
+    return [(lower[2 * i: 2 * i + 2], upper[2 * i: 2 * i + 2]) for i in range(lower.shape[0] // 2)]
+
+
+def decay_ratios(lyap: SeparableLyapunov) -> np.ndarray:
+    """``q_i = c_{i+1} / c_i`` for i = 1..N, with ``q_N = 0``: shape (N,)."""
+    c = np.asarray(lyap.weights, dtype=np.float64)
+    return np.append(c[1:] / c[:-1], 0.0)
+
+
+def _key(box: Box | None) -> bytes:
+    return b"leader" if box is None else np.concatenate(box).tobytes()
+
+
+def plan_parts(cert: Certificate) -> list[Part]:
+    """The distinct MILPs of the theorem: pairs grouped by ``(B_{i-1}, B_i)``, supply and positivity by
+    ``B_i`` (positivity with the group's smallest c_i, the strongest)."""
+    lyap = separable(cert)
+    boxes = vehicle_boxes(cert)
+    q = decay_ratios(lyap)
+    c = np.asarray(lyap.weights, dtype=np.float64)
+    pairs: dict[bytes, list[int]] = {}
+    own: dict[bytes, list[int]] = {}
+    for i, box in enumerate(boxes):
+        pred = None if i == 0 else boxes[i - 1]
+        pairs.setdefault(_key(pred) + b"|" + _key(box), []).append(i)
+        own.setdefault(_key(box), []).append(i)
+    parts = []
+    for idx in pairs.values():
+        i = idx[0]
+        parts.append(Part("pair", tuple(j + 1 for j in idx), None if i == 0 else boxes[i - 1], boxes[i],
+                          q=float(q[idx].max())))
+    for idx in own.values():
+        parts.append(Part("supply", tuple(j + 1 for j in idx), None, boxes[idx[0]]))
+    for idx in own.values():
+        parts.append(Part("positivity", tuple(j + 1 for j in idx), None, boxes[idx[0]],
+                          scale=cert.eps1 / float(c[idx].min())))
+    return parts
+
+
+# ---- float64 evaluations (what every solver point is re-checked against) --------------------------------
+
+def _scalar(net: Network, X: np.ndarray) -> np.ndarray:
+    return network_forward(net, X)[:, 0]
+
+
+def pair_values(cert: Certificate, Y: np.ndarray | None, Z: np.ndarray, q: float) -> np.ndarray:
+    """``g(y, z) - h(y) + q h(z)`` for rows of Y, Z (shape (batch, 2) each; Y None: the leader, y = 0,
+    ``pi(y) = 0``, ``h(y) = 0``): shape (batch,), > 0 means the pair condition fails there."""
+    lyap = separable(cert)
+    W, h = lyap.network, lyap.supply
+    dt = cert.system.dt
+    Z = np.atleast_2d(np.asarray(Z, dtype=np.float64))
+    uz = controller_forward(cert.controller, Z)[:, 0]
+    uy = np.zeros_like(uz) if Y is None else controller_forward(cert.controller, np.atleast_2d(Y))[:, 0]
+    nxt = np.stack([Z[:, 0] + dt * Z[:, 1], Z[:, 1] + dt * (uy - uz)], axis=1)
+    value = _scalar(W, nxt) - (1.0 - cert.eps2) * _scalar(W, Z) + q * _scalar(h, Z)
+    if Y is not None:
+        value = value - _scalar(h, np.atleast_2d(Y))
+    return value
+
+
+def part_values(cert: Certificate, part: Part, P: np.ndarray) -> np.ndarray:
+    """The value of ``part`` at points P (shape (batch, 4) for a follower's pair, else (batch, 2))."""
+    P = np.atleast_2d(np.asarray(P, dtype=np.float64))
+    lyap = separable(cert)
+    if part.kind == "pair":
+        return pair_values(cert, None if part.pred is None else P[:, :2], P[:, -2:], part.q)
+    if part.kind == "supply":
+        return -_scalar(lyap.supply, P)
+    return part.scale * np.abs(P).sum(axis=1) - _scalar(lyap.network, P)
+
+
+# ---- the MILPs ------------------------------------------------------------------------------------------
+
+def _controller(enc: Encoder, cert: Certificate, x: Expr, lo: np.ndarray, hi: np.ndarray, name: str
+                ) -> tuple[Expr, np.ndarray, np.ndarray]:
+    """One clamped controller copy: ``u`` (1 row) and its bounds."""
+    net = cert.controller
+    r, (rlo, rhi) = enc.network(net.arrays(), net.activation.slope, x, lo, hi, name)
+    if net.output_bounds is not None:
+        lb = np.asarray(net.output_bounds.lower, dtype=np.float64)
+        ub = np.asarray(net.output_bounds.upper, dtype=np.float64)
+        r, (rlo, rhi) = enc.clamp(r, rlo, rhi, lb, ub)
+    return r, rlo, rhi
+
+
+def _scalar_net(enc: Encoder, net: Network, x: Expr, lo: np.ndarray, hi: np.ndarray, name: str,
+                sign: float) -> Expr:
+    out, _ = enc.network(net.arrays(), net.activation.slope, x, lo, hi, name, sign)
+    return out
+
+
+def build_part(cert: Certificate, part: Part, method: str = "lp", reduce_binaries: bool = True
+               ) -> tuple[Milp, int, Encoder]:
+    """The MILP ``max value`` of ``part``; its first ``dim`` columns are the point ((y, z) or z).
+
+    Pair: ``W(z') - (1 - eps2) W(z) - h(y) + q h(z)`` with ``z' = A z + B (pi(y) - pi(z))``, two
+    controller copies (one for the leader's follower), four networks.  Returns (milp, dim, encoder).
+    """
+    lyap = separable(cert)
+    W, h = lyap.network, lyap.supply
+    builder = MilpBuilder()
+    enc = Encoder(builder, method, reduce_binaries)  # type: ignore[arg-type]
+    lo, hi = part.box
+    if part.kind == "supply":
+        z = builder.add_vars(lo, hi)
+        return builder.build(_scalar_net(enc, h, z, lo, hi, "h(z)", -1.0).scale(-1.0)), 2, enc
+    if part.kind == "positivity":
+        z = builder.add_vars(lo, hi)
+        value = enc.l1_norm(z, lo, hi).scale(part.scale) + _scalar_net(enc, W, z, lo, hi, "W(z)", -1.0).scale(-1.0)
+        return builder.build(value), 2, enc
+    dt = cert.system.dt
+    A = np.array([[1.0, dt], [0.0, 1.0]])
+    Bm = np.array([[0.0], [dt]])
+    if part.pred is None:
+        z = builder.add_vars(lo, hi)
+        uz, uzlo, uzhi = _controller(enc, cert, z, lo, hi, "pi(z)")
+        du, dlo, dhi = uz.scale(-1.0), -uzhi, -uzlo
+        dim = 2
+    else:
+        plo, phi = part.pred
+        x = builder.add_vars(np.concatenate([plo, lo]), np.concatenate([phi, hi]))
+        y, z = x.rows(slice(0, 2)), x.rows(slice(2, 4))
+        uy, uylo, uyhi = _controller(enc, cert, y, plo, phi, "pi(y)")
+        uz, uzlo, uzhi = _controller(enc, cert, z, lo, hi, "pi(z)")
+        du, dlo, dhi = uy + uz.scale(-1.0), uylo - uzhi, uyhi - uzlo
+        dim = 4
+    nxt = z.affine(A) + du.affine(Bm)
+    AB = np.hstack([A, Bm])
+    nlo = np.maximum(AB, 0) @ np.concatenate([lo, dlo]) + np.minimum(AB, 0) @ np.concatenate([hi, dhi])
+    nhi = np.maximum(AB, 0) @ np.concatenate([hi, dhi]) + np.minimum(AB, 0) @ np.concatenate([lo, dlo])
+    if method != "ibp":
+        slo, shi = builder.interval(nxt)
+        nlo, nhi = np.maximum(nlo, slo), np.minimum(nhi, shi)
+    value = _scalar_net(enc, W, nxt, nlo, nhi, "W(z')", 1.0)
+    value = value + _scalar_net(enc, W, z, lo, hi, "W(z)", -1.0).scale(-(1.0 - cert.eps2))
+    if part.q > 0.0:
+        value = value + _scalar_net(enc, h, z, lo, hi, "h(z)", 1.0).scale(part.q)
+    if part.pred is not None:
+        value = value + _scalar_net(enc, h, y, part.pred[0], part.pred[1], "h(y)", -1.0).scale(-1.0)
+    return builder.build(value), dim, enc
+
+
+def group_decays(parts: list[Part], N: int) -> np.ndarray:
+    """``Q_i``, the decay vehicle i's pair MILP is proven with: shape (N,)."""
+    Q = np.zeros(N)
+    for p in parts:
+        if p.kind == "pair":
+            Q[np.asarray(p.vehicles) - 1] = p.q
+    return Q
+
+
+def part_tolerances(cert: Certificate, parts: list[Part], tolerance: float) -> dict[PartKind, float]:
+    """Per-MILP tolerances (W units) that keep the summed claim within ``tolerance``: the decrease is off
+    by at most ``t_pair sum c_i + t_supply sum c_i Q_i``, the positivity by ``t_pos sum c_i``."""
+    c = np.asarray(separable(cert).weights, dtype=np.float64)
+    s1 = float(c.sum())
+    s2 = float(c @ group_decays(parts, c.shape[0]))
+    return {"pair": tolerance / (2.0 * s1), "supply": tolerance / (2.0 * s2) if s2 > 0 else tolerance / s1,
+            "positivity": tolerance / s1}
+
+
+def claim_bound(cert: Certificate, parts: list[Part], results: list[PartResult]) -> float | None:
+    """The proven bound on the claim's violation (V units) that the parts' bounds give (module doc)."""
+    c = np.asarray(separable(cert).weights, dtype=np.float64)
+    Q = group_decays(parts, c.shape[0])
+    total = 0.0
+    for p, r in zip(parts, results, strict=True):
+        if r.upper_bound is None:
+            return None
+        idx = np.asarray(p.vehicles) - 1
+        weight = float((c[idx] * Q[idx]).sum()) if p.kind == "supply" else float(c[idx].sum())
+        total += max(r.upper_bound, 0.0) * weight
+    return total
+
+
+def solve_part(cert: Certificate, part: Part, options: VerifyOptions, tol: float,
+               time_limit_s: float | None) -> PartResult:
+    """Solve ``part`` to optimality (plain maximisation: the worst value is reported) and re-check the
+    solver's point in float64.  ``verified``: proven optimal with upper bound <= tol; ``violated``: the
+    float64 value at the point is > 0; ``unknown`` otherwise (time limit, or a point that fails the
+    re-check while the bound is above tol)."""
+    started = time.perf_counter()
+    milp, dim, enc = build_part(cert, part, options.bounds, options.reduce_binaries)
+    result = solve_milp(milp, SolveOptions(time_limit_s=time_limit_s, threads=options.threads))
+    value = y = z = None
+    if result.solution is not None:
+        lo = part.box[0] if part.pred is None else np.concatenate([part.pred[0], part.box[0]])
+        hi = part.box[1] if part.pred is None else np.concatenate([part.pred[1], part.box[1]])
+        point = np.clip(result.solution[:dim], lo, hi)
+        value = float(part_values(cert, part, point)[0])
+        z = [float(v) for v in point[-2:]]
+        y = [float(v) for v in point[:2]] if dim == 4 else None
+    bound = result.upper_bound
+    if value is not None and value > 0.0:
+        status, msg = Status.VIOLATED, f"fails at the worst point: value {value:.6g} (float64)"
+    elif result.status is SolveStatus.OPTIMAL and bound is not None and bound <= tol:
+        status, msg = Status.VERIFIED, f"proven max {bound:.3g} <= {tol:.3g}"
+    else:
+        status = Status.UNKNOWN
+        msg = ("time limit reached" if result.status is SolveStatus.TIME_LIMIT
+               else f"solver ended {result.raw_status}, bound {bound}")
+    return PartResult(
+        name=part.name, kind=part.kind, vehicles=list(part.vehicles), status=status,
+        q=part.q if part.kind == "pair" else None, worst_value=value, upper_bound=bound, worst_y=y, worst_z=z,
+        tolerance=tol, binaries=milp.num_binaries, nodes=result.nodes,
+        solve_time_s=time.perf_counter() - started, message=msg,
+    )
+
+
+# ---- from failed parts to real counterexamples ----------------------------------------------------------
+
+def _rest(cert: Certificate) -> np.ndarray:
+    """Every vehicle at rest (x_i = 0), clipped into its box: shape (2N,)."""
+    lower, upper = cert.region.arrays()
+    return np.clip(np.zeros_like(lower), lower, upper)
+
+
+def counterexample_candidates(cert: Certificate, part: Part, res: PartResult) -> np.ndarray:
+    """States x (shape (k, 2N)) built from a failed part's worst point, the other vehicles at rest:
+    a pair's (y, z) at vehicles (i-1, i), a positivity point at vehicle i, for every i the part covers."""
+    if res.worst_z is None or part.kind == "supply":
+        return np.zeros((0, 2 * cert.system.vehicles))
+    rows = []
+    for i in part.vehicles:
+        x = _rest(cert)
+        x[2 * (i - 1): 2 * i] = res.worst_z
+        if part.kind == "pair" and res.worst_y is not None and i >= 2:
+            x[2 * (i - 2): 2 * (i - 1)] = res.worst_y
+        rows.append(x)
+    return np.asarray(rows)
+
+
+SLICE_TIME_LIMIT_S = 60.0
+"""Seconds for each slice MILP that looks for a real counterexample after a pair condition failed."""
+
+
+def slice_counterexample(cert: Certificate, vehicles: tuple[int, ...], options: VerifyOptions,
+                         time_limit_s: float) -> tuple[np.ndarray, float] | None:
+    """The decrease MILP of the expanded V on the slice where only ``vehicles`` (1-based) move and the
+    others are at rest: an exact search for a state x that violates the claim (float64 re-checked by
+    ``solve_box``).  Returns (x, violation > 0) or None."""
+    lower, upper = cert.region.arrays()
+    rest = _rest(cert)
+    lo, hi = rest.copy(), rest.copy()
+    for i in vehicles:
+        sl = slice(2 * (i - 1), 2 * i)
+        lo[sl], hi[sl] = lower[sl], upper[sl]
+    sub = dataclasses.replace(options, split="none", leaf_time_s=None, progress=None)
+    out = solve_box(expand(cert), "decrease", BoxTask(lo, hi), sub, sub.tolerance, time_limit_s)
+    if out.violation is not None and out.violation > 0.0 and out.point is not None:
+        return out.point, out.violation
+    return None
+
+
+def _slices(cert: Certificate, part: Part) -> list[tuple[int, ...]]:
+    """Vehicle windows to search when ``part`` fails: (i-1, i) for its first and last vehicle i."""
+    out = []
+    for i in dict.fromkeys((part.vehicles[0], part.vehicles[-1])):
+        out.append((i,) if i == 1 else (i - 1, i))
+    return out
+
+
+def _condition_result(cert: Certificate, condition: str, parts: list[Part], results: list[PartResult],
+                      options: VerifyOptions, elapsed: float) -> ConditionResult:
+    """The verdict of one claim from its parts: violated only by a float64-checked state x (from a failed
+    part's worst point, or, for the decrease, from a slice MILP of the expanded V)."""
+    started = time.perf_counter()
+    check = decrease_violation if condition == "decrease" else positivity_violation
+    best_x, best_v = None, -np.inf
+    failed = [(p, r) for p, r in zip(parts, results, strict=True) if r.status is not Status.VERIFIED]
+    for part, res in failed:
+        X = counterexample_candidates(cert, part, res)
+        if X.shape[0]:
+            v = check(cert, X)
+            k = int(np.argmax(v))
+            if v[k] > best_v:
+                best_x, best_v = X[k], float(v[k])
+    if condition == "decrease" and not best_v > 0.0:
+        for part, _ in failed:
+            for window in (_slices(cert, part) if part.kind == "pair" else []):
+                found = slice_counterexample(cert, window, options, SLICE_TIME_LIMIT_S)
+                if found is not None and found[1] > best_v:
+                    best_x, best_v = found
+            if best_v > 0.0:
+                break
+    common = dict(
+        mode=options.mode, tolerance=options.tolerance, binaries=sum(r.binaries for r in results),
+        nodes=sum(r.nodes for r in results), subproblems=len(results), bounds=options.bounds,
+        solve_time_s=elapsed + time.perf_counter() - started, parts=results,
+    )
+    names = ", ".join(r.name for r in results if r.status is not Status.VERIFIED)
+    if best_x is not None and best_v > 0.0:
+        return ConditionResult(
+            status=Status.VIOLATED, max_violation=best_v, counterexample=[float(v) for v in best_x],
+            message=f"a counterexample found after {names} failed (float64 re-checked); compositional",
+            **common,
+        )
+    if not failed:
+        return ConditionResult(
+            status=Status.VERIFIED, upper_bound=claim_bound(cert, parts, results),
+            message=(f"compositional: {len(results)} MILPs proven, the claim within tolerance "
+                     f"{options.tolerance:g} (HiGHS mip_abs_gap {MIP_ABS_GAP:g})"),
+            **common,
+        )
+    return ConditionResult(
+        status=Status.UNKNOWN,
+        message=f"compositional proof incomplete: {names} not proven (a failed pair condition is not a "
+                "counterexample to the claim; --strategy monolithic is the exact check)",
+        **common,
+    )
+
+
+def verify_parts(cert: Certificate, options: VerifyOptions) -> dict[str, ConditionResult]:
+    """Solve every part the requested conditions need (in ``options.workers`` threads) and decide."""
+    started = time.perf_counter()
+    wanted = {"positivity": ("positivity",), "decrease": ("pair", "supply")}
+    planned = plan_parts(cert)
+    tols = part_tolerances(cert, planned, options.tolerance)
+    parts = [p for p in planned if any(p.kind in wanted[c] for c in options.conditions)]
+    deadline = None if options.time_limit_s is None else started + options.time_limit_s * len(options.conditions)
+
+    def run(part: Part) -> PartResult:
+        left = None if deadline is None else max(deadline - time.perf_counter(), 1e-3)
+        res = solve_part(cert, part, options, tols[part.kind], left)
+        log.info("%s: %s (%.2f s, %d binaries)", res.name, res.status.value, res.solve_time_s, res.binaries)
+        return res
+
+    workers = max(1, min(len(parts), options.workers or (os.cpu_count() or 1)))
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        results = list(pool.map(run, parts))
+    elapsed = time.perf_counter() - started
+    out = {}
+    for condition in options.conditions:
+        sel = [(p, r) for p, r in zip(parts, results, strict=True) if p.kind in wanted[condition]]
+        out[condition] = _condition_result(cert, condition, [p for p, _ in sel], [r for _, r in sel], options,
+                                           elapsed)
+    return out
+
+
+# ---- the monolithic expansion (the cross-check) ---------------------------------------------------------
+
+def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:
+    rows = sum(b.shape[0] for b in blocks)
+    cols = sum(b.shape[1] for b in blocks)
+    out = np.zeros((rows, cols))
+    r = c = 0
+    for b in blocks:
+        out[r: r + b.shape[0], c: c + b.shape[1]] = b
+        r, c = r + b.shape[0], c + b.shape[1]
+    return out
+
+
+def expand(cert: Certificate) -> Certificate:
+    """The same claim with V as one network ``R^2N -> R``: block-diagonal copies of W's layers, the last
+    layer ``[c_1 w_L, ..., c_N w_L]`` (exact: ``V(x) = sum_i c_i W(x_i)``); h is dropped."""
+    lyap = separable(cert)
+    N = len(lyap.weights)
+    mats = [W for W, _ in lyap.network.arrays()]
+    layers = [Layer(weight=_block_diag([M] * N).tolist()) for M in mats[:-1]]
+    layers.append(Layer(weight=[np.concatenate([c * mats[-1][0] for c in lyap.weights]).tolist()]))
+    net = Network(activation=lyap.activation, layers=layers)
+    return cert.model_copy(update={"lyapunov": net})
+
+
+# ---- region of attraction -------------------------------------------------------------------------------
+
+def _min_w_on_box(cert: Certificate, lo: np.ndarray, hi: np.ndarray, options: VerifyOptions,
+                  time_limit_s: float) -> float | None:
+    """A proven lower bound on ``min W`` over the box (None if HiGHS proved nothing)."""
+    W = separable(cert).network
+    builder = MilpBuilder()
+    enc = Encoder(builder, options.bounds, options.reduce_binaries)
+    z = builder.add_vars(lo, hi)
+    value = _scalar_net(enc, W, z, lo, hi, "W(z)", -1.0)
+    result = solve_milp(builder.build(value.scale(-1.0)), SolveOptions(time_limit_s=time_limit_s,
+                                                                       threads=options.threads))
+    return None if result.upper_bound is None else -result.upper_bound
+
+
+def separable_roa(cert: Certificate, options: VerifyOptions) -> RegionOfAttraction | None:
+    """rho = min of V on the region's boundary, compositionally: a boundary point has some x_i on the
+    boundary of B_i, and the other vehicles contribute ``c_j W(x_j) >= -c_j t_pos`` (positivity), so
+    ``rho >= min_i c_i min_{dB_i} W - tolerance``; 4 face MILPs per distinct box."""
+    lyap = separable(cert)
+    lower, upper = cert.region.arrays()
+    if not contains_origin(lower, upper):
+        return None
+    c = np.asarray(lyap.weights, dtype=np.float64)
+    boxes = vehicle_boxes(cert)
+    groups: dict[bytes, list[int]] = {}
+    for i, box in enumerate(boxes):
+        groups.setdefault(_key(box), []).append(i)
+    best = np.inf
+    for idx in groups.values():
+        lo, hi = boxes[idx[0]]
+        for flo, fhi in slab_boxes(lo, hi, 1.0):
+            m = _min_w_on_box(cert, flo, fhi, options, FACE_TIME_LIMIT_S)
+            if m is None:
+                return None
+            best = min(best, float(c[idx].min()) * m)
+    rho = best - options.tolerance
+    if not np.isfinite(rho) or rho <= 0.0:
+        return None
+    rng = np.random.default_rng(0)
+    X = rng.uniform(lower, upper, size=(SAMPLES, lower.shape[0]))
+    fraction = float(np.mean(lyapunov_values(cert, X) <= rho))
+    q = float(decay_ratios(lyap)[:-1].max()) if c.shape[0] > 1 else 0.0
+    levels = [float(rho / ci) for ci in c]
+    return RegionOfAttraction(
+        rho=rho, box_fraction=fraction, decay_q=q, vehicle_levels=levels,
+        claim=(
+            "{x : V(x) <= rho} lies in the box, is forward invariant and converges exponentially to 0; "
+            f"vehicle i alone (the others at rest) may start anywhere with W(x_i) <= rho / c_i, from "
+            f"{levels[0]:.3g} (vehicle 1) to {levels[-1]:.3g} (vehicle {c.shape[0]}), since the weights "
+            f"decay by q = {q:.4g} (box_fraction from {SAMPLES} uniform samples, seed 0)"
+        ),
+    )
+
+
+def verify_compositional(cert: Certificate, options: VerifyOptions) -> VerificationReport:
+    """The compositional proof of a separable certificate (module doc): parts, verdicts, rho."""
+    results = verify_parts(cert, options)
+    verified = all(r.status is Status.VERIFIED for r in results.values())
+    roa = None
+    if verified and set(options.conditions) == {"positivity", "decrease"}:
+        roa = separable_roa(cert, options)
+    return VerificationReport(verified=verified, conditions=results, region_of_attraction=roa,
+                              strategy="compositional")
