@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from verifier.certificate import CertificateError, load_certificate
+from verifier.certificate import Certificate, CertificateError, SeparableLyapunov, load_certificate
 from verifier.results import CONDITIONS, Progress, Status, VerificationReport, VerifyOptions
 
 EXIT_BAD_INPUT = 2
@@ -59,6 +59,9 @@ def _add_solver_flags(p: argparse.ArgumentParser, default_time_limit: float | No
                    help="input-space branch and bound: halve a sub-box whose MILP is not done after S seconds")
     p.add_argument("--tolerance", type=_positive_float, default=1e-6,
                    help="verified means proven max violation <= this (default: %(default)g)")
+    p.add_argument("--strategy", choices=("compositional", "monolithic"), default=None,
+                   help="separable V: compositional (default) proves the pair MILPs; monolithic expands V into "
+                        "one network and solves the whole-platoon MILPs (the cross-check)")
     p.add_argument("--quiet", action="store_true", help="no progress output on stderr")
 
 
@@ -90,6 +93,7 @@ def _options(args: argparse.Namespace, conditions: tuple[str, ...]) -> VerifyOpt
         mode=args.mode, time_limit_s=args.time_limit, tolerance=args.tolerance, bounds=args.bounds,
         use_cutoff=not args.no_cutoff, split=args.split, workers=args.workers, progress=progress,
         leaf_time_s=args.split_after, ray_address=args.ray_address, reduce_binaries=not args.no_reductions,
+        strategy=args.strategy or "auto",
     )
 
 
@@ -103,11 +107,35 @@ def _summary(report: VerificationReport) -> str:
         elif r.upper_bound is not None:
             line += f"  upper_bound {r.upper_bound:.3g}"
         lines.append(line + f"\n           {r.message}")
+        for part in r.parts or []:
+            at = "" if part.worst_z is None else f" at z={_fmt(part.worst_z)}"
+            if part.kind == "pair" and part.worst_z is not None:
+                at = f" at y={_fmt(part.worst_y)} z={_fmt(part.worst_z)}"
+            worst = "-" if part.worst_value is None else f"{part.worst_value:.4g}"
+            q = "" if part.q is None else f" q={part.q:.4g}"
+            lines.append(f"    {part.name:28s} {part.status.value:9s} worst {worst}{at}{q}  "
+                         f"{part.solve_time_s:.2f}s {part.binaries} binaries")
     if report.region_of_attraction is not None:
         roa = report.region_of_attraction
-        lines.append(f"region of attraction: V(x) <= {roa.rho:.6g} ({100 * roa.box_fraction:.1f}% of the box)")
+        line = f"region of attraction: V(x) <= {roa.rho:.6g} ({100 * roa.box_fraction:.1f}% of the box)"
+        if roa.decay_q is not None and roa.vehicle_levels:
+            line += (f"; weights decay by q = {roa.decay_q:.4g}: W(x_i) <= rho / c_i from "
+                     f"{roa.vehicle_levels[0]:.3g} (vehicle 1) to {roa.vehicle_levels[-1]:.3g} "
+                     f"(vehicle {len(roa.vehicle_levels)}), the others at rest")
+        lines.append(line)
+    lines.append(f"strategy: {report.strategy}")
     lines.append("VERIFIED" if report.verified else "NOT VERIFIED")
     return "\n".join(lines)
+
+
+def _fmt(v: list[float] | None) -> str:
+    return "leader" if v is None else "(" + ", ".join(f"{a:.4g}" for a in v) + ")"
+
+
+def _strategy_error(cert: Certificate, args: argparse.Namespace) -> str | None:
+    if args.strategy == "compositional" and not isinstance(cert.lyapunov, SeparableLyapunov):
+        return "--strategy compositional needs a separable V (lyapunov.kind: separable); this V is a network"
+    return None
 
 
 def _verify(args: argparse.Namespace) -> int:
@@ -117,6 +145,10 @@ def _verify(args: argparse.Namespace) -> int:
         if args.json:
             print(json.dumps({"error": str(exc), "fields": [{"field": f, "message": m} for f, m in exc.errors]}))
         print(f"error: {args.file}: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    problem = _strategy_error(cert, args)
+    if problem is not None:
+        print(f"error: {args.file}: {problem}", file=sys.stderr)
         return EXIT_BAD_INPUT
     conditions = CONDITIONS if args.condition == "both" else (args.condition,)
     report = _run(cert, _options(args, conditions))
@@ -157,6 +189,11 @@ def _check(args: argparse.Namespace) -> int:
             cert = load_certificate(f)
         except CertificateError as exc:
             print(f"{str(f):48s} {'-':12s} {'bad input':10s} {'bad input':10s} {'-':>8s}  {exc}")
+            worst = EXIT_BAD_INPUT
+            continue
+        problem = _strategy_error(cert, args)
+        if problem is not None:
+            print(f"{str(f):48s} {'-':12s} {'bad input':10s} {'bad input':10s} {'-':>8s}  {problem}")
             worst = EXIT_BAD_INPUT
             continue
         system = cert.system.kind + (f" N={cert.system.vehicles}" if cert.system.kind == "platoon" else "")

@@ -47,7 +47,7 @@ from verifier.forward import (
     network_forward,
     positivity_violation,
 )
-from verifier.highs_backend import MIP_ABS_GAP, SolveOptions, SolveStatus, solve_milp
+from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, SolveOptions, SolveStatus, solve_milp
 from verifier.milp import Expr, Milp, MilpBuilder
 from verifier.results import (
     ConditionResult,
@@ -486,13 +486,18 @@ def _min_w_on_box(cert: Certificate, lo: np.ndarray, hi: np.ndarray, options: Ve
     value = _scalar_net(enc, W, z, lo, hi, "W(z)", -1.0)
     result = solve_milp(builder.build(value.scale(-1.0)), SolveOptions(time_limit_s=time_limit_s,
                                                                        threads=options.threads))
-    return None if result.upper_bound is None else -result.upper_bound
+    if result.upper_bound is None:
+        return None
+    # HiGHS's bounds hold up to its feasibility tolerance: widen by it (measured: the monolithic face MILPs
+    # of a 5-vehicle twin put min V 0.8e-9 above a sampled boundary point of V = 4.7e-9)
+    return -result.upper_bound - MIP_FEASIBILITY_TOL * (1.0 + abs(result.upper_bound))
 
 
 def separable_roa(cert: Certificate, options: VerifyOptions) -> RegionOfAttraction | None:
     """rho = min of V on the region's boundary, compositionally: a boundary point has some x_i on the
-    boundary of B_i, and the other vehicles contribute ``c_j W(x_j) >= -c_j t_pos`` (positivity), so
-    ``rho >= min_i c_i min_{dB_i} W - tolerance``; 4 face MILPs per distinct box."""
+    boundary of B_i and the other vehicles anywhere in their boxes, so ``rho >= min_i c_i f_i +
+    sum_j c_j min(m_j, 0)`` with ``f_i`` a proven lower bound of W on the faces of B_i and ``m_j`` one on
+    all of B_j (4 face MILPs and one box MILP per distinct box)."""
     lyap = separable(cert)
     lower, upper = cert.region.arrays()
     if not contains_origin(lower, upper):
@@ -502,15 +507,19 @@ def separable_roa(cert: Certificate, options: VerifyOptions) -> RegionOfAttracti
     groups: dict[bytes, list[int]] = {}
     for i, box in enumerate(boxes):
         groups.setdefault(_key(box), []).append(i)
-    best = np.inf
+    best, slack = np.inf, 0.0
     for idx in groups.values():
         lo, hi = boxes[idx[0]]
+        m = _min_w_on_box(cert, lo, hi, options, FACE_TIME_LIMIT_S)
+        if m is None:
+            return None
+        slack += min(m, 0.0) * float(c[idx].sum())
         for flo, fhi in slab_boxes(lo, hi, 1.0):
-            m = _min_w_on_box(cert, flo, fhi, options, FACE_TIME_LIMIT_S)
-            if m is None:
+            f = _min_w_on_box(cert, flo, fhi, options, FACE_TIME_LIMIT_S)
+            if f is None:
                 return None
-            best = min(best, float(c[idx].min()) * m)
-    rho = best - options.tolerance
+            best = min(best, float(c[idx].min()) * f)
+    rho = best + slack
     if not np.isfinite(rho) or rho <= 0.0:
         return None
     rng = np.random.default_rng(0)
