@@ -211,8 +211,8 @@ def separable_case(vehicles: int, kind: str = "holds", k: tuple[float, float] = 
                    box: float = 0.3, eps2: float = 0.005, margin: float = 0.02) -> SeparableCase:
     """Twins of ``platoon_case``: ``holds`` (q = (1 - margin) q_limit), ``pair-fails`` (q = (1 + margin)
     q_limit: the pair condition fails at (0, z), the claim may still hold), ``decrease-fails`` (eps2 above
-    1 - a: vehicle N alone along the worst direction violates the claim), ``positivity-fails`` (eps1 above
-    c_N / ||P^-1||_1: vehicle N alone along the worst column of P^-1)."""
+    1 - a, q = 0.5: vehicle N alone along the worst direction violates the claim), ``positivity-fails``
+    (eps1 = c_N / ||P^-1||_1 + 1e-4: vehicle N alone along the worst column of P^-1)."""
     M, E = vehicle_loop(dt, k)
     P = modal_transform(dt, k)
     Pinv = np.linalg.inv(P)
@@ -221,9 +221,12 @@ def separable_case(vehicles: int, kind: str = "holds", k: tuple[float, float] = 
     eps2_used = eps2 if kind != "decrease-fails" else (1.0 - a) + 0.01
     q_limit = (1.0 - eps2 - a) / s
     q = q_limit * (1.0 + margin if kind == "pair-fails" else 1.0 - margin)
+    if kind == "decrease-fails":  # fails for every q >= 0: a milder decay keeps V's values far above tol
+        q = 0.5
     c = q ** np.arange(vehicles, dtype=float)
     pos_limit = float(c.min()) / induced_l1(Pinv)
-    eps1 = pos_limit * (1.5 if kind == "positivity-fails" else 0.5)
+    # failing: 1e-4 above the limit, so the violation (1e-4 ||x||_1) stays far above the tolerance
+    eps1 = pos_limit + 1e-4 if kind == "positivity-fails" else 0.5 * pos_limit
     doc = separable_document(vehicles, P, s * P, c, k, box, eps1, eps2_used, dt)
     cert = Certificate.model_validate(doc)
     expected = {"positivity": kind != "positivity-fails", "decrease": kind not in ("decrease-fails",)}
