@@ -107,3 +107,46 @@ def test_check_table_and_exit_codes(files, tmp_path):
 def test_schema_command():
     r = run("schema")
     assert r.returncode == 0 and json.loads(r.stdout)["title"] == "lyapcert/v1 certificate"
+
+
+@pytest.fixture(scope="module")
+def separable_files(tmp_path_factory) -> dict[str, Path]:
+    from verifier.known_cases import separable_case
+
+    d = tmp_path_factory.mktemp("separable")
+    out = {}
+    for kind in ("holds", "pair-fails", "decrease-fails"):
+        p = d / f"{kind}.json"
+        p.write_text(certificate_to_json(separable_case(3, kind).certificate))
+        out[kind] = p
+    return out
+
+
+def test_separable_is_compositional_by_default_with_parts(separable_files):
+    r = run("verify", str(separable_files["holds"]), "--json")
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert report["strategy"] == "compositional" and report["verified"] is True
+    parts = report["conditions"]["decrease"]["parts"]
+    assert [p["vehicles"] for p in parts if p["kind"] == "pair"] == [[1], [2, 3]]
+    assert all({"status", "worst_value", "worst_y", "worst_z", "q", "upper_bound"} <= set(p) for p in parts)
+    assert report["region_of_attraction"]["decay_q"] > 0
+    human = run("verify", str(separable_files["holds"]))
+    assert "pair vehicles 2-3" in human.stdout and "weights decay by q" in human.stdout
+
+
+def test_separable_strategies_and_verdicts(separable_files):
+    r = run("verify", str(separable_files["pair-fails"]), "--json", "--condition", "decrease")
+    assert r.returncode == 3  # unknown: a failed pair condition is no counterexample
+    dec = json.loads(r.stdout)["conditions"]["decrease"]
+    assert dec["status"] == "unknown" and "pair vehicle 1" in dec["message"]
+    mono = run("verify", str(separable_files["pair-fails"]), "--json", "--condition", "decrease",
+               "--strategy", "monolithic")
+    assert mono.returncode == 0 and json.loads(mono.stdout)["strategy"] == "monolithic"
+    bad = run("verify", str(separable_files["decrease-fails"]), "--json", "--condition", "decrease")
+    assert bad.returncode == 1 and len(json.loads(bad.stdout)["conditions"]["decrease"]["counterexample"]) == 6
+
+
+def test_compositional_strategy_needs_a_separable_v(files):
+    r = run("verify", str(files["ok"]), "--strategy", "compositional")
+    assert r.returncode == 2 and "separable" in r.stderr and "Traceback" not in r.stderr
