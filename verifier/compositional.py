@@ -494,10 +494,10 @@ def _min_w_on_box(cert: Certificate, lo: np.ndarray, hi: np.ndarray, options: Ve
 
 
 def separable_roa(cert: Certificate, options: VerifyOptions) -> RegionOfAttraction | None:
-    """rho = min of V on the region's boundary, compositionally: a boundary point has some x_i on the
-    boundary of B_i and the other vehicles anywhere in their boxes, so ``rho >= min_i c_i f_i +
-    sum_j c_j min(m_j, 0)`` with ``f_i`` a proven lower bound of W on the faces of B_i and ``m_j`` one on
-    all of B_j (4 face MILPs and one box MILP per distinct box)."""
+    """rho = min of V on the region's boundary, compositionally.  W is bias-free, so positively
+    homogeneous: with ``f_j`` a proven lower bound of W on the faces of ``B_j`` (which contains 0),
+    ``W >= min(f_j, 0)`` on all of ``B_j``.  A boundary point has some ``x_i`` on the boundary of ``B_i``,
+    so ``rho >= min_i c_i f_i + sum_j c_j min(f_j, 0)`` (4 face MILPs per distinct box)."""
     lyap = separable(cert)
     lower, upper = cert.region.arrays()
     if not contains_origin(lower, upper):
@@ -510,15 +510,14 @@ def separable_roa(cert: Certificate, options: VerifyOptions) -> RegionOfAttracti
     best, slack = np.inf, 0.0
     for idx in groups.values():
         lo, hi = boxes[idx[0]]
-        m = _min_w_on_box(cert, lo, hi, options, FACE_TIME_LIMIT_S)
-        if m is None:
-            return None
-        slack += min(m, 0.0) * float(c[idx].sum())
+        f_min = np.inf
         for flo, fhi in slab_boxes(lo, hi, 1.0):
             f = _min_w_on_box(cert, flo, fhi, options, FACE_TIME_LIMIT_S)
             if f is None:
                 return None
-            best = min(best, float(c[idx].min()) * f)
+            f_min = min(f_min, f)
+        best = min(best, float(c[idx].min()) * f_min)
+        slack += min(f_min, 0.0) * float(c[idx].sum())
     rho = best + slack
     if not np.isfinite(rho) or rho <= 0.0:
         return None
