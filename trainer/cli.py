@@ -36,6 +36,7 @@ from trainer.linear_init import critically_damped_gains
 from trainer.loop import Trainer
 from trainer.oracle import build_oracle
 from trainer.progress import ProgressDisplay
+from trainer.separable_train import SeparableTrainer
 from trainer.state import load_state
 
 DEFAULT_VEHICLES = 2
@@ -302,6 +303,21 @@ def _command(argv: list[str]) -> str:
     return "python -m trainer " + shlex.join(shown)
 
 
+def _separable(config: TrainConfig, oracle: Any, args: argparse.Namespace, command: str) -> int:
+    """The separable form's own loop (``trainer.separable_train``): exit 0 when certified, else 3."""
+    if args.resume:
+        print("error: --resume is not supported with --lyapunov-form separable", file=sys.stderr)
+        return 2
+    try:
+        trainer = SeparableTrainer(config, oracle, args.out, command)
+        certified, path = trainer.run()
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"separable: {'certified, ' + str(path) if certified else 'not certified'}", file=sys.stderr)
+    return 0 if certified else 3
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(argv)
@@ -318,6 +334,8 @@ def main(argv: list[str] | None = None) -> int:
     oracle = build_oracle(config)
     display = None if args.quiet else ProgressDisplay(config.episodes)
     command = _command(argv)
+    if config.nets.lyapunov_form == "separable":
+        return _separable(config, oracle, args, command)
     try:
         if args.resume:
             trainer = Trainer.resume(args.out, oracle, command, display, config=config)

@@ -14,7 +14,7 @@ from typing import Any, Literal
 import numpy as np
 
 InitKind = Literal["linear", "random"]
-LyapunovForm = Literal["l1", "mlp"]
+LyapunovForm = Literal["l1", "mlp", "separable"]
 VerifierMode = Literal["worst", "prove"]
 
 TOKEN_ENV = "LYAPCERT_API_TOKEN"
@@ -48,7 +48,9 @@ class NetworkConfig:
         None, "V's neurons per hidden layer (the l1 form needs 4N)", shown="--hidden, at least 4N for l1"
     )
     lyapunov_form: LyapunovForm = opt(
-        "l1", "l1: V = ||T x||_1 with T trained (tied weights, needs 4N neurons); mlp: a free network"
+        "l1",
+        "l1: V = ||T x||_1 with T trained (tied weights, needs 4N neurons); mlp: a free network; "
+        "separable: V = sum_i c_i W(x_i) with a supply h, proven by pair MILPs (trainer.separable_train)",
     )
     negative_slope: float = opt(0.1, "leaky-ReLU slope of both networks")
     controller_bias: bool = opt(False, "a biased controller (off: bias-free, positively homogeneous below the clamp)")
@@ -88,6 +90,20 @@ class LossConfig:
     clamp_weight: float = opt(1.0, "weight of L_clamp: keep the clamp inactive on the target box (0: off)")
     clamp_headroom: float = opt(0.05, "L_clamp penalises |net(x_i)| above (1 - this) u_max")
     weight_decay: float = opt(1e-6, "Adam's weight decay on both networks")
+
+
+@dataclass(frozen=True)
+class SeparableConfig:
+    """The separable form (``--lyapunov-form separable``, ``trainer.separable_train``): W has
+    ``lyapunov_hidden`` neurons per hidden layer, the supply h ``supply_hidden``."""
+
+    decay: float = opt(0.5, "the decay q trained for: the pair conditions at c_{i+1} = q c_i")
+    supply_hidden: int = opt(8, "the supply network h's neurons per hidden layer (at least 4 for the start)")
+    pair_margin: float = opt(0.002, "the pair conditions are trained at this margin times ||(y, z)||_1")
+    w_modes: tuple[float, float] = opt(
+        (1.0, 2.0), "the start's W = ||diag(w) T z||_1 in the closed loop's modal coordinates", metavar="W"
+    )
+    h_modes: tuple[float, float] = opt((0.01, 1.8), "the start's h = ||diag(h) T z||_1", metavar="H")
 
 
 @dataclass(frozen=True)
@@ -163,6 +179,7 @@ class TrainConfig:
     nets: NetworkConfig = field(default_factory=NetworkConfig)
     losses: LossConfig = field(default_factory=LossConfig)
     oracle: OracleConfig = field(default_factory=OracleConfig)
+    separable: SeparableConfig = field(default_factory=SeparableConfig)
 
     def __post_init__(self) -> None:
         n = 2 * self.vehicles
@@ -175,7 +192,7 @@ class TrainConfig:
         if not 0 < self.initial_scale <= 1 or self.growth <= 1:
             raise ValueError("need 0 < initial_scale <= 1 and growth > 1")
         if self.nets.lyapunov_hidden is None:  # resolved once, so saved configs hold the width used
-            need = 4 * self.vehicles if self.nets.lyapunov_form == "l1" else 0
+            need = {"l1": 4 * self.vehicles, "separable": 4}.get(self.nets.lyapunov_form, 0)
             object.__setattr__(self, "nets", replace(self.nets, lyapunov_hidden=max(self.nets.hidden, need)))
 
     @property
@@ -214,7 +231,9 @@ class TrainConfig:
         return TrainConfig(**data, **sections)
 
 
-SECTIONS: dict[str, type] = {"nets": NetworkConfig, "losses": LossConfig, "oracle": OracleConfig}
+SECTIONS: dict[str, type] = {
+    "nets": NetworkConfig, "losses": LossConfig, "oracle": OracleConfig, "separable": SeparableConfig,
+}
 """The nested option groups of ``TrainConfig`` (attribute -> dataclass): a new group (e.g. a guide
 loss's options) is one more field of ``TrainConfig`` and one entry here; its flags (``--help`` section
 named after the attribute unless ``cli.GROUPS`` has a title for it), TOML table, resume and metadata
