@@ -70,16 +70,16 @@ def linear_controller(k: tuple[float, float], clamp: float | None) -> dict:
 
 
 def certified_decay(cert: Certificate, part: Part, options: VerifyOptions, tol: float = 1e-7,
-                    steps: int = 14, hi: float = 1.0) -> float:
+                    steps: int = 11, hi: float = 1.0) -> float:
     """The largest q in ``[0, hi]`` (to ``hi / 2^steps``) whose pair MILP for ``part``'s boxes is proven
     within ``tol``; 0 when even q = 0 fails (then the pair condition cannot hold for this W, h, pi)."""
     probe = Part("pair", part.vehicles, part.pred, part.box, q=0.0)
-    if solve_part(cert, probe, options, tol, None).status is not Status.VERIFIED:
+    if solve_part(cert, probe, options, tol, None, cutoff=True).status is not Status.VERIFIED:
         return 0.0
     lo = 0.0
     for _ in range(steps):
         q = 0.5 * (lo + hi)
-        res = solve_part(cert, Part("pair", part.vehicles, part.pred, part.box, q=q), options, tol, None)
+        res = solve_part(cert, Part("pair", part.vehicles, part.pred, part.box, q=q), options, tol, None, cutoff=True)
         lo, hi = (q, hi) if res.status is Status.VERIFIED else (lo, q)
     return lo
 
@@ -103,7 +103,7 @@ def weights_from_decays(vehicles: int, groups: dict[tuple[int, ...], float], mar
 
 
 def positivity_eps1(doc: dict, options: VerifyOptions | None = None, margin: float = 0.5,
-                    steps: int = 30) -> float:
+                    steps: int = 20) -> float:
     """``margin`` times the largest eps1 the positivity MILPs prove: per distinct box, the largest s with
     ``W(z) >= s ||z||_1`` (bisection from a sampled upper bound), times the box's smallest ``c_i``."""
     options = options or VerifyOptions()
@@ -119,7 +119,8 @@ def positivity_eps1(doc: dict, options: VerifyOptions | None = None, margin: flo
         lo, hi = 0.0, float(np.min(network_forward(lyap.network, Z)[:, 0] / np.abs(Z).sum(axis=1)))
         for _ in range(steps):
             s = 0.5 * (lo + hi)
-            res = solve_part(cert, Part("positivity", part.vehicles, None, part.box, scale=s), options, 1e-9, None)
+            res = solve_part(cert, Part("positivity", part.vehicles, None, part.box, scale=s), options, 1e-9, None,
+                             cutoff=True)
             lo, hi = (s, hi) if res.status is Status.VERIFIED else (lo, s)
         best = min(best, lo * float(c[np.asarray(part.vehicles) - 1].min()))
     return float(margin * best)

@@ -1,0 +1,96 @@
+"""The separable form: the modal start, certified decays, the trainer's networks against the verifier's
+float64 evaluation, and a short ``--lyapunov-form separable`` run that ends in a verified certificate."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from trainer.cli import main
+from trainer.config import SeparableConfig, TrainConfig, uniform_box
+from trainer.separable import build, weights_from_decays
+from trainer.separable_train import PROBE_VEHICLES, SeparableTrainer
+from verifier.certificate import Certificate, load_certificate
+from verifier.compositional import pair_values
+from verifier.forward import separable_values
+from verifier.results import Status, VerifyOptions
+from verifier.verify import verify_certificate
+
+
+def test_weights_follow_the_group_decays():
+    c = weights_from_decays(4, {(1,): 0.5, (2,): 0.25, (3, 4): 0.1}, margin=0.0)
+    np.testing.assert_allclose(c, [1.0, 0.5, 0.125, 0.0125])
+
+
+def test_modal_start_reproduces_the_measured_decay_on_the_small_box():
+    """The lead's modal l1 W and h give q = 0.866 on [-0.3, 0.3]^2 (MILP-proven); bisection agrees."""
+    doc, groups = build(5, (1.2, 8.0), 5.0, (1.0, 2.0), (0.01, 1.8), ([-0.3] * 4, [0.3] * 4), 0.005)
+    assert groups[(2, 3)] == pytest.approx(0.866, abs=2e-3)
+    report = verify_certificate(Certificate.model_validate(doc), VerifyOptions())
+    assert report.verified and report.strategy == "compositional"
+    mono = verify_certificate(Certificate.model_validate(doc), VerifyOptions(strategy="monolithic", time_limit_s=120))
+    assert mono.verified
+
+
+def _config(**sep) -> TrainConfig:
+    lo, hi = uniform_box(4, 0.3)
+    from trainer.config import LossConfig, NetworkConfig
+
+    return TrainConfig(vehicles=4, box_lower=tuple(lo), box_upper=tuple(hi), eps2=0.005, episodes=2, inner_steps=3,
+                       batch=32, nets=NetworkConfig(lyapunov_form="separable", gains=(1.2, 8.0), u_max=5.0),
+                       losses=LossConfig(guide_weight=0.01), separable=SeparableConfig(**sep))
+
+
+def test_trainer_networks_match_the_exported_certificate(tmp_path):
+    rng = np.random.default_rng(7)
+    t = SeparableTrainer(_config(decay=0.5), oracle=object(), out_dir=tmp_path)  # type: ignore[arg-type]
+    with torch.no_grad():  # perturb the start so the check is not on a closed form
+        for p in list(t.V.parameters()) + list(t.pi.parameters()):
+            p.add_(0.01 * torch.randn_like(p))
+    c = 0.5 ** np.arange(PROBE_VEHICLES)
+    cert = Certificate.model_validate(t.document(PROBE_VEHICLES, c, 1e-6))
+    X = rng.uniform(-0.3, 0.3, size=(200, 6))
+    with torch.no_grad():
+        v_torch = (t.V.w(torch.as_tensor(X.reshape(-1, 2))).numpy().reshape(200, 3) @ c)
+        Y, Z = X[:, :2], X[:, 2:4]
+        pv = t.pair_values(torch.as_tensor(Y), torch.as_tensor(Z), 0.5).numpy()
+    np.testing.assert_allclose(v_torch, separable_values(cert.lyapunov, X), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(pv, pair_values(cert, Y, Z, 0.5), rtol=1e-10, atol=1e-13)
+
+
+def test_separable_run_writes_a_verified_certificate(tmp_path):
+    out = tmp_path / "run"
+    code = main(["--lyapunov-form", "separable", "--vehicles", "6", "--box", "0.3", "--init-gains", "1.2", "8",
+                 "--u-max", "5", "--eps2", "0.005", "--decay", "0.5", "--episodes", "2", "--inner-steps", "3",
+                 "--hidden", "4", "--lyapunov-hidden", "4", "--supply-hidden", "4",
+                 "--out", str(out), "--quiet"])
+    assert code == 0
+    cert = load_certificate(out / "checkpoint.json")
+    assert cert.system.vehicles == 6 and cert.lyapunov.kind == "separable"
+    meta = cert.metadata["separable"]["certified_decays"]
+    assert min(meta.values()) >= 0.5  # at least the trained decay
+    report = verify_certificate(cert, VerifyOptions())
+    assert report.verified
+    assert all(p.status is Status.VERIFIED for c in report.conditions.values() for p in c.parts)
+    assert "--lyapunov-form separable" in cert.metadata["trainer"]["command"]
+    assert json.loads((out / "checkpoint.json").read_text())["lyapunov"]["weights"][0] == 1.0
+
+
+def test_paper_box_pairs_hold_at_small_q_only():
+    """On the paper box (clamp +-5 active) the modal start's pair conditions hold at q = 0.02 and fail at
+    q = 0.5 for every group: the pair MILPs handle the active clamp."""
+    from trainer.separable import PAPER_BOX, linear_controller, modal_start, separable_doc
+    from verifier.compositional import Part, plan_parts, solve_part
+
+    w, h = modal_start((1.2, 8.0), (1.0, 2.0), (0.01, 1.8))
+    doc = separable_doc(3, w, h, np.ones(3), linear_controller((1.2, 8.0), 5.0), PAPER_BOX, 1e-3, 0.005)
+    cert = Certificate.model_validate(doc)
+    pairs = [p for p in plan_parts(cert) if p.kind == "pair"]
+    assert [p.vehicles for p in pairs] == [(1,), (2,), (3,)]
+    for part in pairs:
+        for q, want in ((0.02, Status.VERIFIED), (0.5, Status.VIOLATED)):
+            res = solve_part(cert, Part("pair", part.vehicles, part.pred, part.box, q=q), VerifyOptions(), 1e-7, 60)
+            assert res.status is want, (part.vehicles, q, res)
