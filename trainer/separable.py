@@ -70,13 +70,15 @@ def linear_controller(k: tuple[float, float], clamp: float | None) -> dict:
 
 
 def certified_decay(cert: Certificate, part: Part, options: VerifyOptions, tol: float = 1e-7,
-                    steps: int = 11, hi: float = 1.0) -> float:
-    """The largest q in ``[0, hi]`` (to ``hi / 2^steps``) whose pair MILP for ``part``'s boxes is proven
-    within ``tol``; 0 when even q = 0 fails (then the pair condition cannot hold for this W, h, pi)."""
-    probe = Part("pair", part.vehicles, part.pred, part.box, q=0.0)
-    if solve_part(cert, probe, options, tol, None, cutoff=True).status is not Status.VERIFIED:
-        return 0.0
-    lo = 0.0
+                    steps: int = 11, hi: float = 1.0, lo: float | None = None) -> float:
+    """The largest q in ``[lo, hi]`` (to ``(hi - lo) / 2^steps``) whose pair MILP for ``part``'s boxes is
+    proven within ``tol``.  ``lo``: a decay already proven (None: 0 is tried first, and 0 is returned when
+    even q = 0 fails: then the pair condition cannot hold for this W, h, pi)."""
+    if lo is None:
+        probe = Part("pair", part.vehicles, part.pred, part.box, q=0.0)
+        if solve_part(cert, probe, options, tol, None, cutoff=True).status is not Status.VERIFIED:
+            return 0.0
+        lo = 0.0
     for _ in range(steps):
         q = 0.5 * (lo + hi)
         res = solve_part(cert, Part("pair", part.vehicles, part.pred, part.box, q=q), options, tol, None, cutoff=True)

@@ -233,11 +233,23 @@ class SeparableTrainer:
         return False, None
 
     def _final(self, episode: int, wall_s: float) -> Path:
-        """Certify the largest decays of the trained networks and write the N-vehicle certificate."""
-        cfg = self.cfg
+        """Write the N-vehicle certificate at the trained decay (just proven), then certify larger decays
+        by bisection from it (8 steps per pair group) and write it again with them."""
+        cfg, q = self.cfg, self.cfg.separable.decay
         probe = Certificate.model_validate(self.document(PROBE_VEHICLES, np.ones(PROBE_VEHICLES), 1e-9))
+        groups_probe = [p for p in plan_parts(probe) if p.kind == "pair"]
+        path = self._write({p.vehicles: q for p in groups_probe}, episode, wall_s)
+        log.info("wrote %s at the trained decay %g; certifying larger decays", path, q)
         options = VerifyOptions(workers=cfg.oracle.workers)
-        decays = {p.vehicles: certified_decay(probe, p, options) for p in plan_parts(probe) if p.kind == "pair"}
+        decays = {p.vehicles: certified_decay(probe, p, options, steps=8, lo=q) for p in groups_probe}
+        path = self._write(decays, episode, wall_s)
+        log.info("certified decays %s; wrote %s", decays, path)
+        return path
+
+    def _write(self, decays: dict[tuple[int, ...], float], episode: int, wall_s: float) -> Path:
+        """The N-vehicle certificate with ``c_{i+1} = 0.98 Q_i c_i`` (the followers share the probe's
+        last group), eps1 at half the proven positivity limit."""
+        cfg = self.cfg
         by_vehicle = {i: q for members, q in decays.items() for i in members}
         groups = {(i,): by_vehicle[min(i, PROBE_VEHICLES)] for i in range(1, cfg.vehicles + 1)}
         c = weights_from_decays(cfg.vehicles, groups, 0.02)
@@ -247,7 +259,4 @@ class SeparableTrainer:
                                        "wall_time_s": wall_s},
                            "separable": {"certified_decays": {",".join(map(str, v)): q for v, q in decays.items()},
                                          "margin": 0.02}}
-        cert = Certificate.model_validate(doc)
-        path = write_checkpoint(self.out_dir, certificate_to_json(cert))
-        log.info("certified decays %s; wrote %s", decays, path)
-        return path
+        return write_checkpoint(self.out_dir, certificate_to_json(Certificate.model_validate(doc)))
