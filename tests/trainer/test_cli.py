@@ -11,11 +11,14 @@ from pathlib import Path
 import pytest
 
 from trainer.cli import _command, build_parser, config_from_args, main, resumed_config
-from trainer.config import LossConfig, NetworkConfig, OracleConfig, TrainConfig
+from trainer.config import LossConfig, NetworkConfig, OracleConfig, SeparableConfig, TrainConfig
 from trainer.oracle import HttpOracle, InProcessOracle, build_oracle, resolve_token
 from trainer.state import load_state
 
-CHECKPOINTS = sorted((Path(__file__).resolve().parents[2] / "checkpoints").glob("platoon_n*.json"))
+CHECKPOINTS = sorted(
+    p for p in (Path(__file__).resolve().parents[2] / "checkpoints").glob("platoon_n*.json")
+    if json.loads(p.read_text())["lyapunov"].get("kind") != "separable"  # separable: not Algorithm 1
+)
 
 
 def _config(argv: list[str]) -> TrainConfig:
@@ -34,9 +37,11 @@ def test_every_flag_has_help_and_shows_its_default():
 def test_every_config_field_is_a_flag_with_the_dataclass_default():
     parser = build_parser()
     dests = {a.dest for a in parser._actions}
-    for section, cls in [("", TrainConfig), ("nets", NetworkConfig), ("losses", LossConfig), ("oracle", OracleConfig)]:
+    sections = [("", TrainConfig), ("nets", NetworkConfig), ("losses", LossConfig), ("oracle", OracleConfig),
+                ("separable", SeparableConfig)]
+    for section, cls in sections:
         for f in fields(cls):
-            if f.name in ("vehicles", "box_lower", "box_upper", "nets", "losses", "oracle"):
+            if f.name in ("vehicles", "box_lower", "box_upper", "nets", "losses", "oracle", "separable"):
                 continue
             assert (f"{section}.{f.name}" if section else f.name) in dests, f.name
     # no flag given: exactly the dataclass defaults (written once, in trainer.config)
