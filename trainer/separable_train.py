@@ -189,12 +189,14 @@ class SeparableTrainer:
     def _absorb(self, report) -> int:
         """Worst points of failed parts (and neighbourhoods) into D; returns how many parts failed."""
         failed = 0
+        worst: list[str] = []
         width = np.concatenate([self.B[1] - self.B[0]] * 2)
         for cond in report.conditions.values():
             for part in cond.parts or []:
                 if part.status is Status.VERIFIED or part.worst_z is None or part.kind != "pair":
                     continue
                 failed += 1
+                worst.append(f"{part.name}: {part.worst_value:.3g}")
                 y = [np.nan, np.nan] if part.worst_y is None else part.worst_y
                 p = np.asarray(list(y) + list(part.worst_z))
                 self.D.append(p)
@@ -202,6 +204,8 @@ class SeparableTrainer:
                     jitter = p + self.rng.uniform(-1, 1, 4) * self.cfg.neighbourhood_radius * width
                     self.D.append(jitter)
         self.D = self.D[-self.cfg.dataset_max:]
+        if worst:
+            log.info("worst values of the failed pair MILPs: %s", "; ".join(worst))
         return failed
 
     def run(self) -> tuple[bool, Path | None]:
