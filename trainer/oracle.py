@@ -20,7 +20,8 @@ import httpx
 
 from trainer.config import TOKEN_ENV, TOKEN_ENV_DEPRECATED, TrainConfig
 from verifier.certificate import Certificate
-from verifier.results import Condition, VerificationReport, VerifyOptions
+from verifier.options import VerifyOptions
+from verifier.results import Condition, VerificationReport
 from verifier.verify import verify_certificate
 
 log = logging.getLogger(__name__)
@@ -165,7 +166,7 @@ class InProcessOracle:
         self.workers = workers
 
     def verify(self, cert: Certificate) -> VerifierAnswer:
-        options = VerifyOptions(
+        options = VerifyOptions.of(
             conditions=self.conditions, mode=self.mode, time_limit_s=self.time_limit_s, workers=self.workers
         )
         start = time.monotonic()

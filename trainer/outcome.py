@@ -23,7 +23,8 @@ import numpy as np
 
 from trainer.oracle import VerifierAnswer
 from trainer.sampling import SampledCheck
-from verifier.results import CONDITIONS, ConditionResult, Status
+from verifier.options import CONDITIONS
+from verifier.results import ConditionResult, Status
 
 
 class CheckStatus(StrEnum):

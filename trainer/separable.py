@@ -20,9 +20,10 @@ import numpy as np
 
 from verifier.certificate import Certificate, certificate_to_json
 from verifier.compositional import Part, plan_parts, solve_part
-from verifier.forward import network_forward
 from verifier.known_cases import l1_lyapunov_layers, modal_transform
-from verifier.results import Status, VerifyOptions
+from verifier.options import VerifyOptions
+from verifier.problem import CompiledNetwork
+from verifier.results import Status
 
 log = logging.getLogger(__name__)
 
@@ -118,7 +119,7 @@ def positivity_eps1(doc: dict, options: VerifyOptions | None = None, margin: flo
         if part.kind != "positivity":
             continue
         Z = rng.uniform(part.box[0], part.box[1], size=(4096, 2))
-        lo, hi = 0.0, float(np.min(network_forward(lyap.network, Z)[:, 0] / np.abs(Z).sum(axis=1)))
+        lo, hi = 0.0, float(np.min(CompiledNetwork.from_model(lyap.network)(Z)[:, 0] / np.abs(Z).sum(axis=1)))
         for _ in range(steps):
             s = 0.5 * (lo + hi)
             res = solve_part(cert, Part("positivity", part.vehicles, None, part.box, scale=s), options, 1e-9, None,

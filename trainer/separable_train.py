@@ -43,7 +43,8 @@ from trainer.separable import certified_decay, positivity_eps1, separable_doc, w
 from verifier.certificate import Certificate, certificate_to_json
 from verifier.compositional import plan_parts
 from verifier.known_cases import modal_transform
-from verifier.results import Status, VerifyOptions
+from verifier.options import VerifyOptions
+from verifier.results import Status
 
 log = logging.getLogger(__name__)
 
@@ -244,7 +245,7 @@ class SeparableTrainer:
         groups_probe = [p for p in plan_parts(probe) if p.kind == "pair"]
         path = self._write({p.vehicles: q for p in groups_probe}, episode, wall_s)
         log.info("wrote %s at the trained decay %g; certifying larger decays", path, q)
-        options = VerifyOptions(workers=cfg.oracle.workers)
+        options = VerifyOptions.of(workers=cfg.oracle.workers)
         decays = {p.vehicles: certified_decay(probe, p, options, steps=8, lo=q) for p in groups_probe}
         path = self._write(decays, episode, wall_s)
         log.info("certified decays %s; wrote %s", decays, path)

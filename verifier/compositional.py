@@ -29,7 +29,6 @@ three pair MILPs (vehicle 1, vehicle 2, vehicles 3..N), one supply and two posit
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import os
 import time
@@ -40,15 +39,11 @@ import numpy as np
 
 from verifier.certificate import Certificate, Layer, Network, PlatoonSystem, SeparableLyapunov
 from verifier.encoding import Encoder
-from verifier.forward import (
-    controller_forward,
-    decrease_violation,
-    lyapunov_values,
-    network_forward,
-    positivity_violation,
-)
-from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, SolveOptions, SolveStatus, solve_milp
+from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, HighsSolver, SolveOptions, SolveStatus
 from verifier.milp import Expr, Milp, MilpBuilder
+from verifier.operators import L1Norm
+from verifier.options import Condition, VerifyOptions
+from verifier.problem import CompiledNetwork, Problem, separable_network
 from verifier.results import (
     ConditionResult,
     PartKind,
@@ -56,7 +51,6 @@ from verifier.results import (
     RegionOfAttraction,
     Status,
     VerificationReport,
-    VerifyOptions,
 )
 from verifier.roa import FACE_TIME_LIMIT_S, SAMPLES
 from verifier.splitting import contains_origin, slab_boxes
@@ -150,8 +144,25 @@ def plan_parts(cert: Certificate) -> list[Part]:
 
 # ---- float64 evaluations (what every solver point is re-checked against) --------------------------------
 
+def _compiled(net: Network) -> CompiledNetwork:
+    return CompiledNetwork.from_model(net)
+
+
 def _scalar(net: Network, X: np.ndarray) -> np.ndarray:
-    return network_forward(net, X)[:, 0]
+    return _compiled(net)(np.atleast_2d(np.asarray(X, dtype=np.float64)))[:, 0]
+
+
+def separable_values(cert: Certificate, X: np.ndarray) -> np.ndarray:
+    """``V(X) = sum_i c_i W(x_i)`` with x_i = X[:, 2i:2i+2]: shape ``(batch,)``."""
+    lyap = separable(cert)
+    X = np.atleast_2d(np.asarray(X, dtype=np.float64))
+    per = _scalar(lyap.network, X.reshape(-1, 2)).reshape(X.shape[0], len(lyap.weights))
+    return per @ np.asarray(lyap.weights, dtype=np.float64)
+
+
+def claim_violation(cert: Certificate, condition: Condition, X: np.ndarray) -> np.ndarray:
+    """The claim's violation (paper eq. 7) at states X (batch, 2N) of the platoon, in float64."""
+    return Problem.from_certificate(cert).violation(condition, X)
 
 
 def pair_values(cert: Certificate, Y: np.ndarray | None, Z: np.ndarray, q: float) -> np.ndarray:
@@ -161,8 +172,9 @@ def pair_values(cert: Certificate, Y: np.ndarray | None, Z: np.ndarray, q: float
     W, h = lyap.network, lyap.supply
     dt = cert.system.dt
     Z = np.atleast_2d(np.asarray(Z, dtype=np.float64))
-    uz = controller_forward(cert.controller, Z)[:, 0]
-    uy = np.zeros_like(uz) if Y is None else controller_forward(cert.controller, np.atleast_2d(Y))[:, 0]
+    pi = _compiled(cert.controller)
+    uz = pi(Z)[:, 0]
+    uy = np.zeros_like(uz) if Y is None else pi(np.atleast_2d(np.asarray(Y, dtype=np.float64)))[:, 0]
     nxt = np.stack([Z[:, 0] + dt * Z[:, 1], Z[:, 1] + dt * (uy - uz)], axis=1)
     value = _scalar(W, nxt) - (1.0 - cert.eps2) * _scalar(W, Z) + q * _scalar(h, Z)
     if Y is not None:
@@ -186,22 +198,21 @@ def part_values(cert: Certificate, part: Part, P: np.ndarray) -> np.ndarray:
 def _controller(enc: Encoder, cert: Certificate, x: Expr, lo: np.ndarray, hi: np.ndarray, name: str
                 ) -> tuple[Expr, np.ndarray, np.ndarray]:
     """One clamped controller copy: ``u`` (1 row) and its bounds."""
-    net = cert.controller
-    r, (rlo, rhi) = enc.network(net.arrays(), net.activation.slope, x, lo, hi, name)
-    if net.output_bounds is not None:
-        lb = np.asarray(net.output_bounds.lower, dtype=np.float64)
-        ub = np.asarray(net.output_bounds.upper, dtype=np.float64)
-        r, (rlo, rhi) = enc.clamp(r, rlo, rhi, lb, ub)
+    net = _compiled(cert.controller)
+    r, (rlo, rhi) = enc.network(net.layers, net.negative_slope, x, lo, hi, name)
+    if net.clamp is not None:
+        r, (rlo, rhi) = net.clamp.encode(enc.builder, r, rlo, rhi, enc.stats, share_phases=enc.reductions)
     return r, rlo, rhi
 
 
 def _scalar_net(enc: Encoder, net: Network, x: Expr, lo: np.ndarray, hi: np.ndarray, name: str,
                 sign: float) -> Expr:
-    out, _ = enc.network(net.arrays(), net.activation.slope, x, lo, hi, name, sign)
+    c = _compiled(net)
+    out, _ = enc.network(c.layers, c.negative_slope, x, lo, hi, name, sign)
     return out
 
 
-def build_part(cert: Certificate, part: Part, method: str = "lp", reduce_binaries: bool = True
+def build_part(cert: Certificate, part: Part, method: str = "lp", reductions: bool = True
                ) -> tuple[Milp, int, Encoder]:
     """The MILP ``max value`` of ``part``; its first ``dim`` columns are the point ((y, z) or z).
 
@@ -211,14 +222,15 @@ def build_part(cert: Certificate, part: Part, method: str = "lp", reduce_binarie
     lyap = separable(cert)
     W, h = lyap.network, lyap.supply
     builder = MilpBuilder()
-    enc = Encoder(builder, method, reduce_binaries)  # type: ignore[arg-type]
+    enc = Encoder(builder, method, reductions)  # type: ignore[arg-type]
     lo, hi = part.box
     if part.kind == "supply":
         z = builder.add_vars(lo, hi)
         return builder.build(_scalar_net(enc, h, z, lo, hi, "h(z)", -1.0).scale(-1.0)), 2, enc
     if part.kind == "positivity":
         z = builder.add_vars(lo, hi)
-        value = enc.l1_norm(z, lo, hi).scale(part.scale) + _scalar_net(enc, W, z, lo, hi, "W(z)", -1.0).scale(-1.0)
+        value = (L1Norm.encode(builder, z, lo, hi, enc.stats).scale(part.scale)
+                 + _scalar_net(enc, W, z, lo, hi, "W(z)", -1.0).scale(-1.0))
         return builder.build(value), 2, enc
     dt = cert.system.dt
     A = np.array([[1.0, dt], [0.0, 1.0]])
@@ -294,9 +306,10 @@ def solve_part(cert: Certificate, part: Part, options: VerifyOptions, tol: float
     yes/no answer about 2x faster (measured on trained 4-neuron nets; the worst value is then only the
     best point found)."""
     started = time.perf_counter()
-    milp, dim, enc = build_part(cert, part, options.bounds, options.reduce_binaries)
-    result = solve_milp(milp, SolveOptions(time_limit_s=time_limit_s, threads=options.threads,
-                                           cutoff=tol if cutoff else None))
+    milp, dim, enc = build_part(cert, part, options.encoding.bounds, options.encoding.reductions)
+    solver = HighsSolver(verbose=options.execution.verbose)
+    result = solver.solve(milp, SolveOptions(time_limit_s=time_limit_s, threads=options.execution.threads,
+                                             cutoff=tol if cutoff else None))
     value = y = z = None
     if result.solution is not None:
         lo = part.box[0] if part.pred is None else np.concatenate([part.pred[0], part.box[0]])
@@ -360,8 +373,9 @@ def slice_counterexample(cert: Certificate, vehicles: tuple[int, ...], options: 
     for i in vehicles:
         sl = slice(2 * (i - 1), 2 * i)
         lo[sl], hi[sl] = lower[sl], upper[sl]
-    sub = dataclasses.replace(options, split="none", leaf_time_s=None, progress=None)
-    out = solve_box(expand(cert), "decrease", BoxTask(lo, hi), sub, sub.tolerance, time_limit_s)
+    sub = options.replace(split="none", split_after_s=None, progress=None)
+    out = solve_box(Problem.from_certificate(cert), "decrease", BoxTask(lo, hi), sub, sub.claim.tolerance,
+                    time_limit_s)
     if out.violation is not None and out.violation > 0.0 and out.point is not None:
         return out.point, out.violation
     return None
@@ -380,13 +394,12 @@ def _condition_result(cert: Certificate, condition: str, parts: list[Part], resu
     """The verdict of one claim from its parts: violated only by a float64-checked state x (from a failed
     part's worst point, or, for the decrease, from a slice MILP of the expanded V)."""
     started = time.perf_counter()
-    check = decrease_violation if condition == "decrease" else positivity_violation
     best_x, best_v = None, -np.inf
     failed = [(p, r) for p, r in zip(parts, results, strict=True) if r.status is not Status.VERIFIED]
     for part, res in failed:
         X = counterexample_candidates(cert, part, res)
         if X.shape[0]:
-            v = check(cert, X)
+            v = claim_violation(cert, condition, X)  # type: ignore[arg-type]
             k = int(np.argmax(v))
             if v[k] > best_v:
                 best_x, best_v = X[k], float(v[k])
@@ -399,8 +412,8 @@ def _condition_result(cert: Certificate, condition: str, parts: list[Part], resu
             if best_v > 0.0:
                 break
     common = dict(
-        mode=options.mode, tolerance=options.tolerance, binaries=sum(r.binaries for r in results),
-        nodes=sum(r.nodes for r in results), subproblems=len(results), bounds=options.bounds,
+        mode=options.claim.mode, tolerance=options.claim.tolerance, binaries=sum(r.binaries for r in results),
+        nodes=sum(r.nodes for r in results), subproblems=len(results), bounds=options.encoding.bounds,
         solve_time_s=elapsed + time.perf_counter() - started, parts=results,
     )
     names = ", ".join(r.name for r in results if r.status is not Status.VERIFIED)
@@ -414,7 +427,7 @@ def _condition_result(cert: Certificate, condition: str, parts: list[Part], resu
         return ConditionResult(
             status=Status.VERIFIED, upper_bound=claim_bound(cert, parts, results),
             message=(f"compositional: {len(results)} MILPs proven, the claim within tolerance "
-                     f"{options.tolerance:g} (HiGHS mip_abs_gap {MIP_ABS_GAP:g})"),
+                     f"{options.claim.tolerance:g} (HiGHS mip_abs_gap {MIP_ABS_GAP:g})"),
             **common,
         )
     return ConditionResult(
@@ -430,9 +443,11 @@ def verify_parts(cert: Certificate, options: VerifyOptions) -> dict[str, Conditi
     started = time.perf_counter()
     wanted = {"positivity": ("positivity",), "decrease": ("pair", "supply")}
     planned = plan_parts(cert)
-    tols = part_tolerances(cert, planned, options.tolerance)
-    parts = [p for p in planned if any(p.kind in wanted[c] for c in options.conditions)]
-    deadline = None if options.time_limit_s is None else started + options.time_limit_s * len(options.conditions)
+    conditions = options.claim.conditions
+    tols = part_tolerances(cert, planned, options.claim.tolerance)
+    parts = [p for p in planned if any(p.kind in wanted[c] for c in conditions)]
+    limit = options.search.time_limit_s
+    deadline = None if limit is None else started + limit * len(conditions)
 
     def run(part: Part) -> PartResult:
         left = None if deadline is None else max(deadline - time.perf_counter(), 1e-3)
@@ -440,12 +455,12 @@ def verify_parts(cert: Certificate, options: VerifyOptions) -> dict[str, Conditi
         log.info("%s: %s (%.2f s, %d binaries)", res.name, res.status.value, res.solve_time_s, res.binaries)
         return res
 
-    workers = max(1, min(len(parts), options.workers or (os.cpu_count() or 1)))
+    workers = max(1, min(len(parts), options.execution.workers or (os.cpu_count() or 1)))
     with ThreadPoolExecutor(max_workers=workers) as pool:
         results = list(pool.map(run, parts))
     elapsed = time.perf_counter() - started
     out = {}
-    for condition in options.conditions:
+    for condition in conditions:
         sel = [(p, r) for p, r in zip(parts, results, strict=True) if p.kind in wanted[condition]]
         out[condition] = _condition_result(cert, condition, [p for p, _ in sel], [r for _, r in sel], options,
                                            elapsed)
@@ -454,25 +469,11 @@ def verify_parts(cert: Certificate, options: VerifyOptions) -> dict[str, Conditi
 
 # ---- the monolithic expansion (the cross-check) ---------------------------------------------------------
 
-def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:
-    rows = sum(b.shape[0] for b in blocks)
-    cols = sum(b.shape[1] for b in blocks)
-    out = np.zeros((rows, cols))
-    r = c = 0
-    for b in blocks:
-        out[r: r + b.shape[0], c: c + b.shape[1]] = b
-        r, c = r + b.shape[0], c + b.shape[1]
-    return out
-
-
 def expand(cert: Certificate) -> Certificate:
-    """The same claim with V as one network ``R^2N -> R``: block-diagonal copies of W's layers, the last
-    layer ``[c_1 w_L, ..., c_N w_L]`` (exact: ``V(x) = sum_i c_i W(x_i)``); h is dropped."""
+    """The same claim with V as one network ``R^2N -> R`` (``problem.separable_network``: exact,
+    ``V(x) = sum_i c_i W(x_i)``) as a certificate document; h is dropped."""
     lyap = separable(cert)
-    N = len(lyap.weights)
-    mats = [W for W, _ in lyap.network.arrays()]
-    layers = [Layer(weight=_block_diag([M] * N).tolist()) for M in mats[:-1]]
-    layers.append(Layer(weight=[np.concatenate([c * mats[-1][0] for c in lyap.weights]).tolist()]))
+    layers = [Layer(weight=W.tolist()) for W, _ in separable_network(lyap).layers]
     net = Network(activation=lyap.activation, layers=layers)
     return cert.model_copy(update={"lyapunov": net})
 
@@ -484,11 +485,12 @@ def _min_w_on_box(cert: Certificate, lo: np.ndarray, hi: np.ndarray, options: Ve
     """A proven lower bound on ``min W`` over the box (None if HiGHS proved nothing)."""
     W = separable(cert).network
     builder = MilpBuilder()
-    enc = Encoder(builder, options.bounds, options.reduce_binaries)
+    enc = Encoder(builder, options.encoding.bounds, options.encoding.reductions)
     z = builder.add_vars(lo, hi)
     value = _scalar_net(enc, W, z, lo, hi, "W(z)", -1.0)
-    result = solve_milp(builder.build(value.scale(-1.0)), SolveOptions(time_limit_s=time_limit_s,
-                                                                       threads=options.threads))
+    solver = HighsSolver(verbose=options.execution.verbose)
+    result = solver.solve(builder.build(value.scale(-1.0)),
+                          SolveOptions(time_limit_s=time_limit_s, threads=options.execution.threads))
     if result.upper_bound is None:
         return None
     # HiGHS's bounds hold up to its feasibility tolerance: widen by it (measured: the monolithic face MILPs
@@ -526,7 +528,7 @@ def separable_roa(cert: Certificate, options: VerifyOptions) -> RegionOfAttracti
         return None
     rng = np.random.default_rng(0)
     X = rng.uniform(lower, upper, size=(SAMPLES, lower.shape[0]))
-    fraction = float(np.mean(lyapunov_values(cert, X) <= rho))
+    fraction = float(np.mean(separable_values(cert, X) <= rho))
     q = float(decay_ratios(lyap)[:-1].max()) if c.shape[0] > 1 else 0.0
     levels = [float(rho / ci) for ci in c]
     return RegionOfAttraction(
@@ -545,7 +547,7 @@ def verify_compositional(cert: Certificate, options: VerifyOptions) -> Verificat
     results = verify_parts(cert, options)
     verified = all(r.status is Status.VERIFIED for r in results.values())
     roa = None
-    if verified and set(options.conditions) == {"positivity", "decrease"}:
+    if verified and set(options.claim.conditions) == {"positivity", "decrease"}:
         roa = separable_roa(cert, options)
     return VerificationReport(verified=verified, conditions=results, region_of_attraction=roa,
                               strategy="compositional")

@@ -16,7 +16,7 @@ from trainer.dataset import ViolationSet
 from trainer.learner import Learner
 from trainer.models import L1LyapunovNet, LyapunovNet, MirroredControllerNet, Networks
 from verifier.certificate import load_certificate
-from verifier.forward import control_inputs
+from verifier.problem import Problem
 
 
 @dataclass
@@ -57,7 +57,7 @@ def test_build_follows_the_config():
     nets = models.build(cfg)
     assert isinstance(nets.V, L1LyapunovNet)
     cert = certificate(cfg, nets, *cfg.box(1.0))
-    np.testing.assert_allclose(control_inputs(cert, [[0.1, -0.2]]), [[1.0 * 0.1 + 2.0 * -0.2]], atol=1e-12)
+    np.testing.assert_allclose(Problem.from_certificate(cert).u([[0.1, -0.2]]), [[1.0 * 0.1 + 2.0 * -0.2]], atol=1e-12)
     cfg = replace(
         cfg, nets=replace(cfg.nets, lyapunov_form="mlp", mirrored_controller=True, u_max=2.0, gains=(0.25, 1.0))
     )
@@ -65,7 +65,7 @@ def test_build_follows_the_config():
     assert type(nets.V) is LyapunovNet and isinstance(nets.pi, MirroredControllerNet) and nets.pi.u_max == 2.0
     cert = certificate(cfg, nets, *cfg.box(1.0))
     assert cert.controller.output_bounds.upper == [2.0]
-    np.testing.assert_allclose(control_inputs(cert, [[0.1, -0.2]]), [[0.25 * 0.1 + 1.0 * -0.2]], atol=1e-12)
+    np.testing.assert_allclose(Problem.from_certificate(cert).u([[0.1, -0.2]]), [[0.25 * 0.1 + 1.0 * -0.2]], atol=1e-12)
     with pytest.raises(ValueError, match="unknown lyapunov_form"):
         models.build(replace(cfg, nets=replace(cfg.nets, lyapunov_form="nope")))
 

@@ -14,9 +14,9 @@ from trainer.config import SeparableConfig, TrainConfig, uniform_box
 from trainer.separable import build, weights_from_decays
 from trainer.separable_train import PROBE_VEHICLES, SeparableTrainer
 from verifier.certificate import Certificate, load_certificate
-from verifier.compositional import pair_values
-from verifier.forward import separable_values
-from verifier.results import Status, VerifyOptions
+from verifier.compositional import pair_values, separable_values
+from verifier.options import VerifyOptions
+from verifier.results import Status
 from verifier.verify import verify_certificate
 
 
@@ -31,7 +31,8 @@ def test_modal_start_reproduces_the_measured_decay_on_the_small_box():
     assert groups[(2, 3)] == pytest.approx(0.866, abs=2e-3)
     report = verify_certificate(Certificate.model_validate(doc), VerifyOptions())
     assert report.verified and report.strategy == "compositional"
-    mono = verify_certificate(Certificate.model_validate(doc), VerifyOptions(strategy="monolithic", time_limit_s=120))
+    options = VerifyOptions.of(strategy="monolithic", time_limit_s=120)
+    mono = verify_certificate(Certificate.model_validate(doc), options)
     assert mono.verified
 
 
@@ -57,7 +58,7 @@ def test_trainer_networks_match_the_exported_certificate(tmp_path):
         v_torch = (t.V.w(torch.as_tensor(X.reshape(-1, 2))).numpy().reshape(200, 3) @ c)
         Y, Z = X[:, :2], X[:, 2:4]
         pv = t.pair_values(torch.as_tensor(Y), torch.as_tensor(Z), 0.5).numpy()
-    np.testing.assert_allclose(v_torch, separable_values(cert.lyapunov, X), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(v_torch, separable_values(cert, X), rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(pv, pair_values(cert, Y, Z, 0.5), rtol=1e-10, atol=1e-13)
 
 

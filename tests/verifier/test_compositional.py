@@ -19,21 +19,18 @@ from verifier.certificate import (
     parse_certificate,
 )
 from verifier.compositional import (
+    claim_violation,
     expand,
     pair_values,
     part_values,
     plan_parts,
+    separable_values,
     solve_part,
 )
-from verifier.forward import (
-    decrease_violation,
-    lyapunov_values,
-    network_forward,
-    positivity_violation,
-    separable_values,
-)
 from verifier.known_cases import induced_l1, modal_transform, separable_case, separable_document, vehicle_loop
-from verifier.results import Status, VerifyOptions
+from verifier.options import VerifyOptions
+from verifier.problem import CompiledNetwork, Problem
+from verifier.results import Status
 from verifier.verify import verify_certificate
 
 from .factories import random_layers
@@ -116,8 +113,10 @@ def test_expansion_is_exact(vehicles, rng):
     cert = _random_separable(3, vehicles)
     X = rng.uniform(-1, 1, size=(500, 2 * vehicles))
     mono = expand(cert)
-    np.testing.assert_allclose(lyapunov_values(mono, X), separable_values(cert.lyapunov, X), rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(decrease_violation(mono, X), decrease_violation(cert, X), rtol=1e-10, atol=1e-12)
+    P = Problem.from_certificate(mono)
+    np.testing.assert_allclose(P.V(X), separable_values(cert, X), rtol=1e-12, atol=1e-12)
+    direct = separable_values(cert, P.f(X)) - (1 - cert.eps2) * separable_values(cert, X)
+    np.testing.assert_allclose(P.decrease_violation(X), direct, rtol=1e-10, atol=1e-12)
 
 
 def test_decrease_is_the_weighted_sum_of_vehicle_terms(rng):
@@ -128,9 +127,9 @@ def test_decrease_is_the_weighted_sum_of_vehicle_terms(rng):
     total = np.zeros(300)
     for i in range(4):
         Y = None if i == 0 else X[:, 2 * i - 2: 2 * i]
-        h_y = 0.0 if Y is None else network_forward(cert.lyapunov.supply, Y)[:, 0]
+        h_y = 0.0 if Y is None else CompiledNetwork.from_model(cert.lyapunov.supply)(Y)[:, 0]
         total += c[i] * (pair_values(cert, Y, X[:, 2 * i: 2 * i + 2], 0.0) + h_y)
-    np.testing.assert_allclose(total, decrease_violation(cert, X), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(total, claim_violation(cert, "decrease", X), rtol=1e-10, atol=1e-12)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -181,10 +180,10 @@ def test_twins_both_strategies(vehicles, kind):
     case = separable_case(vehicles, kind)
     cert = case.certificate
     if case.point is not None:  # the constructed counterexample, in float64
-        check = positivity_violation if kind == "positivity-fails" else decrease_violation
-        assert check(cert, case.point)[0] > 0
-    comp = verify_certificate(cert, VerifyOptions(time_limit_s=60))
-    mono = verify_certificate(cert, VerifyOptions(strategy="monolithic", time_limit_s=120))
+        cond = "positivity" if kind == "positivity-fails" else "decrease"
+        assert claim_violation(cert, cond, case.point)[0] > 0
+    comp = verify_certificate(cert, VerifyOptions.of(time_limit_s=60))
+    mono = verify_certificate(cert, VerifyOptions.of(strategy="monolithic", time_limit_s=120))
     assert comp.strategy == "compositional" and mono.strategy == "monolithic"
     for name in ("positivity", "decrease"):
         c, m = comp.conditions[name], mono.conditions[name]
@@ -199,8 +198,8 @@ def test_twins_both_strategies(vehicles, kind):
         else:
             assert c.status is m.status, (name, c)
         if c.status is Status.VIOLATED:
-            check = positivity_violation if name == "positivity" else decrease_violation
-            assert check(cert, np.asarray(c.counterexample))[0] == pytest.approx(c.max_violation, rel=1e-12)
+            value = claim_violation(cert, name, np.asarray(c.counterexample))[0]
+            assert value == pytest.approx(c.max_violation, rel=1e-12)
             assert c.max_violation > 0
     assert comp.verified is (kind == "holds")
 
@@ -216,7 +215,7 @@ def test_verified_twin_reports_parts_q_and_roa():
     c = np.asarray(case.certificate.lyapunov.weights)
     assert roa.decay_q == pytest.approx(case.q)
     np.testing.assert_allclose(roa.vehicle_levels, roa.rho / c)
-    mono = verify_certificate(case.certificate, VerifyOptions(strategy="monolithic"))
+    mono = verify_certificate(case.certificate, VerifyOptions.of(strategy="monolithic"))
     # the compositional rho is a lower bound of the true boundary minimum, which the monolithic one estimates
     assert roa.rho <= mono.region_of_attraction.rho * (1 + 1e-6) + 1e-9
 
@@ -242,8 +241,8 @@ def test_compositional_and_monolithic_never_contradict(vehicles):
     tally = {"both verified": 0, "compositional unknown, monolithic verified": 0, "both refute": 0, "other": 0}
     for seed in range(8):
         cert = _perturbed(seed, vehicles)
-        comp = verify_certificate(cert, VerifyOptions(conditions=("decrease",), time_limit_s=60))
-        mono = verify_certificate(cert, VerifyOptions(conditions=("decrease",), strategy="monolithic",
+        comp = verify_certificate(cert, VerifyOptions.of(conditions=("decrease",), time_limit_s=60))
+        mono = verify_certificate(cert, VerifyOptions.of(conditions=("decrease",), strategy="monolithic",
                                                       time_limit_s=120))
         c, m = comp.conditions["decrease"], mono.conditions["decrease"]
         if c.status is Status.VERIFIED:
