@@ -104,6 +104,10 @@ class SeparableConfig:
         (1.0, 2.0), "the start's W = ||diag(w) T z||_1 in the closed loop's modal coordinates", metavar="W"
     )
     h_modes: tuple[float, float] = opt((0.01, 1.8), "the start's h = ||diag(h) T z||_1", metavar="H")
+    train_controller: bool = opt(
+        True, "train pi too (off: only W and h; measured: training pi on the pair loss alone made the paper-100 "
+        "platoon collide)"
+    )
 
 
 @dataclass(frozen=True)

@@ -122,7 +122,7 @@ class SeparableTrainer:
         self.nets = _Nets(self.V, self.pi)
         self.extra = extra_terms(cfg)
         self.dyn = PlatoonDynamics(cfg.vehicles, cfg.dt)
-        params = list(self.V.parameters()) + list(self.pi.parameters())
+        params = list(self.V.parameters()) + (list(self.pi.parameters()) if sep.train_controller else [])
         self.opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.losses.weight_decay)
         self.B1, self.B = vehicle_boxes(cfg)
         self.D: list[np.ndarray] = []  # (4,) points (y, z); y = nan for vehicle 1
