@@ -359,7 +359,8 @@ def counterexample_candidates(cert: Certificate, part: Part, res: PartResult) ->
 
 
 SLICE_TIME_LIMIT_S = 60.0
-"""Seconds for each slice MILP that looks for a real counterexample after a pair condition failed."""
+"""Seconds for each slice MILP that looks for a real counterexample after a pair condition failed (at
+most the condition's time limit)."""
 
 
 def slice_counterexample(cert: Certificate, vehicles: tuple[int, ...], options: VerifyOptions,
@@ -404,9 +405,11 @@ def _condition_result(cert: Certificate, condition: str, parts: list[Part], resu
             if v[k] > best_v:
                 best_x, best_v = X[k], float(v[k])
     if condition == "decrease" and not best_v > 0.0:
+        limit = options.search.time_limit_s
+        slice_s = SLICE_TIME_LIMIT_S if limit is None else min(SLICE_TIME_LIMIT_S, limit)
         for part, _ in failed:
             for window in (_slices(cert, part) if part.kind == "pair" else []):
-                found = slice_counterexample(cert, window, options, SLICE_TIME_LIMIT_S)
+                found = slice_counterexample(cert, window, options, slice_s)
                 if found is not None and found[1] > best_v:
                     best_x, best_v = found
             if best_v > 0.0:
