@@ -321,9 +321,9 @@ def _separable(config: TrainConfig, oracle: Any, args: argparse.Namespace, comma
         print("error: --resume is not supported with --lyapunov-form separable", file=sys.stderr)
         return 2
     try:
-        trainer = SeparableTrainer(config, oracle, args.out, command)
+        trainer = SeparableTrainer(config, oracle, args.out, command, overwrite=args.overwrite)
         certified, path = trainer.run()
-    except ValueError as exc:
+    except ValueError as exc:  # RunDirectoryError included
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(f"separable: {'certified, ' + str(path) if certified else 'not certified'}", file=sys.stderr)

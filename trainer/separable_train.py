@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from trainer.checkpoint import write_checkpoint
+from trainer.checkpoint import prepare_run_dir, write_checkpoint
 from trainer.config import TrainConfig
 from trainer.dynamics import PlatoonDynamics
 from trainer.learner import extra_terms, tensor
@@ -107,10 +107,13 @@ def vehicle_boxes(cfg: TrainConfig) -> tuple[tuple[np.ndarray, np.ndarray], tupl
 class SeparableTrainer:
     """One separable training run in ``out_dir`` (see the module doc)."""
 
-    def __init__(self, cfg: TrainConfig, oracle: Oracle | None, out_dir: Path, command: str = ""):
+    def __init__(self, cfg: TrainConfig, oracle: Oracle | None, out_dir: Path, command: str = "",
+                 overwrite: bool = False):
         if oracle is None:
             raise ValueError("the separable form trains against the pair MILPs: --no-verify is not supported")
         self.cfg, self.oracle, self.out_dir, self.command = cfg, oracle, Path(out_dir), command
+        self.overwrite = overwrite
+        self.final_verified = False
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
         sep = cfg.separable
@@ -213,7 +216,7 @@ class SeparableTrainer:
         """Train until the probe is verified or ``episodes`` run out; returns (certified, checkpoint)."""
         cfg, sep = self.cfg, self.cfg.separable
         started = time.perf_counter()
-        self.out_dir.mkdir(parents=True, exist_ok=True)
+        prepare_run_dir(self.out_dir, self.overwrite)
         probe_c = sep.decay ** np.arange(PROBE_VEHICLES)
         for episode in range(1, cfg.episodes + 1):
             steps = 0 if episode == 1 else cfg.inner_steps
@@ -231,7 +234,8 @@ class SeparableTrainer:
             if dec is not None and dec.status is Status.VERIFIED:
                 log.info("episode %d: pair conditions proven at q = %g (%.1f s)", episode, sep.decay,
                          time.perf_counter() - started)
-                return True, self._final(episode, time.perf_counter() - started)
+                path = self._final(episode, time.perf_counter() - started)
+                return self.final_verified, path
             failed = self._absorb(answer.report)
             log.info("episode %d: %d pair MILPs failed; D has %d points (%.1f s)", episode, failed, len(self.D),
                      time.perf_counter() - started)
@@ -253,15 +257,21 @@ class SeparableTrainer:
 
     def _write(self, decays: dict[tuple[int, ...], float], episode: int, wall_s: float) -> Path:
         """The N-vehicle certificate with ``c_{i+1} = 0.98 Q_i c_i`` (the followers share the probe's
-        last group), eps1 at half the proven positivity limit."""
+        last group), eps1 at half the proven positivity limit, verified by the oracle before it is written
+        (``metadata.verified``)."""
         cfg = self.cfg
         by_vehicle = {i: q for members, q in decays.items() for i in members}
         groups = {(i,): by_vehicle[min(i, PROBE_VEHICLES)] for i in range(1, cfg.vehicles + 1)}
         c = weights_from_decays(cfg.vehicles, groups, 0.02)
         doc = self.document(cfg.vehicles, c, 1e-9)
         doc["eps1"] = positivity_eps1(doc)
+        answer = self.oracle.verify(Certificate.model_validate(doc))
         doc["metadata"] = {"trainer": {"command": self.command, "config": cfg.as_dict(), "episode": episode,
                                        "wall_time_s": wall_s},
                            "separable": {"certified_decays": {",".join(map(str, v)): q for v, q in decays.items()},
-                                         "margin": 0.02}}
-        return write_checkpoint(self.out_dir, certificate_to_json(Certificate.model_validate(doc)))
+                                         "margin": 0.02},
+                           "verified": answer.verified}
+        self.final_verified = answer.verified
+        if not answer.verified:
+            log.warning("the %d-vehicle certificate was not verified (%s)", cfg.vehicles, answer.error or "see report")
+        return write_checkpoint(self.out_dir, certificate_to_json(Certificate.model_validate(doc)), answer.verified)

@@ -70,7 +70,7 @@ def test_separable_run_writes_a_verified_certificate(tmp_path):
                  "--out", str(out), "--quiet"])
     assert code == 0
     cert = load_certificate(out / "checkpoint.json")
-    assert cert.system.vehicles == 6 and cert.lyapunov.kind == "separable"
+    assert cert.system.vehicles == 6 and cert.lyapunov.kind == "separable" and cert.metadata["verified"] is True
     meta = cert.metadata["separable"]["certified_decays"]
     assert min(meta.values()) >= 0.5  # at least the trained decay
     report = verify_certificate(cert, VerifyOptions())
