@@ -98,7 +98,11 @@ class SeparableConfig:
     """The separable form (``--lyapunov-form separable``, ``trainer.separable_train``): W has
     ``lyapunov_hidden`` neurons per hidden layer, the supply h ``supply_hidden``."""
 
-    decay: float = opt(0.5, "the decay q trained for: the pair conditions at c_{i+1} = q c_i")
+    decay: float = opt(0.5, "the decay q trained for: the followers' pair conditions at c_{i+1} = q c_i")
+    lead_decay: float | None = opt(
+        None, "the decay of vehicles 1 and 2 (their boxes differ on the paper box)",
+        shown="--decay",
+    )
     supply_hidden: int = opt(8, "the supply network h's neurons per hidden layer (at least 4 for the start)")
     pair_margin: float = opt(0.002, "the pair conditions are trained at this margin times ||(y, z)||_1")
     w_modes: tuple[float, float] = opt(

@@ -10,7 +10,8 @@ Per episode:
 1. ``inner_steps`` optimiser steps on the pair loss (below) over random points of the boxes, the
    counterexample set D, the supply and positivity hinges, and the guide loss L_pi on the N-vehicle
    platoon (plus the extra terms of ``learner.extra_terms``, e.g. a long-platoon guide);
-2. the probe certificate with weights ``c_{i+1} = q c_i`` (``q = --decay``) goes to the oracle
+2. the probe certificate with weights ``c_{i+1} = q_i c_i`` (``q = --decay`` for the followers,
+   ``--lead-decay`` for vehicles 1 and 2) goes to the oracle
    (in-process or ``--verifier-url``; ``verifier.compositional``);
 3. verified: certify the largest decays by bisection (``trainer.separable.certified_decay``) and write
    ``DIR/checkpoint.json`` for N vehicles; otherwise the worst points (y, z) of the failed parts, and a
@@ -48,8 +49,11 @@ from verifier.results import Status
 
 log = logging.getLogger(__name__)
 
-PROBE_VEHICLES = 3
-"""The oracle's platoon: enough for every distinct pair MILP of a box whose vehicles 2..N share a box."""
+PROBE_VEHICLES = 4
+"""The oracle's platoon: vehicle 1, vehicle 2 (its predecessor has vehicle 1's box), vehicle 3 (the
+followers' pair, at the trained decay) and vehicle 4 (the last, q = 0): every distinct pair MILP."""
+FOLLOWER = 3
+"""The probe vehicle whose pair MILP stands for vehicles 3..N of the N-vehicle certificate."""
 
 
 class SeparableV(nn.Module):
@@ -114,6 +118,7 @@ class SeparableTrainer:
         self.cfg, self.oracle, self.out_dir, self.command = cfg, oracle, Path(out_dir), command
         self.overwrite = overwrite
         self.final_verified = False
+        self.lead_decay = cfg.separable.decay if cfg.separable.lead_decay is None else cfg.separable.lead_decay
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
         sep = cfg.separable
@@ -146,21 +151,21 @@ class SeparableTrainer:
 
     def loss(self, batch: int) -> torch.Tensor:
         """The pair loss over the three pair kinds and D, the supply and positivity hinges, L_pi."""
-        q = self.cfg.separable.decay
+        q, ql = self.cfg.separable.decay, self.lead_decay
         rng = self.rng
         z1 = tensor(rng.uniform(*self.B1, size=(batch, 2)))
         y2, z2 = tensor(rng.uniform(*self.B1, size=(batch, 2))), tensor(rng.uniform(*self.B, size=(batch, 2)))
         y3, z3 = tensor(rng.uniform(*self.B, size=(batch, 2))), tensor(rng.uniform(*self.B, size=(batch, 2)))
         n1 = z1.abs().sum(1)
-        total = self._hinge(self.pair_values(None, z1, q), n1)
-        total = total + self._hinge(self.pair_values(y2, z2, q), y2.abs().sum(1) + z2.abs().sum(1))
+        total = self._hinge(self.pair_values(None, z1, ql), n1)
+        total = total + self._hinge(self.pair_values(y2, z2, ql), y2.abs().sum(1) + z2.abs().sum(1))
         total = total + self._hinge(self.pair_values(y3, z3, q), y3.abs().sum(1) + z3.abs().sum(1))
         if self.D:
             P = np.asarray([self.D[i] for i in rng.integers(0, len(self.D), size=batch)])
             lead = np.isnan(P[:, 0])
             if lead.any():
                 Z = tensor(P[lead, 2:])
-                total = total + self._hinge(self.pair_values(None, Z, q), Z.abs().sum(1))
+                total = total + self._hinge(self.pair_values(None, Z, ql), Z.abs().sum(1))
             if (~lead).any():
                 Y, Z = tensor(P[~lead, :2]), tensor(P[~lead, 2:])
                 total = total + self._hinge(self.pair_values(Y, Z, q), Y.abs().sum(1) + Z.abs().sum(1))
@@ -217,7 +222,7 @@ class SeparableTrainer:
         cfg, sep = self.cfg, self.cfg.separable
         started = time.perf_counter()
         prepare_run_dir(self.out_dir, self.overwrite)
-        probe_c = sep.decay ** np.arange(PROBE_VEHICLES)
+        probe_c = self.probe_weights()
         for episode in range(1, cfg.episodes + 1):
             steps = 0 if episode == 1 else cfg.inner_steps
             for _ in range(steps):
@@ -241,16 +246,22 @@ class SeparableTrainer:
                      time.perf_counter() - started)
         return False, None
 
+    def probe_weights(self) -> np.ndarray:
+        """``c`` of the probe: ``q_1 = q_2 = lead_decay``, ``q_3 = decay``."""
+        ql, q = self.lead_decay, self.cfg.separable.decay
+        return np.array([1.0, ql, ql * ql, ql * ql * q])
+
     def _final(self, episode: int, wall_s: float) -> Path:
-        """Write the N-vehicle certificate at the trained decay (just proven), then certify larger decays
-        by bisection from it (8 steps per pair group) and write it again with them."""
-        cfg, q = self.cfg, self.cfg.separable.decay
-        probe = Certificate.model_validate(self.document(PROBE_VEHICLES, np.ones(PROBE_VEHICLES), 1e-9))
-        groups_probe = [p for p in plan_parts(probe) if p.kind == "pair"]
-        path = self._write({p.vehicles: q for p in groups_probe}, episode, wall_s)
-        log.info("wrote %s at the trained decay %g; certifying larger decays", path, q)
+        """Write the N-vehicle certificate at the trained decays (just proven), then certify larger decays
+        by bisection from them (8 steps per pair group) and write it again with them."""
+        cfg = self.cfg
+        probe = Certificate.model_validate(self.document(PROBE_VEHICLES, self.probe_weights(), 1e-9))
+        # the groups that stand for vehicles of the N-vehicle certificate (not the probe's last vehicle)
+        groups_probe = [p for p in plan_parts(probe) if p.kind == "pair" and p.vehicles != (PROBE_VEHICLES,)]
+        path = self._write({p.vehicles: p.q for p in groups_probe}, episode, wall_s)
+        log.info("wrote %s at the trained decays; certifying larger ones", path)
         options = VerifyOptions.of(workers=cfg.oracle.workers)
-        decays = {p.vehicles: certified_decay(probe, p, options, steps=8, lo=q) for p in groups_probe}
+        decays = {p.vehicles: certified_decay(probe, p, options, steps=8, lo=p.q) for p in groups_probe}
         path = self._write(decays, episode, wall_s)
         log.info("certified decays %s; wrote %s", decays, path)
         return path
@@ -261,7 +272,7 @@ class SeparableTrainer:
         (``metadata.verified``)."""
         cfg = self.cfg
         by_vehicle = {i: q for members, q in decays.items() for i in members}
-        groups = {(i,): by_vehicle[min(i, PROBE_VEHICLES)] for i in range(1, cfg.vehicles + 1)}
+        groups = {(i,): by_vehicle[min(i, FOLLOWER)] for i in range(1, cfg.vehicles + 1)}
         c = weights_from_decays(cfg.vehicles, groups, 0.02)
         doc = self.document(cfg.vehicles, c, 1e-9)
         doc["eps1"] = positivity_eps1(doc)

@@ -53,9 +53,9 @@ def test_trainer_networks_match_the_exported_certificate(tmp_path):
             p.add_(0.01 * torch.randn_like(p))
     c = 0.5 ** np.arange(PROBE_VEHICLES)
     cert = Certificate.model_validate(t.document(PROBE_VEHICLES, c, 1e-6))
-    X = rng.uniform(-0.3, 0.3, size=(200, 6))
+    X = rng.uniform(-0.3, 0.3, size=(200, 2 * PROBE_VEHICLES))
     with torch.no_grad():
-        v_torch = (t.V.w(torch.as_tensor(X.reshape(-1, 2))).numpy().reshape(200, 3) @ c)
+        v_torch = (t.V.w(torch.as_tensor(X.reshape(-1, 2))).numpy().reshape(200, PROBE_VEHICLES) @ c)
         Y, Z = X[:, :2], X[:, 2:4]
         pv = t.pair_values(torch.as_tensor(Y), torch.as_tensor(Z), 0.5).numpy()
     np.testing.assert_allclose(v_torch, separable_values(cert, X), rtol=1e-12, atol=1e-14)
