@@ -36,6 +36,16 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _nonnegative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
 def _nonnegative_int(text: str) -> int:
     try:
         value = int(text)
@@ -54,7 +64,8 @@ def _flag_spec(f: dataclasses.Field) -> dict[str, Any]:
     if hint.startswith("Literal") or hint in _LITERALS:
         return {"choices": typing.get_args(_LITERALS[hint])}
     if hint.startswith("float"):
-        return {"type": _positive_float, "metavar": "S" if f.name.endswith("_s") else "X"}
+        check = _nonnegative_float if f.metadata.get("zero_ok") else _positive_float
+        return {"type": check, "metavar": "S" if f.name.endswith("_s") else "X"}
     if hint.startswith("int"):
         return {"type": _nonnegative_int, "metavar": "K"}
     return {"metavar": "ADDR" if "address" in f.name else "VALUE"}
@@ -127,6 +138,8 @@ def _summary(report: VerificationReport) -> str:
             q = "" if part.q is None else f" q={part.q:.4g}"
             lines.append(f"    {part.name:28s} {part.status.value:9s} worst {worst}{at}{q}  "
                          f"{part.solve_time_s:.2f}s {part.binaries} binaries")
+        if r.proven is not None:
+            lines.append(f"           proven: {r.proven.statement}")
     if report.region_of_attraction is not None:
         roa = report.region_of_attraction
         line = f"region of attraction: V(x) <= {roa.rho:.6g} ({100 * roa.box_fraction:.1f}% of the box)"

@@ -30,19 +30,20 @@ Strategy = Literal["auto", "compositional", "monolithic"]
 ProgressCallback = Callable[["Progress"], None]
 
 
-def _opt(default: Any, help: str, flag: bool = True, aliases: tuple[str, ...] = ()) -> Any:
-    return field(default=default, metadata={"help": help, "flag": flag, "aliases": aliases})
+def _opt(default: Any, help: str, flag: bool = True, aliases: tuple[str, ...] = (), zero_ok: bool = False) -> Any:
+    return field(default=default, metadata={"help": help, "flag": flag, "aliases": aliases, "zero_ok": zero_ok})
 
 
 @dataclass(frozen=True)
 class ClaimOptions:
     """What is claimed: ``conditions``; ``mode`` ``prove`` stops at a proof or at the first counterexample
     (cutoff + target), ``worst`` returns the exact worst-case counterexample; ``tolerance``: verified
-    means the proven max violation is <= this (in the units of V)."""
+    means the proven max violation is <= this, relative to V's scale on the region (``verifier.scaling``:
+    the MILPs are solved in exactly equivalent units where the box and V are about 1)."""
 
     conditions: tuple[Condition, ...] = _opt(CONDITIONS, "conditions to verify", flag=False)
     mode: Mode = _opt("prove", "prove: stop at a proof or the first counterexample; worst: the worst-case point")
-    tolerance: float = _opt(1e-6, "verified means proven max violation <= this")
+    tolerance: float = _opt(1e-6, "verified means proven max violation <= this times V's scale on the box")
 
 
 @dataclass(frozen=True)
@@ -69,7 +70,10 @@ class SearchOptions:
     seconds is halved along its most influential coordinate (input-space branch and bound) and its
     halves solved instead, up to ``max_split_depth`` halvings.  ``strategy``: ``compositional`` proves a
     separable V by its pair MILPs (``verifier.compositional``), ``monolithic`` expands it into one network
-    and solves the MILPs above; ``auto`` picks compositional for a separable V, monolithic for a network."""
+    and solves the MILPs above; ``auto`` picks compositional for a separable V, monolithic for a network.
+    ``attack_time_s``: seconds of attack before the MILPs (``verifier.attack``: sampling and projected
+    gradient on the float64 forward pass, then in worst mode exact MILPs on neighbourhoods of the best
+    point; prove mode runs one round of sampling only), at most a quarter of ``time_limit_s``; 0: off."""
 
     time_limit_s: float | None = _opt(None, "seconds per condition", aliases=("--time-limit",))
     cutoff: bool = _opt(True, "prune with the cutoff (--no-cutoff: plain maximisation, the naive baseline)")
@@ -81,6 +85,8 @@ class SearchOptions:
     strategy: Strategy = _opt("auto", "separable V: compositional proves the pair MILPs (the default under auto); "
                                       "monolithic expands V into one network and solves the whole-platoon "
                                       "MILPs (the cross-check); auto: compositional for a separable V")
+    attack_time_s: float = _opt(4.0, "seconds of sampling + projected gradient (worst mode: + neighbourhood MILPs) "
+                                     "before the MILPs; 0: off", aliases=("--attack-time",), zero_ok=True)
 
 
 @dataclass(frozen=True)

@@ -46,6 +46,24 @@ class PartResult(BaseModel):
     nodes: int = 0
     solve_time_s: float = 0.0
     message: str = ""
+class ProvenClaim(BaseModel):
+    """What a ``verified`` answer proves, exactly (issue 15; derivation in docs/verifier.md).
+
+    ``slack`` (V's units, >= 0): the solver-proven bound on the violation, i.e. ``eps1 ||x||_1 - V(x) <=
+    slack`` (positivity) or ``V(f(x)) - (1 - eps2) V(x) <= slack`` (decrease) for every x in the region.
+    ``eps``: where positive homogeneity turns the slack into a rate, the eps1 (positivity) or eps2
+    (decrease) the claim is proven with on the whole region (the certificate's value when ``slack`` is 0,
+    else lower by a soundly rounded ``delta``); None when only the additive form is proven.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+    statement: str
+    eps: float | None = None
+    delta: float | None = Field(None, description="the certificate's eps minus `eps` (rounded up)")
+    slack: float = 0.0
+    as_stated: bool = Field(description="the certificate's claim itself is proven (slack 0)")
+    hole_scale: float | None = Field(None, description="decrease: the closed loop is positively homogeneous "
+                                                       "on hole_scale * region (what the rate relies on)")
 
 
 class ConditionResult(BaseModel):
@@ -60,7 +78,11 @@ class ConditionResult(BaseModel):
     counterexample: list[float] | None = Field(None, description="the worst (or first, in prove mode) point")
     solve_time_s: float = Field(description="wall-clock seconds for this condition (bounds + MILPs)")
     mode: Mode
-    tolerance: float = Field(description="verified means: proven max violation <= tolerance")
+    tolerance: float = Field(
+        description="verified means: proven max violation <= tolerance (V's units: VerifyOptions.tolerance * scale)"
+    )
+    scale: float = Field(1.0, description="V's scale on the region (a power of two): the unit of the tolerance")
+    proven: ProvenClaim | None = Field(None, description="the claim actually proven (verified only)")
     binaries: int = Field(0, description="binary variables over all MILPs solved for this condition")
     nodes: int = Field(0, description="branch-and-bound nodes over all MILPs")
     subproblems: int = Field(1, description="MILPs solved (1 for the whole box)")
