@@ -181,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--w-modes", type=float, nargs=2, default=(1.0, 2.0), metavar=("SLOW", "FAST"))
     p.add_argument("--h-modes", type=float, nargs=2, default=(0.01, 1.8), metavar=("SLOW", "FAST"))
     p.add_argument("--box", default="paper", help="'paper' or a half-width for every vehicle")
+    p.add_argument("--box-scale", type=float, default=None, metavar="S",
+                   help="the paper's box times S (vehicle 1's speed box scaled alike); overrides --box")
     p.add_argument("--eps2", type=float, default=0.005)
     p.add_argument("--margin", type=float, default=0.02, help="c_{i+1} = (1 - margin) Q c_i")
     p.add_argument("--search", type=int, default=0, metavar="K",
@@ -189,7 +191,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    if args.box == "paper":
+    if args.box_scale is not None:
+        if not args.box_scale > 0.0:
+            p.error("--box-scale must be > 0")
+        box = ([args.box_scale * v for v in PAPER_BOX[0]], [args.box_scale * v for v in PAPER_BOX[1]])
+    elif args.box == "paper":
         box = PAPER_BOX
     else:
         b = float(args.box)

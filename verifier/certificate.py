@@ -397,7 +397,11 @@ class Certificate(BaseModel):
     @model_validator(mode="after")
     def _magnitudes(self) -> Certificate:
         numbers: list[tuple[Any, str]] = [(self.eps1, "eps1")]
-        for name, net in (("lyapunov", self.lyapunov), ("controller", self.controller)):
+        nets: list[tuple[str, Network]] = [("lyapunov", self.lyapunov), ("controller", self.controller)]
+        if isinstance(self.lyapunov, SeparableLyapunov):  # W and h, each on one vehicle's state
+            nets[0:1] = [("lyapunov", self.lyapunov.network), ("lyapunov.supply", self.lyapunov.supply)]
+            numbers.append((self.lyapunov.weights, "lyapunov.weights"))
+        for name, net in nets:
             for k, layer in enumerate(net.layers):
                 numbers += [(layer.weight, f"{name}.layers[{k}].weight"), (layer.bias, f"{name}.layers[{k}].bias")]
         if isinstance(self.system, LinearSystem):
@@ -414,7 +418,7 @@ class Certificate(BaseModel):
                                  "the verifier can solve soundly (rescale the state or the networks)")
         lower, upper = self.region.arrays()
         radius = float(np.max(np.maximum(np.abs(lower), np.abs(upper))))
-        for name, net in (("lyapunov", self.lyapunov), ("controller", self.controller)):
+        for name, net in nets:
             bound = np.full(net.in_features, radius)
             for k, (W, b) in enumerate(net.arrays()):
                 bound = np.abs(W) @ bound + np.abs(b)  # |leaky_relu(z)| <= |z|, so this bounds every layer
