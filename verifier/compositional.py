@@ -33,16 +33,17 @@ import logging
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from verifier.certificate import Certificate, Layer, Network, PlatoonSystem, SeparableLyapunov
+from verifier.claims import decrease_claim, positivity_claim
 from verifier.encoding import Encoder
 from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, HighsSolver, SolveOptions, SolveStatus
 from verifier.milp import Expr, Milp, MilpBuilder
 from verifier.operators import L1Norm
-from verifier.options import Condition, VerifyOptions
+from verifier.options import CONDITIONS, Condition, VerifyOptions
 from verifier.problem import CompiledNetwork, Problem, separable_network
 from verifier.results import (
     ConditionResult,
@@ -53,6 +54,8 @@ from verifier.results import (
     VerificationReport,
 )
 from verifier.roa import FACE_TIME_LIMIT_S, SAMPLES
+from verifier.scaling import normalised, power_of_two
+from verifier.separable_units import PartUnits, function_scale, normalised_certificate, v_scale_of, x_scale_of
 from verifier.splitting import contains_origin, slab_boxes
 from verifier.subproblem import BoxTask, solve_box
 
@@ -299,6 +302,41 @@ def claim_bound(cert: Certificate, parts: list[Part], results: list[PartResult])
 
 def solve_part(cert: Certificate, part: Part, options: VerifyOptions, tol: float,
                time_limit_s: float | None, cutoff: bool = False) -> PartResult:
+    """``_solve_part`` in the part's own units (``verifier.separable_units``: box and value of size about 1,
+    exact powers of two), the result in ``cert``'s units: bounds and tolerance times the part's scale, the
+    worst point re-evaluated in float64 on ``cert`` itself (a point that is no violation there is
+    ``unknown``, never ``violated``).  ``tol``: W's units."""
+    boxes = [part.box] if part.pred is None else [part.pred, part.box]
+    units = PartUnits(x_scale_of(cert), power_of_two(function_scale(cert, boxes, part.scale)))
+    try:
+        ncert = normalised_certificate(cert, units)
+    except ValueError as exc:
+        log.warning("%s: %s solved in the certificate's own units", exc, part.name)
+        units, ncert = PartUnits(), cert
+    if units == PartUnits():
+        return _solve_part(cert, part, options, tol, time_limit_s, cutoff)
+    c, s = units.x_scale, units.w_scale
+    npart = replace(part, pred=None if part.pred is None else (part.pred[0] / c, part.pred[1] / c),
+                    box=(part.box[0] / c, part.box[1] / c), scale=part.scale * c / s)
+    res = _solve_part(ncert, npart, options, tol / s, time_limit_s, cutoff)
+    update: dict = {"tolerance": tol, "upper_bound": None if res.upper_bound is None else res.upper_bound * s}
+    if res.worst_z is not None:
+        y = None if res.worst_y is None else [v * c for v in res.worst_y]
+        z = [v * c for v in res.worst_z]
+        point = np.asarray(z if y is None else y + z)
+        value = float(part_values(cert, part, point)[0])
+        update.update(worst_y=y, worst_z=z, worst_value=value)
+        if res.status is Status.VIOLATED and not value > 0.0:
+            update.update(status=Status.UNKNOWN, message=f"the worst point's value {value:.3g} in the "
+                                                         "certificate's units is no violation; " + res.message)
+    if res.status is Status.VERIFIED:
+        update["message"] = (f"proven max {update['upper_bound']:.3g} <= {tol:.3g} (solved in units z = {c:g} y, "
+                             f"value = {s:g} x normalised)")
+    return res.model_copy(update=update)
+
+
+def _solve_part(cert: Certificate, part: Part, options: VerifyOptions, tol: float,
+                time_limit_s: float | None, cutoff: bool = False) -> PartResult:
     """Solve ``part`` to optimality (plain maximisation: the worst value is reported) and re-check the
     solver's point in float64.  ``verified``: proven optimal (or infeasible under the cutoff) with upper
     bound <= tol; ``violated``: the float64 value at the point is > 0; ``unknown`` otherwise (time limit,
@@ -375,10 +413,14 @@ def slice_counterexample(cert: Certificate, vehicles: tuple[int, ...], options: 
         sl = slice(2 * (i - 1), 2 * i)
         lo[sl], hi[sl] = lower[sl], upper[sl]
     sub = options.replace(split="none", split_after_s=None, progress=None)
-    out = solve_box(Problem.from_certificate(cert), "decrease", BoxTask(lo, hi), sub, sub.claim.tolerance,
-                    time_limit_s)
+    units, problem = normalised(Problem.from_certificate(cert))  # issue 15's units (verifier.scaling)
+    c = units.x_scale
+    out = solve_box(problem, "decrease", BoxTask(lo / c, hi / c), sub, sub.claim.tolerance, time_limit_s)
     if out.violation is not None and out.violation > 0.0 and out.point is not None:
-        return out.point, out.violation
+        x = np.clip(np.asarray(out.point, dtype=np.float64) * c, lower, upper)
+        v = float(claim_violation(cert, "decrease", x[None, :])[0])  # re-checked in the certificate's units
+        if v > 0.0:
+            return x, v
     return None
 
 
@@ -391,9 +433,12 @@ def _slices(cert: Certificate, part: Part) -> list[tuple[int, ...]]:
 
 
 def _condition_result(cert: Certificate, condition: str, parts: list[Part], results: list[PartResult],
-                      options: VerifyOptions, elapsed: float) -> ConditionResult:
+                      options: VerifyOptions, elapsed: float, v_scale: float = 1.0,
+                      eps1_proven: float | None = None) -> ConditionResult:
     """The verdict of one claim from its parts: violated only by a float64-checked state x (from a failed
-    part's worst point, or, for the decrease, from a slice MILP of the expanded V)."""
+    part's worst point, or, for the decrease, from a slice MILP of the expanded V).  ``v_scale``: V's
+    scale (the claim's tolerance is ``options.claim.tolerance * v_scale``); ``eps1_proven``: the eps1
+    positivity was proven with in this run (for the decrease's proven claim)."""
     started = time.perf_counter()
     best_x, best_v = None, -np.inf
     failed = [(p, r) for p, r in zip(parts, results, strict=True) if r.status is not Status.VERIFIED]
@@ -415,7 +460,8 @@ def _condition_result(cert: Certificate, condition: str, parts: list[Part], resu
             if best_v > 0.0:
                 break
     common = dict(
-        mode=options.claim.mode, tolerance=options.claim.tolerance, binaries=sum(r.binaries for r in results),
+        mode=options.claim.mode, tolerance=options.claim.tolerance * v_scale, scale=v_scale,
+        binaries=sum(r.binaries for r in results),
         nodes=sum(r.nodes for r in results), subproblems=len(results), bounds=options.encoding.bounds,
         solve_time_s=elapsed + time.perf_counter() - started, parts=results,
     )
@@ -427,10 +473,17 @@ def _condition_result(cert: Certificate, condition: str, parts: list[Part], resu
             **common,
         )
     if not failed:
+        bound = claim_bound(cert, parts, results)
+        problem = Problem.from_certificate(cert)
+        proven = None
+        if bound is not None:
+            proven = (positivity_claim(problem, bound) if condition == "positivity"
+                      else decrease_claim(problem, bound, 0.0, eps1_proven))
         return ConditionResult(
-            status=Status.VERIFIED, upper_bound=claim_bound(cert, parts, results),
+            status=Status.VERIFIED, upper_bound=bound, proven=proven,
             message=(f"compositional: {len(results)} MILPs proven, the claim within tolerance "
-                     f"{options.claim.tolerance:g} (HiGHS mip_abs_gap {MIP_ABS_GAP:g})"),
+                     f"{options.claim.tolerance:g} x V's scale {v_scale:g} (each MILP solved in units where its "
+                     f"box and value are about 1; HiGHS mip_abs_gap {MIP_ABS_GAP:g})"),
             **common,
         )
     return ConditionResult(
@@ -447,7 +500,9 @@ def verify_parts(cert: Certificate, options: VerifyOptions) -> dict[str, Conditi
     wanted = {"positivity": ("positivity",), "decrease": ("pair", "supply")}
     planned = plan_parts(cert)
     conditions = options.claim.conditions
-    tols = part_tolerances(cert, planned, options.claim.tolerance)
+    boxes = list({_key(b): b for b in vehicle_boxes(cert)}.values())
+    v_scale = v_scale_of(cert, boxes)
+    tols = part_tolerances(cert, planned, options.claim.tolerance * v_scale)
     parts = [p for p in planned if any(p.kind in wanted[c] for c in conditions)]
     limit = options.search.time_limit_s
     deadline = None if limit is None else started + limit * len(conditions)
@@ -462,12 +517,16 @@ def verify_parts(cert: Certificate, options: VerifyOptions) -> dict[str, Conditi
     with ThreadPoolExecutor(max_workers=workers) as pool:
         results = list(pool.map(run, parts))
     elapsed = time.perf_counter() - started
-    out = {}
-    for condition in conditions:
+    out: dict[str, ConditionResult] = {}
+    eps1_proven = None
+    for condition in sorted(conditions, key=CONDITIONS.index):  # positivity first: the decrease's claim uses it
         sel = [(p, r) for p, r in zip(parts, results, strict=True) if p.kind in wanted[condition]]
         out[condition] = _condition_result(cert, condition, [p for p, _ in sel], [r for _, r in sel], options,
-                                           elapsed)
-    return out
+                                           elapsed, v_scale, eps1_proven)
+        proven = out[condition].proven
+        if condition == "positivity" and proven is not None:
+            eps1_proven = proven.eps
+    return {c: out[c] for c in conditions}
 
 
 # ---- the monolithic expansion (the cross-check) ---------------------------------------------------------
@@ -515,15 +574,22 @@ def separable_roa(cert: Certificate, options: VerifyOptions) -> RegionOfAttracti
     groups: dict[bytes, list[int]] = {}
     for i, box in enumerate(boxes):
         groups.setdefault(_key(box), []).append(i)
+    units = PartUnits(x_scale_of(cert), power_of_two(function_scale(cert, [boxes[i[0]] for i in groups.values()])))
+    try:
+        ncert = normalised_certificate(cert, units)
+    except ValueError as exc:
+        log.warning("%s: region of attraction in the certificate's own units", exc)
+        units, ncert = PartUnits(), cert
     best, slack = np.inf, 0.0
     for idx in groups.values():
         lo, hi = boxes[idx[0]]
         f_min = np.inf
         for flo, fhi in slab_boxes(lo, hi, 1.0):
-            f = _min_w_on_box(cert, flo, fhi, options, FACE_TIME_LIMIT_S)
+            # in units where the box and W are about 1 (the widening by HiGHS's tolerance is then relative)
+            f = _min_w_on_box(ncert, flo / units.x_scale, fhi / units.x_scale, options, FACE_TIME_LIMIT_S)
             if f is None:
                 return None
-            f_min = min(f_min, f)
+            f_min = min(f_min, f * units.w_scale)
         best = min(best, float(c[idx].min()) * f_min)
         slack += min(f_min, 0.0) * float(c[idx].sum())
     rho = best + slack

@@ -1,0 +1,246 @@
+"""Audit of issue 13: separable certificates proved compositionally (``--strategy compositional``).
+
+The verdicts come from the verifier; the evidence comes only from the certificate JSON and the
+independent float64 pass of ``tests/verifier/independent.py``:
+
+* for every verdict ``verified``: the claim itself (positivity and decrease of the full V, at N = 2..5 by
+  truncating the committed separable checkpoints, and at their own N, e.g. 100) at sampled states
+  (corners, faces, near-boundary, uniform and sparse states), and the theorem's three conditions (pair,
+  supply, per-vehicle positivity) at sampled points, within each part's stated tolerance;
+* for every ``violated``: the counterexample re-evaluates as a violation;
+* N = 2, 3: the monolithic verifier (``--strategy monolithic``) never contradicts the compositional one;
+* the closed-form twins (``verifier.known_cases.separable_case``) get the verdicts they must;
+* scale: W and h (and eps1) times s for s in 1e-8 .. 1e8: a barely-false claim is never ``verified``.
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.verifier import independent as ind
+from tests.verifier.test_independent_checkpoints import PATHS
+from verifier.certificate import Certificate
+from verifier.options import VerifyOptions
+from verifier.verify import verify_certificate
+
+if importlib.util.find_spec("verifier.compositional") is None:
+    pytest.skip("no separable kind on this branch (verifier/compositional.py, issue 13)", allow_module_level=True)
+
+SEPARABLE = [p for p in PATHS if ind.is_separable(ind.load(p))]
+SCALES = [1e-8, 3e-7, 1e-4, 1.0, 1e4, 1e8]
+BARELY = 1e-3
+
+
+def _options(**fields) -> VerifyOptions:
+    return VerifyOptions.of(time_limit_s=60, **fields)
+
+
+def truncate(doc: dict, N: int) -> dict:
+    """The first N vehicles of a separable certificate (c_1..c_N, their boxes): the theorem's conditions
+    are a subset of the original's (q_N = 0 is weaker), so a proof of the original covers it."""
+    out = copy.deepcopy(doc)
+    out["system"]["vehicles"] = N
+    out["lyapunov"]["weights"] = doc["lyapunov"]["weights"][:N]
+    out["region"] = {k: v[: 2 * N] for k, v in doc["region"].items()}
+    return out
+
+
+def verify(doc: dict, **fields):
+    return verify_certificate(Certificate.model_validate(doc), _options(**fields))
+
+
+def check_counterexamples(doc: dict, report) -> None:
+    for name, result in report.conditions.items():
+        if str(result.status) == "violated":
+            x = np.asarray(result.counterexample, dtype=np.float64)
+            lo, hi = ind.region_arrays(doc)
+            assert np.all(x >= lo) and np.all(x <= hi), f"{name}: counterexample outside the region"
+            v, r = ind.violation_and_roundoff(doc, name, x[None, :])
+            assert v[0] > r[0], f"{name}: counterexample {x.tolist()} re-evaluates to {v[0]:.3g}"
+
+
+def check_claims(doc: dict, report, samples: int = 200_000) -> None:
+    """Every condition the report calls verified holds at ``samples`` states (beyond float64 rounding)."""
+    for name, result in report.conditions.items():
+        if str(result.status) == "verified":
+            excess, point = ind.search_violation(doc, name, samples, seed=2)
+            assert excess <= 0.0, (f"N={ind.vehicles(doc)} {name} verified but fails by {excess:.3g} at "
+                                   f"{point.tolist()}")
+
+
+def check_parts(doc: dict, report, samples: int = 100_000) -> None:
+    """The theorem's conditions at sampled points, for every verified part, within its tolerance."""
+    rng = np.random.default_rng(4)
+    boxes = ind.vehicle_boxes(doc)
+    for result in report.conditions.values():
+        for part in getattr(result, "parts", None) or []:
+            if str(part.status) != "verified":
+                continue
+            for i in sorted({part.vehicles[0], part.vehicles[-1]}):
+                Z = ind.box_points(*boxes[i - 1], samples, rng)
+                if part.kind == "pair":
+                    Y = None if i == 1 else ind.box_points(*boxes[i - 2], Z.shape[0], rng)[: Z.shape[0]]
+                    value = ind.pair_condition(doc, i, Y, Z[: None if Y is None else Y.shape[0]])
+                elif part.kind == "supply":
+                    value = ind.supply_condition(doc, Z)
+                else:
+                    value = ind.positivity_condition(doc, i, Z) / float(doc["lyapunov"]["weights"][i - 1])
+                assert value.max() <= part.tolerance + 1e-12, (
+                    f"{part.name} verified, but at vehicle {i} its value reaches {value.max():.3g} "
+                    f"> tolerance {part.tolerance:.3g}")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", SEPARABLE, ids=lambda p: p.name)
+def test_separable_checkpoints_and_truncations(path: Path) -> None:
+    doc = ind.load(path)
+    for N in sorted({2, 3, 4, 5, ind.vehicles(doc)}):
+        if ind.vehicles(doc) < N:
+            continue
+        sub = truncate(doc, N)
+        report = verify(sub)
+        assert report.verified, f"N={N}: {[(k, str(r.status)) for k, r in report.conditions.items()]}"
+        check_counterexamples(sub, report)
+        check_claims(sub, report, 200_000 if ind.vehicles(doc) == N else 50_000)
+        check_parts(sub, report, 50_000)
+
+
+def test_no_separable_checkpoint_is_an_unchecked_gap() -> None:
+    if not SEPARABLE:
+        pytest.skip("no separable checkpoint on this branch (checkpoints/platoon_n100.json comes with compose)")
+    assert all(ind.at_rest_is_fixed(ind.load(p)) for p in SEPARABLE), "sparse-state sampling needs pi(0)=W(0)=0"
+
+
+# ---- cross-check with the monolithic verifier --------------------------------------------------------
+
+def twin_documents() -> list[tuple[str, dict, dict[str, bool]]]:
+    """The closed-form twins as JSON with their expected verdicts (skipped if known_cases lacks them)."""
+    from verifier import known_cases
+
+    if not hasattr(known_cases, "separable_case"):
+        pytest.skip("verifier.known_cases has no separable_case (issue 13's closed-form twins)")
+    out = []
+    for N in (2, 3, 4, 5):
+        for kind in ("holds", "pair-fails", "decrease-fails", "positivity-fails"):
+            case = known_cases.separable_case(N, kind)
+            out.append((case.name, case.certificate.model_dump(mode="json", exclude_none=True), case.expected))
+    return out
+
+
+@pytest.mark.slow
+def test_twins_get_their_verdicts() -> None:
+    for name, doc, expected in twin_documents():
+        report = verify(doc)
+        check_counterexamples(doc, report)
+        check_claims(doc, report, 50_000)
+        for cond, holds in expected.items():
+            status = str(report.conditions[cond].status)
+            if holds:
+                assert status != "violated", f"{name} {cond}: {status}"
+            else:
+                assert status == "violated", f"{name} {cond}: {status} (a false claim must be refuted)"
+                assert ind.search_violation(doc, cond, 50_000)[0] > 0.0, f"{name}: sampling finds no violation"
+
+
+@pytest.mark.slow
+def test_monolithic_never_contradicts_compositional() -> None:
+    docs = [(f"{p.name}[:{N}]", truncate(ind.load(p), N)) for p in SEPARABLE for N in (2, 3)]
+    docs += [(n, d) for n, d, _ in twin_documents() if ind.vehicles(d) <= 3]
+    counts = {"same verdict": 0, "compositional unknown, monolithic verified": 0}
+    for name, doc in docs:
+        comp = verify(doc, strategy="compositional")
+        mono = verify(doc, strategy="monolithic")
+        for report in (comp, mono):
+            check_counterexamples(doc, report)
+            check_claims(doc, report, 50_000)
+        for cond in ("positivity", "decrease"):
+            a, b = str(comp.conditions[cond].status), str(mono.conditions[cond].status)
+            assert not (a == "verified" and b == "violated"), f"{name} {cond}: compositional verified, " \
+                                                              "monolithic violated"
+            assert not (b == "verified" and a == "violated"), f"{name} {cond}: monolithic verified, " \
+                                                              "compositional violated"
+            if a == b:
+                counts["same verdict"] += 1
+            elif a == "unknown" and b == "verified":
+                counts["compositional unknown, monolithic verified"] += 1
+    print(counts)
+    assert counts["same verdict"] > 0
+
+
+# ---- the scale rule on the separable parts --------------------------------------------------------------
+
+def _l1_matrix(net: dict) -> np.ndarray:
+    """P of an l1-norm network ``||P z||_1`` (hidden ``[P; -P]``)."""
+    Wm = np.asarray(net["layers"][0]["weight"], dtype=np.float64)
+    return Wm[: Wm.shape[0] // 2]
+
+
+def barely_false(kind: str, N: int = 3) -> tuple[dict, np.ndarray]:
+    """A twin made barely false (1e-3 of V), and a state where it fails, both constructed here from the
+    JSON: vehicle N alone along the worst direction of ``W = ||P z||_1``."""
+    from verifier import known_cases
+
+    if not hasattr(known_cases, "separable_case"):
+        pytest.skip("verifier.known_cases has no separable_case (issue 13's closed-form twins)")
+    doc = known_cases.separable_case(N, "holds").certificate.model_dump(mode="json", exclude_none=True)
+    P = _l1_matrix(doc["lyapunov"])
+    Pi = np.linalg.inv(P)
+    c_N = float(doc["lyapunov"]["weights"][-1])
+    half = float(np.min(np.abs(doc["region"]["upper"][-2:])))
+    if kind == "positivity":
+        doc["eps1"] = c_N / np.abs(Pi).sum(axis=0).max() * (1.0 + BARELY)
+        d = Pi[:, int(np.abs(Pi).sum(axis=0).argmax())]
+    else:
+        e = np.zeros((2, 2 * N))
+        e[0, -2], e[1, -1] = 1.0, 1.0
+        M = ind.successor(doc, e)[:, -2:].T  # vehicle N alone: z' = M z
+        a = np.abs(P @ M @ Pi).sum(axis=0)
+        doc["eps2"] = 1.0 - a.max() + BARELY
+        d = Pi[:, int(a.argmax())]
+    x = np.zeros(2 * N)
+    x[-2:] = d * half / np.abs(d).max()
+    return doc, x
+
+
+def scale_w(doc: dict, s: float) -> dict:
+    """W's and h's last layers and eps1 times s: the same claim and the same proof in other units."""
+    out = copy.deepcopy(doc)
+    for net in (out["lyapunov"], out["lyapunov"]["supply"]):
+        net["layers"][-1]["weight"] = (np.asarray(net["layers"][-1]["weight"]) * s).tolist()
+    out["eps1"] = doc["eps1"] * s
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["positivity", "decrease"])
+def test_separable_verdicts_invariant_to_the_units_of_w(kind: str) -> None:
+    base, x = barely_false(kind)
+    by_scale = {}
+    for s in SCALES:
+        doc = scale_w(base, s)
+        v, r = ind.violation_and_roundoff(doc, kind, x[None, :])
+        V = ind.lyapunov(doc, x[None, :])[0]
+        assert v[0] > r[0] and 0.5 * BARELY * V < v[0] < 2 * BARELY * V, (s, v[0] / V)  # the evidence
+        report = verify(doc, conditions=(kind,), strategy="compositional")
+        check_counterexamples(doc, report)
+        by_scale[s] = str(report.conditions[kind].status)
+    assert "verified" not in by_scale.values(), f"a false {kind} claim was verified: {by_scale}"
+
+
+def test_compositional_audit_can_fail() -> None:
+    """A deliberately broken separable certificate: the sampler finds the violation; the verifier does
+    not verify it."""
+    if not SEPARABLE:
+        pytest.skip("no separable checkpoint on this branch")
+    doc = truncate(ind.load(SEPARABLE[0]), 3)
+    doc["eps2"] = 0.5
+    excess, point = ind.search_violation(doc, "decrease", 20_000)
+    assert excess > 0.0 and point is not None
+    report = verify(doc, conditions=("decrease",))
+    assert not report.verified
+    check_counterexamples(doc, report)

@@ -1,0 +1,110 @@
+"""Units for the compositional proof: issue 15's rule (``verifier.scaling``) on every small MILP.
+
+The solver's tolerances are absolute, so each pair, supply and positivity MILP is solved in units where
+its box and its value are of size about 1, exactly (powers of two), and its bounds are mapped back:
+
+    z = x_scale y,   W(z) = s W_n(y),   h(z) = s h_n(y),   pi(z) = x_scale pi_n(y)
+
+with ``x_scale`` the power of two nearest the region's largest |bound| and ``s`` (per part) the power of
+two nearest the part's scale on its boxes: the largest of ``|W|``, ``|h|`` and (positivity)
+``(eps1 / c) ||z||_1`` at fixed points (``verifier.scaling.scale_points``).  The part's value is then
+``s`` times its normalised value, so its proven bound is ``s`` times the normalised one.
+
+The claim's tolerance is relative too: ``tolerance * v_scale`` in V's units, with ``v_scale`` the power of
+two nearest V's scale ``max_i c_i * s_W`` (``s_W``: W's and h's scale, and ``eps1 / c_max ||z||_1``, over
+every vehicle's box).  Multiplying W, h and eps1 by one factor, or every c_i by one factor, therefore
+changes neither a part's normalised problem nor its normalised tolerance (up to the power-of-two rounding),
+so the verdicts are invariant to the units of W, h, c and eps1 together.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from verifier.certificate import Certificate, ControllerNetwork, Layer, Network, OutputBounds
+from verifier.problem import CompiledNetwork
+from verifier.scaling import _rescaled, power_of_two, scale_points
+
+Box = tuple[np.ndarray, np.ndarray]
+
+
+@dataclass(frozen=True)
+class PartUnits:
+    """``z = x_scale y`` (state and the controller's output) and ``W, h = w_scale (W_n, h_n)``."""
+
+    x_scale: float = 1.0
+    w_scale: float = 1.0
+
+
+class _BoxOnly:
+    """What ``scale_points`` reads of a problem: ``lower`` and ``upper``."""
+
+    def __init__(self, lower: np.ndarray | None = None, upper: np.ndarray | None = None) -> None:
+        self.lower, self.upper = lower, upper
+
+
+def box_points(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The fixed points of a box at which scales are measured: shape (k, dim)."""
+    return scale_points(_BoxOnly(lo, hi))  # type: ignore[arg-type]
+
+
+def _scalar(net: Network, Z: np.ndarray) -> np.ndarray:
+    return CompiledNetwork.from_model(net)(Z)[:, 0]
+
+
+def function_scale(cert: Certificate, boxes: list[Box], positivity_scale: float = 0.0) -> float:
+    """The largest of ``|W|``, ``|h|`` and ``positivity_scale ||z||_1`` at the fixed points of ``boxes``."""
+    lyap = cert.lyapunov
+    scale = 0.0
+    for lo, hi in boxes:
+        Z = box_points(lo, hi)
+        scale = max(scale, float(np.abs(_scalar(lyap.network, Z)).max()),  # type: ignore[union-attr]
+                    float(np.abs(_scalar(lyap.supply, Z)).max()),  # type: ignore[union-attr]
+                    positivity_scale * float(np.abs(Z).sum(axis=1).max()))
+    return scale
+
+
+def x_scale_of(cert: Certificate) -> float:
+    """The power of two nearest the region's largest |bound|."""
+    lower, upper = cert.region.arrays()
+    return power_of_two(float(np.max(np.maximum(np.abs(lower), np.abs(upper)))))
+
+
+def v_scale_of(cert: Certificate, boxes: list[Box]) -> float:
+    """V's scale (a power of two): ``max_i c_i`` times W's and h's scale over the boxes (module doc)."""
+    c_max = float(np.max(cert.lyapunov.weights))  # type: ignore[union-attr]
+    return power_of_two(c_max) * power_of_two(function_scale(cert, boxes, cert.eps1 / c_max))
+
+
+def _network(net: CompiledNetwork, like: Network) -> Network:
+    layers = [Layer(weight=W.tolist(), bias=None if not np.any(b) else b.tolist()) for W, b in net.layers]
+    return Network(activation=like.activation, layers=layers)
+
+
+def normalised_certificate(cert: Certificate, units: PartUnits) -> Certificate:
+    """``cert`` in ``units``: region / x_scale, W and h / w_scale (inputs y = z / x_scale), the controller
+    ``pi_n(y) = pi(x_scale y) / x_scale`` and its clamp / x_scale, eps1 * x_scale / w_scale; every hidden
+    neuron rescaled by a power of two (``verifier.scaling._rescaled``).  The weights c_i, eps2 and dt are
+    unchanged.  Raises ``ValueError`` where a number does not map back exactly."""
+    if units.x_scale == 1.0 and units.w_scale == 1.0:
+        return cert
+    c, s = units.x_scale, units.w_scale
+    lower, upper = cert.region.arrays()
+    Y = box_points(lower[:2] / c, upper[:2] / c)
+    for i in range(1, lower.shape[0] // 2):
+        Y = np.vstack([Y, box_points(lower[2 * i: 2 * i + 2] / c, upper[2 * i: 2 * i + 2] / c)])
+    lyap = cert.lyapunov
+    W = _network(_rescaled(CompiledNetwork.from_model(lyap.network), c, s, Y), lyap.network)  # type: ignore[union-attr]
+    h = _network(_rescaled(CompiledNetwork.from_model(lyap.supply), c, s, Y), lyap.supply)  # type: ignore[union-attr]
+    pi = _rescaled(CompiledNetwork.from_model(cert.controller), c, c, Y)
+    ctrl = ControllerNetwork(activation=cert.controller.activation, layers=_network(pi, cert.controller).layers,
+                             output_bounds=None if pi.clamp is None else OutputBounds(
+                                 lower=pi.clamp.lower.tolist(), upper=pi.clamp.upper.tolist()))
+    lo_n, hi_n, eps1 = lower / c, upper / c, cert.eps1 * c / s
+    if not (np.array_equal(lo_n * c, lower) and np.array_equal(hi_n * c, upper) and eps1 * s / c == cert.eps1):
+        raise ValueError(f"the units x = {c:g} y, W = {s:g} W_n are not exact for the region or eps1")
+    new_lyap = lyap.model_copy(update={"layers": W.layers, "supply": h})
+    region = cert.region.model_copy(update={"lower": lo_n.tolist(), "upper": hi_n.tolist()})
+    return cert.model_copy(update={"lyapunov": new_lyap, "controller": ctrl, "region": region, "eps1": eps1})
