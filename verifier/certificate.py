@@ -511,6 +511,16 @@ def certificate_to_json(cert: Certificate, indent: int | None = 1) -> str:
 def json_schema() -> dict[str, Any]:
     """The published JSON Schema of ``lyapcert/v1``."""
     schema = Certificate.model_json_schema()
+    # the parser takes ``lyapunov.kind: "network"`` spelt out (the default kind); so does the schema
+    net = json.loads(json.dumps(schema["$defs"]["Network"]))
+    net["properties"] = {"kind": {"const": "network", "type": "string", "title": "Kind",
+                                  "description": "optional: the default kind, a network R^n -> R"},
+                         **net["properties"]}
+    net["title"] = "NetworkLyapunov"
+    schema["$defs"]["NetworkLyapunov"] = net
+    branches = schema["properties"]["lyapunov"]["oneOf"]
+    schema["properties"]["lyapunov"]["oneOf"] = [
+        {"$ref": "#/$defs/NetworkLyapunov"} if b == {"$ref": "#/$defs/Network"} else b for b in branches]
     schema["$id"] = "https://lyapcert.dev/schema/lyapcert-v1.json"
     schema["title"] = "lyapcert/v1 certificate"
     return schema

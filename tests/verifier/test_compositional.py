@@ -90,6 +90,26 @@ def test_published_schema_accepts_both_kinds():
         jsonschema.validate(bad, schema)
 
 
+def test_schema_accepts_what_the_parser_accepts_for_the_network_kind():
+    """``"kind": "network"`` spelt out parses, so the published schema must accept it; other kinds do not."""
+    jsonschema = pytest.importorskip("jsonschema")
+    schema = json.loads(SCHEMA.read_text())
+    net = json.loads(certificate_to_json(expand(parse_certificate(_doc()))))
+    for kind in (None, "network"):
+        doc = copy.deepcopy(net)
+        if kind is not None:
+            doc["lyapunov"]["kind"] = kind
+        assert isinstance(parse_certificate(doc).lyapunov, Network)
+        jsonschema.validate(doc, schema)
+    for kind in ("separable", "other"):
+        doc = copy.deepcopy(net)
+        doc["lyapunov"]["kind"] = kind
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate(doc, schema)
+        with pytest.raises(ValueError):
+            parse_certificate(doc)
+
+
 # ---- exact evaluations ---------------------------------------------------------------------------------
 
 def _random_separable(seed: int, vehicles: int, clamp: float = 0.5, box: float = 1.0) -> Certificate:
@@ -259,3 +279,47 @@ def test_compositional_and_monolithic_never_contradict(vehicles):
     print(f"N={vehicles}: {tally}")
     assert tally["other"] == 0
     assert tally["both verified"] >= 1 and tally["both refute"] >= 1, tally  # not vacuous
+
+
+# ---- units (issue 15's rule on every part) ---------------------------------------------------------------
+
+SCALES = [1e-8, 1e-4, 1.0, 1e4, 1e8]
+
+
+def _scaled(doc: dict, s: float, c: float = 1.0) -> dict:
+    """W's and h's last layers and eps1 times s, every weight c_i (and eps1) times c: the same claim."""
+    out = copy.deepcopy(doc)
+    for net in (out["lyapunov"], out["lyapunov"]["supply"]):
+        net["layers"][-1]["weight"] = (np.asarray(net["layers"][-1]["weight"]) * s).tolist()
+    out["lyapunov"]["weights"] = (np.asarray(doc["lyapunov"]["weights"]) * c).tolist()
+    out["eps1"] = doc["eps1"] * s * c
+    return out
+
+
+@pytest.mark.parametrize("s", SCALES)
+def test_separable_verdicts_and_bounds_at_every_scale(s):
+    """A twin that holds stays verified at W scales 1e-8..1e8 (and c scaled alike), its proven claim is the
+    certificate's eps1/eps2 or within the relative tolerance of it, and the per-part tolerances and bounds
+    scale with s; the twin whose decrease fails is refuted at every scale, its counterexample float64
+    re-checked in the certificate's own units."""
+    base = _doc(3)
+    doc = _scaled(base, s, c=s)
+    report = verify_certificate(parse_certificate(doc), VerifyOptions.of(time_limit_s=60))
+    assert report.verified, {k: (str(r.status), r.message) for k, r in report.conditions.items()}
+    for r in report.conditions.values():
+        assert r.scale > 0 and r.tolerance == pytest.approx(1e-6 * r.scale)
+        assert r.proven is not None and r.upper_bound is not None and r.upper_bound <= r.tolerance
+        for part in r.parts or []:
+            assert part.upper_bound is not None and part.upper_bound <= part.tolerance
+    ref = verify_certificate(parse_certificate(base), VerifyOptions.of(time_limit_s=60))
+    for name in ("positivity", "decrease"):
+        a, b = report.conditions[name], ref.conditions[name]
+        assert 0.5 <= a.scale / b.scale / (s * s) <= 2.0  # powers of two nearest V's scale, times s^2
+        for pa, pb in zip(a.parts or [], b.parts or [], strict=True):
+            assert 0.5 <= pa.tolerance / pb.tolerance / s <= 2.0
+    fails = json.loads(certificate_to_json(separable_case(3, "decrease-fails").certificate))
+    bad = verify_certificate(parse_certificate(_scaled(fails, s)), VerifyOptions.of(time_limit_s=60))
+    dec = bad.conditions["decrease"]
+    assert str(dec.status) == "violated", dec.message
+    x = np.asarray(dec.counterexample)
+    assert claim_violation(parse_certificate(_scaled(fails, s)), "decrease", x[None, :])[0] > 0.0
