@@ -477,8 +477,12 @@ def _condition_result(cert: Certificate, condition: str, parts: list[Part], resu
         problem = Problem.from_certificate(cert)
         proven = None
         if bound is not None:
-            proven = (positivity_claim(problem, bound) if condition == "positivity"
-                      else decrease_claim(problem, bound, 0.0, eps1_proven))
+            proven = positivity_claim(problem, bound) if condition == "positivity" else decrease_claim(
+                problem, bound, 0.0, eps1_proven)
+            if condition == "decrease" and not proven.as_stated:  # no rate: the summed bound is additive
+                proven = proven.model_copy(update={"statement": (
+                    f"V(f(x)) <= (1 - {cert.eps2:.6g}) V(x) + {proven.slack:.3g} on the region (additive: the "
+                    "compositional proof sums the parts' bounds and derives no rate from them)")})
         return ConditionResult(
             status=Status.VERIFIED, upper_bound=bound, proven=proven,
             message=(f"compositional: {len(results)} MILPs proven, the claim within tolerance "
