@@ -1,13 +1,17 @@
 """The certificate document, format ``lyapcert/v1``: the one source of truth for the weights format.
 
-A certificate states a claim: a closed-loop discrete-time system, a Lyapunov network V, a controller
+A certificate states a claim: a closed-loop discrete-time system, a Lyapunov function V, a controller
 network pi (with an output clamp), a box region and the margins ``eps1``/``eps2``.  The claim is
 
 * positivity: ``V(x) >= eps1 * ||x||_1`` for every x in the region, and
 * decrease:   ``V(f(x)) <= (1 - eps2) * V(x)`` for every x in the region,
 
-with ``f(x) = A x + B u(x)`` (paper eq. 5 for the platoon).  These models are imported by the verifier,
-the API and the trainer alike; ``Certificate.model_json_schema()`` is the published JSON Schema.
+with ``f(x) = A x + B u(x)`` (paper eq. 5 for the platoon).  V is one of two kinds: a network
+``R^n -> R`` (``kind`` absent or ``"network"``, the default), or, for a platoon, a separable
+``V(x) = sum_i c_i W(x_i)`` (``kind: "separable"``) with a shared per-vehicle network W, positive weights
+``c_1..c_N`` and a supply network h, the witness of the compositional proof (``verifier.compositional``).
+These models are imported by the verifier, the API and the trainer alike;
+``Certificate.model_json_schema()`` is the published JSON Schema.
 
 Layout conventions (PyTorch's): a layer's ``weight`` is ``[out][in]``; a missing or null ``bias`` is zero;
 a network applies its activation after every layer but the last.
@@ -20,7 +24,16 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 FORMAT = "lyapcert/v1"
 
@@ -118,6 +131,16 @@ class Layer(BaseModel):
         return W, b
 
 
+def _check_chain(layers: list[Layer]) -> None:
+    """Each layer's input width is the previous layer's output width (raises ``ValueError``)."""
+    for k in range(1, len(layers)):
+        prev, cur = layers[k - 1], layers[k]
+        if cur.in_features != prev.out_features:
+            raise ValueError(
+                f"layers[{k}].weight: has {cur.in_features} columns, layers[{k - 1}] has {prev.out_features} outputs"
+            )
+
+
 class Network(BaseModel):
     """A feed-forward network: activation after every layer but the last."""
 
@@ -127,13 +150,7 @@ class Network(BaseModel):
 
     @model_validator(mode="after")
     def _chained(self) -> Network:
-        for k in range(1, len(self.layers)):
-            prev, cur = self.layers[k - 1], self.layers[k]
-            if cur.in_features != prev.out_features:
-                raise ValueError(
-                    f"layers[{k}].weight: has {cur.in_features} columns, "
-                    f"layers[{k - 1}] has {prev.out_features} outputs"
-                )
+        _check_chain(self.layers)
         return self
 
     @property
@@ -175,6 +192,70 @@ class ControllerNetwork(Network):
     """The controller: ``clamp(net(x), output_bounds.lower, output_bounds.upper)`` (no clamp if null)."""
 
     output_bounds: OutputBounds | None = None
+
+
+class SeparableLyapunov(BaseModel):
+    """``V(x) = sum_i c_i W(x_i)`` for an N-vehicle platoon, x_i = x[2i:2i+2] (paper eq. 5's ordering).
+
+    ``activation``/``layers``: W, a bias-free scalar network ``R^2 -> R`` shared by all vehicles;
+    ``weights``: ``c_1..c_N > 0`` (one per vehicle, leader's follower first); ``supply``: h, a bias-free
+    scalar network ``R^2 -> R`` that the proof needs to be >= 0 on every vehicle's box.  The decay ratios
+    ``q_i = c_{i+1} / c_i`` (``q_N = 0``) enter the pair conditions of ``verifier.compositional``.
+    """
+
+    model_config = _STRICT
+    kind: Literal["separable"]
+    activation: Activation = Field(default_factory=Activation)
+    layers: list[Layer] = Field(min_length=1)
+    weights: list[float] = Field(min_length=1, description="c_1..c_N, all > 0")
+    supply: Network
+
+    @model_validator(mode="after")
+    def _shapes(self) -> SeparableLyapunov:
+        _check_chain(self.layers)
+        for name, net in (("layers", self.network), ("supply.layers", self.supply)):
+            if net.in_features != 2:
+                raise ValueError(f"{name}[0].weight: expected 2 columns (one vehicle's error state), "
+                                 f"got {net.in_features}")
+            if net.out_features != 1:
+                raise ValueError(f"{name}[-1].weight: expected 1 row (a scalar), got {net.out_features}")
+            if net.has_bias:
+                raise ValueError(f"{name}: must be bias-free (every bias null or zero)")
+        for i, c in enumerate(self.weights):
+            if not c > 0.0:
+                raise ValueError(f"weights[{i}]: must be > 0, got {c}")
+        return self
+
+    @property
+    def network(self) -> Network:
+        """W as an ordinary network (validates the layer chain)."""
+        return Network(activation=self.activation, layers=self.layers)
+
+    @property
+    def in_features(self) -> int:
+        return 2 * len(self.weights)
+
+    @property
+    def out_features(self) -> int:
+        return 1
+
+    @property
+    def has_bias(self) -> bool:
+        return False
+
+
+def _lyapunov_kind(value: Any) -> str:
+    """The tag of a ``lyapunov`` value: ``kind`` when given, else the monolithic network."""
+    if isinstance(value, dict):
+        kind = value.get("kind", "network")
+        return kind if isinstance(kind, str) else "network"
+    return "separable" if isinstance(value, SeparableLyapunov) else "network"
+
+
+Lyapunov = Annotated[
+    Annotated[Network, Tag("network")] | Annotated[SeparableLyapunov, Tag("separable")],
+    Discriminator(_lyapunov_kind),
+]
 
 
 class PlatoonSystem(BaseModel):
@@ -252,7 +333,7 @@ class Certificate(BaseModel):
     model_config = _STRICT
     format: Literal["lyapcert/v1"] = FORMAT
     system: System
-    lyapunov: Network
+    lyapunov: Lyapunov
     controller: ControllerNetwork
     region: Region
     eps1: float = Field(ge=0.0, description="positivity margin: V(x) >= eps1 ||x||_1 (paper eq. 7a)")
@@ -273,9 +354,25 @@ class Certificate(BaseModel):
                 raise ValueError(f"must be plain JSON without NaN/inf ({exc})") from None
         return v
 
+    @model_validator(mode="before")
+    @classmethod
+    def _default_kind(cls, data: Any) -> Any:
+        """``lyapunov.kind: "network"`` is the default kind spelt out: the network model has no field."""
+        if isinstance(data, dict) and isinstance(data.get("lyapunov"), dict):
+            lyap = data["lyapunov"]
+            if lyap.get("kind") == "network":
+                data = {**data, "lyapunov": {k: v for k, v in lyap.items() if k != "kind"}}
+        return data
+
     @model_validator(mode="after")
     def _dimensions(self) -> Certificate:
         n = self.state_dim
+        if isinstance(self.lyapunov, SeparableLyapunov):
+            if not isinstance(self.system, PlatoonSystem):
+                raise ValueError("lyapunov.kind: separable needs a platoon system (one W per vehicle)")
+            if len(self.lyapunov.weights) != self.system.vehicles:
+                raise ValueError(f"lyapunov.weights: expected {self.system.vehicles} entries (one per "
+                                 f"vehicle), got {len(self.lyapunov.weights)}")
         if isinstance(self.system, PlatoonSystem):
             ctrl_in, ctrl_out, what = 2, 1, "2 (each vehicle's own error state)"
         else:
@@ -300,7 +397,11 @@ class Certificate(BaseModel):
     @model_validator(mode="after")
     def _magnitudes(self) -> Certificate:
         numbers: list[tuple[Any, str]] = [(self.eps1, "eps1")]
-        for name, net in (("lyapunov", self.lyapunov), ("controller", self.controller)):
+        nets: list[tuple[str, Network]] = [("lyapunov", self.lyapunov), ("controller", self.controller)]
+        if isinstance(self.lyapunov, SeparableLyapunov):  # W and h, each on one vehicle's state
+            nets[0:1] = [("lyapunov", self.lyapunov.network), ("lyapunov.supply", self.lyapunov.supply)]
+            numbers.append((self.lyapunov.weights, "lyapunov.weights"))
+        for name, net in nets:
             for k, layer in enumerate(net.layers):
                 numbers += [(layer.weight, f"{name}.layers[{k}].weight"), (layer.bias, f"{name}.layers[{k}].bias")]
         if isinstance(self.system, LinearSystem):
@@ -317,7 +418,7 @@ class Certificate(BaseModel):
                                  "the verifier can solve soundly (rescale the state or the networks)")
         lower, upper = self.region.arrays()
         radius = float(np.max(np.maximum(np.abs(lower), np.abs(upper))))
-        for name, net in (("lyapunov", self.lyapunov), ("controller", self.controller)):
+        for name, net in nets:
             bound = np.full(net.in_features, radius)
             for k, (W, b) in enumerate(net.arrays()):
                 bound = np.abs(W) @ bound + np.abs(b)  # |leaky_relu(z)| <= |z|, so this bounds every layer
@@ -334,7 +435,7 @@ class Certificate(BaseModel):
         return self.system.state_dim
 
 
-TAGS = ("platoon", "linear", "function-after")
+TAGS = ("platoon", "linear", "network", "separable", "function-after")
 """pydantic location parts that name a union member or validator, not a field."""
 
 
@@ -410,6 +511,16 @@ def certificate_to_json(cert: Certificate, indent: int | None = 1) -> str:
 def json_schema() -> dict[str, Any]:
     """The published JSON Schema of ``lyapcert/v1``."""
     schema = Certificate.model_json_schema()
+    # the parser takes ``lyapunov.kind: "network"`` spelt out (the default kind); so does the schema
+    net = json.loads(json.dumps(schema["$defs"]["Network"]))
+    net["properties"] = {"kind": {"const": "network", "type": "string", "title": "Kind",
+                                  "description": "optional: the default kind, a network R^n -> R"},
+                         **net["properties"]}
+    net["title"] = "NetworkLyapunov"
+    schema["$defs"]["NetworkLyapunov"] = net
+    branches = schema["properties"]["lyapunov"]["oneOf"]
+    schema["properties"]["lyapunov"]["oneOf"] = [
+        {"$ref": "#/$defs/NetworkLyapunov"} if b == {"$ref": "#/$defs/Network"} else b for b in branches]
     schema["$id"] = "https://lyapcert.dev/schema/lyapcert-v1.json"
     schema["title"] = "lyapcert/v1 certificate"
     return schema

@@ -26,6 +26,7 @@ CONDITIONS: tuple[Condition, ...] = ("positivity", "decrease")
 Mode = Literal["prove", "worst"]
 BoundsMethod = Literal["ibp", "symbolic", "lp"]
 SplitKind = Literal["auto", "faces", "none"]
+Strategy = Literal["auto", "compositional", "monolithic"]
 ProgressCallback = Callable[["Progress"], None]
 
 
@@ -72,10 +73,12 @@ class SearchOptions:
     (faces only when ``workers`` is 1).  ``split_after_s`` (None: off; measured on the N=3 closed-form
     case: 1 s leaves took 470 s against 32 s unsplit): a sub-box whose MILP is not done after this many
     seconds is halved along its most influential coordinate (input-space branch and bound) and its
-    halves solved instead, up to ``max_split_depth`` halvings.  ``attack_time_s``: seconds of attack
-    before the MILPs (``verifier.attack``: sampling and projected gradient on the float64 forward pass,
-    then in worst mode exact MILPs on neighbourhoods of the best point; prove mode runs one round of
-    sampling only), at most a quarter of ``time_limit_s``; 0: off."""
+    halves solved instead, up to ``max_split_depth`` halvings.  ``strategy``: ``compositional`` proves a
+    separable V by its pair MILPs (``verifier.compositional``), ``monolithic`` expands it into one network
+    and solves the MILPs above; ``auto`` picks compositional for a separable V, monolithic for a network.
+    ``attack_time_s``: seconds of attack before the MILPs (``verifier.attack``: sampling and projected
+    gradient on the float64 forward pass, then in worst mode exact MILPs on neighbourhoods of the best
+    point; prove mode runs one round of sampling only), at most a quarter of ``time_limit_s``; 0: off."""
 
     time_limit_s: float | None = _opt(None, "seconds per condition", aliases=("--time-limit",))
     cutoff: bool = _opt(True, "prune with the cutoff (--no-cutoff: plain maximisation, the naive baseline)")
@@ -84,6 +87,9 @@ class SearchOptions:
     split_after_s: float | None = _opt(None, "input-space branch and bound: halve a sub-box whose MILP is not "
                                              "done after S seconds", aliases=("--split-after",))
     max_split_depth: int = _opt(10, "at most this many halvings of a sub-box")
+    strategy: Strategy = _opt("auto", "separable V: compositional proves the pair MILPs (the default under auto); "
+                                      "monolithic expands V into one network and solves the whole-platoon "
+                                      "MILPs (the cross-check); auto: compositional for a separable V")
     attack_time_s: float = _opt(4.0, "seconds of sampling + projected gradient (worst mode: + neighbourhood MILPs) "
                                      "before the MILPs; 0: off", aliases=("--attack-time",), zero_ok=True)
 

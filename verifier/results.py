@@ -10,6 +10,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from verifier.options import BoundsMethod, Condition, Mode
 
+PartKind = Literal["pair", "supply", "positivity"]
+
 
 class Status(StrEnum):
     """``verified``: proven max <= tolerance; ``violated``: a float64-checked point with violation > 0;
@@ -20,6 +22,30 @@ class Status(StrEnum):
     UNKNOWN = "unknown"
 
 
+class PartResult(BaseModel):
+    """One small MILP of a compositional proof (``verifier.compositional``), in the units of W.
+
+    ``kind``: ``pair`` (``g(y, z) - h(y) + q h(z) <= 0`` for the vehicles listed), ``supply`` (``h(z) >= 0``,
+    value ``-h(z)``) or ``positivity`` (``(eps1 / c) ||z||_1 - W(z) <= 0``).  ``worst_y`` is the
+    predecessor's error state (None for vehicle 1, whose predecessor is the leader), ``worst_z`` the
+    vehicle's; both are (spacing error [m], speed error [m/s]).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+    name: str
+    kind: PartKind
+    vehicles: list[int] = Field(description="the vehicles (1-based) this MILP covers")
+    status: Status
+    q: float | None = Field(None, description="the decay ratio the pair condition is proven with")
+    worst_value: float | None = Field(None, description="float64 re-evaluated value at the worst point")
+    upper_bound: float | None = Field(None, description="solver-proven upper bound on the value")
+    worst_y: list[float] | None = None
+    worst_z: list[float] | None = None
+    tolerance: float = Field(description="this part holds when its proven upper bound is <= tolerance")
+    binaries: int = 0
+    nodes: int = 0
+    solve_time_s: float = 0.0
+    message: str = ""
 class ProvenClaim(BaseModel):
     """What a ``verified`` answer proves, exactly (issue 15; derivation in docs/verifier.md).
 
@@ -71,6 +97,9 @@ class ConditionResult(BaseModel):
     bounds: BoundsMethod = "ibp"
     ran_out: Literal["time_limit"] | None = Field(None, description="what ran out before a verdict (unknown only)")
     message: str = ""
+    parts: list[PartResult] | None = Field(
+        None, description="compositional proofs: the small MILPs the condition follows from"
+    )
 
 
 class RegionOfAttraction(BaseModel):
@@ -80,6 +109,12 @@ class RegionOfAttraction(BaseModel):
     rho: float
     box_fraction: float = Field(description="Monte-Carlo estimate of the box volume fraction in the set")
     claim: str
+    decay_q: float | None = Field(
+        None, description="separable V: max c_{i+1} / c_i, the decay the pair conditions are proven with"
+    )
+    vehicle_levels: list[float] | None = Field(
+        None, description="separable V: rho / c_i, the level of W(x_i) vehicle i may start at, others at rest"
+    )
 
 
 class VerificationReport(BaseModel):
@@ -90,6 +125,7 @@ class VerificationReport(BaseModel):
     conditions: dict[str, ConditionResult]
     region_of_attraction: RegionOfAttraction | None = None
     solver: str = "highs"
+    strategy: Literal["monolithic", "compositional"] = "monolithic"
 
     @property
     def exit_code(self) -> int:

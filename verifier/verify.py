@@ -24,8 +24,9 @@ from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 import numpy as np
 
 from verifier.attack import AttackResult, attack, polish
-from verifier.certificate import Certificate
+from verifier.certificate import Certificate, SeparableLyapunov
 from verifier.claims import decrease_claim, positivity_claim, smallest_nonzero_bound
+from verifier.compositional import expand, verify_compositional
 from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, ProgressHook
 from verifier.options import CONDITIONS, Condition, ProgressCallback, VerifyOptions
 from verifier.problem import Problem
@@ -458,8 +459,20 @@ def _in_units(problem: Problem, condition: Condition, units: Units, result: Cond
 
 def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | None = None) -> VerificationReport:
     """Verify the requested conditions of ``cert`` (compiled once into a ``Problem``); see
-    ``verifier.options`` for the knobs."""
+    ``verifier.options`` for the knobs.
+
+    A separable V is proven compositionally (``verifier.compositional``) unless
+    ``options.search.strategy`` is ``monolithic``, which expands it into one network first;
+    ``compositional`` for a network V raises ``ValueError``.
+    """
     options = options or VerifyOptions()
+    strategy = options.search.strategy
+    if isinstance(cert, Certificate) and isinstance(cert.lyapunov, SeparableLyapunov):
+        if strategy != "monolithic":
+            return verify_compositional(cert, options)
+        cert = expand(cert)
+    elif strategy == "compositional":
+        raise ValueError("--strategy compositional needs a separable V (lyapunov.kind: separable)")
     problem = cert if isinstance(cert, Problem) else Problem.from_certificate(cert)
     units, nproblem = normalised(problem)
     conditions = options.claim.conditions

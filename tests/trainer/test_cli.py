@@ -16,7 +16,10 @@ from trainer.config import SECTIONS, LossConfig, NetworkConfig, OracleConfig, Tr
 from trainer.oracle import HttpOracle, InProcessOracle, build_oracle, resolve_token
 from trainer.state import load_state
 
-CHECKPOINTS = sorted((Path(__file__).resolve().parents[2] / "checkpoints").glob("platoon_n*.json"))
+CHECKPOINTS = sorted(
+    p for p in (Path(__file__).resolve().parents[2] / "checkpoints").glob("platoon_n*.json")
+    if json.loads(p.read_text())["lyapunov"].get("kind") != "separable"  # separable: not Algorithm 1
+)
 
 
 def _config(argv: list[str]) -> TrainConfig:
