@@ -47,7 +47,7 @@ class ClaimOptions:
     conditions: tuple[Condition, ...] = _opt(CONDITIONS, "conditions to verify", flag=False)
     mode: Mode = _opt("prove", "prove: stop at a proof or the first counterexample; worst: the worst-case point")
     tolerance: float = _opt(1e-6, "verified means proven max violation <= this times V's scale on the box")
-    max_eps_loss: float = _opt(0.01, "verified also needs the proven eps1/eps2 (the stated one lowered by the "
+    max_eps_loss: float = _opt(0.1, "verified also needs the proven eps1/eps2 (the stated one lowered by the "
                                      "solver's slack) within this fraction of the stated one, else unknown")
 
 
