@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
 from pathlib import Path
 from typing import Any
 
+import httpx
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -111,3 +113,27 @@ def test_cancelling_a_real_solve_stops_it(real_url, client, poll):
          or Path(f"/proc/{next(iter(gone))}/stat").read_text().split(") ", 1)[1][0] == "Z")
     job = client.get(f"{real_url}/jobs/{job_id}").json()
     assert job["status"] == "cancelled" and job["result"] is None
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="needs the ray extra")
+def test_job_progress_under_ray(tmp_path, poll):
+    """Issue 14 item 3: with ``ray_address`` set, a job's progress is reported (it stayed null), and it is
+    the verifier's report: a bound valid for the condition, no violation on a verified certificate."""
+    from api.testing import ServerProcess
+    from verifier.known_cases import platoon_case
+
+    server = ServerProcess(tmp_path, {"workers": 1, "ray_address": "local", "max_time_limit_s": 60,
+                                      "access_log": False})
+    url = server.start()
+    try:
+        with httpx.Client(base_url=url, timeout=60) as http:
+            body = platoon_case(2, True).certificate.model_dump(mode="json") | {"time_limit_s": 30}
+            job_id = http.post("/jobs", json=body).json()["id"]
+            job = poll(lambda: (j := http.get(f"/jobs/{job_id}").json())["status"] not in ("queued", "running")
+                       and j, timeout_s=150)
+            assert job["status"] == "done" and job["result"]["verified"] is True, job
+            progress = job["progress"]  # the last report written while it ran
+            assert progress is not None and progress["condition"] in ("positivity", "decrease")
+            assert progress["best_violation"] is None and progress["nodes"] >= 0
+    finally:
+        server.stop()
