@@ -34,6 +34,9 @@ def _assert_same_report(ours: dict[str, Any], cli: dict[str, Any]) -> None:
         assert len(mine["counterexample"] or []) == len(theirs["counterexample"] or [])
         if mine["status"] == "verified":
             assert mine["upper_bound"] == pytest.approx(theirs["upper_bound"], abs=1e-9)
+        # issue 14 item 6: a point is a counterexample only when it violates, in both reports
+        for report in (mine, theirs):
+            assert (report["counterexample"] is not None) == (report["status"] == "violated"), report
 
 
 def _cli_report(cert: dict[str, Any], tmp_path: Path) -> dict[str, Any]:
