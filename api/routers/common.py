@@ -44,7 +44,7 @@ VERIFY_BODY: dict[str, Any] = {
 
 def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     descriptions = {
-        400: "malformed JSON",
+        400: "malformed request: the body is not JSON, or the Content-Length header is not a number",
         401: "missing or wrong bearer token",
         404: "no such job (or it expired)",
         409: "the job has already finished",

@@ -56,13 +56,13 @@ async def submit_job(request: Request, settings: SettingsDep, jobs: JobsDep, poo
     return JSONResponse(view(record), status_code=202, headers={"Location": f"/jobs/{record.id}"})
 
 
-@router.get("/{job_id}", response_model=JobView, responses=error_responses(401, 404))
+@router.get("/{job_id}", response_model=JobView, responses=error_responses(400, 401, 404))
 def get_job(job_id: JobId, jobs: JobsDep) -> JSONResponse:
     """The job's status (queued, running, done, failed, cancelled), progress and, once done, result."""
     return JSONResponse(view(_get(jobs, job_id)))
 
 
-@router.delete("/{job_id}", response_model=JobView, responses=error_responses(401, 404, 409))
+@router.delete("/{job_id}", response_model=JobView, responses=error_responses(400, 401, 404, 409))
 def cancel_job(job_id: JobId, jobs: JobsDep) -> JSONResponse:
     """Cancel a queued or running job: the solve is stopped (its worker process killed and replaced)."""
     record = _get(jobs, job_id)
