@@ -74,13 +74,15 @@ def solve_box(
         search.split != "none" and search.split_after_s is not None and task.depth < search.max_split_depth
     )
     leaf_budget = search.split_after_s if splittable else None
-    built = build_condition(problem, condition, lo, hi, options.encoding.bounds, options.encoding.reductions)
+    started = time.perf_counter()  # the time limit covers building the MILP (LP bounds) too
+    deadline = None if time_limit_s is None else started + time_limit_s
+    built = build_condition(problem, condition, lo, hi, options.encoding.bounds, options.encoding.reductions,
+                            deadline)
     solver = HighsSolver(verbose=execution.verbose)
     target = tol if (claim.mode == "prove" and cutoff is not None) else None
     notes: list[str] = []
     if start is not None and not (np.all(start >= lo) and np.all(start <= hi)):
         start = None
-    started = time.perf_counter()
     nodes = 0
     for attempt in range(2):
         remaining = None if time_limit_s is None else max(time_limit_s - (time.perf_counter() - started), 1e-3)
