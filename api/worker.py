@@ -29,6 +29,7 @@ from typing import Any
 
 from api.tasks import TaskError, TaskSpec
 from verifier.certificate import CertificateError, parse_certificate
+from verifier.ray_executor import ExecutionError
 from verifier.results import Progress, VerificationReport
 
 log = logging.getLogger(__name__)
@@ -91,6 +92,8 @@ def _run(verify: Any, spec: TaskSpec, progress: _ProgressSender) -> tuple[str, A
         return "done", report.model_dump(mode="json")
     except CertificateError as exc:
         return "error", TaskError("invalid", str(exc), list(exc.errors))
+    except ExecutionError as exc:  # the environment (e.g. the Ray cluster is unreachable), not a verdict
+        return "error", TaskError("unavailable", str(exc))
     except Exception as exc:  # noqa: BLE001 - a verifier bug must not kill the worker
         log.error("verification failed:\n%s", traceback.format_exc())
         return "error", TaskError("internal", f"{type(exc).__name__}: {exc}")

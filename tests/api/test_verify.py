@@ -140,3 +140,23 @@ def test_job_progress_under_ray(tmp_path, poll):
             assert progress["best_violation"] is None and progress["nodes"] >= 0
     finally:
         server.stop()
+
+
+def test_an_unreachable_ray_cluster_is_unavailable_not_a_verdict(tmp_path, make_cert, poll):
+    """Issue 14 items 1 and 3 on the service side: a Ray cluster that cannot be reached is a 503 on
+    /verify and a job failed as ``unavailable``, with the verifier's one-line reason; never a report."""
+    from api.testing import ServerProcess
+
+    server = ServerProcess(tmp_path, {"workers": 1, "ray_address": "127.0.0.1:1", "max_time_limit_s": 20,
+                                      "access_log": False})
+    url = server.start()
+    try:
+        with httpx.Client(base_url=url, timeout=60) as http:
+            response = http.post("/verify", json=make_cert())
+            assert response.status_code == 503, response.text
+            assert "127.0.0.1:1" in response.json()["detail"]
+            job_id = http.post("/jobs", json=make_cert()).json()["id"]
+            job = poll(lambda: (j := http.get(f"/jobs/{job_id}").json())["status"] == "failed" and j, timeout_s=60)
+            assert job["error"]["code"] == "unavailable" and job["result"] is None
+    finally:
+        server.stop()
