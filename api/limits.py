@@ -7,6 +7,7 @@ import asyncio
 import json
 from typing import Any
 
+import h11
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
@@ -79,7 +80,8 @@ class HeaderTimeoutProtocol(H11Protocol):
     """uvicorn's h11 protocol, closing a connection whose request head (request line and headers) is not
     complete ``header_timeout_s`` after its first byte (or after the connection opened), so slow-header
     clients cannot hold connections open (uvicorn itself only times out idle keep-alive connections).
-    Use ``header_timeout_protocol(seconds)`` for a class with the timeout set."""
+    Requests h11 cannot parse are answered 400 in the service's JSON error shape.  Use
+    ``header_timeout_protocol(seconds)`` for a class with the timeout set."""
 
     header_timeout_s = 10.0
 
@@ -118,6 +120,16 @@ class HeaderTimeoutProtocol(H11Protocol):
     def connection_lost(self, exc: Exception | None) -> None:
         self._disarm()
         super().connection_lost(exc)
+
+    def send_400_response(self, msg: str) -> None:
+        """A request h11 cannot parse (a malformed request line or header, e.g. a non-numeric
+        ``Content-Length``) gets the service's JSON error shape, not uvicorn's plain text."""
+        body = json.dumps(error_body("invalid HTTP request", [("", msg)])).encode()
+        headers = [(b"content-type", b"application/json"), (b"connection", b"close")]
+        for event in (h11.Response(status_code=400, headers=headers, reason=b"Bad Request"), h11.Data(data=body),
+                      h11.EndOfMessage()):
+            self.transport.write(self.conn.send(event))
+        self.transport.close()
 
 
 def header_timeout_protocol(timeout_s: float) -> type[HeaderTimeoutProtocol]:

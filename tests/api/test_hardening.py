@@ -191,6 +191,19 @@ def test_slow_request_head_is_cut_off(tmp_path):
         server.stop()
 
 
+def test_unparsable_requests_get_the_json_error_shape(stub_url):
+    """A header h11 rejects (schemathesis sent ``content-length: /health``) is a JSON 400, as documented."""
+    port = int(stub_url.rsplit(":", 1)[1])
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
+        sock.sendall(b"GET /jobs/x HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: /health\r\n\r\n")
+        reply = b""
+        while chunk := sock.recv(4096):
+            reply += chunk
+    head, _, body = reply.partition(b"\r\n\r\n")
+    assert head.startswith(b"HTTP/1.1 400") and b"content-type: application/json" in head.lower(), reply
+    assert json.loads(body)["detail"] == "invalid HTTP request"
+
+
 def test_connection_limits_are_on_by_default():
     settings = Settings()
     assert settings.max_connections is not None and settings.header_timeout_s > 0 and settings.keep_alive_s > 0
