@@ -495,6 +495,15 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
                 sharper = decrease_claim(problem, dec.upper_bound, dec.proven.hole_scale, eps1_proven, roa.rho)
                 results["decrease"] = dec.model_copy(update={"proven": sharper})
     results = {c: _within_claim(c, r, problem, options) for c, r in results.items()}
+    dec, pos = results.get("decrease"), results.get("positivity")
+    if (dec is not None and pos is not None and pos.status is not Status.VERIFIED and dec.status is Status.VERIFIED
+            and dec.proven is not None and dec.proven.eps is None and dec.proven.slack > 0.0):
+        # only an additive slack, because positivity failed in this run: no rate, nothing the user claimed
+        results["decrease"] = dec.model_copy(update={
+            "status": Status.UNKNOWN, "proven": None,
+            "message": (f"not proven as stated: the solver's bound only proves {dec.proven.statement}, and "
+                        f"positivity was not proven, so no rate follows; " + dec.message),
+        })
     if not all(r.status is Status.VERIFIED for r in results.values()):
         verified, roa = False, None
     return VerificationReport(verified=verified, conditions=results, region_of_attraction=roa)
