@@ -38,6 +38,7 @@ from trainer.linear_init import critically_damped_gains
 from trainer.loop import Trainer
 from trainer.oracle import build_oracle
 from trainer.progress import ProgressDisplay
+from trainer.separable_train import SeparableTrainer
 from trainer.state import load_state
 
 DEFAULT_VEHICLES = 2
@@ -51,6 +52,7 @@ GROUPS: dict[str, str] = {
     "nets": "networks and their start",
     "losses": "losses (paper eqs. 8 and 9)",
     "verifier": "verifier",
+    "long_guide": "long-platoon guide loss (trainer.guide; TOML table [long_guide])",
 }
 """``--help`` sections: a field's ``metadata["group"]``, else its section's name (``SECTIONS``)."""
 
@@ -314,6 +316,21 @@ def _command(argv: list[str]) -> str:
     return "python -m trainer " + shlex.join(shown)
 
 
+def _separable(config: TrainConfig, oracle: Any, args: argparse.Namespace, command: str) -> int:
+    """The separable form's own loop (``trainer.separable_train``): exit 0 when certified, else 3."""
+    if args.resume:
+        print("error: --resume is not supported with --lyapunov-form separable", file=sys.stderr)
+        return 2
+    try:
+        trainer = SeparableTrainer(config, oracle, args.out, command, overwrite=args.overwrite)
+        certified, path = trainer.run()
+    except ValueError as exc:  # RunDirectoryError included
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"separable: {'certified, ' + str(path) if certified else 'not certified'}", file=sys.stderr)
+    return 0 if certified else 3
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(argv)
@@ -330,6 +347,8 @@ def main(argv: list[str] | None = None) -> int:
     oracle = build_oracle(config)
     display = None if args.quiet else ProgressDisplay(config.episodes)
     command = _command(argv)
+    if config.nets.lyapunov_form == "separable":
+        return _separable(config, oracle, args, command)
     try:
         if args.resume:
             trainer = Trainer.resume(args.out, oracle, command, display, config=config)

@@ -16,8 +16,8 @@ import typing
 from pathlib import Path
 from typing import Any
 
-from verifier.certificate import Certificate, CertificateError, json_schema, load_certificate
-from verifier.options import CONDITIONS, GROUPS, BoundsMethod, Mode, SplitKind, VerifyOptions
+from verifier.certificate import Certificate, CertificateError, SeparableLyapunov, json_schema, load_certificate
+from verifier.options import CONDITIONS, GROUPS, BoundsMethod, Mode, SplitKind, Strategy, VerifyOptions
 from verifier.problem import Problem
 from verifier.ray_executor import ExecutionError
 from verifier.results import Progress, Status, VerificationReport
@@ -67,7 +67,7 @@ def _flag_spec(f: dataclasses.Field) -> dict[str, Any]:
     hint = f.type if isinstance(f.type, str) else str(f.type)
     if hint == "bool":
         return {"action": argparse.BooleanOptionalAction}
-    if hint.startswith("Literal") or hint in ("Mode", "BoundsMethod", "SplitKind"):
+    if hint.startswith("Literal") or hint in _LITERALS:
         return {"choices": typing.get_args(_LITERALS[hint])}
     if hint.startswith("float"):
         check = _nonnegative_float if f.metadata.get("zero_ok") else _positive_float
@@ -77,7 +77,7 @@ def _flag_spec(f: dataclasses.Field) -> dict[str, Any]:
     return {"metavar": "ADDR" if "address" in f.name else "VALUE"}
 
 
-_LITERALS = {"Mode": Mode, "BoundsMethod": BoundsMethod, "SplitKind": SplitKind}
+_LITERALS = {"Mode": Mode, "BoundsMethod": BoundsMethod, "SplitKind": SplitKind, "Strategy": Strategy}
 
 
 def _shown(name: str, default: Any) -> str:
@@ -145,11 +145,25 @@ def _summary(report: VerificationReport) -> str:
         elif r.upper_bound is not None:
             line += f"  upper_bound {r.upper_bound:.3g}"
         lines.append(line + f"\n           {r.message}")
+        for part in r.parts or []:
+            at = "" if part.worst_z is None else f" at z={_fmt(part.worst_z)}"
+            if part.kind == "pair" and part.worst_z is not None:
+                at = f" at y={_fmt(part.worst_y)} z={_fmt(part.worst_z)}"
+            worst = "-" if part.worst_value is None else f"{part.worst_value:.4g}"
+            q = "" if part.q is None else f" q={part.q:.4g}"
+            lines.append(f"    {part.name:28s} {part.status.value:9s} worst {worst}{at}{q}  "
+                         f"{part.solve_time_s:.2f}s {part.binaries} binaries")
         if r.proven is not None:
             lines.append(f"           proven: {r.proven.statement}")
     if report.region_of_attraction is not None:
         roa = report.region_of_attraction
-        lines.append(f"region of attraction: V(x) <= {roa.rho:.6g} ({100 * roa.box_fraction:.1f}% of the box)")
+        line = f"region of attraction: V(x) <= {roa.rho:.6g} ({100 * roa.box_fraction:.1f}% of the box)"
+        if roa.decay_q is not None and roa.vehicle_levels:
+            line += (f"; weights decay by q = {roa.decay_q:.4g}: W(x_i) <= rho / c_i from "
+                     f"{roa.vehicle_levels[0]:.3g} (vehicle 1) to {roa.vehicle_levels[-1]:.3g} "
+                     f"(vehicle {len(roa.vehicle_levels)}), the others at rest")
+        lines.append(line)
+    lines.append(f"strategy: {report.strategy}")
     lines.append("VERIFIED" if report.verified else "NOT VERIFIED")
     return "\n".join(lines)
 
@@ -160,6 +174,16 @@ def _named(path: str | Path, exc: CertificateError) -> str:
     return text if str(path) in text else f"{path}: {text}"
 
 
+def _fmt(v: list[float] | None) -> str:
+    return "leader" if v is None else "(" + ", ".join(f"{a:.4g}" for a in v) + ")"
+
+
+def _strategy_error(cert: Certificate, args: argparse.Namespace) -> str | None:
+    if args.strategy == "compositional" and not isinstance(cert.lyapunov, SeparableLyapunov):
+        return "--strategy compositional needs a separable V (lyapunov.kind: separable); this V is a network"
+    return None
+
+
 def _verify(args: argparse.Namespace) -> int:
     try:
         cert = load_certificate(args.file)
@@ -168,6 +192,10 @@ def _verify(args: argparse.Namespace) -> int:
             print(json.dumps({"error": str(exc), "code": "invalid",
                               "fields": [{"field": f, "message": m} for f, m in exc.errors]}))
         print(f"error: {_named(args.file, exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    problem_text = _strategy_error(cert, args)
+    if problem_text is not None:
+        print(f"error: {args.file}: {problem_text}", file=sys.stderr)
         return EXIT_BAD_INPUT
     conditions = CONDITIONS if args.condition == "both" else (args.condition,)
     report = _run(cert, _options(args, conditions))
@@ -209,10 +237,15 @@ def _check(args: argparse.Namespace) -> int:
             print(f"error: {_named(f, exc)}", file=sys.stderr)
             worst = EXIT_BAD_INPUT
             continue
+        problem_text = _strategy_error(cert, args)
+        if problem_text is not None:
+            print(f"{str(f):48s} {'-':12s} {'bad input':10s} {'bad input':10s} {'-':>8s}  {problem_text}")
+            worst = EXIT_BAD_INPUT
+            continue
         t0 = time.perf_counter()
         problem = Problem.from_certificate(cert)
         system = problem.system
-        report = _run(problem, _options(args, CONDITIONS))
+        report = _run(cert, _options(args, CONDITIONS))  # the certificate: a separable V is proven compositionally
         roa = report.region_of_attraction
         rho = "-" if roa is None else f"{roa.rho:.4g} ({100 * roa.box_fraction:.1f}% of box)"
         pos, dec = report.conditions["positivity"].status.value, report.conditions["decrease"].status.value

@@ -1,6 +1,7 @@
 """A certificate compiled once into arrays: the networks, the closed loop, the region and the claim.
 
-``Problem.from_certificate`` reads the ``Certificate`` (the single source of truth for the format) once;
+``Problem.from_certificate`` reads the ``Certificate`` (the single source of truth for the format) once
+(a separable V becomes its exact expansion into one network, ``separable_network``);
 everything downstream (encoders, splitting, the region of attraction, the API's limits, the trainer's
 sampled check) takes the ``Problem``.  Its plain float64 evaluations are what every solver answer is
 re-checked against.  Batches ``X`` have shape ``(batch, n)``; a single point of shape ``(n,)`` is promoted.
@@ -16,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from verifier.certificate import Certificate, ControllerNetwork, Network, PlatoonSystem
+from verifier.certificate import Certificate, ControllerNetwork, Network, PlatoonSystem, SeparableLyapunov
 from verifier.linear import platoon_matrices
 from verifier.operators import Clamp, L1Norm, LeakyReLU, interval_affine, network_forward
 from verifier.options import Condition
@@ -76,6 +77,28 @@ class CompiledNetwork:
         return (lower, upper) if self.clamp is None else self.clamp.interval(lower, upper)
 
 
+def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:
+    rows, cols = sum(b.shape[0] for b in blocks), sum(b.shape[1] for b in blocks)
+    out = np.zeros((rows, cols))
+    r = c = 0
+    for b in blocks:
+        out[r: r + b.shape[0], c: c + b.shape[1]] = b
+        r, c = r + b.shape[0], c + b.shape[1]
+    return out
+
+
+def separable_network(lyap: SeparableLyapunov) -> CompiledNetwork:
+    """``V(x) = sum_i c_i W(x_i)`` as one bias-free network ``R^2N -> R`` (exact): block-diagonal copies
+    of W's layers, the last layer ``[c_1 w_L, ..., c_N w_L]``.  The monolithic view of a separable V
+    (``--strategy monolithic``, the cross-check); ``verifier.compositional`` proves it without it."""
+    N = len(lyap.weights)
+    mats = [W for W, _ in lyap.network.arrays()]
+    layers = [(_block_diag([M] * N), np.zeros(M.shape[0] * N)) for M in mats[:-1]]
+    last = np.concatenate([c * mats[-1][0] for c in lyap.weights])[None, :]
+    layers.append((last, np.zeros(1)))
+    return CompiledNetwork(tuple(layers), lyap.activation.slope)
+
+
 @dataclass(frozen=True)
 class Problem:
     """A compiled certificate.  ``A`` (n, n), ``B`` (n, m_total); ``inputs``: per controller copy the state
@@ -105,7 +128,9 @@ class Problem:
             inputs = (np.arange(A.shape[0]),)
             label = system.kind
         lower, upper = cert.region.arrays()
-        return cls(CompiledNetwork.from_model(cert.lyapunov), CompiledNetwork.from_model(cert.controller),
+        lyap = cert.lyapunov
+        V = separable_network(lyap) if isinstance(lyap, SeparableLyapunov) else CompiledNetwork.from_model(lyap)
+        return cls(V, CompiledNetwork.from_model(cert.controller),
                    A, B, inputs, lower, upper, float(cert.eps1), float(cert.eps2), label)
 
     @property

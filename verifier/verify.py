@@ -24,8 +24,9 @@ from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 import numpy as np
 
 from verifier.attack import AttackResult, attack, polish
-from verifier.certificate import Certificate
-from verifier.claims import decrease_claim, positivity_claim
+from verifier.certificate import Certificate, SeparableLyapunov
+from verifier.claims import decrease_claim, positivity_claim, smallest_nonzero_bound
+from verifier.compositional import expand, verify_compositional
 from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, ProgressHook
 from verifier.options import CONDITIONS, Condition, ProgressCallback, VerifyOptions
 from verifier.problem import Problem
@@ -304,6 +305,10 @@ def verify_condition(problem: Problem, condition: Condition, options: VerifyOpti
         ), None)
     deadline = None if search.time_limit_s is None else started + search.time_limit_s
     plan = plan_split(problem, condition, options.encoding.bounds, search.split != "none", deadline)
+    tolerance = _claim_tolerance(original, condition, options, units, plan.scale, eps1_proven)
+    if tolerance < claim.tolerance:
+        options = options.replace(tolerance=tolerance)
+        claim = options.claim
     # the largest boxes first: they hold the hardest sub-problems
     boxes = sorted(plan.boxes, key=lambda b: -float(np.prod(np.maximum(b[1] - b[0], 1e-12))))
     tasks = [BoxTask(lo, hi) for lo, hi in boxes]
@@ -376,6 +381,34 @@ def _result(shared: Driver, plan: SplitPlan, race_note: str, elapsed: float, v_s
     return ConditionResult(status=Status.UNKNOWN, message=f"{text}; {split_note}", ran_out=ran_out, **common)
 
 
+MIN_TOLERANCE = 1e-8
+"""The tightest tolerance (in the normalised units, where V's scale is about 1) ``_claim_tolerance`` asks of
+HiGHS: ten times its ``mip_abs_gap``."""
+
+
+def _claim_tolerance(original: Problem, condition: Condition, options: VerifyOptions, units: Units,
+                     hole_scale: float, eps1_proven: float | None) -> float:
+    """The tolerance (normalised units) that keeps a verified claim within ``max_eps_loss`` of the stated one.
+
+    ``verifier.claims`` turns a proven bound ``ub`` into eps lowered by ``ub / r`` (positivity) or
+    ``ub / (hole_scale eps1' r)`` (decrease); asking the MILP for ``ub <= max_eps_loss eps1 r / 2`` (resp.
+    ``max_eps_loss eps2 hole_scale eps1' r / 2``) makes that loss at most half of ``max_eps_loss eps``.
+    The result is the smaller of this and ``options.claim.tolerance``, never below ``MIN_TOLERANCE``;
+    where no rate can be derived the tolerance is unchanged."""
+    tol = options.claim.tolerance
+    r = smallest_nonzero_bound(original)
+    if original.lyapunov.has_bias or not r > 0.0:
+        return tol
+    loss = 0.5 * options.claim.max_eps_loss  # half: the claim's rounding (verifier.claims) stays inside
+    if condition == "positivity":
+        cap = loss * original.eps1 * r
+    elif eps1_proven is not None and eps1_proven > 0.0 and hole_scale > 0.0:
+        cap = loss * original.eps2 * hole_scale * eps1_proven * r
+    else:
+        return tol
+    return min(tol, max(cap / units.v_scale, MIN_TOLERANCE))
+
+
 def _in_v_units(progress: ProgressCallback, v_scale: float) -> ProgressCallback:
     """``progress`` fed with bounds and violations in V's own units (the solver works in V / v_scale)."""
 
@@ -426,8 +459,20 @@ def _in_units(problem: Problem, condition: Condition, units: Units, result: Cond
 
 def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | None = None) -> VerificationReport:
     """Verify the requested conditions of ``cert`` (compiled once into a ``Problem``); see
-    ``verifier.options`` for the knobs."""
+    ``verifier.options`` for the knobs.
+
+    A separable V is proven compositionally (``verifier.compositional``) unless
+    ``options.search.strategy`` is ``monolithic``, which expands it into one network first;
+    ``compositional`` for a network V raises ``ValueError``.
+    """
     options = options or VerifyOptions()
+    strategy = options.search.strategy
+    if isinstance(cert, Certificate) and isinstance(cert.lyapunov, SeparableLyapunov):
+        if strategy != "monolithic":
+            return verify_compositional(cert, options)
+        cert = expand(cert)
+    elif strategy == "compositional":
+        raise ValueError("--strategy compositional needs a separable V (lyapunov.kind: separable)")
     problem = cert if isinstance(cert, Problem) else Problem.from_certificate(cert)
     units, nproblem = normalised(problem)
     conditions = options.claim.conditions
@@ -449,4 +494,38 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
                 # rho bounds V on the faces far better than eps1 * r: a sharper rate (verifier.claims)
                 sharper = decrease_claim(problem, dec.upper_bound, dec.proven.hole_scale, eps1_proven, roa.rho)
                 results["decrease"] = dec.model_copy(update={"proven": sharper})
+    results = {c: _within_claim(c, r, problem, options) for c, r in results.items()}
+    dec, pos = results.get("decrease"), results.get("positivity")
+    if (dec is not None and pos is not None and pos.status is not Status.VERIFIED and dec.status is Status.VERIFIED
+            and dec.proven is not None and dec.proven.eps is None and dec.proven.slack > 0.0):
+        # only an additive slack, because positivity failed in this run: no rate, nothing the user claimed
+        results["decrease"] = dec.model_copy(update={
+            "status": Status.UNKNOWN, "proven": None,
+            "message": (f"not proven as stated: the solver's bound only proves {dec.proven.statement}, and "
+                        f"positivity was not proven, so no rate follows; " + dec.message),
+        })
+    if not all(r.status is Status.VERIFIED for r in results.values()):
+        verified, roa = False, None
     return VerificationReport(verified=verified, conditions=results, region_of_attraction=roa)
+
+
+def _within_claim(condition: Condition, result: ConditionResult, problem: Problem,
+                  options: VerifyOptions) -> ConditionResult:
+    """``verified`` only where the proven claim is the stated one up to ``max_eps_loss`` (``ClaimOptions``):
+    a proven eps (``result.proven.eps``) that is not positive, or lower than ``(1 - max_eps_loss)`` times the
+    stated eps1 / eps2, makes the result ``unknown``, with the claim that was proven in the message.  A claim
+    proven only in additive form (no rate derivable: V with biases, no homogeneous hole, positivity not
+    proven in the run) keeps the verdict of the tolerance rule and states its slack in ``proven``."""
+    proven = result.proven
+    if result.status is not Status.VERIFIED or proven is None or proven.eps is None or proven.as_stated:
+        return result
+    stated = problem.eps1 if condition == "positivity" else problem.eps2
+    floor = (1.0 - options.claim.max_eps_loss) * stated
+    if proven.eps > 0.0 and proven.eps >= floor:
+        return result
+    return result.model_copy(update={
+        "status": Status.UNKNOWN, "proven": None,
+        "message": (f"not proven as stated: the solver's bound {proven.slack:.3g} only proves {proven.statement}, "
+                    f"more than max_eps_loss {options.claim.max_eps_loss:g} below the stated eps {stated:.6g}; "
+                    + result.message),
+    })
