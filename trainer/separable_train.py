@@ -128,7 +128,7 @@ class SeparableTrainer:
         if cfg.nets.init == "linear":
             modal_start(cfg, self.V, self.pi)
         self.nets = _Nets(self.V, self.pi)
-        self.extra = extra_terms(cfg)
+        self.extra = extra_terms(cfg, self.rng)
         self.dyn = PlatoonDynamics(cfg.vehicles, cfg.dt)
         params = list(self.V.parameters()) + (list(self.pi.parameters()) if sep.train_controller else [])
         self.opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.losses.weight_decay)

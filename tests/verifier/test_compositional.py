@@ -208,8 +208,21 @@ def test_twins_both_strategies(vehicles, kind):
     for name in ("positivity", "decrease"):
         c, m = comp.conditions[name], mono.conditions[name]
         holds = case.expected[name]
-        assert m.status is (Status.VERIFIED if holds else Status.VIOLATED), (name, m)
-        if kind == "pair-fails" and name == "decrease":
+        rate_rule = holds and m.status is Status.UNKNOWN
+        if rate_rule:
+            # the monolithic claim rules (verifier.verify): at N = 4 the expanded V is so small on the last
+            # vehicle's faces (c_4 W) that no MILP tolerance >= 1e-8 keeps the proven eps2 within max_eps_loss
+            # of the stated one; and where positivity fails, a decrease bound proves only an additive slack.
+            # The compositional proof is the one that works there.
+            assert vehicles >= 4 or kind == "positivity-fails", (name, m)
+            assert m.message.startswith("not proven as stated"), (name, m)
+        else:
+            assert m.status is (Status.VERIFIED if holds else Status.VIOLATED), (name, m)
+        if rate_rule and kind != "pair-fails":
+            assert c.status is Status.VERIFIED, (name, c)
+        elif rate_rule:
+            assert c.status is Status.UNKNOWN, (name, c)
+        elif kind == "pair-fails" and name == "decrease":
             assert c.status is Status.UNKNOWN  # sufficient, not necessary
             failed = [p for p in c.parts if p.status is Status.VIOLATED]
             assert failed and all(p.kind == "pair" for p in failed)
@@ -237,7 +250,8 @@ def test_verified_twin_reports_parts_q_and_roa():
     np.testing.assert_allclose(roa.vehicle_levels, roa.rho / c)
     mono = verify_certificate(case.certificate, VerifyOptions.of(strategy="monolithic"))
     # the compositional rho is a lower bound of the true boundary minimum, which the monolithic one estimates
-    assert roa.rho <= mono.region_of_attraction.rho * (1 + 1e-6) + 1e-9
+    if mono.region_of_attraction is not None:  # None where the monolithic rate rule leaves it unknown
+        assert roa.rho <= mono.region_of_attraction.rho * (1 + 1e-6) + 1e-9
 
 
 # ---- cross-check on non-closed-form certificates (clamp active) ------------------------------------------
