@@ -19,6 +19,7 @@ Points are arrays of shape (batch, n); every value is float64 of shape (batch,).
 
 from __future__ import annotations
 
+import copy
 import json
 from pathlib import Path
 
@@ -325,3 +326,14 @@ def proven_excess(doc: dict, condition: str, proven: object, samples: int, seed:
         return search_violation(lowered, condition, samples, seed)[0]
     slack = float(getattr(proven, "slack", 0.0))
     return search_violation(doc, condition, samples, seed)[0] - slack
+
+
+def scale_v(doc: dict, s: float) -> dict:
+    """V's last layer and eps1 times s (the same claim in other units of V)."""
+    out = copy.deepcopy(doc)
+    last = out["lyapunov"]["layers"][-1]
+    last["weight"] = (np.asarray(last["weight"]) * s).tolist()
+    if last.get("bias") is not None:
+        last["bias"] = (np.asarray(last["bias"]) * s).tolist()
+    out["eps1"] = doc["eps1"] * s
+    return out

@@ -12,7 +12,6 @@ The evidence is the independent float64 pass of ``tests/verifier/independent.py`
 
 from __future__ import annotations
 
-import copy
 import importlib.util
 from pathlib import Path
 
@@ -64,14 +63,6 @@ def documents() -> list[tuple[str, dict]]:
     return docs
 
 
-def scale_v(doc: dict, s: float) -> dict:
-    out = copy.deepcopy(doc)
-    last = out["lyapunov"]["layers"][-1]
-    last["weight"] = (np.asarray(last["weight"]) * s).tolist()
-    if last.get("bias") is not None:
-        last["bias"] = (np.asarray(last["bias"]) * s).tolist()
-    out["eps1"] = doc["eps1"] * s
-    return out
 
 
 def check_point(doc: dict, condition: str, x: np.ndarray, reported: float) -> None:
@@ -108,7 +99,7 @@ def test_violated_verdicts_re_evaluate_in_any_units(mode: str) -> None:
         if mode == "worst" and name not in WORST_MODE:
             continue
         for s in (1e-8, 1e6) if mode == "prove" else (1e-8, 1.0):
-            scaled = scale_v(doc, s)
+            scaled = ind.scale_v(doc, s)
             report = verify_certificate(Certificate.model_validate(scaled),
                                         VerifyOptions.of(mode=mode, time_limit_s=5))
             for cond, result in report.conditions.items():

@@ -57,15 +57,6 @@ def document(kind: str) -> dict:
     return doc
 
 
-def scale_v(doc: dict, s: float) -> dict:
-    """V's last layer and eps1 times s (the same claim in other units of V)."""
-    out = copy.deepcopy(doc)
-    last = out["lyapunov"]["layers"][-1]
-    last["weight"] = (np.asarray(last["weight"]) * s).tolist()
-    if last.get("bias") is not None:
-        last["bias"] = (np.asarray(last["bias"]) * s).tolist()
-    out["eps1"] = doc["eps1"] * s
-    return out
 
 
 def scale_state(doc: dict, c: float) -> dict:
@@ -146,7 +137,7 @@ def test_verdicts_invariant_to_the_units_of_v(kind: str) -> None:
     base = document(kind)
     seen = {}
     for s in SCALES:
-        doc = scale_v(base, s)
+        doc = ind.scale_v(base, s)
         conditions = verdicts(doc)
         check_evidence(doc, conditions)
         seen[s] = {name: str(r.status) for name, r in conditions.items()}
