@@ -494,38 +494,37 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
                 # rho bounds V on the faces far better than eps1 * r: a sharper rate (verifier.claims)
                 sharper = decrease_claim(problem, dec.upper_bound, dec.proven.hole_scale, eps1_proven, roa.rho)
                 results["decrease"] = dec.model_copy(update={"proven": sharper})
-    results = {c: _within_claim(c, r, problem, options) for c, r in results.items()}
-    dec, pos = results.get("decrease"), results.get("positivity")
-    if (dec is not None and pos is not None and pos.status is not Status.VERIFIED and dec.status is Status.VERIFIED
-            and dec.proven is not None and dec.proven.eps is None and dec.proven.slack > 0.0):
-        # only an additive slack, because positivity failed in this run: no rate, nothing the user claimed
-        results["decrease"] = dec.model_copy(update={
-            "status": Status.UNKNOWN, "proven": None,
-            "message": (f"not proven as stated: the solver's bound only proves {dec.proven.statement}, and "
-                        f"positivity was not proven, so no rate follows; " + dec.message),
-        })
+    for c in sorted(results, key=CONDITIONS.index):  # positivity first: it decides additive_ok for decrease
+        positivity = results.get("positivity") if c == "decrease" else None
+        additive_ok = positivity is None or positivity.status is Status.VERIFIED
+        results[c] = _within_claim(c, results[c], problem, options, additive_ok)
     if not all(r.status is Status.VERIFIED for r in results.values()):
         verified, roa = False, None
     return VerificationReport(verified=verified, conditions=results, region_of_attraction=roa)
 
 
-def _within_claim(condition: Condition, result: ConditionResult, problem: Problem,
-                  options: VerifyOptions) -> ConditionResult:
+def _within_claim(condition: Condition, result: ConditionResult, problem: Problem, options: VerifyOptions,
+                  additive_ok: bool = True) -> ConditionResult:
     """``verified`` only where the proven claim is the stated one up to ``max_eps_loss`` (``ClaimOptions``):
     a proven eps (``result.proven.eps``) that is not positive, or lower than ``(1 - max_eps_loss)`` times the
     stated eps1 / eps2, makes the result ``unknown``, with the claim that was proven in the message.  A claim
-    proven only in additive form (no rate derivable: V with biases, no homogeneous hole, positivity not
-    proven in the run) keeps the verdict of the tolerance rule and states its slack in ``proven``."""
+    proven only in additive form (no rate derivable: V with biases, no homogeneous hole) keeps the verdict of
+    the tolerance rule and states its slack in ``proven``, unless ``additive_ok`` is False (the decrease when
+    positivity failed in the same run: then no rate follows and the slack proves nothing the user claimed)."""
     proven = result.proven
-    if result.status is not Status.VERIFIED or proven is None or proven.eps is None or proven.as_stated:
+    if result.status is not Status.VERIFIED or proven is None or proven.as_stated:
         return result
     stated = problem.eps1 if condition == "positivity" else problem.eps2
-    floor = (1.0 - options.claim.max_eps_loss) * stated
-    if proven.eps > 0.0 and proven.eps >= floor:
-        return result
+    if proven.eps is None:
+        if additive_ok or not proven.slack > 0.0:
+            return result
+        why = "and positivity was not proven, so no rate follows"
+    else:
+        if proven.eps > 0.0 and proven.eps >= (1.0 - options.claim.max_eps_loss) * stated:
+            return result
+        why = f"more than max_eps_loss {options.claim.max_eps_loss:g} below the stated eps {stated:.6g}"
     return result.model_copy(update={
         "status": Status.UNKNOWN, "proven": None,
-        "message": (f"not proven as stated: the solver's bound {proven.slack:.3g} only proves {proven.statement}, "
-                    f"more than max_eps_loss {options.claim.max_eps_loss:g} below the stated eps {stated:.6g}; "
-                    + result.message),
+        "message": f"not proven as stated: the solver's bound {proven.slack:.3g} only proves {proven.statement}, "
+                   f"{why}; " + result.message,
     })
