@@ -70,6 +70,12 @@ class NetworkConfig:
         metavar="K",
     )
     contraction_target: float = opt(0.95, "the l1-norm start's target ||T M T^-1||_1 (smaller: more ill-conditioned T)")
+    init_controller: str | None = opt(
+        None,
+        "start pi from the controller of this lyapcert/v1 file (same architecture and clamp; V still starts "
+        "from --init-gains)",
+        metavar="FILE",
+    )
     init_noise: float = opt(0.0, "relative noise on the linear start")
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -18,6 +19,7 @@ from torch import nn
 
 from trainer.config import TrainConfig
 from trainer.linear_init import controller_layers, l1_lyapunov, lyapunov_layers
+from verifier.certificate import load_certificate
 
 log = logging.getLogger(__name__)
 
@@ -191,17 +193,21 @@ class MirroredControllerNet(ControllerNet):
         return derived_forward(self._derived(), self.negative_slope, x)
 
     def set_weights(self, weights: list[np.ndarray], biases: list[np.ndarray] | None = None) -> None:
-        """Take weights whose hidden neurons come in mirrored pairs ``(2j, 2j + 1)`` (the linear start's
-        layout, zero rows included) and move pair j to ``(j, j + h/2)``."""
+        """Take weights whose hidden neurons come in mirrored pairs, either ``(j, j + h/2)`` (this class's
+        own layout, as exported) or ``(2j, 2j + 1)`` (the linear start's layout, zero rows included, moved to
+        ``(j, j + h/2)``)."""
         h = self.layers[0].out_features
         half = h // 2
-        perm = np.empty(h, dtype=int)
-        perm[:half] = np.arange(0, h, 2)
-        perm[half:] = np.arange(1, h, 2)
         W1, W2, W3 = (np.asarray(w, dtype=np.float64) for w in weights)
-        W1, W2, W3 = W1[perm], W2[perm][:, perm], W3[:, perm]
+        if biases is not None and any(b is not None and np.any(b != 0.0) for b in biases):
+            raise ValueError("a mirrored controller has no biases")
         if not (np.array_equal(W1[half:], -W1[:half]) and np.array_equal(W2[half:], -W2[:half])):
-            raise ValueError("the weights are not in mirrored pairs (2j, 2j + 1)")
+            perm = np.empty(h, dtype=int)
+            perm[:half] = np.arange(0, h, 2)
+            perm[half:] = np.arange(1, h, 2)
+            W1, W2, W3 = W1[perm], W2[perm][:, perm], W3[:, perm]
+        if not (np.array_equal(W1[half:], -W1[:half]) and np.array_equal(W2[half:], -W2[:half])):
+            raise ValueError("the weights are not in mirrored pairs (j, j + h/2) or (2j, 2j + 1)")
         with torch.no_grad():
             self.W1.copy_(torch.as_tensor(W1[:half], dtype=DTYPE))
             self.W2.copy_(torch.as_tensor(W2[:half], dtype=DTYPE))
@@ -250,10 +256,48 @@ def linear_start(cfg: TrainConfig, networks: Networks) -> None:
     )
     networks.V.set_weights(lyapunov_layers(lin.T, cfg.lyapunov_hidden, nets.negative_slope))
     networks.pi.set_weights(controller_layers(nets.gains, nets.hidden, nets.negative_slope))
+    if nets.init_controller is not None:
+        load_controller(networks.pi, cfg, nets.init_controller)
     if nets.init_noise > 0:
         with torch.no_grad():
             for p in networks.parameters():
                 p.add_(nets.init_noise * p.abs().max() * torch.randn_like(p))
+
+
+def load_controller(pi: ControllerNet, cfg: TrainConfig, path: str) -> None:
+    """Copy the controller of the ``lyapcert/v1`` document at ``path`` into ``pi`` (``--init-controller``).
+
+    It must have ``pi``'s architecture (``cfg.nets``: width, slope, biases or mirrored pairs) and the clamp
+    ``[-u_max, u_max]``; a controller with biases is refused (the trainer's are bias-free unless
+    ``--controller-bias``).  Raises ValueError naming the mismatch."""
+    if not Path(path).is_file():
+        raise ValueError(f"--init-controller {path}: no such file")
+    try:
+        cert = load_certificate(path)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"--init-controller {path}: not a lyapcert/v1 document ({str(exc).splitlines()[0]})") from None
+    net = cert.controller
+    if net.activation.slope != cfg.nets.negative_slope:
+        raise ValueError(f"--init-controller {path}: leaky-ReLU slope {net.activation.slope:g}, the run's is "
+                         f"{cfg.nets.negative_slope:g} (--negative-slope)")
+    bounds = net.output_bounds
+    u_max = cfg.nets.u_max
+    if bounds is None or list(bounds.lower) != [-u_max] or list(bounds.upper) != [u_max]:
+        clamp = "none" if bounds is None else f"[{bounds.lower[0]:g}, {bounds.upper[0]:g}]"
+        raise ValueError(f"--init-controller {path}: clamp {clamp}, the run's is +-{u_max:g} (--u-max)")
+    arrays = net.arrays()
+    shapes = [tuple(W.shape) for W, _ in arrays]
+    expected = [tuple(layer.weight.shape) for layer in pi.layers]
+    if shapes != expected:
+        raise ValueError(f"--init-controller {path}: layer shapes {shapes}, the run's controller has {expected} "
+                         "(--hidden)")
+    if pi.layers[0].bias is None and any(b is not None and np.any(b != 0.0) for _, b in arrays):
+        raise ValueError(f"--init-controller {path}: the controller has biases; pass --controller-bias")
+    try:
+        pi.set_weights([W for W, _ in arrays], [b for _, b in arrays])
+    except ValueError as exc:
+        raise ValueError(f"--init-controller {path}: {exc} (--mirrored-controller needs a mirrored one)") from None
+    log.info("controller from %s", path)
 
 
 def build(cfg: TrainConfig, start: bool = True) -> Networks:
