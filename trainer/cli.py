@@ -316,19 +316,27 @@ def _command(argv: list[str]) -> str:
     return "python -m trainer " + shlex.join(shown)
 
 
-def _separable(config: TrainConfig, oracle: Any, args: argparse.Namespace, command: str) -> int:
-    """The separable form's own loop (``trainer.separable_train``): exit 0 when certified, else 3."""
-    if args.resume:
-        print("error: --resume is not supported with --lyapunov-form separable", file=sys.stderr)
-        return 2
+def _separable(config: TrainConfig, oracle: Any, args: argparse.Namespace, command: str,
+               display: ProgressDisplay | None) -> int:
+    """The separable form's own loop (``trainer.separable_train``): exit 0 when certified (with
+    --no-verify: when the episodes ran), 3 when not, 2 on a refused run directory or state."""
     try:
-        trainer = SeparableTrainer(config, oracle, args.out, command, overwrite=args.overwrite)
-        certified, path = trainer.run()
-    except ValueError as exc:  # RunDirectoryError included
+        if args.resume:
+            trainer = SeparableTrainer.resume(args.out, oracle, command, display, config=config)
+        else:
+            trainer = SeparableTrainer(config, oracle, args.out, command, overwrite=args.overwrite, progress=display)
+        result = trainer.run()
+    except (ValueError, FileNotFoundError) as exc:  # RunDirectoryError included
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"separable: {'certified, ' + str(path) if certified else 'not certified'}", file=sys.stderr)
-    return 0 if certified else 3
+    finally:
+        if display is not None:
+            display.close()
+    what = "certified" if result.certified else ("unverified (--no-verify)" if oracle is None else "not certified")
+    print(f"separable: {result.episodes} episodes, {result.wall_s:.1f} s: {what}; {result.checkpoint}", file=sys.stderr)
+    if oracle is None:
+        return 0
+    return 0 if result.certified else 3
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -348,7 +356,7 @@ def main(argv: list[str] | None = None) -> int:
     display = None if args.quiet else ProgressDisplay(config.episodes)
     command = _command(argv)
     if config.nets.lyapunov_form == "separable":
-        return _separable(config, oracle, args, command)
+        return _separable(config, oracle, args, command, display)
     try:
         if args.resume:
             trainer = Trainer.resume(args.out, oracle, command, display, config=config)

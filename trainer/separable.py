@@ -14,12 +14,14 @@ import json
 import logging
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from trainer.sampling import on_faces, uniform
 from verifier.certificate import Certificate, certificate_to_json
-from verifier.compositional import Part, plan_parts, solve_part
+from verifier.compositional import Part, pair_values, plan_parts, separable, solve_part
 from verifier.known_cases import l1_lyapunov_layers, modal_transform
 from verifier.options import VerifyOptions
 from verifier.problem import CompiledNetwork
@@ -94,6 +96,53 @@ def decays(doc: dict, options: VerifyOptions | None = None) -> dict[tuple[int, .
     return {p.vehicles: certified_decay(cert, p, options) for p in plan_parts(cert) if p.kind == "pair"}
 
 
+@dataclass(frozen=True)
+class SampledPart:
+    """The worst sampled value of one part of the theorem (``verifier.compositional.plan_parts``), in
+    float64 and the units of W: > 0 is a real violation of that part at ``(y, z)`` (a part, not the claim:
+    the parts are sufficient, not necessary).  ``y`` None: vehicle 1 (or a supply/positivity part)."""
+
+    name: str
+    kind: str
+    vehicles: tuple[int, ...]
+    value: float
+    y: np.ndarray | None
+    z: np.ndarray
+
+    @property
+    def violated(self) -> bool:
+        return self.value > 0.0
+
+
+def _points(rng: np.random.Generator, box: tuple[np.ndarray, np.ndarray], count: int) -> np.ndarray:
+    """``count`` points of a vehicle's box (2,): half interior, half on its faces: (count, 2)."""
+    lo, hi = np.asarray(box[0], dtype=np.float64), np.asarray(box[1], dtype=np.float64)
+    return np.concatenate([uniform(rng, lo, hi, count - count // 2), on_faces(rng, lo, hi, count // 2)])
+
+
+def sampled_parts(cert: Certificate, count: int, rng: np.random.Generator) -> list[SampledPart]:
+    """Every part of ``cert``'s compositional proof evaluated on ``count`` sampled points (per pair: ``count``
+    pairs (y, z)); falsifies, never proves.  Pair: ``g(y, z) - h(y) + q h(z)``; supply: ``-h(z)``;
+    positivity: ``(eps1 / c) ||z||_1 - W(z)`` (``verifier.compositional``'s values)."""
+    lyap = separable(cert)
+    W, h = CompiledNetwork.from_model(lyap.network), CompiledNetwork.from_model(lyap.supply)
+    out = []
+    for part in plan_parts(cert):
+        Z = _points(rng, part.box, count)
+        Y = None
+        if part.kind == "pair":
+            Y = None if part.pred is None else _points(rng, part.pred, count)
+            values = pair_values(cert, Y, Z, part.q)
+        elif part.kind == "supply":
+            values = -h(Z)[:, 0]
+        else:
+            values = part.scale * np.abs(Z).sum(axis=1) - W(Z)[:, 0]
+        k = int(np.argmax(values))
+        out.append(SampledPart(part.name, part.kind, part.vehicles, float(values[k]),
+                               None if Y is None else Y[k].copy(), Z[k].copy()))
+    return out
+
+
 def weights_from_decays(vehicles: int, groups: dict[tuple[int, ...], float], margin: float) -> np.ndarray:
     """``c_1 = 1``, ``c_{i+1} = (1 - margin) Q_i c_i`` with ``Q_i`` the decay of vehicle i's group."""
     Q = np.zeros(vehicles)
@@ -127,6 +176,25 @@ def positivity_eps1(doc: dict, options: VerifyOptions | None = None, margin: flo
             lo, hi = (s, hi) if res.status is Status.VERIFIED else (lo, s)
         best = min(best, lo * float(c[np.asarray(part.vehicles) - 1].min()))
     return float(margin * best)
+
+
+def sampled_eps1(doc: dict, count: int, rng: np.random.Generator, margin: float = 0.5) -> float:
+    """``margin`` times the smallest sampled ``c_i W(z) / ||z||_1`` over the vehicles' boxes (``count``
+    points each, half on the faces): an estimate for an unverified document, never a proven eps1; 0 when a
+    sampled ``W(z) <= 0``."""
+    cert = Certificate.model_validate(doc)
+    lyap = separable(cert)
+    W = CompiledNetwork.from_model(lyap.network)
+    c = np.asarray(lyap.weights, dtype=np.float64)
+    best = np.inf
+    for part in plan_parts(cert):
+        if part.kind != "positivity":
+            continue
+        Z = _points(rng, part.box, count)
+        Z = Z[np.abs(Z).sum(axis=1) > 0]
+        ratio = float(np.min(W(Z)[:, 0] / np.abs(Z).sum(axis=1)))
+        best = min(best, ratio * float(c[np.asarray(part.vehicles) - 1].min()))
+    return float(max(margin * best, 0.0))
 
 
 def search_modes(k: tuple[float, float], clamp: float | None, box: tuple[list[float], list[float]], eps2: float,

@@ -2,8 +2,8 @@
 certificate (issue 13), with the pair MILPs as the oracle.
 
 Training does not depend on N: the pair conditions involve one vehicle and its predecessor, so the
-oracle is asked about a 3-vehicle probe (its parts are the three pair MILPs of the paper's box: vehicle
-1, vehicle 2, the followers) and the final certificate is written for ``--vehicles`` N.
+oracle is asked about a 4-vehicle probe (its parts are every distinct pair MILP of the paper's box:
+vehicle 1, vehicle 2, the followers) and the final certificate is written for ``--vehicles`` N.
 
 Per episode:
 
@@ -12,10 +12,18 @@ Per episode:
    platoon (plus the extra terms of ``learner.extra_terms``, e.g. a long-platoon guide);
 2. the probe certificate with weights ``c_{i+1} = q_i c_i`` (``q = --decay`` for the followers,
    ``--lead-decay`` for vehicles 1 and 2) goes to the oracle
-   (in-process or ``--verifier-url``; ``verifier.compositional``);
+   (in-process or ``--verifier-url``; ``verifier.compositional``); with ``--no-verify`` instead every part
+   of its proof is sampled in float64 (``trainer.separable.sampled_parts``: falsifies, never proves);
 3. verified: certify the largest decays by bisection (``trainer.separable.certified_decay``) and write
-   ``DIR/checkpoint.json`` for N vehicles; otherwise the worst points (y, z) of the failed parts, and a
-   neighbourhood of each, go to D.
+   ``DIR/checkpoint.json`` for N vehicles; otherwise the worst points (y, z) of the failed pair parts
+   (MILP or sampled), and a neighbourhood of each, go to D.
+
+After every episode a row goes to ``DIR/history.csv`` (the monolithic form's columns: ``pos``/``dec`` are
+the probe's positivity and decrease conditions) and the state to ``DIR/state.pt``
+(``trainer.separable_state``), so ``--resume`` continues the run and, with the same seed, gives the
+weights an uninterrupted run gives.  When the episodes run out without a proof (always, with
+``--no-verify``), the last networks are written with ``metadata.verified = false`` and
+``metadata.checks`` saying what was and was not checked.
 
 The pair loss at a point (y, z) is ``relu(g(y, z) - h(y) + q h(z) + margin ||(y, z)||_1) / ||(y, z)||_1``
 with ``g(y, z) = W(A z + B (pi(y) - pi(z))) - (1 - eps2) W(z)`` (vehicle 1: y = 0 and h(y) = 0).
@@ -25,8 +33,10 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -35,17 +45,29 @@ from torch import nn
 from trainer.checkpoint import prepare_run_dir, write_checkpoint
 from trainer.config import TrainConfig
 from trainer.dynamics import PlatoonDynamics
+from trainer.history import EpisodeRecord, append_row, plot, truncate
 from trainer.learner import extra_terms, tensor
 from trainer.linear_init import controller_layers, lyapunov_layers
 from trainer.losses import guide_loss
 from trainer.models import DTYPE, ControllerNet, LeakyMLP, build_controller
-from trainer.oracle import Oracle
-from trainer.separable import certified_decay, positivity_eps1, separable_doc, weights_from_decays
+from trainer.oracle import Oracle, VerifierAnswer
+from trainer.outcome import CheckStatus, ConditionOutcome
+from trainer.separable import (
+    SampledPart,
+    certified_decay,
+    positivity_eps1,
+    sampled_eps1,
+    sampled_parts,
+    separable_doc,
+    weights_from_decays,
+)
+from trainer.separable_state import FORM, load_separable_state
+from trainer.state import save_state
 from verifier.certificate import Certificate, certificate_to_json
 from verifier.compositional import plan_parts
 from verifier.known_cases import modal_transform
 from verifier.options import VerifyOptions
-from verifier.results import Status
+from verifier.results import Status, VerificationReport
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +76,11 @@ PROBE_VEHICLES = 4
 followers' pair, at the trained decay) and vehicle 4 (the last, q = 0): every distinct pair MILP."""
 FOLLOWER = 3
 """The probe vehicle whose pair MILP stands for vehicles 3..N of the N-vehicle certificate."""
+HISTORY_FILE = "history.csv"
+SAMPLE_SEED = 100003
+"""The sampled checks of episode k draw from ``default_rng(seed * SAMPLE_SEED + k)`` (not the training RNG)."""
+
+ProgressFn = Callable[[EpisodeRecord], None]
 
 
 class SeparableV(nn.Module):
@@ -108,16 +135,36 @@ def vehicle_boxes(cfg: TrainConfig) -> tuple[tuple[np.ndarray, np.ndarray], tupl
     return (lo[:2], hi[:2]), b2
 
 
+@dataclass(frozen=True)
+class SeparableResult:
+    """``certified``: the N-vehicle certificate in ``checkpoint`` is verified; ``episodes``: episodes run
+    (resumed ones included); ``wall_s``: their wall seconds; ``checkpoint``: the file last written
+    (``checkpoint.json``, or ``checkpoint.unverified.json`` beside a verified one)."""
+
+    certified: bool
+    episodes: int
+    wall_s: float
+    checkpoint: Path | None
+
+
 class SeparableTrainer:
-    """One separable training run in ``out_dir`` (see the module doc)."""
+    """One separable training run in ``out_dir`` (see the module doc); ``oracle`` None: ``--no-verify``
+    (sampled checks only, nothing claimed).  ``overwrite``: a fresh run may replace another run's files
+    (never a verified ``checkpoint.json`` by an unverified one); ``progress``: called with each episode's
+    ``EpisodeRecord`` (the CLI's ``ProgressDisplay``)."""
 
     def __init__(self, cfg: TrainConfig, oracle: Oracle | None, out_dir: Path, command: str = "",
-                 overwrite: bool = False):
-        if oracle is None:
-            raise ValueError("the separable form trains against the pair MILPs: --no-verify is not supported")
+                 overwrite: bool = False, progress: ProgressFn | None = None):
+        if cfg.nets.lyapunov_form != "separable":
+            raise ValueError(f"the separable trainer needs --lyapunov-form separable, not {cfg.nets.lyapunov_form}")
         self.cfg, self.oracle, self.out_dir, self.command = cfg, oracle, Path(out_dir), command
-        self.overwrite = overwrite
+        self.overwrite, self.progress = overwrite, progress
+        self.episode, self.elapsed_s = 0, 0.0
+        self.done = False  # the probe was proven and the N-vehicle certificate written
         self.final_verified = False
+        self.checkpoint: Path | None = None
+        self.last_parts: dict[str, str] = {}  # the latest probe answer: part name -> status
+        self.last_guide = 0.0
         self.lead_decay = cfg.separable.decay if cfg.separable.lead_decay is None else cfg.separable.lead_decay
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
@@ -134,6 +181,53 @@ class SeparableTrainer:
         self.opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.losses.weight_decay)
         self.B1, self.B = vehicle_boxes(cfg)
         self.D: list[np.ndarray] = []  # (4,) points (y, z); y = nan for vehicle 1
+
+    # -- the state file -----------------------------------------------------------------------------
+    @classmethod
+    def resume(cls, out_dir: Path, oracle: Oracle | None, command: str = "", progress: ProgressFn | None = None,
+               config: TrainConfig | None = None) -> SeparableTrainer:
+        """The run of ``out_dir/state.pt`` (``trainer.separable_state``), with its saved configuration or
+        ``config`` (the CLI's: other ``--episodes`` or verifier options); history rows past the saved
+        episode are dropped.  FileNotFoundError / ValueError (one line) for a missing, unreadable or
+        monolithic state."""
+        out_dir = Path(out_dir)
+        data = load_separable_state(out_dir)
+        try:
+            saved = TrainConfig.from_dict(data["config"])
+        except (TypeError, ValueError, KeyError) as exc:
+            raise ValueError(f"{out_dir / 'state.pt'}: its configuration cannot be read ({exc})") from None
+        trainer = cls(saved if config is None else config, oracle, out_dir, command, progress=progress)
+        trainer._restore(data)
+        truncate(out_dir / HISTORY_FILE, trainer.episode)
+        log.info("resumed %s at episode %d (%d points in D)", out_dir, trainer.episode, len(trainer.D))
+        return trainer
+
+    def state(self) -> dict[str, Any]:
+        """The ``state.pt`` layout of ``trainer.separable_state``."""
+        return {
+            "form": FORM, "config": self.cfg.as_dict(), "W": self.V.state_dict(), "pi": self.pi.state_dict(),
+            "opt": self.opt.state_dict(), "episode": self.episode, "elapsed_s": self.elapsed_s,
+            "D": [p.tolist() for p in self.D], "np_rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(), "done": self.done, "final_verified": self.final_verified,
+            "checkpoint": None if self.checkpoint is None else self.checkpoint.name,
+        }
+
+    def _restore(self, data: dict[str, Any]) -> None:
+        """Inverse of ``state`` (networks, optimiser, D, both RNGs, bookkeeping)."""
+        try:
+            self.V.load_state_dict(data["W"])
+            self.pi.load_state_dict(data["pi"])
+            self.opt.load_state_dict(data["opt"])
+            self.rng.bit_generator.state = data["np_rng"]
+            torch.set_rng_state(data["torch_rng"])
+        except (RuntimeError, ValueError, TypeError, KeyError) as exc:
+            reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise ValueError(f"{self.out_dir / 'state.pt'}: the saved networks do not fit its configuration "
+                             f"({reason})") from None
+        self.episode, self.elapsed_s = int(data["episode"]), float(data["elapsed_s"])
+        self.D = [np.asarray(p, dtype=np.float64) for p in data["D"]]
+        self.done, self.final_verified = bool(data["done"]), bool(data["final_verified"])
+        self.checkpoint = None if data["checkpoint"] is None else self.out_dir / data["checkpoint"]
 
     # -- losses -------------------------------------------------------------------------------------
     def pair_values(self, Y: torch.Tensor | None, Z: torch.Tensor, q: float) -> torch.Tensor:
@@ -174,10 +268,13 @@ class SeparableTrainer:
         total = total + (torch.relu(-self.V.supply(zs)) / norm).mean()
         total = total + (torch.relu(self.cfg.eps1 * norm - self.V.w(zs)) / norm).mean()
         lc = self.cfg.losses
+        self.last_guide = 0.0
         if lc.guide_weight > 0:
             lo, hi = np.asarray(self.cfg.box_lower), np.asarray(self.cfg.box_upper)
             X = tensor(rng.uniform(lo, hi, (8, lo.size)))
-            total = total + lc.guide_weight * guide_loss(self.pi, self.dyn, X, lc)
+            guide = lc.guide_weight * guide_loss(self.pi, self.dyn, X, lc)
+            self.last_guide = float(guide)
+            total = total + guide
         for term in self.extra:
             total = total + term(self.nets)  # type: ignore[arg-type]
         return total
@@ -195,62 +292,131 @@ class SeparableTrainer:
         box = (list(self.B1[0]) + list(self.B[0]), list(self.B1[1]) + list(self.B[1]))
         return separable_doc(vehicles, w_layers, h_layers, weights, controller, box, eps1, self.cfg.eps2, slope=act)
 
-    def _absorb(self, report) -> int:
-        """Worst points of failed parts (and neighbourhoods) into D; returns how many parts failed."""
-        failed = 0
-        worst: list[str] = []
-        width = np.concatenate([self.B[1] - self.B[0]] * 2)
-        for cond in report.conditions.values():
-            for part in cond.parts or []:
-                if part.status is Status.VERIFIED or part.worst_z is None or part.kind != "pair":
-                    continue
-                failed += 1
-                worst.append(f"{part.name}: {part.worst_value:.3g}")
-                y = [np.nan, np.nan] if part.worst_y is None else part.worst_y
-                p = np.asarray(list(y) + list(part.worst_z))
-                self.D.append(p)
-                for _ in range(self.cfg.neighbourhood):
-                    jitter = p + self.rng.uniform(-1, 1, 4) * self.cfg.neighbourhood_radius * width
-                    self.D.append(jitter)
-        self.D = self.D[-self.cfg.dataset_max:]
-        if worst:
-            log.info("worst values of the failed pair MILPs: %s", "; ".join(worst))
-        return failed
-
-    def run(self) -> tuple[bool, Path | None]:
-        """Train until the probe is verified or ``episodes`` run out; returns (certified, checkpoint)."""
-        cfg, sep = self.cfg, self.cfg.separable
-        started = time.perf_counter()
-        prepare_run_dir(self.out_dir, self.overwrite)
-        probe_c = self.probe_weights()
-        for episode in range(1, cfg.episodes + 1):
-            steps = 0 if episode == 1 else cfg.inner_steps
-            for _ in range(steps):
-                self.opt.zero_grad()
-                loss = self.loss(cfg.batch // 4)
-                loss.backward()
-                self.opt.step()
-            doc = self.document(PROBE_VEHICLES, probe_c, cfg.eps1 * float(probe_c[-1]) * 1e-3)
-            answer = self.oracle.verify(Certificate.model_validate(doc))
-            if answer.report is None:
-                log.warning("episode %d: the oracle gave no answer (%s)", episode, answer.error)
-                continue
-            dec = answer.report.conditions.get("decrease")
-            if dec is not None and dec.status is Status.VERIFIED:
-                log.info("episode %d: pair conditions proven at q = %g (%.1f s)", episode, sep.decay,
-                         time.perf_counter() - started)
-                path = self._final(episode, time.perf_counter() - started)
-                return self.final_verified, path
-            failed = self._absorb(answer.report)
-            log.info("episode %d: %d pair MILPs failed; D has %d points (%.1f s)", episode, failed, len(self.D),
-                     time.perf_counter() - started)
-        return False, None
 
     def probe_weights(self) -> np.ndarray:
         """``c`` of the probe: ``q_1 = q_2 = lead_decay``, ``q_3 = decay``."""
         ql, q = self.lead_decay, self.cfg.separable.decay
         return np.array([1.0, ql, ql * ql, ql * ql * q])
 
+    # -- an episode ---------------------------------------------------------------------------------
+    def _add_point(self, y: np.ndarray | None, z: np.ndarray) -> None:
+        """A pair counterexample (y None: vehicle 1) and ``neighbourhood`` jittered copies into D."""
+        p = np.asarray(([np.nan, np.nan] if y is None else list(y)) + list(z), dtype=np.float64)
+        width = np.concatenate([self.B[1] - self.B[0]] * 2)
+        self.D.append(p)
+        for _ in range(self.cfg.neighbourhood):
+            self.D.append(p + self.rng.uniform(-1, 1, 4) * self.cfg.neighbourhood_radius * width)
+
+    def _absorb(self, report: VerificationReport) -> int:
+        """Worst points of failed pair parts (and neighbourhoods) into D; returns how many parts failed."""
+        failed = 0
+        worst: list[str] = []
+        self.last_parts = {}
+        for cond in report.conditions.values():
+            for part in cond.parts or []:
+                self.last_parts[part.name] = part.status.value
+                if part.status is Status.VERIFIED or part.worst_z is None or part.kind != "pair":
+                    continue
+                failed += 1
+                worst.append(f"{part.name}: {part.worst_value:.3g}")
+                self._add_point(part.worst_y, np.asarray(part.worst_z))
+        self.D = self.D[-self.cfg.dataset_max:]
+        if worst:
+            log.debug("worst values of the failed pair MILPs: %s", "; ".join(worst))
+        return failed
+
+    def _sampled(self, cert: Certificate) -> tuple[ConditionOutcome, ConditionOutcome, str]:
+        """``--no-verify``: every part of the probe's proof sampled in float64; the violating pair points
+        go to D.  (positivity, decrease) outcomes (``skipped``, with the worst sampled values) and a note."""
+        rng = np.random.default_rng(self.cfg.seed * SAMPLE_SEED + self.episode)
+        parts = sampled_parts(cert, self.cfg.sampled_checks, rng)
+        for p in parts:
+            if p.kind == "pair" and p.violated:
+                self._add_point(p.y, p.z)
+        self.D = self.D[-self.cfg.dataset_max:]
+        bad = [p.name for p in parts if p.violated]
+        pos = max(p.value for p in parts if p.kind == "positivity")
+        dec = max(p.value for p in parts if p.kind != "positivity")
+        note = "no verifier: sampled " + (f"violations in {', '.join(bad)}" if bad else "check passed")
+        return ConditionOutcome(CheckStatus.SKIPPED, pos), ConditionOutcome(CheckStatus.SKIPPED, dec), note
+
+    def run_episode(self) -> EpisodeRecord:
+        """One episode (module doc): train, check the probe, absorb its counterexamples or certify."""
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        self.episode += 1
+        losses, guides = [], []
+        for _ in range(0 if self.episode == 1 else cfg.inner_steps):
+            self.opt.zero_grad()
+            loss = self.loss(cfg.batch // 4)
+            loss.backward()
+            self.opt.step()
+            losses.append(float(loss))
+            guides.append(self.last_guide)
+        train_s = time.perf_counter() - t0
+        probe_c = self.probe_weights()
+        cert = Certificate.model_validate(self.document(PROBE_VEHICLES, probe_c, cfg.eps1 * float(probe_c[-1]) * 1e-3))
+        verifier_s, verified = 0.0, False
+        if self.oracle is None:
+            pos, dec, note = self._sampled(cert)
+        else:
+            answer = self.oracle.verify(cert)
+            pos, dec, note, verified = self._answered(answer, t0)
+            verifier_s = answer.elapsed_s
+        self.elapsed_s += time.perf_counter() - t0
+        log.debug("episode %d: %s; D has %d points", self.episode, note, len(self.D))
+        return EpisodeRecord(
+            episode=self.episode, box_scale=1.0, start="pairs", steps=len(losses),
+            loss_v=float(np.mean(losses)) if losses else 0.0, loss_pi=float(np.mean(guides)) if guides else 0.0,
+            dataset=len(self.D), pos_status=str(pos.status), pos_violation=pos.violation, pos_bound=pos.bound,
+            dec_status=str(dec.status), dec_violation=dec.violation, dec_bound=dec.bound, verified=verified,
+            verifier_s=round(verifier_s, 3), train_s=round(train_s, 3), wall_s=round(self.elapsed_s, 3), note=note,
+        )
+
+    def _answered(self, answer: VerifierAnswer, t0: float) -> tuple[ConditionOutcome, ConditionOutcome, str, bool]:
+        """The oracle's answer on the probe: absorb its counterexamples, or (decrease proven) write the
+        N-vehicle certificate.  (positivity, decrease, note, verified)."""
+        if answer.report is None:
+            none = ConditionOutcome(CheckStatus.UNAVAILABLE)
+            log.warning("episode %d: the oracle gave no answer (%s)", self.episode, answer.error)
+            return none, none, f"the oracle gave no answer ({answer.error[:200]})", False
+        conds = answer.report.conditions
+        pos = ConditionOutcome.from_result(conds.get("positivity"))
+        dec = ConditionOutcome.from_result(conds.get("decrease"))
+        if dec.status is Status.VERIFIED:
+            q = self.cfg.separable.decay
+            log.info("episode %d: pair conditions proven at q = %g (%.1f s)", self.episode, q,
+                     self.elapsed_s + time.perf_counter() - t0)
+            self.checkpoint = self._final(self.episode, self.elapsed_s + time.perf_counter() - t0)
+            self.done = True
+            what = "verified" if self.final_verified else "NOT verified"
+            return pos, dec, f"pair conditions proven at q = {q:g}; the {self.cfg.vehicles}-vehicle certificate " \
+                             f"{what}", True
+        failed = self._absorb(answer.report)
+        return pos, dec, f"{failed} pair MILPs failed", False
+
+    # -- the outer loop -----------------------------------------------------------------------------
+    def run(self) -> SeparableResult:
+        """Episodes until the probe is proven or ``episodes`` have run (a resumed run goes on from its
+        saved episode; a finished one stops at once); then the unverified last networks if no proof."""
+        history = self.out_dir / HISTORY_FILE
+        if self.episode == 0:
+            prepare_run_dir(self.out_dir, self.overwrite)
+        while not self.done and self.episode < self.cfg.episodes:
+            record = self.run_episode()
+            append_row(history, record)
+            save_state(self.out_dir, self.state())
+            if self.progress is not None:
+                self.progress(record)
+        if not self.done:
+            self.checkpoint = self._write_unverified()
+        try:
+            plot(history, self.out_dir / "verification.png")
+        except Exception:  # the figure is a convenience; never lose a run over it
+            log.exception("could not draw verification.png")
+        return SeparableResult(self.done and self.final_verified, self.episode, self.elapsed_s, self.checkpoint)
+
+    # -- the N-vehicle certificate ---------------------------------------------------------------
     def _final(self, episode: int, wall_s: float) -> Path:
         """Write the N-vehicle certificate at the trained decays (just proven), then certify larger decays
         by bisection from them (8 steps per pair group) and write it again with them."""
@@ -286,3 +452,43 @@ class SeparableTrainer:
         if not answer.verified:
             log.warning("the %d-vehicle certificate was not verified (%s)", cfg.vehicles, answer.error or "see report")
         return write_checkpoint(self.out_dir, certificate_to_json(Certificate.model_validate(doc)), answer.verified)
+
+    def _write_unverified(self) -> Path:
+        """The last networks as the N-vehicle certificate, ``metadata.verified = false``: weights from the
+        trained decays (``c_{i+1} = q_i c_i``, nothing certified), eps1 at half the sampled positivity limit,
+        and ``metadata.checks`` saying what was checked (sampled values of every part of the proof, the
+        probe's last MILP answers if any) and what was not (no MILP proved anything for this file)."""
+        cfg = self.cfg
+        groups = {(i,): (self.lead_decay if i < FOLLOWER else cfg.separable.decay) for i in range(1, cfg.vehicles + 1)}
+        c = weights_from_decays(cfg.vehicles, groups, 0.0)
+        doc = self.document(cfg.vehicles, c, 0.0)
+        rng = np.random.default_rng(cfg.seed * SAMPLE_SEED)
+        doc["eps1"] = sampled_eps1(doc, cfg.sampled_checks, rng)
+        parts: list[SampledPart] = sampled_parts(Certificate.model_validate(doc), cfg.sampled_checks, rng)
+        if self.oracle is None:
+            milp = "none: --no-verify (no MILP was solved; nothing is proven)"
+        elif self.last_parts:
+            milp = (f"the {PROBE_VEHICLES}-vehicle probe's parts at episode {self.episode} (not all proven): "
+                    + ", ".join(f"{name} {status}" for name, status in self.last_parts.items())
+                    + f"; this {cfg.vehicles}-vehicle certificate was not given to the verifier")
+        else:
+            milp = "none: the oracle gave no answer (nothing is proven)"
+        doc["metadata"] = {
+            "trainer": {"command": self.command, "config": cfg.as_dict(), "episode": self.episode,
+                        "wall_time_s": self.elapsed_s},
+            "separable": {"trained_decays": {"lead_decay": self.lead_decay, "decay": cfg.separable.decay},
+                          "margin": 0.0},
+            "checks": {
+                "milp": milp,
+                "sampled": {"points_per_part": cfg.sampled_checks,
+                            "worst_values": {p.name: p.value for p in parts},
+                            "violated": [p.name for p in parts if p.violated]},
+                "eps1": "half the smallest sampled c_i W(z) / ||z||_1 (sampled, not proven)",
+                "not_checked": "the claim itself: sampled values <= 0 prove nothing; verify this file with "
+                               "python -m verifier verify",
+            },
+            "verified": False,
+        }
+        path = write_checkpoint(self.out_dir, certificate_to_json(Certificate.model_validate(doc)), verified=False)
+        log.info("wrote %s (unverified: %s)", path, "sampled checks only" if self.oracle is None else "no proof")
+        return path

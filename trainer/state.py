@@ -90,7 +90,10 @@ class TrainState:
         }
 
     def load(self, data: dict[str, Any], networks: Networks, opt: torch.optim.Optimizer) -> None:
-        """Restore from ``to_dict``'s layout (the networks, the optimiser and torch's RNG too)."""
+        """Restore from ``to_dict``'s layout (the networks, the optimiser and torch's RNG too); ValueError
+        for a state of the separable form (``trainer.separable_state``)."""
+        if "form" in data:
+            raise ValueError(f"the state is of the {data['form']} form, not of the monolithic one")
         networks.V.load_state_dict(data["V"])
         networks.pi.load_state_dict(data["pi"])
         opt.load_state_dict(data["opt"])
@@ -118,8 +121,15 @@ def save_state(out_dir: Path, state: dict[str, Any]) -> Path:
 
 
 def load_state(out_dir: Path) -> dict[str, Any]:
-    """Read ``out_dir/state.pt`` (FileNotFoundError naming the path when there is none)."""
-    path = out_dir / STATE_FILE
+    """Read ``out_dir/state.pt``: FileNotFoundError naming the path when there is none, ValueError (one
+    line) when it is not a state file (truncated, corrupt, another file) or holds no configuration."""
+    path = Path(out_dir) / STATE_FILE
     if not path.exists():
         raise FileNotFoundError(f"no resumable state at {path}")
-    return torch.load(path, weights_only=False)
+    try:
+        data = torch.load(path, weights_only=False)
+    except Exception as exc:  # torch.load raises pickle, zip, EOF and runtime errors alike
+        raise ValueError(f"{path} is not a readable state file ({type(exc).__name__}: {exc})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("config"), dict):
+        raise ValueError(f"{path} is not a training state (no saved configuration)")
+    return data
