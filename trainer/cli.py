@@ -38,8 +38,9 @@ from trainer.linear_init import critically_damped_gains
 from trainer.loop import Trainer
 from trainer.oracle import build_oracle
 from trainer.progress import ProgressDisplay
+from trainer.separable_state import state_form
 from trainer.separable_train import SeparableTrainer
-from trainer.state import load_state
+from trainer.state import STATE_FILE, load_state
 
 DEFAULT_VEHICLES = 2
 EXIT_PAUSED = 4
@@ -294,12 +295,28 @@ def resumed_config(args: argparse.Namespace) -> TrainConfig:
     if args.config is not None:
         raise ValueError("--resume continues the saved configuration; it takes no --config")
     given = _given(args)
+    form = given.pop("nets.lyapunov_form", None)  # allowed when it names the saved form
     fixed = sorted(dest for dest in given if dest not in RESUMABLE)
     if fixed:
         raise ValueError(
             f"--resume continues the saved configuration; these options cannot change it: {', '.join(fixed)}"
         )
-    saved = TrainConfig.from_dict(load_state(args.out)["config"])
+    state = load_state(args.out)
+    try:
+        saved = TrainConfig.from_dict(state["config"])
+    except (TypeError, ValueError, KeyError) as exc:
+        raise ValueError(f"{args.out / STATE_FILE}: its saved configuration cannot be read ({exc})") from None
+    if form is not None and form != saved.nets.lyapunov_form:
+        raise ValueError(
+            f"{args.out / STATE_FILE} is the state of a --lyapunov-form {saved.nets.lyapunov_form} run, not {form}: "
+            "--resume continues it as saved; start a new run with --overwrite"
+        )
+    written_by = state_form(state)
+    if (written_by == "separable") != (saved.nets.lyapunov_form == "separable"):
+        raise ValueError(
+            f"{args.out / STATE_FILE} is a {written_by} state but its configuration says --lyapunov-form "
+            f"{saved.nets.lyapunov_form}: the file is damaged; start a new run with --overwrite"
+        )
     oracle = {name.partition(".")[2]: v for name, v in given.items() if name.startswith("oracle.")}
     top = {k: v for k, v in given.items() if "." not in k}
     return replace(saved, **top, oracle=replace(saved.oracle, **oracle))

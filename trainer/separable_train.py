@@ -273,7 +273,7 @@ class SeparableTrainer:
             lo, hi = np.asarray(self.cfg.box_lower), np.asarray(self.cfg.box_upper)
             X = tensor(rng.uniform(lo, hi, (8, lo.size)))
             guide = lc.guide_weight * guide_loss(self.pi, self.dyn, X, lc)
-            self.last_guide = float(guide)
+            self.last_guide = float(guide.detach())
             total = total + guide
         for term in self.extra:
             total = total + term(self.nets)  # type: ignore[arg-type]
@@ -351,7 +351,7 @@ class SeparableTrainer:
             loss = self.loss(cfg.batch // 4)
             loss.backward()
             self.opt.step()
-            losses.append(float(loss))
+            losses.append(float(loss.detach()))
             guides.append(self.last_guide)
         train_s = time.perf_counter() - t0
         probe_c = self.probe_weights()
