@@ -159,7 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, required=True, help="run directory (required)")
     start = run.add_mutually_exclusive_group()
     start.add_argument(
-        "--resume", action="store_true", help="continue the run in --out from its state.pt (default: off)"
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its state.pt, either --lyapunov-form (default: off)",
     )
     start.add_argument(
         "--overwrite",
@@ -333,8 +335,9 @@ def _command(argv: list[str]) -> str:
     return "python -m trainer " + shlex.join(shown)
 
 
-def _separable(config: TrainConfig, oracle: Any, args: argparse.Namespace, command: str,
-               display: ProgressDisplay | None) -> int:
+def _separable(
+    config: TrainConfig, oracle: Any, args: argparse.Namespace, command: str, display: ProgressDisplay | None
+) -> int:
     """The separable form's own loop (``trainer.separable_train``): exit 0 when certified (with
     --no-verify: when the episodes ran), 3 when not, 2 on a refused run directory or state."""
     try:

@@ -191,7 +191,10 @@ class TrainConfig:
     )
     rollback_lr_factor: float = opt(0.5, "learning-rate factor at a rollback (floor: lr/64)", group="curriculum")
     verify: bool = opt(
-        True, "ask the verifier (off: guide loss and sampled checks only, nothing claimed)", group="verifier"
+        True,
+        "ask the verifier (off: guide loss and sampled checks only, nothing claimed; the separable form samples "
+        "every pair, supply and positivity part in float64 and writes metadata.verified = false)",
+        group="verifier",
     )
     nets: NetworkConfig = field(default_factory=NetworkConfig)
     losses: LossConfig = field(default_factory=LossConfig)

@@ -78,6 +78,10 @@ def test_separable_run_writes_a_verified_certificate(tmp_path):
     assert all(p.status is Status.VERIFIED for c in report.conditions.values() for p in c.parts)
     assert "--lyapunov-form separable" in cert.metadata["trainer"]["command"]
     assert json.loads((out / "checkpoint.json").read_text())["lyapunov"]["weights"][0] == 1.0
+    # the state says the run is done: a resume stops at once, exit 0, nothing rewritten
+    before = {name: (out / name).read_text() for name in ("checkpoint.json", "history.csv")}
+    assert main(["--resume", "--episodes", "5", "--out", str(out), "--quiet"]) == 0
+    assert {name: (out / name).read_text() for name in before} == before
 
 
 def test_paper_box_pairs_hold_at_small_q_only():
