@@ -11,7 +11,8 @@ The same file name and atomic write as the monolithic form's ``trainer.state`` (
 * ``np_rng``, ``torch_rng``: both generators' states, so a resumed run draws what an uninterrupted one
   would have drawn;
 * ``done``: the probe was proven and the N-vehicle certificate written (a resumed run stops at once);
-  ``final_verified``: that certificate's ``metadata.verified``; ``checkpoint``: the file last written.
+  ``final_verified``: that certificate's ``metadata.verified``; ``checkpoint``: the file last written;
+  ``last_parts``: the latest probe answer's part statuses (``{name: status}``, for the metadata).
 
 It is written after every episode, so an interrupted run loses at most the episode in progress.
 """

@@ -209,7 +209,7 @@ class SeparableTrainer:
             "opt": self.opt.state_dict(), "episode": self.episode, "elapsed_s": self.elapsed_s,
             "D": [p.tolist() for p in self.D], "np_rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(), "done": self.done, "final_verified": self.final_verified,
-            "checkpoint": None if self.checkpoint is None else self.checkpoint.name,
+            "checkpoint": None if self.checkpoint is None else self.checkpoint.name, "last_parts": self.last_parts,
         }
 
     def _restore(self, data: dict[str, Any]) -> None:
@@ -228,6 +228,7 @@ class SeparableTrainer:
         self.D = [np.asarray(p, dtype=np.float64) for p in data["D"]]
         self.done, self.final_verified = bool(data["done"]), bool(data["final_verified"])
         self.checkpoint = None if data["checkpoint"] is None else self.out_dir / data["checkpoint"]
+        self.last_parts = dict(data.get("last_parts", {}))
 
     # -- losses -------------------------------------------------------------------------------------
     def pair_values(self, Y: torch.Tensor | None, Z: torch.Tensor, q: float) -> torch.Tensor:
@@ -378,6 +379,7 @@ class SeparableTrainer:
         N-vehicle certificate.  (positivity, decrease, note, verified)."""
         if answer.report is None:
             none = ConditionOutcome(CheckStatus.UNAVAILABLE)
+            self.last_parts = {}
             log.warning("episode %d: the oracle gave no answer (%s)", self.episode, answer.error)
             return none, none, f"the oracle gave no answer ({answer.error[:200]})", False
         conds = answer.report.conditions
@@ -442,6 +444,7 @@ class SeparableTrainer:
         c = weights_from_decays(cfg.vehicles, groups, 0.02)
         doc = self.document(cfg.vehicles, c, 1e-9)
         doc["eps1"] = positivity_eps1(doc)
+        assert self.oracle is not None  # only a proven probe comes here
         answer = self.oracle.verify(Certificate.model_validate(doc))
         doc["metadata"] = {"trainer": {"command": self.command, "config": cfg.as_dict(), "episode": episode,
                                        "wall_time_s": wall_s},
@@ -472,7 +475,7 @@ class SeparableTrainer:
                     + ", ".join(f"{name} {status}" for name, status in self.last_parts.items())
                     + f"; this {cfg.vehicles}-vehicle certificate was not given to the verifier")
         else:
-            milp = "none: the oracle gave no answer (nothing is proven)"
+            milp = "none: the last probe got no answer from the verifier (nothing is proven)"
         doc["metadata"] = {
             "trainer": {"command": self.command, "config": cfg.as_dict(), "episode": self.episode,
                         "wall_time_s": self.elapsed_s},

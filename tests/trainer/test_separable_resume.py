@@ -35,7 +35,7 @@ checks fail, D fills and the networks move."""
 def _config(**top) -> TrainConfig:
     lo, hi = uniform_box(5, 0.3)
     base = dict(vehicles=5, box_lower=tuple(lo), box_upper=tuple(hi), eps2=0.005, episodes=3, inner_steps=3,
-                batch=32, sampled_checks=256, neighbourhood=4,
+                batch=32, sampled_checks=256, neighbourhood=4, verify=False,
                 nets=NetworkConfig(lyapunov_form="separable", gains=(1.2, 8.0), u_max=5.0, hidden=4,
                                    lyapunov_hidden=4),
                 losses=LossConfig(guide_weight=0.01), separable=SeparableConfig(decay=0.95, supply_hidden=4))
@@ -181,7 +181,8 @@ def test_a_finished_run_resumed_stops_at_once(tmp_path, capsys):
     state["done"], state["final_verified"] = True, True  # as a proven run leaves it
     torch.save(state, out / STATE_FILE)
     before = (out / "history.csv").read_text()
-    assert main(["--resume", "--episodes", "5", "--out", str(out), "--quiet"]) == 0
+    # --lyapunov-form may be given when it names the saved form
+    assert main(["--resume", "--lyapunov-form", "separable", "--episodes", "5", "--out", str(out), "--quiet"]) == 0
     assert (out / "history.csv").read_text() == before
 
 
