@@ -161,7 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
     start.add_argument(
         "--resume",
         action="store_true",
-        help="continue the run in --out from its state.pt, either --lyapunov-form (default: off)",
+        help="continue the run in --out from its state.pt (either --lyapunov-form) (default: off)",
     )
     start.add_argument(
         "--overwrite",

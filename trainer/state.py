@@ -129,7 +129,8 @@ def load_state(out_dir: Path) -> dict[str, Any]:
     try:
         data = torch.load(path, weights_only=False)
     except Exception as exc:  # torch.load raises pickle, zip, EOF and runtime errors alike
-        raise ValueError(f"{path} is not a readable state file ({type(exc).__name__}: {exc})") from None
+        reason = (str(exc).splitlines() or [""])[0]
+        raise ValueError(f"{path} is not a readable state file ({type(exc).__name__}: {reason})") from None
     if not isinstance(data, dict) or not isinstance(data.get("config"), dict):
         raise ValueError(f"{path} is not a training state (no saved configuration)")
     return data
