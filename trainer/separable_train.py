@@ -62,7 +62,7 @@ from trainer.separable import (
     weights_from_decays,
 )
 from trainer.separable_state import FORM, load_separable_state
-from trainer.state import save_state
+from trainer.state import STATE_FILE, save_state
 from verifier.certificate import Certificate, certificate_to_json
 from verifier.compositional import plan_parts
 from verifier.known_cases import modal_transform
@@ -195,7 +195,7 @@ class SeparableTrainer:
         try:
             saved = TrainConfig.from_dict(data["config"])
         except (TypeError, ValueError, KeyError) as exc:
-            raise ValueError(f"{out_dir / 'state.pt'}: its configuration cannot be read ({exc})") from None
+            raise ValueError(f"{out_dir / STATE_FILE}: its configuration cannot be read ({exc})") from None
         trainer = cls(saved if config is None else config, oracle, out_dir, command, progress=progress)
         trainer._restore(data)
         truncate(out_dir / HISTORY_FILE, trainer.episode)
@@ -222,7 +222,7 @@ class SeparableTrainer:
             torch.set_rng_state(data["torch_rng"])
         except (RuntimeError, ValueError, TypeError, KeyError) as exc:
             reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise ValueError(f"{self.out_dir / 'state.pt'}: the saved networks do not fit its configuration "
+            raise ValueError(f"{self.out_dir / STATE_FILE}: the saved networks do not fit its configuration "
                              f"({reason})") from None
         self.episode, self.elapsed_s = int(data["episode"]), float(data["elapsed_s"])
         self.D = [np.asarray(p, dtype=np.float64) for p in data["D"]]

@@ -209,6 +209,11 @@ def test_resume_refuses_missing_corrupt_and_other_form_states(tmp_path, capsys):
     del state["opt"]
     torch.save(state, out / STATE_FILE)
     _refused(capsys, ["--resume", "--out", str(out)], "missing: opt")
+    # networks that do not fit the saved configuration
+    state = torch.load(_save(good, tmp_path), weights_only=False)
+    state["config"]["separable"]["supply_hidden"] = 6
+    torch.save(state, out / STATE_FILE)
+    _refused(capsys, ["--resume", "--out", str(out)], "the saved networks do not fit its configuration")
     # a separable state that says it is monolithic (form removed): damaged
     state = torch.load(_save(good, tmp_path), weights_only=False)
     del state["form"]
