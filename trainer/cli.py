@@ -38,8 +38,9 @@ from trainer.linear_init import critically_damped_gains
 from trainer.loop import Trainer
 from trainer.oracle import build_oracle
 from trainer.progress import ProgressDisplay
+from trainer.separable_state import state_form
 from trainer.separable_train import SeparableTrainer
-from trainer.state import load_state
+from trainer.state import STATE_FILE, load_state
 
 DEFAULT_VEHICLES = 2
 EXIT_PAUSED = 4
@@ -158,7 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, required=True, help="run directory (required)")
     start = run.add_mutually_exclusive_group()
     start.add_argument(
-        "--resume", action="store_true", help="continue the run in --out from its state.pt (default: off)"
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its state.pt (either --lyapunov-form) (default: off)",
     )
     start.add_argument(
         "--overwrite",
@@ -294,12 +297,28 @@ def resumed_config(args: argparse.Namespace) -> TrainConfig:
     if args.config is not None:
         raise ValueError("--resume continues the saved configuration; it takes no --config")
     given = _given(args)
+    form = given.pop("nets.lyapunov_form", None)  # allowed when it names the saved form
     fixed = sorted(dest for dest in given if dest not in RESUMABLE)
     if fixed:
         raise ValueError(
             f"--resume continues the saved configuration; these options cannot change it: {', '.join(fixed)}"
         )
-    saved = TrainConfig.from_dict(load_state(args.out)["config"])
+    state = load_state(args.out)
+    try:
+        saved = TrainConfig.from_dict(state["config"])
+    except (TypeError, ValueError, KeyError) as exc:
+        raise ValueError(f"{args.out / STATE_FILE}: its saved configuration cannot be read ({exc})") from None
+    if form is not None and form != saved.nets.lyapunov_form:
+        raise ValueError(
+            f"{args.out / STATE_FILE} is the state of a --lyapunov-form {saved.nets.lyapunov_form} run, not {form}: "
+            "--resume continues it as saved; start a new run with --overwrite"
+        )
+    written_by = state_form(state)
+    if (written_by == "separable") != (saved.nets.lyapunov_form == "separable"):
+        raise ValueError(
+            f"{args.out / STATE_FILE} is a {written_by} state but its configuration says --lyapunov-form "
+            f"{saved.nets.lyapunov_form}: the file is damaged; start a new run with --overwrite"
+        )
     oracle = {name.partition(".")[2]: v for name, v in given.items() if name.startswith("oracle.")}
     top = {k: v for k, v in given.items() if "." not in k}
     return replace(saved, **top, oracle=replace(saved.oracle, **oracle))
@@ -316,19 +335,28 @@ def _command(argv: list[str]) -> str:
     return "python -m trainer " + shlex.join(shown)
 
 
-def _separable(config: TrainConfig, oracle: Any, args: argparse.Namespace, command: str) -> int:
-    """The separable form's own loop (``trainer.separable_train``): exit 0 when certified, else 3."""
-    if args.resume:
-        print("error: --resume is not supported with --lyapunov-form separable", file=sys.stderr)
-        return 2
+def _separable(
+    config: TrainConfig, oracle: Any, args: argparse.Namespace, command: str, display: ProgressDisplay | None
+) -> int:
+    """The separable form's own loop (``trainer.separable_train``): exit 0 when certified (with
+    --no-verify: when the episodes ran), 3 when not, 2 on a refused run directory or state."""
     try:
-        trainer = SeparableTrainer(config, oracle, args.out, command, overwrite=args.overwrite)
-        certified, path = trainer.run()
-    except ValueError as exc:  # RunDirectoryError included
+        if args.resume:
+            trainer = SeparableTrainer.resume(args.out, oracle, command, display, config=config)
+        else:
+            trainer = SeparableTrainer(config, oracle, args.out, command, overwrite=args.overwrite, progress=display)
+        result = trainer.run()
+    except (ValueError, FileNotFoundError) as exc:  # RunDirectoryError included
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"separable: {'certified, ' + str(path) if certified else 'not certified'}", file=sys.stderr)
-    return 0 if certified else 3
+    finally:
+        if display is not None:
+            display.close()
+    what = "certified" if result.certified else ("unverified (--no-verify)" if oracle is None else "not certified")
+    print(f"separable: {result.episodes} episodes, {result.wall_s:.1f} s: {what}; {result.checkpoint}", file=sys.stderr)
+    if oracle is None:
+        return 0
+    return 0 if result.certified else 3
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -348,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
     display = None if args.quiet else ProgressDisplay(config.episodes)
     command = _command(argv)
     if config.nets.lyapunov_form == "separable":
-        return _separable(config, oracle, args, command)
+        return _separable(config, oracle, args, command, display)
     try:
         if args.resume:
             trainer = Trainer.resume(args.out, oracle, command, display, config=config)
