@@ -80,15 +80,16 @@ def choose_units(problem: Problem) -> Units:
     return Units(x_scale, power_of_two(v))
 
 
-def _rescaled(net: CompiledNetwork, in_scale: float, out_scale: float, Y: np.ndarray) -> CompiledNetwork:
-    """``net`` for inputs ``y = x / in_scale`` and outputs divided by ``out_scale``, every hidden neuron
+def _rescaled(net: CompiledNetwork, in_scale: float | np.ndarray, out_scale: float, Y: np.ndarray) -> CompiledNetwork:
+    """``net`` for inputs ``y = x / in_scale`` (a scalar, or one power of two per input, shape ``(in,)``)
+    and outputs divided by ``out_scale``, every hidden neuron
     rescaled by a power of two so that its pre-activation on the points ``Y`` (shape ``(b, in)``) is at
     most about 1: row i of layer k and its bias times ``r_i``, column i of layer k+1 divided by it
     (``sigma(r z) = r sigma(z)`` for r > 0).  The clamp is divided by ``out_scale`` too.  Raises
     ``ValueError`` if a weight does not map back exactly."""
     layers = net.layers
     slope = net.negative_slope
-    prev = np.full(layers[0][0].shape[1], 1.0 / in_scale)  # r_{-1}: y = x r_{-1}
+    prev = np.ones(layers[0][0].shape[1]) / np.asarray(in_scale, dtype=np.float64)  # r_{-1}: y = x r_{-1}
     out = []
     for k, (W, b) in enumerate(layers):
         if k == len(layers) - 1:
@@ -98,7 +99,7 @@ def _rescaled(net: CompiledNetwork, in_scale: float, out_scale: float, Y: np.nda
             r = np.array([1.0 / power_of_two(float(m)) if m > 0 else 1.0 for m in np.abs(z).max(axis=0)])
         Wn, bn = W * r[:, None] / prev[None, :], b * r
         if not (np.array_equal(Wn / r[:, None] * prev[None, :], W) and np.array_equal(bn / r, b)):
-            raise ValueError(f"the units x = {in_scale:g} y are not exact for this network")
+            raise ValueError(f"the units x = {np.max(in_scale):g} y are not exact for this network")
         if k < len(layers) - 1:
             zn = Y @ Wn.T + bn
             Y = np.maximum(zn, slope * zn)

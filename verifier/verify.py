@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import os
 import threading
 import time
@@ -28,6 +29,7 @@ from verifier.certificate import Certificate, SeparableLyapunov
 from verifier.claims import decrease_claim, positivity_claim, smallest_nonzero_bound
 from verifier.compositional import expand, verify_compositional
 from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, ProgressHook
+from verifier.level_set import level_set_claim, power_of_two_below, prove_level_set
 from verifier.options import CONDITIONS, Condition, ProgressCallback, VerifyOptions
 from verifier.problem import Problem
 from verifier.ray_executor import run_ray
@@ -306,13 +308,18 @@ def verify_condition(problem: Problem, condition: Condition, options: VerifyOpti
     deadline = None if search.time_limit_s is None else started + search.time_limit_s
     plan = plan_split(problem, condition, options.encoding.bounds, search.split != "none", deadline)
     tolerance = _claim_tolerance(original, condition, options, units, plan.scale, eps1_proven)
+    level_tol = max(min(claim.tolerance, 0.5 * claim.max_eps_loss * original.eps2), MIN_TOLERANCE)
     if tolerance < claim.tolerance:
         options = options.replace(tolerance=tolerance)
         claim = options.claim
+    workers = execution.workers or (os.cpu_count() or 1)
+    if _needs_level_set(original, condition, options, units, plan, eps1_proven):
+        assert eps1_proven is not None
+        return verify_level_set(original, problem, units, plan, options, eps1_proven, level_tol, found, started,
+                                workers)
     # the largest boxes first: they hold the hardest sub-problems
     boxes = sorted(plan.boxes, key=lambda b: -float(np.prod(np.maximum(b[1] - b[0], 1e-12))))
     tasks = [BoxTask(lo, hi) for lo, hi in boxes]
-    workers = execution.workers or (os.cpu_count() or 1)
     race_note = ""
     reporter = ProgressReporter(condition, started, execution.progress)
     if execution.ray_address is not None:
@@ -386,6 +393,102 @@ MIN_TOLERANCE = 1e-8
 HiGHS: ten times its ``mip_abs_gap``."""
 
 
+def verify_level_set(original: Problem, problem: Problem, units: Units, plan: SplitPlan, options: VerifyOptions,
+                     eps1_proven: float, rel_tol: float, found: AttackResult | None, started: float,
+                     workers: int) -> ConditionResult:
+    """The decrease by the level-set plan (``verifier.level_set``) on the hole ``plan.scale * region``, and by
+    today's slab plan on the slabs outside it (``plan.kind == "slabs"``); ``problem`` is ``original`` in
+    ``units``.  Verified needs both proven: the level set's relative bound <= ``level_set_tolerance``, the
+    slabs' bounds <= ``options.claim.tolerance``; any float64-confirmed violation makes it violated.
+    ``rel_tol``: the relative bound that counts as proven (the user's tolerance, at most half of
+    ``max_eps_loss * eps2``: the claim then stays within ``max_eps_loss``)."""
+    claim, condition = options.claim, "decrease"
+    deadline = None if options.search.time_limit_s is None else started + options.search.time_limit_s
+    reporter = ProgressReporter(condition, started, options.execution.progress)
+    shared = Driver(problem, condition, options, started, reporter, found)
+    if plan.kind == "slabs":
+        run_threads(shared, [BoxTask(lo, hi) for lo, hi in plan.boxes], workers)
+    eps1_n = eps1_proven * units.x_scale / units.v_scale  # exact: powers of two
+    level = power_of_two_below(math.nextafter(plan.scale * eps1_n * smallest_nonzero_bound(problem), 0.0))
+    out, why = None, ""
+    if not (claim.mode == "prove" and shared.best_violation > 0.0):
+        try:
+            out = prove_level_set(problem, plan.scale, level, options, rel_tol, deadline)
+        except ValueError as exc:
+            why = f"level-set plan not applicable: {exc}"
+    slabs = plan.kind == "slabs"
+    slab_ub = max(shared.bounds) if slabs and shared.bounds else (None if slabs else -np.inf)
+    slab_ok = not slabs or (all(shared.proven) and slab_ub is not None and slab_ub <= claim.tolerance)
+    value, point = shared.best_violation, shared.best_point
+    if out is not None and out.violation is not None and out.violation > value:
+        value, point = out.violation, out.point
+    add_ub = None  # an additive bound over the region (normalised units)
+    if out is not None and out.upper_bound is not None and slab_ub is not None and np.isfinite(slab_ub):
+        add_ub = max(slab_ub, max(out.upper_bound, 0.0) * out.v_max)
+    elif out is not None and out.upper_bound is not None and not slabs:
+        add_ub = max(out.upper_bound, 0.0) * out.v_max
+    violated = value > 0.0
+    done = not violated and out is not None and out.proven and out.upper_bound is not None and (
+        out.upper_bound <= rel_tol) and slab_ok
+    status = Status.VIOLATED if violated else (Status.VERIFIED if done else Status.UNKNOWN)
+    desc = "" if out is None else (
+        f"level-set plan on {{V = {level * units.v_scale:.3g}}} inside the homogeneous hole {plan.scale:.4g} * "
+        f"region: relative bound {out.upper_bound} <= {rel_tol:g} needed (HiGHS mip_abs_gap {MIP_ABS_GAP:g}, "
+        f"feasibility tolerance {MIP_FEASIBILITY_TOL:g}, in units where the level set is about 1 in every block; "
+        f"outer box scales {sorted(set(out.scales.tolist()))}, {out.binaries} binaries, {out.nodes} nodes)")
+    notes = [n for n in [why, *([] if out is None else out.notes), *dict.fromkeys(shared.notes)] if n]
+    if slabs:
+        desc += (f"; slabs outside the hole ({plan.reason}): bound {slab_ub:.3g} <= {claim.tolerance:g} x V's scale "
+                 f"{units.v_scale:g} needed")
+    head = {Status.VIOLATED: "a counterexample (not proven worst)", Status.VERIFIED: "proven"}.get(
+        status, "; ".join(notes) or "not proven")
+    tol_add = max(claim.tolerance if slabs else 0.0, rel_tol * (out.v_max if out is not None else 0.0))
+    result = ConditionResult(
+        status=status, mode=claim.mode, tolerance=tol_add, binaries=shared.binaries + (out.binaries if out else 0),
+        nodes=shared.nodes + (out.nodes if out else 0), subproblems=shared.solved + (out is not None),
+        bounds=options.encoding.bounds, solve_time_s=time.perf_counter() - started,
+        max_violation=None if point is None else float(value), upper_bound=add_ub,
+        counterexample=None if not violated or point is None else [float(v) for v in point],
+        worst_point=None if violated or point is None else [float(v) for v in point],
+        ran_out="time_limit" if status is Status.UNKNOWN and "time limit reached" in notes else None,
+        message=f"{head}; {desc}",
+    )
+    result = _in_units(original, condition, units, result, None)
+    if result.status is not Status.VERIFIED or out is None or out.upper_bound is None:
+        return result
+    slab_claim = None
+    if slabs and slab_ub is not None:
+        slab_claim = decrease_claim(original, slab_ub * units.v_scale, plan.scale, eps1_proven)
+    proven = level_set_claim(original, out.upper_bound, plan.scale, level * units.v_scale, slab_claim,
+                             result.upper_bound or 0.0)
+    return result.model_copy(update={"proven": proven})
+
+
+def _rate_cap(original: Problem, condition: Condition, options: VerifyOptions, units: Units, hole_scale: float,
+              eps1_proven: float | None) -> float | None:
+    """The tolerance (normalised units) that keeps the derived rate within half of ``max_eps_loss`` of the
+    stated eps (see ``_claim_tolerance``); None where no rate can be derived."""
+    r = smallest_nonzero_bound(original)
+    if original.lyapunov.has_bias or not r > 0.0:
+        return None
+    loss = 0.5 * options.claim.max_eps_loss  # half: the claim's rounding (verifier.claims) stays inside
+    if condition == "positivity":
+        return loss * original.eps1 * r / units.v_scale
+    if eps1_proven is not None and eps1_proven > 0.0 and hole_scale > 0.0:
+        return loss * original.eps2 * hole_scale * eps1_proven * r / units.v_scale
+    return None
+
+
+def _needs_level_set(original: Problem, condition: Condition, options: VerifyOptions, units: Units,
+                     plan: SplitPlan, eps1_proven: float | None) -> bool:
+    """The decrease on a homogeneous hole whose rate cap falls below ``MIN_TOLERANCE``: the face/slab plan
+    could not keep the proven eps2 within ``max_eps_loss``, the level-set plan (``verifier.level_set``) can."""
+    if condition != "decrease" or not plan.scale > 0.0 or not original.eps2 > 0.0:
+        return False
+    cap = _rate_cap(original, condition, options, units, plan.scale, eps1_proven)
+    return cap is not None and cap < MIN_TOLERANCE
+
+
 def _claim_tolerance(original: Problem, condition: Condition, options: VerifyOptions, units: Units,
                      hole_scale: float, eps1_proven: float | None) -> float:
     """The tolerance (normalised units) that keeps a verified claim within ``max_eps_loss`` of the stated one.
@@ -396,17 +499,8 @@ def _claim_tolerance(original: Problem, condition: Condition, options: VerifyOpt
     The result is the smaller of this and ``options.claim.tolerance``, never below ``MIN_TOLERANCE``;
     where no rate can be derived the tolerance is unchanged."""
     tol = options.claim.tolerance
-    r = smallest_nonzero_bound(original)
-    if original.lyapunov.has_bias or not r > 0.0:
-        return tol
-    loss = 0.5 * options.claim.max_eps_loss  # half: the claim's rounding (verifier.claims) stays inside
-    if condition == "positivity":
-        cap = loss * original.eps1 * r
-    elif eps1_proven is not None and eps1_proven > 0.0 and hole_scale > 0.0:
-        cap = loss * original.eps2 * hole_scale * eps1_proven * r
-    else:
-        return tol
-    return min(tol, max(cap / units.v_scale, MIN_TOLERANCE))
+    cap = _rate_cap(original, condition, options, units, hole_scale, eps1_proven)
+    return tol if cap is None else min(tol, max(cap, MIN_TOLERANCE))
 
 
 def _in_v_units(progress: ProgressCallback, v_scale: float) -> ProgressCallback:
@@ -493,7 +587,8 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
             if dec.proven is not None and dec.proven.hole_scale is not None and dec.upper_bound is not None:
                 # rho bounds V on the faces far better than eps1 * r: a sharper rate (verifier.claims)
                 sharper = decrease_claim(problem, dec.upper_bound, dec.proven.hole_scale, eps1_proven, roa.rho)
-                results["decrease"] = dec.model_copy(update={"proven": sharper})
+                if dec.proven.eps is None or (sharper.eps is not None and sharper.eps >= dec.proven.eps):
+                    results["decrease"] = dec.model_copy(update={"proven": sharper})
     for c in sorted(results, key=CONDITIONS.index):  # positivity first: it decides additive_ok for decrease
         positivity = results.get("positivity") if c == "decrease" else None
         additive_ok = positivity is None or positivity.status is Status.VERIFIED
