@@ -71,13 +71,16 @@ class KnownCase:
 
 
 def platoon_case(vehicles: int, holds: bool, box: float = 0.5, dt: float = 0.1, negative_slope: float = 0.1,
-                 margin: float = 2e-3, clamp: float = 100.0, v_copies: int = 1, c_copies: int = 1) -> KnownCase:
+                 margin: float = 2e-3, clamp: float = 100.0, v_copies: int = 1, c_copies: int = 1,
+                 coupling: float = 0.05) -> KnownCase:
     """A platoon with ``u_i = k^T x_i`` and ``V = ||T x||_1``; eps2 sits ``margin`` on the side ``holds``.
 
     ``clamp`` bounds u (m/s^2); it is chosen inactive on the box so the closed form applies.  V has
     ``4 N v_copies`` hidden neurons, the controller ``2 c_copies`` (same functions, more binaries).
+    ``coupling``: vehicle i's block of T is weighted ``coupling^i`` (V's values spread over
+    ``coupling^(N-1)``; see ``platoon_lyapunov_transform``).
     """
-    T = platoon_lyapunov_transform(vehicles, dt)
+    T = platoon_lyapunov_transform(vehicles, dt, coupling=coupling)
     M = platoon_closed_loop(vehicles, dt)
     rate = induced_l1(T @ M @ np.linalg.inv(T))
     pos_limit = 1.0 / induced_l1(np.linalg.inv(T))
@@ -97,6 +100,8 @@ def platoon_case(vehicles: int, holds: bool, box: float = 0.5, dt: float = 0.1, 
     name = f"platoon-N{vehicles}-{'holds' if holds else 'fails'}"
     if v_copies > 1 or c_copies > 1:
         name += f"-V{4 * vehicles * v_copies}-pi{2 * c_copies}"
+    if coupling != 0.05:
+        name += f"-coupling{coupling:g}"
     return KnownCase(name, Certificate.model_validate(doc), {"positivity": holds, "decrease": holds}, rate,
                      pos_limit)
 

@@ -15,11 +15,10 @@ eps2 is lowered by the *relative* bound ``ub''``.
 
 Conditioning: the MILP is solved in units where the level set is about 1 in every block.
 
-1. ``outer_box``: a valid outer bounding box of ``{x in H : V(x) <= rho}``: per coordinate, the dual bound
-   of ``max +-x_j`` subject to ``V(x) <= rho``, solved in units from a sampled inner estimate (then again
-   in units from the box itself while they move by more than 2^4), inflated by ``BOX_SAFETY`` plus
-   ``BOX_ABS`` times H's extent (HiGHS's feasibility tolerances are absolute, 1e-9 in units where the set
-   is about 1) and intersected with H; checked against the sampled points of the set, which must lie in it.
+1. ``outer_box``: a proven outer bounding box B of ``{x in H : V(x) <= rho}``: a candidate from sampled
+   points of the level set (``BOX_SAFETY`` times their extent), proven by homogeneity: the dual bound of
+   ``min V`` on every face of B inside H must exceed rho (then no point of H outside B has ``V <= rho``);
+   faces that fail move out.  The face MILPs are solved in units where B is about 1 in every block.
 2. ``scaled_loop``: per scale group (a controller copy's inputs, or a coordinate no copy reads) a power of
    two ``D_g`` from that box, ``x = D x'``: ``V'(x') = V(D x') / rho``, copy c's controller ``pi(D_c z) /
    D_c`` (``verifier.scaling._rescaled``, its clamp divided by D_c), ``A' = D^-1 A D``, ``B' = D^-1 B
@@ -51,12 +50,14 @@ from verifier.scaling import _rescaled, power_of_two
 log = logging.getLogger(__name__)
 
 BOX_SAFETY = 2.0
-"""The outer box's dual bounds are multiplied by this (then ``BOX_ABS`` times H's extent is added)."""
-BOX_ABS = 1e-12
+"""The outer box's candidate is this times the sampled extent of the level set; a face that fails grows by it."""
+FACE_MARGIN = 1e-6
+"""A face of the candidate box counts when its proven min of V' = V / level is > 1 + this (HiGHS's
+tolerances are 1e-9 in these units)."""
 BOX_SAMPLES = 2048
 """Sampled points of ``{V = rho}`` (axis directions and seeded uniform directions in H)."""
-MAX_REFINEMENTS = 3
-"""Outer-box passes at most: each in the units of the previous pass's box."""
+MAX_REFINEMENTS = 8
+"""Rounds of the outer box at most (each moves the failed faces out by ``BOX_SAFETY``)."""
 PROVEN = (SolveStatus.OPTIMAL, SolveStatus.CUTOFF)
 
 
@@ -126,12 +127,15 @@ def _exact_div(a: np.ndarray, b: np.ndarray, what: str) -> np.ndarray:
     return out
 
 
-def scaled_loop(problem: Problem, lower: np.ndarray, upper: np.ndarray, D: np.ndarray, level: float) -> ScaledLoop:
+def scaled_loop(problem: Problem, lower: np.ndarray, upper: np.ndarray, D: np.ndarray, level: float,
+                samples: np.ndarray | None = None) -> ScaledLoop:
     """``problem`` on the box ``[lower, upper]`` in the units ``x = D x'``, ``V = level V'`` (module doc,
-    step 2).  Raises ``ValueError`` where a weight would not map back exactly."""
+    step 2); every hidden neuron rescaled to about 1 on the scaled box's axis points and ``samples``
+    (scaled points, shape ``(k, n)``).  Raises ``ValueError`` where a weight would not map back exactly."""
     lo, hi = _exact_div(lower, D, "the box"), _exact_div(upper, D, "the box")
     rng = np.random.default_rng(1)
-    Y = np.vstack([np.diag(hi), np.diag(lo), rng.uniform(lo, hi, size=(512, lo.shape[0]))])
+    Y = np.vstack([np.diag(hi), np.diag(lo), rng.uniform(lo, hi, size=(512, lo.shape[0])),
+                   *([] if samples is None else [samples])])
     V = _rescaled(problem.lyapunov, D, level, Y)
     d_copy = [float(D[idx][0]) for idx in problem.inputs]
     if any(not np.all(D[idx] == d) for d, idx in zip(d_copy, problem.inputs, strict=True)):
@@ -148,62 +152,61 @@ def scaled_loop(problem: Problem, lower: np.ndarray, upper: np.ndarray, D: np.nd
     return ScaledLoop(V, ctrls, A, B, problem.inputs, lo, hi, problem.eps2, D, level)
 
 
-def _box_milp(V: CompiledNetwork, lo: np.ndarray, hi: np.ndarray, options: VerifyOptions,
-              deadline: float | None) -> Milp:
-    """``V(x') <= 1`` for x' in ``[lo, hi]`` (objective 0; the caller sets it)."""
+def _min_v_milp(V: CompiledNetwork, lo: np.ndarray, hi: np.ndarray, options: VerifyOptions,
+                deadline: float | None) -> Milp:
+    """``max -V(x')`` for x' in ``[lo, hi]`` (a face: the caller fixes one column's bounds)."""
     builder = MilpBuilder()
     enc = Encoder(builder, options.encoding.bounds, options.encoding.reductions, deadline=deadline)
     x = builder.add_vars(lo, hi)
     out, _ = enc.network(V.layers, V.negative_slope, x, lo, hi, "lyapunov(x)", -1.0)
-    builder.add_constraints(out, -np.inf, 1.0)
-    return builder.build(Expr.constant(np.zeros(1)))
+    return builder.build(out.scale(-1.0))
 
 
 def outer_box(problem: Problem, lower: np.ndarray, upper: np.ndarray, level: float, options: VerifyOptions,
               deadline: float | None = None) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """A valid outer box of ``{x in [lower, upper] : V(x) <= level}`` (module doc, step 1; V bias-free,
-    ``[lower, upper]`` around 0): ``(lo, hi, notes)``, shapes ``(n,)``, in the problem's units.
+    """A proven outer box B of ``{x in H : V(x) <= level}``, ``H = [lower, upper]`` around 0, V bias-free
+    (module doc, step 1): ``(lo, hi, notes)``, shapes ``(n,)``, in the problem's units.
 
-    Sound up to HiGHS's tolerances in units where the set is about 1: each bound is a dual bound of the
-    maximisation (never a primal value), and where none is proven (time limit) H's own bound is kept."""
+    Candidate: ``BOX_SAFETY`` times the extent of sampled points of the level set, intersected with H.  It
+    is proven by homogeneity: a point x of H outside B with ``V(x) <= level`` would leave B through a face
+    ``x_j = b_j`` inside H at ``t x``, t < 1, where ``V(t x) = t V(x) < level``; so B is an outer box when
+    the dual bound of ``min V`` on each such face is ``> (1 + FACE_MARGIN) level``.  The face MILPs are
+    solved in units where B is about 1 in every block and ``V = level V'``; a face that fails moves out by
+    ``BOX_SAFETY`` (at most ``MAX_REFINEMENTS`` rounds).  Raises ``ValueError`` when no box is proven."""
     groups = scale_groups(problem)
     pts = level_points(problem, lower, upper, level)
-    inner = np.abs(pts).max(axis=0) if pts.size else np.maximum(-lower, upper)
-    D = _scales(groups, np.maximum(inner, np.finfo(float).tiny))
-    notes: list[str] = []
+    if not pts.size:
+        raise ValueError("no sampled point of the level set lies in H")
+    tiny = np.finfo(float).tiny
+    box_lo = np.maximum(-BOX_SAFETY * np.abs(pts).max(axis=0), lower)
+    box_hi = np.minimum(BOX_SAFETY * np.abs(pts).max(axis=0), upper)
     solver = HighsSolver(options.execution.verbose)
-    n = lower.shape[0]
-    box_lo, box_hi = lower.copy(), upper.copy()
-    for npass in range(MAX_REFINEMENTS):
-        loop = scaled_loop(problem, lower, upper, D, level)
-        milp = _box_milp(loop.lyapunov, loop.lower, loop.upper, options, deadline)
-        extent = BOX_ABS * np.maximum(loop.upper - loop.lower, 0.0)
-        b_lo, b_hi = loop.lower.copy(), loop.upper.copy()
-        for j in range(n):
-            for sign in (1.0, -1.0):
-                if (loop.upper[j] if sign > 0 else loop.lower[j]) == 0.0:
+    notes: list[str] = []
+    for _ in range(MAX_REFINEMENTS):
+        D = _scales(groups, np.maximum(np.maximum(-box_lo, box_hi), tiny))
+        loop = scaled_loop(problem, box_lo, box_hi, D, level, np.clip(pts, box_lo, box_hi) / D)
+        milp = _min_v_milp(loop.lyapunov, loop.lower, loop.upper, options, deadline)
+        failed: list[tuple[int, float]] = []
+        for j in range(problem.state_dim):
+            for b, h in ((loop.lower[j], lower[j]), (loop.upper[j], upper[j])):
+                if b == 0.0 or b * D[j] == h:  # on H's boundary (or at 0): no point of H leaves B there
                     continue
-                c = np.zeros(milp.num_cols)
-                c[j] = sign
+                col_lo, col_hi = milp.col_lower.copy(), milp.col_upper.copy()
+                col_lo[j] = col_hi[j] = b
                 left = None if deadline is None else max(deadline - time.perf_counter(), 1e-3)
-                res = solver.solve(dataclasses.replace(milp, c=c),
+                res = solver.solve(dataclasses.replace(milp, col_lower=col_lo, col_upper=col_hi),
                                    SolveOptions(time_limit_s=left, threads=options.execution.threads))
-                if res.upper_bound is None or res.status not in PROVEN:
-                    notes.append(f"outer box: x_{j} bound not proven ({res.status.value}); H's bound kept")
-                    continue
-                b = BOX_SAFETY * max(res.upper_bound, 0.0) + extent[j]
-                if sign > 0:
-                    b_hi[j] = min(b, loop.upper[j])
-                else:
-                    b_lo[j] = max(-b, loop.lower[j])
-        box_lo, box_hi = b_lo * D, b_hi * D  # exact: powers of two
-        new_D = _scales(groups, np.maximum(np.maximum(-box_lo, box_hi), np.finfo(float).tiny))
-        if np.all(np.abs(np.log2(new_D / D)) <= 4) or npass == MAX_REFINEMENTS - 1:
-            break
-        D = new_D
-    if pts.size and not np.all((pts >= box_lo) & (pts <= box_hi)):
-        raise ValueError("a sampled point of the level set lies outside the computed outer box")
-    return box_lo, box_hi, notes
+                if res.status not in PROVEN or res.upper_bound is None or not -res.upper_bound > 1.0 + FACE_MARGIN:
+                    failed.append((j, b * D[j]))
+        if not failed:
+            return box_lo, box_hi, notes
+        notes.append(f"outer box: {len(failed)} face(s) with min V <= the level moved out")
+        for j, b in failed:
+            if b > 0.0:
+                box_hi[j] = min(BOX_SAFETY * b, upper[j])
+            else:
+                box_lo[j] = max(BOX_SAFETY * b, lower[j])
+    raise ValueError(f"no outer box of the level set proven in {MAX_REFINEMENTS} rounds")
 
 
 def build_level_milp(loop: ScaledLoop, options: VerifyOptions, deadline: float | None = None) -> Milp:

@@ -210,11 +210,10 @@ def test_twins_both_strategies(vehicles, kind):
         holds = case.expected[name]
         rate_rule = holds and m.status is Status.UNKNOWN
         if rate_rule:
-            # the monolithic claim rules (verifier.verify): at N = 4 the expanded V is so small on the last
-            # vehicle's faces (c_4 W) that no MILP tolerance >= 1e-8 keeps the proven eps2 within max_eps_loss
-            # of the stated one; and where positivity fails, a decrease bound proves only an additive slack.
-            # The compositional proof is the one that works there.
-            assert vehicles >= 4 or kind == "positivity-fails", (name, m)
+            # the monolithic claim rules (verifier.verify): where positivity fails, a decrease bound proves
+            # only an additive slack.  (At N = 4 the expanded V is so small on the last vehicle's faces that
+            # the face plan cannot keep eps2 within max_eps_loss: the level-set plan proves it relatively.)
+            assert kind == "positivity-fails", (name, m)
             assert m.message.startswith("not proven as stated"), (name, m)
         else:
             assert m.status is (Status.VERIFIED if holds else Status.VIOLATED), (name, m)

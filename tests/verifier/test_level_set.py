@@ -1,0 +1,161 @@
+"""The level-set plan (``verifier.level_set``): relative decrease proofs for V whose values spread over many
+decades, checked against closed forms (l1 Lyapunov functions, linear controllers), LPs and sampling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+from verifier.certificate import Certificate
+from verifier.claims import smallest_nonzero_bound
+from verifier.compositional import expand
+from verifier.known_cases import induced_l1, platoon_case, platoon_closed_loop, platoon_lyapunov_transform, separable_case
+from verifier.level_set import outer_box, power_of_two_below, scale_groups
+from verifier.options import VerifyOptions
+from verifier.problem import Problem
+from verifier.results import Status
+from verifier.scaling import normalised
+from verifier.verify import verify_certificate
+
+from .test_scaling import SCALES, scale_v
+
+COUPLING = 0.02  # vehicle i's block of V weighted 0.02^(i-1): V's values spread over 0.02^(N-1)
+NO_ATTACK = dict(attack_time_s=0.0, time_limit_s=120)
+
+
+def spread_case(vehicles: int, holds: bool) -> tuple[Certificate, np.ndarray, np.ndarray]:
+    """``V = ||T x||_1`` with blocks weighted ``COUPLING^(i-1)``, ``u_i = k^T x_i``; eps2 2e-3 below (holds) or
+    above ``1 - ||T M T^-1||_1``; eps1 half the positivity limit either way.  Returns (cert, T, M)."""
+    case = platoon_case(vehicles, holds, coupling=COUPLING)
+    cert = case.certificate.model_copy(update={"eps1": 0.5 * case.positivity_limit})
+    return cert, platoon_lyapunov_transform(vehicles, 0.1, coupling=COUPLING), platoon_closed_loop(vehicles, 0.1)
+
+
+def twin_transform(vehicles: int) -> tuple[Certificate, np.ndarray]:
+    """The separable N-vehicle twin expanded (monolithic V) and its T: ``V = ||T x||_1``, T = diag(c_i P)."""
+    case = separable_case(vehicles, "holds")
+    P = np.asarray(case.certificate.lyapunov.layers[0].weight)[: 2]  # the hidden layer is [P; -P]
+    T = np.kron(np.diag(case.certificate.lyapunov.weights), P)
+    return expand(case.certificate), T
+
+
+def lp_extent(T: np.ndarray, level: float, lower: np.ndarray, upper: np.ndarray, j: int, sign: float) -> float:
+    """``max sign * x_j`` subject to ``||T x||_1 <= level``, x in the box: an LP (scipy/HiGHS), variables (x, w)."""
+    k, n = T.shape
+    c = np.concatenate([-sign * np.eye(n)[j], np.zeros(k)])
+    A = np.block([[T, -np.eye(k)], [-T, -np.eye(k)], [np.zeros((1, n)), np.ones((1, k))]])
+    b = np.concatenate([np.zeros(2 * k), [level]])
+    bounds = [(lo, hi) for lo, hi in zip(lower, upper, strict=True)] + [(0, None)] * k
+    res = linprog(c, A_ub=A, b_ub=b, bounds=bounds, method="highs")
+    assert res.status == 0
+    return -res.fun
+
+
+def _box_inputs(cert: Certificate) -> tuple[Problem, Problem, float, float]:
+    """(problem, its normalised form, a level in normalised units, the same level in V's units): the level
+    is a power of two below eps1 r, so below min V on the faces (positivity holds with eps1)."""
+    problem = Problem.from_certificate(cert)
+    units, pn = normalised(problem)
+    level = power_of_two_below(pn.eps1 * smallest_nonzero_bound(pn))
+    return problem, pn, level, level * units.v_scale
+
+
+@pytest.mark.parametrize("name", ["twin-N4", "spread-N3", "spread-N5"])
+def test_outer_box_contains_the_sublevel_set_and_is_tight(name):
+    """Every sampled point of ``{V <= level}`` in H lies in the box; each bound is within [1, 16] (the
+    safety factor, and its growth) times the exact extent from an LP in the certificate's units."""
+    if name == "twin-N4":
+        cert, T = twin_transform(4)
+    else:
+        cert, T, _ = spread_case(int(name[-1]), True)
+    problem, pn, level, level_v = _box_inputs(cert)
+    lo, hi, _ = outer_box(pn, pn.lower, pn.upper, level, VerifyOptions())
+    x_scale = problem.upper[0] / pn.upper[0]
+    lo, hi = lo * x_scale, hi * x_scale  # back to the certificate's units (exact)
+    assert np.all(lo >= problem.lower) and np.all(hi <= problem.upper)
+    n = problem.state_dim
+    # sampling: uniform directions, one-vehicle directions and log-uniform block weights, then t in (0, 1]
+    rng = np.random.default_rng(123)
+    d = [rng.uniform(problem.lower, problem.upper, size=(2000, n))]
+    for g in scale_groups(problem):
+        one = np.zeros((500, n))
+        one[:, g] = rng.uniform(problem.lower[g], problem.upper[g], size=(500, len(g)))
+        d.append(one)
+    w = np.repeat(10.0 ** rng.uniform(-8, 0, size=(2000, n // 2)), 2, axis=1)
+    d.append(rng.uniform(problem.lower, problem.upper, size=(2000, n)) * w)
+    D = np.vstack(d)
+    V = np.abs(D @ T.T).sum(axis=1)
+    Y = D * (level_v / V)[:, None] * rng.uniform(0.0, 1.0, size=(D.shape[0], 1)) ** 0.1
+    Y = Y[np.all((Y >= problem.lower) & (Y <= problem.upper), axis=1)]
+    assert Y.shape[0] > 5000
+    assert np.all(Y >= lo) and np.all(Y <= hi)
+    for j in range(n):
+        for sign, b in ((1.0, hi[j]), (-1.0, -lo[j])):
+            exact = lp_extent(T, level_v, problem.lower, problem.upper, j, sign)
+            assert exact * (1 - 1e-9) <= b <= min(16.0 * exact, problem.upper[j] if sign > 0 else -problem.lower[j]), (j, sign, b, exact)
+    # informative: the first vehicle's extent is far inside H
+    assert hi[0] < 1e-2 * problem.upper[0]
+
+
+def test_n4_twin_monolithic_is_verified_by_the_level_set_plan():
+    """The issue-13 cross-check: the compositional proof implies a monolithic verified, here through the
+    level-set plan (the face plan needed ub <= ~4e-11 of V's scale)."""
+    case = separable_case(4, "holds")
+    report = verify_certificate(case.certificate, VerifyOptions.of(strategy="monolithic", time_limit_s=120))
+    dec = report.conditions["decrease"]
+    assert report.verified and dec.status is Status.VERIFIED, dec.message
+    assert "level-set plan" in dec.message and "level-set plan" in dec.proven.statement
+    assert dec.proven.eps >= 0.9 * case.certificate.eps2
+    assert dec.upper_bound is not None and dec.upper_bound <= dec.tolerance
+
+
+@pytest.mark.parametrize("vehicles", [3, 4])
+def test_spread_l1_decrease_just_below_the_limit_is_verified(vehicles):
+    """N = 3: the face plan suffices (spread 4e-4); N = 4 (spread 8e-6): only the level-set plan proves it."""
+    cert, T, M = spread_case(vehicles, True)
+    assert induced_l1(T @ M @ np.linalg.inv(T)) <= 1 - cert.eps2  # holds, in closed form
+    report = verify_certificate(cert, VerifyOptions.of(**NO_ATTACK))
+    dec = report.conditions["decrease"]
+    assert report.verified and dec.status is Status.VERIFIED, dec.message
+    assert ("level-set plan" in dec.message) is (vehicles >= 4)
+    assert dec.proven is not None and dec.proven.eps >= 0.9 * cert.eps2
+
+
+@pytest.mark.parametrize("vehicles", [2, 3, 4, 5])
+@pytest.mark.parametrize("attack", [True, False])
+def test_spread_l1_decrease_just_above_the_limit_is_never_verified(vehicles, attack):
+    cert, T, M = spread_case(vehicles, False)
+    assert induced_l1(T @ M @ np.linalg.inv(T)) > 1 - cert.eps2  # fails, in closed form
+    options = dict(time_limit_s=120) if attack else NO_ATTACK
+    report = verify_certificate(cert, VerifyOptions.of(**options))
+    dec = report.conditions["decrease"]
+    assert not report.verified
+    assert dec.status is Status.VIOLATED, dec.message  # a violation exists: it must be found
+    x = np.asarray(dec.counterexample)
+    value = np.abs(T @ (M @ x)).sum() - (1 - cert.eps2) * np.abs(T @ x).sum()  # closed form, float64
+    assert value > 0 and value == pytest.approx(dec.max_violation, rel=1e-9)
+    assert np.all(x >= np.asarray(cert.region.lower)) and np.all(x <= np.asarray(cert.region.upper))
+
+
+@pytest.mark.parametrize("s", SCALES)
+@pytest.mark.parametrize("kind", ["holds", "decrease-fails"])
+def test_n4_twin_verdicts_invariant_to_the_units_of_v(kind, s):
+    case = separable_case(4, kind)
+    cert = scale_v(expand(case.certificate), s)
+    report = verify_certificate(cert, VerifyOptions.of(strategy="monolithic", **NO_ATTACK))
+    want = {"positivity": Status.VERIFIED,
+            "decrease": Status.VERIFIED if kind == "holds" else Status.VIOLATED}
+    assert {k: r.status for k, r in report.conditions.items()} == want, report.conditions["decrease"].message
+    if kind == "holds":
+        assert "level-set plan" in report.conditions["decrease"].message
+
+
+def test_n4_twin_worst_mode():
+    case = separable_case(4, "decrease-fails")
+    report = verify_certificate(expand(case.certificate), VerifyOptions.of(mode="worst", **NO_ATTACK))
+    dec = report.conditions["decrease"]
+    assert dec.status is Status.VIOLATED and dec.max_violation > 0
+    holds = verify_certificate(expand(separable_case(4, "holds").certificate),
+                               VerifyOptions.of(mode="worst", **NO_ATTACK))
+    assert holds.conditions["decrease"].status is Status.VERIFIED
