@@ -29,7 +29,13 @@ from verifier.certificate import Certificate, SeparableLyapunov
 from verifier.claims import decrease_claim, positivity_claim, smallest_nonzero_bound
 from verifier.compositional import expand, verify_compositional
 from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, ProgressHook
-from verifier.level_set import level_set_claim, power_of_two_below, prove_level_set
+from verifier.level_set import (
+    block_box_claim,
+    level_set_claim,
+    positivity_result,
+    power_of_two_below,
+    prove_level_set,
+)
 from verifier.options import CONDITIONS, Condition, ProgressCallback, VerifyOptions
 from verifier.problem import Problem
 from verifier.ray_executor import run_ray
@@ -313,6 +319,14 @@ def verify_condition(problem: Problem, condition: Condition, options: VerifyOpti
         options = options.replace(tolerance=tolerance)
         claim = options.claim
     workers = execution.workers or (os.cpu_count() or 1)
+    cap = _rate_cap(original, condition, options, units, plan.scale, None)
+    if condition == "positivity" and plan.kind == "faces" and cap is not None and 0.0 < cap < MIN_TOLERANCE:
+        result, delta = positivity_result(problem, options, started)
+        result = _in_units(original, condition, units, result, None)
+        if result.status is Status.VERIFIED and delta is not None:
+            delta = math.nextafter(delta * units.v_scale / units.x_scale, math.inf) if delta > 0.0 else 0.0
+            result = result.model_copy(update={"proven": block_box_claim(original, delta, result.upper_bound or 0.0)})
+        return result
     if _needs_level_set(original, condition, options, units, plan, eps1_proven):
         assert eps1_proven is not None
         return verify_level_set(original, problem, units, plan, options, eps1_proven, level_tol, found, started,

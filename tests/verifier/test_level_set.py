@@ -10,7 +10,13 @@ from scipy.optimize import linprog
 from verifier.certificate import Certificate
 from verifier.claims import smallest_nonzero_bound
 from verifier.compositional import expand
-from verifier.known_cases import induced_l1, platoon_case, platoon_closed_loop, platoon_lyapunov_transform, separable_case
+from verifier.known_cases import (
+    induced_l1,
+    platoon_case,
+    platoon_closed_loop,
+    platoon_lyapunov_transform,
+    separable_case,
+)
 from verifier.level_set import outer_box, power_of_two_below, scale_groups
 from verifier.options import VerifyOptions
 from verifier.problem import Problem
@@ -85,15 +91,16 @@ def test_outer_box_contains_the_sublevel_set_and_is_tight(name):
     w = np.repeat(10.0 ** rng.uniform(-8, 0, size=(2000, n // 2)), 2, axis=1)
     d.append(rng.uniform(problem.lower, problem.upper, size=(2000, n)) * w)
     D = np.vstack(d)
-    V = np.abs(D @ T.T).sum(axis=1)
-    Y = D * (level_v / V)[:, None] * rng.uniform(0.0, 1.0, size=(D.shape[0], 1)) ** 0.1
-    Y = Y[np.all((Y >= problem.lower) & (Y <= problem.upper), axis=1)]
-    assert Y.shape[0] > 5000
-    assert np.all(Y >= lo) and np.all(Y <= hi)
+    v = np.abs(D @ T.T).sum(axis=1)
+    y = D * (level_v / v)[:, None] * rng.uniform(0.0, 1.0, size=(D.shape[0], 1)) ** 0.1
+    y = y[np.all((y >= problem.lower) & (y <= problem.upper), axis=1)]
+    assert y.shape[0] > 5000
+    assert np.all(y >= lo) and np.all(y <= hi)
     for j in range(n):
         for sign, b in ((1.0, hi[j]), (-1.0, -lo[j])):
             exact = lp_extent(T, level_v, problem.lower, problem.upper, j, sign)
-            assert exact * (1 - 1e-9) <= b <= min(16.0 * exact, problem.upper[j] if sign > 0 else -problem.lower[j]), (j, sign, b, exact)
+            h = problem.upper[j] if sign > 0 else -problem.lower[j]
+            assert exact * (1 - 1e-9) <= b <= min(16.0 * exact, h), (j, sign, b, exact)
     # informative: the first vehicle's extent is far inside H
     assert hi[0] < 1e-2 * problem.upper[0]
 
@@ -110,16 +117,38 @@ def test_n4_twin_monolithic_is_verified_by_the_level_set_plan():
     assert dec.upper_bound is not None and dec.upper_bound <= dec.tolerance
 
 
-@pytest.mark.parametrize("vehicles", [3, 4])
+@pytest.mark.parametrize("vehicles", [3, 4, 5])
 def test_spread_l1_decrease_just_below_the_limit_is_verified(vehicles):
-    """N = 3: the face plan suffices (spread 4e-4); N = 4 (spread 8e-6): only the level-set plan proves it."""
+    """N = 3: the face plan suffices (spread 4e-4); N = 4 (spread 8e-6): only the level-set plan proves the
+    decrease; N = 5 (spread 1.6e-7): positivity too needs the block-box plan."""
     cert, T, M = spread_case(vehicles, True)
     assert induced_l1(T @ M @ np.linalg.inv(T)) <= 1 - cert.eps2  # holds, in closed form
     report = verify_certificate(cert, VerifyOptions.of(**NO_ATTACK))
-    dec = report.conditions["decrease"]
+    pos, dec = report.conditions["positivity"], report.conditions["decrease"]
     assert report.verified and dec.status is Status.VERIFIED, dec.message
     assert ("level-set plan" in dec.message) is (vehicles >= 4)
+    assert ("block-box plan" in pos.message) is (vehicles >= 5)
     assert dec.proven is not None and dec.proven.eps >= 0.9 * cert.eps2
+    assert pos.proven is not None and pos.proven.eps >= 0.9 * cert.eps1
+
+
+@pytest.mark.parametrize("kind", ["holds", "pair-fails", "decrease-fails", "positivity-fails"])
+def test_n5_twin_monolithic_agrees_with_the_closed_form(kind):
+    """Spread 1.6e-8 (weights q^(i-1)): positivity by the block-box plan, decrease by the level-set plan."""
+    case = separable_case(5, kind)
+    report = verify_certificate(case.certificate, VerifyOptions.of(strategy="monolithic", **NO_ATTACK))
+    pos, dec = report.conditions["positivity"], report.conditions["decrease"]
+    if kind == "positivity-fails":
+        assert pos.status is Status.VIOLATED and not report.verified
+        assert case.certificate.eps1 * np.abs(pos.counterexample).sum() > Problem.from_certificate(
+            expand(case.certificate)).V(np.asarray(pos.counterexample))[0]
+        return
+    assert pos.status is Status.VERIFIED, pos.message
+    assert ("block-box plan" in pos.message) is (kind != "decrease-fails")  # that twin's q = 0.5: no spread
+    if kind == "decrease-fails":
+        assert dec.status is Status.VIOLATED and dec.max_violation > 0 and not report.verified
+    else:  # pair-fails: the pair condition fails, the claim still holds
+        assert dec.status is Status.VERIFIED and "level-set plan" in dec.message and report.verified
 
 
 @pytest.mark.parametrize("vehicles", [2, 3, 4, 5])
