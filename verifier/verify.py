@@ -10,6 +10,11 @@ For each condition: plan the sub-boxes (``verifier.splitting``), build each MILP
 * ``verified``: every sub-problem ended proven (optimal, or infeasible under the cutoff) with its
   proven upper bound <= ``tolerance``; never from a time limit;
 * ``unknown``: anything else, with the best bound and best point so far.
+
+Where V's values spread over so many decades that the face/slab plan's tolerance cannot keep the proven
+eps within ``max_eps_loss`` (its cap below ``MIN_TOLERANCE``), positivity is proven by the block-box plan
+and the decrease on the homogeneous hole by the level-set plan (``verifier.level_set``), with tolerances
+relative to eps1 on each face, resp. to V on a level set; the same verdict rules apply.
 """
 
 from __future__ import annotations
@@ -601,7 +606,7 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
             if dec.proven is not None and dec.proven.hole_scale is not None and dec.upper_bound is not None:
                 # rho bounds V on the faces far better than eps1 * r: a sharper rate (verifier.claims)
                 sharper = decrease_claim(problem, dec.upper_bound, dec.proven.hole_scale, eps1_proven, roa.rho)
-                if dec.proven.eps is None or (sharper.eps is not None and sharper.eps >= dec.proven.eps):
+                if dec.proven.eps is None or (sharper.eps is not None and sharper.eps > dec.proven.eps):
                     results["decrease"] = dec.model_copy(update={"proven": sharper})
     for c in sorted(results, key=CONDITIONS.index):  # positivity first: it decides additive_ok for decrease
         positivity = results.get("positivity") if c == "decrease" else None
