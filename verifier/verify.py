@@ -417,8 +417,8 @@ def verify_level_set(original: Problem, problem: Problem, units: Units, plan: Sp
                      workers: int) -> ConditionResult:
     """The decrease by the level-set plan (``verifier.level_set``) on the hole ``plan.scale * region``, and by
     today's slab plan on the slabs outside it (``plan.kind == "slabs"``); ``problem`` is ``original`` in
-    ``units``.  Verified needs both proven: the level set's relative bound <= ``level_set_tolerance``, the
-    slabs' bounds <= ``options.claim.tolerance``; any float64-confirmed violation makes it violated.
+    ``units``.  Verified needs both proven: the level set's relative bound <= ``rel_tol``, the slabs'
+    bounds <= ``options.claim.tolerance``; any float64-confirmed violation makes it violated.
     ``rel_tol``: the relative bound that counts as proven (the user's tolerance, at most half of
     ``max_eps_loss * eps2``: the claim then stays within ``max_eps_loss``)."""
     claim, condition = options.claim, "decrease"
@@ -452,12 +452,12 @@ def verify_level_set(original: Problem, problem: Problem, units: Units, plan: Sp
     status = Status.VIOLATED if violated else (Status.VERIFIED if done else Status.UNKNOWN)
     desc = "" if out is None else (
         f"level-set plan on {{V = {level * units.v_scale:.3g}}} inside the homogeneous hole {plan.scale:.4g} * "
-        f"region: relative bound {out.upper_bound} <= {rel_tol:g} needed (HiGHS mip_abs_gap {MIP_ABS_GAP:g}, "
+        f"region: relative bound {_fmt(out.upper_bound)} <= {rel_tol:g} needed (HiGHS mip_abs_gap {MIP_ABS_GAP:g}, "
         f"feasibility tolerance {MIP_FEASIBILITY_TOL:g}, in units where the level set is about 1 in every block; "
         f"outer box scales {sorted(set(out.scales.tolist()))}, {out.binaries} binaries, {out.nodes} nodes)")
     notes = [n for n in [why, *([] if out is None else out.notes), *dict.fromkeys(shared.notes)] if n]
     if slabs:
-        desc += (f"; slabs outside the hole ({plan.reason}): bound {slab_ub:.3g} <= {claim.tolerance:g} x V's scale "
+        desc += (f"; slabs outside the hole ({plan.reason}): bound {_fmt(slab_ub)} <= {claim.tolerance:g} x V's scale "
                  f"{units.v_scale:g} needed")
     head = {Status.VIOLATED: "a counterexample (not proven worst)", Status.VERIFIED: "proven"}.get(
         status, "; ".join(notes) or "not proven")
@@ -481,6 +481,10 @@ def verify_level_set(original: Problem, problem: Problem, units: Units, plan: Sp
     proven = level_set_claim(original, out.upper_bound, plan.scale, level * units.v_scale, slab_claim,
                              result.upper_bound or 0.0)
     return result.model_copy(update={"proven": proven})
+
+
+def _fmt(value: float | None) -> str:
+    return "none proven" if value is None else f"{value:.3g}"
 
 
 def _rate_cap(original: Problem, condition: Condition, options: VerifyOptions, units: Units, hole_scale: float,
