@@ -415,8 +415,9 @@ HiGHS: ten times its ``mip_abs_gap``."""
 def verify_level_set(original: Problem, problem: Problem, units: Units, plan: SplitPlan, options: VerifyOptions,
                      eps1_proven: float, rel_tol: float, found: AttackResult | None, started: float,
                      workers: int) -> ConditionResult:
-    """The decrease by the level-set plan (``verifier.level_set``) on the hole ``plan.scale * region``, and by
-    today's slab plan on the slabs outside it (``plan.kind == "slabs"``); ``problem`` is ``original`` in
+    """The decrease by the level-set plan (``verifier.level_set``) on the hole ``H = plan.scale * region``, and,
+    where ``plan.scale < 1``, by today's plan on ``plan.boxes`` (the slabs, or the whole box where the hole
+    is too small for slabs to pay), which cover the region outside H's interior; ``problem`` is ``original`` in
     ``units``.  Verified needs both proven: the level set's relative bound <= ``rel_tol``, the slabs'
     bounds <= ``options.claim.tolerance``; any float64-confirmed violation makes it violated.
     ``rel_tol``: the relative bound that counts as proven (the user's tolerance, at most half of
@@ -425,7 +426,8 @@ def verify_level_set(original: Problem, problem: Problem, units: Units, plan: Sp
     deadline = None if options.search.time_limit_s is None else started + options.search.time_limit_s
     reporter = ProgressReporter(condition, started, options.execution.progress)
     shared = Driver(problem, condition, options, started, reporter, found)
-    if plan.kind == "slabs":
+    outside = plan.scale < 1.0  # region \ H is not empty: the plan's boxes cover it
+    if outside:
         run_threads(shared, [BoxTask(lo, hi) for lo, hi in plan.boxes], workers)
     eps1_n = eps1_proven * units.x_scale / units.v_scale  # exact: powers of two
     level = power_of_two_below(math.nextafter(plan.scale * eps1_n * smallest_nonzero_bound(problem), 0.0))
@@ -435,7 +437,7 @@ def verify_level_set(original: Problem, problem: Problem, units: Units, plan: Sp
             out = prove_level_set(problem, plan.scale, level, options, rel_tol, deadline)
         except ValueError as exc:
             why = f"level-set plan not applicable: {exc}"
-    slabs = plan.kind == "slabs"
+    slabs = outside
     slab_ub = max(shared.bounds) if slabs and shared.bounds else (None if slabs else -np.inf)
     slab_ok = not slabs or (all(shared.proven) and slab_ub is not None and slab_ub <= claim.tolerance)
     value, point = shared.best_violation, shared.best_point
@@ -457,8 +459,8 @@ def verify_level_set(original: Problem, problem: Problem, units: Units, plan: Sp
         f"outer box scales {sorted(set(out.scales.tolist()))}, {out.binaries} binaries, {out.nodes} nodes)")
     notes = [n for n in [why, *([] if out is None else out.notes), *dict.fromkeys(shared.notes)] if n]
     if slabs:
-        desc += (f"; slabs outside the hole ({plan.reason}): bound {_fmt(slab_ub)} <= {claim.tolerance:g} x V's scale "
-                 f"{units.v_scale:g} needed")
+        desc += (f"; outside the hole, {plan.kind} ({plan.reason}): bound {_fmt(slab_ub)} <= {claim.tolerance:g} x "
+                 f"V's scale {units.v_scale:g} needed")
     head = {Status.VIOLATED: "a counterexample (not proven worst)", Status.VERIFIED: "proven"}.get(
         status, "; ".join(notes) or "not proven")
     tol_add = max(claim.tolerance if slabs else 0.0, rel_tol * (out.v_max if out is not None else 0.0))
@@ -470,7 +472,7 @@ def verify_level_set(original: Problem, problem: Problem, units: Units, plan: Sp
         counterexample=None if not violated or point is None else [float(v) for v in point],
         worst_point=None if violated or point is None else [float(v) for v in point],
         ran_out="time_limit" if status is Status.UNKNOWN and "time limit reached" in notes else None,
-        message=f"{head}; {desc}",
+        message="; ".join(m for m in (head, desc.removeprefix("; ")) if m),
     )
     result = _in_units(original, condition, units, result, None)
     if result.status is not Status.VERIFIED or out is None or out.upper_bound is None:

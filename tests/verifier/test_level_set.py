@@ -3,11 +3,15 @@ decades, checked against closed forms (l1 Lyapunov functions, linear controllers
 
 from __future__ import annotations
 
+import dataclasses
+import json
+
 import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from verifier.certificate import Certificate
+import verifier.verify as verify_mod
+from verifier.certificate import Certificate, certificate_to_json
 from verifier.claims import smallest_nonzero_bound
 from verifier.compositional import expand
 from verifier.known_cases import (
@@ -18,10 +22,12 @@ from verifier.known_cases import (
     separable_case,
 )
 from verifier.level_set import outer_box, power_of_two_below, scale_groups
+from verifier.linear import PAPER_GAINS
 from verifier.options import VerifyOptions
 from verifier.problem import Problem
 from verifier.results import Status
 from verifier.scaling import normalised
+from verifier.splitting import homogeneous_scale
 from verifier.verify import verify_certificate
 
 from .test_scaling import SCALES, scale_v
@@ -188,3 +194,36 @@ def test_n4_twin_worst_mode():
     holds = verify_certificate(expand(separable_case(4, "holds").certificate),
                                VerifyOptions.of(mode="worst", **NO_ATTACK))
     assert holds.conditions["decrease"].status is Status.VERIFIED
+
+
+def _clamped_spread(vehicles: int, holds: bool, fraction: float) -> Certificate:
+    """``spread_case`` with the clamp at ``fraction`` of |u|'s max on the box: the loop is homogeneous only
+    on a hole ``s * region`` with s about ``fraction``."""
+    cert, _, _ = spread_case(vehicles, holds)
+    u_max = 0.5 * float(np.abs(np.asarray(PAPER_GAINS)).sum())
+    doc = json.loads(certificate_to_json(cert))
+    doc["controller"]["output_bounds"] = {"lower": [-fraction * u_max], "upper": [fraction * u_max]}
+    return Certificate.model_validate(doc)
+
+
+@pytest.mark.parametrize("fraction", [0.5, 0.15])  # slabs around the hole; a hole too small for slabs
+def test_outside_the_hole_is_still_proven(monkeypatch, fraction):
+    """With s < 1 the level-set plan covers only the hole: the region outside it must be solved too.  A
+    level-set plan that (wrongly) proves everything must not hide the violation found outside the hole."""
+    cert = _clamped_spread(4, False, fraction)
+    problem = Problem.from_certificate(cert)
+    s = homogeneous_scale(problem, "lp")
+    assert 0.0 < s < 1.0
+    real = verify_mod.prove_level_set
+
+    def blind(*args, **kwargs):
+        out = real(*args, **kwargs)
+        return dataclasses.replace(out, upper_bound=0.0, point=None, violation=None, proven=True)
+
+    monkeypatch.setattr(verify_mod, "prove_level_set", blind)
+    # worst mode: the level-set plan runs even after the outside found a violation (prove mode stops there)
+    dec = verify_certificate(cert, VerifyOptions.of(mode="worst", **NO_ATTACK)).conditions["decrease"]
+    assert dec.status is Status.VIOLATED, dec.message
+    assert "level-set plan" in dec.message and "outside the hole" in dec.message
+    assert problem.violation("decrease", np.asarray(dec.counterexample))[0] > 0
+
