@@ -35,17 +35,20 @@ import logging
 import math
 import time
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
+from verifier.claims import decrease_claim, smallest_nonzero_bound
 from verifier.encoding import Encoder
-from verifier.highs_backend import HighsSolver, SolveOptions, SolveStatus
+from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, HighsSolver, SolveOptions, SolveStatus
 from verifier.milp import Expr, Milp, MilpBuilder
 from verifier.operators import L1Norm, interval_affine
 from verifier.options import VerifyOptions
 from verifier.problem import CompiledNetwork, Problem
 from verifier.results import ConditionResult, ProvenClaim, Status
 from verifier.scaling import _rescaled, power_of_two
+from verifier.splitting import SplitPlan
 
 log = logging.getLogger(__name__)
 
@@ -470,3 +473,83 @@ def block_box_claim(problem: Problem, delta: float, slack: float) -> ProvenClaim
     return ProvenClaim(statement=(f"V(x) >= {eps:.6g} ||x||_1 on the region (eps1 {eps1:.6g} lowered by {delta:.3g}: "
                                   "the block-box plan's face bounds over the faces' half-widths)"),
                        eps=eps, delta=delta, slack=max(slack, 0.0), as_stated=False)
+
+
+class OutsideSolve(Protocol):
+    """What the plan on the region outside the hole established (``verifier.verify.Driver``): per solved box
+    its bound and whether it was proven; the best float64-checked point (the attack's included)."""
+
+    bounds: list[float]
+    proven: list[bool]
+    best_violation: float
+    best_point: np.ndarray | None
+    notes: list[str]
+    nodes: int
+    binaries: int
+    solved: int
+
+
+def _fmt(value: float | None) -> str:
+    return "none proven" if value is None else f"{value:.3g}"
+
+
+def level_set_result(original: Problem, problem: Problem, x_scale: float, v_scale: float, plan: SplitPlan,
+                     options: VerifyOptions, eps1_proven: float, rel_tol: float, outside: OutsideSolve,
+                     started: float) -> tuple[ConditionResult, tuple | None]:
+    """The decrease's result (in ``problem``'s units, the normalised ``original``: ``x = x_scale y``, ``V =
+    v_scale V_n``) from the level-set plan on ``H = plan.scale * region`` and ``outside`` (the plan's boxes,
+    solved where ``plan.scale < 1``), and the arguments of ``level_set_claim`` but its slack (None: not
+    verified).  Verified needs both proven: the relative bound <= ``rel_tol`` (the user's tolerance, at most
+    half of ``max_eps_loss * eps2``), the outside's bounds <= ``options.claim.tolerance``; any
+    float64-confirmed violation (attack, outside, level set) makes it violated."""
+    claim = options.claim
+    deadline = None if options.search.time_limit_s is None else started + options.search.time_limit_s
+    eps1_n = eps1_proven * x_scale / v_scale  # exact: powers of two
+    level = power_of_two_below(math.nextafter(plan.scale * eps1_n * smallest_nonzero_bound(problem), 0.0))
+    out, why = None, ""
+    if not (claim.mode == "prove" and outside.best_violation > 0.0):
+        try:
+            out = prove_level_set(problem, plan.scale, level, options, rel_tol, deadline)
+        except ValueError as exc:
+            why = f"level-set plan not applicable: {exc}"
+    has_outside = plan.scale < 1.0
+    out_ub = max(outside.bounds) if has_outside and outside.bounds else (None if has_outside else -np.inf)
+    out_ok = not has_outside or (all(outside.proven) and out_ub is not None and out_ub <= claim.tolerance)
+    value, point = outside.best_violation, outside.best_point
+    if out is not None and out.violation is not None and out.violation > value:
+        value, point = out.violation, out.point
+    add_ub = None  # an additive bound over the region (normalised units)
+    if out is not None and out.upper_bound is not None and out_ub is not None:
+        add_ub = max(out_ub, max(out.upper_bound, 0.0) * out.v_max)
+    violated = value > 0.0
+    done = (not violated and out is not None and out.proven and out.upper_bound is not None
+            and out.upper_bound <= rel_tol and out_ok)
+    status = Status.VIOLATED if violated else (Status.VERIFIED if done else Status.UNKNOWN)
+    parts = [] if out is None else [
+        f"level-set plan on {{V = {level * v_scale:.3g}}} inside the homogeneous hole {plan.scale:.4g} * region: "
+        f"relative bound {_fmt(out.upper_bound)} <= {rel_tol:g} needed (HiGHS mip_abs_gap {MIP_ABS_GAP:g}, "
+        f"feasibility tolerance {MIP_FEASIBILITY_TOL:g}, in units where the level set is about 1 in every block; "
+        f"outer box scales {sorted(set(out.scales.tolist()))}, {out.binaries} binaries, {out.nodes} nodes)"]
+    if has_outside:
+        parts.append(f"outside the hole, {plan.kind} ({plan.reason}): bound {_fmt(out_ub)} <= {claim.tolerance:g} "
+                     f"x V's scale {v_scale:g} needed")
+    notes = [n for n in [why, *([] if out is None else out.notes), *dict.fromkeys(outside.notes)] if n]
+    head = {Status.VIOLATED: "a counterexample (not proven worst)", Status.VERIFIED: "proven"}.get(
+        status, "; ".join(notes) or "not proven")
+    result = ConditionResult(
+        status=status, mode=claim.mode, bounds=options.encoding.bounds, solve_time_s=time.perf_counter() - started,
+        tolerance=max(claim.tolerance if has_outside else 0.0, rel_tol * (out.v_max if out is not None else 0.0)),
+        binaries=outside.binaries + (out.binaries if out else 0), nodes=outside.nodes + (out.nodes if out else 0),
+        subproblems=outside.solved + (out is not None), upper_bound=add_ub,
+        max_violation=None if point is None else float(value),
+        counterexample=None if not violated or point is None else [float(v) for v in point],
+        worst_point=None if violated or point is None else [float(v) for v in point],
+        ran_out="time_limit" if status is Status.UNKNOWN and "time limit reached" in notes else None,
+        message="; ".join([head, *parts]),
+    )
+    if status is not Status.VERIFIED or out is None or out.upper_bound is None:
+        return result, None
+    out_claim = None
+    if has_outside and out_ub is not None:
+        out_claim = decrease_claim(original, out_ub * v_scale, plan.scale, eps1_proven)
+    return result, (original, out.upper_bound, plan.scale, level * v_scale, out_claim)

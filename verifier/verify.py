@@ -34,13 +34,7 @@ from verifier.certificate import Certificate, SeparableLyapunov
 from verifier.claims import decrease_claim, positivity_claim, smallest_nonzero_bound
 from verifier.compositional import expand, verify_compositional
 from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, ProgressHook
-from verifier.level_set import (
-    block_box_claim,
-    level_set_claim,
-    positivity_result,
-    power_of_two_below,
-    prove_level_set,
-)
+from verifier.level_set import block_box_claim, level_set_claim, level_set_result, positivity_result
 from verifier.options import CONDITIONS, Condition, ProgressCallback, VerifyOptions
 from verifier.problem import Problem
 from verifier.ray_executor import run_ray
@@ -334,8 +328,7 @@ def verify_condition(problem: Problem, condition: Condition, options: VerifyOpti
         return result
     if _needs_level_set(original, condition, options, units, plan, eps1_proven):
         assert eps1_proven is not None
-        return verify_level_set(original, problem, units, plan, options, eps1_proven, level_tol, found, started,
-                                workers)
+        return _level_set(original, problem, units, plan, options, eps1_proven, level_tol, found, started, workers)
     # the largest boxes first: they hold the hardest sub-problems
     boxes = sorted(plan.boxes, key=lambda b: -float(np.prod(np.maximum(b[1] - b[0], 1e-12))))
     tasks = [BoxTask(lo, hi) for lo, hi in boxes]
@@ -412,81 +405,22 @@ MIN_TOLERANCE = 1e-8
 HiGHS: ten times its ``mip_abs_gap``."""
 
 
-def verify_level_set(original: Problem, problem: Problem, units: Units, plan: SplitPlan, options: VerifyOptions,
-                     eps1_proven: float, rel_tol: float, found: AttackResult | None, started: float,
-                     workers: int) -> ConditionResult:
-    """The decrease by the level-set plan (``verifier.level_set``) on the hole ``H = plan.scale * region``, and,
-    where ``plan.scale < 1``, by today's plan on ``plan.boxes`` (the slabs, or the whole box where the hole
-    is too small for slabs to pay), which cover the region outside H's interior; ``problem`` is ``original`` in
-    ``units``.  Verified needs both proven: the level set's relative bound <= ``rel_tol``, the slabs'
-    bounds <= ``options.claim.tolerance``; any float64-confirmed violation makes it violated.
-    ``rel_tol``: the relative bound that counts as proven (the user's tolerance, at most half of
-    ``max_eps_loss * eps2``: the claim then stays within ``max_eps_loss``)."""
-    claim, condition = options.claim, "decrease"
-    deadline = None if options.search.time_limit_s is None else started + options.search.time_limit_s
-    reporter = ProgressReporter(condition, started, options.execution.progress)
-    shared = Driver(problem, condition, options, started, reporter, found)
-    outside = plan.scale < 1.0  # region \ H is not empty: the plan's boxes cover it
-    if outside:
-        run_threads(shared, [BoxTask(lo, hi) for lo, hi in plan.boxes], workers)
-    eps1_n = eps1_proven * units.x_scale / units.v_scale  # exact: powers of two
-    level = power_of_two_below(math.nextafter(plan.scale * eps1_n * smallest_nonzero_bound(problem), 0.0))
-    out, why = None, ""
-    if not (claim.mode == "prove" and shared.best_violation > 0.0):
-        try:
-            out = prove_level_set(problem, plan.scale, level, options, rel_tol, deadline)
-        except ValueError as exc:
-            why = f"level-set plan not applicable: {exc}"
-    slabs = outside
-    slab_ub = max(shared.bounds) if slabs and shared.bounds else (None if slabs else -np.inf)
-    slab_ok = not slabs or (all(shared.proven) and slab_ub is not None and slab_ub <= claim.tolerance)
-    value, point = shared.best_violation, shared.best_point
-    if out is not None and out.violation is not None and out.violation > value:
-        value, point = out.violation, out.point
-    add_ub = None  # an additive bound over the region (normalised units)
-    if out is not None and out.upper_bound is not None and slab_ub is not None and np.isfinite(slab_ub):
-        add_ub = max(slab_ub, max(out.upper_bound, 0.0) * out.v_max)
-    elif out is not None and out.upper_bound is not None and not slabs:
-        add_ub = max(out.upper_bound, 0.0) * out.v_max
-    violated = value > 0.0
-    done = not violated and out is not None and out.proven and out.upper_bound is not None and (
-        out.upper_bound <= rel_tol) and slab_ok
-    status = Status.VIOLATED if violated else (Status.VERIFIED if done else Status.UNKNOWN)
-    desc = "" if out is None else (
-        f"level-set plan on {{V = {level * units.v_scale:.3g}}} inside the homogeneous hole {plan.scale:.4g} * "
-        f"region: relative bound {_fmt(out.upper_bound)} <= {rel_tol:g} needed (HiGHS mip_abs_gap {MIP_ABS_GAP:g}, "
-        f"feasibility tolerance {MIP_FEASIBILITY_TOL:g}, in units where the level set is about 1 in every block; "
-        f"outer box scales {sorted(set(out.scales.tolist()))}, {out.binaries} binaries, {out.nodes} nodes)")
-    notes = [n for n in [why, *([] if out is None else out.notes), *dict.fromkeys(shared.notes)] if n]
-    if slabs:
-        desc += (f"; outside the hole, {plan.kind} ({plan.reason}): bound {_fmt(slab_ub)} <= {claim.tolerance:g} x "
-                 f"V's scale {units.v_scale:g} needed")
-    head = {Status.VIOLATED: "a counterexample (not proven worst)", Status.VERIFIED: "proven"}.get(
-        status, "; ".join(notes) or "not proven")
-    tol_add = max(claim.tolerance if slabs else 0.0, rel_tol * (out.v_max if out is not None else 0.0))
-    result = ConditionResult(
-        status=status, mode=claim.mode, tolerance=tol_add, binaries=shared.binaries + (out.binaries if out else 0),
-        nodes=shared.nodes + (out.nodes if out else 0), subproblems=shared.solved + (out is not None),
-        bounds=options.encoding.bounds, solve_time_s=time.perf_counter() - started,
-        max_violation=None if point is None else float(value), upper_bound=add_ub,
-        counterexample=None if not violated or point is None else [float(v) for v in point],
-        worst_point=None if violated or point is None else [float(v) for v in point],
-        ran_out="time_limit" if status is Status.UNKNOWN and "time limit reached" in notes else None,
-        message="; ".join(m for m in (head, desc.removeprefix("; ")) if m),
-    )
-    result = _in_units(original, condition, units, result, None)
-    if result.status is not Status.VERIFIED or out is None or out.upper_bound is None:
-        return result
-    slab_claim = None
-    if slabs and slab_ub is not None:
-        slab_claim = decrease_claim(original, slab_ub * units.v_scale, plan.scale, eps1_proven)
-    proven = level_set_claim(original, out.upper_bound, plan.scale, level * units.v_scale, slab_claim,
-                             result.upper_bound or 0.0)
-    return result.model_copy(update={"proven": proven})
-
-
-def _fmt(value: float | None) -> str:
-    return "none proven" if value is None else f"{value:.3g}"
+def _level_set(original: Problem, problem: Problem, units: Units, plan: SplitPlan, options: VerifyOptions,
+               eps1_proven: float, rel_tol: float, found: AttackResult | None, started: float,
+               workers: int) -> ConditionResult:
+    """The decrease by the level-set plan (``verifier.level_set.level_set_result``) on the hole ``plan.scale *
+    region``, and, where ``plan.scale < 1``, by today's plan on ``plan.boxes`` (the slabs, or the whole box
+    where the hole is too small for slabs to pay), which cover the region outside the hole's interior."""
+    reporter = ProgressReporter("decrease", started, options.execution.progress)
+    outside = Driver(problem, "decrease", options, started, reporter, found)
+    if plan.scale < 1.0:
+        run_threads(outside, [BoxTask(lo, hi) for lo, hi in plan.boxes], workers)
+    result, claim_args = level_set_result(original, problem, units.x_scale, units.v_scale, plan, options,
+                                          eps1_proven, rel_tol, outside, started)
+    result = _in_units(original, "decrease", units, result, None)
+    if result.status is Status.VERIFIED and claim_args is not None:
+        result = result.model_copy(update={"proven": level_set_claim(*claim_args, result.upper_bound or 0.0)})
+    return result
 
 
 def _rate_cap(original: Problem, condition: Condition, options: VerifyOptions, units: Units, hole_scale: float,

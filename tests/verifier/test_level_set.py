@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-import verifier.verify as verify_mod
+import verifier.level_set as level_set_mod
 from verifier.certificate import Certificate, certificate_to_json
 from verifier.claims import smallest_nonzero_bound
 from verifier.compositional import expand
@@ -214,13 +214,13 @@ def test_outside_the_hole_is_still_proven(monkeypatch, fraction):
     problem = Problem.from_certificate(cert)
     s = homogeneous_scale(problem, "lp")
     assert 0.0 < s < 1.0
-    real = verify_mod.prove_level_set
+    real = level_set_mod.prove_level_set
 
     def blind(*args, **kwargs):
         out = real(*args, **kwargs)
         return dataclasses.replace(out, upper_bound=0.0, point=None, violation=None, proven=True)
 
-    monkeypatch.setattr(verify_mod, "prove_level_set", blind)
+    monkeypatch.setattr(level_set_mod, "prove_level_set", blind)
     # worst mode: the level-set plan runs even after the outside found a violation (prove mode stops there)
     dec = verify_certificate(cert, VerifyOptions.of(mode="worst", **NO_ATTACK)).conditions["decrease"]
     assert dec.status is Status.VIOLATED, dec.message
