@@ -10,12 +10,18 @@ For each condition: plan the sub-boxes (``verifier.splitting``), build each MILP
 * ``verified``: every sub-problem ended proven (optimal, or infeasible under the cutoff) with its
   proven upper bound <= ``tolerance``; never from a time limit;
 * ``unknown``: anything else, with the best bound and best point so far.
+
+Where V's values spread over so many decades that the face/slab plan's tolerance cannot keep the proven
+eps within ``max_eps_loss`` (its cap below ``MIN_TOLERANCE``), positivity is proven by the block-box plan
+and the decrease on the homogeneous hole by the level-set plan (``verifier.level_set``), with tolerances
+relative to eps1 on each face, resp. to V on a level set; the same verdict rules apply.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import os
 import threading
 import time
@@ -28,6 +34,7 @@ from verifier.certificate import Certificate, SeparableLyapunov
 from verifier.claims import decrease_claim, positivity_claim, smallest_nonzero_bound
 from verifier.compositional import expand, verify_compositional
 from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, ProgressHook
+from verifier.level_set import block_box_claim, level_set_claim, level_set_result, positivity_result
 from verifier.options import CONDITIONS, Condition, ProgressCallback, VerifyOptions
 from verifier.problem import Problem
 from verifier.ray_executor import run_ray
@@ -306,13 +313,25 @@ def verify_condition(problem: Problem, condition: Condition, options: VerifyOpti
     deadline = None if search.time_limit_s is None else started + search.time_limit_s
     plan = plan_split(problem, condition, options.encoding.bounds, search.split != "none", deadline)
     tolerance = _claim_tolerance(original, condition, options, units, plan.scale, eps1_proven)
+    level_tol = max(min(claim.tolerance, 0.5 * claim.max_eps_loss * original.eps2), MIN_TOLERANCE)
     if tolerance < claim.tolerance:
         options = options.replace(tolerance=tolerance)
         claim = options.claim
+    workers = execution.workers or (os.cpu_count() or 1)
+    cap = _rate_cap(original, condition, options, units, plan.scale, None)
+    if condition == "positivity" and plan.kind == "faces" and cap is not None and 0.0 < cap < MIN_TOLERANCE:
+        result, delta = positivity_result(problem, options, started)
+        result = _in_units(original, condition, units, result, None)
+        if result.status is Status.VERIFIED and delta is not None:
+            delta = math.nextafter(delta * units.v_scale / units.x_scale, math.inf) if delta > 0.0 else 0.0
+            result = result.model_copy(update={"proven": block_box_claim(original, delta, result.upper_bound or 0.0)})
+        return result
+    if _needs_level_set(original, condition, options, units, plan, eps1_proven):
+        assert eps1_proven is not None
+        return _level_set(original, problem, units, plan, options, eps1_proven, level_tol, found, started, workers)
     # the largest boxes first: they hold the hardest sub-problems
     boxes = sorted(plan.boxes, key=lambda b: -float(np.prod(np.maximum(b[1] - b[0], 1e-12))))
     tasks = [BoxTask(lo, hi) for lo, hi in boxes]
-    workers = execution.workers or (os.cpu_count() or 1)
     race_note = ""
     reporter = ProgressReporter(condition, started, execution.progress)
     if execution.ray_address is not None:
@@ -386,6 +405,49 @@ MIN_TOLERANCE = 1e-8
 HiGHS: ten times its ``mip_abs_gap``."""
 
 
+def _level_set(original: Problem, problem: Problem, units: Units, plan: SplitPlan, options: VerifyOptions,
+               eps1_proven: float, rel_tol: float, found: AttackResult | None, started: float,
+               workers: int) -> ConditionResult:
+    """The decrease by the level-set plan (``verifier.level_set.level_set_result``) on the hole ``plan.scale *
+    region``, and, where ``plan.scale < 1``, by today's plan on ``plan.boxes`` (the slabs, or the whole box
+    where the hole is too small for slabs to pay), which cover the region outside the hole's interior."""
+    reporter = ProgressReporter("decrease", started, options.execution.progress)
+    outside = Driver(problem, "decrease", options, started, reporter, found)
+    if plan.scale < 1.0:
+        run_threads(outside, [BoxTask(lo, hi) for lo, hi in plan.boxes], workers)
+    result, claim_args = level_set_result(original, problem, units.x_scale, units.v_scale, plan, options,
+                                          eps1_proven, rel_tol, outside, started)
+    result = _in_units(original, "decrease", units, result, None)
+    if result.status is Status.VERIFIED and claim_args is not None:
+        result = result.model_copy(update={"proven": level_set_claim(*claim_args, result.upper_bound or 0.0)})
+    return result
+
+
+def _rate_cap(original: Problem, condition: Condition, options: VerifyOptions, units: Units, hole_scale: float,
+              eps1_proven: float | None) -> float | None:
+    """The tolerance (normalised units) that keeps the derived rate within half of ``max_eps_loss`` of the
+    stated eps (see ``_claim_tolerance``); None where no rate can be derived."""
+    r = smallest_nonzero_bound(original)
+    if original.lyapunov.has_bias or not r > 0.0:
+        return None
+    loss = 0.5 * options.claim.max_eps_loss  # half: the claim's rounding (verifier.claims) stays inside
+    if condition == "positivity":
+        return loss * original.eps1 * r / units.v_scale
+    if eps1_proven is not None and eps1_proven > 0.0 and hole_scale > 0.0:
+        return loss * original.eps2 * hole_scale * eps1_proven * r / units.v_scale
+    return None
+
+
+def _needs_level_set(original: Problem, condition: Condition, options: VerifyOptions, units: Units,
+                     plan: SplitPlan, eps1_proven: float | None) -> bool:
+    """The decrease on a homogeneous hole whose rate cap falls below ``MIN_TOLERANCE``: the face/slab plan
+    could not keep the proven eps2 within ``max_eps_loss``, the level-set plan (``verifier.level_set``) can."""
+    if condition != "decrease" or not plan.scale > 0.0 or not original.eps2 > 0.0:
+        return False
+    cap = _rate_cap(original, condition, options, units, plan.scale, eps1_proven)
+    return cap is not None and cap < MIN_TOLERANCE
+
+
 def _claim_tolerance(original: Problem, condition: Condition, options: VerifyOptions, units: Units,
                      hole_scale: float, eps1_proven: float | None) -> float:
     """The tolerance (normalised units) that keeps a verified claim within ``max_eps_loss`` of the stated one.
@@ -396,17 +458,8 @@ def _claim_tolerance(original: Problem, condition: Condition, options: VerifyOpt
     The result is the smaller of this and ``options.claim.tolerance``, never below ``MIN_TOLERANCE``;
     where no rate can be derived the tolerance is unchanged."""
     tol = options.claim.tolerance
-    r = smallest_nonzero_bound(original)
-    if original.lyapunov.has_bias or not r > 0.0:
-        return tol
-    loss = 0.5 * options.claim.max_eps_loss  # half: the claim's rounding (verifier.claims) stays inside
-    if condition == "positivity":
-        cap = loss * original.eps1 * r
-    elif eps1_proven is not None and eps1_proven > 0.0 and hole_scale > 0.0:
-        cap = loss * original.eps2 * hole_scale * eps1_proven * r
-    else:
-        return tol
-    return min(tol, max(cap / units.v_scale, MIN_TOLERANCE))
+    cap = _rate_cap(original, condition, options, units, hole_scale, eps1_proven)
+    return tol if cap is None else min(tol, max(cap, MIN_TOLERANCE))
 
 
 def _in_v_units(progress: ProgressCallback, v_scale: float) -> ProgressCallback:
@@ -493,7 +546,8 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
             if dec.proven is not None and dec.proven.hole_scale is not None and dec.upper_bound is not None:
                 # rho bounds V on the faces far better than eps1 * r: a sharper rate (verifier.claims)
                 sharper = decrease_claim(problem, dec.upper_bound, dec.proven.hole_scale, eps1_proven, roa.rho)
-                results["decrease"] = dec.model_copy(update={"proven": sharper})
+                if dec.proven.eps is None or (sharper.eps is not None and sharper.eps > dec.proven.eps):
+                    results["decrease"] = dec.model_copy(update={"proven": sharper})
     for c in sorted(results, key=CONDITIONS.index):  # positivity first: it decides additive_ok for decrease
         positivity = results.get("positivity") if c == "decrease" else None
         additive_ok = positivity is None or positivity.status is Status.VERIFIED
