@@ -339,7 +339,8 @@ def _separable(
     config: TrainConfig, oracle: Any, args: argparse.Namespace, command: str, display: ProgressDisplay | None
 ) -> int:
     """The separable form's own loop (``trainer.separable_train``): exit 0 when certified (with
-    --no-verify: when the episodes ran), 3 when not, 2 on a refused run directory or state."""
+    --no-verify: when the episodes ran), 3 when not, 2 on a refused run directory or state, 4 (paused)
+    when the verifier gave no answer."""
     try:
         if args.resume:
             trainer = SeparableTrainer.resume(args.out, oracle, command, display, config=config)
@@ -354,6 +355,9 @@ def _separable(
             display.close()
     what = "certified" if result.certified else ("unverified (--no-verify)" if oracle is None else "not certified")
     print(f"separable: {result.episodes} episodes, {result.wall_s:.1f} s: {what}; {result.checkpoint}", file=sys.stderr)
+    if result.stopped:
+        print(f"paused: {result.stopped}", file=sys.stderr)
+        return EXIT_PAUSED
     if oracle is None:
         return 0
     return 0 if result.certified else 3

@@ -36,7 +36,7 @@ from trainer.config import TrainConfig
 from trainer.history import EpisodeRecord, append_row, plot, truncate
 from trainer.learner import Learner, extra_terms
 from trainer.models import ControllerNet, LyapunovNet
-from trainer.oracle import Oracle, VerifierAnswer
+from trainer.oracle import Oracle, VerifierAnswer, await_verifier
 from trainer.outcome import EpisodeCheck
 from trainer.sampling import SampledCheck, sampled_check
 from trainer.state import TrainState, load_state, save_state
@@ -46,8 +46,6 @@ log = logging.getLogger(__name__)
 
 ProgressFn = Callable[[EpisodeRecord], None]
 
-OUTAGE_FIRST_WAIT_S = 5.0
-OUTAGE_MAX_WAIT_S = 60.0
 
 
 @dataclass(frozen=True)
@@ -163,28 +161,9 @@ class Trainer:
         return EpisodeCheck.from_answer(answer), sampled
 
     def _await_verifier(self, cert: Certificate, answer: VerifierAnswer) -> VerifierAnswer:
-        """Ask an unavailable verifier again with back-off (5 s doubling to 60 s) for up to
-        ``oracle.outage_wait_s``; the answer (or the last failure) with the whole wait in ``elapsed_s``."""
+        """``trainer.oracle.await_verifier`` for up to ``oracle.outage_wait_s``."""
         assert self.oracle is not None
-        budget = self.cfg.oracle.outage_wait_s
-        waited, delay, elapsed, attempts = 0.0, OUTAGE_FIRST_WAIT_S, answer.elapsed_s, answer.attempts
-        while waited < budget and answer.report is None and answer.transient:
-            wait = min(delay, budget - waited)
-            log.warning(
-                "episode %d: verifier unavailable (%s); asking again in %.0f s (waited %.0f of %.0f s)",
-                self.episode,
-                answer.error,
-                wait,
-                waited,
-                budget,
-            )
-            self._sleep(wait)
-            waited += wait
-            delay = min(2.0 * delay, OUTAGE_MAX_WAIT_S)
-            answer = self.oracle.verify(cert)
-            elapsed += wait + answer.elapsed_s
-            attempts += answer.attempts
-        return replace(answer, elapsed_s=elapsed, attempts=attempts)
+        return await_verifier(self.oracle, cert, answer, self.cfg.oracle.outage_wait_s, self._sleep, self.episode)
 
     def _certified(self, check: EpisodeCheck, lo: np.ndarray, hi: np.ndarray, scale: float) -> None:
         """Record a certificate on the current box: checkpoint, rollback anchor, curriculum."""

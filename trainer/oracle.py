@@ -13,7 +13,7 @@ import logging
 import os
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 import httpx
@@ -208,3 +208,26 @@ def build_oracle(cfg: TrainConfig, environ: Mapping[str, str] | None = None) -> 
             token=resolve_token(oc.token, os.environ if environ is None else environ),
         )
     return InProcessOracle(mode=oc.mode, time_limit_s=oc.time_limit_s, workers=oc.workers)
+
+
+OUTAGE_FIRST_WAIT_S = 5.0
+OUTAGE_MAX_WAIT_S = 60.0
+
+
+def await_verifier(oracle: Oracle, cert: Certificate, answer: VerifierAnswer, budget_s: float,
+                   sleep: Callable[[float], None], episode: int) -> VerifierAnswer:
+    """Ask an unavailable verifier again with back-off (5 s doubling to 60 s) for up to ``budget_s``
+    seconds (``--outage-wait-s``); the answer (or the last failure) with the whole wait in ``elapsed_s``.
+    ``answer`` is the first, failed one; ``episode`` names the episode in the log."""
+    waited, delay, elapsed, attempts = 0.0, OUTAGE_FIRST_WAIT_S, answer.elapsed_s, answer.attempts
+    while waited < budget_s and answer.report is None and answer.transient:
+        wait = min(delay, budget_s - waited)
+        log.warning("episode %d: verifier unavailable (%s); asking again in %.0f s (waited %.0f of %.0f s)",
+                    episode, answer.error, wait, waited, budget_s)
+        sleep(wait)
+        waited += wait
+        delay = min(2.0 * delay, OUTAGE_MAX_WAIT_S)
+        answer = oracle.verify(cert)
+        elapsed += wait + answer.elapsed_s
+        attempts += answer.attempts
+    return replace(answer, elapsed_s=elapsed, attempts=attempts)

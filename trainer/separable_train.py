@@ -50,7 +50,7 @@ from trainer.learner import extra_terms, tensor
 from trainer.linear_init import controller_layers, lyapunov_layers
 from trainer.losses import guide_loss
 from trainer.models import DTYPE, ControllerNet, LeakyMLP, build_controller
-from trainer.oracle import Oracle, VerifierAnswer
+from trainer.oracle import Oracle, VerifierAnswer, await_verifier
 from trainer.outcome import CheckStatus, ConditionOutcome
 from trainer.separable import (
     SampledPart,
@@ -145,6 +145,7 @@ class SeparableResult:
     episodes: int
     wall_s: float
     checkpoint: Path | None
+    stopped: str = ""  # why the run paused (the verifier gave no answer): continue it with --resume
 
 
 class SeparableTrainer:
@@ -154,11 +155,14 @@ class SeparableTrainer:
     ``EpisodeRecord`` (the CLI's ``ProgressDisplay``)."""
 
     def __init__(self, cfg: TrainConfig, oracle: Oracle | None, out_dir: Path, command: str = "",
-                 overwrite: bool = False, progress: ProgressFn | None = None):
+                 overwrite: bool = False, progress: ProgressFn | None = None,
+                 sleep: Callable[[float], None] = time.sleep):
         if cfg.nets.lyapunov_form != "separable":
             raise ValueError(f"the separable trainer needs --lyapunov-form separable, not {cfg.nets.lyapunov_form}")
         self.cfg, self.oracle, self.out_dir, self.command = cfg, oracle, Path(out_dir), command
         self.overwrite, self.progress = overwrite, progress
+        self._sleep = sleep
+        self.stopped = ""  # set when the verifier gave no answer: the run pauses (exit 4), state saved
         self.episode, self.elapsed_s = 0, 0.0
         self.done = False  # the probe was proven and the N-vehicle certificate written
         self.final_verified = False
@@ -362,6 +366,9 @@ class SeparableTrainer:
             pos, dec, note = self._sampled(cert)
         else:
             answer = self.oracle.verify(cert)
+            if answer.report is None and answer.transient:
+                answer = await_verifier(self.oracle, cert, answer, cfg.oracle.outage_wait_s, self._sleep,
+                                        self.episode)
             pos, dec, note, verified = self._answered(answer, t0)
             verifier_s = answer.elapsed_s
         self.elapsed_s += time.perf_counter() - t0
@@ -381,7 +388,13 @@ class SeparableTrainer:
             none = ConditionOutcome(CheckStatus.UNAVAILABLE)
             self.last_parts = {}
             log.warning("episode %d: the oracle gave no answer (%s)", self.episode, answer.error)
-            return none, none, f"the oracle gave no answer ({answer.error[:200]})", False
+            note = f"the oracle gave no answer ({answer.error[:200]})"
+            if answer.transient:  # an outage is no failed verification: the run pauses, nothing is learnt
+                self.stopped = (f"the verifier gave no answer in episode {self.episode} ({answer.error[:200]}); "
+                                "the run is paused with its state saved: continue it with --resume")
+                log.error("%s", self.stopped)
+                note += " (verifier unavailable: not counted, run paused)"
+            return none, none, note, False
         conds = answer.report.conditions
         pos = ConditionOutcome.from_result(conds.get("positivity"))
         dec = ConditionOutcome.from_result(conds.get("decrease"))
@@ -404,19 +417,20 @@ class SeparableTrainer:
         history = self.out_dir / HISTORY_FILE
         if self.episode == 0:
             prepare_run_dir(self.out_dir, self.overwrite)
-        while not self.done and self.episode < self.cfg.episodes:
+        while not self.done and self.episode < self.cfg.episodes and not self.stopped:
             record = self.run_episode()
             append_row(history, record)
             save_state(self.out_dir, self.state())
             if self.progress is not None:
                 self.progress(record)
-        if not self.done:
+        if not self.done and not self.stopped:
             self.checkpoint = self._write_unverified()
         try:
             plot(history, self.out_dir / "verification.png")
         except Exception:  # the figure is a convenience; never lose a run over it
             log.exception("could not draw verification.png")
-        return SeparableResult(self.done and self.final_verified, self.episode, self.elapsed_s, self.checkpoint)
+        return SeparableResult(self.done and self.final_verified, self.episode, self.elapsed_s, self.checkpoint,
+                               self.stopped)
 
     # -- the N-vehicle certificate ---------------------------------------------------------------
     def _final(self, episode: int, wall_s: float) -> Path:

@@ -17,7 +17,7 @@ from trainer.oracle import HttpOracle, InProcessOracle, build_oracle, resolve_to
 from trainer.state import load_state
 
 CHECKPOINTS = sorted(
-    p for p in (Path(__file__).resolve().parents[2] / "checkpoints").glob("platoon_n*.json")
+    p for p in (Path(__file__).resolve().parents[2] / "checkpoints").glob("*.json")
     if json.loads(p.read_text())["lyapunov"].get("kind") != "separable"  # separable: not Algorithm 1
 )
 

@@ -12,10 +12,12 @@ import numpy as np
 import pytest
 import torch
 
+from trainer import cli
 from trainer import separable as separable_mod
 from trainer.cli import main
-from trainer.config import LossConfig, NetworkConfig, SeparableConfig, TrainConfig, uniform_box
+from trainer.config import LossConfig, NetworkConfig, OracleConfig, SeparableConfig, TrainConfig, uniform_box
 from trainer.loop import Trainer
+from trainer.oracle import VerifierAnswer
 from trainer.separable import build, sampled_parts
 from trainer.separable_state import FORM
 from trainer.separable_train import SeparableTrainer
@@ -259,3 +261,41 @@ def test_overwrite_never_replaces_a_verified_checkpoint_with_an_unverified_one(t
     assert (out / "checkpoint.json").read_text() == kept
     assert load_certificate(out / "checkpoint.unverified.json").metadata["verified"] is False
     assert _state(out)["episode"] == 1 and len((out / "history.csv").read_text().splitlines()) == 2
+
+
+class _Down:
+    """An oracle that is never reachable (an outage: no answer, transient)."""
+
+    name = "down"
+    mode = "prove"
+
+    def __init__(self):
+        self.calls = 0
+
+    def verify(self, cert):
+        self.calls += 1
+        return VerifierAnswer(None, 0.0, 1, "unreachable (ConnectError: refused)")
+
+
+def test_an_outage_pauses_the_run_and_resume_continues_it(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "run"
+    sleeps: list[float] = []
+    down = _Down()
+    cfg = _config(verify=True, episodes=3, oracle=OracleConfig(outage_wait_s=30.0))
+    result = SeparableTrainer(cfg, down, out, sleep=sleeps.append).run()
+    assert result.stopped and "--resume" in result.stopped and not result.certified
+    assert result.episodes == 1 and sum(sleeps) == 30.0 and sleeps[:2] == [5.0, 10.0] and down.calls == 4
+    assert not (out / "checkpoint.json").exists()  # nothing is claimed or written for a paused run
+    rows = (out / "history.csv").read_text().splitlines()
+    assert len(rows) == 2 and ",unavailable," in rows[1] and "not counted" in rows[1]
+    assert _state(out)["episode"] == 1
+    # through the CLI: exit 4 and a one-line "paused:"
+    monkeypatch.setattr(cli, "build_oracle", lambda config: _Down())
+    assert main([*TINY, "--decay", "0.95", "--episodes", "2", "--outage-wait-s", "0", "--out",
+                 str(tmp_path / "cli"), "--quiet"]) == 4
+    assert "paused:" in capsys.readouterr().err
+    # the verifier is back: --resume goes on from episode 1 (here: without it, the sampled checks)
+    monkeypatch.setattr(cli, "build_oracle", lambda config: None)
+    again = SeparableTrainer.resume(out, None)
+    assert again.episode == 1 and not again.stopped
+    assert again.run().episodes == 3
