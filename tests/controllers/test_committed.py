@@ -24,7 +24,7 @@ def _metrics(path: Path, scenario: str, trials: int = 3):
 
 
 def test_there_are_performing_certified_checkpoints():
-    assert [p.stem for p in PERF] == ["perf_n1", "perf_n2", "perf_n3"]  # N = 5: see checkpoints/README.md
+    assert [p.stem for p in PERF] == ["perf_n1", "perf_n2", "perf_n3", "perf_n5"]
 
 
 @pytest.mark.parametrize("path", PERF, ids=lambda p: p.stem)
