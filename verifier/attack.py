@@ -16,7 +16,10 @@ The search, all vectorised with numpy (the service image has no torch):
 3. a coordinate search from the best points: each coordinate moved to its bounds, or by +-half of the
    last step, kept when the float64 violation improves;
 
-repeated with fresh samples until the time budget is spent (prove mode: until a violation > 0).
+repeated with fresh samples until the time budget is spent (prove mode: until a violation > 0).  The
+budget is a deadline inside a round as well: PGD's schedule is shortened to the steps that fit and the
+coordinate search stops at it (a 200-dimensional N = 100 certificate used to spend 42 s of a 4 s budget in
+one round), so where time is short the points found depend on the machine's speed, never their re-check.
 
 ``polish`` then (worst mode) searches neighbourhoods of the best point exactly: the condition's MILP on
 the box ``x* +- rho (upper - lower)`` (intersected with the region) for growing rho, recentred at every
@@ -27,6 +30,7 @@ maximum), the neighbourhood MILPs reach it.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -86,7 +90,10 @@ class _Net:
 
 
 class Objective:
-    """A condition's violation ``L(X)`` (shape ``(b,)``) and its gradient (shape ``(b, n)``) in float64."""
+    """A condition's violation ``L(X)`` (shape ``(b,)``) and its gradient (shape ``(b, n)``) in float64.
+
+    The controller copies run as one batch: ``(b, n)`` states give ``(b * copies, in)`` controller inputs
+    (row ``r * copies + j`` is copy j of state r) when every copy sees as many inputs, as in a platoon."""
 
     def __init__(self, problem: Problem, condition: Condition):
         self.problem, self.condition = problem, condition
@@ -94,6 +101,37 @@ class Objective:
         self.pi = _Net(problem.controller)
         self.A, self.B, self.inputs = problem.A, problem.B, problem.inputs
         self.m = problem.controller.layers[-1][0].shape[0]
+        same = len({len(idx) for idx in self.inputs}) == 1
+        self.index = np.stack(self.inputs) if same else None  # (copies, in), or None: one copy at a time
+
+    def _controls(self, X: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        """The stacked controls ``(b, copies * m)`` and the controller's slopes (rows as in the class doc)."""
+        b = X.shape[0]
+        if self.index is not None:
+            U, mu = self.pi.forward(X[:, self.index].reshape(b * len(self.inputs), -1))
+            return U.reshape(b, -1), mu
+        copies = len(self.inputs)
+        U, mu = self.pi.forward(np.concatenate([X[:, idx] for idx in self.inputs], axis=0))
+        return np.concatenate([U[j * b:(j + 1) * b] for j in range(copies)], axis=1), mu
+
+    def _controls_vjp(self, gU: np.ndarray, mu: list[np.ndarray], grad: np.ndarray) -> None:
+        """Add ``gU @ d u / d X`` (``gU``: ``(b, copies * m)``) to ``grad`` ``(b, n)`` in place."""
+        b, copies = gU.shape[0], len(self.inputs)
+        if self.index is not None:
+            gX = self.pi.vjp(gU.reshape(b * copies, self.m), mu).reshape(b, copies, -1)
+            np.add.at(grad, (slice(None), self.index), gX)
+            return
+        gXc = self.pi.vjp(np.concatenate([gU[:, j * self.m:(j + 1) * self.m] for j in range(copies)], axis=0), mu)
+        for j, idx in enumerate(self.inputs):
+            grad[:, idx] += gXc[j * b:(j + 1) * b]
+
+    def values(self, X: np.ndarray) -> np.ndarray:
+        """``L(X)`` without the gradient (the fast pass; ``value`` is the reference)."""
+        Vx = self.V.forward(X)[0][:, 0]
+        if self.condition == "positivity":
+            return self.problem.eps1 * np.abs(X).sum(axis=1) - Vx
+        Xn = X @ self.A.T + self._controls(X)[0] @ self.B.T
+        return self.V.forward(Xn)[0][:, 0] - (1.0 - self.problem.eps2) * Vx
 
     def value_and_grad(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         b = X.shape[0]
@@ -103,19 +141,12 @@ class Objective:
         if self.condition == "positivity":
             eps1 = self.problem.eps1
             return eps1 * np.abs(X).sum(axis=1) - Vx[:, 0], eps1 * np.sign(X) - gVx
-        copies = len(self.inputs)
-        Xc = np.concatenate([X[:, idx] for idx in self.inputs], axis=0)  # (copies * b, in)
-        U, mu = self.pi.forward(Xc)
-        U = np.concatenate([U[j * b:(j + 1) * b] for j in range(copies)], axis=1)  # (b, copies * m)
+        U, mu = self._controls(X)
         Xn = X @ self.A.T + U @ self.B.T
         Vn, mn = self.V.forward(Xn)
         gVn = self.V.vjp(ones, mn)  # (b, n)
-        gU = gVn @ self.B  # (b, copies * m)
-        gUc = np.concatenate([gU[:, j * self.m:(j + 1) * self.m] for j in range(copies)], axis=0)
-        gXc = self.pi.vjp(gUc, mu)
         grad = gVn @ self.A - (1.0 - self.problem.eps2) * gVx
-        for j, idx in enumerate(self.inputs):
-            grad[:, idx] += gXc[j * b:(j + 1) * b]
+        self._controls_vjp(gVn @ self.B, mu, grad)
         return Vn[:, 0] - (1.0 - self.problem.eps2) * Vx[:, 0], grad
 
     def value(self, X: np.ndarray) -> np.ndarray:
@@ -135,8 +166,11 @@ class AttackResult:
     first_violation_s: float | None  # seconds to the first point with violation > 0 (None: none found)
 
 
-def _pgd(obj: Objective, X: np.ndarray, lo: np.ndarray, hi: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
-    """Projected sign-gradient ascent from every row of ``X``; returns each start's best point and value."""
+def _pgd(obj: Objective, X: np.ndarray, lo: np.ndarray, hi: np.ndarray, steps: int,
+         deadline: float = math.inf) -> tuple[np.ndarray, np.ndarray]:
+    """Projected sign-gradient ascent from every row of ``X``; returns each start's best point and value.
+    The step decays from ``STEP0`` to ``STEP_END`` over ``steps`` steps; past ``deadline``
+    (``time.perf_counter()``) no further step is taken."""
     width = hi - lo
     best_x, best_v = X.copy(), np.full(X.shape[0], -np.inf)
     decay = (STEP_END / STEP0) ** (1.0 / max(steps - 1, 1))
@@ -145,36 +179,40 @@ def _pgd(obj: Objective, X: np.ndarray, lo: np.ndarray, hi: np.ndarray, steps: i
         v, g = obj.value_and_grad(X)
         better = v > best_v
         best_x[better], best_v[better] = X[better], v[better]
+        if time.perf_counter() >= deadline:
+            return best_x, best_v
         X = np.clip(X + step * width * np.sign(g), lo, hi)
         step *= decay
-    v, _ = obj.value_and_grad(X)
+    v = obj.values(X)
     better = v > best_v
     best_x[better], best_v[better] = X[better], v[better]
     return best_x, best_v
 
 
-def _coordinate_search(obj: Objective, X: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+def _coordinate_search(obj: Objective, X: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                       deadline: float = math.inf) -> np.ndarray:
     """Greedy passes over the coordinates of every row of ``X``: try the two bounds and +-STEP_END of the
-    width, keep what improves the violation."""
-    n = X.shape[1]
-    best = obj.value_and_grad(X)[0]
+    width (the four moves of a coordinate in one batch), keep what improves the violation; stops at
+    ``deadline``."""
+    b, n = X.shape
+    best = obj.values(X)
     for _ in range(2):
         improved = False
         for k in range(n):
-            for move in ("lower", "upper", "up", "down"):
-                Y = X.copy()
-                if move == "lower":
-                    Y[:, k] = lo[k]
-                elif move == "upper":
-                    Y[:, k] = hi[k]
-                else:
-                    delta = STEP_END * (hi[k] - lo[k]) * (1.0 if move == "up" else -1.0)
-                    Y[:, k] = np.clip(Y[:, k] + delta, lo[k], hi[k])
-                v = obj.value_and_grad(Y)[0]
-                better = v > best
-                if better.any():
-                    improved = True
-                    X[better], best[better] = Y[better], v[better]
+            if time.perf_counter() >= deadline:
+                return X
+            delta = STEP_END * (hi[k] - lo[k])
+            Y = np.tile(X, (4, 1))
+            Y[:b, k], Y[b:2 * b, k] = lo[k], hi[k]
+            Y[2 * b:, k] = np.clip(Y[2 * b:, k] + np.repeat([delta, -delta], b), lo[k], hi[k])
+            v = obj.values(Y).reshape(4, b)
+            move = np.argmax(v, axis=0)
+            gain = v[move, np.arange(b)]
+            better = gain > best
+            if better.any():
+                improved = True
+                rows = np.flatnonzero(better)
+                X[rows], best[rows] = Y[move[rows] * b + rows], gain[rows]
         if not improved:
             break
     return X
@@ -183,12 +221,16 @@ def _coordinate_search(obj: Objective, X: np.ndarray, lo: np.ndarray, hi: np.nda
 def attack(problem: Problem, condition: Condition, lower: np.ndarray, upper: np.ndarray, time_s: float,
            stop_at_violation: bool = False, seed: int = 0, rounds: int | None = None,
            patience: int | None = None, on_improve: Callable[[float], None] | None = None) -> AttackResult:
-    """Search the box ``[lower, upper]`` for the largest violation of ``condition`` for about ``time_s``
-    seconds (at least one round, at most ``rounds``, and no more after ``patience`` rounds in a row that
-    did not improve the best).  ``stop_at_violation``: return at the first point with violation > 0
-    (prove mode).  The returned violation is the reference float64 value at the
-    returned point.  ``on_improve(violation)`` is called at every improvement of the best."""
+    """Search the box ``[lower, upper]`` for the largest violation of ``condition`` within ``time_s``
+    seconds (at most ``rounds`` rounds, and no more after ``patience`` rounds in a row that did not improve
+    the best).  The budget holds inside a round too: the first round's samples are always evaluated, then
+    PGD takes as many steps as the time left allows (its step schedule shortened to fit) and the coordinate
+    search stops at the deadline, so a large network (N = 100: a gradient step of 8 to 150 ms) overruns
+    ``time_s`` by at most one step.  ``stop_at_violation``: return at the first point with violation > 0
+    (prove mode).  The returned violation is the reference float64 value at the returned point.
+    ``on_improve(violation)`` is called at every improvement of the best."""
     start = time.perf_counter()
+    deadline = start + time_s
     obj = Objective(problem, condition)
     rng = np.random.default_rng(seed)
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
@@ -217,7 +259,7 @@ def attack(problem: Problem, condition: Condition, lower: np.ndarray, upper: np.
         before = best_v
         corners = np.where(rng.random((CORNERS, n)) < 0.5, lo, hi)
         X = np.vstack([rng.uniform(lo, hi, size=(SAMPLES, n)), corners])
-        v = obj.value_and_grad(X)[0]
+        v = obj.values(X)
         evaluations += X.shape[0]
         if offer(X, v) and stop_at_violation:
             break
@@ -225,18 +267,22 @@ def attack(problem: Problem, condition: Condition, lower: np.ndarray, upper: np.
         starts = X[top]
         if best_x is not None:
             starts[0] = best_x
-        P, pv = _pgd(obj, starts, lo, hi, STEPS)
-        evaluations += STARTS * (STEPS + 1)
+        t_step = time.perf_counter()
+        obj.value_and_grad(starts)
+        t_step = time.perf_counter() - t_step
+        steps = int(min(STEPS, max(1, 0.8 * (deadline - time.perf_counter()) / max(t_step, 1e-6))))
+        P, pv = _pgd(obj, starts, lo, hi, steps, deadline)
+        evaluations += STARTS * (steps + 1)
         if offer(P, pv) and stop_at_violation:
             break
         keep = np.argsort(pv)[-8:]
-        C = _coordinate_search(obj, P[keep], lo, hi)
+        C = _coordinate_search(obj, P[keep], lo, hi, deadline)
         evaluations += 8 * 4 * n * 2
-        if offer(C, obj.value_and_grad(C)[0]) and stop_at_violation:
+        if offer(C, obj.values(C)) and stop_at_violation:
             break
         done += 1
         stale = stale + 1 if best_v <= before else 0
-        if time.perf_counter() - start >= time_s or (rounds is not None and done >= rounds):
+        if time.perf_counter() >= deadline or (rounds is not None and done >= rounds):
             break
         if patience is not None and stale >= patience:
             break

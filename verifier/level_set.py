@@ -398,12 +398,16 @@ def prove_positivity_block_box(problem: Problem, options: VerifyOptions, loss: f
     solver = HighsSolver(options.execution.verbose)
     delta, proven, nodes, faces = 0.0, True, 0, 0
     best_v, best_p = -np.inf, None
-    notes: list[str] = []
+    failed: list[tuple[int, str]] = []  # (coordinate, why) of every face not proven
     for j in range(problem.state_dim):
         for b in (lo[j], hi[j]):
             if b == 0.0:
                 continue
             faces += 1
+            if deadline is not None and time.perf_counter() >= deadline:
+                proven = False
+                failed.append((j, "time limit reached"))
+                continue
             col_lo, col_hi = milp.col_lower.copy(), milp.col_upper.copy()
             col_lo[j] = col_hi[j] = b
             target = max(loss * problem.eps1 * D[j], MIN_RELATIVE)
@@ -419,7 +423,7 @@ def prove_positivity_block_box(problem: Problem, options: VerifyOptions, loss: f
                     best_v, best_p = v, p
             if res.status not in PROVEN or res.upper_bound is None:
                 proven = False
-                notes.append(f"face x_{j} = {b * D[j]:.3g}: {res.status.value}")
+                failed.append((j, "time limit reached" if res.status.value == "time_limit" else res.status.value))
                 continue
             if res.upper_bound > target and not best_v > 0.0:
                 proven = False
@@ -428,7 +432,27 @@ def prove_positivity_block_box(problem: Problem, options: VerifyOptions, loss: f
             if best_v > 0.0 and options.claim.mode == "prove":
                 break
     return BlockBoxOutcome(delta if proven else None, best_p, None if best_p is None else best_v, proven, D,
-                           nodes, milp.num_binaries, faces, tuple(notes))
+                           nodes, milp.num_binaries, faces, _face_notes(failed, faces))
+
+
+def _face_notes(failed: list[tuple[int, str]], faces: int) -> tuple[str, ...]:
+    """One short note per reason the faces in ``failed`` ((coordinate, why), 0-based coordinates) were
+    not proven, e.g. ``time limit reached on 170 of 400 faces (of x_29 to x_199)``: a count and a range,
+    whatever N (a note per face made a 12,664-character message at N = 100)."""
+    notes = []
+    for why in dict.fromkeys(w for _, w in failed):
+        js = [j for j, w in failed if w == why]
+        where = f"x_{js[0]}" if min(js) == max(js) else f"x_{min(js)} to x_{max(js)}"
+        notes.append(f"{why} on {len(js)} of {faces} faces (of {where})")
+    return tuple(notes)
+
+
+def _spread(scales: np.ndarray) -> str:
+    """The block box's half-widths, unit-free: their number and the ratio of the largest to the smallest."""
+    distinct = sorted(set(scales.tolist()))
+    if len(distinct) == 1:
+        return "one half-width for every coordinate"
+    return f"{len(distinct)} half-widths, the largest {distinct[-1] / distinct[0]:.3g} times the smallest"
 
 
 def positivity_result(problem: Problem, options: VerifyOptions, started: float) -> tuple[ConditionResult, float | None]:
@@ -448,8 +472,8 @@ def positivity_result(problem: Problem, options: VerifyOptions, started: float) 
     violated = out.violation is not None and out.violation > 0.0
     done = not violated and out.proven and out.delta is not None and out.delta <= loss * problem.eps1
     status = Status.VIOLATED if violated else (Status.VERIFIED if done else Status.UNKNOWN)
-    desc = (f"block-box plan: the faces of a box with per-block half-widths {sorted(set(out.scales.tolist()))} "
-            f"({out.faces} face MILPs, cutoff 0, each within {loss:g} eps1 x its half-width, in units where V is "
+    desc = (f"block-box plan: the faces of a box around the level set V = 1 ({_spread(out.scales)}; "
+            f"{out.faces} face MILPs, cutoff 0, each within {loss:g} eps1 x its half-width, in units where V is "
             f"about 1 on every face; HiGHS mip_abs_gap 1e-09, feasibility tolerance 1e-09)")
     head = {Status.VIOLATED: "a counterexample (not proven worst)", Status.VERIFIED: "proven"}.get(
         status, "; ".join(out.notes) or "not proven within the tolerance")
@@ -459,6 +483,7 @@ def positivity_result(problem: Problem, options: VerifyOptions, started: float) 
         subproblems=out.faces, max_violation=out.violation,
         upper_bound=None if out.delta is None else out.delta * l1_max,
         counterexample=point if violated else None, worst_point=None if violated else point,
+        ran_out="time_limit" if status is Status.UNKNOWN and any("time limit" in n for n in out.notes) else None,
         message=f"{head}; {desc}", **common), out.delta
 
 
@@ -529,7 +554,7 @@ def level_set_result(original: Problem, problem: Problem, x_scale: float, v_scal
         f"level-set plan on {{V = {level * v_scale:.3g}}} inside the homogeneous hole {plan.scale:.4g} * region: "
         f"relative bound {_fmt(out.upper_bound)} <= {rel_tol:g} needed (HiGHS mip_abs_gap {MIP_ABS_GAP:g}, "
         f"feasibility tolerance {MIP_FEASIBILITY_TOL:g}, in units where the level set is about 1 in every block; "
-        f"outer box scales {sorted(set(out.scales.tolist()))}, {out.binaries} binaries, {out.nodes} nodes)"]
+        f"outer box: {_spread(out.scales)}, {out.binaries} binaries, {out.nodes} nodes)"]
     if has_outside:
         parts.append(f"outside the hole, {plan.kind} ({plan.reason}): bound {_fmt(out_ub)} <= {claim.tolerance:g} "
                      f"x V's scale {v_scale:g} needed")

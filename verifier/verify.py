@@ -393,7 +393,7 @@ def _result(shared: Driver, plan: SplitPlan, race_note: str, elapsed: float, v_s
     ran_out = "time_limit" if shared.out_of_time() or "time limit reached" in notes else None
     if ran_out:
         notes = [n for n in notes if n != "time limit reached"]
-        bound = "no bound" if upper is None else f"best valid bound {upper:.3g}"
+        bound = "no bound" if upper is None else f"best valid bound {upper * v_scale:.3g}"  # V's units
         notes.insert(0, f"time limit of {search.time_limit_s:g} s reached ({bound}, {shared.solved} "
                         f"sub-problems solved)")
     text = "; ".join(notes) or "not proven"

@@ -50,7 +50,7 @@ def test_attack_returns_a_point_in_the_box_with_its_float64_value(cert):
     problem = Problem.from_certificate(cert)
     lo, hi = problem.lower, problem.upper
     for condition in ("positivity", "decrease"):
-        r = attack(problem, condition, lo, hi, 0.0)
+        r = attack(problem, condition, lo, hi, 2.0, rounds=1)
         assert r.point is not None and np.all(r.point >= lo) and np.all(r.point <= hi)
         assert r.violation == float(problem.violation(condition, r.point)[0])
         # better than the samples it started from
@@ -61,7 +61,7 @@ def test_attack_returns_a_point_in_the_box_with_its_float64_value(cert):
 def test_attack_reaches_the_closed_form_worst_of_a_scalar_system():
     cert, worst = scalar_case(0.9, 0.2, 0.5, 2.0, eps2=0.05)
     problem = Problem.from_certificate(cert)
-    r = attack(problem, "decrease", problem.lower, problem.upper, 0.0)
+    r = attack(problem, "decrease", problem.lower, problem.upper, 2.0, rounds=1)
     assert r.violation == pytest.approx(worst, rel=1e-9)
 
 
@@ -95,3 +95,35 @@ def test_attack_never_turns_a_holding_case_violated():
         assert report.verified, report
         for r in report.conditions.values():
             assert r.max_violation is None or r.max_violation <= 0.0
+
+
+class _Clock:
+    """A fake ``time.perf_counter``: time passes only when the objective is evaluated (``cost`` s a call)."""
+
+    def __init__(self, cost: float):
+        self.now, self.cost = 0.0, cost
+
+    def perf_counter(self) -> float:
+        return self.now
+
+    def spend(self, method):
+        def timed(obj, X):
+            self.now += self.cost
+            return method(obj, X)
+        return timed
+
+
+def test_attack_keeps_its_budget_inside_a_round(monkeypatch):
+    """Issue 21 item 7: one round at N = 100 took 42 s of a 4 s budget (a gradient step cost 0.1 s);
+    the deadline now holds within the round: PGD and the coordinate search stop at it."""
+    import verifier.attack as attack_mod
+
+    cert = random_certificate(4, system={"kind": "platoon", "vehicles": 3, "dt": 0.2})
+    problem = Problem.from_certificate(cert)
+    clock = _Clock(0.1)
+    monkeypatch.setattr(attack_mod, "time", clock)
+    monkeypatch.setattr(Objective, "value_and_grad", clock.spend(Objective.value_and_grad))
+    monkeypatch.setattr(Objective, "values", clock.spend(Objective.values))
+    r = attack(problem, "decrease", problem.lower, problem.upper, 4.0, stop_at_violation=False, rounds=1)
+    assert r.point is not None and r.violation == float(problem.violation("decrease", r.point)[0])
+    assert r.time_s <= 4.0 + 0.2  # at most one step past the deadline (a full round: 120 + 49 calls, 17 s)
