@@ -182,14 +182,17 @@ def _coordinate_search(obj: Objective, X: np.ndarray, lo: np.ndarray, hi: np.nda
 
 def attack(problem: Problem, condition: Condition, lower: np.ndarray, upper: np.ndarray, time_s: float,
            stop_at_violation: bool = False, seed: int = 0, rounds: int | None = None,
-           patience: int | None = None, on_improve: Callable[[float], None] | None = None) -> AttackResult:
+           patience: int | None = None, on_improve: Callable[[float], None] | None = None,
+           objective: Objective | None = None) -> AttackResult:
     """Search the box ``[lower, upper]`` for the largest violation of ``condition`` for about ``time_s``
     seconds (at least one round, at most ``rounds``, and no more after ``patience`` rounds in a row that
     did not improve the best).  ``stop_at_violation``: return at the first point with violation > 0
     (prove mode).  The returned violation is the reference float64 value at the
-    returned point.  ``on_improve(violation)`` is called at every improvement of the best."""
+    returned point.  ``on_improve(violation)`` is called at every improvement of the best.  ``objective``:
+    the violation and its gradient (default ``Objective(problem, condition)``; a separable V brings its own,
+    ``verifier.separable_attack``)."""
     start = time.perf_counter()
-    obj = Objective(problem, condition)
+    obj = objective if objective is not None else Objective(problem, condition)
     rng = np.random.default_rng(seed)
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
     n = lo.shape[0]

@@ -26,13 +26,17 @@ from verifier.problem import Problem
 from verifier.results import ProvenClaim
 from verifier.splitting import contains_origin
 
+MIN_TOLERANCE = 1e-8
+"""The tightest tolerance, in units where the box and the value are about 1, that a MILP is asked to prove:
+ten times HiGHS's ``mip_abs_gap``.  A claim that can absorb less than this cannot be proven by HiGHS."""
 
-def _div_up(a: float, b: float) -> float:
+
+def div_up(a: float, b: float) -> float:
     """``a / b`` rounded towards +inf (a >= 0, b > 0)."""
     return math.nextafter(a / b, math.inf)
 
 
-def _sub_down(a: float, b: float) -> float:
+def sub_down(a: float, b: float) -> float:
     """``a - b`` rounded towards -inf."""
     return math.nextafter(a - b, -math.inf)
 
@@ -63,8 +67,8 @@ def positivity_claim(problem: Problem, upper_bound: float) -> ProvenClaim:
                            eps=problem.eps1, delta=0.0, slack=0.0, as_stated=True)
     why = _homogeneous_box(problem)
     if why is None:
-        delta = _div_up(slack, smallest_nonzero_bound(problem))
-        eps = _sub_down(problem.eps1, delta)
+        delta = div_up(slack, smallest_nonzero_bound(problem))
+        eps = sub_down(problem.eps1, delta)
         return ProvenClaim(
             statement=(f"V(x) >= {eps:.6g} ||x||_1 on the region (eps1 {problem.eps1:.6g} lowered by {delta:.3g}: "
                        f"the solver's bound {slack:.3g} over the smallest non-zero |bound|)"),
@@ -99,9 +103,9 @@ def decrease_claim(problem: Problem, upper_bound: float, homogeneous_scale: floa
         on_faces = max(eps1_proven * smallest_nonzero_bound(problem), boundary_min_v or 0.0)
         floor = homogeneous_scale * on_faces  # V >= floor off the hole
         floor = math.nextafter(floor, -math.inf)
-        delta = _div_up(slack, floor) if floor > 0.0 else math.inf
+        delta = div_up(slack, floor) if floor > 0.0 else math.inf
         if math.isfinite(delta):
-            eps = _sub_down(problem.eps2, delta)
+            eps = sub_down(problem.eps2, delta)
             return ProvenClaim(
                 statement=(f"V(f(x)) <= (1 - {eps:.6g}) V(x) on the region (eps2 {problem.eps2:.6g} lowered by "
                            f"{delta:.3g}: the solver's bound {slack:.3g} over min V >= {floor:.3g} off the "

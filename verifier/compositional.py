@@ -30,33 +30,26 @@ three pair MILPs (vehicle 1, vehicle 2, vehicles 3..N), one supply and two posit
 from __future__ import annotations
 
 import logging
-import os
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from verifier.certificate import Certificate, Layer, Network, PlatoonSystem, SeparableLyapunov
-from verifier.claims import decrease_claim, positivity_claim
+from verifier.claims import MIN_TOLERANCE
 from verifier.encoding import Encoder
-from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, HighsSolver, SolveOptions, SolveStatus
+from verifier.highs_backend import MIP_FEASIBILITY_TOL, HighsSolver, SolveOptions, SolveStatus
 from verifier.milp import Expr, Milp, MilpBuilder
 from verifier.operators import L1Norm
-from verifier.options import CONDITIONS, Condition, VerifyOptions
+from verifier.options import Condition, VerifyOptions
 from verifier.problem import CompiledNetwork, Problem, separable_network
 from verifier.results import (
-    ConditionResult,
     PartKind,
     PartResult,
-    RegionOfAttraction,
     Status,
-    VerificationReport,
 )
-from verifier.roa import FACE_TIME_LIMIT_S, SAMPLES
 from verifier.scaling import normalised, power_of_two
-from verifier.separable_units import PartUnits, function_scale, normalised_certificate, v_scale_of, x_scale_of
-from verifier.splitting import contains_origin, slab_boxes
+from verifier.separable_units import PartUnits, function_scale, normalised_certificate, x_scale_of
 from verifier.subproblem import BoxTask, solve_box
 
 log = logging.getLogger(__name__)
@@ -276,16 +269,6 @@ def group_decays(parts: list[Part], N: int) -> np.ndarray:
     return Q
 
 
-def part_tolerances(cert: Certificate, parts: list[Part], tolerance: float) -> dict[PartKind, float]:
-    """Per-MILP tolerances (W units) that keep the summed claim within ``tolerance``: the decrease is off
-    by at most ``t_pair sum c_i + t_supply sum c_i Q_i``, the positivity by ``t_pos sum c_i``."""
-    c = np.asarray(separable(cert).weights, dtype=np.float64)
-    s1 = float(c.sum())
-    s2 = float(c @ group_decays(parts, c.shape[0]))
-    return {"pair": tolerance / (2.0 * s1), "supply": tolerance / (2.0 * s2) if s2 > 0 else tolerance / s1,
-            "positivity": tolerance / s1}
-
-
 def claim_bound(cert: Certificate, parts: list[Part], results: list[PartResult]) -> float | None:
     """The proven bound on the claim's violation (V units) that the parts' bounds give (module doc)."""
     c = np.asarray(separable(cert).weights, dtype=np.float64)
@@ -300,25 +283,37 @@ def claim_bound(cert: Certificate, parts: list[Part], results: list[PartResult])
     return total
 
 
+def part_scale(cert: Certificate, part: Part) -> float:
+    """The part's value scale on its boxes (``verifier.separable_units.function_scale``): W's, and h's only
+    where h enters the part (a pair with a predecessor or q > 0, a supply), and the positivity term."""
+    boxes = [part.box] if part.pred is None else [part.pred, part.box]
+    uses_w = part.kind != "supply"
+    uses_h = part.kind == "supply" or (part.kind == "pair" and (part.pred is not None or part.q > 0.0))
+    return function_scale(cert, boxes, part.scale, with_w=uses_w, with_h=uses_h)
+
+
 def solve_part(cert: Certificate, part: Part, options: VerifyOptions, tol: float,
                time_limit_s: float | None, cutoff: bool = False) -> PartResult:
     """``_solve_part`` in the part's own units (``verifier.separable_units``: box and value of size about 1,
     exact powers of two), the result in ``cert``'s units: bounds and tolerance times the part's scale, the
     worst point re-evaluated in float64 on ``cert`` itself (a point that is no violation there is
-    ``unknown``, never ``violated``).  ``tol``: W's units."""
-    boxes = [part.box] if part.pred is None else [part.pred, part.box]
-    units = PartUnits(x_scale_of(cert), power_of_two(function_scale(cert, boxes, part.scale)))
+    ``unknown``, never ``violated``).  ``tol``: W's units.  Where ``tol`` is below HiGHS's resolution in the
+    part's units (``verifier.claims.MIN_TOLERANCE``), the part is solved for its worst point but is never
+    ``verified``: its bound cannot be told from HiGHS's own tolerances."""
+    units = PartUnits(x_scale_of(cert), power_of_two(part_scale(cert, part)))
     try:
         ncert = normalised_certificate(cert, units)
     except ValueError as exc:
         log.warning("%s: %s solved in the certificate's own units", exc, part.name)
         units, ncert = PartUnits(), cert
-    if units == PartUnits():
-        return _solve_part(cert, part, options, tol, time_limit_s, cutoff)
     c, s = units.x_scale, units.w_scale
-    npart = replace(part, pred=None if part.pred is None else (part.pred[0] / c, part.pred[1] / c),
-                    box=(part.box[0] / c, part.box[1] / c), scale=part.scale * c / s)
-    res = _solve_part(ncert, npart, options, tol / s, time_limit_s, cutoff)
+    reachable = tol / s >= MIN_TOLERANCE
+    if units == PartUnits():
+        res = _solve_part(cert, part, options, tol, time_limit_s, cutoff and reachable)
+    else:
+        npart = replace(part, pred=None if part.pred is None else (part.pred[0] / c, part.pred[1] / c),
+                        box=(part.box[0] / c, part.box[1] / c), scale=part.scale * c / s)
+        res = _solve_part(ncert, npart, options, tol / s, time_limit_s, cutoff and reachable)
     update: dict = {"tolerance": tol, "upper_bound": None if res.upper_bound is None else res.upper_bound * s}
     if res.worst_z is not None:
         y = None if res.worst_y is None else [v * c for v in res.worst_y]
@@ -332,6 +327,11 @@ def solve_part(cert: Certificate, part: Part, options: VerifyOptions, tol: float
     if res.status is Status.VERIFIED:
         update["message"] = (f"proven max {update['upper_bound']:.3g} <= {tol:.3g} (solved in units z = {c:g} y, "
                              f"value = {s:g} x normalised)")
+        if not reachable:
+            update.update(status=Status.UNKNOWN, message=(
+                f"the claim can absorb only {tol:.3g} here, {tol / s:.3g} in the part's units, below HiGHS's "
+                f"resolution {MIN_TOLERANCE:g}: not provable by this MILP (solver bound "
+                f"{update['upper_bound']:.3g})"))
     return res.model_copy(update=update)
 
 
@@ -339,14 +339,16 @@ def _solve_part(cert: Certificate, part: Part, options: VerifyOptions, tol: floa
                 time_limit_s: float | None, cutoff: bool = False) -> PartResult:
     """Solve ``part`` to optimality (plain maximisation: the worst value is reported) and re-check the
     solver's point in float64.  ``verified``: proven optimal (or infeasible under the cutoff) with upper
-    bound <= tol; ``violated``: the float64 value at the point is > 0; ``unknown`` otherwise (time limit,
-    or a point that fails the re-check while the bound is above tol).  ``cutoff``: prune at ``tol``, a
-    yes/no answer about 2x faster (measured on trained 4-neuron nets; the worst value is then only the
-    best point found)."""
+    bound <= tol, whatever the float64 value at the solver's point (a value above 0 but below a proven
+    bound is round-off, issue 19); ``violated``: not proven and the float64 value at the point is > 0 (the
+    part fails there: a failed pair is not yet a counterexample to the claim); ``unknown`` otherwise.
+    ``cutoff``: prune at ``tol``, a yes/no answer about 2x faster (measured on trained 4-neuron nets; the
+    worst value is then only the best point found)."""
     started = time.perf_counter()
     milp, dim, enc = build_part(cert, part, options.encoding.bounds, options.encoding.reductions)
     solver = HighsSolver(verbose=options.execution.verbose)
-    result = solver.solve(milp, SolveOptions(time_limit_s=time_limit_s, threads=options.execution.threads,
+    left = None if time_limit_s is None else max(time_limit_s - (time.perf_counter() - started), 1e-3)
+    result = solver.solve(milp, SolveOptions(time_limit_s=left, threads=options.execution.threads,
                                              cutoff=tol if cutoff else None))
     value = y = z = None
     if result.solution is not None:
@@ -357,10 +359,10 @@ def _solve_part(cert: Certificate, part: Part, options: VerifyOptions, tol: floa
         z = [float(v) for v in point[-2:]]
         y = [float(v) for v in point[:2]] if dim == 4 else None
     bound = result.upper_bound
-    if value is not None and value > 0.0:
-        status, msg = Status.VIOLATED, f"fails at the worst point: value {value:.6g} (float64)"
-    elif result.status in (SolveStatus.OPTIMAL, SolveStatus.CUTOFF) and bound is not None and bound <= tol:
+    if result.status in (SolveStatus.OPTIMAL, SolveStatus.CUTOFF) and bound is not None and bound <= tol:
         status, msg = Status.VERIFIED, f"proven max {bound:.3g} <= {tol:.3g}"
+    elif value is not None and value > 0.0:
+        status, msg = Status.VIOLATED, f"fails at the worst point: value {value:.6g} (float64)"
     else:
         status = Status.UNKNOWN
         msg = ("time limit reached" if result.status is SolveStatus.TIME_LIMIT
@@ -432,107 +434,6 @@ def _slices(cert: Certificate, part: Part) -> list[tuple[int, ...]]:
     return out
 
 
-def _condition_result(cert: Certificate, condition: str, parts: list[Part], results: list[PartResult],
-                      options: VerifyOptions, elapsed: float, v_scale: float = 1.0,
-                      eps1_proven: float | None = None) -> ConditionResult:
-    """The verdict of one claim from its parts: violated only by a float64-checked state x (from a failed
-    part's worst point, or, for the decrease, from a slice MILP of the expanded V).  ``v_scale``: V's
-    scale (the claim's tolerance is ``options.claim.tolerance * v_scale``); ``eps1_proven``: the eps1
-    positivity was proven with in this run (for the decrease's proven claim)."""
-    started = time.perf_counter()
-    best_x, best_v = None, -np.inf
-    failed = [(p, r) for p, r in zip(parts, results, strict=True) if r.status is not Status.VERIFIED]
-    for part, res in failed:
-        X = counterexample_candidates(cert, part, res)
-        if X.shape[0]:
-            v = claim_violation(cert, condition, X)  # type: ignore[arg-type]
-            k = int(np.argmax(v))
-            if v[k] > best_v:
-                best_x, best_v = X[k], float(v[k])
-    if condition == "decrease" and not best_v > 0.0:
-        limit = options.search.time_limit_s
-        slice_s = SLICE_TIME_LIMIT_S if limit is None else min(SLICE_TIME_LIMIT_S, limit)
-        for part, _ in failed:
-            for window in (_slices(cert, part) if part.kind == "pair" else []):
-                found = slice_counterexample(cert, window, options, slice_s)
-                if found is not None and found[1] > best_v:
-                    best_x, best_v = found
-            if best_v > 0.0:
-                break
-    common = dict(
-        mode=options.claim.mode, tolerance=options.claim.tolerance * v_scale, scale=v_scale,
-        binaries=sum(r.binaries for r in results),
-        nodes=sum(r.nodes for r in results), subproblems=len(results), bounds=options.encoding.bounds,
-        solve_time_s=elapsed + time.perf_counter() - started, parts=results,
-    )
-    names = ", ".join(r.name for r in results if r.status is not Status.VERIFIED)
-    if best_x is not None and best_v > 0.0:
-        return ConditionResult(
-            status=Status.VIOLATED, max_violation=best_v, counterexample=[float(v) for v in best_x],
-            message=f"a counterexample found after {names} failed (float64 re-checked); compositional",
-            **common,
-        )
-    if not failed:
-        bound = claim_bound(cert, parts, results)
-        problem = Problem.from_certificate(cert)
-        proven = None
-        if bound is not None:
-            proven = positivity_claim(problem, bound) if condition == "positivity" else decrease_claim(
-                problem, bound, 0.0, eps1_proven)
-            if condition == "decrease" and not proven.as_stated:  # no rate: the summed bound is additive
-                proven = proven.model_copy(update={"statement": (
-                    f"V(f(x)) <= (1 - {cert.eps2:.6g}) V(x) + {proven.slack:.3g} on the region (additive: the "
-                    "compositional proof sums the parts' bounds and derives no rate from them)")})
-        return ConditionResult(
-            status=Status.VERIFIED, upper_bound=bound, proven=proven,
-            message=(f"compositional: {len(results)} MILPs proven, the claim within tolerance "
-                     f"{options.claim.tolerance:g} x V's scale {v_scale:g} (each MILP solved in units where its "
-                     f"box and value are about 1; HiGHS mip_abs_gap {MIP_ABS_GAP:g})"),
-            **common,
-        )
-    return ConditionResult(
-        status=Status.UNKNOWN,
-        message=f"compositional proof incomplete: {names} not proven (a failed pair condition is not a "
-                "counterexample to the claim; --strategy monolithic is the exact check)",
-        **common,
-    )
-
-
-def verify_parts(cert: Certificate, options: VerifyOptions) -> dict[str, ConditionResult]:
-    """Solve every part the requested conditions need (in ``options.workers`` threads) and decide."""
-    started = time.perf_counter()
-    wanted = {"positivity": ("positivity",), "decrease": ("pair", "supply")}
-    planned = plan_parts(cert)
-    conditions = options.claim.conditions
-    boxes = list({_key(b): b for b in vehicle_boxes(cert)}.values())
-    v_scale = v_scale_of(cert, boxes)
-    tols = part_tolerances(cert, planned, options.claim.tolerance * v_scale)
-    parts = [p for p in planned if any(p.kind in wanted[c] for c in conditions)]
-    limit = options.search.time_limit_s
-    deadline = None if limit is None else started + limit * len(conditions)
-
-    def run(part: Part) -> PartResult:
-        left = None if deadline is None else max(deadline - time.perf_counter(), 1e-3)
-        res = solve_part(cert, part, options, tols[part.kind], left)
-        log.info("%s: %s (%.2f s, %d binaries)", res.name, res.status.value, res.solve_time_s, res.binaries)
-        return res
-
-    workers = max(1, min(len(parts), options.execution.workers or (os.cpu_count() or 1)))
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        results = list(pool.map(run, parts))
-    elapsed = time.perf_counter() - started
-    out: dict[str, ConditionResult] = {}
-    eps1_proven = None
-    for condition in sorted(conditions, key=CONDITIONS.index):  # positivity first: the decrease's claim uses it
-        sel = [(p, r) for p, r in zip(parts, results, strict=True) if p.kind in wanted[condition]]
-        out[condition] = _condition_result(cert, condition, [p for p, _ in sel], [r for _, r in sel], options,
-                                           elapsed, v_scale, eps1_proven)
-        proven = out[condition].proven
-        if condition == "positivity" and proven is not None:
-            eps1_proven = proven.eps
-    return {c: out[c] for c in conditions}
-
-
 # ---- the monolithic expansion (the cross-check) ---------------------------------------------------------
 
 def expand(cert: Certificate) -> Certificate:
@@ -562,65 +463,3 @@ def _min_w_on_box(cert: Certificate, lo: np.ndarray, hi: np.ndarray, options: Ve
     # HiGHS's bounds hold up to its feasibility tolerance: widen by it (measured: the monolithic face MILPs
     # of a 5-vehicle twin put min V 0.8e-9 above a sampled boundary point of V = 4.7e-9)
     return -result.upper_bound - MIP_FEASIBILITY_TOL * (1.0 + abs(result.upper_bound))
-
-
-def separable_roa(cert: Certificate, options: VerifyOptions) -> RegionOfAttraction | None:
-    """rho = min of V on the region's boundary, compositionally.  W is bias-free, so positively
-    homogeneous: with ``f_j`` a proven lower bound of W on the faces of ``B_j`` (which contains 0),
-    ``W >= min(f_j, 0)`` on all of ``B_j``.  A boundary point has some ``x_i`` on the boundary of ``B_i``,
-    so ``rho >= min_i c_i f_i + sum_j c_j min(f_j, 0)`` (4 face MILPs per distinct box)."""
-    lyap = separable(cert)
-    lower, upper = cert.region.arrays()
-    if not contains_origin(lower, upper):
-        return None
-    c = np.asarray(lyap.weights, dtype=np.float64)
-    boxes = vehicle_boxes(cert)
-    groups: dict[bytes, list[int]] = {}
-    for i, box in enumerate(boxes):
-        groups.setdefault(_key(box), []).append(i)
-    units = PartUnits(x_scale_of(cert), power_of_two(function_scale(cert, [boxes[i[0]] for i in groups.values()])))
-    try:
-        ncert = normalised_certificate(cert, units)
-    except ValueError as exc:
-        log.warning("%s: region of attraction in the certificate's own units", exc)
-        units, ncert = PartUnits(), cert
-    best, slack = np.inf, 0.0
-    for idx in groups.values():
-        lo, hi = boxes[idx[0]]
-        f_min = np.inf
-        for flo, fhi in slab_boxes(lo, hi, 1.0):
-            # in units where the box and W are about 1 (the widening by HiGHS's tolerance is then relative)
-            f = _min_w_on_box(ncert, flo / units.x_scale, fhi / units.x_scale, options, FACE_TIME_LIMIT_S)
-            if f is None:
-                return None
-            f_min = min(f_min, f * units.w_scale)
-        best = min(best, float(c[idx].min()) * f_min)
-        slack += min(f_min, 0.0) * float(c[idx].sum())
-    rho = best + slack
-    if not np.isfinite(rho) or rho <= 0.0:
-        return None
-    rng = np.random.default_rng(0)
-    X = rng.uniform(lower, upper, size=(SAMPLES, lower.shape[0]))
-    fraction = float(np.mean(separable_values(cert, X) <= rho))
-    q = float(decay_ratios(lyap)[:-1].max()) if c.shape[0] > 1 else 0.0
-    levels = [float(rho / ci) for ci in c]
-    return RegionOfAttraction(
-        rho=rho, box_fraction=fraction, decay_q=q, vehicle_levels=levels,
-        claim=(
-            "{x : V(x) <= rho} lies in the box, is forward invariant and converges exponentially to 0; "
-            f"vehicle i alone (the others at rest) may start anywhere with W(x_i) <= rho / c_i, from "
-            f"{levels[0]:.3g} (vehicle 1) to {levels[-1]:.3g} (vehicle {c.shape[0]}), since the weights "
-            f"decay by q = {q:.4g} (box_fraction from {SAMPLES} uniform samples, seed 0)"
-        ),
-    )
-
-
-def verify_compositional(cert: Certificate, options: VerifyOptions) -> VerificationReport:
-    """The compositional proof of a separable certificate (module doc): parts, verdicts, rho."""
-    results = verify_parts(cert, options)
-    verified = all(r.status is Status.VERIFIED for r in results.values())
-    roa = None
-    if verified and set(options.claim.conditions) == {"positivity", "decrease"}:
-        roa = separable_roa(cert, options)
-    return VerificationReport(verified=verified, conditions=results, region_of_attraction=roa,
-                              strategy="compositional")

@@ -124,6 +124,7 @@ class VerificationReport(BaseModel):
     verified: bool
     conditions: dict[str, ConditionResult]
     region_of_attraction: RegionOfAttraction | None = None
+    region_note: str | None = Field(None, description="why no region of attraction is reported, where none is")
     solver: str = "highs"
     strategy: Literal["monolithic", "compositional"] = "monolithic"
 

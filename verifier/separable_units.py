@@ -6,13 +6,13 @@ its box and its value are of size about 1, exactly (powers of two), and its boun
     z = x_scale y,   W(z) = s W_n(y),   h(z) = s h_n(y),   pi(z) = x_scale pi_n(y)
 
 with ``x_scale`` the power of two nearest the region's largest |bound| and ``s`` (per part) the power of
-two nearest the part's scale on its boxes: the largest of ``|W|``, ``|h|`` and (positivity)
-``(eps1 / c) ||z||_1`` at fixed points (``verifier.scaling.scale_points``).  The part's value is then
+two nearest the part's scale on its boxes: the largest of ``|W|``, ``|h|`` (where the part uses them) and
+(positivity) ``(eps1 / c) ||z||_1`` at fixed points (``verifier.scaling.scale_points``).  The part's value is then
 ``s`` times its normalised value, so its proven bound is ``s`` times the normalised one.
 
 The claim's tolerance is relative too: ``tolerance * v_scale`` in V's units, with ``v_scale`` the power of
-two nearest V's scale ``max_i c_i * s_W`` (``s_W``: W's and h's scale, and ``eps1 / c_max ||z||_1``, over
-every vehicle's box).  Multiplying W, h and eps1 by one factor, or every c_i by one factor, therefore
+two nearest V's scale ``max_i c_i |W|`` (and ``eps1 ||z||_1``) over every vehicle's box: from V alone.
+Multiplying W, h and eps1 by one factor, or every c_i by one factor, therefore
 changes neither a part's normalised problem nor its normalised tolerance (up to the power-of-two rounding),
 so the verdicts are invariant to the units of W, h, c and eps1 together.
 """
@@ -54,15 +54,20 @@ def _scalar(net: Network, Z: np.ndarray) -> np.ndarray:
     return CompiledNetwork.from_model(net)(Z)[:, 0]
 
 
-def function_scale(cert: Certificate, boxes: list[Box], positivity_scale: float = 0.0) -> float:
-    """The largest of ``|W|``, ``|h|`` and ``positivity_scale ||z||_1`` at the fixed points of ``boxes``."""
+def function_scale(cert: Certificate, boxes: list[Box], positivity_scale: float = 0.0, with_w: bool = True,
+                   with_h: bool = True) -> float:
+    """The largest of ``|W|`` (``with_w``), ``|h|`` (``with_h``) and ``positivity_scale ||z||_1`` at the
+    fixed points of ``boxes``: the scale a part is *solved* in (a part's *tolerance* never depends on h,
+    ``verifier.compositional_proof``)."""
     lyap = cert.lyapunov
     scale = 0.0
     for lo, hi in boxes:
         Z = box_points(lo, hi)
-        scale = max(scale, float(np.abs(_scalar(lyap.network, Z)).max()),  # type: ignore[union-attr]
-                    float(np.abs(_scalar(lyap.supply, Z)).max()),  # type: ignore[union-attr]
-                    positivity_scale * float(np.abs(Z).sum(axis=1).max()))
+        if with_w:
+            scale = max(scale, float(np.abs(_scalar(lyap.network, Z)).max()))  # type: ignore[union-attr]
+        if with_h:
+            scale = max(scale, float(np.abs(_scalar(lyap.supply, Z)).max()))  # type: ignore[union-attr]
+        scale = max(scale, positivity_scale * float(np.abs(Z).sum(axis=1).max()))
     return scale
 
 
@@ -72,10 +77,16 @@ def x_scale_of(cert: Certificate) -> float:
     return power_of_two(float(np.max(np.maximum(np.abs(lower), np.abs(upper)))))
 
 
-def v_scale_of(cert: Certificate, boxes: list[Box]) -> float:
-    """V's scale (a power of two): ``max_i c_i`` times W's and h's scale over the boxes (module doc)."""
-    c_max = float(np.max(cert.lyapunov.weights))  # type: ignore[union-attr]
-    return power_of_two(c_max) * power_of_two(function_scale(cert, boxes, cert.eps1 / c_max))
+def v_scale_of(cert: Certificate, boxes: list[tuple[Box, list[int]]]) -> float:
+    """V's scale (a power of two) from V alone: the largest of ``c_i |W|`` and ``eps1 ||z||_1`` at the fixed
+    points of every vehicle's box (``boxes``: each distinct box with its vehicles, 0-based); h plays no
+    part (issue 19: a supply 1e9 times W made the tolerance 537 in V's units)."""
+    c = np.asarray(cert.lyapunov.weights, dtype=np.float64)  # type: ignore[union-attr]
+    scale = 0.0
+    for box, idx in boxes:
+        c_max = float(c[idx].max())
+        scale = max(scale, c_max * function_scale(cert, [box], cert.eps1 / c_max, with_h=False))
+    return power_of_two(scale)
 
 
 def _network(net: CompiledNetwork, like: Network) -> Network:

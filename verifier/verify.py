@@ -31,16 +31,19 @@ import numpy as np
 
 from verifier.attack import AttackResult, attack, polish
 from verifier.certificate import Certificate, SeparableLyapunov
-from verifier.claims import decrease_claim, positivity_claim, smallest_nonzero_bound
-from verifier.compositional import expand, verify_compositional
+from verifier.claim_stage import settle
+from verifier.claims import MIN_TOLERANCE, decrease_claim, positivity_claim, smallest_nonzero_bound
+from verifier.compositional import expand
+from verifier.compositional_verify import verify_compositional
 from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, ProgressHook
 from verifier.level_set import block_box_claim, level_set_claim, level_set_result, positivity_result
 from verifier.options import CONDITIONS, Condition, ProgressCallback, VerifyOptions
 from verifier.problem import Problem
 from verifier.ray_executor import run_ray
-from verifier.results import ConditionResult, Progress, Status, VerificationReport
+from verifier.results import ConditionResult, Progress, RegionOfAttraction, Status, VerificationReport
 from verifier.roa import region_of_attraction
 from verifier.scaling import Units, normalise, normalised
+from verifier.separable_problem import SeparableProblem
 from verifier.splitting import SplitPlan, plan_split
 from verifier.subproblem import BoxOutcome, BoxTask, solve_box
 
@@ -400,9 +403,6 @@ def _result(shared: Driver, plan: SplitPlan, race_note: str, elapsed: float, v_s
     return ConditionResult(status=Status.UNKNOWN, message=f"{text}; {split_note}", ran_out=ran_out, **common)
 
 
-MIN_TOLERANCE = 1e-8
-"""The tightest tolerance (in the normalised units, where V's scale is about 1) ``_claim_tolerance`` asks of
-HiGHS: ten times its ``mip_abs_gap``."""
 
 
 def _level_set(original: Problem, problem: Problem, units: Units, plan: SplitPlan, options: VerifyOptions,
@@ -514,19 +514,30 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
     """Verify the requested conditions of ``cert`` (compiled once into a ``Problem``); see
     ``verifier.options`` for the knobs.
 
-    A separable V is proven compositionally (``verifier.compositional``) unless
+    A separable V is proven compositionally (``verifier.compositional_verify``) unless
     ``options.search.strategy`` is ``monolithic``, which expands it into one network first;
-    ``compositional`` for a network V raises ``ValueError``.
+    ``compositional`` for a network V raises ``ValueError``.  Either strategy's results then pass the one
+    claim stage (``verifier.claim_stage.settle``).
     """
     options = options or VerifyOptions()
     strategy = options.search.strategy
     if isinstance(cert, Certificate) and isinstance(cert.lyapunov, SeparableLyapunov):
         if strategy != "monolithic":
-            return verify_compositional(cert, options)
+            outcome = verify_compositional(cert, options, verify_condition)
+            sp = SeparableProblem.from_certificate(cert)
+            return settle(sp, {"positivity": sp.eps1, "decrease": sp.eps2}, options, outcome.results,
+                          outcome.region, "compositional")
         cert = expand(cert)
     elif strategy == "compositional":
         raise ValueError("--strategy compositional needs a separable V (lyapunov.kind: separable)")
     problem = cert if isinstance(cert, Problem) else Problem.from_certificate(cert)
+    results, roa = _monolithic(problem, options)
+    return settle(problem, {"positivity": problem.eps1, "decrease": problem.eps2}, options, results, roa)
+
+
+def _monolithic(problem: Problem, options: VerifyOptions) -> tuple[dict[str, ConditionResult],
+                                                                     RegionOfAttraction | None]:
+    """The monolithic strategy: every condition on the whole region, then rho where both are verified."""
     units, nproblem = normalised(problem)
     conditions = options.claim.conditions
     results: dict[str, ConditionResult] = {}
@@ -536,9 +547,8 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
         proven = results[c].proven
         if c == "positivity" and proven is not None:
             eps1_proven = proven.eps
-    verified = all(r.status is Status.VERIFIED for r in results.values())
     roa = None
-    if verified and set(conditions) == {"positivity", "decrease"}:
+    if all(r.status is Status.VERIFIED for r in results.values()) and set(conditions) == {"positivity", "decrease"}:
         roa = region_of_attraction(nproblem, options)
         if roa is not None:
             roa = roa.model_copy(update={"rho": roa.rho * units.v_scale})
@@ -548,37 +558,4 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
                 sharper = decrease_claim(problem, dec.upper_bound, dec.proven.hole_scale, eps1_proven, roa.rho)
                 if dec.proven.eps is None or (sharper.eps is not None and sharper.eps > dec.proven.eps):
                     results["decrease"] = dec.model_copy(update={"proven": sharper})
-    for c in sorted(results, key=CONDITIONS.index):  # positivity first: it decides additive_ok for decrease
-        positivity = results.get("positivity") if c == "decrease" else None
-        additive_ok = positivity is None or positivity.status is Status.VERIFIED
-        results[c] = _within_claim(c, results[c], problem, options, additive_ok)
-    if not all(r.status is Status.VERIFIED for r in results.values()):
-        verified, roa = False, None
-    return VerificationReport(verified=verified, conditions=results, region_of_attraction=roa)
-
-
-def _within_claim(condition: Condition, result: ConditionResult, problem: Problem, options: VerifyOptions,
-                  additive_ok: bool = True) -> ConditionResult:
-    """``verified`` only where the proven claim is the stated one up to ``max_eps_loss`` (``ClaimOptions``):
-    a proven eps (``result.proven.eps``) that is not positive, or lower than ``(1 - max_eps_loss)`` times the
-    stated eps1 / eps2, makes the result ``unknown``, with the claim that was proven in the message.  A claim
-    proven only in additive form (no rate derivable: V with biases, no homogeneous hole) keeps the verdict of
-    the tolerance rule and states its slack in ``proven``, unless ``additive_ok`` is False (the decrease when
-    positivity failed in the same run: then no rate follows and the slack proves nothing the user claimed)."""
-    proven = result.proven
-    if result.status is not Status.VERIFIED or proven is None or proven.as_stated:
-        return result
-    stated = problem.eps1 if condition == "positivity" else problem.eps2
-    if proven.eps is None:
-        if additive_ok or not proven.slack > 0.0:
-            return result
-        why = "and positivity was not proven, so no rate follows"
-    else:
-        if proven.eps > 0.0 and proven.eps >= (1.0 - options.claim.max_eps_loss) * stated:
-            return result
-        why = f"more than max_eps_loss {options.claim.max_eps_loss:g} below the stated eps {stated:.6g}"
-    return result.model_copy(update={
-        "status": Status.UNKNOWN, "proven": None,
-        "message": f"not proven as stated: the solver's bound {proven.slack:.3g} only proves {proven.statement}, "
-                   f"{why}; " + result.message,
-    })
+    return {c: results[c] for c in conditions}, roa

@@ -282,7 +282,9 @@ def test_compositional_and_monolithic_never_contradict(vehicles):
             assert m.status is Status.VERIFIED, (seed, m)
         if m.status is Status.VIOLATED:
             assert c.status is not Status.VERIFIED
-            assert any(p.status is Status.VIOLATED for p in c.parts if p.kind == "pair"), seed
+            # refuted by the attack before any MILP (issue 19), or a failed pair MILP
+            assert c.status is Status.VIOLATED or any(
+                p.status is Status.VIOLATED for p in c.parts or [] if p.kind == "pair"), seed
         if c.status is Status.VIOLATED:
             assert m.status is not Status.VERIFIED, seed
         key = ("both verified" if c.status is m.status is Status.VERIFIED else
