@@ -166,6 +166,12 @@ class AttackResult:
     first_violation_s: float | None  # seconds to the first point with violation > 0 (None: none found)
 
 
+def _values(obj: Objective, X: np.ndarray) -> np.ndarray:
+    """The objective's fast values of ``X`` (an objective without ``values`` computes its gradient too)."""
+    values = getattr(obj, "values", None)
+    return values(X) if values is not None else obj.value_and_grad(X)[0]
+
+
 def _pgd(obj: Objective, X: np.ndarray, lo: np.ndarray, hi: np.ndarray, steps: int,
          deadline: float = math.inf) -> tuple[np.ndarray, np.ndarray]:
     """Projected sign-gradient ascent from every row of ``X``; returns each start's best point and value.
@@ -183,7 +189,7 @@ def _pgd(obj: Objective, X: np.ndarray, lo: np.ndarray, hi: np.ndarray, steps: i
             return best_x, best_v
         X = np.clip(X + step * width * np.sign(g), lo, hi)
         step *= decay
-    v = obj.values(X)
+    v = _values(obj, X)
     better = v > best_v
     best_x[better], best_v[better] = X[better], v[better]
     return best_x, best_v
@@ -195,7 +201,7 @@ def _coordinate_search(obj: Objective, X: np.ndarray, lo: np.ndarray, hi: np.nda
     width (the four moves of a coordinate in one batch), keep what improves the violation; stops at
     ``deadline``."""
     b, n = X.shape
-    best = obj.values(X)
+    best = _values(obj, X)
     for _ in range(2):
         improved = False
         for k in range(n):
@@ -205,7 +211,7 @@ def _coordinate_search(obj: Objective, X: np.ndarray, lo: np.ndarray, hi: np.nda
             Y = np.tile(X, (4, 1))
             Y[:b, k], Y[b:2 * b, k] = lo[k], hi[k]
             Y[2 * b:, k] = np.clip(Y[2 * b:, k] + np.repeat([delta, -delta], b), lo[k], hi[k])
-            v = obj.values(Y).reshape(4, b)
+            v = _values(obj, Y).reshape(4, b)
             move = np.argmax(v, axis=0)
             gain = v[move, np.arange(b)]
             better = gain > best
@@ -220,7 +226,8 @@ def _coordinate_search(obj: Objective, X: np.ndarray, lo: np.ndarray, hi: np.nda
 
 def attack(problem: Problem, condition: Condition, lower: np.ndarray, upper: np.ndarray, time_s: float,
            stop_at_violation: bool = False, seed: int = 0, rounds: int | None = None,
-           patience: int | None = None, on_improve: Callable[[float], None] | None = None) -> AttackResult:
+           patience: int | None = None, on_improve: Callable[[float], None] | None = None,
+           objective: Objective | None = None) -> AttackResult:
     """Search the box ``[lower, upper]`` for the largest violation of ``condition`` within ``time_s``
     seconds (at most ``rounds`` rounds, and no more after ``patience`` rounds in a row that did not improve
     the best).  The budget holds inside a round too: the first round's samples are always evaluated, then
@@ -228,10 +235,12 @@ def attack(problem: Problem, condition: Condition, lower: np.ndarray, upper: np.
     search stops at the deadline, so a large network (N = 100: a gradient step of 8 to 150 ms) overruns
     ``time_s`` by at most one step.  ``stop_at_violation``: return at the first point with violation > 0
     (prove mode).  The returned violation is the reference float64 value at the returned point.
-    ``on_improve(violation)`` is called at every improvement of the best."""
+    ``on_improve(violation)`` is called at every improvement of the best.  ``objective``: the violation and
+    its gradient (default ``Objective(problem, condition)``; a separable V brings its own,
+    ``verifier.separable_attack``)."""
     start = time.perf_counter()
     deadline = start + time_s
-    obj = Objective(problem, condition)
+    obj = objective if objective is not None else Objective(problem, condition)
     rng = np.random.default_rng(seed)
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
     n = lo.shape[0]
@@ -259,7 +268,7 @@ def attack(problem: Problem, condition: Condition, lower: np.ndarray, upper: np.
         before = best_v
         corners = np.where(rng.random((CORNERS, n)) < 0.5, lo, hi)
         X = np.vstack([rng.uniform(lo, hi, size=(SAMPLES, n)), corners])
-        v = obj.values(X)
+        v = _values(obj, X)
         evaluations += X.shape[0]
         if offer(X, v) and stop_at_violation:
             break
@@ -278,7 +287,7 @@ def attack(problem: Problem, condition: Condition, lower: np.ndarray, upper: np.
         keep = np.argsort(pv)[-8:]
         C = _coordinate_search(obj, P[keep], lo, hi, deadline)
         evaluations += 8 * 4 * n * 2
-        if offer(C, obj.values(C)) and stop_at_violation:
+        if offer(C, _values(obj, C)) and stop_at_violation:
             break
         done += 1
         stale = stale + 1 if best_v <= before else 0
