@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import NoReturn
 
 from platoon.scenarios import SCENARIOS
+from verifier.table import format_table
 
 log = logging.getLogger("platoon")
 
@@ -97,6 +98,19 @@ def _fail(message: str, code: int = 2) -> int:
     return code
 
 
+def writable_out(out: Path) -> str | None:
+    """Why ``out`` cannot take the outputs (None: it can), found before any simulation: the folder is
+    created (as ``write_outputs`` would) and a probe file written and removed."""
+    probe = out / ".platoon-write-probe"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        return f"cannot write to {out}: {exc.strerror or exc}"
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status."""
     args = build_parser().parse_args(argv)
@@ -120,6 +134,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         controllers = build_controllers(specs, horizon=args.horizon)
     except (UnknownScenarioError, ControllerSpecError, CertificateError, ValueError) as exc:
         return _fail(str(exc))
+    problem = writable_out(args.out)
+    if problem is not None:
+        return _fail(problem, code=1)
     trials = 1 if args.command == "simulate" else (args.trials or scenario.trials)
     result = run_study(scenario, controllers, trials=trials, seed=args.seed, progress=not args.no_progress)
     try:
@@ -137,12 +154,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-SUMMARY_COLUMNS = (
-    ("collisions", 11), ("min gap [m]", 12), ("spacing RMSE [m]", 17), ("last vehicle [m]", 17),
-    ("velocity RMSE [m/s]", 20), ("RMS jerk [m/s^3]", 17), ("cert. N", 11), ("outside box", 12),
-    ("wall [s]", 9),
+SUMMARY_HEADER = (
+    "controller", "collisions", "min gap [m]", "spacing RMSE [m]", "last vehicle [m]", "velocity RMSE [m/s]",
+    "RMS jerk [m/s^3]", "cert. N", "outside box", "wall [s]",
 )
-"""The ``evaluate`` table's columns after the controller name: (header, width)."""
+"""The ``evaluate`` table's columns: the controller's name, then right-aligned numbers."""
 
 
 def _claim_cells(result, name: str) -> tuple[str, str]:  # noqa: ANN001 - platoon.evaluate.StudyResult
@@ -154,15 +170,18 @@ def _claim_cells(result, name: str) -> tuple[str, str]:  # noqa: ANN001 - platoo
     return n, f"{100.0 * cov.outside_share:.3g}%"
 
 
+def summary_rows(result) -> list[tuple[str, ...]]:  # noqa: ANN001 - platoon.evaluate.StudyResult
+    """The table's cells per controller: means over vehicles (last vehicle: vehicle N) of the trials'
+    means; for a certificate its N and the share of (vehicle, step) states outside its box."""
+    return [(name, f"{m.collisions:d}", f"{m.min_gap:.4g}", f"{m.rmse_spacing_mean:.4g}",
+             f"{m.rmse_spacing[-1]:.4g}", f"{m.rmse_velocity_mean:.4g}", f"{m.rms_jerk_mean:.4g}",
+             *_claim_cells(result, name), f"{m.wall_seconds:.2f}")
+            for name, m in result.metrics.items()]
+
+
 def _summary(result) -> None:  # noqa: ANN001 - platoon.evaluate.StudyResult
-    """Print the table: means over vehicles (last vehicle: vehicle N) of the trials' means; for a
-    certificate its N and the share of (vehicle, step) states outside its box."""
+    """Print the scenario line and the table (each column as wide as its widest cell)."""
     scen = result.scenario
     print(f"{scen.name}: N={scen.vehicles}, {result.trials} trial(s), seed {result.seed}")
-    width = max(12, *(len(name) + 2 for name in result.metrics))
-    print(f"{'controller':<{width}}" + "".join(f"{h:>{w}}" for h, w in SUMMARY_COLUMNS))
-    for name, m in result.metrics.items():
-        cells = (f"{m.collisions:d}", f"{m.min_gap:.4g}", f"{m.rmse_spacing_mean:.4g}",
-                 f"{m.rmse_spacing[-1]:.4g}", f"{m.rmse_velocity_mean:.4g}", f"{m.rms_jerk_mean:.4g}",
-                 *_claim_cells(result, name), f"{m.wall_seconds:.2f}")
-        print(f"{name:<{width}}" + "".join(f"{c:>{w}}" for c, (_, w) in zip(cells, SUMMARY_COLUMNS, strict=True)))
+    right = (False, *([True] * (len(SUMMARY_HEADER) - 1)))
+    print(format_table(SUMMARY_HEADER, summary_rows(result), right))

@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from platoon.cli import main
+from platoon.cli import SUMMARY_HEADER, main
+from verifier.table import split_row
 
 SMALL = ["--vehicles", "4", "--duration", "3", "--horizon", "10", "--no-progress"]
 
@@ -38,14 +39,20 @@ def test_evaluate_writes_results_and_figures(tmp_path: Path, linear_certificate:
     for name in ("rmse.png", "trajectories_linear.png", "trajectories_dmpc.png", "trajectories_neural.png"):
         assert (out / name).stat().st_size > 1000
     table = capsys.readouterr().out.splitlines()
-    header = next(line for line in table if line.startswith("controller"))
-    for column in ("collisions", "min gap [m]", "spacing RMSE [m]", "last vehicle [m]", "velocity RMSE [m/s]",
-                   "RMS jerk [m/s^3]"):
-        assert column in header
-    row = next(line for line in table if line.startswith("dmpc")).split()
-    dmpc = data["controllers"]["dmpc"]
-    assert float(row[6]) == pytest.approx(dmpc["rms_jerk_mean"], rel=1e-3)
-    assert float(row[4]) == pytest.approx(dmpc["rmse_spacing"][-1], rel=1e-3)
+    head = next(i for i, line in enumerate(table) if line.startswith("controller"))
+    header = split_row(table[head])
+    assert header == list(SUMMARY_HEADER)
+    rows = {cells[0]: dict(zip(header, cells, strict=True)) for cells in map(split_row, table[head + 1: head + 4])}
+    assert set(rows) == {"linear", "dmpc", "neural"}
+    for name, row in rows.items():  # every cell under its own title, as results.json has it
+        res = data["controllers"][name]
+        assert float(row["RMS jerk [m/s^3]"]) == pytest.approx(res["rms_jerk_mean"], rel=1e-3)
+        assert float(row["last vehicle [m]"]) == pytest.approx(res["rmse_spacing"][-1], rel=1e-3)
+        assert int(row["collisions"]) == res["collisions"]
+    # issue 21 item 1: "11.751 (run 100)" ran the jerk into the certificate's N
+    assert rows["neural"]["cert. N"] == "1 (run 4)" and rows["linear"]["cert. N"] == "-"
+    ends = {len(line) for line in table[head: head + 4]}
+    assert len(ends) == 1  # right-aligned columns: the rows end together
 
 
 def test_simulate_writes_one_trial(tmp_path: Path) -> None:
@@ -98,3 +105,20 @@ def test_import_is_light() -> None:
             "print(sorted(m for m in ('matplotlib', 'torch', 'cvxpy') if m in sys.modules))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     assert proc.stdout.strip() == "[]"
+
+
+def test_unwritable_out_fails_before_the_simulation(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 21 item 9: ``--out /proc/x`` failed only after the whole simulation."""
+    import platoon.evaluate
+
+    def no_simulation(*args: object, **kwargs: object) -> None:
+        raise AssertionError("simulated before checking --out")
+
+    monkeypatch.setattr(platoon.evaluate, "run_study", no_simulation)
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    for out in ("/proc/x", str(blocker / "sub")):
+        assert main(["evaluate", "--controllers", "linear", "--out", out, *SMALL]) == 1
+        err = capsys.readouterr().err
+        assert err.startswith(f"python -m platoon: error: cannot write to {out}: ") and err.count("\n") == 1
