@@ -2,8 +2,13 @@
 
 Exit code 0 when the target box is certified (or, with --no-verify, when the episodes ran), 3 when it
 is not (the largest certified box, if any, is in DIR/checkpoint.json), 2 on bad arguments (a non-empty
-DIR without --resume or --overwrite included), 4 when the run paused because the verifier gave no answer
-(state saved: --resume continues it).
+DIR without --resume or --overwrite, or a --verifier-url where no service answers ``GET /health``,
+included; both found before any work), 4 when the run paused because the verifier gave no answer
+(state saved: --resume continues it), 130 when interrupted (Ctrl-C: the figure drawn, the state of the
+last finished episode kept for --resume).
+
+Importing this module needs neither torch nor matplotlib (``--help`` is quick); ``main`` imports the
+training modules once the arguments are read.
 
 The option flags are derived from the fields of ``trainer.config``'s dataclasses (help text and default
 written once, there).  Precedence: the dataclass defaults, then ``--config FILE`` (TOML), then the flags
@@ -24,8 +29,6 @@ from dataclasses import Field, replace
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from trainer.config import (
     SECTIONS,
     OracleConfig,
@@ -35,15 +38,11 @@ from trainer.config import (
     uniform_box,
 )
 from trainer.linear_init import critically_damped_gains
-from trainer.loop import Trainer
-from trainer.oracle import build_oracle
-from trainer.progress import ProgressDisplay
-from trainer.separable_state import state_form
-from trainer.separable_train import SeparableTrainer
-from trainer.state import STATE_FILE, load_state
 
 DEFAULT_VEHICLES = 2
 EXIT_PAUSED = 4
+EXIT_INTERRUPTED = 130
+"""Ctrl-C, as the verifier's CLI: 128 + SIGINT."""
 DEFAULT_BOX = "1.0"
 
 GROUPS: dict[str, str] = {
@@ -296,6 +295,9 @@ def resumed_config(args: argparse.Namespace) -> TrainConfig:
     """The saved configuration of ``--out`` with the verifier options and ``--episodes`` given."""
     if args.config is not None:
         raise ValueError("--resume continues the saved configuration; it takes no --config")
+    from trainer.separable_state import state_form
+    from trainer.state import STATE_FILE, load_state
+
     given = _given(args)
     form = given.pop("nets.lyapunov_form", None)  # allowed when it names the saved form
     fixed = sorted(dest for dest in given if dest not in RESUMABLE)
@@ -335,12 +337,48 @@ def _command(argv: list[str]) -> str:
     return "python -m trainer " + shlex.join(shown)
 
 
+def verifier_url_error(config: TrainConfig, oracle: Any, resume: bool) -> str | None:
+    """One line naming ``--verifier-url`` when no lyapcert service answers ``GET URL/health`` there (a dead
+    port, a wrong path); None when it does or the verifier runs in process.  On ``--resume`` the URL is
+    the saved one unless given again, so the line says to pass it again."""
+    check = getattr(oracle, "health_error", None)
+    if check is None:
+        return None
+    why = check()
+    if why is None:
+        return None
+    url = config.oracle.verifier_url
+    if resume:
+        return (f"--verifier-url {url} (saved with the run): {why}; pass the service's URL again: "
+                "python -m trainer --resume --out DIR --verifier-url URL")
+    return (f"--verifier-url {url}: {why}; start the service (python -m api) or pass its base URL with "
+            "--verifier-url (e.g. http://127.0.0.1:8000)")
+
+
+def _refuse_run_dir(args: argparse.Namespace) -> str | None:
+    """A fresh run's ``--out`` checked before any work (``trainer.checkpoint.prepare_run_dir``; with
+    ``--overwrite`` it also removes the previous run's files); the error, or None."""
+    if args.resume:
+        return None
+    from trainer.checkpoint import prepare_run_dir
+
+    try:
+        prepare_run_dir(args.out, args.overwrite)
+    except OSError as exc:
+        return f"--out {args.out}: {exc.strerror or exc}"
+    except ValueError as exc:  # RunDirectoryError
+        return str(exc)
+    return None
+
+
 def _separable(
-    config: TrainConfig, oracle: Any, args: argparse.Namespace, command: str, display: ProgressDisplay | None
+    config: TrainConfig, oracle: Any, args: argparse.Namespace, command: str, display: Any
 ) -> int:
     """The separable form's own loop (``trainer.separable_train``): exit 0 when certified (with
     --no-verify: when the episodes ran), 3 when not, 2 on a refused run directory or state, 4 (paused)
-    when the verifier gave no answer."""
+    when the verifier gave no answer, 130 when interrupted."""
+    from trainer.separable_train import SeparableTrainer
+
     try:
         if args.resume:
             trainer = SeparableTrainer.resume(args.out, oracle, command, display, config=config)
@@ -353,6 +391,8 @@ def _separable(
     finally:
         if display is not None:
             display.close()
+    if result.interrupted:
+        return _interrupted(args.out, result.episodes)
     what = "certified" if result.certified else ("unverified (--no-verify)" if oracle is None else "not certified")
     print(f"separable: {result.episodes} episodes, {result.wall_s:.1f} s: {what}; {result.checkpoint}", file=sys.stderr)
     if result.stopped:
@@ -363,20 +403,54 @@ def _separable(
     return 0 if result.certified else 3
 
 
+def _interrupted(out: Path, episodes: int) -> int:
+    print(f"interrupted: {out} holds the state after episode {episodes} and its verification.png; "
+          "continue with --resume", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
+def quiet_http_logs() -> None:
+    """httpx and httpcore log every request at INFO (``HTTP Request: POST ...``), between the progress
+    lines; the oracle logs what matters (retries, outages) itself."""
+    for name in ("httpx", "httpcore"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run the CLI; returns the exit code (Ctrl-C: 130 and one line, never a traceback)."""
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser().parse_args(argv)
+    try:
+        return _main(args, argv)
+    except KeyboardInterrupt:  # before the episodes started, or a second Ctrl-C while closing
+        print("\ninterrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def _main(args: argparse.Namespace, argv: list[str]) -> int:
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
-    torch.set_num_threads(1)
+    quiet_http_logs()
     try:
         config = resumed_config(args) if args.resume else config_from_args(args)
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    from trainer.oracle import build_oracle
+
     oracle = build_oracle(config)
+    problem = verifier_url_error(config, oracle, args.resume) or _refuse_run_dir(args)
+    if problem is not None:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
+    import torch
+
+    from trainer.loop import Trainer
+    from trainer.progress import ProgressDisplay
+
+    torch.set_num_threads(1)
     display = None if args.quiet else ProgressDisplay(config.episodes)
     command = _command(argv)
     if config.nets.lyapunov_form == "separable":
@@ -393,6 +467,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if display is not None:
             display.close()
+    if result.interrupted:
+        return _interrupted(args.out, result.episodes)
     what = (
         f"certified box scale {result.certified_scale:.3f} (episode {result.episode_certified})"
         if result.certified_scale > 0

@@ -13,7 +13,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from trainer.guide import GuideConfig
+from trainer.guide_config import GuideConfig
 
 InitKind = Literal["linear", "random"]
 LyapunovForm = Literal["l1", "mlp", "separable"]

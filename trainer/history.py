@@ -1,16 +1,20 @@
-"""``history.csv`` (one row per episode) and ``verification.png`` (the paper's per-episode violations)."""
+"""``history.csv`` (one row per episode) and ``verification.png`` (the paper's per-episode violations).
+
+matplotlib is imported by ``plot`` only: the trainer's CLI and ``--help`` do not need it.
+"""
 
 from __future__ import annotations
 
 import csv
+import logging
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
-from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
-from matplotlib.patches import Patch
-from matplotlib.ticker import MaxNLocator
+
+log = logging.getLogger(__name__)
+
+FIGURE_FILE = "verification.png"
 
 
 @dataclass
@@ -97,14 +101,16 @@ def _floor_top(rows: list[dict[str, str]]) -> float:
 Series = dict[str, tuple[list[int], list[float]]]
 
 
-def figure_series(rows: list[dict[str, str]], key: str, floor: float) -> Series:
+def figure_series(rows: list[dict[str, str]], key: str, floor: float, ceiling: float = 1.0) -> Series:
     """What the figure draws for condition ``key`` (``pos`` or ``dec``): category -> (episodes, values).
 
     ``verifier``: the verifier's float64-checked worst violation of a ``violated`` answer; ``bound``: an
-    ``unknown`` answer's proven upper bound (when positive); ``sampled``: a sampled violation (pre-check,
-    or ``--no-verify``), never the verifier's; ``verified``: proven by the verifier, drawn at ``floor``.
+    ``unknown`` answer's proven upper bound (when positive); ``unknown``: an ``unknown`` answer without a
+    positive bound (the separable trainer's failed pair MILPs), drawn at ``ceiling`` (the top of the
+    figure: nothing bounds it); ``sampled``: a sampled violation (pre-check, or ``--no-verify``), never the
+    verifier's; ``verified``: proven by the verifier, drawn at ``floor``.
     """
-    out: Series = {name: ([], []) for name in ("verifier", "bound", "sampled", "verified")}
+    out: Series = {name: ([], []) for name in ("verifier", "bound", "unknown", "sampled", "verified")}
     for r in rows:
         status, e = r[f"{key}_status"], int(r["episode"])
         value, bound = _value(r[f"{key}_violation"]), _value(r[f"{key}_bound"])
@@ -112,6 +118,8 @@ def figure_series(rows: list[dict[str, str]], key: str, floor: float) -> Series:
             where = ("verifier", value)
         elif status == "unknown" and bound is not None and bound > 0:
             where = ("bound", bound)
+        elif status == "unknown":
+            where = ("unknown", ceiling)
         elif status in ("sampled", "skipped") and value is not None and value > 0:
             where = ("sampled", value)
         elif status == "verified":
@@ -132,11 +140,17 @@ def plot(history_csv: Path, out_png: Path) -> None:
     """The paper's per-episode figure from ``history.csv``: worst violations on a log axis, box scale below.
 
     Per condition (colour and marker; ``figure_series``): the verifier's worst violation (filled), an
-    ``unknown`` answer's proven upper bound (cross), a sampled violation (hollow: a real violation found
-    without a MILP, not the verifier's worst), and conditions the verifier proved (on the floor line, the
-    two conditions side by side).  Green lines: episodes where both conditions were verified on that box;
-    grey bands: episodes where the verifier gave no answer.  Unchecked conditions are not drawn.
+    ``unknown`` answer's proven upper bound (cross; without a bound, a hollow diamond at the top), a
+    sampled violation (hollow: a real violation found without a MILP, not the verifier's worst), and
+    conditions the verifier proved (on the floor line, the two conditions side by side).  Green lines:
+    episodes where both conditions were verified on that box; grey bands: episodes where the verifier
+    gave no answer.  Unchecked conditions are not drawn.
     """
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+    from matplotlib.ticker import MaxNLocator
+
     rows = read_rows(history_csv)
     if not rows:
         return
@@ -145,11 +159,14 @@ def plot(history_csv: Path, out_png: Path) -> None:
     fig = Figure(figsize=(7.5, 5.0), layout="constrained")
     ax, ax_box = fig.subplots(2, 1, sharex=True, height_ratios=[3, 1])
     present: set[str] = set()
+    top = 30.0 * max(_floor_top(rows), floor)
     for shift, (key, (_, colour, marker)) in zip((-0.12, 0.12), CONDITION_STYLE.items(), strict=True):
-        series = figure_series(rows, key, floor)
+        series = figure_series(rows, key, floor, ceiling=top / 3.0)
         present |= {name for name, (e, _) in series.items() if e}
         ax.plot(*series["verifier"], marker, color=colour, ms=5, ls="none")
         ax.plot(*series["bound"], "x", color=colour, ms=6, ls="none")
+        e, v = series["unknown"]
+        ax.plot(np.asarray(e, dtype=float) + shift, v, "d", color=colour, mfc="none", ms=6, ls="none")
         ax.plot(*series["sampled"], marker, color=colour, mfc="none", ms=5, ls="none")
         e, v = series["verified"]
         ax.plot(np.asarray(e, dtype=float) + shift, v, marker, color=colour, ms=4.5, ls="none")
@@ -162,7 +179,7 @@ def plot(history_csv: Path, out_png: Path) -> None:
         present.add("unavailable")
         for a in (ax, ax_box):
             a.axvspan(e - 0.5, e + 0.5, color="0.5", alpha=0.3, lw=0)
-    ax.set_ylim(floor / 3.0, 30.0 * max(_floor_top(rows), floor))
+    ax.set_ylim(floor / 3.0, top)
     ax.set_yscale("log")
     ax.set_ylabel("max violation (units of V)")
     ax.set_title("Worst violation per episode", fontsize=11)
@@ -186,8 +203,18 @@ def plot(history_csv: Path, out_png: Path) -> None:
     optional = {
         "sampled": Line2D([], [], color="k", marker="o", mfc="none", ls="none", label="sampled pre-check (no MILP)"),
         "bound": Line2D([], [], color="k", marker="x", ls="none", label="unknown: proven upper bound"),
+        "unknown": Line2D([], [], color="k", marker="d", mfc="none", ls="none", label="unknown, no bound"),
         "unavailable": Patch(color="0.5", alpha=0.3, label="verifier unavailable"),
     }
     handles += [h for key, h in optional.items() if key in present]
     fig.legend(handles=handles, loc="outside lower center", ncol=4, fontsize=7, frameon=False)
     fig.savefig(out_png, dpi=150)
+
+
+def draw_figure(history_csv: Path, out_dir: Path) -> None:
+    """``out_dir/verification.png`` from ``history_csv``; a failure is logged, never raised (the figure is
+    a convenience: a run is never lost over it)."""
+    try:
+        plot(history_csv, out_dir / FIGURE_FILE)
+    except Exception:
+        log.exception("could not draw %s", FIGURE_FILE)

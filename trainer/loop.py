@@ -33,7 +33,7 @@ import torch
 from trainer import models
 from trainer.checkpoint import RunInfo, certificate, metadata, prepare_run_dir, write_checkpoint
 from trainer.config import TrainConfig
-from trainer.history import EpisodeRecord, append_row, plot, truncate
+from trainer.history import EpisodeRecord, append_row, draw_figure, truncate
 from trainer.learner import Learner, extra_terms
 from trainer.models import ControllerNet, LyapunovNet
 from trainer.oracle import Oracle, VerifierAnswer, await_verifier
@@ -61,6 +61,7 @@ class TrainResult:
     wall_s: float
     checkpoint: Path | None
     stopped: str = ""
+    interrupted: bool = False  # Ctrl-C: ``episodes`` is the last saved one; the figure is drawn
 
 
 class Trainer:
@@ -207,7 +208,7 @@ class Trainer:
             st.unavailable += 1
             self.stopped = (
                 f"the verifier gave no answer in episode {st.episode} ({check.note}); the run is paused with its "
-                "state saved: continue it with --resume"
+                "state saved: continue it with --resume (and --verifier-url URL if the service is elsewhere)"
             )
             note = (note + " (verifier unavailable: not counted, run paused)").strip()
             log.error("%s", self.stopped)
@@ -291,18 +292,25 @@ class Trainer:
         history = self.out_dir / "history.csv"
         converged = st.curriculum.certified_scale >= 1.0
         self.stopped = ""
-        while not converged and not self.stopped and st.counted < self.cfg.episodes:
-            record = self.run_episode()
-            converged = record.verified and st.curriculum.certified_scale >= 1.0
-            append_row(history, record)
-            save_state(self.out_dir, st.to_dict(self.cfg, self.networks, self.learner.opt))
-            if self.progress is not None:
-                self.progress(record)
-        checkpoint = self._write_final()
+        saved = st.episode
         try:
-            plot(history, self.out_dir / "verification.png")
-        except Exception:  # the figure is a convenience; never lose a run over it
-            log.exception("could not draw verification.png")
+            while not converged and not self.stopped and st.counted < self.cfg.episodes:
+                record = self.run_episode()
+                converged = record.verified and st.curriculum.certified_scale >= 1.0
+                append_row(history, record)
+                save_state(self.out_dir, st.to_dict(self.cfg, self.networks, self.learner.opt))
+                saved = st.episode
+                if self.progress is not None:
+                    self.progress(record)
+        except KeyboardInterrupt:  # the state on disk is the last finished episode's; --resume goes on from it
+            log.info("interrupted in episode %d; the state of episode %d is kept", st.episode, saved)
+            draw_figure(history, self.out_dir)
+            checkpoint = self.out_dir / "checkpoint.json"
+            return TrainResult(certified=False, certified_scale=0.0, episodes=saved, episode_certified=None,
+                               wall_s=st.elapsed_s, checkpoint=checkpoint if checkpoint.exists() else None,
+                               interrupted=True)
+        checkpoint = self._write_final()
+        draw_figure(history, self.out_dir)
         return TrainResult(
             certified=st.best_cert_json is not None and self.oracle is not None,
             certified_scale=st.curriculum.certified_scale if self.oracle is not None else 0.0,

@@ -92,6 +92,30 @@ class HttpOracle:
         self.connect_timeout_s = connect_timeout_s
         self._sleep = sleep
 
+    def health_error(self) -> str | None:
+        """Why no lyapcert service answers ``GET {url}/health`` (None: one does), asked once before the
+        run starts: a dead port or a wrong path (``http://host:8000/api``) fails at once instead of
+        pausing the run in its first verified episode.  A 5xx or a timeout counts as an answer (the
+        service is there, busy or starting; the run's own back-off handles it)."""
+        url = f"{self.url}/health"
+        try:
+            resp = httpx.get(url, headers=self.headers, timeout=httpx.Timeout(30.0, connect=self.connect_timeout_s))
+        except httpx.TimeoutException:
+            return None
+        except httpx.HTTPError as exc:
+            return f"no service answers GET {url} ({type(exc).__name__}: {exc})"
+        if resp.status_code >= 500:
+            return None
+        if resp.status_code != 200:
+            return f"GET {url} answered HTTP {resp.status_code}, not a lyapcert service's health"
+        try:
+            data = resp.json()
+        except ValueError:
+            data = None
+        if not isinstance(data, dict) or "workers" not in data:
+            return f"GET {url} answered something that is not a lyapcert service's health"
+        return None
+
     def _body(self, cert: Certificate) -> dict:
         body = cert.model_dump(mode="json")
         body.pop("metadata", None)

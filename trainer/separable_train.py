@@ -146,6 +146,22 @@ class SeparableResult:
     wall_s: float
     checkpoint: Path | None
     stopped: str = ""  # why the run paused (the verifier gave no answer): continue it with --resume
+    interrupted: bool = False  # Ctrl-C: ``episodes`` is the last saved one; the figure is drawn
+
+
+def failed_note(failed: int, report: VerificationReport) -> str:
+    """The history note (and progress line) of a probe that was not proven: how many pair MILPs failed
+    and why, e.g. ``2 pair MILPs failed (vehicle 2: unknown, time limit; vehicle 3: violated)``."""
+    why = []
+    for cond in report.conditions.values():
+        for part in cond.parts or []:
+            if part.status is not Status.VERIFIED:
+                limit = ", time limit" if "time limit" in part.message else ""
+                why.append(f"{part.name}: {part.status.value}{limit}")
+        if cond.status is Status.UNKNOWN and not cond.parts and cond.ran_out == "time_limit":
+            why.append("time limit reached")
+    shown = "; ".join(why[:3]) + ("; ..." if len(why) > 3 else "")
+    return f"{failed} pair MILPs failed" + (f" ({shown})" if shown else "")
 
 
 class SeparableTrainer:
@@ -408,7 +424,7 @@ class SeparableTrainer:
             return pos, dec, f"pair conditions proven at q = {q:g}; the {self.cfg.vehicles}-vehicle certificate " \
                              f"{what}", True
         failed = self._absorb(answer.report)
-        return pos, dec, f"{failed} pair MILPs failed", False
+        return pos, dec, failed_note(failed, answer.report), False
 
     # -- the outer loop -----------------------------------------------------------------------------
     def run(self) -> SeparableResult:
@@ -417,20 +433,26 @@ class SeparableTrainer:
         history = self.out_dir / HISTORY_FILE
         if self.episode == 0:
             prepare_run_dir(self.out_dir, self.overwrite)
-        while not self.done and self.episode < self.cfg.episodes and not self.stopped:
-            record = self.run_episode()
-            append_row(history, record)
-            save_state(self.out_dir, self.state())
-            if self.progress is not None:
-                self.progress(record)
-        if not self.done and not self.stopped:
+        saved, interrupted = self.episode, False
+        try:
+            while not self.done and self.episode < self.cfg.episodes and not self.stopped:
+                record = self.run_episode()
+                append_row(history, record)
+                save_state(self.out_dir, self.state())
+                saved = self.episode
+                if self.progress is not None:
+                    self.progress(record)
+        except KeyboardInterrupt:  # the state on disk is the last finished episode's; --resume goes on from it
+            log.info("interrupted in episode %d; the state of episode %d is kept", self.episode, saved)
+            interrupted = True
+        if not self.done and not self.stopped and not interrupted:
             self.checkpoint = self._write_unverified()
         try:
             plot(history, self.out_dir / "verification.png")
         except Exception:  # the figure is a convenience; never lose a run over it
             log.exception("could not draw verification.png")
-        return SeparableResult(self.done and self.final_verified, self.episode, self.elapsed_s, self.checkpoint,
-                               self.stopped)
+        return SeparableResult(self.done and self.final_verified, saved if interrupted else self.episode,
+                               self.elapsed_s, self.checkpoint, self.stopped, interrupted)
 
     # -- the N-vehicle certificate ---------------------------------------------------------------
     def _final(self, episode: int, wall_s: float) -> Path:
