@@ -337,10 +337,10 @@ def _command(argv: list[str]) -> str:
     return "python -m trainer " + shlex.join(shown)
 
 
-def verifier_url_error(config: TrainConfig, oracle: Any, resume: bool) -> str | None:
+def verifier_url_error(config: TrainConfig, oracle: Any, saved: bool) -> str | None:
     """One line naming ``--verifier-url`` when no lyapcert service answers ``GET URL/health`` there (a dead
-    port, a wrong path); None when it does or the verifier runs in process.  On ``--resume`` the URL is
-    the saved one unless given again, so the line says to pass it again."""
+    port, a wrong path); None when it does or the verifier runs in process.  ``saved``: the URL is the one
+    saved with a resumed run (not given again), so the line says to pass it again."""
     check = getattr(oracle, "health_error", None)
     if check is None:
         return None
@@ -348,7 +348,7 @@ def verifier_url_error(config: TrainConfig, oracle: Any, resume: bool) -> str | 
     if why is None:
         return None
     url = config.oracle.verifier_url
-    if resume:
+    if saved:
         return (f"--verifier-url {url} (saved with the run): {why}; pass the service's URL again: "
                 "python -m trainer --resume --out DIR --verifier-url URL")
     return (f"--verifier-url {url}: {why}; start the service (python -m api) or pass its base URL with "
@@ -441,7 +441,8 @@ def _main(args: argparse.Namespace, argv: list[str]) -> int:
     from trainer.oracle import build_oracle
 
     oracle = build_oracle(config)
-    problem = verifier_url_error(config, oracle, args.resume) or _refuse_run_dir(args)
+    saved_url = args.resume and "oracle.verifier_url" not in vars(args)
+    problem = verifier_url_error(config, oracle, saved_url) or _refuse_run_dir(args)
     if problem is not None:
         print(f"error: {problem}", file=sys.stderr)
         return 2

@@ -59,3 +59,16 @@ def test_plot_draws_without_warnings(tmp_path):
         warnings.simplefilter("error")
         plot(path, tmp_path / "verification.png")
     assert (tmp_path / "verification.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_an_unknown_without_a_bound_is_drawn_at_the_top(tmp_path):
+    """Issue 21 item 9: the separable trainer's "dec unknown" episode (pair MILPs failed, no bound) was
+    missing from verification.png."""
+    path = tmp_path / "history.csv"
+    append_row(path, _record(1, ("verified", None, 1e-6), ("unknown", None, None)))
+    append_row(path, _record(2, ("verified", None, 1e-6), ("unknown", None, -0.5)))  # a bound <= 0 proves nothing
+    rows = read_rows(path)
+    dec = figure_series(rows, "dec", 1e-9, ceiling=3.0)
+    assert dec["unknown"] == ([1, 2], [3.0, 3.0]) and dec["bound"] == ([], [])
+    plot(path, tmp_path / "verification.png")
+    assert (tmp_path / "verification.png").read_bytes()[:4] == b"\x89PNG"

@@ -46,3 +46,25 @@ def test_a_bar_on_a_terminal_completes_when_the_run_converges_early():
     display(_record(2, ("verified", -1.0, 1e-6), ("verified", -1e-3, 1e-6), verified=True))
     display.close()
     assert "100%" in stream.getvalue() and "2/2" in stream.getvalue()
+
+
+def test_an_unknown_episode_says_why():
+    """Issue 21 item 9: the separable trainer's "dec unknown" line gave no reason (the CSV had it)."""
+    from dataclasses import replace
+
+    from trainer.progress import describe
+    from trainer.separable_train import failed_note
+    from verifier.results import ConditionResult, PartResult, Status, VerificationReport
+
+    def part(name: str, status: Status, message: str = "") -> PartResult:
+        return PartResult(name=name, kind="pair", vehicles=[2], status=status, tolerance=1e-6, message=message)
+
+    report = VerificationReport(verified=False, conditions={"decrease": ConditionResult(
+        status=Status.UNKNOWN, solve_time_s=1.0, mode="prove", tolerance=1e-6,
+        parts=[part("pair 1", Status.VERIFIED), part("pair 2", Status.UNKNOWN, "time limit reached"),
+               part("pair 3", Status.VIOLATED)])})
+    note = failed_note(2, report)
+    assert note == "2 pair MILPs failed (pair 2: unknown, time limit; pair 3: violated)"
+    r = replace(_record(4, ("verified", None, 1e-6), ("unknown", None, None)), note=note)
+    assert describe(r).endswith(f"dec unknown verifier 0.0s wall 0s ({note})")
+    assert "(" not in describe(_record(5, ("verified", None, 1e-6), ("verified", None, 1e-6)))
