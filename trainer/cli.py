@@ -8,7 +8,7 @@ included; both found before any work), 4 when the run paused because the verifie
 last finished episode kept for --resume).
 
 Importing this module needs neither torch nor matplotlib (``--help`` is quick); ``main`` imports the
-training modules once the arguments are read.
+training modules once the arguments are read and the start-up checks passed.
 
 The option flags are derived from the fields of ``trainer.config``'s dataclasses (help text and default
 written once, there).  Precedence: the dataclass defaults, then ``--config FILE`` (TOML), then the flags
@@ -38,6 +38,7 @@ from trainer.config import (
     uniform_box,
 )
 from trainer.linear_init import critically_damped_gains
+from trainer.oracle import build_oracle
 
 DEFAULT_VEHICLES = 2
 EXIT_PAUSED = 4
@@ -438,8 +439,6 @@ def _main(args: argparse.Namespace, argv: list[str]) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    from trainer.oracle import build_oracle
-
     oracle = build_oracle(config)
     saved_url = args.resume and "oracle.verifier_url" not in vars(args)
     problem = verifier_url_error(config, oracle, saved_url) or _refuse_run_dir(args)
