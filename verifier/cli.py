@@ -213,7 +213,7 @@ def _summary(report: VerificationReport) -> str:
             lines.append(f"           proven: {r.proven.statement}")
     if report.region_of_attraction is not None:
         roa = report.region_of_attraction
-        line = f"region of attraction: V(x) <= {roa.rho:.6g} ({box_share(roa)})"
+        line = f"region of attraction: V(x) <= {roa.rho:.6g}, {box_share(roa)}"
         if roa.decay_q is not None and roa.vehicle_levels:
             line += (f"; weights decay by q = {roa.decay_q:.4g}: W(x_i) <= rho / c_i from "
                      f"{roa.vehicle_levels[0]:.3g} (vehicle 1) to {roa.vehicle_levels[-1]:.3g} "

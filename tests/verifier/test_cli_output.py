@@ -145,3 +145,13 @@ def test_check_help_names_paths_and_gives_one_default_each():
         if action.help:
             assert action.help.count("(default") <= 1, action.help
     assert "(default: True)" not in text and "(default: False)" not in text
+
+
+def test_the_summary_states_the_measured_share():
+    from verifier.cli import _summary
+    from verifier.results import VerificationReport
+
+    roa = RegionOfAttraction(rho=0.0113, box_fraction=5e-05, claim="")
+    text = _summary(VerificationReport(verified=True, conditions={}, region_of_attraction=roa))
+    assert "region of attraction: V(x) <= 0.0113, 0.005% of the box (1 of 20000 samples)" in text
+    assert "0.0%" not in text
