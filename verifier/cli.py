@@ -163,6 +163,8 @@ def _summary(report: VerificationReport) -> str:
                      f"{roa.vehicle_levels[0]:.3g} (vehicle 1) to {roa.vehicle_levels[-1]:.3g} "
                      f"(vehicle {len(roa.vehicle_levels)}), the others at rest")
         lines.append(line)
+    elif report.region_note is not None:
+        lines.append(f"region of attraction: none reported ({report.region_note})")
     lines.append(f"strategy: {report.strategy}")
     lines.append("VERIFIED" if report.verified else "NOT VERIFIED")
     return "\n".join(lines)

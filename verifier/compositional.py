@@ -130,8 +130,10 @@ def plan_parts(cert: Certificate) -> list[Part]:
         i = idx[0]
         parts.append(Part("pair", tuple(j + 1 for j in idx), None if i == 0 else boxes[i - 1], boxes[i],
                           q=float(q[idx].max())))
-    for idx in own.values():
-        parts.append(Part("supply", tuple(j + 1 for j in idx), None, boxes[idx[0]]))
+    for idx in own.values():  # vehicle N's supply enters with weight Q_N = 0: not needed
+        sup = [j for j in idx if j < len(boxes) - 1]
+        if sup:
+            parts.append(Part("supply", tuple(j + 1 for j in sup), None, boxes[sup[0]]))
     for idx in own.values():
         parts.append(Part("positivity", tuple(j + 1 for j in idx), None, boxes[idx[0]],
                           scale=cert.eps1 / float(c[idx].min())))
@@ -448,9 +450,9 @@ def expand(cert: Certificate) -> Certificate:
 # ---- region of attraction -------------------------------------------------------------------------------
 
 def _min_w_on_box(cert: Certificate, lo: np.ndarray, hi: np.ndarray, options: VerifyOptions,
-                  time_limit_s: float) -> float | None:
-    """A proven lower bound on ``min W`` over the box (None if HiGHS proved nothing)."""
-    W = separable(cert).network
+                  time_limit_s: float, supply: bool = False) -> float | None:
+    """A proven lower bound on ``min W`` (``supply``: ``min h``) over the box (None if HiGHS proved nothing)."""
+    W = separable(cert).supply if supply else separable(cert).network
     builder = MilpBuilder()
     enc = Encoder(builder, options.encoding.bounds, options.encoding.reductions)
     z = builder.add_vars(lo, hi)

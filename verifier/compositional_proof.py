@@ -7,8 +7,10 @@ with an additive slack.  Every tolerance comes from the claim and V (c_i W on th
 
 **Positivity as a rate.**  Part j proves ``(eps1 / c) ||z||_1 - W(z) <= b_j`` on its box B (c the smallest
 weight of its vehicles).  W is bias-free, so positively homogeneous, and ``||z||_1 >= r`` on the faces of
-B at non-zero bounds (r: B's smallest non-zero |bound|), so ``W(z) >= (eps1 / c_i - b_j / r) ||z||_1`` on
-B for each of its vehicles i, and summing with weights c_i: ``V(x) >= (eps1 - max_i c_i b_i / r_i) ||x||_1``.
+B at non-zero bounds (r: B's smallest non-zero |bound|), so ``W(z) >= (eps1 / c - b_j / r) ||z||_1`` on B,
+and for each of its vehicles i ``c_i W(z) >= (eps1 - delta_i) ||z||_1`` with ``delta_i = eps1 (1 - c_i /
+c) + c_i b_j / r`` (at most ``c b_j / r`` while b_j is small); summing: ``V(x) >= (eps1 - max_i delta_i)
+||x||_1``.
 
 **The decrease as a rate.**  Let ``m_i > 0`` be a proven lower bound of W on the faces of B_i at non-zero
 bounds (``face_floors``) and the closed loop positively homogeneous on ``s * region`` (every controller
@@ -103,7 +105,7 @@ def tolerances(problem: SeparableProblem, parts: list[Part], options: VerifyOpti
         if part.kind == "positivity":
             r = smallest_nonzero(*part.box)
             if r > 0.0:
-                t = min(t, 0.5 * loss * problem.eps1 * r / float(c[idx].max()))
+                t = min(t, 0.5 * loss * problem.eps1 * r / float(c[idx].min()))
         elif rate:
             assert floors is not None
             m = floors.m
@@ -143,7 +145,15 @@ def positivity_rate(problem: SeparableProblem, parts: list[Part], results: list[
         if b == 0.0:
             continue
         r = smallest_nonzero(*part.box)
-        delta = max(delta, div_up(float(c[idx].max()) * b, r) if r > 0.0 else math.inf)
+        if not r > 0.0:
+            delta = math.inf
+            continue
+        # vehicle j of the part: c_j W >= (eps1 c_j / c_min - c_j b / r) ||z||_1 (the part's scale is
+        # eps1 / c_min), so its loss is eps1 (1 - c_j / c_min) + c_j b / r, largest at c_j = c_min when b
+        # is small; evaluated for every j, rounded up
+        cj, c_min = c[idx], float(c[idx].min())
+        loss_j = problem.eps1 * (1.0 - cj / c_min) + cj * b / r
+        delta = max(delta, math.nextafter(float(max(loss_j.max(), 0.0)) * (1.0 + 4e-16), math.inf))
     eps1 = problem.eps1
     if delta == 0.0:
         return ProvenClaim(statement=f"V(x) >= {eps1:.6g} ||x||_1 on the region, as stated",

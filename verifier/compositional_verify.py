@@ -80,12 +80,13 @@ class CompositionalOutcome:
 
 
 def face_minima(cert: Certificate, problem: SeparableProblem, options: VerifyOptions,
-                deadline: float | None) -> dict[bytes, float | None]:
-    """Per distinct vehicle box, a proven lower bound of W on its faces at non-zero bounds (None where
-    HiGHS proved nothing in time), each face MILP in units where the box and W are about 1."""
+                deadline: float | None, supply: bool = False) -> dict[bytes, float | None]:
+    """Per distinct vehicle box, a proven lower bound of W (``supply``: of h) on its faces at non-zero bounds
+    (None where HiGHS proved nothing in time), each face MILP in units where the box and W (h) are about 1."""
     out: dict[bytes, float | None] = {}
     for (lo, hi), _ in problem.distinct_boxes():
-        units = PartUnits(x_scale_of(cert), power_of_two(function_scale(cert, [(lo, hi)], with_h=False)))
+        scale = function_scale(cert, [(lo, hi)], with_w=not supply, with_h=supply)
+        units = PartUnits(x_scale_of(cert), power_of_two(scale))
         try:
             ncert = normalised_certificate(cert, units)
         except ValueError as exc:
@@ -98,7 +99,7 @@ def face_minima(cert: Certificate, problem: SeparableProblem, options: VerifyOpt
                 f_min = None
                 break
             limit = FACE_TIME_LIMIT_S if left is None else min(FACE_TIME_LIMIT_S, left)
-            f = _min_w_on_box(ncert, flo / units.x_scale, fhi / units.x_scale, options, limit)
+            f = _min_w_on_box(ncert, flo / units.x_scale, fhi / units.x_scale, options, limit, supply)
             if f is None:
                 f_min = None
                 break
@@ -125,6 +126,19 @@ def positivity_from_floor(problem: SeparableProblem, part: Part, floors: Floors 
                       upper_bound=0.0, tolerance=tol,
                       message=(f"no MILP: W >= {m:.3g} on the box's faces and ||z||_1 <= {L:.3g}, so W >= "
                                f"{m / L:.3g} ||z||_1 >= eps1 / c ||z||_1 = {part.scale:.3g} ||z||_1 on the box"))
+
+
+def supply_from_floor(part: Part, h_floors: np.ndarray | None, tol: float) -> PartResult | None:
+    """A supply part proven without its MILP: h >= m_h > 0 on the faces of the box and h is positively
+    homogeneous, so h >= 0 on the whole box (bound 0).  None where it does not."""
+    if part.kind != "supply" or h_floors is None:
+        return None
+    m = float(h_floors[np.asarray(part.vehicles) - 1].min())
+    if not (np.isfinite(m) and m >= 0.0):
+        return None
+    return PartResult(name=part.name, kind="supply", vehicles=list(part.vehicles), status=Status.VERIFIED,
+                      upper_bound=0.0, tolerance=tol,
+                      message=f"no MILP: h >= {m:.3g} >= 0 on the box's faces, so h >= 0 on the box (homogeneity)")
 
 
 def _slice_certificate(cert: Certificate, problem: SeparableProblem, vehicle: int) -> Certificate:
@@ -290,13 +304,17 @@ def verify_compositional(cert: Certificate, options: VerifyOptions,
         if "decrease" in conditions and "decrease" not in out:
             hole = homogeneous_scale(problem, options.encoding.bounds, deadline)  # type: ignore[arg-type]
         floors = Floors(floors_by_box(problem, face_minima(cert, problem, options, deadline)), hole)
+    h_floors = None
+    if "decrease" in conditions and "decrease" not in out and problem.vehicles > 1:
+        h_floors = floors_by_box(problem, face_minima(cert, problem, options, deadline, supply=True))
     planned = plan_parts(cert)
     tols = tolerances(problem, planned, options, v_scale, floors)
     todo = [(k, p) for k, p in enumerate(planned) if any(p.kind in WANTED[c] for c in conditions if c not in out)]
 
     def run(item: tuple[int, Part]) -> PartResult:
         k, part = item
-        pre = positivity_from_floor(problem, part, floors, tols.values[k])
+        pre = positivity_from_floor(problem, part, floors, tols.values[k]) or supply_from_floor(
+            part, h_floors, tols.values[k])
         if pre is not None:
             return pre
         res = solve_part(cert, part, options, tols.values[k], deadline_left(deadline))

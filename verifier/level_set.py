@@ -188,7 +188,7 @@ def outer_box(problem: Problem, lower: np.ndarray, upper: np.ndarray, level: flo
     box_hi = np.minimum(BOX_SAFETY * np.abs(pts).max(axis=0), upper)
     solver = HighsSolver(options.execution.verbose)
     notes: list[str] = []
-    for _ in range(MAX_REFINEMENTS):
+    for round_ in range(MAX_REFINEMENTS):
         D = _scales(groups, np.maximum(np.maximum(-box_lo, box_hi), tiny))
         loop = scaled_loop(problem, box_lo, box_hi, D, level, np.clip(pts, box_lo, box_hi) / D)
         milp = _min_v_milp(loop.lyapunov, loop.lower, loop.upper, options, deadline)
@@ -206,13 +206,22 @@ def outer_box(problem: Problem, lower: np.ndarray, upper: np.ndarray, level: flo
                     failed.append((j, b * D[j]))
         if not failed:
             return box_lo, box_hi, notes
+        # a face that failed moves out by BOX_SAFETY^(round + 1), so a level set far more elongated than the
+        # samples show (rows of V differing by 1e-6, issue 19) is reached in a few rounds; in the last round
+        # it moves to H's own bound, where no face is needed (so the plan never fails for want of a box)
+        last = round_ >= MAX_REFINEMENTS - 2
         notes.append(f"outer box: {len(failed)} face(s) with min V <= the level moved out")
+        grow = BOX_SAFETY ** (round_ + 1)
         for j, b in failed:
             if b > 0.0:
-                box_hi[j] = min(BOX_SAFETY * b, upper[j])
+                box_hi[j] = upper[j] if last else min(grow * b, upper[j])
             else:
-                box_lo[j] = max(BOX_SAFETY * b, lower[j])
-    raise ValueError(f"no outer box of the level set proven in {MAX_REFINEMENTS} rounds")
+                box_lo[j] = lower[j] if last else max(grow * b, lower[j])
+    raise ValueError(
+        f"no outer box of the level set proven in {MAX_REFINEMENTS} rounds: the face MILPs could not separate the "
+        "level set from a face at HiGHS's resolution (1e-9) in units with one scale per vehicle block (V's rows "
+        "differ too much in scale within a block); a V whose rows differ by less (1e6 is resolved), or a "
+        "separable V proven compositionally, would make it provable")
 
 
 def build_level_milp(loop: ScaledLoop, options: VerifyOptions, deadline: float | None = None) -> Milp:
