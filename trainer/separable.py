@@ -21,11 +21,12 @@ import numpy as np
 
 from trainer.sampling import on_faces, uniform
 from verifier.certificate import Certificate, certificate_to_json
-from verifier.compositional import Part, pair_values, plan_parts, separable, solve_part
+from verifier.compositional import Part, pair_values, part_scale, plan_parts, separable, solve_part
 from verifier.known_cases import l1_lyapunov_layers, modal_transform
 from verifier.options import VerifyOptions
 from verifier.problem import CompiledNetwork
 from verifier.results import Status
+from verifier.scaling import power_of_two
 
 log = logging.getLogger(__name__)
 
@@ -72,11 +73,15 @@ def linear_controller(k: tuple[float, float], clamp: float | None) -> dict:
     return out
 
 
-def certified_decay(cert: Certificate, part: Part, options: VerifyOptions, tol: float = 1e-7,
+def certified_decay(cert: Certificate, part: Part, options: VerifyOptions, tol: float | None = None,
                     steps: int = 11, hi: float = 1.0, lo: float | None = None) -> float:
     """The largest q in ``[lo, hi]`` (to ``(hi - lo) / 2^steps``) whose pair MILP for ``part``'s boxes is
-    proven within ``tol``.  ``lo``: a decay already proven (None: 0 is tried first, and 0 is returned when
-    even q = 0 fails: then the pair condition cannot hold for this W, h, pi)."""
+    proven within ``tol`` (W's units; default ``1e-6`` times the part's scale, the verifier's relative
+    default: an absolute tolerance below HiGHS's resolution in the part's units proves nothing, issue 19).
+    ``lo``: a decay already proven (None: 0 is tried first, and 0 is returned when even q = 0 fails: then
+    the pair condition cannot hold for this W, h, pi)."""
+    if tol is None:
+        tol = relative_tolerance(cert, part)
     if lo is None:
         probe = Part("pair", part.vehicles, part.pred, part.box, q=0.0)
         if solve_part(cert, probe, options, tol, None, cutoff=True).status is not Status.VERIFIED:
@@ -87,6 +92,11 @@ def certified_decay(cert: Certificate, part: Part, options: VerifyOptions, tol: 
         res = solve_part(cert, Part("pair", part.vehicles, part.pred, part.box, q=q), options, tol, None, cutoff=True)
         lo, hi = (q, hi) if res.status is Status.VERIFIED else (lo, q)
     return lo
+
+
+def relative_tolerance(cert: Certificate, part: Part, relative: float = 1e-6) -> float:
+    """``relative`` times the part's scale (a power of two, ``verifier.compositional.part_scale``), W's units."""
+    return relative * power_of_two(part_scale(cert, Part("pair", part.vehicles, part.pred, part.box, q=1.0)))
 
 
 def decays(doc: dict, options: VerifyOptions | None = None) -> dict[tuple[int, ...], float]:
@@ -171,8 +181,9 @@ def positivity_eps1(doc: dict, options: VerifyOptions | None = None, margin: flo
         lo, hi = 0.0, float(np.min(CompiledNetwork.from_model(lyap.network)(Z)[:, 0] / np.abs(Z).sum(axis=1)))
         for _ in range(steps):
             s = 0.5 * (lo + hi)
-            res = solve_part(cert, Part("positivity", part.vehicles, None, part.box, scale=s), options, 1e-9, None,
-                             cutoff=True)
+            probe = Part("positivity", part.vehicles, None, part.box, scale=s)
+            tol = 1e-7 * power_of_two(part_scale(cert, probe))  # relative: ten times HiGHS's resolution
+            res = solve_part(cert, probe, options, tol, None, cutoff=True)
             lo, hi = (s, hi) if res.status is Status.VERIFIED else (lo, s)
         best = min(best, lo * float(c[np.asarray(part.vehicles) - 1].min()))
     return float(margin * best)

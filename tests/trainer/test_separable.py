@@ -87,7 +87,7 @@ def test_separable_run_writes_a_verified_certificate(tmp_path):
 def test_paper_box_pairs_hold_at_small_q_only():
     """On the paper box (clamp +-5 active) the modal start's pair conditions hold at q = 0.02 and fail at
     q = 0.5 for every group: the pair MILPs handle the active clamp."""
-    from trainer.separable import PAPER_BOX, linear_controller, modal_start, separable_doc
+    from trainer.separable import PAPER_BOX, linear_controller, modal_start, relative_tolerance, separable_doc
     from verifier.compositional import Part, plan_parts, solve_part
 
     w, h = modal_start((1.2, 8.0), (1.0, 2.0), (0.01, 1.8))
@@ -97,5 +97,6 @@ def test_paper_box_pairs_hold_at_small_q_only():
     assert [p.vehicles for p in pairs] == [(1,), (2,), (3,)]
     for part in pairs:
         for q, want in ((0.02, Status.VERIFIED), (0.5, Status.VIOLATED)):
-            res = solve_part(cert, Part("pair", part.vehicles, part.pred, part.box, q=q), VerifyOptions(), 1e-7, 60)
+            tol = relative_tolerance(cert, part)  # 1e-6 x the part's scale: within HiGHS's resolution there
+            res = solve_part(cert, Part("pair", part.vehicles, part.pred, part.box, q=q), VerifyOptions(), tol, 60)
             assert res.status is want, (part.vehicles, q, res)
