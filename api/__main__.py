@@ -22,7 +22,7 @@ from pydantic import ValidationError
 from api.app import create_app
 from api.limits import header_timeout_protocol
 from api.settings import Settings, env_name
-from api.store import JobStore, StoreError
+from api.store import JobStore, StoreError, lock_store
 
 log = logging.getLogger("api")
 
@@ -83,7 +83,12 @@ def main(argv: list[str] | None = None) -> int:
         level=settings.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"
     )
     try:  # before listening: a store that cannot work is a configuration error, not a crash later
-        JobStore(settings.db_path).close()
+        lock_store(settings.db_path)  # held until this process exits: one server per store
+        store = JobStore(settings.db_path)
+        try:
+            store.check()
+        finally:
+            store.close()
     except StoreError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

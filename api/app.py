@@ -19,7 +19,7 @@ from api.pool import WorkerPool
 from api.routers import docs, health, jobs, schema, verify
 from api.schemas import VerifyRequest
 from api.settings import Settings
-from api.store import JobStore
+from api.store import JobStore, lock_store
 
 log = logging.getLogger(__name__)
 
@@ -38,6 +38,7 @@ async def _expire_periodically(manager: JobManager, every_s: float) -> None:
 @contextlib.asynccontextmanager
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     settings: Settings = app.state.settings
+    lock_store(settings.db_path)  # taken before listening by ``python -m api``; here for other launchers
     store = JobStore(settings.db_path, settings.result_ttl_s, settings.max_store_bytes)
     pool = WorkerPool(
         settings.workers, settings.queue_size, settings.verify_target, settings.deadline_grace_s

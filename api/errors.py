@@ -9,6 +9,7 @@ the complaint is about the whole body.
 from __future__ import annotations
 
 import logging
+import sqlite3
 from collections.abc import Iterable, Mapping
 from typing import Any
 
@@ -84,6 +85,14 @@ async def _http_error(_: Request, exc: Exception) -> JSONResponse:
     return error_response(exc.status_code, detail, headers=exc.headers)
 
 
+async def _store_error(request: Request, exc: Exception) -> JSONResponse:
+    """The job store failed under a request (a file damaged while the server runs, a full disk): 503 with
+    one line, naming the store, and one log line (no traceback)."""
+    path = request.app.state.settings.db_path
+    log.error("job store %s: %s: %s", path, type(exc).__name__, exc)
+    return error_response(503, f"the job store {path} cannot be used ({exc})", headers={"Retry-After": "5"})
+
+
 async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
     log.exception("unhandled error", exc_info=exc)
     return error_response(500, "internal server error")
@@ -94,4 +103,5 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(ApiError, _api_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(sqlite3.Error, _store_error)
     app.add_exception_handler(Exception, _unexpected)

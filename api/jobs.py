@@ -13,11 +13,12 @@ import logging
 import time
 import uuid
 from collections.abc import Callable
+from typing import Any
 
 from api.pool import PoolClosedError, PoolFullError, Task, TaskOutcome, WorkerPool
 from api.schemas import limit_errors
 from api.settings import Settings
-from api.store import JobRecord, JobStore
+from api.store import FINISHED, JobRecord, JobStore
 from api.tasks import TaskSpec
 from verifier.results import Progress
 
@@ -32,6 +33,16 @@ class JobManager:
 
     def __init__(self, store: JobStore, pool: WorkerPool, settings: Settings):
         self.store, self.pool, self.settings = store, pool, settings
+        self._unrecorded: dict[str, dict[str, Any]] = {}  # job id -> the error the store could not take
+
+    def get(self, job_id: str) -> JobRecord | None:
+        """The job as the store has it, or None; a job whose final state the store could not record
+        (see ``_finished``) reads as ``failed`` with that reason."""
+        record = self.store.get(job_id)
+        error = self._unrecorded.get(job_id)
+        if record is None or error is None or record.status in FINISHED:
+            return record
+        return dataclasses.replace(record, status="failed", finished_at=time.time(), error=error)
 
     def submit(self, spec: TaskSpec) -> JobRecord:
         """Persist and queue a job; raises ``PoolFullError`` over capacity and ``PoolClosedError`` during
@@ -104,16 +115,34 @@ class JobManager:
             now = time.monotonic()
             if now - last >= PROGRESS_WRITE_INTERVAL_S:
                 last = now
-                self.store.set_progress(job_id, dataclasses.asdict(progress))
+                try:
+                    self.store.set_progress(job_id, dataclasses.asdict(progress))
+                except Exception as exc:  # noqa: BLE001 - progress is advisory; the solve goes on
+                    log.warning("job %s: progress not stored: %s: %s", job_id, type(exc).__name__, exc)
 
         return write
 
     def _finished(self, job_id: str, outcome: TaskOutcome) -> None:
+        """The pool's done callback: the job's final state.  It cannot leave the job active: an answer
+        that cannot be stored (not JSON, or the write fails) makes the job ``failed`` with code
+        ``damaged`` and the reason instead."""
         if outcome.error is not None and outcome.error.code == "shutdown":
             return  # left queued/running in the store: the next server re-queues it
         error = None
         if outcome.error is not None:
             error = dataclasses.asdict(outcome.error)
             error["errors"] = [list(e) for e in outcome.error.errors]
-        if self.store.finish(job_id, outcome.status, result=outcome.report, error=error):
-            log.info("job %s %s", job_id, outcome.status)
+        try:
+            if self.store.finish(job_id, outcome.status, result=outcome.report, error=error):
+                log.info("job %s %s", job_id, outcome.status)
+            return
+        except Exception as exc:  # noqa: BLE001 - e.g. a non-finite float in a report, a failing disk
+            reason = f"{type(exc).__name__}: {exc}"
+        log.error("job %s: its %s answer cannot be stored (%s); failing it", job_id, outcome.status, reason)
+        error = {"code": "damaged", "message": f"the job's answer could not be stored ({reason})", "errors": []}
+        try:
+            self.store.finish(job_id, "failed", error=error)
+        except Exception as exc:  # noqa: BLE001 - the store itself is failing: keep the state in memory
+            log.error("job %s: the store cannot record its failure either (%s: %s)", job_id, type(exc).__name__,
+                      exc)
+            self._unrecorded[job_id] = error

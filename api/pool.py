@@ -4,7 +4,9 @@ Each of ``workers`` slots is a thread in the server process that owns one worker
 ``api.worker``).  The slot takes a task from a bounded FIFO, sends it to its worker, relays progress and
 resolves the task's future with a ``TaskOutcome``.  Cancelling a running task, a solve past its deadline or
 a crashed worker all end the same way: the worker process is killed and the slot starts a fresh one, so a
-worker is never left stuck.  The event loop only ever awaits futures; it never runs a solve.
+worker is never left stuck.  A solve past its deadline (the verifier overran its own time limits) still
+ends ``done``, with an ``unknown`` report of what its progress had proven (``api.tasks.deadline_report``).
+The event loop only ever awaits futures; it never runs a solve.
 
 Capacity: a task is accepted while the waiting tasks number fewer than the idle workers plus
 ``queue_size``; beyond that ``submit`` raises ``PoolFullError`` (the HTTP layer answers 503).
@@ -30,7 +32,7 @@ from dataclasses import dataclass, field
 from multiprocessing.connection import wait
 from typing import Any, Literal
 
-from api.tasks import ErrorCode, TaskError, TaskSpec
+from api.tasks import ErrorCode, TaskError, TaskSpec, deadline_report
 from api.worker import worker_main
 from verifier.results import Progress
 
@@ -95,6 +97,8 @@ class Task:
     cancel_requested: bool = False
     state: Literal["queued", "running", "finished"] = "queued"
     dispatches: int = 0
+    progress: dict[str, Progress] = field(default_factory=dict)
+    """The latest progress report per condition (what a solve stopped at its deadline had proven)."""
 
     def resolve(self, outcome: TaskOutcome) -> None:
         self.state = "finished"
@@ -385,10 +389,9 @@ class WorkerPool:
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                log.warning("task %s: past its deadline, killing worker %s", task.id, worker.pid)
-                return TaskOutcome.failed(
-                    "deadline", f"the solve ran past its deadline ({task.spec.wall_budget_s(0):g} s + grace)"
-                ), False
+                budget = task.spec.wall_budget_s(self.deadline_grace_s)
+                log.warning("task %s: past its deadline (%g s), killing worker %s", task.id, budget, worker.pid)
+                return TaskOutcome("done", report=deadline_report(task.spec, task.progress, budget)), False
             ready = wait([worker.conn, worker.process.sentinel], timeout=min(remaining, 1.0))
             if task.cancel_requested:
                 return TaskOutcome("cancelled"), False
@@ -400,6 +403,7 @@ class WorkerPool:
                 if message is not None:
                     kind, _, payload = message
                     if kind == "progress":
+                        task.progress[payload.condition] = payload
                         if task.on_progress is not None:
                             task.on_progress(payload)
                         continue

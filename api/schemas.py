@@ -1,9 +1,10 @@
 """Request and response bodies, apart from the domain types, and the parsing of a request body.
 
-A ``/verify`` or ``/jobs`` body is a ``lyapcert/v1`` certificate plus three optional keys: ``conditions``,
-``mode`` and ``time_limit_s``.  ``parse_verify_body`` pops those three, validates them, hands the rest to
-``verifier.certificate.parse_certificate`` and applies the server's caps, so every complaint names its
-field.  ``VerifyRequest`` exists only to document the body in the OpenAPI schema.
+A ``/verify`` or ``/jobs`` body is a ``lyapcert/v1`` certificate plus four optional keys: ``conditions``,
+``mode``, ``time_limit_s`` and ``strategy``.  ``parse_verify_body`` pops those, validates them, hands the
+rest to ``verifier.certificate.parse_certificate`` and applies the server's caps, counted from the layer
+shapes of the validated models (``neuron_count``: nothing is expanded or built), so every complaint names
+its field.  ``VerifyRequest`` exists only to document the body in the OpenAPI schema.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import ctypes
 import gc
 import json
 import re
+from dataclasses import dataclass
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
@@ -26,14 +28,16 @@ from verifier.certificate import (
     MAX_METADATA_DEPTH,
     Certificate,
     CertificateError,
+    Layer,
+    PlatoonSystem,
+    SeparableLyapunov,
     errors_from_validation,
     parse_certificate,
 )
-from verifier.options import CONDITIONS, Condition, Mode
-from verifier.problem import Problem
+from verifier.options import CONDITIONS, Condition, Mode, Strategy
 from verifier.results import Progress, VerificationReport
 
-OPTION_KEYS = ("conditions", "mode", "time_limit_s")
+OPTION_KEYS = ("conditions", "mode", "time_limit_s", "strategy")
 
 
 class VerifyParams(BaseModel):
@@ -47,6 +51,10 @@ class VerifyParams(BaseModel):
     mode: Mode = Field("prove", description="prove: stop at a proof or first counterexample; worst: the max")
     time_limit_s: float | None = Field(
         None, gt=0, description="seconds per condition (default and cap: server settings)"
+    )
+    strategy: Strategy = Field(
+        "auto", description="separable V: compositional (pair MILPs), monolithic (V expanded into one network, "
+        "the cross-check) or auto (compositional for a separable V, monolithic for a network); the CLI's --strategy"
     )
 
     @field_validator("conditions")
@@ -63,12 +71,56 @@ class VerifyRequest(Certificate):
     conditions: list[Condition] | None = Field(None, min_length=1, max_length=2)
     mode: Mode = "prove"
     time_limit_s: float | None = Field(None, gt=0)
+    strategy: Strategy = "auto"
 
 
-def hidden_neurons(cert: Certificate) -> tuple[int, int]:
-    """Hidden (activated) neurons of V and of the controller, the latter once per copy in the loop
-    (N copies for an N-vehicle platoon)."""
-    return Problem.from_certificate(cert).hidden_neurons()
+SUPPLY_COPIES = 2
+"""Copies of the supply network h in one MILP: a pair MILP of ``verifier.compositional`` holds h(y) and
+h(z)."""
+
+
+def _hidden(layers: list[Layer]) -> int:
+    """Activated neurons of a network: the rows of every layer but the last (read from the shapes)."""
+    return sum(len(layer.weight) for layer in layers[:-1])
+
+
+@dataclass(frozen=True)
+class NeuronCount:
+    """Hidden neurons of a certificate's networks as the MILPs see them, read from the validated models'
+    layer shapes (no matrix is built): ``parts`` holds ``(field, copies, per_copy)`` per network."""
+
+    parts: tuple[tuple[str, int, int], ...]
+
+    @property
+    def total(self) -> int:
+        """What ``max_neurons`` caps: the sum over the networks of copies x hidden neurons."""
+        return sum(copies * each for _, copies, each in self.parts)
+
+    @property
+    def largest(self) -> str:
+        """The field of the network with the most neurons (the one the 422 names)."""
+        return max(self.parts, key=lambda p: p[1] * p[2])[0]
+
+    def describe(self) -> str:
+        """``lyapunov.layers: 1000 x 32, lyapunov.supply.layers: 2 x 4``: how the total divides (copies x
+        hidden neurons per copy; networks without hidden neurons left out)."""
+        return ", ".join(f"{field}: {copies} x {each}" for field, copies, each in self.parts if copies * each)
+
+
+def neuron_count(cert: Certificate) -> NeuronCount:
+    """The hidden neurons ``max_neurons`` caps, from shapes alone.  A network V counts once; a separable V
+    ``sum_i c_i W(x_i)`` counts N copies of W (its expansion, which the monolithic MILPs and the slice
+    counterexample search build) plus ``SUPPLY_COPIES`` copies of h (a pair MILP); the controller counts
+    once per copy in the loop (N for an N-vehicle platoon, 1 for a linear system)."""
+    copies = cert.system.vehicles if isinstance(cert.system, PlatoonSystem) else 1
+    lyap = cert.lyapunov
+    if isinstance(lyap, SeparableLyapunov):
+        parts = [("lyapunov.layers", len(lyap.weights), _hidden(lyap.layers)),
+                 ("lyapunov.supply.layers", SUPPLY_COPIES, _hidden(lyap.supply.layers))]
+    else:
+        parts = [("lyapunov.layers", 1, _hidden(lyap.layers))]
+    parts.append(("controller.layers", copies, _hidden(cert.controller.layers)))
+    return NeuronCount(tuple(parts))
 
 
 _DIGITS = re.compile(r"\((\d+) digits\)")
@@ -99,9 +151,8 @@ def decode_json(raw: bytes) -> Any:
         raise ApiError(400, "the request body is nested too deeply") from None
 
 
-INLINE_PARSE_BYTES = 64 * 1024
-"""Bodies up to this size are validated on the event loop (well under a millisecond); larger ones in the
-thread pool, so a multi-megabyte certificate never stalls ``/health``."""
+LARGE_BODY_BYTES = 64 * 1024
+"""Bodies larger than this take one of ``PARSE_SLOTS`` to be validated, and the heap is trimmed after."""
 
 PARSE_SLOTS = 2
 """Large bodies validated at the same time; the rest wait.  Validation holds about 20x a body's size in
@@ -129,11 +180,11 @@ def _parse_large(raw: bytes, settings: Settings) -> TaskSpec:
 
 
 async def parse_verify_request(raw: bytes, settings: Settings) -> TaskSpec:
-    """``parse_verify_body``, off the event loop for large bodies (at most ``PARSE_SLOTS`` at once, the
-    freed memory given back after each)."""
+    """``parse_verify_body`` in the thread pool, never on the event loop, whatever the body's size (large
+    bodies at most ``PARSE_SLOTS`` at once, the freed memory given back after each)."""
     global _parse_slots
-    if len(raw) <= INLINE_PARSE_BYTES:
-        return parse_verify_body(raw, settings)
+    if len(raw) <= LARGE_BODY_BYTES:
+        return await run_in_threadpool(parse_verify_body, raw, settings)
     if _parse_slots is None:
         _parse_slots = asyncio.Semaphore(PARSE_SLOTS)
     async with _parse_slots:
@@ -166,7 +217,7 @@ def limit_errors(
 ) -> list[tuple[str, str]]:
     """What a request (or a recovered job) exceeds among the server's caps: ``time_limit_s`` (s, per
     condition; None: the default) and ``neurons``, the hidden neurons counted against ``max_neurons``
-    (reported on ``field``, with ``split`` saying how they divide between the networks)."""
+    (reported on ``field``, with ``split`` saying how they divide between the networks: ``NeuronCount``)."""
     errors: list[tuple[str, str]] = []
     if time_limit_s is not None and time_limit_s > settings.max_time_limit_s:
         errors.append(("time_limit_s", f"{time_limit_s:g} s exceeds this server's cap of "
@@ -206,11 +257,14 @@ def parse_verify_body(raw: bytes, settings: Settings) -> TaskSpec:
     if errors or params is None or cert is None:
         raise ApiError(422, "the body is not a valid verification request", errors)
 
-    lyap, ctrl = hidden_neurons(cert)
-    field = "lyapunov.layers" if lyap >= ctrl else "controller.layers"
-    errors = limit_errors(params.time_limit_s, lyap + ctrl, settings, field, f" (V: {lyap}, controller: {ctrl})")
+    count = neuron_count(cert)  # from the shapes, before anything is built
+    errors = limit_errors(params.time_limit_s, count.total, settings, count.largest, f" ({count.describe()})")
     if errors:
         raise ApiError(422, "the request exceeds this server's limits", errors)
+    if params.strategy == "compositional" and not isinstance(cert.lyapunov, SeparableLyapunov):
+        raise ApiError(422, "the body is not a valid verification request",
+                       [("strategy", "compositional needs a separable V (lyapunov.kind: separable); this V is a "
+                                     "network")])
     wanted = params.conditions or list(CONDITIONS)
     limit = params.time_limit_s if params.time_limit_s is not None else settings.time_limit_default_s
     return TaskSpec(
@@ -218,8 +272,9 @@ def parse_verify_body(raw: bytes, settings: Settings) -> TaskSpec:
         conditions=tuple(c for c in CONDITIONS if c in wanted),
         mode=params.mode,
         time_limit_s=limit,
-        neurons=lyap + ctrl,
+        neurons=count.total,
         ray_address=settings.ray_address,
+        strategy=params.strategy,
     )
 
 

@@ -13,29 +13,37 @@ connection (WAL mode).
 Retention: finished jobs are deleted ``result_ttl_s`` after they finish, and the oldest finished jobs go
 first whenever the file passes ``max_bytes``.  Space is given back to the file system: the database uses
 incremental auto-vacuum and the write-ahead log is truncated after each purge.
+
+One server per store: ``lock_store`` holds an exclusive ``flock`` on ``<path>.lock`` for the life of the
+server process.  ``JobStore.check`` finds a damaged file (SQLite's ``quick_check``) or a row that does not
+decode before the server listens; a row damaged later reads as a ``failed`` job with code ``damaged``.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
 import logging
 import os
 import sqlite3
 import threading
 import time
+import typing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, cast
+from typing import IO, Any, Literal, cast
 
 from api.tasks import TaskSpec
-from verifier.options import Condition, Mode
+from verifier.options import CONDITIONS, Condition, Mode, Strategy
 
 log = logging.getLogger(__name__)
 
 JobStatus = Literal["queued", "running", "done", "failed", "cancelled"]
+STATUSES: tuple[JobStatus, ...] = typing.get_args(JobStatus)
 FINISHED: tuple[JobStatus, ...] = ("done", "failed", "cancelled")
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
+"""1: one table; 2: certificates in ``specs``; 3: the request's ``strategy``."""
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS jobs (
@@ -46,6 +54,7 @@ CREATE TABLE IF NOT EXISTS jobs (
     time_limit_s REAL NOT NULL,
     neurons      INTEGER NOT NULL,
     ray_address  TEXT,
+    strategy     TEXT NOT NULL DEFAULT 'auto',
     spec_bytes   INTEGER NOT NULL,
     created_at   REAL NOT NULL,
     started_at   REAL,
@@ -64,8 +73,8 @@ CREATE TABLE IF NOT EXISTS specs (
 """
 
 _COLUMNS = (
-    "id, status, conditions, mode, time_limit_s, neurons, ray_address, spec_bytes, created_at, started_at, "
-    "finished_at, attempts, progress, result, error"
+    "id, status, conditions, mode, time_limit_s, neurons, ray_address, strategy, spec_bytes, created_at, "
+    "started_at, finished_at, attempts, progress, result, error"
 )
 
 WAL_LIMIT_BYTES = 4 * 1024 * 1024
@@ -73,7 +82,12 @@ WAL_LIMIT_BYTES = 4 * 1024 * 1024
 
 
 class StoreError(Exception):
-    """The job store cannot be opened or written; the message names the path and the reason."""
+    """The job store cannot be opened or written, is damaged or is in use by another server; the message
+    is one line naming the path and the reason."""
+
+
+class DamagedRowError(ValueError):
+    """A row of ``jobs`` that does not decode (invalid JSON, an unknown status or mode, a wrong type)."""
 
 
 @dataclass(frozen=True)
@@ -88,6 +102,7 @@ class JobRecord:
     time_limit_s: float
     neurons: int
     ray_address: str | None
+    strategy: str
     spec_bytes: int
     created_at: float
     started_at: float | None
@@ -99,30 +114,107 @@ class JobRecord:
 
     @classmethod
     def from_row(cls, row: sqlite3.Row) -> JobRecord:
-        def load(text: str | None) -> Any:
-            return None if text is None else json.loads(text)
-
+        """Decode a row; raises ``DamagedRowError`` naming the column that does not decode."""
+        column = "status"
+        try:
+            if row["status"] not in STATUSES:
+                raise ValueError(f"unknown status {row['status']!r}")
+            column = "conditions"
+            conditions = json.loads(row["conditions"])
+            if not isinstance(conditions, list) or not set(conditions) <= set(CONDITIONS):
+                raise ValueError(f"not a list of conditions: {conditions!r}")
+            column = "mode"
+            if row["mode"] not in ("prove", "worst"):
+                raise ValueError(f"unknown mode {row['mode']!r}")
+            decoded: dict[str, Any] = {}
+            for column in ("progress", "result", "error"):
+                text = row[column]
+                decoded[column] = None if text is None else json.loads(text)
+                if decoded[column] is not None and not isinstance(decoded[column], dict):
+                    raise ValueError("not a JSON object")
+            column = "error"
+            error = decoded["error"]
+            if error is not None and not {"code", "message"} <= set(error):
+                raise ValueError("no code or message")
+            column = "times"
+            times = [row[k] for k in ("time_limit_s", "created_at")]
+            times += [row[k] for k in ("started_at", "finished_at") if row[k] is not None]
+            if not all(isinstance(t, int | float) for t in times):
+                raise ValueError("not a number")
+        except (ValueError, TypeError) as exc:
+            raise DamagedRowError(f"job {row['id']}: column {column}: {exc}") from None
         return cls(
             id=row["id"],
             status=row["status"],
-            conditions=json.loads(row["conditions"]),
+            conditions=conditions,
             mode=row["mode"],
-            time_limit_s=row["time_limit_s"],
+            time_limit_s=float(row["time_limit_s"]),
             neurons=row["neurons"],
             ray_address=row["ray_address"],
+            strategy=row["strategy"],
             spec_bytes=row["spec_bytes"],
-            created_at=row["created_at"],
+            created_at=float(row["created_at"]),
             started_at=row["started_at"],
             finished_at=row["finished_at"],
             attempts=row["attempts"],
-            progress=load(row["progress"]),
-            result=load(row["result"]),
-            error=load(row["error"]),
+            progress=decoded["progress"],
+            result=decoded["result"],
+            error=decoded["error"],
+        )
+
+    @classmethod
+    def damaged(cls, row: sqlite3.Row, reason: str, path: str) -> JobRecord:
+        """A row that does not decode, shown as a ``failed`` job (code ``damaged``) with the reason."""
+        def number(key: str) -> float | None:
+            value = row[key]
+            return float(value) if isinstance(value, int | float) else None
+
+        message = f"this job's row in the job store {path} is damaged ({reason}); its result cannot be read"
+        return cls(
+            id=row["id"], status="failed", conditions=[], mode="prove", time_limit_s=number("time_limit_s") or 0.0,
+            neurons=0, ray_address=None, strategy="auto", spec_bytes=0, created_at=number("created_at") or 0.0,
+            started_at=number("started_at"), finished_at=number("finished_at"), attempts=0, progress=None,
+            result=None, error={"code": "damaged", "message": message, "errors": []},
         )
 
 
 def _dump(value: Any) -> str | None:
     return None if value is None else json.dumps(value, allow_nan=False)
+
+
+_held_locks: dict[str, IO[str]] = {}
+
+
+def lock_store(path: str | Path) -> None:
+    """Hold an exclusive advisory lock (``fcntl.flock``) on ``<path>.lock`` for the rest of this process,
+    so that one server owns a job store (a second would re-queue the first's jobs).  Idempotent within a
+    process; the lock dies with the process, even by SIGKILL.  Raises ``StoreError`` when another process
+    holds it (naming the store, the lock file and that process's pid)."""
+    if str(path) == ":memory:":
+        return
+    _check_path(Path(path))
+    lock_path = Path(f"{path}.lock")
+    key = str(lock_path.resolve())
+    if key in _held_locks:
+        return
+    try:
+        handle = lock_path.open("a+", encoding="utf-8")
+    except OSError as exc:
+        raise StoreError(f"job store {path}: cannot open its lock file {lock_path}: {exc.strerror or exc}") from None
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.seek(0)
+        pid = handle.read().strip()
+        handle.close()
+        owner = f" (pid {pid})" if pid.isdigit() else ""
+        raise StoreError(f"job store {path}: in use by another server{owner}; one server per store "
+                         f"(lock file {lock_path})") from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"{os.getpid()}\n")
+    handle.flush()
+    _held_locks[key] = handle
 
 
 def _check_path(path: Path) -> None:
@@ -175,8 +267,10 @@ class JobStore:
         db.execute(f"PRAGMA journal_size_limit = {WAL_LIMIT_BYTES}")
         db.execute("BEGIN IMMEDIATE")  # fails here, not on the first job, when the file is read-only
         try:
-            if old is not None and version < SCHEMA_VERSION:
+            if old is not None and version < 2:
                 self._migrate_v1()
+            elif old is not None and version < SCHEMA_VERSION:
+                db.execute("ALTER TABLE jobs ADD COLUMN strategy TEXT NOT NULL DEFAULT 'auto'")
             for statement in _SCHEMA.split(";"):
                 if statement.strip():
                     db.execute(statement)
@@ -203,7 +297,7 @@ class JobStore:
             request = json.loads(row["request"])
             finished = row["status"] in FINISHED
             db.execute(
-                f"INSERT INTO jobs ({_COLUMNS}) VALUES (?, ?, ?, ?, ?, 0, ?, 0, ?, ?, ?, ?, NULL, ?, ?)",
+                f"INSERT INTO jobs ({_COLUMNS}) VALUES (?, ?, ?, ?, ?, 0, ?, 'auto', 0, ?, ?, ?, ?, NULL, ?, ?)",
                 (row["id"], row["status"] if finished else "failed", json.dumps(request["conditions"]),
                  request["mode"], request["time_limit_s"], request.get("ray_address"), row["created_at"],
                  row["started_at"], row["finished_at"] if finished else now, row["attempts"], row["result"],
@@ -228,9 +322,9 @@ class JobStore:
             try:
                 self._db.execute(
                     "INSERT INTO jobs (id, status, conditions, mode, time_limit_s, neurons, ray_address, "
-                    "spec_bytes, created_at) VALUES (?, 'queued', ?, ?, ?, ?, ?, ?, ?)",
+                    "strategy, spec_bytes, created_at) VALUES (?, 'queued', ?, ?, ?, ?, ?, ?, ?, ?)",
                     (job_id, json.dumps(list(spec.conditions)), spec.mode, spec.time_limit_s, spec.neurons,
-                     spec.ray_address, len(spec.certificate), now),
+                     spec.ray_address, spec.strategy, len(spec.certificate), now),
                 )
                 self._db.execute("INSERT INTO specs (id, certificate) VALUES (?, ?)", (job_id, spec.certificate))
                 self._db.execute("COMMIT")
@@ -242,13 +336,37 @@ class JobStore:
         return record
 
     def get(self, job_id: str, now: float | None = None) -> JobRecord | None:
-        """The job (never its certificate), or None when unknown or expired."""
+        """The job (never its certificate), or None when unknown or expired; a row that does not decode
+        is a ``failed`` job with code ``damaged`` (``JobRecord.damaged``)."""
         now = time.time() if now is None else now
         with self._lock:
             row = self._db.execute(f"SELECT {_COLUMNS} FROM jobs WHERE id = ?", (job_id,)).fetchone()
-        if row is None or (row["finished_at"] is not None and row["finished_at"] < now - self.result_ttl_s):
+        if row is None:
             return None
-        return JobRecord.from_row(row)
+        try:
+            record = JobRecord.from_row(row)
+        except DamagedRowError as exc:
+            log.error("job store %s: %s", self.path, exc)
+            return JobRecord.damaged(row, str(exc), self.path)
+        if record.finished_at is not None and record.finished_at < now - self.result_ttl_s:
+            return None
+        return record
+
+    def check(self) -> None:
+        """Raise ``StoreError`` (one line naming the path) when the file is damaged (SQLite's
+        ``quick_check``) or some row of ``jobs`` does not decode (``JobRecord.from_row``)."""
+        advice = "move it aside (or delete it) to start with an empty store"
+        try:
+            with self._lock:
+                found = [r[0] for r in self._db.execute("PRAGMA quick_check(1)").fetchall()]
+                if found != ["ok"]:
+                    raise StoreError(f"job store {self.path}: the file is damaged ({found[0]}); {advice}")
+                for row in self._db.execute(f"SELECT {_COLUMNS} FROM jobs"):
+                    JobRecord.from_row(row)
+        except DamagedRowError as exc:
+            raise StoreError(f"job store {self.path}: damaged row, {exc}; {advice}") from None
+        except sqlite3.Error as exc:
+            raise StoreError(f"job store {self.path}: the file is damaged ({exc}); {advice}") from None
 
     def spec(self, record: JobRecord) -> TaskSpec | None:
         """The job's ``TaskSpec``, or None once its certificate is gone (the job finished)."""
@@ -263,6 +381,7 @@ class JobStore:
             time_limit_s=record.time_limit_s,
             neurons=record.neurons,
             ray_address=record.ray_address,
+            strategy=cast("Strategy", record.strategy),
         )
 
     def delete(self, job_id: str) -> None:
@@ -331,7 +450,15 @@ class JobStore:
             rows = self._db.execute(
                 f"SELECT {_COLUMNS} FROM jobs WHERE status = 'queued' ORDER BY created_at"
             ).fetchall()
-        return [JobRecord.from_row(r) for r in rows], failed
+        records = []
+        for row in rows:
+            try:
+                records.append(JobRecord.from_row(row))
+            except DamagedRowError as exc:  # fail it: it cannot be run again
+                damaged = JobRecord.damaged(row, str(exc), self.path)
+                self.finish(damaged.id, "failed", error=damaged.error, now=now)
+                failed += 1
+        return records, failed
 
     def size_bytes(self) -> int:
         """The bytes the store uses in its file (pages in use; the write-ahead log aside)."""

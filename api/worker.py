@@ -89,7 +89,7 @@ def _run(verify: Any, spec: TaskSpec, progress: _ProgressSender) -> tuple[str, A
         report = verify(cert, spec.options(progress))
         if not isinstance(report, VerificationReport):
             raise TypeError(f"the verifier returned {type(report).__name__}, not a VerificationReport")
-        return "done", report.model_dump(mode="json")
+        return "done", report.json_data()
     except CertificateError as exc:
         return "error", TaskError("invalid", str(exc), list(exc.errors))
     except ExecutionError as exc:  # the environment (e.g. the Ray cluster is unreachable), not a verdict

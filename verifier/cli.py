@@ -200,7 +200,7 @@ def _verify(args: argparse.Namespace) -> int:
     conditions = CONDITIONS if args.condition == "both" else (args.condition,)
     report = _run(cert, _options(args, conditions))
     if args.json:
-        print(json.dumps(report.model_dump(mode="json")))
+        print(json.dumps(report.json_data(), allow_nan=False))
     else:
         print(_summary(report))
     return report.exit_code

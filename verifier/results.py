@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -126,6 +127,12 @@ class VerificationReport(BaseModel):
     region_of_attraction: RegionOfAttraction | None = None
     solver: str = "highs"
     strategy: Literal["monolithic", "compositional"] = "monolithic"
+
+    def json_data(self) -> dict[str, Any]:
+        """The report as plain JSON data, what ``--json`` prints and the API answers: a float that is not
+        finite (e.g. a decay ratio ``c_{i+1} / c_i`` that overflowed) becomes None (JSON ``null``), so the
+        output is always valid JSON (no ``Infinity`` or ``NaN``)."""
+        return json.loads(self.model_dump_json())
 
     @property
     def exit_code(self) -> int:

@@ -53,7 +53,6 @@ def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
         422: "the body is not a valid request; `errors` names the fields",
         500: "the verifier failed on this input (a bug: please report it with the certificate)",
         503: "every worker is busy and the queue is full; retry after `Retry-After` seconds",
-        504: "the solve ran past its time limit plus the server's grace and was killed",
     }
     return {code: {"model": ErrorBody, "description": descriptions[code]} for code in codes}
 

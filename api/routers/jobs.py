@@ -33,7 +33,7 @@ def view(record: JobRecord) -> dict[str, Any]:
 
 def _get(jobs: JobsDep, job_id: str) -> JobRecord:
     """The job; 404 for an unknown, expired or malformed id alike (an id that cannot exist is unknown)."""
-    record = jobs.store.get(job_id) if _JOB_ID.match(job_id) else None
+    record = jobs.get(job_id) if _JOB_ID.match(job_id) else None
     if record is None:
         raise ApiError(404, f"no job {job_id} (unknown, or its result expired)", [("job_id", "not found")])
     return record

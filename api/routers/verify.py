@@ -28,8 +28,6 @@ def outcome_response(outcome: TaskOutcome) -> JSONResponse:
         raise ApiError(422, f"the verifier rejected the certificate: {error.message}", error.errors)
     if error.code in ("unavailable", "shutdown"):
         raise ApiError(503, error.message, headers={"Retry-After": "5"})
-    if error.code == "deadline":
-        raise ApiError(504, error.message)
     raise ApiError(500, f"verification failed ({error.code}): {error.message}")
 
 
@@ -38,12 +36,13 @@ def outcome_response(outcome: TaskOutcome) -> JSONResponse:
     openapi_extra=VERIFY_BODY,
     responses={
         200: {"model": VerificationReport, "description": "what `python -m verifier verify --json` prints"},
-        **error_responses(400, 401, 413, 415, 422, 500, 503, 504),
+        **error_responses(400, 401, 413, 415, 422, 500, 503),
     },
 )
 async def verify(request: Request, settings: SettingsDep, pool: PoolDep) -> JSONResponse:
-    """Verify the certificate in the body (optionally ``conditions``, ``mode``, ``time_limit_s``) and wait
-    for the report.  Use ``POST /jobs`` for solves that may take long."""
+    """Verify the certificate in the body (optionally ``conditions``, ``mode``, ``time_limit_s``,
+    ``strategy``) and wait for the report; a solve that overruns its time limits answers a report too
+    (``unknown``, with what was proven).  Use ``POST /jobs`` for solves that may take long."""
     spec = await parse_verify_request(await read_json_body(request, pool), settings)
     try:
         task = pool.submit(spec)

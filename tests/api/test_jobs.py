@@ -125,9 +125,8 @@ def test_cancel_finished_job_conflicts(http, make_cert, poll):
 
 @pytest.mark.parametrize(
     ("stub", "code", "verify_status"),
-    [({"crash": True}, "crashed", 500), ({"raise": "boom"}, "internal", 500),
-     ({"sleep_s": 30, "ignore_time_limit": True}, "deadline", 504)],
-    ids=["worker-crash", "verifier-exception", "past-deadline"],
+    [({"crash": True}, "crashed", 500), ({"raise": "boom"}, "internal", 500)],
+    ids=["worker-crash", "verifier-exception"],
 )
 def test_failures_are_reported_and_workers_recover(http, make_cert, poll, stub, code, verify_status):
     body = make_cert(stub=stub) | {"time_limit_s": 0.2, "conditions": ["decrease"]}
