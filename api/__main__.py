@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             store.close()
     except StoreError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print("error: " + " ".join(str(exc).split()), file=sys.stderr)  # one line, whatever SQLite said
         return 2
     warning = auth_warning(settings, os.environ)
     if warning is not None:

@@ -360,7 +360,8 @@ class JobStore:
             with self._lock:
                 found = [r[0] for r in self._db.execute("PRAGMA quick_check(1)").fetchall()]
                 if found != ["ok"]:
-                    raise StoreError(f"job store {self.path}: the file is damaged ({found[0]}); {advice}")
+                    reason = " ".join(str(found[0]).split())  # SQLite's report spans lines
+                    raise StoreError(f"job store {self.path}: the file is damaged ({reason}); {advice}")
                 for row in self._db.execute(f"SELECT {_COLUMNS} FROM jobs"):
                     JobRecord.from_row(row)
         except DamagedRowError as exc:

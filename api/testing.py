@@ -159,6 +159,8 @@ def stub_verify(cert: Any, options: Any) -> Any:
       sleeping, to exercise the server's deadline);
     * ``status`` (default ``verified``): the status of every condition that finishes;
     * ``crash: true`` kills the worker process; ``raise: "<message>"`` raises ``RuntimeError``.
+
+    Each condition's ``message`` names the ``strategy`` option it was given.
     """
     from verifier.results import ConditionResult, Progress, Status, VerificationReport
 
@@ -189,7 +191,7 @@ def stub_verify(cert: Any, options: Any) -> Any:
             solve_time_s=time.monotonic() - start,
             mode=options.claim.mode,
             tolerance=options.claim.tolerance,
-            message="stub verifier",
+            message=f"stub verifier (strategy {options.search.strategy})",
         )
     return VerificationReport(
         verified=all(r.status is Status.VERIFIED for r in results.values()), conditions=results, solver="stub"
