@@ -17,6 +17,7 @@ import re
 from dataclasses import dataclass
 from typing import Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from starlette.concurrency import run_in_threadpool
 
@@ -196,19 +197,39 @@ MAX_DEPTH = MAX_METADATA_DEPTH + 1
 ``MAX_METADATA_DEPTH`` levels (the certificate's own limit); the rest of a certificate needs about 4."""
 
 
+_STRING = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"')
+"""A JSON string literal (escapes included)."""
+
+
+def nesting_depth(raw: bytes) -> int:
+    """The deepest nesting of ``[`` and ``{`` in valid JSON text (string literals skipped), by a vectorised
+    scan of the bytes: milliseconds for a 4 MB body where walking the decoded objects takes seconds."""
+    codes = np.frombuffer(_STRING.sub(b'""', raw), dtype=np.uint8)
+    step = np.zeros(codes.shape, dtype=np.int8)
+    step[(codes == ord("[")) | (codes == ord("{"))] = 1
+    step[(codes == ord("]")) | (codes == ord("}"))] = -1
+    return int(np.cumsum(step, dtype=np.int32).max(initial=0))
+
+
 def too_deep(data: Any, limit: int = MAX_DEPTH) -> str | None:
-    """The path of the first value nested deeper than ``limit`` levels, or None (iterative: no
-    recursion, whatever the depth)."""
-    stack: list[tuple[Any, str, int]] = [(data, "", 0)]
+    """The path of the first value nested deeper than ``limit`` levels, or None.  Iterative (no recursion,
+    whatever the depth) and linear: only containers are visited (numbers are skipped), and a path is
+    kept as a link to its parent and spelt out only for the value reported."""
+    Link = tuple[Any, Any] | None  # (parent link, key)
+    stack: list[tuple[Any, int, Link]] = [(data, 0, None)] if isinstance(data, dict | list) else []
     while stack:
-        value, path, depth = stack.pop()
-        if isinstance(value, dict | list):
-            if depth >= limit:
-                return path
-            items = value.items() if isinstance(value, dict) else enumerate(value)
-            for key, child in items:
-                child_path = f"{path}[{key}]" if isinstance(key, int) else (f"{path}.{key}" if path else str(key))
-                stack.append((child, child_path, depth + 1))
+        value, depth, link = stack.pop()
+        if depth >= limit:
+            keys = []
+            while link is not None:
+                link, key = link
+                keys.append(key)
+            path = ""
+            for key in reversed(keys):
+                path = f"{path}[{key}]" if isinstance(key, int) else (f"{path}.{key}" if path else str(key))
+            return path
+        items = value.items() if isinstance(value, dict) else enumerate(value)
+        stack.extend((child, depth + 1, (link, key)) for key, child in items if isinstance(child, (dict, list)))
     return None
 
 
@@ -234,7 +255,7 @@ def parse_verify_body(raw: bytes, settings: Settings) -> TaskSpec:
     if not isinstance(data, dict):
         raise ApiError(422, "the body must be a JSON object (a lyapcert/v1 certificate)",
                        [("", f"expected an object, got {type(data).__name__}")])
-    deep = too_deep(data)
+    deep = too_deep(data) if nesting_depth(raw) > MAX_DEPTH else None  # the walk only to name the path
     if deep is not None:
         raise ApiError(422, "the body is nested too deeply", [(deep, f"nests deeper than {MAX_DEPTH} levels")])
     body = dict(data)
