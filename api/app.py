@@ -1,5 +1,6 @@
-"""The app factory.  The lifespan opens the job store, starts the worker pool, recovers unfinished jobs
-and applies the store's retention (age and size) every minute; nothing happens at import time."""
+"""The app factory.  The lifespan locks and opens the job store, starts the worker pool and the parser
+processes, recovers unfinished jobs and applies the store's retention (age and size) every minute;
+nothing happens at import time."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from fastapi.openapi.utils import get_openapi
 from api.errors import install_error_handlers
 from api.jobs import JobManager
 from api.limits import BodySizeLimit
+from api.parsing import ParserPool
 from api.pool import WorkerPool
 from api.routers import docs, health, jobs, schema, verify
 from api.schemas import VerifyRequest
@@ -47,7 +49,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     manager.purge()
     pool.start()
     manager.recover()
-    app.state.store, app.state.pool, app.state.jobs = store, pool, manager
+    parser = ParserPool()
+    app.state.store, app.state.pool, app.state.jobs, app.state.parser = store, pool, manager, parser
     expiry = asyncio.create_task(_expire_periodically(manager, min(60.0, settings.result_ttl_s / 2)))
     log.info("serving with %d workers, verifier %s, jobs in %s", settings.workers, settings.verify_target,
              settings.db_path)
@@ -55,6 +58,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         yield
     finally:
         expiry.cancel()
+        await asyncio.to_thread(parser.shutdown)
         await asyncio.to_thread(pool.shutdown)
         store.close()
 

@@ -13,6 +13,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from api.errors import ApiError
 from api.jobs import JobManager
+from api.parsing import ParserPool
 from api.pool import WorkerPool
 from api.settings import Settings
 
@@ -31,9 +32,14 @@ async def get_jobs(request: Request) -> JobManager:
     return request.app.state.jobs
 
 
+async def get_parser(request: Request) -> ParserPool:
+    return request.app.state.parser
+
+
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 PoolDep = Annotated[WorkerPool, Depends(get_pool)]
 JobsDep = Annotated[JobManager, Depends(get_jobs)]
+ParserDep = Annotated[ParserPool, Depends(get_parser)]
 
 
 async def require_token(

@@ -53,6 +53,10 @@ class ApiError(Exception):
         self.errors = list(errors)
         self.headers = dict(headers or {})
 
+    def __reduce__(self) -> tuple[type[ApiError], tuple[Any, ...]]:
+        """Picklable with all its fields (it crosses the pipe from a parser process, ``api.parsing``)."""
+        return ApiError, (self.status, self.detail, self.errors, self.headers)
+
 
 def error_body(detail: str, errors: Iterable[tuple[str, str]] = ()) -> dict[str, Any]:
     return ErrorBody(detail=detail, errors=[FieldError(field=f, message=m) for f, m in errors]).model_dump()

@@ -9,9 +9,6 @@ its field.  ``VerifyRequest`` exists only to document the body in the OpenAPI sc
 
 from __future__ import annotations
 
-import asyncio
-import ctypes
-import gc
 import json
 import re
 from dataclasses import dataclass
@@ -19,7 +16,6 @@ from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
-from starlette.concurrency import run_in_threadpool
 
 from api.errors import ApiError
 from api.settings import Settings
@@ -150,46 +146,6 @@ def decode_json(raw: bytes) -> Any:
                        [("", "write large numbers in exponent notation, e.g. 1e300")]) from None
     except RecursionError:
         raise ApiError(400, "the request body is nested too deeply") from None
-
-
-LARGE_BODY_BYTES = 64 * 1024
-"""Bodies larger than this take one of ``PARSE_SLOTS`` to be validated, and the heap is trimmed after."""
-
-PARSE_SLOTS = 2
-"""Large bodies validated at the same time; the rest wait.  Validation holds about 20x a body's size in
-Python objects for a moment, so this bounds the server's peak memory (about PARSE_SLOTS x 20 x
-``max_body_bytes``) whatever the number of clients."""
-
-_parse_slots: asyncio.Semaphore | None = None
-
-
-def _trim_heap() -> None:
-    """Hand the heap's free memory back to the operating system (glibc's ``malloc_trim``; a no-op on
-    other C libraries).  Without it the tens of MB that validating a large body frees stay in the
-    process's resident memory."""
-    trim = getattr(ctypes.CDLL(None), "malloc_trim", None)
-    if trim is not None:
-        trim(0)
-
-
-def _parse_large(raw: bytes, settings: Settings) -> TaskSpec:
-    try:
-        return parse_verify_body(raw, settings)
-    finally:
-        gc.collect(0)
-        _trim_heap()
-
-
-async def parse_verify_request(raw: bytes, settings: Settings) -> TaskSpec:
-    """``parse_verify_body`` in the thread pool, never on the event loop, whatever the body's size (large
-    bodies at most ``PARSE_SLOTS`` at once, the freed memory given back after each)."""
-    global _parse_slots
-    if len(raw) <= LARGE_BODY_BYTES:
-        return await run_in_threadpool(parse_verify_body, raw, settings)
-    if _parse_slots is None:
-        _parse_slots = asyncio.Semaphore(PARSE_SLOTS)
-    async with _parse_slots:
-        return await run_in_threadpool(_parse_large, raw, settings)
 
 
 MAX_DEPTH = MAX_METADATA_DEPTH + 1

@@ -10,11 +10,11 @@ from fastapi import APIRouter, Path, Request
 from fastapi.responses import JSONResponse
 from starlette.concurrency import run_in_threadpool
 
-from api.deps import Authorized, JobsDep, PoolDep, SettingsDep
+from api.deps import Authorized, JobsDep, ParserDep, PoolDep, SettingsDep
 from api.errors import ApiError
 from api.pool import PoolClosedError, PoolFullError
 from api.routers.common import VERIFY_BODY, capacity_error, error_responses, read_json_body
-from api.schemas import JobView, parse_verify_request
+from api.schemas import JobView
 from api.store import JobRecord
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], dependencies=[Authorized])
@@ -46,9 +46,11 @@ def _get(jobs: JobsDep, job_id: str) -> JobRecord:
     response_model=JobView,
     responses=error_responses(400, 401, 413, 415, 422, 503),
 )
-async def submit_job(request: Request, settings: SettingsDep, jobs: JobsDep, pool: PoolDep) -> JSONResponse:
+async def submit_job(
+    request: Request, settings: SettingsDep, jobs: JobsDep, pool: PoolDep, parser: ParserDep
+) -> JSONResponse:
     """Queue a verification (same body as ``POST /verify``); 202 with the job and its ``Location``."""
-    spec = await parse_verify_request(await read_json_body(request, pool), settings)
+    spec = await parser.parse(await read_json_body(request, pool), settings)
     try:
         record = await run_in_threadpool(jobs.submit, spec)
     except (PoolFullError, PoolClosedError) as exc:

@@ -7,11 +7,10 @@ import asyncio
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 
-from api.deps import Authorized, PoolDep, SettingsDep
+from api.deps import Authorized, ParserDep, PoolDep, SettingsDep
 from api.errors import ApiError
 from api.pool import PoolClosedError, PoolFullError, TaskOutcome
 from api.routers.common import VERIFY_BODY, capacity_error, error_responses, read_json_body
-from api.schemas import parse_verify_request
 from verifier.results import VerificationReport
 
 router = APIRouter(tags=["verify"], dependencies=[Authorized])
@@ -39,11 +38,11 @@ def outcome_response(outcome: TaskOutcome) -> JSONResponse:
         **error_responses(400, 401, 413, 415, 422, 500, 503),
     },
 )
-async def verify(request: Request, settings: SettingsDep, pool: PoolDep) -> JSONResponse:
+async def verify(request: Request, settings: SettingsDep, pool: PoolDep, parser: ParserDep) -> JSONResponse:
     """Verify the certificate in the body (optionally ``conditions``, ``mode``, ``time_limit_s``,
     ``strategy``) and wait for the report; a solve that overruns its time limits answers a report too
     (``unknown``, with what was proven).  Use ``POST /jobs`` for solves that may take long."""
-    spec = await parse_verify_request(await read_json_body(request, pool), settings)
+    spec = await parser.parse(await read_json_body(request, pool), settings)
     try:
         task = pool.submit(spec)
     except (PoolFullError, PoolClosedError) as exc:
