@@ -96,7 +96,10 @@ def _sample_health(url: str, stop: threading.Event, out: list[float]) -> None:
     with httpx.Client(base_url=url, timeout=60) as http:
         while not stop.is_set():
             started = time.perf_counter()
-            http.get("/health")
+            try:
+                http.get("/health")
+            except httpx.HTTPError:  # the server died (the old tree on some bodies): stop sampling
+                return
             out.append(time.perf_counter() - started)
             stop.wait(HEALTH_EVERY_S)
 
@@ -118,18 +121,24 @@ def measure(name: str, repeats: int, workdir: Path) -> dict[str, Any]:
         with httpx.Client(base_url=url, timeout=600) as http:
             for _ in range(repeats):
                 started = time.perf_counter()
-                response = http.post(endpoint, content=body, headers={"content-type": "application/json"})
+                try:
+                    response = http.post(endpoint, content=body, headers={"content-type": "application/json"})
+                except httpx.HTTPError as exc:
+                    times.append(time.perf_counter() - started)
+                    statuses.append(f"server died ({type(exc).__name__})")
+                    break
                 times.append(time.perf_counter() - started)
                 statuses.append(response.status_code)
                 if response.status_code == 202:  # an accepted job (the old tree): do not let it run
                     http.delete(f"/jobs/{response.json()['id']}")
         stop.set()
         sampler.join(timeout=60)
-        peak, after = _kb(server.pid, "VmHWM"), _kb(server.pid, "VmRSS")
+        alive = server.process is not None and server.process.poll() is None
+        peak, after = (_kb(server.pid, "VmHWM"), _kb(server.pid, "VmRSS")) if alive else (idle, idle)
     finally:
         server.stop()
     return {
-        "class": name, "body_bytes": len(body), "statuses": sorted(set(statuses)), "repeats": repeats,
+        "class": name, "body_bytes": len(body), "statuses": sorted(set(map(str, statuses))), "repeats": repeats,
         "idle_mb": idle / 1024, "peak_over_idle_mb": (peak - idle) / 1024, "after_over_idle_mb": (after - idle) / 1024,
         "answer_median_s": statistics.median(times), "answer_max_s": max(times),
         "health_max_s": max(health) if health else None, "health_samples": len(health),
@@ -145,7 +154,7 @@ def markdown(rows: list[dict[str, Any]]) -> str:
     for r in rows:
         health = "-" if r["health_max_s"] is None else f"{r['health_max_s']:.3f}"
         lines.append(
-            f"| {r['class']} | {r['body_bytes'] / 1000:.0f} kB | {', '.join(map(str, r['statuses']))} | "
+            f"| {r['class']} | {r['body_bytes'] / 1000:.0f} kB | {', '.join(r['statuses'])} | "
             f"{r['idle_mb']:.0f} | {r['peak_over_idle_mb']:.1f} | {r['after_over_idle_mb']:.1f} | "
             f"{r['answer_median_s']:.3f} | {r['answer_max_s']:.3f} | {health} |")
     return "\n".join(lines)

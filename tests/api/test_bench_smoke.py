@@ -24,3 +24,14 @@ def test_bench_api_load_runs(tmp_path):
     result = json.loads((tmp_path / "api.json").read_text())["result"]
     assert result["outcomes"] == {"correct": 8}
     assert "| service: POST /verify" in (tmp_path / "api.md").read_text()
+
+
+def test_bench_api_caps_runs(tmp_path):
+    """The caps benchmark (issue 20) runs end to end on one refused class."""
+    env = {**os.environ, "PYTHONPATH": str(REPO_ROOT)}
+    done = subprocess.run([sys.executable, "bench/bench_api_caps.py", "--repeats", "1", "--only",
+                           "refused: N=1000, W 2-8-8-8-8-1", "--json", str(tmp_path / "caps.json")],
+                          cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=180, check=False)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    (row,) = json.loads((tmp_path / "caps.json").read_text())["rows"]
+    assert row["statuses"] == ["422"] and row["peak_over_idle_mb"] < 200
