@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import contextlib
 import ctypes
 import gc
 import logging
 import multiprocessing
 import os
+import select
 import threading
 import time
 from concurrent.futures.process import BrokenProcessPool
@@ -50,21 +52,28 @@ def _trim_heap() -> None:
 
 
 ORPHAN_CHECK_S = 1.0
-"""A parser process checks this often (s) whether the process that started it is gone."""
+"""Where ``pidfd_open`` is missing, a parser process checks this often (s) whether the server lives."""
 
 
-def _exit_when_orphaned() -> None:
-    """The parser process's initializer: exit once re-parented, i.e. when the forkserver that started it
-    (or the server, without a forkserver) died, as it does with the server even on SIGKILL; a
-    ``ProcessPoolExecutor`` worker would otherwise wait on its queue for ever."""
-    parent = os.getppid()
+def _exit_with(server_pid: int) -> None:
+    """The parser process's initializer: exit as soon as the server process ends, even by SIGKILL (a
+    ``ProcessPoolExecutor`` worker would otherwise wait on its queue for ever, and keep the forkserver
+    alive with it).  Waits on a pidfd of the server (Linux 5.3+; it becomes readable when the process
+    ends, zombie or not), else polls."""
 
     def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(ORPHAN_CHECK_S)
+        try:
+            fd = os.pidfd_open(server_pid)
+        except (AttributeError, OSError):
+            with contextlib.suppress(OSError):
+                while True:
+                    os.kill(server_pid, 0)
+                    time.sleep(ORPHAN_CHECK_S)
+        else:
+            select.select([fd], [], [])
         os._exit(0)
 
-    threading.Thread(target=watch, name="orphan-watch", daemon=True).start()
+    threading.Thread(target=watch, name="server-watch", daemon=True).start()
 
 
 def _parse_large(raw: bytes, settings: Settings) -> TaskSpec:
@@ -89,7 +98,7 @@ class ParserPool:
         with self._lock:
             if self._executor is None:
                 self._executor = concurrent.futures.ProcessPoolExecutor(
-                    self.processes, mp_context=self._ctx, initializer=_exit_when_orphaned
+                    self.processes, mp_context=self._ctx, initializer=_exit_with, initargs=(os.getpid(),)
                 )
             return self._executor
 

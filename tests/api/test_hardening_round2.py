@@ -353,3 +353,36 @@ def test_recovered_jobs_keep_their_strategy(tmp_path):
                                strategy="monolithic")
     record = store.create("a", spec)
     assert store.spec(record) == spec and spec.options().search.strategy == "monolithic"
+
+
+def _children(pid: int) -> list[int]:
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True, check=False)
+    return [int(p) for p in out.stdout.split()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(") ", 1)[1][0] != "Z"
+    except (FileNotFoundError, IndexError):
+        return False
+
+
+def test_parser_processes_take_large_bodies_and_die_with_the_server(tmp_path, make_cert, poll):
+    """A body over 64 kB is validated in a parser process (the answer is the same 422 naming the field);
+    after the server is killed with SIGKILL its parser processes exit too."""
+    server = ServerProcess(tmp_path, STUB | {"max_neurons": 64})
+    url = server.start()
+    try:
+        with httpx.Client(base_url=url, timeout=60) as http:
+            workers = set(http.get("/health").json()["worker_pids"])
+            padded = make_cert(metadata={"padding": [0.001 * i for i in range(20_000)]})
+            assert http.post("/verify", json=padded).json()["verified"] is True
+            too_big = separable_doc(40, (8,)) | {"metadata": {"padding": [0.5] * 20_000}}
+            response = http.post("/verify", json=too_big)
+            assert response.status_code == 422 and response.json()["errors"][0]["field"] == "lyapunov.layers"
+            forkservers = _children(server.pid)
+            parsers = [p for f in forkservers for p in _children(f) if p not in workers]
+            assert parsers, "no parser process"
+    finally:
+        server.kill()
+    poll(lambda: not any(_alive(p) for p in parsers), timeout_s=30)
