@@ -29,6 +29,7 @@ import sqlite3
 import threading
 import time
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, Literal, cast
@@ -163,8 +164,9 @@ class JobRecord:
         )
 
     @classmethod
-    def damaged(cls, row: sqlite3.Row, reason: str, path: str) -> JobRecord:
-        """A row that does not decode, shown as a ``failed`` job (code ``damaged``) with the reason."""
+    def damaged(cls, row: sqlite3.Row | Mapping[str, Any], reason: str, path: str) -> JobRecord:
+        """A row that does not decode (or a record that does not make a valid view), shown as a ``failed``
+        job (code ``damaged``) with the reason."""
         def number(key: str) -> float | None:
             value = row[key]
             return float(value) if isinstance(value, int | float) else None

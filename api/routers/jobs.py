@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import time
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Path, Request
 from fastapi.responses import JSONResponse
+from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
 from api.deps import Authorized, JobsDep, ParserDep, PoolDep, SettingsDep
@@ -16,6 +18,7 @@ from api.pool import PoolClosedError, PoolFullError
 from api.routers.common import VERIFY_BODY, capacity_error, error_responses, read_json_body
 from api.schemas import JobView
 from api.store import JobRecord
+from verifier.certificate import format_location
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], dependencies=[Authorized])
 
@@ -24,9 +27,16 @@ JobId = Annotated[str, Path(description="the id `POST /jobs` returned (32 hex di
 _JOB_ID = re.compile(r"^[0-9a-f]{32}$")
 
 
-def view(record: JobRecord) -> dict[str, Any]:
-    """The job as JSON; ``result`` is the stored report exactly as the verifier produced it."""
-    data = JobView.from_record(record, time.time()).model_dump(mode="json")
+def view(record: JobRecord, store_path: str) -> dict[str, Any]:
+    """The job as JSON; ``result`` is the stored report exactly as the verifier produced it.  A record
+    that does not make a valid view (a hand-edited row: an unknown error code, progress of the wrong
+    shape) is shown as a ``failed`` job with code ``damaged`` and the reason, never a 500."""
+    try:
+        data = JobView.from_record(record, time.time()).model_dump(mode="json")
+    except ValidationError as exc:
+        reason = "; ".join(f"{format_location(e['loc'])}: {e['msg']}" for e in exc.errors()[:3])
+        record = JobRecord.damaged(dataclasses.asdict(record), f"job {record.id}: {reason}", store_path)
+        data = JobView.from_record(record, time.time()).model_dump(mode="json")
     data["result"] = record.result
     return data
 
@@ -55,13 +65,13 @@ async def submit_job(
         record = await run_in_threadpool(jobs.submit, spec)
     except (PoolFullError, PoolClosedError) as exc:
         raise capacity_error(exc) from None
-    return JSONResponse(view(record), status_code=202, headers={"Location": f"/jobs/{record.id}"})
+    return JSONResponse(view(record, jobs.store.path), status_code=202, headers={"Location": f"/jobs/{record.id}"})
 
 
 @router.get("/{job_id}", response_model=JobView, responses=error_responses(400, 401, 404))
 def get_job(job_id: JobId, jobs: JobsDep) -> JSONResponse:
     """The job's status (queued, running, done, failed, cancelled), progress and, once done, result."""
-    return JSONResponse(view(_get(jobs, job_id)))
+    return JSONResponse(view(_get(jobs, job_id), jobs.store.path))
 
 
 @router.delete("/{job_id}", response_model=JobView, responses=error_responses(400, 401, 404, 409))
@@ -73,4 +83,4 @@ def cancel_job(job_id: JobId, jobs: JobsDep) -> JSONResponse:
         raise ApiError(
             409, f"job {job_id} has already finished ({record.status})", [("job_id", record.status)]
         )
-    return JSONResponse(view(_get(jobs, job_id)))
+    return JSONResponse(view(_get(jobs, job_id), jobs.store.path))

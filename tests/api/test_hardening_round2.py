@@ -295,7 +295,9 @@ def test_a_damaged_store_is_one_line_and_exit_2(tmp_path, damage):
         assert f"{7:032x}" in line
 
 
-@pytest.mark.parametrize("edit", ["result = '{not json'", "status = 'exploded'", "conditions = '[1, 2]'"])
+@pytest.mark.parametrize("edit", ["result = '{not json'", "status = 'exploded'", "conditions = '[1, 2]'",
+                                  """error = '{"code": "weird", "message": "m"}'""",
+                                  """progress = '{"condition": "decrease", "elapsed_s": "soon"}'"""])
 def test_a_row_damaged_while_serving_reads_as_failed(tmp_path, make_cert, poll, edit):
     db = tmp_path / "jobs.sqlite3"
     server = ServerProcess(tmp_path, STUB | {"db_path": db})
