@@ -1,5 +1,6 @@
-"""The app factory.  The lifespan opens the job store, starts the worker pool, recovers unfinished jobs
-and applies the store's retention (age and size) every minute; nothing happens at import time."""
+"""The app factory.  The lifespan locks and opens the job store, starts the worker pool and the parser
+processes, recovers unfinished jobs and applies the store's retention (age and size) every minute;
+nothing happens at import time."""
 
 from __future__ import annotations
 
@@ -15,11 +16,12 @@ from fastapi.openapi.utils import get_openapi
 from api.errors import install_error_handlers
 from api.jobs import JobManager
 from api.limits import BodySizeLimit
+from api.parsing import ParserPool
 from api.pool import WorkerPool
 from api.routers import docs, health, jobs, schema, verify
 from api.schemas import VerifyRequest
 from api.settings import Settings
-from api.store import JobStore
+from api.store import JobStore, lock_store
 
 log = logging.getLogger(__name__)
 
@@ -38,6 +40,7 @@ async def _expire_periodically(manager: JobManager, every_s: float) -> None:
 @contextlib.asynccontextmanager
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     settings: Settings = app.state.settings
+    lock_store(settings.db_path)  # taken before listening by ``python -m api``; here for other launchers
     store = JobStore(settings.db_path, settings.result_ttl_s, settings.max_store_bytes)
     pool = WorkerPool(
         settings.workers, settings.queue_size, settings.verify_target, settings.deadline_grace_s
@@ -46,7 +49,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     manager.purge()
     pool.start()
     manager.recover()
-    app.state.store, app.state.pool, app.state.jobs = store, pool, manager
+    parser = ParserPool()
+    app.state.store, app.state.pool, app.state.jobs, app.state.parser = store, pool, manager, parser
     expiry = asyncio.create_task(_expire_periodically(manager, min(60.0, settings.result_ttl_s / 2)))
     log.info("serving with %d workers, verifier %s, jobs in %s", settings.workers, settings.verify_target,
              settings.db_path)
@@ -54,6 +58,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         yield
     finally:
         expiry.cancel()
+        await asyncio.to_thread(parser.shutdown)
         await asyncio.to_thread(pool.shutdown)
         store.close()
 
