@@ -333,7 +333,17 @@ class SeparableTrainer:
         failed = 0
         worst: list[str] = []
         self.last_parts = {}
-        for cond in report.conditions.values():
+        for name, cond in report.conditions.items():
+            if not cond.parts and cond.status is Status.VIOLATED and cond.counterexample is not None:
+                # refuted before any part MILP (the attack, issue 19): every vehicle pair of the state joins D
+                self.last_parts[f"{name} (counterexample before the parts)"] = cond.status.value
+                x = np.asarray(cond.counterexample, dtype=np.float64).reshape(-1, 2)
+                if name == "decrease":
+                    failed += 1
+                    worst.append(f"{name}: {cond.max_violation:.3g}")
+                    for i in range(x.shape[0]):
+                        if np.any(x[i]):
+                            self._add_point(None if i == 0 else x[i - 1], x[i])
             for part in cond.parts or []:
                 self.last_parts[part.name] = part.status.value
                 if part.status is Status.VERIFIED or part.worst_z is None or part.kind != "pair":
