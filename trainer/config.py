@@ -18,6 +18,7 @@ from trainer.guide import GuideConfig
 InitKind = Literal["linear", "random"]
 LyapunovForm = Literal["l1", "mlp", "separable"]
 VerifierMode = Literal["worst", "prove"]
+StorageKind = Literal["modal", "impulse"]
 
 TOKEN_ENV = "LYAPCERT_API_TOKEN"
 """The service's bearer token variable (the service reads the same name)."""
@@ -117,6 +118,14 @@ class SeparableConfig:
         (1.0, 2.0), "the start's W = ||diag(w) T z||_1 in the closed loop's modal coordinates", metavar="W"
     )
     h_modes: tuple[float, float] = opt((0.01, 1.8), "the start's h = ||diag(h) T z||_1", metavar="H")
+    storage: StorageKind = opt(
+        "modal",
+        "the start's W and h: modal (weighted l1 norms in the modal coordinates, --w-modes/--h-modes) or "
+        "impulse (built from the linear start's impulse response, trainer.impulse_storage: the pair "
+        "conditions hold up to the string-stability ceiling q*; needs --lyapunov-hidden >= 2 (M + 2))",
+    )
+    impulse_terms: int = opt(10, "--storage impulse: M, the impulse-response terms summed exactly in W")
+    weight_margin: float = opt(0.02, "the certificate's weights c_{i+1} = (1 - this) Q_i c_i (Q_i certified)")
     train_controller: bool = opt(
         True, "train pi too (off: only W and h; measured: training pi on the pair loss alone made the paper-100 "
         "platoon collide)"
@@ -220,6 +229,8 @@ class TrainConfig:
             raise ValueError("need 0 < initial_scale <= 1 and growth > 1")
         if self.nets.lyapunov_hidden is None:  # resolved once, so saved configs hold the width used
             need = {"l1": 4 * self.vehicles, "separable": 4}.get(self.nets.lyapunov_form, 0)
+            if self.nets.lyapunov_form == "separable" and self.separable.storage == "impulse":
+                need = 2 * (self.separable.impulse_terms + 2)
             object.__setattr__(self, "nets", replace(self.nets, lyapunov_hidden=max(self.nets.hidden, need)))
 
     @property

@@ -15,8 +15,9 @@ Per episode:
    (in-process or ``--verifier-url``; ``verifier.compositional``); with ``--no-verify`` instead every part
    of its proof is sampled in float64 (``trainer.separable.sampled_parts``: falsifies, never proves);
 3. verified: certify the largest decays by bisection (``trainer.separable.certified_decay``) and write
-   ``DIR/checkpoint.json`` for N vehicles; otherwise the worst points (y, z) of the failed pair parts
-   (MILP or sampled), and a neighbourhood of each, go to D.
+   ``DIR/checkpoint.json`` for N vehicles (weights ``c_{i+1} = (1 - --weight-margin) Q_i c_i``);
+   otherwise the worst points (y, z) of the failed pair parts (MILP or sampled), and a neighbourhood of
+   each, go to D.
 
 After every episode a row goes to ``DIR/history.csv`` (the monolithic form's columns: ``pos``/``dec`` are
 the probe's positivity and decrease conditions) and the state to ``DIR/state.pt``
@@ -46,6 +47,7 @@ from trainer.checkpoint import prepare_run_dir, write_checkpoint
 from trainer.config import TrainConfig
 from trainer.dynamics import PlatoonDynamics
 from trainer.history import EpisodeRecord, append_row, plot, truncate
+from trainer.impulse_storage import impulse_storage
 from trainer.learner import extra_terms, tensor
 from trainer.linear_init import controller_layers, lyapunov_layers
 from trainer.losses import guide_loss
@@ -68,6 +70,7 @@ from verifier.compositional import plan_parts
 from verifier.known_cases import modal_transform
 from verifier.options import VerifyOptions
 from verifier.results import Status, VerificationReport
+from verifier.string_ceiling import q_star
 
 log = logging.getLogger(__name__)
 
@@ -125,6 +128,19 @@ def modal_start(cfg: TrainConfig, V: SeparableV, pi: ControllerNet) -> None:
     pi.set_weights(controller_layers(nets.gains, nets.hidden, nets.negative_slope))
 
 
+def impulse_start(cfg: TrainConfig, V: SeparableV, pi: ControllerNet) -> None:
+    """W and h built from the linear start's impulse response (``trainer.impulse_storage``, ``--storage
+    impulse``: M = ``--impulse-terms``, at the claim's eps2), pi = k^T z.  ValueError when the gains have
+    no distinct real closed-loop modes, or a network is too narrow for its rows."""
+    sep, nets = cfg.separable, cfg.nets
+    store = impulse_storage(nets.gains, cfg.dt, cfg.eps2, sep.impulse_terms)
+    V.W.set_weights(lyapunov_layers(store.T_w, nets.lyapunov_hidden or nets.hidden, nets.negative_slope))
+    V.h.set_weights(lyapunov_layers(store.T_h, sep.supply_hidden, nets.negative_slope))
+    pi.set_weights(controller_layers(nets.gains, nets.hidden, nets.negative_slope))
+    log.info("impulse storage: M = %d, construction decay %.5f (q* of the linear start %.5f)", store.terms,
+             store.decay, q_star(nets.gains, cfg.dt, cfg.eps2))
+
+
 def vehicle_boxes(cfg: TrainConfig) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
     """Vehicle 1's box and the followers' (vehicle 2's; all followers must share it)."""
     lo, hi = np.asarray(cfg.box_lower), np.asarray(cfg.box_upper)
@@ -177,7 +193,7 @@ class SeparableTrainer:
                             cfg.nets.negative_slope, sep.decay)
         self.pi = build_controller(cfg)
         if cfg.nets.init == "linear":
-            modal_start(cfg, self.V, self.pi)
+            (impulse_start if sep.storage == "impulse" else modal_start)(cfg, self.V, self.pi)
         self.nets = _Nets(self.V, self.pi)
         self.extra = extra_terms(cfg, self.rng)
         self.dyn = PlatoonDynamics(cfg.vehicles, cfg.dt)
@@ -449,13 +465,14 @@ class SeparableTrainer:
         return path
 
     def _write(self, decays: dict[tuple[int, ...], float], episode: int, wall_s: float) -> Path:
-        """The N-vehicle certificate with ``c_{i+1} = 0.98 Q_i c_i`` (the followers share the probe's
-        last group), eps1 at half the proven positivity limit, verified by the oracle before it is written
-        (``metadata.verified``)."""
+        """The N-vehicle certificate with ``c_{i+1} = (1 - weight_margin) Q_i c_i`` (the followers share the
+        probe's last group), eps1 at half the proven positivity limit, verified by the oracle before it is
+        written (``metadata.verified``)."""
         cfg = self.cfg
         by_vehicle = {i: q for members, q in decays.items() for i in members}
         groups = {(i,): by_vehicle[min(i, FOLLOWER)] for i in range(1, cfg.vehicles + 1)}
-        c = weights_from_decays(cfg.vehicles, groups, 0.02)
+        margin = cfg.separable.weight_margin
+        c = weights_from_decays(cfg.vehicles, groups, margin)
         doc = self.document(cfg.vehicles, c, 1e-9)
         doc["eps1"] = positivity_eps1(doc)
         assert self.oracle is not None  # only a proven probe comes here
@@ -463,7 +480,7 @@ class SeparableTrainer:
         doc["metadata"] = {"trainer": {"command": self.command, "config": cfg.as_dict(), "episode": episode,
                                        "wall_time_s": wall_s},
                            "separable": {"certified_decays": {",".join(map(str, v)): q for v, q in decays.items()},
-                                         "margin": 0.02},
+                                         "margin": margin, "storage": cfg.separable.storage},
                            "verified": answer.verified}
         self.final_verified = answer.verified
         if not answer.verified:
