@@ -115,6 +115,17 @@ class RegionOfAttraction(BaseModel):
     vehicle_levels: list[float] | None = Field(
         None, description="separable V: rho / c_i, the level of W(x_i) vehicle i may start at, others at rest"
     )
+    q_star: float | None = Field(
+        None, description="separable V with a controller linear on the followers' box: the string-stability "
+        "ceiling 1 / (mu sum_k mu^k |K F^k B|) that no decay_q can exceed (verifier.string_ceiling)"
+    )
+    allowance_m: list[float] | None = Field(
+        None, description="separable V: per vehicle, the spacing-error half-width [m] of the largest box "
+        "(a fraction of its region box) inside {c_i W(x_i) <= rho}, others at rest"
+    )
+    allowance_mps: list[float] | None = Field(
+        None, description="separable V: per vehicle, the speed-error half-width [m/s] of that box"
+    )
 
 
 class VerificationReport(BaseModel):
