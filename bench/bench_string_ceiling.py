@@ -8,11 +8,13 @@ Two tables, written to ``bench/results/string_ceiling.{json,md}``:
   vehicle 1's, the level ratio ``c_N / c_1``, rho, the start allowance (m, m/s) of vehicle 1 and N, and
   the wall time of the build (every verification included).
 * **clamp** (``--clamp-study``): where the clamp is active.  Per controller, the largest box
-  ``s x`` the paper's box (bisection on s, ``--box-steps`` steps) on which the followers' pair MILPs
-  (vehicle 2, whose predecessor has vehicle 1's box, and vehicles 3..N) still prove ``q >= --q-target``
-  for the impulse storage, and at that s the clamp-inactive limit ``u_max / (|K| . d)``.
+  ``s x`` the paper's box on which the followers' pair MILPs (vehicle 2, whose predecessor has vehicle
+  1's box, and vehicles 3..N) still prove ``q >= --q-target`` for the impulse storage: bisection on s
+  (``--box-steps`` steps) in ``[s0, 1.25 s0]`` from the clamp-inactive scale ``s0 = u_max / (2 |K|_1)``
+  (followers' box ``(2 s, 2 s)``).
 
     python -m bench.bench_string_ceiling --vehicles 100 --steps 1 --clamp-study
+    python -m bench.bench_string_ceiling --rows --clamp-study --out bench/results/string_ceiling_clamp
 """
 
 from __future__ import annotations
@@ -101,11 +103,11 @@ def clamp_study(k: tuple[float, float], eps2: float, q_target: float, box_steps:
     if out["q_star"] < q_target:
         out.update(largest_scale=None, wall_s=0.0, note="q* < target")
         return out
-    lo, hi = 0.0, 4.0 * min(inactive, 1.0)
-    if followers_hold(k, eps2, min(inactive, 1.0), q_target, options):
-        lo = min(inactive, 1.0)
+    lo, hi = 0.0, 1.25 * inactive  # the issue's bound: q <= q* - max_box (1 - u_max / |K z|)
+    if followers_hold(k, eps2, inactive, q_target, options):
+        lo = inactive
     else:
-        hi = min(inactive, 1.0)
+        hi = inactive
     for _ in range(box_steps):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if followers_hold(k, eps2, mid, q_target, options) else (lo, mid)
@@ -129,7 +131,8 @@ def markdown(rows: list[dict], clamp: list[dict]) -> str:
                   "failed | time |", "|---|---|---|---|---|---|---|---|"]
         for c in clamp:
             lines.append(f"| ({c['K'][0]:g}, {c['K'][1]:g}) | {c['eps2']:g} | {c['q_star']:.4f} | {c['q_target']:g} "
-                         f"| {c['clamp_inactive_scale']:.4f} | {c.get('largest_scale')} | {c.get('failed_scale')} "
+                         f"| {c['clamp_inactive_scale']:.4f} | {c.get('largest_scale') or 0:.4f} | "
+                         f"{c.get('failed_scale') or 0:.4f} "
                          f"| {c['wall_s']:.0f} s |")
     return "\n".join(lines) + "\n"
 
@@ -141,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rows", type=int, nargs="*", default=None, help="indices into ROWS (default: all)")
     p.add_argument("--clamp-study", action="store_true")
     p.add_argument("--q-target", type=float, default=0.95)
-    p.add_argument("--box-steps", type=int, default=5)
+    p.add_argument("--box-steps", type=int, default=6)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "string_ceiling")
     args = p.parse_args(argv)
