@@ -117,9 +117,10 @@ def clamp_study(k: tuple[float, float], eps2: float, q_target: float, box_steps:
 
 
 def markdown(rows: list[dict], clamp: list[dict]) -> str:
-    lines = ["| K | box (followers) | eps2 | q* | certified q (followers) | q / q* | vehicle 1's q | level ratio "
-             "c_N / c_1 | allowance vehicle 1 (m, m/s) | allowance vehicle N (m, m/s) | build time |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [] if not rows else [
+        "| K | box (followers) | eps2 | q* | certified q (followers) | q / q* | vehicle 1's q | level ratio "
+        "c_N / c_1 | allowance vehicle 1 (m, m/s) | allowance vehicle N (m, m/s) | build time |",
+        "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         box = "paper `[-2, 2]^2`" if r["box"] == "paper" else f"`[-{r['box']}, {r['box']}]^2`"
         a1, aN = r.get("allowance_1", [float("nan")] * 2), r.get("allowance_N", [float("nan")] * 2)
@@ -127,8 +128,10 @@ def markdown(rows: list[dict], clamp: list[dict]) -> str:
                      f"| {r['q_over_q_star']:.5f} | {r['lead_q']:.5f} | {r['level_ratio']:.3g} | "
                      f"{a1[0]:.3g}, {a1[1]:.3g} | {aN[0]:.3g}, {aN[1]:.3g} | {r['wall_s']:.0f} s |")
     if clamp:
-        lines += ["", "| K | eps2 | q* | target q | clamp-inactive scale | largest scale proven | first scale "
-                  "failed | time |", "|---|---|---|---|---|---|---|---|"]
+        lines += ["" if rows else "# the clamp study",
+                  "| K | eps2 | q* | target q | clamp-inactive scale | largest scale proven | first scale failed "
+                  "| time |",
+                  "|---|---|---|---|---|---|---|---|"]
         for c in clamp:
             lines.append(f"| ({c['K'][0]:g}, {c['K'][1]:g}) | {c['eps2']:g} | {c['q_star']:.4f} | {c['q_target']:g} "
                          f"| {c['clamp_inactive_scale']:.4f} | {c.get('largest_scale') or 0:.4f} | "
