@@ -107,6 +107,6 @@ def test_trainer_flag_starts_the_separable_trainer_from_the_construction(tmp_pat
         np.testing.assert_allclose(t.V.w(torch.as_tensor(Z)).numpy(), s.w(Z), rtol=1e-12)
         np.testing.assert_allclose(t.V.supply(torch.as_tensor(Z)).numpy(), s.h(Z), rtol=1e-12)
         np.testing.assert_allclose(t.pi(torch.as_tensor(Z)).numpy().ravel(), Z @ np.array([1.2, 8.0]), rtol=1e-12)
-    modal = config_from_args(build_parser().parse_args(argv[:6]))
-    assert modal.separable.storage == "impulse"
+    bare = config_from_args(build_parser().parse_args(argv[:6]))  # the flag alone: M = 10, W wide enough
+    assert bare.separable.storage == "impulse" and bare.lyapunov_hidden == 24
     assert config_from_args(build_parser().parse_args(argv[:4])).separable.storage == "modal"
