@@ -218,7 +218,15 @@ def _summary(report: VerificationReport) -> str:
             line += (f"; weights decay by q = {roa.decay_q:.4g}: W(x_i) <= rho / c_i from "
                      f"{roa.vehicle_levels[0]:.3g} (vehicle 1) to {roa.vehicle_levels[-1]:.3g} "
                      f"(vehicle {len(roa.vehicle_levels)}), the others at rest")
+        if roa.q_star is not None:
+            line += f"; string-stability ceiling q* = {roa.q_star:.4g}"
         lines.append(line)
+        if roa.allowance_m and roa.allowance_mps:
+            n = len(roa.allowance_m)
+            lines.append(f"  start allowance: vehicle 1 within {roa.allowance_m[0]:.3g} m and "
+                         f"{roa.allowance_mps[0]:.3g} m/s of its reference, vehicle {n} within "
+                         f"{roa.allowance_m[-1]:.3g} m and {roa.allowance_mps[-1]:.3g} m/s "
+                         "(each alone, the others at rest)")
     elif report.region_note is not None:
         lines.append(f"region of attraction: none reported ({report.region_note})")
     lines.append(f"strategy: {report.strategy}")

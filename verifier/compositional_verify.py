@@ -59,6 +59,7 @@ from verifier.separable_attack import attack_separable
 from verifier.separable_problem import SeparableProblem, box_key
 from verifier.separable_units import PartUnits, function_scale, normalised_certificate, v_scale_of, x_scale_of
 from verifier.splitting import contains_origin, homogeneous_scale, slab_boxes
+from verifier.string_ceiling import ceiling_figures
 
 log = logging.getLogger(__name__)
 
@@ -258,9 +259,11 @@ def _attacked(problem: SeparableProblem, condition: Condition, options: VerifyOp
         **_common([], options, v_scale, time.perf_counter() - started))
 
 
-def region_from_floors(problem: SeparableProblem, floors: Floors) -> RegionOfAttraction | None:
+def region_from_floors(cert: Certificate, problem: SeparableProblem, floors: Floors) -> RegionOfAttraction | None:
     """rho = min_i c_i m_i (W >= 0 on every box, m_i > 0 its floor on the faces): a boundary point has some
-    x_i on the boundary of B_i, so V >= c_i m_i there; the sampled fraction and the per-vehicle levels."""
+    x_i on the boundary of B_i, so V >= c_i m_i there; the sampled fraction, the per-vehicle levels, and in
+    the user's units each vehicle's start allowance and the string-stability ceiling q*
+    (``verifier.string_ceiling``)."""
     if not floors.rate_possible or not contains_origin(problem.lower, problem.upper):
         return None
     c = problem.weights
@@ -273,13 +276,19 @@ def region_from_floors(problem: SeparableProblem, floors: Floors) -> RegionOfAtt
     fraction = float(np.mean(problem.V(X) <= rho))
     q = float(problem.decay_ratios[:-1].max()) if c.shape[0] > 1 else 0.0
     levels = [float(rho / ci) for ci in c]
+    fig = ceiling_figures(cert, rho)
+    ceiling = "" if fig.q_star is None else f" (this controller's string-stability ceiling is q* = {fig.q_star:.4g})"
     return RegionOfAttraction(
-        rho=rho, box_fraction=fraction, decay_q=q, vehicle_levels=levels,
+        rho=rho, box_fraction=fraction, decay_q=q, vehicle_levels=levels, q_star=fig.q_star,
+        allowance_m=fig.allowance_m, allowance_mps=fig.allowance_mps,
         claim=(
             "{x : V(x) <= rho} lies in the box, is forward invariant and converges exponentially to 0; "
             f"vehicle i alone (the others at rest) may start anywhere with W(x_i) <= rho / c_i, from "
             f"{levels[0]:.3g} (vehicle 1) to {levels[-1]:.3g} (vehicle {c.shape[0]}), since the weights "
-            f"decay by q = {q:.4g} (box_fraction from {SAMPLES} uniform samples, seed 0)"
+            f"decay by q = {q:.4g}{ceiling}; in the user's units vehicle 1 may start within "
+            f"{fig.allowance_m[0]:.3g} m and {fig.allowance_mps[0]:.3g} m/s of its reference, vehicle "
+            f"{c.shape[0]} within {fig.allowance_m[-1]:.3g} m and {fig.allowance_mps[-1]:.3g} m/s "
+            f"(box_fraction from {SAMPLES} uniform samples, seed 0)"
         ),
     )
 
@@ -334,5 +343,5 @@ def verify_compositional(cert: Certificate, options: VerifyOptions,
     region = None
     if floors is not None and all(r.status is Status.VERIFIED for r in out.values()) and (
             set(conditions) == {"positivity", "decrease"}):
-        region = region_from_floors(problem, floors)
+        region = region_from_floors(cert, problem, floors)
     return CompositionalOutcome({c: out[c] for c in options.claim.conditions}, region, floors)
