@@ -14,20 +14,17 @@ boolean ``cutoff`` the pair ``--cutoff/--no-cutoff``; each field's ``metadata["h
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any
 
-if TYPE_CHECKING:
-    from verifier.results import Progress
-
-Condition = Literal["positivity", "decrease"]
-CONDITIONS: tuple[Condition, ...] = ("positivity", "decrease")
-Mode = Literal["prove", "worst"]
-BoundsMethod = Literal["ibp", "symbolic", "lp"]
-SplitKind = Literal["auto", "faces", "none"]
-Strategy = Literal["auto", "compositional", "monolithic"]
-ProgressCallback = Callable[["Progress"], None]
+# re-exported for the callers that import the vocabulary with the options
+from verifier.kinds import CONDITIONS as CONDITIONS
+from verifier.kinds import BoundsMethod as BoundsMethod
+from verifier.kinds import Condition as Condition
+from verifier.kinds import Mode as Mode
+from verifier.kinds import SplitKind as SplitKind
+from verifier.kinds import Strategy as Strategy
+from verifier.progress import ProgressCallback as ProgressCallback
 
 
 def _opt(default: Any, help: str, flag: bool = True, aliases: tuple[str, ...] = (), zero_ok: bool = False) -> Any:
@@ -101,7 +98,7 @@ class ExecutionOptions:
     tasks on this Ray cluster ("local" starts one in-process) instead of in local threads, reached within
     ``ray_connect_timeout_s`` seconds or not at all (``verifier.ray_executor.ExecutionError``).
     ``verbose``: HiGHS's log of every MILP on stderr.  ``progress``: called with a
-    ``verifier.results.Progress`` during long solves."""
+    ``verifier.progress.Progress`` during long solves."""
 
     workers: int = _opt(0, "sub-problems solved in parallel (threads); 0 = one per CPU core")
     threads: int = _opt(1, "HiGHS threads per MILP")

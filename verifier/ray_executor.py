@@ -15,14 +15,11 @@ import logging
 import os
 import socket
 import threading
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from verifier.options import Condition, VerifyOptions
 from verifier.problem import Problem
 from verifier.subproblem import BoxOutcome, BoxTask, solve_box
-
-if TYPE_CHECKING:
-    from verifier.verify import Driver
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +104,27 @@ def connect(address: str, timeout_s: float = 10.0) -> Any:
     return ray
 
 
-def run_ray(driver: Driver, tasks: list[BoxTask], address: str) -> None:
+class TaskDriver(Protocol):
+    """What ``run_ray`` needs of the driver that owns a condition's shared state (``verifier.verify.Driver``,
+    which stays in this process); a protocol, so this module does not import ``verifier.verify``."""
+
+    problem: Problem
+    condition: Condition
+    options: VerifyOptions
+    stop: threading.Event
+
+    def cutoff(self) -> float | None: ...
+
+    def time_left(self) -> float | None: ...
+
+    def register(self, tasks: list[BoxTask], inherited: float | None = None) -> None: ...
+
+    def record(self, outcome: BoxOutcome, task: BoxTask) -> tuple[BoxTask, ...]: ...
+
+    def skipped(self, task: BoxTask) -> None: ...
+
+
+def run_ray(driver: TaskDriver, tasks: list[BoxTask], address: str) -> None:
     """Solve every task (and the halves of split ones) as Ray tasks; merges into ``driver``."""
     ray = connect(address, driver.options.execution.ray_connect_timeout_s)
     remote = ray.remote(num_cpus=1)(_solve_remote)

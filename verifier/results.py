@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from verifier.options import BoundsMethod, Condition, Mode
+from verifier.kinds import BoundsMethod, Mode
+from verifier.progress import Progress as Progress  # re-exported: its home is verifier.progress
 
 PartKind = Literal["pair", "supply", "positivity"]
 
@@ -154,17 +154,3 @@ class VerificationReport(BaseModel):
         if any(r.status is Status.VIOLATED for r in self.conditions.values()):
             return 1
         return 3
-
-
-@dataclass(frozen=True)
-class Progress:
-    """A progress report during a solve.  ``best_bound``: an upper bound on the violation valid for the whole
-    condition, non-increasing over a run; ``best_violation``: the largest float64-confirmed violation
-    (> 0), or None while no counterexample is confirmed."""
-
-    condition: Condition
-    elapsed_s: float
-    best_bound: float | None
-    best_violation: float | None
-    nodes: int
-
