@@ -327,6 +327,20 @@ class Region(BaseModel):
         return np.asarray(self.lower, dtype=np.float64), np.asarray(self.upper, dtype=np.float64)
 
 
+class SublevelClaim(BaseModel):
+    """The opt-in sublevel-set claim (issue 22): the conditions are claimed on ``{x in region : V(x) <= rho}``.
+
+    With it the certificate claims positivity ``V(x) >= eps1 ||x||_1`` on the whole region, and, for every x in
+    the region with ``V(x) <= rho``, the decrease ``V(f(x)) <= (1 - eps2) V(x)`` and ``f(x)`` in the region.
+    Then ``{x in region : V(x) <= rho}`` is forward invariant and every trajectory from it converges to 0.
+    ``rho`` is in V's units (it scales with V).  Absent: the box claim (both conditions on the whole region).
+    """
+
+    model_config = _STRICT
+    kind: Literal["sublevel"]
+    rho: float = Field(gt=0.0, description="the level, in V's units: the claim holds on {x in region : V(x) <= rho}")
+
+
 class Certificate(BaseModel):
     """A ``lyapcert/v1`` claim: the closed loop is exponentially stable on ``region`` (see module doc)."""
 
@@ -338,6 +352,9 @@ class Certificate(BaseModel):
     region: Region
     eps1: float = Field(ge=0.0, description="positivity margin: V(x) >= eps1 ||x||_1 (paper eq. 7a)")
     eps2: float = Field(ge=0.0, lt=1.0, description="decrease rate: V(f(x)) <= (1 - eps2) V(x) (paper eq. 7b)")
+    claim: SublevelClaim | None = Field(
+        None, description="optional: the sublevel-set claim {kind: sublevel, rho}; absent: the box claim"
+    )
     metadata: dict[str, Any] | None = Field(
         None, description="Free-form provenance (training command, seed, history); ignored by the verifier."
     )
@@ -373,6 +390,8 @@ class Certificate(BaseModel):
             if len(self.lyapunov.weights) != self.system.vehicles:
                 raise ValueError(f"lyapunov.weights: expected {self.system.vehicles} entries (one per "
                                  f"vehicle), got {len(self.lyapunov.weights)}")
+        if self.claim is not None and isinstance(self.lyapunov, SeparableLyapunov):
+            raise ValueError("claim: the sublevel claim needs lyapunov kind network (expand a separable V first)")
         if isinstance(self.system, PlatoonSystem):
             ctrl_in, ctrl_out, what = 2, 1, "2 (each vehicle's own error state)"
         else:
@@ -397,6 +416,8 @@ class Certificate(BaseModel):
     @model_validator(mode="after")
     def _magnitudes(self) -> Certificate:
         numbers: list[tuple[Any, str]] = [(self.eps1, "eps1")]
+        if self.claim is not None:
+            numbers.append((self.claim.rho, "claim.rho"))
         nets: list[tuple[str, Network]] = [("lyapunov", self.lyapunov), ("controller", self.controller)]
         if isinstance(self.lyapunov, SeparableLyapunov):  # W and h, each on one vehicle's state
             nets[0:1] = [("lyapunov", self.lyapunov.network), ("lyapunov.supply", self.lyapunov.supply)]

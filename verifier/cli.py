@@ -163,6 +163,8 @@ def _summary(report: VerificationReport) -> str:
                      f"{roa.vehicle_levels[0]:.3g} (vehicle 1) to {roa.vehicle_levels[-1]:.3g} "
                      f"(vehicle {len(roa.vehicle_levels)}), the others at rest")
         lines.append(line)
+        if roa.start_claim is not None:  # verifier.start_set
+            lines.append(f"start set: {roa.start_claim}")
     lines.append(f"strategy: {report.strategy}")
     lines.append("VERIFIED" if report.verified else "NOT VERIFIED")
     return "\n".join(lines)

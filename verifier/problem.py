@@ -102,7 +102,8 @@ def separable_network(lyap: SeparableLyapunov) -> CompiledNetwork:
 @dataclass(frozen=True)
 class Problem:
     """A compiled certificate.  ``A`` (n, n), ``B`` (n, m_total); ``inputs``: per controller copy the state
-    indices it reads; ``lower``/``upper`` (n,): the region; ``eps1``, ``eps2``: the claim (paper eq. 7)."""
+    indices it reads; ``lower``/``upper`` (n,): the region; ``eps1``, ``eps2``: the claim (paper eq. 7);
+    ``level``: the sublevel claim's rho in V's units (``Certificate.claim``; None: the box claim)."""
 
     lyapunov: CompiledNetwork
     controller: CompiledNetwork
@@ -114,6 +115,7 @@ class Problem:
     eps1: float
     eps2: float
     system: str
+    level: float | None = None
 
     @classmethod
     def from_certificate(cls, cert: Certificate) -> Problem:
@@ -130,8 +132,9 @@ class Problem:
         lower, upper = cert.region.arrays()
         lyap = cert.lyapunov
         V = separable_network(lyap) if isinstance(lyap, SeparableLyapunov) else CompiledNetwork.from_model(lyap)
+        level = None if cert.claim is None else float(cert.claim.rho)
         return cls(V, CompiledNetwork.from_model(cert.controller),
-                   A, B, inputs, lower, upper, float(cert.eps1), float(cert.eps2), label)
+                   A, B, inputs, lower, upper, float(cert.eps1), float(cert.eps2), label, level)
 
     @property
     def state_dim(self) -> int:

@@ -102,8 +102,19 @@ class ConditionResult(BaseModel):
     )
 
 
+class StartBox(BaseModel):
+    """The start box ``s* * [lower, upper]`` in the certificate's units (m, m/s for a platoon)."""
+
+    model_config = ConfigDict(extra="forbid")
+    lower: list[float]
+    upper: list[float]
+
+
 class RegionOfAttraction(BaseModel):
-    """``{x : V(x) <= rho}``, rho = min of V on the box boundary (a lower bound proven by MILP)."""
+    """The certified set: ``{x : V(x) <= rho}`` with rho = min of V on the box boundary (a lower bound proven
+    by MILP) under the box claim; ``{x in box : V(x) <= rho}`` with the certificate's rho under the sublevel
+    claim (``verifier.sublevel``).  ``start_scale``/``start_box``: the start set inside it
+    (``verifier.start_set``)."""
 
     model_config = ConfigDict(extra="forbid")
     rho: float
@@ -115,6 +126,13 @@ class RegionOfAttraction(BaseModel):
     vehicle_levels: list[float] | None = Field(
         None, description="separable V: rho / c_i, the level of W(x_i) vehicle i may start at, others at rest"
     )
+    start_scale: float | None = Field(
+        None, description="s*: a proven lower bound on the largest s with s * box inside the certified set "
+                          "(verifier.start_set); every start with each error within s* of its bound converges "
+                          "and stays in the box"
+    )
+    start_box: StartBox | None = Field(None, description="s* * box, in the certificate's units")
+    start_claim: str | None = Field(None, description="the start set in words")
 
 
 class VerificationReport(BaseModel):

@@ -125,10 +125,12 @@ def normalise(problem: Problem, units: Units) -> Problem:
     lyap = _rescaled(problem.lyapunov, c, s, Y)
     ctrl = _rescaled(problem.controller, c, c, np.vstack([Y[:, idx] for idx in problem.inputs]))
     lower, upper, eps1 = problem.lower / c, problem.upper / c, problem.eps1 * c / s
+    level = None if problem.level is None else problem.level / s  # the sublevel claim's rho scales with V
     if not (np.array_equal(lower * c, problem.lower) and np.array_equal(upper * c, problem.upper)
-            and eps1 * s / c == problem.eps1):
-        raise ValueError(f"the units x = {c:g} y, V = {s:g} V_n are not exact for the region or eps1")
-    return dataclasses.replace(problem, lyapunov=lyap, controller=ctrl, lower=lower, upper=upper, eps1=eps1)
+            and eps1 * s / c == problem.eps1 and (level is None or level * s == problem.level)):
+        raise ValueError(f"the units x = {c:g} y, V = {s:g} V_n are not exact for the region, eps1 or rho")
+    return dataclasses.replace(problem, lyapunov=lyap, controller=ctrl, lower=lower, upper=upper, eps1=eps1,
+                               level=level)
 
 
 def normalised(problem: Problem) -> tuple[Units, Problem]:

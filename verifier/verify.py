@@ -42,6 +42,8 @@ from verifier.results import ConditionResult, Progress, Status, VerificationRepo
 from verifier.roa import region_of_attraction
 from verifier.scaling import Units, normalise, normalised
 from verifier.splitting import SplitPlan, plan_split
+from verifier.start_set import with_start_set
+from verifier.sublevel import sublevel_conditions, sublevel_region
 from verifier.subproblem import BoxOutcome, BoxTask, solve_box
 
 log = logging.getLogger(__name__)
@@ -532,6 +534,9 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
     results: dict[str, ConditionResult] = {}
     eps1_proven = None
     for c in sorted(conditions, key=CONDITIONS.index):  # positivity first: decrease's claim uses it
+        if c == "decrease" and problem.level is not None:  # the sublevel claim: decrease and invariance on S
+            results.update(sublevel_conditions(problem, units, options, eps1_proven))
+            break
         results[c] = verify_condition(problem, c, options, units, eps1_proven)
         proven = results[c].proven
         if c == "positivity" and proven is not None:
@@ -539,16 +544,18 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
     verified = all(r.status is Status.VERIFIED for r in results.values())
     roa = None
     if verified and set(conditions) == {"positivity", "decrease"}:
-        roa = region_of_attraction(nproblem, options)
+        roa = region_of_attraction(nproblem, options) if problem.level is None else sublevel_region(nproblem)
         if roa is not None:
+            roa = with_start_set(roa, problem, nproblem, options)  # s* (verifier.start_set)
             roa = roa.model_copy(update={"rho": roa.rho * units.v_scale})
             dec = results["decrease"]
-            if dec.proven is not None and dec.proven.hole_scale is not None and dec.upper_bound is not None:
+            if (problem.level is None and dec.proven is not None  # the box claim only
+                    and dec.proven.hole_scale is not None and dec.upper_bound is not None):
                 # rho bounds V on the faces far better than eps1 * r: a sharper rate (verifier.claims)
                 sharper = decrease_claim(problem, dec.upper_bound, dec.proven.hole_scale, eps1_proven, roa.rho)
                 if dec.proven.eps is None or (sharper.eps is not None and sharper.eps > dec.proven.eps):
                     results["decrease"] = dec.model_copy(update={"proven": sharper})
-    for c in sorted(results, key=CONDITIONS.index):  # positivity first: it decides additive_ok for decrease
+    for c in list(results):  # in CONDITIONS order (then invariance): positivity decides additive_ok for decrease
         positivity = results.get("positivity") if c == "decrease" else None
         additive_ok = positivity is None or positivity.status is Status.VERIFIED
         results[c] = _within_claim(c, results[c], problem, options, additive_ok)
