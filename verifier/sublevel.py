@@ -167,6 +167,11 @@ def _violation(problem: Problem, condition: str, X: np.ndarray) -> np.ndarray:
     return problem.decrease_violation(X) if condition == "decrease" else invariance_violation(problem, X)
 
 
+def _refutes(problem: Problem, condition: str, x: np.ndarray) -> bool:
+    """Whether ``x`` (shape ``(n,)``, ``problem``'s units) is a counterexample: in S and violating, in float64."""
+    return bool(in_sublevel(problem, x)[0]) and float(_violation(problem, condition, x)[0]) > 0.0
+
+
 @dataclass
 class _Tally:
     """What the MILPs of one condition established (normalised units)."""
@@ -277,7 +282,8 @@ def sublevel_conditions(problem: Problem, units: Units, options: VerifyOptions,
             k = int(np.argmax(values))
             tally.offer(float(values[k]), samples[k])
         note = f"{len(samples)} sampled points of it checked first"
-        if tally.best > 0.0 and options.claim.mode == "prove":
+        if tally.point is not None and _refutes(problem, condition, tally.point * units.x_scale) \
+                and options.claim.mode == "prove":
             note = "found by sampling (no MILP solved)"
         else:
             method, red = options.encoding.bounds, options.encoding.reductions
@@ -287,7 +293,8 @@ def sublevel_conditions(problem: Problem, units: Units, options: VerifyOptions,
             else:
                 for j in range(normal.state_dim):
                     for side in (True, False):
-                        if options.claim.mode == "prove" and tally.best > 0.0:
+                        if options.claim.mode == "prove" and tally.point is not None and _refutes(
+                                problem, condition, tally.point * units.x_scale):
                             break
                         _solve(build_invariance(normal, j, side, method, red, deadline), normal, condition, -tol,
                                options, deadline, tally)
