@@ -177,6 +177,9 @@ def run(config: StartSetConfig, out: Path, command: str) -> tuple[Certificate | 
         target = config.initial_target + frac * (config.start_set_target - config.initial_target)
         C = fit(C, config, target, extra, config.seed + r)
         level = sampled_level(Problem.from_certificate(certificate(C, 1.0, config)))
+        if not level > 0.0:
+            log.info("round %d: target %.3f  sampled violations at every level: not verified", r, target)
+            continue
         meta = {"trainer": {"command": command, "config": asdict(config), "round": r,
                             "wall_time_s": round(time.perf_counter() - started, 1)}}
         cert = certificate(C, level, config, meta)
