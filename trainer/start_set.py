@@ -1,7 +1,8 @@
 """Training for the start set (issue 22): a polyhedral V for a fixed controller, grown towards ``s_target * box``.
 
 ``python -m trainer.start_set --vehicles N --box paper --start-set-target S --out FILE`` fits
-``V(x) = max_j |c_j . x|`` (``verifier.polyhedral``: an exact bias-free ReLU network) for the clamped linear
+``V(x) = max_j |c_j . x|`` (``verifier.polyhedral``: an exact bias-free ReLU network; the start: the facets of
+the unclamped loop's maximal contractive set in the box, ``contractive_forms``) for the clamped linear
 controller ``u = k . x_i`` (default k = (1.2, 8), |u| <= 5 m/s^2: the perf controllers' start, collision-free
 on paper-100) and certifies it with the sublevel claim (``verifier.sublevel``) at level rho = 1:
 
@@ -36,7 +37,7 @@ import numpy as np
 from verifier.certificate import Certificate, certificate_to_json, parse_certificate
 from verifier.linear import platoon_matrices
 from verifier.options import VerifyOptions
-from verifier.polyhedral import max_abs_network
+from verifier.polyhedral import max_abs, max_abs_network
 from verifier.problem import Problem
 from verifier.results import Status, VerificationReport
 from verifier.sublevel import invariance_violation, sample_sublevel
@@ -52,7 +53,7 @@ class StartSetConfig:
     vehicles: int = 1
     start_set_target: float = 0.5
     initial_target: float = 0.3
-    forms: int = 0  # 0: 4 N + 4
+    forms: int = 0  # random rows added to the contractive facets
     gains: tuple[float, float] = (1.2, 8.0)
     u_max: float = 5.0
     dt: float = 0.1
@@ -65,6 +66,7 @@ class StartSetConfig:
     lr: float = 3e-3
     seed: int = 0
     time_limit_s: float = 300.0
+    level_tries: int = 6
 
 
 def paper_half_widths(vehicles: int) -> np.ndarray:
@@ -89,14 +91,31 @@ def certificate(C: np.ndarray, rho: float, config: StartSetConfig, metadata: dic
     return parse_certificate(doc)
 
 
-def initial_forms(config: StartSetConfig, rng: np.random.Generator) -> np.ndarray:
-    """The box gauge ``|x_i| / (s b_i)`` (so V = 1 on ``s_initial * box``) and small random forms."""
-    n = 2 * config.vehicles
-    J = config.forms or 4 * config.vehicles + 4
+def contractive_forms(config: StartSetConfig, lam: float, horizon: int = 1000,
+                      directions: int = 200000) -> np.ndarray:
+    """The facets of the maximal lam-contractive set of the unclamped closed loop ``M`` in the box:
+    ``{x : |M^k x|_j <= lam^k b_j for all k}``, rows ``e_j^T M^k / (lam^k b_j)``, the redundant ones dropped
+    (kept: a row that attains the max in some of ``directions`` seeded Gaussian directions).  Its gauge
+    V satisfies ``V(M x) <= lam V(x)`` exactly; shape ``(J, 2N)``."""
+    A, B = platoon_matrices(config.vehicles, config.dt)
+    M = A + B @ np.kron(np.eye(config.vehicles), np.asarray(config.gains)[None, :])
     b = paper_half_widths(config.vehicles)
-    C = rng.normal(scale=0.3, size=(J, n)) / b
-    C[:n] = np.diag(1.0 / b)
-    return C / config.initial_target
+    rows, P = [], np.eye(2 * config.vehicles)
+    for k in range(horizon):
+        rows.append(P / b[:, None] / lam ** k)
+        P = M @ P
+    F = np.vstack(rows)
+    D = np.random.default_rng(0).normal(size=(directions, F.shape[1]))
+    return F[np.unique(np.argmax(np.abs(D @ F.T), axis=1))]
+
+
+def initial_forms(config: StartSetConfig, rng: np.random.Generator) -> np.ndarray:
+    """The facets of the unclamped loop's maximal ``(1 - eps2 - margin)``-contractive set in the box
+    (``contractive_forms``), each row scaled so that the box gauge part puts V = 1 on
+    ``initial_target * box`` at most, plus ``--forms`` small random rows (0: none)."""
+    F = contractive_forms(config, 1.0 - config.eps2 - config.margin)
+    extra = rng.normal(scale=0.1, size=(config.forms, F.shape[1])) / paper_half_widths(config.vehicles)
+    return np.vstack([F, extra])
 
 
 def sampled_level(problem: Problem, count: int = 100000) -> float:
@@ -180,21 +199,27 @@ def run(config: StartSetConfig, out: Path, command: str) -> tuple[Certificate | 
         if not level > 0.0:
             log.info("round %d: target %.3f  sampled violations at every level: not verified", r, target)
             continue
-        meta = {"trainer": {"command": command, "config": asdict(config), "round": r,
-                            "wall_time_s": round(time.perf_counter() - started, 1)}}
-        cert = certificate(C, level, config, meta)
-        report = verify_certificate(cert, options)
-        roa = report.region_of_attraction
-        s = 0.0 if roa is None or roa.start_scale is None else roa.start_scale
-        verdicts = ", ".join(f"{k} {v.status.value}" for k, v in report.conditions.items())
-        log.info("round %d: target %.3f  level %.4f  %s  proven s* %.4f", r, target, level, verdicts, s)
-        if report.verified and (best is None or s > best[0]):
-            best = (s, cert, report)
-            out.write_text(certificate_to_json(cert) + "\n")
-        for res in report.conditions.values():
-            if res.status is Status.VIOLATED and res.counterexample is not None:
-                x = np.asarray(res.counterexample)
+        for attempt in range(config.level_tries):
+            meta = {"trainer": {"command": command, "config": asdict(config), "round": r, "attempt": attempt,
+                                "wall_time_s": round(time.perf_counter() - started, 1)}}
+            cert = certificate(C, level, config, meta)
+            report = verify_certificate(cert, options)
+            roa = report.region_of_attraction
+            s = 0.0 if roa is None or roa.start_scale is None else roa.start_scale
+            verdicts = ", ".join(f"{k} {v.status.value}" for k, v in report.conditions.items())
+            log.info("round %d.%d: target %.3f  level %.4f  %s  proven s* %.4f", r, attempt, target, level,
+                     verdicts, s)
+            if report.verified and (best is None or s > best[0]):
+                best = (s, cert, report)
+                out.write_text(certificate_to_json(cert) + "\n")
+            found = [np.asarray(res.counterexample) for res in report.conditions.values()
+                     if res.status is Status.VIOLATED and res.counterexample is not None]
+            for x in found:
                 extra = np.vstack([extra, x, x * (1 + 0.02 * rng.normal(size=(64, x.size)))])
+            if report.verified or not found:
+                break
+            # a counterexample x of S: the level just below V(x) leaves it out (the next try)
+            level = 0.99 * min(float(max_abs(C, x[None, :])[0]) for x in found)
     return (None, None) if best is None else (best[1], best[2])
 
 
