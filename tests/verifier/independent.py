@@ -92,18 +92,47 @@ def lyapunov(doc: dict, X: np.ndarray) -> np.ndarray:
     return per @ c
 
 
+def sublevel_rho(doc: dict) -> float | None:
+    """The sublevel claim's rho (issue 22), None for the box claim."""
+    claim = doc.get("claim")
+    return None if not claim else float(claim["rho"])
+
+
+def onto_level(doc: dict, X: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """For a sublevel claim: points above the level pulled along their ray to a random fraction (0.9 to 1)
+    of it (V is positively homogeneous when bias-free; else they are kept as they are)."""
+    rho = sublevel_rho(doc)
+    if rho is None:
+        return X
+    V = lyapunov(doc, X)
+    over = V > rho
+    X = X.copy()
+    X[over] *= (rho / V[over])[:, None] * rng.uniform(0.9, 1.0, size=(int(over.sum()), 1))
+    return X
+
+
 def violation_and_roundoff(doc: dict, condition: str, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The claim's violation at X (> 0: fails there; V's units) and a generous float64 rounding bound for
-    it (1e-12 times the magnitudes it subtracts, at least 1e-300): two arrays of shape (batch,)."""
+    """The claim's violation at X (> 0: fails there; V's units, the state's for invariance) and a generous
+    float64 rounding bound for it (1e-12 times the magnitudes it subtracts, at least 1e-300): two arrays of
+    shape (batch,).  Under a sublevel claim decrease and invariance (f(x) in the region) are claimed only
+    where ``V(x) <= rho``: elsewhere the violation is -inf."""
     X = np.asarray(X, dtype=np.float64)
     V = lyapunov(doc, X)
     if condition == "positivity":
         bound = float(doc["eps1"]) * np.abs(X).sum(axis=1)
         return bound - V, 1e-12 * (np.abs(bound) + np.abs(V)) + 1e-300
+    rho = sublevel_rho(doc)
+    outside = np.zeros(X.shape[0], bool) if rho is None else V > rho
+    if condition == "invariance":
+        lo, hi = region_arrays(doc)
+        F = successor(doc, X)
+        v = np.maximum(F - hi, lo - F).max(axis=1)
+        return np.where(outside, -np.inf, v), 1e-12 * np.abs(F).max(axis=1) + 1e-300
     if condition != "decrease":
         raise ValueError(f"unknown condition {condition!r}")
     Vf = lyapunov(doc, successor(doc, X))
-    return Vf - (1.0 - float(doc["eps2"])) * V, 1e-12 * (np.abs(Vf) + np.abs(V)) + 1e-300
+    v = Vf - (1.0 - float(doc["eps2"])) * V
+    return np.where(outside, -np.inf, v), 1e-12 * (np.abs(Vf) + np.abs(V)) + 1e-300
 
 
 def violation(doc: dict, condition: str, X: np.ndarray) -> np.ndarray:
@@ -292,6 +321,8 @@ def search_violation(doc: dict, condition: str, samples: int, seed: int = 0) -> 
     N = vehicles(doc)
     if N <= FULL_STATE_LIMIT or not is_separable(doc):
         X = platoon_points(doc, samples, rng)
+        if condition != "positivity":
+            X = onto_level(doc, X, rng)
         for k in range(0, X.shape[0], CHUNK):
             v, r = violation_and_roundoff(doc, condition, X[k: k + CHUNK])
             best = _worst(v, r, X[k: k + CHUNK], best)

@@ -44,6 +44,14 @@ def test_checkpoint_claim_holds_at_samples(path: Path, condition: str) -> None:
                            f"x = {None if point is None else point.tolist()}")
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("path", [p for p in PATHS if ind.sublevel_rho(ind.load(p)) is not None], ids=_id)
+def test_sublevel_checkpoint_stays_in_its_box_at_samples(path: Path) -> None:
+    """The sublevel claim's invariance (issue 22): f(x) in the box for sampled x of the box with V <= rho."""
+    excess, point = ind.search_violation(ind.load(path), "invariance", SAMPLES, seed=1)
+    assert excess <= 0.0, f"{path.name}: f(x) leaves the box by {excess:.3g} at x = {point}"
+
+
 def test_the_audit_can_fail() -> None:
     """A deliberately broken certificate: the same checker finds the violation at once."""
     path = next((p for p in PATHS if not ind.is_separable(ind.load(p))), None)
