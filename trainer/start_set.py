@@ -66,7 +66,7 @@ class StartSetConfig:
     lr: float = 3e-3
     seed: int = 0
     time_limit_s: float = 300.0
-    level_tries: int = 6
+    level_tries: int = 8
 
 
 def paper_half_widths(vehicles: int) -> np.ndarray:
@@ -105,8 +105,11 @@ def contractive_forms(config: StartSetConfig, lam: float, horizon: int = 1000,
         rows.append(P / b[:, None] / lam ** k)
         P = M @ P
     F = np.vstack(rows)
+    # a row shorter than 1 / (sqrt(n) max b) is never above the box gauge rows (k = 0): never active
+    F = F[np.linalg.norm(F, axis=1) >= 1.0 / (np.sqrt(F.shape[1]) * b.max())]
     D = np.random.default_rng(0).normal(size=(directions, F.shape[1]))
-    return F[np.unique(np.argmax(np.abs(D @ F.T), axis=1))]
+    active = np.concatenate([np.argmax(np.abs(D[i: i + 2000] @ F.T), axis=1) for i in range(0, directions, 2000)])
+    return F[np.unique(active)]
 
 
 def initial_forms(config: StartSetConfig, rng: np.random.Generator) -> np.ndarray:
@@ -194,11 +197,13 @@ def run(config: StartSetConfig, out: Path, command: str) -> tuple[Certificate | 
     for r in range(config.rounds):
         frac = 1.0 if config.rounds == 1 else r / (config.rounds - 1)
         target = config.initial_target + frac * (config.start_set_target - config.initial_target)
-        C = fit(C, config, target, extra, config.seed + r)
+        if config.steps > 0:
+            C = fit(C, config, target, extra, config.seed + r)
         level = sampled_level(Problem.from_certificate(certificate(C, 1.0, config)))
         if not level > 0.0:
             log.info("round %d: target %.3f  sampled violations at every level: not verified", r, target)
             continue
+        lo, hi = 0.0, level
         for attempt in range(config.level_tries):
             meta = {"trainer": {"command": command, "config": asdict(config), "round": r, "attempt": attempt,
                                 "wall_time_s": round(time.perf_counter() - started, 1)}}
@@ -216,10 +221,17 @@ def run(config: StartSetConfig, out: Path, command: str) -> tuple[Certificate | 
                      if res.status is Status.VIOLATED and res.counterexample is not None]
             for x in found:
                 extra = np.vstack([extra, x, x * (1 + 0.02 * rng.normal(size=(64, x.size)))])
-            if report.verified or not found:
+            if report.verified:  # bisection on the level with the verifier: try higher
+                lo = level
+                if hi - lo < 0.02 * hi:
+                    break
+                level = 0.5 * (lo + hi)
+                continue
+            if not found:
                 break
-            # a counterexample x of S: the level just below V(x) leaves it out (the next try)
-            level = 0.99 * min(float(max_abs(C, x[None, :])[0]) for x in found)
+            # a counterexample x of S: below V(x) it is left out; bisect between the last verified level and it
+            hi = min(hi, min(float(max_abs(C, x[None, :])[0]) for x in found))
+            level = 0.5 * (lo + hi) if lo > 0.0 else min(0.5 * level, 0.99 * hi)
     return (None, None) if best is None else (best[1], best[2])
 
 
