@@ -99,6 +99,9 @@ class LossConfig:
     clamp_weight: float = opt(1.0, "weight of L_clamp: keep the clamp inactive on the target box (0: off)")
     clamp_headroom: float = opt(0.05, "L_clamp penalises |net(x_i)| above (1 - this) u_max")
     weight_decay: float = opt(1e-6, "Adam's weight decay on both networks")
+    start_set_target: float = opt(0.0, "grow the start set s* towards this fraction of the box (issue 22): "
+                                       "V on this times the box pushed below V on the box's boundary (0: off)")
+    start_set_weight: float = opt(1.0, "weight of the start-set loss (with --start-set-target)")
 
 
 @dataclass(frozen=True)

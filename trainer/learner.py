@@ -23,7 +23,14 @@ from trainer.config import TrainConfig
 from trainer.dataset import ViolationSet
 from trainer.dynamics import PlatoonDynamics
 from trainer.guide import LongPlatoonGuide
-from trainer.losses import clamp_headroom_loss, decrease_violation, guide_loss, lyapunov_loss, positivity_violation
+from trainer.losses import (
+    clamp_headroom_loss,
+    decrease_violation,
+    guide_loss,
+    lyapunov_loss,
+    positivity_violation,
+    start_set_loss,
+)
 from trainer.models import DTYPE, Networks
 from trainer.sampling import on_faces, uniform
 
@@ -193,10 +200,35 @@ class Learner:
             group["lr"] = max(group["lr"] * self.cfg.rollback_lr_factor, self.cfg.lr / 64.0)
 
 
+class StartSetTerm:
+    """``start_set_weight * start_set_loss`` (``trainer.losses``) on the target box: the corners and 256
+    uniform points of ``start_set_target * box`` against 512 points of the box's faces, fresh at every
+    call; part of ``train(D)`` too (``in_repair``), since a repair must not shrink the start set."""
+
+    name = "start_set"
+    in_repair = True
+
+    def __init__(self, cfg: TrainConfig, rng: np.random.Generator):
+        self.lo, self.hi = np.asarray(cfg.box_lower), np.asarray(cfg.box_upper)
+        self.target, self.weight, self.rng = cfg.losses.start_set_target, cfg.losses.start_set_weight, rng
+        n = self.lo.shape[0]
+        bits = np.array(np.meshgrid(*[[0.0, 1.0]] * n)).reshape(n, -1).T if n <= 12 else self.rng.integers(
+            0, 2, size=(4096, n)).astype(float)
+        self.corners = self.lo + bits * (self.hi - self.lo)
+
+    def __call__(self, networks: Networks) -> torch.Tensor:
+        inner = self.target * np.vstack([self.corners, self.rng.uniform(self.lo, self.hi, size=(256, len(self.lo)))])
+        boundary = on_faces(self.rng, self.lo, self.hi, 512)
+        return self.weight * start_set_loss(networks.V, tensor(inner), tensor(boundary))
+
+
 def extra_terms(cfg: TrainConfig, rng: np.random.Generator) -> list[ExtraTerm]:
     """The extra loss terms that ``cfg`` asks for, drawing from the run's RNG ``rng``: the long-platoon
-    guide loss (``trainer.guide``) when ``cfg.long_guide.weight > 0``."""
+    guide loss (``trainer.guide``) when ``cfg.long_guide.weight > 0``, the start-set loss when
+    ``cfg.losses.start_set_target > 0``."""
     terms: list[ExtraTerm] = []
     if cfg.long_guide.weight > 0:
         terms.append(LongPlatoonGuide(cfg.long_guide, cfg.dt, rng))
+    if cfg.losses.start_set_target > 0:
+        terms.append(StartSetTerm(cfg, rng))
     return terms

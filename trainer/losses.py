@@ -91,3 +91,14 @@ def clamp_headroom_loss(pi: ControllerNet, x_vehicle: torch.Tensor, cfg: LossCon
     """
     limit = (1.0 - cfg.clamp_headroom) * pi.u_max
     return torch.relu(pi.raw(x_vehicle).abs() - limit).mean()
+
+
+def start_set_loss(V: LyapunovNet, inner: torch.Tensor, boundary: torch.Tensor) -> torch.Tensor:
+    """The start set's objective (issue 22): ``relu(max V(inner) / min V(boundary) - 1)``.
+
+    ``inner``: points of ``s_target * box`` (its corners and uniform points, (k, 2N)); ``boundary``: points of
+    the box's faces (m, 2N).  Under the box claim the certified set is ``{V <= rho}``, rho = min of V on the
+    boundary, and ``s_target * box`` lies in it when ``max_{s_target box} V <= rho``: the loss pushes the
+    inner points inside the level set and the level set's boundary out towards the box's.  Scale-free."""
+    rho = V(boundary).min().clamp_min(1e-12)
+    return torch.relu(V(inner).max() / rho - 1.0)

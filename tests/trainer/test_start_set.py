@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
+from trainer.cli import build_parser, config_from_args
+from trainer.learner import StartSetTerm, extra_terms
+from trainer.losses import start_set_loss
 from trainer.start_set import StartSetConfig, certificate, contractive_forms, fit, paper_half_widths
 from verifier.linear import platoon_matrices
 from verifier.polyhedral import max_abs
@@ -41,3 +45,24 @@ def test_a_short_fit_lowers_the_start_loss():
     target = 0.5
     C = fit(C0, config, target, np.zeros((0, 2)), seed=0)
     assert max_abs(C, target * corners).max() < max_abs(C0, target * corners).max()
+
+
+def test_the_start_set_loss_is_zero_iff_the_target_box_lies_in_the_level_set():
+    """``V = ||x||_inf``-like on [-1, 1]^2: max over s * box is s, min on the boundary 1."""
+    class Inf(torch.nn.Module):
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return x.abs().max(dim=1).values
+
+    corners = torch.tensor([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]], dtype=torch.float64)
+    boundary = torch.tensor([[1.0, 0.3], [-0.2, 1.0], [0.5, -1.0]], dtype=torch.float64)
+    assert float(start_set_loss(Inf(), 0.9 * corners, boundary)) == 0.0
+    assert float(start_set_loss(Inf(), 1.2 * corners, boundary)) == pytest.approx(0.2)
+
+
+def test_the_flag_turns_the_term_on():
+    cfg = config_from_args(build_parser().parse_args(["--out", "x", "--vehicles", "1", "--start-set-target", "0.4"]))
+    assert cfg.losses.start_set_target == 0.4
+    terms = extra_terms(cfg, np.random.default_rng(0))
+    assert any(isinstance(t, StartSetTerm) for t in terms)
+    off = config_from_args(build_parser().parse_args(["--out", "x", "--vehicles", "1"]))
+    assert not any(isinstance(t, StartSetTerm) for t in extra_terms(off, np.random.default_rng(0)))
