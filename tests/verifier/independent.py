@@ -105,7 +105,7 @@ def onto_level(doc: dict, X: np.ndarray, rng: np.random.Generator) -> np.ndarray
     if rho is None:
         return X
     V = lyapunov(doc, X)
-    over = V > rho
+    over = V - rho > 0.0
     X = X.copy()
     X[over] *= (rho / V[over])[:, None] * rng.uniform(0.9, 1.0, size=(int(over.sum()), 1))
     return X
@@ -122,7 +122,7 @@ def violation_and_roundoff(doc: dict, condition: str, X: np.ndarray) -> tuple[np
         bound = float(doc["eps1"]) * np.abs(X).sum(axis=1)
         return bound - V, 1e-12 * (np.abs(bound) + np.abs(V)) + 1e-300
     rho = sublevel_rho(doc)
-    outside = np.zeros(X.shape[0], bool) if rho is None else V > rho
+    outside = np.zeros(X.shape[0], bool) if rho is None else V - rho > 0.0
     if condition == "invariance":
         lo, hi = region_arrays(doc)
         F = successor(doc, X)
