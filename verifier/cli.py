@@ -250,6 +250,10 @@ def _check(args: argparse.Namespace) -> int:
         report = _run(cert, _options(args, CONDITIONS))  # the certificate: a separable V is proven compositionally
         roa = report.region_of_attraction
         rho = "-" if roa is None else f"{roa.rho:.4g} ({100 * roa.box_fraction:.1f}% of box)"
+        if roa is not None and roa.start_scale is not None:  # the start set (verifier.start_set)
+            rho += f", start set s* {roa.start_scale:.4g}"
+        if "invariance" in report.conditions:  # the sublevel claim (verifier.sublevel)
+            rho += f" (sublevel claim; invariance {report.conditions['invariance'].status.value})"
         pos, dec = report.conditions["positivity"].status.value, report.conditions["decrease"].status.value
         print(f"{str(f):48s} {system:12s} {pos:10s} {dec:10s} {time.perf_counter() - t0:8.1f}  {rho}", flush=True)
         if not report.verified and worst == 0:
