@@ -70,7 +70,7 @@ def within_claim(condition: Condition, result: ConditionResult, stated: float, o
 
 def region_allowed(results: dict[str, ConditionResult]) -> str | None:
     """Rule 3: None where a region of attraction may be reported, else why not."""
-    if set(results) != {"positivity", "decrease"}:
+    if not {"positivity", "decrease"} <= set(results):
         return "a region of attraction needs both conditions"
     if not all(r.status is Status.VERIFIED for r in results.values()):
         return "not every condition is verified"
@@ -83,12 +83,20 @@ def region_allowed(results: dict[str, ConditionResult]) -> str | None:
     return None
 
 
+def _order(condition: str) -> int:
+    """Positivity, decrease, then any other condition."""
+    return CONDITIONS.index(condition) if condition in CONDITIONS else len(CONDITIONS)  # type: ignore[arg-type]
+
+
 def settle(problem: Problem | Evaluated, eps: dict[str, float], options: VerifyOptions,
            results: dict[str, ConditionResult], region: RegionOfAttraction | None,
            strategy: str = "monolithic") -> VerificationReport:
     """The verdicts of every strategy (module doc).  ``eps``: the stated eps1 / eps2 by condition."""
     out: dict[str, ConditionResult] = {}
-    for c in sorted(results, key=CONDITIONS.index):  # positivity first: it decides additive_ok for decrease
+    for c in sorted(results, key=_order):  # positivity first: it decides additive_ok for decrease
+        if c not in CONDITIONS:  # a claim's own extra condition (the sublevel claim's invariance): final as is
+            out[c] = results[c]
+            continue
         r = beyond_roundoff(problem, c, results[c])  # type: ignore[arg-type]
         positivity = out.get("positivity") if c == "decrease" else None
         additive_ok = positivity is None or positivity.status is Status.VERIFIED

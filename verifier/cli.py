@@ -227,6 +227,8 @@ def _summary(report: VerificationReport) -> str:
                          f"{roa.allowance_mps[0]:.3g} m/s of its reference, vehicle {n} within "
                          f"{roa.allowance_m[-1]:.3g} m and {roa.allowance_mps[-1]:.3g} m/s "
                          "(each alone, the others at rest)")
+        if roa.start_claim is not None:  # verifier.start_set
+            lines.append(f"start set: {roa.start_claim}")
     elif report.region_note is not None:
         lines.append(f"region of attraction: none reported ({report.region_note})")
     lines.append(f"strategy: {report.strategy}")
@@ -370,6 +372,10 @@ def _check(args: argparse.Namespace) -> int:
         roa = report.region_of_attraction
         notes = [_why_not(n, r) for n, r in conds.items() if r.status is not Status.VERIFIED]
         note = "; ".join(notes) if notes else ("-" if roa is None else f"rho {roa.rho:.4g}, {box_share(roa)}")
+        if not notes and roa is not None and roa.start_scale is not None:  # the start set (verifier.start_set)
+            note += f", start set s* {roa.start_scale:.4g}"
+        if "invariance" in conds:  # the sublevel claim (verifier.sublevel)
+            note += f" (sublevel claim; invariance {conds['invariance'].status.value})"
         print(table.line([str(f), system, conds["positivity"].status.value, conds["decrease"].status.value,
                           f"{time.perf_counter() - t0:.1f}", note]), flush=True)
         hints += [_next_step(f, n, r, args) for n, r in conds.items() if r.status is Status.UNKNOWN]

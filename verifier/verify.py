@@ -45,6 +45,8 @@ from verifier.roa import region_of_attraction
 from verifier.scaling import Units, normalise, normalised
 from verifier.separable_problem import SeparableProblem
 from verifier.splitting import SplitPlan, plan_split
+from verifier.start_set import with_start_set
+from verifier.sublevel import sublevel_conditions, sublevel_region
 from verifier.subproblem import BoxOutcome, BoxTask, solve_box
 
 log = logging.getLogger(__name__)
@@ -543,19 +545,25 @@ def _monolithic(problem: Problem, options: VerifyOptions) -> tuple[dict[str, Con
     results: dict[str, ConditionResult] = {}
     eps1_proven = None
     for c in sorted(conditions, key=CONDITIONS.index):  # positivity first: decrease's claim uses it
+        if c == "decrease" and problem.level is not None:  # the sublevel claim: decrease and invariance on S
+            results.update(sublevel_conditions(problem, units, options, eps1_proven))
+            break
         results[c] = verify_condition(problem, c, options, units, eps1_proven)
         proven = results[c].proven
         if c == "positivity" and proven is not None:
             eps1_proven = proven.eps
     roa = None
     if all(r.status is Status.VERIFIED for r in results.values()) and set(conditions) == {"positivity", "decrease"}:
-        roa = region_of_attraction(nproblem, options)
+        roa = region_of_attraction(nproblem, options) if problem.level is None else sublevel_region(nproblem)
         if roa is not None:
+            roa = with_start_set(roa, problem, nproblem, options)  # s* (verifier.start_set)
             roa = roa.model_copy(update={"rho": roa.rho * units.v_scale})
             dec = results["decrease"]
-            if dec.proven is not None and dec.proven.hole_scale is not None and dec.upper_bound is not None:
+            if (problem.level is None and dec.proven is not None  # the box claim only
+                    and dec.proven.hole_scale is not None and dec.upper_bound is not None):
                 # rho bounds V on the faces far better than eps1 * r: a sharper rate (verifier.claims)
                 sharper = decrease_claim(problem, dec.upper_bound, dec.proven.hole_scale, eps1_proven, roa.rho)
                 if dec.proven.eps is None or (sharper.eps is not None and sharper.eps > dec.proven.eps):
                     results["decrease"] = dec.model_copy(update={"proven": sharper})
-    return {c: results[c] for c in conditions}, roa
+    wanted = [c for c in conditions] + [c for c in results if c not in conditions]  # the sublevel's invariance
+    return {c: results[c] for c in wanted}, roa

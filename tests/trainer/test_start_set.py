@@ -1,0 +1,68 @@
+"""trainer.start_set: the contractive start, the certificate it writes, and the fit's losses (issue 22)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from trainer.cli import build_parser, config_from_args
+from trainer.learner import StartSetTerm, extra_terms
+from trainer.losses import start_set_loss
+from trainer.start_set import StartSetConfig, certificate, contractive_forms, fit, paper_half_widths
+from verifier.linear import platoon_matrices
+from verifier.polyhedral import max_abs
+from verifier.problem import Problem
+
+
+@pytest.mark.parametrize("vehicles", [1, 2])
+def test_contractive_forms_contract_the_unclamped_loop(vehicles):
+    config = StartSetConfig(vehicles=vehicles)
+    lam = 0.992
+    F = contractive_forms(config, lam, directions=20000)
+    A, B = platoon_matrices(vehicles, config.dt)
+    M = A + B @ np.kron(np.eye(vehicles), np.asarray(config.gains)[None, :])
+    X = np.random.default_rng(0).normal(size=(20000, 2 * vehicles))
+    assert (max_abs(F, X @ M.T) <= lam * max_abs(F, X) * (1 + 1e-9)).mean() > 0.999
+    b = paper_half_widths(vehicles)
+    assert (max_abs(F, X) >= (np.abs(X) / b).max(axis=1) - 1e-12).all()  # {V <= 1} lies in the box
+
+
+def test_the_certificate_carries_the_sublevel_claim():
+    config = StartSetConfig(vehicles=2)
+    C = contractive_forms(config, 0.992, directions=5000)
+    cert = certificate(C, 0.8, config, {"trainer": {"command": "x"}})
+    assert cert.claim is not None and cert.claim.rho == 0.8
+    problem = Problem.from_certificate(cert)
+    X = np.random.default_rng(1).uniform(problem.lower, problem.upper, size=(1000, 4))
+    assert np.allclose(problem.V(X), max_abs(C, X))
+
+
+def test_a_short_fit_lowers_the_start_loss():
+    config = StartSetConfig(vehicles=1, steps=30, samples=512)
+    C0 = contractive_forms(config, 0.992, directions=5000) / 0.4  # V = 1.64 at the corners of 0.5 * box
+    corners = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]]) * paper_half_widths(1)
+    target = 0.5
+    C = fit(C0, config, target, np.zeros((0, 2)), seed=0)
+    assert max_abs(C, target * corners).max() < max_abs(C0, target * corners).max()
+
+
+def test_the_start_set_loss_is_zero_iff_the_target_box_lies_in_the_level_set():
+    """``V = ||x||_inf``-like on [-1, 1]^2: max over s * box is s, min on the boundary 1."""
+    class Inf(torch.nn.Module):
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return x.abs().max(dim=1).values
+
+    corners = torch.tensor([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]], dtype=torch.float64)
+    boundary = torch.tensor([[1.0, 0.3], [-0.2, 1.0], [0.5, -1.0]], dtype=torch.float64)
+    assert float(start_set_loss(Inf(), 0.9 * corners, boundary)) == 0.0
+    assert float(start_set_loss(Inf(), 1.2 * corners, boundary)) == pytest.approx(0.2)
+
+
+def test_the_flag_turns_the_term_on():
+    cfg = config_from_args(build_parser().parse_args(["--out", "x", "--vehicles", "1", "--start-set-target", "0.4"]))
+    assert cfg.losses.start_set_target == 0.4
+    terms = extra_terms(cfg, np.random.default_rng(0))
+    assert any(isinstance(t, StartSetTerm) for t in terms)
+    off = config_from_args(build_parser().parse_args(["--out", "x", "--vehicles", "1"]))
+    assert not any(isinstance(t, StartSetTerm) for t in extra_terms(off, np.random.default_rng(0)))
