@@ -18,6 +18,8 @@ from verifier.milp import Expr, Milp, MilpBuilder
 from verifier.operators import EncodingStats, L1Norm, interval_affine
 from verifier.options import BoundsMethod, Condition
 from verifier.problem import Problem
+from verifier.univariate import encode as encode_univariate
+from verifier.univariate import univariate_form
 
 
 @dataclass(frozen=True)
@@ -40,12 +42,30 @@ def _lyapunov(enc: Encoder, problem: Problem, x: Expr, lower: np.ndarray, upper:
 
 
 def controller_outputs(
-    enc: Encoder, problem: Problem, x: Expr, lower: np.ndarray, upper: np.ndarray
+    enc: Encoder, problem: Problem, x: Expr, lower: np.ndarray, upper: np.ndarray,
+    zeta: np.ndarray | None = None,
 ) -> tuple[Expr, np.ndarray, np.ndarray]:
-    """Encode every controller copy with its clamp: the stacked ``u`` and its bounds (shape (m_total,))."""
+    """Encode every controller copy with its clamp: the stacked ``u`` and its bounds (shape (m_total,)).
+
+    With ``enc.reductions`` (or ``zeta``), a controller that reads its input through one scalar
+    (``verifier.univariate``) is encoded by its exact piecewise-linear graph; ``zeta`` (shape ``(copies, 2)``,
+    only for such a controller) restricts copy j's scalar to ``[zeta[j, 0], zeta[j, 1]]`` (a piece of a
+    split plan)."""
     net = problem.controller
     outs, los, his = [], [], []
+    form = univariate_form(net.layers, net.negative_slope, net.clamp) if enc.reductions or zeta is not None else None
+    if zeta is not None and form is None:
+        raise ValueError("zeta ranges need a controller of one scalar (verifier.univariate)")
     for j, idx in enumerate(problem.inputs):
+        if form is not None:
+            rng = None if zeta is None else (float(zeta[j, 0]), float(zeta[j, 1]))
+            r, (rlo, rhi), z = encode_univariate(enc.builder, form, x.rows(idx), lower[idx], upper[idx], enc.stats,
+                                                 rng)
+            enc.stats.layer_bounds.append((f"controller[{j}].zeta", np.array([z[0]]), np.array([z[1]])))
+            outs.append(r)
+            los.append(rlo)
+            his.append(rhi)
+            continue
         r, (rlo, rhi) = enc.network(net.layers, net.negative_slope, x.rows(idx), lower[idx], upper[idx],
                                     f"controller[{j}]")
         if net.clamp is not None:
@@ -64,6 +84,7 @@ def build_condition(
     method: BoundsMethod = "lp",
     reductions: bool = True,
     deadline: float | None = None,
+    zeta: np.ndarray | None = None,
 ) -> ConditionMilp:
     """The MILP of ``condition`` on the box ``[lower, upper]`` (default: the problem's region).
 
@@ -71,7 +92,8 @@ def build_condition(
     layer is encoded without binaries where the objective's sign makes that exact (positivity and the
     ``-(1 - eps2) V(x)`` term for positive output weights, ``V(f(x))`` for negative ones), and parallel
     neurons share phase binaries (see ``verifier.operators``).  ``deadline`` (``time.perf_counter()``):
-    no LP bound tightening after it (the bounds stay sound, only looser).
+    no LP bound tightening after it (the bounds stay sound, only looser).  ``zeta`` (decrease, a controller
+    of one scalar): per copy, the range of its scalar on this piece (``controller_outputs``).
     """
     if lower is None or upper is None:
         lower, upper = problem.lower, problem.upper
@@ -83,7 +105,7 @@ def build_condition(
     if condition == "positivity":
         objective = L1Norm.encode(builder, x, lower, upper, enc.stats).scale(problem.eps1) + Vx.scale(-1.0)
     elif condition == "decrease":
-        u, ulo, uhi = controller_outputs(enc, problem, x, lower, upper)
+        u, ulo, uhi = controller_outputs(enc, problem, x, lower, upper, zeta)
         x_next = x.affine(problem.A) + u.affine(problem.B)
         # IBP of the successor by intervals (the naive bound); intersected with the symbolic bound of
         # A x + B u when the method asks.

@@ -14,6 +14,24 @@ follows from ``max L <= 0`` on the boundary of H (every x in H is ``t y`` with y
 With ``s = 1`` the region reduces to its faces; with ``s < 1`` to the slabs ``{x in region : x_k >=
 s u_k}`` and ``{x_k <= s l_k}``, which cover the region outside the interior of H (the hole) and H's
 boundary.  Faces or slabs where the bound is 0 are dropped (they are not needed to reach every point).
+
+**Clamp pieces** (``clamp_plan``), where the clamp is active on the region and the controller reads each
+copy's input through one scalar ``zeta_j = w . x_j`` (``verifier.univariate``, bias-free): the clamp is
+inactive exactly for ``zeta_j`` in an interval ``I = [zeta_minus, zeta_plus]`` containing 0, so the set
+``P = {x in region : zeta_j(x) in I for every copy j}`` is convex, contains 0, and the closed loop is
+positively homogeneous on it.  The region is covered by
+
+* the faces of the region (non-zero bounds) intersected with P (every copy unclamped), and
+* for each copy j and side, ``{x in region : zeta_i in I for i < j, zeta_j >= zeta_plus}`` (resp.
+  ``<= zeta_minus``), the other copies free: a point with some copy clamped lies in the piece of the
+  first such copy.
+
+A point x != 0 of P is ``t y`` with ``t <= 1`` and y where the ray leaves P: on a face of the region inside
+P, or at ``zeta_j(y) = zeta_plus`` or ``zeta_minus`` for some j (a saturated piece's boundary, which that
+piece contains).  So ``L <= tol`` on the pieces gives ``L(x) = t L(y) <= tol`` on P, and ``L <= tol`` on
+the whole region.  Each piece's controller copies are affine or have one binary, and no piece contains
+the origin's neighbourhood, where the whole box's branch and bound cannot prune.  Pieces whose scalar
+range misses the box are dropped (they are empty).
 """
 
 from __future__ import annotations
@@ -28,6 +46,7 @@ from verifier.milp import MilpBuilder
 from verifier.operators import Affine, LeakyReLU
 from verifier.options import BoundsMethod, Condition
 from verifier.problem import Problem
+from verifier.univariate import unclamped_range, univariate_form
 
 BISECTION_STEPS = 12
 # Below this hole scale the slabs cost more than the whole box (measured: r = 0.003 took 7x longer).
@@ -36,12 +55,16 @@ MIN_USEFUL_SCALE = 0.25
 
 @dataclass(frozen=True)
 class SplitPlan:
-    """Boxes to solve, ``(lower, upper)`` pairs, and why they cover the condition on the region."""
+    """Boxes to solve, ``(lower, upper)`` pairs, and why they cover the condition on the region.
+
+    ``zeta`` (kind ``clamp``): per box, the range of every controller copy's scalar on that piece, shape
+    ``(copies, 2)`` (see ``clamp_plan``); None: the boxes alone."""
 
     boxes: list[tuple[np.ndarray, np.ndarray]]
-    kind: str  # "whole", "faces" or "slabs"
+    kind: str  # "whole", "faces", "slabs" or "clamp"
     scale: float  # s: the homogeneous hole is s * region (0: none)
     reason: str
+    zeta: list[np.ndarray] | None = None
 
 
 def contains_origin(lower: np.ndarray, upper: np.ndarray) -> bool:
@@ -129,9 +152,67 @@ def homogeneous_scale(problem: Problem, method: BoundsMethod, deadline: float | 
     return lo
 
 
+def zeta_range(w: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple[float, float]:
+    """The exact range of ``w . x`` over the box ``[lower, upper]``."""
+    pos, neg = np.maximum(w, 0.0), np.minimum(w, 0.0)
+    return float(pos @ lower + neg @ upper), float(pos @ upper + neg @ lower)
+
+
+def clamp_plan(problem: Problem, s: float) -> SplitPlan | None:
+    """The clamp pieces (module doc) for the decrease, or None where they do not apply (the controller does
+    not read one scalar per copy, has no clamp, or its clamp excludes 0).  ``s``: the homogeneous hole's
+    scale, kept for the claim (``verifier.claims``), which needs ``L <= tol`` off the hole: this plan
+    proves it on the whole region."""
+    net = problem.controller
+    form = univariate_form(net.layers, net.negative_slope, net.clamp)
+    if form is None or net.clamp is None:
+        return None
+    try:
+        minus, plus = unclamped_range(form)
+    except ValueError:
+        return None
+    lower, upper = problem.lower, problem.upper
+    copies = len(problem.inputs)
+    inside = np.array([minus, plus])
+    free = np.array([-np.inf, np.inf])
+
+    def ranges(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        return np.array([zeta_range(form.w, lo[idx], hi[idx]) for idx in problem.inputs])
+
+    def meets(r: np.ndarray, want: np.ndarray) -> bool:
+        return bool(np.all(np.maximum(r[:, 0], want[:, 0]) <= np.minimum(r[:, 1], want[:, 1])))
+
+    boxes: list[tuple[np.ndarray, np.ndarray]] = []
+    zetas: list[np.ndarray] = []
+    all_inside = np.tile(inside, (copies, 1))
+    for lo, hi in slab_boxes(lower, upper, 1.0):
+        if meets(ranges(lo, hi), all_inside):
+            boxes.append((lo, hi))
+            zetas.append(all_inside)
+    region_ranges = ranges(lower, upper)
+    faces = len(boxes)
+    for j in range(copies):
+        for side in (np.array([plus, np.inf]), np.array([-np.inf, minus])):
+            if not np.isfinite(side).any():
+                continue
+            z = np.tile(free, (copies, 1))
+            z[:j] = inside
+            z[j] = side
+            if meets(region_ranges, z):
+                boxes.append((lower, upper))
+                zetas.append(z)
+    if len(boxes) == faces:
+        return None  # the clamp is inactive on the region: the faces plan applies
+    return SplitPlan(boxes, "clamp", s, (
+        f"clamp active: {faces} faces with every controller copy unclamped (homogeneous there) and "
+        f"{len(boxes) - faces} pieces where a copy is clamped (scalar input range [{minus:.4g}, {plus:.4g}] "
+        f"unclamped)"), zetas)
+
+
 def plan_split(problem: Problem, condition: Condition, method: BoundsMethod, enabled: bool,
                deadline: float | None = None) -> SplitPlan:
-    """Choose the sub-boxes for ``condition``: faces, slabs around a homogeneous hole, or the whole box."""
+    """Choose the sub-boxes for ``condition``: faces, clamp pieces, slabs around a homogeneous hole, or the
+    whole box."""
     lower, upper = problem.lower, problem.upper
     whole = [(lower, upper)]
     if not enabled:
@@ -146,6 +227,9 @@ def plan_split(problem: Problem, condition: Condition, method: BoundsMethod, ena
     if s >= 1.0:
         return SplitPlan(slab_boxes(lower, upper, 1.0), "faces", 1.0,
                          "closed loop positively homogeneous on the whole region")
+    pieces = clamp_plan(problem, s)
+    if pieces is not None:
+        return pieces
     if s >= MIN_USEFUL_SCALE:
         return SplitPlan(slab_boxes(lower, upper, s), "slabs", s,
                          f"closed loop positively homogeneous on the hole {s:.4g} * region")

@@ -17,18 +17,28 @@ from verifier.conditions import build_condition
 from verifier.highs_backend import HighsSolver, ProgressHook, SolveOptions, SolveStatus
 from verifier.options import Condition, VerifyOptions
 from verifier.problem import Problem
-from verifier.splitting import split_box
+from verifier.splitting import SplitPlan, split_box
 
 PROVEN = (SolveStatus.OPTIMAL, SolveStatus.CUTOFF)
 
 
 @dataclass(frozen=True)
 class BoxTask:
-    """A box ``[lower, upper]`` (a face when some ``lower[k] == upper[k]``) and its split depth."""
+    """A box ``[lower, upper]`` (a face when some ``lower[k] == upper[k]``) and its split depth; ``zeta``:
+    the controller copies' scalar ranges on this piece (``verifier.splitting.clamp_plan``), None: the box."""
 
     lower: np.ndarray
     upper: np.ndarray
     depth: int = 0
+    zeta: np.ndarray | None = None
+
+
+def plan_tasks(plan: SplitPlan) -> list[BoxTask]:
+    """The plan's pieces as tasks, the largest boxes first (they hold the hardest sub-problems)."""
+    zetas = plan.zeta if plan.zeta is not None else [None] * len(plan.boxes)
+    pieces = sorted(zip(plan.boxes, zetas, strict=True),
+                    key=lambda p: -float(np.prod(np.maximum(p[0][1] - p[0][0], 1e-12))))
+    return [BoxTask(lo, hi, zeta=z) for (lo, hi), z in pieces]
 
 
 @dataclass(frozen=True)
@@ -77,7 +87,7 @@ def solve_box(
     started = time.perf_counter()  # the time limit covers building the MILP (LP bounds) too
     deadline = None if time_limit_s is None else started + time_limit_s
     built = build_condition(problem, condition, lo, hi, options.encoding.bounds, options.encoding.reductions,
-                            deadline)
+                            deadline, task.zeta)
     solver = HighsSolver(verbose=execution.verbose)
     target = tol if (claim.mode == "prove" and cutoff is not None) else None
     notes: list[str] = []
@@ -110,7 +120,7 @@ def solve_box(
         break
     binaries = built.milp.num_binaries
     if result.status is SolveStatus.TIME_LIMIT and leaf_budget is not None and not found:
-        halves = tuple(BoxTask(a, b, task.depth + 1) for a, b in split_box(problem, lo, hi))
+        halves = tuple(BoxTask(a, b, task.depth + 1, task.zeta) for a, b in split_box(problem, lo, hi))
         return BoxOutcome(point, violation, None, False, nodes, binaries, halves, tuple(notes))
     proven = result.status in PROVEN
     above_tol = result.status is SolveStatus.OPTIMAL and result.objective is not None and result.objective > tol

@@ -42,7 +42,7 @@ from verifier.results import ConditionResult, Progress, Status, VerificationRepo
 from verifier.roa import region_of_attraction
 from verifier.scaling import Units, normalise, normalised
 from verifier.splitting import SplitPlan, plan_split
-from verifier.subproblem import BoxOutcome, BoxTask, solve_box
+from verifier.subproblem import BoxOutcome, BoxTask, plan_tasks, solve_box
 
 log = logging.getLogger(__name__)
 
@@ -329,15 +329,13 @@ def verify_condition(problem: Problem, condition: Condition, options: VerifyOpti
     if _needs_level_set(original, condition, options, units, plan, eps1_proven):
         assert eps1_proven is not None
         return _level_set(original, problem, units, plan, options, eps1_proven, level_tol, found, started, workers)
-    # the largest boxes first: they hold the hardest sub-problems
-    boxes = sorted(plan.boxes, key=lambda b: -float(np.prod(np.maximum(b[1] - b[0], 1e-12))))
-    tasks = [BoxTask(lo, hi) for lo, hi in boxes]
+    tasks = plan_tasks(plan)  # the largest boxes first: they hold the hardest sub-problems
     race_note = ""
     reporter = ProgressReporter(condition, started, execution.progress)
     if execution.ray_address is not None:
         shared = Driver(problem, condition, options, started, reporter, found)
         run_ray(shared, tasks, execution.ray_address)
-    elif search.split == "auto" and plan.kind != "whole" and workers > 1:
+    elif search.split == "auto" and plan.kind in ("faces", "slabs") and workers > 1:
         lower, upper = problem.lower, problem.upper
         shared, winner = _race(problem, condition, options, started, tasks, BoxTask(lower, upper), workers,
                                reporter, found)
@@ -414,7 +412,7 @@ def _level_set(original: Problem, problem: Problem, units: Units, plan: SplitPla
     reporter = ProgressReporter("decrease", started, options.execution.progress)
     outside = Driver(problem, "decrease", options, started, reporter, found)
     if plan.scale < 1.0:
-        run_threads(outside, [BoxTask(lo, hi) for lo, hi in plan.boxes], workers)
+        run_threads(outside, plan_tasks(plan), workers)
     result, claim_args = level_set_result(original, problem, units.x_scale, units.v_scale, plan, options,
                                           eps1_proven, rel_tol, outside, started)
     result = _in_units(original, "decrease", units, result, None)
