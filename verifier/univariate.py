@@ -29,7 +29,6 @@ import numpy as np
 from verifier.milp import Expr, MilpBuilder
 from verifier.operators import Affine, Clamp, EncodingStats, LeakyReLU
 
-
 RANK_ONE_RTOL = 1e-14
 """How exactly the first layer's rows must be multiples ``c_j w`` of its largest row: to rounding (the
 exact power-of-two rescaling of ``verifier.scaling`` keeps the rows proportional but ``c_j`` is computed),

@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 
 from tests.verifier.factories import LINEAR_2D, random_certificate
-from verifier.bounds import ibp_network
+from verifier.bounds import ibp_network, mirror_groups, paired_interval
 from verifier.conditions import build_condition, controller_outputs
-from verifier.encoding import Encoder
+from verifier.encoding import Encoder, monotone_neurons
 from verifier.highs_backend import HighsSolver, SolveOptions, SolveStatus
+from verifier.known_cases import platoon_case
 from verifier.milp import Expr, MilpBuilder
-from verifier.operators import EncodingStats, L1Norm
+from verifier.operators import EncodingStats, L1Norm, LeakyReLU, interval_affine
 from verifier.problem import CompiledNetwork, Problem
 
 METHODS = ("ibp", "symbolic", "lp")
@@ -145,3 +146,60 @@ def test_mirrored_and_duplicated_neurons_share_one_binary(rng):
         exact = layers[1][0] @ np.maximum(Y, 0.1 * Y)
         assert _solve_value(builder, out, 1.0) == pytest.approx(exact[0], abs=1e-7)
         assert _solve_value(builder, out, -1.0) == pytest.approx(exact[0], abs=1e-7)
+
+
+def test_paired_interval_contains_samples_and_is_no_looser_than_ibp(rng):
+    """Mirrored pre-activations (exact negatives) are bounded jointly: sampled values inside, never looser
+    than IBP, and ``sigma(z) + sigma(-z) >= 0`` exactly (IBP's lower bound is negative)."""
+    a = 0.1
+    W0 = rng.normal(size=(3, 4))
+    W0 = np.vstack([W0, -W0, rng.normal(size=(1, 4))])  # rows 3..5 mirror 0..2, row 6 alone
+    builder = MilpBuilder()
+    lo, hi = -np.ones(4), 2.0 * np.ones(4)
+    x = builder.add_vars(lo, hi)
+    z = x.affine(W0)
+    zlo, zhi = interval_affine(W0, np.zeros(7), lo, hi)
+    W1 = rng.normal(size=(5, 7))
+    W1[0] = [1.0, 0, 0, 1.0, 0, 0, 0]  # sigma(z_0) + sigma(-z_0)
+    b1 = rng.normal(size=5)
+    b1[0] = 0.0
+    plo, phi = paired_interval(W1, b1, z, zlo, zhi, a)
+    act = LeakyReLU(a)
+    ilo, ihi = interval_affine(W1, b1, *act.interval(zlo, zhi))
+    assert np.all(plo >= ilo - 1e-12) and np.all(phi <= ihi + 1e-12)
+    assert plo[0] == 0.0 and ilo[0] < 0.0
+    X = rng.uniform(lo, hi, size=(20000, 4))
+    Z1 = act.forward(X @ W0.T) @ W1.T + b1
+    assert np.all(plo - 1e-12 <= Z1) and np.all(phi + 1e-12 >= Z1)
+    # exact for a single pair: (1 - a) |z_0| over z_0's range, attained at a corner of the box
+    assert phi[0] == pytest.approx((1.0 - a) * max(-zlo[0], zhi[0]), rel=1e-10)  # pad 1e-12
+
+
+def test_mirror_groups_pair_exact_negatives_only():
+    builder = MilpBuilder()
+    x = builder.add_vars(-np.ones(2), np.ones(2))
+    W = np.array([[1.0, 2.0], [-1.0, -2.0], [1.0, 2.0], [2.0, 4.0], [-1.0, -2.0000001]])
+    owner, sign = mirror_groups(x.affine(W))
+    assert owner.tolist() == [0, 0, 0, 3, 4] and sign.tolist() == [1.0, -1.0, 1.0, 1.0, 1.0]
+
+
+def test_l1_lyapunov_needs_no_binary_in_a_max_of_minus_v(rng):
+    """``-V(x)`` with V = ||T x||_1 (two layers, positive weights after the first): every hidden neuron is
+    relaxed (``monotone_neurons``), and the maximum at pinned inputs is still exactly ``-V(x)``."""
+    case = platoon_case(2, True)
+    p = Problem.from_certificate(case.certificate)
+    V = p.lyapunov
+    flags = monotone_neurons(V.layers, -1.0)
+    assert all(f.all() for f in flags)
+    assert not monotone_neurons(V.layers, 1.0)[0].any()
+    for x in rng.uniform(p.lower, p.upper, size=(5, p.state_dim)):
+        builder = MilpBuilder()
+        xv = builder.add_vars(x, x)
+        enc = Encoder(builder, "lp")
+        out, _ = enc.network(V.layers, V.negative_slope, xv, p.lower, p.upper, "V", -1.0)
+        milp = builder.build(out.scale(-1.0))
+        assert milp.num_binaries == 0
+        r = HighsSolver().solve(milp, SolveOptions())
+        assert -r.objective == pytest.approx(V.raw(x)[0, 0], abs=1e-9)
+    built = build_condition(p, "positivity")
+    assert built.milp.num_binaries <= p.state_dim  # only the l1 norm's open signs
