@@ -36,12 +36,13 @@ def load() -> str:
 def run_tree(label: str, path: str, extra: list[str], limit_s: float | None) -> dict:
     """One CLI run of perf_n5 with ``PYTHONPATH=path``: wall time and the report's decrease."""
     cmd = [sys.executable, "-m", "verifier", "verify", str(CERT), "--json", "--quiet", *extra]
+    # run in the tree itself: ``python -m`` puts the working directory first on sys.path
     if limit_s is not None:
         cmd += ["--time-limit-s", f"{limit_s:g}"]
     env = dict(os.environ, PYTHONPATH=str(Path(path).resolve()))
     before = load()
     t = time.perf_counter()
-    out = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+    out = subprocess.run(cmd, cwd=Path(path).resolve(), env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t
     row = {"tree": label, "args": " ".join(extra), "wall_s": round(wall, 2), "exit": out.returncode,
            "load_before": before, "load_after": load()}

@@ -40,11 +40,13 @@ def test_progress_bound_is_monotone_valid_and_violations_confirmed(holds, split)
 
 @pytest.mark.parametrize("split", ["none", "auto"])
 def test_time_limit_holds_and_unknown_carries_a_valid_bound(split):
-    case = platoon_case(5, True)  # its decrease MILP takes minutes
+    # its decrease MILP takes minutes with the paper's binaries (with the reductions, the graph encoding of
+    # its linear controller proves it in about a second)
+    case = platoon_case(5, True)
     limit = 1.0
     start = time.perf_counter()
     res = verify_certificate(case.certificate, VerifyOptions.of(
-        conditions=("decrease",), split=split, time_limit_s=limit)).conditions["decrease"]
+        conditions=("decrease",), split=split, time_limit_s=limit, reductions=False)).conditions["decrease"]
     wall = time.perf_counter() - start
     assert res.status is Status.UNKNOWN and res.ran_out == "time_limit"
     assert wall <= limit + 2.0, f"{wall:.2f} s for a {limit} s limit"  # slack: thread joins, HiGHS clean-up
