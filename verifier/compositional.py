@@ -449,6 +449,23 @@ def expand(cert: Certificate) -> Certificate:
 
 # ---- region of attraction -------------------------------------------------------------------------------
 
+def max_w_on_box(cert: Certificate, lo: np.ndarray, hi: np.ndarray, options: VerifyOptions,
+                 time_limit_s: float) -> float | None:
+    """A proven upper bound on ``max W`` over the box (None if HiGHS proved nothing), widened by HiGHS's
+    feasibility tolerance like ``_min_w_on_box``."""
+    W = separable(cert).network
+    builder = MilpBuilder()
+    enc = Encoder(builder, options.encoding.bounds, options.encoding.reductions)
+    z = builder.add_vars(lo, hi)
+    value = _scalar_net(enc, W, z, lo, hi, "W(z)", 1.0)
+    solver = HighsSolver(verbose=options.execution.verbose)
+    result = solver.solve(builder.build(value),
+                          SolveOptions(time_limit_s=time_limit_s, threads=options.execution.threads))
+    if result.upper_bound is None:
+        return None
+    return result.upper_bound + MIP_FEASIBILITY_TOL * (1.0 + abs(result.upper_bound))
+
+
 def _min_w_on_box(cert: Certificate, lo: np.ndarray, hi: np.ndarray, options: VerifyOptions,
                   time_limit_s: float, supply: bool = False) -> float | None:
     """A proven lower bound on ``min W`` (``supply``: ``min h``) over the box (None if HiGHS proved nothing)."""

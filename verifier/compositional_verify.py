@@ -35,6 +35,7 @@ from verifier.compositional import (
     _slices,
     claim_bound,
     counterexample_candidates,
+    max_w_on_box,
     plan_parts,
     slice_counterexample,
     solve_part,
@@ -51,7 +52,7 @@ from verifier.compositional_proof import (
 from verifier.highs_backend import MIP_ABS_GAP
 from verifier.options import CONDITIONS, Condition, VerifyOptions
 from verifier.problem import Problem
-from verifier.results import ConditionResult, PartResult, RegionOfAttraction, Status
+from verifier.results import ConditionResult, PartResult, RegionOfAttraction, StartBox, Status
 from verifier.roa import FACE_TIME_LIMIT_S, SAMPLES
 from verifier.roundoff import is_violation
 from verifier.scaling import power_of_two
@@ -59,6 +60,7 @@ from verifier.separable_attack import attack_separable
 from verifier.separable_problem import SeparableProblem, box_key
 from verifier.separable_units import PartUnits, function_scale, normalised_certificate, v_scale_of, x_scale_of
 from verifier.splitting import contains_origin, homogeneous_scale, slab_boxes
+from verifier.start_set import start_words
 from verifier.string_ceiling import ceiling_figures
 
 log = logging.getLogger(__name__)
@@ -259,6 +261,31 @@ def _attacked(problem: SeparableProblem, condition: Condition, options: VerifyOp
         **_common([], options, v_scale, time.perf_counter() - started))
 
 
+def separable_start_scale(cert: Certificate, problem: SeparableProblem, rho: float, options: VerifyOptions,
+                          deadline: float | None) -> float | None:
+    """s*, the largest s with ``s * region`` inside ``{V <= rho}``, soundly from below: V is bias-free and the
+    region contains 0, so ``max_{s region} V = s max_region V <= s sum_i c_i U_i`` with ``U_i`` a proven upper
+    bound of W on vehicle i's box (one 2-variable MILP per distinct box, in units where the box and W are
+    about 1); None where a MILP proved nothing in time."""
+    upper: dict[bytes, float] = {}
+    for (lo, hi), _ in problem.distinct_boxes():
+        units = PartUnits(x_scale_of(cert), power_of_two(function_scale(cert, [(lo, hi)], with_h=False)))
+        try:
+            ncert = normalised_certificate(cert, units)
+        except ValueError:
+            units, ncert = PartUnits(), cert
+        left = deadline_left(deadline)
+        limit = FACE_TIME_LIMIT_S if left is None else min(FACE_TIME_LIMIT_S, left)
+        u = max_w_on_box(ncert, lo / units.x_scale, hi / units.x_scale, options, limit)
+        if u is None:
+            return None
+        upper[box_key((lo, hi))] = u * units.w_scale
+    total = float(sum(c * upper[box_key(b)] for c, b in zip(problem.weights, problem.boxes, strict=True)))
+    if not total > 0.0:
+        return None
+    return float(np.nextafter(min(rho / np.nextafter(total, np.inf), 1.0), -np.inf))
+
+
 def region_from_floors(cert: Certificate, problem: SeparableProblem, floors: Floors) -> RegionOfAttraction | None:
     """rho = min_i c_i m_i (W >= 0 on every box, m_i > 0 its floor on the faces): a boundary point has some
     x_i on the boundary of B_i, so V >= c_i m_i there; the sampled fraction, the per-vehicle levels, and in
@@ -344,4 +371,12 @@ def verify_compositional(cert: Certificate, options: VerifyOptions,
     if floors is not None and all(r.status is Status.VERIFIED for r in out.values()) and (
             set(conditions) == {"positivity", "decrease"}):
         region = region_from_floors(cert, problem, floors)
+        if region is not None:
+            s = separable_start_scale(cert, problem, region.rho, options, deadline)
+            if s is not None and s > 0.0:
+                region = region.model_copy(update={
+                    "start_scale": s,
+                    "start_box": StartBox(lower=[float(v) for v in s * problem.lower],
+                                          upper=[float(v) for v in s * problem.upper]),
+                    "start_claim": start_words(s, problem.lower, problem.upper)})
     return CompositionalOutcome({c: out[c] for c in options.claim.conditions}, region, floors)

@@ -97,7 +97,13 @@ def start_scale(problem: Problem, rho: float, options: VerifyOptions) -> float:
 
 def start_words(s: float, lower: np.ndarray, upper: np.ndarray) -> str:
     """The start set in a user's words (bounds in the certificate's units)."""
-    box = ", ".join(f"[{a:.4g}, {b:.4g}]" for a, b in zip(s * lower, s * upper, strict=True))
+    parts = [f"[{a:.4g}, {b:.4g}]" for a, b in zip(s * lower, s * upper, strict=True)]
+    if len(parts) > 8:  # a long platoon: each distinct interval once, with how many coordinates have it
+        counts: dict[str, int] = {}
+        for p in parts:
+            counts[p] = counts.get(p, 0) + 1
+        parts = [p if k == 1 else f"{p} x {k}" for p, k in counts.items()]
+    box = ", ".join(parts)
     return (f"every start with each error within s* = {s:.4g} of its bound ({box}) converges to 0 and stays in "
             "the box")
 
