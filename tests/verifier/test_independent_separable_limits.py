@@ -92,3 +92,21 @@ def test_reference_cases_are_violated_with_a_float64_point(name: str, strategy: 
         u = float(np.clip(k @ x, bounds.lower[0], bounds.upper[0]))
         nxt = np.array([x[0] + cert.system.dt * x[1], x[1] - cert.system.dt * u])
         assert V(nxt) - (1.0 - cert.eps2) * V(x) > 0.0
+
+
+def test_separable_start_set_is_inside_the_level_set_and_tight() -> None:
+    """s* of a separable V against the closed form: V = ||G x||_1 is convex and separable, so its max over
+    ``s box`` is at a vertex, ``s sum_i c_i max_{B_i} W``; s* box lies in {V <= rho} (dense samples and every
+    vertex), and 1.001 s* box does not (its worst vertex is above rho)."""
+    case = limit_case(2, 1.0, 1.0, "decrease", -0.5)
+    report = verify_certificate(Certificate.model_validate(case.doc), VerifyOptions.of(time_limit_s=60))
+    roa = report.region_of_attraction
+    assert report.verified and roa is not None and roa.start_scale is not None and roa.start_scale > 0.0
+    lo, hi = np.asarray(case.doc["region"]["lower"]), np.asarray(case.doc["region"]["upper"])
+    rng = np.random.default_rng(0)
+    X = rng.uniform(roa.start_scale * lo, roa.start_scale * hi, size=(20000, lo.shape[0]))
+    V = np.abs(X @ case.G.T).sum(axis=1)
+    assert V.max() <= roa.rho
+    corners = np.array(np.meshgrid(*[[a, b] for a, b in zip(lo, hi, strict=True)])).reshape(lo.shape[0], -1).T
+    worst = float(np.abs(corners @ case.G.T).sum(axis=1).max())
+    assert roa.start_scale * worst <= roa.rho < 1.001 * roa.start_scale * worst
