@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from trainer.separable import PAPER_BOX, certified_decay, linear_controller, separable_doc
+from trainer.separable import box_from_flags, certified_decay, linear_controller, separable_doc
 from verifier.certificate import Certificate, certificate_to_json
 from verifier.compositional import plan_parts
 from verifier.known_cases import l1_lyapunov_layers
@@ -222,7 +222,7 @@ def build(vehicles: int, k: tuple[float, float], clamp: float | None, box: tuple
 
 def paper_box_scaled(scale: float) -> tuple[list[float], list[float]]:
     """The paper's box (vehicle 1: 2 m, 5 m/s; others: 2 m, 2 m/s) times ``scale``."""
-    return [scale * v for v in PAPER_BOX[0]], [scale * v for v in PAPER_BOX[1]]
+    return box_from_flags("paper", scale)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -242,13 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    if args.box_scale is not None:
-        box = paper_box_scaled(args.box_scale)
-    elif args.box == "paper":
-        box = PAPER_BOX
-    else:
-        b = float(args.box)
-        box = ([-b] * 4, [b] * 4)
+    box = box_from_flags(args.box, args.box_scale)
     started = time.perf_counter()
     res = build(args.vehicles, tuple(args.gains), args.clamp, box, args.eps2, args.terms, args.slack, args.steps,
                 options=VerifyOptions.of(threads=args.threads))

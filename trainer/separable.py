@@ -65,6 +65,17 @@ def modal_start(k: tuple[float, float], w_modes: tuple[float, float], h_modes: t
     return (l1_lyapunov_layers(np.diag(w_modes) @ T, 0.0), l1_lyapunov_layers(np.diag(h_modes) @ T, 0.0))
 
 
+def box_from_flags(box: str, box_scale: float | None) -> tuple[list[float], list[float]]:
+    """The per-vehicle-pair box of the separable CLIs: ``--box-scale S`` (the paper's box times S), else
+    ``--box paper`` or ``--box H`` (``[-H, H]^2`` for every vehicle): (lower, upper), each of length 4."""
+    if box_scale is not None:
+        return [box_scale * v for v in PAPER_BOX[0]], [box_scale * v for v in PAPER_BOX[1]]
+    if box == "paper":
+        return PAPER_BOX
+    b = float(box)
+    return [-b] * 4, [b] * 4
+
+
 def linear_controller(k: tuple[float, float], clamp: float | None) -> dict:
     """``u = clamp(k^T z, -clamp, clamp)`` [m/s^2] as a one-layer network."""
     out: dict = {"layers": [{"weight": [list(map(float, k))], "bias": None}]}
@@ -270,15 +281,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    if args.box_scale is not None:
-        if not args.box_scale > 0.0:
-            p.error("--box-scale must be > 0")
-        box = ([args.box_scale * v for v in PAPER_BOX[0]], [args.box_scale * v for v in PAPER_BOX[1]])
-    elif args.box == "paper":
-        box = PAPER_BOX
-    else:
-        b = float(args.box)
-        box = ([-b] * 4, [b] * 4)
+    if args.box_scale is not None and not args.box_scale > 0.0:
+        p.error("--box-scale must be > 0")
+    box = box_from_flags(args.box, args.box_scale)
     started = time.perf_counter()
     if args.search:
         args.w_modes, args.h_modes, q = search_modes(tuple(args.gains), args.clamp, box, args.eps2, args.search,

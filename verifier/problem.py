@@ -14,6 +14,7 @@ sees ``x_i = x[2i:2i+2]`` and ``B`` is ``B_bar`` of ``verifier.linear.platoon_ma
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -196,8 +197,14 @@ class Problem:
 
     def violation(self, condition: Condition, X: np.ndarray) -> np.ndarray:
         """The violation of ``condition`` at every row of ``X``: shape ``(batch,)``."""
-        if condition == "positivity":
-            return self.positivity_violation(X)
-        if condition == "decrease":
-            return self.decrease_violation(X)
-        raise ValueError(f"unknown condition {condition!r}")
+        return claim_violation(self, condition, X)
+
+
+def claim_violation(evaluator: Problem | Any, condition: Condition, X: np.ndarray) -> np.ndarray:
+    """``evaluator.positivity_violation(X)`` or ``decrease_violation(X)`` by condition (a ``Problem`` or a
+    ``verifier.separable_problem.SeparableProblem``): shape ``(batch,)``."""
+    if condition == "positivity":
+        return evaluator.positivity_violation(X)
+    if condition == "decrease":
+        return evaluator.decrease_violation(X)
+    raise ValueError(f"unknown condition {condition!r}")

@@ -18,7 +18,7 @@ import numpy as np
 
 from verifier.certificate import Certificate, PlatoonSystem, SeparableLyapunov
 from verifier.options import Condition
-from verifier.problem import CompiledNetwork
+from verifier.problem import CompiledNetwork, claim_violation
 from verifier.roundoff import abs_forward
 
 Box = tuple[np.ndarray, np.ndarray]
@@ -152,11 +152,7 @@ class SeparableProblem:
 
     def violation(self, condition: Condition, X: np.ndarray) -> np.ndarray:
         """The violation of ``condition`` at every row of ``X``: shape (batch,)."""
-        if condition == "positivity":
-            return self.positivity_violation(X)
-        if condition == "decrease":
-            return self.decrease_violation(X)
-        raise ValueError(f"unknown condition {condition!r}")
+        return claim_violation(self, condition, X)
 
     def magnitude(self, condition: Condition, X: np.ndarray) -> np.ndarray:
         """The sum of the absolute values of the terms of ``violation`` (the scale of its float64 rounding
