@@ -194,7 +194,10 @@ def controller_variants() -> list[tuple[str, dict]]:
 
 @pytest.mark.slow
 def test_monolithic_never_contradicts_compositional() -> None:
-    docs = [(f"{p.name}[:{N}]", truncate(ind.load(p), N)) for p in SEPARABLE for N in (2, 3)]
+    # the ceiling certificates' 24-unit W makes the monolithic N = 3 expansion slow: N = 2 for them (their
+    # own N = 100 and truncations are checked by test_separable_checkpoints_and_truncations)
+    docs = [(f"{p.name}[:{N}]", truncate(ind.load(p), N)) for p in SEPARABLE
+            for N in ((2,) if "ceiling" in p.name else (2, 3))]
     docs += [(n, d) for n, d, _ in twin_documents() if ind.vehicles(d) <= 3]
     docs += controller_variants()
     counts = {"same verdict": 0, "compositional unknown, monolithic verified": 0}

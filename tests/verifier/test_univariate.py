@@ -181,8 +181,8 @@ def test_clamp_pieces_and_whole_box_agree(seed, eps2):
 def test_controller_network_and_graph_agree_on_perf_n5_sub_box():
     """The network encoding and the graph encoding give the same decrease maximum on a small sub-box."""
     p = Problem.from_certificate(load_certificate(ROOT / "checkpoints" / "perf_n5.json"))
-    lo, hi = -0.3 * p.upper, 0.8 * p.upper  # the clamp is active on part of it (41 binaries, about 20 s, before)
-    lo[6:], hi[6:] = 0.1, 0.1
+    lo, hi = -0.3 * p.upper, 0.8 * p.upper  # the clamp is active on part of it
+    lo[4:], hi[4:] = 0.1, 0.1  # vehicles 1 and 2 free (three free took 29 s in CI's suite)
     a = build_condition(p, "decrease", lo, hi)
     b = build_condition(p, "decrease", lo, hi, reductions=False)
     ra, rb = HighsSolver().solve(a.milp, SolveOptions()), HighsSolver().solve(b.milp, SolveOptions())
