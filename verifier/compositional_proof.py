@@ -39,14 +39,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from verifier.claims import MIN_TOLERANCE, div_up, sub_down
+from verifier.claims import div_up, sub_down
 from verifier.compositional import Part, group_decays
 from verifier.options import VerifyOptions
 from verifier.results import PartResult, ProvenClaim
 from verifier.separable_problem import SeparableProblem, box_key
-from verifier.splitting import contains_origin
-
-__all__ = ["MIN_TOLERANCE", "Floors", "Tolerances", "decrease_rate", "positivity_rate", "tolerances"]
 
 
 @dataclass(frozen=True)
@@ -202,10 +199,6 @@ def decrease_rate(problem: SeparableProblem, parts: list[Part], results: list[Pa
         statement=(f"V(f(x)) <= (1 - {eps2:.6g}) V(x) + {additive_bound:.3g} on the region (additive only: the "
                    "closed loop is not positively homogeneous around 0, or W's floor on a box is not positive)"),
         slack=additive_bound, as_stated=False)
-
-
-def region_contains_origin(problem: SeparableProblem) -> bool:
-    return contains_origin(problem.lower, problem.upper)
 
 
 def floors_by_box(problem: SeparableProblem, min_on_faces: dict[bytes, float | None]) -> np.ndarray:

@@ -80,6 +80,20 @@ class CompositionalOutcome:
     results: dict[str, ConditionResult]
     region: RegionOfAttraction | None
     floors: Floors | None
+    problem: SeparableProblem
+
+
+def box_units(cert: Certificate, lo: np.ndarray, hi: np.ndarray, supply: bool = False
+              ) -> tuple[PartUnits, Certificate]:
+    """The units where the box and W (``supply``: h) are about 1, and ``cert`` in them (its own units
+    where they do not map back exactly)."""
+    scale = function_scale(cert, [(lo, hi)], with_w=not supply, with_h=supply)
+    units = PartUnits(x_scale_of(cert), power_of_two(scale))
+    try:
+        return units, normalised_certificate(cert, units)
+    except ValueError as exc:
+        log.warning("%s: a box MILP solved in the certificate's own units", exc)
+        return PartUnits(), cert
 
 
 def face_minima(cert: Certificate, problem: SeparableProblem, options: VerifyOptions,
@@ -88,13 +102,7 @@ def face_minima(cert: Certificate, problem: SeparableProblem, options: VerifyOpt
     (None where HiGHS proved nothing in time), each face MILP in units where the box and W (h) are about 1."""
     out: dict[bytes, float | None] = {}
     for (lo, hi), _ in problem.distinct_boxes():
-        scale = function_scale(cert, [(lo, hi)], with_w=not supply, with_h=supply)
-        units = PartUnits(x_scale_of(cert), power_of_two(scale))
-        try:
-            ncert = normalised_certificate(cert, units)
-        except ValueError as exc:
-            log.warning("%s: floor of W in the certificate's own units", exc)
-            units, ncert = PartUnits(), cert
+        units, ncert = box_units(cert, lo, hi, supply)
         f_min: float | None = np.inf
         for flo, fhi in slab_boxes(lo, hi, 1.0):
             left = deadline_left(deadline)
@@ -269,11 +277,7 @@ def separable_start_scale(cert: Certificate, problem: SeparableProblem, rho: flo
     about 1); None where a MILP proved nothing in time."""
     upper: dict[bytes, float] = {}
     for (lo, hi), _ in problem.distinct_boxes():
-        units = PartUnits(x_scale_of(cert), power_of_two(function_scale(cert, [(lo, hi)], with_h=False)))
-        try:
-            ncert = normalised_certificate(cert, units)
-        except ValueError:
-            units, ncert = PartUnits(), cert
+        units, ncert = box_units(cert, lo, hi)
         left = deadline_left(deadline)
         limit = FACE_TIME_LIMIT_S if left is None else min(FACE_TIME_LIMIT_S, left)
         u = max_w_on_box(ncert, lo / units.x_scale, hi / units.x_scale, options, limit)
@@ -379,4 +383,4 @@ def verify_compositional(cert: Certificate, options: VerifyOptions,
                     "start_box": StartBox(lower=[float(v) for v in s * problem.lower],
                                           upper=[float(v) for v in s * problem.upper]),
                     "start_claim": start_words(s, problem.lower, problem.upper)})
-    return CompositionalOutcome({c: out[c] for c in options.claim.conditions}, region, floors)
+    return CompositionalOutcome({c: out[c] for c in options.claim.conditions}, region, floors, problem)

@@ -43,7 +43,6 @@ from verifier.ray_executor import run_ray
 from verifier.results import ConditionResult, Progress, RegionOfAttraction, Status, VerificationReport
 from verifier.roa import region_of_attraction
 from verifier.scaling import Units, normalise, normalised
-from verifier.separable_problem import SeparableProblem
 from verifier.splitting import SplitPlan, plan_split
 from verifier.start_set import with_start_set
 from verifier.sublevel import sublevel_conditions, sublevel_region
@@ -524,7 +523,7 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
     if isinstance(cert, Certificate) and isinstance(cert.lyapunov, SeparableLyapunov):
         if strategy != "monolithic":
             outcome = verify_compositional(cert, options, verify_condition)
-            sp = SeparableProblem.from_certificate(cert)
+            sp = outcome.problem
             return settle(sp, {"positivity": sp.eps1, "decrease": sp.eps2}, options, outcome.results,
                           outcome.region, "compositional")
         cert = expand(cert)
