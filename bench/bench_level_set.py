@@ -21,7 +21,6 @@ from pathlib import Path
 import numpy as np
 
 from verifier.certificate import Certificate
-from verifier.compositional import expand
 from verifier.known_cases import (
     induced_l1,
     l1_lyapunov_layers,
@@ -32,6 +31,7 @@ from verifier.known_cases import (
 )
 from verifier.linear import PAPER_GAINS
 from verifier.options import VerifyOptions
+from verifier.separable_problem import expand
 from verifier.verify import verify_certificate
 
 ROOT = Path(__file__).resolve().parents[1]

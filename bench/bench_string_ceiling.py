@@ -29,9 +29,12 @@ import numpy as np
 from trainer.impulse_storage import build, impulse_storage, paper_box_scaled, storage_layers, weights
 from trainer.separable import PAPER_BOX, linear_controller, separable_doc
 from verifier.certificate import Certificate
-from verifier.compositional import Part, plan_parts, solve_part
+from verifier.compositional import solve_part
 from verifier.options import VerifyOptions
+from verifier.problem import CompiledNetwork
 from verifier.results import Status
+from verifier.separable_parts import Part
+from verifier.separable_problem import SeparableProblem
 from verifier.string_ceiling import q_star, start_allowances
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -69,7 +72,8 @@ def row(k: tuple[float, float], box: str | float, eps2: float, vehicles: int, st
                       for p in (r.parts or []) if p.kind == "pair"}}
     if roa is not None:
         lo, hi = np.asarray(res.doc["region"]["lower"]), np.asarray(res.doc["region"]["upper"])
-        allow = start_allowances(roa.rho, c, Certificate.model_validate(res.doc).lyapunov.network,
+        W = CompiledNetwork.from_model(Certificate.model_validate(res.doc).lyapunov.network)
+        allow = start_allowances(roa.rho, c, W,
                                  np.minimum(-lo, hi).reshape(-1, 2))
         out.update(rho=roa.rho, allowance_1=[allow[0].metres, allow[0].mps],
                    allowance_N=[allow[-1].metres, allow[-1].mps])
@@ -83,10 +87,10 @@ def followers_hold(k: tuple[float, float], eps2: float, scale: float, q: float, 
     w_layers, h_layers = storage_layers(s, 0.0)
     doc = separable_doc(4, w_layers, h_layers, weights(4, q, q), linear_controller(k, U_MAX),
                         paper_box_scaled(scale), 1e-6, eps2)
-    cert = Certificate.model_validate(doc)
-    for part in plan_parts(cert):
+    sp = SeparableProblem.from_certificate(Certificate.model_validate(doc))
+    for part in sp.parts:
         if part.kind == "pair" and 1 not in part.vehicles and 4 not in part.vehicles:
-            res = solve_part(cert, Part("pair", part.vehicles, part.pred, part.box, q=q), options, 1e-7, 300.0,
+            res = solve_part(sp, Part("pair", part.vehicles, part.pred, part.box, q=q), options, 1e-7, 300.0,
                              cutoff=True)
             if res.status is not Status.VERIFIED:
                 return False

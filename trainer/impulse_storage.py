@@ -44,10 +44,11 @@ import numpy as np
 
 from trainer.separable import box_from_flags, certified_decay, linear_controller, separable_doc
 from verifier.certificate import Certificate, certificate_to_json
-from verifier.compositional import plan_parts
 from verifier.known_cases import l1_lyapunov_layers
 from verifier.options import VerifyOptions
+from verifier.problem import CompiledNetwork
 from verifier.results import VerificationReport
+from verifier.separable_problem import SeparableProblem
 from verifier.string_ceiling import loop_matrices, q_star, rate, start_allowances
 from verifier.verify import verify_certificate
 
@@ -193,8 +194,8 @@ def build(vehicles: int, k: tuple[float, float], clamp: float | None, box: tuple
 
     lead: float | None = None
     if not same and vehicles > 1:
-        probe = Certificate.model_validate(doc(store.decay, store.decay))
-        part = next(p for p in plan_parts(probe) if p.kind == "pair" and 1 in p.vehicles)
+        probe = SeparableProblem.from_certificate(Certificate.model_validate(doc(store.decay, store.decay)))
+        part = next(p for p in probe.parts if p.kind == "pair" and 1 in p.vehicles)
         lead = certified_decay(probe, part, options)
         log.info("vehicle 1's pair: certified decay %.5f", lead)
     history: list[tuple[float, bool]] = []
@@ -254,7 +255,8 @@ def main(argv: list[str] | None = None) -> int:
     if roa is not None:
         lower, upper = np.asarray(doc["region"]["lower"]), np.asarray(doc["region"]["upper"])
         half = np.minimum(-lower, upper).reshape(-1, 2)
-        allow = start_allowances(roa.rho, c, Certificate.model_validate(doc).lyapunov.network, half)
+        W = CompiledNetwork.from_model(Certificate.model_validate(doc).lyapunov.network)
+        allow = start_allowances(roa.rho, c, W, half)
         figures = {"rho": roa.rho, "allowance_vehicle_1": [allow[0].metres, allow[0].mps],
                    "allowance_vehicle_N": [allow[-1].metres, allow[-1].mps]}
     doc["metadata"] = {"separable": {

@@ -21,12 +21,13 @@ import numpy as np
 
 from trainer.sampling import on_faces, uniform
 from verifier.certificate import Certificate, certificate_to_json
-from verifier.compositional import Part, pair_values, part_scale, plan_parts, separable, solve_part
+from verifier.compositional import pair_values, solve_part
 from verifier.known_cases import l1_lyapunov_layers, modal_transform
 from verifier.options import VerifyOptions
-from verifier.problem import CompiledNetwork
 from verifier.results import Status
 from verifier.scaling import power_of_two
+from verifier.separable_parts import Part, part_scale
+from verifier.separable_problem import SeparableProblem
 
 log = logging.getLogger(__name__)
 
@@ -84,7 +85,7 @@ def linear_controller(k: tuple[float, float], clamp: float | None) -> dict:
     return out
 
 
-def certified_decay(cert: Certificate, part: Part, options: VerifyOptions, tol: float | None = None,
+def certified_decay(problem: SeparableProblem, part: Part, options: VerifyOptions, tol: float | None = None,
                     steps: int = 11, hi: float = 1.0, lo: float | None = None) -> float:
     """The largest q in ``[lo, hi]`` (to ``(hi - lo) / 2^steps``) whose pair MILP for ``part``'s boxes is
     proven within ``tol`` (W's units; default ``1e-6`` times the part's scale, the verifier's relative
@@ -92,34 +93,36 @@ def certified_decay(cert: Certificate, part: Part, options: VerifyOptions, tol: 
     ``lo``: a decay already proven (None: 0 is tried first, and 0 is returned when even q = 0 fails: then
     the pair condition cannot hold for this W, h, pi)."""
     if tol is None:
-        tol = relative_tolerance(cert, part)
+        tol = relative_tolerance(problem, part)
     if lo is None:
         probe = Part("pair", part.vehicles, part.pred, part.box, q=0.0)
-        if solve_part(cert, probe, options, tol, None, cutoff=True).status is not Status.VERIFIED:
+        if solve_part(problem, probe, options, tol, None, cutoff=True).status is not Status.VERIFIED:
             return 0.0
         lo = 0.0
     for _ in range(steps):
         q = 0.5 * (lo + hi)
-        res = solve_part(cert, Part("pair", part.vehicles, part.pred, part.box, q=q), options, tol, None, cutoff=True)
+        res = solve_part(problem, Part("pair", part.vehicles, part.pred, part.box, q=q), options, tol, None,
+                         cutoff=True)
         lo, hi = (q, hi) if res.status is Status.VERIFIED else (lo, q)
     return lo
 
 
-def relative_tolerance(cert: Certificate, part: Part, relative: float = 1e-6) -> float:
-    """``relative`` times the part's scale (a power of two, ``verifier.compositional.part_scale``), W's units."""
-    return relative * power_of_two(part_scale(cert, Part("pair", part.vehicles, part.pred, part.box, q=1.0)))
+def relative_tolerance(problem: SeparableProblem, part: Part, relative: float = 1e-6) -> float:
+    """``relative`` times the part's scale (a power of two, ``verifier.separable_parts.part_scale``), W's units."""
+    return relative * power_of_two(part_scale(problem.W, problem.h,
+                                              Part("pair", part.vehicles, part.pred, part.box, q=1.0)))
 
 
 def decays(doc: dict, options: VerifyOptions | None = None) -> dict[tuple[int, ...], float]:
     """Per pair group (its vehicles) of a separable document, the certified decay Q."""
     options = options or VerifyOptions()
-    cert = Certificate.model_validate(doc)
-    return {p.vehicles: certified_decay(cert, p, options) for p in plan_parts(cert) if p.kind == "pair"}
+    problem = SeparableProblem.from_certificate(Certificate.model_validate(doc))
+    return {p.vehicles: certified_decay(problem, p, options) for p in problem.parts if p.kind == "pair"}
 
 
 @dataclass(frozen=True)
 class SampledPart:
-    """The worst sampled value of one part of the theorem (``verifier.compositional.plan_parts``), in
+    """The worst sampled value of one part of the theorem (``SeparableProblem.parts``), in
     float64 and the units of W: > 0 is a real violation of that part at ``(y, z)`` (a part, not the claim:
     the parts are sufficient, not necessary).  ``y`` None: vehicle 1 (or a supply/positivity part)."""
 
@@ -145,15 +148,15 @@ def sampled_parts(cert: Certificate, count: int, rng: np.random.Generator) -> li
     """Every part of ``cert``'s compositional proof evaluated on ``count`` sampled points (per pair: ``count``
     pairs (y, z)); falsifies, never proves.  Pair: ``g(y, z) - h(y) + q h(z)``; supply: ``-h(z)``;
     positivity: ``(eps1 / c) ||z||_1 - W(z)`` (``verifier.compositional``'s values)."""
-    lyap = separable(cert)
-    W, h = CompiledNetwork.from_model(lyap.network), CompiledNetwork.from_model(lyap.supply)
+    problem = SeparableProblem.from_certificate(cert)
+    W, h = problem.W, problem.h
     out = []
-    for part in plan_parts(cert):
+    for part in problem.parts:
         Z = _points(rng, part.box, count)
         Y = None
         if part.kind == "pair":
             Y = None if part.pred is None else _points(rng, part.pred, count)
-            values = pair_values(cert, Y, Z, part.q)
+            values = pair_values(problem, Y, Z, part.q)
         elif part.kind == "supply":
             values = -h(Z)[:, 0]
         else:
@@ -180,21 +183,20 @@ def positivity_eps1(doc: dict, options: VerifyOptions | None = None, margin: flo
     """``margin`` times the largest eps1 the positivity MILPs prove: per distinct box, the largest s with
     ``W(z) >= s ||z||_1`` (bisection from a sampled upper bound), times the box's smallest ``c_i``."""
     options = options or VerifyOptions()
-    cert = Certificate.model_validate(doc)
-    lyap = cert.lyapunov
-    c = np.asarray(lyap.weights, dtype=np.float64)
+    problem = SeparableProblem.from_certificate(Certificate.model_validate(doc))
+    c = problem.weights
     rng = np.random.default_rng(0)
     best = np.inf
-    for part in plan_parts(cert):
+    for part in problem.parts:
         if part.kind != "positivity":
             continue
         Z = rng.uniform(part.box[0], part.box[1], size=(4096, 2))
-        lo, hi = 0.0, float(np.min(CompiledNetwork.from_model(lyap.network)(Z)[:, 0] / np.abs(Z).sum(axis=1)))
+        lo, hi = 0.0, float(np.min(problem.W(Z)[:, 0] / np.abs(Z).sum(axis=1)))
         for _ in range(steps):
             s = 0.5 * (lo + hi)
             probe = Part("positivity", part.vehicles, None, part.box, scale=s)
-            tol = 1e-7 * power_of_two(part_scale(cert, probe))  # relative: ten times HiGHS's resolution
-            res = solve_part(cert, probe, options, tol, None, cutoff=True)
+            tol = 1e-7 * power_of_two(part_scale(problem.W, problem.h, probe))  # relative: 10x HiGHS's resolution
+            res = solve_part(problem, probe, options, tol, None, cutoff=True)
             lo, hi = (s, hi) if res.status is Status.VERIFIED else (lo, s)
         best = min(best, lo * float(c[np.asarray(part.vehicles) - 1].min()))
     return float(margin * best)
@@ -204,12 +206,10 @@ def sampled_eps1(doc: dict, count: int, rng: np.random.Generator, margin: float 
     """``margin`` times the smallest sampled ``c_i W(z) / ||z||_1`` over the vehicles' boxes (``count``
     points each, half on the faces): an estimate for an unverified document, never a proven eps1; 0 when a
     sampled ``W(z) <= 0``."""
-    cert = Certificate.model_validate(doc)
-    lyap = separable(cert)
-    W = CompiledNetwork.from_model(lyap.network)
-    c = np.asarray(lyap.weights, dtype=np.float64)
+    problem = SeparableProblem.from_certificate(Certificate.model_validate(doc))
+    W, c = problem.W, problem.weights
     best = np.inf
-    for part in plan_parts(cert):
+    for part in problem.parts:
         if part.kind != "positivity":
             continue
         Z = _points(rng, part.box, count)
@@ -236,8 +236,9 @@ def search_modes(k: tuple[float, float], clamp: float | None, box: tuple[list[fl
         w_layers, h_layers = modal_start(k, w_modes, h_modes)
         cert = Certificate.model_validate(separable_doc(3, w_layers, h_layers, np.ones(3),
                                                         linear_controller(k, clamp), box, 1e-3, eps2))
-        part = next(p for p in plan_parts(cert) if p.kind == "pair" and 3 in p.vehicles)
-        q = certified_decay(cert, part, options, steps=11)
+        problem = SeparableProblem.from_certificate(cert)
+        part = next(p for p in problem.parts if p.kind == "pair" and 3 in p.vehicles)
+        q = certified_decay(problem, part, options, steps=11)
         if q > best[2]:
             best = (w_modes, h_modes, q)
             log.info("candidate %d: W modes %s, h modes %s: q = %.4f", j, w_modes, h_modes, q)

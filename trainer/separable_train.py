@@ -66,10 +66,10 @@ from trainer.separable import (
 from trainer.separable_state import FORM, load_separable_state
 from trainer.state import STATE_FILE, save_state
 from verifier.certificate import Certificate, certificate_to_json
-from verifier.compositional import plan_parts
 from verifier.known_cases import modal_transform
 from verifier.options import VerifyOptions
 from verifier.results import Status, VerificationReport
+from verifier.separable_problem import SeparableProblem
 from verifier.string_ceiling import q_star
 
 log = logging.getLogger(__name__)
@@ -485,9 +485,10 @@ class SeparableTrainer:
         """Write the N-vehicle certificate at the trained decays (just proven), then certify larger decays
         by bisection from them (8 steps per pair group) and write it again with them."""
         cfg = self.cfg
-        probe = Certificate.model_validate(self.document(PROBE_VEHICLES, self.probe_weights(), 1e-9))
+        probe = SeparableProblem.from_certificate(
+            Certificate.model_validate(self.document(PROBE_VEHICLES, self.probe_weights(), 1e-9)))
         # the groups that stand for vehicles of the N-vehicle certificate (not the probe's last vehicle)
-        groups_probe = [p for p in plan_parts(probe) if p.kind == "pair" and p.vehicles != (PROBE_VEHICLES,)]
+        groups_probe = [p for p in probe.parts if p.kind == "pair" and p.vehicles != (PROBE_VEHICLES,)]
         path = self._write({p.vehicles: p.q for p in groups_probe}, episode, wall_s)
         log.info("wrote %s at the trained decays; certifying larger ones", path)
         options = VerifyOptions.of(workers=cfg.oracle.workers)

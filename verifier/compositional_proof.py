@@ -34,16 +34,15 @@ resolution (``verifier.claims.MIN_TOLERANCE`` in its own units) cannot be proven
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from verifier.claims import div_up, sub_down
-from verifier.compositional import Part, group_decays
 from verifier.options import VerifyOptions
 from verifier.results import PartResult, ProvenClaim
-from verifier.separable_problem import SeparableProblem, box_key
+from verifier.separable_parts import Part, group_decays
+from verifier.separable_problem import SeparableProblem
 
 
 @dataclass(frozen=True)
@@ -77,16 +76,16 @@ class Tolerances:
     reason: str
 
 
-def tolerances(problem: SeparableProblem, parts: list[Part], options: VerifyOptions, v_scale: float,
-               floors: Floors | None) -> Tolerances:
-    """The tolerance of every part (module doc).  ``v_scale``: V's scale (``options.claim.tolerance *
-    v_scale`` is the claim's additive tolerance, split over the parts as the summed theorem needs)."""
+def tolerances(problem: SeparableProblem, parts: list[Part], options: VerifyOptions, floors: Floors | None
+               ) -> Tolerances:
+    """The tolerance of every part (module doc).  ``options.claim.tolerance * problem.v_scale`` (V's scale)
+    is the claim's additive tolerance, split over the parts as the summed theorem needs."""
     c = problem.weights
     loss = options.claim.max_eps_loss
     s1 = float(c.sum())
     Q = group_decays(parts, problem.vehicles)
     s2 = float(c @ Q)
-    additive = options.claim.tolerance * v_scale
+    additive = options.claim.tolerance * problem.v_scale
     t_abs = {"pair": additive / (2.0 * s1), "supply": additive / (2.0 * s2) if s2 > 0 else additive / s1,
              "positivity": additive / s1}
     rate = floors is not None and floors.rate_possible and problem.eps2 > 0.0
@@ -125,6 +124,21 @@ def tolerances(problem: SeparableProblem, parts: list[Part], options: VerifyOpti
     else:
         reason = "additive: W is not proven positive on every box's faces"
     return Tolerances(tuple(out), "rate" if rate else "additive", reason)
+
+
+def claim_bound(problem: SeparableProblem, parts: list[Part], results: list[PartResult]) -> float | None:
+    """The proven bound on the claim's violation (V units) that the parts' bounds give (the theorem of
+    ``verifier.compositional``)."""
+    c = problem.weights
+    Q = group_decays(parts, c.shape[0])
+    total = 0.0
+    for p, r in zip(parts, results, strict=True):
+        if r.upper_bound is None:
+            return None
+        idx = np.asarray(p.vehicles) - 1
+        weight = float((c[idx] * Q[idx]).sum()) if p.kind == "supply" else float(c[idx].sum())
+        total += max(r.upper_bound, 0.0) * weight
+    return total
 
 
 def _bound(res: PartResult) -> float:
@@ -199,14 +213,3 @@ def decrease_rate(problem: SeparableProblem, parts: list[Part], results: list[Pa
         statement=(f"V(f(x)) <= (1 - {eps2:.6g}) V(x) + {additive_bound:.3g} on the region (additive only: the "
                    "closed loop is not positively homogeneous around 0, or W's floor on a box is not positive)"),
         slack=additive_bound, as_stated=False)
-
-
-def floors_by_box(problem: SeparableProblem, min_on_faces: dict[bytes, float | None]) -> np.ndarray:
-    """Per vehicle, its box's proven floor (nan where unknown): shape (N,)."""
-    return np.array([np.nan if min_on_faces.get(box_key(b)) is None else float(min_on_faces[box_key(b)])  # type: ignore[arg-type]
-                     for b in problem.boxes])
-
-
-def deadline_left(deadline: float | None) -> float | None:
-    """Seconds left to ``deadline`` (None: no deadline), at least 1 ms."""
-    return None if deadline is None else max(deadline - time.perf_counter(), 1e-3)

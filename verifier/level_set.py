@@ -510,7 +510,7 @@ def block_box_claim(problem: Problem, delta: float, slack: float) -> ProvenClaim
 
 
 class OutsideSolve(Protocol):
-    """What the plan on the region outside the hole established (``verifier.verify.Driver``): per solved box
+    """What the plan on the region outside the hole established (``verifier.driver.Driver``): per solved box
     its bound and whether it was proven; the best float64-checked point (the attack's included)."""
 
     bounds: list[float]

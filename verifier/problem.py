@@ -88,16 +88,17 @@ def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:
     return out
 
 
-def separable_network(lyap: SeparableLyapunov) -> CompiledNetwork:
-    """``V(x) = sum_i c_i W(x_i)`` as one bias-free network ``R^2N -> R`` (exact): block-diagonal copies
-    of W's layers, the last layer ``[c_1 w_L, ..., c_N w_L]``.  The monolithic view of a separable V
-    (``--strategy monolithic``, the cross-check); ``verifier.compositional`` proves it without it."""
-    N = len(lyap.weights)
-    mats = [W for W, _ in lyap.network.arrays()]
+def separable_network(W: CompiledNetwork, weights: np.ndarray) -> CompiledNetwork:
+    """``V(x) = sum_i c_i W(x_i)`` (``weights`` c, shape (N,)) as one bias-free network ``R^2N -> R``
+    (exact): block-diagonal copies of W's layers, the last layer ``[c_1 w_L, ..., c_N w_L]``.  The
+    monolithic view of a separable V (``--strategy monolithic``, the cross-check);
+    ``verifier.compositional`` proves it without it."""
+    N = len(weights)
+    mats = [M for M, _ in W.layers]
     layers = [(_block_diag([M] * N), np.zeros(M.shape[0] * N)) for M in mats[:-1]]
-    last = np.concatenate([c * mats[-1][0] for c in lyap.weights])[None, :]
+    last = np.concatenate([c * mats[-1][0] for c in weights])[None, :]
     layers.append((last, np.zeros(1)))
-    return CompiledNetwork(tuple(layers), lyap.activation.slope)
+    return CompiledNetwork(tuple(layers), W.negative_slope)
 
 
 @dataclass(frozen=True)
@@ -132,7 +133,8 @@ class Problem:
             label = system.kind
         lower, upper = cert.region.arrays()
         lyap = cert.lyapunov
-        V = separable_network(lyap) if isinstance(lyap, SeparableLyapunov) else CompiledNetwork.from_model(lyap)
+        V = (separable_network(CompiledNetwork.from_model(lyap.network), np.asarray(lyap.weights, dtype=np.float64))
+             if isinstance(lyap, SeparableLyapunov) else CompiledNetwork.from_model(lyap))
         level = None if cert.claim is None else float(cert.claim.rho)
         return cls(V, CompiledNetwork.from_model(cert.controller),
                    A, B, inputs, lower, upper, float(cert.eps1), float(cert.eps2), label, level)

@@ -1,6 +1,6 @@
 """Sub-problems as Ray tasks, for users who outgrow one machine (``--ray-address``).
 
-The driver (``verifier.verify.Driver``) stays in this process: each task gets the cutoff and the time
+The driver (``verifier.driver.Driver``) stays in this process: each task gets the cutoff and the time
 left when it is submitted, outcomes are merged as they arrive, halves of split boxes are submitted in
 turn, and in prove mode the remaining tasks are cancelled once a counterexample is confirmed.  The
 compiled ``Problem`` travels once through Ray's object store.  The verdict does not depend on where or
@@ -105,8 +105,8 @@ def connect(address: str, timeout_s: float = 10.0) -> Any:
 
 
 class TaskDriver(Protocol):
-    """What ``run_ray`` needs of the driver that owns a condition's shared state (``verifier.verify.Driver``,
-    which stays in this process); a protocol, so this module does not import ``verifier.verify``."""
+    """What ``run_ray`` needs of the driver that owns a condition's shared state (``verifier.driver.Driver``,
+    which stays in this process); a protocol, so this module does not import ``verifier.driver``."""
 
     problem: Problem
     condition: Condition

@@ -1,47 +1,47 @@
-"""A separable certificate compiled once: W, h and pi as arrays, the vehicles' boxes and weights.
+"""A separable certificate compiled once: W, h and pi as arrays, the boxes, weights, parts and units.
 
 ``V(x) = sum_i c_i W(x_i)`` for an N-vehicle platoon (``verifier.certificate.SeparableLyapunov``).  Every
 compositional MILP, the attack on the whole platoon and every float64 re-check read this object, never
-the pydantic model, and nothing here expands V into one dense network (``Problem.from_certificate`` does
-that, for ``--strategy monolithic``): the evaluations below cost O(N) per state.
-
-Shapes: a batch of platoon states ``X`` is ``(batch, 2N)``, vehicle i's error ``x_i = X[:, 2i:2i+2]``
-(spacing error [m], speed error [m/s]); the closed loop is paper eq. 5,
-``x_i(k+1) = A x_i + B (pi(x_{i-1}) - pi(x_i))`` with ``pi(x_0) = 0`` for the leader.
+the pydantic model (``from_certificate`` is the one place that does).  Its float64 evaluations
+(``verifier.separable_eval``) cost O(N) per state: nothing expands V into one dense network except
+``monolithic`` (the slice MILPs of a counterexample search) and ``expand`` (``--strategy monolithic``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import logging
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from verifier.certificate import Certificate, PlatoonSystem, SeparableLyapunov
-from verifier.options import Condition
-from verifier.problem import CompiledNetwork, claim_violation
-from verifier.roundoff import abs_forward
+from verifier.certificate import Certificate, Layer, Network, PlatoonSystem, SeparableLyapunov
+from verifier.linear import platoon_matrices
+from verifier.problem import CompiledNetwork, Problem, separable_network
+from verifier.separable_eval import SeparableEvaluations
+from verifier.separable_parts import Part, box_key, plan_parts, planned
+from verifier.separable_units import PartUnits, function_scale, normalised_networks, units_of, v_scale_of, x_scale_of
+
+log = logging.getLogger(__name__)
 
 Box = tuple[np.ndarray, np.ndarray]
-
-
-def _batch(X: np.ndarray) -> np.ndarray:
-    X = np.asarray(X, dtype=np.float64)
-    return X[None, :] if X.ndim == 1 else X
-
-
-def box_key(box: Box | None) -> bytes:
-    """A hashable key of a vehicle box (``None``: the leader, whose error is 0)."""
-    return b"leader" if box is None else np.concatenate(box).tobytes()
+BoxUnits = tuple[PartUnits, "SeparableProblem"]
+"""Units and the problem in them (``SeparableProblem.in_units``)."""
 
 
 @dataclass(frozen=True)
-class SeparableProblem:
+class SeparableProblem(SeparableEvaluations):
     """A separable certificate as arrays.
 
     ``W``, ``h``: bias-free scalar networks R^2 -> R; ``controller``: pi with its clamp; ``weights``: c_i,
     shape (N,); ``lower``/``upper``: the region, shape (2N,); ``dt`` [s]; ``eps1``, ``eps2``: the claim.
     ``lyapunov`` is W (what ``verifier.claims`` asks of V: ``has_bias``) and ``inputs`` the coordinates
     each controller copy reads (what ``verifier.splitting.homogeneous_scale`` asks of a problem).
+
+    Planned once by ``from_certificate`` (``verifier.separable_units``, ``verifier.separable_parts``):
+    ``x_scale`` the region's unit, ``v_scale`` V's (the claim's tolerance is relative to it), ``parts``
+    the MILPs of the theorem with their units, ``box_problems`` per distinct box (``box_key``) the units
+    where its W, resp. its h, is about 1 and the problem in them (the face and s* MILPs).  A problem in
+    other units (``normalised``) has no plan.
     """
 
     W: CompiledNetwork
@@ -53,22 +53,79 @@ class SeparableProblem:
     upper: np.ndarray
     eps1: float
     eps2: float
+    x_scale: float = 1.0
+    v_scale: float = 1.0
+    parts: tuple[Part, ...] = ()
+    box_problems: dict[bytes, tuple[BoxUnits, BoxUnits]] = field(default_factory=dict)
 
     @classmethod
     def from_certificate(cls, cert: Certificate) -> SeparableProblem:
+        """Compile ``cert`` (a separable V on a platoon; else ``ValueError``) and plan its proof."""
         lyap = cert.lyapunov
         if not isinstance(lyap, SeparableLyapunov) or not isinstance(cert.system, PlatoonSystem):
             raise ValueError("the compositional strategy needs a separable V (lyapunov.kind: separable)")
         lower, upper = cert.region.arrays()
         return cls(CompiledNetwork.from_model(lyap.network), CompiledNetwork.from_model(lyap.supply),
                    CompiledNetwork.from_model(cert.controller), np.asarray(lyap.weights, dtype=np.float64),
-                   float(cert.system.dt), lower, upper, float(cert.eps1), float(cert.eps2))
+                   float(cert.system.dt), lower, upper, float(cert.eps1), float(cert.eps2)).with_plan()
+
+    def with_plan(self) -> SeparableProblem:
+        """This problem with its units and parts (class doc)."""
+        x_scale = x_scale_of(self.lower, self.upper)
+        groups = self.distinct_boxes()
+        box_problems = {box_key(b): (
+            self.in_units(units_of(x_scale, function_scale(self.W, self.h, [b], with_h=False)), "a box MILP of W"),
+            self.in_units(units_of(x_scale, function_scale(self.W, self.h, [b], with_w=False)), "a box MILP of h"))
+            for b, _ in groups}
+        return replace(self, x_scale=x_scale, v_scale=v_scale_of(self.W, self.weights, self.eps1, groups),
+                       parts=plan_parts(self.boxes, self.weights, self.eps1, self.W, self.h, x_scale),
+                       box_problems=box_problems)
+
+    def plan(self, part: Part) -> Part:
+        """``part`` (say a pair with another decay q, whose units depend on q) with its units planned."""
+        return planned(part, self.W, self.h, self.x_scale)
+
+    def normalised(self, units: PartUnits) -> SeparableProblem:
+        """This problem in ``units`` (``verifier.separable_units.normalised_networks``; weights, eps2 and dt
+        unchanged), without a plan; itself where ``units`` is the identity.  Raises ``ValueError`` where a
+        number does not map back exactly."""
+        if units.x_scale == 1.0 and units.w_scale == 1.0:
+            return self
+        W, h, pi, lower, upper, eps1 = normalised_networks(self.W, self.h, self.controller, self.lower, self.upper,
+                                                           self.eps1, units)
+        return replace(self, W=W, h=h, controller=pi, lower=lower, upper=upper, eps1=eps1, x_scale=1.0,
+                       v_scale=1.0, parts=(), box_problems={})
+
+    def in_units(self, units: PartUnits, what: str) -> tuple[PartUnits, SeparableProblem]:
+        """``(units, normalised(units))``, or this problem in its own units (identity) where ``units`` does not
+        map back exactly (logged, naming ``what``)."""
+        try:
+            return units, self.normalised(units)
+        except ValueError as exc:
+            log.warning("%s: %s solved in the certificate's own units", exc, what)
+            return PartUnits(), self
+
+    # ---- the monolithic views (a counterexample's slice MILPs) -------------------------------------
+
+    def monolithic(self) -> Problem:
+        """The same claim with V as one network ``R^2N -> R`` (``verifier.problem.separable_network``)."""
+        A, B = platoon_matrices(self.vehicles, self.dt)
+        V = separable_network(self.W, self.weights)
+        return Problem(V, self.controller, A, B, self.inputs, self.lower, self.upper, self.eps1, self.eps2,
+                       f"platoon N={self.vehicles}")
+
+    def vehicle_alone(self, i: int) -> Problem:
+        """Vehicle i (0-based) alone: the N = 1 problem with ``V = c_i W`` on its box.  A positivity
+        counterexample there, with the others at rest, is one of the platoon's (W(0) = 0)."""
+        layers = list(self.W.layers)
+        Wm, b = layers[-1]
+        layers[-1] = (self.weights[i] * Wm, self.weights[i] * b)
+        A, B = platoon_matrices(1, self.dt)
+        lo, hi = self.box(i)
+        return Problem(replace(self.W, layers=tuple(layers)), self.controller, A, B, (np.array([0, 1]),), lo.copy(),
+                       hi.copy(), self.eps1, self.eps2, "platoon N=1")
 
     # ---- structure ---------------------------------------------------------------------------------
-
-    @property
-    def vehicles(self) -> int:
-        return int(self.weights.shape[0])
 
     @property
     def lyapunov(self) -> CompiledNetwork:
@@ -111,66 +168,13 @@ class SeparableProblem:
     def B2(self) -> np.ndarray:
         return np.array([0.0, self.dt])
 
-    # ---- float64 evaluations -----------------------------------------------------------------------
 
-    def vehicle_rows(self, X: np.ndarray) -> np.ndarray:
-        """``X`` (batch, 2N) as (batch * N, 2) rows, vehicle-major within each state."""
-        return _batch(X).reshape(-1, 2)
-
-    def u(self, X: np.ndarray) -> np.ndarray:
-        """Every vehicle's input ``pi(x_i)`` [m/s^2]: shape (batch, N)."""
-        X = _batch(X)
-        return self.controller(self.vehicle_rows(X))[:, 0].reshape(X.shape[0], self.vehicles)
-
-    def f(self, X: np.ndarray) -> np.ndarray:
-        """The closed loop (paper eq. 5): shape (batch, 2N)."""
-        X = _batch(X)
-        U = self.u(X)
-        du = np.concatenate([np.zeros((X.shape[0], 1)), U[:, :-1]], axis=1) - U
-        Z = X.reshape(X.shape[0], self.vehicles, 2)
-        nxt = np.stack([Z[:, :, 0] + self.dt * Z[:, :, 1], Z[:, :, 1] + self.dt * du], axis=2)
-        return nxt.reshape(X.shape[0], -1)
-
-    def per_vehicle_W(self, X: np.ndarray) -> np.ndarray:
-        """``W(x_i)``: shape (batch, N)."""
-        X = _batch(X)
-        return self.W(self.vehicle_rows(X))[:, 0].reshape(X.shape[0], self.vehicles)
-
-    def V(self, X: np.ndarray) -> np.ndarray:
-        """``V(X) = sum_i c_i W(x_i)``: shape (batch,)."""
-        return self.per_vehicle_W(X) @ self.weights
-
-    def positivity_violation(self, X: np.ndarray) -> np.ndarray:
-        """``eps1 ||x||_1 - V(x)`` (paper eq. 7a): shape (batch,); > 0 means violated."""
-        X = _batch(X)
-        return self.eps1 * np.abs(X).sum(axis=1) - self.V(X)
-
-    def decrease_violation(self, X: np.ndarray) -> np.ndarray:
-        """``V(f(x)) - (1 - eps2) V(x)`` (paper eq. 7b): shape (batch,); > 0 means violated."""
-        X = _batch(X)
-        return self.V(self.f(X)) - (1.0 - self.eps2) * self.V(X)
-
-    def violation(self, condition: Condition, X: np.ndarray) -> np.ndarray:
-        """The violation of ``condition`` at every row of ``X``: shape (batch,)."""
-        return claim_violation(self, condition, X)
-
-    def magnitude(self, condition: Condition, X: np.ndarray) -> np.ndarray:
-        """The sum of the absolute values of the terms of ``violation`` (the scale of its float64 rounding
-        error, ``verifier.roundoff``): shape (batch,)."""
-        X = _batch(X)
-        c = self.weights
-        absW = abs_forward(self.W, self.vehicle_rows(np.abs(X))).reshape(X.shape[0], -1) @ c
-        if condition == "positivity":
-            return self.eps1 * np.abs(X).sum(axis=1) + absW
-        absU = abs_forward(self.controller, self.vehicle_rows(np.abs(X)))[:, 0].reshape(X.shape[0], -1)
-        Z = np.abs(X).reshape(X.shape[0], self.vehicles, 2)
-        prev = np.concatenate([np.zeros((X.shape[0], 1)), absU[:, :-1]], axis=1)
-        nxt = np.stack([Z[:, :, 0] + self.dt * Z[:, :, 1], Z[:, :, 1] + self.dt * (prev + absU)], axis=2)
-        absWn = abs_forward(self.W, nxt.reshape(-1, 2)).reshape(X.shape[0], -1) @ c
-        return absWn + absW
-
-    @property
-    def depth(self) -> int:
-        """The longest chain of dot products in one evaluation (for ``verifier.roundoff``)."""
-        fan = sum(Wm.shape[1] + 1 for Wm, _ in self.W.layers)
-        return fan + sum(Wm.shape[1] + 1 for Wm, _ in self.controller.layers) + self.vehicles + 8
+def expand(cert: Certificate) -> Certificate:
+    """The same claim with V as one network ``R^2N -> R`` (``verifier.problem.separable_network``: exact,
+    ``V(x) = sum_i c_i W(x_i)``) as a certificate document, h dropped: what ``--strategy monolithic`` proves."""
+    lyap = cert.lyapunov
+    if not isinstance(lyap, SeparableLyapunov):
+        raise ValueError("expand needs a separable V (lyapunov.kind: separable)")
+    W = CompiledNetwork.from_model(lyap.network)
+    layers = [Layer(weight=Wm.tolist()) for Wm, _ in separable_network(W, np.asarray(lyap.weights)).layers]
+    return cert.model_copy(update={"lyapunov": Network(activation=lyap.activation, layers=layers)})

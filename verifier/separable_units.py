@@ -15,6 +15,9 @@ two nearest V's scale ``max_i c_i |W|`` (and ``eps1 ||z||_1``) over every vehicl
 Multiplying W, h and eps1 by one factor, or every c_i by one factor, therefore
 changes neither a part's normalised problem nor its normalised tolerance (up to the power-of-two rounding),
 so the verdicts are invariant to the units of W, h, c and eps1 together.
+
+Everything here reads compiled networks and arrays (``verifier.separable_problem`` calls it while it
+compiles a certificate), never the pydantic model.
 """
 
 from __future__ import annotations
@@ -23,7 +26,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from verifier.certificate import Certificate, ControllerNetwork, Layer, Network, OutputBounds
 from verifier.problem import CompiledNetwork
 from verifier.scaling import _rescaled, power_of_two, scale_points
 
@@ -50,72 +52,56 @@ def box_points(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return scale_points(_BoxOnly(lo, hi))  # type: ignore[arg-type]
 
 
-def _scalar(net: Network, Z: np.ndarray) -> np.ndarray:
-    return CompiledNetwork.from_model(net)(Z)[:, 0]
-
-
-def function_scale(cert: Certificate, boxes: list[Box], positivity_scale: float = 0.0, with_w: bool = True,
-                   with_h: bool = True) -> float:
+def function_scale(W: CompiledNetwork, h: CompiledNetwork, boxes: list[Box], positivity_scale: float = 0.0,
+                   with_w: bool = True, with_h: bool = True) -> float:
     """The largest of ``|W|`` (``with_w``), ``|h|`` (``with_h``) and ``positivity_scale ||z||_1`` at the
     fixed points of ``boxes``: the scale a part is *solved* in (a part's *tolerance* never depends on h,
     ``verifier.compositional_proof``)."""
-    lyap = cert.lyapunov
     scale = 0.0
     for lo, hi in boxes:
         Z = box_points(lo, hi)
         if with_w:
-            scale = max(scale, float(np.abs(_scalar(lyap.network, Z)).max()))  # type: ignore[union-attr]
+            scale = max(scale, float(np.abs(W(Z)[:, 0]).max()))
         if with_h:
-            scale = max(scale, float(np.abs(_scalar(lyap.supply, Z)).max()))  # type: ignore[union-attr]
+            scale = max(scale, float(np.abs(h(Z)[:, 0]).max()))
         scale = max(scale, positivity_scale * float(np.abs(Z).sum(axis=1).max()))
     return scale
 
 
-def x_scale_of(cert: Certificate) -> float:
+def units_of(x_scale: float, scale: float) -> PartUnits:
+    """The units of a MILP whose box is about ``x_scale`` and whose value is about ``scale``."""
+    return PartUnits(x_scale, power_of_two(scale))
+
+
+def x_scale_of(lower: np.ndarray, upper: np.ndarray) -> float:
     """The power of two nearest the region's largest |bound|."""
-    lower, upper = cert.region.arrays()
     return power_of_two(float(np.max(np.maximum(np.abs(lower), np.abs(upper)))))
 
 
-def v_scale_of(cert: Certificate, boxes: list[tuple[Box, list[int]]]) -> float:
+def v_scale_of(W: CompiledNetwork, weights: np.ndarray, eps1: float, boxes: list[tuple[Box, list[int]]]) -> float:
     """V's scale (a power of two) from V alone: the largest of ``c_i |W|`` and ``eps1 ||z||_1`` at the fixed
     points of every vehicle's box (``boxes``: each distinct box with its vehicles, 0-based); h plays no
     part (issue 19: a supply 1e9 times W made the tolerance 537 in V's units)."""
-    c = np.asarray(cert.lyapunov.weights, dtype=np.float64)  # type: ignore[union-attr]
     scale = 0.0
     for box, idx in boxes:
-        c_max = float(c[idx].max())
-        scale = max(scale, c_max * function_scale(cert, [box], cert.eps1 / c_max, with_h=False))
+        c_max = float(weights[idx].max())
+        scale = max(scale, c_max * function_scale(W, W, [box], eps1 / c_max, with_h=False))
     return power_of_two(scale)
 
 
-def _network(net: CompiledNetwork, like: Network) -> Network:
-    layers = [Layer(weight=W.tolist(), bias=None if not np.any(b) else b.tolist()) for W, b in net.layers]
-    return Network(activation=like.activation, layers=layers)
-
-
-def normalised_certificate(cert: Certificate, units: PartUnits) -> Certificate:
-    """``cert`` in ``units``: region / x_scale, W and h / w_scale (inputs y = z / x_scale), the controller
-    ``pi_n(y) = pi(x_scale y) / x_scale`` and its clamp / x_scale, eps1 * x_scale / w_scale; every hidden
-    neuron rescaled by a power of two (``verifier.scaling._rescaled``).  The weights c_i, eps2 and dt are
-    unchanged.  Raises ``ValueError`` where a number does not map back exactly."""
-    if units.x_scale == 1.0 and units.w_scale == 1.0:
-        return cert
+def normalised_networks(W: CompiledNetwork, h: CompiledNetwork, controller: CompiledNetwork, lower: np.ndarray,
+                        upper: np.ndarray, eps1: float, units: PartUnits
+                        ) -> tuple[CompiledNetwork, CompiledNetwork, CompiledNetwork, np.ndarray, np.ndarray, float]:
+    """W, h, pi, the region and eps1 in ``units``: region / x_scale, W and h / w_scale (inputs y = z /
+    x_scale), the controller ``pi_n(y) = pi(x_scale y) / x_scale`` and its clamp / x_scale, eps1 * x_scale
+    / w_scale; every hidden neuron rescaled by a power of two (``verifier.scaling._rescaled``) on the fixed
+    points of every vehicle's box.  Raises ``ValueError`` where a number does not map back exactly."""
     c, s = units.x_scale, units.w_scale
-    lower, upper = cert.region.arrays()
     Y = box_points(lower[:2] / c, upper[:2] / c)
     for i in range(1, lower.shape[0] // 2):
         Y = np.vstack([Y, box_points(lower[2 * i: 2 * i + 2] / c, upper[2 * i: 2 * i + 2] / c)])
-    lyap = cert.lyapunov
-    W = _network(_rescaled(CompiledNetwork.from_model(lyap.network), c, s, Y), lyap.network)  # type: ignore[union-attr]
-    h = _network(_rescaled(CompiledNetwork.from_model(lyap.supply), c, s, Y), lyap.supply)  # type: ignore[union-attr]
-    pi = _rescaled(CompiledNetwork.from_model(cert.controller), c, c, Y)
-    ctrl = ControllerNetwork(activation=cert.controller.activation, layers=_network(pi, cert.controller).layers,
-                             output_bounds=None if pi.clamp is None else OutputBounds(
-                                 lower=pi.clamp.lower.tolist(), upper=pi.clamp.upper.tolist()))
-    lo_n, hi_n, eps1 = lower / c, upper / c, cert.eps1 * c / s
-    if not (np.array_equal(lo_n * c, lower) and np.array_equal(hi_n * c, upper) and eps1 * s / c == cert.eps1):
+    Wn, hn, pin = _rescaled(W, c, s, Y), _rescaled(h, c, s, Y), _rescaled(controller, c, c, Y)
+    lo_n, hi_n, eps1_n = lower / c, upper / c, eps1 * c / s
+    if not (np.array_equal(lo_n * c, lower) and np.array_equal(hi_n * c, upper) and eps1_n * s / c == eps1):
         raise ValueError(f"the units x = {c:g} y, W = {s:g} W_n are not exact for the region or eps1")
-    new_lyap = lyap.model_copy(update={"layers": W.layers, "supply": h})
-    region = cert.region.model_copy(update={"lower": lo_n.tolist(), "upper": hi_n.tolist()})
-    return cert.model_copy(update={"lyapunov": new_lyap, "controller": ctrl, "region": region, "eps1": eps1})
+    return Wn, hn, pin, lo_n, hi_n, eps1_n

@@ -1,6 +1,6 @@
 """The string-stability ceiling of a separable certificate and each vehicle's start allowance (issue 23).
 
-numpy only (the certificate models are read, nothing is solved).
+numpy only (compiled networks are read, nothing is solved).
 
 **The ceiling.**  With predecessor following, vehicle i's error ``z = x_i`` (spacing error [m], speed
 error [m/s]) moves as ``z' = A z + B (u(y) - u(z))``, ``A = [[1, dt], [0, 1]]``, ``B = (0, dt)``.  For a
@@ -29,7 +29,8 @@ from itertools import product
 
 import numpy as np
 
-from verifier.certificate import Certificate, ControllerNetwork, Network, SeparableLyapunov
+from verifier.problem import CompiledNetwork
+from verifier.separable_problem import SeparableProblem
 
 ROUNDING = 1e-12
 """Relative widening of float64 evaluations (a few hundred ulps): maxima rounded up, allowances down."""
@@ -128,11 +129,11 @@ def q_star(k: tuple[float, float] | np.ndarray, dt: float, eps2: float) -> float
 
 # -- W's maximum on a box and the start allowance ---------------------------------------------------------
 
-def _forward(net: Network, Z: np.ndarray) -> np.ndarray:
+def _forward(net: CompiledNetwork, Z: np.ndarray) -> np.ndarray:
     """``net`` at the rows of ``Z`` (n, in) -> (n,) (a scalar network)."""
-    slope = net.activation.slope
+    slope = net.negative_slope
     x = Z
-    layers = net.arrays()
+    layers = net.layers
     for j, (Wt, b) in enumerate(layers):
         x = x @ Wt.T + b
         if j < len(layers) - 1:
@@ -140,19 +141,19 @@ def _forward(net: Network, Z: np.ndarray) -> np.ndarray:
     return x[:, 0]
 
 
-def is_convex(net: Network) -> bool:
+def is_convex(net: CompiledNetwork) -> bool:
     """True when ``net`` is convex by structure: every layer after the first has non-negative weights (the
     leaky ReLU, slope in [0, 1), is convex and non-decreasing, so each layer keeps convexity; an
     input-convex network).  A sum of ``|linear|`` terms (``||T z||_1`` in the one- or two-hidden-layer form
     of ``verifier.known_cases`` / ``trainer.linear_init``) is one."""
-    return all(bool(np.all(Wt >= 0.0)) for Wt, _ in net.arrays()[1:])
+    return all(bool(np.all(Wt >= 0.0)) for Wt, _ in net.layers[1:])
 
 
-def _interval_max(net: Network, lo: np.ndarray, hi: np.ndarray) -> float:
+def _interval_max(net: CompiledNetwork, lo: np.ndarray, hi: np.ndarray) -> float:
     """An upper bound on ``max net`` over the box ``[lo, hi]`` by interval arithmetic (sound, loose)."""
-    slope = net.activation.slope
+    slope = net.negative_slope
     a, b = lo.astype(np.float64), hi.astype(np.float64)
-    layers = net.arrays()
+    layers = net.layers
     for j, (Wt, bias) in enumerate(layers):
         pos, neg = np.maximum(Wt, 0.0), np.minimum(Wt, 0.0)
         a, b = pos @ a + neg @ b + bias, pos @ b + neg @ a + bias
@@ -161,7 +162,7 @@ def _interval_max(net: Network, lo: np.ndarray, hi: np.ndarray) -> float:
     return float(b[0])
 
 
-def max_on_box(net: Network, half_widths: np.ndarray) -> float:
+def max_on_box(net: CompiledNetwork, half_widths: np.ndarray) -> float:
     """An upper bound on ``max net(z)`` over ``|z_j| <= half_widths[j]`` (n,), in net's units.
 
     A convex net (``is_convex``) attains its maximum over a box at a vertex (a convex function on a
@@ -185,7 +186,7 @@ class Allowance:
     mps: float
 
 
-def start_allowances(rho: float, weights: np.ndarray, w: Network, half_widths: np.ndarray) -> list[Allowance]:
+def start_allowances(rho: float, weights: np.ndarray, w: CompiledNetwork, half_widths: np.ndarray) -> list[Allowance]:
     """Per vehicle (``weights`` c (N,), ``half_widths`` (N, 2) of each vehicle's box in m and m/s), the
     largest box ``s_i * [-d_i, d_i]`` inside ``{z : c_i W(z) <= rho}`` (others at rest): for a bias-free W,
     ``W(s z) = s W(z)`` (s >= 0), so ``s_i = min(1, (rho / c_i) / max_{[-d_i, d_i]} W)`` with the maximum
@@ -207,27 +208,26 @@ def start_allowances(rho: float, weights: np.ndarray, w: Network, half_widths: n
     return out
 
 
-def linear_gain(controller: ControllerNetwork, half_widths: np.ndarray, rel_tol: float = 1e-9) -> np.ndarray | None:
+def linear_gain(controller: CompiledNetwork, half_widths: np.ndarray, rel_tol: float = 1e-9) -> np.ndarray | None:
     """``K`` (2,) when the controller is ``u = K z`` on the box ``|z| <= half_widths`` (2,) with its clamp
     inactive there, else None.  Exact for a one-layer bias-free net; a deeper one is taken as linear when
     it matches ``K z`` at the box's vertices and 64 seeded points to ``rel_tol`` (a check for the report's
     ceiling figure, not a proof)."""
-    if controller.has_bias or controller.out_features != 1:
+    if controller.has_bias or controller.layers[-1][0].shape[0] != 1:
         return None
     d = np.asarray(half_widths, dtype=np.float64)
-    net = Network(activation=controller.activation, layers=controller.layers)
     if len(controller.layers) == 1:
-        K = controller.layers[0].arrays()[0][0]
+        K = controller.layers[0][0][0]
     else:
-        K = _forward(net, np.diag(d)) / d
+        K = _forward(controller, np.diag(d)) / d
         pts = np.vstack([np.array(list(product(*[(-w, w) for w in d]))),
                          np.random.default_rng(0).uniform(-d, d, size=(64, 2))])
-        err = np.abs(_forward(net, pts) - pts @ K)
+        err = np.abs(_forward(controller, pts) - pts @ K)
         if float(err.max()) > rel_tol * float(np.abs(K) @ d):
             return None
-    bounds = controller.output_bounds
+    clamp = controller.clamp
     peak = float(np.abs(K) @ d)
-    if bounds is not None and not (peak <= bounds.upper[0] and -peak >= bounds.lower[0]):
+    if clamp is not None and not (peak <= clamp.upper[0] and -peak >= clamp.lower[0]):
         return None
     return np.asarray(K, dtype=np.float64)
 
@@ -243,17 +243,13 @@ class CeilingFigures:
     allowance_mps: list[float]
 
 
-def ceiling_figures(cert: Certificate, rho: float) -> CeilingFigures:
-    """``q_star`` of the certificate's controller on the followers' box (vehicle 2's, or vehicle 1's for
-    N = 1) and ``start_allowances`` at ``rho`` for a separable certificate on a box region around 0."""
-    lyap = cert.lyapunov
-    if not isinstance(lyap, SeparableLyapunov):
-        raise ValueError("ceiling figures need a separable V (lyapunov.kind: separable)")
-    lower, upper = cert.region.arrays()
-    N = len(lyap.weights)
-    half = np.minimum(-lower, upper).reshape(N, 2)  # the largest centred box inside each vehicle's box
+def ceiling_figures(problem: SeparableProblem, rho: float) -> CeilingFigures:
+    """``q_star`` of the problem's controller on the followers' box (vehicle 2's, or vehicle 1's for
+    N = 1) and ``start_allowances`` at ``rho`` for a separable problem on a box region around 0."""
+    N = problem.vehicles
+    half = np.minimum(-problem.lower, problem.upper).reshape(N, 2)  # the largest centred box in each vehicle's box
     follower = half[1] if N > 1 else half[0]
-    K = linear_gain(cert.controller, follower)
-    qs = None if K is None else q_star(K, cert.system.dt, cert.eps2)
-    allow = start_allowances(rho, np.asarray(lyap.weights), lyap.network, half)
+    K = linear_gain(problem.controller, follower)
+    qs = None if K is None else q_star(K, problem.dt, problem.eps2)
+    allow = start_allowances(rho, problem.weights, problem.W, half)
     return CeilingFigures(qs, [a.metres for a in allow], [a.mps for a in allow])

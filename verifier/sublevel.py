@@ -1,7 +1,7 @@
 """The sublevel-set claim (issue 22): decrease and invariance on ``S = {x in region : V(x) <= rho}``.
 
 A certificate with ``claim: {kind: "sublevel", rho}`` claims positivity on the whole region (proven by the
-ordinary path, ``verifier.verify``) and, on S,
+ordinary path, ``verifier.monolithic``) and, on S,
 
 * decrease:   ``V(f(x)) <= (1 - eps2) V(x)``      MILP ``max V(f(x)) - (1 - eps2) V(x)`` s.t. ``V(x) <= rho``
 * invariance: ``f(x)`` in the region              2n MILPs ``max f_j(x) - upper_j``, ``max lower_j - f_j(x)``
@@ -17,7 +17,7 @@ is at least V(x), and V(x) itself is attainable, so the row ``V(x) <= rho`` admi
 (and the ``-(1 - eps2) V(x)`` term is exact as before).  The row is added before the controller and
 ``V(f(x))`` are encoded, so the LP bound tightening of those layers uses it (soundly: it is valid on S).
 
-**Verdicts** (the rules of ``verifier.verify``): every MILP is solved in the normalised units
+**Verdicts** (the rules of ``verifier.monolithic``): every MILP is solved in the normalised units
 (``verifier.scaling``; rho is divided by V's unit like V).  A counterexample must lie in S: the solver's
 point is clipped into the box and, where V is bias-free and the point's V exceeds rho by the solver's
 tolerance, pulled along its ray onto the level set; it counts only when its float64 re-evaluation on the
@@ -59,7 +59,7 @@ SAMPLES = 20000
 """Seeded samples of S checked in float64 before the MILPs (and for the region's box fraction)."""
 
 MIN_TOLERANCE = 1e-8
-"""The tightest tolerance (normalised units) the decrease asks of HiGHS (as ``verifier.verify``)."""
+"""The tightest tolerance (normalised units) the decrease asks of HiGHS (as ``verifier.monolithic``)."""
 
 PROVEN = (SolveStatus.OPTIMAL, SolveStatus.CUTOFF)
 
@@ -268,7 +268,7 @@ def sublevel_conditions(problem: Problem, units: Units, options: VerifyOptions,
         h = homogeneous_scale(normal, options.encoding.bounds)
         hole = min(h, start_scale(normal, normal.level, options)) if h > 0.0 else 0.0
     if hole > 0.0 and eps1_proven is not None and eps1_proven > 0.0 and problem.eps2 > 0.0:
-        r = smallest_nonzero_bound(problem)  # the cap of verifier.verify._claim_tolerance, for this hole
+        r = smallest_nonzero_bound(problem)  # the cap of verifier.monolithic_plan.claim_tolerance, for this hole
         cap = 0.5 * options.claim.max_eps_loss * problem.eps2 * hole * eps1_proven * r / units.v_scale
         tol = min(tol, max(cap, MIN_TOLERANCE))
     samples = sample_sublevel(normal)

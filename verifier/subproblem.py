@@ -2,7 +2,7 @@
 
 ``solve_box`` is what every executor runs (a thread here, a Ray worker elsewhere): it builds the MILP,
 solves it with HiGHS, re-evaluates the solver's point in float64 and says what was established.  The
-driver (``verifier.verify``) owns all shared state (best violation, cutoffs, verdicts).
+driver (``verifier.driver``) owns all shared state (best violation, cutoffs, verdicts).
 """
 
 from __future__ import annotations

@@ -14,6 +14,7 @@ from trainer.separable import linear_controller, separable_doc
 from trainer.separable_train import SeparableTrainer
 from verifier.certificate import Certificate
 from verifier.compositional import pair_values
+from verifier.separable_problem import SeparableProblem
 from verifier.string_ceiling import loop_matrices, q_star
 
 DT = 0.1
@@ -68,12 +69,12 @@ def test_pair_condition_is_strict_in_float64(k, eps2):
     null = np.array([-K[1], K[0]]) / np.abs(K).sum()  # K y = 0
     Y = np.vstack([Y, np.outer(np.linspace(-box, box, 501), null), Y[:501]])
     Z = np.vstack([Z, Z[:501], np.zeros((501, 2))])
-    values = pair_values(cert, Y, Z, s.decay)
+    values = pair_values(SeparableProblem.from_certificate(cert), Y, Z, s.decay)
     slack = 1.0 - (1.0 - eps2) * s.mu  # the construction's extra rate, as a fraction of 1 / mu
     bound = -0.5 * slack * s.w(Z) / s.mu - s.sigma * np.abs(Y).sum(axis=1)
     assert np.all(values <= bound + 1e-12 * (s.w(Z) + s.h(Y)) + 1e-15)
     assert np.all(values[np.abs(Y).sum(axis=1) + np.abs(Z).sum(axis=1) > 1e-9] < 0.0)
-    leader = pair_values(cert, None, Z, s.decay)
+    leader = pair_values(SeparableProblem.from_certificate(cert), None, Z, s.decay)
     assert np.all(leader[np.abs(Z).sum(axis=1) > 1e-9] < 0.0)
 
 

@@ -14,9 +14,10 @@ from trainer.config import SeparableConfig, TrainConfig, uniform_box
 from trainer.separable import build, weights_from_decays
 from trainer.separable_train import PROBE_VEHICLES, SeparableTrainer
 from verifier.certificate import Certificate, load_certificate
-from verifier.compositional import pair_values, separable_values
+from verifier.compositional import pair_values
 from verifier.options import VerifyOptions
 from verifier.results import Status
+from verifier.separable_problem import SeparableProblem
 from verifier.verify import verify_certificate
 
 
@@ -58,8 +59,9 @@ def test_trainer_networks_match_the_exported_certificate(tmp_path):
         v_torch = (t.V.w(torch.as_tensor(X.reshape(-1, 2))).numpy().reshape(200, PROBE_VEHICLES) @ c)
         Y, Z = X[:, :2], X[:, 2:4]
         pv = t.pair_values(torch.as_tensor(Y), torch.as_tensor(Z), 0.5).numpy()
-    np.testing.assert_allclose(v_torch, separable_values(cert, X), rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(pv, pair_values(cert, Y, Z, 0.5), rtol=1e-10, atol=1e-13)
+    sp = SeparableProblem.from_certificate(cert)
+    np.testing.assert_allclose(v_torch, sp.V(X), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(pv, pair_values(sp, Y, Z, 0.5), rtol=1e-10, atol=1e-13)
 
 
 def test_separable_run_writes_a_verified_certificate(tmp_path):
@@ -88,15 +90,16 @@ def test_paper_box_pairs_hold_at_small_q_only():
     """On the paper box (clamp +-5 active) the modal start's pair conditions hold at q = 0.02 and fail at
     q = 0.5 for every group: the pair MILPs handle the active clamp."""
     from trainer.separable import PAPER_BOX, linear_controller, modal_start, relative_tolerance, separable_doc
-    from verifier.compositional import Part, plan_parts, solve_part
+    from verifier.compositional import solve_part
+    from verifier.separable_parts import Part
 
     w, h = modal_start((1.2, 8.0), (1.0, 2.0), (0.01, 1.8))
     doc = separable_doc(3, w, h, np.ones(3), linear_controller((1.2, 8.0), 5.0), PAPER_BOX, 1e-3, 0.005)
-    cert = Certificate.model_validate(doc)
-    pairs = [p for p in plan_parts(cert) if p.kind == "pair"]
+    sp = SeparableProblem.from_certificate(Certificate.model_validate(doc))
+    pairs = [p for p in sp.parts if p.kind == "pair"]
     assert [p.vehicles for p in pairs] == [(1,), (2,), (3,)]
     for part in pairs:
         for q, want in ((0.02, Status.VERIFIED), (0.5, Status.VIOLATED)):
-            tol = relative_tolerance(cert, part)  # 1e-6 x the part's scale: within HiGHS's resolution there
-            res = solve_part(cert, Part("pair", part.vehicles, part.pred, part.box, q=q), VerifyOptions(), tol, 60)
+            tol = relative_tolerance(sp, part)  # 1e-6 x the part's scale: within HiGHS's resolution there
+            res = solve_part(sp, Part("pair", part.vehicles, part.pred, part.box, q=q), VerifyOptions(), tol, 60)
             assert res.status is want, (part.vehicles, q, res)

@@ -25,6 +25,7 @@ from trainer.state import STATE_FILE
 from verifier.certificate import Certificate, load_certificate
 from verifier.compositional import pair_values
 from verifier.options import VerifyOptions
+from verifier.separable_problem import SeparableProblem
 from verifier.verify import verify_certificate
 
 TINY = ["--lyapunov-form", "separable", "--vehicles", "5", "--box", "0.3", "--init-gains", "1.2", "8", "--u-max",
@@ -118,8 +119,9 @@ def test_sampled_parts_agree_with_numpy_and_never_contradict_a_milp_proof():
     tol = 1e-9
     assert all(p.value <= tol for p in parts), [(p.name, p.value) for p in parts]
     pair = next(p for p in parts if p.kind == "pair" and p.y is not None)
-    q = next(p.q for p in separable_mod.plan_parts(cert) if p.name == pair.name)
-    assert pair.value == pytest.approx(float(pair_values(cert, pair.y[None], pair.z[None], q)[0]), abs=1e-15)
+    sp = SeparableProblem.from_certificate(cert)
+    q = next(p.q for p in sp.parts if p.name == pair.name)
+    assert pair.value == pytest.approx(float(pair_values(sp, pair.y[None], pair.z[None], q)[0]), abs=1e-15)
     # a failing twin: the supply negated, so h <= 0 and the supply part fails wherever h > 0 did
     bad = json.loads(json.dumps(doc))
     last = bad["lyapunov"]["supply"]["layers"][-1]

@@ -18,22 +18,25 @@ from verifier.certificate import (
     certificate_to_json,
     parse_certificate,
 )
-from verifier.compositional import (
-    claim_violation,
-    expand,
-    pair_values,
-    part_values,
-    plan_parts,
-    separable_values,
-    solve_part,
-)
+from verifier.compositional import pair_values, part_values, solve_part
 from verifier.known_cases import induced_l1, modal_transform, separable_case, separable_document, vehicle_loop
 from verifier.options import VerifyOptions
 from verifier.problem import CompiledNetwork, Problem
 from verifier.results import Status
+from verifier.separable_problem import SeparableProblem, expand
 from verifier.verify import verify_certificate
 
 from .factories import random_layers
+
+
+def _sp(cert: Certificate) -> SeparableProblem:
+    return SeparableProblem.from_certificate(cert)
+
+
+def claim_violation(cert: Certificate, condition: str, X: np.ndarray) -> np.ndarray:
+    """The claim's violation on the dense expansion (an independent evaluation of V)."""
+    return Problem.from_certificate(cert).violation(condition, X)
+
 
 SCHEMA = Path(__file__).resolve().parents[2] / "schema" / "lyapcert-v1.schema.json"
 
@@ -134,8 +137,8 @@ def test_expansion_is_exact(vehicles, rng):
     X = rng.uniform(-1, 1, size=(500, 2 * vehicles))
     mono = expand(cert)
     P = Problem.from_certificate(mono)
-    np.testing.assert_allclose(P.V(X), separable_values(cert, X), rtol=1e-12, atol=1e-12)
-    direct = separable_values(cert, P.f(X)) - (1 - cert.eps2) * separable_values(cert, X)
+    np.testing.assert_allclose(P.V(X), _sp(cert).V(X), rtol=1e-12, atol=1e-12)
+    direct = _sp(cert).V(P.f(X)) - (1 - cert.eps2) * _sp(cert).V(X)
     np.testing.assert_allclose(P.decrease_violation(X), direct, rtol=1e-10, atol=1e-12)
 
 
@@ -148,7 +151,7 @@ def test_decrease_is_the_weighted_sum_of_vehicle_terms(rng):
     for i in range(4):
         Y = None if i == 0 else X[:, 2 * i - 2: 2 * i]
         h_y = 0.0 if Y is None else CompiledNetwork.from_model(cert.lyapunov.supply)(Y)[:, 0]
-        total += c[i] * (pair_values(cert, Y, X[:, 2 * i: 2 * i + 2], 0.0) + h_y)
+        total += c[i] * (pair_values(_sp(cert), Y, X[:, 2 * i: 2 * i + 2], 0.0) + h_y)
     np.testing.assert_allclose(total, claim_violation(cert, "decrease", X), rtol=1e-10, atol=1e-12)
 
 
@@ -157,14 +160,15 @@ def test_part_maxima_bound_sampled_values(seed, rng):
     """Soundness against sampling: every part's proven bound is above its values at random points, and
     its reported worst value is the float64 value at its worst point."""
     cert = _random_separable(seed, 3)
-    for part in plan_parts(cert):
-        res = solve_part(cert, part, VerifyOptions(), 1e-7, 60)
+    sp = _sp(cert)
+    for part in sp.parts:
+        res = solve_part(sp, part, VerifyOptions(), 1e-7, 60)
         lo, hi = part.box if part.pred is None or part.kind != "pair" else (
             np.concatenate([part.pred[0], part.box[0]]), np.concatenate([part.pred[1], part.box[1]]))
         P = rng.uniform(lo, hi, size=(4000, lo.shape[0]))
-        assert part_values(cert, part, P).max() <= res.upper_bound + 1e-9, part.name
+        assert part_values(sp, part, P).max() <= res.upper_bound + 1e-9, part.name
         point = np.concatenate([res.worst_y or [], res.worst_z])
-        assert res.worst_value == pytest.approx(float(part_values(cert, part, point)[0]), abs=1e-12)
+        assert res.worst_value == pytest.approx(float(part_values(sp, part, point)[0]), abs=1e-12)
         assert res.worst_value <= res.upper_bound + 1e-9
 
 
@@ -173,9 +177,9 @@ def test_plan_groups_the_paper_box_into_three_pairs():
     T = modal_transform(0.1, k)
     box = ([-2, -5, -2, -2], [2, 5, 2, 2])
     cert = Certificate.model_validate(separable_document(100, T, T, 0.5 ** np.arange(100), k, box, 1e-3, 0.01))
-    pairs = [p for p in plan_parts(cert) if p.kind == "pair"]
+    pairs = [p for p in _sp(cert).parts if p.kind == "pair"]
     assert [p.vehicles[0] for p in pairs] == [1, 2, 3] and pairs[2].vehicles == tuple(range(3, 101))
-    assert [len([p for p in plan_parts(cert) if p.kind == kind]) for kind in ("supply", "positivity")] == [2, 2]
+    assert [len([p for p in _sp(cert).parts if p.kind == kind]) for kind in ("supply", "positivity")] == [2, 2]
 
 
 # ---- closed-form twins ---------------------------------------------------------------------------------
@@ -190,7 +194,7 @@ def test_twin_closed_form_pair_limit():
     assert case.q_limit == pytest.approx((1 - case.certificate.eps2 - a) / s)
     y, z = case.pair_point[None, :2], case.pair_point[None, 2:]
     expected = (a - (1 - case.certificate.eps2) + case.q * s) * np.abs(P @ z[0]).sum()
-    assert pair_values(case.certificate, y, z, case.q)[0] == pytest.approx(expected, rel=1e-9)
+    assert pair_values(_sp(case.certificate), y, z, case.q)[0] == pytest.approx(expected, rel=1e-9)
     assert expected > 0
 
 
@@ -210,7 +214,7 @@ def test_twins_both_strategies(vehicles, kind):
         holds = case.expected[name]
         rate_rule = holds and m.status is Status.UNKNOWN
         if rate_rule:
-            # the monolithic claim rules (verifier.verify): where positivity fails, a decrease bound proves
+            # the monolithic claim rules (verifier.monolithic): where positivity fails, a decrease bound proves
             # only an additive slack.  (At N = 4 the expanded V is so small on the last vehicle's faces that
             # the face plan cannot keep eps2 within max_eps_loss: the level-set plan proves it relatively.)
             assert kind == "positivity-fails", (name, m)
@@ -225,7 +229,7 @@ def test_twins_both_strategies(vehicles, kind):
             assert c.status is Status.UNKNOWN  # sufficient, not necessary
             failed = [p for p in c.parts if p.status is Status.VIOLATED]
             assert failed and all(p.kind == "pair" for p in failed)
-            ref = pair_values(cert, case.pair_point[None, :2], case.pair_point[None, 2:], case.q)[0]
+            ref = pair_values(_sp(cert), case.pair_point[None, :2], case.pair_point[None, 2:], case.q)[0]
             assert max(p.worst_value for p in failed) >= ref - 1e-12
         else:
             assert c.status is m.status, (name, c)

@@ -13,7 +13,6 @@ from scipy.optimize import linprog
 import verifier.level_set as level_set_mod
 from verifier.certificate import Certificate, certificate_to_json
 from verifier.claims import smallest_nonzero_bound
-from verifier.compositional import expand
 from verifier.known_cases import (
     induced_l1,
     platoon_case,
@@ -27,6 +26,7 @@ from verifier.options import VerifyOptions
 from verifier.problem import Problem
 from verifier.results import Status
 from verifier.scaling import normalised
+from verifier.separable_problem import expand
 from verifier.splitting import homogeneous_scale
 from verifier.verify import verify_certificate
 

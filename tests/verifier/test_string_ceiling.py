@@ -10,6 +10,8 @@ import pytest
 
 from verifier.certificate import Certificate, Network
 from verifier.known_cases import l1_lyapunov_layers
+from verifier.problem import CompiledNetwork
+from verifier.separable_problem import SeparableProblem
 from verifier.string_ceiling import (
     ceiling_figures,
     impulse_sum,
@@ -89,9 +91,10 @@ def test_impulse_sum_remainder_encloses_the_long_sum():
     assert s.partial - 1e-12 <= long <= s.partial + s.tail_bound + 1e-12
 
 
-def _l1_net(T: np.ndarray, slope: float = 0.0) -> Network:
-    return Network.model_validate({"activation": {"kind": "leaky_relu", "negative_slope": slope},
-                                   "layers": l1_lyapunov_layers(T, slope)})
+def _l1_net(T: np.ndarray, slope: float = 0.0) -> CompiledNetwork:
+    net = Network.model_validate({"activation": {"kind": "leaky_relu", "negative_slope": slope},
+                                  "layers": l1_lyapunov_layers(T, slope)})
+    return CompiledNetwork.from_model(net)
 
 
 def test_max_on_box_of_a_convex_w_is_its_vertex_maximum_and_bounds_samples():
@@ -110,7 +113,7 @@ def test_max_on_box_of_a_convex_w_is_its_vertex_maximum_and_bounds_samples():
 
 def test_a_non_convex_w_gets_a_sound_interval_bound():
     layers = [{"weight": [[1.0, 0.0], [0.0, 1.0]], "bias": None}, {"weight": [[1.0, -0.5]], "bias": None}]
-    net = Network.model_validate({"activation": {"kind": "relu"}, "layers": layers})
+    net = CompiledNetwork.from_model(Network.model_validate({"activation": {"kind": "relu"}, "layers": layers}))
     assert not is_convex(net)
     d = np.array([1.0, 1.0])
     Z = np.random.default_rng(1).uniform(-d, d, size=(20_000, 2))
@@ -147,12 +150,16 @@ def _doc(controller: dict, box: float = 0.5) -> dict:
             "eps2": 0.005}
 
 
+def _sp(doc: dict) -> SeparableProblem:
+    return SeparableProblem.from_certificate(Certificate.model_validate(doc))
+
+
 def test_ceiling_figures_of_a_linear_controller_and_of_an_active_clamp():
     linear = {"layers": [{"weight": [[1.2, 8.0]], "bias": None}], "output_bounds": {"lower": [-5.0], "upper": [5.0]}}
-    fig = ceiling_figures(Certificate.model_validate(_doc(linear)), rho=0.1)
+    fig = ceiling_figures(_sp(_doc(linear)), rho=0.1)
     assert fig.q_star == pytest.approx(q_star((1.2, 8.0), DT, 0.005))
     assert len(fig.allowance_m) == 3 and fig.allowance_m[0] < fig.allowance_m[-1]
-    clamped = ceiling_figures(Certificate.model_validate(_doc(linear, box=1.0)), rho=0.1)
+    clamped = ceiling_figures(_sp(_doc(linear, box=1.0)), rho=0.1)
     assert clamped.q_star is None  # |K z| reaches 9.2 > 5 on [-1, 1]^2
 
 
@@ -161,8 +168,8 @@ def test_linear_gain_reads_a_deep_linear_network():
 
     layers = linear_controller_layers(np.array([[0.7, 8.9]]), 0.1)
     doc = _doc({"activation": {"kind": "leaky_relu", "negative_slope": 0.1}, "layers": layers})
-    cert = Certificate.model_validate(doc)
-    np.testing.assert_allclose(linear_gain(cert.controller, np.array([0.5, 0.5])), [0.7, 8.9], rtol=1e-12)
+    K = linear_gain(_sp(doc).controller, np.array([0.5, 0.5]))
+    np.testing.assert_allclose(K, [0.7, 8.9], rtol=1e-12)
     bent = _doc({"activation": {"kind": "relu"}, "layers": [{"weight": [[1.0, 0.0]], "bias": None},
                                                           {"weight": [[1.0]], "bias": None}]})
-    assert linear_gain(Certificate.model_validate(bent).controller, np.array([0.5, 0.5])) is None
+    assert linear_gain(_sp(bent).controller, np.array([0.5, 0.5])) is None
