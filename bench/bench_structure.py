@@ -32,9 +32,10 @@ from verifier.certificate import load_certificate
 from verifier.options import VerifyOptions
 from verifier.verify import verify_certificate
 cert = load_certificate(sys.argv[1])
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 report = verify_certificate(cert, VerifyOptions.of(workers=int(sys.argv[2])))
-print(json.dumps({"wall_s": time.perf_counter() - t0, "report": report.json_data()}))
+wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+print(json.dumps({"wall_s": wall, "cpu_s": cpu, "report": report.json_data()}))
 """
 
 TIMES = re.compile(r"\d+(\.\d+)? s\b|\d+ evaluations")
@@ -51,13 +52,14 @@ def timeless(value: Any) -> Any:
     return value
 
 
-def run_once(checkout: Path, path: Path, workers: int) -> tuple[float, Any]:
-    """One verification of ``path`` with the code of ``checkout``: (wall seconds, report without times)."""
+def run_once(checkout: Path, path: Path, workers: int) -> tuple[float, float, Any]:
+    """One verification of ``path`` with the code of ``checkout``: (wall seconds, CPU seconds of all its
+    threads, report without times)."""
     env = {**os.environ, "PYTHONPATH": str(checkout)}
     out = subprocess.run([sys.executable, "-c", RUN, str(path), str(workers)], cwd=checkout, env=env,
                          capture_output=True, text=True, check=True)
     data = json.loads(out.stdout.strip().splitlines()[-1])
-    return float(data["wall_s"]), timeless(data["report"])
+    return float(data["wall_s"]), float(data["cpu_s"]), timeless(data["report"])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,27 +73,33 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     before, after = args.before.resolve(), args.after.resolve()
     files = [Path(f).resolve() for f in args.files] or sorted((after / "checkpoints").glob("*.json"))
-    rows = ["| certificate | before [s] | after [s] | after / before | same report |", "|---|---|---|---|---|"]
+    rows = ["| certificate | wall before [s] | wall after [s] | ratio | CPU before [s] | CPU after [s] | ratio "
+            "| same report |", "|---|---|---|---|---|---|---|---|"]
     started = time.perf_counter()
     load = os.getloadavg()[0]
     ratios = []
     for path in files:
-        times: dict[str, list[float]] = {"before": [], "after": []}
+        wall: dict[str, list[float]] = {"before": [], "after": []}
+        cpu: dict[str, list[float]] = {"before": [], "after": []}
         reports: dict[str, Any] = {}
         for _ in range(args.repeats):
             for name, checkout in (("before", before), ("after", after)):
-                times[name].append(run_once(checkout, path, args.workers)[0])
+                w, c, _ = run_once(checkout, path, args.workers)
+                wall[name].append(w)
+                cpu[name].append(c)
         for name, checkout in (("before", before), ("after", after)):
-            reports[name] = run_once(checkout, path, 1)[1]
-        b, a = statistics.median(times["before"]), statistics.median(times["after"])
+            reports[name] = run_once(checkout, path, 1)[2]
+        b, a = statistics.median(wall["before"]), statistics.median(wall["after"])
+        cb, ca = statistics.median(cpu["before"]), statistics.median(cpu["after"])
         ratios.append(a / b)
         same = "yes" if reports["before"] == reports["after"] else "**no**"
-        rows.append(f"| `{path.name}` | {b:.1f} | {a:.1f} | {a / b:.2f} | {same} |")
+        rows.append(f"| `{path.name}` | {b:.1f} | {a:.1f} | {a / b:.2f} | {cb:.1f} | {ca:.1f} | {ca / cb:.2f} "
+                    f"| {same} |")
         print(rows[-1], flush=True)
     total = time.perf_counter() - started
     rows.append("")
     rows.append(f"Median of {args.repeats} per checkout, alternating, {args.workers} workers (reports compared from "
-                f"one more run each with 1 worker); median ratio "
+                f"one more run each with 1 worker); median wall ratio "
                 f"{statistics.median(ratios):.2f}; load {load:.1f} at the start; {total:.0f} s in all.")
     print(rows[-1])
     if args.out:
