@@ -19,10 +19,8 @@ Conditioning: the MILP is solved in units where the level set is about 1 in ever
    points of the level set (``BOX_SAFETY`` times their extent), proven by homogeneity: the dual bound of
    ``min V`` on every face of B inside H must exceed rho (then no point of H outside B has ``V <= rho``);
    faces that fail move out.  The face MILPs are solved in units where B is about 1 in every block.
-2. ``scaled_loop``: per scale group (a controller copy's inputs, or a coordinate no copy reads) a power of
-   two ``D_g`` from that box, ``x = D x'``: ``V'(x') = V(D x') / rho``, copy c's controller ``pi(D_c z) /
-   D_c`` (``verifier.scaling._rescaled``, its clamp divided by D_c), ``A' = D^-1 A D``, ``B' = D^-1 B
-   diag(D_copy)``.  Every one of these is exact in binary floating point (powers of two; checked).
+2. ``verifier.level_units.scaled_loop``: the closed loop in the units ``x = D x'``, ``V'(x') = V(D x') /
+   rho``, one power of two ``D_g`` per scale group taken from that box (every weight maps back exactly).
 3. ``build_level_milp``: ``max V'(f'(x')) - (1 - eps2)`` subject to ``V'(x') = 1`` and x' in the scaled box.
 
 Every point the solver returns is re-evaluated in float64 on the (unscaled) problem, the referee.
@@ -42,13 +40,14 @@ import numpy as np
 from verifier.claims import decrease_claim, smallest_nonzero_bound
 from verifier.encoding import Encoder
 from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, HighsSolver, SolveOptions, SolveStatus
+from verifier.level_units import ScaledLoop, block_scales, describe_spread, level_points, scale_groups, scaled_loop
 from verifier.milp import Expr, Milp, MilpBuilder
-from verifier.operators import L1Norm, interval_affine
+from verifier.operators import interval_affine
 from verifier.options import VerifyOptions
 from verifier.problem import CompiledNetwork, Problem
 from verifier.results import ConditionResult, ProvenClaim, Status
-from verifier.scaling import _rescaled, power_of_two
 from verifier.splitting import SplitPlan
+from verifier.subproblem import PROVEN
 
 log = logging.getLogger(__name__)
 
@@ -57,105 +56,14 @@ BOX_SAFETY = 2.0
 FACE_MARGIN = 1e-6
 """A face of the candidate box counts when its proven min of V' = V / level is > 1 + this (HiGHS's
 tolerances are 1e-9 in these units)."""
-BOX_SAMPLES = 2048
-"""Sampled points of ``{V = rho}`` (axis directions and seeded uniform directions in H)."""
 MAX_REFINEMENTS = 8
 """Rounds of the outer box at most (each moves the failed faces out by ``BOX_SAFETY``)."""
-MIN_RELATIVE = 1e-8
-"""The tightest relative bound asked of HiGHS (ten times its mip_abs_gap, in units where V is about 1)."""
-PROVEN = (SolveStatus.OPTIMAL, SolveStatus.CUTOFF)
 
 
 def power_of_two_below(value: float) -> float:
     """The largest power of two ``<= value`` (value > 0, finite)."""
     m, e = math.frexp(value)  # value = m 2^e, 0.5 <= m < 1
     return math.ldexp(1.0, e - 1)
-
-
-def scale_groups(problem: Problem) -> list[np.ndarray]:
-    """State indices sharing one scale: each controller copy's inputs (when the copies read disjoint
-    coordinates), and each coordinate no copy reads on its own; one group of all coordinates otherwise."""
-    n = problem.state_dim
-    seen = np.zeros(n, dtype=int)
-    for idx in problem.inputs:
-        seen[idx] += 1
-    if np.any(seen > 1):
-        return [np.arange(n)]
-    return [np.asarray(idx) for idx in problem.inputs] + [np.array([j]) for j in np.flatnonzero(seen == 0)]
-
-
-def _scales(groups: list[np.ndarray], extent: np.ndarray) -> np.ndarray:
-    """Per coordinate, the power of two nearest the group's largest extent (shape ``(n,)``)."""
-    D = np.ones(extent.shape[0])
-    for g in groups:
-        m = float(np.max(extent[g]))
-        D[g] = power_of_two(m) if m > 0.0 else 1.0
-    return D
-
-
-def level_points(problem: Problem, lower: np.ndarray, upper: np.ndarray, level: float,
-                 inside: bool = True) -> np.ndarray:
-    """Points ``y = level d / V(d)`` of ``{V = level}`` for the axis directions of ``[lower, upper]`` and
-    ``BOX_SAMPLES`` seeded uniform directions in it (``inside``: only those inside the box): shape ``(k, n)``."""
-    n = lower.shape[0]
-    axis = np.vstack([np.diag(upper), np.diag(lower)])
-    rng = np.random.default_rng(0)
-    d = np.vstack([axis, rng.uniform(lower, upper, size=(BOX_SAMPLES, n))])
-    d = d[np.abs(d).sum(axis=1) > 0.0]
-    v = problem.V(d)
-    d, v = d[v > 0.0], v[v > 0.0]
-    y = d * (level / v)[:, None]
-    return y[np.all((y >= lower) & (y <= upper), axis=1)] if inside else y
-
-
-@dataclass(frozen=True)
-class ScaledLoop:
-    """The closed loop in the units ``x = D x'``, ``V = level V'`` (all exact): ``lyapunov`` is V',
-    ``controllers[c]`` copy c's ``pi(D_c z) / D_c``; ``A`` (n, n), ``B`` (n, m_total); ``lower``/``upper``
-    (n,): the scaled box."""
-
-    lyapunov: CompiledNetwork
-    controllers: tuple[CompiledNetwork, ...]
-    A: np.ndarray
-    B: np.ndarray
-    inputs: tuple[np.ndarray, ...]
-    lower: np.ndarray
-    upper: np.ndarray
-    eps2: float
-    D: np.ndarray
-    level: float
-
-
-def _exact_div(a: np.ndarray, b: np.ndarray, what: str) -> np.ndarray:
-    out = a / b
-    if not np.array_equal(out * b, a) or not np.all(np.isfinite(out)):
-        raise ValueError(f"the level-set units are not exact for {what}")
-    return out
-
-
-def scaled_loop(problem: Problem, lower: np.ndarray, upper: np.ndarray, D: np.ndarray, level: float,
-                samples: np.ndarray | None = None) -> ScaledLoop:
-    """``problem`` on the box ``[lower, upper]`` in the units ``x = D x'``, ``V = level V'`` (module doc,
-    step 2); every hidden neuron rescaled to about 1 on the scaled box's axis points and ``samples``
-    (scaled points, shape ``(k, n)``).  Raises ``ValueError`` where a weight would not map back exactly."""
-    lo, hi = _exact_div(lower, D, "the box"), _exact_div(upper, D, "the box")
-    rng = np.random.default_rng(1)
-    Y = np.vstack([np.diag(hi), np.diag(lo), rng.uniform(lo, hi, size=(512, lo.shape[0])),
-                   *([] if samples is None else [samples])])
-    V = _rescaled(problem.lyapunov, D, level, Y)
-    d_copy = [float(D[idx][0]) for idx in problem.inputs]
-    if any(not np.all(D[idx] == d) for d, idx in zip(d_copy, problem.inputs, strict=True)):
-        raise ValueError("a controller copy's inputs need one scale")
-    ctrls = tuple(_rescaled(problem.controller, d, d, Y[:, idx])
-                  for d, idx in zip(d_copy, problem.inputs, strict=True))
-    m = problem.controller.layers[-1][0].shape[0]
-    Du = np.repeat(np.asarray(d_copy), m)
-    A = _exact_div(problem.A * D[None, :], D[:, None], "A")
-    B = _exact_div(problem.B * Du[None, :], D[:, None], "B")
-    if not (np.array_equal(A * D[:, None] / D[None, :], problem.A)
-            and np.array_equal(B * D[:, None] / Du[None, :], problem.B)):
-        raise ValueError("the level-set units are not exact for A, B")
-    return ScaledLoop(V, ctrls, A, B, problem.inputs, lo, hi, problem.eps2, D, level)
 
 
 def _min_v_milp(V: CompiledNetwork, lo: np.ndarray, hi: np.ndarray, options: VerifyOptions,
@@ -189,7 +97,7 @@ def outer_box(problem: Problem, lower: np.ndarray, upper: np.ndarray, level: flo
     solver = HighsSolver(options.execution.verbose)
     notes: list[str] = []
     for round_ in range(MAX_REFINEMENTS):
-        D = _scales(groups, np.maximum(np.maximum(-box_lo, box_hi), tiny))
+        D = block_scales(groups, np.maximum(np.maximum(-box_lo, box_hi), tiny))
         loop = scaled_loop(problem, box_lo, box_hi, D, level, np.clip(pts, box_lo, box_hi) / D)
         milp = _min_v_milp(loop.lyapunov, loop.lower, loop.upper, options, deadline)
         failed: list[tuple[int, float]] = []
@@ -286,7 +194,7 @@ def prove_level_set(problem: Problem, hole_scale: float, level: float, options: 
     exact (the caller then reports ``unknown``)."""
     H_lo, H_hi = hole_scale * problem.lower, hole_scale * problem.upper
     box_lo, box_hi, notes = outer_box(problem, H_lo, H_hi, level, options, deadline)
-    D = _scales(scale_groups(problem), np.maximum(np.maximum(-box_lo, box_hi), np.finfo(float).tiny))
+    D = block_scales(scale_groups(problem), np.maximum(np.maximum(-box_lo, box_hi), np.finfo(float).tiny))
     loop = scaled_loop(problem, box_lo, box_hi, D, level)
     milp = build_level_milp(loop, options, deadline)
     prove = options.claim.mode == "prove"
@@ -348,166 +256,6 @@ def level_set_claim(problem: Problem, relative_bound: float, hole_scale: float, 
     )
 
 
-# ---- positivity in the same units: faces of a block box ---------------------------------------------------
-
-@dataclass(frozen=True)
-class BlockBoxOutcome:
-    """The block-box positivity plan's answer (problem units): ``delta``: eps1 may be lowered by this
-    (rounded up; None: not proven); ``point``/``violation``: the worst float64 point found, moved into the
-    region along its ray (None: none); ``scales``: B's half-widths D; ``proven``: every face proven."""
-
-    delta: float | None
-    point: np.ndarray | None
-    violation: float | None
-    proven: bool
-    scales: np.ndarray
-    nodes: int
-    binaries: int
-    faces: int
-    notes: tuple[str, ...]
-
-
-def _into_region(problem: Problem, y: np.ndarray) -> np.ndarray:
-    """``t y`` with the largest t > 0 keeping it in the region (a box around 0), clipped into it."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(y > 0, problem.upper / y, np.where(y < 0, problem.lower / y, np.inf))
-    t_min = float(np.min(t))
-    return np.clip(y * t_min if np.isfinite(t_min) else y, problem.lower, problem.upper)
-
-
-def prove_positivity_block_box(problem: Problem, options: VerifyOptions, loss: float,
-                               deadline: float | None = None) -> BlockBoxOutcome:
-    """Positivity ``V >= eps1 ||x||_1`` on the region (V bias-free, region around 0) from the faces of a
-    block box ``B``: per scale group a power-of-two half-width ``D_g``, the extent of sampled points of
-    ``{V = 1}`` (on the region's side of 0 in every coordinate; B may reach past the region).  Every x of
-    the region but 0 is ``t y``, t > 0, y on a face ``x_j = +-D_j`` of B, where ``||y||_1 >= D_j``; so
-    ``eps1 ||y||_1 - V(y) <= u_j`` on that face gives ``V(x) >= (eps1 - max_j u_j / D_j) ||x||_1`` (both
-    sides positively homogeneous).  Each face MILP is solved in units ``x = D x'`` (``scaled_loop``) with
-    its cutoff at 0 and its target ``loss eps1 D_j``, so the loss is relative to eps1 on every face,
-    whatever V's spread."""
-    groups = scale_groups(problem)
-    pts = level_points(problem, problem.lower, problem.upper, 1.0, inside=False)  # B may reach past the region
-    if not pts.size:
-        raise ValueError("no sampled direction with V > 0")
-    D = _scales(groups, np.maximum(np.abs(pts).max(axis=0), np.finfo(float).tiny))
-    lo_b = np.where(problem.lower < 0.0, -D, 0.0)
-    hi_b = np.where(problem.upper > 0.0, D, 0.0)
-    loop = scaled_loop(problem, lo_b, hi_b, D, 1.0, np.clip(pts / D, lo_b / D, hi_b / D))
-    lo, hi = loop.lower, loop.upper
-    builder = MilpBuilder()
-    enc = Encoder(builder, options.encoding.bounds, options.encoding.reductions, deadline=deadline)
-    x = builder.add_vars(lo, hi)
-    V = loop.lyapunov
-    Vx, _ = enc.network(V.layers, V.negative_slope, x, lo, hi, "lyapunov(x)", -1.0)
-    norm = Expr.constant(np.zeros(1))
-    for k in range(problem.state_dim):  # ||D x'||_1 = sum_k D_k |x'_k|, each |x'_k| on its own unit scale
-        ak = L1Norm.encode(builder, x.rows(np.array([k])), lo[k: k + 1], hi[k: k + 1], enc.stats)
-        norm = norm + ak.scale(problem.eps1 * D[k])
-    milp = builder.build(norm + Vx.scale(-1.0))
-    solver = HighsSolver(options.execution.verbose)
-    delta, proven, nodes, faces = 0.0, True, 0, 0
-    best_v, best_p = -np.inf, None
-    failed: list[tuple[int, str]] = []  # (coordinate, why) of every face not proven
-    for j in range(problem.state_dim):
-        for b in (lo[j], hi[j]):
-            if b == 0.0:
-                continue
-            faces += 1
-            if deadline is not None and time.perf_counter() >= deadline:
-                proven = False
-                failed.append((j, "time limit reached"))
-                continue
-            col_lo, col_hi = milp.col_lower.copy(), milp.col_upper.copy()
-            col_lo[j] = col_hi[j] = b
-            target = max(loss * problem.eps1 * D[j], MIN_RELATIVE)
-            left = None if deadline is None else max(deadline - time.perf_counter(), 1e-3)
-            res = solver.solve(dataclasses.replace(milp, col_lower=col_lo, col_upper=col_hi),
-                               SolveOptions(cutoff=0.0, target=target, time_limit_s=left,
-                                            threads=options.execution.threads))
-            nodes += res.nodes
-            if res.solution is not None:
-                p = _into_region(problem, np.clip(res.solution[: problem.state_dim], lo, hi) * D)
-                v = float(problem.violation("positivity", p)[0])
-                if v > best_v:
-                    best_v, best_p = v, p
-            if res.status not in PROVEN or res.upper_bound is None:
-                proven = False
-                failed.append((j, "time limit reached" if res.status.value == "time_limit" else res.status.value))
-                continue
-            if res.upper_bound > target and not best_v > 0.0:
-                proven = False
-            if res.upper_bound > 0.0:
-                delta = max(delta, math.nextafter(res.upper_bound / D[j], math.inf))
-            if best_v > 0.0 and options.claim.mode == "prove":
-                break
-    return BlockBoxOutcome(delta if proven else None, best_p, None if best_p is None else best_v, proven, D,
-                           nodes, milp.num_binaries, faces, _face_notes(failed, faces))
-
-
-def _face_notes(failed: list[tuple[int, str]], faces: int) -> tuple[str, ...]:
-    """One short note per reason the faces in ``failed`` ((coordinate, why), 0-based coordinates) were
-    not proven, e.g. ``time limit reached on 170 of 400 faces (of x_29 to x_199)``: a count and a range,
-    whatever N (a note per face made a 12,664-character message at N = 100)."""
-    notes = []
-    for why in dict.fromkeys(w for _, w in failed):
-        js = [j for j, w in failed if w == why]
-        where = f"x_{js[0]}" if min(js) == max(js) else f"x_{min(js)} to x_{max(js)}"
-        notes.append(f"{why} on {len(js)} of {faces} faces (of {where})")
-    return tuple(notes)
-
-
-def _spread(scales: np.ndarray) -> str:
-    """The block box's half-widths, unit-free: their number and the ratio of the largest to the smallest."""
-    distinct = sorted(set(scales.tolist()))
-    if len(distinct) == 1:
-        return "one half-width for every coordinate"
-    return f"{len(distinct)} half-widths, the largest {distinct[-1] / distinct[0]:.3g} times the smallest"
-
-
-def positivity_result(problem: Problem, options: VerifyOptions, started: float) -> tuple[ConditionResult, float | None]:
-    """Positivity by the block-box plan as a result in ``problem``'s units (normalised), and the delta that
-    lowers eps1 (None: not proven).  Verified needs every face proven within ``loss eps1 D_j``, i.e.
-    ``delta <= loss eps1``, with ``loss`` half of ``max_eps_loss`` (the claim's rounding stays inside)."""
-    claim = options.claim
-    loss = 0.5 * claim.max_eps_loss
-    deadline = None if options.search.time_limit_s is None else started + options.search.time_limit_s
-    l1_max = float(np.maximum(-problem.lower, problem.upper).sum())
-    common = dict(mode=claim.mode, bounds=options.encoding.bounds, tolerance=loss * problem.eps1 * l1_max)
-    try:
-        out = prove_positivity_block_box(problem, options, loss, deadline)
-    except ValueError as exc:
-        return ConditionResult(status=Status.UNKNOWN, solve_time_s=time.perf_counter() - started,
-                               message=f"block-box plan not applicable: {exc}", **common), None
-    violated = out.violation is not None and out.violation > 0.0
-    done = not violated and out.proven and out.delta is not None and out.delta <= loss * problem.eps1
-    status = Status.VIOLATED if violated else (Status.VERIFIED if done else Status.UNKNOWN)
-    desc = (f"block-box plan: the faces of a box around the level set V = 1 ({_spread(out.scales)}; "
-            f"{out.faces} face MILPs, cutoff 0, each within {loss:g} eps1 x its half-width, in units where V is "
-            f"about 1 on every face; HiGHS mip_abs_gap 1e-09, feasibility tolerance 1e-09)")
-    head = {Status.VIOLATED: "a counterexample (not proven worst)", Status.VERIFIED: "proven"}.get(
-        status, "; ".join(out.notes) or "not proven within the tolerance")
-    point = None if out.point is None else [float(v) for v in out.point]
-    return ConditionResult(
-        status=status, solve_time_s=time.perf_counter() - started, binaries=out.binaries, nodes=out.nodes,
-        subproblems=out.faces, max_violation=out.violation,
-        upper_bound=None if out.delta is None else out.delta * l1_max,
-        counterexample=point if violated else None, worst_point=None if violated else point,
-        ran_out="time_limit" if status is Status.UNKNOWN and any("time limit" in n for n in out.notes) else None,
-        message=f"{head}; {desc}", **common), out.delta
-
-
-def block_box_claim(problem: Problem, delta: float, slack: float) -> ProvenClaim:
-    """The positivity claim proven by the block-box plan: eps1 lowered by ``delta`` (V's units per unit of
-    ``||x||_1``, rounded up); as stated when ``delta`` is 0.  ``slack``: the additive bound (V's units)."""
-    eps1 = problem.eps1
-    if delta == 0.0:
-        return ProvenClaim(statement=f"V(x) >= {eps1:.6g} ||x||_1 on the region, as stated (block-box plan)",
-                           eps=eps1, delta=0.0, slack=0.0, as_stated=True)
-    eps = math.nextafter(eps1 - delta, -math.inf)
-    return ProvenClaim(statement=(f"V(x) >= {eps:.6g} ||x||_1 on the region (eps1 {eps1:.6g} lowered by {delta:.3g}: "
-                                  "the block-box plan's face bounds over the faces' half-widths)"),
-                       eps=eps, delta=delta, slack=max(slack, 0.0), as_stated=False)
-
 
 class OutsideSolve(Protocol):
     """What the plan on the region outside the hole established (``verifier.verify.Driver``): per solved box
@@ -563,7 +311,7 @@ def level_set_result(original: Problem, problem: Problem, x_scale: float, v_scal
         f"level-set plan on {{V = {level * v_scale:.3g}}} inside the homogeneous hole {plan.scale:.4g} * region: "
         f"relative bound {_fmt(out.upper_bound)} <= {rel_tol:g} needed (HiGHS mip_abs_gap {MIP_ABS_GAP:g}, "
         f"feasibility tolerance {MIP_FEASIBILITY_TOL:g}, in units where the level set is about 1 in every block; "
-        f"outer box: {_spread(out.scales)}, {out.binaries} binaries, {out.nodes} nodes)"]
+        f"outer box: {describe_spread(out.scales)}, {out.binaries} binaries, {out.nodes} nodes)"]
     if has_outside:
         parts.append(f"outside the hole, {plan.kind} ({plan.reason}): bound {_fmt(out_ub)} <= {claim.tolerance:g} "
                      f"x V's scale {v_scale:g} needed")

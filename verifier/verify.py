@@ -30,13 +30,14 @@ from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 import numpy as np
 
 from verifier.attack import AttackResult, attack, polish
+from verifier.block_box import block_box_claim, positivity_result
 from verifier.certificate import Certificate, SeparableLyapunov
 from verifier.claim_stage import settle
 from verifier.claims import MIN_TOLERANCE, decrease_claim, positivity_claim, smallest_nonzero_bound
 from verifier.compositional import expand
 from verifier.compositional_verify import verify_compositional
 from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, ProgressHook
-from verifier.level_set import block_box_claim, level_set_claim, level_set_result, positivity_result
+from verifier.level_set import level_set_claim, level_set_result
 from verifier.options import CONDITIONS, Condition, ProgressCallback, VerifyOptions
 from verifier.problem import Problem
 from verifier.ray_executor import run_ray

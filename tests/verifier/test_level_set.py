@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
+import verifier.block_box as block_box_mod
 import verifier.level_set as level_set_mod
 from verifier.certificate import Certificate, certificate_to_json
 from verifier.claims import smallest_nonzero_bound
@@ -21,7 +22,8 @@ from verifier.known_cases import (
     platoon_lyapunov_transform,
     separable_case,
 )
-from verifier.level_set import outer_box, power_of_two_below, scale_groups
+from verifier.level_set import outer_box, power_of_two_below
+from verifier.level_units import describe_spread, scale_groups
 from verifier.linear import PAPER_GAINS
 from verifier.options import VerifyOptions
 from verifier.problem import Problem
@@ -232,7 +234,7 @@ def test_outside_the_hole_is_still_proven(monkeypatch, fraction):
 def test_face_notes_stay_short_whatever_the_number_of_faces():
     """Issue 21 item 7: a note per face made a 12,664-character message at N = 100 (200 coordinates)."""
     failed = [(j, "time limit reached") for j in range(29, 200) for _ in range(2)] + [(3, "infeasible")]
-    notes = level_set_mod._face_notes(failed, 400)
+    notes = block_box_mod._face_notes(failed, 400)
     assert notes == ("time limit reached on 342 of 400 faces (of x_29 to x_199)",
                      "infeasible on 1 of 400 faces (of x_3)")
     assert all("=" not in n for n in notes)  # no face coordinates: they are in the solver's units
@@ -240,6 +242,6 @@ def test_face_notes_stay_short_whatever_the_number_of_faces():
 
 def test_block_box_scales_are_described_without_units():
     scales = 4.0 * 2.0 ** np.repeat(np.arange(24), 8)
-    text = level_set_mod._spread(scales)
+    text = describe_spread(scales)
     assert text == "24 half-widths, the largest 8.39e+06 times the smallest" and len(text) < 80
-    assert level_set_mod._spread(np.full(6, 0.5)) == "one half-width for every coordinate"
+    assert describe_spread(np.full(6, 0.5)) == "one half-width for every coordinate"
