@@ -19,7 +19,7 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from verifier.certificate import format_location
+from verifier.certificate_io import format_location
 
 log = logging.getLogger(__name__)
 

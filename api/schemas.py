@@ -2,7 +2,7 @@
 
 A ``/verify`` or ``/jobs`` body is a ``lyapcert/v1`` certificate plus four optional keys: ``conditions``,
 ``mode``, ``time_limit_s`` and ``strategy``.  ``parse_verify_body`` pops those, validates them, hands the
-rest to ``verifier.certificate.parse_certificate`` and applies the server's caps, counted from the layer
+rest to ``verifier.certificate_io.parse_certificate`` and applies the server's caps, counted from the layer
 shapes of the validated models (``neuron_count``: nothing is expanded or built), so every complaint names
 its field.  ``VerifyRequest`` exists only to document the body in the OpenAPI schema.
 """
@@ -21,16 +21,9 @@ from api.errors import ApiError
 from api.settings import Settings
 from api.store import JobRecord, JobStatus
 from api.tasks import ErrorCode, TaskSpec, compress_certificate
-from verifier.certificate import (
-    MAX_METADATA_DEPTH,
-    Certificate,
-    CertificateError,
-    Layer,
-    PlatoonSystem,
-    SeparableLyapunov,
-    errors_from_validation,
-    parse_certificate,
-)
+from verifier.certificate import Certificate, Layer, PlatoonSystem, SeparableLyapunov
+from verifier.certificate_io import CertificateError, errors_from_validation, parse_certificate
+from verifier.certificate_limits import MAX_METADATA_DEPTH
 from verifier.options import CONDITIONS, Condition, Mode, Strategy
 from verifier.results import Progress, VerificationReport
 

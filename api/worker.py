@@ -28,7 +28,7 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from api.tasks import TaskError, TaskSpec
-from verifier.certificate import CertificateError, parse_certificate
+from verifier.certificate_io import CertificateError, parse_certificate
 from verifier.ray_executor import ExecutionError
 from verifier.results import Progress, VerificationReport
 

@@ -46,7 +46,7 @@ from typing import Any
 import httpx
 
 from api.testing import ServerProcess, serve
-from verifier.certificate import parse_certificate
+from verifier.certificate_io import parse_certificate
 from verifier.known_cases import platoon_case
 from verifier.options import VerifyOptions
 

@@ -27,7 +27,8 @@ import time
 from importlib.metadata import version
 from pathlib import Path
 
-from verifier.certificate import Certificate, load_certificate
+from verifier.certificate import Certificate
+from verifier.certificate_io import load_certificate
 from verifier.known_cases import platoon_case
 from verifier.options import VerifyOptions
 from verifier.results import Progress

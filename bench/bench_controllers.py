@@ -38,13 +38,8 @@ from platoon.evaluate import run_study  # noqa: E402
 from platoon.profiles import RampProfile  # noqa: E402
 from platoon.scenarios import get_scenario  # noqa: E402
 from trainer.guide import GuideConfig, leader_velocities  # noqa: E402
-from verifier.certificate import (  # noqa: E402
-    Certificate,
-    Network,
-    PlatoonSystem,
-    Region,
-    certificate_to_json,
-)
+from verifier.certificate import Certificate, Network, PlatoonSystem, Region  # noqa: E402
+from verifier.certificate_io import certificate_to_json  # noqa: E402
 
 log = logging.getLogger("bench_controllers")
 

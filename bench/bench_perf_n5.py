@@ -63,7 +63,7 @@ def sub_problems(limit: float) -> list[dict]:
     """This tree's slabs (the slab plan around the hole) and clamp pieces, one thread each."""
     import numpy as np
 
-    from verifier.certificate import load_certificate
+    from verifier.certificate_io import load_certificate
     from verifier.options import VerifyOptions
     from verifier.problem import Problem
     from verifier.scaling import normalised

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from verifier.certificate import load_certificate
+from verifier.certificate_io import load_certificate
 from verifier.options import VerifyOptions
 from verifier.problem import Problem
 from verifier.verify import verify_certificate

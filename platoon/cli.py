@@ -121,7 +121,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from platoon.controllers.registry import ControllerSpecError, build_controllers, parse_specs
     from platoon.evaluate import run_study, write_outputs
     from platoon.scenarios import UnknownScenarioError, get_scenario
-    from verifier.certificate import CertificateError
+    from verifier.certificate_io import CertificateError
 
     try:
         scenario = get_scenario(args.scenario).with_overrides(

@@ -21,7 +21,8 @@ from trainer.config import TrainConfig
 from trainer.export import to_certificate
 from trainer.models import Networks
 from trainer.oracle import VerifierAnswer
-from verifier.certificate import Certificate, certificate_to_json
+from verifier.certificate import Certificate
+from verifier.certificate_io import certificate_to_json
 
 CHECKPOINT_FILE = "checkpoint.json"
 UNVERIFIED_FILE = "checkpoint.unverified.json"

@@ -43,7 +43,8 @@ from pathlib import Path
 import numpy as np
 
 from trainer.separable import box_from_flags, certified_decay, linear_controller, separable_doc
-from verifier.certificate import Certificate, certificate_to_json
+from verifier.certificate import Certificate
+from verifier.certificate_io import certificate_to_json
 from verifier.compositional import plan_parts
 from verifier.known_cases import l1_lyapunov_layers
 from verifier.options import VerifyOptions

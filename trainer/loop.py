@@ -40,7 +40,8 @@ from trainer.oracle import Oracle, VerifierAnswer, await_verifier
 from trainer.outcome import EpisodeCheck
 from trainer.sampling import SampledCheck, sampled_check
 from trainer.state import TrainState, load_state, save_state
-from verifier.certificate import Certificate, certificate_to_json
+from verifier.certificate import Certificate
+from verifier.certificate_io import certificate_to_json
 
 log = logging.getLogger(__name__)
 

@@ -19,7 +19,7 @@ from torch import nn
 
 from trainer.config import TrainConfig
 from trainer.linear_init import controller_layers, l1_lyapunov, lyapunov_layers
-from verifier.certificate import load_certificate
+from verifier.certificate_io import load_certificate
 
 log = logging.getLogger(__name__)
 

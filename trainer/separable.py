@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from trainer.sampling import on_faces, uniform
-from verifier.certificate import Certificate, certificate_to_json
+from verifier.certificate import Certificate
+from verifier.certificate_io import certificate_to_json
 from verifier.compositional import Part, pair_values, part_scale, plan_parts, separable, solve_part
 from verifier.known_cases import l1_lyapunov_layers, modal_transform
 from verifier.options import VerifyOptions

@@ -65,7 +65,8 @@ from trainer.separable import (
 )
 from trainer.separable_state import FORM, load_separable_state
 from trainer.state import STATE_FILE, save_state
-from verifier.certificate import Certificate, certificate_to_json
+from verifier.certificate import Certificate
+from verifier.certificate_io import certificate_to_json
 from verifier.compositional import plan_parts
 from verifier.known_cases import modal_transform
 from verifier.options import VerifyOptions

@@ -34,7 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from verifier.certificate import Certificate, certificate_to_json, parse_certificate
+from verifier.certificate import Certificate
+from verifier.certificate_io import certificate_to_json, parse_certificate
 from verifier.linear import platoon_matrices
 from verifier.options import VerifyOptions
 from verifier.polyhedral import max_abs, max_abs_network

@@ -10,8 +10,9 @@ with ``f(x) = A x + B u(x)`` (paper eq. 5 for the platoon).  V is one of two kin
 ``R^n -> R`` (``kind`` absent or ``"network"``, the default), or, for a platoon, a separable
 ``V(x) = sum_i c_i W(x_i)`` (``kind: "separable"``) with a shared per-vehicle network W, positive weights
 ``c_1..c_N`` and a supply network h, the witness of the compositional proof (``verifier.compositional``).
-These models are imported by the verifier, the API and the trainer alike;
-``Certificate.model_json_schema()`` is the published JSON Schema.
+These models are imported by the verifier, the API and the trainer alike.  Reading and writing them, the
+published JSON Schema and the errors that name the field are in ``verifier.certificate_io``; the limits on
+their numbers, which the validators here check, in ``verifier.certificate_limits``.
 
 Layout conventions (PyTorch's): a layer's ``weight`` is ``[out][in]``; a missing or null ``bias`` is zero;
 a network applies its activation after every layer but the last.
@@ -20,68 +21,16 @@ a network applies its activation after every layer but the last.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import (
-    BaseModel,
-    ConfigDict,
-    Discriminator,
-    Field,
-    Tag,
-    ValidationError,
-    field_validator,
-    model_validator,
-)
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_validator, model_validator
+
+from verifier.certificate_limits import MAX_METADATA_DEPTH, interval_error, json_depth, magnitude_error
 
 FORMAT = "lyapcert/v1"
 
-MAX_METADATA_DEPTH = 32
-
-MAX_MAGNITUDE = 1e12
-"""The largest absolute value a certificate's numbers may take (weights, biases, A, B, the region, the
-controller's output bounds, eps1)."""
-
-MAX_INTERVAL_BOUND = 1e15
-"""The largest interval bound a network's pre-activations may reach over the region.  The MILP's big-M
-bounds are these interval bounds; HiGHS treats 1e20 as infinite and its tolerances stop meaning anything
-well before, so a claim past this could not be decided soundly.  Together with ``MAX_MAGNITUDE`` this
-leaves room for V in any units from 1e-8 to 1e8 (the claims are homogeneous in V and eps1)."""
-
-
-def _too_large(value: Any, path: str) -> tuple[str, float] | None:
-    """The path and value of the largest number in ``value`` (a number or rectangular nested lists) when
-    it exceeds ``MAX_MAGNITUDE`` in absolute value, else None."""
-    array = np.asarray(value, dtype=np.float64)
-    if array.size == 0:
-        return None
-    index = np.unravel_index(int(np.argmax(np.abs(array))), array.shape)
-    if not abs(float(array[index])) > MAX_MAGNITUDE:
-        return None
-    return path + "".join(f"[{int(i)}]" for i in index), float(array[index])
-
-
-def _depth(value: Any, level: int = 0) -> int:
-    """Nesting depth of a JSON value (stops counting past the limit)."""
-    if level > MAX_METADATA_DEPTH:
-        return level
-    if isinstance(value, dict):
-        return max((_depth(v, level + 1) for v in value.values()), default=level + 1)
-    if isinstance(value, list):
-        return max((_depth(v, level + 1) for v in value), default=level + 1)
-    return level
-
-
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
-
-
-class CertificateError(ValueError):
-    """A certificate document that cannot be used; ``errors`` lists ``(field path, message)`` pairs."""
-
-    def __init__(self, errors: list[tuple[str, str]]):
-        self.errors = errors
-        super().__init__("; ".join(f"{loc}: {msg}" if loc else msg for loc, msg in errors))
 
 
 class Activation(BaseModel):
@@ -363,7 +312,7 @@ class Certificate(BaseModel):
     @classmethod
     def _metadata_json(cls, v: dict[str, Any] | None) -> dict[str, Any] | None:
         if v is not None:
-            if _depth(v) > MAX_METADATA_DEPTH:
+            if json_depth(v) > MAX_METADATA_DEPTH:
                 raise ValueError(f"nested deeper than {MAX_METADATA_DEPTH} levels")
             try:
                 json.dumps(v, allow_nan=False)
@@ -432,116 +381,14 @@ class Certificate(BaseModel):
             bounds = self.controller.output_bounds
             numbers += [(bounds.lower, "controller.output_bounds.lower"),
                         (bounds.upper, "controller.output_bounds.upper")]
-        for value, path in numbers:
-            found = None if value is None else _too_large(value, path)
-            if found is not None:
-                raise ValueError(f"{found[0]}: |{found[1]:g}| exceeds {MAX_MAGNITUDE:g}, the largest magnitude "
-                                 "the verifier can solve soundly (rescale the state or the networks)")
         lower, upper = self.region.arrays()
         radius = float(np.max(np.maximum(np.abs(lower), np.abs(upper))))
-        for name, net in nets:
-            bound = np.full(net.in_features, radius)
-            for k, (W, b) in enumerate(net.arrays()):
-                bound = np.abs(W) @ bound + np.abs(b)  # |leaky_relu(z)| <= |z|, so this bounds every layer
-                if not float(np.max(bound)) <= MAX_INTERVAL_BOUND:
-                    raise ValueError(
-                        f"{name}.layers[{k}].weight: its outputs reach {float(np.max(bound)):.3g} in interval "
-                        f"arithmetic over the region, above {MAX_INTERVAL_BOUND:g}, the largest the verifier "
-                        "can solve soundly (rescale the state or the networks)")
+        error = magnitude_error(numbers) or interval_error([(name, net.arrays()) for name, net in nets], radius)
+        if error is not None:
+            raise ValueError(error)
         return self
 
     @property
     def state_dim(self) -> int:
         """n: 2N for a platoon, the size of A for a linear system."""
         return self.system.state_dim
-
-
-TAGS = ("platoon", "linear", "network", "separable", "function-after")
-"""pydantic location parts that name a union member or validator, not a field."""
-
-
-def format_location(loc: tuple[Any, ...], skip: tuple[str, ...] = TAGS) -> str:
-    """A pydantic error location as a field path: ``("lyapunov", "layers", 0, "weight")`` ->
-    ``lyapunov.layers[0].weight`` (parts in ``skip`` left out).  The one location formatter."""
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        elif part in skip:
-            continue
-        else:
-            out += ("." if out else "") + str(part)
-    return out
-
-
-def errors_from_validation(exc: ValidationError) -> list[tuple[str, str]]:
-    """Turn a pydantic error into ``(field path, message)`` pairs that name the field."""
-    out = []
-    for err in exc.errors():
-        msg = err["msg"].removeprefix("Value error, ")
-        loc = format_location(err["loc"])
-        # model-level validators already start their message with the sub-field they mean
-        if ": " in msg and msg.split(": ", 1)[0].replace("[", "").replace("]", "").replace(".", "").replace(
-            "-", ""
-        ).replace("_", "").isalnum():
-            head, rest = msg.split(": ", 1)
-            loc, msg = (f"{loc}.{head}" if loc else head), rest
-        out.append((loc, msg))
-    return out
-
-
-def parse_certificate(data: Any) -> Certificate:
-    """Validate a decoded JSON document; raises ``CertificateError`` naming every bad field.  Types are
-    strict: a number must be a JSON number (``"5"`` and ``true`` are errors, not 5.0 and 1.0)."""
-    if not isinstance(data, dict):
-        raise CertificateError([("", f"the document must be a JSON object, got {type(data).__name__}")])
-    fmt = data.get("format", FORMAT)
-    if fmt != FORMAT:
-        raise CertificateError([("format", f"unsupported format {fmt!r}; this verifier reads {FORMAT!r}")])
-    try:
-        return Certificate.model_validate(data, strict=True)
-    except ValidationError as exc:
-        raise CertificateError(errors_from_validation(exc)) from None
-
-
-def _reject_constant(token: str) -> float:
-    raise ValueError(f"{token} is not a number JSON allows")
-
-
-def load_certificate(path: str | Path) -> Certificate:
-    """Read and validate a certificate file; raises ``CertificateError`` (never a traceback) on bad input."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise CertificateError([("", f"cannot read {path}: {exc.strerror or exc}")]) from None
-    except UnicodeDecodeError:
-        raise CertificateError([("", f"{path} is not UTF-8 text")]) from None
-    try:
-        data = json.loads(text, parse_constant=_reject_constant)
-    except ValueError as exc:
-        raise CertificateError([("", f"{path} is not valid JSON: {exc}")]) from None
-    return parse_certificate(data)
-
-
-def certificate_to_json(cert: Certificate, indent: int | None = 1) -> str:
-    """Serialise a certificate (floats round-trip exactly)."""
-    return cert.model_dump_json(indent=indent, exclude_none=False)
-
-
-def json_schema() -> dict[str, Any]:
-    """The published JSON Schema of ``lyapcert/v1``."""
-    schema = Certificate.model_json_schema()
-    # the parser takes ``lyapunov.kind: "network"`` spelt out (the default kind); so does the schema
-    net = json.loads(json.dumps(schema["$defs"]["Network"]))
-    net["properties"] = {"kind": {"const": "network", "type": "string", "title": "Kind",
-                                  "description": "optional: the default kind, a network R^n -> R"},
-                         **net["properties"]}
-    net["title"] = "NetworkLyapunov"
-    schema["$defs"]["NetworkLyapunov"] = net
-    branches = schema["properties"]["lyapunov"]["oneOf"]
-    schema["properties"]["lyapunov"]["oneOf"] = [
-        {"$ref": "#/$defs/NetworkLyapunov"} if b == {"$ref": "#/$defs/Network"} else b for b in branches]
-    schema["$id"] = "https://lyapcert.dev/schema/lyapcert-v1.json"
-    schema["title"] = "lyapcert/v1 certificate"
-    return schema

@@ -17,7 +17,8 @@ import typing
 from pathlib import Path
 from typing import Any
 
-from verifier.certificate import Certificate, CertificateError, SeparableLyapunov, json_schema, load_certificate
+from verifier.certificate import Certificate, SeparableLyapunov
+from verifier.certificate_io import CertificateError, json_schema, load_certificate
 from verifier.options import CONDITIONS, GROUPS, BoundsMethod, Mode, SplitKind, Strategy, VerifyOptions
 from verifier.problem import Problem
 from verifier.ray_executor import ExecutionError

@@ -18,7 +18,7 @@ from api.pool import PoolClosedError, PoolFullError
 from api.routers.common import VERIFY_BODY, capacity_error, error_responses, read_json_body
 from api.schemas import JobView
 from api.store import JobRecord
-from verifier.certificate import format_location
+from verifier.certificate_io import format_location
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], dependencies=[Authorized])
 

@@ -15,15 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from platoon.controllers.base import ControllerSource, FeedbackController, Setup
-from verifier.certificate import (
-    Activation,
-    CertificateError,
-    ControllerNetwork,
-    Layer,
-    OutputBounds,
-    PlatoonSystem,
-    load_certificate,
-)
+from verifier.certificate import Activation, ControllerNetwork, Layer, OutputBounds, PlatoonSystem
+from verifier.certificate_io import CertificateError, load_certificate
 from verifier.problem import CompiledNetwork
 
 log = logging.getLogger(__name__)

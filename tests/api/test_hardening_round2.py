@@ -26,7 +26,7 @@ from api.settings import Settings
 from api.store import JobStore
 from api.tasks import TaskSpec, compress_certificate
 from api.testing import REPO_ROOT, ServerProcess
-from verifier.certificate import certificate_to_json, load_certificate, parse_certificate
+from verifier.certificate_io import certificate_to_json, load_certificate, parse_certificate
 from verifier.known_cases import separable_case
 from verifier.results import RegionOfAttraction, VerificationReport
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from verifier.certificate import certificate_to_json
+from verifier.certificate_io import certificate_to_json
 from verifier.known_cases import separable_case
 
 

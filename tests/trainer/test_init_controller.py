@@ -12,7 +12,7 @@ import torch
 
 from trainer.cli import build_parser, config_from_args, main
 from trainer.models import build
-from verifier.certificate import load_certificate
+from verifier.certificate_io import load_certificate
 from verifier.problem import CompiledNetwork
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -15,7 +15,7 @@ from trainer.checkpoint import certificate, write_checkpoint
 from trainer.dataset import ViolationSet
 from trainer.learner import Learner
 from trainer.models import L1LyapunovNet, LyapunovNet, MirroredControllerNet, Networks
-from verifier.certificate import load_certificate
+from verifier.certificate_io import load_certificate
 from verifier.problem import Problem
 
 

@@ -13,7 +13,7 @@ from tests.trainer.conftest import tiny_config
 from tests.trainer.test_oracle import closed_port
 from trainer.loop import Trainer
 from trainer.oracle import HttpOracle, InProcessOracle, RetryPolicy, VerifierAnswer
-from verifier.certificate import load_certificate
+from verifier.certificate_io import load_certificate
 from verifier.options import VerifyOptions
 from verifier.problem import Problem
 from verifier.results import ConditionResult, Status, VerificationReport

@@ -14,7 +14,7 @@ from trainer.losses import decrease_violation as tdec
 from trainer.losses import lyapunov_loss
 from trainer.losses import positivity_violation as tpos
 from trainer.models import DTYPE, ControllerNet, L1LyapunovNet, LyapunovNet
-from verifier.certificate import certificate_to_json, parse_certificate
+from verifier.certificate_io import certificate_to_json, parse_certificate
 from verifier.linear import platoon_matrices
 from verifier.problem import Problem
 

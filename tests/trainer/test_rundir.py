@@ -15,7 +15,7 @@ from trainer.checkpoint import RunDirectoryError
 from trainer.cli import main
 from trainer.loop import Trainer
 from trainer.oracle import InProcessOracle, VerifierAnswer
-from verifier.certificate import load_certificate
+from verifier.certificate_io import load_certificate
 from verifier.results import ConditionResult, Status, VerificationReport
 
 

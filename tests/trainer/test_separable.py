@@ -13,7 +13,8 @@ from trainer.cli import main
 from trainer.config import SeparableConfig, TrainConfig, uniform_box
 from trainer.separable import build, weights_from_decays
 from trainer.separable_train import PROBE_VEHICLES, SeparableTrainer
-from verifier.certificate import Certificate, load_certificate
+from verifier.certificate import Certificate
+from verifier.certificate_io import load_certificate
 from verifier.compositional import pair_values, separable_values
 from verifier.options import VerifyOptions
 from verifier.results import Status

@@ -22,7 +22,8 @@ from trainer.separable import build, sampled_parts
 from trainer.separable_state import FORM
 from trainer.separable_train import SeparableTrainer
 from trainer.state import STATE_FILE
-from verifier.certificate import Certificate, load_certificate
+from verifier.certificate import Certificate
+from verifier.certificate_io import load_certificate
 from verifier.compositional import pair_values
 from verifier.options import VerifyOptions
 from verifier.verify import verify_certificate

@@ -8,7 +8,7 @@ import json
 import pytest
 
 from trainer.cli import main
-from verifier.certificate import load_certificate
+from verifier.certificate_io import load_certificate
 
 TINY = [
     "--vehicles",

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from verifier.attack import Objective, attack
-from verifier.certificate import load_certificate
+from verifier.certificate_io import load_certificate
 from verifier.known_cases import platoon_case, scalar_case
 from verifier.options import VerifyOptions
 from verifier.problem import Problem

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from verifier.certificate import (
-    Certificate,
+from verifier.certificate import Certificate
+from verifier.certificate_io import (
     CertificateError,
     certificate_to_json,
     json_schema,

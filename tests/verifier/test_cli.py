@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from verifier.certificate import certificate_to_json
+from verifier.certificate_io import certificate_to_json
 from verifier.known_cases import platoon_case
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from verifier.certificate import certificate_to_json
+from verifier.certificate_io import certificate_to_json
 from verifier.cli import PlainProgress, _fmt, box_share, build_parser
 from verifier.known_cases import platoon_case
 from verifier.results import Progress, RegionOfAttraction

@@ -10,14 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from verifier.certificate import (
-    Certificate,
-    CertificateError,
-    Network,
-    SeparableLyapunov,
-    certificate_to_json,
-    parse_certificate,
-)
+from verifier.certificate import Certificate, Network, SeparableLyapunov
+from verifier.certificate_io import CertificateError, certificate_to_json, parse_certificate
 from verifier.compositional import (
     claim_violation,
     expand,

@@ -12,7 +12,8 @@ from scipy.optimize import linprog
 
 import verifier.block_box as block_box_mod
 import verifier.level_set as level_set_mod
-from verifier.certificate import Certificate, certificate_to_json
+from verifier.certificate import Certificate
+from verifier.certificate_io import certificate_to_json
 from verifier.claims import smallest_nonzero_bound
 from verifier.compositional import expand
 from verifier.known_cases import (

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from verifier.certificate import Certificate, Layer, OutputBounds, load_certificate
+from verifier.certificate import Certificate, Layer, OutputBounds
+from verifier.certificate_io import load_certificate
 from verifier.known_cases import platoon_case, scalar_case
 from verifier.options import VerifyOptions
 from verifier.problem import Problem

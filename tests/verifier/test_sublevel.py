@@ -8,14 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from verifier.certificate import (
-    Certificate,
-    CertificateError,
-    Layer,
-    Network,
-    certificate_to_json,
-    parse_certificate,
-)
+from verifier.certificate import Certificate, Layer, Network
+from verifier.certificate_io import CertificateError, certificate_to_json, parse_certificate
 from verifier.highs_backend import HighsSolver, SolveOptions
 from verifier.known_cases import platoon_case
 from verifier.options import VerifyOptions

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from tests.verifier.factories import random_certificate
-from verifier.certificate import Certificate, load_certificate
+from verifier.certificate import Certificate
+from verifier.certificate_io import load_certificate
 from verifier.conditions import build_condition, controller_outputs
 from verifier.encoding import Encoder
 from verifier.highs_backend import HighsSolver, SolveOptions, SolveStatus

@@ -12,7 +12,7 @@ from platoon.controllers.linear import PAPER_GAINS, LinearFeedback
 from platoon.controllers.neural import NeuralController, linear_feedback_network
 from platoon.scenarios import get_scenario
 from platoon.simulator import simulate
-from verifier.certificate import CertificateError
+from verifier.certificate_io import CertificateError
 from verifier.problem import CompiledNetwork
 
 
