@@ -7,7 +7,7 @@
 
 ``VerifyOptions`` holds one of each; ``VerifyOptions.of(mode="worst", workers=1)`` routes field names to
 their group, ``dataclasses.replace`` (or ``VerifyOptions.replace``) changes some.  The CLI derives its
-flags from these fields (``verifier.cli``): a field ``time_limit_s`` is the flag ``--time-limit-s``, a
+flags from these fields (``verifier.cli_options``): a field ``time_limit_s`` is the flag ``--time-limit-s``, a
 boolean ``cutoff`` the pair ``--cutoff/--no-cutoff``; each field's ``metadata["help"]`` is its help.
 """
 

@@ -239,11 +239,12 @@ def test_ray_silent_port_times_out_with_exit_4(files):
 
 def test_internal_error_exits_4_with_one_line(files, monkeypatch, capsys):
     import verifier.cli as cli
+    import verifier.cli_options as cli_options
 
     def boom(*_args, **_kwargs):
         raise RuntimeError("solver state lost\nsecond line")
 
-    monkeypatch.setattr(cli, "verify_certificate", boom)
+    monkeypatch.setattr(cli_options, "verify_certificate", boom)
     assert cli.main(["verify", str(files["ok"]), "--quiet"]) == 4
     err = capsys.readouterr().err
     assert err == "error: internal error (RuntimeError): solver state lost second line\n"

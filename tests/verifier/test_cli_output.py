@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 from verifier.certificate_io import certificate_to_json
-from verifier.cli import PlainProgress, _fmt, box_share, build_parser
+from verifier.cli import _fmt, build_parser
+from verifier.cli_options import PlainProgress, box_share
 from verifier.known_cases import platoon_case
 from verifier.results import Progress, RegionOfAttraction
 from verifier.table import Table, format_table, split_row
