@@ -1,5 +1,6 @@
 """Certificates whose V spreads over many decades, monolithic, prove mode: verdicts and wall times of one
-tree (the level-set and block-box plans, ``verifier.level_set``, against the tree before them).
+tree (the level-set and block-box plans, ``verifier.level_set`` and ``verifier.block_box``, against the
+tree before them).
 
 Cases (all with a closed-form answer): the separable twins ``separable_case(N, kind)`` expanded into one
 network (weights ``q^(i-1)``, q about 0.011), and ``V = ||T x||_1`` platoons whose vehicle blocks are
