@@ -138,7 +138,6 @@ def _face_notes(failed: list[tuple[int, str]], faces: int) -> tuple[str, ...]:
     return tuple(notes)
 
 
-
 def positivity_result(problem: Problem, options: VerifyOptions, started: float) -> tuple[ConditionResult, float | None]:
     """Positivity by the block-box plan as a result in ``problem``'s units (normalised), and the delta that
     lowers eps1 (None: not proven).  Verified needs every face proven within ``loss eps1 D_j``, i.e.

@@ -3,7 +3,7 @@
 The MILP's big-M bounds are interval bounds of the networks' pre-activations over the region; HiGHS treats
 1e20 as infinite and its tolerances stop meaning anything well before, so a certificate whose numbers or
 interval bounds pass these limits is rejected when it is read (``verifier.certificate``'s validators), with
-the field named, rather than solved unsoundly.  The API's limits start from these (``api.schemas``).
+the field named, rather than solved unsoundly.
 """
 
 from __future__ import annotations
@@ -26,7 +26,6 @@ well before, so a claim past this could not be decided soundly.  Together with `
 leaves room for V in any units from 1e-8 to 1e8 (the claims are homogeneous in V and eps1)."""
 
 
-
 def _too_large(value: Any, path: str) -> tuple[str, float] | None:
     """The path and value of the largest number in ``value`` (a number or rectangular nested lists) when
     it exceeds ``MAX_MAGNITUDE`` in absolute value, else None."""
@@ -37,7 +36,6 @@ def _too_large(value: Any, path: str) -> tuple[str, float] | None:
     if not abs(float(array[index])) > MAX_MAGNITUDE:
         return None
     return path + "".join(f"[{int(i)}]" for i in index), float(array[index])
-
 
 
 def json_depth(value: Any, level: int = 0) -> int:

@@ -256,7 +256,6 @@ def level_set_claim(problem: Problem, relative_bound: float, hole_scale: float, 
     )
 
 
-
 class OutsideSolve(Protocol):
     """What the plan on the region outside the hole established (``verifier.verify.Driver``): per solved box
     its bound and whether it was proven; the best float64-checked point (the attack's included)."""
