@@ -28,7 +28,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 RUN = r"""
 import json, sys, time
-from verifier.certificate import load_certificate
+try:
+    from verifier.certificate_io import load_certificate
+except ImportError:  # a checkout from before issue 25 split the certificate module
+    from verifier.certificate import load_certificate
 from verifier.options import VerifyOptions
 from verifier.verify import verify_certificate
 cert = load_certificate(sys.argv[1])

@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from trainer.sampling import on_faces, uniform
-from verifier.certificate import Certificate, certificate_to_json
+from verifier.certificate import Certificate
+from verifier.certificate_io import certificate_to_json
 from verifier.compositional import pair_values, solve_part
 from verifier.known_cases import l1_lyapunov_layers, modal_transform
 from verifier.options import VerifyOptions

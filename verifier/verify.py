@@ -5,7 +5,7 @@ returns per condition its bounds, points and a provisional ``proven`` claim, and
 (``verifier.claim_stage.settle``) turns them into the report.  The strategies are peers:
 
 * monolithic (``verifier.monolithic``): the face/slab plans, the level-set and block-box plans
-  (``verifier.level_set``), on a ``verifier.problem.Problem``;
+  (``verifier.level_set``, ``verifier.block_box``), on a ``verifier.problem.Problem``;
 * compositional (``verifier.compositional_verify``): a separable V's small MILPs, on a
   ``verifier.separable_problem.SeparableProblem``.
 """

@@ -10,14 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from verifier.certificate import (
-    Certificate,
-    CertificateError,
-    Network,
-    SeparableLyapunov,
-    certificate_to_json,
-    parse_certificate,
-)
+from verifier.certificate import Certificate, Network, SeparableLyapunov
+from verifier.certificate_io import CertificateError, certificate_to_json, parse_certificate
 from verifier.compositional import pair_values, part_values, solve_part
 from verifier.known_cases import induced_l1, modal_transform, separable_case, separable_document, vehicle_loop
 from verifier.options import VerifyOptions
