@@ -13,8 +13,9 @@ For each condition: plan the sub-boxes (``verifier.splitting``), build each MILP
 
 Where V's values spread over so many decades that the face/slab plan's tolerance cannot keep the proven
 eps within ``max_eps_loss`` (its cap below ``MIN_TOLERANCE``), positivity is proven by the block-box plan
-and the decrease on the homogeneous hole by the level-set plan (``verifier.block_box``, ``verifier.level_set``), with tolerances
-relative to eps1 on each face, resp. to V on a level set; the same verdict rules apply.
+(``verifier.block_box``) and the decrease on the homogeneous hole by the level-set plan
+(``verifier.level_set``), with tolerances relative to eps1 on each face, resp. to V on a level set; the
+same verdict rules apply.
 """
 
 from __future__ import annotations
@@ -27,10 +28,10 @@ import time
 import numpy as np
 
 from verifier.attack import AttackResult, attack, polish
+from verifier.block_box import block_box_claim, positivity_result
 from verifier.claims import MIN_TOLERANCE, decrease_claim, positivity_claim
 from verifier.driver import Driver, ProgressReporter, conclusive, race, run_threads
 from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL
-from verifier.block_box import block_box_claim, positivity_result
 from verifier.level_set import level_set_claim, level_set_result
 from verifier.monolithic_plan import claim_tolerance, needs_level_set, rate_cap
 from verifier.options import CONDITIONS, Condition, ProgressCallback, VerifyOptions
