@@ -54,7 +54,7 @@ class NetworkConfig:
     lyapunov_form: LyapunovForm = opt(
         "l1",
         "l1: V = ||T x||_1 with T trained (tied weights, needs 4N neurons); mlp: a free network; "
-        "separable: V = sum_i c_i W(x_i) with a supply h, proven by pair MILPs (trainer.separable_train)",
+        "separable: V = sum_i c_i W(x_i) with a supply h, proven by pair MILPs (trainer.separable_form)",
     )
     negative_slope: float = opt(0.1, "leaky-ReLU slope of both networks")
     controller_bias: bool = opt(False, "a biased controller (off: bias-free, positively homogeneous below the clamp)")
@@ -107,7 +107,7 @@ class LossConfig:
 
 @dataclass(frozen=True)
 class SeparableConfig:
-    """The separable form (``--lyapunov-form separable``, ``trainer.separable_train``): W has
+    """The separable form (``--lyapunov-form separable``, ``trainer.separable_form``): W has
     ``lyapunov_hidden`` neurons per hidden layer, the supply h ``supply_hidden``."""
 
     decay: float = opt(0.5, "the decay q trained for: the followers' pair conditions at c_{i+1} = q c_i")

@@ -27,7 +27,7 @@ The decay is then searched by the verifier itself: bisection on q with the compo
 N-vehicle certificate (``verifier.verify_certificate``), weights ``c_1 = 1``, ``c_2 = q_1`` (vehicle 1's
 pair decay, searched by its pair MILP when vehicle 1's box differs), ``c_{i+1} = q c_i``.
 ``python -m trainer.impulse_storage`` writes one; ``python -m trainer --lyapunov-form separable --storage
-impulse`` starts the separable trainer from it (``trainer.separable_train``).
+impulse`` starts the separable trainer from it (``trainer.separable_form``).
 """
 
 from __future__ import annotations

@@ -1,22 +1,30 @@
-"""Algorithm 1 of the paper: guided learning of a controller and a Lyapunov network, with the verifier
-as the oracle of counterexamples and a box curriculum.  ``Trainer`` orchestrates; each job has its home:
-``models.build`` (the networks), ``state.TrainState`` (what changes between episodes, resume),
-``learner.Learner`` (losses, the inner loop, ``train(D)``, rollback), ``outcome`` (per-condition outcomes
-and the verdict rule), ``checkpoint`` (export, metadata, atomic writes), ``history`` (rows and figure).
+"""The training loop, one for both forms of V: ``Trainer`` runs the episodes of a run in ``DIR``; what
+differs between the network form (``trainer.network_form``, the paper's Algorithm 1) and the separable
+form (``trainer.separable_form``, issue 13) is the ``Form``: what is learned, the loss, the check and
+its oracle strategy, the certificate written.
 
-Per episode (the outer loop):
+The loop owns what both forms share:
 
-1. the initial state is the verifier's latest worst-case counterexample (positivity and decrease take
-   turns) or, when there is none, a random point of the current box;
-2. inner loop: simulate the closed loop from it with pi; at each step take one optimiser step on the
-   loss assembly (L_V on the current state, a minibatch of D and random box points; L_pi; L_clamp) and
-   add the state to D if it violates a condition at the trained margins;
-3. export the certificate of the current box; a sampled float64 check first (a real violation found
-   there saves the MILP call), then the verifier on both conditions;
-4. verified: save the certificate and grow the box (stop at the target); otherwise put the
-   counterexamples and their neighbourhoods in D and train on D plus random box points for some epochs.
+* the run directory (a fresh run refuses a non-empty one unless ``overwrite``) and ``--resume``
+  (``Trainer.resume``: the saved configuration, the form's state, history rows past the saved episode
+  dropped);
+* the episode budget (``TrainConfig.episodes``; an episode without a verifier answer does not count,
+  as far as the form's ``state.pt`` keeps that count across a resume: the separable layout does not)
+  and the stop once the form's goal is reached;
+* the verifier's outages: an unavailable verifier is asked again with back-off for up to
+  ``--outage-wait-s``; if it still gives no answer the episode is no failed check, nothing is learnt
+  and the run pauses (``TrainResult.stopped``; exit 4; ``--resume`` continues);
+* rollback: after ``rollback_after`` consecutive failed checks the form goes back to its latest
+  verified networks (a form without any does nothing);
+* per episode a ``history.csv`` row, ``state.pt`` and the progress callback; at the end the form's final
+  write (``checkpoint.json``, or ``checkpoint.unverified.json`` beside a verified one) and
+  ``verification.png``;
+* Ctrl-C: the episode under way is dropped, the state on disk is the last finished episode's, the figure
+  is drawn.
 
-State is saved after every episode (``state.pt``), rows go to ``history.csv``.
+Each episode: ``Form.train``, ``Form.check`` (the oracle through ``Episode.ask``), then verified:
+``Form.certify``; no answer: the pause; otherwise ``Form.learn`` from the counterexamples (or the
+rollback).
 """
 
 from __future__ import annotations
@@ -26,31 +34,153 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any, Protocol, TypeVar
 
-import numpy as np
 import torch
 
-from trainer import models
-from trainer.checkpoint import RunInfo, certificate, metadata, prepare_run_dir, write_checkpoint
+from trainer.checkpoint import RunInfo, prepare_run_dir
 from trainer.config import TrainConfig
 from trainer.history import EpisodeRecord, append_row, draw_figure, truncate
-from trainer.learner import Learner, extra_terms
-from trainer.models import ControllerNet, LyapunovNet
 from trainer.oracle import Oracle, VerifierAnswer, await_verifier
-from trainer.outcome import EpisodeCheck
-from trainer.sampling import SampledCheck, sampled_check
-from trainer.state import TrainState, load_state, save_state
-from verifier.certificate import Certificate, certificate_to_json
+from trainer.outcome import ConditionOutcome
+from trainer.state import STATE_FILE, Counters, load_state, save_state, saved_config
+from verifier.certificate import Certificate
 
 log = logging.getLogger(__name__)
 
 ProgressFn = Callable[[EpisodeRecord], None]
+HISTORY_FILE = "history.csv"
 
+
+@dataclass(frozen=True)
+class Episode:
+    """What a form sees of the episode under way: its ``number``, ``wall_s()`` (the run's wall seconds so
+    far, this episode's included) and ``ask`` (the oracle, waiting out an outage; None: ``--no-verify``)."""
+
+    number: int
+    wall_s: Callable[[], float]
+    ask: Callable[[Certificate], VerifierAnswer] | None
+
+
+@dataclass(frozen=True)
+class Training:
+    """What an episode's training did: the box scale trained on, the start (history's ``start``
+    column), the optimiser steps and the mean L_V and L_pi over them."""
+
+    box_scale: float
+    start: str
+    steps: int
+    loss_v: float
+    loss_pi: float
+
+
+class Check(Protocol):
+    """What an episode's check found (``outcome.EpisodeCheck``, ``separable_form.ProbeCheck``):
+    positivity and decrease outcomes, the verdict, the verifier's answer (None: not asked), a note and
+    the verifier's seconds."""
+
+    @property
+    def positivity(self) -> ConditionOutcome: ...
+    @property
+    def decrease(self) -> ConditionOutcome: ...
+    @property
+    def verified(self) -> bool: ...
+    @property
+    def unavailable(self) -> bool: ...
+    @property
+    def answer(self) -> VerifierAnswer | None: ...
+    @property
+    def note(self) -> str: ...
+    @property
+    def verifier_s(self) -> float: ...
+
+
+@dataclass(frozen=True)
+class Certified:
+    """What a form did with a verified check: ``finished`` (the run's goal is reached: stop), the
+    episode's ``note`` and the ``verifier_s`` of any further verifier calls."""
+
+    finished: bool
+    note: str
+    verifier_s: float = 0.0
+
+
+C = TypeVar("C", bound=Check)
+
+
+class Form(Protocol[C]):
+    """The part of a run that depends on the form of V (see the module doc), with its own kind of check
+    ``C``.  ``KEYS``: the keys its ``state.pt`` layout must hold."""
+
+    KEYS: tuple[str, ...]
+
+    def train(self, episode: Episode) -> Training:
+        """The episode's optimisation before the check."""
+        ...
+
+    def check(self, episode: Episode) -> C:
+        """The current networks' claim checked: sampled, and through ``episode.ask`` unless --no-verify."""
+        ...
+
+    def certify(self, episode: Episode, check: C) -> Certified:
+        """A verified check: write the certificate, keep the networks, move on (or finish)."""
+        ...
+
+    def learn(self, check: C) -> str:
+        """A failed check: learn from its counterexamples; a note for the history ("" if none)."""
+        ...
+
+    def rollback(self) -> int | None:
+        """Back to the latest verified networks; the episode that verified them (None: there are none,
+        nothing done)."""
+        ...
+
+    @property
+    def finished(self) -> bool:
+        """The run's goal is reached (a resumed finished run stops at once)."""
+        ...
+
+    @property
+    def certified_scale(self) -> float:
+        """The largest certified box scale (1.0: the target claim; 0: none)."""
+        ...
+
+    @property
+    def episode_certified(self) -> int | None: ...
+
+    @property
+    def dataset_size(self) -> int:
+        """Points in the counterexample set D."""
+        ...
+
+    def write_final(self, counters: Counters, paused: bool) -> Path | None:
+        """The checkpoint after the last episode (``paused``: the run stops for an outage); the file."""
+        ...
+
+    def state_dict(self, counters: Counters) -> dict[str, Any]:
+        """The ``state.pt`` layout of this form."""
+        ...
+
+    def load_state_dict(self, data: dict[str, Any]) -> Counters:
+        """Restore from ``state_dict``'s layout (ValueError, one line, when it does not fit); the counters."""
+        ...
+
+
+def build_form(config: TrainConfig, oracle: Oracle | None, out_dir: Path, info: RunInfo, start: bool) -> Form[Any]:
+    """The form of ``config.nets.lyapunov_form`` (torch's RNG seeded by the caller)."""
+    if config.nets.lyapunov_form == "separable":
+        from trainer.separable_form import SeparableForm
+
+        return SeparableForm(config, oracle, out_dir, info, start)
+    from trainer.network_form import NetworkForm
+
+    return NetworkForm(config, oracle, out_dir, info, start)
 
 
 @dataclass(frozen=True)
 class TrainResult:
-    """``certified_scale``: the largest certified box scale (0: none); ``checkpoint``: the file written
+    """``certified``: a verified certificate was written (``certified_scale``: the largest certified box
+    scale, 1.0 for the target claim; 0 without a verifier); ``checkpoint``: the file written
     (DIR/checkpoint.json, or DIR/checkpoint.unverified.json next to a verified one); ``stopped``: why the
     run paused before its episodes ran out ("" if it did not)."""
 
@@ -65,10 +195,12 @@ class TrainResult:
 
 
 class Trainer:
-    """One training run in ``out_dir`` (see the module doc); ``oracle=None`` trains without verifying.
-    ``start=False`` skips the networks' initial weights (``resume`` loads them from the state);
-    ``overwrite``: a fresh run may replace another run's files in ``out_dir`` (else a non-empty directory
-    is refused); ``sleep``: how the trainer waits for an unavailable verifier (tests pass a fake)."""
+    """One training run in ``out_dir`` (see the module doc), of either form of V; ``oracle=None`` trains
+    without verifying.  ``start=False`` skips the networks' initial weights (``resume`` loads them from
+    the state); ``overwrite``: a fresh run may replace another run's files in ``out_dir`` (else a
+    non-empty directory is refused; a verified ``checkpoint.json`` is only replaced by a verified one);
+    ``progress``: called with each episode's ``EpisodeRecord``; ``sleep``: how the loop waits for an
+    unavailable verifier (tests pass a fake)."""
 
     def __init__(
         self,
@@ -82,29 +214,20 @@ class Trainer:
         sleep: Callable[[float], None] = time.sleep,
     ):
         self.cfg = config
-        self.overwrite = overwrite
-        self._sleep = sleep
-        self.stopped = ""
         self.oracle = oracle
         self.out_dir = Path(out_dir)
         self.progress = progress
-        self.info = RunInfo(command, None if oracle is None else oracle.name, getattr(oracle, "mode", None))
+        self.overwrite = overwrite
+        self._sleep = sleep
+        self.stopped = ""
+        self.counters = Counters()
+        info = RunInfo(command, None if oracle is None else oracle.name, getattr(oracle, "mode", None))
         torch.manual_seed(config.seed)
-        self.state = TrainState.fresh(config)
-        self.networks = models.build(config, start=start)
-        self.learner = Learner(config, self.networks, self.state.rng, extra_terms(config, self.state.rng))
-
-    @property
-    def V(self) -> LyapunovNet:
-        return self.networks.V
-
-    @property
-    def pi(self) -> ControllerNet:
-        return self.networks.pi
+        self.form = build_form(config, oracle, self.out_dir, info, start)
 
     @property
     def episode(self) -> int:
-        return self.state.episode
+        return self.counters.episode
 
     @classmethod
     def resume(
@@ -118,205 +241,127 @@ class Trainer:
         sleep: Callable[[float], None] = time.sleep,
     ) -> Trainer:
         """Rebuild a run from ``out_dir/state.pt``: its own config (or ``config``, e.g. with other verifier
-        settings), ``episodes`` replaced if given; history rows past the saved episode are dropped."""
-        saved = load_state(Path(out_dir))
-        if config is None:
-            config = TrainConfig.from_dict(saved["config"])
+        settings), ``episodes`` replaced if given; history rows past the saved episode are dropped.
+        FileNotFoundError / ValueError (one line) for a missing, unreadable, incomplete or damaged state."""
+        out_dir = Path(out_dir)
+        data = load_state(out_dir)
+        config = saved_config(data, out_dir / STATE_FILE) if config is None else config
         if episodes is not None:
             config = replace(config, episodes=episodes)
         trainer = cls(config, oracle, out_dir, command, progress, start=False, sleep=sleep)
-        trainer.state.load(saved, trainer.networks, trainer.learner.opt)
-        truncate(trainer.out_dir / "history.csv", trainer.episode)
-        log.info("resumed %s at episode %d, box scale %.3f", out_dir, trainer.episode, trainer.state.curriculum.scale)
+        missing = [key for key in trainer.form.KEYS if key not in data]
+        if missing:
+            raise ValueError(f"{out_dir / STATE_FILE} is not a complete {config.nets.lyapunov_form} state "
+                             f"(missing: {', '.join(missing)})")
+        trainer.counters = trainer.form.load_state_dict(data)
+        truncate(out_dir / HISTORY_FILE, trainer.episode)
+        log.info("resumed %s at episode %d (%d points in D)", out_dir, trainer.episode, trainer.form.dataset_size)
         return trainer
 
-    # -- pieces of an episode -----------------------------------------------------------------------
-    def certificate(self, lo: np.ndarray, hi: np.ndarray, meta: dict | None = None) -> Certificate:
-        """The current networks' claim on ``[lo, hi]``."""
-        return certificate(self.cfg, self.networks, lo, hi, meta)
+    def _ask(self, episode: int) -> Callable[[Certificate], VerifierAnswer] | None:
+        """The oracle for the episode's check: an unavailable one is asked again for up to
+        ``oracle.outage_wait_s`` (``trainer.oracle.await_verifier``)."""
+        oracle = self.oracle
+        if oracle is None:
+            return None
 
-    def _metadata(self, answer: VerifierAnswer | None, verified: bool, scale: float) -> dict:
-        st = self.state
-        return metadata(self.cfg, self.info, answer, verified, st.episode, scale, st.elapsed_s)
+        def ask(cert: Certificate) -> VerifierAnswer:
+            answer = oracle.verify(cert)
+            if answer.report is None and answer.transient:
+                answer = await_verifier(oracle, cert, answer, self.cfg.oracle.outage_wait_s, self._sleep, episode)
+            return answer
 
-    def _start_state(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, str]:
-        st = self.state
-        while st.pending:
-            x = np.clip(st.pending.pop(0), lo, hi)
-            if np.abs(x).sum() > self.cfg.stop_norm:
-                return x, "counterexample"
-        return self.learner.box_points(lo, hi, 2)[st.rng.integers(0, 2)], "random"
+        return ask
 
-    def _check(self, lo: np.ndarray, hi: np.ndarray) -> tuple[EpisodeCheck, SampledCheck]:
-        """The sampled pre-check, then (if it found nothing, or ``precheck`` is off) the verifier."""
-        cfg = self.cfg
-        cert = self.certificate(lo, hi)
-        sampled = sampled_check(cert, cfg.sampled_checks, seed=cfg.seed * 100003 + self.episode)
-        if cfg.precheck and sampled.violated:
-            return EpisodeCheck.sampled(sampled), sampled
-        if self.oracle is None:
-            return EpisodeCheck.skipped(sampled), sampled
-        answer = self.oracle.verify(cert)
-        if answer.report is None and answer.transient:
-            answer = self._await_verifier(cert, answer)
-        return EpisodeCheck.from_answer(answer), sampled
-
-    def _await_verifier(self, cert: Certificate, answer: VerifierAnswer) -> VerifierAnswer:
-        """``trainer.oracle.await_verifier`` for up to ``oracle.outage_wait_s``."""
-        assert self.oracle is not None
-        return await_verifier(self.oracle, cert, answer, self.cfg.oracle.outage_wait_s, self._sleep, self.episode)
-
-    def _certified(self, check: EpisodeCheck, lo: np.ndarray, hi: np.ndarray, scale: float) -> None:
-        """Record a certificate on the current box: checkpoint, rollback anchor, curriculum."""
-        st = self.state
-        st.episode_certified = st.episode
-        text = certificate_to_json(self.certificate(lo, hi, self._metadata(check.answer, True, scale)))
-        st.best_cert_json = text
-        st.snapshot(self.networks)
-        st.failures = 0
-        write_checkpoint(self.out_dir, text, verified=True)
-        log.info("episode %d: certified on box scale %.3f", st.episode, scale)
-
-    # -- the outer loop -----------------------------------------------------------------------------
     def run_episode(self) -> EpisodeRecord:
-        cfg, st = self.cfg, self.state
+        """One episode (module doc); the counters advanced, the row returned (not yet written)."""
+        cfg, counters, form = self.cfg, self.counters, self.form
         t0 = time.monotonic()
-        st.episode += 1
-        scale = st.curriculum.scale
-        lo, hi = cfg.box(scale)
-        x0, source = self._start_state(lo, hi)
-        stats = self.learner.inner_loop(x0, lo, hi, st.D)
-        check, sampled = self._check(lo, hi)
-        verifier_s = check.verifier_s
-        note = check.note
-        converged = False
+        counters.episode += 1
+        episode = Episode(counters.episode, lambda: counters.elapsed_s + time.monotonic() - t0,
+                          self._ask(counters.episode))
+        training = form.train(episode)
+        train_s = time.monotonic() - t0
+        check = form.check(episode)
+        note, verifier_s = check.note, check.verifier_s
         if check.verified:
-            st.elapsed_s += time.monotonic() - t0
-            self._certified(check, lo, hi, scale)
-            converged = st.curriculum.certified()
-            t0 = time.monotonic()
-            if not converged and cfg.jump_to_target:
-                jumped, jump_s = self._jump_to_target()
-                verifier_s += jump_s
-                if jumped:
-                    converged = True
-                    note = (note + " the same networks verified on the target box").strip()
-        elif self.oracle is None and not sampled.violated:
-            st.curriculum.advance()  # --no-verify: the sampled check drives the curriculum, nothing is claimed
-        t_train = time.monotonic()
-        if check.unavailable:  # an outage is no failed verification: no count, no rollback, nothing learnt
-            st.unavailable += 1
+            certified = form.certify(episode, check)
+            counters.failures = 0
+            note, verifier_s = certified.note, verifier_s + certified.verifier_s
+        elif check.unavailable:  # an outage is no failed check: no count, no rollback, nothing learnt
+            counters.unavailable += 1
             self.stopped = (
-                f"the verifier gave no answer in episode {st.episode} ({check.note}); the run is paused with its "
-                "state saved: continue it with --resume (and --verifier-url URL if the service is elsewhere)"
+                f"the verifier gave no answer in episode {counters.episode} ({_error(check)}); the run is paused with "
+                "its state saved: continue it with --resume (and --verifier-url URL if the service is elsewhere)"
             )
-            note = (note + " (verifier unavailable: not counted, run paused)").strip()
+            note = _joined(note, "(verifier unavailable: not counted, run paused)")
             log.error("%s", self.stopped)
-        elif not check.verified:
-            st.failures += 1
-            cexs = check.counterexamples
-            if cfg.rollback_after and st.anchor is not None and st.failures >= cfg.rollback_after:
-                self._rollback()
-                note = (note + f" rolled back to the networks of episode {st.episode_certified}").strip()
-                cexs = []
-            for cex in cexs:
-                st.D.add_neighbourhood(st.rng, cex, lo, hi, cfg.neighbourhood, cfg.neighbourhood_radius)
-                st.pending.append(cex)
-            if cexs:
-                self.learner.train_on_D(lo, hi, st.D)
-        train_s = time.monotonic() - t_train
-        st.elapsed_s += time.monotonic() - t0
+        else:
+            counters.failures += 1
+            t_learn = time.monotonic()
+            verified_in = form.rollback() if cfg.rollback_after and counters.failures >= cfg.rollback_after else None
+            if verified_in is not None:
+                counters.failures = 0
+                note = _joined(note, f"rolled back to the networks of episode {verified_in}")
+                log.info("episode %d: rolled back to the networks verified in episode %s", counters.episode,
+                         verified_in)
+            else:
+                note = _joined(note, form.learn(check))
+            train_s += time.monotonic() - t_learn
+        counters.elapsed_s += time.monotonic() - t0
+        pos, dec = check.positivity, check.decrease
         return EpisodeRecord(
-            episode=st.episode,
-            box_scale=scale,
-            start=source,
-            steps=stats.steps,
-            loss_v=stats.loss_v,
-            loss_pi=stats.loss_pi,
-            dataset=len(st.D),
-            pos_status=str(check.positivity.status),
-            pos_violation=check.positivity.violation,
-            pos_bound=check.positivity.bound,
-            dec_status=str(check.decrease.status),
-            dec_violation=check.decrease.violation,
-            dec_bound=check.decrease.bound,
-            verified=check.verified,
-            verifier_s=round(verifier_s, 3),
-            train_s=round(train_s, 3),
-            wall_s=round(st.elapsed_s, 3),
-            note=note + (" converged" if converged else ""),
+            episode=counters.episode, box_scale=training.box_scale, start=training.start, steps=training.steps,
+            loss_v=training.loss_v, loss_pi=training.loss_pi, dataset=form.dataset_size,
+            pos_status=str(pos.status), pos_violation=pos.violation, pos_bound=pos.bound,
+            dec_status=str(dec.status), dec_violation=dec.violation, dec_bound=dec.bound,
+            verified=check.verified, verifier_s=round(verifier_s, 3), train_s=round(train_s, 3),
+            wall_s=round(counters.elapsed_s, 3), note=note,
         )
 
-    def _jump_to_target(self) -> tuple[bool, float]:
-        """Verify the networks just certified on a smaller box on the target box too (one more call).
-
-        For a bias-free V and controller with the clamp inactive, the conditions are positively homogeneous,
-        so a certificate on ``s * box`` often carries over; the verifier decides.  Returns (verified, s)."""
-        assert self.oracle is not None
-        lo, hi = self.cfg.box(1.0)
-        check = EpisodeCheck.from_answer(self.oracle.verify(self.certificate(lo, hi)))
-        if not check.verified:
-            log.info("episode %d: the networks did not verify on the target box too", self.episode)
-            return False, check.verifier_s
-        text = certificate_to_json(self.certificate(lo, hi, self._metadata(check.answer, True, 1.0)))
-        self.state.best_cert_json = text
-        write_checkpoint(self.out_dir, text, verified=True)
-        self.state.curriculum.scale = 1.0
-        self.state.curriculum.certified()
-        log.info("episode %d: the same networks verified on the target box", self.episode)
-        return True, check.verifier_s
-
-    def _rollback(self) -> None:
-        """Back to the latest verified networks (``Learner.rollback``), no pending counterexamples."""
-        st = self.state
-        assert st.anchor is not None
-        self.learner.rollback(st.anchor)
-        st.pending.clear()
-        st.failures = 0
-        log.info("episode %d: rolled back to the networks verified in episode %s", st.episode, st.episode_certified)
-
-    def _write_final(self) -> Path:
-        """checkpoint.json: the latest certified networks if any, else the final ones marked unverified."""
-        st = self.state
-        if st.best_cert_json is not None:
-            return write_checkpoint(self.out_dir, st.best_cert_json, verified=True)
-        lo, hi = self.cfg.box(st.curriculum.scale)
-        meta = self._metadata(None, False, st.curriculum.scale)
-        return write_checkpoint(self.out_dir, self.certificate(lo, hi, meta), verified=False)
-
     def run(self) -> TrainResult:
-        """Episodes until the target box is certified or ``episodes`` have run."""
-        st = self.state
-        if st.episode == 0:
+        """Episodes until the form's goal is reached or ``episodes`` have run (a resumed run goes on from
+        its saved episode; a finished one stops at once); then the form's final write and the figure."""
+        counters, form = self.counters, self.form
+        if counters.episode == 0:
             prepare_run_dir(self.out_dir, self.overwrite)
-        history = self.out_dir / "history.csv"
-        converged = st.curriculum.certified_scale >= 1.0
+        history = self.out_dir / HISTORY_FILE
         self.stopped = ""
-        saved = st.episode
+        saved = counters.episode
         try:
-            while not converged and not self.stopped and st.counted < self.cfg.episodes:
+            while not form.finished and not self.stopped and counters.counted < self.cfg.episodes:
                 record = self.run_episode()
-                converged = record.verified and st.curriculum.certified_scale >= 1.0
                 append_row(history, record)
-                save_state(self.out_dir, st.to_dict(self.cfg, self.networks, self.learner.opt))
-                saved = st.episode
+                save_state(self.out_dir, form.state_dict(counters))
+                saved = counters.episode
                 if self.progress is not None:
                     self.progress(record)
         except KeyboardInterrupt:  # the state on disk is the last finished episode's; --resume goes on from it
-            log.info("interrupted in episode %d; the state of episode %d is kept", st.episode, saved)
+            log.info("interrupted in episode %d; the state of episode %d is kept", counters.episode, saved)
             draw_figure(history, self.out_dir)
             checkpoint = self.out_dir / "checkpoint.json"
             return TrainResult(certified=False, certified_scale=0.0, episodes=saved, episode_certified=None,
-                               wall_s=st.elapsed_s, checkpoint=checkpoint if checkpoint.exists() else None,
+                               wall_s=counters.elapsed_s, checkpoint=checkpoint if checkpoint.exists() else None,
                                interrupted=True)
-        checkpoint = self._write_final()
+        checkpoint = form.write_final(counters, paused=bool(self.stopped))
         draw_figure(history, self.out_dir)
+        scale = form.certified_scale if self.oracle is not None else 0.0
         return TrainResult(
-            certified=st.best_cert_json is not None and self.oracle is not None,
-            certified_scale=st.curriculum.certified_scale if self.oracle is not None else 0.0,
-            episodes=st.episode,
-            episode_certified=st.episode_certified,
-            wall_s=st.elapsed_s,
+            certified=scale > 0,
+            certified_scale=scale,
+            episodes=counters.episode,
+            episode_certified=form.episode_certified,
+            wall_s=counters.elapsed_s,
             checkpoint=checkpoint,
             stopped=self.stopped,
         )
+
+
+def _error(check: Check) -> str:
+    """Why the verifier gave no answer (the first 200 characters)."""
+    return "" if check.answer is None else check.answer.error[:200]
+
+
+def _joined(note: str, more: str) -> str:
+    """``note`` then ``more`` (a space between, the ends stripped); ``note`` itself when ``more`` is empty."""
+    return (note + " " + more).strip() if more else note

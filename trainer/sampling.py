@@ -13,6 +13,9 @@ import numpy as np
 from verifier.certificate import Certificate
 from verifier.problem import Problem
 
+SAMPLE_SEED = 100003
+"""The sampled checks of episode k draw from ``default_rng(seed * SAMPLE_SEED + k)`` (not the training RNG)."""
+
 
 def uniform(rng: np.random.Generator, lower: np.ndarray, upper: np.ndarray, count: int) -> np.ndarray:
     """``count`` uniform points of the box: (count, n)."""

@@ -1,8 +1,11 @@
-"""A run's mutable state (``TrainState``) and its resumable file ``DIR/state.pt``.
+"""A run's resumable file ``DIR/state.pt``: the loop's ``Counters``, the network form's ``TrainState``,
+and reading the file back (``load_state``, ``saved_config``).
 
-``state.pt`` holds the configuration, the networks, the optimiser, D, the curriculum, the pending
-counterexamples, the RNG states and the bookkeeping below.  It is written atomically (temporary file,
-then ``os.replace``) after every episode, so an interrupted run loses at most the episode in progress.
+``state.pt`` holds the configuration, the networks, the optimiser, the form's own state (D, the
+curriculum, the RNG states, ...) and the loop's counters.  Each form of V has its layout: the network
+form's is ``TrainState.to_dict`` (no ``form`` key), the separable form's is ``trainer.separable_state``
+(``"form": "separable"``).  It is written atomically (temporary file, then ``os.replace``) after every
+episode, so an interrupted run loses at most the episode in progress.
 """
 
 from __future__ import annotations
@@ -25,25 +28,14 @@ STATE_FILE = "state.pt"
 
 
 @dataclass
-class TrainState:
-    """Everything of a run that changes between episodes, except the networks and the optimiser.
+class Counters:
+    """The loop's bookkeeping, the same for both forms.  ``episode``: episodes run; ``elapsed_s``: their
+    wall seconds; ``failures``: consecutive episodes whose check failed since the last certificate (an
+    unavailable verifier is no failure); ``unavailable``: episodes without a verifier answer, which do not
+    count towards ``TrainConfig.episodes``."""
 
-    ``pending``: counterexamples (2N,) still to start an episode from; ``elapsed_s``: training wall
-    seconds so far; ``best_cert_json``: the latest verified certificate (None: none yet); ``anchor``: the
-    networks of that certificate (the rollback target); ``failures``: consecutive episodes whose
-    verification failed since the last certificate (an unavailable verifier is no failure);
-    ``unavailable``: episodes without a verifier answer, which do not count towards ``episodes``.
-    """
-
-    D: ViolationSet
-    curriculum: BoxCurriculum
-    rng: np.random.Generator
     episode: int = 0
-    pending: list[np.ndarray] = field(default_factory=list)
     elapsed_s: float = 0.0
-    episode_certified: int | None = None
-    best_cert_json: str | None = None
-    anchor: dict[str, Any] | None = None
     failures: int = 0
     unavailable: int = 0
 
@@ -51,6 +43,28 @@ class TrainState:
     def counted(self) -> int:
         """Episodes that count towards ``TrainConfig.episodes`` (those with a check of their own)."""
         return self.episode - self.unavailable
+
+
+@dataclass
+class TrainState:
+    """The network form's state between episodes, besides the networks, the optimiser and ``Counters``.
+
+    ``pending``: counterexamples (2N,) still to start an episode from; ``best_cert_json``: the latest
+    verified certificate (None: none yet); ``anchor``: the networks of that certificate (the rollback
+    target).
+    """
+
+    D: ViolationSet
+    curriculum: BoxCurriculum
+    rng: np.random.Generator
+    pending: list[np.ndarray] = field(default_factory=list)
+    episode_certified: int | None = None
+    best_cert_json: str | None = None
+    anchor: dict[str, Any] | None = None
+
+    KEYS = ("config", "V", "pi", "opt", "D", "curriculum", "episode", "pending", "elapsed_s", "episode_certified",
+            "best_cert_json", "np_rng", "torch_rng")
+    """The keys a network-form state must hold (``anchor``, ``failures``, ``unavailable`` may be absent)."""
 
     @classmethod
     def fresh(cls, cfg: TrainConfig) -> TrainState:
@@ -68,8 +82,10 @@ class TrainState:
             "pi": copy.deepcopy(networks.pi.state_dict()),
         }
 
-    def to_dict(self, cfg: TrainConfig, networks: Networks, opt: torch.optim.Optimizer) -> dict[str, Any]:
-        """The ``state.pt`` layout."""
+    def to_dict(
+        self, cfg: TrainConfig, counters: Counters, networks: Networks, opt: torch.optim.Optimizer
+    ) -> dict[str, Any]:
+        """The ``state.pt`` layout of the network form."""
         return {
             "config": cfg.as_dict(),
             "V": networks.V.state_dict(),
@@ -77,38 +93,32 @@ class TrainState:
             "opt": opt.state_dict(),
             "D": self.D.state(),
             "curriculum": (self.curriculum.scale, self.curriculum.certified_scale),
-            "episode": self.episode,
+            "episode": counters.episode,
             "pending": [p.tolist() for p in self.pending],
-            "elapsed_s": self.elapsed_s,
+            "elapsed_s": counters.elapsed_s,
             "episode_certified": self.episode_certified,
             "best_cert_json": self.best_cert_json,
             "anchor": self.anchor,
-            "failures": self.failures,
-            "unavailable": self.unavailable,
+            "failures": counters.failures,
+            "unavailable": counters.unavailable,
             "np_rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
         }
 
-    def load(self, data: dict[str, Any], networks: Networks, opt: torch.optim.Optimizer) -> None:
-        """Restore from ``to_dict``'s layout (the networks, the optimiser and torch's RNG too); ValueError
-        for a state of the separable form (``trainer.separable_state``)."""
-        if "form" in data:
-            raise ValueError(f"the state is of the {data['form']} form, not of the monolithic one")
+    def load(self, data: dict[str, Any], networks: Networks, opt: torch.optim.Optimizer) -> Counters:
+        """Restore from ``to_dict``'s layout (the networks, the optimiser and torch's RNG too); the counters."""
         networks.V.load_state_dict(data["V"])
         networks.pi.load_state_dict(data["pi"])
         opt.load_state_dict(data["opt"])
         self.D.load(data["D"])
         self.curriculum.scale, self.curriculum.certified_scale = data["curriculum"]
-        self.episode = data["episode"]
         self.pending = [np.asarray(p) for p in data["pending"]]
-        self.elapsed_s = data["elapsed_s"]
         self.episode_certified = data["episode_certified"]
         self.best_cert_json = data["best_cert_json"]
         self.anchor = data.get("anchor")
-        self.failures = data.get("failures", 0)
-        self.unavailable = data.get("unavailable", 0)
         self.rng.bit_generator.state = data["np_rng"]
         torch.set_rng_state(data["torch_rng"])
+        return Counters(data["episode"], data["elapsed_s"], data.get("failures", 0), data.get("unavailable", 0))
 
 
 def save_state(out_dir: Path, state: dict[str, Any]) -> Path:
@@ -134,3 +144,24 @@ def load_state(out_dir: Path) -> dict[str, Any]:
     if not isinstance(data, dict) or not isinstance(data.get("config"), dict):
         raise ValueError(f"{path} is not a training state (no saved configuration)")
     return data
+
+
+def state_form(data: dict[str, Any]) -> str:
+    """``separable`` or ``monolithic``: which layout the state ``data`` has (its ``form`` key)."""
+    return str(data.get("form", "monolithic"))
+
+
+def saved_config(data: dict[str, Any], path: Path) -> TrainConfig:
+    """The configuration saved in the state ``data`` (read from ``path``); ValueError (one line) when it
+    cannot be read, or when it names one form of V and the layout is the other's (a damaged file)."""
+    try:
+        saved = TrainConfig.from_dict(data["config"])
+    except (TypeError, ValueError, KeyError) as exc:
+        raise ValueError(f"{path}: its saved configuration cannot be read ({exc})") from None
+    written_by = state_form(data)
+    if (written_by == "separable") != (saved.nets.lyapunov_form == "separable"):
+        raise ValueError(
+            f"{path} is a {written_by} state but its configuration says --lyapunov-form "
+            f"{saved.nets.lyapunov_form}: the file is damaged; start a new run with --overwrite"
+        )
+    return saved

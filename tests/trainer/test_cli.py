@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from trainer.cli import _command, build_parser, config_from_args, main, resumed_config
+from trainer.cli import _command, build_parser, main
+from trainer.cli_config import config_from_args, resumed_config
 from trainer.config import SECTIONS, LossConfig, NetworkConfig, OracleConfig, TrainConfig
 from trainer.oracle import HttpOracle, InProcessOracle, build_oracle, resolve_token
 from trainer.state import load_state

@@ -154,7 +154,8 @@ def test_episodes_shapes_are_checked():
 
 
 def test_flags_and_toml_set_the_long_guide_group(tmp_path):
-    from trainer.cli import build_parser, config_from_args
+    from trainer.cli import build_parser
+    from trainer.cli_config import config_from_args
 
     argv = ["--out", "x", "--long-guide-weight", "0.5", "--long-guide-vehicles", "30",
             "--long-guide-tau-range", "0.3", "0.6", "--long-guide-w-jerk", "0.001"]

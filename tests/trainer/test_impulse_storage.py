@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from trainer.cli import build_parser, config_from_args
+from trainer.cli import build_parser
+from trainer.cli_config import config_from_args
 from trainer.impulse_storage import build, impulse_storage, storage_layers, weights
+from trainer.loop import Trainer
 from trainer.separable import linear_controller, separable_doc
-from trainer.separable_train import SeparableTrainer
 from verifier.certificate import Certificate
 from verifier.compositional import pair_values
 from verifier.string_ceiling import loop_matrices, q_star
@@ -100,7 +101,7 @@ def test_trainer_flag_starts_the_separable_trainer_from_the_construction(tmp_pat
     assert cfg.separable.storage == "impulse" and cfg.separable.impulse_terms == 6
     assert cfg.separable.weight_margin == 0.001
     assert cfg.lyapunov_hidden == 2 * (6 + 2)  # the rows of W, mirrored
-    t = SeparableTrainer(cfg, oracle=None, out_dir=tmp_path / "run")
+    t = Trainer(cfg, oracle=None, out_dir=tmp_path / "run").form
     s = impulse_storage((1.2, 8.0), DT, 0.005, terms=6)
     Z = np.random.default_rng(2).uniform(-0.5, 0.5, size=(500, 2))
     with torch.no_grad():

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from trainer.cli import build_parser, config_from_args, main
+from trainer.cli import build_parser, main
+from trainer.cli_config import config_from_args
 from trainer.models import build
 from verifier.certificate import load_certificate
 from verifier.problem import CompiledNetwork

@@ -58,7 +58,7 @@ def test_dead_verifier_pauses_the_run_keeps_progress_and_claims_nothing(tmp_path
 
     # the verifier is back: resume where the run stopped, with more episodes allowed
     trainer = Trainer.resume(tmp_path, InProcessOracle(time_limit_s=20.0), episodes=8)
-    assert trainer.episode == 1 and trainer.state.counted == 0
+    assert trainer.episode == 1 and trainer.counters.counted == 0
     result = trainer.run()
     assert result.certified and result.episodes > 1 and not result.stopped
     rows = _rows(tmp_path / "history.csv")
@@ -110,12 +110,12 @@ def test_rollback_to_the_latest_verified_networks(tmp_path):
     cfg = tiny_config(episodes=3, rollback_after=2, precheck=False)
     trainer = Trainer(cfg, _ScriptedOracle(), tmp_path)
     trainer.run_episode()  # verified: the anchor
-    anchor = {k: v.clone() for k, v in trainer.pi.state_dict().items()}
+    anchor = {k: v.clone() for k, v in trainer.form.pi.state_dict().items()}
     trainer.run_episode()  # violated: trains on D, moves away
-    assert any(not torch.equal(anchor[k], v) for k, v in trainer.pi.state_dict().items())
+    assert any(not torch.equal(anchor[k], v) for k, v in trainer.form.pi.state_dict().items())
     record = trainer.run_episode()  # violated again: rolled back
     assert "rolled back to the networks of episode 1" in record.note
-    assert all(torch.equal(anchor[k], v) for k, v in trainer.pi.state_dict().items())
+    assert all(torch.equal(anchor[k], v) for k, v in trainer.form.pi.state_dict().items())
     assert not record.verified
 
 

@@ -53,7 +53,7 @@ def test_an_unknown_episode_says_why():
     from dataclasses import replace
 
     from trainer.progress import describe
-    from trainer.separable_train import failed_note
+    from trainer.separable_form import failed_note
     from verifier.results import ConditionResult, PartResult, Status, VerificationReport
 
     def part(name: str, status: Status, message: str = "") -> PartResult:

@@ -105,11 +105,11 @@ def test_an_outage_is_waited_for_with_back_off_and_not_counted(tmp_path):
     cfg = tiny_config(episodes=3, precheck=False, rollback_after=1, initial_scale=1.0)
     trainer = Trainer(cfg, service, tmp_path, sleep=sleeps.append)
     trainer.run_episode()  # episode 1: violated
-    assert trainer.state.failures == 1
+    assert trainer.counters.failures == 1
     record = trainer.run_episode()  # episode 2: down three times, then an answer (violated)
     assert sleeps == [5.0, 10.0, 20.0] and service.calls == ["bad", "down", "down", "down", "bad"]
     assert record.dec_status == "violated" and record.verifier_s >= 35.0
-    assert trainer.state.unavailable == 0 and trainer.state.failures == 2
+    assert trainer.counters.unavailable == 0 and trainer.counters.failures == 2
 
 
 def test_a_long_outage_pauses_the_run_without_a_failure_or_a_rollback(tmp_path):
@@ -120,8 +120,8 @@ def test_a_long_outage_pauses_the_run_without_a_failure_or_a_rollback(tmp_path):
     trainer = Trainer(cfg, service, tmp_path, sleep=sleeps.append)
     result = trainer.run()
     assert sum(sleeps) == 100.0 and sleeps[:4] == [5.0, 10.0, 20.0, 40.0]
-    assert result.stopped and result.episodes == 2 and trainer.state.counted == 1
-    assert trainer.state.failures == 0  # an outage is no failed verification: rollback_after=1 did not fire
+    assert result.stopped and result.episodes == 2 and trainer.counters.counted == 1
+    assert trainer.counters.failures == 0  # an outage is no failed verification: rollback_after=1 did not fire
     rows = _rows(tmp_path / "history.csv")
     assert [r["pos_status"] for r in rows] == ["verified", "unavailable"]
     assert "rolled back" not in rows[-1]["note"] and "not counted" in rows[-1]["note"]
@@ -130,7 +130,7 @@ def test_a_long_outage_pauses_the_run_without_a_failure_or_a_rollback(tmp_path):
     service.script = ["ok"]
     again = Trainer.resume(tmp_path, service, sleep=sleeps.append)
     result = again.run()
-    assert result.certified and not result.stopped and again.state.counted == 2
+    assert result.certified and not result.stopped and again.counters.counted == 2
 
 
 def test_cli_exit_code_4_when_paused(tmp_path, capsys, monkeypatch):

@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 import torch
 
+from trainer.checkpoint import RunInfo
 from trainer.cli import main
 from trainer.config import SeparableConfig, TrainConfig, uniform_box
 from trainer.separable import build, weights_from_decays
-from trainer.separable_train import PROBE_VEHICLES, SeparableTrainer
+from trainer.separable_form import SeparableForm
+from trainer.separable_writes import PROBE_VEHICLES
 from verifier.certificate import Certificate, load_certificate
 from verifier.compositional import pair_values, separable_values
 from verifier.options import VerifyOptions
@@ -47,17 +49,17 @@ def _config(**sep) -> TrainConfig:
 
 def test_trainer_networks_match_the_exported_certificate(tmp_path):
     rng = np.random.default_rng(7)
-    t = SeparableTrainer(_config(decay=0.5), oracle=object(), out_dir=tmp_path)  # type: ignore[arg-type]
+    t = SeparableForm(_config(decay=0.5), None, tmp_path, RunInfo(), start=True)
     with torch.no_grad():  # perturb the start so the check is not on a closed form
         for p in list(t.V.parameters()) + list(t.pi.parameters()):
             p.add_(0.01 * torch.randn_like(p))
     c = 0.5 ** np.arange(PROBE_VEHICLES)
-    cert = Certificate.model_validate(t.document(PROBE_VEHICLES, c, 1e-6))
+    cert = Certificate.model_validate(t.docs.document(PROBE_VEHICLES, c, 1e-6))
     X = rng.uniform(-0.3, 0.3, size=(200, 2 * PROBE_VEHICLES))
     with torch.no_grad():
         v_torch = (t.V.w(torch.as_tensor(X.reshape(-1, 2))).numpy().reshape(200, PROBE_VEHICLES) @ c)
         Y, Z = X[:, :2], X[:, 2:4]
-        pv = t.pair_values(torch.as_tensor(Y), torch.as_tensor(Z), 0.5).numpy()
+        pv = t.loss.pair_values(torch.as_tensor(Y), torch.as_tensor(Z), 0.5).numpy()
     np.testing.assert_allclose(v_torch, separable_values(cert, X), rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(pv, pair_values(cert, Y, Z, 0.5), rtol=1e-10, atol=1e-13)
 

@@ -19,8 +19,8 @@ from trainer.config import LossConfig, NetworkConfig, OracleConfig, SeparableCon
 from trainer.loop import Trainer
 from trainer.oracle import VerifierAnswer
 from trainer.separable import build, sampled_parts
+from trainer.separable_form import SeparableForm
 from trainer.separable_state import FORM
-from trainer.separable_train import SeparableTrainer
 from trainer.state import STATE_FILE
 from verifier.certificate import Certificate, load_certificate
 from verifier.compositional import pair_values
@@ -137,7 +137,7 @@ def test_sampled_parts_agree_with_numpy_and_never_contradict_a_milp_proof():
 def test_an_interrupted_run_resumed_gives_the_uninterrupted_weights(tmp_path, monkeypatch):
     _no_milp(monkeypatch)
     whole, cut = tmp_path / "whole", tmp_path / "cut"
-    SeparableTrainer(_config(), None, whole).run()
+    Trainer(_config(), None, whole).run()
 
     class InterruptError(Exception):
         pass
@@ -147,12 +147,12 @@ def test_an_interrupted_run_resumed_gives_the_uninterrupted_weights(tmp_path, mo
             raise InterruptError
 
     with pytest.raises(InterruptError):
-        SeparableTrainer(_config(), None, cut, progress=stop_after_first).run()
+        Trainer(_config(), None, cut, progress=stop_after_first).run()
     assert _state(cut)["episode"] == 1 and not (cut / "checkpoint.json").exists()
     torch.manual_seed(12345)  # the resumed run must not depend on the process's RNG
     np.random.seed(54321)
-    resumed = SeparableTrainer.resume(cut, None)
-    assert resumed.episode == 1 and len(resumed.D) == len(torch.load(cut / STATE_FILE, weights_only=False)["D"])
+    resumed = Trainer.resume(cut, None)
+    assert resumed.episode == 1 and resumed.form.dataset_size == len(_state(cut)["D"])
     result = resumed.run()
     assert result.episodes == 3
     a, b = _state(whole), _state(cut)
@@ -178,7 +178,7 @@ def test_resume_with_the_pair_milps_as_oracle_matches_the_uninterrupted_run(tmp_
 
 def test_a_finished_run_resumed_stops_at_once(tmp_path, capsys):
     out = tmp_path / "run"
-    SeparableTrainer(_config(episodes=1), None, out).run()
+    Trainer(_config(episodes=1), None, out).run()
     state = _state(out)
     state["done"], state["final_verified"] = True, True  # as a proven run leaves it
     torch.save(state, out / STATE_FILE)
@@ -198,7 +198,7 @@ def _refused(capsys, argv, needle):
 def test_resume_refuses_missing_corrupt_and_other_form_states(tmp_path, capsys):
     out = tmp_path / "run"
     _refused(capsys, ["--resume", "--out", str(out)], "no resumable state")
-    SeparableTrainer(_config(episodes=1), None, out).run()
+    Trainer(_config(episodes=1), None, out).run()
     good = (out / STATE_FILE).read_bytes()
     _refused(capsys, ["--resume", "--lyapunov-form", "l1", "--out", str(out)],
              "state of a --lyapunov-form separable run, not l1")
@@ -221,10 +221,9 @@ def test_resume_refuses_missing_corrupt_and_other_form_states(tmp_path, capsys):
     del state["form"]
     torch.save(state, out / STATE_FILE)
     _refused(capsys, ["--resume", "--out", str(out)], "the file is damaged")
-    # a separable state given to the monolithic trainer
+    # the intact state resumes as the separable form, whatever the caller expected
     (out / STATE_FILE).write_bytes(good)
-    with pytest.raises(ValueError, match="separable"):
-        Trainer.resume(out, None)
+    assert isinstance(Trainer.resume(out, None).form, SeparableForm)
 
 
 def _save(data: bytes, tmp_path):
@@ -241,8 +240,8 @@ def test_a_monolithic_state_is_not_resumed_as_separable(tmp_path, capsys):
                out / STATE_FILE)
     _refused(capsys, ["--resume", "--lyapunov-form", "separable", "--out", str(out)],
              "state of a --lyapunov-form l1 run, not separable")
-    with pytest.raises(ValueError, match="state of a monolithic run"):
-        SeparableTrainer.resume(out, None)
+    with pytest.raises(ValueError, match="not a complete l1 state"):  # only a configuration: not resumable
+        Trainer.resume(out, None)
     state = torch.load(out / STATE_FILE, weights_only=False)
     state["form"] = FORM  # a monolithic configuration in a file marked separable: damaged
     torch.save(state, out / STATE_FILE)
@@ -251,7 +250,7 @@ def test_a_monolithic_state_is_not_resumed_as_separable(tmp_path, capsys):
 
 def test_overwrite_never_replaces_a_verified_checkpoint_with_an_unverified_one(tmp_path, capsys):
     out = tmp_path / "run"
-    SeparableTrainer(_config(episodes=1), None, out).run()
+    Trainer(_config(episodes=1), None, out).run()
     doc = json.loads((out / "checkpoint.json").read_text())
     doc["metadata"]["verified"] = True  # stands for a verified certificate (only the flag is read)
     (out / "checkpoint.json").write_text(json.dumps(doc))
@@ -282,7 +281,7 @@ def test_an_outage_pauses_the_run_and_resume_continues_it(tmp_path, capsys, monk
     sleeps: list[float] = []
     down = _Down()
     cfg = _config(verify=True, episodes=3, oracle=OracleConfig(outage_wait_s=30.0))
-    result = SeparableTrainer(cfg, down, out, sleep=sleeps.append).run()
+    result = Trainer(cfg, down, out, sleep=sleeps.append).run()
     assert result.stopped and "--resume" in result.stopped and not result.certified
     assert result.episodes == 1 and sum(sleeps) == 30.0 and sleeps[:2] == [5.0, 10.0] and down.calls == 4
     assert not (out / "checkpoint.json").exists()  # nothing is claimed or written for a paused run
@@ -296,6 +295,6 @@ def test_an_outage_pauses_the_run_and_resume_continues_it(tmp_path, capsys, monk
     assert "paused:" in capsys.readouterr().err
     # the verifier is back: --resume goes on from episode 1 (here: without it, the sampled checks)
     monkeypatch.setattr(cli, "build_oracle", lambda config: None)
-    again = SeparableTrainer.resume(out, None)
+    again = Trainer.resume(out, None)
     assert again.episode == 1 and not again.stopped
     assert again.run().episodes == 3

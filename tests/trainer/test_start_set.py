@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from trainer.cli import build_parser, config_from_args
+from trainer.cli import build_parser
+from trainer.cli_config import config_from_args
 from trainer.learner import StartSetTerm, extra_terms
 from trainer.losses import start_set_loss
 from trainer.start_set import StartSetConfig, certificate, contractive_forms, fit, paper_half_widths

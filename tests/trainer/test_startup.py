@@ -16,7 +16,6 @@ from pathlib import Path
 import pytest
 
 import trainer.loop
-import trainer.separable_train
 from trainer.cli import main, quiet_http_logs
 from trainer.oracle import HttpOracle
 
@@ -39,8 +38,7 @@ def no_training(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("the trainer was built before the start-up checks")
 
-    monkeypatch.setattr(trainer.loop.Trainer, "__init__", refuse)
-    monkeypatch.setattr(trainer.separable_train.SeparableTrainer, "__init__", refuse)
+    monkeypatch.setattr(trainer.loop.Trainer, "__init__", refuse)  # the one loop of both forms
 
 
 @pytest.mark.parametrize("form", ["mlp", "separable"])
