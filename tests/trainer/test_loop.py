@@ -127,3 +127,76 @@ def test_jump_to_target_certifies_the_target_box_early(tmp_path):
     assert "the same networks verified on the target box" in rows[-1]["note"]
     cert = load_certificate(tmp_path / "checkpoint.json")
     assert cert.region.upper == [0.5, 0.5] and cert.metadata["verified"] is True
+
+
+# -- the loop's own rules, with a scripted form (no networks, no verifier) ---------------------------
+class _ScriptedForm:
+    """A ``loop.Form`` whose checks follow ``script`` ("fail", "down" or "ok"); it records what the loop
+    asked of it."""
+
+    KEYS = ("config",)
+
+    def __init__(self, script):
+        self.script, self.calls, self.finished, self.dataset_size = list(script), [], False, 0
+        self.certified_scale, self.episode_certified = 0.0, None
+
+    def train(self, episode):
+        from trainer.loop import Training
+
+        self.calls.append(("train", episode.number))
+        return Training(1.0, "scripted", 1, 0.0, 0.0)
+
+    def check(self, episode):
+        from trainer.outcome import ConditionOutcome, EpisodeCheck
+
+        kind = self.script.pop(0)
+        if kind == "down":
+            return EpisodeCheck.from_answer(VerifierAnswer(None, 0.0, 1, "unreachable"))
+        out = ConditionOutcome(Status.VERIFIED if kind == "ok" else Status.VIOLATED, -1.0 if kind == "ok" else 1.0)
+        return EpisodeCheck(out, out, VerifierAnswer(VerificationReport(verified=kind == "ok", conditions={}), 0.0))
+
+    def certify(self, episode, check):
+        from trainer.loop import Certified
+
+        self.calls.append(("certify", episode.number))
+        self.certified_scale, self.episode_certified = 0.5, episode.number
+        return Certified(False, "certified")
+
+    def learn(self, check):
+        self.calls.append(("learn",))
+        return "learnt"
+
+    def rollback(self):
+        self.calls.append(("rollback",))
+        return self.episode_certified
+
+    def write_final(self, counters, paused):
+        self.calls.append(("final", counters.episode, paused))
+        return None
+
+    def state_dict(self, counters):
+        return {"config": {}, "episode": counters.episode}
+
+    def load_state_dict(self, data):
+        raise AssertionError("not resumed here")
+
+
+def test_the_loop_counts_rolls_back_and_pauses_the_same_for_any_form(tmp_path, monkeypatch):
+    import trainer.loop as loop
+
+    form = _ScriptedForm(["ok", "fail", "fail", "fail", "down", "ok"])
+    monkeypatch.setattr(loop, "build_form", lambda *args: form)
+    cfg = tiny_config(episodes=10, rollback_after=2)
+    cfg = replace(cfg, oracle=replace(cfg.oracle, outage_wait_s=0.0))
+    trainer = loop.Trainer(cfg, _ScriptedOracle(), tmp_path)  # the form asks nothing of this oracle
+    result = trainer.run()
+    notes = [r["note"] for r in _rows(tmp_path / "history.csv")]
+    # verified, failed (learn), failed (rollback to episode 1, no learning), failed (learn), no answer: paused
+    assert notes == ["certified", "learnt", "rolled back to the networks of episode 1", "learnt",
+                     "unreachable (verifier unavailable: not counted, run paused)"]
+    assert [c for c in form.calls if c[0] in ("learn", "rollback")] == [("learn",), ("rollback",), ("learn",)]
+    assert trainer.counters.failures == 1 and trainer.counters.unavailable == 1 and trainer.counters.counted == 4
+    assert form.calls[-1] == ("final", 5, True)  # the form is told the run paused
+    assert result.stopped.startswith("the verifier gave no answer in episode 5 (unreachable)")
+    assert result.certified and result.certified_scale == 0.5 and result.episode_certified == 1
+    assert torch.load(tmp_path / "state.pt", weights_only=False)["episode"] == 5

@@ -298,3 +298,20 @@ def test_an_outage_pauses_the_run_and_resume_continues_it(tmp_path, capsys, monk
     again = Trainer.resume(out, None)
     assert again.episode == 1 and not again.stopped
     assert again.run().episodes == 3
+
+
+class _Crashed(_Down):
+    """An in-process verifier that crashes (no answer, not transient: asking again would crash again)."""
+
+    def verify(self, cert):
+        self.calls += 1
+        return VerifierAnswer(None, 0.0, 1, "RuntimeError: solver crashed", transient=False)
+
+
+def test_a_crashed_verifier_pauses_the_run_at_once_as_in_the_network_form(tmp_path):
+    out = tmp_path / "run"
+    crashed = _Crashed()
+    result = Trainer(_config(verify=True, episodes=3), crashed, out, sleep=lambda s: None).run()
+    assert crashed.calls == 1 and result.episodes == 1 and "solver crashed" in result.stopped
+    assert not (out / "checkpoint.json").exists()
+    assert ",unavailable," in (out / "history.csv").read_text().splitlines()[1]
