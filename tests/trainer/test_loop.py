@@ -56,8 +56,9 @@ def test_dead_verifier_pauses_the_run_keeps_progress_and_claims_nothing(tmp_path
     assert all(r["verified"] == "False" for r in rows)
     assert load_certificate(tmp_path / "checkpoint.json").metadata["verified"] is False
 
-    # the verifier is back: resume where the run stopped, with more episodes allowed
-    trainer = Trainer.resume(tmp_path, InProcessOracle(time_limit_s=20.0), episodes=8)
+    # the verifier is back: resume where the run stopped, with more episodes allowed (prove mode: one round
+    # of attack per condition, not worst mode's search for the largest violation)
+    trainer = Trainer.resume(tmp_path, InProcessOracle(mode="prove", time_limit_s=20.0), episodes=8)
     assert trainer.episode == 1 and trainer.counters.counted == 0
     result = trainer.run()
     assert result.certified and result.episodes > 1 and not result.stopped
