@@ -14,6 +14,7 @@ import argparse
 import dataclasses
 import sys
 import typing
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,34 +33,25 @@ PLAIN_EVERY_S = 60.0
 when that is longer)."""
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text}")
-    return value
+def _checked(cast: Callable[[str], Any], kind: str, ok: Callable[[Any], bool], rule: str
+             ) -> Callable[[str], Any]:
+    """An argparse type: ``cast`` the text (else ``not {kind}``), then ``ok`` or ``must be {rule}``."""
+
+    def parse(text: str) -> Any:
+        try:
+            value = cast(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not {kind}: {text!r}") from None
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"must be {rule}, got {text if cast is float else value}")
+        return value
+
+    return parse
 
 
-def _nonnegative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0 <= value < float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
-    return value
-
-
-def _nonnegative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
+_positive_float = _checked(float, "a number", lambda v: v > 0 and v != float("inf"), "a positive finite number")
+_nonnegative_float = _checked(float, "a number", lambda v: 0 <= v < float("inf"), "a finite number >= 0")
+_nonnegative_int = _checked(int, "an integer", lambda v: v >= 0, ">= 0")
 
 
 def _flag_spec(f: dataclasses.Field) -> dict[str, Any]:
