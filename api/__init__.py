@@ -11,8 +11,13 @@ Layout (FastAPI's larger-application shape; HTTP ends in ``api/``, nothing here 
 * ``limits``    the body-size middleware and the HTTP protocol with a request-head timeout
 * ``deps``      dependencies as typed aliases, among them the optional bearer token
 * ``pool``      the bounded pool of worker processes (cancellation kills and replaces a worker)
+* ``pool_task`` ``Task`` (a task as the pool holds it) and ``TaskOutcome`` (how it ended)
+* ``worker_process``  the server's handle on one worker process (pipes, ready, alive, kill)
 * ``worker``    what runs inside a worker process (calls ``verifier.verify.verify_certificate``)
-* ``store``     the SQLite job store; ``jobs``: ties store and pool together (submit, cancel, recover)
+* ``store``     the SQLite job store (schema, transitions, retention, migration of older stores)
+* ``job_record``  ``JobRecord``: one row of the store decoded, and how a damaged row reads
+* ``store_file``  the store's path checks and its one-server lock (``StoreError``)
+* ``jobs``      ties store and pool together (submit, cancel, recover)
 * ``testing``   ``serve()``: a real server in a subprocess for tests
 
 Importing this package does no work; ``python -m api`` starts the server.

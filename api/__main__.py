@@ -22,7 +22,8 @@ from pydantic import ValidationError
 from api.app import create_app
 from api.limits import header_timeout_protocol
 from api.settings import Settings, env_name
-from api.store import JobStore, StoreError, lock_store
+from api.store import JobStore
+from api.store_file import StoreError, lock_store
 
 log = logging.getLogger("api")
 

@@ -21,7 +21,8 @@ from api.pool import WorkerPool
 from api.routers import docs, health, jobs, schema, verify
 from api.schemas import VerifyRequest
 from api.settings import Settings
-from api.store import JobStore, lock_store
+from api.store import JobStore
+from api.store_file import lock_store
 
 log = logging.getLogger(__name__)
 

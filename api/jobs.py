@@ -15,10 +15,12 @@ import uuid
 from collections.abc import Callable
 from typing import Any
 
-from api.pool import PoolClosedError, PoolFullError, Task, TaskOutcome, WorkerPool
+from api.job_record import FINISHED, JobRecord
+from api.pool import PoolClosedError, PoolFullError, WorkerPool
+from api.pool_task import Task, TaskOutcome
 from api.schemas import limit_errors
 from api.settings import Settings
-from api.store import FINISHED, JobRecord, JobStore
+from api.store import JobStore
 from api.tasks import TaskSpec
 from verifier.results import Progress
 

@@ -19,21 +19,19 @@ the head of the queue (at most ``MAX_DISPATCHES`` times) instead of failing.
 
 from __future__ import annotations
 
-import concurrent.futures
 import logging
 import multiprocessing
-import os
 import threading
 import time
 import uuid
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from multiprocessing.connection import wait
-from typing import Any, Literal
+from typing import Any
 
-from api.tasks import ErrorCode, TaskError, TaskSpec, deadline_report
-from api.worker import worker_main
+from api.pool_task import Task, TaskOutcome
+from api.tasks import TaskSpec, deadline_report
+from api.worker_process import WorkerProcess, pid_alive
 from verifier.results import Progress
 
 log = logging.getLogger(__name__)
@@ -51,98 +49,12 @@ MAX_DISPATCHES = 3
 """Times a task is sent to a worker that dies before starting it, before the task fails as crashed."""
 
 
-def _pid_alive(pid: int) -> bool:
-    """The process exists (signal 0 checks without sending anything)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 class PoolFullError(Exception):
     """Every worker is busy and the queue is full."""
 
 
 class PoolClosedError(Exception):
     """The pool is shutting down."""
-
-
-@dataclass(frozen=True)
-class TaskOutcome:
-    """How a task ended.  ``done``: ``report`` is the verifier's JSON report; ``failed``: ``error`` says
-    why (see ``api.tasks.ErrorCode``); ``cancelled``."""
-
-    status: Literal["done", "failed", "cancelled"]
-    report: dict[str, Any] | None = None
-    error: TaskError | None = None
-
-    @classmethod
-    def failed(cls, code: ErrorCode, message: str, errors: list[tuple[str, str]] | None = None) -> TaskOutcome:
-        return cls("failed", error=TaskError(code, message, errors or []))
-
-
-@dataclass(eq=False)
-class Task:
-    """A submitted task.  ``future`` is a thread-safe ``concurrent.futures.Future[TaskOutcome]``;
-    ``on_start``/``on_progress`` are called from the slot thread."""
-
-    id: str
-    spec: TaskSpec
-    on_start: Callable[[], None] | None = None
-    on_progress: Callable[[Progress], None] | None = None
-    future: concurrent.futures.Future[TaskOutcome] = field(default_factory=concurrent.futures.Future)
-    cancel_requested: bool = False
-    state: Literal["queued", "running", "finished"] = "queued"
-    dispatches: int = 0
-    progress: dict[str, Progress] = field(default_factory=dict)
-    """The latest progress report per condition (what a solve stopped at its deadline had proven)."""
-
-    def resolve(self, outcome: TaskOutcome) -> None:
-        self.state = "finished"
-        if not self.future.done():
-            self.future.set_result(outcome)
-
-
-class _Worker:
-    """One worker process with its task connection and lifeline."""
-
-    def __init__(self, ctx: Any, target: str):
-        self.conn, child_conn = ctx.Pipe(duplex=True)
-        lifeline_r, self._lifeline_w = ctx.Pipe(duplex=False)
-        self.process = ctx.Process(
-            target=worker_main, args=(child_conn, lifeline_r, target), name="lyapcert-worker", daemon=True
-        )
-        self.process.start()
-        child_conn.close()
-        lifeline_r.close()
-        self.pid: int | None = None
-
-    def wait_ready(self, timeout_s: float) -> bool:
-        if not self.conn.poll(timeout_s):
-            return False
-        try:
-            message = self.conn.recv()
-        except (EOFError, OSError):
-            return False
-        if message[0] != "ready":
-            return False
-        self.pid = message[1]
-        return True
-
-    def alive(self) -> bool:
-        """The process runs (False also once the forkserver that started it died: the slot replaces it)."""
-        return self.process.is_alive()
-
-    def kill(self) -> None:
-        """Kill the process now (SIGKILL) and reap it."""
-        if self.process.is_alive():
-            self.process.kill()
-        self.process.join(timeout=10)
-        for conn in (self.conn, self._lifeline_w):
-            conn.close()
 
 
 class WorkerPool:
@@ -165,7 +77,7 @@ class WorkerPool:
         self._cv = threading.Condition()
         self._pending: deque[Task] = deque()
         self._tasks: dict[str, Task] = {}
-        self._running: dict[str, _Worker] = {}
+        self._running: dict[str, WorkerProcess] = {}
         self._idle = 0
         self._pids: dict[int, int | None] = {}
         self._closed = False
@@ -255,7 +167,7 @@ class WorkerPool:
         """Counts for ``/health``: workers, ready (live, idle or busy), busy, queued, the live worker pids,
         and ``status``: ``degraded`` while fewer workers are ready than configured."""
         with self._cv:
-            pids = [pid for pid in self._pids.values() if pid is not None and _pid_alive(pid)]
+            pids = [pid for pid in self._pids.values() if pid is not None and pid_alive(pid)]
             return {
                 "status": "ok" if len(pids) == self.size else "degraded",
                 "workers": self.size,
@@ -268,11 +180,11 @@ class WorkerPool:
 
     # -- slot threads -----------------------------------------------------------------------------------
 
-    def _spawn(self, slot: int) -> _Worker | None:
+    def _spawn(self, slot: int) -> WorkerProcess | None:
         delay = 0.5
         while not self._closed:
             try:
-                worker = _Worker(self._ctx, self.target)
+                worker = WorkerProcess(self._ctx, self.target)
                 if worker.wait_ready(READY_TIMEOUT_S):
                     with self._cv:
                         self._pids[slot] = worker.pid
@@ -286,7 +198,7 @@ class WorkerPool:
             delay = min(delay * 2, 30.0)
         return None
 
-    def _take(self, worker: _Worker) -> Task | None:
+    def _take(self, worker: WorkerProcess) -> Task | None:
         """The next task, or None when the pool closes or ``worker`` died while idle (checked every
         ``HEALTH_CHECK_S`` and before handing out a task)."""
         with self._cv:
@@ -317,7 +229,7 @@ class WorkerPool:
             return True
 
     def _slot(self, slot: int) -> None:
-        worker: _Worker | None = None
+        worker: WorkerProcess | None = None
         while not self._closed:
             if worker is None or not worker.alive():
                 if worker is not None:
@@ -361,7 +273,7 @@ class WorkerPool:
         if worker is not None:
             worker.kill()
 
-    def _dispatch(self, worker: _Worker, task: Task) -> bool:
+    def _dispatch(self, worker: WorkerProcess, task: Task) -> bool:
         """Send the task and wait for the worker's acknowledgement; False when the worker died first."""
         task.dispatches += 1
         try:
@@ -373,7 +285,7 @@ class WorkerPool:
             return False
         return message[0] == "started"
 
-    def _run(self, worker: _Worker, task: Task) -> tuple[TaskOutcome | None, bool]:
+    def _run(self, worker: WorkerProcess, task: Task) -> tuple[TaskOutcome | None, bool]:
         """Run one task on ``worker``; returns the outcome (None: the worker died before starting it, so
         it may run elsewhere) and whether the worker is still usable."""
         if task.cancel_requested:

@@ -18,8 +18,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from api.errors import ApiError
+from api.job_record import JobRecord, JobStatus
 from api.settings import Settings
-from api.store import JobRecord, JobStatus
 from api.tasks import ErrorCode, TaskSpec, compress_certificate
 from verifier.certificate import (
     MAX_METADATA_DEPTH,

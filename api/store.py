@@ -1,47 +1,41 @@
 """The SQLite job store: every job, its request, progress and result survive a server restart.
 
-Two tables.  ``jobs`` holds one small row per job: status, the request's options, times, progress, result
-and error; every status read touches only this table.  ``specs`` holds the one compact copy of an active
-job's certificate (zlib-compressed JSON, see ``api.tasks``), written once at submission and deleted when
-the job finishes, so a finished job keeps only its answer.  Times are Unix seconds (float).
+Two tables.  ``jobs`` holds one small row per job (decoded as ``api.job_record.JobRecord``): status, the
+request's options, times, progress, result and error; every status read touches only this table.
+``specs`` holds the one compact copy of an active job's certificate (zlib-compressed JSON, see
+``api.tasks``), written once at submission and deleted when the job finishes, so a finished job keeps only
+its answer.  Times are Unix seconds (float).
 
 Status moves only forward, ``queued -> running -> done | failed | cancelled`` (and ``running -> queued``
 when a restarted server re-queues an interrupted job), and every transition is a conditional ``UPDATE`` so
 that a cancel racing a finishing solve has exactly one winner.  Access is serialised by a lock on one
-connection (WAL mode).
+connection (WAL mode).  A store of an older schema is migrated when it is opened (``SCHEMA_VERSION``).
 
 Retention: finished jobs are deleted ``result_ttl_s`` after they finish, and the oldest finished jobs go
 first whenever the file passes ``max_bytes``.  Space is given back to the file system: the database uses
 incremental auto-vacuum and the write-ahead log is truncated after each purge.
 
-One server per store: ``lock_store`` holds an exclusive ``flock`` on ``<path>.lock`` for the life of the
-server process.  ``JobStore.check`` finds a damaged file (SQLite's ``quick_check``) or a row that does not
-decode before the server listens; a row damaged later reads as a ``failed`` job with code ``damaged``.
+One server per store: ``api.store_file.lock_store``.  ``JobStore.check`` finds a damaged file (SQLite's
+``quick_check``) or a row that does not decode before the server listens; a row damaged later reads as a
+``failed`` job with code ``damaged``.
 """
 
 from __future__ import annotations
 
-import fcntl
 import json
 import logging
-import os
 import sqlite3
 import threading
 import time
-import typing
-from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any, Literal, cast
+from typing import Any, cast
 
+from api.job_record import FINISHED, DamagedRowError, JobRecord, JobStatus
+from api.store_file import StoreError, check_store_path
 from api.tasks import TaskSpec
-from verifier.options import CONDITIONS, Condition, Mode, Strategy
+from verifier.options import Condition, Mode, Strategy
 
 log = logging.getLogger(__name__)
-
-JobStatus = Literal["queued", "running", "done", "failed", "cancelled"]
-STATUSES: tuple[JobStatus, ...] = typing.get_args(JobStatus)
-FINISHED: tuple[JobStatus, ...] = ("done", "failed", "cancelled")
 
 SCHEMA_VERSION = 3
 """1: one table; 2: certificates in ``specs``; 3: the request's ``strategy``."""
@@ -82,161 +76,8 @@ WAL_LIMIT_BYTES = 4 * 1024 * 1024
 """The write-ahead log is truncated to this after a checkpoint (SQLite's ``journal_size_limit``)."""
 
 
-class StoreError(Exception):
-    """The job store cannot be opened or written, is damaged or is in use by another server; the message
-    is one line naming the path and the reason."""
-
-
-class DamagedRowError(ValueError):
-    """A row of ``jobs`` that does not decode (invalid JSON, an unknown status or mode, a wrong type)."""
-
-
-@dataclass(frozen=True)
-class JobRecord:
-    """One row of ``jobs``, decoded (without the certificate: see ``JobStore.spec``).  ``error`` is
-    ``{"code", "message", "errors"}``; ``spec_bytes`` is the size of the stored certificate."""
-
-    id: str
-    status: JobStatus
-    conditions: list[str]
-    mode: str
-    time_limit_s: float
-    neurons: int
-    ray_address: str | None
-    strategy: str
-    spec_bytes: int
-    created_at: float
-    started_at: float | None
-    finished_at: float | None
-    attempts: int
-    progress: dict[str, Any] | None
-    result: dict[str, Any] | None
-    error: dict[str, Any] | None
-
-    @classmethod
-    def from_row(cls, row: sqlite3.Row) -> JobRecord:
-        """Decode a row; raises ``DamagedRowError`` naming the column that does not decode."""
-        column = "status"
-        try:
-            if row["status"] not in STATUSES:
-                raise ValueError(f"unknown status {row['status']!r}")
-            column = "conditions"
-            conditions = json.loads(row["conditions"])
-            if not isinstance(conditions, list) or not set(conditions) <= set(CONDITIONS):
-                raise ValueError(f"not a list of conditions: {conditions!r}")
-            column = "mode"
-            if row["mode"] not in ("prove", "worst"):
-                raise ValueError(f"unknown mode {row['mode']!r}")
-            decoded: dict[str, Any] = {}
-            for column in ("progress", "result", "error"):
-                text = row[column]
-                decoded[column] = None if text is None else json.loads(text)
-                if decoded[column] is not None and not isinstance(decoded[column], dict):
-                    raise ValueError("not a JSON object")
-            column = "error"
-            error = decoded["error"]
-            if error is not None and not {"code", "message"} <= set(error):
-                raise ValueError("no code or message")
-            column = "times"
-            times = [row[k] for k in ("time_limit_s", "created_at")]
-            times += [row[k] for k in ("started_at", "finished_at") if row[k] is not None]
-            if not all(isinstance(t, int | float) for t in times):
-                raise ValueError("not a number")
-        except (ValueError, TypeError) as exc:
-            raise DamagedRowError(f"job {row['id']}: column {column}: {exc}") from None
-        return cls(
-            id=row["id"],
-            status=row["status"],
-            conditions=conditions,
-            mode=row["mode"],
-            time_limit_s=float(row["time_limit_s"]),
-            neurons=row["neurons"],
-            ray_address=row["ray_address"],
-            strategy=row["strategy"],
-            spec_bytes=row["spec_bytes"],
-            created_at=float(row["created_at"]),
-            started_at=row["started_at"],
-            finished_at=row["finished_at"],
-            attempts=row["attempts"],
-            progress=decoded["progress"],
-            result=decoded["result"],
-            error=decoded["error"],
-        )
-
-    @classmethod
-    def damaged(cls, row: sqlite3.Row | Mapping[str, Any], reason: str, path: str) -> JobRecord:
-        """A row that does not decode (or a record that does not make a valid view), shown as a ``failed``
-        job (code ``damaged``) with the reason."""
-        def number(key: str) -> float | None:
-            value = row[key]
-            return float(value) if isinstance(value, int | float) else None
-
-        message = f"this job's row in the job store {path} is damaged ({reason}); its result cannot be read"
-        return cls(
-            id=row["id"], status="failed", conditions=[], mode="prove", time_limit_s=number("time_limit_s") or 0.0,
-            neurons=0, ray_address=None, strategy="auto", spec_bytes=0, created_at=number("created_at") or 0.0,
-            started_at=number("started_at"), finished_at=number("finished_at"), attempts=0, progress=None,
-            result=None, error={"code": "damaged", "message": message, "errors": []},
-        )
-
-
 def _dump(value: Any) -> str | None:
     return None if value is None else json.dumps(value, allow_nan=False)
-
-
-_held_locks: dict[str, IO[str]] = {}
-
-
-def lock_store(path: str | Path) -> None:
-    """Hold an exclusive advisory lock (``fcntl.flock``) on ``<path>.lock`` for the rest of this process,
-    so that one server owns a job store (a second would re-queue the first's jobs).  Idempotent within a
-    process; the lock dies with the process, even by SIGKILL.  Raises ``StoreError`` when another process
-    holds it (naming the store, the lock file and that process's pid)."""
-    if str(path) == ":memory:":
-        return
-    _check_path(Path(path))
-    lock_path = Path(f"{path}.lock")
-    key = str(lock_path.resolve())
-    if key in _held_locks:
-        return
-    try:
-        handle = lock_path.open("a+", encoding="utf-8")
-    except OSError as exc:
-        raise StoreError(f"job store {path}: cannot open its lock file {lock_path}: {exc.strerror or exc}") from None
-    try:
-        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        handle.seek(0)
-        pid = handle.read().strip()
-        handle.close()
-        owner = f" (pid {pid})" if pid.isdigit() else ""
-        raise StoreError(f"job store {path}: in use by another server{owner}; one server per store "
-                         f"(lock file {lock_path})") from None
-    handle.seek(0)
-    handle.truncate()
-    handle.write(f"{os.getpid()}\n")
-    handle.flush()
-    _held_locks[key] = handle
-
-
-def _check_path(path: Path) -> None:
-    """Raise ``StoreError`` for a store path that cannot work, before SQLite gives a vaguer answer."""
-    if path.is_dir():
-        raise StoreError(f"job store {path}: is a directory, not a file")
-    parent = path.parent
-    for ancestor in (parent, *parent.parents):
-        if ancestor.exists():
-            if not ancestor.is_dir():
-                raise StoreError(f"job store {path}: {ancestor} is a file, not a directory")
-            break
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise StoreError(f"job store {path}: cannot create {parent}: {exc.strerror or exc}") from None
-    if path.exists() and not os.access(path, os.R_OK | os.W_OK):
-        raise StoreError(f"job store {path}: the file is not readable and writable by this user")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise StoreError(f"job store {path}: the directory {parent} is not writable (SQLite needs its WAL there)")
 
 
 class JobStore:
@@ -248,7 +89,7 @@ class JobStore:
     def __init__(self, path: str | Path, result_ttl_s: float = float("inf"), max_bytes: int | None = None):
         self.path, self.result_ttl_s, self.max_bytes = str(path), result_ttl_s, max_bytes
         if self.path != ":memory:":
-            _check_path(Path(path))
+            check_store_path(Path(path))
         self._lock = threading.Lock()
         try:
             self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=30)

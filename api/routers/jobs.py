@@ -14,10 +14,10 @@ from starlette.concurrency import run_in_threadpool
 
 from api.deps import Authorized, JobsDep, ParserDep, PoolDep, SettingsDep
 from api.errors import ApiError
+from api.job_record import JobRecord
 from api.pool import PoolClosedError, PoolFullError
 from api.routers.common import VERIFY_BODY, capacity_error, error_responses, read_json_body
 from api.schemas import JobView
-from api.store import JobRecord
 from verifier.certificate import format_location
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], dependencies=[Authorized])

@@ -9,7 +9,8 @@ from fastapi.responses import JSONResponse
 
 from api.deps import Authorized, ParserDep, PoolDep, SettingsDep
 from api.errors import ApiError
-from api.pool import PoolClosedError, PoolFullError, TaskOutcome
+from api.pool import PoolClosedError, PoolFullError
+from api.pool_task import TaskOutcome
 from api.routers.common import VERIFY_BODY, capacity_error, error_responses, read_json_body
 from verifier.results import VerificationReport
 

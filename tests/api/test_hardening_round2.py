@@ -20,7 +20,7 @@ import httpx
 import pytest
 
 from api.jobs import JobManager
-from api.pool import TaskOutcome
+from api.pool_task import TaskOutcome
 from api.schemas import neuron_count
 from api.settings import Settings
 from api.store import JobStore

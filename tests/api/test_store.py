@@ -9,7 +9,8 @@ import sqlite3
 
 import pytest
 
-from api.store import JobStore, StoreError
+from api.store import JobStore
+from api.store_file import StoreError
 from api.tasks import TaskSpec, compress_certificate
 
 
