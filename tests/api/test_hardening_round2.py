@@ -79,14 +79,6 @@ def stub_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProc
     server.stop()
 
 
-@pytest.fixture(scope="module")
-def real_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
-    """A real-verifier server with the default caps, one worker."""
-    server = ServerProcess(tmp_path_factory.mktemp("real"), {"workers": 1, "access_log": False,
-                                                             "max_time_limit_s": 30})
-    server.start()
-    yield server
-    server.stop()
 
 
 # -- 1 and 4: caps from shapes, before anything is built -------------------------------------------------
@@ -163,10 +155,10 @@ def test_cli_json_never_prints_infinity(tmp_path):
     json.loads(out, parse_constant=lambda c: pytest.fail(f"{c} in the CLI's JSON"))
 
 
-def test_overflowing_decay_answers_a_report_and_the_job_finishes(real_server, poll):
+def test_overflowing_decay_answers_a_report_and_the_job_finishes(real_url, poll):
     """Issue 20 item 2: /verify answers 200 (was 500) and the job reaches done (was running for ever)."""
     doc = n100_with(weights=[5e-324] + [1.0] * 99)
-    with httpx.Client(base_url=real_server.url, timeout=120) as http:
+    with httpx.Client(base_url=real_url, timeout=120) as http:
         response = http.post("/verify", json=doc | {"time_limit_s": 20})
         assert response.status_code == 200, response.text
         assert response.json()["verified"] is False
@@ -255,9 +247,10 @@ def test_a_second_server_on_the_same_store_exits_2(tmp_path, make_cert, poll):
             assert http.delete(f"/jobs/{job}").status_code == 200
     finally:
         first.kill()
-    second = ServerProcess(tmp_path / "b", STUB | {"db_path": db})  # the lock died with the first server
-    second.start()
-    second.stop()
+    # the lock died with the first server: a new process takes it (as a second server's start does first)
+    taken = subprocess.run([sys.executable, "-c", f"from api.store_file import lock_store; lock_store({str(db)!r})"],
+                           cwd=REPO_ROOT, capture_output=True, text=True, timeout=60, check=False)
+    assert taken.returncode == 0 and taken.stderr == "", taken.stderr
 
 
 # -- 6: a damaged store ------------------------------------------------------------------------------------
@@ -278,7 +271,7 @@ def _edit(db: Path, sql: str) -> None:
 
 
 @pytest.mark.parametrize("damage", ["pages-0xff", "invalid-json", "unknown-status"])
-def test_a_damaged_store_is_one_line_and_exit_2(tmp_path, damage):
+def test_a_damaged_store_is_one_line_and_exit_2(tmp_path, damage, main_exit_2):
     db = tmp_path / "jobs.sqlite3"
     _store_with_jobs(db)
     if damage == "pages-0xff":
@@ -290,33 +283,41 @@ def test_a_damaged_store_is_one_line_and_exit_2(tmp_path, damage):
         _edit(db, f"UPDATE jobs SET result = '{{not json' WHERE id = '{7:032x}'")
     else:
         _edit(db, f"UPDATE jobs SET status = 'exploded' WHERE id = '{7:032x}'")
-    line = _one_line(_start_fails(db, tmp_path), str(db), "damaged")
+    line = main_exit_2(db, tmp_path)
+    assert str(db) in line and "damaged" in line, line
     if damage != "pages-0xff":
         assert f"{7:032x}" in line
+
+
+@pytest.fixture(scope="module")
+def damage_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
+    """A stub server whose store the damaged-row tests edit (each damages the row of its own job); on
+    teardown, its log must hold no traceback."""
+    workdir = tmp_path_factory.mktemp("damage")
+    server = ServerProcess(workdir, STUB | {"db_path": workdir / "jobs.sqlite3"})
+    server.start()
+    yield server
+    server.stop()
+    assert "Traceback" not in server.log_tail(1_000_000)
 
 
 @pytest.mark.parametrize("edit", ["result = '{not json'", "status = 'exploded'", "conditions = '[1, 2]'",
                                   """error = '{"code": "weird", "message": "m"}'""",
                                   """progress = '{"condition": "decrease", "elapsed_s": "soon"}'"""])
-def test_a_row_damaged_while_serving_reads_as_failed(tmp_path, make_cert, poll, edit):
-    db = tmp_path / "jobs.sqlite3"
-    server = ServerProcess(tmp_path, STUB | {"db_path": db})
-    url = server.start()
-    try:
-        with httpx.Client(base_url=url, timeout=30) as http:
-            job = http.post("/jobs", json=make_cert()).json()["id"]
-            poll(lambda: http.get(f"/jobs/{job}").json()["status"] == "done")
-            _edit(db, f"UPDATE jobs SET {edit} WHERE id = '{job}'")
-            response = http.get(f"/jobs/{job}")
-            assert response.status_code == 200, response.text
-            view = response.json()
-            assert view["status"] == "failed" and view["error"]["code"] == "damaged", view
-            assert str(db) in view["error"]["message"]
-            assert http.delete(f"/jobs/{job}").status_code == 409
-            assert http.get("/health").status_code == 200
-    finally:
-        server.stop()
-    assert "Traceback" not in server.log_tail(100_000)
+def test_a_row_damaged_while_serving_reads_as_failed(damage_server, make_cert, poll, edit):
+    db = damage_server.workdir / "jobs.sqlite3"
+    with httpx.Client(base_url=damage_server.url, timeout=30) as http:
+        job = http.post("/jobs", json=make_cert()).json()["id"]
+        poll(lambda: http.get(f"/jobs/{job}").json()["status"] == "done")
+        _edit(db, f"UPDATE jobs SET {edit} WHERE id = '{job}'")
+        response = http.get(f"/jobs/{job}")
+        assert response.status_code == 200, response.text
+        view = response.json()
+        assert view["status"] == "failed" and view["error"]["code"] == "damaged", view
+        assert str(db) in view["error"]["message"]
+        assert http.delete(f"/jobs/{job}").status_code == 409
+        assert http.get("/health").status_code == 200
+    assert "Traceback" not in damage_server.log_tail(1_000_000)
 
 
 # -- strategy over HTTP ------------------------------------------------------------------------------------
@@ -339,10 +340,10 @@ def test_compositional_needs_a_separable_v(stub_server, make_cert):
     assert response.status_code == 422 and response.json()["errors"][0]["field"] == "strategy", response.text
 
 
-def test_monolithic_cross_check_over_http(real_server):
+def test_monolithic_cross_check_over_http(real_url):
     """The cross-check of the compositional proof, available to service users: the same verdict."""
     cert = json.loads(certificate_to_json(separable_case(3, "holds").certificate))
-    with httpx.Client(base_url=real_server.url, timeout=120) as http:
+    with httpx.Client(base_url=real_url, timeout=120) as http:
         reports = {s: http.post("/verify", json=cert | {"strategy": s, "time_limit_s": 20}).json()
                    for s in ("monolithic", "compositional")}
     assert {s: (r["strategy"], r["verified"]) for s, r in reports.items()} == {

@@ -9,8 +9,6 @@ from collections.abc import Iterator
 import httpx
 import pytest
 
-from api.testing import serve
-
 
 @pytest.fixture(scope="module")
 def http(stub_url: str) -> Iterator[httpx.Client]:
@@ -140,9 +138,9 @@ def test_failures_are_reported_and_workers_recover(http, make_cert, poll, stub, 
     assert http.post("/verify", json=make_cert()).json()["verified"] is True
 
 
-def test_over_capacity_is_refused_with_503_and_health_stays_fast(make_cert, poll):
-    settings = {"verify_target": "api.testing:stub_verify", "workers": 1, "queue_size": 0, "access_log": False}
-    with serve(settings) as url, httpx.Client(base_url=url, timeout=30.0) as http:
+def test_over_capacity_is_refused_with_503_and_health_stays_fast(single_url, make_cert, poll):
+    """One worker, no queue (``SINGLE_SETTINGS``): while it solves, solves are refused."""
+    with httpx.Client(base_url=single_url, timeout=30.0) as http:
         busy = _submit(http, make_cert(stub={"sleep_s": 30}))
         _until_status(http, busy, ("running",), poll)
         for endpoint in ("/jobs", "/verify"):
@@ -157,9 +155,9 @@ def test_over_capacity_is_refused_with_503_and_health_stays_fast(make_cert, poll
         assert http.post("/verify", json=make_cert()).status_code == 200
 
 
-def test_finished_results_expire(make_cert, poll):
-    settings = {"verify_target": "api.testing:stub_verify", "workers": 1, "result_ttl_s": 1, "access_log": False}
-    with serve(settings) as url, httpx.Client(base_url=url, timeout=30.0) as http:
+def test_finished_results_expire(single_url, make_cert, poll):
+    """``result_ttl_s`` 1 (``SINGLE_SETTINGS``): a finished job is gone soon after."""
+    with httpx.Client(base_url=single_url, timeout=30.0) as http:
         job_id = _submit(http, make_cert())
         _until_status(http, job_id, ("done",), poll)
         poll(lambda: http.get(f"/jobs/{job_id}").status_code == 404, timeout_s=10)

@@ -7,7 +7,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import httpx
-import pytest
 
 from api.testing import ServerProcess
 
@@ -22,9 +21,18 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
-@pytest.mark.parametrize("max_attempts", [2, 1])
-def test_sigkill_and_restart_mid_job(tmp_path, make_cert, poll, max_attempts):
-    settings = STUB | {"max_attempts": max_attempts}
+def _kill_and_wait(server: ServerProcess, http: httpx.Client, poll) -> None:
+    """SIGKILL the server; its workers must exit by themselves (their lifeline pipe closes)."""
+    workers = http.get("/health").json()["worker_pids"]
+    server.kill()
+    poll(lambda: not any(_alive(pid) for pid in workers), timeout_s=10)
+
+
+def test_sigkill_and_restart_mid_job(tmp_path, make_cert, poll):
+    """Three servers in turn on one store, each killed with SIGKILL (``max_attempts`` 2): the second
+    re-queues the interrupted job (its second attempt), the third fails it as interrupted (its attempts
+    used up) and still runs the job that waited behind it through both kills."""
+    settings = STUB | {"max_attempts": 2}
     first = ServerProcess(tmp_path, settings)
     url = first.start()
     try:
@@ -36,25 +44,31 @@ def test_sigkill_and_restart_mid_job(tmp_path, make_cert, poll, max_attempts):
             poll(lambda: http.get(f"/jobs/{running}").json()["status"] == "running")
             waiting = http.post("/jobs", json=make_cert()).json()["id"]
             assert http.get(f"/jobs/{waiting}").json()["status"] == "queued"
-            workers = http.get("/health").json()["worker_pids"]
+            _kill_and_wait(first, http, poll)
     finally:
         first.kill()
-    poll(lambda: not any(_alive(pid) for pid in workers), timeout_s=10)
 
     second = ServerProcess(tmp_path, settings)
     url = second.start()
     try:
         with httpx.Client(base_url=url, timeout=30) as http:
             assert http.get(f"/jobs/{finished}").json()["result"] == report
-            if max_attempts == 1:
-                job = http.get(f"/jobs/{running}").json()
-                assert job["status"] == "failed" and job["error"]["code"] == "interrupted"
-            else:
-                job = poll(lambda: (j := http.get(f"/jobs/{running}").json())["attempts"] == 2 and j)
-                assert job["status"] == "running"
-                assert http.get(f"/jobs/{waiting}").json()["status"] == "queued"
-                assert http.delete(f"/jobs/{running}").status_code == 200
-            done = poll(lambda: (j := http.get(f"/jobs/{waiting}").json())["status"] == "done" and j)
-            assert done["result"]["verified"] is True
+            job = poll(lambda: (j := http.get(f"/jobs/{running}").json())["attempts"] == 2 and j)
+            assert job["status"] == "running"
+            assert http.get(f"/jobs/{waiting}").json()["status"] == "queued"
+            _kill_and_wait(second, http, poll)
     finally:
-        second.stop()
+        second.kill()
+
+    third = ServerProcess(tmp_path, settings)
+    url = third.start()
+    try:
+        with httpx.Client(base_url=url, timeout=30) as http:
+            assert http.get(f"/jobs/{finished}").json()["result"] == report
+            job = http.get(f"/jobs/{running}").json()
+            assert job["status"] == "failed" and job["error"]["code"] == "interrupted", job
+            assert job["attempts"] == 2 and "last of 2 attempts" in job["error"]["message"]
+            done = poll(lambda: (j := http.get(f"/jobs/{waiting}").json())["status"] == "done" and j)
+            assert done["result"]["verified"] is True and done["attempts"] == 1
+    finally:
+        third.stop()

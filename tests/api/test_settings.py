@@ -2,17 +2,11 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-from pathlib import Path
-
 import pytest
 from pydantic import ValidationError
 
-from api.__main__ import build_parser
+from api.__main__ import build_parser, main
 from api.settings import Settings, env_name
-
-REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_defaults_are_bounded():
@@ -48,7 +42,7 @@ def test_every_setting_is_a_flag():
     assert set(Settings.model_fields) <= dests
 
 
-def test_bad_flag_values_exit_nonzero():
-    done = subprocess.run([sys.executable, "-m", "api", "--workers", "0"], cwd=REPO_ROOT,
-                          capture_output=True, text=True, timeout=60, check=False)
-    assert done.returncode == 2 and "workers" in done.stderr
+def test_bad_flag_values_exit_nonzero(capsys):
+    """``python -m api --workers 0``, run as its ``main`` in this process (no interpreter to start)."""
+    assert main(["--workers", "0"]) == 2
+    assert "workers" in capsys.readouterr().err
