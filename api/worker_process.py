@@ -1,12 +1,23 @@
 """The server's handle on one worker process (``api.worker.worker_main`` runs inside it): its task
-connection and lifeline pipes, the wait for its ``ready``, the liveness check and the kill."""
+connection and lifeline pipes, the wait for its ``ready``, the liveness check and the kill.
+
+The server process never imports ``api.worker``: it imports the verifier's solver stack (scipy, HiGHS),
+which only the workers need, and the forkserver preloads it for them (``api.pool``).
+"""
 
 from __future__ import annotations
 
 import os
+from multiprocessing.connection import Connection
 from typing import Any
 
-from api.worker import worker_main
+
+def run_worker(conn: Connection, lifeline: Connection, target: str) -> None:
+    """A worker process's entry point: ``api.worker.worker_main``, imported here, in the worker (where
+    it is already loaded: the forkserver preloads it), never in the server process."""
+    from api.worker import worker_main  # heavy (the solver stack) and needed only in the worker
+
+    worker_main(conn, lifeline, target)
 
 
 def pid_alive(pid: int) -> bool:
@@ -27,7 +38,7 @@ class WorkerProcess:
         self.conn, child_conn = ctx.Pipe(duplex=True)
         lifeline_r, self._lifeline_w = ctx.Pipe(duplex=False)
         self.process = ctx.Process(
-            target=worker_main, args=(child_conn, lifeline_r, target), name="lyapcert-worker", daemon=True
+            target=run_worker, args=(child_conn, lifeline_r, target), name="lyapcert-worker", daemon=True
         )
         self.process.start()
         child_conn.close()
