@@ -72,11 +72,13 @@ def _kb(pid: int, key: str) -> int:
 
 @pytest.fixture(scope="module")
 def stub_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
-    """A stub-verifier server with the default caps (max_neurons 4096, bodies up to 4 MB)."""
+    """A stub-verifier server with the default caps (max_neurons 4096, bodies up to 4 MB); its log must
+    hold no traceback when it has stopped."""
     server = ServerProcess(tmp_path_factory.mktemp("stub"), STUB)
     server.start()
     yield server
     server.stop()
+    assert "Traceback" not in server.log_tail(1_000_000)
 
 
 
@@ -289,24 +291,13 @@ def test_a_damaged_store_is_one_line_and_exit_2(tmp_path, damage, main_exit_2):
         assert f"{7:032x}" in line
 
 
-@pytest.fixture(scope="module")
-def damage_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
-    """A stub server whose store the damaged-row tests edit (each damages the row of its own job); on
-    teardown, its log must hold no traceback."""
-    workdir = tmp_path_factory.mktemp("damage")
-    server = ServerProcess(workdir, STUB | {"db_path": workdir / "jobs.sqlite3"})
-    server.start()
-    yield server
-    server.stop()
-    assert "Traceback" not in server.log_tail(1_000_000)
-
-
 @pytest.mark.parametrize("edit", ["result = '{not json'", "status = 'exploded'", "conditions = '[1, 2]'",
                                   """error = '{"code": "weird", "message": "m"}'""",
                                   """progress = '{"condition": "decrease", "elapsed_s": "soon"}'"""])
-def test_a_row_damaged_while_serving_reads_as_failed(damage_server, make_cert, poll, edit):
-    db = damage_server.workdir / "jobs.sqlite3"
-    with httpx.Client(base_url=damage_server.url, timeout=30) as http:
+def test_a_row_damaged_while_serving_reads_as_failed(stub_server, make_cert, poll, edit):
+    """Each case damages the row of its own job in the shared server's store (``<workdir>/jobs.sqlite3``)."""
+    db = stub_server.workdir / "jobs.sqlite3"
+    with httpx.Client(base_url=stub_server.url, timeout=30) as http:
         job = http.post("/jobs", json=make_cert()).json()["id"]
         poll(lambda: http.get(f"/jobs/{job}").json()["status"] == "done")
         _edit(db, f"UPDATE jobs SET {edit} WHERE id = '{job}'")
@@ -317,7 +308,7 @@ def test_a_row_damaged_while_serving_reads_as_failed(damage_server, make_cert, p
         assert str(db) in view["error"]["message"]
         assert http.delete(f"/jobs/{job}").status_code == 409
         assert http.get("/health").status_code == 200
-    assert "Traceback" not in damage_server.log_tail(1_000_000)
+    assert "Traceback" not in stub_server.log_tail(1_000_000)
 
 
 # -- strategy over HTTP ------------------------------------------------------------------------------------

@@ -20,6 +20,13 @@ def _spec(payload_bytes: int = 100, seed: int = 0) -> TaskSpec:
     return TaskSpec(compress_certificate(json.dumps(doc).encode()), ("decrease",), "prove", 1.0, neurons=3)
 
 
+def _blob_spec(stored_bytes: int, seed: int = 0) -> TaskSpec:
+    """A job whose stored certificate is ``stored_bytes`` of random bytes, standing in for a large
+    compressed certificate (the store keeps the bytes as given and never decodes them); cheap to make,
+    unlike ``_spec`` of the same stored size (``_spec(2_000_000)`` stores about 958 kB)."""
+    return TaskSpec(random.Random(seed).randbytes(stored_bytes), ("decrease",), "prove", 1.0, neurons=3)
+
+
 def _file_bytes(path) -> int:
     return sum(p.stat().st_size for p in path.parent.glob(path.name + "*"))
 
@@ -81,13 +88,14 @@ def test_finished_jobs_expire(tmp_path):
 
 
 def test_submit_and_cancel_gives_the_space_back(tmp_path):
-    """issue 11 item 3: 10 submit-and-cancel cycles of a 2 MB specification used to add ~97 MB."""
+    """issue 11 item 3: 10 submit-and-cancel cycles of a 2 MB specification (958 kB stored) used to add
+    ~97 MB."""
     path = tmp_path / "jobs.sqlite3"
     store = JobStore(path)
     store.purge()
     empty = _file_bytes(path)
     for i in range(10):
-        store.create(f"job{i}", _spec(2_000_000, seed=i))
+        store.create(f"job{i}", _blob_spec(958_000, seed=i))
         store.finish(f"job{i}", "cancelled")
     store.purge()
     assert _file_bytes(path) - empty < 200_000, (_file_bytes(path), empty)
@@ -109,7 +117,7 @@ def test_size_retention_deletes_the_oldest_finished_jobs(tmp_path):
 
 def test_status_reads_do_not_load_the_specification(tmp_path):
     store = JobStore(tmp_path / "jobs.sqlite3")
-    store.create("a", _spec(3_000_000))
+    store.create("a", _blob_spec(1_440_000))  # what _spec(3_000_000) stores
     statements: list[str] = []
     store._db.set_trace_callback(statements.append)
     store.get("a")
