@@ -3,9 +3,9 @@
 Servers are session-scoped and cheap to share (starting one costs seconds): ``stub_url`` runs
 ``api.testing:stub_verify`` (solves of known length, failures on purpose), ``single_url`` the stub on one
 worker with no queue and short timeouts, ``real_url`` the real verifier (skipped if ``verifier.verify`` is
-missing).  A test that kills workers or fills the queue leaves the server as it found it once the workers
-are replaced: ``single_url`` waits for that before each test.  Test modules reach the helpers through the
-``make_cert`` and ``poll`` fixtures.
+missing).  Tests that kill workers or fill the queue share a server too: ``single_url`` (and ``idle``,
+for a module's own server) waits before each test until every worker is ready and nothing runs or waits.
+Test modules reach the helpers through the ``make_cert`` and ``poll`` fixtures.
 """
 
 from __future__ import annotations

@@ -81,8 +81,6 @@ def stub_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProc
     assert "Traceback" not in server.log_tail(1_000_000)
 
 
-
-
 # -- 1 and 4: caps from shapes, before anything is built -------------------------------------------------
 
 
