@@ -193,7 +193,7 @@ def test_an_answer_that_cannot_be_stored_still_finishes_the_job(tmp_path):
 def test_a_solve_past_its_deadline_answers_an_unknown_report(stub_server, make_cert, poll):
     """Issue 20 item 3 (API side): was a 504 / a failed job; now status unknown, ran_out time_limit, and
     the upper bound the verifier's progress had proven."""
-    body = make_cert(stub={"sleep_s": 30, "ignore_time_limit": True}) | {"time_limit_s": 0.5,
+    body = make_cert(stub={"sleep_s": 30, "ignore_time_limit": True}) | {"time_limit_s": 0.2,
                                                                          "conditions": ["decrease"]}
     with httpx.Client(base_url=stub_server.url, timeout=60) as http:
         response = http.post("/verify", json=body)
