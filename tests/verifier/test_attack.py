@@ -66,11 +66,11 @@ def test_attack_reaches_the_closed_form_worst_of_a_scalar_system():
 
 
 @pytest.mark.parametrize("name", sorted(KNOWN_WORST))
-def test_reference_cases_worst_mode_within_one_percent(name):
-    """Issue 15: worst mode used to return unknown (r17, 0.0 after 120 s) or 0.104 (t05, worst 1.224)."""
+def test_reference_cases_worst_mode_within_one_percent(name, worst_mode_reference):
+    """Issue 15: worst mode used to return unknown (r17, 0.0 after 120 s) or 0.104 (t05, worst 1.224); here
+    16 s (``conftest.worst_mode_reference``, the report shared with ``test_independent_attack``)."""
     cert = load_certificate(DATA / f"{name}.json")
-    report = verify_certificate(cert, VerifyOptions.of(conditions=("decrease",), mode="worst", time_limit_s=16))
-    r = report.conditions["decrease"]
+    r = worst_mode_reference(name).conditions["decrease"]
     assert r.status is Status.VIOLATED
     problem = Problem.from_certificate(cert)
     assert r.max_violation == float(problem.violation("decrease", np.asarray(r.counterexample))[0])

@@ -270,7 +270,8 @@ def _perturbed(seed: int, vehicles: int) -> Certificate:
         vehicles, Pw, Ph, q ** np.arange(vehicles), k, 0.5, 1e-4 * q ** vehicles, eps2, clamp=2.0))
 
 
-@pytest.mark.parametrize("vehicles", [2, 3, 4])
+# N = 2 (a first pair and a last vehicle) and 3 (a middle pair too); N = 4 (19 s) only adds a second middle pair
+@pytest.mark.parametrize("vehicles", [2, 3])
 def test_compositional_and_monolithic_never_contradict(vehicles):
     tally = {"both verified": 0, "compositional unknown, monolithic verified": 0, "both refute": 0, "other": 0}
     for seed in range(8):

@@ -117,15 +117,14 @@ REFS = sorted(DATA.glob("worst-mode-*.json"))
 
 @pytest.mark.slow
 @pytest.mark.parametrize("path", REFS or [None], ids=lambda p: "absent" if p is None else p.stem)
-def test_reference_worst_at_least_what_sampling_finds(path: Path | None) -> None:
-    """Time-limited worst mode (15 s, attack on): a float64-true counterexample at least as bad as the
-    best of 100k independent samples (the attack's job)."""
+def test_reference_worst_at_least_what_sampling_finds(path: Path | None, worst_mode_reference) -> None:
+    """Time-limited worst mode (16 s, attack on; ``conftest.worst_mode_reference``, the report shared with
+    ``test_attack``): a float64-true counterexample at least as bad as the best of 100k independent samples
+    (the attack's job)."""
     if path is None:
         pytest.skip("the reference cases (tests/verifier/data/worst-mode-*.json) are not on this branch")
     doc = ind.load(path)
-    report = verify_certificate(Certificate.model_validate(doc),
-                                VerifyOptions.of(mode="worst", conditions=("decrease",), time_limit_s=15))
-    result = report.conditions["decrease"]
+    result = worst_mode_reference(path.stem).conditions["decrease"]
     assert str(result.status) == "violated", f"{path.name}: {result.status}"
     check_point(doc, "decrease", np.asarray(result.counterexample, dtype=np.float64), float(result.max_violation))
     sampled, _ = ind.search_violation(doc, "decrease", 100_000, seed=6)

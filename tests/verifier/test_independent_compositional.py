@@ -3,7 +3,7 @@
 The verdicts come from the verifier; the evidence comes only from the certificate JSON and the
 independent float64 pass of ``tests/verifier/independent.py``:
 
-* for every verdict ``verified``: the claim itself (positivity and decrease of the full V, at N = 2..5 by
+* for every verdict ``verified``: the claim itself (positivity and decrease of the full V, at N = 2, 3 by
   truncating the committed separable checkpoints, and at their own N, e.g. 100) at sampled states
   (corners, faces, near-boundary, uniform and sparse states), and the theorem's three conditions (pair,
   supply, per-vehicle positivity) at sampled points, within each part's stated tolerance;
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import copy
 import importlib.util
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,7 @@ from tests.verifier import independent as ind
 from tests.verifier.test_independent_checkpoints import PATHS
 from verifier.certificate import Certificate
 from verifier.options import VerifyOptions
+from verifier.results import VerificationReport
 from verifier.verify import verify_certificate
 
 if importlib.util.find_spec("verifier.compositional") is None:
@@ -52,6 +54,24 @@ def truncate(doc: dict, N: int) -> dict:
 
 def verify(doc: dict, **fields):
     return verify_certificate(Certificate.model_validate(doc), _options(**fields))
+
+
+Solve = Callable[[str, dict, str], VerificationReport]
+
+
+@pytest.fixture(scope="module")
+def solved() -> Solve:
+    """``solve(name, doc, strategy)``: ``verify(doc, strategy=strategy)``, each (name, strategy) solved once in
+    the module (the N = 2, 3 truncations and the twins are checked by two tests each: their own and the
+    monolithic cross-check)."""
+    reports: dict[tuple[str, str], VerificationReport] = {}
+
+    def solve(name: str, doc: dict, strategy: str) -> VerificationReport:
+        if (name, strategy) not in reports:
+            reports[name, strategy] = verify(doc, strategy=strategy)
+        return reports[name, strategy]
+
+    return solve
 
 
 def check_counterexamples(doc: dict, report) -> None:
@@ -121,15 +141,18 @@ def check_region_of_attraction(doc: dict, report, samples: int = 20_000) -> None
     assert V.min() >= roa.rho * (1 - 1e-9), f"V = {V.min():.6g} < rho = {roa.rho:.6g} on the boundary"
 
 
+TRUNCATIONS = (2, 3)  # the first pair and the last vehicle (q_N = 0) at 2; a middle pair from 3 on
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("path", SEPARABLE, ids=lambda p: p.name)
-def test_separable_checkpoints_and_truncations(path: Path) -> None:
+def test_separable_checkpoints_and_truncations(path: Path, solved: Solve) -> None:
     doc = ind.load(path)
-    for N in sorted({2, 3, 4, 5, ind.vehicles(doc)}):
+    for N in sorted({*TRUNCATIONS, ind.vehicles(doc)}):
         if ind.vehicles(doc) < N:
             continue
         sub = truncate(doc, N)
-        report = verify(sub)
+        report = solved(f"{path.name}[:{N}]", sub, "compositional")
         assert report.verified, f"N={N}: {[(k, str(r.status)) for k, r in report.conditions.items()]}"
         check_counterexamples(sub, report)
         check_claims(sub, report, 100_000 if ind.vehicles(doc) == N else 30_000)
@@ -160,9 +183,9 @@ def twin_documents() -> list[tuple[str, dict, dict[str, bool]]]:
 
 
 @pytest.mark.slow
-def test_twins_get_their_verdicts() -> None:
+def test_twins_get_their_verdicts(solved: Solve) -> None:
     for name, doc, expected in twin_documents():
-        report = verify(doc)
+        report = solved(name, doc, "compositional")
         check_counterexamples(doc, report)
         check_claims(doc, report, 50_000)
         for cond, holds in expected.items():
@@ -192,17 +215,23 @@ def controller_variants() -> list[tuple[str, dict]]:
     return out
 
 
-@pytest.mark.slow
-def test_monolithic_never_contradicts_compositional() -> None:
-    # the ceiling certificates' 24-unit W makes the monolithic N = 3 expansion slow: N = 2 for them (their
-    # own N = 100 and truncations are checked by test_separable_checkpoints_and_truncations)
-    docs = [(f"{p.name}[:{N}]", truncate(ind.load(p), N)) for p in SEPARABLE
-            for N in ((2,) if "ceiling" in p.name else (2, 3))]
+def monolithic_cases() -> list[tuple[str, dict]]:
+    """The documents of the monolithic cross-check: the truncations to N = 2, 3 (N = 2 only for the ceiling
+    certificates, whose 24-unit W makes the monolithic expansion slow, and only ``platoon_n100_ceiling``:
+    ``_k07`` differs only in the gains, and its monolithic N = 2 took 18 s; both ceiling files' own N = 100
+    and truncations are checked by test_separable_checkpoints_and_truncations), the twins up to N = 3 and
+    the controller variants."""
+    docs = [(f"{p.name}[:{N}]", truncate(ind.load(p), N)) for p in SEPARABLE if "ceiling_k07" not in p.name
+            for N in ((2,) if "ceiling" in p.name else TRUNCATIONS)]
     docs += [(n, d) for n, d, _ in twin_documents() if ind.vehicles(d) <= 3]
-    docs += controller_variants()
+    return docs + controller_variants()
+
+
+@pytest.mark.slow
+def test_monolithic_never_contradicts_compositional(solved: Solve) -> None:
     counts = {"same verdict": 0, "compositional unknown, monolithic verified": 0}
-    for name, doc in docs:
-        comp = verify(doc, strategy="compositional")
+    for name, doc in monolithic_cases():
+        comp = solved(name, doc, "compositional")
         mono = verify(doc, strategy="monolithic")
         for report in (comp, mono):
             check_counterexamples(doc, report)

@@ -60,7 +60,9 @@ def test_slabs_cover_the_region_outside_the_hole(rng):
     assert len(boxes) == 5  # the face x_3 = 0 has a zero bound and is not needed
 
 
-@pytest.mark.parametrize("seed", [31, 32, 33, 34])
+# 32: the decrease reduced to the faces (homogeneous on the whole region), the worst point from the MILP;
+# 33: slabs around a homogeneous hole, a point from the attack.  (31 and 34 took those same paths.)
+@pytest.mark.parametrize("seed", [32, 33])
 def test_split_and_whole_box_agree_on_worst_violation(seed):
     cert = random_certificate(seed, c_bias=False, clamp=5.0, hidden=4)
     for cond in ("positivity", "decrease"):

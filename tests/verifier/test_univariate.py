@@ -159,7 +159,9 @@ def test_zeta_range_is_exact(rng):
     assert np.all(X @ w >= zlo) and np.all(X @ w <= zhi)
 
 
-@pytest.mark.parametrize("seed,eps2", [(0, 0.01), (2, 0.3), (4, 0.2)])
+# one case: (0, 0.01) and (2, 0.3) (20 s and 18 s in CI's suite) were, like (4, 0.2), violated in both plans
+# (the same path); the pieces' coverage of the region is test_clamp_pieces_cover_the_region's
+@pytest.mark.parametrize("seed,eps2", [(4, 0.2)])
 def test_clamp_pieces_and_whole_box_agree(seed, eps2):
     """Same verdict as the whole box; where violated, the same worst value (the pieces contain the worst
     point: a positive maximum on P is attained on its exit points, which the pieces contain)."""
