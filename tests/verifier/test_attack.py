@@ -65,6 +65,7 @@ def test_attack_reaches_the_closed_form_worst_of_a_scalar_system():
     assert r.violation == pytest.approx(worst, rel=1e-9)
 
 
+@pytest.mark.xdist_group("worst-mode-reference")  # one worker solves each reference case once
 @pytest.mark.parametrize("name", sorted(KNOWN_WORST))
 def test_reference_cases_worst_mode_within_one_percent(name, worst_mode_reference):
     """Issue 15: worst mode used to return unknown (r17, 0.0 after 120 s) or 0.104 (t05, worst 1.224); here

@@ -116,6 +116,7 @@ REFS = sorted(DATA.glob("worst-mode-*.json"))
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("worst-mode-reference")  # one worker solves each reference case once
 @pytest.mark.parametrize("path", REFS or [None], ids=lambda p: "absent" if p is None else p.stem)
 def test_reference_worst_at_least_what_sampling_finds(path: Path | None, worst_mode_reference) -> None:
     """Time-limited worst mode (16 s, attack on; ``conftest.worst_mode_reference``, the report shared with

@@ -145,6 +145,7 @@ TRUNCATIONS = (2, 3)  # the first pair and the last vehicle (q_N = 0) at 2; a mi
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("compositional-reports")  # the module's `solved` cache on one worker
 @pytest.mark.parametrize("path", SEPARABLE, ids=lambda p: p.name)
 def test_separable_checkpoints_and_truncations(path: Path, solved: Solve) -> None:
     doc = ind.load(path)
@@ -183,6 +184,7 @@ def twin_documents() -> list[tuple[str, dict, dict[str, bool]]]:
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("compositional-reports")  # the module's `solved` cache on one worker
 def test_twins_get_their_verdicts(solved: Solve) -> None:
     for name, doc, expected in twin_documents():
         report = solved(name, doc, "compositional")
@@ -228,6 +230,7 @@ def monolithic_cases() -> list[tuple[str, dict]]:
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("compositional-reports")  # the module's `solved` cache on one worker
 def test_monolithic_never_contradicts_compositional(solved: Solve) -> None:
     counts = {"same verdict": 0, "compositional unknown, monolithic verified": 0}
     for name, doc in monolithic_cases():
