@@ -19,8 +19,11 @@ STABLE = ("status", "mode", "tolerance", "bounds")
 """Fields that must agree exactly; ``max_violation`` agrees to 1e-9.  Not compared: timings, node counts,
 sub-problem counts (in prove mode, how many faces had started when the first counterexample stopped the
 search depends on the number of parallel workers: the service runs 1 per process, the CLI 1 per core),
-counterexample coordinates (symmetric ties may break either way) and ``upper_bound`` of a violated
-condition (prove mode stops at the first counterexample, so whether a bound was proven by then varies)."""
+counterexample coordinates (symmetric ties may break either way), ``upper_bound`` of a violated
+condition (prove mode stops at the first counterexample, so whether a bound was proven by then varies)
+and, for a verified condition, the exact bound and worst value: the whole box races its faces, and
+either side may finish first (each proves its own bound, on the faces or on the box); both bounds must
+then be within the tolerance."""
 
 
 def _assert_same_report(ours: dict[str, Any], cli: dict[str, Any]) -> None:
@@ -30,10 +33,12 @@ def _assert_same_report(ours: dict[str, Any], cli: dict[str, Any]) -> None:
         theirs = cli["conditions"][name]
         assert set(mine) == set(theirs)
         assert {k: mine[k] for k in STABLE} == {k: theirs[k] for k in STABLE}, name
-        assert mine["max_violation"] == pytest.approx(theirs["max_violation"], abs=1e-9)
         assert len(mine["counterexample"] or []) == len(theirs["counterexample"] or [])
         if mine["status"] == "verified":
-            assert mine["upper_bound"] == pytest.approx(theirs["upper_bound"], abs=1e-9)
+            for report in (mine, theirs):  # a face plan's bound holds on the faces: the worst point may be inside
+                assert report["upper_bound"] <= report["tolerance"], report
+        else:
+            assert mine["max_violation"] == pytest.approx(theirs["max_violation"], abs=1e-9)
         # issue 14 item 6: a point is a counterexample only when it violates, in both reports
         for report in (mine, theirs):
             assert (report["counterexample"] is not None) == (report["status"] == "violated"), report
