@@ -2,7 +2,8 @@
 
 A reader follows the certificate: every function it is handed to, in any of its forms (the pydantic
 ``Certificate``, the compiled ``Problem`` or ``SeparableProblem``, as an argument or as ``self``), read
-once, in the order the run first calls it.  The run is profiled (``sys.setprofile`` and
+once, in the order the run first calls it (one worker thread, so that the order is the run's, not the
+threads' interleaving).  The run is profiled (``sys.setprofile`` and
 ``threading.setprofile``, every thread); that sequence of first calls is cut into *stays*: maximal runs
 of functions from one file.  A file entered ``k`` times has ``k`` stays; ``returns`` counts the stays in
 a file already left once.  Issue 25's target: every file entered at most twice.  ``--all`` counts every
@@ -69,11 +70,12 @@ def first_calls(run: Any, everything: bool = False) -> list[tuple[str, str]]:
         if event != "call":
             return
         code = frame.f_code
-        if code in seen:
-            return
+        with lock:
+            if code in seen:
+                return
+            seen.add(code)
         path = _local(code.co_filename)
         with lock:
-            seen.add(code)
             if path is None or code.co_name in ("<module>", "<genexpr>", "<listcomp>", "<dictcomp>"):
                 return
             if "<locals>" in code.co_qualname or _is_property(frame):
@@ -122,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     from verifier.verify import verify_certificate
 
     cert = load_certificate(args.certificate)
-    options = VerifyOptions.of(time_limit_s=args.time_limit)
+    options = VerifyOptions.of(time_limit_s=args.time_limit, workers=1)  # one thread: one reading order
     report: list[Any] = []
     order = first_calls(lambda: report.append(verify_certificate(cert, options)), args.all)
     runs = stays(order)
