@@ -103,8 +103,8 @@ def test_httpx_request_lines_stay_out_of_the_progress():
 def test_ctrl_c_draws_the_figure_keeps_the_state_and_exits_130(tmp_path):
     """Issue 21 item 4: a 30 to 70 line KeyboardInterrupt traceback and no verification.png."""
     out = tmp_path / "run"
-    argv = [sys.executable, "-m", "trainer", "--no-verify", "--out", str(out), "--episodes", "100000",
-            *QUICK[:-1]]  # progress on: plain lines on the pipe
+    argv = [sys.executable, "-X", "faulthandler", "-m", "trainer", "--no-verify", "--out", str(out), "--episodes",
+            "100000", *QUICK[:-1]]  # progress on: plain lines on the pipe; stacks on SIGABRT (below)
     proc = subprocess.Popen(argv, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
@@ -116,7 +116,14 @@ def test_ctrl_c_draws_the_figure_keeps_the_state_and_exits_130(tmp_path):
     assert any(line.startswith("ep 1 ") for line in lines), "no first episode: " + "".join(lines)
     time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
-    assert proc.wait(timeout=120) == 130
+    try:
+        code = proc.wait(timeout=120)
+    except subprocess.TimeoutExpired:  # seen once under load (CI, two xdist workers): say where it hangs
+        proc.send_signal(signal.SIGABRT)  # faulthandler prints every thread's stack on stderr
+        proc.wait(timeout=30)
+        reader.join(timeout=10)
+        raise AssertionError("no exit 120 s after SIGINT; the trainer's threads:\n" + "".join(lines[-200:])) from None
+    assert code == 130
     reader.join(timeout=10)
     err = "".join(lines)
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
