@@ -105,7 +105,10 @@ def test_ctrl_c_draws_the_figure_keeps_the_state_and_exits_130(tmp_path):
     out = tmp_path / "run"
     argv = [sys.executable, "-X", "faulthandler", "-m", "trainer", "--no-verify", "--out", str(out), "--episodes",
             "100000", *QUICK[:-1]]  # progress on: plain lines on the pipe; stacks on SIGABRT (below)
-    proc = subprocess.Popen(argv, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    # a user's Ctrl-C reaches a process whose SIGINT is not ignored; a job that a non-interactive shell put
+    # in the background (``cmd &``, as CI scripts do) ignores it, and so would the trainer it starts
+    proc = subprocess.Popen(argv, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
     reader.start()
@@ -118,7 +121,7 @@ def test_ctrl_c_draws_the_figure_keeps_the_state_and_exits_130(tmp_path):
     proc.send_signal(signal.SIGINT)
     try:
         code = proc.wait(timeout=120)
-    except subprocess.TimeoutExpired:  # seen once under load (CI, two xdist workers): say where it hangs
+    except subprocess.TimeoutExpired:  # say where it is (seen when SIGINT was ignored, before preexec_fn)
         proc.send_signal(signal.SIGABRT)  # faulthandler prints every thread's stack on stderr
         proc.wait(timeout=30)
         reader.join(timeout=10)
