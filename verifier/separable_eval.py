@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from verifier.kinds import Condition
-from verifier.problem import CompiledNetwork
+from verifier.problem import CompiledNetwork, claim_violation
 from verifier.roundoff import abs_forward
 
 
@@ -74,13 +74,9 @@ class SeparableEvaluations:
         X = _batch(X)
         return self.V(self.f(X)) - (1.0 - self.eps2) * self.V(X)
 
-    def violation(self, condition: Condition, X: np.ndarray) -> np.ndarray:
-        """The violation of ``condition`` at every row of ``X``: shape (batch,)."""
-        if condition == "positivity":
-            return self.positivity_violation(X)
-        if condition == "decrease":
-            return self.decrease_violation(X)
-        raise ValueError(f"unknown condition {condition!r}")
+    violation = claim_violation
+    """``violation(condition, X)``: the violation of ``condition`` at every row of ``X``, shape (batch,);
+    the one dispatch ``verifier.problem.Problem`` uses too."""
 
     def magnitude(self, condition: Condition, X: np.ndarray) -> np.ndarray:
         """The sum of the absolute values of the terms of ``violation`` (the scale of its float64 rounding
