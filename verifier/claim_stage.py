@@ -14,6 +14,13 @@ all of them (issue 19), so a rule added here holds for every strategy:
    proven as a rate (as stated, or with a lowered eps2 > 0).  An additive slack ``V(f) <= (1 - eps2) V +
    slack`` implies neither invariance of a small level set nor convergence to 0, so no region is
    reported then, and ``region_note`` says why.
+4. **The box claim's region needs the origin strictly inside the box** (every ``lower < 0 < upper``,
+   ``verifier.splitting.origin_off_interior``).  rho is the minimum of V over the faces at non-zero
+   bounds, and ``{V <= rho}`` lies in the box by the star-shape argument: a point outside has a boundary
+   point ``t x``, t < 1, with ``V = t V(x) < rho``.  Where the origin lies on a face, that boundary point
+   can be the origin itself (V = 0), so nothing keeps the set in the box (issue 29): no region, s* or
+   allowance then, for every strategy.  The sublevel claim proves invariance of ``{x in box : V(x) <= rho}``
+   directly and keeps its region.
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ from verifier.options import CONDITIONS, Condition, VerifyOptions
 from verifier.problem import Problem
 from verifier.results import ConditionResult, RegionOfAttraction, Status, VerificationReport
 from verifier.roundoff import Evaluated, margin
+from verifier.splitting import origin_off_interior
 
 
 def beyond_roundoff(problem: Problem | Evaluated, condition: Condition, result: ConditionResult) -> ConditionResult:
@@ -83,6 +91,14 @@ def region_allowed(results: dict[str, ConditionResult]) -> str | None:
     return None
 
 
+def _box_region_note(problem: Problem | Evaluated) -> str | None:
+    """Rule 4 for the box claim (a ``Problem`` with a ``level`` is the sublevel claim, which proves its own
+    invariance; a separable problem always makes the box claim)."""
+    if isinstance(problem, Problem) and problem.level is not None:
+        return None
+    return origin_off_interior(problem.lower, problem.upper)
+
+
 def _order(condition: str) -> int:
     """Positivity, decrease, then any other condition."""
     return CONDITIONS.index(condition) if condition in CONDITIONS else len(CONDITIONS)  # type: ignore[arg-type]
@@ -104,6 +120,8 @@ def settle(problem: Problem | Evaluated, eps: dict[str, float], options: VerifyO
     out = {c: out[c] for c in results}
     verified = all(r.status is Status.VERIFIED for r in out.values())
     note = region_allowed(out) if verified else None
+    if verified and note is None:
+        note = _box_region_note(problem)
     if note is not None or not verified:
         region = None
     elif region is None:

@@ -17,7 +17,7 @@ from verifier.results import RegionOfAttraction, StartBox
 from verifier.roa import FACE_TIME_LIMIT_S, SAMPLES
 from verifier.separable_parts import box_key
 from verifier.separable_problem import SeparableProblem
-from verifier.splitting import contains_origin
+from verifier.splitting import origin_off_interior
 from verifier.start_set import start_words
 from verifier.string_ceiling import ceiling_figures
 
@@ -42,7 +42,7 @@ def region_from_floors(problem: SeparableProblem, floors: Floors) -> RegionOfAtt
     x_i on the boundary of B_i, so V >= c_i m_i there; the sampled fraction, the per-vehicle levels, and in
     the user's units each vehicle's start allowance and the string-stability ceiling q*
     (``verifier.string_ceiling``)."""
-    if not floors.rate_possible or not contains_origin(problem.lower, problem.upper):
+    if not floors.rate_possible or origin_off_interior(problem.lower, problem.upper) is not None:  # rule 4
         return None
     c = problem.weights
     rho = float(np.min(c * floors.m))

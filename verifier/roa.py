@@ -7,8 +7,8 @@ the box it is forward invariant and every trajectory from it converges exponenti
 ``-(upper bound of max -V)`` from HiGHS (30 s per face at most, and ``time_limit_s`` in all when set),
 lowered by the claim's ``tolerance`` (in the normalised units ``verify`` passes, where V's scale on the box is
 about 1): HiGHS's dual bounds hold only up to its feasibility tolerances, which a big-M model can turn into
-a bound slightly above the true minimum.  Where V has biases, or rho minus the tolerance is not positive, no
-claim is made.
+a bound slightly above the true minimum.  Where V has biases, the origin is not strictly inside the box
+(``verifier.claim_stage``, rule 4), or rho minus the tolerance is not positive, no claim is made.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from verifier.milp import MilpBuilder
 from verifier.options import VerifyOptions
 from verifier.problem import Problem
 from verifier.results import RegionOfAttraction
-from verifier.splitting import contains_origin, slab_boxes
+from verifier.splitting import origin_off_interior, slab_boxes
 
 SAMPLES = 20000
 FACE_TIME_LIMIT_S = 30.0
@@ -47,7 +47,7 @@ def min_lyapunov_on_box(problem: Problem, lower: np.ndarray, upper: np.ndarray, 
 def region_of_attraction(problem: Problem, options: VerifyOptions) -> RegionOfAttraction | None:
     """rho and the sampled fraction of the box inside ``{V <= rho}``; None when no claim can be made."""
     lower, upper = problem.lower, problem.upper
-    if problem.lyapunov.has_bias or not contains_origin(lower, upper):
+    if problem.lyapunov.has_bias or origin_off_interior(lower, upper) is not None:  # claim stage, rule 4
         return None
     faces = slab_boxes(lower, upper, 1.0)
     limit = options.search.time_limit_s

@@ -37,7 +37,11 @@ def abs_forward(net: CompiledNetwork, X: np.ndarray) -> np.ndarray:
 
 
 class Evaluated(Protocol):
-    """What ``margin`` needs of a compiled certificate (``Problem`` or ``SeparableProblem``)."""
+    """What ``margin`` (and the claim stage's region rule) needs of a compiled certificate (``Problem`` or
+    ``SeparableProblem``): the region's bounds, shape (n,), too."""
+
+    lower: np.ndarray
+    upper: np.ndarray
 
     def magnitude(self, condition: Condition, X: np.ndarray) -> np.ndarray: ...
 

@@ -68,7 +68,25 @@ class SplitPlan:
 
 
 def contains_origin(lower: np.ndarray, upper: np.ndarray) -> bool:
+    """Whether the closed box ``[lower, upper]`` contains 0 (on a face counts: enough for homogeneity)."""
     return bool(np.all(lower <= 0.0) and np.all(upper >= 0.0))
+
+
+def origin_off_interior(lower: np.ndarray, upper: np.ndarray) -> str | None:
+    """None where the origin lies strictly inside the box (every ``lower < 0 < upper``), else why no sublevel
+    set of V is known to lie in it (the first face through the origin, 1-based coordinates).  The box claim's
+    region needs the interior (``verifier.claim_stage``, rule 4); ``contains_origin`` is enough elsewhere."""
+    lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+    outside = np.flatnonzero((lower > 0.0) | (upper < 0.0))
+    if outside.size:
+        j = int(outside[0])
+        return (f"the origin lies outside the box (x_{j + 1} in [{lower[j]:.6g}, {upper[j]:.6g}]): no region of "
+                "attraction")
+    face = np.flatnonzero((lower == 0.0) | (upper == 0.0))
+    if face.size:
+        return (f"the origin lies on the box's face x_{int(face[0]) + 1} = 0: no sublevel set of V is known to lie "
+                "in the box")
+    return None
 
 
 def slab_boxes(lower: np.ndarray, upper: np.ndarray, s: float) -> list[tuple[np.ndarray, np.ndarray]]:
