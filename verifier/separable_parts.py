@@ -2,7 +2,9 @@
 
 Vehicles are grouped by their pair of boxes ``(B_{i-1}, B_i)``: one pair MILP per group, proven with the
 group's largest ``q_i = c_{i+1} / c_i`` (a larger Q is the stronger claim, since ``h >= 0``); one supply
-MILP per distinct box (vehicle N's supply enters with weight ``Q_N = 0`` and is not needed) and one
+MILP per distinct box, covering every vehicle of that box whose supply enters the theorem with weight
+``c_i Q_i > 0`` (vehicle N too where its pair group proves it with ``Q_N > 0``: its pair bound then holds for
+``g_N - h(y) + Q_N h(z)``, and ``-Q_N h(z) <= Q_N b'`` must be paid for; issue 29), and one
 positivity MILP per distinct box, with the group's smallest c_i (the strongest).  So the paper's box
 needs three pair MILPs (vehicle 1, vehicle 2, vehicles 3..N), one supply and two positivity MILPs,
 whatever N is.  ``verifier.separable_problem`` plans them once, with each part's units.
@@ -93,12 +95,14 @@ def plan_parts(boxes: list[Box], weights: np.ndarray, eps1: float, W: CompiledNe
         pairs.setdefault(box_key(pred) + b"|" + box_key(box), []).append(i)
         own.setdefault(box_key(box), []).append(i)
     parts = []
+    Q = np.zeros(len(boxes))  # the decay each vehicle's pair is proven with (its group's largest q)
     for idx in pairs.values():
         i = idx[0]
+        Q[idx] = float(q[idx].max())
         parts.append(Part("pair", tuple(j + 1 for j in idx), None if i == 0 else boxes[i - 1], boxes[i],
-                          q=float(q[idx].max())))
+                          q=float(Q[i])))
     for idx in own.values():
-        sup = [j for j in idx if j < len(boxes) - 1]
+        sup = [j for j in idx if j < len(boxes) - 1 or Q[j] > 0.0]
         if sup:
             parts.append(Part("supply", tuple(j + 1 for j in sup), None, boxes[sup[0]]))
     for idx in own.values():
