@@ -33,6 +33,7 @@ its points are checked the same way.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -48,7 +49,7 @@ from verifier.operators import EncodingStats, interval_affine
 from verifier.options import VerifyOptions
 from verifier.problem import Problem
 from verifier.results import ConditionResult, ProvenClaim, RegionOfAttraction, Status
-from verifier.scaling import Units, normalise
+from verifier.scaling import Units, choose_units, normalise
 from verifier.splitting import homogeneous_scale
 from verifier.start_set import start_scale
 
@@ -63,6 +64,15 @@ MIN_TOLERANCE = 1e-8
 
 PROVEN = (SolveStatus.OPTIMAL, SolveStatus.CUTOFF)
 
+SHRINK = 0.25
+"""S is solved on its own box (``level_box``) where that box is below this share of the region's size."""
+
+PULL_BACK_STEPS = 60
+"""Bisection steps along the segment from the origin that move a solver point just above the level into S
+(V with biases, where no ray scaling is exact)."""
+
+Box = tuple[np.ndarray, np.ndarray]
+
 
 @dataclass(frozen=True)
 class SublevelMilp:
@@ -74,12 +84,13 @@ class SublevelMilp:
     stats: EncodingStats
 
 
-def _sublevel_x(problem: Problem, method: str, reductions: bool, deadline: float | None
+def _sublevel_x(problem: Problem, method: str, reductions: bool, deadline: float | None, domain: Box | None = None
                 ) -> tuple[MilpBuilder, Encoder, Expr, Expr]:
-    """The builder with x in the region, V(x) encoded and the row ``V(x) <= rho``: ``(builder, enc, x, V(x))``."""
+    """The builder with x in ``domain`` (default: the region; any box that contains S), V(x) encoded and the
+    row ``V(x) <= rho``: ``(builder, enc, x, V(x))``."""
     if problem.level is None:
         raise ValueError("the problem has no sublevel claim (level)")
-    lower, upper = problem.lower, problem.upper
+    lower, upper = (problem.lower, problem.upper) if domain is None else domain
     builder = MilpBuilder()
     enc = Encoder(builder, method, reductions, deadline=deadline)  # type: ignore[arg-type]
     x = builder.add_vars(lower, upper)
@@ -89,9 +100,12 @@ def _sublevel_x(problem: Problem, method: str, reductions: bool, deadline: float
     return builder, enc, x, Vx
 
 
-def _successor(enc: Encoder, problem: Problem, x: Expr, method: str) -> tuple[Expr, np.ndarray, np.ndarray]:
-    """``f(x) = A x + B u(x)`` and its bounds (interval, intersected with the symbolic ones unless ibp)."""
-    lower, upper, n = problem.lower, problem.upper, problem.state_dim
+def _successor(enc: Encoder, problem: Problem, x: Expr, method: str, domain: Box | None = None
+               ) -> tuple[Expr, np.ndarray, np.ndarray]:
+    """``f(x) = A x + B u(x)`` and its bounds (interval, intersected with the symbolic ones unless ibp), for x
+    in ``domain`` (default: the region)."""
+    lower, upper = (problem.lower, problem.upper) if domain is None else domain
+    n = problem.state_dim
     u, ulo, uhi = controller_outputs(enc, problem, x, lower, upper)
     x_next = x.affine(problem.A) + u.affine(problem.B)
     AB = np.hstack([problem.A, problem.B])
@@ -103,10 +117,11 @@ def _successor(enc: Encoder, problem: Problem, x: Expr, method: str) -> tuple[Ex
 
 
 def build_sublevel_decrease(problem: Problem, method: str = "lp", reductions: bool = True,
-                            deadline: float | None = None) -> SublevelMilp:
-    """``max V(f(x)) - (1 - eps2) V(x)`` over x in the region with ``V(x) <= level`` (paper eq. 7b on S)."""
-    builder, enc, x, Vx = _sublevel_x(problem, method, reductions, deadline)
-    x_next, nlo, nhi = _successor(enc, problem, x, method)
+                            deadline: float | None = None, domain: Box | None = None) -> SublevelMilp:
+    """``max V(f(x)) - (1 - eps2) V(x)`` over x in the region with ``V(x) <= level`` (paper eq. 7b on S);
+    ``domain``: a box containing S that x is bounded by (default: the region)."""
+    builder, enc, x, Vx = _sublevel_x(problem, method, reductions, deadline, domain)
+    x_next, nlo, nhi = _successor(enc, problem, x, method, domain)
     V = problem.lyapunov
     V_next, _ = enc.network(V.layers, V.negative_slope, x_next, nlo, nhi, "lyapunov(f(x))", 1.0)
     objective = V_next + Vx.scale(-(1.0 - problem.eps2))
@@ -114,10 +129,12 @@ def build_sublevel_decrease(problem: Problem, method: str = "lp", reductions: bo
 
 
 def build_invariance(problem: Problem, coordinate: int, upper_side: bool, method: str = "lp",
-                     reductions: bool = True, deadline: float | None = None) -> SublevelMilp:
-    """``max f_j(x) - upper_j`` (``upper_side``) or ``max lower_j - f_j(x)`` over S, j = ``coordinate``."""
-    builder, enc, x, _ = _sublevel_x(problem, method, reductions, deadline)
-    x_next, _, _ = _successor(enc, problem, x, method)
+                     reductions: bool = True, deadline: float | None = None, domain: Box | None = None
+                     ) -> SublevelMilp:
+    """``max f_j(x) - upper_j`` (``upper_side``) or ``max lower_j - f_j(x)`` over S, j = ``coordinate``
+    (the region's bounds, whatever box ``domain`` bounds x by)."""
+    builder, enc, x, _ = _sublevel_x(problem, method, reductions, deadline, domain)
+    x_next, _, _ = _successor(enc, problem, x, method, domain)
     row = x_next.rows(np.array([coordinate]))
     if upper_side:
         objective = row + Expr.constant(np.array([-problem.upper[coordinate]]))
@@ -154,13 +171,34 @@ def sample_sublevel(problem: Problem, count: int = SAMPLES, seed: int = 0) -> np
 
 
 def _on_level(problem: Problem, x: np.ndarray) -> np.ndarray:
-    """A solver point moved into S where it is just outside: clipped into the region and, V bias-free, pulled
-    along its ray until ``V <= level`` (the float64 re-check decides whether it counts)."""
+    """A solver point moved into S where it is just outside: clipped into the region and pulled back until
+    ``V <= level``, along its ray where V is bias-free (exact), else along the segment from the origin (the
+    region's point nearest it) by bisection (issue 29: a point landing just above rho must not be dropped).
+    The float64 re-check decides whether it counts."""
     x = np.clip(x, problem.lower, problem.upper)
     v = float(problem.V(x)[0])
-    if v > problem.level and not problem.lyapunov.has_bias and v > 0.0:
-        x = x * math.nextafter(problem.level / v, 0.0)
-    return x
+    if not v > problem.level:
+        return x
+    if not problem.lyapunov.has_bias:
+        return x * math.nextafter(problem.level / v, 0.0) if v > 0.0 else x
+    return _pulled_back(problem, x)
+
+
+def _pulled_back(problem: Problem, x: np.ndarray) -> np.ndarray:
+    """The farthest point ``o + t (x - o)`` (o: the origin clipped into the region, t by ``PULL_BACK_STEPS``
+    halvings) with ``V <= level``; ``x`` itself where V(o) is above the level too."""
+    assert problem.level is not None
+    o = np.clip(np.zeros_like(x), problem.lower, problem.upper)
+    if float(problem.V(o)[0]) > problem.level:
+        return x
+    lo, hi = 0.0, 1.0
+    for _ in range(PULL_BACK_STEPS):
+        mid = 0.5 * (lo + hi)
+        if float(problem.V(o + mid * (x - o))[0]) <= problem.level:
+            lo = mid
+        else:
+            hi = mid
+    return o + lo * (x - o)
 
 
 def _violation(problem: Problem, condition: str, X: np.ndarray) -> np.ndarray:
@@ -255,10 +293,40 @@ def _sublevel_statement(claim: ProvenClaim) -> ProvenClaim:
         "on the region", "on {x in the region : V(x) <= rho}")})
 
 
+def level_box(problem: Problem, eps1_proven: float | None) -> Box | None:
+    """A box that contains S, where it is well inside the region: positivity proven as ``V >= eps1' ||x||_1``
+    on the region bounds every point of S by ``|x_j| <= ||x||_1 <= rho / eps1'`` (rounded up).  None where no
+    ``eps1' > 0`` is proven or that box is not below ``SHRINK`` of the region's size (then the region's units
+    serve; issue 29: a tiny rho must be solved in units of its own, not of V on the whole box)."""
+    if problem.level is None or eps1_proven is None or not eps1_proven > 0.0:
+        return None
+    R = math.nextafter(problem.level / eps1_proven, math.inf) * (1.0 + 1e-9)
+    size = float(np.max(np.maximum(np.abs(problem.lower), np.abs(problem.upper))))
+    if R >= SHRINK * size:
+        return None
+    return np.maximum(problem.lower, -R), np.minimum(problem.upper, R)
+
+
+def level_units(problem: Problem, box: Box) -> tuple[Units, Problem, Box]:
+    """The units of ``box`` (``verifier.scaling.choose_units`` on it: box and V there about 1), ``problem`` in
+    them with its whole region (the invariance target), and ``box`` in them (what x is bounded by).  Raises
+    ``ValueError`` where the units are not exact."""
+    inner = dataclasses.replace(problem, lower=box[0], upper=box[1])
+    units = choose_units(inner)
+    ninner = normalise(inner, units)
+    c = units.x_scale
+    lower, upper = problem.lower / c, problem.upper / c
+    if not (np.array_equal(lower * c, problem.lower) and np.array_equal(upper * c, problem.upper)):
+        raise ValueError(f"the units x = {c:g} y are not exact for the region")
+    return units, dataclasses.replace(ninner, lower=lower, upper=upper), (ninner.lower, ninner.upper)
+
+
 def sublevel_conditions(problem: Problem, units: Units, options: VerifyOptions,
                         eps1_proven: float | None) -> dict[str, ConditionResult]:
     """The decrease and invariance conditions of the sublevel claim on ``problem`` (the certificate's units;
-    ``units``: the exact normalised units to solve in; ``eps1_proven``: positivity's proven eps1, for a rate)."""
+    ``units``: the exact normalised units of the region; ``eps1_proven``: positivity's proven eps1, for a
+    rate).  Where S lies well inside the region (``level_box``) its MILPs are solved in the units of S's box,
+    x bounded by that box."""
     normal = normalise(problem, units)
     assert normal.level is not None and problem.level is not None
     limit = options.search.time_limit_s
@@ -267,6 +335,13 @@ def sublevel_conditions(problem: Problem, units: Units, options: VerifyOptions,
     if not normal.lyapunov.has_bias:
         h = homogeneous_scale(normal, options.encoding.bounds)
         hole = min(h, start_scale(normal, normal.level, options)) if h > 0.0 else 0.0
+    domain: Box | None = None
+    box = level_box(problem, eps1_proven)
+    if box is not None:
+        try:
+            units, normal, domain = level_units(problem, box)
+        except ValueError:
+            domain = None
     if hole > 0.0 and eps1_proven is not None and eps1_proven > 0.0 and problem.eps2 > 0.0:
         r = smallest_nonzero_bound(problem)  # the cap of verifier.monolithic_plan.claim_tolerance, for this hole
         cap = 0.5 * options.claim.max_eps_loss * problem.eps2 * hole * eps1_proven * r / units.v_scale
@@ -288,16 +363,16 @@ def sublevel_conditions(problem: Problem, units: Units, options: VerifyOptions,
         else:
             method, red = options.encoding.bounds, options.encoding.reductions
             if condition == "decrease":
-                _solve(build_sublevel_decrease(normal, method, red, deadline), normal, condition, tol, options,
-                       deadline, tally)
+                _solve(build_sublevel_decrease(normal, method, red, deadline, domain), normal, condition, tol,
+                       options, deadline, tally)
             else:
                 for j in range(normal.state_dim):
                     for side in (True, False):
                         if options.claim.mode == "prove" and tally.point is not None and _refutes(
                                 problem, condition, tally.point * units.x_scale):
                             break
-                        _solve(build_invariance(normal, j, side, method, red, deadline), normal, condition, -tol,
-                               options, deadline, tally)
+                        _solve(build_invariance(normal, j, side, method, red, deadline, domain), normal, condition,
+                               -tol, options, deadline, tally)
         scale = units.v_scale if condition == "decrease" else units.x_scale
         result = _result(condition, tally, problem, units, tol, scale, options, time.perf_counter() - started, note)
         if condition == "decrease" and result.status is Status.VERIFIED and result.upper_bound is not None:
