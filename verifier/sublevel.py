@@ -301,8 +301,8 @@ def level_box(problem: Problem, eps1_proven: float | None) -> Box | None:
     if problem.level is None or eps1_proven is None or not eps1_proven > 0.0:
         return None
     R = math.nextafter(problem.level / eps1_proven, math.inf) * (1.0 + 1e-9)
-    size = float(np.max(np.maximum(np.abs(problem.lower), np.abs(problem.upper))))
-    if R >= SHRINK * size:
+    smaller_than = SHRINK * float(np.max(np.maximum(np.abs(problem.lower), np.abs(problem.upper))))
+    if R >= smaller_than:
         return None
     return np.maximum(problem.lower, -R), np.minimum(problem.upper, R)
 
