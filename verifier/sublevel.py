@@ -300,11 +300,10 @@ def level_box(problem: Problem, eps1_proven: float | None) -> Box | None:
     serve; issue 29: a tiny rho must be solved in units of its own, not of V on the whole box)."""
     if problem.level is None or eps1_proven is None or not eps1_proven > 0.0:
         return None
-    R = math.nextafter(problem.level / eps1_proven, math.inf) * (1.0 + 1e-9)
-    smaller_than = SHRINK * float(np.max(np.maximum(np.abs(problem.lower), np.abs(problem.upper))))
-    if R >= smaller_than:
+    radius = math.nextafter(problem.level / eps1_proven, math.inf) * (1.0 + 1e-9)
+    if radius >= SHRINK * float(np.max(np.maximum(np.abs(problem.lower), np.abs(problem.upper)))):
         return None
-    return np.maximum(problem.lower, -R), np.minimum(problem.upper, R)
+    return np.maximum(problem.lower, -radius), np.minimum(problem.upper, radius)
 
 
 def level_units(problem: Problem, box: Box) -> tuple[Units, Problem, Box]:
