@@ -18,9 +18,12 @@ is at least V(x), and V(x) itself is attainable, so the row ``V(x) <= rho`` admi
 ``V(f(x))`` are encoded, so the LP bound tightening of those layers uses it (soundly: it is valid on S).
 
 **Verdicts** (the rules of ``verifier.monolithic``): every MILP is solved in the normalised units
-(``verifier.scaling``; rho is divided by V's unit like V).  A counterexample must lie in S: the solver's
-point is clipped into the box and, where V is bias-free and the point's V exceeds rho by the solver's
-tolerance, pulled along its ray onto the level set; it counts only when its float64 re-evaluation on the
+(``verifier.scaling``; rho is divided by V's unit like V), those of S's own box where S lies well inside
+the region (``level_box``: positivity bounds S by ``||x||_1 <= rho / eps1``), so that the tolerance follows
+the level claimed, not V's scale on the whole box.  A counterexample must lie in S: the solver's
+point is clipped into the box and, where its V exceeds rho by the solver's tolerance, pulled back onto the
+level set (along its ray where V is bias-free, by bisection on the segment from the origin where it has
+biases); it counts only when its float64 re-evaluation on the
 certificate as given has ``V(x) <= rho`` and a violation > 0.  The decrease is ``verified`` when HiGHS proves
 the max <= the tolerance; its claim is a rate (``verifier.claims.decrease_claim``) where V is bias-free and
 the closed loop is positively homogeneous on a hole ``h * region`` that lies in S (``h <= s*``, the start
