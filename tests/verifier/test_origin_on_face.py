@@ -9,10 +9,13 @@ so any region claimed there would be false (independent evidence, no solver invo
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from verifier.certificate import Certificate, SeparableLyapunov
+from verifier.certificate_io import load_certificate
 from verifier.known_cases import l1_lyapunov_layers, linear_controller_layers, modal_transform, separable_case
 from verifier.options import ClaimOptions, SearchOptions, VerifyOptions
 from verifier.problem import Problem
@@ -121,3 +124,20 @@ def test_interior_rule_names_the_face_and_the_outside() -> None:
     assert origin_off_interior(np.array([-1.0, -1.0]), np.array([1.0, 1.0])) is None
     assert "face x_2 = 0" in origin_off_interior(np.array([-1.0, -1.0]), np.array([1.0, 0.0]))
     assert "outside the box" in origin_off_interior(np.array([0.5, -1.0]), np.array([1.0, 1.0]))
+
+
+def test_shared_reference_case_has_no_region() -> None:
+    """``shared/cases/roa-origin-on-face.json`` (copied to tests/verifier/data): both conditions verified, no
+    region and no start set; the divergent orbit from 0.999998 re-computed in float64."""
+    path = Path(__file__).parent / "data" / "roa-origin-on-face.json"
+    cert = load_certificate(path)
+    report = verify_certificate(cert)
+    assert report.verified and report.region_of_attraction is None
+    assert "face x_1 = 0" in (report.region_note or "")
+    problem = Problem.from_certificate(cert)
+    x = np.array([[0.999998]])
+    orbit = []
+    for _ in range(4):
+        x = problem.f(x)
+        orbit.append(float(x[0, 0]))
+    assert orbit[0] < 0.0 and orbit[1] > 1.0  # out of [0, 1] after one step, beyond the start after two
