@@ -15,6 +15,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from verifier.certificate import FORMAT, Certificate
+from verifier.equilibrium import equilibrium_error
 
 
 class CertificateError(ValueError):
@@ -61,16 +62,21 @@ def errors_from_validation(exc: ValidationError) -> list[tuple[str, str]]:
 
 def parse_certificate(data: Any) -> Certificate:
     """Validate a decoded JSON document; raises ``CertificateError`` naming every bad field.  Types are
-    strict: a number must be a JSON number (``"5"`` and ``true`` are errors, not 5.0 and 1.0)."""
+    strict: a number must be a JSON number (``"5"`` and ``true`` are errors, not 5.0 and 1.0).  A closed
+    loop whose origin is not an equilibrium (``f(0) != 0``, ``verifier.equilibrium``) is refused too."""
     if not isinstance(data, dict):
         raise CertificateError([("", f"the document must be a JSON object, got {type(data).__name__}")])
     fmt = data.get("format", FORMAT)
     if fmt != FORMAT:
         raise CertificateError([("format", f"unsupported format {fmt!r}; this verifier reads {FORMAT!r}")])
     try:
-        return Certificate.model_validate(data, strict=True)
+        cert = Certificate.model_validate(data, strict=True)
     except ValidationError as exc:
         raise CertificateError(errors_from_validation(exc)) from None
+    offset = equilibrium_error(cert)  # bad input, not a verdict: verifier.equilibrium
+    if offset is not None:
+        raise CertificateError([("controller", offset)])
+    return cert
 
 
 def _reject_constant(token: str) -> float:
