@@ -343,14 +343,16 @@ class Certificate(BaseModel):
             raise ValueError("claim: the sublevel claim needs lyapunov kind network (expand a separable V first)")
         if isinstance(self.system, PlatoonSystem):
             ctrl_in, ctrl_out, what = 2, 1, "2 (each vehicle's own error state)"
+            outputs = "rows = 1 (one acceleration per vehicle)"
         else:
             ctrl_in, ctrl_out, what = n, len(self.system.B[0]), f"{n} (the state dimension)"
+            outputs = f"rows = {ctrl_out} (system.B has {ctrl_out} column{'s' if ctrl_out > 1 else ''}, one per input)"
         checks = [
             (len(self.region.lower), n, "region.lower", f"the state dimension {n}"),
             (self.lyapunov.in_features, n, "lyapunov.layers[0].weight", f"columns = state dimension {n}"),
             (self.lyapunov.out_features, 1, "lyapunov.layers[-1].weight", "rows = 1 (V is scalar)"),
             (self.controller.in_features, ctrl_in, "controller.layers[0].weight", f"columns = {what}"),
-            (self.controller.out_features, ctrl_out, "controller.layers[-1].weight", f"rows = {ctrl_out}"),
+            (self.controller.out_features, ctrl_out, "controller.layers[-1].weight", outputs),
         ]
         if self.controller.output_bounds is not None:
             checks.append(

@@ -79,12 +79,10 @@ def parse_certificate(data: Any) -> Certificate:
     return cert
 
 
-def _reject_constant(token: str) -> float:
-    raise ValueError(f"{token} is not a number JSON allows")
-
-
 def load_certificate(path: str | Path) -> Certificate:
-    """Read and validate a certificate file; raises ``CertificateError`` (never a traceback) on bad input."""
+    """Read and validate a certificate file; raises ``CertificateError`` (never a traceback) on bad input.
+    ``NaN``/``Infinity`` literals decode to floats so that validation names the field holding them
+    (``lyapunov.layers[1].weight[3][2]: Input should be a finite number``), as the service does."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -93,7 +91,7 @@ def load_certificate(path: str | Path) -> Certificate:
     except UnicodeDecodeError:
         raise CertificateError([("", f"{path} is not UTF-8 text")]) from None
     try:
-        data = json.loads(text, parse_constant=_reject_constant)
+        data = json.loads(text)
     except ValueError as exc:
         raise CertificateError([("", f"{path} is not valid JSON: {exc}")]) from None
     return parse_certificate(data)

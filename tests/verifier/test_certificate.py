@@ -97,11 +97,13 @@ def test_wrong_format_and_non_object():
     assert _fields([1, 2]) == [""]
 
 
-def test_load_rejects_nan_literal_and_bad_json(tmp_path, doc):
-    text = json.dumps(doc).replace("0.1", "NaN", 1)
-    (tmp_path / "nan.json").write_text(text)
-    with pytest.raises(CertificateError, match="not valid JSON"):
+def test_load_rejects_nan_literal_naming_the_field_and_bad_json(tmp_path, doc):
+    doc = json.loads(json.dumps(doc))
+    doc["lyapunov"]["layers"][0]["weight"][1][0] = float("nan")
+    (tmp_path / "nan.json").write_text(json.dumps(doc))  # a NaN literal, as the service would get it
+    with pytest.raises(CertificateError) as info:
         load_certificate(tmp_path / "nan.json")
+    assert [f for f, _ in info.value.errors] == ["lyapunov.layers[0].weight[1][0]"]
     (tmp_path / "broken.json").write_text("{")
     with pytest.raises(CertificateError, match="not valid JSON"):
         load_certificate(tmp_path / "broken.json")
