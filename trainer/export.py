@@ -1,7 +1,8 @@
 """Networks <-> ``lyapcert/v1`` certificates, through ``verifier.certificate``'s models (one source of truth).
 
 The exported controller has pi(0) = 0 exactly: the offset ``net(0)`` is folded into the last bias (and
-re-folded until the float64 forward pass of ``verifier.problem`` gives 0 at the origin).
+re-folded until the float64 forward pass of ``verifier.problem`` gives 0 at the origin;
+``verifier.certificate_build.fold_offset``, shared with ``verifier.from_torch`` and the ONNX import).
 """
 
 from __future__ import annotations
@@ -15,31 +16,12 @@ from verifier.certificate import (
     Activation,
     Certificate,
     ControllerNetwork,
-    Layer,
     Network,
     OutputBounds,
     PlatoonSystem,
     Region,
 )
-from verifier.problem import CompiledNetwork
-
-
-def _layers(arrays: list[tuple[np.ndarray, np.ndarray | None]]) -> list[Layer]:
-    return [Layer(weight=W.tolist(), bias=None if b is None else b.tolist()) for W, b in arrays]
-
-
-def _fold_offset(net: Network) -> Network:
-    """Subtract ``net(0)`` from the last bias until ``net(0) == 0`` in float64 (at most a few passes)."""
-    for _ in range(4):
-        offset = CompiledNetwork.from_model(net).raw(np.zeros(net.in_features))[0]
-        if not np.any(offset):
-            break
-        layers = list(net.layers)
-        last = layers[-1]
-        bias = np.zeros(last.out_features) if last.bias is None else np.asarray(last.bias)
-        layers[-1] = Layer(weight=last.weight, bias=(bias - offset).tolist())
-        net = net.model_copy(update={"layers": layers})
-    return net
+from verifier.certificate_build import fold_offset, to_layers
 
 
 def to_certificate(
@@ -55,13 +37,13 @@ def to_certificate(
 ) -> Certificate:
     """The claim of the current networks on the box ``[lower, upper]`` (2N,) for the platoon of N vehicles."""
     act = Activation(kind="leaky_relu", negative_slope=V.negative_slope)
-    lyap = Network(activation=act, layers=_layers(V.arrays()))
+    lyap = Network(activation=act, layers=to_layers(V.arrays()))
     arrays = pi.arrays()
     ctrl_net = Network(
-        activation=Activation(kind="leaky_relu", negative_slope=pi.negative_slope), layers=_layers(arrays)
+        activation=Activation(kind="leaky_relu", negative_slope=pi.negative_slope), layers=to_layers(arrays)
     )
     if any(b is not None for _, b in arrays):
-        ctrl_net = _fold_offset(ctrl_net)
+        ctrl_net = fold_offset(ctrl_net)
     ctrl = ControllerNetwork(
         activation=ctrl_net.activation,
         layers=ctrl_net.layers,
