@@ -79,10 +79,10 @@ def parse_certificate(data: Any) -> Certificate:
     return cert
 
 
-def load_certificate(path: str | Path) -> Certificate:
-    """Read and validate a certificate file; raises ``CertificateError`` (never a traceback) on bad input.
-    ``NaN``/``Infinity`` literals decode to floats so that validation names the field holding them
-    (``lyapunov.layers[1].weight[3][2]: Input should be a finite number``), as the service does."""
+def read_json(path: str | Path) -> Any:
+    """A JSON file decoded; raises ``CertificateError`` (one line, the file named) if it cannot be read or is
+    not JSON.  ``NaN``/``Infinity`` literals decode to floats so that validation names the field holding
+    them (``lyapunov.layers[1].weight[3][2]: Input should be a finite number``), as the service does."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -91,10 +91,15 @@ def load_certificate(path: str | Path) -> Certificate:
     except UnicodeDecodeError:
         raise CertificateError([("", f"{path} is not UTF-8 text")]) from None
     try:
-        data = json.loads(text)
+        return json.loads(text)
     except ValueError as exc:
         raise CertificateError([("", f"{path} is not valid JSON: {exc}")]) from None
-    return parse_certificate(data)
+
+
+def load_certificate(path: str | Path) -> Certificate:
+    """Read and validate a certificate file; raises ``CertificateError`` (never a traceback) on bad input
+    (``read_json``, then ``parse_certificate``)."""
+    return parse_certificate(read_json(path))
 
 
 def certificate_to_json(cert: Certificate, indent: int | None = 1) -> str:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from verifier.certificate_io import CertificateError, json_schema, load_certificate
 from verifier.cli_check import CHECK_TIME_LIMIT_S, check
+from verifier.cli_onnx import add_from_onnx_parser, from_onnx_command
 from verifier.cli_options import (
     EXIT_BAD_INPUT,
     add_option_flags,
@@ -51,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="certificate files, or folders searched for *.json files (recursively)")
     add_option_flags(c, {"time_limit_s": CHECK_TIME_LIMIT_S})
     sub.add_parser("schema", help="print the lyapcert/v1 JSON Schema")
+    add_from_onnx_parser(sub)
     return parser
 
 
@@ -144,6 +146,8 @@ def _command(args: argparse.Namespace) -> int:
         return 0
     if args.command == "verify":
         return _verify(args)
+    if args.command == "from-onnx":
+        return from_onnx_command(args)
     return check(args)
 
 

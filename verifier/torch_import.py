@@ -56,8 +56,9 @@ def plain_network(seq: Any, name: str = "network", clamp_ok: bool = True) -> Pla
             width = layers[-1][0].shape[0]
             clamp = (np.full(width, float(m.min_val)), np.full(width, float(m.max_val)))
         elif isinstance(m, nn.Hardtanh):
-            where = "the controller's last module" if clamp_ok else "the controller (V has no clamp)"
-            raise _fail(name, k, m, f"a clamp is supported only as {where}, right after a Linear layer")
+            raise _fail(name, k, m, "a clamp is supported only as the controller's last module, right after a "
+                        "Linear layer" if clamp_ok else "V has no output clamp in lyapcert/v1 (a Hardtanh belongs "
+                        "to the controller)")
         else:
             raise _fail(name, k, m, "unsupported module; supported: Linear, ReLU, LeakyReLU"
                         + (", and Hardtanh as the last module" if clamp_ok else ""))
