@@ -164,6 +164,6 @@ def assemble(
         if fold:  # a clamp that excludes 0 (lower > 0 or upper < 0): folding cannot make pi(0) = 0
             raise OffsetError(offset.split(";")[0] + " even after folding pi(0) into the last bias: the "
                               "output clamp excludes 0")
-        raise OffsetError(offset.split(";")[0] + "; pass fold_offset=True to subtract pi(0) from the last "
-                          "bias (the certified controller is then pi(x) - pi(0))")
+        raise OffsetError(offset.split(";")[0] + "; fold_offset=True (from-onnx: --fold-offset) subtracts pi(0) "
+                          "from the last bias (the certified controller is then pi(x) - pi(0))")
     return cert
