@@ -93,8 +93,9 @@ def metadata(
 def certificate(
     cfg: TrainConfig, networks: Networks, lo: np.ndarray, hi: np.ndarray, meta: dict[str, Any] | None = None
 ) -> Certificate:
-    """The claim of ``networks`` on the box ``[lo, hi]`` (2N,) with ``cfg``'s margins."""
-    return to_certificate(networks.V, networks.pi, cfg.vehicles, cfg.dt, lo, hi, cfg.eps1, cfg.eps2, meta)
+    """The claim of ``networks`` on the box ``[lo, hi]`` (n,) with ``cfg``'s margins (its platoon or plant)."""
+    plant = None if cfg.plant is None else cfg.plant.model()
+    return to_certificate(networks.V, networks.pi, cfg.vehicles, cfg.dt, lo, hi, cfg.eps1, cfg.eps2, meta, plant)
 
 
 def holds_verified(path: Path) -> bool:

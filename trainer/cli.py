@@ -114,6 +114,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--vehicles", "-N", type=int, default=argparse.SUPPRESS, help=f"platoon size N (default: {DEFAULT_VEHICLES})"
     )
     claim.add_argument(
+        "--system",
+        type=Path,
+        metavar="SYSTEM.json",
+        default=argparse.SUPPRESS,
+        help="an own system instead of the platoon: A, B, the box, eps1, eps2 and optionally the clamp "
+        "(output_bounds) in the format of docs/own_system.md; the platoon-only options are refused with it "
+        "(default: the platoon)",
+    )
+    claim.add_argument(
         "--box",
         default=argparse.SUPPRESS,
         help="target box: 'paper' (2 m, 2 m/s; leader 5 m/s), a half-width h for [-h, h]^2N, "

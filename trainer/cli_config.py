@@ -17,6 +17,7 @@ from dataclasses import Field, replace
 from pathlib import Path
 from typing import Any
 
+from trainer.cli_system import system_values
 from trainer.config import SECTIONS, OracleConfig, TrainConfig, option_fields, paper_box, uniform_box
 from trainer.linear_init import critically_damped_gains
 
@@ -89,6 +90,8 @@ def flag_of(f: Field[Any]) -> str:
 
 
 def _box(spec: Any, vehicles: int) -> tuple[list[float], list[float]]:
+    if isinstance(spec, tuple):  # (lower, upper), from --system SYSTEM.json (trainer.cli_system)
+        return spec
     if spec == "paper":
         return paper_box(vehicles)
     if isinstance(spec, str):
@@ -142,13 +145,15 @@ def _given(args: argparse.Namespace) -> dict[str, Any]:
         if dest in hints:
             f, hint = hints[dest]
             out[dest] = _coerce(hint, value, flag_of(f))
-        elif dest in ("vehicles", "box", "pole"):
+        elif dest in ("vehicles", "box", "pole", "system"):
             out[dest] = value
     return out
 
 
 def config_from_values(values: dict[str, Any]) -> TrainConfig:
     """A ``TrainConfig`` from ``{dest: value}`` (``nets.hidden`` etc.; missing ones take the defaults)."""
+    if "system" in values:
+        values = system_values(values)
     vehicles = values.get("vehicles", DEFAULT_VEHICLES)
     lower, upper = _box(values.get("box", DEFAULT_BOX), vehicles)
     sections: dict[str, dict[str, Any]] = {s: {} for s in SECTIONS}

@@ -14,6 +14,7 @@ from typing import Any, Literal
 import numpy as np
 
 from trainer.guide_config import GuideConfig
+from trainer.linear_plant import LinearPlant
 
 InitKind = Literal["linear", "random"]
 LyapunovForm = Literal["l1", "mlp", "separable"]
@@ -219,26 +220,36 @@ class TrainConfig:
     oracle: OracleConfig = field(default_factory=OracleConfig)
     long_guide: GuideConfig = field(default_factory=GuideConfig)
     separable: SeparableConfig = field(default_factory=SeparableConfig)
+    plant: LinearPlant | None = None
+    """An own linear system (``--system SYSTEM.json``, ``trainer.linear_plant``): the controller sees the whole
+    state (n,) and outputs m inputs, ``vehicles`` is 1 and ``dt`` unused; None: the platoon."""
 
     def __post_init__(self) -> None:
-        n = 2 * self.vehicles
+        n = self.state_dim
         if self.vehicles < 1:
             raise ValueError(f"vehicles must be at least 1, got {self.vehicles}")
         if len(self.box_lower) != n or len(self.box_upper) != n:
-            raise ValueError(f"the box needs {n} entries per bound for {self.vehicles} vehicles")
+            where = "the system's state" if self.plant is not None else f"{self.vehicles} vehicles"
+            raise ValueError(f"the box needs {n} entries per bound for {where}")
         if any(lo >= 0 or hi <= 0 for lo, hi in zip(self.box_lower, self.box_upper, strict=True)):
             raise ValueError("the box must contain the origin in its interior")
         if not 0 < self.initial_scale <= 1 or self.growth <= 1:
             raise ValueError("need 0 < initial_scale <= 1 and growth > 1")
         if self.nets.lyapunov_hidden is None:  # resolved once, so saved configs hold the width used
-            need = {"l1": 4 * self.vehicles, "separable": 4}.get(self.nets.lyapunov_form, 0)
+            need = {"l1": 2 * n, "separable": 4}.get(self.nets.lyapunov_form, 0)  # l1: [T; -T], T (n, n)
             if self.nets.lyapunov_form == "separable" and self.separable.storage == "impulse":
                 need = 2 * (self.separable.impulse_terms + 2)
             object.__setattr__(self, "nets", replace(self.nets, lyapunov_hidden=max(self.nets.hidden, need)))
 
     @property
     def state_dim(self) -> int:
-        return 2 * self.vehicles
+        """n: 2N for the platoon, the plant's state dimension for an own linear system."""
+        return 2 * self.vehicles if self.plant is None else self.plant.n
+
+    @property
+    def controller_shape(self) -> tuple[int, int]:
+        """The controller's (inputs, outputs): (2, 1) per vehicle for the platoon, (n, m) for a plant."""
+        return (2, 1) if self.plant is None else (self.plant.n, self.plant.m)
 
     @property
     def lyapunov_hidden(self) -> int:
@@ -265,6 +276,8 @@ class TrainConfig:
         if "time_limit_s" in data:
             raw["oracle"].setdefault("time_limit_s", data.pop("time_limit_s"))
         data["box_lower"], data["box_upper"] = tuple(data["box_lower"]), tuple(data["box_upper"])
+        if data.get("plant") is not None:
+            data["plant"] = LinearPlant.from_dict(data["plant"])
         sections = {
             name: cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw[name].items()})
             for name, cls in SECTIONS.items()

@@ -16,6 +16,7 @@ from verifier.certificate import (
     Activation,
     Certificate,
     ControllerNetwork,
+    LinearSystem,
     Network,
     OutputBounds,
     PlatoonSystem,
@@ -34,8 +35,11 @@ def to_certificate(
     eps1: float,
     eps2: float,
     metadata: dict[str, Any] | None = None,
+    plant: LinearSystem | None = None,
 ) -> Certificate:
-    """The claim of the current networks on the box ``[lower, upper]`` (2N,) for the platoon of N vehicles."""
+    """The claim of the current networks on the box ``[lower, upper]`` (2N,) for the platoon of N vehicles, or,
+    with ``plant``, for that own linear system (``vehicles`` and ``dt`` unused; the box (n,); the clamp
+    ``+-u_max`` on each of its m inputs)."""
     act = Activation(kind="leaky_relu", negative_slope=V.negative_slope)
     lyap = Network(activation=act, layers=to_layers(V.arrays()))
     arrays = pi.arrays()
@@ -47,10 +51,10 @@ def to_certificate(
     ctrl = ControllerNetwork(
         activation=ctrl_net.activation,
         layers=ctrl_net.layers,
-        output_bounds=OutputBounds(lower=[-pi.u_max], upper=[pi.u_max]),
+        output_bounds=OutputBounds(lower=[-pi.u_max] * ctrl_net.out_features, upper=[pi.u_max] * ctrl_net.out_features),
     )
     return Certificate(
-        system=PlatoonSystem(kind="platoon", vehicles=vehicles, dt=dt),
+        system=PlatoonSystem(kind="platoon", vehicles=vehicles, dt=dt) if plant is None else plant,
         lyapunov=lyap,
         controller=ctrl,
         region=Region(lower=[float(v) for v in lower], upper=[float(v) for v in upper]),

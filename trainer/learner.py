@@ -21,7 +21,7 @@ import torch
 
 from trainer.config import TrainConfig
 from trainer.dataset import ViolationSet
-from trainer.dynamics import PlatoonDynamics
+from trainer.dynamics import dynamics
 from trainer.guide import LongPlatoonGuide
 from trainer.losses import (
     clamp_headroom_loss,
@@ -32,7 +32,7 @@ from trainer.losses import (
     start_set_loss,
 )
 from trainer.models import DTYPE, Networks
-from trainer.sampling import on_faces, uniform
+from trainer.sampling import on_faces, uniform, vertices_sample
 
 log = logging.getLogger(__name__)
 
@@ -101,7 +101,7 @@ class Learner:
         self.networks = networks
         self.rng = rng
         self.extra_terms = list(extra_terms)
-        self.dyn = PlatoonDynamics(cfg.vehicles, cfg.dt)
+        self.dyn = dynamics(cfg)
         self.opt = torch.optim.Adam(networks.parameters(), lr=cfg.lr, weight_decay=cfg.losses.weight_decay)
 
     # -- points -------------------------------------------------------------------------------------
@@ -112,9 +112,12 @@ class Learner:
 
     def vehicle_boundary(self, count: int) -> np.ndarray:
         """Each vehicle's own error box of the *target* box: its 4 vertices and ``count`` boundary points,
-        stacked (N * (4 + count), 2).  The clamp headroom is enforced there from the first episode on, so
+        stacked (N * (4 + count), 2) (an own linear system: 64 vertices of the whole box and ``4 count`` points
+        of its faces, (64 + 4 count, n)).  The clamp headroom is enforced there from the first episode on, so
         every curriculum stage (and every rollback target) keeps the clamp inactive on the final box."""
         lo, hi = self.cfg.box(1.0)
+        if self.cfg.plant is not None:  # an own linear system: pi sees the whole state, on the whole box
+            return np.concatenate([vertices_sample(self.rng, lo, hi, 64), on_faces(self.rng, lo, hi, count * 4)])
         pts = []
         for i in range(self.cfg.vehicles):
             vlo, vhi = lo[2 * i : 2 * i + 2], hi[2 * i : 2 * i + 2]

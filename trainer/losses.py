@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import torch
 
 from trainer.config import LossConfig
-from trainer.dynamics import PlatoonDynamics
+from trainer.dynamics import Dynamics
 from trainer.models import ControllerNet, LyapunovNet
 
 
@@ -35,7 +35,7 @@ def positivity_violation(V: LyapunovNet, x: torch.Tensor, eps1: float) -> torch.
 
 
 def decrease_violation(
-    V: LyapunovNet, pi: ControllerNet, dyn: PlatoonDynamics, x: torch.Tensor, eps2: float
+    V: LyapunovNet, pi: ControllerNet, dyn: Dynamics, x: torch.Tensor, eps2: float
 ) -> torch.Tensor:
     """``V(f(x)) - (1 - eps2) V(x)`` (eq. 7b): (batch,), > 0 violated."""
     return V(dyn.closed_loop(pi, x)) - (1.0 - eps2) * V(x)
@@ -44,7 +44,7 @@ def decrease_violation(
 def lyapunov_loss(
     V: LyapunovNet,
     pi: ControllerNet,
-    dyn: PlatoonDynamics,
+    dyn: Dynamics,
     x: torch.Tensor,
     eps1: float,
     eps2: float,
@@ -57,11 +57,11 @@ def lyapunov_loss(
     return cfg.lambda1 * pos.mean() + cfg.lambda2 * dec.mean()
 
 
-def guide_loss(pi: ControllerNet, dyn: PlatoonDynamics, x0: torch.Tensor, cfg: LossConfig) -> torch.Tensor:
+def guide_loss(pi: ControllerNet, dyn: Dynamics, x0: torch.Tensor, cfg: LossConfig) -> torch.Tensor:
     """L_pi (eq. 9) over ``cfg.horizon`` steps from ``x0`` (batch, 2N), batch mean.
 
-    * L_safe: ``w_safe relu(safe_distance - (desired_distance + e_p))^2`` per vehicle, the actual gap
-      being ``desired_distance + e_p`` [m];
+    * L_safe (the platoon only): ``w_safe relu(safe_distance - (desired_distance + e_p))^2`` per vehicle,
+      the actual gap being ``desired_distance + e_p`` [m];
     * L_comf: ``w_accel u^2`` (large accelerations) + ``w_jerk (u(k) - u(k-1))^2`` (large changes of
       speed between steps: the change of the speed step dt u);
     * L_stab: ``w_stab relu(||x(k+1)||_1 - ||x(k)||_1)`` (growth of the error from one step to the next).
@@ -72,8 +72,9 @@ def guide_loss(pi: ControllerNet, dyn: PlatoonDynamics, x0: torch.Tensor, cfg: L
     for _ in range(cfg.horizon):
         u = dyn.controls(pi, x)
         x_next = dyn.step(x, u)
-        gap = cfg.desired_distance + x_next[:, 0::2]
-        safe = cfg.w_safe * torch.relu(cfg.safe_distance - gap).pow(2).sum(dim=1)
+        spacing = dyn.gaps(x_next)  # None for an own linear system: no L_safe
+        safe = 0.0 if spacing is None else (
+            cfg.w_safe * torch.relu(cfg.safe_distance - (cfg.desired_distance + spacing)).pow(2).sum(dim=1))
         comf = cfg.w_accel * u.pow(2).sum(dim=1)
         if u_prev is not None:
             comf = comf + cfg.w_jerk * (u - u_prev).pow(2).sum(dim=1)

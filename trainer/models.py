@@ -19,7 +19,10 @@ from torch import nn
 
 from trainer.config import TrainConfig
 from trainer.linear_init import controller_layers, l1_lyapunov, lyapunov_layers
+from trainer.linear_plant import plant_start
+from verifier.certificate import PlatoonSystem
 from verifier.certificate_io import load_certificate
+from verifier.linear import linear_network_weights
 
 log = logging.getLogger(__name__)
 
@@ -147,18 +150,19 @@ class L1LyapunovNet(LyapunovNet):
 
 
 class ControllerNet(LeakyMLP):
-    """pi: each vehicle's error state (batch, 2) [m, m/s] -> acceleration (batch,) [m/s^2], clamped."""
+    """pi: each vehicle's error state (batch, 2) [m, m/s] -> acceleration (batch,) [m/s^2], clamped; for an own
+    linear system (``trainer.linear_plant``) the state (batch, n) -> the inputs (batch, m), (batch,) if m = 1."""
 
-    def __init__(self, hidden: int, negative_slope: float, bias: bool, u_max: float):
-        super().__init__(2, hidden, 1, negative_slope, bias=bias)
+    def __init__(self, hidden: int, negative_slope: float, bias: bool, u_max: float, shape: tuple[int, int] = (2, 1)):
+        super().__init__(shape[0], hidden, shape[1], negative_slope, bias=bias)
         self.u_max = u_max
 
     def raw(self, x: torch.Tensor) -> torch.Tensor:
-        """``net(x) - net(0)`` before the clamp: (batch,)."""
-        out = super().forward(x)[:, 0]
+        """``net(x) - net(0)`` before the clamp: (batch,) for one output, else (batch, m)."""
+        out = super().forward(x)
         if self.layers[0].bias is not None:
-            out = out - super().forward(torch.zeros(1, 2, dtype=x.dtype))[:, 0]
-        return out
+            out = out - super().forward(torch.zeros(1, x.shape[1], dtype=x.dtype))
+        return out[:, 0] if out.shape[1] == 1 else out
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.clamp(self.raw(x), -self.u_max, self.u_max)
@@ -243,19 +247,25 @@ def build_controller(cfg: TrainConfig) -> ControllerNet:
     nets = cfg.nets
     if nets.mirrored_controller:
         return MirroredControllerNet(nets.hidden, nets.negative_slope, nets.u_max)
-    return ControllerNet(nets.hidden, nets.negative_slope, nets.controller_bias, nets.u_max)
+    return ControllerNet(nets.hidden, nets.negative_slope, nets.controller_bias, nets.u_max, cfg.controller_shape)
 
 
 def linear_start(cfg: TrainConfig, networks: Networks) -> None:
     """Write the closed-form start into ``networks``: u = k^T x_i and V = ||T x||_1 (``trainer.linear_init``),
     plus ``init_noise`` relative noise (torch's RNG)."""
     nets = cfg.nets
-    lin = l1_lyapunov(cfg.vehicles, cfg.dt, nets.gains, target=nets.contraction_target, eps1=cfg.eps1)
-    log.info(
-        "linear init: k = %s, ||T M T^-1||_1 = %.4f, V >= %.4f ||x||_1", nets.gains, lin.contraction, lin.positivity
-    )
+    if cfg.plant is not None:  # an own linear system: the LQR start (trainer.linear_plant)
+        K, lin = plant_start(cfg.plant, cfg.eps1)
+        log.info("linear init (LQR): K = %s, ||T M T^-1||_1 = %.4f, V >= %.4f ||x||_1", np.round(K, 4).tolist(),
+                 lin.contraction, lin.positivity)
+        pi_layers = linear_network_weights(K, nets.negative_slope, hidden_layers=2, width=nets.hidden)
+    else:
+        lin = l1_lyapunov(cfg.vehicles, cfg.dt, nets.gains, target=nets.contraction_target, eps1=cfg.eps1)
+        log.info("linear init: k = %s, ||T M T^-1||_1 = %.4f, V >= %.4f ||x||_1", nets.gains, lin.contraction,
+                 lin.positivity)
+        pi_layers = controller_layers(nets.gains, nets.hidden, nets.negative_slope)
     networks.V.set_weights(lyapunov_layers(lin.T, cfg.lyapunov_hidden, nets.negative_slope))
-    networks.pi.set_weights(controller_layers(nets.gains, nets.hidden, nets.negative_slope))
+    networks.pi.set_weights(pi_layers)
     if nets.init_controller is not None:
         load_controller(networks.pi, cfg, nets.init_controller)
     if nets.init_noise > 0:
@@ -276,6 +286,10 @@ def load_controller(pi: ControllerNet, cfg: TrainConfig, path: str) -> None:
         cert = load_certificate(path)
     except (OSError, ValueError) as exc:
         raise ValueError(f"--init-controller {path}: not a lyapcert/v1 document ({str(exc).splitlines()[0]})") from None
+    if not isinstance(cert.system, PlatoonSystem):
+        raise ValueError(f"--init-controller {path}: platoon only: it takes a platoon certificate's per-vehicle "
+                         f"controller, and this certificate's system is {cert.system.kind} (an own linear system "
+                         "trains from --system SYSTEM.json's LQR start)")
     net = cert.controller
     if net.activation.slope != cfg.nets.negative_slope:
         raise ValueError(f"--init-controller {path}: leaky-ReLU slope {net.activation.slope:g}, the run's is "

@@ -1,0 +1,76 @@
+"""``python -m trainer --system SYSTEM.json``: an own system's option values (issue 33).
+
+``SYSTEM.json`` (``verifier.system_file``, docs/own_system.md) gives the system, the target box, the margins
+``eps1``/``eps2`` and optionally the clamp (``output_bounds``, symmetric and the same on every input: the
+trainer's clamp is ``+-u_max``).  A linear system becomes ``TrainConfig.plant`` (``trainer.linear_plant``:
+the controller sees the whole state; the LQR start); a platoon file sets ``--vehicles``, ``--dt`` and the
+box.  What the file gives cannot be given again as a flag, and on a linear system the platoon-only options
+are refused, all named in one line.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from trainer.linear_plant import LinearPlant
+from verifier.certificate import LinearSystem
+from verifier.certificate_io import CertificateError
+from verifier.system_file import SystemFile, load_system
+
+FROM_FILE = {"box": "--box", "eps1": "--eps1", "eps2": "--eps2"}
+"""Options that SYSTEM.json sets (dest -> flag)."""
+PLATOON_ONLY = {"vehicles": "--vehicles", "dt": "--dt", "pole": "--pole", "nets.gains": "--init-gains",
+                "nets.contraction_target": "--contraction-target", "nets.mirrored_controller": "--mirrored-controller",
+                "nets.init_controller": "--init-controller", "losses.safe_distance": "--safe-distance",
+                "losses.desired_distance": "--desired-distance", "losses.w_safe": "--w-safe"}
+"""Options of the platoon (its vehicles, gains, gaps) that an own linear system refuses (dest -> flag)."""
+PLATOON_SECTIONS = ("long_guide.", "separable.")
+"""Whole option groups of the platoon (the long-platoon guide loss, the separable form)."""
+
+
+def _flag(dest: str) -> str:
+    return PLATOON_ONLY.get(dest) or FROM_FILE.get(dest) or "--" + dest.rpartition(".")[2].replace("_", "-")
+
+
+def _u_max(spec: SystemFile, path: Path) -> float | None:
+    bounds = spec.output_bounds
+    if bounds is None:
+        return None
+    u = bounds.upper[0]
+    if any(hi != u for hi in bounds.upper) or any(lo != -u for lo in bounds.lower):
+        raise ValueError(f"--system {path}: output_bounds must be +-u_max, the same on every input (the trainer's "
+                         f"clamp), got lower {bounds.lower}, upper {bounds.upper}")
+    return float(u)
+
+
+def system_values(values: dict[str, Any]) -> dict[str, Any]:
+    """``values`` (``{dest: value}``, with ``system`` the file's path) with the file's system, box and margins
+    (and ``nets.u_max`` from its ``output_bounds``); ValueError (one line) for a bad file or refused options."""
+    path = Path(values["system"])
+    try:
+        spec = load_system(path)
+    except CertificateError as exc:
+        text = str(exc)
+        raise ValueError(text if str(path) in text else f"--system {path}: {text}") from None
+    linear = isinstance(spec.system, LinearSystem)
+    u_max = _u_max(spec, path)
+    twice = [d for d in values if d in FROM_FILE or (d == "nets.u_max" and u_max is not None)]
+    if twice:
+        raise ValueError(f"--system {path} sets {', '.join(_flag(d) for d in twice)} (region, eps1, eps2, "
+                         "output_bounds); leave the flags out")
+    if linear:
+        refused = [d for d in values if d in PLATOON_ONLY or d.startswith(PLATOON_SECTIONS)
+                   or (d == "nets.lyapunov_form" and values[d] == "separable")]
+        if refused:
+            raise ValueError(f"--system {path} is a linear system; platoon only: "
+                             f"{', '.join(dict.fromkeys(_flag(d) for d in refused))}")
+    out = {k: v for k, v in values.items() if k != "system"}
+    out.update(box=(list(spec.region.lower), list(spec.region.upper)), eps1=spec.eps1, eps2=spec.eps2)
+    if u_max is not None:
+        out["nets.u_max"] = u_max
+    if linear:
+        out.update(vehicles=1, plant=LinearPlant.of(spec.system))
+    else:
+        out.update(vehicles=spec.system.vehicles, dt=spec.system.dt)
+    return out
