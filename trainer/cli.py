@@ -1,4 +1,5 @@
-"""``python -m trainer``: train a platoon controller and its Lyapunov network (Algorithm 1).
+"""``python -m trainer``: train a platoon controller and its Lyapunov network (Algorithm 1); ``--system SYSTEM.json``:
+the same for an own linear system (``trainer.cli_system``, ``trainer.linear_plant``).
 
 Exit code 0 when the target box is certified (or, with --no-verify, when the episodes ran), 3 when it
 is not (the largest certified box, if any, is in DIR/checkpoint.json), 2 on bad arguments (a non-empty

@@ -89,6 +89,14 @@ def flag_of(f: Field[Any]) -> str:
 
 
 
+def dest_flag(dest: str) -> str:
+    """The flag of an option's dest (``nets.u_max`` -> ``--u-max``), for messages."""
+    for section, f, _ in all_options():
+        if (f"{section}.{f.name}" if section else f.name) == dest:
+            return flag_of(f)
+    return "--" + dest.replace("_", "-")
+
+
 def _box(spec: Any, vehicles: int) -> tuple[list[float], list[float]]:
     if isinstance(spec, tuple):  # (lower, upper), from --system SYSTEM.json (trainer.cli_system)
         return spec
@@ -153,7 +161,7 @@ def _given(args: argparse.Namespace) -> dict[str, Any]:
 def config_from_values(values: dict[str, Any]) -> TrainConfig:
     """A ``TrainConfig`` from ``{dest: value}`` (``nets.hidden`` etc.; missing ones take the defaults)."""
     if "system" in values:
-        values = system_values(values)
+        values = system_values(values, dest_flag)
     vehicles = values.get("vehicles", DEFAULT_VEHICLES)
     lower, upper = _box(values.get("box", DEFAULT_BOX), vehicles)
     sections: dict[str, dict[str, Any]] = {s: {} for s in SECTIONS}

@@ -10,6 +10,7 @@ are refused, all named in one line.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -18,19 +19,13 @@ from verifier.certificate import LinearSystem
 from verifier.certificate_io import CertificateError
 from verifier.system_file import SystemFile, load_system
 
-FROM_FILE = {"box": "--box", "eps1": "--eps1", "eps2": "--eps2"}
-"""Options that SYSTEM.json sets (dest -> flag)."""
-PLATOON_ONLY = {"vehicles": "--vehicles", "dt": "--dt", "pole": "--pole", "nets.gains": "--init-gains",
-                "nets.contraction_target": "--contraction-target", "nets.mirrored_controller": "--mirrored-controller",
-                "nets.init_controller": "--init-controller", "losses.safe_distance": "--safe-distance",
-                "losses.desired_distance": "--desired-distance", "losses.w_safe": "--w-safe"}
-"""Options of the platoon (its vehicles, gains, gaps) that an own linear system refuses (dest -> flag)."""
+FROM_FILE = ("box", "eps1", "eps2")
+"""Options (dests) that SYSTEM.json sets; ``nets.u_max`` too where it has ``output_bounds``."""
+PLATOON_ONLY = ("vehicles", "dt", "pole", "nets.gains", "nets.contraction_target", "nets.mirrored_controller",
+                "nets.init_controller", "losses.safe_distance", "losses.desired_distance", "losses.w_safe")
+"""Options (dests) of the platoon (its vehicles, gains, gaps) that an own linear system refuses."""
 PLATOON_SECTIONS = ("long_guide.", "separable.")
 """Whole option groups of the platoon (the long-platoon guide loss, the separable form)."""
-
-
-def _flag(dest: str) -> str:
-    return PLATOON_ONLY.get(dest) or FROM_FILE.get(dest) or "--" + dest.rpartition(".")[2].replace("_", "-")
 
 
 def _u_max(spec: SystemFile, path: Path) -> float | None:
@@ -44,9 +39,10 @@ def _u_max(spec: SystemFile, path: Path) -> float | None:
     return float(u)
 
 
-def system_values(values: dict[str, Any]) -> dict[str, Any]:
+def system_values(values: dict[str, Any], flag: Callable[[str], str]) -> dict[str, Any]:
     """``values`` (``{dest: value}``, with ``system`` the file's path) with the file's system, box and margins
-    (and ``nets.u_max`` from its ``output_bounds``); ValueError (one line) for a bad file or refused options."""
+    (and ``nets.u_max`` from its ``output_bounds``); ValueError (one line) for a bad file or refused options,
+    each named by ``flag(dest)``."""
     path = Path(values["system"])
     try:
         spec = load_system(path)
@@ -57,14 +53,14 @@ def system_values(values: dict[str, Any]) -> dict[str, Any]:
     u_max = _u_max(spec, path)
     twice = [d for d in values if d in FROM_FILE or (d == "nets.u_max" and u_max is not None)]
     if twice:
-        raise ValueError(f"--system {path} sets {', '.join(_flag(d) for d in twice)} (region, eps1, eps2, "
+        raise ValueError(f"--system {path} sets {', '.join(flag(d) for d in twice)} (region, eps1, eps2, "
                          "output_bounds); leave the flags out")
     if linear:
         refused = [d for d in values if d in PLATOON_ONLY or d.startswith(PLATOON_SECTIONS)
                    or (d == "nets.lyapunov_form" and values[d] == "separable")]
         if refused:
-            raise ValueError(f"--system {path} is a linear system; platoon only: "
-                             f"{', '.join(dict.fromkeys(_flag(d) for d in refused))}")
+            named = [flag(d) + (" separable" if d == "nets.lyapunov_form" else "") for d in refused]
+            raise ValueError(f"--system {path} is a linear system; platoon only: {', '.join(dict.fromkeys(named))}")
     out = {k: v for k, v in values.items() if k != "system"}
     out.update(box=(list(spec.region.lower), list(spec.region.upper)), eps1=spec.eps1, eps2=spec.eps2)
     if u_max is not None:

@@ -42,7 +42,7 @@ def test_every_config_field_is_a_flag_with_the_dataclass_default():
     dests = {a.dest for a in parser._actions}
     for section, cls in [("", TrainConfig), *SECTIONS.items()]:
         for f in fields(cls):
-            if f.name in ("vehicles", "box_lower", "box_upper", *SECTIONS):
+            if f.name in ("vehicles", "box_lower", "box_upper", "plant", *SECTIONS):  # --vehicles, --box, --system
                 continue
             assert (f"{section}.{f.name}" if section else f.name) in dests, f.name
     # no flag given: exactly the dataclass defaults (written once, in trainer.config)
