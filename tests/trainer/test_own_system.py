@@ -85,7 +85,7 @@ def test_the_lqr_start_contracts_as_its_closed_form_says():
         x = X[:, :n]
         TV = np.abs(x @ lin.T.T).sum(axis=1)
         assert np.all(np.abs(x @ M.T @ lin.T.T).sum(axis=1) <= lin.contraction * TV * (1 + 1e-12))
-        assert np.all(TV >= 0.04 * np.abs(x).sum(axis=1) * (1 - 1e-12))
+        assert np.all(0.04 * np.abs(x).sum(axis=1) * (1 - 1e-12) <= TV)
         assert induced_l1(lin.T @ M @ np.linalg.inv(lin.T)) == pytest.approx(lin.contraction)
 
 
