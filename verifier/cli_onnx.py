@@ -13,6 +13,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
+from verifier.certificate import Network
 from verifier.certificate_build import ConversionError
 from verifier.certificate_io import CertificateError, certificate_to_json, errors_from_validation
 from verifier.cli_options import EXIT_BAD_INPUT, named_error
@@ -70,6 +71,6 @@ def from_onnx_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def _shape(net: object) -> str:
-    layers = net.layers  # type: ignore[attr-defined]
-    return "-".join(str(n) for n in [layers[0].in_features, *(lay.out_features for lay in layers)])
+def _shape(net: Network) -> str:
+    """Layer widths, ``2-16-1``."""
+    return "-".join(str(n) for n in [net.in_features, *(lay.out_features for lay in net.layers)])
