@@ -8,6 +8,7 @@ optional and imported lazily).
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
 
 _LAZY = {"from_torch": "verifier.torch_import", "from_onnx": "verifier.onnx_import"}
@@ -16,7 +17,5 @@ _LAZY = {"from_torch": "verifier.torch_import", "from_onnx": "verifier.onnx_impo
 def __getattr__(name: str) -> Any:
     """``from_torch`` and ``from_onnx`` on first use (nothing is imported with the package)."""
     if name in _LAZY:
-        import importlib
-
         return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'verifier' has no attribute {name!r}")
