@@ -125,3 +125,18 @@ def test_the_from_onnx_command(tmp_path, capsys):
              "--out", str(out))
     assert r.returncode == 2 and "tanh.onnx: node 1 'Tanh_1' (Tanh): unsupported operator" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_without_the_onnx_package_from_onnx_exits_4_in_one_line(tmp_path, capsys, monkeypatch):
+    import verifier.onnx_import as onnx_import
+
+    def missing():
+        raise onnx_import.OnnxMissingError("reading ONNX needs the onnx package: pip install -c requirements.lock "
+                                           "'lyapcert[onnx]'")
+
+    monkeypatch.setattr(onnx_import, "_onnx", missing)
+    (tmp_path / "system.json").write_text(json.dumps(SYSTEM))
+    r = _cli(capsys, "from-onnx", "--controller", "pi.onnx", "--lyapunov", "V.onnx", "--system",
+             str(tmp_path / "system.json"), "--out", str(tmp_path / "c.json"))
+    assert r.returncode == 4 and r.stderr.strip() == ("error: reading ONNX needs the onnx package: pip install -c "
+                                                      "requirements.lock 'lyapcert[onnx]'")
