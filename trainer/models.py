@@ -259,6 +259,11 @@ def linear_start(cfg: TrainConfig, networks: Networks) -> None:
         log.info("linear init (LQR): K = %s, ||T M T^-1||_1 = %.4f, V >= %.4f ||x||_1", np.round(K, 4).tolist(),
                  lin.contraction, lin.positivity)
         pi_layers = linear_network_weights(K, nets.negative_slope, hidden_layers=2, width=nets.hidden)
+        reach = float(np.max(np.abs(K) @ np.maximum(np.abs(cfg.box_lower), np.abs(cfg.box_upper))))
+        if reach > nets.u_max:
+            log.warning("the LQR start needs |u| up to %.3g on the target box, the clamp is +-%g: it saturates "
+                        "there (give SYSTEM.json an output_bounds, or --u-max, that the system needs)", reach,
+                        nets.u_max)
     else:
         lin = l1_lyapunov(cfg.vehicles, cfg.dt, nets.gains, target=nets.contraction_target, eps1=cfg.eps1)
         log.info("linear init: k = %s, ||T M T^-1||_1 = %.4f, V >= %.4f ||x||_1", nets.gains, lin.contraction,
