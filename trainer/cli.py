@@ -1,4 +1,5 @@
-"""``python -m trainer``: train a platoon controller and its Lyapunov network (Algorithm 1).
+"""``python -m trainer``: train a platoon controller and its Lyapunov network (Algorithm 1); ``--system SYSTEM.json``:
+the same for an own linear system (``trainer.cli_system``, ``trainer.linear_plant``).
 
 Exit code 0 when the target box is certified (or, with --no-verify, when the episodes ran), 3 when it
 is not (the largest certified box, if any, is in DIR/checkpoint.json), 2 on bad arguments (a non-empty
@@ -112,6 +113,15 @@ def build_parser() -> argparse.ArgumentParser:
     claim = groups["claim"]
     claim.add_argument(
         "--vehicles", "-N", type=int, default=argparse.SUPPRESS, help=f"platoon size N (default: {DEFAULT_VEHICLES})"
+    )
+    claim.add_argument(
+        "--system",
+        type=Path,
+        metavar="SYSTEM.json",
+        default=argparse.SUPPRESS,
+        help="an own system instead of the platoon: A, B, the box, eps1, eps2 and optionally the clamp "
+        "(output_bounds) in the format of docs/own_system.md; the platoon-only options are refused with it "
+        "(default: the platoon)",
     )
     claim.add_argument(
         "--box",

@@ -15,6 +15,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from verifier.certificate import FORMAT, Certificate
+from verifier.equilibrium import equilibrium_error
 
 
 class CertificateError(ValueError):
@@ -61,24 +62,27 @@ def errors_from_validation(exc: ValidationError) -> list[tuple[str, str]]:
 
 def parse_certificate(data: Any) -> Certificate:
     """Validate a decoded JSON document; raises ``CertificateError`` naming every bad field.  Types are
-    strict: a number must be a JSON number (``"5"`` and ``true`` are errors, not 5.0 and 1.0)."""
+    strict: a number must be a JSON number (``"5"`` and ``true`` are errors, not 5.0 and 1.0).  A closed
+    loop whose origin is not an equilibrium (``f(0) != 0``, ``verifier.equilibrium``) is refused too."""
     if not isinstance(data, dict):
         raise CertificateError([("", f"the document must be a JSON object, got {type(data).__name__}")])
     fmt = data.get("format", FORMAT)
     if fmt != FORMAT:
         raise CertificateError([("format", f"unsupported format {fmt!r}; this verifier reads {FORMAT!r}")])
     try:
-        return Certificate.model_validate(data, strict=True)
+        cert = Certificate.model_validate(data, strict=True)
     except ValidationError as exc:
         raise CertificateError(errors_from_validation(exc)) from None
+    offset = equilibrium_error(cert)  # bad input, not a verdict: verifier.equilibrium
+    if offset is not None:
+        raise CertificateError([("controller", offset)])
+    return cert
 
 
-def _reject_constant(token: str) -> float:
-    raise ValueError(f"{token} is not a number JSON allows")
-
-
-def load_certificate(path: str | Path) -> Certificate:
-    """Read and validate a certificate file; raises ``CertificateError`` (never a traceback) on bad input."""
+def read_json(path: str | Path) -> Any:
+    """A JSON file decoded; raises ``CertificateError`` (one line, the file named) if it cannot be read or is
+    not JSON.  ``NaN``/``Infinity`` literals decode to floats so that validation names the field holding
+    them (``lyapunov.layers[1].weight[3][2]: Input should be a finite number``), as the service does."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -87,10 +91,15 @@ def load_certificate(path: str | Path) -> Certificate:
     except UnicodeDecodeError:
         raise CertificateError([("", f"{path} is not UTF-8 text")]) from None
     try:
-        data = json.loads(text, parse_constant=_reject_constant)
+        return json.loads(text)
     except ValueError as exc:
         raise CertificateError([("", f"{path} is not valid JSON: {exc}")]) from None
-    return parse_certificate(data)
+
+
+def load_certificate(path: str | Path) -> Certificate:
+    """Read and validate a certificate file; raises ``CertificateError`` (never a traceback) on bad input
+    (``read_json``, then ``parse_certificate``)."""
+    return parse_certificate(read_json(path))
 
 
 def certificate_to_json(cert: Certificate, indent: int | None = 1) -> str:
