@@ -238,8 +238,8 @@ def test_verified_twin_reports_parts_q_and_roa():
     case = separable_case(4, "holds")
     report = verify_certificate(case.certificate, VerifyOptions())
     dec = report.conditions["decrease"]
-    # vehicle N needs no supply part (its Q_N = 0)
-    assert {p.name for p in dec.parts} == {"pair vehicle 1", "pair vehicles 2-4", "supply vehicles 1-3"}
+    # vehicle N shares the 2..N pair group (Q_N > 0), so its supply term is paid for too (issue 29)
+    assert {p.name for p in dec.parts} == {"pair vehicle 1", "pair vehicles 2-4", "supply vehicles 1-4"}
     assert all(p.status is Status.VERIFIED and p.upper_bound <= p.tolerance for p in dec.parts)
     assert dec.upper_bound <= dec.tolerance
     roa = report.region_of_attraction
