@@ -92,7 +92,7 @@ def test_no_verify_writes_an_unverified_document_that_says_what_was_checked(tmp_
     checks = meta["checks"]
     assert checks["milp"].startswith("none: --no-verify")
     names = set(checks["sampled"]["worst_values"])
-    assert {"pair vehicle 1", "supply vehicles 1-4", "positivity vehicles 1-5"} <= names  # vehicle N needs no supply
+    assert {"pair vehicle 1", "supply vehicles 1-5", "positivity vehicles 1-5"} <= names  # vehicle 5 in the 2..5 group
     assert set(checks["sampled"]["violated"]) == {n for n, v in checks["sampled"]["worst_values"].items() if v > 0}
     # the weights follow the trained decays: c_{i+1} = 0.95 c_i
     np.testing.assert_allclose(cert.lyapunov.weights, 0.95 ** np.arange(5), rtol=1e-15)
