@@ -77,10 +77,15 @@ def build_parser() -> argparse.ArgumentParser:
         description="Simulate each controller on the same fleet and noise for --trials trials; write "
         "DIR/results.json (each controller's source; per-vehicle spacing/velocity RMSE and RMS jerk with 95% "
         "CI half-widths, collisions, minimum gap; for a certificate, the share of states outside its box and "
-        "whether its N matches), DIR/trajectories_<controller>.png (trial 0) and DIR/rmse.png.", epilog=EXAMPLE)
+        "whether its N matches; each static law's form: affine, affine and clamped, or nonlinear), "
+        "DIR/trajectories_<controller>.png (trial 0), DIR/rmse.png and DIR/pareto.png (spacing RMSE against RMS "
+        "jerk, with the linear family).", epilog=EXAMPLE)
     ev.add_argument("--controllers", default="linear,dmpc", metavar="LIST",
-                    help="comma-separated: linear (u = x_1 + 2 x_2), dmpc, neural:PATH (a lyapcert/v1 "
-                    "certificate); default linear,dmpc")
+                    help="comma-separated: linear (the paper's u = x_1 + 2 x_2), linear:K1,K2[,UMAX] (u = K1 e_p + "
+                    "K2 e_v, clamped to +-UMAX m/s^2), dmpc, neural:PATH (a lyapcert/v1 certificate); default "
+                    "linear,dmpc")
+    ev.add_argument("--no-front", action="store_true",
+                    help="do not simulate the linear family (platoon.pareto) nor draw DIR/pareto.png")
     ev.add_argument("--trials", type=_positive_int, metavar="T", help="trials (default: the scenario's, 10)")
     _common(ev, "paper-100")
     sim = sub.add_parser(
@@ -88,7 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Simulate one trial; write DIR/results.json, DIR/trajectories_<controller>.png and "
         "DIR/rollout.npz (t, p, v, u, tau, reference).")
     sim.add_argument("--controller", default="dmpc", metavar="SPEC",
-                     help="linear, dmpc or neural:PATH (default dmpc)")
+                     help="linear, linear:K1,K2[,UMAX], dmpc or neural:PATH (default dmpc)")
     _common(sim, "hardware-5")
     return parser
 
@@ -138,7 +143,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if problem is not None:
         return _fail(problem, code=1)
     trials = 1 if args.command == "simulate" else (args.trials or scenario.trials)
-    result = run_study(scenario, controllers, trials=trials, seed=args.seed, progress=not args.no_progress)
+    front = args.command == "evaluate" and not args.no_front and not args.no_plots
+    result = run_study(scenario, controllers, trials=trials, seed=args.seed, progress=not args.no_progress,
+                       front=front)
     try:
         paths = write_outputs(result, args.out, controllers, plots=not args.no_plots)
         if args.command == "simulate":
@@ -156,7 +163,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 SUMMARY_HEADER = (
     "controller", "collisions", "min gap [m]", "spacing RMSE [m]", "last vehicle [m]", "velocity RMSE [m/s]",
-    "RMS jerk [m/s^3]", "cert. N", "outside box", "wall [s]",
+    "RMS jerk [m/s^3]", "form", "cert. N", "outside box", "wall [s]",
 )
 """The ``evaluate`` table's columns: the controller's name, then right-aligned numbers."""
 
@@ -172,10 +179,11 @@ def _claim_cells(result, name: str) -> tuple[str, str]:  # noqa: ANN001 - platoo
 
 def summary_rows(result) -> list[tuple[str, ...]]:  # noqa: ANN001 - platoon.evaluate.StudyResult
     """The table's cells per controller: means over vehicles (last vehicle: vehicle N) of the trials'
-    means; for a certificate its N and the share of (vehicle, step) states outside its box."""
+    means; the law's form (``verifier.affinity``; ``-`` for the DMPC); for a certificate its N and the
+    share of (vehicle, step) states outside its box."""
     return [(name, f"{m.collisions:d}", f"{m.min_gap:.4g}", f"{m.rmse_spacing_mean:.4g}",
              f"{m.rmse_spacing[-1]:.4g}", f"{m.rmse_velocity_mean:.4g}", f"{m.rms_jerk_mean:.4g}",
-             *_claim_cells(result, name), f"{m.wall_seconds:.2f}")
+             result.forms.get(name, "-"), *_claim_cells(result, name), f"{m.wall_seconds:.2f}")
             for name, m in result.metrics.items()]
 
 
@@ -183,5 +191,5 @@ def _summary(result) -> None:  # noqa: ANN001 - platoon.evaluate.StudyResult
     """Print the scenario line and the table (each column as wide as its widest cell)."""
     scen = result.scenario
     print(f"{scen.name}: N={scen.vehicles}, {result.trials} trial(s), seed {result.seed}")
-    right = (False, *([True] * (len(SUMMARY_HEADER) - 1)))
+    right = tuple(h not in ("controller", "form") for h in SUMMARY_HEADER)
     print(format_table(SUMMARY_HEADER, summary_rows(result), right))

@@ -57,10 +57,12 @@ class Affinity:
 
     def line(self) -> str:
         """One line for a report, e.g. ``nonlinear: largest deviation from its best affine fit 0.41 m/s^2
-        (4.1% of its range 10 m/s^2)`` or ``affine, clamped: u = 1.2 e_p + 8 e_v before its clamp``."""
+        (4.1% of its range 10 m/s^2; before its clamp 0.3 m/s^2)`` or ``affine, clamped: u = 1.2 e_p + 8 e_v
+        before its clamp (off by 7e-15 m/s^2)``."""
         if self.kind == "nonlinear":
             return (f"nonlinear: largest deviation from its best affine fit {self.max_deviation:.3g} m/s^2 "
-                    f"({100.0 * self.share:.3g}% of its range {self.range:.3g} m/s^2)")
+                    f"({100.0 * self.share:.3g}% of its range {self.range:.3g} m/s^2; before its clamp "
+                    f"{self.raw_deviation:.3g} m/s^2)")
         c0, cp, cv = self.fit
         law = f"u = {cp:.4g} e_p + {cv:.4g} e_v" + ("" if abs(c0) <= 1e-12 else f" + {c0:.4g}")
         if self.kind == "affine, clamped":

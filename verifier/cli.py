@@ -13,6 +13,7 @@ import os
 import sys
 from pathlib import Path
 
+from verifier.affinity import certificate_affinity
 from verifier.certificate_io import CertificateError, json_schema, load_certificate
 from verifier.cli_check import CHECK_TIME_LIMIT_S, check
 from verifier.cli_options import (
@@ -134,7 +135,8 @@ def _verify(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report.json_data(), allow_nan=False))
     else:
-        print(_summary(report))
+        form = certificate_affinity(cert)  # is the controller affine on its box? (verifier.affinity)
+        print(("" if form is None else f"controller: {form.line()}\n") + _summary(report))
     return report.exit_code
 
 

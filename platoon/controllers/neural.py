@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from platoon.controllers.base import ControllerSource, FeedbackController, Setup
+from verifier.affinity import Affinity, measure
 from verifier.certificate import Activation, ControllerNetwork, Layer, OutputBounds, PlatoonSystem
 from verifier.certificate_io import CertificateError, load_certificate
 from verifier.problem import CompiledNetwork
@@ -63,6 +64,7 @@ class NeuralController(FeedbackController):
                 f"{net.in_features} inputs and {net.out_features} outputs",
             )])
         self.net = net
+        self._affinity: Affinity | None = None
         self._compiled = CompiledNetwork.from_model(net)
         self.name = name
 
@@ -90,6 +92,25 @@ class NeuralController(FeedbackController):
     @property
     def source(self) -> ControllerSource:
         return self._source
+
+    @property
+    def affinity(self) -> Affinity | None:
+        """How far the controller is from an affine law on its certificate's box (the hull of the vehicles'
+        boxes; ``verifier.affinity``), None without a certificate.  Measured once, on first use."""
+        if self.claim is None:
+            return None
+        if self._affinity is None:
+            self._affinity = measure(self._compiled, self.claim.lower.min(axis=0), self.claim.upper.max(axis=0))
+        return self._affinity
+
+    @property
+    def form(self) -> str | None:
+        """The table's form cell: ``affine``, ``affine, clamped`` or ``nonlinear, D m/s^2`` (D: the largest
+        deviation from the best affine fit on the box); None without a certificate."""
+        a = self.affinity
+        if a is None:
+            return None
+        return a.kind if a.kind != "nonlinear" else f"nonlinear, {a.max_deviation:.2g} m/s^2"
 
     def reset(self, setup: Setup) -> None:
         super().reset(setup)
