@@ -1,0 +1,79 @@
+"""The linear front of issue 31: what any linear law u = k_p e_p + k_v e_v reaches on a scenario.
+
+For a grid of (k_p, k_v), clamped to +-``--clamp`` m/s^2 (or unbounded with ``--clamp 0``), simulate the
+scenario (``platoon.simulator``, the same fleet and noise for every law) and record the spacing RMSE and
+RMS jerk (means over vehicles) and the collisions.  Printed: for each jerk budget the best collision-free
+law (``platoon.pareto.FRONT_GAINS`` is read off this), and, with ``--noise-split``, the same law without
+noise (what of the RMSE and the jerk the noise causes).  Written: ``--out`` JSON with every grid point.
+
+    python bench/linear_front.py --trials 2 --seed 1 --out bench/results/linear_front.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from platoon.controllers.linear import LinearFeedback
+from platoon.metrics import evaluate_rollout
+from platoon.scenarios import get_scenario
+from platoon.simulator import simulate
+
+BUDGETS = (7.0, 9.0, 11.0, 13.0, 15.0, 20.0, 40.0)
+"""RMS jerk budgets [m/s^3] of the printed front."""
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="paper-100")
+    ap.add_argument("--trials", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--clamp", type=float, default=5.0, help="u_max [m/s^2]; 0: unbounded")
+    ap.add_argument("--kp", type=float, nargs=3, default=(0.3, 3.0, 0.1), metavar=("LO", "HI", "STEP"))
+    ap.add_argument("--kv", type=float, nargs=3, default=(3.0, 12.0, 0.25), metavar=("LO", "HI", "STEP"))
+    ap.add_argument("--noise-split", action="store_true", help="also run each front law without noise")
+    ap.add_argument("--out", type=Path)
+    args = ap.parse_args()
+    scen = get_scenario(args.scenario)
+    bounds = None if args.clamp == 0 else (-args.clamp, args.clamp)
+    kps = np.arange(args.kp[0], args.kp[1] + 1e-9, args.kp[2])
+    kvs = np.arange(args.kv[0], args.kv[1] + 1e-9, args.kv[2])
+    start = time.perf_counter()
+    rows = []
+    for kp in kps:
+        for kv in kvs:
+            m = evaluate_rollout(simulate(scen, LinearFeedback((kp, kv), bounds=bounds), args.trials, args.seed))
+            rows.append({"kp": round(float(kp), 6), "kv": round(float(kv), 6), "rmse": m.rmse_spacing_mean,
+                         "jerk": m.rms_jerk_mean, "collisions": m.collisions})
+    wall = time.perf_counter() - start
+    print(f"{args.scenario}: {len(rows)} laws, {args.trials} trials, seed {args.seed}, clamp {args.clamp:g}, "
+          f"{wall:.0f} s")
+    print("jerk budget  k_p    k_v    spacing RMSE [m]  RMS jerk [m/s^3]" +
+          ("  without noise: RMSE, jerk" if args.noise_split else ""))
+    safe = [r for r in rows if r["collisions"] == 0]
+    front = []
+    for budget in BUDGETS:
+        within = [r for r in safe if r["jerk"] <= budget]
+        if not within:
+            continue
+        best = min(within, key=lambda r: r["rmse"])
+        front.append({"budget": budget, **best})
+        line = f"{budget:11g}  {best['kp']:<5g}  {best['kv']:<5g}  {best['rmse']:16.4f}  {best['jerk']:16.3f}"
+        if args.noise_split:
+            clean = evaluate_rollout(simulate(scen.with_overrides(noise_scale=0.0),
+                                              LinearFeedback((best["kp"], best["kv"]), bounds=bounds), 1, args.seed))
+            best["rmse_no_noise"], best["jerk_no_noise"] = clean.rmse_spacing_mean, clean.rms_jerk_mean
+            line += f"  {clean.rmse_spacing_mean:.4f}, {clean.rms_jerk_mean:.3f}"
+        print(line)
+    if args.out:
+        args.out.write_text(json.dumps({"scenario": args.scenario, "trials": args.trials, "seed": args.seed,
+                                        "clamp": args.clamp, "wall_seconds": wall, "front": front, "grid": rows},
+                                       indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
