@@ -129,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dec-margin", type=float, default=0.002)
     ap.add_argument("--lyap-weight", type=float, default=1.0)
     ap.add_argument("--lyap-steps", type=int, default=5, help="steps of L_V alone after each perf step")
+    ap.add_argument("--scales", type=float, nargs="+", default=(1.0, 0.1, 0.01),
+                    help="L_V's samples over these multiples of the box (CertifyRun.scales)")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--lr", type=float, default=1e-3)
@@ -149,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.init_lyapunov:
             V.set_weights([W for W, _ in doc.lyapunov.arrays()])
     run = CertifyRun(eps2=args.eps2, dec_margin=args.dec_margin, lyap_weight=args.lyap_weight,
-                     lyap_steps=args.lyap_steps)
+                     lyap_steps=args.lyap_steps, scales=tuple(args.scales))
     start = time.perf_counter()
     cert, report, history = certify(pi, V, args.scenario, PerfTarget(jerk_budget=args.jerk_budget, w_jerk=args.w_jerk),
                                     run, args.rounds, args.steps, args.lr, seed=args.seed)

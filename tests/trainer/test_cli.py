@@ -21,6 +21,7 @@ CHECKPOINTS = sorted(
     p for p in (Path(__file__).resolve().parents[2] / "checkpoints").glob("*.json")
     if json.loads(p.read_text())["lyapunov"].get("kind") != "separable"  # separable: not Algorithm 1
     and not p.name.startswith("start_")  # trainer.start_set (issue 22): not Algorithm 1
+    and not p.name.startswith("learned_")  # trainer.perf_certify (issue 31): not Algorithm 1's CLI
 )
 
 
