@@ -27,9 +27,10 @@ def test_counterexamples_violate_decrease_in_float64(monkeypatch) -> None:  # no
     run = CertifyRun(eps2=0.01, samples=64, lyap_steps=1, lyap_weight=0.0)  # L_V off: nothing repairs it
     cert, report, history = certify(pi, V, "paper-100", PerfTarget(), run, rounds=1, steps=1, lr=1e-6)
     assert report is not None and len(history) == 1
-    assert not report.verified and run.D.shape[1] == 2 and len(run.D) >= 1
+    D = run.points(2)
+    assert not report.verified and D.shape[1] == 2 and len(D) >= 1
     A, B = platoon_matrices(1, 0.1)
     Vn, pin = CompiledNetwork.from_model(cert.lyapunov), CompiledNetwork.from_model(cert.controller)
-    for x in run.D:
+    for x in D:
         fx = A @ x + B @ pin(x)[0]
         assert Vn(fx)[0, 0] - (1 - cert.eps2) * Vn(x)[0, 0] > 0.0
