@@ -5,8 +5,12 @@ scenario (``platoon.simulator``, the same fleet and noise for every law) and rec
 RMS jerk (means over vehicles) and the collisions.  Printed: for each jerk budget the best collision-free
 law (``platoon.pareto.FRONT_GAINS`` is read off this), and, with ``--noise-split``, the same law without
 noise (what of the RMSE and the jerk the noise causes).  Written: ``--out`` JSON with every grid point.
+With ``--dead-zones D...`` every law is also run as ``u = dz(k_p e_p + k_v e_v, D)`` (``dz(z, D) = z -
+clip(z, -D, D)`` [m/s^2], then the clamp): the simplest nonlinear law of the kind the trained controllers
+learned, for each D, and the front is taken over (k_p, k_v, D).
 
     python bench/linear_front.py --trials 2 --seed 1 --out bench/results/linear_front.json
+    python bench/linear_front.py --kp 1.1 2 0.1 --kv 7.5 10 0.25 --dead-zones 0 0.1 0.2 0.3 0.4 0.6 --out F
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from platoon.controllers.base import ControllerSource, FeedbackController
 from platoon.controllers.linear import LinearFeedback
 from platoon.metrics import evaluate_rollout
 from platoon.scenarios import get_scenario
@@ -25,6 +30,28 @@ from platoon.simulator import simulate
 
 BUDGETS = (7.0, 9.0, 11.0, 13.0, 15.0, 20.0, 40.0)
 """RMS jerk budgets [m/s^3] of the printed front."""
+
+
+class DeadZoneFeedback(FeedbackController):
+    """``u = clip(dz(k . x, dead), bounds)`` [m/s^2]: a linear law that ignores |k . x| <= ``dead``."""
+
+    def __init__(self, gains: tuple[float, float], dead: float, bounds: tuple[float, float] | None):
+        super().__init__()
+        self.gains, self.dead, self.bounds = np.asarray(gains, dtype=np.float64), dead, bounds
+        self.name = f"deadzone:{gains[0]:g},{gains[1]:g},{dead:g}"
+
+    def accel(self, x: np.ndarray) -> np.ndarray:
+        z = x @ self.gains
+        u = z - np.clip(z, -self.dead, self.dead)
+        return u if self.bounds is None else np.clip(u, *self.bounds)
+
+    @property
+    def source(self) -> ControllerSource:
+        return ControllerSource(spec=self.name, description="dead-zone linear law (bench only)")
+
+
+def law(kp: float, kv: float, dead: float, bounds: tuple[float, float] | None) -> FeedbackController:
+    return LinearFeedback((kp, kv), bounds=bounds) if dead == 0 else DeadZoneFeedback((kp, kv), dead, bounds)
 
 
 def main() -> None:
@@ -36,6 +63,8 @@ def main() -> None:
     ap.add_argument("--kp", type=float, nargs=3, default=(0.3, 3.0, 0.1), metavar=("LO", "HI", "STEP"))
     ap.add_argument("--kv", type=float, nargs=3, default=(3.0, 12.0, 0.25), metavar=("LO", "HI", "STEP"))
     ap.add_argument("--noise-split", action="store_true", help="also run each front law without noise")
+    ap.add_argument("--dead-zones", type=float, nargs="+", default=(0.0,), metavar="D",
+                    help="dead zones D [m/s^2] of u = dz(k . x, D) (default: 0, the linear laws)")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
     scen = get_scenario(args.scenario)
@@ -46,13 +75,14 @@ def main() -> None:
     rows = []
     for kp in kps:
         for kv in kvs:
-            m = evaluate_rollout(simulate(scen, LinearFeedback((kp, kv), bounds=bounds), args.trials, args.seed))
-            rows.append({"kp": round(float(kp), 6), "kv": round(float(kv), 6), "rmse": m.rmse_spacing_mean,
-                         "jerk": m.rms_jerk_mean, "collisions": m.collisions})
+            for dead in args.dead_zones:
+                m = evaluate_rollout(simulate(scen, law(kp, kv, dead, bounds), args.trials, args.seed))
+                rows.append({"kp": round(float(kp), 6), "kv": round(float(kv), 6), "dead": dead,
+                             "rmse": m.rmse_spacing_mean, "jerk": m.rms_jerk_mean, "collisions": m.collisions})
     wall = time.perf_counter() - start
     print(f"{args.scenario}: {len(rows)} laws, {args.trials} trials, seed {args.seed}, clamp {args.clamp:g}, "
           f"{wall:.0f} s")
-    print("jerk budget  k_p    k_v    spacing RMSE [m]  RMS jerk [m/s^3]" +
+    print("jerk budget  k_p    k_v    dead   spacing RMSE [m]  RMS jerk [m/s^3]" +
           ("  without noise: RMSE, jerk" if args.noise_split else ""))
     safe = [r for r in rows if r["collisions"] == 0]
     front = []
@@ -62,10 +92,11 @@ def main() -> None:
             continue
         best = min(within, key=lambda r: r["rmse"])
         front.append({"budget": budget, **best})
-        line = f"{budget:11g}  {best['kp']:<5g}  {best['kv']:<5g}  {best['rmse']:16.4f}  {best['jerk']:16.3f}"
+        line = (f"{budget:11g}  {best['kp']:<5g}  {best['kv']:<5g}  {best['dead']:<5g}  {best['rmse']:16.4f}  "
+                f"{best['jerk']:16.3f}")
         if args.noise_split:
             clean = evaluate_rollout(simulate(scen.with_overrides(noise_scale=0.0),
-                                              LinearFeedback((best["kp"], best["kv"]), bounds=bounds), 1, args.seed))
+                                              law(best["kp"], best["kv"], best["dead"], bounds), 1, args.seed))
             best["rmse_no_noise"], best["jerk_no_noise"] = clean.rmse_spacing_mean, clean.rms_jerk_mean
             line += f"  {clean.rmse_spacing_mean:.4f}, {clean.rms_jerk_mean:.3f}"
         print(line)
