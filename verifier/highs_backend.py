@@ -31,6 +31,7 @@ from typing import ClassVar
 import highspy
 import numpy as np
 
+from verifier.cutoff_bounds import tighten_under_cutoff
 from verifier.milp import Milp
 
 log = logging.getLogger(__name__)
@@ -139,12 +140,19 @@ class HighsLp:
             return None
         return float(h.getInfo().objective_function_value)
 
+    def infeasible(self) -> bool:
+        """The last ``minimize`` ended with the LP proven infeasible."""
+        return self._h.getModelStatus() == S.kInfeasible
+
 
 @dataclass(frozen=True)
 class HighsSolver:
-    """HiGHS through highspy.  ``verbose``: the solver log on stderr (off: HiGHS prints nothing)."""
+    """HiGHS through highspy.  ``verbose``: the solver log on stderr (off: HiGHS prints nothing).
+    ``cutoff_tightening``: a solve with a cutoff first tightens the columns' bounds over ``{f >= cutoff}``
+    (``verifier.cutoff_bounds``; off only to measure what it buys)."""
 
     verbose: bool = False
+    cutoff_tightening: bool = True
     name: ClassVar[str] = "highs"
     supports_cutoff: ClassVar[bool] = True
     supports_target: ClassVar[bool] = True
@@ -223,14 +231,26 @@ class HighsSolver:
         """Maximise ``milp``.
 
         ``on_progress(best_bound, best_objective, nodes, elapsed_s)`` is called (throttled, max-space
-        values, None where unknown) during the search; setting ``stop`` interrupts the solve.
+        values, None where unknown) during the search; setting ``stop`` interrupts the solve.  With a
+        cutoff the columns' bounds are first tightened over ``{f >= cutoff}`` (``verifier.cutoff_bounds``);
+        where that LP is infeasible the cutoff is proven without a branch and bound (status ``CUTOFF``, 0
+        nodes).
         """
+        start = time.perf_counter()
+        if options.cutoff is not None and self.cutoff_tightening:
+            tightened = tighten_under_cutoff(milp, float(options.cutoff), self)
+            if tightened.infeasible:
+                return SolveResult(SolveStatus.CUTOFF, None, float(options.cutoff), None, 0,
+                                   time.perf_counter() - start, "infeasible (bound tightening under the cutoff)")
+            milp = tightened.milp
+            if options.time_limit_s is not None:  # the limit covers the tightening too
+                spent = time.perf_counter() - start
+                options = dataclasses.replace(options, time_limit_s=max(options.time_limit_s - spent, 1e-3))
         h = self.to_highs(milp, options=options)
         if options.start is not None:
             full = self.complete(milp, options.start)
             if full is not None:
                 h.setSolution(full.shape[0], np.arange(full.shape[0], dtype=np.int32), full)
-        start = time.perf_counter()
         last = [0.0]
 
         def _interrupt(e) -> None:  # noqa: ANN001 (highspy callback data)
