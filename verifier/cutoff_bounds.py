@@ -1,4 +1,4 @@
-"""Bound tightening under the cutoff: the columns' bounds over ``{f >= cutoff}``, before a MILP is solved.
+"""Bound tightening under the cutoff: the columns' bounds over ``{f >= cutoff}``, before a long search.
 
 A solve with a cutoff (``verifier.highs_backend``: ``objective_bound``) only has to establish that **no
 point with f > cutoff exists** (or find one).  Every point that matters therefore satisfies the row
@@ -13,13 +13,13 @@ cut; cf. Caprara and Locatelli 2010, and the progressive LP bounds of MIPVerify,
 * an LP that is infeasible proves ``max f < cutoff`` outright (no branch and bound at all).
 
 Rounds repeat while a binary was fixed (a fixed binary tightens the relaxation for the next round), at
-most ``MAX_ROUNDS``.  It is skipped where the root LP (one solve) already proves the cutoff (HiGHS then
-ends at its root) and for models above ``MAX_COLUMNS`` columns (2 LPs per column and round).  The
-tightened model has the same rows and the same points with ``f >= cutoff - pad``; HiGHS's answer on it
-is read under the cutoff as before (``HighsSolver._read`` never claims a bound below the cutoff), so what
-a proof states is unchanged.  Where it pays (measured in BENCHMARKS.md, issue 34): the level-set MILP
-of ``platoon_n5`` (20 binaries) goes from 6,290 nodes to none: after one round every binary is fixed and
-the second round's LP is infeasible.
+most ``MAX_ROUNDS``.  It is skipped where the root LP (one solve) already proves the cutoff and for
+models above ``MAX_COLUMNS`` columns (2 LPs per column and round).  The tightened model has the same rows
+and the same points with ``f >= cutoff - pad``; HiGHS's answer on it is read under the cutoff as before
+(``HighsSolver._read`` never claims a bound below the cutoff), so what a proof states is unchanged.
+``HighsSolver.solve`` applies it only to a search still open after ``TIGHTEN_AFTER_NODES`` nodes: on small
+trees its LPs cost more than they save.  Measured (BENCHMARKS.md, issue 34): platoon_n3's whole-box
+decrease MILP 13,485 nodes before, 11,748 after; platoon_n5's level-set MILP 6,290 and 4,922.
 """
 
 from __future__ import annotations

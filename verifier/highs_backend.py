@@ -41,6 +41,8 @@ MIP_FEASIBILITY_TOL = 1e-9
 PRIMAL_FEASIBILITY_TOL = 1e-9
 DUAL_FEASIBILITY_TOL = 1e-9
 MIP_ABS_GAP = 1e-9
+TIGHTEN_AFTER_NODES = 1000
+"""A search with a cutoff not done after this many nodes restarts on the tightened model (``HighsSolver.solve``)."""
 
 
 class SolveStatus(StrEnum):
@@ -232,21 +234,35 @@ class HighsSolver:
 
         ``on_progress(best_bound, best_objective, nodes, elapsed_s)`` is called (throttled, max-space
         values, None where unknown) during the search; setting ``stop`` interrupts the solve.  With a
-        cutoff the columns' bounds are first tightened over ``{f >= cutoff}`` (``verifier.cutoff_bounds``);
-        where that LP is infeasible the cutoff is proven without a branch and bound (status ``CUTOFF``, 0
-        nodes).
+        cutoff, a search not done after ``TIGHTEN_AFTER_NODES`` nodes is restarted on the model with its
+        columns' bounds tightened over ``{f >= cutoff}`` (``verifier.cutoff_bounds``: it pays on large
+        trees and costs more than it saves on small ones); where that LP is infeasible the cutoff is proven
+        there (status ``CUTOFF``).  ``nodes`` counts both searches.
         """
         start = time.perf_counter()
-        if options.cutoff is not None and self.cutoff_tightening:
-            tightened = tighten_under_cutoff(milp, float(options.cutoff), self)
-            if tightened.infeasible:
-                return SolveResult(SolveStatus.CUTOFF, None, float(options.cutoff), None, 0,
-                                   time.perf_counter() - start, "infeasible (bound tightening under the cutoff)")
-            milp = tightened.milp
-            if options.time_limit_s is not None:  # the limit covers the tightening too
-                spent = time.perf_counter() - start
-                options = dataclasses.replace(options, time_limit_s=max(options.time_limit_s - spent, 1e-3))
+        if options.cutoff is None or not self.cutoff_tightening or milp.num_binaries == 0:
+            return self._search(milp, options, on_progress, stop, start)[0]
+        first, at_limit = self._search(milp, options, on_progress, stop, start, TIGHTEN_AFTER_NODES)
+        if not at_limit:
+            return first
+        tightened = tighten_under_cutoff(milp, float(options.cutoff), self)
+        if tightened.infeasible:
+            return SolveResult(SolveStatus.CUTOFF, None, float(options.cutoff), None, first.nodes,
+                               time.perf_counter() - start, "infeasible (bound tightening under the cutoff)")
+        if options.time_limit_s is not None:  # the limit covers both searches and the tightening
+            left = options.time_limit_s - (time.perf_counter() - start)
+            options = dataclasses.replace(options, time_limit_s=max(left, 1e-3))
+        second, _ = self._search(tightened.milp, options, on_progress, stop, start)
+        return dataclasses.replace(second, nodes=first.nodes + second.nodes)
+
+    def _search(self, milp: Milp, options: SolveOptions, on_progress: ProgressHook | None,
+                stop: threading.Event | None, start: float, node_limit: int | None = None
+                ) -> tuple[SolveResult, bool]:
+        """One HiGHS branch and bound on ``milp`` and whether it stopped at ``node_limit`` nodes (its result
+        then proves nothing: status ``ERROR``); ``start``: the ``perf_counter`` the times count from."""
         h = self.to_highs(milp, options=options)
+        if node_limit is not None:
+            h.setOptionValue("mip_max_nodes", int(node_limit))
         if options.start is not None:
             full = self.complete(milp, options.start)
             if full is not None:
@@ -271,7 +287,7 @@ class HighsSolver:
             h.cbMipInterrupt.subscribe(_interrupt)
         self.run(h)
         elapsed = time.perf_counter() - start
-        return self._read(h, milp, options, elapsed)
+        return self._read(h, milp, options, elapsed), h.getModelStatus() == S.kSolutionLimit
 
     @staticmethod
     def _read(h: highspy.Highs, milp: Milp, options: SolveOptions, elapsed: float) -> SolveResult:

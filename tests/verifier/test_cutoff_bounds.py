@@ -3,7 +3,7 @@
 Independent evidence: points x sampled in the box, each completed to its exact MILP point (every column
 at the value the network gives it, ``HighsSolver.complete``); every such point with ``f >= cutoff`` must lie
 inside the tightened bounds (binaries included), and where the tightening says "infeasible" no sampled point
-may reach the cutoff.  The solves with and without it must agree.
+may reach the cutoff.  The solves with and without it (``HighsSolver.solve``'s restart) must agree.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from tests.verifier.factories import random_certificate
+from verifier import highs_backend
 from verifier.conditions import build_condition
 from verifier.cutoff_bounds import tighten_under_cutoff
 from verifier.highs_backend import HighsSolver, SolveOptions, SolveStatus
@@ -52,7 +53,8 @@ def test_every_true_point_above_the_cutoff_stays_inside(seed, condition, rng):
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_the_same_answer_with_and_without(seed):
+def test_the_same_answer_with_and_without(seed, monkeypatch):
+    monkeypatch.setattr(highs_backend, "TIGHTEN_AFTER_NODES", 1)  # every search restarts on the tightened model
     problem = Problem.from_certificate(random_certificate(seed, hidden=4, v_bias=True))
     milp = build_condition(problem, "decrease", method="lp").milp
     best = HighsSolver(cutoff_tightening=False).solve(milp, SolveOptions())
