@@ -18,6 +18,7 @@ from verifier.milp import Expr, Milp, MilpBuilder
 from verifier.operators import EncodingStats, L1Norm, interval_affine
 from verifier.options import BoundsMethod, Condition
 from verifier.problem import Problem
+from verifier.region_hull import add_graph_facets
 from verifier.univariate import encode as encode_univariate
 from verifier.univariate import univariate_form
 
@@ -48,12 +49,15 @@ def controller_outputs(
     """Encode every controller copy with its clamp: the stacked ``u`` and its bounds (shape (m_total,)).
 
     With ``enc.reductions`` (or ``zeta``), a controller that reads its input through one scalar
-    (``verifier.univariate``) is encoded by its exact piecewise-linear graph; ``zeta`` (shape ``(copies, 2)``,
+    (``verifier.univariate``) is encoded by its exact piecewise-linear graph; with ``enc.reductions``, any
+    other copy of few inputs also gets the facets of its graph's convex hull (``verifier.region_hull``);
+    ``zeta`` (shape ``(copies, 2)``,
     only for such a controller) restricts copy j's scalar to ``[zeta[j, 0], zeta[j, 1]]`` (a piece of a
     split plan)."""
     net = problem.controller
     outs, los, his = [], [], []
     form = univariate_form(net.layers, net.negative_slope, net.clamp) if enc.reductions or zeta is not None else None
+    facets: dict = {}  # the graph's facets per input box (verifier.region_hull), shared by the copies
     if zeta is not None and form is None:
         raise ValueError("zeta ranges need a controller of one scalar (verifier.univariate)")
     for j, idx in enumerate(problem.inputs):
@@ -70,6 +74,8 @@ def controller_outputs(
                                     f"controller[{j}]")
         if net.clamp is not None:
             r, (rlo, rhi) = net.clamp.encode(enc.builder, r, rlo, rhi, enc.stats, share_phases=enc.reductions)
+        if enc.reductions:
+            enc.stats.graph_facets += add_graph_facets(enc.builder, net, x.rows(idx), r, lower[idx], upper[idx], facets)
         outs.append(r)
         los.append(rlo)
         his.append(rhi)

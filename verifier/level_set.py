@@ -45,6 +45,7 @@ from verifier.milp import Expr, Milp, MilpBuilder
 from verifier.operators import interval_affine
 from verifier.options import VerifyOptions
 from verifier.problem import CompiledNetwork, Problem
+from verifier.region_hull import add_graph_facets
 from verifier.results import ConditionResult, ProvenClaim, Status
 from verifier.splitting import SplitPlan
 from verifier.subproblem import PROVEN
@@ -145,11 +146,14 @@ def build_level_milp(loop: ScaledLoop, options: VerifyOptions, deadline: float |
     Vx, _ = enc.network(V.layers, V.negative_slope, x, lo, hi, "lyapunov(x)", -1.0)
     builder.add_constraints(Vx, 1.0, 1.0)
     outs, los, his = [], [], []
+    facets: dict = {}
     for j, (idx, net) in enumerate(zip(loop.inputs, loop.controllers, strict=True)):
         r, (rlo, rhi) = enc.network(net.layers, net.negative_slope, x.rows(idx), lo[idx], hi[idx],
                                     f"controller[{j}]")
         if net.clamp is not None:
             r, (rlo, rhi) = net.clamp.encode(builder, r, rlo, rhi, enc.stats, share_phases=enc.reductions)
+        if enc.reductions:
+            enc.stats.graph_facets += add_graph_facets(builder, net, x.rows(idx), r, lo[idx], hi[idx], facets)
         outs.append(r)
         los.append(rlo)
         his.append(rhi)

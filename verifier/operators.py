@@ -26,7 +26,7 @@ from verifier.milp import Expr, MilpBuilder
 @dataclass
 class EncodingStats:
     """Counts over one MILP: neurons seen, binaries for unstable neurons, unstable neurons encoded
-    without a binary (exact convex relaxation), LPs solved for bounds."""
+    without a binary (exact convex relaxation), LPs solved for bounds, graph-hull rows added."""
 
     neurons: int = 0
     unstable: int = 0
@@ -34,6 +34,7 @@ class EncodingStats:
     stable_by_lp: int = 0
     convex_relaxed: int = 0
     shared_binaries: int = 0
+    graph_facets: int = 0  # rows of controller graphs' convex hulls (verifier.region_hull)
     layer_bounds: list[tuple[str, np.ndarray, np.ndarray]] = field(default_factory=list)
 
 

@@ -1,0 +1,77 @@
+"""The linear regions and graph facets of small controllers (``verifier.region_hull``) against the float64
+forward pass on random points of the box: every region's formula is exact where it holds, the regions cover
+the box, and every generated facet holds at every sampled point of the graph (with the clamp active too)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.verifier.factories import random_certificate
+from verifier.conditions import build_condition
+from verifier.highs_backend import HighsSolver, SolveOptions
+from verifier.problem import CompiledNetwork, Problem
+from verifier.region_hull import graph_facets, regions
+
+
+def _controller(seed: int, clamp: float, hidden: int = 3) -> CompiledNetwork:
+    return CompiledNetwork.from_model(random_certificate(seed, hidden=hidden, clamp=clamp).controller)
+
+
+@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("clamp", [0.2, 100.0])
+def test_regions_cover_the_box_exactly(seed, clamp, rng):
+    net = _controller(seed, clamp)
+    lo, hi = np.array([-1.0, -0.5]), np.array([0.5, 1.0])
+    regs = regions(net.layers, net.negative_slope, net.clamp, lo, hi)
+    assert regs is not None and len(regs) >= 1
+    X = rng.uniform(lo, hi, size=(2000, 2))
+    exact = net(X)
+    covered = np.zeros(len(X), bool)
+    for reg in regs:
+        inside = np.all(reg.h + 1e-12 >= X @ reg.H.T, axis=1) if reg.H.size else np.ones(len(X), bool)
+        np.testing.assert_allclose(X[inside] @ reg.G.T + reg.g, exact[inside], atol=1e-9)
+        covered |= inside
+    assert covered.all()
+
+
+@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("clamp", [0.2, 100.0])
+def test_every_facet_holds_on_the_graph(seed, clamp, rng):
+    net = _controller(seed, clamp)
+    lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    regs = regions(net.layers, net.negative_slope, net.clamp, lo, hi)
+    facets = graph_facets(regs, lo, hi)
+    assert facets is not None
+    F, c = facets
+    grid = np.array(np.meshgrid(*[np.linspace(-1.0, 1.0, 41)] * 2)).reshape(2, -1).T
+    X = np.vstack([rng.uniform(lo, hi, size=(5000, 2)), grid])
+    G = np.hstack([X, net(X)])
+    assert np.all(c + 1e-12 >= G @ F.T)
+    # and they cut: the hull is tighter than the box of (x, u) somewhere (some facet involves u)
+    assert np.abs(F[:, 2:]).max() > 0.0
+
+
+def test_facets_on_a_face_leave_the_fixed_coordinate_out(rng):
+    net = _controller(3, 0.3)
+    lo, hi = np.array([0.7, -1.0]), np.array([0.7, 1.0])  # x_0 fixed: a face
+    F, c = graph_facets(regions(net.layers, net.negative_slope, net.clamp, lo, hi), lo, hi)
+    X = np.column_stack([np.full(3000, 0.7), rng.uniform(-1.0, 1.0, 3000)])
+    assert np.all(np.hstack([X, net(X)]) @ F.T <= c + 1e-12)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_decrease_milp_is_unchanged_at_every_point_and_in_its_optimum(seed, rng):
+    """The facets only cut the relaxation: the completed MILP point at any x has the true objective, and the
+    MILP's optimum is the same with and without them (the paper's formulation has none)."""
+    problem = Problem.from_certificate(random_certificate(seed, hidden=3, clamp=0.3))
+    with_facets = build_condition(problem, "decrease")
+    assert with_facets.stats.graph_facets > 0
+    for x in rng.uniform(problem.lower, problem.upper, size=(20, problem.state_dim)):
+        v = HighsSolver().complete(with_facets.milp, x)
+        assert v is not None
+        assert v @ with_facets.milp.c + with_facets.milp.offset == pytest.approx(
+            problem.violation("decrease", x)[0], abs=1e-7)
+    a = HighsSolver().solve(with_facets.milp, SolveOptions())
+    b = HighsSolver().solve(build_condition(problem, "decrease", reductions=False).milp, SolveOptions())
+    assert a.objective == pytest.approx(b.objective, abs=1e-7)
