@@ -1,9 +1,12 @@
 """Issue 34: what each formulation step buys, per certificate and plan, by node counts (load-independent).
 
 For each certificate and plan (``default``: both conditions, the CLI's defaults; ``positivity`` and
-``decrease``: ``--condition X``), the same ``verify_certificate`` run in this process with each step
-off and on, side by side: ``base`` (bound tightening under the cutoff off, ``verifier.cutoff_bounds``
-replaced by a no-op) and ``tightened`` (today's default).  Printed per row: nodes, binaries, wall and CPU
+``decrease``: ``--condition X``), the same ``verify_certificate`` run in this process with the steps
+added one by one, side by side: ``base`` (neither step: the formulation before issue 34), ``facets``
+(the controllers' graph-hull rows, ``verifier.region_hull``: today's default) and ``tightened`` (facets
+and the bound tightening under the cutoff, ``verifier.cutoff_bounds``, off by default).  The facets are
+switched off by replacing their entry point with a no-op in this process, the tightening switched on
+through ``HighsSolver``'s default.  Printed per row: nodes, binaries, wall and CPU
 seconds (this process, all threads), the verdict and whether the ``proven`` statement is the same.
 
     python bench/bench_milp_strength.py                                 # the small checkpoints
@@ -31,9 +34,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import verifier.highs_backend as highs_backend  # noqa: E402
+import verifier.conditions as conditions  # noqa: E402
+import verifier.level_set as level_set  # noqa: E402
 from verifier.certificate_io import load_certificate  # noqa: E402
-from verifier.cutoff_bounds import Tightened  # noqa: E402
+from verifier.highs_backend import HighsSolver  # noqa: E402
 from verifier.options import VerifyOptions  # noqa: E402
 from verifier.verify import verify_certificate  # noqa: E402
 
@@ -41,16 +45,21 @@ SMALL = ["platoon_n1", "platoon_n2", "platoon_n3", "perf_n1", "perf_n2", "perf_n
 PLANS = {"default": ("positivity", "decrease"), "positivity": ("positivity",), "decrease": ("decrease",)}
 
 
+STEPS = ("base", "facets", "tightened")
+
+
 @contextmanager
 def step(name: str) -> Iterator[None]:
-    """``base``: no bound tightening under the cutoff; ``tightened``: the default."""
-    original = highs_backend.tighten_under_cutoff
+    """``base``: neither step; ``facets``: the graph-hull rows (the default); ``tightened``: both."""
+    saved = (HighsSolver.__init__.__defaults__, conditions.add_graph_facets, level_set.add_graph_facets)
+    if name == "tightened":  # every HighsSolver() of this process with cutoff_tightening=True
+        HighsSolver.__init__.__defaults__ = (False, True)
     if name == "base":
-        highs_backend.tighten_under_cutoff = lambda milp, cutoff, solver: Tightened(milp, False, 0, 0)
+        conditions.add_graph_facets = level_set.add_graph_facets = lambda *args, **kwargs: 0
     try:
         yield
     finally:
-        highs_backend.tighten_under_cutoff = original
+        HighsSolver.__init__.__defaults__, conditions.add_graph_facets, level_set.add_graph_facets = saved
 
 
 def run(cert_path: Path, plan: str, name: str) -> dict:
@@ -75,7 +84,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--cert", action="append", type=Path, help="certificates (default: the small checkpoints)")
     ap.add_argument("--plans", nargs="+", default=list(PLANS), choices=list(PLANS))
-    ap.add_argument("--steps", nargs="+", default=["base", "tightened"], choices=["base", "tightened"])
+    ap.add_argument("--steps", nargs="+", default=list(STEPS), choices=list(STEPS))
     ap.add_argument("--repeats", type=int, default=1, help="runs per cell; the wall and CPU are medians")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "milp_strength")
     args = ap.parse_args()

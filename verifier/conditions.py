@@ -57,7 +57,6 @@ def controller_outputs(
     net = problem.controller
     outs, los, his = [], [], []
     form = univariate_form(net.layers, net.negative_slope, net.clamp) if enc.reductions or zeta is not None else None
-    facets: dict = {}  # the graph's facets per input box (verifier.region_hull), shared by the copies
     if zeta is not None and form is None:
         raise ValueError("zeta ranges need a controller of one scalar (verifier.univariate)")
     for j, idx in enumerate(problem.inputs):
@@ -75,7 +74,7 @@ def controller_outputs(
         if net.clamp is not None:
             r, (rlo, rhi) = net.clamp.encode(enc.builder, r, rlo, rhi, enc.stats, share_phases=enc.reductions)
         if enc.reductions:
-            enc.stats.graph_facets += add_graph_facets(enc.builder, net, x.rows(idx), r, lower[idx], upper[idx], facets)
+            enc.stats.graph_facets += add_graph_facets(enc.builder, net, x.rows(idx), r, lower[idx], upper[idx])
         outs.append(r)
         los.append(rlo)
         his.append(rhi)

@@ -17,9 +17,11 @@ most ``MAX_ROUNDS``.  It is skipped where the root LP (one solve) already proves
 models above ``MAX_COLUMNS`` columns (2 LPs per column and round).  The tightened model has the same rows
 and the same points with ``f >= cutoff - pad``; HiGHS's answer on it is read under the cutoff as before
 (``HighsSolver._read`` never claims a bound below the cutoff), so what a proof states is unchanged.
-``HighsSolver.solve`` applies it only to a search still open after ``TIGHTEN_AFTER_NODES`` nodes: on small
-trees its LPs cost more than they save.  Measured (BENCHMARKS.md, issue 34): platoon_n3's whole-box
-decrease MILP 13,485 nodes before, 11,748 after; platoon_n5's level-set MILP 6,290 and 4,922.
+``HighsSolver(cutoff_tightening=True).solve`` applies it to a search still open after
+``TIGHTEN_AFTER_NODES`` nodes (on small trees its LPs cost more than they save).  Measured (BENCHMARKS.md,
+issue 34): alone, platoon_n3's whole-box decrease MILP goes from 13,485 nodes to 11,748 and platoon_n5's
+level-set MILP from 6,290 to 5,922; on top of the controllers' graph facets (``verifier.region_hull``) it
+saves at most 5% of the nodes and costs more CPU than it saves, so it is off by default.
 """
 
 from __future__ import annotations

@@ -150,11 +150,14 @@ class HighsLp:
 @dataclass(frozen=True)
 class HighsSolver:
     """HiGHS through highspy.  ``verbose``: the solver log on stderr (off: HiGHS prints nothing).
-    ``cutoff_tightening``: a solve with a cutoff first tightens the columns' bounds over ``{f >= cutoff}``
-    (``verifier.cutoff_bounds``; off only to measure what it buys)."""
+    ``cutoff_tightening``: a search with a cutoff still open after ``TIGHTEN_AFTER_NODES`` nodes restarts
+    with the columns' bounds tightened over ``{f >= cutoff}`` (``verifier.cutoff_bounds``).  Off by default:
+    measured on the committed proofs with the controllers' graph facets (BENCHMARKS.md, issue 34) it saved
+    at most 5% of the nodes and cost more CPU than it saved (platoon_n3's decrease 4,556 nodes and 3.5 s
+    of CPU without, 4,357 and 4.6 s with; platoon_n5's level-set MILP 1,970 and 2.6 s, 2,461 and 3.4 s)."""
 
     verbose: bool = False
-    cutoff_tightening: bool = True
+    cutoff_tightening: bool = False
     name: ClassVar[str] = "highs"
     supports_cutoff: ClassVar[bool] = True
     supports_target: ClassVar[bool] = True
@@ -234,9 +237,9 @@ class HighsSolver:
 
         ``on_progress(best_bound, best_objective, nodes, elapsed_s)`` is called (throttled, max-space
         values, None where unknown) during the search; setting ``stop`` interrupts the solve.  With a
-        cutoff, a search not done after ``TIGHTEN_AFTER_NODES`` nodes is restarted on the model with its
-        columns' bounds tightened over ``{f >= cutoff}`` (``verifier.cutoff_bounds``: it pays on large
-        trees and costs more than it saves on small ones); where that LP is infeasible the cutoff is proven
+        cutoff and ``cutoff_tightening``, a search not done after ``TIGHTEN_AFTER_NODES`` nodes is restarted
+        on the model with its columns' bounds tightened over ``{f >= cutoff}`` (``verifier.cutoff_bounds``:
+        on small trees its LPs cost more than they save); where that LP is infeasible the cutoff is proven
         there (status ``CUTOFF``).  ``nodes`` counts both searches.
         """
         start = time.perf_counter()

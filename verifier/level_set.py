@@ -146,14 +146,13 @@ def build_level_milp(loop: ScaledLoop, options: VerifyOptions, deadline: float |
     Vx, _ = enc.network(V.layers, V.negative_slope, x, lo, hi, "lyapunov(x)", -1.0)
     builder.add_constraints(Vx, 1.0, 1.0)
     outs, los, his = [], [], []
-    facets: dict = {}
     for j, (idx, net) in enumerate(zip(loop.inputs, loop.controllers, strict=True)):
         r, (rlo, rhi) = enc.network(net.layers, net.negative_slope, x.rows(idx), lo[idx], hi[idx],
                                     f"controller[{j}]")
         if net.clamp is not None:
             r, (rlo, rhi) = net.clamp.encode(builder, r, rlo, rhi, enc.stats, share_phases=enc.reductions)
         if enc.reductions:
-            enc.stats.graph_facets += add_graph_facets(builder, net, x.rows(idx), r, lo[idx], hi[idx], facets)
+            enc.stats.graph_facets += add_graph_facets(builder, net, x.rows(idx), r, lo[idx], hi[idx])
         outs.append(r)
         los.append(rlo)
         his.append(rhi)

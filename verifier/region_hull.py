@@ -13,8 +13,10 @@ relaxations do: Singh et al. 2019 k-ReLU, Mueller et al. 2022 PRIMA).  For a cop
   ``SIGN_MARGIN`` on the other side), so every point of the box lies in some closed region, on which its
   formula is exact.
 * ``graph_facets``: ``pi`` is affine on each region, so the graph's hull is the hull of the regions'
-  vertices' images; its facets (Qhull) are the rows ``F [x; u] <= c``, each checked on all those points
-  and its right-hand side raised to the largest value found plus ``FACET_PAD``: valid by construction.
+  vertices' images; its facets (the planes through 3 of them with all on one side: a facet of a 3-D
+  polytope holds 3 affinely independent vertices) are the rows ``F [x; u] <= c``, each checked on all
+  those points and its right-hand side raised to the largest value found plus ``FACET_PAD``: valid by
+  construction.
 * ``add_graph_facets``: the rows linking a copy's input expression and its encoded output.
 
 The binaries and the big-M rows stay (the MILP is exact as before); the rows only cut the relaxation.
@@ -37,7 +39,9 @@ from verifier.operators import Clamp
 if TYPE_CHECKING:
     from verifier.problem import CompiledNetwork
 
-MAX_INPUTS = 4
+MAX_INPUTS = 2
+MAX_POINTS = 120
+"""The hull's facets are found among the planes through every 3 of the graph's vertices (C(120, 3) at most)."""
 MAX_REGIONS = 64
 FACET_PAD = 1e-9
 """Each facet's right-hand side is raised by this, relative to its terms' size (rounding in the vertices)."""
@@ -164,45 +168,83 @@ def _vertices(H: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> n
     return np.unique(np.clip(P, lo, hi), axis=0)
 
 
+def supporting_planes(P: np.ndarray) -> np.ndarray:
+    """The facet planes of the convex hull of the points ``P`` (shape ``(p, d)``, d <= 3), as rows ``[a, b]``
+    with ``a @ p <= b`` for every point: each plane through d of the points that has all of them on one side
+    (to ``1e-12`` relative), oriented outwards, normalised and deduplicated; shape ``(f, d + 1)``."""
+    d = P.shape[1]
+    if d == 1:
+        return np.array([[1.0, P.max()], [-1.0, -P.min()]])
+    idx = np.array(list(combinations(range(P.shape[0]), d)))
+    D = P[idx[:, 1:]] - P[idx[:, :1]]  # (k, d - 1, d): the edges from each subset's first point
+    A = np.linalg.svd(D)[2][:, -1, :]  # a normal of each subset's plane (the null space of its edges)
+    b = np.einsum("kd,kd->k", A, P[idx[:, 0]])
+    side = P @ A.T - b  # (p, k)
+    tol = 1e-12 * (1.0 + np.abs(P).max() * np.abs(A).sum(axis=1) + np.abs(b))
+    below, above = np.all(side <= tol, axis=0), np.all(side >= -tol, axis=0)
+    rows = np.vstack([np.column_stack([A[below], b[below]]), -np.column_stack([A[above], b[above]])])
+    rows /= np.abs(rows[:, :-1]).max(axis=1, keepdims=True)
+    return np.unique(np.round(rows, 12), axis=0)
+
+
 def graph_facets(regs: list[Region], lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """Linear inequalities ``F [x; pi] <= c`` of the convex hull of the graph of pi over ``[lo, hi]``
     (shapes ``(f, n + m)``, ``(f,)``), valid by construction: pi is affine on each region, so its graph there
     is the hull of its vertices' images, and every row is checked on all those points and its right-hand
     side raised to the largest value found, plus ``FACET_PAD`` relative.  Coordinates fixed by the box (a
-    face) are left out of the hull and enter the right-hand side.  None where the hull is flat."""
-    from scipy.spatial import ConvexHull, QhullError  # scipy is a dependency; Qhull is heavy to import
-
+    face) are left out of the hull (their coefficients are 0).  Rows that do not involve pi (the box's own
+    sides) are dropped.  None beyond 3 free dimensions or ``MAX_POINTS`` vertices."""
     n = lo.shape[0]
     P = np.vstack([np.hstack([V, V @ reg.G.T + reg.g]) for reg in regs
                    if (V := _vertices(reg.H, reg.h, lo, hi)).size])
+    P = np.unique(P, axis=0)
     keep = np.concatenate([lo < hi, np.ones(P.shape[1] - n, bool)])
-    try:
-        hull = ConvexHull(P[:, keep])
-    except (QhullError, ValueError):
+    if keep.sum() > 3 or P.shape[0] > MAX_POINTS:
         return None
-    F = np.zeros((hull.equations.shape[0], P.shape[1]))
-    F[:, keep] = hull.equations[:, :-1]
-    c = -hull.equations[:, -1] + F[:, :n][:, ~keep[:n]] @ lo[~keep[:n]]  # the fixed coordinates' terms
-    c = np.maximum(c, (P @ F.T).max(axis=0))  # each row's largest value on the graph's points
+    planes = supporting_planes(P[:, keep])
+    F = np.zeros((planes.shape[0], P.shape[1]))
+    F[:, keep] = planes[:, :-1]
+    F = F[np.abs(F[:, n:]).max(axis=1) > 0.0]
+    if not F.size:
+        return None
+    c = (P @ F.T).max(axis=0)  # each row's largest value on the graph's points
     c = c + FACET_PAD * (1.0 + np.abs(F) @ np.abs(P).max(axis=0) + np.abs(c))
     return F, c
 
 
-def add_graph_facets(builder: MilpBuilder, net: CompiledNetwork, x: Expr, u: Expr, lo: np.ndarray,
-                     hi: np.ndarray, cache: dict | None = None) -> int:
-    """Add ``graph_facets`` rows linking ``x`` (the copy's input expression, box ``[lo, hi]``) and ``u`` (its
-    encoded output); returns the number of rows (0 where the copy is too large or its hull flat).
-    ``cache`` (keyed by the box) shares the facets between copies of the same network on the same box."""
+def _key(net: CompiledNetwork, lo: np.ndarray, hi: np.ndarray) -> bytes:
+    """The exact bytes of a copy's weights, slope, clamp and box (two copies with equal keys have equal facets)."""
+    parts = [W.tobytes() + b.tobytes() for W, b in net.layers]
+    if net.clamp is not None:
+        parts.append(net.clamp.lower.tobytes() + net.clamp.upper.tobytes())
+    return b"|".join([*parts, np.float64(net.negative_slope).tobytes(), lo.tobytes(), hi.tobytes()])
+
+
+_FACETS: dict[bytes, tuple[np.ndarray, np.ndarray] | None] = {}
+CACHE_SIZE = 512
+"""Facets kept per process (by exact key): the faces and slabs of one plan share most copies' boxes."""
+
+
+def facets_of(net: CompiledNetwork, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``graph_facets`` of ``net`` on ``[lo, hi]`` (None: too many inputs or regions, or a flat hull), cached."""
     if lo.shape[0] > MAX_INPUTS:
-        return 0
-    key = (lo.tobytes(), hi.tobytes())
-    if cache is not None and key in cache:
-        facets = cache[key]
-    else:
-        regs = regions(net.layers, net.negative_slope, net.clamp, lo, hi)
-        facets = None if regs is None else graph_facets(regs, lo, hi)
-        if cache is not None:
-            cache[key] = facets
+        return None
+    key = _key(net, lo, hi)
+    if key in _FACETS:  # (threads: two may compute the same entry; both results are equal)
+        return _FACETS.get(key)
+    regs = regions(net.layers, net.negative_slope, net.clamp, lo, hi)
+    facets = None if regs is None else graph_facets(regs, lo, hi)
+    if len(_FACETS) >= CACHE_SIZE:
+        _FACETS.clear()
+    _FACETS[key] = facets
+    return facets
+
+
+def add_graph_facets(builder: MilpBuilder, net: CompiledNetwork, x: Expr, u: Expr, lo: np.ndarray,
+                     hi: np.ndarray) -> int:
+    """Add ``graph_facets`` rows linking ``x`` (the copy's input expression, box ``[lo, hi]``) and ``u`` (its
+    encoded output); returns the number of rows (0 where the copy is too large or its hull flat)."""
+    facets = facets_of(net, lo, hi)
     if facets is None:
         return 0
     F, c = facets

@@ -61,7 +61,7 @@ def test_the_same_answer_with_and_without(seed, monkeypatch):
     assert best.status is SolveStatus.OPTIMAL
     for cutoff in (best.objective - 0.05, best.objective + 0.05):
         a = HighsSolver(cutoff_tightening=False).solve(milp, SolveOptions(cutoff=cutoff))
-        b = HighsSolver().solve(milp, SolveOptions(cutoff=cutoff))
+        b = HighsSolver(cutoff_tightening=True).solve(milp, SolveOptions(cutoff=cutoff))
         assert a.status in PROVEN and b.status in PROVEN
         if cutoff < best.objective:  # the optimum is still found, at the same value
             assert b.status is SolveStatus.OPTIMAL and b.objective == pytest.approx(best.objective, abs=1e-7)
