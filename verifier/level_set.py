@@ -49,6 +49,8 @@ from verifier.region_hull import add_graph_facets
 from verifier.results import ConditionResult, ProvenClaim, Status
 from verifier.splitting import SplitPlan
 from verifier.subproblem import PROVEN
+from verifier.univariate import encode as encode_univariate
+from verifier.univariate import univariate_form
 
 log = logging.getLogger(__name__)
 
@@ -147,6 +149,13 @@ def build_level_milp(loop: ScaledLoop, options: VerifyOptions, deadline: float |
     builder.add_constraints(Vx, 1.0, 1.0)
     outs, los, his = [], [], []
     for j, (idx, net) in enumerate(zip(loop.inputs, loop.controllers, strict=True)):
+        form = univariate_form(net.layers, net.negative_slope, net.clamp) if enc.reductions else None
+        if form is not None:  # a copy of one scalar: its graph, as in verifier.conditions.controller_outputs
+            r, (rlo, rhi), _ = encode_univariate(builder, form, x.rows(idx), lo[idx], hi[idx], enc.stats)
+            outs.append(r)
+            los.append(rlo)
+            his.append(rhi)
+            continue
         r, (rlo, rhi) = enc.network(net.layers, net.negative_slope, x.rows(idx), lo[idx], hi[idx],
                                     f"controller[{j}]")
         if net.clamp is not None:
