@@ -4,10 +4,13 @@ Paper's formulation: IBP bounds, one binary per unstable neuron (no reductions),
 maximisation (no cutoff), the model the project builds with ``build_condition(..., method="ibp",
 reductions=False)`` in the same normalised units (``verifier.scaling.normalised``), handed to Gurobi
 as it is (``gurobipy``, the ``bench`` extra; its pip licence is size-limited, enough at N = 3) with
-``--threads`` threads (default 2), ``MIPGap = 0``, ``MIPGapAbs`` and the feasibility tolerances of the
-project's HiGHS (1e-9).  Project: ``verify_certificate(cert, conditions=("decrease",), mode="prove")``
-with the CLI's defaults, in this process.  The two alternate ``--repeats`` times; printed: each run's
-wall time, nodes and answer, then the medians and their ratio, with ``uptime`` before and after.
+``--threads`` threads (default 2), ``MIPGap = 0``, ``MIPGapAbs = --gap-abs`` (default 1e-6, the project's
+tolerance in the same units: the plain maximisation then ends when it has proven ``max <= incumbent +
+1e-6``, the proof the project gives; 1e-9, HiGHS's ``mip_abs_gap``, asks far more of it) and the
+feasibility tolerances of the project's HiGHS (1e-9).  Project: ``verify_certificate(cert,
+conditions=("decrease",), mode="prove")`` with the CLI's defaults, in this process.  The two alternate
+``--repeats`` times; printed: each run's wall time, nodes and answer, then the medians and their ratio,
+with ``uptime`` before and after.
 
     pip install -e '.[bench]'
     python bench/bench_gurobi.py --cert checkpoints/platoon_n3.json --repeats 3 --gurobi-limit-s 600
@@ -32,7 +35,7 @@ sys.path.insert(0, str(ROOT))
 
 from verifier.certificate_io import load_certificate  # noqa: E402
 from verifier.conditions import build_condition  # noqa: E402
-from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, PRIMAL_FEASIBILITY_TOL  # noqa: E402
+from verifier.highs_backend import MIP_FEASIBILITY_TOL, PRIMAL_FEASIBILITY_TOL  # noqa: E402
 from verifier.milp import Milp  # noqa: E402
 from verifier.options import VerifyOptions  # noqa: E402
 from verifier.problem import Problem  # noqa: E402
@@ -44,7 +47,7 @@ def uptime() -> str:
     return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
 
 
-def gurobi_solve(milp: Milp, threads: int, limit_s: float) -> dict:
+def gurobi_solve(milp: Milp, threads: int, limit_s: float, gap_abs: float) -> dict:
     """Maximise ``milp`` with Gurobi: the rows ``row_lower <= A v <= row_upper`` as given (one-sided rows once,
     ranged rows twice), binaries as binaries."""
     import gurobipy as gp  # the bench extra; imported here so that the module loads without it
@@ -63,7 +66,7 @@ def gurobi_solve(milp: Milp, threads: int, limit_s: float) -> dict:
     if hi_rows.size:
         m.addMConstr(A[hi_rows], v, "<", milp.row_upper[hi_rows])
     m.setMObjective(None, milp.c, milp.offset, sense=gp.GRB.MAXIMIZE)
-    for name, value in (("Threads", threads), ("MIPGap", 0.0), ("MIPGapAbs", MIP_ABS_GAP),
+    for name, value in (("Threads", threads), ("MIPGap", 0.0), ("MIPGapAbs", gap_abs),
                         ("FeasibilityTol", PRIMAL_FEASIBILITY_TOL), ("IntFeasTol", MIP_FEASIBILITY_TOL),
                         ("TimeLimit", limit_s)):
         m.setParam(name, value)
@@ -93,6 +96,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--gurobi-limit-s", type=float, default=600.0)
+    ap.add_argument("--gap-abs", type=float, default=1e-6, help="Gurobi's MIPGapAbs (normalised units)")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "gurobi.json")
     args = ap.parse_args()
     _, problem = normalised(Problem.from_certificate(load_certificate(args.cert)))
@@ -103,11 +107,12 @@ def main() -> None:
     for k in range(args.repeats):
         runs["project"].append(project_solve(args.cert))
         print(f"run {k} project {runs['project'][-1]}", flush=True)
-        runs["gurobi"].append(gurobi_solve(paper, args.threads, args.gurobi_limit_s))
+        runs["gurobi"].append(gurobi_solve(paper, args.threads, args.gurobi_limit_s, args.gap_abs))
         print(f"run {k} gurobi  {runs['gurobi'][-1]}", flush=True)
     med = {k: statistics.median(r["wall_s"] for r in v) for k, v in runs.items()}
     after = uptime()
-    summary = {"certificate": args.cert.stem, "median_wall_s": med, "ratio": round(med["gurobi"] / med["project"], 2),
+    summary = {"certificate": args.cert.stem, "gap_abs": args.gap_abs, "threads": args.threads,
+               "median_wall_s": med, "ratio": round(med["gurobi"] / med["project"], 2),
                "uptime_before": before, "uptime_after": after, "runs": runs,
                "commit": subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
                                         capture_output=True, text=True).stdout.strip()}
