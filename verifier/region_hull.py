@@ -11,7 +11,9 @@ relaxations do: Singh et al. 2019 k-ReLU, Mueller et al. 2022 PRIMA).  For a cop
   enumerated layer by layer, a region split on a neuron only where both signs occur on it (the range of
   the pre-activation over the region's vertices; a sign is dropped only where it is at least
   ``SIGN_MARGIN`` on the other side), so every point of the box lies in some closed region, on which its
-  formula is exact.
+  formula is exact.  Vertices are the meets of n unit rows; rows meeting at a sine below ``PARALLEL_SINE``
+  count as parallel, and a feasible meet at a sine below ``ILL_SINE`` (a vertex placed inaccurately)
+  gives the copy no facets at all.
 * ``graph_facets``: ``pi`` is affine on each region, so the graph's hull is the hull of the regions'
   vertices' images; its facets (the planes through 3 of them with all on one side: a facet of a 3-D
   polytope holds 3 affinely independent vertices) are the rows ``F [x; u] <= c``, each checked on all
@@ -151,21 +153,40 @@ def regions(layers: tuple[tuple[np.ndarray, np.ndarray], ...], negative_slope: f
     return out
 
 
+class IllConditionedError(ValueError):
+    """Two rows of a region meet at an angle too small to place their vertex accurately."""
+
+
+PARALLEL_SINE = 1e-13
+"""Unit rows whose (n x n) determinant is below this are taken as parallel: where such rows meet inside
+the box, their offsets agree to ``1e-13`` times its size, far inside ``FACET_PAD``."""
+ILL_SINE = 1e-6
+"""Between ``PARALLEL_SINE`` and this, a vertex is too ill-conditioned: no facets (``IllConditionedError``)."""
+
+
 def _vertices(H: np.ndarray, h: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """The vertices of ``{H x <= h} & [lo, hi]`` (shape ``(v, n)``): every ``n`` of its rows met as
-    equalities, kept where the point satisfies all rows to ``1e-9`` relative (small n only: ``MAX_INPUTS``)."""
+    """The vertices of ``{H x <= h} & [lo, hi]`` (shape ``(v, n)``): every ``n`` of its rows (scaled to unit
+    norm) met as equalities, kept where the point satisfies all rows to ``1e-9`` relative (small n only:
+    ``MAX_INPUTS``).  Raises ``IllConditionedError`` where n rows meet at a tiny angle (module doc)."""
     n = lo.shape[0]
     A = np.vstack([H, np.eye(n), -np.eye(n)])
     c = np.concatenate([h, hi, -lo])
+    norm = np.linalg.norm(A, axis=1)
+    if np.any((norm == 0.0) & (c < 0.0)):  # a row 0 <= c < 0: empty
+        return np.zeros((0, n))
+    A, c = A[norm > 0.0] / norm[norm > 0.0, None], c[norm > 0.0] / norm[norm > 0.0]
     scale = 1.0 + np.abs(A) @ np.maximum(np.abs(lo), np.abs(hi)) + np.abs(c)
     idx = np.array(list(combinations(range(A.shape[0]), n)))
     M = A[idx]  # (k, n, n): every n rows
-    ok = np.abs(np.linalg.det(M)) > 1e-12
+    det = np.abs(np.linalg.det(M))
+    ok = det >= PARALLEL_SINE
     if not ok.any():
         return np.zeros((0, n))
     P = np.linalg.solve(M[ok], c[idx[ok]][..., None])[..., 0]
-    P = P[np.all(P @ A.T - c <= 1e-9 * scale, axis=1)]
-    return np.unique(np.clip(P, lo, hi), axis=0)
+    feasible = np.all(P @ A.T - c <= 1e-9 * scale, axis=1)
+    if np.any(feasible & (det[ok] < ILL_SINE)):
+        raise IllConditionedError("two rows of a linear region meet at a tiny angle")
+    return np.unique(np.clip(P[feasible], lo, hi), axis=0)
 
 
 def supporting_planes(P: np.ndarray) -> np.ndarray:
@@ -226,14 +247,18 @@ CACHE_SIZE = 512
 
 
 def facets_of(net: CompiledNetwork, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """``graph_facets`` of ``net`` on ``[lo, hi]`` (None: too many inputs or regions, or a flat hull), cached."""
+    """``graph_facets`` of ``net`` on ``[lo, hi]`` (None: too many inputs or regions, an ill-conditioned
+    region, or no facet involving the output), cached."""
     if lo.shape[0] > MAX_INPUTS:
         return None
     key = _key(net, lo, hi)
     if key in _FACETS:  # (threads: two may compute the same entry; both results are equal)
         return _FACETS.get(key)
-    regs = regions(net.layers, net.negative_slope, net.clamp, lo, hi)
-    facets = None if regs is None else graph_facets(regs, lo, hi)
+    try:
+        regs = regions(net.layers, net.negative_slope, net.clamp, lo, hi)
+        facets = None if regs is None else graph_facets(regs, lo, hi)
+    except IllConditionedError:
+        facets = None
     if len(_FACETS) >= CACHE_SIZE:
         _FACETS.clear()
     _FACETS[key] = facets

@@ -11,7 +11,7 @@ from tests.verifier.factories import random_certificate
 from verifier.conditions import build_condition
 from verifier.highs_backend import HighsSolver, SolveOptions
 from verifier.problem import CompiledNetwork, Problem
-from verifier.region_hull import graph_facets, regions
+from verifier.region_hull import IllConditionedError, _vertices, graph_facets, regions
 
 
 def _controller(seed: int, clamp: float, hidden: int = 3) -> CompiledNetwork:
@@ -75,3 +75,14 @@ def test_the_decrease_milp_is_unchanged_at_every_point_and_in_its_optimum(seed, 
     a = HighsSolver().solve(with_facets.milp, SolveOptions())
     b = HighsSolver().solve(build_condition(problem, "decrease", reductions=False).milp, SolveOptions())
     assert a.objective == pytest.approx(b.objective, abs=1e-7)
+
+
+def test_a_vertex_at_a_tiny_angle_gives_no_facets():
+    """Two rows meeting inside the box at a sine of 1e-8: the vertex cannot be placed to the pad, so the
+    region refuses (and ``facets_of`` then adds nothing) instead of risking a facet that cuts the graph."""
+    lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    H = np.array([[0.0, 1.0], [1e-8, -1.0]])  # x_1 <= 0 and x_1 >= 1e-8 x_0: a thin wedge at the origin
+    with pytest.raises(IllConditionedError):
+        _vertices(H, np.zeros(2), lo, hi)
+    H = np.array([[0.0, 1.0], [0.0, -1.0]])  # exactly parallel: a segment, no tiny angle
+    assert _vertices(H, np.zeros(2), lo, hi).shape == (2, 2)
