@@ -23,8 +23,8 @@ relaxations do: Singh et al. 2019 k-ReLU, Mueller et al. 2022 PRIMA).  For a cop
 
 The binaries and the big-M rows stay (the MILP is exact as before); the rows only cut the relaxation.
 Used where it is small: at most ``MAX_INPUTS`` inputs and ``MAX_REGIONS`` regions.  Measured (BENCHMARKS.md,
-issue 34): platoon_n3's controller (2 inputs, 16 regions, 12 facets per copy) takes its whole-box decrease
-MILP from 13,485 to 4,357 nodes.
+issue 34): platoon_n3's controller (2 inputs, 16 regions, 15 facets per copy) takes its decrease
+(``verify --condition decrease``) from 13,485 nodes to 2,909.
 """
 
 from __future__ import annotations
