@@ -31,6 +31,7 @@ from typing import ClassVar
 import highspy
 import numpy as np
 
+from verifier.cutoff_bounds import tighten_under_cutoff
 from verifier.milp import Milp
 
 log = logging.getLogger(__name__)
@@ -40,6 +41,8 @@ MIP_FEASIBILITY_TOL = 1e-9
 PRIMAL_FEASIBILITY_TOL = 1e-9
 DUAL_FEASIBILITY_TOL = 1e-9
 MIP_ABS_GAP = 1e-9
+TIGHTEN_AFTER_NODES = 1000
+"""A search with a cutoff not done after this many nodes restarts on the tightened model (``HighsSolver.solve``)."""
 
 
 class SolveStatus(StrEnum):
@@ -139,12 +142,22 @@ class HighsLp:
             return None
         return float(h.getInfo().objective_function_value)
 
+    def infeasible(self) -> bool:
+        """The last ``minimize`` ended with the LP proven infeasible."""
+        return self._h.getModelStatus() == S.kInfeasible
+
 
 @dataclass(frozen=True)
 class HighsSolver:
-    """HiGHS through highspy.  ``verbose``: the solver log on stderr (off: HiGHS prints nothing)."""
+    """HiGHS through highspy.  ``verbose``: the solver log on stderr (off: HiGHS prints nothing).
+    ``cutoff_tightening``: a search with a cutoff still open after ``TIGHTEN_AFTER_NODES`` nodes restarts
+    with the columns' bounds tightened over ``{f >= cutoff}`` (``verifier.cutoff_bounds``).  Off by default:
+    measured on the committed proofs with the controllers' graph facets (BENCHMARKS.md, issue 34) it saved
+    at most 5% of the nodes and cost more CPU than it saved (platoon_n3's decrease 4,556 nodes and 3.5 s
+    of CPU without, 4,357 and 4.6 s with; platoon_n5's level-set MILP 1,970 and 2.6 s, 2,461 and 3.4 s)."""
 
     verbose: bool = False
+    cutoff_tightening: bool = False
     name: ClassVar[str] = "highs"
     supports_cutoff: ClassVar[bool] = True
     supports_target: ClassVar[bool] = True
@@ -223,14 +236,40 @@ class HighsSolver:
         """Maximise ``milp``.
 
         ``on_progress(best_bound, best_objective, nodes, elapsed_s)`` is called (throttled, max-space
-        values, None where unknown) during the search; setting ``stop`` interrupts the solve.
+        values, None where unknown) during the search; setting ``stop`` interrupts the solve.  With a
+        cutoff and ``cutoff_tightening``, a search not done after ``TIGHTEN_AFTER_NODES`` nodes is restarted
+        on the model with its columns' bounds tightened over ``{f >= cutoff}`` (``verifier.cutoff_bounds``:
+        on small trees its LPs cost more than they save); where that LP is infeasible the cutoff is proven
+        there (status ``CUTOFF``).  ``nodes`` counts both searches.
         """
+        start = time.perf_counter()
+        if options.cutoff is None or not self.cutoff_tightening or milp.num_binaries == 0:
+            return self._search(milp, options, on_progress, stop, start)[0]
+        first, at_limit = self._search(milp, options, on_progress, stop, start, TIGHTEN_AFTER_NODES)
+        if not at_limit:
+            return first
+        tightened = tighten_under_cutoff(milp, float(options.cutoff), self)
+        if tightened.infeasible:
+            return SolveResult(SolveStatus.CUTOFF, None, float(options.cutoff), None, first.nodes,
+                               time.perf_counter() - start, "infeasible (bound tightening under the cutoff)")
+        if options.time_limit_s is not None:  # the limit covers both searches and the tightening
+            left = options.time_limit_s - (time.perf_counter() - start)
+            options = dataclasses.replace(options, time_limit_s=max(left, 1e-3))
+        second, _ = self._search(tightened.milp, options, on_progress, stop, start)
+        return dataclasses.replace(second, nodes=first.nodes + second.nodes)
+
+    def _search(self, milp: Milp, options: SolveOptions, on_progress: ProgressHook | None,
+                stop: threading.Event | None, start: float, node_limit: int | None = None
+                ) -> tuple[SolveResult, bool]:
+        """One HiGHS branch and bound on ``milp`` and whether it stopped at ``node_limit`` nodes (its result
+        then proves nothing: status ``ERROR``); ``start``: the ``perf_counter`` the times count from."""
         h = self.to_highs(milp, options=options)
+        if node_limit is not None:
+            h.setOptionValue("mip_max_nodes", int(node_limit))
         if options.start is not None:
             full = self.complete(milp, options.start)
             if full is not None:
                 h.setSolution(full.shape[0], np.arange(full.shape[0], dtype=np.int32), full)
-        start = time.perf_counter()
         last = [0.0]
 
         def _interrupt(e) -> None:  # noqa: ANN001 (highspy callback data)
@@ -251,7 +290,7 @@ class HighsSolver:
             h.cbMipInterrupt.subscribe(_interrupt)
         self.run(h)
         elapsed = time.perf_counter() - start
-        return self._read(h, milp, options, elapsed)
+        return self._read(h, milp, options, elapsed), h.getModelStatus() == S.kSolutionLimit
 
     @staticmethod
     def _read(h: highspy.Highs, milp: Milp, options: SolveOptions, elapsed: float) -> SolveResult:
