@@ -86,12 +86,16 @@ def _summary(report: VerificationReport) -> str:
         lines.append(line)
         if roa.allowance_m and roa.allowance_mps:
             n = len(roa.allowance_m)
-            lines.append(f"  start allowance: vehicle 1 within {roa.allowance_m[0]:.3g} m and "
-                         f"{roa.allowance_mps[0]:.3g} m/s of its reference, vehicle {n} within "
-                         f"{roa.allowance_m[-1]:.3g} m and {roa.allowance_mps[-1]:.3g} m/s "
-                         "(each alone, the others at rest)")
-        if roa.start_claim is not None:  # verifier.start_set
+            lines.append(f"  start allowance, one vehicle at a time (the others at rest; not jointly: all {n} at "
+                         f"their allowances together give V up to {n} rho): vehicle 1 within "
+                         f"{roa.allowance_m[0]:.3g} m and {roa.allowance_mps[0]:.3g} m/s of its reference, "
+                         f"vehicle {n} within {roa.allowance_m[-1]:.3g} m and {roa.allowance_mps[-1]:.3g} m/s; "
+                         "every vehicle at once: the start set below"
+                         + ("" if roa.start_claim is not None else " (none proven)"))
+        if roa.start_claim is not None:  # verifier.start_set, in the system's words (verifier.report_words)
             lines.append(f"start set: {roa.start_claim}")
+        if roa.convergence is not None:
+            lines.append(f"convergence: {roa.convergence.statement}")
     elif report.region_note is not None:
         lines.append(f"region of attraction: none reported ({report.region_note})")
     lines.append(f"strategy: {report.strategy}")

@@ -65,7 +65,8 @@ def region_from_floors(problem: SeparableProblem, floors: Floors) -> RegionOfAtt
             f"{levels[0]:.3g} (vehicle 1) to {levels[-1]:.3g} (vehicle {c.shape[0]}), since the weights "
             f"decay by q = {q:.4g}{ceiling}; in the user's units vehicle 1 may start within "
             f"{fig.allowance_m[0]:.3g} m and {fig.allowance_mps[0]:.3g} m/s of its reference, vehicle "
-            f"{c.shape[0]} within {fig.allowance_m[-1]:.3g} m and {fig.allowance_mps[-1]:.3g} m/s "
+            f"{c.shape[0]} within {fig.allowance_m[-1]:.3g} m and {fig.allowance_mps[-1]:.3g} m/s, one vehicle at a "
+            "time (every vehicle at once: start_box) "
             f"(box_fraction from {SAMPLES} uniform samples, seed 0)"
         ),
     )

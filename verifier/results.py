@@ -12,6 +12,8 @@ from verifier.kinds import BoundsMethod, Mode
 from verifier.progress import Progress as Progress  # re-exported: its home is verifier.progress
 
 PartKind = Literal["pair", "supply", "positivity"]
+PLATOON_ONLY = ("decay_q", "vehicle_levels", "q_star", "allowance_m", "allowance_mps")
+"""Fields of ``RegionOfAttraction`` that only a platoon's separable proof fills (left out for a linear system)."""
 
 
 class Status(StrEnum):
@@ -111,6 +113,20 @@ class StartBox(BaseModel):
     upper: list[float]
 
 
+class Convergence(BaseModel):
+    """The time bound of the proven rate (``verifier.report_words``): on the certified set (forward invariant)
+    ``V(x_k) <= (1 - rate)^k V(x_0)``, so V is below ``fraction`` of its start after ``steps`` steps, ``time_s``
+    seconds at the model's sampling time ``dt_s`` (None for a system without one)."""
+
+    model_config = ConfigDict(extra="forbid")
+    fraction: float = Field(description="V below this fraction of its start value")
+    rate: float = Field(description="the proven eps2 per step")
+    steps: int = Field(description="the least k with (1 - rate)^k <= fraction")
+    dt_s: float | None = Field(None, description="the model's sampling time [s] (a platoon's dt); None: none")
+    time_s: float | None = Field(None, description="steps * dt_s [s]")
+    statement: str
+
+
 class RegionOfAttraction(BaseModel):
     """The certified set: ``{x : V(x) <= rho}`` with rho = min of V on the box boundary (a lower bound proven
     by MILP) under the box claim; ``{x in box : V(x) <= rho}`` with the certificate's rho under the sublevel
@@ -144,7 +160,9 @@ class RegionOfAttraction(BaseModel):
                           "and stays in the box"
     )
     start_box: StartBox | None = Field(None, description="s* * box, in the certificate's units")
-    start_claim: str | None = Field(None, description="the start set in words")
+    start_claim: str | None = Field(None, description="the start set in the system's words, every coordinate at "
+                                   "once (verifier.report_words)")
+    convergence: Convergence | None = Field(None, description="how soon V falls below 5% of its start")
 
 
 class VerificationReport(BaseModel):
@@ -157,12 +175,20 @@ class VerificationReport(BaseModel):
     region_note: str | None = Field(None, description="why no region of attraction is reported, where none is")
     solver: str = "highs"
     strategy: Literal["monolithic", "compositional"] = "monolithic"
+    system: Literal["platoon", "linear"] | None = Field(
+        None, description="the kind of system; a linear system's report has none of the region's platoon-only "
+                          "fields (decay_q, vehicle_levels, q_star, allowance_m, allowance_mps)"
+    )
 
     def json_data(self) -> dict[str, Any]:
         """The report as plain JSON data, what ``--json`` prints and the API answers: a float that is not
         finite (e.g. a decay ratio ``c_{i+1} / c_i`` that overflowed) becomes None (JSON ``null``), so the
-        output is always valid JSON (no ``Infinity`` or ``NaN``)."""
-        return json.loads(self.model_dump_json())
+        output is always valid JSON (no ``Infinity`` or ``NaN``).  A linear system's region leaves out the
+        platoon-only fields."""
+        exclude = None
+        if self.system == "linear" and self.region_of_attraction is not None:
+            exclude = {"region_of_attraction": set(PLATOON_ONLY)}
+        return json.loads(self.model_dump_json(exclude=exclude))
 
     @property
     def exit_code(self) -> int:

@@ -1,8 +1,9 @@
 """The start set: the largest box ``s * region`` inside the certified set, s* proven by MILP (issue 22).
 
-A user reads a certificate as: *every start with each error within s* of its bound converges and stays in
-the box*.  The certified set is ``{x : V(x) <= rho}`` under the box claim (``verifier.roa``: rho = min of V
-on the box boundary, so the set lies in the box) and ``{x in region : V(x) <= rho}`` under the sublevel
+A user reads a certificate as: *every start with each coordinate within s* of its bound converges and stays
+in the box* (in the system's own words: ``verifier.report_words``).  The certified set is
+``{x : V(x) <= rho}`` under the box claim (``verifier.roa``: rho = min of V on the box boundary, so the set
+lies in the box) and ``{x in region : V(x) <= rho}`` under the sublevel
 claim (``verifier.sublevel``).  Both contain ``s * region`` (s in [0, 1], the region containing 0) exactly
 when ``max_{s region} V <= rho``.
 
@@ -96,7 +97,8 @@ def start_scale(problem: Problem, rho: float, options: VerifyOptions) -> float:
 
 
 def start_words(s: float, lower: np.ndarray, upper: np.ndarray) -> str:
-    """The start set in a user's words (bounds in the certificate's units)."""
+    """The start set in plain words (bounds in the certificate's units); ``verifier.report_words`` rewrites it
+    in the system's own words (state names, units) once the certificate is known."""
     parts = [f"[{a:.4g}, {b:.4g}]" for a, b in zip(s * lower, s * upper, strict=True)]
     if len(parts) > 8:  # a long platoon: each distinct interval once, with how many coordinates have it
         counts: dict[str, int] = {}
@@ -104,8 +106,8 @@ def start_words(s: float, lower: np.ndarray, upper: np.ndarray) -> str:
             counts[p] = counts.get(p, 0) + 1
         parts = [p if k == 1 else f"{p} x {k}" for p, k in counts.items()]
     box = ", ".join(parts)
-    return (f"every start with each error within s* = {s:.4g} of its bound ({box}) converges to 0 and stays in "
-            "the box")
+    return (f"every start with each coordinate within s* = {s:.4g} of its bound ({box}) converges to 0 and stays "
+            "in the box")
 
 
 def with_start_set(roa: RegionOfAttraction, problem: Problem, normalised: Problem,

@@ -18,6 +18,7 @@ from verifier.compositional_verify import verify_compositional
 from verifier.monolithic import prove_monolithic
 from verifier.options import VerifyOptions
 from verifier.problem import Problem
+from verifier.report_words import in_own_words
 from verifier.results import VerificationReport
 from verifier.separable_problem import SeparableProblem, expand
 
@@ -26,9 +27,15 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
     """Verify the requested conditions of ``cert`` (compiled once); see ``verifier.options`` for the knobs.
 
     A separable V is proven compositionally unless ``options.search.strategy`` is ``monolithic``, which
-    expands it into one network first; ``compositional`` for a network V raises ``ValueError``.
+    expands it into one network first; ``compositional`` for a network V raises ``ValueError``.  The start set
+    and the time bound are then written in the system's words (``verifier.report_words``; a ``Problem``
+    keeps the strategies' plain words).
     """
-    options = options or VerifyOptions()
+    report = _verify(cert, options or VerifyOptions())
+    return in_own_words(report, cert) if isinstance(cert, Certificate) else report
+
+
+def _verify(cert: Certificate | Problem, options: VerifyOptions) -> VerificationReport:
     strategy = options.search.strategy
     if isinstance(cert, Certificate) and isinstance(cert.lyapunov, SeparableLyapunov):
         if strategy != "monolithic":
