@@ -16,9 +16,13 @@ All hinge losses, Adam on C in float64.  Each round then picks the largest level
 sample of S shows no violation, runs the verifier in process on the sublevel certificate, and, where it
 finds a counterexample, adds it (and its neighbourhood) to the training points for the next round (the
 curriculum: the target grows from ``--initial-target`` to ``--start-set-target`` over the rounds).
-Progress lines show the round, the losses, s* (= rho / max over the box corners of V, the verifier's
-proven s* is printed after each verification) and the verdict.  The certificate's metadata holds the
-command and configuration.
+Progress: every 200 Adam steps a line with the losses and the corner s* (= 1 / max over the box corners of
+V, a sampled estimate); after each verification a line ``round R/ROUNDS, level try T/TRIES: ...`` with the
+start-set target of the round, the level rho tried, the verdicts and the verifier's proven s*.  Within a
+round the level is bisected with the verifier: a verified level is raised towards the last refuted one (or
+the sampled level), a refuted one lowered below its counterexample's V, until the two are within 2% or
+``--level-tries`` verifications are spent.  The certificate's metadata holds the command and configuration
+(``round`` and ``attempt`` counted from 0).
 """
 
 from __future__ import annotations
@@ -29,11 +33,12 @@ import logging
 import shlex
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
+from trainer.config import opt
 from verifier.certificate import Certificate
 from verifier.certificate_io import certificate_to_json, parse_certificate
 from verifier.linear import platoon_matrices
@@ -49,25 +54,26 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class StartSetConfig:
-    """The fit's settings (defaults written once; the flags are derived from these fields)."""
+    """The fit's settings (defaults written once; the flags and their help are derived from these fields)."""
 
-    vehicles: int = 1
-    start_set_target: float = 0.5
-    initial_target: float = 0.3
-    forms: int = 0  # random rows added to the contractive facets
-    gains: tuple[float, float] = (1.2, 8.0)
-    u_max: float = 5.0
-    dt: float = 0.1
-    eps1: float = 0.04
-    eps2: float = 0.005
-    margin: float = 0.004
-    steps: int = 600
-    rounds: int = 4
-    samples: int = 4096
-    lr: float = 3e-3
-    seed: int = 0
-    time_limit_s: float = 300.0
-    level_tries: int = 8
+    vehicles: int = opt(1, "N, the platoon's vehicles (the state has 2N coordinates)")
+    start_set_target: float = opt(0.5, "the start set s* the curriculum ends at (a fraction of the box)")
+    initial_target: float = opt(0.3, "the start set s* the first round aims at (a fraction of the box)")
+    forms: int = opt(0, "small random rows of V added to the contractive facets (0: none)")
+    gains: tuple[float, float] = opt((1.2, 8.0), "the controller u = k . x_i: k for the spacing and the velocity "
+                                                 "error", metavar=("K_SPACING", "K_VELOCITY"))
+    u_max: float = opt(5.0, "the controller's clamp |u| <= u_max [m/s^2]")
+    dt: float = opt(0.1, "the sampling time of the model [s]")
+    eps1: float = opt(0.04, "the certificate's positivity margin: V(x) >= eps1 ||x||_1")
+    eps2: float = opt(0.005, "the certificate's decrease rate: V(f(x)) <= (1 - eps2) V(x) on S")
+    margin: float = opt(0.004, "the margin every hinge loss trains beyond the claim")
+    steps: int = opt(600, "Adam steps per round (0: no training, verify the start only)")
+    rounds: int = opt(4, "rounds of fit, sampled level and verification (the curriculum's length)")
+    samples: int = opt(4096, "uniform points of the box per Adam step")
+    lr: float = opt(3e-3, "Adam's learning rate")
+    seed: int = opt(0, "the seed of the random rows and the training points")
+    time_limit_s: float = opt(300.0, "the verifier's time limit per condition [s]")
+    level_tries: int = opt(8, "verifications per round: the bisection on the level rho (see Progress)")
 
 
 def paper_half_widths(vehicles: int) -> np.ndarray:
@@ -202,7 +208,8 @@ def run(config: StartSetConfig, out: Path, command: str) -> tuple[Certificate | 
             C = fit(C, config, target, extra, config.seed + r)
         level = sampled_level(Problem.from_certificate(certificate(C, 1.0, config)))
         if not level > 0.0:
-            log.info("round %d: target %.3f  sampled violations at every level: not verified", r, target)
+            log.info("round %d/%d: start-set target %.3f of the box: sampled violations at every level: not "
+                     "verified", r + 1, config.rounds, target)
             continue
         lo, hi = 0.0, level
         for attempt in range(config.level_tries):
@@ -213,7 +220,8 @@ def run(config: StartSetConfig, out: Path, command: str) -> tuple[Certificate | 
             roa = report.region_of_attraction
             s = 0.0 if roa is None or roa.start_scale is None else roa.start_scale
             verdicts = ", ".join(f"{k} {v.status.value}" for k, v in report.conditions.items())
-            log.info("round %d.%d: target %.3f  level %.4f  %s  proven s* %.4f", r, attempt, target, level,
+            log.info("round %d/%d, level try %d/%d: start-set target %.3f of the box, level rho %.4f: %s; "
+                     "proven s* %.4f", r + 1, config.rounds, attempt + 1, config.level_tries, target, level,
                      verdicts, s)
             if report.verified and (best is None or s > best[0]):
                 best = (s, cert, report)
@@ -236,22 +244,63 @@ def run(config: StartSetConfig, out: Path, command: str) -> tuple[Certificate | 
     return (None, None) if best is None else (best[1], best[2])
 
 
+PROGRESS_HELP = """progress:
+  every 200 Adam steps: 'step S  loss L  dec D  inv I  start T  pos P  corner s* C', the four hinge losses
+    and C = 1 / max of V over the box corners (a sampled estimate of s*);
+  after each verification: 'round R/ROUNDS, level try T/TRIES: start-set target G of the box, level rho L:
+    VERDICTS; proven s* S'.  Within a round the level rho of the sublevel claim is bisected with the
+    verifier: the first try is the largest level <= 1 at which 100,000 sampled points of S show no
+    violation; a verified level is raised halfway towards the lowest refuted one, a refuted one lowered
+    below its counterexample's V (halfway down to the last verified level), until the two are within 2%
+    or --level-tries verifications are spent.  The best verified certificate (largest proven s*) is
+    written to --out; its metadata counts round and attempt from 0."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line: one flag per ``StartSetConfig`` field, with its help and its default."""
+    parser = argparse.ArgumentParser(prog="python -m trainer.start_set", description=__doc__.split("\n")[0],
+                                     epilog=PROGRESS_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    for f in fields(StartSetConfig):
+        flag = "--" + f.name.replace("_", "-")
+        shown = " ".join(f"{v:g}" for v in f.default) if isinstance(f.default, tuple) else f"{f.default:g}"
+        extra = {"type": float, "nargs": len(f.default), "metavar": f.metadata["metavar"]} \
+            if isinstance(f.default, tuple) else {"type": type(f.default)}
+        parser.add_argument(flag, default=f.default, help=f"{f.metadata['help']} (default: {shown})", **extra)
+    parser.add_argument("--box", choices=["paper"], default="paper",
+                        help="the region: the paper's box, (2 m, 5 m/s) for vehicle 1 and (2 m, 2 m/s) for the "
+                             "followers (the only one; default: paper)")
+    parser.add_argument("--out", type=Path, required=True,
+                        help="the certificate file to write (required; its folder is created if missing, before "
+                             "any training)")
+    return parser
+
+
+def prepare_out(out: Path) -> str | None:
+    """Why the certificate cannot be written to ``out`` (None: it can), found before any training: its folder
+    is created where missing and a probe file written and removed."""
+    if out.is_dir():
+        return f"--out {out} is a folder; give the certificate's file name, e.g. {out / 'start.json'}"
+    probe = out.parent / f".{out.name}.write-probe"
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        return f"--out {out}: cannot write to {out.parent}: {exc.strerror or exc}"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
-    """The command line (flags derived from ``StartSetConfig``)."""
+    """The command line (flags derived from ``StartSetConfig``); exit 0 with a verified certificate written,
+    1 without one, 2 for bad input (a one-line error before any training)."""
     argv = sys.argv[1:] if argv is None else argv
-    parser = argparse.ArgumentParser(prog="python -m trainer.start_set", description=__doc__.split("\n")[0])
-    defaults = StartSetConfig()
-    for name, value in asdict(defaults).items():
-        flag = "--" + name.replace("_", "-")
-        if isinstance(value, tuple):
-            parser.add_argument(flag, type=float, nargs=len(value), default=value)
-        else:
-            parser.add_argument(flag, type=type(value), default=value)
-    parser.add_argument("--box", choices=["paper"], default="paper", help="the paper's box (the only one)")
-    parser.add_argument("--out", type=Path, required=True)
-    args = parser.parse_args(argv)
+    args = build_parser().parse_args(argv)
     values = {k: (tuple(v) if isinstance(v, list) else v) for k, v in vars(args).items() if k not in ("box", "out")}
     config = StartSetConfig(**values)
+    problem = prepare_out(args.out)
+    if problem is not None:
+        print(f"python -m trainer.start_set: error: {problem}", file=sys.stderr)
+        return 2
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     command = "python -m trainer.start_set " + shlex.join(argv)
     cert, report = run(config, args.out, command)

@@ -67,3 +67,49 @@ def test_the_flag_turns_the_term_on():
     assert any(isinstance(t, StartSetTerm) for t in terms)
     off = config_from_args(build_parser().parse_args(["--out", "x", "--vehicles", "1"]))
     assert not any(isinstance(t, StartSetTerm) for t in extra_terms(off, np.random.default_rng(0)))
+
+
+def test_help_describes_every_option_with_its_default(capsys):
+    """Issue 32 item 2: every flag has a description and its default; the progress lines are explained."""
+    from trainer.start_set import build_parser as start_set_parser
+
+    parser = start_set_parser()
+    for action in parser._actions:
+        if action.dest in ("help", "out"):
+            continue
+        assert action.help and "default:" in action.help, action.dest
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--help"])
+    text = capsys.readouterr().out
+    assert "round R/ROUNDS, level try T/TRIES" in text and "bisected" in text
+
+
+def test_out_in_a_missing_folder_is_created_before_training(tmp_path, monkeypatch):
+    """Issue 32 item 3: the folder of --out is created (or refused in one line) before any training."""
+    import trainer.start_set as start_set
+
+    seen = {}
+
+    def fake_run(config, out, command):
+        seen["folder"] = out.parent.is_dir()
+        return None, None
+
+    monkeypatch.setattr(start_set, "run", fake_run)
+    out = tmp_path / "new" / "deeper" / "start.json"
+    assert start_set.main(["--steps", "0", "--rounds", "1", "--out", str(out)]) == 1
+    assert seen == {"folder": True}
+
+
+@pytest.mark.parametrize("case", ["file-as-folder", "a-folder"])
+def test_out_that_cannot_be_written_is_refused_in_one_line(tmp_path, monkeypatch, capsys, case):
+    import trainer.start_set as start_set
+
+    monkeypatch.setattr(start_set, "run", lambda *a: pytest.fail("trained although --out cannot be written"))
+    if case == "file-as-folder":
+        (tmp_path / "plain").write_text("x")
+        out = tmp_path / "plain" / "start.json"
+    else:
+        out = tmp_path
+    assert start_set.main(["--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("python -m trainer.start_set: error: --out") and "\n" not in err and "Traceback" not in err
