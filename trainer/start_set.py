@@ -193,6 +193,15 @@ def fit(C0: np.ndarray, config: StartSetConfig, target: float, extra: np.ndarray
     return C.detach().numpy()
 
 
+def verified_metadata(report: VerificationReport) -> dict:
+    """What every committed certificate's metadata carries (``trainer.checkpoint.metadata``): ``verified``
+    and the verifier's verdict per condition."""
+    return {"verified": bool(report.verified), "verifier": {
+        name: {"status": r.status.value, "max_violation": r.max_violation, "upper_bound": r.upper_bound,
+               "solve_time_s": r.solve_time_s, "mode": r.mode}
+        for name, r in report.conditions.items()}}
+
+
 def run(config: StartSetConfig, out: Path, command: str) -> tuple[Certificate | None, VerificationReport | None]:
     """Rounds of fit, sampled level and verification (module doc); writes the best verified certificate."""
     rng = np.random.default_rng(config.seed)
@@ -224,6 +233,7 @@ def run(config: StartSetConfig, out: Path, command: str) -> tuple[Certificate | 
                      "proven s* %.4f", r + 1, config.rounds, attempt + 1, config.level_tries, target, level,
                      verdicts, s)
             if report.verified and (best is None or s > best[0]):
+                cert = cert.model_copy(update={"metadata": {**meta, **verified_metadata(report)}})
                 best = (s, cert, report)
                 out.write_text(certificate_to_json(cert) + "\n")
             found = [np.asarray(res.counterexample) for res in report.conditions.values()

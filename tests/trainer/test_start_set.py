@@ -113,3 +113,17 @@ def test_out_that_cannot_be_written_is_refused_in_one_line(tmp_path, monkeypatch
     assert start_set.main(["--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("python -m trainer.start_set: error: --out") and "\n" not in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("vehicles", [1, 2, 3])
+def test_committed_start_set_certificates_carry_metadata_verified(vehicles):
+    """Issue 32 item 5: start_n* carry ``metadata.verified`` and the verifier's verdicts, as the trainer's
+    checkpoints do (CI re-verifies the claims themselves: ``python -m verifier check checkpoints/``)."""
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "checkpoints" / f"start_n{vehicles}.json"
+    meta = json.loads(path.read_text())["metadata"]
+    assert meta["verified"] is True
+    assert {k: v["status"] for k, v in meta["verifier"].items()} == {
+        "positivity": "verified", "decrease": "verified", "invariance": "verified"}
