@@ -15,7 +15,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from verifier.options import CONDITIONS
+from verifier.kinds import CHECKS
 
 JobStatus = Literal["queued", "running", "done", "failed", "cancelled"]
 STATUSES: tuple[JobStatus, ...] = typing.get_args(JobStatus)
@@ -57,7 +57,7 @@ class JobRecord:
                 raise ValueError(f"unknown status {row['status']!r}")
             column = "conditions"
             conditions = json.loads(row["conditions"])
-            if not isinstance(conditions, list) or not set(conditions) <= set(CONDITIONS):
+            if not isinstance(conditions, list) or not set(conditions) <= set(CHECKS):
                 raise ValueError(f"not a list of conditions: {conditions!r}")
             column = "mode"
             if row["mode"] not in ("prove", "worst"):

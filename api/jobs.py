@@ -110,13 +110,15 @@ class JobManager:
         log.info("job %s started", job_id)
 
     def _progress_writer(self, job_id: str) -> Callable[[Progress], None]:
-        last = 0.0
+        """Writes at most one report per ``PROGRESS_WRITE_INTERVAL_S``, but always the first of each
+        condition (so the job's progress moves through positivity, decrease and invariance)."""
+        last, condition = 0.0, None
 
         def write(progress: Progress) -> None:
-            nonlocal last
+            nonlocal last, condition
             now = time.monotonic()
-            if now - last >= PROGRESS_WRITE_INTERVAL_S:
-                last = now
+            if now - last >= PROGRESS_WRITE_INTERVAL_S or progress.condition != condition:
+                last, condition = now, progress.condition
                 try:
                     self.store.set_progress(job_id, dataclasses.asdict(progress))
                 except Exception as exc:  # noqa: BLE001 - progress is advisory; the solve goes on

@@ -24,6 +24,7 @@ from api.tasks import ErrorCode, TaskSpec, compress_certificate
 from verifier.certificate import Certificate, Layer, PlatoonSystem, SeparableLyapunov
 from verifier.certificate_io import CertificateError, errors_from_validation, parse_certificate
 from verifier.certificate_limits import MAX_METADATA_DEPTH
+from verifier.kinds import Check
 from verifier.options import CONDITIONS, Condition, Mode, Strategy
 from verifier.results import Progress, VerificationReport
 
@@ -245,6 +246,7 @@ def parse_verify_body(raw: bytes, settings: Settings) -> TaskSpec:
         neurons=count.total,
         ray_address=settings.ray_address,
         strategy=params.strategy,
+        sublevel=cert.claim is not None,
     )
 
 
@@ -271,7 +273,8 @@ class JobView(BaseModel):
     finished_at: float | None = None
     elapsed_s: float | None = None
     attempts: int = 0
-    conditions: list[Condition]
+    conditions: list[Check] = Field(description="what the report will hold: the requested conditions, and "
+                                    "invariance where the sublevel claim checks it with the decrease")
     mode: Mode
     time_limit_s: float
     progress: Progress | None = Field(

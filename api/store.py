@@ -33,7 +33,7 @@ from typing import Any, cast
 from api.job_record import FINISHED, DamagedRowError, JobRecord, JobStatus
 from api.store_file import StoreError, check_store_path
 from api.tasks import TaskSpec
-from verifier.options import Condition, Mode, Strategy
+from verifier.options import CONDITIONS, Condition, Mode, Strategy
 
 log = logging.getLogger(__name__)
 
@@ -166,7 +166,7 @@ class JobStore:
                 self._db.execute(
                     "INSERT INTO jobs (id, status, conditions, mode, time_limit_s, neurons, ray_address, "
                     "strategy, spec_bytes, created_at) VALUES (?, 'queued', ?, ?, ?, ?, ?, ?, ?, ?)",
-                    (job_id, json.dumps(list(spec.conditions)), spec.mode, spec.time_limit_s, spec.neurons,
+                    (job_id, json.dumps(list(spec.checks)), spec.mode, spec.time_limit_s, spec.neurons,
                      spec.ray_address, spec.strategy, len(spec.certificate), now),
                 )
                 self._db.execute("INSERT INTO specs (id, certificate) VALUES (?, ?)", (job_id, spec.certificate))
@@ -220,12 +220,13 @@ class JobStore:
             return None
         return TaskSpec(
             certificate=bytes(row["certificate"]),
-            conditions=cast("tuple[Condition, ...]", tuple(record.conditions)),
+            conditions=cast("tuple[Condition, ...]", tuple(c for c in record.conditions if c in CONDITIONS)),
             mode=cast("Mode", record.mode),
             time_limit_s=record.time_limit_s,
             neurons=record.neurons,
             ray_address=record.ray_address,
             strategy=cast("Strategy", record.strategy),
+            sublevel="invariance" in record.conditions,
         )
 
     def delete(self, job_id: str) -> None:

@@ -13,12 +13,17 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from verifier.kinds import Check
 from verifier.options import Condition, Mode, ProgressCallback, Strategy, VerifyOptions
 from verifier.results import ConditionResult, Progress, Status, VerificationReport
 
 COMPRESSION_LEVEL = 1
 """zlib level for stored certificates: level 1 is several times faster than the default for most of the
 size gain on weight matrices."""
+
+SOLVE_THREADS = 2
+"""Threads per solve: two, so that a solve runs the verifier's race of the whole box against the faces as the
+CLI does on the 2-core machine (and reports the same text: issue 32 item 7); one HiGHS thread each."""
 
 
 def compress_certificate(certificate_json: bytes) -> bytes:
@@ -31,7 +36,8 @@ class TaskSpec:
     """One verification to run.  ``certificate`` is the validated certificate as zlib-compressed JSON
     (``compress_certificate``); ``neurons`` is its hidden-neuron count as the server's cap counts it (V
     plus the controller once per copy in the loop: ``api.schemas.neuron_count``), kept so limits can be
-    checked again without parsing; ``strategy`` is the request's (``VerifyOptions.search.strategy``)."""
+    checked again without parsing; ``strategy`` is the request's (``VerifyOptions.search.strategy``);
+    ``sublevel``: the certificate has the sublevel claim."""
 
     certificate: bytes
     conditions: tuple[Condition, ...]
@@ -40,19 +46,28 @@ class TaskSpec:
     neurons: int
     ray_address: str | None = None
     strategy: Strategy = "auto"
+    sublevel: bool = False
+
+    @property
+    def checks(self) -> tuple[Check, ...]:
+        """What the report will hold: the conditions, and the invariance the sublevel claim (``sublevel``)
+        checks with the decrease (``verifier.sublevel``)."""
+        extra: tuple[Check, ...] = ("invariance",) if self.sublevel and "decrease" in self.conditions else ()
+        return (*self.conditions, *extra)
 
     def document(self) -> dict[str, Any]:
         """The certificate as JSON data (decompressed and decoded; validate it with ``parse_certificate``)."""
         return json.loads(zlib.decompress(self.certificate))
 
     def options(self, progress: ProgressCallback | None = None) -> VerifyOptions:
-        """The verifier options: single-threaded, in-process (the pool provides the parallelism), or the
-        sub-problems on the server's Ray cluster when one is configured."""
+        """The verifier options: in-process, ``SOLVE_THREADS`` threads of one HiGHS thread each (the pool
+        provides the parallelism across solves), or the sub-problems on the server's Ray cluster when one
+        is configured."""
         return VerifyOptions.of(
             conditions=self.conditions,
             mode=self.mode,
             time_limit_s=self.time_limit_s,
-            workers=1,
+            workers=SOLVE_THREADS,
             threads=1,
             progress=progress,
             ray_address=self.ray_address,
@@ -102,7 +117,7 @@ def deadline_report(spec: TaskSpec, progress: Mapping[str, Progress], budget_s: 
     here)."""
     tolerance = spec.options().claim.tolerance
     results: dict[str, ConditionResult] = {}
-    for condition in spec.conditions:
+    for condition in spec.checks:
         seen = progress.get(condition)
         proven = "nothing is proven" if seen is None or seen.best_bound is None else (
             f"the violation is proven <= {seen.best_bound:.6g} (V's units)")

@@ -49,17 +49,19 @@ def _finite(value: float | None) -> float | None:
 
 
 class _ProgressSender:
-    """A thread-safe, throttled ``ProgressCallback`` that forwards ``Progress`` to the parent."""
+    """A thread-safe, throttled ``ProgressCallback`` that forwards ``Progress`` to the parent: at most one
+    report per ``PROGRESS_INTERVAL_S``, but always the first of each condition (the job moves through them)."""
 
     def __init__(self, conn: Connection, lock: threading.Lock, task_id: str):
         self._conn, self._lock, self._task_id = conn, lock, task_id
         self._last = 0.0
+        self._condition: str | None = None
 
     def __call__(self, progress: Progress) -> None:
         now = time.monotonic()
-        if now - self._last < PROGRESS_INTERVAL_S:
+        if now - self._last < PROGRESS_INTERVAL_S and progress.condition == self._condition:
             return
-        self._last = now
+        self._last, self._condition = now, progress.condition
         clean = dataclasses.replace(
             progress,
             elapsed_s=float(progress.elapsed_s),

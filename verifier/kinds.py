@@ -10,6 +10,10 @@ from typing import Literal
 
 Condition = Literal["positivity", "decrease"]
 CONDITIONS: tuple[Condition, ...] = ("positivity", "decrease")
+Check = Literal["positivity", "decrease", "invariance"]
+"""What a report and its progress name: the conditions, and the sublevel claim's own invariance (``verifier.sublevel``),
+checked whenever the decrease is."""
+CHECKS: tuple[Check, ...] = ("positivity", "decrease", "invariance")
 Mode = Literal["prove", "worst"]
 BoundsMethod = Literal["ibp", "symbolic", "lp"]
 SplitKind = Literal["auto", "faces", "none"]

@@ -32,6 +32,7 @@ from verifier.block_box import block_box_claim, positivity_result
 from verifier.claims import MIN_TOLERANCE, decrease_claim, positivity_claim
 from verifier.driver import Driver, ProgressReporter, conclusive, race, run_threads
 from verifier.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL
+from verifier.kinds import Check
 from verifier.level_set import level_set_claim, level_set_result
 from verifier.monolithic_plan import claim_tolerance, needs_level_set, rate_cap
 from verifier.options import CONDITIONS, Condition, ProgressCallback, VerifyOptions
@@ -55,8 +56,11 @@ def prove_monolithic(problem: Problem, options: VerifyOptions) -> tuple[dict[str
     results: dict[str, ConditionResult] = {}
     eps1_proven = None
     for c in sorted(conditions, key=CONDITIONS.index):  # positivity first: decrease's claim uses it
+        _started(options, c)
         if c == "decrease" and problem.level is not None:  # the sublevel claim: decrease and invariance on S
-            results.update(sublevel_conditions(problem, units, options, eps1_proven))
+            sub = sublevel_conditions(problem, units, options, eps1_proven)
+            _finished(options, sub)
+            results.update(sub)
             break
         results[c] = verify_condition(problem, c, options, units, eps1_proven)
         proven = results[c].proven
@@ -77,6 +81,24 @@ def prove_monolithic(problem: Problem, options: VerifyOptions) -> tuple[dict[str
                     results["decrease"] = dec.model_copy(update={"proven": sharper})
     wanted = [c for c in conditions] + [c for c in results if c not in conditions]  # the sublevel's invariance
     return {c: results[c] for c in wanted}, roa
+
+
+def _started(options: VerifyOptions, condition: Check) -> None:
+    """Tell the progress listener that ``condition`` starts (a job's progress moves on even where the
+    condition's solves report nothing, e.g. one that finishes before HiGHS's first progress callback)."""
+    if options.execution.progress is not None:
+        options.execution.progress(Progress(condition, 0.0, None, None, 0))
+
+
+def _finished(options: VerifyOptions, results: dict[str, ConditionResult]) -> None:
+    """The final figures of conditions whose solves report no progress of their own (the sublevel claim's
+    decrease and invariance, ``verifier.sublevel``), in order: the listener hears each of them."""
+    progress = options.execution.progress
+    if progress is None:
+        return
+    for name, r in results.items():
+        violation = r.max_violation if r.status is Status.VIOLATED else None
+        progress(Progress(name, r.solve_time_s, r.upper_bound, violation, r.nodes))  # type: ignore[arg-type]
 
 
 def _attack(problem: Problem, condition: Condition, options: VerifyOptions, started: float) -> AttackResult | None:
