@@ -60,3 +60,16 @@ def test_no_hand_pinned_versions_outside_the_lock():
         text = path.read_text()
         assert not re.search(r"[A-Za-z]==\d", text), f"{path.name} pins a version by hand; use requirements.lock"
         assert "constraints.txt" not in text
+
+
+def test_ci_runs_the_fast_suite_and_then_the_slow_tests():
+    """Issue 32 item 8: the README's command is the fast suite (pyproject deselects ``slow``), and ``.ci/run``
+    runs exactly it and the slow tests, so nothing is lost; the slow run fails CI on any failure but
+    pytest's 5 (no test selected)."""
+    addopts = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"]["ini_options"]["addopts"]
+    assert '-m "not slow"' in addopts
+    script = (ROOT / ".ci" / "run").read_text()
+    runs = [line.strip() for line in script.splitlines() if line.strip().startswith("python -m pytest")]
+    _, tests = _quickstart()
+    assert runs == [tests, f"{tests} -m slow || status=$?"]
+    assert 'if [ "$status" -ne 0 ] && [ "$status" -ne 5 ]; then' in script
