@@ -42,6 +42,8 @@ def test_ray_reports_progress(local_cluster):
     case = platoon_case(2, True)
     res = verify_certificate(case.certificate, VerifyOptions.of(
         conditions=("decrease",), mode="worst", ray_address="local", progress=seen.append)).conditions["decrease"]
+    assert seen[0].best_bound is None and seen[0].elapsed_s == 0.0  # the condition's start (no bound yet)
+    seen = seen[1:]
     assert res.status is Status.VERIFIED and len(seen) >= res.subproblems
     bounds = [p.best_bound for p in seen]
     assert all(b is not None for b in bounds) and all(b2 <= b1 for b1, b2 in zip(bounds, bounds[1:], strict=False))
