@@ -27,6 +27,7 @@ def token_url() -> Iterator[str]:
     ("method", "path"), [("POST", "/verify"), ("POST", "/jobs"), ("GET", "/jobs/" + "0" * 32),
                          ("DELETE", "/jobs/" + "0" * 32)],
 )
+@pytest.mark.slow
 def test_requests_without_the_token_get_401(token_url, make_cert, headers, method, path):
     response = httpx.request(method, token_url + path, json=make_cert(), headers=headers, timeout=30)
     assert response.status_code == 401, response.text

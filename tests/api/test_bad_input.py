@@ -109,6 +109,7 @@ def _assert_error(response: httpx.Response, status: int, field: str | None = Non
     return body
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("endpoint", ENDPOINTS)
 @pytest.mark.parametrize(("case", "edit", "status", "field"), SCHEMA_CASES, ids=[c[0] for c in SCHEMA_CASES])
 def test_schema_violations_name_the_field(http, make_cert, endpoint, case, edit, status, field):
@@ -201,6 +202,7 @@ def test_server_is_healthy_after_bad_input(http):
     assert health["ready"] == health["workers"] and health["busy"] == 0 and health["queued"] == 0
 
 
+@pytest.mark.slow
 def test_the_cli_has_the_same_magnitude_limit(make_cert, tmp_path):
     """Issue 11 item 4: the limit lives in the certificate model, so ``python -m verifier`` has it too."""
     cert = make_cert()

@@ -9,9 +9,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
+@pytest.mark.slow
 def test_bench_api_load_runs(tmp_path):
     args = ["--requests", "8", "--concurrency", "4", "--workers", "1", "--control-requests", "0",
             "--max-seconds", "60", "--output", str(tmp_path / "api.md"), "--json", str(tmp_path / "api.json")]
@@ -26,6 +29,7 @@ def test_bench_api_load_runs(tmp_path):
     assert "| service: POST /verify" in (tmp_path / "api.md").read_text()
 
 
+@pytest.mark.slow
 def test_bench_api_caps_runs(tmp_path):
     """The caps benchmark (issue 20) runs end to end on one refused class."""
     env = {**os.environ, "PYTHONPATH": str(REPO_ROOT)}

@@ -42,6 +42,7 @@ def two_workers(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProc
     server.stop()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("with_forkserver", [False, True])
 def test_dead_idle_workers_are_replaced_and_no_request_fails(two_workers, make_cert, poll, idle, with_forkserver):
     """Item 1: kill -9 the idle workers (and the forkserver): /health stops listing them, says degraded
@@ -60,6 +61,7 @@ def test_dead_idle_workers_are_replaced_and_no_request_fails(two_workers, make_c
         assert poll(lambda: http.get(f"/jobs/{job}").json()["status"] == "done")
 
 
+@pytest.mark.slow
 def test_health_reports_only_live_workers(single_url, poll):
     with httpx.Client(base_url=single_url, timeout=30) as http:
         (pid,) = http.get("/health").json()["worker_pids"]
@@ -99,6 +101,7 @@ def test_a_queued_job_holds_one_compressed_copy():
     assert spec.neurons == 200
 
 
+@pytest.mark.slow
 def test_submit_and_cancel_does_not_grow_the_store(tmp_path, make_cert):
     """Item 3: cancelled jobs keep no specification; status reads stay fast."""
     db = tmp_path / "jobs.sqlite3"
@@ -123,6 +126,7 @@ def test_submit_and_cancel_does_not_grow_the_store(tmp_path, make_cert):
         server.stop()
 
 
+@pytest.mark.slow
 def test_recovered_jobs_obey_the_new_limits(tmp_path, make_cert, poll):
     """Item 7: a job queued under generous limits fails clearly after a restart with tighter ones.  The
     jobs are left queued in the store as a server with ``max_time_limit_s`` 120 leaves them (parsed by
@@ -171,6 +175,7 @@ def test_slow_request_head_is_cut_off(single_url):
         assert http.get("/health").status_code == 200
 
 
+@pytest.mark.slow
 def test_unparsable_requests_get_the_json_error_shape(stub_url):
     """A header h11 rejects (schemathesis sent ``content-length: /health``) is a JSON 400, as documented."""
     port = int(stub_url.rsplit(":", 1)[1])

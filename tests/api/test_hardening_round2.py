@@ -103,6 +103,7 @@ def test_neuron_count_reads_shapes():
       "lyapunov.supply.layers")],
     ids=["N1000-W8x4", "N1000-W8x6", "N1000-W64x2", "n100-h3000"],
 )
+@pytest.mark.slow
 def test_networks_over_the_cap_are_refused_from_their_shapes(stub_server, doc, field):
     """Issue 20 items 1 and 4: a 422 naming the field, the server's memory unmoved (within 200 MB), and
     /health answering at once afterwards; before: +1.6 GB, a 500 for W 64x2, h not counted at all."""
@@ -142,6 +143,7 @@ def test_report_json_data_has_no_infinity():
     json.dumps(data, allow_nan=False)
 
 
+@pytest.mark.slow
 def test_cli_json_never_prints_infinity(tmp_path):
     """Issue 20 item 2: the 100-vehicle certificate with c_1 = 5e-324 (q_1 = c_2 / c_1 overflows)."""
     path = tmp_path / "n100_inf.json"
@@ -155,6 +157,7 @@ def test_cli_json_never_prints_infinity(tmp_path):
     json.loads(out, parse_constant=lambda c: pytest.fail(f"{c} in the CLI's JSON"))
 
 
+@pytest.mark.slow
 def test_overflowing_decay_answers_a_report_and_the_job_finishes(real_url, poll):
     """Issue 20 item 2: /verify answers 200 (was 500) and the job reaches done (was running for ever)."""
     doc = n100_with(weights=[5e-324] + [1.0] * 99)
@@ -190,6 +193,7 @@ def test_an_answer_that_cannot_be_stored_still_finishes_the_job(tmp_path):
 # -- 3: the deadline answers a report ----------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_solve_past_its_deadline_answers_an_unknown_report(stub_server, make_cert, poll):
     """Issue 20 item 3 (API side): was a 504 / a failed job; now status unknown, ran_out time_limit, and
     the upper bound the verifier's progress had proven."""
@@ -233,6 +237,7 @@ def _one_line(done: subprocess.CompletedProcess[str], *needles: str) -> str:
     return lines[0]
 
 
+@pytest.mark.slow
 def test_a_second_server_on_the_same_store_exits_2(tmp_path, make_cert, poll):
     db = tmp_path / "jobs.sqlite3"
     first = ServerProcess(tmp_path / "a", STUB | {"db_path": db})
@@ -359,6 +364,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
+@pytest.mark.slow
 def test_parser_processes_take_large_bodies_and_die_with_the_server(tmp_path, make_cert, poll):
     """A body over 64 kB is validated in a parser process (the answer is the same 422 naming the field);
     after the server is killed with SIGKILL its parser processes exit too."""

@@ -43,6 +43,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
+@pytest.mark.slow
 def test_job_runs_with_progress_and_returns_the_report(http, make_cert, poll):
     job_id = _submit(http, make_cert(stub={"sleep_s": 0.6}) | {"conditions": ["decrease"], "time_limit_s": 5})
     running = _until_status(http, job_id, ("running",), poll)
@@ -138,6 +139,7 @@ def test_failures_are_reported_and_workers_recover(http, make_cert, poll, stub, 
     assert http.post("/verify", json=make_cert()).json()["verified"] is True
 
 
+@pytest.mark.slow
 def test_over_capacity_is_refused_with_503_and_health_stays_fast(single_url, make_cert, poll):
     """One worker, no queue (``SINGLE_SETTINGS``): while it solves, solves are refused."""
     with httpx.Client(base_url=single_url, timeout=30.0) as http:

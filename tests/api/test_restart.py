@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import httpx
+import pytest
 
 from api.testing import ServerProcess
 
@@ -28,6 +29,7 @@ def _kill_and_wait(server: ServerProcess, http: httpx.Client, poll) -> None:
     poll(lambda: not any(_alive(pid) for pid in workers), timeout_s=10)
 
 
+@pytest.mark.slow
 def test_sigkill_and_restart_mid_job(tmp_path, make_cert, poll):
     """Three servers in turn on one store, each killed with SIGKILL (``max_attempts`` 2): the second
     re-queues the interrupted job (its second attempt), the third fails it as interrupted (its attempts

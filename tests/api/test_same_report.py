@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import httpx
+import pytest
 
 from api.store import JobStore
 from api.tasks import TaskSpec, compress_certificate
@@ -31,6 +32,7 @@ def same_words(message: str) -> str:
     return NUMBER.sub("#", WINNER.sub("WINNER", message))
 
 
+@pytest.mark.slow
 def test_job_progress_moves_through_every_condition_and_lists_invariance(real_url):
     with httpx.Client(base_url=real_url, timeout=30) as http:
         response = http.post("/jobs", json=body("start_n2.json", time_limit_s=30))
@@ -60,6 +62,7 @@ def test_a_recovered_sublevel_job_keeps_its_invariance(tmp_path):
     assert store.spec(record) == spec and spec.options().claim.conditions == ("positivity", "decrease")
 
 
+@pytest.mark.slow
 def test_http_report_says_what_the_cli_says(real_url):
     """One report, one text: the positivity message over HTTP names the race as the CLI's does."""
     cli = subprocess.run([sys.executable, "-m", "verifier", "verify", "--json", "checkpoints/start_n1.json"],

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from verifier.certificate_io import certificate_to_json
 from verifier.known_cases import separable_case
 
 
+@pytest.mark.slow
 def test_separable_certificate_is_proven_compositionally(real_url, client):
     cert = json.loads(certificate_to_json(separable_case(3, "holds").certificate))
     response = client.post(f"{real_url}/verify", json=cert | {"time_limit_s": 20})

@@ -54,6 +54,7 @@ def _cli_report(cert: dict[str, Any], tmp_path: Path) -> dict[str, Any]:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("a", "eps2", "verified"), [(0.5, 0.01, True), (2.0, 0.01, False), (0.5, 0.9, False)])
 def test_verify_matches_the_cli(real_url, client, make_cert, tmp_path, a, eps2, verified):
     cert = make_cert(a=a, eps2=eps2)
@@ -123,6 +124,7 @@ def test_cancelling_a_real_solve_stops_it(real_url, client, poll):
     assert job["status"] == "cancelled" and job["result"] is None
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="needs the ray extra")
 def test_job_progress_under_ray(tmp_path, poll):
     """Issue 14 item 3: with ``ray_address`` set, a job's progress is reported (it stayed null), and it is
@@ -147,6 +149,7 @@ def test_job_progress_under_ray(tmp_path, poll):
         server.stop()
 
 
+@pytest.mark.slow
 def test_an_unreachable_ray_cluster_is_unavailable_not_a_verdict(tmp_path, make_cert, poll):
     """Issue 14 items 1 and 3 on the service side: a Ray cluster that cannot be reached is a 503 on
     /verify and a job failed as ``unavailable``, with the verifier's one-line reason; never a report."""

@@ -60,6 +60,7 @@ def test_covered_run_does_not_warn(tmp_path: Path, caplog: pytest.LogCaptureFixt
     assert set(result.coverage) == {"neural"} and caplog.text == ""
 
 
+@pytest.mark.slow
 def test_results_table_and_warning(tmp_path: Path) -> None:
     """evaluate records each source and the certificate's coverage, shows it and warns on stderr."""
     cert = write_linear_certificate(tmp_path / "n2.json", vehicles=2, box=[0.2, 0.6, 0.3, 0.4],

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from platoon.controllers.dmpc import DMPC
 from platoon.controllers.linear import LinearFeedback
@@ -11,6 +12,7 @@ from platoon.scenarios import get_scenario
 from platoon.simulator import simulate
 
 
+@pytest.mark.slow
 def test_linear_collides_far_down_the_platoon_dmpc_does_not() -> None:
     scen = get_scenario("paper-100")
     linear = evaluate_rollout(simulate(scen, LinearFeedback(), trials=2, seed=0))

@@ -16,6 +16,7 @@ from verifier.table import split_row
 SMALL = ["--vehicles", "4", "--duration", "3", "--horizon", "10", "--no-progress"]
 
 
+@pytest.mark.slow
 def test_evaluate_writes_results_and_figures(tmp_path: Path, linear_certificate: Path,
                                              capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "out"
@@ -55,6 +56,7 @@ def test_evaluate_writes_results_and_figures(tmp_path: Path, linear_certificate:
     assert len(ends) == 1  # right-aligned columns: the rows end together
 
 
+@pytest.mark.slow
 def test_simulate_writes_one_trial(tmp_path: Path) -> None:
     args = ["simulate", "--controller", "linear", "--scenario", "hardware-5", "--out", str(tmp_path)]
     rc = main([*args, *SMALL])
@@ -99,6 +101,7 @@ def test_module_entry_point_help() -> None:
     assert "--controllers" in proc.stdout and "paper-100" in proc.stdout
 
 
+@pytest.mark.slow
 def test_import_is_light() -> None:
     """Importing the package, the simulator and the CLI pulls in neither matplotlib nor torch nor cvxpy."""
     code = ("import sys, platoon, platoon.cli, platoon.simulator, platoon.evaluate; "

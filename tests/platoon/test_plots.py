@@ -38,6 +38,7 @@ def test_one_spacing_axis_holds_every_drawn_sample_and_the_collision_line() -> N
     assert hi < e_all.max() - scen.headway, "samples after a collision are not drawn, so the axis ignores them"
 
 
+@pytest.mark.slow
 def test_write_outputs_gives_every_controller_the_same_axis(tmp_path: Path,
                                                             monkeypatch: pytest.MonkeyPatch) -> None:
     scen = get_scenario("hardware-5").with_overrides(vehicles=3, duration=10.0)
@@ -55,6 +56,7 @@ def test_write_outputs_gives_every_controller_the_same_axis(tmp_path: Path,
     assert all(p.stat().st_size > 1000 for p in paths)
 
 
+@pytest.mark.slow
 def test_one_step_run_plots_without_numpy_warnings(tmp_path: Path) -> None:
     """One step: no jerk (NaN) and no CI; the figures are still written, with no RuntimeWarning."""
     scen = get_scenario("hardware-5").with_overrides(vehicles=2, duration=0.1)

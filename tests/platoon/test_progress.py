@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from platoon.progress import StepProgress
 
 
@@ -48,6 +50,7 @@ def test_bar_on_a_terminal_and_silence_when_disabled() -> None:
     assert off.getvalue() == ""
 
 
+@pytest.mark.slow
 def test_evaluate_logs_plain_progress_lines_to_a_file(tmp_path: Path) -> None:
     """stderr redirected to a file: whole lines that reach 100%, no bar fragments."""
     err = tmp_path / "stderr.log"

@@ -106,6 +106,7 @@ def test_a_bad_toml_config_is_exit_2_naming_the_key(tmp_path, capsys, text, mess
     assert message in err and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_resume_restores_the_verifier_options_and_refuses_other_changes(tmp_path, capsys, caplog):
     out = tmp_path / "run"
     argv = ["--out", str(out), "--vehicles", "1", "--box", "0.5", "--episodes", "1", "--inner-steps", "2"]

@@ -177,6 +177,7 @@ def test_bad_long_guide_option_is_exit_2(tmp_path, capsys):
     assert "guide: vehicles must be at least 2" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_learner_adds_the_term_only_when_weighted_and_never_in_repair():
     from tests.trainer.conftest import tiny_config
     from trainer.learner import Learner, extra_terms

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import warnings
 
+import pytest
+
 from trainer.history import EpisodeRecord, append_row, figure_series, plot, read_rows, unavailable_episodes
 
 
@@ -53,6 +55,7 @@ def test_series_keep_the_verifier_apart_from_samples_and_draw_every_verified_con
     assert unavailable_episodes(rows) == [4]
 
 
+@pytest.mark.slow
 def test_plot_draws_without_warnings(tmp_path):
     path = _history(tmp_path)
     with warnings.catch_warnings():

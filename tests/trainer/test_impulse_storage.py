@@ -86,6 +86,7 @@ def test_gains_without_real_modes_or_too_slow_are_refused():
         impulse_storage((0.04, 2.4), DT, 0.005)  # slow mode 0.9983 > 1 - eps2
 
 
+@pytest.mark.slow
 def test_the_verifier_proves_the_construction_at_n3():
     res = build(3, (1.2, 8.0), 5.0, ([-0.5] * 4, [0.5] * 4), 0.005, steps=0)
     assert res.report.verified and res.report.strategy == "compositional"
@@ -94,6 +95,7 @@ def test_the_verifier_proves_the_construction_at_n3():
     np.testing.assert_allclose(c[1:] / c[:-1], res.decay)
 
 
+@pytest.mark.slow
 def test_trainer_flag_starts_the_separable_trainer_from_the_construction(tmp_path):
     argv = ["--out", str(tmp_path / "run"), "--lyapunov-form", "separable", "--storage", "impulse",
             "--vehicles", "4", "--box", "0.5", "--init-gains", "1.2", "8", "--u-max", "5", "--eps2", "0.005",

@@ -31,6 +31,7 @@ class _PushGains:
         return (networks.pi(x)[0] - 2.0) ** 2
 
 
+@pytest.mark.slow
 def test_an_extra_term_enters_the_inner_loop_and_optionally_train_on_D():
     cfg = tiny_config()
     torch.manual_seed(0)

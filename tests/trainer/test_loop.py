@@ -29,6 +29,7 @@ def _verify(path):
     return verify_certificate(load_certificate(path), VerifyOptions.of(time_limit_s=30.0))
 
 
+@pytest.mark.slow
 def test_short_run_in_process_is_certified(tmp_path):
     result = Trainer(tiny_config(), InProcessOracle(time_limit_s=20.0), tmp_path).run()
     assert result.certified and result.certified_scale == 1.0
@@ -42,6 +43,7 @@ def test_short_run_in_process_is_certified(tmp_path):
     assert (tmp_path / "state.pt").exists()
 
 
+@pytest.mark.slow
 def test_dead_verifier_pauses_the_run_keeps_progress_and_claims_nothing(tmp_path):
     dead = HttpOracle(
         f"http://127.0.0.1:{closed_port()}", retry=RetryPolicy(retries=1, base_s=0.0), sleep=lambda s: None
@@ -120,6 +122,7 @@ def test_rollback_to_the_latest_verified_networks(tmp_path):
     assert not record.verified
 
 
+@pytest.mark.slow
 def test_jump_to_target_certifies_the_target_box_early(tmp_path):
     cfg = tiny_config(initial_scale=0.25, growth=1.1, episodes=6, jump_to_target=True)
     result = Trainer(cfg, InProcessOracle(time_limit_s=20.0), tmp_path).run()

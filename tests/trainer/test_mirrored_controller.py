@@ -20,6 +20,7 @@ def test_linear_start_is_the_same_function():
     assert torch.allclose(mirrored(x), free(x), atol=1e-12)
 
 
+@pytest.mark.slow
 def test_pairs_stay_exact_negatives_after_training_steps():
     net = MirroredControllerNet(8, 0.1, 3.0)
     net.set_weights(controller_layers((1.0, 2.0), 8, 0.1))

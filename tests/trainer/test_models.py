@@ -67,6 +67,7 @@ def test_exported_controller_is_zero_at_the_origin_exactly():
     assert cert.controller.output_bounds.upper == [3.0]
 
 
+@pytest.mark.slow
 def test_certificate_round_trips_through_json_and_back_into_models():
     V, pi = _nets(2, bias=False)
     cert = to_certificate(V, pi, 2, 0.1, -np.ones(4), np.ones(4), 0.01, 0.02, metadata={"seed": 1})
@@ -80,6 +81,7 @@ def test_certificate_round_trips_through_json_and_back_into_models():
         torch.testing.assert_close(pi2(x[:, :2]), pi(x[:, :2]))
 
 
+@pytest.mark.slow
 def test_l1_lyapunov_keeps_its_structure_through_training_and_export():
     lin = l1_lyapunov(2, 0.1)
     V = L1LyapunovNet(4, 8, 0.1)

@@ -62,6 +62,7 @@ def _certified_dir(tmp_path):
     return out, (out / "checkpoint.json").read_text()
 
 
+@pytest.mark.slow
 def test_a_non_empty_run_directory_is_refused(tmp_path, capsys):
     out, before = _certified_dir(tmp_path)
     with pytest.raises(RunDirectoryError, match="--resume .* --overwrite"):
@@ -79,6 +80,7 @@ def test_a_non_empty_run_directory_is_refused(tmp_path, capsys):
     assert "is a file, not a run directory" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_overwrite_never_replaces_a_verified_checkpoint_with_an_unverified_one(tmp_path):
     out, before = _certified_dir(tmp_path)
     result = Trainer(tiny_config(episodes=1), None, out, overwrite=True).run()  # --no-verify: claims nothing
@@ -112,6 +114,7 @@ def test_an_outage_is_waited_for_with_back_off_and_not_counted(tmp_path):
     assert trainer.counters.unavailable == 0 and trainer.counters.failures == 2
 
 
+@pytest.mark.slow
 def test_a_long_outage_pauses_the_run_without_a_failure_or_a_rollback(tmp_path):
     sleeps: list[float] = []
     service = _FakeService(["ok", "down"])

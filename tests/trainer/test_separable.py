@@ -29,6 +29,7 @@ def test_weights_follow_the_group_decays():
     np.testing.assert_allclose(c, [1.0, 0.5, 0.125, 0.0125])
 
 
+@pytest.mark.slow
 def test_modal_start_reproduces_the_measured_decay_on_the_small_box():
     """The lead's modal l1 W and h give q = 0.866 on [-0.3, 0.3]^2 (MILP-proven); bisection agrees."""
     doc, groups = build(5, (1.2, 8.0), 5.0, (1.0, 2.0), (0.01, 1.8), ([-0.3] * 4, [0.3] * 4), 0.005)
@@ -49,6 +50,7 @@ def _config(**sep) -> TrainConfig:
                        losses=LossConfig(guide_weight=0.01), separable=SeparableConfig(**sep))
 
 
+@pytest.mark.slow
 def test_trainer_networks_match_the_exported_certificate(tmp_path):
     rng = np.random.default_rng(7)
     t = SeparableForm(_config(decay=0.5), None, tmp_path, RunInfo(), start=True)
@@ -67,6 +69,7 @@ def test_trainer_networks_match_the_exported_certificate(tmp_path):
     np.testing.assert_allclose(pv, pair_values(sp, Y, Z, 0.5), rtol=1e-10, atol=1e-13)
 
 
+@pytest.mark.slow
 def test_separable_run_writes_a_verified_certificate(tmp_path):
     out = tmp_path / "run"
     code = main(["--lyapunov-form", "separable", "--vehicles", "6", "--box", "0.3", "--init-gains", "1.2", "8",

@@ -82,6 +82,7 @@ def _networks(path) -> dict:
 
 
 # -- --no-verify ------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_no_verify_writes_an_unverified_document_that_says_what_was_checked(tmp_path, monkeypatch, capsys):
     _no_milp(monkeypatch)
     out = tmp_path / "run"
@@ -110,6 +111,7 @@ def test_quiet_prints_no_progress_lines(tmp_path, capsys):
     assert not [line for line in capsys.readouterr().err.splitlines() if line.startswith("ep ")]
 
 
+@pytest.mark.slow
 def test_sampled_parts_agree_with_numpy_and_never_contradict_a_milp_proof():
     rng = np.random.default_rng(3)
     doc, _ = build(4, (1.2, 8.0), 5.0, (1.0, 2.0), (0.01, 1.8), ([-0.3] * 4, [0.3] * 4), 0.005)
@@ -137,6 +139,7 @@ def test_sampled_parts_agree_with_numpy_and_never_contradict_a_milp_proof():
 
 
 # -- --resume ---------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_an_interrupted_run_resumed_gives_the_uninterrupted_weights(tmp_path, monkeypatch):
     _no_milp(monkeypatch)
     whole, cut = tmp_path / "whole", tmp_path / "cut"
@@ -165,6 +168,7 @@ def test_an_interrupted_run_resumed_gives_the_uninterrupted_weights(tmp_path, mo
     assert len((cut / "history.csv").read_text().splitlines()) == 4
 
 
+@pytest.mark.slow
 def test_resume_with_the_pair_milps_as_oracle_matches_the_uninterrupted_run(tmp_path, capsys):
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     assert main([*TINY, "--decay", "0.95", "--episodes", "2", "--time-limit", "30", "--out", str(whole)]) == 3
@@ -179,6 +183,7 @@ def test_resume_with_the_pair_milps_as_oracle_matches_the_uninterrupted_run(tmp_
     assert [r.split(",")[0] for r in rows[1:]] == ["1", "2"]
 
 
+@pytest.mark.slow
 def test_a_finished_run_resumed_stops_at_once(tmp_path, capsys):
     out = tmp_path / "run"
     Trainer(_config(episodes=1), None, out).run()
@@ -251,6 +256,7 @@ def test_a_monolithic_state_is_not_resumed_as_separable(tmp_path, capsys):
     _refused(capsys, ["--resume", "--out", str(out)], "the file is damaged")
 
 
+@pytest.mark.slow
 def test_overwrite_never_replaces_a_verified_checkpoint_with_an_unverified_one(tmp_path, capsys):
     out = tmp_path / "run"
     Trainer(_config(episodes=1), None, out).run()
@@ -279,6 +285,7 @@ class _Down:
         return VerifierAnswer(None, 0.0, 1, "unreachable (ConnectError: refused)")
 
 
+@pytest.mark.slow
 def test_an_outage_pauses_the_run_and_resume_continues_it(tmp_path, capsys, monkeypatch):
     out = tmp_path / "run"
     sleeps: list[float] = []

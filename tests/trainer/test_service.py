@@ -53,6 +53,7 @@ def test_short_run_against_the_service_is_certified(server_url, tmp_path):
     assert verifier_main(["verify", str(out / "checkpoint.json")]) == 0
 
 
+@pytest.mark.slow
 def test_cli_no_verify_and_resume(tmp_path):
     out = tmp_path / "run"
     assert main(["--no-verify", "--out", str(out), *TINY[:-2], "--episodes", "2"]) == 0

@@ -39,6 +39,7 @@ def test_the_certificate_carries_the_sublevel_claim():
     assert np.allclose(problem.V(X), max_abs(C, X))
 
 
+@pytest.mark.slow
 def test_a_short_fit_lowers_the_start_loss():
     config = StartSetConfig(vehicles=1, steps=30, samples=512)
     C0 = contractive_forms(config, 0.992, directions=5000) / 0.4  # V = 1.64 at the corners of 0.5 * box

@@ -60,6 +60,7 @@ def test_a_dead_verifier_url_is_refused_at_once_naming_the_flag(tmp_path, capsys
     assert "Traceback" not in err and not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_a_resumed_runs_saved_url_is_checked_and_the_message_says_to_pass_it_again(tmp_path, capsys):
     import torch
 
@@ -84,6 +85,7 @@ def service_url():
         yield url
 
 
+@pytest.mark.slow
 def test_the_health_check_against_a_real_service(service_url, tmp_path, capsys, no_training):
     """The service's own URL passes; a wrong path on the same server (``.../api``) fails at once."""
     assert HttpOracle(service_url).health_error() is None
@@ -100,6 +102,7 @@ def test_httpx_request_lines_stay_out_of_the_progress():
     assert not logging.getLogger("httpcore").isEnabledFor(logging.INFO)
 
 
+@pytest.mark.slow
 def test_ctrl_c_draws_the_figure_keeps_the_state_and_exits_130(tmp_path):
     """Issue 21 item 4: a 30 to 70 line KeyboardInterrupt traceback and no verification.png."""
     out = tmp_path / "run"
@@ -136,6 +139,7 @@ def test_ctrl_c_draws_the_figure_keeps_the_state_and_exits_130(tmp_path):
     assert main(["--resume", "--out", str(out), "--episodes", "1", "--quiet"]) == 0  # state usable
 
 
+@pytest.mark.slow
 def test_help_imports_neither_torch_nor_matplotlib():
     """Issue 21 item 9: ``--help`` took 5.8 s (torch and matplotlib at import)."""
     for module in ("trainer", "verifier", "platoon"):

@@ -65,6 +65,7 @@ def test_attack_reaches_the_closed_form_worst_of_a_scalar_system():
     assert r.violation == pytest.approx(worst, rel=1e-9)
 
 
+@pytest.mark.slow
 @pytest.mark.xdist_group("worst-mode-reference")  # one worker solves each reference case once
 @pytest.mark.parametrize("name", sorted(KNOWN_WORST))
 def test_reference_cases_worst_mode_within_one_percent(name, worst_mode_reference):
@@ -89,6 +90,7 @@ def test_prove_mode_stops_at_the_attacks_counterexample():
         assert r.max_violation == float(Problem.from_certificate(case.certificate).violation(name, x)[0]) > 0
 
 
+@pytest.mark.slow
 def test_attack_never_turns_a_holding_case_violated():
     for vehicles in (1, 2):
         case = platoon_case(vehicles, holds=True)

@@ -32,6 +32,7 @@ def files(tmp_path_factory) -> dict[str, Path]:
     return out
 
 
+@pytest.mark.slow
 def test_verify_json_verified(files):
     r = run("verify", str(files["ok"]), "--json")
     assert r.returncode == 0, r.stderr
@@ -46,6 +47,7 @@ def test_verify_json_verified(files):
     assert report["region_of_attraction"]["rho"] > 0
 
 
+@pytest.mark.slow
 def test_verify_json_violated_worst(files):
     r = run("verify", str(files["bad"]), "--json", "--mode", "worst", "--condition", "decrease")
     assert r.returncode == 1
@@ -55,6 +57,7 @@ def test_verify_json_violated_worst(files):
     assert res["status"] == "violated" and res["max_violation"] > 0 and len(res["counterexample"]) == 2
 
 
+@pytest.mark.slow
 def test_verify_unknown_on_time_limit(tmp_path):
     case = platoon_case(3, True)
     p = tmp_path / "n3.json"
@@ -69,6 +72,7 @@ def test_verify_human_output(files):
     assert r.returncode == 0 and "VERIFIED" in r.stdout and "proven: V(x) >= " in r.stdout
 
 
+@pytest.mark.slow
 def test_attack_time_flag(files):
     r = run("verify", str(files["bad"]), "--json", "--condition", "decrease", "--attack-time", "0")
     assert r.returncode == 1
@@ -83,6 +87,7 @@ def test_attack_time_flag(files):
     ("content", "needle"),
     [("{", "not valid JSON"), ('{"format": "lyapcert/v1"}', "system"), ("[]", "JSON object")],
 )
+@pytest.mark.slow
 def test_bad_input_exits_2_without_traceback(tmp_path, content, needle):
     p = tmp_path / "bad.json"
     p.write_text(content)
@@ -91,6 +96,7 @@ def test_bad_input_exits_2_without_traceback(tmp_path, content, needle):
     assert needle in r.stderr and "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_bad_input_json_mode_prints_error_object(tmp_path):
     p = tmp_path / "bad.json"
     p.write_text('{"format": "lyapcert/v1"}')
@@ -99,12 +105,14 @@ def test_bad_input_json_mode_prints_error_object(tmp_path):
     assert "system" in {f["field"] for f in json.loads(r.stdout)["fields"]}
 
 
+@pytest.mark.slow
 def test_usage_errors_exit_2(files):
     assert run("verify", str(files["ok"]), "--mode", "fast").returncode == 2
     assert run("verify", str(files["ok"]), "--time-limit", "-1").returncode == 2
     assert run("verify", "/nonexistent.json").returncode == 2
 
 
+@pytest.mark.slow
 def test_check_table_and_exit_codes(files, tmp_path):
     ok_dir = tmp_path / "ok"
     ok_dir.mkdir()
@@ -136,6 +144,7 @@ def separable_files(tmp_path_factory) -> dict[str, Path]:
     return out
 
 
+@pytest.mark.slow
 def test_separable_is_compositional_by_default_with_parts(separable_files):
     r = run("verify", str(separable_files["holds"]), "--json")
     assert r.returncode == 0, r.stderr
@@ -149,6 +158,7 @@ def test_separable_is_compositional_by_default_with_parts(separable_files):
     assert "pair vehicles 2-3" in human.stdout and "weights decay by q" in human.stdout
 
 
+@pytest.mark.slow
 def test_separable_strategies_and_verdicts(separable_files):
     r = run("verify", str(separable_files["pair-fails"]), "--json", "--condition", "decrease")
     assert r.returncode == 3  # unknown: a failed pair condition is no counterexample
@@ -166,6 +176,7 @@ def test_compositional_strategy_needs_a_separable_v(files):
     assert r.returncode == 2 and "separable" in r.stderr and "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", ["verify", "check"])
 def test_highs_prints_nothing(files, command):
     """HiGHS's banner and log never reach the terminal (stdout or stderr), with or without --quiet."""
@@ -177,6 +188,7 @@ def test_highs_prints_nothing(files, command):
             assert needle not in out  # the banner and the solver log (our own messages name HiGHS's tolerances)
 
 
+@pytest.mark.slow
 def test_verbose_sends_the_solver_log_to_stderr(files):
     r = run("verify", str(files["ok"]), "--json", "--condition", "positivity", "--verbose")
     assert r.returncode == 0, r.stderr
@@ -209,6 +221,7 @@ def _silent_listener() -> socket.socket:
     return s
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("form", ["{host}:{port}", "ray://{host}:{port}"])
 def test_ray_refused_exits_4_with_one_line(files, form):
     with socket.socket() as s:  # a free port with nobody listening
@@ -220,6 +233,7 @@ def test_ray_refused_exits_4_with_one_line(files, form):
     assert len(r.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_ray_silent_port_times_out_with_exit_4(files):
     listener = _silent_listener()
     try:
@@ -269,6 +283,7 @@ def test_check_keeps_errors_out_of_the_table(files, tmp_path):
     assert "not valid JSON" in r.stderr and r.stderr.count("broken.json") == 1
 
 
+@pytest.mark.slow
 def test_verified_report_has_no_counterexample(files):
     report = json.loads(run("verify", str(files["ok"]), "--json", "--mode", "worst").stdout)
     for res in report["conditions"].values():

@@ -192,6 +192,7 @@ def test_twin_closed_form_pair_limit():
     assert expected > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("vehicles", [2, 3, 4])
 @pytest.mark.parametrize("kind", ["holds", "pair-fails", "decrease-fails", "positivity-fails"])
 def test_twins_both_strategies(vehicles, kind):
@@ -269,6 +270,7 @@ def _perturbed(seed: int, vehicles: int) -> Certificate:
 
 
 # N = 2 (a first pair and a last vehicle) and 3 (a middle pair too); N = 4 (19 s) only adds a second middle pair
+@pytest.mark.slow
 @pytest.mark.parametrize("vehicles", [2, 3])
 def test_compositional_and_monolithic_never_contradict(vehicles):
     tally = {"both verified": 0, "compositional unknown, monolithic verified": 0, "both refute": 0, "other": 0}

@@ -23,6 +23,7 @@ CASES = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kwargs", CASES, ids=lambda k: f"seed{k['seed']}")
 @pytest.mark.parametrize("condition", ["positivity", "decrease"])
 def test_native_and_cvxpy_agree_on_random_networks(kwargs, condition):
@@ -41,6 +42,7 @@ def test_native_and_cvxpy_agree_on_random_networks(kwargs, condition):
     assert Problem.from_certificate(cert).violation(condition, ref.x)[0] == pytest.approx(ref.value, abs=1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kwargs", CASES, ids=lambda k: f"seed{k['seed']}")
 @pytest.mark.parametrize("condition", ["positivity", "decrease"])
 @pytest.mark.parametrize("split", ["none", "faces", "auto"])
@@ -60,6 +62,7 @@ def test_no_sampled_point_beats_a_proven_bound(kwargs, condition, split, rng):
         assert res.status is Status.VIOLATED and res.max_violation >= sampled - 1e-9
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [21, 22, 23])
 @pytest.mark.parametrize("condition", ["positivity", "decrease"])
 def test_brute_force_grid_in_two_dimensions(seed, condition):

@@ -75,6 +75,7 @@ def check_point(doc: dict, condition: str, x: np.ndarray, reported: float) -> No
         assert v[0] > 0.0, f"{condition}: reported violation {reported:.3g} re-evaluates to {v[0]:.3g}"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("condition", ["positivity", "decrease"])
 def test_attack_points_re_evaluate(condition: str) -> None:
     found = 0

@@ -41,6 +41,7 @@ def _verdict(doc: dict, condition: str, strategy: str = "auto"):
     return verify_certificate(Certificate.model_validate(doc), opts).conditions[condition]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", SUBSET, ids=lambda c: c.name)
 def test_verdict_agrees_with_the_closed_form(case) -> None:
     assert (violation(case, case.witness) > 0.0) == (not case.holds)  # the family itself

@@ -20,6 +20,7 @@ SETTINGS = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("vehicles", [1, 2])
 @pytest.mark.parametrize("holds", [True, False])
 @pytest.mark.parametrize("settings", SETTINGS, ids=lambda s: "-".join(map(str, s.values())))

@@ -126,6 +126,7 @@ def test_n4_twin_monolithic_is_verified_by_the_level_set_plan():
     assert dec.upper_bound is not None and dec.upper_bound <= dec.tolerance
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("vehicles", [3, 4, 5])
 def test_spread_l1_decrease_just_below_the_limit_is_verified(vehicles):
     """N = 3: the face plan suffices (spread 4e-4); N = 4 (spread 8e-6): only the level-set plan proves the
@@ -176,6 +177,7 @@ def test_spread_l1_decrease_just_above_the_limit_is_never_verified(vehicles, att
     assert np.all(x >= np.asarray(cert.region.lower)) and np.all(x <= np.asarray(cert.region.upper))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("s", SCALES)
 @pytest.mark.parametrize("kind", ["holds", "decrease-fails"])
 def test_n4_twin_verdicts_invariant_to_the_units_of_v(kind, s):
@@ -209,6 +211,7 @@ def _clamped_spread(vehicles: int, holds: bool, fraction: float) -> Certificate:
     return Certificate.model_validate(doc)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fraction", [0.5, 0.15])  # slabs around the hole; a hole too small for slabs
 def test_outside_the_hole_is_still_proven(monkeypatch, fraction):
     """With s < 1 the level-set plan covers only the hole: the region outside it must be solved too.  A

@@ -15,6 +15,7 @@ from verifier.results import Progress, Status
 from verifier.verify import verify_certificate
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("holds", [True, False])
 @pytest.mark.parametrize("split", ["auto", "faces", "none"])
 def test_progress_bound_is_monotone_valid_and_violations_confirmed(holds, split):

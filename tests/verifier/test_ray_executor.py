@@ -21,6 +21,7 @@ def local_cluster():
     ray.shutdown()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["prove", "worst"])
 @pytest.mark.parametrize("holds", [True, False])
 def test_ray_matches_threads(local_cluster, mode, holds):
@@ -36,6 +37,7 @@ def test_ray_matches_threads(local_cluster, mode, holds):
             assert res.max_violation == pytest.approx(ref.max_violation, abs=1e-9)
 
 
+@pytest.mark.slow
 def test_ray_reports_progress(local_cluster):
     """Under Ray the progress callback hears each finished task: a valid bound that only moves down."""
     seen = []

@@ -77,6 +77,7 @@ def test_convergence_in_seconds_and_in_steps():
     assert convergence(None, StateWords(2, None, None, "m")) is None
 
 
+@pytest.mark.slow
 def test_start_set_line_parses_into_the_start_box():
     """start_n2: the labelled line, parsed, gives back the JSON start box per vehicle; the time bound follows
     from the proven rate and dt = 0.1 s."""

@@ -62,6 +62,7 @@ def test_slabs_cover_the_region_outside_the_hole(rng):
 
 # 32: the decrease reduced to the faces (homogeneous on the whole region), the worst point from the MILP;
 # 33: slabs around a homogeneous hole, a point from the attack.  (31 and 34 took those same paths.)
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [32, 33])
 def test_split_and_whole_box_agree_on_worst_violation(seed):
     cert = random_certificate(seed, c_bias=False, clamp=5.0, hidden=4)
@@ -86,6 +87,7 @@ def test_split_box_halves_cover_the_parent():
     assert np.array_equal(alo, lo) and np.array_equal(bhi, hi)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("holds", [True, False])
 def test_input_splitting_keeps_the_verdict(holds):
     case = platoon_case(2, holds)

@@ -43,6 +43,7 @@ def _brute(k: tuple[float, float], eps2: float, terms: int = 100_000) -> float:
 
 @pytest.mark.parametrize(("k", "eps2"), [(k, e) for k in GAINS for e in (0.0, 0.001, 0.005)
                                          if not (k == (0.04, 2.4) and e == 0.005)])
+@pytest.mark.slow
 def test_q_star_matches_the_brute_force_sum(k, eps2):
     assert q_star(k, DT, eps2) == pytest.approx(_brute(k, eps2), rel=1e-11)
 

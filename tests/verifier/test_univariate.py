@@ -162,6 +162,7 @@ def test_zeta_range_is_exact(rng):
 
 # one case: (0, 0.01) and (2, 0.3) (20 s and 18 s in CI's suite) were, like (4, 0.2), violated in both plans
 # (the same path); the pieces' coverage of the region is test_clamp_pieces_cover_the_region's
+@pytest.mark.slow
 @pytest.mark.parametrize("seed,eps2", [(4, 0.2)])
 def test_clamp_pieces_and_whole_box_agree(seed, eps2):
     """Same verdict as the whole box; where violated, the same worst value (the pieces contain the worst
@@ -181,6 +182,7 @@ def test_clamp_pieces_and_whole_box_agree(seed, eps2):
     assert prove.conditions["decrease"].status is b.status
 
 
+@pytest.mark.slow
 def test_controller_network_and_graph_agree_on_perf_n5_sub_box():
     """The network encoding and the graph encoding give the same decrease maximum on a small sub-box."""
     p = Problem.from_certificate(load_certificate(ROOT / "checkpoints" / "perf_n5.json"))

@@ -65,6 +65,7 @@ def test_prediction_matrices_match_simulation() -> None:
         np.testing.assert_allclose(S[:, 2 * k : 2 * k + 2], np.stack([p, v], 1), atol=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["free", "accelerate", "brake_to_rest"])
 def test_condensed_qp_matches_cvxpy(case: str) -> None:
     """Every vehicle's plan from the batched solve (screen + DAQP) equals the CVXPY optimum."""
