@@ -203,6 +203,7 @@ def test_auth_off_on_a_public_host_warns():
                                            {"LYAPCERT_API_TOKEN": ""})
 
 
+@pytest.mark.slow
 def test_docs_work_offline(stub_url):
     """Issue 14 item 9: /docs and /redoc reference only assets this server serves itself."""
     with httpx.Client(base_url=stub_url, timeout=30) as http:

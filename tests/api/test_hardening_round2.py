@@ -117,6 +117,7 @@ def test_networks_over_the_cap_are_refused_from_their_shapes(stub_server, doc, f
     assert _kb(stub_server.pid, "VmHWM") - idle < RSS_MARGIN_KB
 
 
+@pytest.mark.slow
 def test_a_large_refused_body_stays_within_the_memory_margin(stub_server):
     """A 3.9 MB separable body whose h has 180,000 hidden neurons: refused, peak RSS within 200 MB of idle."""
     idle = _kb(stub_server.pid, "VmRSS")
@@ -334,6 +335,7 @@ def test_compositional_needs_a_separable_v(stub_server, make_cert):
     assert response.status_code == 422 and response.json()["errors"][0]["field"] == "strategy", response.text
 
 
+@pytest.mark.slow
 def test_monolithic_cross_check_over_http(real_url):
     """The cross-check of the compositional proof, available to service users: the same verdict."""
     cert = json.loads(certificate_to_json(separable_case(3, "holds").certificate))

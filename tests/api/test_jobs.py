@@ -58,6 +58,7 @@ def test_job_runs_with_progress_and_returns_the_report(http, make_cert, poll):
     assert done["conditions"] == ["decrease"] and done["time_limit_s"] == 5
 
 
+@pytest.mark.slow
 def test_job_progress_is_the_verifiers_report_unchanged(http, make_cert, poll):
     """Issue 14 item 4, job side: each progress the job shows is one report of the verifier, whole (the
     stub reports best_bound = 1/nodes and no violation), so the bound only moves toward the answer and
@@ -157,6 +158,7 @@ def test_over_capacity_is_refused_with_503_and_health_stays_fast(single_url, mak
         assert http.post("/verify", json=make_cert()).status_code == 200
 
 
+@pytest.mark.slow
 def test_finished_results_expire(single_url, make_cert, poll):
     """``result_ttl_s`` 1 (``SINGLE_SETTINGS``): a finished job is gone soon after."""
     with httpx.Client(base_url=single_url, timeout=30.0) as http:

@@ -27,6 +27,7 @@ def _networks(argv: list[str]):
     return build(cfg)
 
 
+@pytest.mark.slow
 def test_the_controller_is_the_files_exactly():
     pi = _networks([*RUN, "--init-controller", str(PERF_N1)]).pi
     reference = CompiledNetwork.from_model(load_certificate(PERF_N1).controller)

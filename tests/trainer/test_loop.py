@@ -69,6 +69,7 @@ def test_dead_verifier_pauses_the_run_keeps_progress_and_claims_nothing(tmp_path
     assert _verify(tmp_path / "checkpoint.json").verified
 
 
+@pytest.mark.slow
 def test_no_verify_trains_and_claims_nothing(tmp_path):
     result = Trainer(tiny_config(episodes=3), None, tmp_path).run()
     assert not result.certified and result.episodes == 3

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import io
 
+import pytest
+
 from tests.trainer.test_history import _record
 from trainer.progress import ProgressDisplay
 
@@ -48,6 +50,7 @@ def test_a_bar_on_a_terminal_completes_when_the_run_converges_early():
     assert "100%" in stream.getvalue() and "2/2" in stream.getvalue()
 
 
+@pytest.mark.slow
 def test_an_unknown_episode_says_why():
     """Issue 21 item 9: the separable trainer's "dec unknown" line gave no reason (the CSV had it)."""
     from dataclasses import replace

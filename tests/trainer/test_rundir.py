@@ -101,6 +101,7 @@ def test_cli_overwrite_and_resume_exclude_each_other(tmp_path, capsys):
     assert exc.value.code == 2
 
 
+@pytest.mark.slow
 def test_an_outage_is_waited_for_with_back_off_and_not_counted(tmp_path):
     sleeps: list[float] = []
     service = _FakeService(["bad", "down", "down", "down", "bad", "ok"])

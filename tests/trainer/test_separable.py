@@ -92,6 +92,7 @@ def test_separable_run_writes_a_verified_certificate(tmp_path):
     assert {name: (out / name).read_text() for name in before} == before
 
 
+@pytest.mark.slow
 def test_paper_box_pairs_hold_at_small_q_only():
     """On the paper box (clamp +-5 active) the modal start's pair conditions hold at q = 0.02 and fail at
     q = 0.5 for every group: the pair MILPs handle the active clamp."""

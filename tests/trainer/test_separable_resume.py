@@ -106,6 +106,7 @@ def test_no_verify_writes_an_unverified_document_that_says_what_was_checked(tmp_
     assert "unverified (--no-verify)" in err
 
 
+@pytest.mark.slow
 def test_quiet_prints_no_progress_lines(tmp_path, capsys):
     assert main([*TINY, "--episodes", "2", "--no-verify", "--quiet", "--out", str(tmp_path / "run")]) == 0
     assert not [line for line in capsys.readouterr().err.splitlines() if line.startswith("ep ")]
@@ -203,6 +204,7 @@ def _refused(capsys, argv, needle):
     assert "Traceback" not in err and err.count("\n") == 1 and needle in err, err
 
 
+@pytest.mark.slow
 def test_resume_refuses_missing_corrupt_and_other_form_states(tmp_path, capsys):
     out = tmp_path / "run"
     _refused(capsys, ["--resume", "--out", str(out)], "no resumable state")
@@ -318,6 +320,7 @@ class _Crashed(_Down):
         return VerifierAnswer(None, 0.0, 1, "RuntimeError: solver crashed", transient=False)
 
 
+@pytest.mark.slow
 def test_a_crashed_verifier_pauses_the_run_at_once_as_in_the_network_form(tmp_path):
     out = tmp_path / "run"
     crashed = _Crashed()

@@ -46,6 +46,7 @@ def test_positivity_rate_from_the_true_worst_holds_at_samples(vehicles, rng):
     assert claim.eps <= case.positivity_limit + 1e-12
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("vehicles", [1, 2])
 def test_decrease_rate_from_the_true_worst_holds_at_samples(vehicles, rng):
     """Positivity holds with eps1 (as in the just-verified case), decrease is fed its true worst."""

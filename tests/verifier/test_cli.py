@@ -67,6 +67,7 @@ def test_verify_unknown_on_time_limit(tmp_path):
     assert json.loads(r.stdout)["conditions"]["decrease"]["status"] == "unknown"
 
 
+@pytest.mark.slow
 def test_verify_human_output(files):
     r = run("verify", str(files["ok"]))
     assert r.returncode == 0 and "VERIFIED" in r.stdout and "proven: V(x) >= " in r.stdout
@@ -126,6 +127,7 @@ def test_check_table_and_exit_codes(files, tmp_path):
     assert run("check", str(tmp_path / "empty-does-not-exist")).returncode == 2
 
 
+@pytest.mark.slow
 def test_schema_command():
     r = run("schema")
     assert r.returncode == 0 and json.loads(r.stdout)["title"] == "lyapcert/v1 certificate"
@@ -171,6 +173,7 @@ def test_separable_strategies_and_verdicts(separable_files):
     assert bad.returncode == 1 and len(json.loads(bad.stdout)["conditions"]["decrease"]["counterexample"]) == 6
 
 
+@pytest.mark.slow
 def test_compositional_strategy_needs_a_separable_v(files):
     r = run("verify", str(files["ok"]), "--strategy", "compositional")
     assert r.returncode == 2 and "separable" in r.stderr and "Traceback" not in r.stderr
@@ -264,6 +267,7 @@ def test_internal_error_exits_4_with_one_line(files, monkeypatch, capsys):
     assert err == "error: internal error (RuntimeError): solver state lost second line\n"
 
 
+@pytest.mark.slow
 def test_missing_eps_is_bad_input_naming_the_field(files, tmp_path):
     doc = json.loads(files["ok"].read_text())
     del doc["eps2"]
@@ -274,6 +278,7 @@ def test_missing_eps_is_bad_input_naming_the_field(files, tmp_path):
     assert {"field": "eps2", "message": "Field required"} in json.loads(r.stdout)["fields"]
 
 
+@pytest.mark.slow
 def test_check_keeps_errors_out_of_the_table(files, tmp_path):
     (tmp_path / "broken.json").write_text("{")
     r = run("check", str(tmp_path))

@@ -96,6 +96,7 @@ def test_plain_progress_prints_a_line_a_minute_per_condition():
     assert not any("\r" in line for line in lines)
 
 
+@pytest.mark.slow
 def test_check_table_aligns_long_paths_and_explains_an_unknown(tmp_path):
     """Issue 21 item 2 (rows shifted by a long cell) and issue 24 (``unknown 1800.8 -`` with no reason)."""
     deep = tmp_path / ("a-folder-whose-name-is-longer-than-the-old-fixed-width-of-forty-eight")
@@ -119,12 +120,14 @@ def test_check_table_aligns_long_paths_and_explains_an_unknown(tmp_path):
     assert f"check 1 of 2: {deep / 'ok.json'} (platoon N=1)" in r.stderr and "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_verify_of_a_directory_points_to_check(tmp_path):
     r = run("verify", str(tmp_path))
     assert r.returncode == 2 and r.stderr.count("\n") == 1
     assert f"python -m verifier check {tmp_path}" in r.stderr
 
 
+@pytest.mark.slow
 def test_schema_into_a_closed_pipe_says_nothing():
     """``python -m verifier schema | head`` ended with ``error: internal error (BrokenPipeError)``."""
     read, write = os.pipe()

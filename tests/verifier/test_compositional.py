@@ -235,6 +235,7 @@ def test_twins_both_strategies(vehicles, kind):
     assert comp.verified is (kind == "holds")
 
 
+@pytest.mark.slow
 def test_verified_twin_reports_parts_q_and_roa():
     case = separable_case(4, "holds")
     report = verify_certificate(case.certificate, VerifyOptions())
@@ -313,6 +314,7 @@ def _scaled(doc: dict, s: float, c: float = 1.0) -> dict:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("s", SCALES)
 def test_separable_verdicts_and_bounds_at_every_scale(s):
     """A twin that holds stays verified at W scales 1e-8..1e8 (and c scaled alike), its proven claim is the

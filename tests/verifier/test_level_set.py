@@ -142,6 +142,7 @@ def test_spread_l1_decrease_just_below_the_limit_is_verified(vehicles):
     assert pos.proven is not None and pos.proven.eps >= 0.9 * cert.eps1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["holds", "pair-fails", "decrease-fails", "positivity-fails"])
 def test_n5_twin_monolithic_agrees_with_the_closed_form(kind):
     """Spread 1.6e-8 (weights q^(i-1)): positivity by the block-box plan, decrease by the level-set plan."""
@@ -161,6 +162,7 @@ def test_n5_twin_monolithic_agrees_with_the_closed_form(kind):
         assert dec.status is Status.VERIFIED and "level-set plan" in dec.message and report.verified
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("vehicles", [2, 3, 4, 5])
 @pytest.mark.parametrize("attack", [True, False])
 def test_spread_l1_decrease_just_above_the_limit_is_never_verified(vehicles, attack):
@@ -191,6 +193,7 @@ def test_n4_twin_verdicts_invariant_to_the_units_of_v(kind, s):
         assert "level-set plan" in report.conditions["decrease"].message
 
 
+@pytest.mark.slow
 def test_n4_twin_worst_mode():
     case = separable_case(4, "decrease-fails")
     report = verify_certificate(expand(case.certificate), VerifyOptions.of(mode="worst", **NO_ATTACK))

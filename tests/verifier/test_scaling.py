@@ -55,6 +55,7 @@ def _statuses(cert: Certificate, **options) -> dict[str, Status]:
     return {name: r.status for name, r in report.conditions.items()}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("holds", [True, False])
 @pytest.mark.parametrize("s", SCALES)
 def test_platoon_verdicts_invariant_to_the_units_of_v(holds, s):
@@ -147,6 +148,7 @@ def test_power_of_two():
     assert power_of_two(0.0) == 1.0 and power_of_two(float("nan")) == 1.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("s", [1e-6, 1.0, 1e6])
 def test_trainer_checkpoint_verdict_does_not_drift_with_units(s):
     """A certificate exported by the trainer (checkpoints/platoon_n1.json) gets the same verdict whatever
