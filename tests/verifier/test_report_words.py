@@ -141,3 +141,20 @@ def test_platoon_reports_keep_their_fields():
     assert set(PLATOON_ONLY) <= set(region) and region["allowance_m"] is not None
     assert "one vehicle at a time" in region["claim"]
     assert math.isclose(region["convergence"]["time_s"], 0.1 * region["convergence"]["steps"])
+
+
+@pytest.mark.slow
+def test_linear_cli_output_has_no_platoon_words(tmp_path):
+    """The whole ``verify`` output of a linear system (every line the CLI prints, not only the summary)."""
+    import subprocess
+    import sys
+
+    from verifier.certificate_io import certificate_to_json
+
+    path = tmp_path / "pendulum.json"
+    path.write_text(certificate_to_json(pendulum()))
+    out = subprocess.run([sys.executable, "-m", "verifier", "verify", str(path)], capture_output=True, text=True,
+                         timeout=120, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert PLATOON_WORDS.search(out.stdout) is None, out.stdout
+    assert "x_1 within" in out.stdout and "convergence:" in out.stdout
