@@ -192,6 +192,7 @@ def test_twin_closed_form_pair_limit():
     assert expected > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("vehicles", [2, 3, 4])
 @pytest.mark.parametrize("kind", ["holds", "pair-fails", "decrease-fails", "positivity-fails"])
 def test_twins_both_strategies(vehicles, kind):
@@ -234,6 +235,7 @@ def test_twins_both_strategies(vehicles, kind):
     assert comp.verified is (kind == "holds")
 
 
+@pytest.mark.slow
 def test_verified_twin_reports_parts_q_and_roa():
     case = separable_case(4, "holds")
     report = verify_certificate(case.certificate, VerifyOptions())
@@ -269,6 +271,7 @@ def _perturbed(seed: int, vehicles: int) -> Certificate:
 
 
 # N = 2 (a first pair and a last vehicle) and 3 (a middle pair too); N = 4 (19 s) only adds a second middle pair
+@pytest.mark.slow
 @pytest.mark.parametrize("vehicles", [2, 3])
 def test_compositional_and_monolithic_never_contradict(vehicles):
     tally = {"both verified": 0, "compositional unknown, monolithic verified": 0, "both refute": 0, "other": 0}
@@ -311,6 +314,7 @@ def _scaled(doc: dict, s: float, c: float = 1.0) -> dict:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("s", SCALES)
 def test_separable_verdicts_and_bounds_at_every_scale(s):
     """A twin that holds stays verified at W scales 1e-8..1e8 (and c scaled alike), its proven claim is the

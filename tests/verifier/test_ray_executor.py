@@ -21,6 +21,7 @@ def local_cluster():
     ray.shutdown()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["prove", "worst"])
 @pytest.mark.parametrize("holds", [True, False])
 def test_ray_matches_threads(local_cluster, mode, holds):
@@ -36,12 +37,15 @@ def test_ray_matches_threads(local_cluster, mode, holds):
             assert res.max_violation == pytest.approx(ref.max_violation, abs=1e-9)
 
 
+@pytest.mark.slow
 def test_ray_reports_progress(local_cluster):
     """Under Ray the progress callback hears each finished task: a valid bound that only moves down."""
     seen = []
     case = platoon_case(2, True)
     res = verify_certificate(case.certificate, VerifyOptions.of(
         conditions=("decrease",), mode="worst", ray_address="local", progress=seen.append)).conditions["decrease"]
+    assert seen[0].best_bound is None and seen[0].elapsed_s == 0.0  # the condition's start (no bound yet)
+    seen = seen[1:]
     assert res.status is Status.VERIFIED and len(seen) >= res.subproblems
     bounds = [p.best_bound for p in seen]
     assert all(b is not None for b in bounds) and all(b2 <= b1 for b1, b2 in zip(bounds, bounds[1:], strict=False))
