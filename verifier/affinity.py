@@ -160,8 +160,9 @@ def controller_box(lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np
 
 def certificate_affinity(cert, grid: int = DEFAULT_GRID) -> Affinity | None:  # noqa: ANN001 - a Certificate
     """The affinity of a platoon certificate's controller on the hull of its vehicles' boxes; None when
-    the controller is not a 2-input, 1-output law (not a platoon controller)."""
+    the system is not a platoon or the controller is not a 2-input, 1-output law (a linear system's report
+    keeps to its own words: no spacing or velocity errors, issue 33)."""
     net = cert.controller
-    if net.in_features != 2 or net.out_features != 1:
+    if getattr(cert.system, "kind", None) != "platoon" or net.in_features != 2 or net.out_features != 1:
         return None
     return measure(net, *controller_box(*cert.region.arrays()), grid=grid)

@@ -51,6 +51,7 @@ from verifier.milp import Expr, Milp, MilpBuilder
 from verifier.operators import EncodingStats, interval_affine
 from verifier.options import VerifyOptions
 from verifier.problem import Problem
+from verifier.progress import Progress
 from verifier.results import ConditionResult, ProvenClaim, RegionOfAttraction, Status
 from verifier.scaling import Units, choose_units, normalise
 from verifier.splitting import homogeneous_scale
@@ -351,6 +352,8 @@ def sublevel_conditions(problem: Problem, units: Units, options: VerifyOptions,
     samples = sample_sublevel(normal)
     results: dict[str, ConditionResult] = {}
     for condition in ("decrease", INVARIANCE):
+        if options.execution.progress is not None:  # a job's progress names the condition being solved
+            options.execution.progress(Progress(condition, 0.0, None, None, 0))  # type: ignore[arg-type]
         started = time.perf_counter()
         deadline = None if limit is None else started + limit
         tally = _Tally()
