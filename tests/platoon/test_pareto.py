@@ -34,6 +34,7 @@ def test_bad_linear_specs_are_one_line_errors(spec: str) -> None:
         build_controllers(parse_specs(spec))
 
 
+@pytest.mark.slow
 def test_evaluate_labels_forms_and_draws_the_front(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     # start_n1 is the certified u = clamp(1.2 e_p + 8 e_v, +-5): the tuned spec must reproduce it exactly
     start, perf = CHECKPOINTS / "start_n1.json", CHECKPOINTS / "perf_n1.json"
@@ -64,6 +65,7 @@ def test_evaluate_labels_forms_and_draws_the_front(tmp_path: Path, capsys: pytes
     assert rows["neural:perf_n1"]["form"].startswith("nonlinear, ")
 
 
+@pytest.mark.slow
 def test_no_front_skips_the_family(tmp_path: Path) -> None:
     rc = main(["evaluate", "--controllers", "linear:1.2,8", "--trials", "1", "--no-front", "--out",
                str(tmp_path), *SMALL])

@@ -52,6 +52,7 @@ def test_every_true_point_above_the_cutoff_stays_inside(seed, condition, rng):
     assert t.infeasible or not np.any(f >= f.max() + 10.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", range(4))
 def test_the_same_answer_with_and_without(seed, monkeypatch):
     monkeypatch.setattr(highs_backend, "TIGHTEN_AFTER_NODES", 1)  # every search restarts on the tightened model

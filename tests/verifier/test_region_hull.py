@@ -60,6 +60,7 @@ def test_facets_on_a_face_leave_the_fixed_coordinate_out(rng):
     assert np.all(np.hstack([X, net(X)]) @ F.T <= c + 1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", range(3))
 def test_the_decrease_milp_is_unchanged_at_every_point_and_in_its_optimum(seed, rng):
     """The facets only cut the relaxation: the completed MILP point at any x has the true objective, and the
