@@ -23,6 +23,7 @@ import numpy as np
 from verifier.options import CONDITIONS, Condition, VerifyOptions
 from verifier.problem import Problem
 from verifier.results import ConditionResult, RegionOfAttraction, Status, VerificationReport
+from verifier.robust import ROBUST_CONDITIONS, robust_beyond_roundoff
 from verifier.roundoff import Evaluated, margin
 
 
@@ -94,6 +95,9 @@ def settle(problem: Problem | Evaluated, eps: dict[str, float], options: VerifyO
     """The verdicts of every strategy (module doc).  ``eps``: the stated eps1 / eps2 by condition."""
     out: dict[str, ConditionResult] = {}
     for c in sorted(results, key=_order):  # positivity first: it decides additive_ok for decrease
+        if c in ROBUST_CONDITIONS and isinstance(problem, Problem):  # rule 1 for (x, d) (verifier.robust)
+            out[c] = robust_beyond_roundoff(problem, c, results[c])
+            continue
         if c not in CONDITIONS:  # a claim's own extra condition (the sublevel claim's invariance): final as is
             out[c] = results[c]
             continue

@@ -61,6 +61,8 @@ def _summary(report: VerificationReport) -> str:
                 f"nodes {r.nodes:7d}")
         if r.max_violation is not None and r.status is Status.VIOLATED:
             line += f"  max_violation {r.max_violation:.6g} at {[round(v, 6) + 0.0 for v in r.counterexample or []]}"
+            if r.disturbance is not None:  # the robust claim: the leader's a_0 (and w) of the counterexample
+                line += f" with d = (a_0, w) = {[round(v, 6) + 0.0 for v in r.disturbance]}"
         elif r.upper_bound is not None:
             line += f"  upper_bound {r.upper_bound:.3g}"
         lines.append(line + f"\n           {r.message}")

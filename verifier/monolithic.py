@@ -40,6 +40,7 @@ from verifier.progress import Progress
 from verifier.ray_executor import run_ray
 from verifier.results import ConditionResult, RegionOfAttraction, Status
 from verifier.roa import region_of_attraction
+from verifier.robust import robust_conditions
 from verifier.scaling import Units, normalise, normalised
 from verifier.splitting import SplitPlan, plan_split
 from verifier.start_set import with_start_set
@@ -57,6 +58,8 @@ def prove_monolithic(problem: Problem, options: VerifyOptions) -> tuple[dict[str
     for c in sorted(conditions, key=CONDITIONS.index):  # positivity first: decrease's claim uses it
         if c == "decrease" and problem.level is not None:  # the sublevel claim: decrease and invariance on S
             results.update(sublevel_conditions(problem, units, options, eps1_proven))
+            if problem.disturbance is not None:  # the robust claim (verifier.robust): every admissible d
+                results.update(robust_conditions(problem, units, options))
             break
         results[c] = verify_condition(problem, c, options, units, eps1_proven)
         proven = results[c].proven
@@ -75,7 +78,7 @@ def prove_monolithic(problem: Problem, options: VerifyOptions) -> tuple[dict[str
                 sharper = decrease_claim(problem, dec.upper_bound, dec.proven.hole_scale, eps1_proven, roa.rho)
                 if dec.proven.eps is None or (sharper.eps is not None and sharper.eps > dec.proven.eps):
                     results["decrease"] = dec.model_copy(update={"proven": sharper})
-    wanted = [c for c in conditions] + [c for c in results if c not in conditions]  # the sublevel's invariance
+    wanted = [c for c in conditions] + [c for c in results if c not in conditions]  # the sublevel, robust claims
     return {c: results[c] for c in wanted}, roa
 
 

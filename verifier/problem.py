@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from verifier.certificate import Certificate, ControllerNetwork, Network, PlatoonSystem, SeparableLyapunov
+from verifier.disturbance import Disturbance, Safety, from_certificate
 from verifier.linear import platoon_matrices
 from verifier.operators import Clamp, L1Norm, LeakyReLU, interval_affine, network_forward
 from verifier.options import Condition
@@ -105,7 +106,8 @@ def separable_network(W: CompiledNetwork, weights: np.ndarray) -> CompiledNetwor
 class Problem:
     """A compiled certificate.  ``A`` (n, n), ``B`` (n, m_total); ``inputs``: per controller copy the state
     indices it reads; ``lower``/``upper`` (n,): the region; ``eps1``, ``eps2``: the claim (paper eq. 7);
-    ``level``: the sublevel claim's rho in V's units (``Certificate.claim``; None: the box claim)."""
+    ``level``: the sublevel claim's rho in V's units (``Certificate.claim``; None: the box claim);
+    ``disturbance``/``safety``: the platoon's declared disturbance and safe set (``verifier.disturbance``)."""
 
     lyapunov: CompiledNetwork
     controller: CompiledNetwork
@@ -118,6 +120,8 @@ class Problem:
     eps2: float
     system: str
     level: float | None = None
+    disturbance: Disturbance | None = None
+    safety: Safety | None = None
 
     @classmethod
     def from_certificate(cls, cert: Certificate) -> Problem:
@@ -137,7 +141,8 @@ class Problem:
              if isinstance(lyap, SeparableLyapunov) else CompiledNetwork.from_model(lyap))
         level = None if cert.claim is None else float(cert.claim.rho)
         return cls(V, CompiledNetwork.from_model(cert.controller),
-                   A, B, inputs, lower, upper, float(cert.eps1), float(cert.eps2), label, level)
+                   A, B, inputs, lower, upper, float(cert.eps1), float(cert.eps2), label, level,
+                   *from_certificate(cert))
 
     @property
     def state_dim(self) -> int:
@@ -174,6 +179,11 @@ class Problem:
         """``f(X) = A X + B u(X)``: shape ``(batch, n)``."""
         X = _batch(X)
         return X @ self.A.T + self.u(X) @ self.B.T
+
+    def f_disturbed(self, X: np.ndarray, D: np.ndarray) -> np.ndarray:
+        """``f(X, D) = A X + B u(X) + E D`` (``verifier.disturbance``; ``D`` shape ``(batch, p)``): ``(batch, n)``."""
+        F = self.f(X)
+        return F if self.disturbance is None else F + self.disturbance.offset(D)
 
     def positivity_violation(self, X: np.ndarray) -> np.ndarray:
         """``eps1 * ||x||_1 - V(x)`` (paper eq. 7a): shape ``(batch,)``; > 0 means violated."""

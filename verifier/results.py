@@ -85,6 +85,10 @@ class ConditionResult(BaseModel):
     worst_point: list[float] | None = Field(
         None, description="not violated: the point with the largest violation the solver found (<= 0), if any"
     )
+    disturbance: list[float] | None = Field(
+        None, description="robust claim (verifier.robust): the disturbance d = (a_0 [m/s^2], w_1..w_N [m/s]) at "
+        "`counterexample` or `worst_point`"
+    )
     solve_time_s: float = Field(description="wall-clock seconds for this condition (bounds + MILPs)")
     mode: Mode
     tolerance: float = Field(

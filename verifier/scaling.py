@@ -129,8 +129,9 @@ def normalise(problem: Problem, units: Units) -> Problem:
     if not (np.array_equal(lower * c, problem.lower) and np.array_equal(upper * c, problem.upper)
             and eps1 * s / c == problem.eps1 and (level is None or level * s == problem.level)):
         raise ValueError(f"the units x = {c:g} y, V = {s:g} V_n are not exact for the region, eps1 or rho")
+    disturbance = None if problem.disturbance is None else problem.disturbance.scaled(c)  # d enters like x
     return dataclasses.replace(problem, lyapunov=lyap, controller=ctrl, lower=lower, upper=upper, eps1=eps1,
-                               level=level)
+                               level=level, disturbance=disturbance)
 
 
 def normalised(problem: Problem) -> tuple[Units, Problem]:
