@@ -96,6 +96,11 @@ def _summary(report: VerificationReport) -> str:
             lines.append(f"start set: {roa.start_claim}")
     elif report.region_note is not None:
         lines.append(f"region of attraction: none reported ({report.region_note})")
+    if report.guarantee is not None:  # verifier.guarantee: what is guaranteed and assumed
+        g = report.guarantee
+        lines.append("guarantee" + ("" if g.min_gap_m is None else f": every gap >= {g.min_gap_m:.4g} m")
+                     + ", assuming:")
+        lines += [f"  - {a}" for a in g.assumptions]
     lines.append(f"strategy: {report.strategy}")
     lines.append("VERIFIED" if report.verified else "NOT VERIFIED")
     return "\n".join(lines)

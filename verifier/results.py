@@ -151,6 +151,23 @@ class RegionOfAttraction(BaseModel):
     start_claim: str | None = Field(None, description="the start set in words")
 
 
+class Guarantee(BaseModel):
+    """What a report guarantees and what the proof assumes (issue 30; built by ``verifier.guarantee``)."""
+
+    model_config = ConfigDict(extra="forbid")
+    leader_accel_max: float = Field(0.0, description="a_max [m/s^2] the proof allows the leader (0: constant speed)")
+    velocity_disturbance_max: float = Field(0.0, description="w_max [m/s] per step on every speed error")
+    start_scale: float | None = Field(None, description="s* of region_of_attraction (None: no start set proven)")
+    start_box: StartBox | None = Field(None, description="s* * box, in the certificate's units")
+    min_gap_m: float | None = Field(
+        None, description="a proven lower bound [m] on every gap p_{i-1} - p_i along every trajectory from the "
+                          "certified set (headway + the smallest spacing error on it); None without a headway")
+    headway_m: float | None = Field(None, description="the declared headway d [m]; None where none is declared")
+    required_gap_m: float | None = Field(None, description="the declared minimum gap g [m], if any")
+    collision_free: bool | None = Field(None, description="min_gap_m > 0 (>= g where declared); None: not known")
+    assumptions: list[str] = Field(description="what the guarantee assumes, in words")
+
+
 class VerificationReport(BaseModel):
     """``verified`` is true only when every requested condition is ``verified``."""
 
@@ -159,6 +176,7 @@ class VerificationReport(BaseModel):
     conditions: dict[str, ConditionResult]
     region_of_attraction: RegionOfAttraction | None = None
     region_note: str | None = Field(None, description="why no region of attraction is reported, where none is")
+    guarantee: Guarantee | None = Field(None, description="what is guaranteed, in metres, and the assumptions")
     solver: str = "highs"
     strategy: Literal["monolithic", "compositional"] = "monolithic"
 

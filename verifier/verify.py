@@ -2,7 +2,8 @@
 
 ``verify_certificate`` compiles the certificate once, chooses a strategy and runs it; every strategy
 returns per condition its bounds, points and a provisional ``proven`` claim, and the one claim stage
-(``verifier.claim_stage.settle``) turns them into the report.  The strategies are peers:
+(``verifier.claim_stage.settle``) turns them into the report; ``verifier.guarantee`` adds what it
+guarantees and assumes.  The strategies are peers:
 
 * monolithic (``verifier.monolithic``): the face/slab plans, the level-set and block-box plans
   (``verifier.level_set``, ``verifier.block_box``), on a ``verifier.problem.Problem``;
@@ -15,6 +16,8 @@ from __future__ import annotations
 from verifier.certificate import Certificate, SeparableLyapunov
 from verifier.claim_stage import settle
 from verifier.compositional_verify import verify_compositional
+from verifier.disturbance import from_certificate
+from verifier.guarantee import guarantee
 from verifier.monolithic import prove_monolithic
 from verifier.options import VerifyOptions
 from verifier.problem import Problem
@@ -34,11 +37,17 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
         if strategy != "monolithic":
             sp = SeparableProblem.from_certificate(cert)
             outcome = verify_compositional(sp, options)
-            return settle(sp, {"positivity": sp.eps1, "decrease": sp.eps2}, options, outcome.results,
-                          outcome.region, "compositional")
+            report = settle(sp, {"positivity": sp.eps1, "decrease": sp.eps2}, options, outcome.results,
+                            outcome.region, "compositional")
+            dist, safety = from_certificate(cert)
+            return report.model_copy(update={"guarantee": guarantee(
+                report, sp.lower, sp.dt, dist, safety, None, options)})
         cert = expand(cert)
     elif strategy == "compositional":
         raise ValueError("--strategy compositional needs a separable V (lyapunov.kind: separable)")
     problem = cert if isinstance(cert, Problem) else Problem.from_certificate(cert)
     results, roa = prove_monolithic(problem, options)
-    return settle(problem, {"positivity": problem.eps1, "decrease": problem.eps2}, options, results, roa)
+    report = settle(problem, {"positivity": problem.eps1, "decrease": problem.eps2}, options, results, roa)
+    dt = float(problem.A[0, 1]) if problem.system.startswith("platoon") else None  # A = [[1, dt], [0, 1]] blocks
+    return report.model_copy(update={"guarantee": guarantee(
+        report, problem.lower, dt, problem.disturbance, problem.safety, problem, options)})
