@@ -39,7 +39,7 @@ from verifier.problem import Problem
 from verifier.results import ConditionResult, Status
 from verifier.roundoff import SAFETY, UNIT_ROUNDOFF, abs_forward, problem_depth
 from verifier.scaling import Units, normalise
-from verifier.sublevel import _on_level, _sublevel_x, _successor, in_sublevel, sample_sublevel
+from verifier.sublevel import _sublevel_x, _successor, in_sublevel, sample_sublevel
 
 ROBUST_INVARIANCE = "robust_invariance"
 """The report's key for ``f(x, d)`` in the region for x in S and every admissible d."""
@@ -170,6 +170,22 @@ class _Tally:
         return self.point is not None and self.best > 0.0
 
 
+def into_sublevel(problem: Problem, x: np.ndarray) -> np.ndarray:
+    """A solver point moved into S where it is just outside (HiGHS's feasibility tolerance): clipped into the
+    region and, V bias-free, pulled along its ray, ``x * (rho / V(x)) * (1 - 2^(k - 52))`` for k = 0, 4, 8, ...
+    until the float64 ``V(x) <= rho`` (the re-check decides whether the point counts).  Shape ``(n,)``."""
+    x = np.clip(x, problem.lower, problem.upper)
+    assert problem.level is not None
+    if problem.lyapunov.has_bias:
+        return x
+    for k in range(0, 40, 4):
+        v = float(problem.V(x)[0])
+        if not v > problem.level or not v > 0.0:
+            break
+        x = x * (problem.level / v) * (1.0 - 2.0 ** (k - 52))
+    return x
+
+
 def _solve(built: RobustMilp, problem: Problem, condition: str, cutoff: float, options: VerifyOptions,
            deadline: float | None, tally: _Tally) -> None:
     """Solve one MILP (prove mode: cutoff and target at ``cutoff``), re-check its (x, d), update ``tally``."""
@@ -184,7 +200,7 @@ def _solve(built: RobustMilp, problem: Problem, condition: str, cutoff: float, o
         tally.nodes += result.nodes
         found = False
         if result.solution is not None:
-            x = _on_level(problem, result.solution[: built.n])
+            x = into_sublevel(problem, result.solution[: built.n])
             d = np.clip(result.solution[built.d_cols], -dist.bound, dist.bound)
             before = tally.best
             tally.offer(problem, condition, x, d)
