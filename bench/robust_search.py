@@ -1,0 +1,166 @@
+"""How large a robust claim certifies (issue 30): searches with the verifier, and adversarial leaders in simulation.
+
+``python bench/robust_search.py level CERT --a-max A [--lo L --hi H --steps K]``: the largest level rho (and its
+s*) at which the verifier proves CERT's V robustly invariant for ``|a_0| <= A`` (bisection on rho, every
+step a full verification of the certificate with ``leader_accel_max = A`` and ``claim.rho = rho``).
+
+``python bench/robust_search.py accel CERT [--hi H --steps K]``: the largest a_max the verifier proves at
+CERT's own rho (bisection on a_max).
+
+``python bench/robust_search.py polytope --vehicles N --gains KP KV --start-scale S``: the largest a_max at which
+``trainer.robust_set``'s construction (the maximal robust invariant polytope of the linear loop) still has
+s* >= S (bisection on a_max; the construction's claim, to be verified: ``python -m trainer.robust_set``).
+
+``python bench/robust_search.py simulate CERT [--steps T]``: adversarial leaders from the corners of CERT's
+proven ``s* box`` (and 200 seeded random points of it): constant ``+-a_max``, bang-bang ``+-a_max`` switching every
+P steps (P = 5, 10, 20, 40, 80) and seeded random +-a_max sequences, T steps (default 600, 60 s) of the
+certificate's closed loop in float64 (``verifier.problem.Problem.f_disturbed``).  It prints the largest
+``V(x(k)) / rho``, whether any state left the box, and the smallest spacing error (and gap with a headway).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+
+from trainer.robust_set import RobustSetConfig, robust_forms, start_scale_of
+from verifier.certificate import Certificate
+from verifier.certificate_io import load_certificate, parse_certificate
+from verifier.options import VerifyOptions
+from verifier.problem import Problem
+from verifier.verify import verify_certificate
+
+PERIODS = (5, 10, 20, 40, 80)
+RANDOM_LEADERS = 8
+RANDOM_STARTS = 200
+
+
+def _with(cert: Certificate, a_max: float, rho: float) -> Certificate:
+    doc = json.loads(cert.model_dump_json(exclude_none=True))
+    doc["system"]["leader_accel_max"] = a_max
+    doc["claim"] = {"kind": "sublevel", "rho": rho}
+    return parse_certificate(doc)
+
+
+def _verified(cert: Certificate, options: VerifyOptions) -> tuple[bool, float | None, float]:
+    t0 = time.perf_counter()
+    report = verify_certificate(cert, options)
+    roa = report.region_of_attraction
+    return report.verified, None if roa is None else roa.start_scale, time.perf_counter() - t0
+
+
+def _bisect(lo: float, hi: float, steps: int, make, options: VerifyOptions, what: str) -> float:
+    best = None
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        ok, s, dt = _verified(make(mid), options)
+        print(f"{what} = {mid:.6g}: {'verified' if ok else 'NOT verified'}, s* {s}, {dt:.1f} s", flush=True)
+        if ok:
+            lo, best = mid, (mid, s)
+        else:
+            hi = mid
+    print(f"largest certified {what}: {lo:.6g}" + ("" if best is None else f" (s* {best[1]:.4g})"))
+    return lo
+
+
+def simulate(cert: Certificate, steps: int) -> dict:
+    """The adversarial leaders of the module doc from the proven s* box; returns the worst numbers."""
+    problem = Problem.from_certificate(cert)
+    report = verify_certificate(cert, VerifyOptions.of(attack_time_s=0.0))
+    roa = report.region_of_attraction
+    if not report.verified or roa is None or not roa.start_scale:
+        raise SystemExit("the certificate is not verified with a start set: nothing to simulate")
+    s, n = roa.start_scale, problem.state_dim
+    a = float(cert.system.leader_accel_max or 0.0)
+    corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * n, indexing="ij")).reshape(n, -1).T if n <= 12 else None
+    rng = np.random.default_rng(0)
+    starts = rng.uniform(s * problem.lower, s * problem.upper, size=(RANDOM_STARTS, n))
+    if corners is not None:
+        starts = np.vstack([corners * s * problem.upper, starts])
+    k = np.arange(steps)
+    leaders = {"constant +a": np.full(steps, a), "constant -a": np.full(steps, -a)}
+    for p in PERIODS:
+        leaders[f"bang-bang {p}"] = a * np.where((k // p) % 2 == 0, 1.0, -1.0)
+        leaders[f"bang-bang {p} (-)"] = -leaders[f"bang-bang {p}"]
+    for r in range(RANDOM_LEADERS):
+        leaders[f"random {r}"] = a * rng.choice([-1.0, 1.0], size=steps)
+    p_dim = 1 if problem.disturbance is None else problem.disturbance.bound.shape[0]
+    worst_ratio, left, min_spacing = 0.0, 0, np.inf
+    lower, upper = problem.lower, problem.upper
+    rho = roa.rho
+    for seq in leaders.values():
+        X = starts.copy()
+        for a0 in seq:
+            D = np.zeros((len(X), p_dim))
+            D[:, 0] = a0
+            X = problem.f_disturbed(X, D)
+            worst_ratio = max(worst_ratio, float(problem.V(X).max() / rho))
+            left += int(np.sum(~np.all(np.logical_and(lower <= X, upper >= X), axis=1)))
+            min_spacing = min(min_spacing, float(X[:, 0::2].min()))
+    out = {"start_scale": s, "rho": rho, "a_max": a, "starts": len(starts), "leaders": len(leaders),
+           "steps": steps, "max_V_over_rho": worst_ratio, "states_outside_box": left,
+           "min_spacing_error_m": min_spacing}
+    if cert.system.headway is not None:
+        out["min_gap_m"] = cert.system.headway + min_spacing
+        out["guaranteed_min_gap_m"] = report.guarantee.min_gap_m if report.guarantee else None
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python bench/robust_search.py", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    lv = sub.add_parser("level")
+    lv.add_argument("cert")
+    lv.add_argument("--a-max", type=float, required=True)
+    lv.add_argument("--lo", type=float, default=0.0)
+    lv.add_argument("--hi", type=float, default=None, help="default: the certificate's rho")
+    lv.add_argument("--steps", type=int, default=8)
+    ac = sub.add_parser("accel")
+    ac.add_argument("cert")
+    ac.add_argument("--hi", type=float, default=4.0)
+    ac.add_argument("--steps", type=int, default=8)
+    po = sub.add_parser("polytope")
+    po.add_argument("--vehicles", type=int, required=True)
+    po.add_argument("--gains", type=float, nargs=2, default=(1.0, 2.0))
+    po.add_argument("--start-scale", type=float, required=True)
+    po.add_argument("--hi", type=float, default=8.0)
+    po.add_argument("--steps", type=int, default=12)
+    si = sub.add_parser("simulate")
+    si.add_argument("cert")
+    si.add_argument("--steps", type=int, default=600)
+    args = parser.parse_args(argv)
+    options = VerifyOptions.of(attack_time_s=0.0)
+    if args.command == "simulate":
+        print(json.dumps(simulate(load_certificate(args.cert), args.steps), indent=1))
+        return 0
+    if args.command == "polytope":
+        lo, hi = 0.0, args.hi
+        for _ in range(args.steps):
+            mid = 0.5 * (lo + hi)
+            try:
+                s = start_scale_of(robust_forms(RobustSetConfig(vehicles=args.vehicles, a_max=mid,
+                                                                gains=tuple(args.gains))), args.vehicles)
+            except ValueError:
+                s = 0.0
+            print(f"a_max = {mid:.6g}: construction s* {s:.4f}", flush=True)
+            lo, hi = (mid, hi) if s >= args.start_scale else (lo, mid)
+        print(f"largest a_max with construction s* >= {args.start_scale:g}: {lo:.6g} m/s^2")
+        return 0
+    cert = load_certificate(args.cert)
+    if cert.claim is None:
+        print("error: the search needs a sublevel certificate (claim: {kind: sublevel, rho})", file=sys.stderr)
+        return 2
+    if args.command == "level":
+        hi = cert.claim.rho if args.hi is None else args.hi
+        _bisect(args.lo, hi, args.steps, lambda r: _with(cert, args.a_max, r), options, "rho")
+    else:
+        _bisect(0.0, args.hi, args.steps, lambda a: _with(cert, a, cert.claim.rho), options, "a_max")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,32 @@
+"""The service takes the robust claim (issue 30) as the CLI does: the platoon's leader bound and headway in,
+the robust conditions and the guarantee out (``api/`` passes the certificate and the report through)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_robust_certificate_and_its_guarantee(real_url, client):
+    cert = json.loads((REPO_ROOT / "checkpoints" / "robust_n1.json").read_text())
+    cert["system"] |= {"headway": 3.0, "min_gap": 0.25}
+    response = client.post(f"{real_url}/verify", json=cert | {"time_limit_s": 20})
+    assert response.status_code == 200, response.text
+    report = response.json()
+    assert report["verified"] is True
+    assert {"robust_invariance", "robust_level"} <= set(report["conditions"])
+    g = report["guarantee"]
+    assert g["leader_accel_max"] == 1.0 and g["headway_m"] == 3.0 and g["required_gap_m"] == 0.25
+    assert g["start_scale"] == report["region_of_attraction"]["start_scale"] > 0.4
+    assert 0.25 < g["min_gap_m"] < 3.0 and g["collision_free"] is True
+    assert any("|a_0(k)| <= 1 m/s^2" in a for a in g["assumptions"])
+
+
+def test_bad_leader_bound_names_the_field(real_url, client):
+    cert = json.loads((REPO_ROOT / "checkpoints" / "robust_n1.json").read_text())
+    cert["system"]["leader_accel_max"] = -1.0
+    response = client.post(f"{real_url}/verify", json=cert)
+    assert response.status_code == 422, response.text
+    assert "system.leader_accel_max" in response.text
