@@ -128,6 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     po.add_argument("--gains", type=float, nargs=2, default=(1.0, 2.0))
     po.add_argument("--start-scale", type=float, required=True)
     po.add_argument("--hi", type=float, default=8.0)
+    po.add_argument("--spacing-max", type=float, default=0.0, help="every spacing error's bound [m] (0: 2 m)")
     po.add_argument("--steps", type=int, default=12)
     si = sub.add_parser("simulate")
     si.add_argument("cert")
@@ -142,8 +143,9 @@ def main(argv: list[str] | None = None) -> int:
         for _ in range(args.steps):
             mid = 0.5 * (lo + hi)
             try:
-                s = start_scale_of(robust_forms(RobustSetConfig(vehicles=args.vehicles, a_max=mid,
-                                                                gains=tuple(args.gains))), args.vehicles)
+                config = RobustSetConfig(vehicles=args.vehicles, a_max=mid, gains=tuple(args.gains),
+                                         spacing_max=args.spacing_max)
+                s = start_scale_of(robust_forms(config), config)
             except ValueError:
                 s = 0.0
             print(f"a_max = {mid:.6g}: construction s* {s:.4f}", flush=True)

@@ -16,9 +16,11 @@ every x in P, every row c and ``e = dt e_{x_12}``:
 i.e. a new row ``c M / min(lam, 1 - margin - |c e| a_max)`` per row; a row that an LP (HiGHS via scipy) shows
 redundant (``max c' x`` over the current P at most ``1 + 1e-9``) is dropped; it stops when no row is new.  Its
 gauge ``V(x) = max_j |c_j . x|`` (``verifier.polyhedral``: an exact bias-free ReLU network) with the sublevel
-claim at rho = 1 then claims exactly what P satisfies; the margins make every MILP bound strict, so the
-verifier (not this construction) decides.  ``eps1 = 0.5 / sum(b)``: P's box rows give ``V(x) >= max_i
-|x_i| / b_i >= ||x||_1 / sum(b)``.  ``s* = 1 / max_box V`` (V's largest value on the box, at a corner).
+claim at rho = 1 then claims exactly what P satisfies (``--spacing-max`` narrows every spacing error's
+bound, e.g. to keep a gap above a minimum gap; ``--headway``/``--min-gap`` go into the system); the margins
+make every MILP bound strict, so the verifier (not this construction) decides.  ``eps1 = 0.5 / sum(b)``:
+P's box rows give ``V(x) >= max_i |x_i| / b_i >= ||x||_1 / sum(b)``.  ``s* = 1 / max_box V`` (V's largest
+value on the box, at a corner).
 The certificate's metadata holds the command.
 """
 
@@ -57,6 +59,17 @@ class RobustSetConfig:
     margin: float = 1e-3
     eps2: float = 0.004
     max_rounds: int = 500
+    spacing_max: float = 0.0  # > 0: every vehicle's spacing-error bound in the region [m] (0: the paper's 2 m)
+    headway: float = 0.0  # > 0: the system's headway d [m] (0: none declared)
+    min_gap: float = 0.0  # > 0: the system's minimum gap g [m] (needs headway)
+
+
+def half_widths(config: RobustSetConfig) -> np.ndarray:
+    """The region's half-widths: the paper's box, every spacing error bounded by ``spacing_max`` where set."""
+    b = paper_half_widths(config.vehicles)
+    if config.spacing_max > 0.0:
+        b[0::2] = config.spacing_max
+    return b
 
 
 def _redundant(C: np.ndarray, row: np.ndarray) -> bool:
@@ -75,7 +88,7 @@ def robust_forms(config: RobustSetConfig) -> np.ndarray:
     M = closed_loop_matrix(N, config.dt, config.gains)
     e = np.zeros(2 * N)
     e[1] = config.dt
-    b = paper_half_widths(N)
+    b = half_widths(config)
     k = np.asarray(config.gains, dtype=np.float64)
     rows = [np.eye(2 * N)[i] / (b[i] * (1.0 - config.margin)) for i in range(2 * N)]
     for i in range(N):
@@ -109,17 +122,21 @@ def robust_forms(config: RobustSetConfig) -> np.ndarray:
     return C[keep]
 
 
-def start_scale_of(C: np.ndarray, vehicles: int) -> float:
-    """``1 / max_box V`` for ``V = max_j |C[j] x|`` on the paper's box (attained at a corner)."""
-    return float(1.0 / np.max(np.abs(C) @ paper_half_widths(vehicles)))
+def start_scale_of(C: np.ndarray, config: RobustSetConfig) -> float:
+    """``1 / max_box V`` for ``V = max_j |C[j] x|`` on the region (attained at a corner)."""
+    return float(1.0 / np.max(np.abs(C) @ half_widths(config)))
 
 
 def certificate(C: np.ndarray, config: RobustSetConfig, metadata: dict | None = None) -> Certificate:
     """The robust sublevel certificate of ``V = max_j |C[j] x|`` at rho = 1 (module doc)."""
-    b = paper_half_widths(config.vehicles)
+    b = half_widths(config)
+    system = {"kind": "platoon", "vehicles": config.vehicles, "dt": config.dt, "leader_accel_max": config.a_max}
+    if config.headway > 0.0:
+        system["headway"] = config.headway
+    if config.min_gap > 0.0:
+        system["min_gap"] = config.min_gap
     doc = {
-        "system": {"kind": "platoon", "vehicles": config.vehicles, "dt": config.dt,
-                   "leader_accel_max": config.a_max},
+        "system": system,
         "lyapunov": json.loads(max_abs_network(C).model_dump_json()),
         "controller": {"activation": {"kind": "leaky_relu", "negative_slope": 0.0},
                        "layers": [{"weight": [list(config.gains)]}],
@@ -150,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    s = start_scale_of(C, config.vehicles)
+    s = start_scale_of(C, config)
     command = "python -m trainer.robust_set " + shlex.join(sys.argv[1:] if argv is None else argv)
     cert = certificate(C, config, {"trainer": {"command": command, "config": asdict(config), "facets": len(C),
                                                "start_scale_claimed": s}})

@@ -24,7 +24,7 @@ from verifier.cli_options import (
 )
 from verifier.options import CONDITIONS
 from verifier.problem import Problem
-from verifier.results import ConditionResult, Status
+from verifier.results import ConditionResult, Guarantee, Status
 from verifier.table import Table
 
 CHECK_TIME_LIMIT_S = 1800.0
@@ -57,6 +57,16 @@ def _why_not(name: str, r: ConditionResult) -> str:
     if r.ran_out == "time_limit":
         return f"{name}: time limit reached{bound}"
     return f"{name}: {r.message.split(';')[0][:80]}{bound}"
+
+
+def _assumed(g: Guarantee | None) -> str:
+    """The guarantee's leader bound and gap in a few words (``verifier.guarantee``)."""
+    if g is None:
+        return ""
+    text = "; leader at constant speed" if not g.leader_accel_max else f"; leader |a_0| <= {g.leader_accel_max:g} m/s^2"
+    if g.min_gap_m is not None:
+        text += f", gap >= {g.min_gap_m:.3g} m"
+    return text
 
 
 def _next_step(path: Path, name: str, r: ConditionResult, args: argparse.Namespace) -> str:
@@ -111,6 +121,10 @@ def check(args: argparse.Namespace) -> int:
             note += f", start set s* {roa.start_scale:.4g}"
         if "invariance" in conds:  # the sublevel claim (verifier.sublevel)
             note += f" (sublevel claim; invariance {conds['invariance'].status.value})"
+        if "robust_level" in conds:  # the robust claim (verifier.robust)
+            note += (f" (robust claim; robust_invariance {conds['robust_invariance'].status.value}, robust_level "
+                     f"{conds['robust_level'].status.value})")
+        note += _assumed(report.guarantee)
         print(table.line([str(f), system, conds["positivity"].status.value, conds["decrease"].status.value,
                           f"{time.perf_counter() - t0:.1f}", note]), flush=True)
         hints += [_next_step(f, n, r, args) for n, r in conds.items() if r.status is Status.UNKNOWN]
