@@ -11,11 +11,15 @@ CERT's own rho (bisection on a_max).
 ``trainer.robust_set``'s construction (the maximal robust invariant polytope of the linear loop) still has
 s* >= S (bisection on a_max; the construction's claim, to be verified: ``python -m trainer.robust_set``).
 
-``python bench/robust_search.py simulate CERT [--steps T]``: adversarial leaders from the corners of CERT's
-proven ``s* box`` (and 200 seeded random points of it): constant ``+-a_max``, bang-bang ``+-a_max`` switching every
-P steps (P = 5, 10, 20, 40, 80) and seeded random +-a_max sequences, T steps (default 600, 60 s) of the
-certificate's closed loop in float64 (``verifier.problem.Problem.f_disturbed``).  It prints the largest
-``V(x(k)) / rho``, whether any state left the box, and the smallest spacing error (and gap with a headway).
+``python bench/robust_search.py simulate CERT [--steps T] [--start-scale S]``: adversarial leaders from the
+corners of CERT's proven ``s* box`` (and 200 seeded random points of it): constant ``+-a_max``, bang-bang
+``+-a_max`` switching every P steps (P = 5, 10, 20, 40, 80) and seeded random +-a_max sequences, T steps
+(default 600, 60 s) of the certificate's closed loop in float64 (``Problem.f_disturbed``).  It prints the
+largest ``V(x(k)) / rho``, how many states left the box, and the smallest spacing error (and gap with a
+headway).  ``--start-scale``: the s* a ``verify`` run reported (default: verify here first).
+
+``python bench/robust_search.py limit CERT``: the simulated physics limit: the largest s (bisection) from which
+none of those leaders drives a start (the corners of ``s * box`` and 200 random points) out of the box.
 """
 
 from __future__ import annotations
@@ -67,14 +71,22 @@ def _bisect(lo: float, hi: float, steps: int, make, options: VerifyOptions, what
     return lo
 
 
-def simulate(cert: Certificate, steps: int) -> dict:
-    """The adversarial leaders of the module doc from the proven s* box; returns the worst numbers."""
+def simulate(cert: Certificate, steps: int, start_scale: float | None = None) -> dict:
+    """The adversarial leaders of the module doc from the proven s* box (``start_scale``: s* as a ``verify``
+    run reported it, None: verify here first); returns the worst numbers."""
     problem = Problem.from_certificate(cert)
-    report = verify_certificate(cert, VerifyOptions.of(attack_time_s=0.0))
-    roa = report.region_of_attraction
-    if not report.verified or roa is None or not roa.start_scale:
-        raise SystemExit("the certificate is not verified with a start set: nothing to simulate")
-    s, n = roa.start_scale, problem.state_dim
+    gap = None
+    if start_scale is None:
+        report = verify_certificate(cert, VerifyOptions.of(attack_time_s=0.0))
+        roa = report.region_of_attraction
+        if not report.verified or roa is None or not roa.start_scale:
+            raise SystemExit("the certificate is not verified with a start set: nothing to simulate")
+        start_scale, rho = roa.start_scale, roa.rho
+        gap = None if report.guarantee is None else report.guarantee.min_gap_m
+    else:
+        assert cert.claim is not None
+        rho = cert.claim.rho
+    s, n = start_scale, problem.state_dim
     a = float(cert.system.leader_accel_max or 0.0)
     corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * n, indexing="ij")).reshape(n, -1).T if n <= 12 else None
     rng = np.random.default_rng(0)
@@ -91,7 +103,6 @@ def simulate(cert: Certificate, steps: int) -> dict:
     p_dim = 1 if problem.disturbance is None else problem.disturbance.bound.shape[0]
     worst_ratio, left, min_spacing = 0.0, 0, np.inf
     lower, upper = problem.lower, problem.upper
-    rho = roa.rho
     for seq in leaders.values():
         X = starts.copy()
         for a0 in seq:
@@ -106,7 +117,7 @@ def simulate(cert: Certificate, steps: int) -> dict:
            "min_spacing_error_m": min_spacing}
     if cert.system.headway is not None:
         out["min_gap_m"] = cert.system.headway + min_spacing
-        out["guaranteed_min_gap_m"] = report.guarantee.min_gap_m if report.guarantee else None
+        out["guaranteed_min_gap_m"] = gap
     return out
 
 
@@ -133,10 +144,24 @@ def main(argv: list[str] | None = None) -> int:
     si = sub.add_parser("simulate")
     si.add_argument("cert")
     si.add_argument("--steps", type=int, default=600)
+    si.add_argument("--start-scale", type=float, default=None, help="s* from a verify run (default: verify here)")
+    li = sub.add_parser("limit")
+    li.add_argument("cert")
+    li.add_argument("--steps", type=int, default=600)
+    li.add_argument("--bisect", type=int, default=8)
     args = parser.parse_args(argv)
     options = VerifyOptions.of(attack_time_s=0.0)
+    if args.command == "limit":  # the physics: the largest s from which no adversarial leader leaves the box
+        cert, lo, hi = load_certificate(args.cert), 0.0, 1.0
+        for _ in range(args.bisect):
+            mid = 0.5 * (lo + hi)
+            left = simulate(cert, args.steps, mid)["states_outside_box"]
+            print(f"s = {mid:.4f}: {left} states outside the box", flush=True)
+            lo, hi = (mid, hi) if left == 0 else (lo, mid)
+        print(f"simulated limit: s = {lo:.4f} (no adversarial leader drives a start of s * box out of the box)")
+        return 0
     if args.command == "simulate":
-        print(json.dumps(simulate(load_certificate(args.cert), args.steps), indent=1))
+        print(json.dumps(simulate(load_certificate(args.cert), args.steps, args.start_scale), indent=1))
         return 0
     if args.command == "polytope":
         lo, hi = 0.0, args.hi
