@@ -31,8 +31,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from verifier.disturbance import grid
+from verifier.encoding import Encoder
 from verifier.highs_backend import HighsSolver, SolveOptions, SolveStatus
-from verifier.milp import Expr, Milp
+from verifier.milp import Expr, Milp, MilpBuilder
 from verifier.operators import interval_affine
 from verifier.options import VerifyOptions
 from verifier.problem import Problem
@@ -60,7 +61,8 @@ class RobustMilp:
     d_cols: np.ndarray
 
 
-def _disturbed_successor(problem: Problem, method: str, reductions: bool, deadline: float | None):
+def _disturbed_successor(problem: Problem, method: str, reductions: bool, deadline: float | None
+                         ) -> tuple[MilpBuilder, Encoder, Expr, np.ndarray, np.ndarray, np.ndarray]:
     """The builder with x in S, d in its box and ``f(x, d)``: ``(builder, enc, f(x, d), lo, hi, d_cols)``."""
     dist = problem.disturbance
     if dist is None:
@@ -266,12 +268,9 @@ def robust_conditions(problem: Problem, units: Units, options: VerifyOptions) ->
         started = time.perf_counter()
         deadline = None if limit is None else started + limit
         tally = _Tally()
-        if len(samples):
-            X = np.repeat(samples, len(D), axis=0)
-            DD = np.tile(D, (len(samples), 1))
-            values = robust_violation(normal, condition, X, DD)
-            k = int(np.argmax(values))
-            tally.offer(normal, condition, X[k], DD[k])
+        for d in D if len(samples) else ():  # one disturbance at a time: memory of one batch of samples
+            values = robust_violation(normal, condition, samples, np.tile(d, (len(samples), 1)))
+            tally.offer(normal, condition, samples[int(np.argmax(values))], d)
         note = f"{len(samples)} sampled points of S x {len(D)} disturbances checked first"
         if prove and tally.refuted:
             note = "found by sampling (no MILP solved)"
