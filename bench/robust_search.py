@@ -18,6 +18,9 @@ corners of CERT's proven ``s* box`` (and 200 seeded random points of it): consta
 largest ``V(x(k)) / rho``, how many states left the box, and the smallest spacing error (and gap with a
 headway).  ``--start-scale``: the s* a ``verify`` run reported (default: verify here first).
 
+``python bench/robust_search.py figure --vehicles N --gains KP KV --out PNG``: certified s* (the construction,
+then the verifier) and the simulated limit against a_max (0.25 to 2.5 m/s^2), one figure.
+
 ``python bench/robust_search.py limit CERT``: the simulated physics limit: the largest s (bisection) from which
 none of those leaders drives a start (the corners of ``s * box`` and 200 random points) out of the box.
 """
@@ -32,6 +35,7 @@ import time
 import numpy as np
 
 from trainer.robust_set import RobustSetConfig, robust_forms, start_scale_of
+from trainer.robust_set import certificate as robust_certificate
 from verifier.certificate import Certificate
 from verifier.certificate_io import load_certificate, parse_certificate
 from verifier.options import VerifyOptions
@@ -121,6 +125,51 @@ def simulate(cert: Certificate, steps: int, start_scale: float | None = None) ->
     return out
 
 
+def _limit(cert: Certificate, steps: int, bisect: int) -> float:
+    """The simulated limit (``limit``): the largest s whose starts no adversarial leader drives out of the box."""
+    lo, hi = 0.0, 1.0
+    for _ in range(bisect):
+        mid = 0.5 * (lo + hi)
+        left = simulate(cert, steps, mid)["states_outside_box"]
+        print(f"  s = {mid:.4f}: {left} states outside the box", flush=True)
+        lo, hi = (mid, hi) if left == 0 else (lo, mid)
+    return lo
+
+
+def figure(vehicles: int, gains: tuple[float, float], a_values: list[float], out: str, bisect: int) -> None:
+    """Certified s* (``trainer.robust_set`` + the verifier) and the simulated limit against a_max: a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = []
+    for a in a_values:
+        config = RobustSetConfig(vehicles=vehicles, a_max=a, gains=gains)
+        try:
+            cert = robust_certificate(robust_forms(config), config)
+        except ValueError:
+            rows.append((a, 0.0, None))
+            continue
+        ok, s, dt = _verified(cert, VerifyOptions.of(attack_time_s=0.0))
+        s = (s or 0.0) if ok else 0.0
+        limit = _limit(cert, 600, bisect)
+        print(f"a_max = {a:g}: certified s* {s:.4f} ({dt:.1f} s), simulated limit {limit:.4f}", flush=True)
+        rows.append((a, s, limit))
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot([r[0] for r in rows], [r[1] for r in rows], "o-", label="certified s* (verifier)")
+    sim = [r for r in rows if r[2] is not None]
+    ax.plot([r[0] for r in sim], [r[2] for r in sim], "s--", label="simulated limit (adversarial leaders)")
+    ax.set_xlabel("leader bound a_max [m/s^2]")
+    ax.set_ylabel("start scale s (fraction of the paper box)")
+    ax.set_title(f"N = {vehicles}, u = clamp({gains[0]:g} e_p + {gains[1]:g} e_v, +-5)")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    print(json.dumps({"vehicles": vehicles, "gains": gains, "rows": rows}))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python bench/robust_search.py", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -149,16 +198,20 @@ def main(argv: list[str] | None = None) -> int:
     li.add_argument("cert")
     li.add_argument("--steps", type=int, default=600)
     li.add_argument("--bisect", type=int, default=8)
+    fi = sub.add_parser("figure")
+    fi.add_argument("--vehicles", type=int, default=1)
+    fi.add_argument("--gains", type=float, nargs=2, default=(1.0, 2.0))
+    fi.add_argument("--a-max", type=float, nargs="+", default=[0.25, 0.5, 1.0, 1.5, 2.0, 2.5])
+    fi.add_argument("--bisect", type=int, default=6)
+    fi.add_argument("--out", required=True)
     args = parser.parse_args(argv)
     options = VerifyOptions.of(attack_time_s=0.0)
     if args.command == "limit":  # the physics: the largest s from which no adversarial leader leaves the box
-        cert, lo, hi = load_certificate(args.cert), 0.0, 1.0
-        for _ in range(args.bisect):
-            mid = 0.5 * (lo + hi)
-            left = simulate(cert, args.steps, mid)["states_outside_box"]
-            print(f"s = {mid:.4f}: {left} states outside the box", flush=True)
-            lo, hi = (mid, hi) if left == 0 else (lo, mid)
+        lo = _limit(load_certificate(args.cert), args.steps, args.bisect)
         print(f"simulated limit: s = {lo:.4f} (no adversarial leader drives a start of s * box out of the box)")
+        return 0
+    if args.command == "figure":
+        figure(args.vehicles, tuple(args.gains), args.a_max, args.out, args.bisect)
         return 0
     if args.command == "simulate":
         print(json.dumps(simulate(load_certificate(args.cert), args.steps, args.start_scale), indent=1))
