@@ -13,8 +13,10 @@ import os
 import sys
 from pathlib import Path
 
+from verifier.affinity import certificate_affinity
 from verifier.certificate_io import CertificateError, json_schema, load_certificate
 from verifier.cli_check import CHECK_TIME_LIMIT_S, check
+from verifier.cli_onnx import add_from_onnx_parser, from_onnx_command
 from verifier.cli_options import (
     EXIT_BAD_INPUT,
     add_option_flags,
@@ -51,6 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="certificate files, or folders searched for *.json files (recursively)")
     add_option_flags(c, {"time_limit_s": CHECK_TIME_LIMIT_S})
     sub.add_parser("schema", help="print the lyapcert/v1 JSON Schema")
+    add_from_onnx_parser(sub)
     return parser
 
 
@@ -88,12 +91,16 @@ def _summary(report: VerificationReport) -> str:
         lines.append(line)
         if roa.allowance_m and roa.allowance_mps:
             n = len(roa.allowance_m)
-            lines.append(f"  start allowance: vehicle 1 within {roa.allowance_m[0]:.3g} m and "
-                         f"{roa.allowance_mps[0]:.3g} m/s of its reference, vehicle {n} within "
-                         f"{roa.allowance_m[-1]:.3g} m and {roa.allowance_mps[-1]:.3g} m/s "
-                         "(each alone, the others at rest)")
-        if roa.start_claim is not None:  # verifier.start_set
+            lines.append(f"  start allowance, one vehicle at a time (the others at rest; not jointly: all {n} at "
+                         f"their allowances together give V up to {n} rho): vehicle 1 within "
+                         f"{roa.allowance_m[0]:.3g} m and {roa.allowance_mps[0]:.3g} m/s of its reference, "
+                         f"vehicle {n} within {roa.allowance_m[-1]:.3g} m and {roa.allowance_mps[-1]:.3g} m/s; "
+                         "every vehicle at once: the start set below"
+                         + ("" if roa.start_claim is not None else " (none proven)"))
+        if roa.start_claim is not None:  # verifier.start_set, in the system's words (verifier.report_words)
             lines.append(f"start set: {roa.start_claim}")
+        if roa.convergence is not None:
+            lines.append(f"convergence: {roa.convergence.statement}")
     elif report.region_note is not None:
         lines.append(f"region of attraction: none reported ({report.region_note})")
     if report.guarantee is not None:  # verifier.guarantee: what is guaranteed and assumed
@@ -141,7 +148,8 @@ def _verify(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report.json_data(), allow_nan=False))
     else:
-        print(_summary(report))
+        form = certificate_affinity(cert)  # is the controller affine on its box? (verifier.affinity)
+        print(("" if form is None else f"controller: {form.line()}\n") + _summary(report))
     return report.exit_code
 
 
@@ -151,6 +159,8 @@ def _command(args: argparse.Namespace) -> int:
         return 0
     if args.command == "verify":
         return _verify(args)
+    if args.command == "from-onnx":
+        return from_onnx_command(args)
     return check(args)
 
 

@@ -43,6 +43,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
+@pytest.mark.slow
 def test_job_runs_with_progress_and_returns_the_report(http, make_cert, poll):
     job_id = _submit(http, make_cert(stub={"sleep_s": 0.6}) | {"conditions": ["decrease"], "time_limit_s": 5})
     running = _until_status(http, job_id, ("running",), poll)
@@ -57,6 +58,7 @@ def test_job_runs_with_progress_and_returns_the_report(http, make_cert, poll):
     assert done["conditions"] == ["decrease"] and done["time_limit_s"] == 5
 
 
+@pytest.mark.slow
 def test_job_progress_is_the_verifiers_report_unchanged(http, make_cert, poll):
     """Issue 14 item 4, job side: each progress the job shows is one report of the verifier, whole (the
     stub reports best_bound = 1/nodes and no violation), so the bound only moves toward the answer and
@@ -138,6 +140,7 @@ def test_failures_are_reported_and_workers_recover(http, make_cert, poll, stub, 
     assert http.post("/verify", json=make_cert()).json()["verified"] is True
 
 
+@pytest.mark.slow
 def test_over_capacity_is_refused_with_503_and_health_stays_fast(single_url, make_cert, poll):
     """One worker, no queue (``SINGLE_SETTINGS``): while it solves, solves are refused."""
     with httpx.Client(base_url=single_url, timeout=30.0) as http:
@@ -155,6 +158,7 @@ def test_over_capacity_is_refused_with_503_and_health_stays_fast(single_url, mak
         assert http.post("/verify", json=make_cert()).status_code == 200
 
 
+@pytest.mark.slow
 def test_finished_results_expire(single_url, make_cert, poll):
     """``result_ttl_s`` 1 (``SINGLE_SETTINGS``): a finished job is gone soon after."""
     with httpx.Client(base_url=single_url, timeout=30.0) as http:

@@ -21,6 +21,7 @@ CHECKPOINTS = sorted(
     p for p in (Path(__file__).resolve().parents[2] / "checkpoints").glob("*.json")
     if json.loads(p.read_text())["lyapunov"].get("kind") != "separable"  # separable: not Algorithm 1
     and not p.name.startswith("start_")  # trainer.start_set (issue 22): not Algorithm 1
+    and not p.name.startswith("learned_")  # trainer.perf_certify (issue 31): not Algorithm 1's CLI
 )
 
 
@@ -42,7 +43,7 @@ def test_every_config_field_is_a_flag_with_the_dataclass_default():
     dests = {a.dest for a in parser._actions}
     for section, cls in [("", TrainConfig), *SECTIONS.items()]:
         for f in fields(cls):
-            if f.name in ("vehicles", "box_lower", "box_upper", *SECTIONS):
+            if f.name in ("vehicles", "box_lower", "box_upper", "plant", *SECTIONS):  # --vehicles, --box, --system
                 continue
             assert (f"{section}.{f.name}" if section else f.name) in dests, f.name
     # no flag given: exactly the dataclass defaults (written once, in trainer.config)
@@ -106,6 +107,7 @@ def test_a_bad_toml_config_is_exit_2_naming_the_key(tmp_path, capsys, text, mess
     assert message in err and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_resume_restores_the_verifier_options_and_refuses_other_changes(tmp_path, capsys, caplog):
     out = tmp_path / "run"
     argv = ["--out", str(out), "--vehicles", "1", "--box", "0.5", "--episodes", "1", "--inner-steps", "2"]

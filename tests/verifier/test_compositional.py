@@ -192,6 +192,7 @@ def test_twin_closed_form_pair_limit():
     assert expected > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("vehicles", [2, 3, 4])
 @pytest.mark.parametrize("kind", ["holds", "pair-fails", "decrease-fails", "positivity-fails"])
 def test_twins_both_strategies(vehicles, kind):
@@ -234,12 +235,13 @@ def test_twins_both_strategies(vehicles, kind):
     assert comp.verified is (kind == "holds")
 
 
+@pytest.mark.slow
 def test_verified_twin_reports_parts_q_and_roa():
     case = separable_case(4, "holds")
     report = verify_certificate(case.certificate, VerifyOptions())
     dec = report.conditions["decrease"]
-    # vehicle N needs no supply part (its Q_N = 0)
-    assert {p.name for p in dec.parts} == {"pair vehicle 1", "pair vehicles 2-4", "supply vehicles 1-3"}
+    # vehicle N shares the 2..N pair group (Q_N > 0), so its supply term is paid for too (issue 29)
+    assert {p.name for p in dec.parts} == {"pair vehicle 1", "pair vehicles 2-4", "supply vehicles 1-4"}
     assert all(p.status is Status.VERIFIED and p.upper_bound <= p.tolerance for p in dec.parts)
     assert dec.upper_bound <= dec.tolerance
     roa = report.region_of_attraction
@@ -269,6 +271,7 @@ def _perturbed(seed: int, vehicles: int) -> Certificate:
 
 
 # N = 2 (a first pair and a last vehicle) and 3 (a middle pair too); N = 4 (19 s) only adds a second middle pair
+@pytest.mark.slow
 @pytest.mark.parametrize("vehicles", [2, 3])
 def test_compositional_and_monolithic_never_contradict(vehicles):
     tally = {"both verified": 0, "compositional unknown, monolithic verified": 0, "both refute": 0, "other": 0}
@@ -311,6 +314,7 @@ def _scaled(doc: dict, s: float, c: float = 1.0) -> dict:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("s", SCALES)
 def test_separable_verdicts_and_bounds_at_every_scale(s):
     """A twin that holds stays verified at W scales 1e-8..1e8 (and c scaled alike), its proven claim is the
