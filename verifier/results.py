@@ -186,6 +186,11 @@ class Guarantee(BaseModel):
     assumptions: list[str] = Field(description="what the guarantee assumes, in words")
 
 
+GUARANTEE_PLATOON_ONLY = ("leader_accel_max", "velocity_disturbance_max", "min_gap_m", "headway_m", "required_gap_m",
+                          "collision_free")
+"""The guarantee's fields that only a platoon has (left out of a linear system's JSON report)."""
+
+
 class VerificationReport(BaseModel):
     """``verified`` is true only when every requested condition is ``verified``."""
 
@@ -206,11 +211,13 @@ class VerificationReport(BaseModel):
         """The report as plain JSON data, what ``--json`` prints and the API answers: a float that is not
         finite (e.g. a decay ratio ``c_{i+1} / c_i`` that overflowed) becomes None (JSON ``null``), so the
         output is always valid JSON (no ``Infinity`` or ``NaN``).  A linear system's region leaves out the
-        platoon-only fields."""
-        exclude = None
+        platoon-only fields (and its guarantee's)."""
+        exclude: dict[str, set[str]] = {}
         if self.system == "linear" and self.region_of_attraction is not None:
-            exclude = {"region_of_attraction": set(PLATOON_ONLY)}
-        return json.loads(self.model_dump_json(exclude=exclude))
+            exclude["region_of_attraction"] = set(PLATOON_ONLY)
+        if self.system == "linear" and self.guarantee is not None:
+            exclude["guarantee"] = set(GUARANTEE_PLATOON_ONLY)
+        return json.loads(self.model_dump_json(exclude=exclude or None))
 
     @property
     def exit_code(self) -> int:
