@@ -64,6 +64,8 @@ def _summary(report: VerificationReport) -> str:
                 f"nodes {r.nodes:7d}")
         if r.max_violation is not None and r.status is Status.VIOLATED:
             line += f"  max_violation {r.max_violation:.6g} at {[round(v, 6) + 0.0 for v in r.counterexample or []]}"
+            if r.disturbance is not None:  # the robust claim: the leader's a_0 (and w) of the counterexample
+                line += f" with d = (a_0, w) = {[round(v, 6) + 0.0 for v in r.disturbance]}"
         elif r.upper_bound is not None:
             line += f"  upper_bound {r.upper_bound:.3g}"
         lines.append(line + f"\n           {r.message}")
@@ -101,6 +103,11 @@ def _summary(report: VerificationReport) -> str:
             lines.append(f"convergence: {roa.convergence.statement}")
     elif report.region_note is not None:
         lines.append(f"region of attraction: none reported ({report.region_note})")
+    if report.guarantee is not None:  # verifier.guarantee: what is guaranteed and assumed
+        g = report.guarantee
+        lines.append("guarantee" + ("" if g.min_gap_m is None else f": every gap >= {g.min_gap_m:.4g} m")
+                     + ", assuming:")
+        lines += [f"  - {a}" for a in g.assumptions]
     lines.append(f"strategy: {report.strategy}")
     lines.append("VERIFIED" if report.verified else "NOT VERIFIED")
     return "\n".join(lines)

@@ -87,6 +87,10 @@ class ConditionResult(BaseModel):
     worst_point: list[float] | None = Field(
         None, description="not violated: the point with the largest violation the solver found (<= 0), if any"
     )
+    disturbance: list[float] | None = Field(
+        None, description="robust claim (verifier.robust): the disturbance d = (a_0 [m/s^2], w_1..w_N [m/s]) at "
+        "`counterexample` or `worst_point`"
+    )
     solve_time_s: float = Field(description="wall-clock seconds for this condition (bounds + MILPs)")
     mode: Mode
     tolerance: float = Field(
@@ -165,6 +169,28 @@ class RegionOfAttraction(BaseModel):
     convergence: Convergence | None = Field(None, description="how soon V falls below 5% of its start")
 
 
+class Guarantee(BaseModel):
+    """What a report guarantees and what the proof assumes (issue 30; built by ``verifier.guarantee``)."""
+
+    model_config = ConfigDict(extra="forbid")
+    leader_accel_max: float = Field(0.0, description="a_max [m/s^2] the proof allows the leader (0: constant speed)")
+    velocity_disturbance_max: float = Field(0.0, description="w_max [m/s] per step on every speed error")
+    start_scale: float | None = Field(None, description="s* of region_of_attraction (None: no start set proven)")
+    start_box: StartBox | None = Field(None, description="s* * box, in the certificate's units")
+    min_gap_m: float | None = Field(
+        None, description="a proven lower bound [m] on every gap p_{i-1} - p_i along every trajectory from the "
+                          "certified set (headway + the smallest spacing error on it); None without a headway")
+    headway_m: float | None = Field(None, description="the declared headway d [m]; None where none is declared")
+    required_gap_m: float | None = Field(None, description="the declared minimum gap g [m], if any")
+    collision_free: bool | None = Field(None, description="min_gap_m > 0 (>= g where declared); None: not known")
+    assumptions: list[str] = Field(description="what the guarantee assumes, in words")
+
+
+GUARANTEE_PLATOON_ONLY = ("leader_accel_max", "velocity_disturbance_max", "min_gap_m", "headway_m", "required_gap_m",
+                          "collision_free")
+"""The guarantee's fields that only a platoon has (left out of a linear system's JSON report)."""
+
+
 class VerificationReport(BaseModel):
     """``verified`` is true only when every requested condition is ``verified``."""
 
@@ -173,6 +199,7 @@ class VerificationReport(BaseModel):
     conditions: dict[str, ConditionResult]
     region_of_attraction: RegionOfAttraction | None = None
     region_note: str | None = Field(None, description="why no region of attraction is reported, where none is")
+    guarantee: Guarantee | None = Field(None, description="what is guaranteed, in metres, and the assumptions")
     solver: str = "highs"
     strategy: Literal["monolithic", "compositional"] = "monolithic"
     system: Literal["platoon", "linear"] | None = Field(
@@ -184,11 +211,13 @@ class VerificationReport(BaseModel):
         """The report as plain JSON data, what ``--json`` prints and the API answers: a float that is not
         finite (e.g. a decay ratio ``c_{i+1} / c_i`` that overflowed) becomes None (JSON ``null``), so the
         output is always valid JSON (no ``Infinity`` or ``NaN``).  A linear system's region leaves out the
-        platoon-only fields."""
-        exclude = None
+        platoon-only fields (and its guarantee's)."""
+        exclude: dict[str, set[str]] = {}
         if self.system == "linear" and self.region_of_attraction is not None:
-            exclude = {"region_of_attraction": set(PLATOON_ONLY)}
-        return json.loads(self.model_dump_json(exclude=exclude))
+            exclude["region_of_attraction"] = set(PLATOON_ONLY)
+        if self.system == "linear" and self.guarantee is not None:
+            exclude["guarantee"] = set(GUARANTEE_PLATOON_ONLY)
+        return json.loads(self.model_dump_json(exclude=exclude or None))
 
     @property
     def exit_code(self) -> int:
