@@ -30,7 +30,7 @@ import numpy as np
 from verifier.options import CONDITIONS, Condition, VerifyOptions
 from verifier.problem import Problem
 from verifier.results import ConditionResult, RegionOfAttraction, Status, VerificationReport
-from verifier.robust import ROBUST_CONDITIONS, robust_beyond_roundoff
+from verifier.robust import ROBUST_CONDITIONS, robust_margin
 from verifier.roundoff import Evaluated, margin
 from verifier.splitting import origin_off_interior
 
@@ -40,7 +40,21 @@ def beyond_roundoff(problem: Problem | Evaluated, condition: Condition, result: 
     if result.status is not Status.VIOLATED or result.counterexample is None or result.max_violation is None:
         return result
     x = np.asarray(result.counterexample, dtype=np.float64)
-    m = float(margin(problem, condition, x[None, :])[0])
+    return unless_roundoff(result, float(margin(problem, condition, x[None, :])[0]))
+
+
+def robust_beyond_roundoff(problem: Problem, condition: str, result: ConditionResult) -> ConditionResult:
+    """Rule 1 for a robust condition (``verifier.robust``): the pair (x, d) and its own rounding bound."""
+    if (result.status is not Status.VIOLATED or result.counterexample is None or result.disturbance is None
+            or result.max_violation is None):
+        return result
+    x, d = np.asarray(result.counterexample), np.asarray(result.disturbance)
+    return unless_roundoff(result, float(robust_margin(problem, condition, x[None, :], d[None, :])[0]))
+
+
+def unless_roundoff(result: ConditionResult, m: float) -> ConditionResult:
+    """``result`` itself where its float64 violation exceeds the rounding error ``m``, else ``unknown``."""
+    assert result.max_violation is not None
     if result.max_violation > m:
         return result
     return result.model_copy(update={

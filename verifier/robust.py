@@ -18,8 +18,8 @@ whole box of d, not its corners.
 the box and V about 1, d divided by the state's unit); ``verified`` only where HiGHS proves every max to be
 ``<= -tolerance`` (normalised, so V's units times V's scale: the verdict is unchanged when V and rho are
 scaled together); ``violated`` by a pair (x, d) with x in S (float64) and a float64 violation > 0, which
-``verifier.claim_stage.settle`` keeps only beyond its rounding error (``robust_beyond_roundoff``);
-``unknown`` otherwise.  A sampling pass (the sublevel claim's samples of S, each with the disturbances of
+``verifier.claim_stage.settle`` keeps only beyond its rounding error (``robust_margin``); ``unknown``
+otherwise.  A sampling pass (the sublevel claim's samples of S, each with the disturbances of
 ``verifier.disturbance.grid``) runs first.
 """
 
@@ -127,22 +127,6 @@ def robust_margin(problem: Problem, condition: str, X: np.ndarray, D: np.ndarray
         mag = (nxt + np.maximum(np.abs(problem.lower), np.abs(problem.upper))).max(axis=1)
     nu = (problem_depth(problem) + D.shape[1]) * UNIT_ROUNDOFF
     return SAFETY * nu / (1.0 - nu) * mag
-
-
-def robust_beyond_roundoff(problem: Problem, condition: str, result: ConditionResult) -> ConditionResult:
-    """The claim stage's rule 1 for a robust condition: ``violated`` only beyond the rounding error."""
-    if (result.status is not Status.VIOLATED or result.counterexample is None or result.disturbance is None
-            or result.max_violation is None):
-        return result
-    x, d = np.asarray(result.counterexample), np.asarray(result.disturbance)
-    m = float(robust_margin(problem, condition, x[None, :], d[None, :])[0])
-    if result.max_violation > m:
-        return result
-    return result.model_copy(update={
-        "status": Status.UNKNOWN, "counterexample": None, "worst_point": result.counterexample,
-        "message": (f"the float64 violation {result.max_violation:.3g} is within its rounding error {m:.3g}: "
-                    "round-off, not a counterexample; " + result.message),
-    })
 
 
 @dataclass

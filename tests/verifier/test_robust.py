@@ -16,13 +16,14 @@ import pytest
 
 from verifier.certificate import Certificate
 from verifier.certificate_io import CertificateError, parse_certificate
+from verifier.claim_stage import robust_beyond_roundoff
 from verifier.disturbance import grid, platoon_disturbance
 from verifier.known_cases import l1_lyapunov_layers, linear_controller_layers, platoon_lyapunov_transform
 from verifier.linear import PAPER_GAINS, closed_loop_matrix
 from verifier.options import VerifyOptions
 from verifier.problem import Problem
 from verifier.results import ConditionResult, Status
-from verifier.robust import ROBUST_INVARIANCE, ROBUST_LEVEL, robust_beyond_roundoff, robust_conditions
+from verifier.robust import ROBUST_INVARIANCE, ROBUST_LEVEL, robust_conditions
 from verifier.scaling import normalised
 from verifier.verify import verify_certificate
 
