@@ -17,12 +17,18 @@ from trainer.config import SECTIONS, LossConfig, NetworkConfig, OracleConfig, Tr
 from trainer.oracle import HttpOracle, InProcessOracle, build_oracle, resolve_token
 from trainer.state import load_state
 
-CHECKPOINTS = sorted(
-    p for p in (Path(__file__).resolve().parents[2] / "checkpoints").glob("*.json")
-    if json.loads(p.read_text())["lyapunov"].get("kind") != "separable"  # separable: not Algorithm 1
-    and not p.name.startswith("start_")  # trainer.start_set (issue 22): not Algorithm 1
-    and not p.name.startswith("learned_")  # trainer.perf_certify (issue 31): not Algorithm 1's CLI
-)
+
+def _algorithm_1_command(path: Path) -> bool:
+    """Whether ``path`` was written by Algorithm 1's CLI (``python -m trainer ...``): not a separable file, nor
+    one of ``trainer.start_set`` (issue 22), ``trainer.robust_set`` (issue 30) or ``trainer.perf_certify``
+    (issue 31)."""
+    doc = json.loads(path.read_text())
+    command = ((doc.get("metadata") or {}).get("trainer") or {}).get("command", "")
+    return doc["lyapunov"].get("kind") != "separable" and command.startswith("python -m trainer ")
+
+
+CHECKPOINTS = sorted(p for p in (Path(__file__).resolve().parents[2] / "checkpoints").glob("*.json")
+                     if _algorithm_1_command(p))
 
 
 def _config(argv: list[str]) -> TrainConfig:
