@@ -32,11 +32,11 @@ import numpy as np
 
 from verifier.disturbance import grid
 from verifier.encoding import Encoder
-from verifier.highs_backend import HighsSolver, SolveOptions, SolveStatus
 from verifier.milp import Expr, Milp, MilpBuilder
 from verifier.operators import interval_affine
 from verifier.options import VerifyOptions
 from verifier.problem import Problem
+from verifier.rechecked_solve import SolveTally, solve_rechecked
 from verifier.results import ConditionResult, Status
 from verifier.roundoff import SAFETY, UNIT_ROUNDOFF, abs_forward, problem_depth
 from verifier.scaling import Units, normalise
@@ -47,8 +47,6 @@ ROBUST_INVARIANCE = "robust_invariance"
 ROBUST_LEVEL = "robust_level"
 """The report's key for ``V(f(x, d)) <= rho`` for x in S and every admissible d."""
 ROBUST_CONDITIONS = (ROBUST_INVARIANCE, ROBUST_LEVEL)
-
-PROVEN = (SolveStatus.OPTIMAL, SolveStatus.CUTOFF)
 
 
 @dataclass(frozen=True)
@@ -130,17 +128,11 @@ def robust_margin(problem: Problem, condition: str, X: np.ndarray, D: np.ndarray
 
 
 @dataclass
-class _Tally:
+class _Tally(SolveTally):
     """What one condition's sampling and MILPs established (normalised units)."""
 
     best: float = -np.inf
     point: tuple[np.ndarray, np.ndarray] | None = None
-    bound: float = -np.inf
-    proven: bool = True
-    nodes: int = 0
-    binaries: int = 0
-    solved: int = 0
-    ran_out: bool = False
     notes: list[str] = field(default_factory=list)
 
     def offer(self, problem: Problem, condition: str, x: np.ndarray, d: np.ndarray) -> None:
@@ -174,34 +166,18 @@ def into_sublevel(problem: Problem, x: np.ndarray) -> np.ndarray:
 
 def _solve(built: RobustMilp, problem: Problem, condition: str, cutoff: float, options: VerifyOptions,
            deadline: float | None, tally: _Tally) -> None:
-    """Solve one MILP (prove mode: cutoff and target at ``cutoff``), re-check its (x, d), update ``tally``."""
-    solver = HighsSolver(options.execution.verbose)
-    target: float | None = cutoff if options.claim.mode == "prove" else None
+    """Solve one MILP (``verifier.rechecked_solve``), re-check its (x, d), update ``tally``."""
     dist = problem.disturbance
     assert dist is not None
-    for _ in range(2):
-        remaining = None if deadline is None else max(deadline - time.perf_counter(), 1e-3)
-        result = solver.solve(built.milp, SolveOptions(cutoff=cutoff, target=target, time_limit_s=remaining,
-                                                       threads=options.execution.threads))
-        tally.nodes += result.nodes
-        found = False
-        if result.solution is not None:
-            x = into_sublevel(problem, result.solution[: built.n])
-            d = np.clip(result.solution[built.d_cols], -dist.bound, dist.bound)
-            before = tally.best
-            tally.offer(problem, condition, x, d)
-            found = tally.best > 0.0 and tally.best > before
-        if result.status is SolveStatus.TARGET and not found and target is not None:
-            target = None  # the incumbent did not survive the re-check: prove the bound instead
-            continue
-        break
-    tally.solved += 1
-    tally.binaries += built.milp.num_binaries
-    if result.status is SolveStatus.TIME_LIMIT:
-        tally.ran_out = True
-    ok = result.status in PROVEN and result.upper_bound is not None
-    tally.proven = tally.proven and ok
-    tally.bound = max(tally.bound, result.upper_bound if ok and result.upper_bound is not None else np.inf)
+
+    def recheck(solution: np.ndarray) -> bool:
+        x = into_sublevel(problem, solution[: built.n])
+        d = np.clip(solution[built.d_cols], -dist.bound, dist.bound)
+        before = tally.best
+        tally.offer(problem, condition, x, d)
+        return tally.best > 0.0 and tally.best > before
+
+    solve_rechecked(built.milp, cutoff, options, deadline, recheck, tally)
 
 
 def _result(condition: str, tally: _Tally, original: Problem, units: Units, tol: float, options: VerifyOptions,

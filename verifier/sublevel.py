@@ -46,12 +46,12 @@ import numpy as np
 from verifier.claims import decrease_claim, smallest_nonzero_bound
 from verifier.conditions import controller_outputs
 from verifier.encoding import Encoder
-from verifier.highs_backend import HighsSolver, SolveOptions, SolveStatus
 from verifier.milp import Expr, Milp, MilpBuilder
 from verifier.operators import EncodingStats, interval_affine
 from verifier.options import VerifyOptions
 from verifier.problem import Problem
 from verifier.progress import Progress
+from verifier.rechecked_solve import SolveTally, solve_rechecked
 from verifier.results import ConditionResult, ProvenClaim, RegionOfAttraction, Status
 from verifier.scaling import Units, choose_units, normalise
 from verifier.splitting import homogeneous_scale
@@ -66,7 +66,6 @@ SAMPLES = 20000
 MIN_TOLERANCE = 1e-8
 """The tightest tolerance (normalised units) the decrease asks of HiGHS (as ``verifier.monolithic``)."""
 
-PROVEN = (SolveStatus.OPTIMAL, SolveStatus.CUTOFF)
 
 SHRINK = 0.25
 """S is solved on its own box (``level_box``) where that box is below this share of the region's size."""
@@ -215,17 +214,11 @@ def _refutes(problem: Problem, condition: str, x: np.ndarray) -> bool:
 
 
 @dataclass
-class _Tally:
-    """What the MILPs of one condition established (normalised units)."""
+class _Tally(SolveTally):
+    """What the MILPs of one condition established (normalised units): the solves' tally and the best point."""
 
     best: float = -np.inf
     point: np.ndarray | None = None
-    bound: float = -np.inf
-    proven: bool = True
-    nodes: int = 0
-    binaries: int = 0
-    solved: int = 0
-    ran_out: bool = False
 
     def offer(self, value: float, x: np.ndarray) -> None:
         if value > self.best:
@@ -234,32 +227,17 @@ class _Tally:
 
 def _solve(built: SublevelMilp, problem: Problem, condition: str, cutoff: float, options: VerifyOptions,
            deadline: float | None, tally: _Tally) -> None:
-    """Solve one MILP (prove: cutoff and target at ``cutoff``), re-check its point in S, update ``tally``."""
-    solver = HighsSolver(options.execution.verbose)
-    target: float | None = cutoff if options.claim.mode == "prove" else None
-    for _ in range(2):
-        remaining = None if deadline is None else max(deadline - time.perf_counter(), 1e-3)
-        result = solver.solve(built.milp, SolveOptions(cutoff=cutoff, target=target, time_limit_s=remaining,
-                                                       threads=options.execution.threads))
-        tally.nodes += result.nodes
-        found = False
-        if result.solution is not None:
-            x = _on_level(problem, result.solution[: built.n])
-            if in_sublevel(problem, x)[0]:
-                value = float(_violation(problem, condition, x)[0])
-                tally.offer(value, x)
-                found = value > 0.0
-        if result.status is SolveStatus.TARGET and not found and target is not None:
-            target = None  # the incumbent did not survive the re-check: prove the bound instead
-            continue
-        break
-    tally.solved += 1
-    tally.binaries += built.milp.num_binaries
-    if result.status is SolveStatus.TIME_LIMIT:
-        tally.ran_out = True
-    ok = result.status in PROVEN and result.upper_bound is not None
-    tally.proven = tally.proven and ok
-    tally.bound = max(tally.bound, result.upper_bound if ok and result.upper_bound is not None else np.inf)
+    """Solve one MILP (``verifier.rechecked_solve``), re-check its point in S, update ``tally``."""
+
+    def recheck(solution: np.ndarray) -> bool:
+        x = _on_level(problem, solution[: built.n])
+        if not in_sublevel(problem, x)[0]:
+            return False
+        value = float(_violation(problem, condition, x)[0])
+        tally.offer(value, x)
+        return value > 0.0
+
+    solve_rechecked(built.milp, cutoff, options, deadline, recheck, tally)
 
 
 def _result(condition: str, tally: _Tally, original: Problem, units: Units, tol: float, scale: float,
