@@ -32,6 +32,7 @@ import numpy as np
 
 from verifier.disturbance import grid
 from verifier.encoding import Encoder
+from verifier.level_point import into_level
 from verifier.milp import Expr, Milp, MilpBuilder
 from verifier.operators import interval_affine
 from verifier.options import VerifyOptions
@@ -148,22 +149,6 @@ class _Tally(SolveTally):
         return self.point is not None and self.best > 0.0
 
 
-def into_sublevel(problem: Problem, x: np.ndarray) -> np.ndarray:
-    """A solver point moved into S where it is just outside (HiGHS's feasibility tolerance): clipped into the
-    region and, V bias-free, pulled along its ray, ``x * (rho / V(x)) * (1 - 2^(k - 52))`` for k = 0, 4, 8, ...
-    until the float64 ``V(x) <= rho`` (the re-check decides whether the point counts).  Shape ``(n,)``."""
-    x = np.clip(x, problem.lower, problem.upper)
-    assert problem.level is not None
-    if problem.lyapunov.has_bias:
-        return x
-    for k in range(0, 40, 4):
-        v = float(problem.V(x)[0])
-        if not v > problem.level or not v > 0.0:
-            break
-        x = x * (problem.level / v) * (1.0 - 2.0 ** (k - 52))
-    return x
-
-
 def _solve(built: RobustMilp, problem: Problem, condition: str, cutoff: float, options: VerifyOptions,
            deadline: float | None, tally: _Tally) -> None:
     """Solve one MILP (``verifier.rechecked_solve``), re-check its (x, d), update ``tally``."""
@@ -171,7 +156,7 @@ def _solve(built: RobustMilp, problem: Problem, condition: str, cutoff: float, o
     assert dist is not None
 
     def recheck(solution: np.ndarray) -> bool:
-        x = into_sublevel(problem, solution[: built.n])
+        x = into_level(problem, solution[: built.n])
         d = np.clip(solution[built.d_cols], -dist.bound, dist.bound)
         before = tally.best
         tally.offer(problem, condition, x, d)

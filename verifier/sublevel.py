@@ -46,6 +46,7 @@ import numpy as np
 from verifier.claims import decrease_claim, smallest_nonzero_bound
 from verifier.conditions import controller_outputs
 from verifier.encoding import Encoder
+from verifier.level_point import into_level
 from verifier.milp import Expr, Milp, MilpBuilder
 from verifier.operators import EncodingStats, interval_affine
 from verifier.options import VerifyOptions
@@ -70,9 +71,6 @@ MIN_TOLERANCE = 1e-8
 SHRINK = 0.25
 """S is solved on its own box (``level_box``) where that box is below this share of the region's size."""
 
-PULL_BACK_STEPS = 60
-"""Bisection steps along the segment from the origin that move a solver point just above the level into S
-(V with biases, where no ray scaling is exact)."""
 
 Box = tuple[np.ndarray, np.ndarray]
 
@@ -173,37 +171,6 @@ def sample_sublevel(problem: Problem, count: int = SAMPLES, seed: int = 0) -> np
     return X[in_sublevel(problem, X)]
 
 
-def _on_level(problem: Problem, x: np.ndarray) -> np.ndarray:
-    """A solver point moved into S where it is just outside: clipped into the region and pulled back until
-    ``V <= level``, along its ray where V is bias-free (exact), else along the segment from the origin (the
-    region's point nearest it) by bisection (issue 29: a point landing just above rho must not be dropped).
-    The float64 re-check decides whether it counts."""
-    x = np.clip(x, problem.lower, problem.upper)
-    v = float(problem.V(x)[0])
-    if not v > problem.level:
-        return x
-    if not problem.lyapunov.has_bias:
-        return x * math.nextafter(problem.level / v, 0.0) if v > 0.0 else x
-    return _pulled_back(problem, x)
-
-
-def _pulled_back(problem: Problem, x: np.ndarray) -> np.ndarray:
-    """The farthest point ``o + t (x - o)`` (o: the origin clipped into the region, t by ``PULL_BACK_STEPS``
-    halvings) with ``V <= level``; ``x`` itself where V(o) is above the level too."""
-    assert problem.level is not None
-    o = np.clip(np.zeros_like(x), problem.lower, problem.upper)
-    if float(problem.V(o)[0]) > problem.level:
-        return x
-    lo, hi = 0.0, 1.0
-    for _ in range(PULL_BACK_STEPS):
-        mid = 0.5 * (lo + hi)
-        if float(problem.V(o + mid * (x - o))[0]) <= problem.level:
-            lo = mid
-        else:
-            hi = mid
-    return o + lo * (x - o)
-
-
 def _violation(problem: Problem, condition: str, X: np.ndarray) -> np.ndarray:
     return problem.decrease_violation(X) if condition == "decrease" else invariance_violation(problem, X)
 
@@ -230,7 +197,7 @@ def _solve(built: SublevelMilp, problem: Problem, condition: str, cutoff: float,
     """Solve one MILP (``verifier.rechecked_solve``), re-check its point in S, update ``tally``."""
 
     def recheck(solution: np.ndarray) -> bool:
-        x = _on_level(problem, solution[: built.n])
+        x = into_level(problem, solution[: built.n])
         if not in_sublevel(problem, x)[0]:
             return False
         value = float(_violation(problem, condition, x)[0])

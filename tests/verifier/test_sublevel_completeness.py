@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 from verifier.certificate_io import parse_certificate
+from verifier.level_point import into_level
 from verifier.options import VerifyOptions
 from verifier.problem import Problem
 from verifier.results import Status
-from verifier.sublevel import INVARIANCE, _on_level, level_box
+from verifier.sublevel import INVARIANCE, level_box
 from verifier.verify import verify_certificate
 
 OPTIONS = VerifyOptions.of(workers=1, attack_time_s=0.0)
@@ -66,10 +67,10 @@ def test_level_box_bounds_s_by_positivity() -> None:
 def test_a_point_just_above_the_level_is_pulled_back_when_v_has_biases() -> None:
     problem = Problem.from_certificate(_scalar(1.2, 0.0, 0.5, bias=True))
     assert problem.lyapunov.has_bias
-    x = _on_level(problem, np.array([0.5 + 1e-9]))
+    x = into_level(problem, np.array([0.5 + 1e-9]))
     v = float(problem.V(x[None, :])[0])
     assert v <= 0.5 and v >= 0.5 - 1e-12  # in S, next to where the solver put it
-    inside = _on_level(problem, np.array([0.25]))
+    inside = into_level(problem, np.array([0.25]))
     assert inside[0] == 0.25  # a point of S is kept as it is
 
 
@@ -80,3 +81,18 @@ def test_a_false_claim_on_a_biased_v_is_violated() -> None:
     x = np.asarray(result.counterexample)
     problem = Problem.from_certificate(_scalar(1.2, 0.0, 0.5, bias=True))
     assert float(problem.V(x[None, :])[0]) <= 0.5 and float(problem.decrease_violation(x[None, :])[0]) > 0.0
+
+
+@pytest.mark.parametrize("level", [0.5, 0.3, 1e-7, 0.123456789])
+def test_a_point_just_above_the_level_is_scaled_into_s_when_v_is_bias_free(level: float) -> None:
+    """One function serves the sublevel and the robust claims: along the ray for a bias-free V, with retries
+    where round-off leaves the first scaling above the level (the float64 V decides)."""
+    problem = Problem.from_certificate(_scalar(1.2, 0.0, level))
+    assert not problem.lyapunov.has_bias
+    for above in (level * (1 + 1e-9), level * (1 + 1e-15), np.nextafter(level, 1.0)):
+        for sign in (1.0, -1.0):
+            x = into_level(problem, np.array([sign * above]))
+            v = float(problem.V(x[None, :])[0])
+            assert v <= level and v >= level * (1 - 1e-9)
+            assert np.sign(x[0]) == sign
+    assert into_level(problem, np.array([5.0]))[0] == pytest.approx(level, rel=1e-9)  # clipped to 1, then scaled
