@@ -293,7 +293,12 @@ class Certificate(BaseModel):
             if len(self.lyapunov.weights) != self.system.vehicles:
                 raise ValueError(f"lyapunov.weights: expected {self.system.vehicles} entries (one per "
                                  f"vehicle), got {len(self.lyapunov.weights)}")
-        if isinstance(self.system, PlatoonSystem) and self.system.disturbed and self.claim is None:
+        separable = isinstance(self.lyapunov, SeparableLyapunov)
+        if separable and isinstance(self.system, PlatoonSystem) and self.system.velocity_disturbance_max:
+            raise ValueError("system.velocity_disturbance_max: a separable V's compositional proof takes the leader's "
+                             "acceleration only (leader_accel_max); expand V for the monolithic sublevel claim")
+        if (isinstance(self.system, PlatoonSystem) and self.system.disturbed and self.claim is None
+                and not separable):  # a separable V: the compositional robust claim on {V <= rho}
             field = "leader_accel_max" if self.system.leader_accel_max else "velocity_disturbance_max"
             raise ValueError(f"system.{field}: a disturbed platoon needs the sublevel claim "
                              "(claim: {kind: sublevel, rho}): no box claim holds near 0 under a disturbance")

@@ -52,6 +52,19 @@ def robust_beyond_roundoff(problem: Problem, condition: str, result: ConditionRe
     return unless_roundoff(result, float(robust_margin(problem, condition, x[None, :], d[None, :])[0]))
 
 
+def separable_robust_beyond_roundoff(problem: Evaluated, condition: str, result: ConditionResult,
+                                     region: RegionOfAttraction | None) -> ConditionResult:
+    """Rule 1 for a compositional robust condition (``verifier.compositional_robust``): the pair (x, a_0) and
+    its own rounding bound at the level ``region.rho``."""
+    if (result.status is not Status.VIOLATED or result.counterexample is None or result.disturbance is None
+            or result.max_violation is None or region is None):
+        return result
+    from verifier.compositional_robust import separable_robust_margin  # its imports need this module's peers
+    x = np.asarray(result.counterexample)
+    return unless_roundoff(result, separable_robust_margin(problem, condition, x, result.disturbance[0],  # type: ignore[arg-type]
+                                                           region.rho))
+
+
 def unless_roundoff(result: ConditionResult, m: float) -> ConditionResult:
     """``result`` itself where its float64 violation exceeds the rounding error ``m``, else ``unknown``."""
     assert result.max_violation is not None
@@ -127,6 +140,9 @@ def settle(problem: Problem | Evaluated, eps: dict[str, float], options: VerifyO
     for c in sorted(results, key=_order):  # positivity first: it decides additive_ok for decrease
         if c in ROBUST_CONDITIONS and isinstance(problem, Problem):  # rule 1 for (x, d) (verifier.robust)
             out[c] = robust_beyond_roundoff(problem, c, results[c])
+            continue
+        if c in ROBUST_CONDITIONS:  # the compositional robust claim's (x, a_0) (verifier.compositional_robust)
+            out[c] = separable_robust_beyond_roundoff(problem, c, results[c], region)
             continue
         if c not in CONDITIONS:  # a claim's own extra condition (the sublevel claim's invariance): final as is
             out[c] = results[c]

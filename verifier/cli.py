@@ -108,6 +108,8 @@ def _summary(report: VerificationReport) -> str:
         lines.append("guarantee" + ("" if g.min_gap_m is None else f": every gap >= {g.min_gap_m:.4g} m")
                      + ", assuming:")
         lines += [f"  - {a}" for a in g.assumptions]
+        if g.leader_ceiling is not None:  # verifier.disturbance_gain: the physics beside the certified a_max
+            lines.append(f"leader: {g.leader_ceiling.statement}")
     lines.append(f"strategy: {report.strategy}")
     lines.append("VERIFIED" if report.verified else "NOT VERIFIED")
     return "\n".join(lines)

@@ -12,7 +12,9 @@ Order of work (issue 19), all under one deadline (``options.search.time_limit_s`
 5. per condition a ``ConditionResult`` (``verifier.compositional_verdict``), with its ``proven`` claim
    where verified, or a real counterexample where parts failed
    (``verifier.compositional_counterexample``);
-6. where both hold, the region of attraction and its start set (``verifier.compositional_region``).
+6. where both hold, the region of attraction and its start set (``verifier.compositional_region``);
+7. where the certificate declares the leader's bound a_max, the robust claim on ``{V <= rho}``
+   (``verifier.compositional_robust``: one leader MILP in (z, a_0)), ``robust_invariance`` and ``robust_level``.
 
 The shared claim stage (``verifier.claim_stage``) then applies the same rules to the results as to a
 monolithic one.
@@ -27,6 +29,7 @@ from verifier.compositional import solve_parts
 from verifier.compositional_floors import measure_floors
 from verifier.compositional_proof import Floors, tolerances
 from verifier.compositional_region import certified_region
+from verifier.compositional_robust import robust_results
 from verifier.compositional_verdict import condition_result, from_attack
 from verifier.options import CONDITIONS, VerifyOptions
 from verifier.results import ConditionResult, RegionOfAttraction, Status
@@ -73,4 +76,7 @@ def verify_compositional(problem: SeparableProblem, options: VerifyOptions) -> C
     if floors is not None and all(r.status is Status.VERIFIED for r in out.values()) and (
             set(conditions) == {"positivity", "decrease"}):
         region = certified_region(problem, floors, options, deadline)
-    return CompositionalOutcome({c: out[c] for c in options.claim.conditions}, region, floors)
+    final = {c: out[c] for c in options.claim.conditions}
+    if problem.leader_accel_max > 0.0 and set(conditions) == {"positivity", "decrease"}:
+        final.update(robust_results(problem, problem.leader_accel_max, out, region, options, deadline))
+    return CompositionalOutcome(final, region, floors)

@@ -22,11 +22,12 @@ import math
 import numpy as np
 
 from verifier.disturbance import Disturbance, Safety
+from verifier.disturbance_gain import leader_ceiling
 from verifier.encoding import Encoder
 from verifier.highs_backend import HighsSolver, SolveOptions, SolveStatus
 from verifier.milp import MilpBuilder
 from verifier.options import VerifyOptions
-from verifier.problem import Problem
+from verifier.problem import CompiledNetwork, Problem
 from verifier.results import Guarantee, VerificationReport
 from verifier.scaling import normalised
 
@@ -94,10 +95,12 @@ def _gap_words(safety: Safety | None, lower: np.ndarray | None, gap: float | Non
 
 def guarantee(report: VerificationReport, lower: np.ndarray, dt: float | None,
               dist: Disturbance | None, safety: Safety | None, problem: Problem | None,
-              options: VerifyOptions) -> Guarantee:
+              options: VerifyOptions, controller: CompiledNetwork | None = None,
+              upper: np.ndarray | None = None) -> Guarantee:
     """The report's ``guarantee`` (module doc).  ``lower``: the region's lower bounds (n,); ``dt`` [s] for a
     platoon (None for a linear system); ``problem``: the compiled certificate where the minimum-gap MILP may
-    run (None: the box's bound)."""
+    run (None: the box's bound); ``controller`` and ``upper`` (n,): where given for a platoon declaring the
+    leader's bound, the physics ceiling beside it (``verifier.disturbance_gain``)."""
     roa = report.region_of_attraction
     platoon = dt is not None
     gap = None
@@ -115,6 +118,10 @@ def guarantee(report: VerificationReport, lower: np.ndarray, dt: float | None,
         words.append(_gap_words(safety, lower[0::2], gap))
     if not report.verified or roa is None:
         words.insert(0, "nothing is guaranteed: the certificate is not verified with a certified set")
+    ceiling = None
+    if platoon and dist is not None and dist.leader_accel_max > 0.0 and controller is not None and upper is not None:
+        ceiling = leader_ceiling(controller, dt, lower, upper, dist.leader_accel_max,  # type: ignore[arg-type]
+                                 report.verified and roa is not None)
     free = None
     if gap is not None:
         free = gap > 0.0 and (safety is None or safety.min_gap is None or gap >= safety.min_gap)
@@ -124,4 +131,5 @@ def guarantee(report: VerificationReport, lower: np.ndarray, dt: float | None,
         start_scale=None if roa is None else roa.start_scale, start_box=None if roa is None else roa.start_box,
         min_gap_m=gap, headway_m=None if safety is None else safety.headway,
         required_gap_m=None if safety is None else safety.min_gap, collision_free=free, assumptions=words,
+        leader_ceiling=ceiling,
     )

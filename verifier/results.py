@@ -169,6 +169,21 @@ class RegionOfAttraction(BaseModel):
     convergence: Convergence | None = Field(None, description="how soon V falls below 5% of its start")
 
 
+class LeaderCeiling(BaseModel):
+    """The physics ceiling of the robust claim (``verifier.disturbance_gain``): the worst-case gain from the
+    leader's acceleration to each vehicle's spacing error under the controller's linearisation."""
+
+    model_config = ConfigDict(extra="forbid")
+    gain_k: list[float] = Field(description="K = (k_p [1/s^2], k_v [1/s]) of the linearisation u = K z")
+    exact: bool = Field(description="true: the controller is this linear law on vehicle 1's box (clamp inactive); "
+                                    "false: central differences at the origin")
+    spacing_gain: list[float] = Field(description="G_i [m per m/s^2], i = 1..N: the l1 norm of the impulse response "
+                                                  "from a_0 to e_p,i; max |e_p,i| from the origin is a_max G_i")
+    ceiling_accel_max: float = Field(description="[m/s^2] the largest a_max for which the linearised loop started at "
+                                                 "0 keeps every spacing error in the box: min_i b_i / G_i")
+    statement: str
+
+
 class Guarantee(BaseModel):
     """What a report guarantees and what the proof assumes (issue 30; built by ``verifier.guarantee``)."""
 
@@ -184,6 +199,9 @@ class Guarantee(BaseModel):
     required_gap_m: float | None = Field(None, description="the declared minimum gap g [m], if any")
     collision_free: bool | None = Field(None, description="min_gap_m > 0 (>= g where declared); None: not known")
     assumptions: list[str] = Field(description="what the guarantee assumes, in words")
+    leader_ceiling: LeaderCeiling | None = Field(
+        None, description="a platoon declaring leader_accel_max: the physics ceiling of the linearised loop beside "
+                          "the certified a_max (left out of the JSON where None)")
 
 
 GUARANTEE_PLATOON_ONLY = ("leader_accel_max", "velocity_disturbance_max", "min_gap_m", "headway_m", "required_gap_m",
@@ -217,6 +235,8 @@ class VerificationReport(BaseModel):
             exclude["region_of_attraction"] = set(PLATOON_ONLY)
         if self.system == "linear" and self.guarantee is not None:
             exclude["guarantee"] = set(GUARANTEE_PLATOON_ONLY)
+        if self.guarantee is not None and self.guarantee.leader_ceiling is None:  # today's report where none
+            exclude["guarantee"] = exclude.get("guarantee", set()) | {"leader_ceiling"}
         return json.loads(self.model_dump_json(exclude=exclude or None))
 
     @property

@@ -41,7 +41,8 @@ class SeparableProblem(SeparableEvaluations):
     ``x_scale`` the region's unit, ``v_scale`` V's (the claim's tolerance is relative to it), ``parts``
     the MILPs of the theorem with their units, ``box_problems`` per distinct box (``box_key``) the units
     where its W, resp. its h, is about 1 and the problem in them (the face and s* MILPs).  A problem in
-    other units (``normalised``) has no plan.
+    other units (``normalised``) has no plan.  ``leader_accel_max`` [m/s^2]: the leader's bound a_max of the
+    robust claim (``verifier.compositional_robust``; 0: the leader at constant speed, today's claim).
     """
 
     W: CompiledNetwork
@@ -57,6 +58,7 @@ class SeparableProblem(SeparableEvaluations):
     v_scale: float = 1.0
     parts: tuple[Part, ...] = ()
     box_problems: dict[bytes, tuple[BoxUnits, BoxUnits]] = field(default_factory=dict)
+    leader_accel_max: float = 0.0
 
     @classmethod
     def from_certificate(cls, cert: Certificate) -> SeparableProblem:
@@ -64,10 +66,14 @@ class SeparableProblem(SeparableEvaluations):
         lyap = cert.lyapunov
         if not isinstance(lyap, SeparableLyapunov) or not isinstance(cert.system, PlatoonSystem):
             raise ValueError("the compositional strategy needs a separable V (lyapunov.kind: separable)")
+        if cert.system.velocity_disturbance_max:
+            raise ValueError("the compositional proof takes the leader's acceleration only (velocity_disturbance_max "
+                             f"= {cert.system.velocity_disturbance_max:g} m/s is declared): use --strategy monolithic")
         lower, upper = cert.region.arrays()
         return cls(CompiledNetwork.from_model(lyap.network), CompiledNetwork.from_model(lyap.supply),
                    CompiledNetwork.from_model(cert.controller), np.asarray(lyap.weights, dtype=np.float64),
-                   float(cert.system.dt), lower, upper, float(cert.eps1), float(cert.eps2)).with_plan()
+                   float(cert.system.dt), lower, upper, float(cert.eps1), float(cert.eps2),
+                   leader_accel_max=float(cert.system.leader_accel_max or 0.0)).with_plan()
 
     def with_plan(self) -> SeparableProblem:
         """This problem with its units and parts (class doc)."""

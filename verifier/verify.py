@@ -48,7 +48,11 @@ def _verify(cert: Certificate | Problem, options: VerifyOptions) -> Verification
                             outcome.region, "compositional")
             dist, safety = from_certificate(cert)
             return report.model_copy(update={"guarantee": guarantee(
-                report, sp.lower, sp.dt, dist, safety, None, options)})
+                report, sp.lower, sp.dt, dist, safety, None, options, sp.controller, sp.upper)})
+        if cert.system.leader_accel_max:  # type: ignore[union-attr]
+            raise ValueError("--strategy monolithic on a separable V under the leader's motion (leader_accel_max) "
+                             "needs the sublevel claim of an expanded V; the compositional strategy proves the robust "
+                             "claim")
         cert = expand(cert)
     elif strategy == "compositional":
         raise ValueError("--strategy compositional needs a separable V (lyapunov.kind: separable)")
@@ -57,4 +61,5 @@ def _verify(cert: Certificate | Problem, options: VerifyOptions) -> Verification
     report = settle(problem, {"positivity": problem.eps1, "decrease": problem.eps2}, options, results, roa)
     dt = float(problem.A[0, 1]) if problem.system.startswith("platoon") else None  # A = [[1, dt], [0, 1]] blocks
     return report.model_copy(update={"guarantee": guarantee(
-        report, problem.lower, dt, problem.disturbance, problem.safety, problem, options)})
+        report, problem.lower, dt, problem.disturbance, problem.safety, problem, options, problem.controller,
+        problem.upper)})
