@@ -65,6 +65,8 @@ from verifier.separable_problem import SeparableProblem
 
 SAMPLES = 2048
 """Seeded random states of S tried by the counterexample search (besides the leader part's worst point)."""
+RAYS = 720
+"""Directions per searched vehicle (vehicle 1 and vehicle N alone on their level of S), refined twice."""
 GRID = 9
 """Leader accelerations tried per state, evenly spaced on [-a_max, a_max]."""
 
@@ -198,29 +200,71 @@ def _decrease_eps(decrease: ConditionResult | None) -> float | None:
     return eps if eps is not None and eps > 0.0 else None
 
 
-def search_counterexample(problem: SeparableProblem, a_max: float, rho: float, worst_z: list[float] | None,
-                          seed: int = 0) -> tuple[str, np.ndarray, float, float] | None:
-    """A state of S and a leader acceleration where a robust condition fails in float64 (module doc):
-    ``(condition, x, a_0, violation)`` with the largest violation, or None."""
-    rng = np.random.default_rng(seed)
-    n = problem.state_dim
-    X = rng.uniform(problem.lower, problem.upper, size=(SAMPLES, n))
-    one = np.zeros((SAMPLES // 4, n))
-    one[:, :2] = rng.uniform(problem.lower[:2], problem.upper[:2], size=(SAMPLES // 4, 2))
-    X = np.vstack([X, one] + ([] if worst_z is None else [np.concatenate([worst_z, np.zeros(n - 2)])[None, :]]))
-    v = problem.V(X)
-    keep = v > 0.0
-    X = X[keep] * np.minimum(1.0, rho / v[keep])[:, None] * (1.0 - 2.0 ** -40)  # onto {V <= rho} along rays
-    X = X[problem.V(X) <= rho]
+def _ray_states(problem: SeparableProblem, rho: float, vehicle: int, angles: np.ndarray) -> np.ndarray:
+    """Vehicle ``vehicle`` (0-based) alone, along the directions ``angles`` [rad] of its box's half-widths, on
+    ``c_j W = rho`` (W positively homogeneous; inside by 2^-40), the others at 0; kept where in S: (k, 2N)."""
+    lo, hi = problem.box(vehicle)
+    half = np.minimum(-lo, hi)
+    D = np.stack([np.cos(angles) * half[0], np.sin(angles) * half[1]], axis=1)
+    w = problem.W(D)[:, 0] * float(problem.weights[vehicle])
+    D = D[w > 0.0] * (rho / w[w > 0.0])[:, None] * (1.0 - 2.0 ** -40)
+    X = np.zeros((D.shape[0], problem.state_dim))
+    X[:, 2 * vehicle: 2 * vehicle + 2] = D
+    return _in_s(problem, X, rho)
+
+
+def _in_s(problem: SeparableProblem, X: np.ndarray, rho: float) -> np.ndarray:
+    inside = np.all((problem.lower <= X) & (problem.upper >= X), axis=1) & (problem.V(X) <= rho)
+    return X[inside]
+
+
+def _best(problem: SeparableProblem, X: np.ndarray, a_max: float, rho: float
+          ) -> tuple[str, np.ndarray, float, float] | None:
+    """The largest float64 violation over the states X and a_0 on the grid, or None where none is > 0."""
     best: tuple[str, np.ndarray, float, float] | None = None
     for a0 in a_max * np.linspace(-1.0, 1.0, GRID):
         A0 = np.full(X.shape[0], a0)
         for condition in (ROBUST_LEVEL, ROBUST_INVARIANCE):
-            values = robust_violation(problem, condition, X, A0, rho)
+            values = robust_violation(problem, condition, X, A0, rho) if X.shape[0] else np.zeros(0)
             k = int(np.argmax(values)) if values.size else -1
             if k >= 0 and values[k] > 0.0 and (best is None or values[k] > best[3]):
                 best = (condition, X[k].copy(), float(a0), float(values[k]))
     return best
+
+
+def search_counterexample(problem: SeparableProblem, a_max: float, rho: float, worst_z: list[float] | None,
+                          seed: int = 0) -> tuple[str, np.ndarray, float, float] | None:
+    """A state of S and a leader acceleration where a robust condition fails in float64 (module doc):
+    ``(condition, x, a_0, violation)`` with the largest violation, or None.  Tried: vehicle 1 and vehicle N
+    alone on their level ``c_j W = rho`` along ``RAYS`` directions, refined twice around the best direction;
+    seeded random states of S pulled onto ``V = rho`` along their rays; the leader part's worst z."""
+    rng = np.random.default_rng(seed)
+    n = problem.state_dim
+    X = rng.uniform(problem.lower, problem.upper, size=(SAMPLES, n))
+    if worst_z is not None:
+        X = np.vstack([X, np.concatenate([worst_z, np.zeros(n - 2)])[None, :]])
+    v = problem.V(X)
+    keep = v > 0.0
+    X = _in_s(problem, X[keep] * np.minimum(1.0, rho / v[keep])[:, None] * (1.0 - 2.0 ** -40), rho)
+    found = _best(problem, X, a_max, rho)
+    for j in sorted({0, problem.vehicles - 1}):
+        angles = np.linspace(-np.pi, np.pi, RAYS, endpoint=False)
+        step = 2.0 * np.pi / RAYS
+        for _ in range(3):
+            R = _ray_states(problem, rho, j, angles)
+            best = _best(problem, R, a_max, rho)
+            if best is not None and (found is None or best[3] > found[3]):
+                found = best
+            if R.shape[0] == 0:
+                break
+            values = np.max([robust_violation(problem, ROBUST_LEVEL, R, np.full(R.shape[0], a0), rho)
+                             for a0 in (-a_max, a_max)], axis=0)
+            z = R[int(np.argmax(values)), 2 * j: 2 * j + 2]
+            lo, hi = problem.box(j)
+            centre = float(np.arctan2(z[1] / np.minimum(-lo, hi)[1], z[0] / np.minimum(-lo, hi)[0]))
+            angles = centre + np.linspace(-step, step, RAYS // 8)
+            step = 2.0 * step / (RAYS // 8)
+    return found
 
 
 def robust_results(problem: SeparableProblem, a_max: float, results: dict[str, ConditionResult],
@@ -272,6 +316,7 @@ def robust_results(problem: SeparableProblem, a_max: float, results: dict[str, C
         else:
             out[condition] = ConditionResult(
                 status=Status.UNKNOWN, solve_time_s=elapsed, **stats, **common,
-                message=(f"not proven: {why}; no float64 counterexample found ({SAMPLES + SAMPLES // 4} states of S x "
-                         f"{GRID} leader accelerations); the leader part is sufficient, not necessary"))
+                message=(f"not proven: {why}; no float64 counterexample found ({SAMPLES} random states of S and "
+                         f"vehicles 1 and N alone on {RAYS} rays, refined, x {GRID} leader accelerations); the leader "
+                         "part is sufficient, not necessary"))
     return out

@@ -85,13 +85,14 @@ def gains(k: tuple[float, float] | np.ndarray, dt: float, vehicles: int) -> tupl
     X = np.zeros((vehicles, 2))
     G = np.zeros(vehicles)
     lead = 1.0
+    room = 1.0 - _radius(F)
     for t in range(MAX_STEPS):
         u = X @ K
         prev = np.concatenate([[lead], u[:-1]])
         lead = 0.0
         X = X @ A.T + np.outer(prev - u, B)
         G += np.abs(X[:, 0])
-        if t > 10 and float(np.abs(X).max()) * vehicles < REL_TAIL * float(G.min()) * (1.0 - _radius(F)):
+        if t > 10 and float(np.abs(X).max()) * vehicles < REL_TAIL * float(G.min()) * room:
             return G, t + 1
     raise ValueError(f"the gain from the leader did not converge in {MAX_STEPS} steps")
 
