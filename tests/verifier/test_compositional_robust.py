@@ -221,3 +221,18 @@ def test_bang_bang_leader_attains_the_gain_and_it_grows_with_n() -> None:
 def test_unstable_linearisation_is_one_line() -> None:
     with pytest.raises(ValueError, match="not stable"):
         gains((-1.0, 1.0), DT, 3)
+
+
+def test_roundoff_is_no_counterexample() -> None:
+    from verifier.claim_stage import separable_robust_beyond_roundoff
+    from verifier.results import ConditionResult, RegionOfAttraction
+    from verifier.separable_problem import SeparableProblem
+
+    cert, n = _twin(1, 0.1)
+    sp = SeparableProblem.from_certificate(cert)
+    region = RegionOfAttraction(rho=n["rho"], box_fraction=0.1, claim="test")
+    fake = ConditionResult(status=Status.VIOLATED, max_violation=1e-18, counterexample=[0.01, 0.0],
+                           disturbance=[0.1, 0.0], solve_time_s=0.0, mode="prove", tolerance=0.0)
+    assert separable_robust_beyond_roundoff(sp, ROBUST_LEVEL, fake, region).status is Status.UNKNOWN
+    real = fake.model_copy(update={"max_violation": 1e-3})
+    assert separable_robust_beyond_roundoff(sp, ROBUST_LEVEL, real, region).status is Status.VIOLATED
