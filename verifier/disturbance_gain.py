@@ -152,10 +152,12 @@ def leader_ceiling(controller: CompiledNetwork, dt: float, lower: np.ndarray, up
         return None
     top = ceiling(g.gains, lower, upper)
     G = g.gains
-    how = "" if g.exact else ", linearised at 0 by central differences"
+    how = "" if g.exact else (", the controller's linearisation at 0: it is not this linear law on vehicle 1's box, "
+                              "or its clamp is active there")
+    gain = (f"the worst-case gain from a_0 to the spacing error G_1 = {G[0]:.4g} m per m/s^2" if G.shape[0] == 1 else
+            f"the worst-case gain from a_0 to the spacing error grows with N: vehicle 1 {G[0]:.4g}, vehicle "
+            f"{G.shape[0]} {G[-1]:.4g} m per m/s^2")
     words = (f"{'certified' if certified else 'declared (not certified)'} a_max {a_max:g} m/s^2; physics ceiling of "
-             f"the linearised loop {top:.4g} m/s^2 (u = {g.K[0]:.4g} e_p + {g.K[1]:.4g} e_v{how}; the worst-case gain "
-             f"from a_0 to the spacing error grows with N: vehicle 1 {G[0]:.4g}, vehicle {G.shape[0]} {G[-1]:.4g} m "
-             "per m/s^2)")
+             f"the linearised loop {top:.4g} m/s^2 (u = {g.K[0]:.4g} e_p + {g.K[1]:.4g} e_v{how}; {gain})")
     return LeaderCeiling(gain_k=[float(v) for v in g.K], exact=g.exact, spacing_gain=[float(v) for v in G],
                          ceiling_accel_max=top, statement=words)

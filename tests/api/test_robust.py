@@ -30,3 +30,21 @@ def test_bad_leader_bound_names_the_field(real_url, client):
     response = client.post(f"{real_url}/verify", json=cert)
     assert response.status_code == 422, response.text
     assert "system.leader_accel_max" in response.text
+
+
+def test_compositional_robust_claim_and_its_ceiling(real_url, client):
+    """A separable certificate under the leader's motion (verifier.compositional_robust): the robust conditions
+    and the physics ceiling (guarantee.leader_ceiling) come back as the CLI's --json gives them."""
+    from verifier.certificate_io import certificate_to_json
+    from verifier.known_cases import separable_case
+
+    cert = json.loads(certificate_to_json(separable_case(2).certificate))
+    cert["system"]["leader_accel_max"] = 1e-4
+    response = client.post(f"{real_url}/verify", json=cert | {"time_limit_s": 20})
+    assert response.status_code == 200, response.text
+    report = response.json()
+    assert report["strategy"] == "compositional" and report["verified"] is True, report["conditions"]
+    assert report["conditions"]["robust_level"]["status"] == "verified"
+    ceiling = report["guarantee"]["leader_ceiling"]
+    assert abs(ceiling["spacing_gain"][0] - 1.0 / 1.2) < 1e-9  # G_1 = 1 / k_p (real poles)
+    assert ceiling["ceiling_accel_max"] > 1e-4
