@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from verifier.certificate_io import load_certificate, parse_certificate
+from verifier.certificate_io import parse_certificate
 from verifier.compositional_robust import search_counterexample, solve_leader_part
 from verifier.disturbance_gain import ceiling, leader_gains
 from verifier.options import VerifyOptions
