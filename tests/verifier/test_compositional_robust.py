@@ -59,10 +59,11 @@ def _face_min(P: np.ndarray, box: float) -> float:
     return best
 
 
-def _twin(vehicles: int, a_max: float, eps2: float | None = None) -> tuple[Certificate, dict]:
-    """The twin of the module doc and its numbers (a*, rho, P, M, l_1, p)."""
+def _twin(vehicles: int, a_max: float, eps2: float | None = None, v_scale: float = 1.0) -> tuple[Certificate, dict]:
+    """The twin of the module doc and its numbers (a*, rho, P, M, l_1, p); ``v_scale``: W, h and eps1 times it
+    (rho too; a* unchanged)."""
     M, E = vehicle_loop(DT, K)
-    P = modal_transform(DT, K)
+    P = v_scale * modal_transform(DT, K)
     Pinv = np.linalg.inv(P)
     lam = np.diag(P @ M @ Pinv)
     l1 = float(np.max(np.abs(lam)))
@@ -116,6 +117,16 @@ def test_n1_robust_level_at_the_closed_form_threshold(factor: float) -> None:
         x_slow = x_slow * n["rho"] * (1.0 - 1e-9) / np.abs(n["P"] @ x_slow).sum()
         sign = np.sign(n["P"][0] @ x_slow) * np.sign(n["p"][0])
         assert _by_hand(cert, n, x_slow, sign * factor * a_star) > 0.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("factor", [0.97, 1.03])
+def test_n1_verdict_unchanged_when_v_is_scaled(factor: float) -> None:
+    a_star = _threshold(1)
+    assert _twin(1, 1.0, v_scale=1e3)[1]["a_star"] == pytest.approx(a_star, rel=1e-12)
+    report = verify_certificate(_twin(1, factor * a_star, v_scale=1e3)[0], OPTIONS)
+    level = report.conditions[ROBUST_LEVEL]
+    assert level.status is (Status.VERIFIED if factor < 1.0 else Status.VIOLATED), level.message
 
 
 @pytest.mark.parametrize("factor", [0.97, 1.03])
