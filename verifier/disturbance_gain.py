@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 
 REL_TAIL = 1e-12
 """Stop summing when the state's largest |entry| times the loop's gain bound is below this times the sums."""
-MAX_STEPS = 2_000_000
+MAX_STEPS = 200_000
 """The most steps summed (a loop that needs more is reported as not converged)."""
 
 
