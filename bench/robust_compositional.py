@@ -10,6 +10,11 @@ whatever N is) against ``c_1 gamma <= eps rho``; an upper bracket where the floa
 proof's bound or not); and the physics ceiling of the linearised loop (``verifier.disturbance_gain``).
 ``--out``: CERT with ``leader_accel_max`` the certified bound rounded down to 3 significant digits, verified
 here in full (the time is printed and written to its metadata).
+
+``python bench/robust_compositional.py simulate CERT --rho RHO [--steps T]``: adversarial leaders on CERT's own
+``leader_accel_max`` (constant +-a_max, bang-bang every 5, 20, 80, 320 steps), T steps (default 400) of the
+float64 closed loop from 64 states of vehicle 1 alone and 64 of vehicle N alone on ``c_j W = rho`` and 200
+seeded random states pulled onto ``V = rho``: the largest ``V(x(k)) / rho`` (<= 1: none left S).
 """
 
 from __future__ import annotations
@@ -36,7 +41,42 @@ def _round_down(a: float, digits: int = 3) -> float:
     return math.floor(a / 10.0 ** e) * 10.0 ** e
 
 
+def simulate(path: str, rho: float, steps: int) -> int:
+    """The ``simulate`` command (module doc)."""
+    import numpy as np
+
+    from verifier.compositional_robust import _ray_states, f_leader
+
+    cert = parse_certificate(json.loads(Path(path).read_text()))
+    sp = SeparableProblem.from_certificate(cert)
+    a = float(cert.system.leader_accel_max or 0.0)  # type: ignore[union-attr]
+    rays = np.linspace(-np.pi, np.pi, 64, endpoint=False)
+    X = np.random.default_rng(1).uniform(sp.lower, sp.upper, size=(200, sp.state_dim))
+    X = np.vstack([_ray_states(sp, rho, 0, rays), _ray_states(sp, rho, sp.vehicles - 1, rays),
+                   X * (rho / sp.V(X))[:, None] * (1.0 - 1e-9)])
+    leaders = {"+a": 0, "-a": -1} | {f"bang-bang every {P}": P for P in (5, 20, 80, 320)}
+    worst = 0.0
+    for name, period in leaders.items():
+        Y, top = X.copy(), 0.0
+        for k in range(steps):
+            sign = 1.0 if period == 0 else -1.0 if period < 0 else (1.0 if (k // period) % 2 == 0 else -1.0)
+            Y = f_leader(sp, Y, np.full(Y.shape[0], sign * a))
+            top = max(top, float(sp.V(Y).max()) / rho)
+        print(f"{name:22s} max V/rho {top:.6f}")
+        worst = max(worst, top)
+    print(f"{path}: a_max {a:g} m/s^2, {X.shape[0]} starts on V = rho, {steps} steps: worst V/rho {worst:.6f}")
+    return 0 if worst <= 1.0 else 1
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "simulate":
+        sim = argparse.ArgumentParser(description="adversarial leaders from the level of S")
+        sim.add_argument("cert")
+        sim.add_argument("--rho", type=float, required=True)
+        sim.add_argument("--steps", type=int, default=400)
+        a = sim.parse_args(argv[1:])
+        return simulate(a.cert, a.rho, a.steps)
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("cert")
     parser.add_argument("--steps", type=int, default=24)
