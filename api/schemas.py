@@ -236,6 +236,12 @@ def parse_verify_body(raw: bytes, settings: Settings) -> TaskSpec:
         raise ApiError(422, "the body is not a valid verification request",
                        [("strategy", "compositional needs a separable V (lyapunov.kind: separable); this V is a "
                                      "network")])
+    if (params.strategy == "monolithic" and isinstance(cert.lyapunov, SeparableLyapunov)
+            and getattr(cert.system, "leader_accel_max", None)):  # verifier.verify refuses it too
+        raise ApiError(422, "the body is not a valid verification request",
+                       [("strategy", "monolithic on a separable V under the leader's motion (leader_accel_max) needs "
+                                     "the sublevel claim of an expanded V; the compositional strategy proves the "
+                                     "robust claim")])
     wanted = params.conditions or list(CONDITIONS)
     limit = params.time_limit_s if params.time_limit_s is not None else settings.time_limit_default_s
     return TaskSpec(

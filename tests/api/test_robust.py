@@ -48,3 +48,14 @@ def test_compositional_robust_claim_and_its_ceiling(real_url, client):
     ceiling = report["guarantee"]["leader_ceiling"]
     assert abs(ceiling["spacing_gain"][0] - 1.0 / 1.2) < 1e-9  # G_1 = 1 / k_p (real poles)
     assert ceiling["ceiling_accel_max"] > 1e-4
+
+
+def test_monolithic_strategy_under_the_leader_is_refused(real_url, client):
+    from verifier.certificate_io import certificate_to_json
+    from verifier.known_cases import separable_case
+
+    cert = json.loads(certificate_to_json(separable_case(2).certificate))
+    cert["system"]["leader_accel_max"] = 1e-4
+    response = client.post(f"{real_url}/verify", json=cert | {"strategy": "monolithic"})
+    assert response.status_code == 422, response.text
+    assert "sublevel claim of an expanded V" in response.text
