@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import os
 import re
 import subprocess
 import sys
@@ -104,6 +105,7 @@ TEXT_SUFFIXES = {".py", ".md", ".toml", ".txt", ".yaml", ".yml", ".cfg", ".ini",
 TEXT_NAMES = {".ci/run", "docker/Dockerfile"}
 SKIP = re.compile(r"^(checkpoints[^/]*/|tests/(.+/)?data/)")
 MAX_LINE = 120
+SELF = {"tools/restructure_verifier.py", "tests/tools/test_restructure_verifier.py"}  # its examples stay flat
 
 
 class RestructureError(Exception):
@@ -185,13 +187,60 @@ def rewrite(text: str, moves: dict[str, str]) -> tuple[str, int]:
     return text, count + n1 + n2
 
 
+def _break_at(line: str, limit: int) -> int:
+    """Where to break ``line`` (a space at most ``limit`` in, outside a ````code```` span), or -1."""
+    spaces = [i for i, c in enumerate(line[:limit + 1]) if c == " " and line[:i].strip()]
+    outside = [i for i in spaces if line[:i].count("``") % 2 == 0]
+    return (outside or spaces or [-1])[-1]
+
+
+def reflow(text: str) -> str:
+    """``text`` (Python) with its docstring and comment lines over ``MAX_LINE`` broken at a space, the rest
+    of each on a new line at the same indentation (a bullet's continuation two further in)."""
+    try:
+        tree = ast.parse(text)
+    except SyntaxError:
+        return text
+    docs: dict[int, int] = {}  # line number -> the docstring's first line
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) and isinstance(node.value.value, str):
+            for i in range(node.lineno, (node.end_lineno or node.lineno) + 1):
+                docs[i] = node.lineno
+    lines = text.split("\n")
+    for i in range(len(lines) - 1, -1, -1):
+        line, number = lines[i], i + 1
+        if len(line) <= MAX_LINE:
+            continue
+        stripped = line.lstrip()
+        indent = line[: len(line) - len(stripped)]
+        if number in docs:
+            lead = indent
+            body = stripped.lstrip('rRbBuU"\'') if docs[number] == number else stripped
+        elif stripped.startswith("#"):
+            lead = indent + "# "
+            body = stripped.lstrip("#").lstrip()
+        else:
+            continue
+        bullet = re.match(r"([*-]|\d+\.) ", body)
+        cont = lead + " " * (len(bullet.group(0)) if bullet else 0)
+        pieces = []
+        while len(line) > MAX_LINE:
+            cut = _break_at(line, MAX_LINE)
+            if cut <= len(cont):
+                break
+            pieces.append(line[:cut].rstrip())
+            line = cont + line[cut + 1:].lstrip()
+        lines[i: i + 1] = [*pieces, line]
+    return "\n".join(lines)
+
+
 def _tracked(root: Path) -> list[str]:
     out = subprocess.run(["git", "ls-files", "-z"], cwd=root, capture_output=True, text=True, check=True)
     return [f for f in out.stdout.split("\0") if f]
 
 
 def _is_text_target(rel: str) -> bool:
-    if SKIP.match(rel):
+    if SKIP.match(rel) or rel in SELF:
         return False
     return (Path(rel).suffix in TEXT_SUFFIXES or rel in TEXT_NAMES or rel.startswith("docker/")
             or (rel.startswith("schema/") and rel.endswith(".json")))
@@ -212,6 +261,21 @@ def _leftovers(root: Path, files: list[str], moves: dict[str, str]) -> list[str]
             if rel.endswith(".py") and len(line) > MAX_LINE:
                 notes.append(f"{rel}:{i}: {len(line)} characters")
     return notes
+
+
+def _regenerate_schema(root: Path) -> list[str]:
+    """The published schema written again from the moved models (their docstrings are its descriptions)."""
+    schema = root / "schema" / "lyapcert-v1.schema.json"
+    if not schema.is_file():
+        return []
+    out = subprocess.run([sys.executable, "-m", "verifier", "schema"], cwd=root, capture_output=True, text=True,
+                         env={**os.environ, "PYTHONPATH": str(root)})
+    if out.returncode != 0:
+        return [f"schema NOT regenerated (python -m verifier schema: {out.returncode}): {out.stderr.strip()[-300:]}"]
+    changed = out.stdout != schema.read_text()
+    schema.write_text(out.stdout)
+    return [f"regenerate schema/lyapcert-v1.schema.json (python -m verifier schema): "
+            f"{'changed' if changed else 'unchanged'} after the rewrite"]
 
 
 def _new_rel(rel: str, moves: dict[str, str]) -> str:
@@ -270,6 +334,12 @@ def apply(root: Path, table: dict[str, str], dry_run: bool = False, allow_dirty:
                               cwd=root, capture_output=True, text=True)
         report.append("sort imports (ruff --select I --fix): " + (
             "done" if ruff.returncode == 0 else f"ruff answered {ruff.returncode}: {ruff.stdout}{ruff.stderr}"))
+        for rel in py:
+            text = (root / rel).read_text()
+            if reflow(text) != text:
+                (root / rel).write_text(reflow(text))
+                report.append(f"reflow {rel}: docstring or comment lines over {MAX_LINE} characters")
+    report += _regenerate_schema(root)
     notes = _leftovers(root, written, moves)
     report.append(f"{len(written)} files rewritten; {len(notes)} line(s) to look at" + (":" if notes else ""))
     report += [f"  {n}" for n in notes]
