@@ -22,10 +22,12 @@ from __future__ import annotations
 
 import argparse
 import ast
+import io
 import os
 import re
 import subprocess
 import sys
+import tokenize
 from pathlib import Path
 
 TABLE: dict[str, str] = {
@@ -206,6 +208,13 @@ def reflow(text: str) -> str:
         if isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) and isinstance(node.value.value, str):
             for i in range(node.lineno, (node.end_lineno or node.lineno) + 1):
                 docs[i] = node.lineno
+    trailing: dict[int, int] = {}  # line number -> column of a comment after code
+    try:
+        for tok in tokenize.generate_tokens(io.StringIO(text).readline):
+            if tok.type == tokenize.COMMENT and tok.line[: tok.start[1]].strip():
+                trailing[tok.start[0]] = tok.start[1]
+    except (tokenize.TokenError, SyntaxError):
+        return text
     lines = text.split("\n")
     for i in range(len(lines) - 1, -1, -1):
         line, number = lines[i], i + 1
@@ -213,6 +222,10 @@ def reflow(text: str) -> str:
             continue
         stripped = line.lstrip()
         indent = line[: len(line) - len(stripped)]
+        if number in trailing and not re.search(r"noqa|type:|pragma", line[trailing[number]:]):
+            comment, code = line[trailing[number]:], line[: trailing[number]].rstrip()
+            lines[i: i + 1] = reflow(indent + comment).split("\n") + [code]  # the comment above its line
+            continue
         if number in docs:
             lead = indent
             body = stripped.lstrip('rRbBuU"\'') if docs[number] == number else stripped
