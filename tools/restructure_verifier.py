@@ -196,6 +196,18 @@ def _break_at(line: str, limit: int) -> int:
     return (outside or spaces or [-1])[-1]
 
 
+def _split_string(line: str, start: int, indent: str) -> list[str]:
+    """``line`` with its string literal at ``start`` cut in two at a space (implicit concatenation, inside
+    brackets), the rest on a new line four further in; ``[line]`` where no space fits."""
+    quote = line[start] if line[start] in "'\"" else line[start + 1]
+    end = line.find(quote, start + 2)
+    cut = line.rfind(" ", start + 2, min(end, MAX_LINE - 1))
+    if cut < 0:
+        return [line]
+    prefix = line[start] if line[start] != quote else ""
+    return [line[: cut + 1] + quote, indent + "    " + prefix + quote + line[cut + 1:]]
+
+
 def reflow(text: str) -> str:
     """``text`` (Python) with its docstring and comment lines over ``MAX_LINE`` broken at a space, the rest
     of each on a new line at the same indentation (a bullet's continuation two further in)."""
@@ -209,10 +221,17 @@ def reflow(text: str) -> str:
             for i in range(node.lineno, (node.end_lineno or node.lineno) + 1):
                 docs[i] = node.lineno
     trailing: dict[int, int] = {}  # line number -> column of a comment after code
+    strings: dict[int, int] = {}  # line number -> column of its last string literal in brackets
+    depth = 0
     try:
         for tok in tokenize.generate_tokens(io.StringIO(text).readline):
             if tok.type == tokenize.COMMENT and tok.line[: tok.start[1]].strip():
                 trailing[tok.start[0]] = tok.start[1]
+            elif tok.type == tokenize.OP:
+                depth += {"(": 1, "[": 1, "{": 1, ")": -1, "]": -1, "}": -1}.get(tok.string, 0)
+            elif (tok.type == tokenize.STRING and depth > 0 and tok.start[0] == tok.end[0]
+                  and tok.start[1] < MAX_LINE - 10 and re.fullmatch(r"[rRbBuU]?(['\"]).*\1", tok.string)):
+                strings[tok.start[0]] = tok.start[1]  # the last plain one-line literal in brackets
     except (tokenize.TokenError, SyntaxError):
         return text
     lines = text.split("\n")
@@ -225,6 +244,9 @@ def reflow(text: str) -> str:
         if number in trailing and not re.search(r"noqa|type:|pragma", line[trailing[number]:]):
             comment, code = line[trailing[number]:], line[: trailing[number]].rstrip()
             lines[i: i + 1] = reflow(indent + comment).split("\n") + [code]  # the comment above its line
+            continue
+        if number in strings and number not in docs:
+            lines[i: i + 1] = _split_string(line, strings[number], indent)
             continue
         if number in docs:
             lead = indent
@@ -260,7 +282,7 @@ def _is_text_target(rel: str) -> bool:
 
 
 def _leftovers(root: Path, files: list[str], moves: dict[str, str]) -> list[str]:
-    """Lines a person should look at: bare ``m.py`` of a renamed module, and Python lines over 120."""
+    """Lines a person should look at: bare ``m.py`` of a renamed module, and Python lines over 120 (ruff's E501)."""
     renamed = {old for old, new in moves.items() if new.rsplit(".", 1)[-1] != old}
     bare = re.compile(r"(?<![\w/.-])(" + "|".join(sorted(renamed, key=len, reverse=True)) + r")\.py\b")
     notes = []
@@ -269,10 +291,13 @@ def _leftovers(root: Path, files: list[str], moves: dict[str, str]) -> list[str]
         if not path.is_file():
             continue
         for i, line in enumerate(path.read_text().splitlines(), 1):
-            if renamed and bare.search(line):
+            if renamed and rel.endswith(".md") and bare.search(line):
                 notes.append(f"{rel}:{i}: bare name of a renamed module: {line.strip()[:100]}")
-            if rel.endswith(".py") and len(line) > MAX_LINE:
-                notes.append(f"{rel}:{i}: {len(line)} characters")
+    py = [rel for rel in files if rel.endswith(".py") and (root / rel).is_file()]
+    if py:
+        out = subprocess.run([sys.executable, "-m", "ruff", "check", "--select", "E501", "--output-format",
+                              "concise", "--quiet", *py], cwd=root, capture_output=True, text=True)
+        notes += [line for line in out.stdout.splitlines() if "E501" in line]
     return notes
 
 
