@@ -14,6 +14,7 @@ dynamics, paper eq. 5), ``losses`` (L_V, L_pi, L_clamp), ``learner`` (loss assem
 ``checkpoint`` (export, atomic writes), ``sampling`` (box points, sampled checks), ``dataset`` (the set D),
 ``curriculum`` (box growth), ``export`` (networks <-> certificate), ``oracle`` (HTTP / in-process
 verifier), ``history`` (history.csv, verification.png), ``progress`` (the display), ``loop`` (the one
-training loop, for both forms of V), ``network_form`` (Algorithm 1's episode), ``separable_form``,
+training loop, for both forms of V), ``form_types`` (what the loop and the forms share),
+``network_form`` (Algorithm 1's episode), ``separable_form``,
 ``separable_nets``, ``separable_writes``, ``separable_state`` (the separable form of V).
 """

@@ -40,6 +40,7 @@ import torch
 
 from trainer.checkpoint import RunInfo, prepare_run_dir
 from trainer.config import TrainConfig
+from trainer.form_types import Certified, Episode, Training
 from trainer.history import EpisodeRecord, append_row, draw_figure, truncate
 from trainer.oracle import Oracle, VerifierAnswer, await_verifier
 from trainer.outcome import ConditionOutcome
@@ -50,28 +51,6 @@ log = logging.getLogger(__name__)
 
 ProgressFn = Callable[[EpisodeRecord], None]
 HISTORY_FILE = "history.csv"
-
-
-@dataclass(frozen=True)
-class Episode:
-    """What a form sees of the episode under way: its ``number``, ``wall_s()`` (the run's wall seconds so
-    far, this episode's included) and ``ask`` (the oracle, waiting out an outage; None: ``--no-verify``)."""
-
-    number: int
-    wall_s: Callable[[], float]
-    ask: Callable[[Certificate], VerifierAnswer] | None
-
-
-@dataclass(frozen=True)
-class Training:
-    """What an episode's training did: the box scale trained on, the start (history's ``start``
-    column), the optimiser steps and the mean L_V and L_pi over them."""
-
-    box_scale: float
-    start: str
-    steps: int
-    loss_v: float
-    loss_pi: float
 
 
 class Check(Protocol):
@@ -93,16 +72,6 @@ class Check(Protocol):
     def note(self) -> str: ...
     @property
     def verifier_s(self) -> float: ...
-
-
-@dataclass(frozen=True)
-class Certified:
-    """What a form did with a verified check: ``finished`` (the run's goal is reached: stop), the
-    episode's ``note`` and the ``verifier_s`` of any further verifier calls."""
-
-    finished: bool
-    note: str
-    verifier_s: float = 0.0
 
 
 C = TypeVar("C", bound=Check)

@@ -30,8 +30,8 @@ import numpy as np
 from trainer import models
 from trainer.checkpoint import RunInfo, certificate, metadata, write_checkpoint
 from trainer.config import TrainConfig
+from trainer.form_types import Certified, Episode, Training
 from trainer.learner import Learner, extra_terms
-from trainer.loop import Certified, Episode, Training
 from trainer.models import ControllerNet, LyapunovNet
 from trainer.oracle import Oracle, VerifierAnswer
 from trainer.outcome import EpisodeCheck

@@ -36,8 +36,8 @@ import torch
 
 from trainer.checkpoint import RunInfo
 from trainer.config import TrainConfig
+from trainer.form_types import Certified, Episode, Training
 from trainer.learner import extra_terms
-from trainer.loop import Certified, Episode, Training
 from trainer.models import build_controller
 from trainer.oracle import Oracle, VerifierAnswer
 from trainer.outcome import CheckStatus, ConditionOutcome
