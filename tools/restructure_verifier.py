@@ -27,56 +27,32 @@ import os
 import re
 import subprocess
 import sys
+import textwrap
 import tokenize
 from pathlib import Path
 
-TABLE: dict[str, str] = {
-    # the root: the entry point and the vocabulary of what goes in and comes out (public imports)
-    "verify": "verify", "options": "options", "results": "results", "kinds": "kinds",
-    "progress": "progress", "report_words": "report_words",
-    # the certificate document and its I/O
-    "certificate": "model.certificate", "certificate_io": "model.certificate_io",
-    "certificate_limits": "model.certificate_limits", "certificate_systems": "model.certificate_systems",
-    "certificate_build": "model.certificate_build", "system_file": "model.system_file",
-    "torch_import": "model.torch_import", "onnx_import": "model.onnx_import",
-    "known_cases": "model.known_cases", "polyhedral": "model.polyhedral",
-    # a certificate compiled once into float64 arrays, and what is read off them
-    "problem": "compiled.problem", "linear": "compiled.linear", "disturbance": "compiled.disturbance",
-    "equilibrium": "compiled.equilibrium", "scaling": "compiled.scaling", "affinity": "compiled.affinity",
-    # the encoding layer: operators, bounds, the MILP, networks and conditions as constraints
-    "operators": "encoding.operators", "milp": "encoding.milp", "bounds": "encoding.bounds",
-    "cutoff_bounds": "encoding.cutoff_bounds", "encoding": "encoding.network",
-    "conditions": "encoding.conditions", "univariate": "encoding.univariate",
-    "region_hull": "encoding.region_hull", "splitting": "encoding.splitting",
-    # solvers and how sub-problems are run
-    "highs_backend": "solvers.highs_backend", "crosscheck_cvxpy": "solvers.crosscheck_cvxpy",
-    "ray_executor": "solvers.ray_executor", "deadline": "solvers.deadline",
-    "subproblem": "solvers.subproblem", "driver": "solvers.driver",
-    # the strategies, peers: monolithic (its plans: level set, block box) and compositional
-    "monolithic": "strategies.monolithic", "monolithic_plan": "strategies.monolithic_plan",
-    "level_set": "strategies.level_set", "level_units": "strategies.level_units",
-    "block_box": "strategies.block_box", "attack": "strategies.attack",
-    "compositional_verify": "strategies.compositional.strategy",
-    "compositional": "strategies.compositional.milps",
-    "compositional_floors": "strategies.compositional.floors",
-    "compositional_proof": "strategies.compositional.proof",
-    "compositional_verdict": "strategies.compositional.verdict",
-    "compositional_counterexample": "strategies.compositional.counterexample",
-    "compositional_region": "strategies.compositional.region",
-    "separable_problem": "strategies.compositional.separable_problem",
-    "separable_eval": "strategies.compositional.separable_eval",
-    "separable_parts": "strategies.compositional.separable_parts",
-    "separable_units": "strategies.compositional.separable_units",
-    "separable_attack": "strategies.compositional.separable_attack",
-    # the one claim stage and what it derives
-    "claim_stage": "claims.stage", "claims": "claims.proven", "roundoff": "claims.roundoff",
-    "roa": "claims.roa", "start_set": "claims.start_set", "sublevel": "claims.sublevel",
-    "robust": "claims.robust", "rechecked_solve": "claims.rechecked_solve", "guarantee": "claims.guarantee",
-    "string_ceiling": "claims.string_ceiling",
-    # the command line
-    "cli": "cli.main", "cli_check": "cli.check", "cli_onnx": "cli.from_onnx", "cli_options": "cli.flags",
-    "table": "cli.table",
+LAYOUT: dict[str, str] = {
+    # the root: the entry point and the vocabulary of what goes in and comes out (the public imports)
+    "": "verify options results kinds progress report_words",
+    "model": "certificate certificate_io certificate_limits certificate_systems certificate_build system_file "
+             "torch_import onnx_import known_cases polyhedral",
+    "compiled": "problem linear disturbance equilibrium scaling affinity",
+    "encoding": "operators milp bounds cutoff_bounds encoding=network conditions univariate region_hull splitting",
+    "solvers": "highs_backend crosscheck_cvxpy ray_executor deadline subproblem driver",
+    "strategies": "monolithic monolithic_plan level_set level_units block_box attack",
+    "strategies.compositional": "compositional_verify=strategy compositional=milps compositional_floors=floors "
+                                "compositional_proof=proof compositional_verdict=verdict "
+                                "compositional_counterexample=counterexample compositional_region=region "
+                                "separable_problem separable_eval separable_parts separable_units separable_attack",
+    "claims": "claim_stage=stage claims=proven roundoff roa start_set sublevel robust rechecked_solve guarantee "
+              "string_ceiling",
+    "cli": "cli=main cli_check=check cli_onnx=from_onnx cli_options=flags table",
 }
+"""Per folder below ``verifier/`` its modules; ``old=new`` renames (a prefix the folder now says)."""
+TABLE: dict[str, str] = {
+    old: ".".join(filter(None, (pkg, new or old)))
+    for pkg, names in LAYOUT.items() for old, _, new in (name.partition("=") for name in names.split())}
+"""``{old module: new dotted path below verifier}``; a module at the root maps to itself."""
 
 PACKAGES: dict[str, str] = {
     "model": "The certificate document (``lyapcert/v1``): the pydantic models, their limits, reading and writing\n"
@@ -354,8 +330,11 @@ def apply(root: Path, table: dict[str, str], dry_run: bool = False, allow_dirty:
     for pkg in _subpackages(moves):
         folder = root / "verifier" / pkg.replace(".", "/")
         folder.mkdir(parents=True, exist_ok=True)
+        leaves = sorted(new.rsplit(".", 1)[1] for new in moves.values() if new.rsplit(".", 1)[0] == pkg)
+        leaves += sorted(f"{sub.rsplit('.', 1)[1]}/" for sub in _subpackages(moves) if sub.rpartition(".")[0] == pkg)
+        listing = textwrap.fill("Modules: " + ", ".join(f"``{m}``" for m in leaves) + ".", MAX_LINE - 4)
         doc = PACKAGES.get(pkg, f"The verifier's ``{pkg}`` modules.")
-        (folder / "__init__.py").write_text(f'"""{doc}\n"""\n')
+        (folder / "__init__.py").write_text(f'"""{doc}\n\n{listing}\n"""\n')
         subprocess.run(["git", "add", str(folder / "__init__.py")], cwd=root, check=True)
         report.append(f"write verifier/{pkg.replace('.', '/')}/__init__.py")
     for old, new in moves.items():
