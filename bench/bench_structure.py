@@ -27,11 +27,13 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 
 RUN = r"""
-import json, sys, time
-try:
-    from verifier.certificate_io import load_certificate
-except ImportError:  # a checkout from before issue 25 split the certificate module
-    from verifier.certificate import load_certificate
+import importlib, json, sys, time
+for name in ("verifier.model.certificate_io", "verifier.certificate_io", "verifier.certificate"):
+    try:  # issue 35's subpackages, the flat layout, before issue 25 split the certificate module
+        load_certificate = importlib.import_module(name).load_certificate
+        break
+    except ImportError:
+        continue
 from verifier.options import VerifyOptions
 from verifier.verify import verify_certificate
 cert = load_certificate(sys.argv[1])

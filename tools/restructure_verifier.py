@@ -83,7 +83,8 @@ TEXT_SUFFIXES = {".py", ".md", ".toml", ".txt", ".yaml", ".yml", ".cfg", ".ini",
 TEXT_NAMES = {".ci/run", "docker/Dockerfile"}
 SKIP = re.compile(r"^(checkpoints[^/]*/|tests/(.+/)?data/)")
 MAX_LINE = 120
-SELF = {"tools/restructure_verifier.py", "tests/tools/test_restructure_verifier.py"}  # its examples stay flat
+# its own examples stay flat; bench_structure.py runs the same code in a checkout of either layout
+SELF = {"tools/restructure_verifier.py", "tests/tools/test_restructure_verifier.py", "bench/bench_structure.py"}
 
 
 class RestructureError(Exception):
