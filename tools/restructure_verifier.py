@@ -36,16 +36,16 @@ LAYOUT: dict[str, str] = {
     "": "verify options results kinds progress report_words",
     "model": "certificate certificate_io certificate_limits certificate_systems certificate_build system_file "
              "torch_import onnx_import known_cases polyhedral",
-    "compiled": "problem linear disturbance equilibrium scaling affinity",
+    "compiled": "problem linear disturbance equilibrium scaling roundoff affinity "
+                "separable_problem separable_eval separable_parts separable_units",
     "encoding": "operators milp bounds cutoff_bounds encoding=network conditions univariate region_hull splitting",
-    "solvers": "highs_backend crosscheck_cvxpy ray_executor deadline subproblem driver",
-    "strategies": "monolithic monolithic_plan level_set level_units block_box attack",
+    "solvers": "highs_backend crosscheck_cvxpy ray_executor deadline subproblem",
+    "strategies": "monolithic monolithic_plan level_set level_units block_box attack driver",
     "strategies.compositional": "compositional_verify=strategy compositional=milps compositional_floors=floors "
                                 "compositional_proof=proof compositional_verdict=verdict "
                                 "compositional_counterexample=counterexample compositional_region=region "
-                                "separable_problem separable_eval separable_parts separable_units separable_attack",
-    "claims": "claim_stage=stage claims=proven roundoff roa start_set sublevel robust rechecked_solve guarantee "
-              "string_ceiling",
+                                "separable_attack",
+    "claims": "claim_stage=stage claims=proven roa start_set sublevel robust rechecked_solve guarantee string_ceiling",
     "cli": "cli=main cli_check=check cli_onnx=from_onnx cli_options=flags table",
 }
 """Per folder below ``verifier/`` its modules; ``old=new`` renames (a prefix the folder now says)."""
@@ -58,23 +58,24 @@ PACKAGES: dict[str, str] = {
     "model": "The certificate document (``lyapcert/v1``): the pydantic models, their limits, reading and writing\n"
              "them, certificates built from arrays, torch or ONNX networks and ``SYSTEM.json``, and the\n"
              "certificates with closed-form answers.",
-    "compiled": "A certificate compiled once into float64 arrays (``Problem``): the networks, the closed loop,\n"
-                "the disturbance, the units every problem is solved in, and what is read off the arrays\n"
-                "(the equilibrium check, a controller's distance from an affine law).",
+    "compiled": "A certificate compiled once into float64 arrays: ``Problem`` (the networks, the closed loop, the\n"
+                "region, the claim) and ``SeparableProblem`` (W, h, pi, the boxes, weights, parts and units, at\n"
+                "O(N)); the disturbance, the units every problem is solved in, the rounding error of a float64\n"
+                "violation, the equilibrium check, a controller's distance from an affine law.",
     "encoding": "The encoding layer: operators with their three faces (forward, interval, encode), pre-activation\n"
                 "bounds, the solver-neutral MILP, networks and the Lyapunov conditions (paper eq. 7a, 7b) as\n"
                 "constraints, exact graphs and hulls of small controllers, and sound splits of a box.",
-    "solvers": "Solvers and how sub-problems run: HiGHS (``HighsSolver``), the CVXPY cross-check, one box's\n"
-               "sub-problem re-checked in float64, the driver and its threads, Ray, one request's deadline.",
-    "strategies": "The strategies, peers that take a compiled problem and return bounds and points per condition:\n"
-                  "monolithic (its plans: level set, block box; the attack before the MILPs) and, in\n"
-                  "``compositional/``, the compositional proof of a separable certificate.",
-    "strategies.compositional": "The compositional strategy for a separable V (any N): the separable problem\n"
-                                "compiled once, its parts and units, the attack, floors, parts' MILPs, proof,\n"
-                                "verdicts, counterexamples and region, in order under one deadline.",
+    "solvers": "Solvers and how a sub-problem is run: HiGHS (``HighsSolver``), the CVXPY cross-check, one box's\n"
+               "sub-problem re-checked in float64 (``solve_box``), Ray tasks, one request's deadline.",
+    "strategies": "The strategies, peers that take a compiled problem and return per condition its bounds, points\n"
+                  "and a provisional ``proven``: monolithic (its plans: level set, block box; its driver and the\n"
+                  "attack before the MILPs) and, in ``compositional/``, the compositional proof.",
+    "strategies.compositional": "The compositional strategy for a separable V, any N: the attack, the floors,\n"
+                                "the parts' MILPs, what they prove, the verdicts, the counterexamples and the\n"
+                                "region, in order under one deadline.",
     "claims": "The one claim stage every strategy's results pass (``stage.settle``) and what it derives: what a\n"
-              "verified bound proves, round-off, the region of attraction, the start set s*, the sublevel and\n"
-              "robust claims, the guarantee in metres, the string-stability ceiling.",
+              "verified bound proves, the region of attraction, the start set s*, the sublevel and robust\n"
+              "claims, the guarantee in metres, the string-stability ceiling.",
     "cli": "The command line (``python -m verifier``): ``verify``, ``check``, ``schema``, ``from-onnx``, the flags\n"
            "derived from the options, plain-text tables.",
 }
@@ -83,8 +84,10 @@ TEXT_SUFFIXES = {".py", ".md", ".toml", ".txt", ".yaml", ".yml", ".cfg", ".ini",
 TEXT_NAMES = {".ci/run", "docker/Dockerfile"}
 SKIP = re.compile(r"^(checkpoints[^/]*/|tests/(.+/)?data/)")
 MAX_LINE = 120
-# its own examples stay flat; bench_structure.py runs the same code in a checkout of either layout
-SELF = {"tools/restructure_verifier.py", "tests/tools/test_restructure_verifier.py", "bench/bench_structure.py"}
+# its own examples stay flat; bench_structure.py runs in a checkout of either layout; the architecture is
+# already written for the tree this script makes
+SELF = {"tools/restructure_verifier.py", "tests/tools/test_restructure_verifier.py", "bench/bench_structure.py",
+        "docs/architecture.md"}
 
 
 class RestructureError(Exception):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import importlib.util
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -143,3 +144,18 @@ def test_reflow_breaks_docstrings_comments_and_strings_without_changing_the_code
     assert strip(out) == strip(src)  # the same program, the same strings but for where lines break
     assert "      word" in out  # a bullet's continuation two further in
     assert rv.reflow("x = 1\n") == "x = 1\n"
+
+
+def test_the_architecture_names_the_files_this_script_makes() -> None:
+    """docs/architecture.md is written for the tree after the script: its ``verifier/...py`` paths are the
+    table's targets (flat tree) or files (restructured tree), and every module is in it."""
+    root = SCRIPT.parents[1]
+    text = (root / "docs" / "architecture.md").read_text()
+    named = set(re.findall(r"verifier/[a-z_/]+\.py", text))
+    if (root / "verifier" / "strategies").is_dir():
+        assert not [p for p in named if not (root / p).is_file()]
+    else:
+        made = {"verifier/" + new.replace(".", "/") + ".py" for new in rv.TABLE.values()}
+        assert named <= made, sorted(named - made)
+    leaves = set(re.findall(r"`([a-z_]+)`", text.split("## The folders", 1)[1].split("## Where", 1)[0]))
+    assert {new.rsplit(".", 1)[-1] for new in rv.TABLE.values()} <= leaves
