@@ -148,14 +148,17 @@ def test_reflow_breaks_docstrings_comments_and_strings_without_changing_the_code
 
 def test_the_architecture_names_the_files_this_script_makes() -> None:
     """docs/architecture.md is written for the tree after the script: its ``verifier/...py`` paths are the
-    table's targets (flat tree) or files (restructured tree), and every module is in it."""
+    table's targets (flat tree) or files (restructured tree), and its folder table names every module."""
     root = SCRIPT.parents[1]
     text = (root / "docs" / "architecture.md").read_text()
     named = set(re.findall(r"verifier/[a-z_/]+\.py", text))
+    listed = set(re.findall(r"`([a-z_]+)`", text.split("## The folders", 1)[1].split("## Where", 1)[0]))
     if (root / "verifier" / "strategies").is_dir():
         assert not [p for p in named if not (root / p).is_file()]
+        modules = {p.stem for p in (root / "verifier").rglob("*.py") if p.stem != "__init__"}
     else:
         made = {"verifier/" + new.replace(".", "/") + ".py" for new in rv.TABLE.values()}
         assert named <= made, sorted(named - made)
-    leaves = set(re.findall(r"`([a-z_]+)`", text.split("## The folders", 1)[1].split("## Where", 1)[0]))
-    assert {new.rsplit(".", 1)[-1] for new in rv.TABLE.values()} <= leaves
+        modules = {rv.TABLE[p.stem].rsplit(".", 1)[-1] for p in (root / "verifier").glob("*.py")
+                   if p.stem in rv.TABLE}
+    assert modules <= listed, f"add to docs/architecture.md's folder table: {sorted(modules - listed)}"
