@@ -8,11 +8,12 @@ Run from (or with ``--root``) the root of a git checkout in the flat layout.  It
    the tree is flat and clean (``git status`` empty, unless ``--allow-dirty``); any failure: exit 2;
 2. rewrites every tracked text file (Python, Markdown, TOML, YAML, ``.ci/``, ``docker/``, ``schema/*.json``):
    ``from verifier import m`` (m a module), dotted names ``verifier.m`` (imports, ``monkeypatch.setattr``
-   and ``mock.patch`` strings, ``python -m verifier.m``, prose) and paths ``verifier/m.py``;
+   and ``mock.patch`` strings, ``python -m verifier.m``, prose), paths ``verifier/m.py``, and the bare name
+   ``m.py`` of a renamed module where no other file has that name;
 3. ``git mv``s the modules, writes each subpackage's ``__init__.py`` (a docstring, no import), and sorts the
    imports of the rewritten Python files (``ruff check --select I --fix``, where ruff is installed);
-4. prints what it did, and the lines it left for a person: bare ``m.py`` mentions of renamed modules and
-   Python lines now over 120 characters.
+4. prints what it did, and the lines it left for a person: the other bare ``m.py`` of renamed modules (in
+   Markdown) and Python lines still over 120 characters (after breaking docstrings, comments and strings).
 
 A module that stays at ``verifier/``'s root maps to itself.  ``NEW`` is the dotted path below ``verifier``
 (``--map my_claim=claims.my_claim``).  Certificates (``checkpoints*/``, ``tests/**/data/``) are not touched.
@@ -22,14 +23,15 @@ from __future__ import annotations
 
 import argparse
 import ast
-import io
 import os
 import re
 import subprocess
 import sys
 import textwrap
-import tokenize
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # tools/reflow_lines.py, run as a script or loaded
+from reflow_lines import MAX_LINE, reflow  # noqa: E402
 
 LAYOUT: dict[str, str] = {
     # the root: the entry point and the vocabulary of what goes in and comes out (the public imports)
@@ -85,7 +87,6 @@ PACKAGES: dict[str, str] = {
 TEXT_SUFFIXES = {".py", ".md", ".toml", ".txt", ".yaml", ".yml", ".cfg", ".ini", ".sh", ".rst"}
 TEXT_NAMES = {".ci/run", "docker/Dockerfile"}
 SKIP = re.compile(r"^(checkpoints[^/]*/|tests/(.+/)?data/)")
-MAX_LINE = 120
 # its own examples stay flat; bench_structure.py runs in a checkout of either layout; the architecture is
 # already written for the tree this script makes
 SELF = {"tools/restructure_verifier.py", "tests/tools/test_restructure_verifier.py", "bench/bench_structure.py",
@@ -159,96 +160,29 @@ def _rewrite_from_imports(text: str, moves: dict[str, str]) -> tuple[str, int]:
     return "".join(lines), len(nodes)
 
 
-def rewrite(text: str, moves: dict[str, str]) -> tuple[str, int]:
-    """``text`` with every reference to a moved module rewritten, and the number of rewrites."""
+def rewrite(text: str, moves: dict[str, str], bare: frozenset[str] = frozenset()) -> tuple[str, int]:
+    """``text`` with every reference to a moved module rewritten, and the number of rewrites.  ``bare``: the
+    renamed modules whose file name alone (``compositional_proof.py``) is no other file's in the repository;
+    such a name becomes the new path."""
     names = "|".join(sorted(map(re.escape, moves), key=len, reverse=True))
     dotted = re.compile(rf"(?<![\w.])verifier\.({names})\b")
     text, n1 = dotted.subn(lambda m: "verifier." + moves[m.group(1)], text)
     path = re.compile(rf"(?<!tests/)(?<![\w.-])verifier/({names})\.py\b")
     text, n2 = path.subn(lambda m: "verifier/" + moves[m.group(1)].replace(".", "/") + ".py", text)
+    n3 = 0
+    if bare:
+        alone = re.compile(r"(?<![\w/.-])(" + "|".join(sorted(bare, key=len, reverse=True)) + r")\.py\b")
+        text, n3 = alone.subn(lambda m: "verifier/" + moves[m.group(1)].replace(".", "/") + ".py", text)
     # last: its output (``from verifier.encoding import network``) would match ``verifier.encoding`` above
     text, count = _rewrite_from_imports(text, moves)
-    return text, count + n1 + n2
+    return text, count + n1 + n2 + n3
 
 
-def _break_at(line: str, limit: int) -> int:
-    """Where to break ``line`` (a space at most ``limit`` in, outside a ````code```` span), or -1."""
-    spaces = [i for i, c in enumerate(line[:limit + 1]) if c == " " and line[:i].strip()]
-    outside = [i for i in spaces if line[:i].count("``") % 2 == 0]
-    return (outside or spaces or [-1])[-1]
-
-
-def _split_string(line: str, start: int, indent: str) -> list[str]:
-    """``line`` with its string literal at ``start`` cut in two at a space (implicit concatenation, inside
-    brackets), the rest on a new line four further in; ``[line]`` where no space fits."""
-    quote = line[start] if line[start] in "'\"" else line[start + 1]
-    end = line.find(quote, start + 2)
-    cut = line.rfind(" ", start + 2, min(end, MAX_LINE - 1))
-    if cut < 0:
-        return [line]
-    prefix = line[start] if line[start] != quote else ""
-    return [line[: cut + 1] + quote, indent + "    " + prefix + quote + line[cut + 1:]]
-
-
-def reflow(text: str) -> str:
-    """``text`` (Python) with its docstring and comment lines over ``MAX_LINE`` broken at a space, the rest
-    of each on a new line at the same indentation (a bullet's continuation two further in)."""
-    try:
-        tree = ast.parse(text)
-    except SyntaxError:
-        return text
-    docs: dict[int, int] = {}  # line number -> the docstring's first line
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) and isinstance(node.value.value, str):
-            for i in range(node.lineno, (node.end_lineno or node.lineno) + 1):
-                docs[i] = node.lineno
-    trailing: dict[int, int] = {}  # line number -> column of a comment after code
-    strings: dict[int, int] = {}  # line number -> column of its last string literal in brackets
-    depth = 0
-    try:
-        for tok in tokenize.generate_tokens(io.StringIO(text).readline):
-            if tok.type == tokenize.COMMENT and tok.line[: tok.start[1]].strip():
-                trailing[tok.start[0]] = tok.start[1]
-            elif tok.type == tokenize.OP:
-                depth += {"(": 1, "[": 1, "{": 1, ")": -1, "]": -1, "}": -1}.get(tok.string, 0)
-            elif (tok.type == tokenize.STRING and depth > 0 and tok.start[0] == tok.end[0]
-                  and tok.start[1] < MAX_LINE - 10 and re.fullmatch(r"[rRbBuU]?(['\"]).*\1", tok.string)):
-                strings[tok.start[0]] = tok.start[1]  # the last plain one-line literal in brackets
-    except (tokenize.TokenError, SyntaxError):
-        return text
-    lines = text.split("\n")
-    for i in range(len(lines) - 1, -1, -1):
-        line, number = lines[i], i + 1
-        if len(line) <= MAX_LINE:
-            continue
-        stripped = line.lstrip()
-        indent = line[: len(line) - len(stripped)]
-        if number in trailing and not re.search(r"noqa|type:|pragma", line[trailing[number]:]):
-            comment, code = line[trailing[number]:], line[: trailing[number]].rstrip()
-            lines[i: i + 1] = reflow(indent + comment).split("\n") + [code]  # the comment above its line
-            continue
-        if number in strings and number not in docs:
-            lines[i: i + 1] = _split_string(line, strings[number], indent)
-            continue
-        if number in docs:
-            lead = indent
-            body = stripped.lstrip('rRbBuU"\'') if docs[number] == number else stripped
-        elif stripped.startswith("#"):
-            lead = indent + "# "
-            body = stripped.lstrip("#").lstrip()
-        else:
-            continue
-        bullet = re.match(r"([*-]|\d+\.) ", body)
-        cont = lead + " " * (len(bullet.group(0)) if bullet else 0)
-        pieces = []
-        while len(line) > MAX_LINE:
-            cut = _break_at(line, MAX_LINE)
-            if cut <= len(cont):
-                break
-            pieces.append(line[:cut].rstrip())
-            line = cont + line[cut + 1:].lstrip()
-        lines[i: i + 1] = [*pieces, line]
-    return "\n".join(lines)
+def unique_renamed(files: list[str], moves: dict[str, str]) -> frozenset[str]:
+    """The renamed modules (leaf name changed) whose ``OLD.py`` is the file name of one tracked file only."""
+    names = [Path(f).name for f in files]
+    return frozenset(old for old, new in moves.items()
+                     if new.rsplit(".", 1)[-1] != old and names.count(f"{old}.py") == 1)
 
 
 def _tracked(root: Path) -> list[str]:
@@ -319,7 +253,9 @@ def apply(root: Path, table: dict[str, str], dry_run: bool = False, allow_dirty:
     report += [f"  verifier/{old}.py -> verifier/{new.replace('.', '/')}.py" for old, new in sorted(
         moves.items(), key=lambda kv: kv[1])]
     new_texts: dict[str, str] = {}
-    for rel in _tracked(root):
+    tracked = _tracked(root)
+    bare = unique_renamed(tracked, moves)
+    for rel in tracked:
         path = root / rel
         if not _is_text_target(rel) or not path.is_file():
             continue
@@ -327,7 +263,7 @@ def apply(root: Path, table: dict[str, str], dry_run: bool = False, allow_dirty:
             text = path.read_text()
         except UnicodeDecodeError:
             continue
-        new, count = rewrite(text, moves)
+        new, count = rewrite(text, moves, bare)
         if count:
             new_texts[rel] = new
             report.append(f"rewrite {rel}: {count} reference(s)")

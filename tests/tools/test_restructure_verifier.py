@@ -34,7 +34,9 @@ FILES = {
         "def test_it(monkeypatch):\n"
         "    monkeypatch.setattr(\"verifier.encoding.encode\", lambda: 1)  # tests/verifier/test_claims.py\n"),
     "docs/a.md": "See verifier/claims.py, [cli](../verifier/cli_options.py), tests/verifier/test_claims.py,\n"
-                 "`python -m verifier.cli` and ``verifier.certificate.FORMAT``; metadata.verifier.claims stays.\n",
+                 "`python -m verifier.cli` and ``verifier.certificate.FORMAT``; metadata.verifier.claims stays.\n"
+                 "Bare: `cli_options.py` (one file of that name), `cli.py` (two: left as it is).\n",
+    "trainer/cli.py": "",
     "checkpoints/x.json": '{"note": "verifier.claims"}\n',
 }
 TABLE = {"certificate": "model.certificate", "torch_import": "model.torch_import", "encoding": "encoding.network",
@@ -97,7 +99,8 @@ def test_moves_rewrites_and_the_package_still_runs(tmp_path: Path) -> None:
     assert "# tests/verifier/test_claims.py" in test  # a test's own path is not the verifier's
     assert read("docs/a.md") == (
         "See verifier/claims/proven.py, [cli](../verifier/cli/flags.py), tests/verifier/test_claims.py,\n"
-        "`python -m verifier.cli.main` and ``verifier.model.certificate.FORMAT``; metadata.verifier.claims stays.\n")
+        "`python -m verifier.cli.main` and ``verifier.model.certificate.FORMAT``; metadata.verifier.claims stays.\n"
+        "Bare: `verifier/cli/flags.py` (one file of that name), `cli.py` (two: left as it is).\n")
     assert read("checkpoints/x.json") == FILES["checkpoints/x.json"]
     init = read("verifier/claims/__init__.py")
     assert "``proven``" in init and "import" not in init
