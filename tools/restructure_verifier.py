@@ -47,12 +47,13 @@ LAYOUT: dict[str, str] = {
                                 "compositional_proof=proof compositional_verdict=verdict "
                                 "compositional_counterexample=counterexample compositional_region=region "
                                 "separable_attack compositional_robust=robust",
-    "claims": "claim_stage=stage claims=proven roa start_set sublevel robust rechecked_solve guarantee string_ceiling "
-              "disturbance_gain",
+    "claims": "claim_stage=stage claims=proven roa start_set sublevel robust rechecked_solve level_point guarantee "
+              "string_ceiling disturbance_gain",
     "cli": "cli=main cli_check=check cli_onnx=from_onnx cli_options=flags table",
 }
 """Per folder below ``verifier/`` its modules; ``old=new`` renames (a prefix the folder now says).  A module not
-in the tree is skipped (``compositional_robust`` and ``disturbance_gain``: issue 30's branch, once merged)."""
+in the tree is skipped (``compositional_robust`` and ``disturbance_gain``: issue 30's branch, once merged;
+``level_point``: main after ``0fbc1b7``)."""
 TABLE: dict[str, str] = {
     old: ".".join(filter(None, (pkg, new or old)))
     for pkg, names in LAYOUT.items() for old, _, new in (name.partition("=") for name in names.split())}
