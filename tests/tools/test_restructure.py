@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "tools" / "restructure_verifier.py"
-_spec = importlib.util.spec_from_file_location("restructure_verifier", SCRIPT)
+SCRIPT = Path(__file__).resolve().parents[2] / "tools" / "restructure.py"
+_spec = importlib.util.spec_from_file_location("restructure", SCRIPT)
 rv = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(rv)
 
