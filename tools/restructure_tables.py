@@ -67,7 +67,7 @@ TRAINER_LAYOUT: dict[str, str] = {
     # checkpoints' metadata (``python -m trainer`` is ``__main__``)
     "": "config start_set perf_guide perf_certify perf_separable robust_set separable impulse_storage",
     "cli": "cli=main cli_config=flags cli_system=own_system",
-    "model": "models=networks dynamics linear_plant linear_init export",
+    "model": "models dynamics linear_plant linear_init export",
     "forms": "form_types network_form separable_form separable_nets separable_state separable_writes",
     "learning": "learner losses guide guide_config dataset sampling curriculum",
     "run": "loop oracle outcome state checkpoint history progress robust_claim",
@@ -78,7 +78,7 @@ TRAINER_TABLE: dict[str, str] = table(TRAINER_LAYOUT)
 TRAINER_PACKAGES: dict[str, str] = {
     "cli": "The command line (``python -m trainer``): the flags derived from ``trainer.config``, flags and TOML\n"
            "to a ``TrainConfig``, and an own system's options (``--system SYSTEM.json``).",
-    "model": "What is trained and what it controls: the torch networks V and pi (``networks.build``), the closed\n"
+    "model": "What is trained and what it controls: the torch networks V and pi (``models.build``), the closed\n"
              "loops in torch (the platoon, an own linear plant), the closed-form linear starts, and networks <->\n"
              "``lyapcert/v1`` certificates.",
     "forms": "The two forms of V as ``Form``s of the one loop (``trainer.run.loop``): the network form\n"
