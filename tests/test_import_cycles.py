@@ -121,10 +121,15 @@ def test_no_module_over_400_lines() -> None:
     assert not long, f"over {MAX_LINES} lines: {long}"
 
 
-@pytest.mark.skipif(not (ROOT / "verifier" / "strategies").is_dir(),
-                    reason="verifier/ is still flat: tools/restructure_verifier.py (issue 35) not yet applied")
-def test_no_verifier_folder_over_15_modules() -> None:
-    folders = {p.parent for p in (ROOT / "verifier").rglob("*.py")}
+# a folder that ``tools/restructure.py`` makes in each package: until it is there, the package is still flat
+RESTRUCTURED = {"verifier": "strategies", "trainer": "run", "api": "workers"}
+
+
+@pytest.mark.parametrize("package", sorted(RESTRUCTURED))
+def test_no_folder_over_15_modules(package: str) -> None:
+    if not (ROOT / package / RESTRUCTURED[package]).is_dir():
+        pytest.skip(f"{package}/ is still flat: tools/restructure.py --package {package} (issue 35) not yet applied")
+    folders = {p.parent for p in (ROOT / package).rglob("*.py")}
     wide = {str(f.relative_to(ROOT)): n for f in folders
             if (n := len([p for p in f.glob("*.py") if p.name not in ("__init__.py", "__main__.py")])) > MAX_MODULES}
     assert not wide, f"folders of more than {MAX_MODULES} modules: {wide}"
