@@ -142,3 +142,26 @@ def test_every_documented_trainer_command_stays_at_the_root() -> None:
     assert {"start_set", "perf_guide", "perf_certify", "robust_set"} <= named
     moved = {m: rs.TABLES["trainer"].get(m) for m in named if rs.TABLES["trainer"].get(m, m) != m}
     assert not moved, f"documented commands whose module would move: {moved}"
+
+
+def test_the_architecture_names_the_trainer_and_api_folders_the_script_makes() -> None:
+    """docs/architecture.md's trainer/api section names every module of the tree the script makes, and each
+    ``trainer/...py`` or ``api/...py`` path in it is a file of that tree (flat tree: a table target)."""
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    section = text.split("## The trainer's and the service's folders", 1)[1].split("## Adding", 1)[0]
+    listed = set(re.findall(r"`([a-z_]+)`", section))
+    for package in ("trainer", "api"):
+        table = rs.TABLES[package]
+        named = set(re.findall(rf"(?<![\w/]){package}/[a-z_/]+\.py", text))
+        restructured = (ROOT / package / table["pool" if package == "api" else "loop"].split(".")[0]).is_dir()
+        if restructured:
+            assert not [p for p in named if not (ROOT / p).is_file()]
+            modules = {p.stem for p in (ROOT / package).rglob("*.py") if p.stem != "__init__"}
+        else:
+            made = {f"{package}/" + new.replace(".", "/") + ".py" for new in table.values()}
+            made |= {str(p.relative_to(ROOT)) for p in (ROOT / package).rglob("*.py")
+                     if table.get(p.stem, p.stem) == p.stem or p.parent.name != package}  # files that stay
+            assert named <= made, sorted(named - made)
+            modules = {table[p.stem].rsplit(".", 1)[-1] for p in (ROOT / package).glob("*.py") if p.stem in table}
+            modules |= {p.stem for p in (ROOT / package).glob("*/*.py") if p.stem != "__init__"}
+        assert modules <= listed, f"add to docs/architecture.md's trainer/api table: {sorted(modules - listed)}"
