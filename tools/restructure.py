@@ -63,7 +63,8 @@ SKIP = re.compile(r"^(checkpoints[^/]*/|tests/(.+/)?data/)")
 # its own examples stay flat; bench_structure.py runs in a checkout of either layout; the architecture is
 # already written for the tree this script makes
 SELF = {"tools/restructure.py", "tools/restructure_tables.py", "tools/restructure_verifier.py",
-        "tests/tools/test_restructure.py", "bench/bench_structure.py", "docs/architecture.md"}
+        "tests/tools/test_restructure.py", "tests/tools/test_restructure_packages.py", "bench/bench_structure.py",
+        "docs/architecture.md"}
 
 
 class RestructureError(Exception):
