@@ -13,8 +13,9 @@ Run from (or with ``--root``) the root of a git checkout in the flat layout; ``-
    ``from PKG import m`` (m a module), dotted names ``PKG.m`` (imports, ``monkeypatch.setattr``
    and ``mock.patch`` strings, ``python -m PKG.m``, ``module:function`` targets, prose), paths ``PKG/m.py``,
    and the bare name ``m.py`` of a renamed module where no other file has that name;
-3. ``git mv``s the modules, writes each subpackage's ``__init__.py`` (a docstring, no import), and sorts the
-   imports of the rewritten Python files (``ruff check --select I --fix``, where ruff is installed);
+3. ``git mv``s the modules, writes each subpackage's ``__init__.py`` (a docstring, no import) and, for trainer
+   and api, the package's own docstring (its folders, where its ``__init__.py`` is only a docstring), and
+   sorts the imports of the rewritten Python files (``ruff check --select I --fix``, where ruff is installed);
 4. prints what it did, and the lines it left for a person: the other bare ``m.py`` of renamed modules (in
    Markdown) and Python lines still over 120 characters (after breaking docstrings, comments and strings).
 
@@ -43,6 +44,7 @@ from restructure_tables import (  # noqa: E402
     API_TABLE,
     LAYOUT,
     PACKAGES,
+    ROOT_DOCS,
     TABLE,
     TRAINER_PACKAGES,
     TRAINER_TABLE,
@@ -219,6 +221,21 @@ def _new_rel(rel: str, moves: dict[str, str], package: str = "verifier") -> str:
     return rel
 
 
+def _root_doc(root: Path, package: str) -> list[str]:
+    """The package's own ``__init__.py`` given ``ROOT_DOCS[package]`` (its folders) where that file is only a
+    docstring; the report's lines."""
+    doc = ROOT_DOCS.get(package)
+    init = root / package / "__init__.py"
+    if doc is None:
+        return []
+    body = ast.parse(init.read_text()).body
+    if len(body) > 1 or body and not (isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+                                      and isinstance(body[0].value.value, str)):
+        return [f"{package}/__init__.py is more than a docstring: its list of modules is left for a person"]
+    init.write_text(f'"""{doc}\n"""\n')
+    return [f"write {package}/__init__.py's docstring (its folders)"]
+
+
 def apply(root: Path, table: dict[str, str], dry_run: bool = False, allow_dirty: bool = False,
           package: str = "verifier") -> list[str]:
     """Restructure ``package`` in ``root`` (checks first; nothing changes if one fails).  Returns the report's
@@ -269,6 +286,7 @@ def apply(root: Path, table: dict[str, str], dry_run: bool = False, allow_dirty:
         target = _new_rel(rel, moves, package)
         (root / target).write_text(text)
         written.append(target)
+    report += _root_doc(root, package)
     py = [f for f in written if f.endswith(".py")]
     if py:
         ruff = subprocess.run([sys.executable, "-m", "ruff", "check", "--select", "I", "--fix", "--quiet", *py],

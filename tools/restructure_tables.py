@@ -108,3 +108,40 @@ API_PACKAGES: dict[str, str] = {
     "workers": "The bounded pool of worker processes: a task as the pool holds it, what runs inside a worker,\n"
                "the server's handle on one worker process, ``TaskSpec`` (one validated request).",
 }
+
+ROOT_DOCS: dict[str, str] = {
+    "trainer": "lyapcert trainer: the paper's Algorithm 1 (guided learning of a controller and a Lyapunov network).\n"
+               "\n"
+               "``python -m trainer`` trains a distributed platoon controller ``pi`` (each vehicle's error state\n"
+               "(2,) -> its acceleration [m/s^2]) together with a Lyapunov network ``V`` ((2N,) -> scalar), asking a\n"
+               "verifier "
+               "(the HTTP service, or the same verifier in-process) for worst-case counterexamples, and exports\n"
+               "``lyapcert/v1`` certificates.  Importing this package does no work and does not import torch.\n"
+               "\n"
+               "Folders, one concern each (docs/trainer.md and docs/architecture.md have the tables): ``cli/`` (the\n"
+               "command line), ``model/`` (the networks, the closed loops in torch, the linear starts, networks <->\n"
+               "certificates), ``forms/`` (the network and the separable form of V, and what they share with the\n"
+               "loop), ``learning/`` (the learner, the losses and the guide, the set D, sampling, the curriculum),\n"
+               "``run/`` (the one training loop, the oracle, the verdict, ``state.pt``, ``checkpoint.json``, history,\n"
+               "progress).  At the root: ``config`` (the typed options; the CLI's flags are derived from them) and\n"
+               "the modules run as ``python -m trainer.<module>``: ``start_set``, ``perf_guide``, ``perf_certify``,\n"
+               "``perf_separable``, ``robust_set``, ``separable``, ``impulse_storage``.",
+    "api": "The lyapcert verification service: ``lyapcert/v1`` certificates in over HTTP, verification reports out.\n"
+           "\n"
+           "Layout (FastAPI's larger-application shape; HTTP ends in ``api/``, nothing here solves anything):\n"
+           "\n"
+           "* ``settings``  typed settings from flags and ``LYAPCERT_API_*`` environment variables\n"
+           "* ``app``       the app factory; its lifespan builds the worker pool and the job store\n"
+           "* ``routers/``  one router per resource: health, schema, verify, jobs, and the offline docs pages\n"
+           "* ``web/``      the HTTP edge: bodies (``schemas``), where they are parsed (``parsing``), the one\n"
+           "  error shape (``errors``), the body-size and request-head limits (``limits``), dependencies (``deps``)\n"
+           "* ``jobs/``     jobs that outlive the server: ``manager`` (submit, cancel, recover), the SQLite\n"
+           "  ``store``, its path checks and lock (``store_file``), one row decoded (``job_record``)\n"
+           "* ``workers/``  the bounded ``pool`` of worker processes, ``pool_task``, the server's handle on one\n"
+           "  worker process (``worker_process``), what runs inside it (``worker``), ``TaskSpec`` (``tasks``)\n"
+           "* ``testing``   ``serve()``: a real server in a subprocess for tests\n"
+           "\n"
+           "Importing this package does no work; ``python -m api`` starts the server.",
+}
+"""The docstring of the package's own ``__init__.py`` after the moves (written where that file holds only its
+docstring; otherwise left for a person)."""

@@ -87,6 +87,8 @@ def test_trainer_and_api_moved_rewritten_and_still_running(tmp_path: Path) -> No
         "`uvicorn api.app:create --factory`, api/jobs/manager.py, api/routers/jobs.py, "
         "`python -m trainer.start_set`,\ntrainer/run/loop.py, ``trainer.run.loop.run``, tests/trainer/test_loop.py.\n")
     assert read("checkpoints/y.json") == FILES["checkpoints/y.json"]
+    assert read("trainer/__init__.py") == f'"""{rs.ROOT_DOCS["trainer"]}\n"""\n'  # the root's folders
+    assert "``jobs/``" in read("api/__init__.py") and "api/__init__.py's docstring" in out.stdout
     init = read("api/jobs/__init__.py")
     assert "``manager``" in init and "import" not in init and "job manager" in init  # the table's docstring
     for args in (["-m", "trainer"], ["-m", "trainer.start_set"], ["-m", "api"]):
