@@ -69,10 +69,10 @@ TRAINER_LAYOUT: dict[str, str] = {
     "cli": "cli=main cli_config=flags cli_system=own_system",
     "model": "models dynamics linear_plant linear_init export",
     "forms": "form_types network_form separable_form separable_nets separable_state separable_writes",
-    "learning": "learner losses guide guide_config dataset sampling curriculum",
-    "run": "loop oracle outcome state checkpoint history progress robust_claim",
+    "learning": "learner losses robust_claim guide guide_config dataset sampling curriculum",
+    "run": "loop oracle outcome state checkpoint history progress",
 }
-"""Per folder below ``trainer/`` its modules (``robust_claim``, ``perf_separable``: other branches, once merged)."""
+"""Per folder below ``trainer/`` its modules (``robust_claim``: branch rob30t, once merged)."""
 TRAINER_TABLE: dict[str, str] = table(TRAINER_LAYOUT)
 
 TRAINER_PACKAGES: dict[str, str] = {
@@ -85,7 +85,8 @@ TRAINER_PACKAGES: dict[str, str] = {
              "(Algorithm 1's episode) and the separable form (its networks, state and certificates), with the\n"
              "types the loop and the forms share.",
     "learning": "One episode's learning: the learner (batches, losses, the inner loop), the losses L_V, L_pi and\n"
-                "the long-platoon guide, the set D, points of a box and sampled checks, the box curriculum.",
+                "the long-platoon guide, the robust claim's loss term and level, the set D, points of a box and\n"
+                "sampled checks, the box curriculum.",
     "run": "A run in ``DIR``: the training loop, the verifier as its oracle, what an episode's check found,\n"
            "``state.pt``, ``checkpoint.json``, ``history.csv``, the progress display.",
 }
@@ -121,7 +122,7 @@ ROOT_DOCS: dict[str, str] = {
                "Folders, one concern each (docs/trainer.md and docs/architecture.md have the tables): ``cli/`` (the\n"
                "command line), ``model/`` (the networks, the closed loops in torch, the linear starts, networks <->\n"
                "certificates), ``forms/`` (the network and the separable form of V, and what they share with the\n"
-               "loop), ``learning/`` (the learner, the losses and the guide, the set D, sampling, the curriculum),\n"
+               "loop), ``learning/`` (the learner, the losses, the guide, the robust term, D, sampling, curriculum),\n"
                "``run/`` (the one training loop, the oracle, the verdict, ``state.pt``, ``checkpoint.json``, history,\n"
                "progress).  At the root: ``config`` (the typed options; the CLI's flags are derived from them) and\n"
                "the modules run as ``python -m trainer.<module>``: ``start_set``, ``perf_guide``, ``perf_certify``,\n"
