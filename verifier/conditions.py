@@ -14,7 +14,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from verifier.encoding import Encoder
-from verifier.homogeneous_cuts import add_homogeneous_rows, ratio_bounds
 from verifier.milp import Expr, Milp, MilpBuilder
 from verifier.operators import EncodingStats, L1Norm, interval_affine
 from verifier.options import BoundsMethod, Condition
@@ -82,55 +81,6 @@ def controller_outputs(
     return Expr.concat(outs), np.concatenate(los), np.concatenate(his)
 
 
-@dataclass
-class DecreaseParts:
-    """The decrease MILP before its objective is built: ``v_x`` is V(x)'s expression, ``v_next_layers``
-    the ``(z, y)`` expressions of V(f(x))'s hidden layers (``Encoder.activations``)."""
-
-    builder: MilpBuilder
-    enc: Encoder
-    v_x: Expr
-    v_next: Expr
-    v_next_layers: list[tuple[Expr, Expr]]
-
-
-def assemble_decrease(
-    problem: Problem,
-    lower: np.ndarray,
-    upper: np.ndarray,
-    method: BoundsMethod = "lp",
-    reductions: bool = True,
-    deadline: float | None = None,
-    zeta: np.ndarray | None = None,
-    homogeneous_rows: bool = True,
-) -> DecreaseParts:
-    """The decrease's networks on the box ``[lower, upper]`` (see ``build_condition``).  ``homogeneous_rows``
-    (with ``reductions``): the rows ``y_j <= c_j V(x)`` on V(f(x))'s first layer where the closed loop is
-    positively homogeneous on the whole region (``verifier.homogeneous_cuts``)."""
-    n = problem.state_dim
-    builder = MilpBuilder()
-    enc = Encoder(builder, method, reductions, deadline=deadline, activations=[])
-    x = builder.add_vars(lower, upper)
-    Vx = _lyapunov(enc, problem, x, lower, upper, "lyapunov(x)", -1.0)
-    u, ulo, uhi = controller_outputs(enc, problem, x, lower, upper, zeta)
-    x_next = x.affine(problem.A) + u.affine(problem.B)
-    # IBP of the successor by intervals (the naive bound); intersected with the symbolic bound of
-    # A x + B u when the method asks.
-    AB = np.hstack([problem.A, problem.B])
-    nlo, nhi = interval_affine(AB, np.zeros(n), np.concatenate([lower, ulo]), np.concatenate([upper, uhi]))
-    if method != "ibp":
-        slo, shi = builder.interval(x_next)
-        nlo, nhi = np.maximum(nlo, slo), np.minimum(nhi, shi)
-    V_next = _lyapunov(enc, problem, x_next, nlo, nhi, "lyapunov(f(x))", 1.0)
-    layers = [(z, y) for name, _, z, y in (enc.activations or []) if name == "lyapunov(f(x))"]
-    parts = DecreaseParts(builder, enc, Vx, V_next, layers)
-    if homogeneous_rows and reductions and layers:
-        ratios = ratio_bounds(problem, method)
-        if ratios is not None:
-            enc.stats.homogeneous_rows += add_homogeneous_rows(builder, layers[0][1], Vx, ratios)
-    return parts
-
-
 def build_condition(
     problem: Problem,
     condition: Condition,
@@ -145,26 +95,32 @@ def build_condition(
 
     A face or slab is a box too (``lower[k] == upper[k]`` fixes x_k).  ``reductions``: V's last hidden
     layer is encoded without binaries where the objective's sign makes that exact (positivity and the
-    ``-(1 - eps2) V(x)`` term for positive output weights, ``V(f(x))`` for negative ones), parallel
-    neurons share phase binaries (see ``verifier.operators``), and the decrease gets the controllers'
-    graph-hull rows (``verifier.region_hull``) and the homogeneity rows (``verifier.homogeneous_cuts``).
-    ``deadline`` (``time.perf_counter()``): no LP bound tightening after it (the bounds stay sound, only
-    looser).  ``zeta`` (decrease, a controller of one scalar): per copy, the range of its scalar on this
-    piece (``controller_outputs``).
+    ``-(1 - eps2) V(x)`` term for positive output weights, ``V(f(x))`` for negative ones), and parallel
+    neurons share phase binaries (see ``verifier.operators``).  ``deadline`` (``time.perf_counter()``):
+    no LP bound tightening after it (the bounds stay sound, only looser).  ``zeta`` (decrease, a controller
+    of one scalar): per copy, the range of its scalar on this piece (``controller_outputs``).
     """
     if lower is None or upper is None:
         lower, upper = problem.lower, problem.upper
     n = problem.state_dim
+    builder = MilpBuilder()
+    enc = Encoder(builder, method, reductions, deadline=deadline)
+    x = builder.add_vars(lower, upper)
+    Vx = _lyapunov(enc, problem, x, lower, upper, "lyapunov(x)", -1.0)
     if condition == "positivity":
-        builder = MilpBuilder()
-        enc = Encoder(builder, method, reductions, deadline=deadline)
-        x = builder.add_vars(lower, upper)
-        Vx = _lyapunov(enc, problem, x, lower, upper, "lyapunov(x)", -1.0)
         objective = L1Norm.encode(builder, x, lower, upper, enc.stats).scale(problem.eps1) + Vx.scale(-1.0)
     elif condition == "decrease":
-        parts = assemble_decrease(problem, lower, upper, method, reductions, deadline, zeta)
-        builder, enc = parts.builder, parts.enc
-        objective = parts.v_next + parts.v_x.scale(-(1.0 - problem.eps2))
+        u, ulo, uhi = controller_outputs(enc, problem, x, lower, upper, zeta)
+        x_next = x.affine(problem.A) + u.affine(problem.B)
+        # IBP of the successor by intervals (the naive bound); intersected with the symbolic bound of
+        # A x + B u when the method asks.
+        AB = np.hstack([problem.A, problem.B])
+        nlo, nhi = interval_affine(AB, np.zeros(n), np.concatenate([lower, ulo]), np.concatenate([upper, uhi]))
+        if method != "ibp":
+            slo, shi = builder.interval(x_next)
+            nlo, nhi = np.maximum(nlo, slo), np.minimum(nhi, shi)
+        V_next = _lyapunov(enc, problem, x_next, nlo, nhi, "lyapunov(f(x))", 1.0)
+        objective = V_next + Vx.scale(-(1.0 - problem.eps2))
     else:
         raise ValueError(f"unknown condition {condition!r}")
     return ConditionMilp(condition, builder.build(objective), n, lower, upper, enc.stats)

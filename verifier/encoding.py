@@ -34,9 +34,6 @@ class Encoder:
     lp_solver: LpSolver = field(default_factory=HighsSolver)
     stats: EncodingStats = field(default_factory=EncodingStats)
     deadline: float | None = None  # a time.perf_counter() value: no LP bounds after it (see bounds.tighten)
-    activations: list[tuple[str, int, Expr, Expr]] | None = None
-    """If a list: ``network`` appends ``(name, k, z, y)`` for each hidden layer k (pre-activation and
-    activation expressions), e.g. for rows that link them to other expressions (``verifier.homogeneous_cuts``)."""
 
     def bounds(self, z: Expr, ibp: tuple[np.ndarray, np.ndarray], name: str) -> tuple[np.ndarray, np.ndarray]:
         """Sound bounds of ``z`` (recorded in ``stats.layer_bounds`` under ``name``)."""
@@ -79,8 +76,6 @@ class Encoder:
                 return z, (zlo, zhi)
             convex_ok = None if relaxable is None else relaxable[k]
             x = act.encode(self.builder, z, zlo, zhi, self.stats, convex_ok, share_phases=self.reductions)
-            if self.activations is not None:
-                self.activations.append((name, k, z, x))
             lower, upper = act.interval(zlo, zhi)
             previous = (z, zlo, zhi)
         raise AssertionError("unreachable: a network has at least one layer")

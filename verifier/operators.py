@@ -35,7 +35,6 @@ class EncodingStats:
     convex_relaxed: int = 0
     shared_binaries: int = 0
     graph_facets: int = 0  # rows of controller graphs' convex hulls (verifier.region_hull)
-    homogeneous_rows: int = 0  # rows y_j <= c_j V(x) (verifier.homogeneous_cuts)
     layer_bounds: list[tuple[str, np.ndarray, np.ndarray]] = field(default_factory=list)
 
 
