@@ -42,9 +42,24 @@ def _lyapunov(enc: Encoder, problem: Problem, x: Expr, lower: np.ndarray, upper:
     return out
 
 
+HULL_MIN_BINARIES = 16
+"""A full-dimensional box's decrease MILP keeps the controllers' graph-hull rows only with at least this many
+binaries (``wants_hull_rows``); a face always keeps them, and every box's bounds of V(f(x)) are computed with
+them.  Measured over the committed certificates with 2-input controllers (issue 34; HiGHS nodes, median over
+3-5 seeds, without / with the rows): whole box: platoon_n1 (6 binaries) 17 / 21, platoon_n2 (12) 626 / 764,
+learned_n1 (12) 89 / 78, platoon_n3 (18) 9,121 / 3,423; the faces (sums over the 2n faces): 17 / 2,
+632 / 67, 59 / 61, 10,857 / 4,256.  On a small tree the rows' LP cost and the changed branching outweigh
+the tighter relaxation."""
+
+
+def wants_hull_rows(lower: np.ndarray, upper: np.ndarray, binaries: int) -> bool:
+    """The rule of ``HULL_MIN_BINARIES``: a face (some ``lower[k] == upper[k]``), or enough binaries."""
+    return bool(np.any(lower == upper)) or binaries >= HULL_MIN_BINARIES
+
+
 def controller_outputs(
     enc: Encoder, problem: Problem, x: Expr, lower: np.ndarray, upper: np.ndarray,
-    zeta: np.ndarray | None = None,
+    zeta: np.ndarray | None = None, hull_blocks: list[int] | None = None,
 ) -> tuple[Expr, np.ndarray, np.ndarray]:
     """Encode every controller copy with its clamp: the stacked ``u`` and its bounds (shape (m_total,)).
 
@@ -53,7 +68,8 @@ def controller_outputs(
     other copy of few inputs also gets the facets of its graph's convex hull (``verifier.region_hull``);
     ``zeta`` (shape ``(copies, 2)``,
     only for such a controller) restricts copy j's scalar to ``[zeta[j, 0], zeta[j, 1]]`` (a piece of a
-    split plan)."""
+    split plan).  ``hull_blocks`` (a list): receives the builder's block indices of the graph-hull rows
+    (``MilpBuilder.drop_blocks`` can take them out again)."""
     net = problem.controller
     outs, los, his = [], [], []
     form = univariate_form(net.layers, net.negative_slope, net.clamp) if enc.reductions or zeta is not None else None
@@ -74,7 +90,10 @@ def controller_outputs(
         if net.clamp is not None:
             r, (rlo, rhi) = net.clamp.encode(enc.builder, r, rlo, rhi, enc.stats, share_phases=enc.reductions)
         if enc.reductions:
+            first = enc.builder.num_blocks
             enc.stats.graph_facets += add_graph_facets(enc.builder, net, x.rows(idx), r, lower[idx], upper[idx])
+            if hull_blocks is not None:
+                hull_blocks.extend(range(first, enc.builder.num_blocks))
         outs.append(r)
         los.append(rlo)
         his.append(rhi)
@@ -95,8 +114,9 @@ def build_condition(
 
     A face or slab is a box too (``lower[k] == upper[k]`` fixes x_k).  ``reductions``: V's last hidden
     layer is encoded without binaries where the objective's sign makes that exact (positivity and the
-    ``-(1 - eps2) V(x)`` term for positive output weights, ``V(f(x))`` for negative ones), and parallel
-    neurons share phase binaries (see ``verifier.operators``).  ``deadline`` (``time.perf_counter()``):
+    ``-(1 - eps2) V(x)`` term for positive output weights, ``V(f(x))`` for negative ones), parallel
+    neurons share phase binaries (see ``verifier.operators``), and the decrease keeps the controllers'
+    graph-hull rows where ``wants_hull_rows`` says.  ``deadline`` (``time.perf_counter()``):
     no LP bound tightening after it (the bounds stay sound, only looser).  ``zeta`` (decrease, a controller
     of one scalar): per copy, the range of its scalar on this piece (``controller_outputs``).
     """
@@ -110,7 +130,8 @@ def build_condition(
     if condition == "positivity":
         objective = L1Norm.encode(builder, x, lower, upper, enc.stats).scale(problem.eps1) + Vx.scale(-1.0)
     elif condition == "decrease":
-        u, ulo, uhi = controller_outputs(enc, problem, x, lower, upper, zeta)
+        hull_blocks: list[int] = []
+        u, ulo, uhi = controller_outputs(enc, problem, x, lower, upper, zeta, hull_blocks)
         x_next = x.affine(problem.A) + u.affine(problem.B)
         # IBP of the successor by intervals (the naive bound); intersected with the symbolic bound of
         # A x + B u when the method asks.
@@ -121,6 +142,9 @@ def build_condition(
             nlo, nhi = np.maximum(nlo, slo), np.minimum(nhi, shi)
         V_next = _lyapunov(enc, problem, x_next, nlo, nhi, "lyapunov(f(x))", 1.0)
         objective = V_next + Vx.scale(-(1.0 - problem.eps2))
+        if hull_blocks and not wants_hull_rows(lower, upper, builder.num_binaries):
+            builder.drop_blocks(hull_blocks)
+            enc.stats.graph_facets = 0
     else:
         raise ValueError(f"unknown condition {condition!r}")
     return ConditionMilp(condition, builder.build(objective), n, lower, upper, enc.stats)

@@ -120,6 +120,11 @@ class MilpBuilder:
         coef[np.arange(k), start + np.arange(k)] = 1.0
         return Expr(coef, np.zeros(k))
 
+    @property
+    def num_binaries(self) -> int:
+        """Binary columns so far."""
+        return int(sum(int(b.sum()) for b in self._integer))
+
     def add_binaries(self, k: int) -> Expr:
         return self.add_vars(np.zeros(k), np.ones(k), binary=True)
 
@@ -128,6 +133,17 @@ class MilpBuilder:
         lo = np.broadcast_to(np.asarray(lower, dtype=np.float64), (expr.size,)) - expr.const
         hi = np.broadcast_to(np.asarray(upper, dtype=np.float64), (expr.size,)) - expr.const
         self._blocks.append((expr.coef, lo, hi))
+
+    @property
+    def num_blocks(self) -> int:
+        """Constraint blocks so far (one per ``add_constraints`` call)."""
+        return len(self._blocks)
+
+    def drop_blocks(self, blocks: list[int]) -> None:
+        """Remove the constraint blocks with these indices (e.g. valid but optional rows: bounds derived while
+        they were present stay sound, since every true point satisfies them)."""
+        gone = set(blocks)
+        self._blocks = [b for i, b in enumerate(self._blocks) if i not in gone]
 
     def col_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """The current columns' bounds."""

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from tests.verifier.factories import random_certificate
+import verifier.conditions as conditions
 from verifier.conditions import build_condition
 from verifier.highs_backend import HighsSolver, SolveOptions
 from verifier.problem import CompiledNetwork, Problem
@@ -62,9 +63,10 @@ def test_facets_on_a_face_leave_the_fixed_coordinate_out(rng):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", range(3))
-def test_the_decrease_milp_is_unchanged_at_every_point_and_in_its_optimum(seed, rng):
+def test_the_decrease_milp_is_unchanged_at_every_point_and_in_its_optimum(seed, rng, monkeypatch):
     """The facets only cut the relaxation: the completed MILP point at any x has the true objective, and the
     MILP's optimum is the same with and without them (the paper's formulation has none)."""
+    monkeypatch.setattr(conditions, "HULL_MIN_BINARIES", 0)  # every box keeps its rows
     problem = Problem.from_certificate(random_certificate(seed, hidden=3, clamp=0.3))
     with_facets = build_condition(problem, "decrease")
     assert with_facets.stats.graph_facets > 0
@@ -76,6 +78,27 @@ def test_the_decrease_milp_is_unchanged_at_every_point_and_in_its_optimum(seed, 
     a = HighsSolver().solve(with_facets.milp, SolveOptions())
     b = HighsSolver().solve(build_condition(problem, "decrease", reductions=False).milp, SolveOptions())
     assert a.objective == pytest.approx(b.objective, abs=1e-7)
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_a_small_whole_box_drops_the_rows_and_stays_exact_a_face_keeps_them(seed, rng, monkeypatch):
+    """``wants_hull_rows``: a whole box with fewer than ``HULL_MIN_BINARIES`` binaries has no facet rows left
+    (its V(f(x)) bounds were computed with them: still sound), and the completed MILP point at any x still
+    has the true objective; a face of the same region keeps its rows."""
+    problem = Problem.from_certificate(random_certificate(seed, hidden=3, clamp=0.3))
+    monkeypatch.setattr(conditions, "HULL_MIN_BINARIES", 0)
+    kept = build_condition(problem, "decrease")
+    monkeypatch.setattr(conditions, "HULL_MIN_BINARIES", kept.milp.num_binaries + 1)
+    whole = build_condition(problem, "decrease")
+    assert kept.stats.graph_facets > 0 and whole.stats.graph_facets == 0
+    assert whole.milp.num_rows == kept.milp.num_rows - kept.stats.graph_facets
+    for x in rng.uniform(problem.lower, problem.upper, size=(10, problem.state_dim)):
+        v = HighsSolver().complete(whole.milp, x)
+        assert v is not None
+        assert v @ whole.milp.c + whole.milp.offset == pytest.approx(problem.violation("decrease", x)[0], abs=1e-7)
+    lo, hi = problem.lower.copy(), problem.upper.copy()
+    lo[0] = hi[0]
+    assert build_condition(problem, "decrease", lo, hi).stats.graph_facets > 0
 
 
 def test_a_vertex_at_a_tiny_angle_gives_no_facets():

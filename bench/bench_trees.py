@@ -1,0 +1,128 @@
+"""Issue 34: every committed certificate's verify on two source trees, side by side in one run.
+
+For each certificate and plan (``default``: the CLI's defaults, both conditions; ``positivity`` and
+``decrease``: ``--condition X``), ``python -m verifier verify CERT --json --quiet [--condition X]`` runs in
+each tree in turn (``cwd`` the tree: ``python -m`` puts it first on ``sys.path``), alternating the trees
+``--repeats`` times.  Per run: wall seconds, the child's CPU seconds (user + system, all its threads),
+the nodes per condition and the verdicts.  Each row says whether the JSON reports are the same once the
+run-dependent fields are removed (times, node and sub-problem counts, messages, worst points), i.e. the
+same verdicts, bounds and ``proven`` statements.  Timings on the shared machine are noisy: compare
+nodes, and CPU medians taken side by side; ``uptime`` is recorded before and after.
+
+    git archive 0fbc1b7 | tar -x -C /tmp/main-0fbc1b7
+    python bench/bench_trees.py --tree before=/tmp/main-0fbc1b7 --tree after=. --repeats 3
+    python bench/bench_trees.py --tree before=/tmp/main-0fbc1b7 --tree after=. --cert checkpoints/platoon_n2.json
+
+Results: ``--out`` (default ``bench/results/milp34b_trees``) ``.json`` and ``.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MONOLITHIC = ["platoon_n1", "platoon_n2", "platoon_n3", "platoon_n5", "perf_n1", "perf_n2", "perf_n3", "perf_n5",
+              "learned_n1", "start_n1", "start_n2", "start_n3", "robust_n1", "robust_start_n1"]
+PLANS = {"default": [], "positivity": ["--condition", "positivity"], "decrease": ["--condition", "decrease"]}
+RUN_DEPENDENT = {"solve_time_s", "nodes", "subproblems", "message", "worst_point", "time_s"}
+
+
+def uptime() -> str:
+    return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+
+
+def stripped(doc: object) -> object:
+    """``doc`` without the run-dependent fields (recursively)."""
+    if isinstance(doc, dict):
+        return {k: stripped(v) for k, v in doc.items() if k not in RUN_DEPENDENT}
+    if isinstance(doc, list):
+        return [stripped(v) for v in doc]
+    return doc
+
+
+def run(tree: Path, cert: Path, plan: str) -> dict:
+    """One ``verify`` in ``tree``: wall and CPU seconds, nodes per condition, verdicts, the stripped report."""
+    cmd = [sys.executable, "-m", "verifier", "verify", str(cert.resolve()), "--json", "--quiet", *PLANS[plan]]
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    wall = time.perf_counter()
+    out = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - wall
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    row: dict = {"wall_s": round(wall, 3), "cpu_s": round(cpu, 3), "exit": out.returncode}
+    try:
+        doc = json.loads(out.stdout)
+    except json.JSONDecodeError:
+        row["error"] = (out.stderr.strip().splitlines() or ["no output"])[-1]
+        return row
+    conds = doc.get("conditions", {})
+    row["nodes"] = {c: r.get("nodes") for c, r in conds.items()}
+    row["verdict"] = ",".join(f"{c}:{r.get('status')}" for c, r in conds.items())
+    row["report"] = stripped(doc)
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--tree", action="append", required=True, help="LABEL=PATH of a source tree (two or more)")
+    ap.add_argument("--cert", action="append", type=Path, help="certificates (default: the monolithic checkpoints)")
+    ap.add_argument("--plans", nargs="+", default=list(PLANS), choices=list(PLANS))
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "milp34b_trees")
+    args = ap.parse_args()
+    trees = [(label, Path(path).resolve()) for label, path in (t.split("=", 1) for t in args.tree)]
+    certs = args.cert or [ROOT / "checkpoints" / f"{n}.json" for n in MONOLITHIC]
+    meta = {"uptime_before": uptime(), "trees": {label: str(p) for label, p in trees},
+            "commits": {label: subprocess.run(["git", "-C", str(p), "rev-parse", "--short", "HEAD"],
+                                              capture_output=True, text=True).stdout.strip() or "archive"
+                        for label, p in trees}}
+    print(f"# {meta['uptime_before']}; {meta['commits']}", flush=True)
+    rows = []
+    for cert in certs:
+        for plan in args.plans:
+            runs: dict[str, list[dict]] = {label: [] for label, _ in trees}
+            for _ in range(args.repeats):
+                for label, path in trees:
+                    runs[label].append(run(path, cert, plan))
+            row: dict = {"certificate": cert.stem, "plan": plan}
+            for label, rs in runs.items():
+                row[label] = {"runs": rs, "wall_s": statistics.median(r["wall_s"] for r in rs),
+                              "cpu_s": statistics.median(r["cpu_s"] for r in rs),
+                              "nodes": rs[0].get("nodes"), "verdict": rs[0].get("verdict", rs[0].get("error"))}
+            reports = [r.get("report") for rs in runs.values() for r in rs]
+            row["same_report"] = all(r == reports[0] for r in reports) and reports[0] is not None
+            rows.append(row)
+            cells = "  ".join(f"{label}: {row[label]['nodes']} {row[label]['cpu_s']:.2f} s CPU "
+                              f"{row[label]['wall_s']:.2f} s wall" for label, _ in trees)
+            print(f"{cert.stem:16s} {plan:10s} {row[trees[0][0]]['verdict']}  {cells}  same report: "
+                  f"{row['same_report']}", flush=True)
+    meta["uptime_after"] = uptime()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.with_suffix(".json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    labels = [label for label, _ in trees]
+    lines = [f"`python bench/bench_trees.py {' '.join('--tree ' + t for t in args.tree)} --repeats "
+             f"{args.repeats}`; trees {meta['commits']}; before: {meta['uptime_before']}; after: "
+             f"{meta['uptime_after']}", "",
+             "| certificate | plan | verdict | " + " | ".join(f"{label} nodes | {label} CPU s | {label} wall s"
+                                                           for label in labels) + " | same report |",
+             "|---|---|---|" + "---|" * (3 * len(labels)) + "---|"]
+    for r in rows:
+        def nodes(cell: dict) -> str:
+            return " / ".join(str(v) for v in (cell["nodes"] or {}).values())
+        lines.append(f"| {r['certificate']} | {r['plan']} | {r[labels[0]]['verdict']} | " + " | ".join(
+            f"{nodes(r[label])} | {r[label]['cpu_s']:.2f} | {r[label]['wall_s']:.2f}" for label in labels)
+            + f" | {r['same_report']} |")
+    args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
