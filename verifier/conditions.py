@@ -43,13 +43,19 @@ def _lyapunov(enc: Encoder, problem: Problem, x: Expr, lower: np.ndarray, upper:
 
 
 HULL_MIN_BINARIES = 16
-"""A full-dimensional box's decrease MILP keeps the controllers' graph-hull rows only with at least this many
-binaries (``wants_hull_rows``); a face always keeps them, and every box's bounds of V(f(x)) are computed with
-them.  Measured over the committed certificates with 2-input controllers (issue 34; HiGHS nodes, median over
-3-5 seeds, without / with the rows): whole box: platoon_n1 (6 binaries) 17 / 21, platoon_n2 (12) 626 / 764,
-learned_n1 (12) 89 / 78, platoon_n3 (18) 9,121 / 3,423; the faces (sums over the 2n faces): 17 / 2,
-632 / 67, 59 / 61, 10,857 / 4,256.  On a small tree the rows' LP cost and the changed branching outweigh
-the tighter relaxation."""
+"""A full-dimensional box's decrease MILP keeps all the controllers' graph-hull rows only with at least this
+many binaries (``wants_hull_rows``), else only those that the LP optimum without them violates
+(``ROOT_CUT_TOL``); a face keeps them all; every box's bounds of V(f(x)) are computed with all of them.
+Measured over the committed certificates with 2-input controllers (issue 34; HiGHS nodes of the whole box,
+median over 3-5 seeds, no rows / all rows / the root-violated ones): platoon_n1 (6 binaries) 17 / 21 / 15,
+platoon_n2 (12) 626 / 764 / 761, learned_n1 (12) 89 / 78 / 76, platoon_n3 (18) 9,121 / 3,423 / 6,128;
+the faces (sums over the 2n faces), no rows / all rows: 17 / 2, 632 / 67, 59 / 61, 10,857 / 4,256.
+Through the CLI (default seed, ``bench/bench_trees.py``): platoon_n2's decrease 997 nodes with all rows,
+541 with the root-violated ones."""
+
+ROOT_CUT_TOL = 1e-7
+"""A graph-hull row is kept on a small whole box where the LP optimum without the rows violates it by more
+than this (the box and V are about 1 in the solver's units)."""
 
 
 def wants_hull_rows(lower: np.ndarray, upper: np.ndarray, binaries: int) -> bool:
@@ -100,6 +106,24 @@ def controller_outputs(
     return Expr.concat(outs), np.concatenate(los), np.concatenate(his)
 
 
+def _root_violated_only(builder: MilpBuilder, blocks: list[int], objective: Expr) -> int:
+    """Keep only the graph-hull rows (``blocks``) that the LP optimum of ``objective`` without them violates by
+    more than ``ROOT_CUT_TOL`` (none where that LP has no solution); returns how many are kept."""
+    from verifier.highs_backend import HighsSolver
+
+    milp = builder.without_blocks(blocks, objective)
+    h = HighsSolver().to_highs(milp, relax=True)
+    HighsSolver.run(h)
+    if h.getInfo().primal_solution_status != 2:
+        builder.keep_rows(blocks, [np.zeros(builder.block_residuals([i], np.zeros(milp.num_cols))[0].size, bool)
+                                   for i in blocks])
+        return 0
+    v = np.asarray(h.getSolution().col_value, dtype=np.float64)
+    masks = [r > ROOT_CUT_TOL for r in builder.block_residuals(blocks, v)]
+    builder.keep_rows(blocks, masks)
+    return int(sum(m.sum() for m in masks))
+
+
 def build_condition(
     problem: Problem,
     condition: Condition,
@@ -143,8 +167,7 @@ def build_condition(
         V_next = _lyapunov(enc, problem, x_next, nlo, nhi, "lyapunov(f(x))", 1.0)
         objective = V_next + Vx.scale(-(1.0 - problem.eps2))
         if hull_blocks and not wants_hull_rows(lower, upper, builder.num_binaries):
-            builder.drop_blocks(hull_blocks)
-            enc.stats.graph_facets = 0
+            enc.stats.graph_facets = _root_violated_only(builder, hull_blocks, objective)
     else:
         raise ValueError(f"unknown condition {condition!r}")
     return ConditionMilp(condition, builder.build(objective), n, lower, upper, enc.stats)

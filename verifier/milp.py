@@ -139,11 +139,32 @@ class MilpBuilder:
         """Constraint blocks so far (one per ``add_constraints`` call)."""
         return len(self._blocks)
 
-    def drop_blocks(self, blocks: list[int]) -> None:
-        """Remove the constraint blocks with these indices (e.g. valid but optional rows: bounds derived while
-        they were present stay sound, since every true point satisfies them)."""
+    def keep_rows(self, blocks: list[int], keep: list[np.ndarray]) -> None:
+        """Keep only the rows ``keep[i]`` (a boolean mask) of block ``blocks[i]``, dropping the others (e.g. valid
+        but optional rows: bounds derived while they were present stay sound, since every true point satisfies
+        them)."""
+        for i, mask in zip(blocks, keep, strict=True):
+            C, lo, hi = self._blocks[i]
+            self._blocks[i] = (C[mask], lo[mask], hi[mask])
+
+    def block_residuals(self, blocks: list[int], v: np.ndarray) -> list[np.ndarray]:
+        """Per block, how far ``v`` (a point of every column) lies outside its rows (<= 0: inside)."""
+        out = []
+        for i in blocks:
+            C, lo, hi = self._blocks[i]
+            r = C @ v[: C.shape[1]]
+            out.append(np.maximum(r - hi, lo - r))
+        return out
+
+    def without_blocks(self, blocks: list[int], objective: Expr) -> Milp:
+        """``build(objective)`` without the blocks with these indices (the builder is unchanged)."""
+        saved = self._blocks
         gone = set(blocks)
-        self._blocks = [b for i, b in enumerate(self._blocks) if i not in gone]
+        self._blocks = [b for i, b in enumerate(saved) if i not in gone]
+        try:
+            return self.build(objective)
+        finally:
+            self._blocks = saved
 
     def col_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """The current columns' bounds."""

@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.verifier.factories import random_certificate
 import verifier.conditions as conditions
+from tests.verifier.factories import random_certificate
 from verifier.conditions import build_condition
 from verifier.highs_backend import HighsSolver, SolveOptions
 from verifier.problem import CompiledNetwork, Problem
@@ -82,16 +82,20 @@ def test_the_decrease_milp_is_unchanged_at_every_point_and_in_its_optimum(seed, 
 
 @pytest.mark.parametrize("seed", range(2))
 def test_a_small_whole_box_drops_the_rows_and_stays_exact_a_face_keeps_them(seed, rng, monkeypatch):
-    """``wants_hull_rows``: a whole box with fewer than ``HULL_MIN_BINARIES`` binaries has no facet rows left
-    (its V(f(x)) bounds were computed with them: still sound), and the completed MILP point at any x still
-    has the true objective; a face of the same region keeps its rows."""
+    """``wants_hull_rows``: a whole box with fewer than ``HULL_MIN_BINARIES`` binaries keeps only the facet rows
+    that its root LP optimum without them violates (its V(f(x)) bounds were computed with all of them: still
+    sound), and the completed MILP point at any x still has the true objective; a face keeps all its rows."""
     problem = Problem.from_certificate(random_certificate(seed, hidden=3, clamp=0.3))
     monkeypatch.setattr(conditions, "HULL_MIN_BINARIES", 0)
     kept = build_condition(problem, "decrease")
     monkeypatch.setattr(conditions, "HULL_MIN_BINARIES", kept.milp.num_binaries + 1)
     whole = build_condition(problem, "decrease")
-    assert kept.stats.graph_facets > 0 and whole.stats.graph_facets == 0
-    assert whole.milp.num_rows == kept.milp.num_rows - kept.stats.graph_facets
+    assert kept.stats.graph_facets > whole.stats.graph_facets
+    assert whole.milp.num_rows == kept.milp.num_rows - kept.stats.graph_facets + whole.stats.graph_facets
+    def root(milp):
+        return -HighsSolver().solve_lp(milp).minimize(-milp.c)
+
+    assert root(whole.milp) >= root(kept.milp) - 1e-9  # fewer rows: never a tighter relaxation
     for x in rng.uniform(problem.lower, problem.upper, size=(10, problem.state_dim)):
         v = HighsSolver().complete(whole.milp, x)
         assert v is not None
