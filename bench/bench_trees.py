@@ -3,10 +3,11 @@
 For each certificate and plan (``default``: the CLI's defaults, both conditions; ``positivity`` and
 ``decrease``: ``--condition X``), ``python -m verifier verify CERT --json --quiet [--condition X]`` runs in
 each tree in turn (``cwd`` the tree: ``python -m`` puts it first on ``sys.path``), alternating the trees
-``--repeats`` times.  Per run: wall seconds, the child's CPU seconds (user + system, all its threads),
-the nodes per condition and the verdicts.  Each row says whether the JSON reports are the same once the
-run-dependent fields are removed (times, node and sub-problem counts, messages, worst points), i.e. the
-same verdicts, bounds and ``proven`` statements.  Timings on the shared machine are noisy: compare
+``--repeats`` times.  Per run: wall seconds, the child's CPU seconds (user + system, all its threads; Python's
+start-up, about 0.8 s here, included), the nodes and the reported solve seconds (wall, in the process) per
+condition, and the verdicts.  Each row says whether the JSON reports are the same once the
+run-dependent fields are removed (``RUN_DEPENDENT``), i.e. the same verdicts, bounds and ``proven``
+statements.  Timings on the shared machine are noisy: compare
 nodes, and CPU medians taken side by side; ``uptime`` is recorded before and after.
 
     git archive 0fbc1b7 | tar -x -C /tmp/main-0fbc1b7
@@ -32,7 +33,10 @@ ROOT = Path(__file__).resolve().parents[1]
 MONOLITHIC = ["platoon_n1", "platoon_n2", "platoon_n3", "platoon_n5", "perf_n1", "perf_n2", "perf_n3", "perf_n5",
               "learned_n1", "start_n1", "start_n2", "start_n3", "robust_n1", "robust_start_n1"]
 PLANS = {"default": [], "positivity": ["--condition", "positivity"], "decrease": ["--condition", "decrease"]}
-RUN_DEPENDENT = {"solve_time_s", "nodes", "subproblems", "message", "worst_point", "time_s"}
+RUN_DEPENDENT = {"solve_time_s", "nodes", "subproblems", "message", "worst_point", "time_s", "binaries"}
+"""Fields that depend on the run (times, the search's size, which side of a race won, the solver's worst
+point) and not on the verdict: left out of the comparison, as is a verified condition's ``max_violation``
+(the float64 value at that worst point)."""
 
 
 def uptime() -> str:
@@ -42,10 +46,18 @@ def uptime() -> str:
 def stripped(doc: object) -> object:
     """``doc`` without the run-dependent fields (recursively)."""
     if isinstance(doc, dict):
-        return {k: stripped(v) for k, v in doc.items() if k not in RUN_DEPENDENT}
+        drop = RUN_DEPENDENT | ({"max_violation"} if doc.get("status") == "verified" else set())
+        return {k: stripped(v) for k, v in doc.items() if k not in drop}
     if isinstance(doc, list):
         return [stripped(v) for v in doc]
     return doc
+
+
+def same_report(row: dict, labels: list[str]) -> bool:
+    """Whether every run of the last two trees gave the same report once ``stripped`` (an older tree's
+    schema may differ: the first trees of three or more are there for their timings)."""
+    reports = [stripped(r.get("report")) for label in labels[-2:] for r in row[label]["runs"]]
+    return reports[0] is not None and all(r == reports[0] for r in reports)
 
 
 def run(tree: Path, cert: Path, plan: str) -> dict:
@@ -66,6 +78,7 @@ def run(tree: Path, cert: Path, plan: str) -> dict:
         return row
     conds = doc.get("conditions", {})
     row["nodes"] = {c: r.get("nodes") for c, r in conds.items()}
+    row["solve_s"] = {c: r.get("solve_time_s") for c, r in conds.items()}
     row["verdict"] = ",".join(f"{c}:{r.get('status')}" for c, r in conds.items())
     row["report"] = stripped(doc)
     return row
@@ -73,12 +86,18 @@ def run(tree: Path, cert: Path, plan: str) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--tree", action="append", required=True, help="LABEL=PATH of a source tree (two or more)")
+    ap.add_argument("--tree", action="append", help="LABEL=PATH of a source tree (two or more)")
     ap.add_argument("--cert", action="append", type=Path, help="certificates (default: the monolithic checkpoints)")
     ap.add_argument("--plans", nargs="+", default=list(PLANS), choices=list(PLANS))
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "milp34b_trees")
+    ap.add_argument("--render", action="store_true", help="only rewrite --out's .md from its .json")
     args = ap.parse_args()
+    if args.render:
+        render(args.out)
+        return
+    if not args.tree or len(args.tree) < 2:
+        ap.error("give two or more --tree LABEL=PATH")
     trees = [(label, Path(path).resolve()) for label, path in (t.split("=", 1) for t in args.tree)]
     certs = args.cert or [ROOT / "checkpoints" / f"{n}.json" for n in MONOLITHIC]
     meta = {"uptime_before": uptime(), "trees": {label: str(p) for label, p in trees},
@@ -97,31 +116,43 @@ def main() -> None:
             for label, rs in runs.items():
                 row[label] = {"runs": rs, "wall_s": statistics.median(r["wall_s"] for r in rs),
                               "cpu_s": statistics.median(r["cpu_s"] for r in rs),
-                              "nodes": rs[0].get("nodes"), "verdict": rs[0].get("verdict", rs[0].get("error"))}
-            reports = [r.get("report") for rs in runs.values() for r in rs]
-            row["same_report"] = all(r == reports[0] for r in reports) and reports[0] is not None
+                              "nodes": rs[0].get("nodes"), "verdict": rs[0].get("verdict", rs[0].get("error")),
+                              "solve_s": {c: statistics.median(r["solve_s"][c] for r in rs if "solve_s" in r)
+                                          for c in rs[0].get("solve_s", {})}}
+            row["same_report"] = same_report(row, [label for label, _ in trees])
             rows.append(row)
             cells = "  ".join(f"{label}: {row[label]['nodes']} {row[label]['cpu_s']:.2f} s CPU "
                               f"{row[label]['wall_s']:.2f} s wall" for label, _ in trees)
             print(f"{cert.stem:16s} {plan:10s} {row[trees[0][0]]['verdict']}  {cells}  same report: "
                   f"{row['same_report']}", flush=True)
     meta["uptime_after"] = uptime()
+    meta["command"] = " ".join(sys.argv[1:])
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
-    labels = [label for label, _ in trees]
-    lines = [f"`python bench/bench_trees.py {' '.join('--tree ' + t for t in args.tree)} --repeats "
-             f"{args.repeats}`; trees {meta['commits']}; before: {meta['uptime_before']}; after: "
-             f"{meta['uptime_after']}", "",
+    args.out.with_suffix(".md").write_text(markdown(meta, rows, [label for label, _ in trees]))
+
+
+def markdown(meta: dict, rows: list[dict], labels: list[str]) -> str:
+    """The table: per certificate and plan, each tree's nodes (per condition), CPU and wall medians."""
+    lines = [f"`python bench/bench_trees.py {meta.get('command', '')}`; trees {meta['commits']}; before: "
+             f"{meta['uptime_before']}; after: {meta['uptime_after']}", "",
              "| certificate | plan | verdict | " + " | ".join(f"{label} nodes | {label} CPU s | {label} wall s"
                                                            for label in labels) + " | same report |",
              "|---|---|---|" + "---|" * (3 * len(labels)) + "---|"]
     for r in rows:
         def nodes(cell: dict) -> str:
             return " / ".join(str(v) for v in (cell["nodes"] or {}).values())
-        lines.append(f"| {r['certificate']} | {r['plan']} | {r[labels[0]]['verdict']} | " + " | ".join(
+        lines.append(f"| {r['certificate']} | {r['plan']} | {r[labels[-1]]['verdict']} | " + " | ".join(
             f"{nodes(r[label])} | {r[label]['cpu_s']:.2f} | {r[label]['wall_s']:.2f}" for label in labels)
-            + f" | {r['same_report']} |")
-    args.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+            + f" | {same_report(r, labels)} |")
+    return "\n".join(lines) + "\n"
+
+
+def render(path: Path) -> None:
+    """Rewrite ``path``'s ``.md`` from its ``.json`` (``--render``)."""
+    doc = json.loads(path.with_suffix(".json").read_text())
+    labels = list(doc["meta"]["trees"])
+    path.with_suffix(".md").write_text(markdown(doc["meta"], doc["rows"], labels))
 
 
 if __name__ == "__main__":
