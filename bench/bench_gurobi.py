@@ -116,8 +116,12 @@ def main() -> None:
                "uptime_before": before, "uptime_after": after, "runs": runs,
                "commit": subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
                                         capture_output=True, text=True).stdout.strip()}
-    print(f"# {after}\nmedians: project {med['project']:.2f} s, Gurobi {med['gurobi']:.2f} s: ratio "
-          f"{summary['ratio']}x", flush=True)
+    open_runs = sum(r["status"] != "optimal" for r in runs["gurobi"])
+    summary["gurobi_unproven_runs"] = open_runs
+    at_least = ">= " if open_runs else ""  # a run that hit its limit proved nothing: its time is a lower bound
+    print(f"# {after}\nmedians: project {med['project']:.2f} s, Gurobi {med['gurobi']:.2f} s"
+          f"{f' ({open_runs} run(s) at the time limit, no proof)' if open_runs else ''}: ratio "
+          f"{at_least}{summary['ratio']}x", flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(summary, indent=1))
 

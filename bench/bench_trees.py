@@ -13,6 +13,7 @@ nodes, and CPU medians taken side by side; ``uptime`` is recorded before and aft
     git archive 0fbc1b7 | tar -x -C /tmp/main-0fbc1b7
     python bench/bench_trees.py --tree before=/tmp/main-0fbc1b7 --tree after=. --repeats 3
     python bench/bench_trees.py --tree before=/tmp/main-0fbc1b7 --tree after=. --cert checkpoints/platoon_n2.json
+    python bench/bench_trees.py --tree after=. --plan-times     # each default condition against its own plan
 
 Results: ``--out`` (default ``bench/results/milp34b_trees``) ``.json`` and ``.md``.
 """
@@ -54,8 +55,8 @@ def stripped(doc: object) -> object:
 
 
 def same_report(row: dict, labels: list[str]) -> bool:
-    """Whether every run of the last two trees gave the same report once ``stripped`` (an older tree's
-    schema may differ: the first trees of three or more are there for their timings)."""
+    """Whether every run of the last two trees (or of the one tree) gave the same report once ``stripped``
+    (an older tree's schema may differ: the first trees of three or more are there for their timings)."""
     reports = [stripped(r.get("report")) for label in labels[-2:] for r in row[label]["runs"]]
     return reports[0] is not None and all(r == reports[0] for r in reports)
 
@@ -86,18 +87,20 @@ def run(tree: Path, cert: Path, plan: str) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--tree", action="append", help="LABEL=PATH of a source tree (two or more)")
+    ap.add_argument("--tree", action="append", help="LABEL=PATH of a source tree (one or more)")
     ap.add_argument("--cert", action="append", type=Path, help="certificates (default: the monolithic checkpoints)")
     ap.add_argument("--plans", nargs="+", default=list(PLANS), choices=list(PLANS))
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "milp34b_trees")
     ap.add_argument("--render", action="store_true", help="only rewrite --out's .md from its .json")
+    ap.add_argument("--plan-times", action="store_true",
+                    help="also print each condition's solve seconds in the default against its single plan")
     args = ap.parse_args()
     if args.render:
         render(args.out)
         return
-    if not args.tree or len(args.tree) < 2:
-        ap.error("give two or more --tree LABEL=PATH")
+    if not args.tree:
+        ap.error("give one or more --tree LABEL=PATH")
     trees = [(label, Path(path).resolve()) for label, path in (t.split("=", 1) for t in args.tree)]
     certs = args.cert or [ROOT / "checkpoints" / f"{n}.json" for n in MONOLITHIC]
     meta = {"uptime_before": uptime(), "trees": {label: str(p) for label, p in trees},
@@ -129,7 +132,29 @@ def main() -> None:
     meta["command"] = " ".join(sys.argv[1:])
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
-    args.out.with_suffix(".md").write_text(markdown(meta, rows, [label for label, _ in trees]))
+    text = markdown(meta, rows, [label for label, _ in trees])
+    if args.plan_times:
+        text += "\n" + plan_times(rows, [label for label, _ in trees])
+    args.out.with_suffix(".md").write_text(text)
+    print(text, flush=True)
+
+
+def plan_times(rows: list[dict], labels: list[str]) -> str:
+    """Per certificate and tree: each condition's solve seconds (median wall, in the process) in the default
+    plan and under ``--condition``, and their ratio (the issue's rule: the default within 20%)."""
+    by = {(r["certificate"], r["plan"]): r for r in rows}
+    lines = ["| certificate | tree | condition | default solve s | single-condition solve s | ratio |",
+             "|---|---|---|---|---|---|"]
+    for (cert, plan), r in by.items():
+        if plan != "default":
+            continue
+        for label in labels:
+            for cond, t in r[label].get("solve_s", {}).items():
+                single = by.get((cert, "positivity" if cond == "positivity" else "decrease"))
+                s = None if single is None else single[label].get("solve_s", {}).get(cond)
+                ratio = f"{t / s:.2f}" if s else "-"
+                lines.append(f"| {cert} | {label} | {cond} | {t:.2f} | {'-' if s is None else f'{s:.2f}'} | {ratio} |")
+    return "\n".join(lines) + "\n"
 
 
 def markdown(meta: dict, rows: list[dict], labels: list[str]) -> str:
