@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from verifier.encoding import Encoder
+from verifier.highs_backend import HighsSolver
 from verifier.milp import Expr, Milp, MilpBuilder
 from verifier.operators import EncodingStats, L1Norm, interval_affine
 from verifier.options import BoundsMethod, Condition
@@ -75,7 +76,7 @@ def controller_outputs(
     ``zeta`` (shape ``(copies, 2)``,
     only for such a controller) restricts copy j's scalar to ``[zeta[j, 0], zeta[j, 1]]`` (a piece of a
     split plan).  ``hull_blocks`` (a list): receives the builder's block indices of the graph-hull rows
-    (``MilpBuilder.drop_blocks`` can take them out again)."""
+    (``MilpBuilder.keep_rows`` can take them out again)."""
     net = problem.controller
     outs, los, his = [], [], []
     form = univariate_form(net.layers, net.negative_slope, net.clamp) if enc.reductions or zeta is not None else None
@@ -108,16 +109,12 @@ def controller_outputs(
 
 def _root_violated_only(builder: MilpBuilder, blocks: list[int], objective: Expr) -> int:
     """Keep only the graph-hull rows (``blocks``) that the LP optimum of ``objective`` without them violates by
-    more than ``ROOT_CUT_TOL`` (none where that LP has no solution); returns how many are kept."""
-    from verifier.highs_backend import HighsSolver
-
+    more than ``ROOT_CUT_TOL`` (all of them where that LP ends without a solution); returns how many are kept."""
     milp = builder.without_blocks(blocks, objective)
     h = HighsSolver().to_highs(milp, relax=True)
     HighsSolver.run(h)
-    if h.getInfo().primal_solution_status != 2:
-        builder.keep_rows(blocks, [np.zeros(builder.block_residuals([i], np.zeros(milp.num_cols))[0].size, bool)
-                                   for i in blocks])
-        return 0
+    if h.getInfo().primal_solution_status != 2:  # kSolutionStatusFeasible
+        return int(sum(r.size for r in builder.block_residuals(blocks, np.zeros(milp.num_cols))))
     v = np.asarray(h.getSolution().col_value, dtype=np.float64)
     masks = [r > ROOT_CUT_TOL for r in builder.block_residuals(blocks, v)]
     builder.keep_rows(blocks, masks)
