@@ -49,7 +49,8 @@ many binaries (``wants_hull_rows``), else only those that the LP optimum without
 (``ROOT_CUT_TOL``); a face keeps them all; every box's bounds of V(f(x)) are computed with all of them.
 Measured over the committed certificates with 2-input controllers (issue 34; HiGHS nodes of the whole box,
 median over 3-5 seeds, no rows / all rows / the root-violated ones): platoon_n1 (6 binaries) 17 / 21 / 15,
-platoon_n2 (12) 626 / 764 / 761, learned_n1 (12) 89 / 78 / 76, platoon_n3 (18) 9,121 / 3,423 / 6,128;
+platoon_n2 (12) 626 / 764 / 761, learned_n1 (12) 89 / 78 / 76, platoon_n3 (18) 9,121 / 3,423 / 6,128 (one
+seed, measured in the first session of issue 34);
 the faces (sums over the 2n faces), no rows / all rows: 17 / 2, 632 / 67, 59 / 61, 10,857 / 4,256.
 Through the CLI (default seed, ``bench/bench_trees.py``): platoon_n2's decrease 997 nodes with all rows,
 541 with the root-violated ones."""
