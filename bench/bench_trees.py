@@ -21,6 +21,7 @@ Results: ``--out`` (default ``bench/results/milp34b_trees``) ``.json`` and ``.md
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import resource
@@ -54,11 +55,26 @@ def stripped(doc: object) -> object:
     return doc
 
 
+def digest(report: object) -> str:
+    """A digest of a ``stripped`` report (the JSON keeps one report per row and a digest per run)."""
+    return hashlib.sha256(json.dumps(report, sort_keys=True).encode()).hexdigest()[:16]
+
+
 def same_report(row: dict, labels: list[str]) -> bool:
     """Whether every run of the last two trees (or of the one tree) gave the same report once ``stripped``
     (an older tree's schema may differ: the first trees of three or more are there for their timings)."""
-    reports = [stripped(r.get("report")) for label in labels[-2:] for r in row[label]["runs"]]
-    return reports[0] is not None and all(r == reports[0] for r in reports)
+    digests = [r.get("report_digest") for label in labels[-2:] for r in row[label]["runs"]]
+    return digests[0] is not None and all(d == digests[0] for d in digests)
+
+
+def compact(row: dict, labels: list[str]) -> dict:
+    """``row`` with the runs' reports replaced by their digests, the last tree's first report kept once."""
+    first = row[labels[-1]]["runs"][0].get("report")
+    for label in labels:
+        for r in row[label]["runs"]:
+            r.pop("report", None)
+    row["report"] = first
+    return row
 
 
 def run(tree: Path, cert: Path, plan: str) -> dict:
@@ -82,6 +98,7 @@ def run(tree: Path, cert: Path, plan: str) -> dict:
     row["solve_s"] = {c: r.get("solve_time_s") for c, r in conds.items()}
     row["verdict"] = ",".join(f"{c}:{r.get('status')}" for c, r in conds.items())
     row["report"] = stripped(doc)
+    row["report_digest"] = digest(row["report"])
     return row
 
 
@@ -123,7 +140,7 @@ def main() -> None:
                               "solve_s": {c: statistics.median(r["solve_s"][c] for r in rs if "solve_s" in r)
                                           for c in rs[0].get("solve_s", {})}}
             row["same_report"] = same_report(row, [label for label, _ in trees])
-            rows.append(row)
+            rows.append(compact(row, [label for label, _ in trees]))
             cells = "  ".join(f"{label}: {row[label]['nodes']} {row[label]['cpu_s']:.2f} s CPU "
                               f"{row[label]['wall_s']:.2f} s wall" for label, _ in trees)
             print(f"{cert.stem:16s} {plan:10s} {row[trees[0][0]]['verdict']}  {cells}  same report: "
