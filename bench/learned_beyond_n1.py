@@ -10,9 +10,10 @@ MILPs), weights ``c_{i+1} = 0.98 Q_i c_i`` and eps1 at half the proven positivit
 ``--monolithic-weight C``: weights ``(1, C, C^2, ...)`` instead, verified with ``--strategy monolithic`` (V
 expanded exactly, no supply needed).
 
-``python bench/learned_beyond_n1.py robust-swap [--eps2 E]``: ``robust_start_n1.json``'s polytope V, level
-rho = 0.89 and leader bound a_max = 1 m/s^2 with learned_n1's controller in place of (1.2, 8): verified
-in-process, the verdicts printed.
+``python bench/learned_beyond_n1.py robust-swap [--controller FILE] [--eps2 E]``: ``robust_start_n1.json``'s
+polytope V, level rho = 0.89 and leader bound a_max = 1 m/s^2 with FILE's controller (default learned_n1's) in
+place of (1.2, 8): verified in-process, the verdicts printed.  ``--controller checkpoints/perf_n1.json --eps2
+0.0007 --out checkpoints/robust_perf_n1.json`` made that certificate.
 
 ``--out FILE`` writes the document tried (not a certificate unless the printout says verified).
 """
@@ -64,12 +65,14 @@ def separable(vehicles: int, eps2: float, h_modes: tuple[float, float], weight: 
     return out
 
 
-def robust_swap(eps2: float) -> dict:
-    """robust_start_n1's V, rho and a_max with learned_n1's controller."""
+def robust_swap(eps2: float, controller: Path = LEARNED) -> dict:
+    """robust_start_n1's V, rho and a_max with ``controller``'s controller (a lyapcert/v1 file)."""
     doc = json.loads(ROBUST.read_text())
-    doc["controller"] = json.loads(LEARNED.read_text())["controller"]
+    doc["controller"] = json.loads(controller.read_text())["controller"]
     doc["eps2"] = eps2
-    doc.pop("metadata", None)
+    doc["metadata"] = {"verified": False, "robust_swap": {
+        "command": "python bench/learned_beyond_n1.py robust-swap " + " ".join(sys.argv[2:]),
+        "lyapunov_from": "checkpoints/robust_start_n1.json", "controller_from": str(controller)}}
     return doc
 
 
@@ -97,15 +100,16 @@ def main(argv: list[str] | None = None) -> int:
     se.add_argument("--out", type=Path)
     ro = sub.add_parser("robust-swap")
     ro.add_argument("--eps2", type=float, default=0.001)
+    ro.add_argument("--controller", type=Path, default=LEARNED)
     ro.add_argument("--out", type=Path)
     args = p.parse_args(argv)
     if args.what == "separable":
         doc = separable(args.vehicles, args.eps2, tuple(args.h_modes), args.monolithic_weight)
         strategy = "auto" if args.monolithic_weight is None else "monolithic"
     else:
-        doc, strategy = robust_swap(args.eps2), "auto"
+        doc, strategy = robust_swap(args.eps2, args.controller), "auto"
     if args.out is not None:
-        args.out.write_text(json.dumps(doc) + "\n")
+        args.out.write_text(json.dumps(doc, indent=2) + "\n")
     return 0 if report(doc, strategy) else 1
 
 
