@@ -120,6 +120,11 @@ class MilpBuilder:
         coef[np.arange(k), start + np.arange(k)] = 1.0
         return Expr(coef, np.zeros(k))
 
+    @property
+    def num_binaries(self) -> int:
+        """Binary columns so far."""
+        return int(sum(int(b.sum()) for b in self._integer))
+
     def add_binaries(self, k: int) -> Expr:
         return self.add_vars(np.zeros(k), np.ones(k), binary=True)
 
@@ -128,6 +133,38 @@ class MilpBuilder:
         lo = np.broadcast_to(np.asarray(lower, dtype=np.float64), (expr.size,)) - expr.const
         hi = np.broadcast_to(np.asarray(upper, dtype=np.float64), (expr.size,)) - expr.const
         self._blocks.append((expr.coef, lo, hi))
+
+    @property
+    def num_blocks(self) -> int:
+        """Constraint blocks so far (one per ``add_constraints`` call)."""
+        return len(self._blocks)
+
+    def keep_rows(self, blocks: list[int], keep: list[np.ndarray]) -> None:
+        """Keep only the rows ``keep[i]`` (a boolean mask) of block ``blocks[i]``, dropping the others (e.g. valid
+        but optional rows: bounds derived while they were present stay sound, since every true point satisfies
+        them)."""
+        for i, mask in zip(blocks, keep, strict=True):
+            C, lo, hi = self._blocks[i]
+            self._blocks[i] = (C[mask], lo[mask], hi[mask])
+
+    def block_residuals(self, blocks: list[int], v: np.ndarray) -> list[np.ndarray]:
+        """Per block, how far ``v`` (a point of every column) lies outside its rows (<= 0: inside)."""
+        out = []
+        for i in blocks:
+            C, lo, hi = self._blocks[i]
+            r = C @ v[: C.shape[1]]
+            out.append(np.maximum(r - hi, lo - r))
+        return out
+
+    def without_blocks(self, blocks: list[int], objective: Expr) -> Milp:
+        """``build(objective)`` without the blocks with these indices (the builder is unchanged)."""
+        saved = self._blocks
+        gone = set(blocks)
+        self._blocks = [b for i, b in enumerate(saved) if i not in gone]
+        try:
+            return self.build(objective)
+        finally:
+            self._blocks = saved
 
     def col_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """The current columns' bounds."""
