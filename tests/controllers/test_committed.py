@@ -15,7 +15,7 @@ from verifier.certificate_io import load_certificate
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER100 = ROOT / "controllers" / "paper100.json"
-PERF = sorted((ROOT / "checkpoints").glob("perf_n*.json"))
+PERF = sorted(p for p in (ROOT / "checkpoints").glob("perf_n*.json") if p.stem[len("perf_n"):].isdigit())
 
 
 def _metrics(path: Path, scenario: str, trials: int = 3):
