@@ -10,7 +10,17 @@ on paper-100) and certifies it with the sublevel claim (``verifier.sublevel``) a
 * decrease:   ``V(f(x)) <= (1 - eps2 - margin) V(x)`` on S = ``{x in box : V(x) <= 1}``, sampled uniformly and
               on the level set's boundary (rays from 0), plus the verifier's counterexamples;
 * invariance: ``|f(x)_j| <= (1 - margin) b_j`` on S (the box is symmetric, half-widths b);
-* positivity: ``V(x) >= (eps1 + margin) ||x||_1`` on the box.
+* positivity: ``V(x) >= (eps1 + margin) ||x||_1`` on the box;
+* robust (``--leader-accel-max A`` > 0, issue 30): ``V(f(x, a_0)) <= 1 - margin`` and ``|f(x, a_0)_j| <= (1 -
+              margin) b_j`` on S for ``a_0`` in {-A, +A} and one uniform a_0 of [-A, A] per point (and, for a
+              verifier counterexample, its own a_0): ``relu(V(f(x, a_0)) - 1 + margin)`` on S, and an x whose
+              successor leaves the box pushed out of S, ``relu(1 + margin - V(x))`` (under a disturbance the
+              level is not scale-free: this term, not only the start term, fixes V's scale);
+              ``f(x, a_0) = f(x) + dt a_0 e_{x_12}`` (the leader's
+              acceleration enters vehicle 1's speed error, ``verifier.disturbance``).  The certificate declares
+              ``system.leader_accel_max: A`` and the verifier proves the robust claim (``robust_invariance``,
+              ``robust_level``: S invariant for every leader with ``|a_0(k)| <= A``) besides the three above,
+              whose decrease is then the leader-cruising one (a_0 = 0).  A = 0 (the default) is today's fit.
 
 All hinge losses, Adam on C in float64.  Each round then picks the largest level rho <= 1 at which a dense
 sample of S shows no violation, runs the verifier in process on the sublevel certificate, and, where it
@@ -39,13 +49,16 @@ from pathlib import Path
 import numpy as np
 
 from trainer.config import opt
+from trainer.dataset import ViolationSet
 from verifier.certificate import Certificate
 from verifier.certificate_io import certificate_to_json, parse_certificate
+from verifier.disturbance import grid
 from verifier.linear import platoon_matrices
 from verifier.options import VerifyOptions
 from verifier.polyhedral import max_abs, max_abs_network
 from verifier.problem import Problem
 from verifier.results import Status, VerificationReport
+from verifier.robust import ROBUST_LEVEL
 from verifier.sublevel import invariance_violation, sample_sublevel
 from verifier.verify import verify_certificate
 
@@ -74,6 +87,9 @@ class StartSetConfig:
     seed: int = opt(0, "the seed of the random rows and the training points")
     time_limit_s: float = opt(300.0, "the verifier's time limit per condition [s]")
     level_tries: int = opt(8, "verifications per round: the bisection on the level rho (see Progress)")
+    leader_accel_max: float = opt(0.0, "the leader's acceleration bound a_max [m/s^2]: train and certify S "
+                                       "robustly invariant for every |a_0| <= a_max (0: the leader at constant "
+                                       "speed)")
 
 
 def paper_half_widths(vehicles: int) -> np.ndarray:
@@ -81,11 +97,23 @@ def paper_half_widths(vehicles: int) -> np.ndarray:
     return np.array([2.0, 5.0] + [2.0, 2.0] * (vehicles - 1))
 
 
+def config_error(config: StartSetConfig) -> str | None:
+    """Why ``config`` cannot be trained (one line), None where it can."""
+    a = config.leader_accel_max
+    if not np.isfinite(a) or a < 0.0:
+        return f"--leader-accel-max {a:g}: the leader's acceleration bound must be a finite number >= 0 [m/s^2]"
+    return None
+
+
 def certificate(C: np.ndarray, rho: float, config: StartSetConfig, metadata: dict | None = None) -> Certificate:
-    """The sublevel certificate of ``V = max_j |C[j] x|`` (``C`` (J, 2N)) at level ``rho`` on the paper's box."""
+    """The sublevel certificate of ``V = max_j |C[j] x|`` (``C`` (J, 2N)) at level ``rho`` on the paper's box;
+    with ``leader_accel_max`` > 0 the system declares it (the robust claim)."""
     b = paper_half_widths(config.vehicles)
+    system: dict = {"kind": "platoon", "vehicles": config.vehicles, "dt": config.dt}
+    if config.leader_accel_max > 0.0:
+        system["leader_accel_max"] = config.leader_accel_max
     doc = {
-        "system": {"kind": "platoon", "vehicles": config.vehicles, "dt": config.dt},
+        "system": system,
         "lyapunov": json.loads(max_abs_network(C).model_dump_json()),
         "controller": {"activation": {"kind": "leaky_relu", "negative_slope": 0.0},
                        "layers": [{"weight": [list(config.gains)]}],
@@ -128,15 +156,34 @@ def initial_forms(config: StartSetConfig, rng: np.random.Generator) -> np.ndarra
     return np.vstack([F, extra])
 
 
+def robust_sample_violation(problem: Problem, X: np.ndarray, level: bool = True) -> float:
+    """The largest float64 robust violation at the states ``X`` (shape ``(k, n)``) of S over the disturbances
+    of ``verifier.disturbance.grid`` (a_0 on 9 values of [-a_max, a_max], the ends among them): ``max(V(f(x,
+    d)) - rho, f(x, d) outside the box)`` (``level`` False: the box only); 0 without a disturbance or states
+    (a sample, not a proof)."""
+    if problem.disturbance is None or len(X) == 0:
+        return 0.0
+    assert problem.level is not None
+    F, worst = problem.f(X), -np.inf
+    for d in grid(problem.disturbance):  # f(x, d) = f(x) + E d (``Problem.f_disturbed``), f computed once
+        Fd = F + problem.disturbance.offset(d[None, :])
+        out = np.maximum(Fd - problem.upper, problem.lower - Fd).max()
+        worst = max(worst, float((problem.V(Fd) - problem.level).max()) if level else -np.inf, float(out))
+    return worst
+
+
 def sampled_level(problem: Problem, count: int = 100000) -> float:
     """The largest level in (0, 1] (bisection, 20 steps) at which ``count`` sampled points of S show no
-    decrease or invariance violation (a candidate for the verifier, not a proof)."""
+    decrease or invariance violation, nor (where the problem declares a disturbance) a successor ``f(x, d)``
+    outside the box (``robust_sample_violation``: not its level, which a smaller S does not help; the
+    verifier and the level's bisection in ``run`` decide it).  A candidate for the verifier, not a proof."""
     lo, hi = 0.0, 1.0
     for level in [1.0] + [None] * 20:
         mid = level if level is not None else 0.5 * (lo + hi)
         p = Problem(**{**problem.__dict__, "level": mid})
         X = sample_sublevel(p, count, seed=7)
-        ok = len(X) == 0 or (p.decrease_violation(X).max() <= 0.0 and invariance_violation(p, X).max() <= 0.0)
+        ok = len(X) == 0 or (p.decrease_violation(X).max() <= 0.0 and invariance_violation(p, X).max() <= 0.0
+                             and robust_sample_violation(p, X, level=False) <= 0.0)
         if level is not None:
             if ok:
                 return 1.0
@@ -145,10 +192,15 @@ def sampled_level(problem: Problem, count: int = 100000) -> float:
     return lo
 
 
-def fit(C0: np.ndarray, config: StartSetConfig, target: float, extra: np.ndarray, seed: int) -> np.ndarray:
-    """Adam on the forms ``C`` (``(J, 2N)``) against the four hinge losses of the module doc."""
+def fit(C0: np.ndarray, config: StartSetConfig, target: float, extra: ViolationSet | np.ndarray,
+        seed: int) -> np.ndarray:
+    """Adam on the forms ``C`` (``(J, 2N)``) against the hinge losses of the module doc; ``extra``: the
+    verifier's counterexamples (and their neighbourhoods) with their leader accelerations a_0 (NaN: none)."""
     import torch
 
+    if isinstance(extra, np.ndarray):  # points without recorded disturbances
+        points, extra = extra, ViolationSet(C0.shape[1], max_size=10**7, disturbance_dim=config.vehicles + 1)
+        extra.add(points)
     torch.set_num_threads(1)
     gen = torch.Generator().manual_seed(seed)
     A, B = (torch.tensor(m) for m in platoon_matrices(config.vehicles, config.dt))
@@ -159,7 +211,10 @@ def fit(C0: np.ndarray, config: StartSetConfig, target: float, extra: np.ndarray
     opt = torch.optim.Adam([C], lr=config.lr)
     m, e2, e1 = config.margin, config.eps2, config.eps1
     corners = torch.tensor(np.array(np.meshgrid(*[[-1.0, 1.0]] * n)).reshape(n, -1).T) * b
-    extra_t = torch.tensor(extra) if len(extra) else torch.zeros((0, n), dtype=torch.float64)
+    extra_t = torch.tensor(extra.points)
+    a_max = config.leader_accel_max
+    extra_a = torch.tensor(np.nan_to_num(extra.disturbances[:, 0], nan=0.0)) if a_max > 0.0 \
+        else torch.zeros(len(extra), dtype=torch.float64)
 
     def f(X: torch.Tensor) -> torch.Tensor:
         u = torch.clamp(X.view(-1, N, 2) @ k, -config.u_max, config.u_max)
@@ -182,14 +237,25 @@ def fit(C0: np.ndarray, config: StartSetConfig, target: float, extra: np.ndarray
         start = torch.relu(V(target * X) - 1 + m).mean() + torch.relu(V(target * corners) - 1 + m).mean()
         pos = torch.relu((e1 + m) * X.abs().sum(dim=1) - V(X)).mean()
         loss = 100 * dec + 100 * inv + 10 * start + 100 * pos
+        rob = torch.zeros((), dtype=torch.float64)
+        if a_max > 0.0:  # a_0 in {-a_max, +a_max}, one uniform a_0 per point, a counterexample's own a_0
+            own = torch.rand(len(Xs) - len(extra_t), generator=gen, dtype=torch.float64) * 2 * a_max - a_max
+            for a0 in (torch.full((len(Xs),), -a_max, dtype=torch.float64),
+                       torch.full((len(Xs),), a_max, dtype=torch.float64), torch.cat([own, extra_a])):
+                Fa = F.clone()
+                Fa[:, 1] = Fa[:, 1] + config.dt * a0
+                exits = (Fa.abs() / b - 1 + m).max(dim=1).values > 0.0  # such an x must leave S: V(x) > 1
+                rob = rob + (torch.relu(V(Fa) - 1 + m) * inside).mean() + (torch.relu(1 + m - v) * exits).mean()
+            loss = loss + 100 * rob
         opt.zero_grad()
         loss.backward()
         opt.step()
         if step % 200 == 0 or step == config.steps - 1:
             with torch.no_grad():
                 s = 1.0 / float(V(corners).max())
-            log.info("  step %4d  loss %.5f  dec %.2e  inv %.2e  start %.2e  pos %.2e  corner s* %.4f", step,
-                     loss.item(), dec.item(), inv.item(), start.item(), pos.item(), s)
+            robust = f"  robust {rob.item():.2e}" if a_max > 0.0 else ""
+            log.info("  step %4d  loss %.5f  dec %.2e  inv %.2e  start %.2e  pos %.2e%s  corner s* %.4f", step,
+                     loss.item(), dec.item(), inv.item(), start.item(), pos.item(), robust, s)
     return C.detach().numpy()
 
 
@@ -202,11 +268,19 @@ def verified_metadata(report: VerificationReport) -> dict:
         for name, r in report.conditions.items()}}
 
 
+def counterexamples(report: VerificationReport) -> list[tuple[np.ndarray, np.ndarray | None]]:
+    """The report's counterexamples ``(x, d)``: the state (n,) and, for a robust condition, its disturbance
+    ``d = (a_0, w_1..w_N)`` (N + 1,) (None for the nominal ones)."""
+    return [(np.asarray(res.counterexample), None if res.disturbance is None else np.asarray(res.disturbance))
+            for res in report.conditions.values() if res.status is Status.VIOLATED and res.counterexample is not None]
+
+
 def run(config: StartSetConfig, out: Path, command: str) -> tuple[Certificate | None, VerificationReport | None]:
     """Rounds of fit, sampled level and verification (module doc); writes the best verified certificate."""
     rng = np.random.default_rng(config.seed)
     C = initial_forms(config, rng)
-    extra = np.zeros((0, 2 * config.vehicles))
+    extra = ViolationSet(2 * config.vehicles, max_size=10**7, disturbance_dim=config.vehicles + 1)
+    leader = f" (leader |a_0| <= {config.leader_accel_max:g} m/s^2)" if config.leader_accel_max > 0.0 else ""
     best: tuple[float, Certificate, VerificationReport] | None = None
     options = VerifyOptions.of(workers=1, time_limit_s=config.time_limit_s)
     started = time.perf_counter()
@@ -220,7 +294,8 @@ def run(config: StartSetConfig, out: Path, command: str) -> tuple[Certificate | 
             log.info("round %d/%d: start-set target %.3f of the box: sampled violations at every level: not "
                      "verified", r + 1, config.rounds, target)
             continue
-        lo, hi = 0.0, level
+        robust = config.leader_accel_max > 0.0
+        lo, hi = 0.0, 1.0 if robust else level
         for attempt in range(config.level_tries):
             meta = {"trainer": {"command": command, "config": asdict(config), "round": r, "attempt": attempt,
                                 "wall_time_s": round(time.perf_counter() - started, 1)}}
@@ -229,17 +304,16 @@ def run(config: StartSetConfig, out: Path, command: str) -> tuple[Certificate | 
             roa = report.region_of_attraction
             s = 0.0 if roa is None or roa.start_scale is None else roa.start_scale
             verdicts = ", ".join(f"{k} {v.status.value}" for k, v in report.conditions.items())
-            log.info("round %d/%d, level try %d/%d: start-set target %.3f of the box, level rho %.4f: %s; "
+            log.info("round %d/%d, level try %d/%d: start-set target %.3f of the box, level rho %.4f%s: %s; "
                      "proven s* %.4f", r + 1, config.rounds, attempt + 1, config.level_tries, target, level,
-                     verdicts, s)
+                     leader, verdicts, s)
             if report.verified and (best is None or s > best[0]):
                 cert = cert.model_copy(update={"metadata": {**meta, **verified_metadata(report)}})
                 best = (s, cert, report)
                 out.write_text(certificate_to_json(cert) + "\n")
-            found = [np.asarray(res.counterexample) for res in report.conditions.values()
-                     if res.status is Status.VIOLATED and res.counterexample is not None]
-            for x in found:
-                extra = np.vstack([extra, x, x * (1 + 0.02 * rng.normal(size=(64, x.size)))])
+            found = counterexamples(report)
+            for x, d in found:
+                extra.add(np.vstack([x, x * (1 + 0.02 * rng.normal(size=(64, x.size)))]), d)
             if report.verified:  # bisection on the level with the verifier: try higher
                 lo = level
                 if hi - lo < 0.02 * hi:
@@ -248,8 +322,15 @@ def run(config: StartSetConfig, out: Path, command: str) -> tuple[Certificate | 
                 continue
             if not found:
                 break
+            refuted = {k for k, v in report.conditions.items() if v.status is Status.VIOLATED}
+            if robust and refuted == {ROBUST_LEVEL}:  # the leader pushes V over a level too small: try higher
+                lo = level
+                if hi - lo < 0.02 * hi:
+                    break
+                level = 0.5 * (lo + hi)
+                continue
             # a counterexample x of S: below V(x) it is left out; bisect between the last verified level and it
-            hi = min(hi, min(float(max_abs(C, x[None, :])[0]) for x in found))
+            hi = min(hi, min(float(max_abs(C, x[None, :])[0]) for x, _ in found))
             level = 0.5 * (lo + hi) if lo > 0.0 else min(0.5 * level, 0.99 * hi)
     return (None, None) if best is None else (best[1], best[2])
 
@@ -307,7 +388,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     values = {k: (tuple(v) if isinstance(v, list) else v) for k, v in vars(args).items() if k not in ("box", "out")}
     config = StartSetConfig(**values)
-    problem = prepare_out(args.out)
+    problem = config_error(config) or prepare_out(args.out)
     if problem is not None:
         print(f"python -m trainer.start_set: error: {problem}", file=sys.stderr)
         return 2
