@@ -93,9 +93,15 @@ def metadata(
 def certificate(
     cfg: TrainConfig, networks: Networks, lo: np.ndarray, hi: np.ndarray, meta: dict[str, Any] | None = None
 ) -> Certificate:
-    """The claim of ``networks`` on the box ``[lo, hi]`` (n,) with ``cfg``'s margins (its platoon or plant)."""
+    """The claim of ``networks`` on the box ``[lo, hi]`` (n,) with ``cfg``'s margins (its platoon or plant);
+    with ``cfg.leader_accel_max`` > 0 the robust sublevel claim (``trainer.robust_claim.robust_certificate``)."""
     plant = None if cfg.plant is None else cfg.plant.model()
-    return to_certificate(networks.V, networks.pi, cfg.vehicles, cfg.dt, lo, hi, cfg.eps1, cfg.eps2, meta, plant)
+    cert = to_certificate(networks.V, networks.pi, cfg.vehicles, cfg.dt, lo, hi, cfg.eps1, cfg.eps2, meta, plant)
+    if cfg.leader_accel_max > 0:  # the robust sublevel claim (issue 30)
+        from trainer.robust_claim import robust_certificate
+
+        cert = robust_certificate(cert, cfg.leader_accel_max, cfg.robust_level_fraction)
+    return cert
 
 
 def holds_verified(path: Path) -> bool:

@@ -104,6 +104,9 @@ class LossConfig:
     start_set_target: float = opt(0.0, "grow the start set s* towards this fraction of the box (issue 22): "
                                        "V on this times the box pushed below V on the box's boundary (0: off)")
     start_set_weight: float = opt(1.0, "weight of the start-set loss (with --start-set-target)")
+    robust_weight: float = opt(10.0, "weight of the robust-invariance loss (with --leader-accel-max; "
+                                     "trainer.robust_claim)")
+    robust_margin: float = opt(0.01, "the robust-invariance loss trains this far inside the level and the box")
 
 
 @dataclass(frozen=True)
@@ -180,6 +183,13 @@ class TrainConfig:
     dt: float = opt(0.1, "sampling time [s]", group="claim")
     eps1: float = opt(0.01, "certified positivity margin: V(x) >= eps1 ||x||_1", group="claim")
     eps2: float = opt(0.01, "certified decrease margin: V(f(x)) <= (1 - eps2) V(x)", group="claim")
+    leader_accel_max: float = opt(
+        0.0, "the leader's acceleration bound a_max [m/s^2]: train and certify S = {x in box : V(x) <= rho} "
+        "robustly invariant for every |a_0| <= a_max (the sublevel claim; trainer.robust_claim; 0: the box claim, "
+        "the leader at constant speed)", group="claim")
+    robust_level_fraction: float = opt(
+        0.95, "with --leader-accel-max: the certificate's level rho is this times the smallest V on the box's "
+        "faces (sampled)", group="claim")
     episodes: int = opt(50, "most outer iterations (with --resume: as saved unless given)", group="training")
     seed: int = opt(0, "torch and numpy seeds", group="training")
     lr: float = opt(1e-3, "Adam's learning rate", group="training")
@@ -235,6 +245,14 @@ class TrainConfig:
             raise ValueError("the box must contain the origin in its interior")
         if not 0 < self.initial_scale <= 1 or self.growth <= 1:
             raise ValueError("need 0 < initial_scale <= 1 and growth > 1")
+        if not np.isfinite(self.leader_accel_max) or self.leader_accel_max < 0:
+            raise ValueError(f"leader_accel_max (--leader-accel-max) must be a finite number >= 0 [m/s^2], "
+                             f"got {self.leader_accel_max:g}")
+        if self.leader_accel_max > 0 and (self.plant is not None or self.nets.lyapunov_form == "separable"):
+            raise ValueError("leader_accel_max (--leader-accel-max) needs the platoon and the network form of V "
+                             "(--lyapunov-form l1 or mlp)")
+        if not 0 < self.robust_level_fraction <= 1:
+            raise ValueError(f"robust_level_fraction must be in (0, 1], got {self.robust_level_fraction:g}")
         if self.nets.lyapunov_hidden is None:  # resolved once, so saved configs hold the width used
             need = {"l1": 2 * n, "separable": 4}.get(self.nets.lyapunov_form, 0)  # l1: [T; -T], T (n, n)
             if self.nets.lyapunov_form == "separable" and self.separable.storage == "impulse":

@@ -228,10 +228,15 @@ class StartSetTerm:
 def extra_terms(cfg: TrainConfig, rng: np.random.Generator) -> list[ExtraTerm]:
     """The extra loss terms that ``cfg`` asks for, drawing from the run's RNG ``rng``: the long-platoon
     guide loss (``trainer.guide``) when ``cfg.long_guide.weight > 0``, the start-set loss when
-    ``cfg.losses.start_set_target > 0``."""
+    ``cfg.losses.start_set_target > 0``, the robust-invariance loss (``trainer.robust_claim``) when
+    ``cfg.leader_accel_max > 0``."""
     terms: list[ExtraTerm] = []
     if cfg.long_guide.weight > 0:
         terms.append(LongPlatoonGuide(cfg.long_guide, cfg.dt, rng))
     if cfg.losses.start_set_target > 0:
         terms.append(StartSetTerm(cfg, rng))
+    if cfg.leader_accel_max > 0:
+        from trainer.robust_claim import RobustTerm
+
+        terms.append(RobustTerm(cfg, rng))
     return terms

@@ -22,6 +22,7 @@ Per episode (the loop calls these in turn):
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +36,7 @@ from trainer.loop import Certified, Episode, Training
 from trainer.models import ControllerNet, LyapunovNet
 from trainer.oracle import Oracle, VerifierAnswer
 from trainer.outcome import EpisodeCheck
+from trainer.robust_claim import RobustTerm, robust_counterexamples, robust_note
 from trainer.sampling import SAMPLE_SEED, sampled_check
 from trainer.state import Counters, TrainState
 from verifier.certificate import Certificate
@@ -121,13 +123,17 @@ class NetworkForm:
         cfg, (lo, hi) = self.cfg, self._box
         cert = self.certificate(lo, hi)
         sampled = sampled_check(cert, cfg.sampled_checks, seed=cfg.seed * SAMPLE_SEED + episode.number)
-        if cfg.precheck and sampled.violated:
+        robust = cfg.leader_accel_max > 0  # the sublevel claim: the box-wide sampled decrease is no refutation
+        if cfg.precheck and sampled.violated and not robust:
             return EpisodeCheck.sampled(sampled)
         if episode.ask is None:
             if not sampled.violated:
                 self.state.curriculum.advance()
             return EpisodeCheck.skipped(sampled)
-        return EpisodeCheck.from_answer(episode.ask(cert))
+        check = EpisodeCheck.from_answer(episode.ask(cert))
+        if robust and check.answer is not None:  # the history's note and the progress line name them
+            check = replace(check, note=(check.note + " " + robust_note(check.answer.report)).strip())
+        return check
 
     def certify(self, episode: Episode, check: EpisodeCheck) -> Certified:
         """Record the certificate on the current box (checkpoint, rollback anchor, curriculum); with
@@ -176,6 +182,13 @@ class NetworkForm:
         for cex in cexs:
             st.D.add_neighbourhood(st.rng, cex, lo, hi, cfg.neighbourhood, cfg.neighbourhood_radius)
             st.pending.append(cex)
+        robust = [] if check.answer is None or check.answer.report is None \
+            else robust_counterexamples(check.answer.report)
+        term = next((t for t in self.learner.extra_terms if isinstance(t, RobustTerm)), None)
+        for x, d in robust if term is not None else []:  # (x, a_0): the term trains x at the a_0 that broke it
+            term.add(x, d)
+            st.pending.append(x)
+        cexs = cexs + [x for x, _ in robust]
         if cexs:
             self.learner.train_on_D(lo, hi, st.D)
         return ""

@@ -24,7 +24,8 @@ def _fmt(status: str, value: float | None) -> str:
 
 def describe(r: EpisodeRecord) -> str:
     """One line for an episode; an ``unknown`` or ``unavailable`` condition brings the episode's note (why)."""
-    why = r.note if r.note and {"unknown", "unavailable"} & {r.pos_status, r.dec_status} else ""
+    why = r.note if r.note and ({"unknown", "unavailable"} & {r.pos_status, r.dec_status} or "robust_" in r.note) \
+        else ""
     return (
         f"ep {r.episode} box {r.box_scale:.3f} pos {_fmt(r.pos_status, r.pos_violation)} "
         f"dec {_fmt(r.dec_status, r.dec_violation)} verifier {r.verifier_s:.1f}s wall {r.wall_s:.0f}s"

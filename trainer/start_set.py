@@ -13,10 +13,9 @@ on paper-100) and certifies it with the sublevel claim (``verifier.sublevel``) a
 * positivity: ``V(x) >= (eps1 + margin) ||x||_1`` on the box;
 * robust (``--leader-accel-max A`` > 0, issue 30): ``V(f(x, a_0)) <= 1 - margin`` and ``|f(x, a_0)_j| <= (1 -
               margin) b_j`` on S for ``a_0`` in {-A, +A} and one uniform a_0 of [-A, A] per point (and, for a
-              verifier counterexample, its own a_0): ``relu(V(f(x, a_0)) - 1 + margin)`` on S, and an x whose
-              successor leaves the box pushed out of S, ``relu(1 + margin - V(x))`` (under a disturbance the
-              level is not scale-free: this term, not only the start term, fixes V's scale);
-              ``f(x, a_0) = f(x) + dt a_0 e_{x_12}`` (the leader's
+              verifier counterexample, its own a_0), on the points ``x / V(x)`` of S's boundary (scaled into the
+              box; differentiable in V: where V(f) is convex in x the level's worst case is there) and on
+              the counterexamples in S; ``f(x, a_0) = f(x) + dt a_0 e_{x_12}`` (the leader's
               acceleration enters vehicle 1's speed error, ``verifier.disturbance``).  The certificate declares
               ``system.leader_accel_max: A`` and the verifier proves the robust claim (``robust_invariance``,
               ``robust_level``: S invariant for every leader with ``|a_0(k)| <= A``) besides the three above,
@@ -239,13 +238,19 @@ def fit(C0: np.ndarray, config: StartSetConfig, target: float, extra: ViolationS
         loss = 100 * dec + 100 * inv + 10 * start + 100 * pos
         rob = torch.zeros((), dtype=torch.float64)
         if a_max > 0.0:  # a_0 in {-a_max, +a_max}, one uniform a_0 per point, a counterexample's own a_0
-            own = torch.rand(len(Xs) - len(extra_t), generator=gen, dtype=torch.float64) * 2 * a_max - a_max
-            for a0 in (torch.full((len(Xs),), -a_max, dtype=torch.float64),
-                       torch.full((len(Xs),), a_max, dtype=torch.float64), torch.cat([own, extra_a])):
-                Fa = F.clone()
+            ray = X / V(X)[:, None]  # on S's boundary V = 1 (differentiable in C), scaled into the box
+            with torch.no_grad():
+                into = torch.minimum(torch.ones(len(X), dtype=torch.float64), 1.0 / (ray.abs() / b).max(dim=1).values)
+            Xr = torch.cat([ray * into[:, None], extra_t])
+            Fr = f(Xr)
+            held = torch.cat([torch.ones(len(X), dtype=torch.float64), (V(extra_t) <= 1.0).to(torch.float64)])
+            own = torch.rand(len(X), generator=gen, dtype=torch.float64) * 2 * a_max - a_max
+            for a0 in (torch.full((len(Xr),), -a_max, dtype=torch.float64),
+                       torch.full((len(Xr),), a_max, dtype=torch.float64), torch.cat([own, extra_a])):
+                Fa = Fr.clone()
                 Fa[:, 1] = Fa[:, 1] + config.dt * a0
-                exits = (Fa.abs() / b - 1 + m).max(dim=1).values > 0.0  # such an x must leave S: V(x) > 1
-                rob = rob + (torch.relu(V(Fa) - 1 + m) * inside).mean() + (torch.relu(1 + m - v) * exits).mean()
+                out = torch.relu(V(Fa) - 1 + m) + torch.relu(Fa.abs() / b - 1 + m).max(dim=1).values
+                rob = rob + (out * held).mean()
             loss = loss + 100 * rob
         opt.zero_grad()
         loss.backward()

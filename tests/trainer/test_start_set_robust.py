@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_the_certificate_declares_the_leader_bound_only_when_set():
     C = contractive_forms(StartSetConfig(vehicles=1), 0.99, directions=2000)
     robust = certificate(C, 0.9, StartSetConfig(vehicles=1, leader_accel_max=0.5))
-    assert robust.system.leader_accel_max == 0.1
+    assert robust.system.leader_accel_max == 0.5
     assert certificate(C, 0.9, StartSetConfig(vehicles=1)).system.leader_accel_max is None
 
 
@@ -103,8 +103,8 @@ def test_a_bad_bound_is_refused_in_one_line(tmp_path, monkeypatch, capsys, bound
 
 @pytest.mark.slow
 def test_a_short_robust_run_writes_a_certificate_the_verifier_proves_robust(tmp_path, caplog):
-    """N = 1, a_max = 0.1 m/s^2, a short fit (about 20 s of CPU): the file declares the bound, its robust claim is verified by a
-    fresh verifier call, and the progress says the robust conditions."""
+    """N = 1, a_max = 0.1 m/s^2, a short fit (about 20 s of CPU): the file declares the bound, its robust
+    claim is verified by a fresh verifier call, and the progress says the robust conditions."""
     out = tmp_path / "robust.json"
     caplog.set_level("INFO")
     code = main(["--vehicles", "1", "--leader-accel-max", "0.1", "--steps", "100", "--samples", "512", "--rounds", "1",
