@@ -15,7 +15,8 @@ on paper-100) and certifies it with the sublevel claim (``verifier.sublevel``) a
               margin) b_j`` on S for ``a_0`` in {-A, +A} and one uniform a_0 of [-A, A] per point (and, for a
               verifier counterexample, its own a_0), on the points ``x / V(x)`` of S's boundary (scaled into the
               box; differentiable in V: where V(f) is convex in x the level's worst case is there) and on
-              the counterexamples in S; ``f(x, a_0) = f(x) + dt a_0 e_{x_12}`` (the leader's
+              the counterexamples in S; the decrease also on those boundary points scaled by U(0, 1) towards 0
+              (relative to V there); ``f(x, a_0) = f(x) + dt a_0 e_{x_12}`` (the leader's
               acceleration enters vehicle 1's speed error, ``verifier.disturbance``).  The certificate declares
               ``system.leader_accel_max: A`` and the verifier proves the robust claim (``robust_invariance``,
               ``robust_level``: S invariant for every leader with ``|a_0(k)| <= A``) besides the three above,
@@ -251,6 +252,10 @@ def fit(C0: np.ndarray, config: StartSetConfig, target: float, extra: ViolationS
                 Fa[:, 1] = Fa[:, 1] + config.dt * a0
                 out = torch.relu(V(Fa) - 1 + m) + torch.relu(Fa.abs() / b - 1 + m).max(dim=1).values
                 rob = rob + (out * held).mean()
+            # the decrease near 0 too (the leader's term bends V, and uniform points of a 2N-box seldom fall there)
+            Xn = (ray * into[:, None]).detach() * torch.rand((len(X), 1), generator=gen, dtype=torch.float64)
+            vn = V(Xn)
+            rob = rob + (torch.relu(V(f(Xn)) - (1 - e2 - m) * vn) / vn.clamp_min(1e-9)).mean()
             loss = loss + 100 * rob
         opt.zero_grad()
         loss.backward()
