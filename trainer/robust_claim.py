@@ -29,6 +29,7 @@ import json
 import numpy as np
 import torch
 
+from trainer.config import TrainConfig
 from trainer.dataset import ViolationSet
 from trainer.dynamics import dynamics
 from trainer.models import Networks
@@ -81,7 +82,7 @@ class RobustTerm:
     name = "robust"
     in_repair = True
 
-    def __init__(self, cfg, rng: np.random.Generator):  # cfg: trainer.config.TrainConfig
+    def __init__(self, cfg: TrainConfig, rng: np.random.Generator):
         self.lo, self.hi = np.asarray(cfg.box_lower, dtype=np.float64), np.asarray(cfg.box_upper, dtype=np.float64)
         self.a_max, self.fraction = cfg.leader_accel_max, cfg.robust_level_fraction
         self.weight, self.margin, self.dt = cfg.losses.robust_weight, cfg.losses.robust_margin, cfg.dt
@@ -97,8 +98,8 @@ class RobustTerm:
         V, pi, m, n = networks.V, networks.pi, self.margin, len(self.lo)
         P, Dp = self.pairs.sample_pairs(self.rng, min(128, len(self.pairs)))
         X = np.vstack([uniform(self.rng, self.lo, self.hi, 256), on_faces(self.rng, self.lo, self.hi, 256), P])
-        own = self.rng.uniform(-self.a_max, self.a_max, size=len(X))
-        own[len(X) - len(P):] = np.nan_to_num(Dp[:, 0], nan=0.0) if len(P) else own[len(X) - len(P):]
+        own = np.concatenate([self.rng.uniform(-self.a_max, self.a_max, size=len(X) - len(P)),
+                              np.nan_to_num(Dp[:, 0], nan=0.0)])  # a counterexample's own a_0
         x = torch.tensor(X, dtype=torch.float64)
         b = torch.tensor(np.maximum(-self.lo, self.hi), dtype=torch.float64)
         rho = self.fraction * V(torch.tensor(on_faces(self.rng, self.lo, self.hi, 512), dtype=torch.float64)).min()
