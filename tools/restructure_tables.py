@@ -65,7 +65,7 @@ PACKAGES: dict[str, str] = {
 TRAINER_LAYOUT: dict[str, str] = {
     # the root: the typed options every folder reads, and every ``python -m trainer.m`` of the docs and of the
     # checkpoints' metadata (``python -m trainer`` is ``__main__``)
-    "": "config start_set perf_guide perf_certify perf_separable robust_set separable impulse_storage",
+    "": "config start_set start_set_config perf_guide perf_certify perf_separable robust_set separable impulse_storage",
     "cli": "cli=main cli_config=flags cli_system=own_system",
     "model": "models dynamics linear_plant linear_init export",
     "forms": "form_types network_form separable_form separable_nets separable_state separable_writes",

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import linprog
 
-from trainer.start_set import paper_half_widths
+from trainer.start_set_config import paper_half_widths
 from verifier.certificate import Certificate
 from verifier.certificate_io import certificate_to_json, parse_certificate
 from verifier.linear import closed_loop_matrix
