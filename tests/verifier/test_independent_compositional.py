@@ -74,9 +74,14 @@ def solved() -> Solve:
     return solve
 
 
+INDEPENDENT = ("positivity", "decrease", "invariance")
+"""The conditions ``independent`` re-evaluates; the robust claims of a separable V (issue 30) depend on the
+region's rho from the report and are checked against closed forms in test_compositional_robust.py."""
+
+
 def check_counterexamples(doc: dict, report) -> None:
     for name, result in report.conditions.items():
-        if str(result.status) == "violated":
+        if str(result.status) == "violated" and name in INDEPENDENT:
             x = np.asarray(result.counterexample, dtype=np.float64)
             lo, hi = ind.region_arrays(doc)
             assert np.all(x >= lo) and np.all(x <= hi), f"{name}: counterexample outside the region"
@@ -87,7 +92,7 @@ def check_counterexamples(doc: dict, report) -> None:
 def check_claims(doc: dict, report, samples: int = 200_000) -> None:
     """Every condition the report calls verified holds at ``samples`` states (beyond float64 rounding)."""
     for name, result in report.conditions.items():
-        if str(result.status) == "verified":
+        if str(result.status) == "verified" and name in INDEPENDENT:
             excess, point = ind.search_violation(doc, name, samples, seed=2)
             assert excess <= 0.0, (f"N={ind.vehicles(doc)} {name} verified but fails by {excess:.3g} at "
                                    f"{point.tolist()}")
@@ -217,14 +222,21 @@ def controller_variants() -> list[tuple[str, dict]]:
     return out
 
 
+def _leader_moves(path: Path) -> bool:
+    """Whether the certificate declares a leader bound: the monolithic strategy refuses a separable V then
+    (issue 30; ``robust_n100`` has ``platoon_n100_ceiling_k07``'s networks, left out here for the same reason)."""
+    return float(ind.load(path)["system"].get("leader_accel_max") or 0.0) > 0.0
+
+
 def monolithic_cases() -> list[tuple[str, dict]]:
     """The documents of the monolithic cross-check: the truncations to N = 2, 3 (N = 2 only for the ceiling
     certificates, whose 24-unit W makes the monolithic expansion slow, and only ``platoon_n100_ceiling``:
     ``_k07`` differs only in the gains, and its monolithic N = 2 took 18 s; both ceiling files' own N = 100
     and truncations are checked by test_separable_checkpoints_and_truncations), the twins up to N = 3 and
     the controller variants."""
-    docs = [(f"{p.name}[:{N}]", truncate(ind.load(p), N)) for p in SEPARABLE if "ceiling_k07" not in p.name
-            for N in ((2,) if "ceiling" in p.name else TRUNCATIONS)]
+    docs = [(f"{p.name}[:{N}]", truncate(ind.load(p), N)) for p in SEPARABLE
+            if "ceiling_k07" not in p.name and not _leader_moves(p)
+            for N in ((2,) if "ceiling" in p.name else TRUNCATIONS) if ind.vehicles(ind.load(p)) >= N]
     docs += [(n, d) for n, d, _ in twin_documents() if ind.vehicles(d) <= 3]
     return docs + controller_variants()
 
