@@ -20,10 +20,10 @@ import uvicorn
 from pydantic import ValidationError
 
 from api.app import create_app
-from api.limits import header_timeout_protocol
+from api.jobs.store import JobStore
+from api.jobs.store_file import StoreError, lock_store
 from api.settings import Settings, env_name
-from api.store import JobStore
-from api.store_file import StoreError, lock_store
+from api.web.limits import header_timeout_protocol
 
 log = logging.getLogger("api")
 

@@ -13,16 +13,16 @@ from typing import Any
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
-from api.errors import install_error_handlers
-from api.jobs import JobManager
-from api.limits import BodySizeLimit
-from api.parsing import ParserPool
-from api.pool import WorkerPool
+from api.jobs.manager import JobManager
+from api.jobs.store import JobStore
+from api.jobs.store_file import lock_store
 from api.routers import docs, health, jobs, schema, verify
-from api.schemas import VerifyRequest
 from api.settings import Settings
-from api.store import JobStore
-from api.store_file import lock_store
+from api.web.errors import install_error_handlers
+from api.web.limits import BodySizeLimit
+from api.web.parsing import ParserPool
+from api.web.schemas import VerifyRequest
+from api.workers.pool import WorkerPool
 
 log = logging.getLogger(__name__)
 

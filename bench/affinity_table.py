@@ -2,7 +2,7 @@
 
     python bench/affinity_table.py checkpoints/*.json
 
-One markdown row per file: its N, the form (``verifier.affinity``: affine, affine and clamped, nonlinear),
+One markdown row per file: its N, the form (``verifier.compiled.affinity``: affine, affine and clamped, nonlinear),
 the largest deviation from the best affine fit [m/s^2] and as a share of the controller's range on the box
 (the hull of the vehicles' boxes), the same before the clamp, and the affine fit's gains where affine.
 """
@@ -12,8 +12,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from verifier.affinity import certificate_affinity
-from verifier.certificate_io import load_certificate
+from verifier.compiled.affinity import certificate_affinity
+from verifier.model.certificate_io import load_certificate
 
 
 def main(paths: list[str]) -> None:

@@ -7,7 +7,7 @@ which whatever is outstanding is abandoned (and reported); it starts its own ser
 ephemeral port, ``api.testing.serve``) unless ``--url`` points at one, and stops by itself.
 
 The mix cycles through four certificates with known answers: V(x) = |x| for x+ = 0.5 x (verified) and
-x+ = 2 x (violated), and the closed-form one-vehicle platoon case of ``verifier.known_cases`` (verified,
+x+ = 2 x (violated), and the closed-form one-vehicle platoon case of ``verifier.model.known_cases`` (verified,
 and its violated twin).  Baseline: the same mix through a plain process pool, no HTTP (the control).
 
     python bench/bench_api_load.py --requests 400 --concurrency 32 --workers 2 --output bench/results/api.md
@@ -43,8 +43,8 @@ from typing import Any
 import httpx
 
 from api.testing import serve
-from verifier.certificate_io import parse_certificate
-from verifier.known_cases import platoon_case
+from verifier.model.certificate_io import parse_certificate
+from verifier.model.known_cases import platoon_case
 from verifier.options import VerifyOptions
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling api_full_queue.py

@@ -27,9 +27,9 @@ import time
 from importlib.metadata import version
 from pathlib import Path
 
-from verifier.certificate import Certificate
-from verifier.certificate_io import load_certificate
-from verifier.known_cases import platoon_case
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import load_certificate
+from verifier.model.known_cases import platoon_case
 from verifier.options import VerifyOptions
 from verifier.results import Progress
 from verifier.verify import verify_certificate

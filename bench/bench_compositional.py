@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from trainer.separable import positivity_eps1, region, weights_from_decays
-from verifier.certificate_io import certificate_to_json, load_certificate
+from verifier.model.certificate_io import certificate_to_json, load_certificate
 
 ROOT = Path(__file__).resolve().parents[1]
 CHECKPOINT = ROOT / "checkpoints" / "platoon_n100.json"

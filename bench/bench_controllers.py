@@ -6,7 +6,7 @@ Named scenarios: ``paper-100``, ``hardware-5``, ``braking``, ``sinusoid``, each 
 read back from each ``results.json``.  Unseen leaders (simulated in-process with the same simulator and
 metrics, 100 vehicles, d = 5 m, tau ~ U[0.2, 0.8] s, paper-100's noise, 60 s):
 
-* ``random-pulses``: the guide loss's random leader (``trainer.guide.leader_velocities``: acceleration
+* ``random-pulses``: the guide loss's random leader (``trainer.learning.guide.leader_velocities``: acceleration
   pulses and one braking) drawn with ``--leader-seed`` (training draws from the run's own seed stream);
 * ``stop-and-go``: 20 -> 8 -> 24 -> 15 m/s with 2 m/s^2 ramps.
 
@@ -37,9 +37,9 @@ from platoon.controllers.registry import build_controllers  # noqa: E402
 from platoon.evaluate import run_study  # noqa: E402
 from platoon.profiles import RampProfile  # noqa: E402
 from platoon.scenarios import get_scenario  # noqa: E402
-from trainer.guide import GuideConfig, leader_velocities  # noqa: E402
-from verifier.certificate import Certificate, Network, PlatoonSystem, Region  # noqa: E402
-from verifier.certificate_io import certificate_to_json  # noqa: E402
+from trainer.learning.guide import GuideConfig, leader_velocities  # noqa: E402
+from verifier.model.certificate import Certificate, Network, PlatoonSystem, Region  # noqa: E402
+from verifier.model.certificate_io import certificate_to_json  # noqa: E402
 
 log = logging.getLogger("bench_controllers")
 

@@ -2,7 +2,7 @@
 
 Paper's formulation: IBP bounds, one binary per unstable neuron (no reductions), the whole box, plain
 maximisation (no cutoff), the model the project builds with ``build_condition(..., method="ibp",
-reductions=False)`` in the same normalised units (``verifier.scaling.normalised``), handed to Gurobi
+reductions=False)`` in the same normalised units (``verifier.compiled.scaling.normalised``), handed to Gurobi
 as it is (``gurobipy``, the ``bench`` extra; its pip licence is size-limited, enough at N = 3) with
 ``--threads`` threads (default 2), ``MIPGap = 0``, ``MIPGapAbs = --gap-abs`` (default 1e-6, the project's
 tolerance in the same units: the plain maximisation then ends when it has proven ``max <= incumbent +
@@ -33,13 +33,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from verifier.certificate_io import load_certificate  # noqa: E402
-from verifier.conditions import build_condition  # noqa: E402
-from verifier.highs_backend import MIP_FEASIBILITY_TOL, PRIMAL_FEASIBILITY_TOL  # noqa: E402
-from verifier.milp import Milp  # noqa: E402
+from verifier.compiled.problem import Problem  # noqa: E402
+from verifier.compiled.scaling import normalised  # noqa: E402
+from verifier.encoding.conditions import build_condition  # noqa: E402
+from verifier.encoding.milp import Milp  # noqa: E402
+from verifier.model.certificate_io import load_certificate  # noqa: E402
 from verifier.options import VerifyOptions  # noqa: E402
-from verifier.problem import Problem  # noqa: E402
-from verifier.scaling import normalised  # noqa: E402
+from verifier.solvers.highs_backend import MIP_FEASIBILITY_TOL, PRIMAL_FEASIBILITY_TOL  # noqa: E402
 from verifier.verify import verify_certificate  # noqa: E402
 
 

@@ -1,5 +1,6 @@
 """Certificates whose V spreads over many decades, monolithic, prove mode: verdicts and wall times of one
-tree (the level-set and block-box plans, ``verifier.level_set`` and ``verifier.block_box``, against the
+tree (the level-set and block-box plans, ``verifier.strategies.level_set`` and ``verifier.strategies.block_box``,
+against the
 tree before them).
 
 Cases (all with a closed-form answer): the separable twins ``separable_case(N, kind)`` expanded into one
@@ -21,8 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from verifier.certificate import Certificate
-from verifier.known_cases import (
+from verifier.compiled.linear import PAPER_GAINS
+from verifier.compiled.separable_problem import expand
+from verifier.model.certificate import Certificate
+from verifier.model.known_cases import (
     induced_l1,
     l1_lyapunov_layers,
     linear_controller_layers,
@@ -30,9 +33,7 @@ from verifier.known_cases import (
     platoon_lyapunov_transform,
     separable_case,
 )
-from verifier.linear import PAPER_GAINS
 from verifier.options import VerifyOptions
-from verifier.separable_problem import expand
 from verifier.verify import verify_certificate
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -3,8 +3,8 @@
 For each certificate and plan (``default``: both conditions, the CLI's defaults; ``positivity`` and
 ``decrease``: ``--condition X``), the same ``verify_certificate`` run in this process with the steps
 added one by one, side by side: ``base`` (neither step: the formulation before issue 34), ``facets``
-(the controllers' graph-hull rows, ``verifier.region_hull``: today's default) and ``tightened`` (facets
-and the bound tightening under the cutoff, ``verifier.cutoff_bounds``, off by default).  The facets are
+(the controllers' graph-hull rows, ``verifier.encoding.region_hull``: today's default) and ``tightened`` (facets
+and the bound tightening under the cutoff, ``verifier.encoding.cutoff_bounds``, off by default).  The facets are
 switched off by replacing their entry point with a no-op in this process, the tightening switched on
 through ``HighsSolver``'s default.  Printed per row: nodes, binaries, wall and CPU
 seconds (this process, all threads), the verdict and whether the ``proven`` statement is the same.
@@ -34,11 +34,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import verifier.conditions as conditions  # noqa: E402
-import verifier.level_set as level_set  # noqa: E402
-from verifier.certificate_io import load_certificate  # noqa: E402
-from verifier.highs_backend import HighsSolver  # noqa: E402
+import verifier.encoding.conditions as conditions  # noqa: E402
+import verifier.strategies.level_set as level_set  # noqa: E402
+from verifier.model.certificate_io import load_certificate  # noqa: E402
 from verifier.options import VerifyOptions  # noqa: E402
+from verifier.solvers.highs_backend import HighsSolver  # noqa: E402
 from verifier.verify import verify_certificate  # noqa: E402
 
 SMALL = ["platoon_n1", "platoon_n2", "platoon_n3", "perf_n1", "perf_n2", "perf_n3"]

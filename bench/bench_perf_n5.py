@@ -9,7 +9,7 @@ sub-problems of each plan, on this machine, with the load average beside every f
 ``--repeats`` times.  ``--paper`` adds the paper's formulation on the first tree (IBP bounds, one binary
 per unstable neuron, the whole box, no cutoff, one worker) under ``--paper-limit-s``.  ``--sub-problems``
 solves, in this process and this tree, each slab of the slab plan (hole ``s * region``) and each piece of
-the clamp plan (``verifier.splitting.clamp_plan``) with one thread and ``--limit`` seconds each.
+the clamp plan (``verifier.encoding.splitting.clamp_plan``) with one thread and ``--limit`` seconds each.
 Results: ``bench/results/perf_n5.json`` and a markdown table ``bench/results/perf_n5.md``.
 """
 
@@ -63,12 +63,12 @@ def sub_problems(limit: float) -> list[dict]:
     """This tree's slabs (the slab plan around the hole) and clamp pieces, one thread each."""
     import numpy as np
 
-    from verifier.certificate_io import load_certificate
+    from verifier.compiled.problem import Problem
+    from verifier.compiled.scaling import normalised
+    from verifier.encoding.splitting import clamp_plan, homogeneous_scale, slab_boxes
+    from verifier.model.certificate_io import load_certificate
     from verifier.options import VerifyOptions
-    from verifier.problem import Problem
-    from verifier.scaling import normalised
-    from verifier.splitting import clamp_plan, homogeneous_scale, slab_boxes
-    from verifier.subproblem import BoxTask, solve_box
+    from verifier.solvers.subproblem import BoxTask, solve_box
 
     _, problem = normalised(Problem.from_certificate(load_certificate(CERT)))
     s = homogeneous_scale(problem, "lp")

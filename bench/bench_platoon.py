@@ -32,8 +32,8 @@ from platoon.controllers.neural import NeuralController, linear_feedback_network
 from platoon.metrics import evaluate_rollout
 from platoon.scenarios import get_scenario
 from platoon.simulator import simulate
-from verifier.certificate import Certificate, Layer, Network, PlatoonSystem, Region
-from verifier.certificate_io import certificate_to_json
+from verifier.model.certificate import Certificate, Layer, Network, PlatoonSystem, Region
+from verifier.model.certificate_io import certificate_to_json
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from tests.verifier.separable_limits import family, violation
-from verifier.certificate import Certificate
+from verifier.model.certificate import Certificate
 from verifier.options import VerifyOptions
 from verifier.verify import verify_certificate
 

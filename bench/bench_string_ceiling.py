@@ -4,7 +4,7 @@ Two tables, written to ``bench/results/string_ceiling.{json,md}``:
 
 * **rows** (``--rows``): per controller K x box x eps2, the N-vehicle certificate of
   ``trainer.impulse_storage.build`` (the construction's decay, then ``--steps`` bisection steps with the
-  whole compositional proof): q* (``verifier.string_ceiling.q_star``), the certified followers' q and
+  whole compositional proof): q* (``verifier.claims.string_ceiling.q_star``), the certified followers' q and
   vehicle 1's, the level ratio ``c_N / c_1``, rho, the start allowance (m, m/s) of vehicle 1 and N, and
   the wall time of the build (every verification included).
 * **clamp** (``--clamp-study``): where the clamp is active.  Per controller, the largest box
@@ -28,14 +28,14 @@ import numpy as np
 
 from trainer.impulse_storage import build, impulse_storage, paper_box_scaled, storage_layers, weights
 from trainer.separable import PAPER_BOX, linear_controller, separable_doc
-from verifier.certificate import Certificate
-from verifier.compositional import solve_part
+from verifier.claims.string_ceiling import q_star, start_allowances
+from verifier.compiled.problem import CompiledNetwork
+from verifier.compiled.separable_parts import Part
+from verifier.compiled.separable_problem import SeparableProblem
+from verifier.model.certificate import Certificate
 from verifier.options import VerifyOptions
-from verifier.problem import CompiledNetwork
 from verifier.results import Status
-from verifier.separable_parts import Part
-from verifier.separable_problem import SeparableProblem
-from verifier.string_ceiling import q_star, start_allowances
+from verifier.strategies.compositional.milps import solve_part
 
 ROOT = Path(__file__).resolve().parents[1]
 ROWS = [  # (K, box: 'paper' or a half-width, eps2)

@@ -25,9 +25,9 @@ from pathlib import Path
 
 import highspy
 
-from verifier.certificate import Certificate
-from verifier.certificate_io import load_certificate
-from verifier.known_cases import platoon_case
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import load_certificate
+from verifier.model.known_cases import platoon_case
 from verifier.options import VerifyOptions
 from verifier.verify import verify_certificate
 

@@ -20,8 +20,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from verifier.certificate import Network  # noqa: E402
-from verifier.certificate_io import certificate_to_json, load_certificate  # noqa: E402
+from verifier.model.certificate import Network  # noqa: E402
+from verifier.model.certificate_io import certificate_to_json, load_certificate  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -32,8 +32,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from trainer.separable import PAPER_BOX, decays, positivity_eps1, separable_doc, weights_from_decays  # noqa: E402
-from verifier.certificate import Certificate  # noqa: E402
-from verifier.known_cases import l1_lyapunov_layers, modal_transform  # noqa: E402
+from verifier.model.certificate import Certificate  # noqa: E402
+from verifier.model.known_cases import l1_lyapunov_layers, modal_transform  # noqa: E402
 from verifier.options import VerifyOptions  # noqa: E402
 from verifier.verify import verify_certificate  # noqa: E402
 

@@ -4,10 +4,10 @@
 
 CERT: a separable certificate (its own ``leader_accel_max`` is ignored).  The nominal proof runs once
 (``verify`` without a leader bound: its rho and proven eps); then a bisection on a_max (K steps, default 24)
-solves only the leader part (``verifier.compositional_robust.solve_leader_part``: one MILP in (z, a_0),
+solves only the leader part (``verifier.strategies.compositional.robust.solve_leader_part``: one MILP in (z, a_0),
 whatever N is) against ``c_1 gamma <= eps rho``; an upper bracket where the float64 search of
 ``search_counterexample`` finds a state of S and an a_0 leaving S (the invariance of this S fails there, the
-proof's bound or not); and the physics ceiling of the linearised loop (``verifier.disturbance_gain``).
+proof's bound or not); and the physics ceiling of the linearised loop (``verifier.claims.disturbance_gain``).
 ``--out``: CERT with ``leader_accel_max`` the certified bound rounded down to 3 significant digits, verified
 here in full (the time is printed and written to its metadata).
 
@@ -26,11 +26,11 @@ import sys
 import time
 from pathlib import Path
 
-from verifier.certificate_io import parse_certificate
-from verifier.compositional_robust import search_counterexample, solve_leader_part
-from verifier.disturbance_gain import ceiling, leader_gains
+from verifier.claims.disturbance_gain import ceiling, leader_gains
+from verifier.compiled.separable_problem import SeparableProblem
+from verifier.model.certificate_io import parse_certificate
 from verifier.options import VerifyOptions
-from verifier.separable_problem import SeparableProblem
+from verifier.strategies.compositional.robust import search_counterexample, solve_leader_part
 from verifier.verify import verify_certificate
 
 
@@ -45,7 +45,7 @@ def simulate(path: str, rho: float, steps: int) -> int:
     """The ``simulate`` command (module doc)."""
     import numpy as np
 
-    from verifier.compositional_robust import _ray_states, f_leader
+    from verifier.strategies.compositional.robust import _ray_states, f_leader
 
     cert = parse_certificate(json.loads(Path(path).read_text()))
     sp = SeparableProblem.from_certificate(cert)

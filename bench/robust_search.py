@@ -36,10 +36,10 @@ import numpy as np
 
 from trainer.robust_set import RobustSetConfig, robust_forms, start_scale_of
 from trainer.robust_set import certificate as robust_certificate
-from verifier.certificate import Certificate
-from verifier.certificate_io import load_certificate, parse_certificate
+from verifier.compiled.problem import Problem
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import load_certificate, parse_certificate
 from verifier.options import VerifyOptions
-from verifier.problem import Problem
 from verifier.verify import verify_certificate
 
 PERIODS = (5, 10, 20, 40, 80)

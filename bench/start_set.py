@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from verifier.certificate_io import load_certificate
+from verifier.compiled.problem import Problem
+from verifier.model.certificate_io import load_certificate
 from verifier.options import VerifyOptions
-from verifier.problem import Problem
 from verifier.verify import verify_certificate
 
 STEPS = 600

@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--time-limit", type=float, default=600.0, help="the verification's time limit, s")
     p.add_argument("--all", action="store_true", help="count every repository function, not only the certificate's")
     args = p.parse_args(argv)
-    from verifier.certificate_io import load_certificate  # noqa: PLC0415 (outside the trace)
+    from verifier.model.certificate_io import load_certificate  # noqa: PLC0415 (outside the trace)
     from verifier.options import VerifyOptions
     from verifier.verify import verify_certificate
 

@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from verifier import from_torch
-from verifier.certificate_io import certificate_to_json
+from verifier.model.certificate_io import certificate_to_json
 from verifier.verify import verify_certificate
 
 A = np.array([[1.0, 0.1], [0.981, 1.0]])

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import NoReturn
 
 from platoon.scenarios import SCENARIOS
-from verifier.table import format_table
+from verifier.cli.table import format_table
 
 log = logging.getLogger("platoon")
 
@@ -126,7 +126,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from platoon.controllers.registry import ControllerSpecError, build_controllers, parse_specs
     from platoon.evaluate import run_study, write_outputs
     from platoon.scenarios import UnknownScenarioError, get_scenario
-    from verifier.certificate_io import CertificateError
+    from verifier.model.certificate_io import CertificateError
 
     try:
         scenario = get_scenario(args.scenario).with_overrides(
@@ -179,7 +179,7 @@ def _claim_cells(result, name: str) -> tuple[str, str]:  # noqa: ANN001 - platoo
 
 def summary_rows(result) -> list[tuple[str, ...]]:  # noqa: ANN001 - platoon.evaluate.StudyResult
     """The table's cells per controller: means over vehicles (last vehicle: vehicle N) of the trials'
-    means; the law's form (``verifier.affinity``; ``-`` for the DMPC); for a certificate its N and the
+    means; the law's form (``verifier.compiled.affinity``; ``-`` for the DMPC); for a certificate its N and the
     share of (vehicle, step) states outside its box."""
     return [(name, f"{m.collisions:d}", f"{m.min_gap:.4g}", f"{m.rmse_spacing_mean:.4g}",
              f"{m.rmse_spacing[-1]:.4g}", f"{m.rmse_velocity_mean:.4g}", f"{m.rms_jerk_mean:.4g}",

@@ -16,7 +16,7 @@ from platoon.pareto import FrontPoint, linear_front, plot_pareto
 from platoon.plots import plot_rmse, plot_trajectories, spacing_error_limits
 from platoon.scenarios import Scenario
 from platoon.simulator import Rollout, simulate
-from verifier.affinity import Affinity
+from verifier.compiled.affinity import Affinity
 
 log = logging.getLogger(__name__)
 

@@ -3,7 +3,7 @@
 The graph is read from the source with ``ast``: one node per module of ``verifier``, ``trainer``, ``api`` and
 ``platoon`` (a package's ``__init__`` is the package's node), one edge per import of another project module.
 Function-level and ``TYPE_CHECKING`` imports count as much as module-level ones: a lazy import only moves
-the moment a dependency is loaded, it does not remove it, and a cycle hidden in a function (``trainer.loop``'s
+the moment a dependency is loaded, it does not remove it, and a cycle hidden in a function (``trainer.run.loop``'s
 forms, issue 35) is still two modules that cannot be understood, tested or moved one without the other.
 (Lazy imports of torch, onnx or ray are of other projects and not in the graph.)
 """
@@ -74,7 +74,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 def test_no_import_cycle_in_the_project() -> None:
     graph = import_graph(ROOT, PACKAGES)
-    assert len(graph) > 100 and "trainer.loop" in graph and graph["trainer.loop"]  # the graph was read
+    assert len(graph) > 100 and "trainer.run.loop" in graph and graph["trainer.run.loop"]  # the graph was read
     cycle = find_cycle(graph)
     assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
 
@@ -121,15 +121,10 @@ def test_no_module_over_400_lines() -> None:
     assert not long, f"over {MAX_LINES} lines: {long}"
 
 
-# a folder that ``tools/restructure.py`` makes in each package: until it is there, the package is still flat
-RESTRUCTURED = {"verifier": "strategies", "trainer": "run", "api": "workers"}
-
-
-@pytest.mark.parametrize("package", sorted(RESTRUCTURED))
+@pytest.mark.parametrize("package", ["api", "trainer", "verifier"])
 def test_no_folder_over_15_modules(package: str) -> None:
-    if not (ROOT / package / RESTRUCTURED[package]).is_dir():
-        pytest.skip(f"{package}/ is still flat: tools/restructure.py --package {package} (issue 35) not yet applied")
     folders = {p.parent for p in (ROOT / package).rglob("*.py")}
+    assert len(folders) > 1, f"{package}/ has no subpackage"
     wide = {str(f.relative_to(ROOT)): n for f in folders
             if (n := len([p for p in f.glob("*.py") if p.name not in ("__init__.py", "__main__.py")])) > MAX_MODULES}
     assert not wide, f"folders of more than {MAX_MODULES} modules: {wide}"

@@ -12,9 +12,9 @@ from types import ModuleType
 
 import pytest
 
-from verifier.certificate_io import load_certificate
-from verifier.cli import main
-from verifier.problem import Problem
+from verifier.cli.main import main
+from verifier.compiled.problem import Problem
+from verifier.model.certificate_io import load_certificate
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "pendulum.py"

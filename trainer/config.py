@@ -1,4 +1,4 @@
-"""Typed options of a training run (frozen dataclasses; ``trainer.cli`` derives its flags from them).
+"""Typed options of a training run (frozen dataclasses; ``trainer.cli.main`` derives its flags from them).
 
 Each field carries its help text in ``metadata["help"]`` and is its own single default: the CLI, the
 ``--config FILE`` (TOML) reader and the docs all read them from here.  Optional ``metadata`` keys:
@@ -13,8 +13,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from trainer.guide_config import GuideConfig
-from trainer.linear_plant import LinearPlant
+from trainer.learning.guide_config import GuideConfig
+from trainer.model.linear_plant import LinearPlant
 
 InitKind = Literal["linear", "random"]
 LyapunovForm = Literal["l1", "mlp", "separable"]
@@ -55,7 +55,7 @@ class NetworkConfig:
     lyapunov_form: LyapunovForm = opt(
         "l1",
         "l1: V = ||T x||_1 with T trained (tied weights, needs 4N neurons); mlp: a free network; "
-        "separable: V = sum_i c_i W(x_i) with a supply h, proven by pair MILPs (trainer.separable_form)",
+        "separable: V = sum_i c_i W(x_i) with a supply h, proven by pair MILPs (trainer.forms.separable_form)",
     )
     negative_slope: float = opt(0.1, "leaky-ReLU slope of both networks")
     controller_bias: bool = opt(False, "a biased controller (off: bias-free, positively homogeneous below the clamp)")
@@ -105,13 +105,13 @@ class LossConfig:
                                        "V on this times the box pushed below V on the box's boundary (0: off)")
     start_set_weight: float = opt(1.0, "weight of the start-set loss (with --start-set-target)")
     robust_weight: float = opt(10.0, "weight of the robust-invariance loss (with --leader-accel-max; "
-                                     "trainer.robust_claim)")
+                                     "trainer.learning.robust_claim)")
     robust_margin: float = opt(0.01, "the robust-invariance loss trains this far inside the level and the box")
 
 
 @dataclass(frozen=True)
 class SeparableConfig:
-    """The separable form (``--lyapunov-form separable``, ``trainer.separable_form``): W has
+    """The separable form (``--lyapunov-form separable``, ``trainer.forms.separable_form``): W has
     ``lyapunov_hidden`` neurons per hidden layer, the supply h ``supply_hidden``."""
 
     decay: float = opt(0.5, "the decay q trained for: the followers' pair conditions at c_{i+1} = q c_i")
@@ -185,7 +185,8 @@ class TrainConfig:
     eps2: float = opt(0.01, "certified decrease margin: V(f(x)) <= (1 - eps2) V(x)", group="claim")
     leader_accel_max: float = opt(
         0.0, "the leader's acceleration bound a_max [m/s^2]: train and certify S = {x in box : V(x) <= rho} "
-        "robustly invariant for every |a_0| <= a_max (the sublevel claim; trainer.robust_claim; 0: the box claim, "
+        "robustly invariant for every |a_0| <= a_max (the sublevel claim; trainer.learning.robust_claim; 0: the box "
+            "claim, "
         "the leader at constant speed)", group="claim")
     robust_level_fraction: float = opt(
         0.95, "with --leader-accel-max: the certificate's level rho is this times the smallest V on the box's "
@@ -231,7 +232,7 @@ class TrainConfig:
     long_guide: GuideConfig = field(default_factory=GuideConfig)
     separable: SeparableConfig = field(default_factory=SeparableConfig)
     plant: LinearPlant | None = None
-    """An own linear system (``--system SYSTEM.json``, ``trainer.linear_plant``): the controller sees the whole
+    """An own linear system (``--system SYSTEM.json``, ``trainer.model.linear_plant``): the controller sees the whole
     state (n,) and outputs m inputs, ``vehicles`` is 1 and ``dt`` unused; None: the platoon."""
 
     def __post_init__(self) -> None:

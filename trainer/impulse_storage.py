@@ -1,5 +1,5 @@
 """Storage built from the controller's impulse response (issue 23): a separable certificate at the
-string-stability ceiling ``q*`` (``verifier.string_ceiling``).
+string-stability ceiling ``q*`` (``verifier.claims.string_ceiling``).
 
 For a linear controller ``u = K z`` whose clamp is inactive on the followers' box, with ``F = A - B K``,
 ``A = [[1, dt], [0, 1]]``, ``B = (0, dt)``, ``s_k(z) = K F^k z`` (so ``s_k(F z + B v) = s_{k+1}(z) + t_k v``,
@@ -15,7 +15,7 @@ gives the identity
 
     W(F z + B v) <= (1 / mu) (W(z) - beta |K z|) + alpha |v|          (all z, v)
 
-so with ``h(z) = alpha |K z| + sigma ||z||_1`` the pair condition of ``verifier.compositional``
+so with ``h(z) = alpha |K z| + sigma ||z||_1`` the pair condition of ``verifier.strategies.compositional.milps``
 (``W(z') - (1 - eps2) W(z) <= h(y) - q h(z)``, ``z' = F z + B K y``; a clamped predecessor only shrinks
 ``|v|``) holds for ``q <= decay = beta / (mu alpha)``, which tends to ``q*`` as M grows.  ``slack`` and
 ``sigma = slack * w_min / 2`` (``W(z) >= w_min ||z||_1``) make it strict: the pair value is at most
@@ -27,7 +27,7 @@ The decay is then searched by the verifier itself: bisection on q with the compo
 N-vehicle certificate (``verifier.verify_certificate``), weights ``c_1 = 1``, ``c_2 = q_1`` (vehicle 1's
 pair decay, searched by its pair MILP when vehicle 1's box differs), ``c_{i+1} = q c_i``.
 ``python -m trainer.impulse_storage`` writes one; ``python -m trainer --lyapunov-form separable --storage
-impulse`` starts the separable trainer from it (``trainer.separable_form``).
+impulse`` starts the separable trainer from it (``trainer.forms.separable_form``).
 """
 
 from __future__ import annotations
@@ -43,14 +43,14 @@ from pathlib import Path
 import numpy as np
 
 from trainer.separable import box_from_flags, certified_decay, linear_controller, separable_doc
-from verifier.certificate import Certificate
-from verifier.certificate_io import certificate_to_json
-from verifier.known_cases import l1_lyapunov_layers
+from verifier.claims.string_ceiling import loop_matrices, q_star, rate, start_allowances
+from verifier.compiled.problem import CompiledNetwork
+from verifier.compiled.separable_problem import SeparableProblem
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import certificate_to_json
+from verifier.model.known_cases import l1_lyapunov_layers
 from verifier.options import VerifyOptions
-from verifier.problem import CompiledNetwork
 from verifier.results import VerificationReport
-from verifier.separable_problem import SeparableProblem
-from verifier.string_ceiling import loop_matrices, q_star, rate, start_allowances
 from verifier.verify import verify_certificate
 
 log = logging.getLogger(__name__)

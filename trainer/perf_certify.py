@@ -6,7 +6,7 @@ Each round: ``steps`` optimiser steps (Adam on pi and V together) of
     perf_loss(pi) + lyap_weight * L_V(V, pi; box samples and the counterexamples D)
 
 (``trainer.perf_guide.perf_loss``: the scenario's spacing RMSE plus its jerk over budget;
-``trainer.losses.lyapunov_loss``: paper eq. 8 at the trained margins), each perf step followed by
+``trainer.learning.losses.lyapunov_loss``: paper eq. 8 at the trained margins), each perf step followed by
 ``lyap_steps`` steps of L_V alone; then the in-process verifier (``verifier.verify``) on the paper's box for
 N = 1.  Verified: stop, the certificate is the answer.  Otherwise every counterexample it returns joins D
 (re-evaluated in float64 by the verifier; none is trusted from training) and the next round starts.
@@ -26,15 +26,15 @@ import torch
 
 from platoon.scenarios import get_scenario
 from trainer.config import LossConfig
-from trainer.dynamics import PlatoonDynamics
-from trainer.export import to_certificate
-from trainer.linear_init import controller_layers, l1_lyapunov, lyapunov_layers
-from trainer.losses import lyapunov_loss
-from trainer.models import DTYPE, ControllerNet, LyapunovNet
+from trainer.learning.losses import lyapunov_loss
+from trainer.learning.sampling import on_faces, uniform
+from trainer.model.dynamics import PlatoonDynamics
+from trainer.model.export import to_certificate
+from trainer.model.linear_init import controller_layers, l1_lyapunov, lyapunov_layers
+from trainer.model.models import DTYPE, ControllerNet, LyapunovNet
 from trainer.perf_guide import PerfTarget, perf_loss, scenario_episodes
-from trainer.sampling import on_faces, uniform
-from verifier.certificate import Certificate
-from verifier.certificate_io import certificate_to_json, load_certificate
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import certificate_to_json, load_certificate
 from verifier.options import VerifyOptions
 from verifier.results import VerificationReport
 from verifier.verify import verify_certificate

@@ -1,7 +1,7 @@
 """Training for what ``python -m platoon evaluate`` measures (issue 31): spacing RMSE at a jerk budget.
 
-The long-platoon guide (``trainer.guide``) shapes the controller on random leaders with hinge terms.  This
-module aims the same differentiable fleet rollout (``trainer.guide.rollout``: eq. 1-3 with the sensing and
+The long-platoon guide (``trainer.learning.guide``) shapes the controller on random leaders with hinge terms.  This
+module aims the same differentiable fleet rollout (``trainer.learning.guide.rollout``: eq. 1-3 with the sensing and
 dynamics noise, every vehicle running ``pi``) at a *scenario* of ``platoon.scenarios``: its leader profile,
 its fleet (``tau_i`` drawn by ``Scenario.taus``), its noise levels, the table's own measures:
 
@@ -32,12 +32,12 @@ import numpy as np
 import torch
 
 from platoon.scenarios import Scenario, get_scenario
-from trainer.export import to_certificate
-from trainer.guide import GuideEpisodes, GuideRollout, Policy, rollout
-from trainer.linear_init import controller_layers, l1_lyapunov, lyapunov_layers
-from trainer.models import ControllerNet, LyapunovNet
-from verifier.certificate import Certificate
-from verifier.certificate_io import certificate_to_json
+from trainer.learning.guide import GuideEpisodes, GuideRollout, Policy, rollout
+from trainer.model.export import to_certificate
+from trainer.model.linear_init import controller_layers, l1_lyapunov, lyapunov_layers
+from trainer.model.models import ControllerNet, LyapunovNet
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import certificate_to_json
 
 log = logging.getLogger(__name__)
 

@@ -31,8 +31,8 @@ from trainer.separable import (
     separable_doc,
     weights_from_decays,
 )
-from verifier.certificate import Certificate
-from verifier.certificate_io import certificate_to_json
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import certificate_to_json
 
 log = logging.getLogger(__name__)
 

@@ -1,7 +1,7 @@
 """A polyhedral V for the robust claim (issue 30): the maximal robust invariant set of the linear loop.
 
 ``python -m trainer.robust_set --vehicles N --a-max A --gains K_P K_V --out FILE`` builds, for the platoon
-(paper eq. 5, the paper's box, ``verifier.disturbance``: the leader's ``|a_0| <= a_max`` enters vehicle 1's
+(paper eq. 5, the paper's box, ``verifier.compiled.disturbance``: the leader's ``|a_0| <= a_max`` enters vehicle 1's
 speed error as ``dt a_0``) under the linear law ``u_i = k . x_i`` clamped to ``+-u_max``, the symmetric polytope
 
     P = {x : |c_j . x| <= 1 for every row c_j of C}
@@ -15,7 +15,7 @@ every x in P, every row c and ``e = dt e_{x_12}``:
 
 i.e. a new row ``c M / min(lam, 1 - margin - |c e| a_max)`` per row; a row that an LP (HiGHS via scipy) shows
 redundant (``max c' x`` over the current P at most ``1 + 1e-9``) is dropped; it stops when no row is new.  Its
-gauge ``V(x) = max_j |c_j . x|`` (``verifier.polyhedral``: an exact bias-free ReLU network) with the sublevel
+gauge ``V(x) = max_j |c_j . x|`` (``verifier.model.polyhedral``: an exact bias-free ReLU network) with the sublevel
 claim at rho = 1 then claims exactly what P satisfies (``--spacing-max`` narrows every spacing error's
 bound, e.g. to keep a gap above a minimum gap; ``--headway``/``--min-gap`` go into the system); the margins
 make every MILP bound strict, so the verifier (not this construction) decides.  ``eps1 = 0.5 / sum(b)``:
@@ -38,10 +38,10 @@ import numpy as np
 from scipy.optimize import linprog
 
 from trainer.start_set_config import paper_half_widths
-from verifier.certificate import Certificate
-from verifier.certificate_io import certificate_to_json, parse_certificate
-from verifier.linear import closed_loop_matrix
-from verifier.polyhedral import max_abs_network
+from verifier.compiled.linear import closed_loop_matrix
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import certificate_to_json, parse_certificate
+from verifier.model.polyhedral import max_abs_network
 
 log = logging.getLogger(__name__)
 

@@ -1,5 +1,5 @@
 """Separable certificates (issue 13): ``V(x) = sum_i c_i W(x_i)`` with a supply network h, proven by the
-pair MILPs of ``verifier.compositional`` whatever N is.
+pair MILPs of ``verifier.strategies.compositional.milps`` whatever N is.
 
 This module holds what does not depend on training: the closed loop's modal start (W and h as weighted
 l1 norms in the modal coordinates of a linear controller ``u = k^T x``), the decays ``Q`` the pair MILPs
@@ -19,16 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
-from trainer.sampling import on_faces, uniform
-from verifier.certificate import Certificate
-from verifier.certificate_io import certificate_to_json
-from verifier.compositional import pair_values, solve_part
-from verifier.known_cases import l1_lyapunov_layers, modal_transform
+from trainer.learning.sampling import on_faces, uniform
+from verifier.compiled.scaling import power_of_two
+from verifier.compiled.separable_parts import Part, part_scale
+from verifier.compiled.separable_problem import SeparableProblem
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import certificate_to_json
+from verifier.model.known_cases import l1_lyapunov_layers, modal_transform
 from verifier.options import VerifyOptions
 from verifier.results import Status
-from verifier.scaling import power_of_two
-from verifier.separable_parts import Part, part_scale
-from verifier.separable_problem import SeparableProblem
+from verifier.strategies.compositional.milps import pair_values, solve_part
 
 log = logging.getLogger(__name__)
 
@@ -109,7 +109,8 @@ def certified_decay(problem: SeparableProblem, part: Part, options: VerifyOption
 
 
 def relative_tolerance(problem: SeparableProblem, part: Part, relative: float = 1e-6) -> float:
-    """``relative`` times the part's scale (a power of two, ``verifier.separable_parts.part_scale``), W's units."""
+    """``relative`` times the part's scale (a power of two, ``verifier.compiled.separable_parts.part_scale``), W's
+    units."""
     return relative * power_of_two(part_scale(problem.W, problem.h,
                                               Part("pair", part.vehicles, part.pred, part.box, q=1.0)))
 
@@ -148,7 +149,7 @@ def _points(rng: np.random.Generator, box: tuple[np.ndarray, np.ndarray], count:
 def sampled_parts(cert: Certificate, count: int, rng: np.random.Generator) -> list[SampledPart]:
     """Every part of ``cert``'s compositional proof evaluated on ``count`` sampled points (per pair: ``count``
     pairs (y, z)); falsifies, never proves.  Pair: ``g(y, z) - h(y) + q h(z)``; supply: ``-h(z)``;
-    positivity: ``(eps1 / c) ||z||_1 - W(z)`` (``verifier.compositional``'s values)."""
+    positivity: ``(eps1 / c) ||z||_1 - W(z)`` (``verifier.strategies.compositional.milps``'s values)."""
     problem = SeparableProblem.from_certificate(cert)
     W, h = problem.W, problem.h
     out = []

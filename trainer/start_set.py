@@ -1,10 +1,10 @@
 """Training for the start set (issue 22): a polyhedral V for a fixed controller, grown towards ``s_target * box``.
 
 ``python -m trainer.start_set --vehicles N --box paper --start-set-target S --out FILE`` fits
-``V(x) = max_j |c_j . x|`` (``verifier.polyhedral``: an exact bias-free ReLU network; the start: the facets of
+``V(x) = max_j |c_j . x|`` (``verifier.model.polyhedral``: an exact bias-free ReLU network; the start: the facets of
 the unclamped loop's maximal contractive set in the box, ``contractive_forms``) for the clamped linear
 controller ``u = k . x_i`` (default k = (1.2, 8), |u| <= 5 m/s^2: the perf controllers' start, collision-free
-on paper-100) and certifies it with the sublevel claim (``verifier.sublevel``) at level rho = 1:
+on paper-100) and certifies it with the sublevel claim (``verifier.claims.sublevel``) at level rho = 1:
 
 * start:      points of ``s_target * box`` (uniform and its corners) pushed inside ``{V <= 1 - margin}``;
 * decrease:   ``V(f(x)) <= (1 - eps2 - margin) V(x)`` on S = ``{x in box : V(x) <= 1}``, sampled uniformly and
@@ -17,7 +17,7 @@ on paper-100) and certifies it with the sublevel claim (``verifier.sublevel``) a
               box; differentiable in V: where V(f) is convex in x the level's worst case is there) and on
               the counterexamples in S; the decrease also on those boundary points scaled by U(0, 1) towards 0
               (relative to V there); ``f(x, a_0) = f(x) + dt a_0 e_{x_12}`` (the leader's
-              acceleration enters vehicle 1's speed error, ``verifier.disturbance``).  The certificate declares
+              acceleration enters vehicle 1's speed error, ``verifier.compiled.disturbance``).  The certificate declares
               ``system.leader_accel_max: A`` and the verifier proves the robust claim (``robust_invariance``,
               ``robust_level``: S invariant for every leader with ``|a_0(k)| <= A``) besides the three above,
               whose decrease is then the leader-cruising one (a_0 = 0).  A = 0 (the default) is today's fit.
@@ -48,18 +48,18 @@ from pathlib import Path
 
 import numpy as np
 
-from trainer.dataset import ViolationSet
+from trainer.learning.dataset import ViolationSet
 from trainer.start_set_config import StartSetConfig, config_error, paper_half_widths
-from verifier.certificate import Certificate
-from verifier.certificate_io import certificate_to_json, parse_certificate
-from verifier.disturbance import grid
-from verifier.linear import platoon_matrices
+from verifier.claims.robust import ROBUST_LEVEL
+from verifier.claims.sublevel import invariance_violation, sample_sublevel
+from verifier.compiled.disturbance import grid
+from verifier.compiled.linear import platoon_matrices
+from verifier.compiled.problem import Problem
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import certificate_to_json, parse_certificate
+from verifier.model.polyhedral import max_abs, max_abs_network
 from verifier.options import VerifyOptions
-from verifier.polyhedral import max_abs, max_abs_network
-from verifier.problem import Problem
 from verifier.results import Status, VerificationReport
-from verifier.robust import ROBUST_LEVEL
-from verifier.sublevel import invariance_violation, sample_sublevel
 from verifier.verify import verify_certificate
 
 log = logging.getLogger(__name__)
@@ -118,7 +118,7 @@ def initial_forms(config: StartSetConfig, rng: np.random.Generator) -> np.ndarra
 
 def robust_sample_violation(problem: Problem, X: np.ndarray, level: bool = True) -> float:
     """The largest float64 robust violation at the states ``X`` (shape ``(k, n)``) of S over the disturbances
-    of ``verifier.disturbance.grid`` (a_0 on 9 values of [-a_max, a_max], the ends among them): ``max(V(f(x,
+    of ``verifier.compiled.disturbance.grid`` (a_0 on 9 values of [-a_max, a_max], the ends among them): ``max(V(f(x,
     d)) - rho, f(x, d) outside the box)`` (``level`` False: the box only); 0 without a disturbance or states
     (a sample, not a proof)."""
     if problem.disturbance is None or len(X) == 0:
@@ -230,7 +230,7 @@ def fit(C0: np.ndarray, config: StartSetConfig, target: float, extra: ViolationS
 
 
 def verified_metadata(report: VerificationReport) -> dict:
-    """What every committed certificate's metadata carries (``trainer.checkpoint.metadata``): ``verified``
+    """What every committed certificate's metadata carries (``trainer.run.checkpoint.metadata``): ``verified``
     and the verifier's verdict per condition."""
     return {"verified": bool(report.verified), "verifier": {
         name: {"status": r.status.value, "max_violation": r.max_violation, "upper_bound": r.upper_bound,

@@ -1,8 +1,8 @@
-"""``python -m verifier``: see ``verifier.cli``."""
+"""``python -m verifier``: see ``verifier.cli.main``."""
 
 import sys
 
-from verifier.cli import main
+from verifier.cli.main import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -11,7 +11,8 @@ from typing import Literal
 Condition = Literal["positivity", "decrease"]
 CONDITIONS: tuple[Condition, ...] = ("positivity", "decrease")
 Check = Literal["positivity", "decrease", "invariance"]
-"""What a report and its progress name: the conditions, and the sublevel claim's own invariance (``verifier.sublevel``),
+"""What a report and its progress name: the conditions, and the sublevel claim's own invariance
+(``verifier.claims.sublevel``),
 checked whenever the decrease is."""
 CHECKS: tuple[Check, ...] = ("positivity", "decrease", "invariance")
 Mode = Literal["prove", "worst"]

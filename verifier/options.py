@@ -7,7 +7,7 @@
 
 ``VerifyOptions`` holds one of each; ``VerifyOptions.of(mode="worst", workers=1)`` routes field names to
 their group, ``dataclasses.replace`` (or ``VerifyOptions.replace``) changes some.  The CLI derives its
-flags from these fields (``verifier.cli_options``): a field ``time_limit_s`` is the flag ``--time-limit-s``, a
+flags from these fields (``verifier.cli.flags``): a field ``time_limit_s`` is the flag ``--time-limit-s``, a
 boolean ``cutoff`` the pair ``--cutoff/--no-cutoff``; each field's ``metadata["help"]`` is its help.
 """
 
@@ -35,9 +35,9 @@ def _opt(default: Any, help: str, flag: bool = True, aliases: tuple[str, ...] = 
 class ClaimOptions:
     """What is claimed: ``conditions``; ``mode`` ``prove`` stops at a proof or at the first counterexample
     (cutoff + target), ``worst`` returns the exact worst-case counterexample; ``tolerance``: verified
-    means the proven max violation is <= this, relative to V's scale on the region (``verifier.scaling``:
+    means the proven max violation is <= this, relative to V's scale on the region (``verifier.compiled.scaling``:
     the MILPs are solved in exactly equivalent units where the box and V are about 1); ``max_eps_loss``:
-    where that slack becomes a lowered rate (``verifier.claims``), verified also needs the proven eps to be
+    where that slack becomes a lowered rate (``verifier.claims.proven``), verified also needs the proven eps to be
     positive and at least ``(1 - max_eps_loss)`` times the stated one, so a slack that is small against V's
     largest values but large against the claim's own margin (an anisotropic box) never reads as verified."""
 
@@ -71,9 +71,10 @@ class SearchOptions:
     case: 1 s leaves took 470 s against 32 s unsplit): a sub-box whose MILP is not done after this many
     seconds is halved along its most influential coordinate (input-space branch and bound) and its
     halves solved instead, up to ``max_split_depth`` halvings.  ``strategy``: ``compositional`` proves a
-    separable V by its pair MILPs (``verifier.compositional``), ``monolithic`` expands it into one network
+    separable V by its pair MILPs (``verifier.strategies.compositional.milps``), ``monolithic`` expands it into one
+    network
     and solves the MILPs above; ``auto`` picks compositional for a separable V, monolithic for a network.
-    ``attack_time_s``: seconds of attack before the MILPs (``verifier.attack``: sampling and projected
+    ``attack_time_s``: seconds of attack before the MILPs (``verifier.strategies.attack``: sampling and projected
     gradient on the float64 forward pass, then in worst mode exact MILPs on neighbourhoods of the best
     point; prove mode runs one round of sampling only), at most a quarter of ``time_limit_s``; 0: off."""
 
@@ -96,7 +97,7 @@ class ExecutionOptions:
     """``workers``: sub-problems solved in parallel threads (HiGHS releases the GIL); 0 means one per CPU
     core, 1 sequential.  ``threads``: HiGHS threads per MILP.  ``ray_address``: solve the sub-problems as
     tasks on this Ray cluster ("local" starts one in-process) instead of in local threads, reached within
-    ``ray_connect_timeout_s`` seconds or not at all (``verifier.ray_executor.ExecutionError``).
+    ``ray_connect_timeout_s`` seconds or not at all (``verifier.solvers.ray_executor.ExecutionError``).
     ``verbose``: HiGHS's log of every MILP on stderr.  ``progress``: called with a
     ``verifier.progress.Progress`` during long solves."""
 

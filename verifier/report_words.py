@@ -1,7 +1,7 @@
 """The report in the system's own words (issues 32 and 33): state names and units, the start set, the time bound.
 
-The strategies compute the certified set and its start box ``s* * region`` (``verifier.start_set``,
-``verifier.compositional_region``) without knowing what the coordinates mean; once the certificate is known,
+The strategies compute the certified set and its start box ``s* * region`` (``verifier.claims.start_set``,
+``verifier.strategies.compositional.region``) without knowing what the coordinates mean; once the certificate is known,
 ``in_own_words`` writes them as a user reads them:
 
 * a platoon's state ``x = (x_1, ..., x_N)``, ``x_i = (spacing error [m], velocity error [m/s])`` of vehicle i
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from verifier.certificate import Certificate, PlatoonSystem
+from verifier.model.certificate import Certificate, PlatoonSystem
 from verifier.results import Convergence, RegionOfAttraction, VerificationReport
 
 CONVERGENCE_FRACTION = 0.05

@@ -26,7 +26,7 @@ class Status(StrEnum):
 
 
 class PartResult(BaseModel):
-    """One small MILP of a compositional proof (``verifier.compositional``), in the units of W.
+    """One small MILP of a compositional proof (``verifier.strategies.compositional.milps``), in the units of W.
 
     ``kind``: ``pair`` (``g(y, z) - h(y) + q h(z) <= 0`` for the vehicles listed), ``supply`` (``h(z) >= 0``,
     value ``-h(z)``) or ``positivity`` (``(eps1 / c) ||z||_1 - W(z) <= 0``).  ``worst_y`` is the
@@ -88,7 +88,7 @@ class ConditionResult(BaseModel):
         None, description="not violated: the point with the largest violation the solver found (<= 0), if any"
     )
     disturbance: list[float] | None = Field(
-        None, description="robust claim (verifier.robust): the disturbance d = (a_0 [m/s^2], w_1..w_N [m/s]) at "
+        None, description="robust claim (verifier.claims.robust): the disturbance d = (a_0 [m/s^2], w_1..w_N [m/s]) at "
         "`counterexample` or `worst_point`"
     )
     solve_time_s: float = Field(description="wall-clock seconds for this condition (bounds + MILPs)")
@@ -134,8 +134,8 @@ class Convergence(BaseModel):
 class RegionOfAttraction(BaseModel):
     """The certified set: ``{x : V(x) <= rho}`` with rho = min of V on the box boundary (a lower bound proven
     by MILP) under the box claim; ``{x in box : V(x) <= rho}`` with the certificate's rho under the sublevel
-    claim (``verifier.sublevel``).  ``start_scale``/``start_box``: the start set inside it
-    (``verifier.start_set``)."""
+    claim (``verifier.claims.sublevel``).  ``start_scale``/``start_box``: the start set inside it
+    (``verifier.claims.start_set``)."""
 
     model_config = ConfigDict(extra="forbid")
     rho: float
@@ -149,7 +149,7 @@ class RegionOfAttraction(BaseModel):
     )
     q_star: float | None = Field(
         None, description="separable V with a controller linear on the followers' box: the string-stability "
-        "ceiling 1 / (mu sum_k mu^k |K F^k B|) that no decay_q can exceed (verifier.string_ceiling)"
+        "ceiling 1 / (mu sum_k mu^k |K F^k B|) that no decay_q can exceed (verifier.claims.string_ceiling)"
     )
     allowance_m: list[float] | None = Field(
         None, description="separable V: per vehicle, the spacing-error half-width [m] of the largest box "
@@ -160,7 +160,7 @@ class RegionOfAttraction(BaseModel):
     )
     start_scale: float | None = Field(
         None, description="s*: a proven lower bound on the largest s with s * box inside the certified set "
-                          "(verifier.start_set); every start with each error within s* of its bound converges "
+                          "(verifier.claims.start_set); every start with each error within s* of its bound converges "
                           "and stays in the box"
     )
     start_box: StartBox | None = Field(None, description="s* * box, in the certificate's units")
@@ -170,7 +170,7 @@ class RegionOfAttraction(BaseModel):
 
 
 class LeaderCeiling(BaseModel):
-    """The physics ceiling of the robust claim (``verifier.disturbance_gain``): the worst-case gain from the
+    """The physics ceiling of the robust claim (``verifier.claims.disturbance_gain``): the worst-case gain from the
     leader's acceleration to each vehicle's spacing error under the controller's linearisation."""
 
     model_config = ConfigDict(extra="forbid")
@@ -185,7 +185,7 @@ class LeaderCeiling(BaseModel):
 
 
 class Guarantee(BaseModel):
-    """What a report guarantees and what the proof assumes (issue 30; built by ``verifier.guarantee``)."""
+    """What a report guarantees and what the proof assumes (issue 30; built by ``verifier.claims.guarantee``)."""
 
     model_config = ConfigDict(extra="forbid")
     leader_accel_max: float = Field(0.0, description="a_max [m/s^2] the proof allows the leader (0: constant speed)")

@@ -2,28 +2,28 @@
 
 ``verify_certificate`` compiles the certificate once, chooses a strategy and runs it; every strategy
 returns per condition its bounds, points and a provisional ``proven`` claim, and the one claim stage
-(``verifier.claim_stage.settle``) turns them into the report; ``verifier.guarantee`` adds what it
+(``verifier.claims.stage.settle``) turns them into the report; ``verifier.claims.guarantee`` adds what it
 guarantees and assumes.  The strategies are peers:
 
-* monolithic (``verifier.monolithic``): the face/slab plans, the level-set and block-box plans
-  (``verifier.level_set``, ``verifier.block_box``), on a ``verifier.problem.Problem``;
-* compositional (``verifier.compositional_verify``): a separable V's small MILPs, on a
-  ``verifier.separable_problem.SeparableProblem``.
+* monolithic (``verifier.strategies.monolithic``): the face/slab plans, the level-set and block-box plans
+  (``verifier.strategies.level_set``, ``verifier.strategies.block_box``), on a ``verifier.compiled.problem.Problem``;
+* compositional (``verifier.strategies.compositional.strategy``): a separable V's small MILPs, on a
+  ``verifier.compiled.separable_problem.SeparableProblem``.
 """
 
 from __future__ import annotations
 
-from verifier.certificate import Certificate, SeparableLyapunov
-from verifier.claim_stage import settle
-from verifier.compositional_verify import verify_compositional
-from verifier.disturbance import from_certificate
-from verifier.guarantee import guarantee
-from verifier.monolithic import prove_monolithic
+from verifier.claims.guarantee import guarantee
+from verifier.claims.stage import settle
+from verifier.compiled.disturbance import from_certificate
+from verifier.compiled.problem import Problem
+from verifier.compiled.separable_problem import SeparableProblem, expand
+from verifier.model.certificate import Certificate, SeparableLyapunov
 from verifier.options import VerifyOptions
-from verifier.problem import Problem
 from verifier.report_words import in_own_words
 from verifier.results import VerificationReport
-from verifier.separable_problem import SeparableProblem, expand
+from verifier.strategies.compositional.strategy import verify_compositional
+from verifier.strategies.monolithic import prove_monolithic
 
 
 def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | None = None) -> VerificationReport:

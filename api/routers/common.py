@@ -6,8 +6,8 @@ from typing import Any
 
 from fastapi import Request
 
-from api.errors import ApiError, ErrorBody
-from api.pool import PoolClosedError, PoolFullError, WorkerPool
+from api.web.errors import ApiError, ErrorBody
+from api.workers.pool import PoolClosedError, PoolFullError, WorkerPool
 
 RETRY_AFTER_S = 2
 

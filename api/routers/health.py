@@ -5,8 +5,8 @@ from __future__ import annotations
 from fastapi import APIRouter
 from starlette.concurrency import run_in_threadpool
 
-from api.deps import JobsDep, PoolDep, SettingsDep
-from api.schemas import Health
+from api.web.deps import JobsDep, PoolDep, SettingsDep
+from api.web.schemas import Health
 
 router = APIRouter(tags=["health"])
 

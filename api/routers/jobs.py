@@ -12,13 +12,13 @@ from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
-from api.deps import Authorized, JobsDep, ParserDep, PoolDep, SettingsDep
-from api.errors import ApiError
-from api.job_record import JobRecord
-from api.pool import PoolClosedError, PoolFullError
+from api.jobs.job_record import JobRecord
 from api.routers.common import VERIFY_BODY, capacity_error, error_responses, read_json_body
-from api.schemas import JobView
-from verifier.certificate_io import format_location
+from api.web.deps import Authorized, JobsDep, ParserDep, PoolDep, SettingsDep
+from api.web.errors import ApiError
+from api.web.schemas import JobView
+from api.workers.pool import PoolClosedError, PoolFullError
+from verifier.model.certificate_io import format_location
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], dependencies=[Authorized])
 

@@ -6,7 +6,7 @@ from typing import Any
 
 from fastapi import APIRouter
 
-from verifier.certificate_io import json_schema
+from verifier.model.certificate_io import json_schema
 
 router = APIRouter(tags=["schema"])
 

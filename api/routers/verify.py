@@ -7,11 +7,11 @@ import asyncio
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 
-from api.deps import Authorized, ParserDep, PoolDep, SettingsDep
-from api.errors import ApiError
-from api.pool import PoolClosedError, PoolFullError
-from api.pool_task import TaskOutcome
 from api.routers.common import VERIFY_BODY, capacity_error, error_responses, read_json_body
+from api.web.deps import Authorized, ParserDep, PoolDep, SettingsDep
+from api.web.errors import ApiError
+from api.workers.pool import PoolClosedError, PoolFullError
+from api.workers.pool_task import TaskOutcome
 from verifier.results import VerificationReport
 
 router = APIRouter(tags=["verify"], dependencies=[Authorized])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from platoon.controllers.base import ControllerSource, FeedbackController
-from verifier.linear import PAPER_GAINS
+from verifier.compiled.linear import PAPER_GAINS
 
 __all__ = ["PAPER_GAINS", "LinearFeedback"]
 
@@ -36,5 +36,5 @@ class LinearFeedback(FeedbackController):
 
     @property
     def form(self) -> str:
-        """``affine`` or ``affine, clamped`` (the table's form column; ``verifier.affinity``'s names)."""
+        """``affine`` or ``affine, clamped`` (the table's form column; ``verifier.compiled.affinity``'s names)."""
         return "affine" if self.bounds is None else "affine, clamped"

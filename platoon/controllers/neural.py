@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from platoon.controllers.base import ControllerSource, FeedbackController, Setup
-from verifier.affinity import Affinity, measure
-from verifier.certificate import Activation, ControllerNetwork, Layer, OutputBounds, PlatoonSystem
-from verifier.certificate_io import CertificateError, load_certificate
-from verifier.problem import CompiledNetwork
+from verifier.compiled.affinity import Affinity, measure
+from verifier.compiled.problem import CompiledNetwork
+from verifier.model.certificate import Activation, ControllerNetwork, Layer, OutputBounds, PlatoonSystem
+from verifier.model.certificate_io import CertificateError, load_certificate
 
 log = logging.getLogger(__name__)
 
@@ -96,7 +96,7 @@ class NeuralController(FeedbackController):
     @property
     def affinity(self) -> Affinity | None:
         """How far the controller is from an affine law on its certificate's box (the hull of the vehicles'
-        boxes; ``verifier.affinity``), None without a certificate.  Measured once, on first use."""
+        boxes; ``verifier.compiled.affinity``), None without a certificate.  Measured once, on first use."""
         if self.claim is None:
             return None
         if self._affinity is None:

@@ -15,10 +15,10 @@ import httpx
 import pytest
 
 from api.__main__ import auth_warning
-from api.schemas import parse_verify_body
+from api.jobs.store import JobStore
 from api.settings import Settings
-from api.store import JobStore
 from api.testing import ServerProcess
+from api.web.schemas import parse_verify_body
 
 STUB = {"verify_target": "api.testing:stub_verify", "access_log": False, "deadline_grace_s": 1}
 

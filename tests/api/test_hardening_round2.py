@@ -19,15 +19,15 @@ from typing import Any
 import httpx
 import pytest
 
-from api.jobs import JobManager
-from api.pool_task import TaskOutcome
-from api.schemas import neuron_count
+from api.jobs.manager import JobManager
+from api.jobs.store import JobStore
 from api.settings import Settings
-from api.store import JobStore
-from api.tasks import TaskSpec, compress_certificate
 from api.testing import REPO_ROOT, ServerProcess
-from verifier.certificate_io import certificate_to_json, load_certificate, parse_certificate
-from verifier.known_cases import separable_case
+from api.web.schemas import neuron_count
+from api.workers.pool_task import TaskOutcome
+from api.workers.tasks import TaskSpec, compress_certificate
+from verifier.model.certificate_io import certificate_to_json, load_certificate, parse_certificate
+from verifier.model.known_cases import separable_case
 from verifier.results import RegionOfAttraction, VerificationReport
 
 STUB = {"verify_target": "api.testing:stub_verify", "access_log": False, "deadline_grace_s": 1, "workers": 1}
@@ -254,8 +254,9 @@ def test_a_second_server_on_the_same_store_exits_2(tmp_path, make_cert, poll):
     finally:
         first.kill()
     # the lock died with the first server: a new process takes it (as a second server's start does first)
-    taken = subprocess.run([sys.executable, "-c", f"from api.store_file import lock_store; lock_store({str(db)!r})"],
-                           cwd=REPO_ROOT, capture_output=True, text=True, timeout=60, check=False)
+    code = f"from api.jobs.store_file import lock_store; lock_store({str(db)!r})"
+    taken = subprocess.run([sys.executable, "-c", code], cwd=REPO_ROOT, capture_output=True, text=True, timeout=60,
+                           check=False)
     assert taken.returncode == 0 and taken.stderr == "", taken.stderr
 
 

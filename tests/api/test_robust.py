@@ -33,10 +33,11 @@ def test_bad_leader_bound_names_the_field(real_url, client):
 
 
 def test_compositional_robust_claim_and_its_ceiling(real_url, client):
-    """A separable certificate under the leader's motion (verifier.compositional_robust): the robust conditions
+    """A separable certificate under the leader's motion (verifier.strategies.compositional.robust): the robust
+    conditions
     and the physics ceiling (guarantee.leader_ceiling) come back as the CLI's --json gives them."""
-    from verifier.certificate_io import certificate_to_json
-    from verifier.known_cases import separable_case
+    from verifier.model.certificate_io import certificate_to_json
+    from verifier.model.known_cases import separable_case
 
     cert = json.loads(certificate_to_json(separable_case(2).certificate))
     cert["system"]["leader_accel_max"] = 1e-4
@@ -51,8 +52,8 @@ def test_compositional_robust_claim_and_its_ceiling(real_url, client):
 
 
 def test_monolithic_strategy_under_the_leader_is_refused(real_url, client):
-    from verifier.certificate_io import certificate_to_json
-    from verifier.known_cases import separable_case
+    from verifier.model.certificate_io import certificate_to_json
+    from verifier.model.known_cases import separable_case
 
     cert = json.loads(certificate_to_json(separable_case(2).certificate))
     cert["system"]["leader_accel_max"] = 1e-4

@@ -15,8 +15,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-from api.store import JobStore
-from api.tasks import TaskSpec, compress_certificate
+from api.jobs.store import JobStore
+from api.workers.tasks import TaskSpec, compress_certificate
 
 ROOT = Path(__file__).resolve().parents[2]
 WINNER = re.compile(r"(faces/slabs|whole box) (finished first|had the tighter bound)")

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from verifier.certificate_io import certificate_to_json
-from verifier.known_cases import separable_case
+from verifier.model.certificate_io import certificate_to_json
+from verifier.model.known_cases import separable_case
 
 
 @pytest.mark.slow

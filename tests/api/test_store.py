@@ -9,9 +9,9 @@ import sqlite3
 
 import pytest
 
-from api.store import JobStore
-from api.store_file import StoreError
-from api.tasks import TaskSpec, compress_certificate
+from api.jobs.store import JobStore
+from api.jobs.store_file import StoreError
+from api.workers.tasks import TaskSpec, compress_certificate
 
 
 def _spec(payload_bytes: int = 100, seed: int = 0) -> TaskSpec:

@@ -106,7 +106,7 @@ def test_cancelling_a_real_solve_stops_it(real_url, client, poll):
     """The closed-form 3-vehicle platoon case takes tens of seconds to prove: wait for its progress
     (HiGHS's best bound so far), cancel it mid-solve and check that its worker process is gone and
     replaced, and the report never arrives."""
-    from verifier.known_cases import platoon_case
+    from verifier.model.known_cases import platoon_case
 
     before = set(client.get(f"{real_url}/health").json()["worker_pids"])
     body = platoon_case(3, True).certificate.model_dump(mode="json") | {"time_limit_s": 20}
@@ -130,7 +130,7 @@ def test_job_progress_under_ray(tmp_path, poll):
     """Issue 14 item 3: with ``ray_address`` set, a job's progress is reported (it stayed null), and it is
     the verifier's report: a bound valid for the condition, no violation on a verified certificate."""
     from api.testing import ServerProcess
-    from verifier.known_cases import platoon_case
+    from verifier.model.known_cases import platoon_case
 
     server = ServerProcess(tmp_path, {"workers": 1, "ray_address": "local", "max_time_limit_s": 60,
                                       "access_log": False})

@@ -11,7 +11,7 @@ from platoon.controllers.neural import NeuralController
 from platoon.metrics import evaluate_rollout
 from platoon.scenarios import get_scenario
 from platoon.simulator import simulate
-from verifier.certificate_io import load_certificate
+from verifier.model.certificate_io import load_certificate
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER100 = ROOT / "controllers" / "paper100.json"

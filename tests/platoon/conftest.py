@@ -8,8 +8,8 @@ import pytest
 
 from platoon.controllers.linear import PAPER_GAINS
 from platoon.controllers.neural import linear_feedback_network
-from verifier.certificate import Certificate, Layer, Network, PlatoonSystem, Region
-from verifier.certificate_io import certificate_to_json
+from verifier.model.certificate import Certificate, Layer, Network, PlatoonSystem, Region
+from verifier.model.certificate_io import certificate_to_json
 
 
 def write_linear_certificate(path: Path, bound: float | None = 1e6, negative_slope: float = 0.1,

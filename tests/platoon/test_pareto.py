@@ -11,7 +11,7 @@ import pytest
 from platoon.cli import SUMMARY_HEADER, main
 from platoon.controllers.registry import ControllerSpecError, build_controllers, parse_specs
 from platoon.pareto import FRONT_GAINS
-from verifier.table import split_row
+from verifier.cli.table import split_row
 
 CHECKPOINTS = Path(__file__).resolve().parents[2] / "checkpoints"
 SMALL = ["--vehicles", "4", "--duration", "4", "--no-progress", "--scenario", "paper-100"]

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from platoon.cli import SUMMARY_HEADER, main
-from verifier.table import split_row
+from verifier.cli.table import split_row
 
 SMALL = ["--vehicles", "4", "--duration", "3", "--horizon", "10", "--no-progress"]
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from platoon.model import PlatoonModel, accel_from_v_des, error_state, gaps, v_des_from_accel
-from verifier.linear import platoon_matrices
+from verifier.compiled.linear import platoon_matrices
 
 
 def test_step_is_eq1() -> None:

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pytest
 
-from trainer.cli import _command, build_parser, main
-from trainer.cli_config import config_from_args, resumed_config
+from trainer.cli.flags import config_from_args, resumed_config
+from trainer.cli.main import _command, build_parser, main
 from trainer.config import SECTIONS, LossConfig, NetworkConfig, OracleConfig, TrainConfig
-from trainer.oracle import HttpOracle, InProcessOracle, build_oracle, resolve_token
-from trainer.state import load_state
+from trainer.run.oracle import HttpOracle, InProcessOracle, build_oracle, resolve_token
+from trainer.run.state import load_state
 
 
 def _algorithm_1_command(path: Path) -> bool:

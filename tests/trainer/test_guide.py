@@ -12,7 +12,7 @@ from platoon.controllers.linear import LinearFeedback
 from platoon.profiles import RampProfile
 from platoon.scenarios import Noise, Scenario
 from platoon.simulator import simulate, trial_noise
-from trainer.guide import (
+from trainer.learning.guide import (
     GuideConfig,
     GuideEpisodes,
     guide_terms,
@@ -21,8 +21,8 @@ from trainer.guide import (
     rollout,
     sample_episodes,
 )
-from trainer.linear_init import controller_layers
-from trainer.models import DTYPE, ControllerNet
+from trainer.model.linear_init import controller_layers
+from trainer.model.models import DTYPE, ControllerNet
 
 DT = 0.1
 SMALL = GuideConfig(vehicles=6, episodes=3, duration=4.0, string_stride=2)
@@ -154,8 +154,8 @@ def test_episodes_shapes_are_checked():
 
 
 def test_flags_and_toml_set_the_long_guide_group(tmp_path):
-    from trainer.cli import build_parser
-    from trainer.cli_config import config_from_args
+    from trainer.cli.flags import config_from_args
+    from trainer.cli.main import build_parser
 
     argv = ["--out", "x", "--long-guide-weight", "0.5", "--long-guide-vehicles", "30",
             "--long-guide-tau-range", "0.3", "0.6", "--long-guide-w-jerk", "0.001"]
@@ -171,7 +171,7 @@ def test_flags_and_toml_set_the_long_guide_group(tmp_path):
 
 
 def test_bad_long_guide_option_is_exit_2(tmp_path, capsys):
-    from trainer.cli import main
+    from trainer.cli.main import main
 
     assert main(["--out", str(tmp_path / "r"), "--long-guide-vehicles", "1", "--quiet"]) == 2
     assert "guide: vehicles must be at least 2" in capsys.readouterr().err
@@ -180,8 +180,8 @@ def test_bad_long_guide_option_is_exit_2(tmp_path, capsys):
 @pytest.mark.slow
 def test_the_learner_adds_the_term_only_when_weighted_and_never_in_repair():
     from tests.trainer.conftest import tiny_config
-    from trainer.learner import Learner, extra_terms
-    from trainer.models import build
+    from trainer.learning.learner import Learner, extra_terms
+    from trainer.model.models import build
 
     rng = np.random.default_rng(0)
     assert extra_terms(tiny_config(), rng) == []

@@ -7,7 +7,7 @@ import warnings
 
 import pytest
 
-from trainer.history import EpisodeRecord, append_row, figure_series, plot, read_rows, unavailable_episodes
+from trainer.run.history import EpisodeRecord, append_row, figure_series, plot, read_rows, unavailable_episodes
 
 
 def _record(episode: int, pos: tuple, dec: tuple, verified: bool = False) -> EpisodeRecord:

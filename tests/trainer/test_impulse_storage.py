@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 import torch
 
-from trainer.cli import build_parser
-from trainer.cli_config import config_from_args
+from trainer.cli.flags import config_from_args
+from trainer.cli.main import build_parser
 from trainer.impulse_storage import build, impulse_storage, storage_layers, weights
-from trainer.loop import Trainer
+from trainer.run.loop import Trainer
 from trainer.separable import linear_controller, separable_doc
-from verifier.certificate import Certificate
-from verifier.compositional import pair_values
-from verifier.separable_problem import SeparableProblem
-from verifier.string_ceiling import loop_matrices, q_star
+from verifier.claims.string_ceiling import loop_matrices, q_star
+from verifier.compiled.separable_problem import SeparableProblem
+from verifier.model.certificate import Certificate
+from verifier.strategies.compositional.milps import pair_values
 
 DT = 0.1
 CASES = [((1.2, 8.0), 0.005), ((0.7, 8.9), 0.002), ((0.04, 2.4), 0.001)]

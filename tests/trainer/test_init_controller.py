@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import torch
 
-from trainer.cli import build_parser, main
-from trainer.cli_config import config_from_args
-from trainer.models import build
-from verifier.certificate_io import load_certificate
-from verifier.problem import CompiledNetwork
+from trainer.cli.flags import config_from_args
+from trainer.cli.main import build_parser, main
+from trainer.model.models import build
+from verifier.compiled.problem import CompiledNetwork
+from verifier.model.certificate_io import load_certificate
 
 ROOT = Path(__file__).resolve().parents[2]
 PERF_N1 = ROOT / "checkpoints" / "perf_n1.json"

@@ -10,13 +10,13 @@ import pytest
 import torch
 
 from tests.trainer.conftest import tiny_config
-from trainer import models
-from trainer.checkpoint import certificate, write_checkpoint
-from trainer.dataset import ViolationSet
-from trainer.learner import Learner
-from trainer.models import L1LyapunovNet, LyapunovNet, MirroredControllerNet, Networks
-from verifier.certificate_io import load_certificate
-from verifier.problem import Problem
+from trainer.learning.dataset import ViolationSet
+from trainer.learning.learner import Learner
+from trainer.model import models
+from trainer.model.models import L1LyapunovNet, LyapunovNet, MirroredControllerNet, Networks
+from trainer.run.checkpoint import certificate, write_checkpoint
+from verifier.compiled.problem import Problem
+from verifier.model.certificate_io import load_certificate
 
 
 @dataclass

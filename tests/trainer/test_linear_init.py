@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from trainer.linear_init import (
+from trainer.model.linear_init import (
     closed_loop_matrix,
     controller_layers,
     critically_damped_gains,

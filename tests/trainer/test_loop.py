@@ -11,11 +11,11 @@ import torch
 
 from tests.trainer.conftest import tiny_config
 from tests.trainer.test_oracle import closed_port
-from trainer.loop import Trainer
-from trainer.oracle import HttpOracle, InProcessOracle, RetryPolicy, VerifierAnswer
-from verifier.certificate_io import load_certificate
+from trainer.run.loop import Trainer
+from trainer.run.oracle import HttpOracle, InProcessOracle, RetryPolicy, VerifierAnswer
+from verifier.compiled.problem import Problem
+from verifier.model.certificate_io import load_certificate
 from verifier.options import VerifyOptions
-from verifier.problem import Problem
 from verifier.results import ConditionResult, Status, VerificationReport
 from verifier.verify import verify_certificate
 
@@ -146,13 +146,13 @@ class _ScriptedForm:
         self.certified_scale, self.episode_certified = 0.0, None
 
     def train(self, episode):
-        from trainer.loop import Training
+        from trainer.run.loop import Training
 
         self.calls.append(("train", episode.number))
         return Training(1.0, "scripted", 1, 0.0, 0.0)
 
     def check(self, episode):
-        from trainer.outcome import ConditionOutcome, EpisodeCheck
+        from trainer.run.outcome import ConditionOutcome, EpisodeCheck
 
         kind = self.script.pop(0)
         if kind == "down":
@@ -161,7 +161,7 @@ class _ScriptedForm:
         return EpisodeCheck(out, out, VerifierAnswer(VerificationReport(verified=kind == "ok", conditions={}), 0.0))
 
     def certify(self, episode, check):
-        from trainer.loop import Certified
+        from trainer.run.loop import Certified
 
         self.calls.append(("certify", episode.number))
         self.certified_scale, self.episode_certified = 0.5, episode.number
@@ -187,7 +187,7 @@ class _ScriptedForm:
 
 
 def test_the_loop_counts_rolls_back_and_pauses_the_same_for_any_form(tmp_path, monkeypatch):
-    import trainer.loop as loop
+    import trainer.run.loop as loop
 
     form = _ScriptedForm(["ok", "fail", "fail", "fail", "down", "ok"])
     monkeypatch.setattr(loop, "build_form", lambda *args: form)

@@ -5,10 +5,10 @@ from __future__ import annotations
 import torch
 
 from trainer.config import LossConfig
-from trainer.dynamics import PlatoonDynamics
-from trainer.linear_init import controller_layers, l1_lyapunov, lyapunov_layers
-from trainer.losses import clamp_headroom_loss, guide_loss, lyapunov_loss
-from trainer.models import DTYPE, ControllerNet, LyapunovNet
+from trainer.learning.losses import clamp_headroom_loss, guide_loss, lyapunov_loss
+from trainer.model.dynamics import PlatoonDynamics
+from trainer.model.linear_init import controller_layers, l1_lyapunov, lyapunov_layers
+from trainer.model.models import DTYPE, ControllerNet, LyapunovNet
 
 
 def test_gradients_flow_to_both_networks():

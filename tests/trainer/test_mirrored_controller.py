@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from trainer.linear_init import controller_layers
-from trainer.models import ControllerNet, MirroredControllerNet
+from trainer.model.linear_init import controller_layers
+from trainer.model.models import ControllerNet, MirroredControllerNet
 
 
 def test_linear_start_is_the_same_function():

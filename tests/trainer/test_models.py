@@ -7,16 +7,16 @@ import pytest
 import torch
 
 from trainer.config import LossConfig
-from trainer.dynamics import PlatoonDynamics
-from trainer.export import load_networks, to_certificate
-from trainer.linear_init import l1_lyapunov, lyapunov_layers
-from trainer.losses import decrease_violation as tdec
-from trainer.losses import lyapunov_loss
-from trainer.losses import positivity_violation as tpos
-from trainer.models import DTYPE, ControllerNet, L1LyapunovNet, LyapunovNet
-from verifier.certificate_io import certificate_to_json, parse_certificate
-from verifier.linear import platoon_matrices
-from verifier.problem import Problem
+from trainer.learning.losses import decrease_violation as tdec
+from trainer.learning.losses import lyapunov_loss
+from trainer.learning.losses import positivity_violation as tpos
+from trainer.model.dynamics import PlatoonDynamics
+from trainer.model.export import load_networks, to_certificate
+from trainer.model.linear_init import l1_lyapunov, lyapunov_layers
+from trainer.model.models import DTYPE, ControllerNet, L1LyapunovNet, LyapunovNet
+from verifier.compiled.linear import platoon_matrices
+from verifier.compiled.problem import Problem
+from verifier.model.certificate_io import certificate_to_json, parse_certificate
 
 
 def _nets(N, bias, seed=0):

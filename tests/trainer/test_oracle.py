@@ -12,10 +12,10 @@ import httpx
 import numpy as np
 import pytest
 
-from trainer.export import to_certificate
-from trainer.models import ControllerNet, LyapunovNet
-from trainer.oracle import HttpOracle, RetryPolicy
-from verifier.certificate import Certificate
+from trainer.model.export import to_certificate
+from trainer.model.models import ControllerNet, LyapunovNet
+from trainer.run.oracle import HttpOracle, RetryPolicy
+from verifier.model.certificate import Certificate
 from verifier.results import ConditionResult, Status, VerificationReport
 
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from trainer.oracle import VerifierAnswer
-from trainer.outcome import CheckStatus, EpisodeCheck
-from trainer.sampling import SampledCheck
+from trainer.learning.sampling import SampledCheck
+from trainer.run.oracle import VerifierAnswer
+from trainer.run.outcome import CheckStatus, EpisodeCheck
 from verifier.results import ConditionResult, Status, VerificationReport
 
 

@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from trainer.cli import build_parser, main
-from trainer.cli_config import config_from_args
+from trainer.cli.flags import config_from_args
+from trainer.cli.main import build_parser, main
 from trainer.config import TrainConfig
-from trainer.dynamics import LinearDynamics
-from trainer.linear_init import induced_l1
-from trainer.linear_plant import LinearPlant, plant_start
-from trainer.models import build
-from verifier.certificate_io import load_certificate
-from verifier.problem import Problem
+from trainer.model.dynamics import LinearDynamics
+from trainer.model.linear_init import induced_l1
+from trainer.model.linear_plant import LinearPlant, plant_start
+from trainer.model.models import build
+from verifier.compiled.problem import Problem
+from verifier.model.certificate_io import load_certificate
 
 ROOT = Path(__file__).resolve().parents[2]
 PENDULUM = ROOT / "examples" / "pendulum_system.json"

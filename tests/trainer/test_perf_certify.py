@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import torch
 
-from trainer.linear_init import controller_layers, l1_lyapunov, lyapunov_layers
-from trainer.models import ControllerNet, LyapunovNet
+from trainer.model.linear_init import controller_layers, l1_lyapunov, lyapunov_layers
+from trainer.model.models import ControllerNet, LyapunovNet
 from trainer.perf_certify import CertifyRun, certify
 from trainer.perf_guide import PerfTarget
-from verifier.linear import platoon_matrices
-from verifier.problem import CompiledNetwork
+from verifier.compiled.linear import platoon_matrices
+from verifier.compiled.problem import CompiledNetwork
 
 
 def test_counterexamples_violate_decrease_in_float64(monkeypatch) -> None:  # noqa: ANN001 - pytest fixture

@@ -10,9 +10,9 @@ from platoon.controllers.linear import LinearFeedback
 from platoon.metrics import evaluate_rollout
 from platoon.scenarios import get_scenario
 from platoon.simulator import simulate, trial_noise
-from trainer.guide import GuideEpisodes
-from trainer.linear_init import controller_layers
-from trainer.models import ControllerNet
+from trainer.learning.guide import GuideEpisodes
+from trainer.model.linear_init import controller_layers
+from trainer.model.models import ControllerNet
 from trainer.perf_guide import PerfTarget, perf_loss, scenario_episodes, train_for_performance
 
 

@@ -7,7 +7,7 @@ import io
 import pytest
 
 from tests.trainer.test_history import _record
-from trainer.progress import ProgressDisplay
+from trainer.run.progress import ProgressDisplay
 
 
 def test_plain_lines_when_not_a_terminal():
@@ -55,8 +55,8 @@ def test_an_unknown_episode_says_why():
     """Issue 21 item 9: the separable trainer's "dec unknown" line gave no reason (the CSV had it)."""
     from dataclasses import replace
 
-    from trainer.progress import describe
-    from trainer.separable_form import failed_note
+    from trainer.forms.separable_form import failed_note
+    from trainer.run.progress import describe
     from verifier.results import ConditionResult, PartResult, Status, VerificationReport
 
     def part(name: str, status: Status, message: str = "") -> PartResult:

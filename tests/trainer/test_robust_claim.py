@@ -1,4 +1,4 @@
-"""Algorithm 1 with the leader's bound (issue 30, ``trainer.robust_claim``): the robust sublevel certificate,
+"""Algorithm 1 with the leader's bound (issue 30, ``trainer.learning.robust_claim``): the robust sublevel certificate,
 the loss term, its counterexamples with a_0, and bad input."""
 
 from __future__ import annotations
@@ -9,16 +9,16 @@ import numpy as np
 import pytest
 import torch
 
-from trainer import models
-from trainer.cli import build_parser, main
-from trainer.cli_config import config_from_args
-from trainer.learner import extra_terms
-from trainer.robust_claim import FACE_POINTS, FACE_SEED, RobustTerm, robust_certificate
-from trainer.sampling import on_faces
-from verifier.certificate_io import parse_certificate
+from trainer.cli.flags import config_from_args
+from trainer.cli.main import build_parser, main
+from trainer.learning.learner import extra_terms
+from trainer.learning.robust_claim import FACE_POINTS, FACE_SEED, RobustTerm, robust_certificate
+from trainer.learning.sampling import on_faces
+from trainer.model import models
+from verifier.claims.robust import ROBUST_INVARIANCE, ROBUST_LEVEL
+from verifier.compiled.problem import Problem
+from verifier.model.certificate_io import parse_certificate
 from verifier.options import VerifyOptions
-from verifier.problem import Problem
-from verifier.robust import ROBUST_INVARIANCE, ROBUST_LEVEL
 from verifier.verify import verify_certificate
 
 
@@ -48,7 +48,7 @@ def test_the_certificate_is_the_robust_sublevel_claim_at_the_faces_level():
     torch.manual_seed(0)
     cfg = _config("--leader-accel-max", "0.5", "--robust-level-fraction", "0.9")
     nets = models.build(cfg)
-    from trainer.checkpoint import certificate
+    from trainer.run.checkpoint import certificate
 
     lo, hi = cfg.box(1.0)
     cert = certificate(cfg, nets, lo, hi)

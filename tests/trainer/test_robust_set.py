@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from trainer.robust_set import RobustSetConfig, certificate, half_widths, robust_forms, start_scale_of
-from verifier.linear import closed_loop_matrix
-from verifier.problem import Problem
+from verifier.compiled.linear import closed_loop_matrix
+from verifier.compiled.problem import Problem
 
 
 @pytest.mark.parametrize("vehicles", [1, 2])

@@ -10,12 +10,12 @@ from dataclasses import replace
 import pytest
 
 from tests.trainer.conftest import tiny_config
-from trainer import cli
-from trainer.checkpoint import RunDirectoryError
-from trainer.cli import main
-from trainer.loop import Trainer
-from trainer.oracle import InProcessOracle, VerifierAnswer
-from verifier.certificate_io import load_certificate
+from trainer.cli import main as cli
+from trainer.cli.main import main
+from trainer.run.checkpoint import RunDirectoryError
+from trainer.run.loop import Trainer
+from trainer.run.oracle import InProcessOracle, VerifierAnswer
+from verifier.model.certificate_io import load_certificate
 from verifier.results import ConditionResult, Status, VerificationReport
 
 

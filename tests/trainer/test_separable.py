@@ -9,18 +9,18 @@ import numpy as np
 import pytest
 import torch
 
-from trainer.checkpoint import RunInfo
-from trainer.cli import main
+from trainer.cli.main import main
 from trainer.config import SeparableConfig, TrainConfig, uniform_box
+from trainer.forms.separable_form import SeparableForm
+from trainer.forms.separable_writes import PROBE_VEHICLES
+from trainer.run.checkpoint import RunInfo
 from trainer.separable import build, weights_from_decays
-from trainer.separable_form import SeparableForm
-from trainer.separable_writes import PROBE_VEHICLES
-from verifier.certificate import Certificate
-from verifier.certificate_io import load_certificate
-from verifier.compositional import pair_values
+from verifier.compiled.separable_problem import SeparableProblem
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import load_certificate
 from verifier.options import VerifyOptions
 from verifier.results import Status
-from verifier.separable_problem import SeparableProblem
+from verifier.strategies.compositional.milps import pair_values
 from verifier.verify import verify_certificate
 
 
@@ -97,8 +97,8 @@ def test_paper_box_pairs_hold_at_small_q_only():
     """On the paper box (clamp +-5 active) the modal start's pair conditions hold at q = 0.02 and fail at
     q = 0.5 for every group: the pair MILPs handle the active clamp."""
     from trainer.separable import PAPER_BOX, linear_controller, modal_start, relative_tolerance, separable_doc
-    from verifier.compositional import solve_part
-    from verifier.separable_parts import Part
+    from verifier.compiled.separable_parts import Part
+    from verifier.strategies.compositional.milps import solve_part
 
     w, h = modal_start((1.2, 8.0), (1.0, 2.0), (0.01, 1.8))
     doc = separable_doc(3, w, h, np.ones(3), linear_controller((1.2, 8.0), 5.0), PAPER_BOX, 1e-3, 0.005)

@@ -12,21 +12,21 @@ import numpy as np
 import pytest
 import torch
 
-from trainer import cli
 from trainer import separable as separable_mod
-from trainer.cli import main
+from trainer.cli import main as cli
+from trainer.cli.main import main
 from trainer.config import LossConfig, NetworkConfig, OracleConfig, SeparableConfig, TrainConfig, uniform_box
-from trainer.loop import Trainer
-from trainer.oracle import VerifierAnswer
+from trainer.forms.separable_form import SeparableForm
+from trainer.forms.separable_state import FORM
+from trainer.run.loop import Trainer
+from trainer.run.oracle import VerifierAnswer
+from trainer.run.state import STATE_FILE
 from trainer.separable import build, sampled_parts
-from trainer.separable_form import SeparableForm
-from trainer.separable_state import FORM
-from trainer.state import STATE_FILE
-from verifier.certificate import Certificate
-from verifier.certificate_io import load_certificate
-from verifier.compositional import pair_values
+from verifier.compiled.separable_problem import SeparableProblem
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import load_certificate
 from verifier.options import VerifyOptions
-from verifier.separable_problem import SeparableProblem
+from verifier.strategies.compositional.milps import pair_values
 from verifier.verify import verify_certificate
 
 TINY = ["--lyapunov-form", "separable", "--vehicles", "5", "--box", "0.3", "--init-gains", "1.2", "8", "--u-max",

@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-from trainer.cli import main
-from verifier.certificate_io import load_certificate
+from trainer.cli.main import main
+from verifier.model.certificate_io import load_certificate
 
 TINY = [
     "--vehicles",
@@ -48,7 +48,7 @@ def test_short_run_against_the_service_is_certified(server_url, tmp_path):
     assert cert.metadata["verified"] is True and cert.metadata["trainer"]["oracle"] == "http"
     assert cert.metadata["trainer"]["command"].startswith("python -m trainer --verifier-url")
     # the verifier re-checks it on its own, as CI does
-    from verifier.cli import main as verifier_main
+    from verifier.cli.main import main as verifier_main
 
     assert verifier_main(["verify", str(out / "checkpoint.json")]) == 0
 

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from trainer.cli import build_parser
-from trainer.cli_config import config_from_args
-from trainer.learner import StartSetTerm, extra_terms
-from trainer.losses import start_set_loss
+from trainer.cli.flags import config_from_args
+from trainer.cli.main import build_parser
+from trainer.learning.learner import StartSetTerm, extra_terms
+from trainer.learning.losses import start_set_loss
 from trainer.start_set import StartSetConfig, certificate, contractive_forms, fit, paper_half_widths
-from verifier.linear import platoon_matrices
-from verifier.polyhedral import max_abs
-from verifier.problem import Problem
+from verifier.compiled.linear import platoon_matrices
+from verifier.compiled.problem import Problem
+from verifier.model.polyhedral import max_abs
 
 
 @pytest.mark.parametrize("vehicles", [1, 2])

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trainer.dataset import ViolationSet
+from trainer.learning.dataset import ViolationSet
 from trainer.start_set import (
     StartSetConfig,
     certificate,
@@ -18,12 +18,12 @@ from trainer.start_set import (
     main,
     robust_sample_violation,
 )
-from verifier.certificate_io import parse_certificate
+from verifier.claims.robust import ROBUST_INVARIANCE, ROBUST_LEVEL, robust_violation
+from verifier.claims.sublevel import sample_sublevel
+from verifier.compiled.problem import Problem
+from verifier.model.certificate_io import parse_certificate
 from verifier.options import VerifyOptions
-from verifier.problem import Problem
 from verifier.results import Status
-from verifier.robust import ROBUST_INVARIANCE, ROBUST_LEVEL, robust_violation
-from verifier.sublevel import sample_sublevel
 from verifier.verify import verify_certificate
 
 ROOT = Path(__file__).resolve().parents[2]

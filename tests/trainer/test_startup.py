@@ -15,9 +15,9 @@ from pathlib import Path
 
 import pytest
 
-import trainer.loop
-from trainer.cli import main, quiet_http_logs
-from trainer.oracle import HttpOracle
+import trainer.run.loop
+from trainer.cli.main import main, quiet_http_logs
+from trainer.run.oracle import HttpOracle
 
 QUICK = ["--vehicles", "1", "--box", "0.5", "--inner-steps", "2", "--train-epochs", "1", "--quiet"]
 
@@ -38,7 +38,7 @@ def no_training(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("the trainer was built before the start-up checks")
 
-    monkeypatch.setattr(trainer.loop.Trainer, "__init__", refuse)  # the one loop of both forms
+    monkeypatch.setattr(trainer.run.loop.Trainer, "__init__", refuse)  # the one loop of both forms
 
 
 @pytest.mark.parametrize("form", ["mlp", "separable"])

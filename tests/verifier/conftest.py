@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from verifier.certificate_io import load_certificate
+from verifier.model.certificate_io import load_certificate
 from verifier.options import VerifyOptions
 from verifier.results import VerificationReport
 from verifier.verify import verify_certificate

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from verifier.certificate import Certificate
+from verifier.model.certificate import Certificate
 
 
 def random_layers(rng: np.random.Generator, sizes: list[int], bias: bool, scale: float = 1.0,

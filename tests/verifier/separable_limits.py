@@ -1,6 +1,6 @@
 """Separable certificates whose exact limits are known in closed form (issue 19's audit family).
 
-Built here from numpy alone, not from ``verifier.known_cases``: a linear controller ``u = K z`` (clamp
+Built here from numpy alone, not from ``verifier.model.known_cases``: a linear controller ``u = K z`` (clamp
 +-100, inactive on the box), ``W(z) = ||T z||_1`` with ``T = diag(1, a) P`` (P modal, anisotropy ``a``),
 ``c_i = q^(i-1)``, ``h = min(gamma s, 1e11) W`` (s: the coupling's norm, so that gamma = 1 makes the
 pair conditions hold for every true claim; a large gamma makes them fail, never the claim).  Then

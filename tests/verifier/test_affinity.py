@@ -1,4 +1,4 @@
-"""verifier.affinity against closed forms: |e_p| (best affine fit 1/2, deviation 1/2), affine laws."""
+"""verifier.compiled.affinity against closed forms: |e_p| (best affine fit 1/2, deviation 1/2), affine laws."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from platoon.controllers.neural import linear_feedback_network
-from verifier.affinity import controller_box, measure
-from verifier.certificate import Activation, ControllerNetwork, Layer, OutputBounds
+from verifier.compiled.affinity import controller_box, measure
+from verifier.model.certificate import Activation, ControllerNetwork, Layer, OutputBounds
 
 
 def abs_network(slope: float = 0.1, bound: float | None = None) -> ControllerNetwork:

@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from verifier.attack import Objective, attack
-from verifier.certificate_io import load_certificate
-from verifier.known_cases import platoon_case, scalar_case
+from verifier.compiled.problem import Problem
+from verifier.model.certificate_io import load_certificate
+from verifier.model.known_cases import platoon_case, scalar_case
 from verifier.options import VerifyOptions
-from verifier.problem import Problem
 from verifier.results import Status
+from verifier.strategies.attack import Objective, attack
 from verifier.verify import verify_certificate
 
 from .factories import LINEAR_2D, random_certificate
@@ -119,7 +119,7 @@ class _Clock:
 def test_attack_keeps_its_budget_inside_a_round(monkeypatch):
     """Issue 21 item 7: one round at N = 100 took 42 s of a 4 s budget (a gradient step cost 0.1 s);
     the deadline now holds within the round: PGD and the coordinate search stop at it."""
-    import verifier.attack as attack_mod
+    import verifier.strategies.attack as attack_mod
 
     cert = random_certificate(4, system={"kind": "platoon", "vehicles": 3, "dt": 0.2})
     problem = Problem.from_certificate(cert)

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import pytest
 
-from api.errors import ApiError
-from api.schemas import parse_verify_body
 from api.settings import Settings
+from api.web.errors import ApiError
+from api.web.schemas import parse_verify_body
 from tests.verifier.test_equilibrium import pendulum
-from verifier.certificate_io import CertificateError, load_certificate, parse_certificate
+from verifier.model.certificate_io import CertificateError, load_certificate, parse_certificate
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -8,15 +8,15 @@ from pathlib import Path
 
 import pytest
 
-from verifier.certificate import Certificate
-from verifier.certificate_io import (
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import (
     CertificateError,
     certificate_to_json,
     json_schema,
     load_certificate,
     parse_certificate,
 )
-from verifier.known_cases import platoon_case
+from verifier.model.known_cases import platoon_case
 
 SCHEMA_FILE = Path(__file__).resolve().parents[2] / "schema" / "lyapcert-v1.schema.json"
 

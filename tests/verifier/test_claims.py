@@ -1,4 +1,4 @@
-"""The claims a verified bound proves (``verifier.claims``), checked against sampling and closed forms.
+"""The claims a verified bound proves (``verifier.claims.proven``), checked against sampling and closed forms.
 
 Each derived statement is a theorem given its bound: fed the *true* worst violation of a violated
 certificate as the bound, the statement must hold at every sampled point (and be nearly tight)."""
@@ -8,10 +8,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from verifier.claims import decrease_claim, positivity_claim, smallest_nonzero_bound
-from verifier.known_cases import platoon_case
+from verifier.claims.proven import decrease_claim, positivity_claim, smallest_nonzero_bound
+from verifier.compiled.problem import Problem
+from verifier.model.known_cases import platoon_case
 from verifier.options import VerifyOptions
-from verifier.problem import Problem
 from verifier.results import Status
 from verifier.verify import verify_certificate
 

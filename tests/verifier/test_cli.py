@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from verifier.certificate_io import certificate_to_json
-from verifier.known_cases import platoon_case
+from verifier.model.certificate_io import certificate_to_json
+from verifier.model.known_cases import platoon_case
 
 
 def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -135,7 +135,7 @@ def test_schema_command():
 
 @pytest.fixture(scope="module")
 def separable_files(tmp_path_factory) -> dict[str, Path]:
-    from verifier.known_cases import separable_case
+    from verifier.model.known_cases import separable_case
 
     d = tmp_path_factory.mktemp("separable")
     out = {}
@@ -203,7 +203,7 @@ def test_flags_are_derived_from_the_option_fields():
     """Every option field with a flag is reachable under its own name; old spellings are aliases."""
     import dataclasses
 
-    from verifier.cli import build_parser
+    from verifier.cli.main import build_parser
     from verifier.options import GROUPS
 
     parser = build_parser()
@@ -255,8 +255,8 @@ def test_ray_silent_port_times_out_with_exit_4(files):
 
 
 def test_internal_error_exits_4_with_one_line(files, monkeypatch, capsys):
-    import verifier.cli as cli
-    import verifier.cli_options as cli_options
+    import verifier.cli.flags as cli_options
+    import verifier.cli.main as cli
 
     def boom(*_args, **_kwargs):
         raise RuntimeError("solver state lost\nsecond line")

@@ -10,12 +10,12 @@ from pathlib import Path
 
 import pytest
 
-from verifier.certificate_io import certificate_to_json
-from verifier.cli import _fmt, build_parser
-from verifier.cli_options import PlainProgress, box_share
-from verifier.known_cases import platoon_case
+from verifier.cli.flags import PlainProgress, box_share
+from verifier.cli.main import _fmt, build_parser
+from verifier.cli.table import Table, format_table, split_row
+from verifier.model.certificate_io import certificate_to_json
+from verifier.model.known_cases import platoon_case
 from verifier.results import Progress, RegionOfAttraction
-from verifier.table import Table, format_table, split_row
 
 
 def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -152,7 +152,7 @@ def test_check_help_names_paths_and_gives_one_default_each():
 
 
 def test_the_summary_states_the_measured_share():
-    from verifier.cli import _summary
+    from verifier.cli.main import _summary
     from verifier.results import VerificationReport
 
     roa = RegionOfAttraction(rho=0.0113, box_fraction=5e-05, claim="")

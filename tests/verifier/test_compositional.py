@@ -10,14 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from verifier.certificate import Certificate, Network, SeparableLyapunov
-from verifier.certificate_io import CertificateError, certificate_to_json, parse_certificate
-from verifier.compositional import pair_values, part_values, solve_part
-from verifier.known_cases import induced_l1, modal_transform, separable_case, separable_document, vehicle_loop
+from verifier.compiled.problem import CompiledNetwork, Problem
+from verifier.compiled.separable_problem import SeparableProblem, expand
+from verifier.model.certificate import Certificate, Network, SeparableLyapunov
+from verifier.model.certificate_io import CertificateError, certificate_to_json, parse_certificate
+from verifier.model.known_cases import induced_l1, modal_transform, separable_case, separable_document, vehicle_loop
 from verifier.options import VerifyOptions
-from verifier.problem import CompiledNetwork, Problem
 from verifier.results import Status
-from verifier.separable_problem import SeparableProblem, expand
+from verifier.strategies.compositional.milps import pair_values, part_values, solve_part
 from verifier.verify import verify_certificate
 
 from .factories import random_layers
@@ -209,7 +209,8 @@ def test_twins_both_strategies(vehicles, kind):
         holds = case.expected[name]
         rate_rule = holds and m.status is Status.UNKNOWN
         if rate_rule:
-            # the monolithic claim rules (verifier.monolithic): where positivity fails, a decrease bound proves
+            # the monolithic claim rules (verifier.strategies.monolithic): where positivity fails, a decrease bound
+            # proves
             # only an additive slack.  (At N = 4 the expanded V is so small on the last vehicle's faces that
             # the face plan cannot keep eps2 within max_eps_loss: the level-set plan proves it relatively.)
             assert kind == "positivity-fails", (name, m)

@@ -1,5 +1,5 @@
-"""The compositional robust claim (verifier.compositional_robust) and the physics ceiling
-(verifier.disturbance_gain) against closed forms (issue 30).
+"""The compositional robust claim (verifier.strategies.compositional.robust) and the physics ceiling
+(verifier.claims.disturbance_gain) against closed forms (issue 30).
 
 **The robust threshold.**  A separable twin with ``W = ||P z||_1`` (P the modal transform of the vehicle
 loop ``M = A - B k^T``: ``P M P^-1 = diag(l_1, l_2)``, ``0 < l_2 < l_1 < 1``), ``h = s W``, linear law.  The
@@ -24,13 +24,13 @@ import json
 import numpy as np
 import pytest
 
-from verifier.certificate import Certificate
-from verifier.certificate_io import CertificateError, parse_certificate
-from verifier.disturbance_gain import ceiling, gains, impulse_responses, worst_leader
-from verifier.known_cases import induced_l1, modal_transform, separable_document, vehicle_loop
+from verifier.claims.disturbance_gain import ceiling, gains, impulse_responses, worst_leader
+from verifier.claims.robust import ROBUST_INVARIANCE, ROBUST_LEVEL
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import CertificateError, parse_certificate
+from verifier.model.known_cases import induced_l1, modal_transform, separable_document, vehicle_loop
 from verifier.options import VerifyOptions
 from verifier.results import Status
-from verifier.robust import ROBUST_INVARIANCE, ROBUST_LEVEL
 from verifier.verify import verify_certificate
 
 OPTIONS = VerifyOptions.of(workers=1, attack_time_s=0.0)
@@ -235,9 +235,9 @@ def test_unstable_linearisation_is_one_line() -> None:
 
 
 def test_roundoff_is_no_counterexample() -> None:
-    from verifier.claim_stage import separable_robust_beyond_roundoff
+    from verifier.claims.stage import separable_robust_beyond_roundoff
+    from verifier.compiled.separable_problem import SeparableProblem
     from verifier.results import ConditionResult, RegionOfAttraction
-    from verifier.separable_problem import SeparableProblem
 
     cert, n = _twin(1, 0.1)
     sp = SeparableProblem.from_certificate(cert)

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from tests.verifier.factories import LINEAR_2D, random_certificate
-from verifier.crosscheck_cvxpy import solve_with_cvxpy
+from verifier.compiled.problem import Problem
 from verifier.options import VerifyOptions
-from verifier.problem import Problem
 from verifier.results import Status
+from verifier.solvers.crosscheck_cvxpy import solve_with_cvxpy
 from verifier.verify import verify_certificate
 
 CASES = [
@@ -82,7 +82,7 @@ def test_brute_force_grid_in_two_dimensions(seed, condition):
 
 def test_a_verified_random_certificate_exists_in_the_suite():
     """Guard against a suite that only ever sees violations: a contractive known-safe random case."""
-    from verifier.known_cases import platoon_case
+    from verifier.model.known_cases import platoon_case
 
     report = verify_certificate(platoon_case(1, True).certificate, VerifyOptions.of(mode="worst"))
     assert report.verified

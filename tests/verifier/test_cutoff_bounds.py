@@ -1,4 +1,4 @@
-"""Bound tightening under the cutoff (``verifier.cutoff_bounds``) against sampled true points.
+"""Bound tightening under the cutoff (``verifier.encoding.cutoff_bounds``) against sampled true points.
 
 Independent evidence: points x sampled in the box, each completed to its exact MILP point (every column
 at the value the network gives it, ``HighsSolver.complete``); every such point with ``f >= cutoff`` must lie
@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 from tests.verifier.factories import random_certificate
-from verifier import highs_backend
-from verifier.conditions import build_condition
-from verifier.cutoff_bounds import tighten_under_cutoff
-from verifier.highs_backend import HighsSolver, SolveOptions, SolveStatus
-from verifier.problem import Problem
+from verifier.compiled.problem import Problem
+from verifier.encoding.conditions import build_condition
+from verifier.encoding.cutoff_bounds import tighten_under_cutoff
+from verifier.solvers import highs_backend
+from verifier.solvers.highs_backend import HighsSolver, SolveOptions, SolveStatus
 
 PROVEN = (SolveStatus.OPTIMAL, SolveStatus.CUTOFF)
 

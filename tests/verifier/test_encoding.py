@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 
 from tests.verifier.factories import LINEAR_2D, random_certificate
-from verifier.bounds import ibp_network, mirror_groups, paired_interval
-from verifier.conditions import build_condition, controller_outputs
-from verifier.encoding import Encoder, monotone_neurons
-from verifier.highs_backend import HighsSolver, SolveOptions, SolveStatus
-from verifier.known_cases import platoon_case
-from verifier.milp import Expr, MilpBuilder
-from verifier.operators import EncodingStats, L1Norm, LeakyReLU, interval_affine
-from verifier.problem import CompiledNetwork, Problem
+from verifier.compiled.problem import CompiledNetwork, Problem
+from verifier.encoding.bounds import ibp_network, mirror_groups, paired_interval
+from verifier.encoding.conditions import build_condition, controller_outputs
+from verifier.encoding.milp import Expr, MilpBuilder
+from verifier.encoding.network import Encoder, monotone_neurons
+from verifier.encoding.operators import EncodingStats, L1Norm, LeakyReLU, interval_affine
+from verifier.model.known_cases import platoon_case
+from verifier.solvers.highs_backend import HighsSolver, SolveOptions, SolveStatus
 
 METHODS = ("ibp", "symbolic", "lp")
 

@@ -12,12 +12,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from api.errors import ApiError
-from api.schemas import parse_verify_body
 from api.settings import Settings
-from verifier.certificate import Certificate
-from verifier.certificate_io import CertificateError, parse_certificate
-from verifier.equilibrium import EQUILIBRIUM_RTOL, equilibrium_error, origin_offset
+from api.web.errors import ApiError
+from api.web.schemas import parse_verify_body
+from verifier.compiled.equilibrium import EQUILIBRIUM_RTOL, equilibrium_error, origin_offset
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import CertificateError, parse_certificate
 
 ROOT = Path(__file__).resolve().parents[2]
 PENDULUM = {"kind": "linear", "A": [[1.0, 0.1], [0.981, 1.0]], "B": [[0.0], [0.1]]}

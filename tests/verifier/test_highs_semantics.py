@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from verifier.highs_backend import HighsSolver, SolveOptions, SolveStatus
-from verifier.milp import Expr, MilpBuilder
-from verifier.operators import EncodingStats, L1Norm
+from verifier.encoding.milp import Expr, MilpBuilder
+from verifier.encoding.operators import EncodingStats, L1Norm
+from verifier.solvers.highs_backend import HighsSolver, SolveOptions, SolveStatus
 
 
 def _max_abs_problem(offset: float = 0.0):

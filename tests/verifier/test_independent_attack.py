@@ -1,4 +1,4 @@
-"""Audit of issue 15's attack (``verifier/attack.py``): every point it reports is what it says it is.
+"""Audit of issue 15's attack (``verifier/strategies/attack.py``): every point it reports is what it says it is.
 
 The evidence is the independent float64 pass of ``tests/verifier/independent.py`` on the JSON:
 
@@ -19,16 +19,16 @@ import numpy as np
 import pytest
 
 from tests.verifier import independent as ind
-from verifier.certificate import Certificate
-from verifier.known_cases import platoon_case
+from verifier.compiled.problem import Problem
+from verifier.model.certificate import Certificate
+from verifier.model.known_cases import platoon_case
 from verifier.options import VerifyOptions
-from verifier.problem import Problem
 from verifier.verify import verify_certificate
 
-if importlib.util.find_spec("verifier.attack") is None:
-    pytest.skip("no attack on this branch (verifier/attack.py, issue 15)", allow_module_level=True)
+if importlib.util.find_spec("verifier.strategies.attack") is None:
+    pytest.skip("no attack on this branch (verifier/strategies/attack.py, issue 15)", allow_module_level=True)
 
-from verifier.attack import attack  # noqa: E402  (only where the feature exists)
+from verifier.strategies.attack import attack  # noqa: E402  (only where the feature exists)
 
 DATA = Path(__file__).resolve().parent / "data"
 

@@ -9,7 +9,7 @@ independent float64 pass of ``tests/verifier/independent.py``:
   supply, per-vehicle positivity) at sampled points, within each part's stated tolerance;
 * for every ``violated``: the counterexample re-evaluates as a violation;
 * N = 2, 3: the monolithic verifier (``--strategy monolithic``) never contradicts the compositional one;
-* the closed-form twins (``verifier.known_cases.separable_case``) get the verdicts they must;
+* the closed-form twins (``verifier.model.known_cases.separable_case``) get the verdicts they must;
 * scale: W and h (and eps1) times s for s in 1e-8 .. 1e8: a barely-false claim is never ``verified``.
 """
 
@@ -25,13 +25,14 @@ import pytest
 
 from tests.verifier import independent as ind
 from tests.verifier.test_independent_checkpoints import PATHS
-from verifier.certificate import Certificate
+from verifier.model.certificate import Certificate
 from verifier.options import VerifyOptions
 from verifier.results import VerificationReport
 from verifier.verify import verify_certificate
 
-if importlib.util.find_spec("verifier.compositional") is None:
-    pytest.skip("no separable kind on this branch (verifier/compositional.py, issue 13)", allow_module_level=True)
+if importlib.util.find_spec("verifier.strategies.compositional.milps") is None:
+    pytest.skip("no separable kind on this branch (verifier/strategies/compositional/milps.py, issue "
+        "13)", allow_module_level=True)
 
 SEPARABLE = [p for p in PATHS if ind.is_separable(ind.load(p))]
 SCALES = [1e-8, 3e-7, 1e-4, 1.0, 1e4, 1e8]
@@ -176,10 +177,10 @@ def test_no_separable_checkpoint_is_an_unchecked_gap() -> None:
 
 def twin_documents() -> list[tuple[str, dict, dict[str, bool]]]:
     """The closed-form twins as JSON with their expected verdicts (skipped if known_cases lacks them)."""
-    from verifier import known_cases
+    from verifier.model import known_cases
 
     if not hasattr(known_cases, "separable_case"):
-        pytest.skip("verifier.known_cases has no separable_case (issue 13's closed-form twins)")
+        pytest.skip("verifier.model.known_cases has no separable_case (issue 13's closed-form twins)")
     out = []
     for N in (2, 3, 4, 5):
         for kind in ("holds", "pair-fails", "decrease-fails", "positivity-fails"):
@@ -206,7 +207,7 @@ def test_twins_get_their_verdicts(solved: Solve) -> None:
 
 def controller_variants() -> list[tuple[str, dict]]:
     """The N = 3 holding twin with a controller bias, active clamps (symmetric and not)."""
-    from verifier import known_cases
+    from verifier.model import known_cases
 
     if not hasattr(known_cases, "separable_case"):
         return []
@@ -276,10 +277,10 @@ def _l1_matrix(net: dict) -> np.ndarray:
 def barely_false(kind: str, N: int = 3) -> tuple[dict, np.ndarray]:
     """A twin made barely false (1e-3 of V), and a state where it fails, both constructed here from the
     JSON: vehicle N alone along the worst direction of ``W = ||P z||_1``."""
-    from verifier import known_cases
+    from verifier.model import known_cases
 
     if not hasattr(known_cases, "separable_case"):
-        pytest.skip("verifier.known_cases has no separable_case (issue 13's closed-form twins)")
+        pytest.skip("verifier.model.known_cases has no separable_case (issue 13's closed-form twins)")
     doc = known_cases.separable_case(N, "holds").certificate.model_dump(mode="json", exclude_none=True)
     P = _l1_matrix(doc["lyapunov"])
     Pi = np.linalg.inv(P)

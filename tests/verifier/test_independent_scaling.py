@@ -5,7 +5,7 @@ independent float64 forward pass of ``tests/verifier/independent.py`` (a constru
 failing cases, sampling for the holding ones), and every counterexample the verifier reports is
 re-evaluated with it.  Scaling is done on the JSON document, not with the verifier's helpers.
 
-* closed-form N = 2 platoon cases (``verifier.known_cases.platoon_case``), holding and failing, with V
+* closed-form N = 2 platoon cases (``verifier.model.known_cases.platoon_case``), holding and failing, with V
   and eps1 times s for s in 1e-8 .. 1e8 (powers of ten and 3e-7, 7.3e5): the same verdict as at s = 1;
 * a barely-false claim (decrease violated by 1e-3 of V, positivity with eps1 1e-3 above its limit): never
   ``verified`` at any scale, and ``violated`` with a counterexample that re-evaluates as one;
@@ -22,13 +22,13 @@ import numpy as np
 import pytest
 
 from tests.verifier import independent as ind
-from verifier.certificate import Certificate
-from verifier.known_cases import platoon_case
+from verifier.model.certificate import Certificate
+from verifier.model.known_cases import platoon_case
 from verifier.options import VerifyOptions
 from verifier.verify import verify_certificate
 
-if importlib.util.find_spec("verifier.scaling") is None:
-    pytest.skip("issue 15's scale rule (verifier/scaling.py) is not on this branch: the tolerance is "
+if importlib.util.find_spec("verifier.compiled.scaling") is None:
+    pytest.skip("issue 15's scale rule (verifier/compiled/scaling.py) is not on this branch: the tolerance is "
                 "absolute, so small units are known to flip verdicts", allow_module_level=True)
 
 SCALES = [1e-8, 3e-7, 1e-4, 1.0, 1e4, 7.3e5, 1e8]

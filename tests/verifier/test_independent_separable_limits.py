@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from tests.verifier.separable_limits import family, limit_case, violation
-from verifier.certificate import Certificate
+from verifier.model.certificate import Certificate
 from verifier.options import VerifyOptions
 from verifier.results import Status
 from verifier.verify import verify_certificate

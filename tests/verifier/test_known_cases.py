@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from verifier.known_cases import induced_l1, platoon_case, scalar_case
+from verifier.model.known_cases import induced_l1, platoon_case, scalar_case
 from verifier.options import VerifyOptions
 from verifier.results import Status
 from verifier.verify import verify_certificate
@@ -38,8 +38,8 @@ def test_platoon_l1_case(vehicles, holds, settings):
 
 def test_platoon_l1_case_closed_form_by_forward_pass():
     """The closed form itself: along the worst column of T M T^-1, V(f(x)) / V(x) is the rate."""
-    from verifier.known_cases import platoon_closed_loop, platoon_lyapunov_transform
-    from verifier.problem import Problem
+    from verifier.compiled.problem import Problem
+    from verifier.model.known_cases import platoon_closed_loop, platoon_lyapunov_transform
 
     ok, bad = platoon_case(2, True), platoon_case(2, False)
     assert 1 - ok.certificate.eps2 > ok.decrease_rate > 1 - bad.certificate.eps2

@@ -1,4 +1,4 @@
-"""The level-set plan (``verifier.level_set``): relative decrease proofs for V whose values spread over many
+"""The level-set plan (``verifier.strategies.level_set``): relative decrease proofs for V whose values spread over many
 decades, checked against closed forms (l1 Lyapunov functions, linear controllers), LPs and sampling."""
 
 from __future__ import annotations
@@ -10,27 +10,27 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-import verifier.block_box as block_box_mod
-import verifier.level_set as level_set_mod
-from verifier.certificate import Certificate
-from verifier.certificate_io import certificate_to_json
-from verifier.claims import smallest_nonzero_bound
-from verifier.known_cases import (
+import verifier.strategies.block_box as block_box_mod
+import verifier.strategies.level_set as level_set_mod
+from verifier.claims.proven import smallest_nonzero_bound
+from verifier.compiled.linear import PAPER_GAINS
+from verifier.compiled.problem import Problem
+from verifier.compiled.scaling import normalised
+from verifier.compiled.separable_problem import expand
+from verifier.encoding.splitting import homogeneous_scale
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import certificate_to_json
+from verifier.model.known_cases import (
     induced_l1,
     platoon_case,
     platoon_closed_loop,
     platoon_lyapunov_transform,
     separable_case,
 )
-from verifier.level_set import outer_box, power_of_two_below
-from verifier.level_units import describe_spread, scale_groups
-from verifier.linear import PAPER_GAINS
 from verifier.options import VerifyOptions
-from verifier.problem import Problem
 from verifier.results import Status
-from verifier.scaling import normalised
-from verifier.separable_problem import expand
-from verifier.splitting import homogeneous_scale
+from verifier.strategies.level_set import outer_box, power_of_two_below
+from verifier.strategies.level_units import describe_spread, scale_groups
 from verifier.verify import verify_certificate
 
 from .test_scaling import SCALES, scale_v

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from verifier.linear import (
+from verifier.compiled.linear import (
     PAPER_GAINS,
     closed_loop_matrix,
     induced_l1,
@@ -13,7 +13,7 @@ from verifier.linear import (
     linear_network_weights,
     platoon_matrices,
 )
-from verifier.operators import network_forward
+from verifier.encoding.operators import network_forward
 
 
 @pytest.mark.parametrize(("hidden_layers", "width", "copies"), [(1, None, 1), (1, None, 3), (2, 8, 1), (3, 6, 2)])

@@ -6,14 +6,15 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from verifier.monolithic import _result
+from verifier.encoding.splitting import SplitPlan
 from verifier.options import VerifyOptions
 from verifier.results import Status
-from verifier.splitting import SplitPlan
+from verifier.strategies.monolithic import _result
 
 
 def _driver(bound: float, time_limit_s: float) -> SimpleNamespace:
-    """The parts of a ``verifier.driver.Driver`` that ``_result`` reads: one sub-problem that ran out of time."""
+    """The parts of a ``verifier.strategies.driver.Driver`` that ``_result`` reads: one sub-problem that ran out of
+    time."""
     return SimpleNamespace(
         options=VerifyOptions.of(time_limit_s=time_limit_s), best_point=np.zeros(2), best_violation=-0.5,
         bounds=[bound], proven=[False], binaries=201, nodes=0, solved=1, splits=0,

@@ -14,12 +14,12 @@ from torch import nn
 
 from tests.verifier.onnx_files import chain, torch_export
 from verifier import from_onnx
-from verifier.certificate_build import ConversionError, OffsetError
-from verifier.certificate_io import load_certificate
-from verifier.cli import main
-from verifier.onnx_import import read_onnx
-from verifier.problem import CompiledNetwork
-from verifier.system_file import parse_system
+from verifier.cli.main import main
+from verifier.compiled.problem import CompiledNetwork
+from verifier.model.certificate_build import ConversionError, OffsetError
+from verifier.model.certificate_io import load_certificate
+from verifier.model.onnx_import import read_onnx
+from verifier.model.system_file import parse_system
 
 SYSTEM = {"system": {"kind": "linear", "A": [[1, 0.1], [0.981, 1]], "B": [[0], [0.1]]},
           "region": {"lower": [-0.5, -0.5], "upper": [0.5, 0.5]}, "eps1": 0.01, "eps2": 0.01}
@@ -33,7 +33,7 @@ def _reference(path: Path) -> np.ndarray:
 
 def _ours(path: Path, clamp_ok: bool = True) -> np.ndarray:
     plain = read_onnx(path, clamp_ok=clamp_ok)
-    from verifier.certificate_build import controller_network
+    from verifier.model.certificate_build import controller_network
 
     return CompiledNetwork.from_model(controller_network(plain, fold=False))(X)
 
@@ -92,7 +92,7 @@ def test_refusals_name_the_operator(tmp_path, ops, needle, clamp_ok):
 
 
 def _cli(capsys, *args: str) -> SimpleNamespace:
-    """``python -m verifier ARGS`` in this process (``verifier.cli.main``): returncode, stdout, stderr."""
+    """``python -m verifier ARGS`` in this process (``verifier.cli.main.main``): returncode, stdout, stderr."""
     code = main(list(args))
     out = capsys.readouterr()
     return SimpleNamespace(returncode=code, stdout=out.out, stderr=out.err)
@@ -128,7 +128,7 @@ def test_the_from_onnx_command(tmp_path, capsys):
 
 
 def test_without_the_onnx_package_from_onnx_exits_4_in_one_line(tmp_path, capsys, monkeypatch):
-    import verifier.onnx_import as onnx_import
+    import verifier.model.onnx_import as onnx_import
 
     def missing():
         raise onnx_import.OnnxMissingError("reading ONNX needs the onnx package: pip install -c requirements.lock "

@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from verifier.highs_backend import HighsSolver, SolveOptions, SolveStatus
-from verifier.milp import Expr, MilpBuilder
-from verifier.operators import Affine, Clamp, EncodingStats, L1Norm, LeakyReLU
+from verifier.encoding.milp import Expr, MilpBuilder
+from verifier.encoding.operators import Affine, Clamp, EncodingStats, L1Norm, LeakyReLU
+from verifier.solvers.highs_backend import HighsSolver, SolveOptions, SolveStatus
 
 LOWER, UPPER = np.array([-1.0, -0.5, 0.2]), np.array([0.5, 1.5, 0.9])
 

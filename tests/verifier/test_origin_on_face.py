@@ -14,14 +14,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from verifier.certificate import Certificate, SeparableLyapunov
-from verifier.certificate_io import load_certificate
-from verifier.known_cases import l1_lyapunov_layers, linear_controller_layers, modal_transform, separable_case
+from verifier.compiled.problem import Problem
+from verifier.compiled.separable_problem import expand
+from verifier.encoding.splitting import origin_off_interior
+from verifier.model.certificate import Certificate, SeparableLyapunov
+from verifier.model.certificate_io import load_certificate
+from verifier.model.known_cases import l1_lyapunov_layers, linear_controller_layers, modal_transform, separable_case
 from verifier.options import ClaimOptions, SearchOptions, VerifyOptions
-from verifier.problem import Problem
 from verifier.results import Status
-from verifier.separable_problem import expand
-from verifier.splitting import origin_off_interior
 from verifier.verify import verify_certificate
 
 K = (1.2, 8.0)

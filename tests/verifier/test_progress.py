@@ -8,9 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from verifier.known_cases import platoon_case
+from verifier.compiled.problem import Problem
+from verifier.model.known_cases import platoon_case
 from verifier.options import VerifyOptions
-from verifier.problem import Problem
 from verifier.results import Progress, Status
 from verifier.verify import verify_certificate
 

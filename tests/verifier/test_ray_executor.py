@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from verifier.known_cases import platoon_case
+from verifier.model.known_cases import platoon_case
 from verifier.options import VerifyOptions
 from verifier.results import Status
 from verifier.verify import verify_certificate
@@ -14,7 +14,7 @@ ray = pytest.importorskip("ray")
 
 @pytest.fixture(scope="module")
 def local_cluster():
-    from verifier.ray_executor import connect
+    from verifier.solvers.ray_executor import connect
 
     connect("local")
     yield

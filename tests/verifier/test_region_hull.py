@@ -1,4 +1,4 @@
-"""The linear regions and graph facets of small controllers (``verifier.region_hull``) against the float64
+"""The linear regions and graph facets of small controllers (``verifier.encoding.region_hull``) against the float64
 forward pass on random points of the box: every region's formula is exact where it holds, the regions cover
 the box, and every generated facet holds at every sampled point of the graph (with the clamp active too)."""
 
@@ -7,12 +7,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import verifier.conditions as conditions
+import verifier.encoding.conditions as conditions
 from tests.verifier.factories import random_certificate
-from verifier.conditions import build_condition
-from verifier.highs_backend import HighsSolver, SolveOptions
-from verifier.problem import CompiledNetwork, Problem
-from verifier.region_hull import IllConditionedError, _vertices, graph_facets, regions
+from verifier.compiled.problem import CompiledNetwork, Problem
+from verifier.encoding.conditions import build_condition
+from verifier.encoding.region_hull import IllConditionedError, _vertices, graph_facets, regions
+from verifier.solvers.highs_backend import HighsSolver, SolveOptions
 
 
 def _controller(seed: int, clamp: float, hidden: int = 3) -> CompiledNetwork:

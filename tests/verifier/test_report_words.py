@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from verifier.certificate import Certificate
-from verifier.certificate_io import load_certificate
-from verifier.cli import _summary
-from verifier.known_cases import l1_lyapunov_layers, linear_controller_layers, separable_case
+from verifier.cli.main import _summary
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import load_certificate
+from verifier.model.known_cases import l1_lyapunov_layers, linear_controller_layers, separable_case
 from verifier.report_words import StateWords, box_words, convergence, steps_below, within
 from verifier.results import PLATOON_ONLY
 from verifier.verify import verify_certificate
@@ -149,7 +149,7 @@ def test_linear_cli_output_has_no_platoon_words(tmp_path):
     import subprocess
     import sys
 
-    from verifier.certificate_io import certificate_to_json
+    from verifier.model.certificate_io import certificate_to_json
 
     path = tmp_path / "pendulum.json"
     path.write_text(certificate_to_json(pendulum()))

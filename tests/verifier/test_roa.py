@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from verifier.known_cases import platoon_case
+from verifier.claims.roa import min_lyapunov_on_box, region_of_attraction
+from verifier.compiled.problem import Problem
+from verifier.encoding.splitting import slab_boxes
+from verifier.model.known_cases import platoon_case
 from verifier.options import VerifyOptions
-from verifier.problem import Problem
-from verifier.roa import min_lyapunov_on_box, region_of_attraction
-from verifier.splitting import slab_boxes
 
 
 @pytest.mark.parametrize("vehicles", [1, 2])

@@ -1,4 +1,5 @@
-"""The robust claim (verifier.robust) and the guarantee (verifier.guarantee) against closed forms (issue 30).
+"""The robust claim (verifier.claims.robust) and the guarantee (verifier.claims.guarantee) against closed forms (issue
+30).
 
 A platoon with the linear law ``u_i = k^T x_i`` (clamp inactive) and ``V(x) = ||T x||_1``: with ``G = T M
 T^-1`` (M the closed loop) and ``c = T e`` (e: where the leader's a_0 enters, dt in vehicle 1's speed
@@ -14,17 +15,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from verifier.certificate import Certificate
-from verifier.certificate_io import CertificateError, parse_certificate
-from verifier.claim_stage import robust_beyond_roundoff
-from verifier.disturbance import grid, platoon_disturbance
-from verifier.known_cases import l1_lyapunov_layers, linear_controller_layers, platoon_lyapunov_transform
-from verifier.linear import PAPER_GAINS, closed_loop_matrix
+from verifier.claims.robust import ROBUST_INVARIANCE, ROBUST_LEVEL, robust_conditions
+from verifier.claims.stage import robust_beyond_roundoff
+from verifier.compiled.disturbance import grid, platoon_disturbance
+from verifier.compiled.linear import PAPER_GAINS, closed_loop_matrix
+from verifier.compiled.problem import Problem
+from verifier.compiled.scaling import normalised
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import CertificateError, parse_certificate
+from verifier.model.known_cases import l1_lyapunov_layers, linear_controller_layers, platoon_lyapunov_transform
 from verifier.options import VerifyOptions
-from verifier.problem import Problem
 from verifier.results import ConditionResult, Status
-from verifier.robust import ROBUST_INVARIANCE, ROBUST_LEVEL, robust_conditions
-from verifier.scaling import normalised
 from verifier.verify import verify_certificate
 
 OPTIONS = VerifyOptions.of(workers=1, attack_time_s=0.0)

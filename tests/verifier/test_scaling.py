@@ -12,13 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from verifier.certificate import Certificate, Layer, OutputBounds
-from verifier.certificate_io import load_certificate
-from verifier.known_cases import platoon_case, scalar_case
+from verifier.compiled.problem import Problem
+from verifier.compiled.scaling import Units, choose_units, normalise, normalised, power_of_two, scale_points
+from verifier.model.certificate import Certificate, Layer, OutputBounds
+from verifier.model.certificate_io import load_certificate
+from verifier.model.known_cases import platoon_case, scalar_case
 from verifier.options import VerifyOptions
-from verifier.problem import Problem
 from verifier.results import Status
-from verifier.scaling import Units, choose_units, normalise, normalised, power_of_two, scale_points
 from verifier.verify import verify_certificate
 
 from .factories import LINEAR_2D, random_certificate

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 from tests.verifier.factories import random_certificate
-from verifier.known_cases import platoon_case
+from verifier.compiled.problem import CompiledNetwork, Problem
+from verifier.encoding.splitting import homogeneous_scale, plan_split, slab_boxes, split_box
+from verifier.model.known_cases import platoon_case
 from verifier.options import VerifyOptions
-from verifier.problem import CompiledNetwork, Problem
 from verifier.results import Status
-from verifier.splitting import homogeneous_scale, plan_split, slab_boxes, split_box
 from verifier.verify import verify_certificate
 
 

@@ -1,4 +1,4 @@
-"""The string-stability ceiling q* and the start allowance (``verifier.string_ceiling``) against closed forms,
+"""The string-stability ceiling q* and the start allowance (``verifier.claims.string_ceiling``) against closed forms,
 brute-force sums and sampling."""
 
 from __future__ import annotations
@@ -8,11 +8,7 @@ from itertools import product
 import numpy as np
 import pytest
 
-from verifier.certificate import Certificate, Network
-from verifier.known_cases import l1_lyapunov_layers
-from verifier.problem import CompiledNetwork
-from verifier.separable_problem import SeparableProblem
-from verifier.string_ceiling import (
+from verifier.claims.string_ceiling import (
     ceiling_figures,
     impulse_sum,
     is_convex,
@@ -24,6 +20,10 @@ from verifier.string_ceiling import (
     rate,
     start_allowances,
 )
+from verifier.compiled.problem import CompiledNetwork
+from verifier.compiled.separable_problem import SeparableProblem
+from verifier.model.certificate import Certificate, Network
+from verifier.model.known_cases import l1_lyapunov_layers
 
 DT = 0.1
 GAINS = [(1.2, 8.0), (0.7, 8.9), (0.04, 2.4), (1.0, 2.0)]
@@ -165,7 +165,7 @@ def test_ceiling_figures_of_a_linear_controller_and_of_an_active_clamp():
 
 
 def test_linear_gain_reads_a_deep_linear_network():
-    from verifier.known_cases import linear_controller_layers
+    from verifier.model.known_cases import linear_controller_layers
 
     layers = linear_controller_layers(np.array([[0.7, 8.9]]), 0.1)
     doc = _doc({"activation": {"kind": "leaky_relu", "negative_slope": 0.1}, "layers": layers})

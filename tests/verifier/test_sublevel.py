@@ -1,4 +1,4 @@
-"""The sublevel claim (verifier.sublevel) and the start set (verifier.start_set) against closed forms,
+"""The sublevel claim (verifier.claims.sublevel) and the start set (verifier.claims.start_set) against closed forms,
 against the box claim where both hold, and against independent sampling (issue 22)."""
 
 from __future__ import annotations
@@ -8,16 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from verifier.certificate import Certificate, Layer, Network
-from verifier.certificate_io import CertificateError, certificate_to_json, parse_certificate
-from verifier.highs_backend import HighsSolver, SolveOptions
-from verifier.known_cases import platoon_case
-from verifier.options import VerifyOptions
-from verifier.polyhedral import max_abs, max_abs_network
-from verifier.problem import CompiledNetwork, Problem
-from verifier.results import Status
-from verifier.start_set import start_scale
-from verifier.sublevel import (
+from verifier.claims.start_set import start_scale
+from verifier.claims.sublevel import (
     INVARIANCE,
     build_invariance,
     build_sublevel_decrease,
@@ -25,6 +17,14 @@ from verifier.sublevel import (
     invariance_violation,
     sample_sublevel,
 )
+from verifier.compiled.problem import CompiledNetwork, Problem
+from verifier.model.certificate import Certificate, Layer, Network
+from verifier.model.certificate_io import CertificateError, certificate_to_json, parse_certificate
+from verifier.model.known_cases import platoon_case
+from verifier.model.polyhedral import max_abs, max_abs_network
+from verifier.options import VerifyOptions
+from verifier.results import Status
+from verifier.solvers.highs_backend import HighsSolver, SolveOptions
 from verifier.verify import verify_certificate
 
 OPTIONS = VerifyOptions.of(workers=1, attack_time_s=0.0)

@@ -6,12 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from verifier.certificate_io import parse_certificate
-from verifier.level_point import into_level
+from verifier.claims.level_point import into_level
+from verifier.claims.sublevel import INVARIANCE, level_box
+from verifier.compiled.problem import Problem
+from verifier.model.certificate_io import parse_certificate
 from verifier.options import VerifyOptions
-from verifier.problem import Problem
 from verifier.results import Status
-from verifier.sublevel import INVARIANCE, level_box
 from verifier.verify import verify_certificate
 
 OPTIONS = VerifyOptions.of(workers=1, attack_time_s=0.0)

@@ -16,11 +16,11 @@ import math
 import numpy as np
 import pytest
 
-from verifier.compositional_proof import Floors, claim_bound, decrease_rate
-from verifier.known_cases import separable_case
+from verifier.compiled.separable_parts import group_decays
+from verifier.compiled.separable_problem import SeparableProblem
+from verifier.model.known_cases import separable_case
 from verifier.results import PartResult, Status
-from verifier.separable_parts import group_decays
-from verifier.separable_problem import SeparableProblem
+from verifier.strategies.compositional.proof import Floors, claim_bound, decrease_rate
 
 N = 5
 
@@ -30,7 +30,7 @@ def _problem() -> SeparableProblem:
 
 
 def _decrease_parts(problem: SeparableProblem) -> list:
-    """The parts the decrease is summed from (``verifier.compositional_verify.WANTED``)."""
+    """The parts the decrease is summed from (``verifier.strategies.compositional.strategy.WANTED``)."""
     return [p for p in problem.parts if p.kind in ("pair", "supply")]
 
 

@@ -12,8 +12,8 @@ from pydantic import ValidationError
 from torch import nn
 
 from verifier import from_torch
-from verifier.certificate_build import ConversionError, OffsetError
-from verifier.problem import Problem
+from verifier.compiled.problem import Problem
+from verifier.model.certificate_build import ConversionError, OffsetError
 
 A = [[1.0, 0.1], [0.981, 1.0]]
 B = [[0.0], [0.1]]
@@ -95,7 +95,7 @@ def test_a_clamp_on_v_is_refused_and_wrong_shapes_name_the_field():
 
 
 def test_importing_the_verifier_loads_no_torch():
-    code = ("import sys, verifier, verifier.torch_import, verifier.certificate_io; "
+    code = ("import sys, verifier, verifier.model.torch_import, verifier.model.certificate_io; "
             "assert 'torch' not in sys.modules and 'onnx' not in sys.modules, 'loaded'")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr

@@ -1,4 +1,4 @@
-"""Controllers of one scalar (``verifier.univariate``) and the clamp pieces (``splitting.clamp_plan``),
+"""Controllers of one scalar (``verifier.encoding.univariate``) and the clamp pieces (``splitting.clamp_plan``),
 against the network's own forward pass, dense samples and the whole-box verdicts."""
 
 from __future__ import annotations
@@ -9,17 +9,17 @@ import numpy as np
 import pytest
 
 from tests.verifier.factories import random_certificate
-from verifier.certificate import Certificate
-from verifier.certificate_io import load_certificate
-from verifier.conditions import build_condition, controller_outputs
-from verifier.encoding import Encoder
-from verifier.highs_backend import HighsSolver, SolveOptions, SolveStatus
-from verifier.milp import MilpBuilder
+from verifier.compiled.problem import Problem
+from verifier.encoding.conditions import build_condition, controller_outputs
+from verifier.encoding.milp import MilpBuilder
+from verifier.encoding.network import Encoder
+from verifier.encoding.splitting import clamp_plan, homogeneous_scale, plan_split, zeta_range
+from verifier.encoding.univariate import unclamped_range, univariate_form
+from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import load_certificate
 from verifier.options import VerifyOptions
-from verifier.problem import Problem
 from verifier.results import Status
-from verifier.splitting import clamp_plan, homogeneous_scale, plan_split, zeta_range
-from verifier.univariate import unclamped_range, univariate_form
+from verifier.solvers.highs_backend import HighsSolver, SolveOptions, SolveStatus
 from verifier.verify import verify_certificate
 
 ROOT = Path(__file__).resolve().parents[2]

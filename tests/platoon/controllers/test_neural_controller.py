@@ -12,8 +12,8 @@ from platoon.controllers.linear import PAPER_GAINS, LinearFeedback
 from platoon.controllers.neural import NeuralController, linear_feedback_network
 from platoon.scenarios import get_scenario
 from platoon.simulator import simulate
-from verifier.certificate_io import CertificateError
-from verifier.problem import CompiledNetwork
+from verifier.compiled.problem import CompiledNetwork
+from verifier.model.certificate_io import CertificateError
 
 
 @pytest.mark.parametrize("slope", [0.0, 0.1, 0.5])

@@ -1,0 +1,7 @@
+"""The two forms of V as ``Form``s of the one loop (``trainer.run.loop``): the network form
+(Algorithm 1's episode) and the separable form (its networks, state and certificates), with the
+types the loop and the forms share.
+
+Modules: ``form_types``, ``network_form``, ``separable_form``, ``separable_nets``, ``separable_state``,
+``separable_writes``.
+"""
