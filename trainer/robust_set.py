@@ -27,7 +27,6 @@ The certificate's metadata holds the command.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import shlex
 import sys
@@ -37,11 +36,11 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import linprog
 
+from trainer.start_set import polyhedral_certificate
 from trainer.start_set_config import paper_half_widths
 from verifier.compiled.linear import closed_loop_matrix
 from verifier.model.certificate import Certificate
-from verifier.model.certificate_io import certificate_to_json, parse_certificate
-from verifier.model.polyhedral import max_abs_network
+from verifier.model.certificate_io import certificate_to_json
 
 log = logging.getLogger(__name__)
 
@@ -135,18 +134,8 @@ def certificate(C: np.ndarray, config: RobustSetConfig, metadata: dict | None = 
         system["headway"] = config.headway
     if config.min_gap > 0.0:
         system["min_gap"] = config.min_gap
-    doc = {
-        "system": system,
-        "lyapunov": json.loads(max_abs_network(C).model_dump_json()),
-        "controller": {"activation": {"kind": "leaky_relu", "negative_slope": 0.0},
-                       "layers": [{"weight": [list(config.gains)]}],
-                       "output_bounds": {"lower": [-config.u_max], "upper": [config.u_max]}},
-        "region": {"lower": [float(-v) for v in b], "upper": [float(v) for v in b]},
-        "eps1": 0.5 / float(b.sum()), "eps2": config.eps2,
-        "claim": {"kind": "sublevel", "rho": 1.0},
-        "metadata": metadata,
-    }
-    return parse_certificate(doc)
+    return polyhedral_certificate(C, b, system, config.gains, config.u_max, 0.5 / float(b.sum()), config.eps2, 1.0,
+                                  metadata)
 
 
 def main(argv: list[str] | None = None) -> int:

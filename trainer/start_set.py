@@ -72,14 +72,22 @@ def certificate(C: np.ndarray, rho: float, config: StartSetConfig, metadata: dic
     system: dict = {"kind": "platoon", "vehicles": config.vehicles, "dt": config.dt}
     if config.leader_accel_max > 0.0:
         system["leader_accel_max"] = config.leader_accel_max
+    return polyhedral_certificate(C, b, system, config.gains, config.u_max, config.eps1, config.eps2, rho, metadata)
+
+
+def polyhedral_certificate(C: np.ndarray, b: np.ndarray, system: dict, gains: tuple[float, float], u_max: float,
+                           eps1: float, eps2: float, rho: float, metadata: dict | None = None) -> Certificate:
+    """The sublevel certificate (level ``rho``) of ``V = max_j |C[j] x|`` for the clamped linear controller
+    ``u = clamp(gains . x_i, +-u_max)`` on the box ``[-b, b]`` (``b`` shape (2N,)), ``system`` the platoon's
+    document (shared by the start-set and the robust-set trainers)."""
     doc = {
         "system": system,
         "lyapunov": json.loads(max_abs_network(C).model_dump_json()),
         "controller": {"activation": {"kind": "leaky_relu", "negative_slope": 0.0},
-                       "layers": [{"weight": [list(config.gains)]}],
-                       "output_bounds": {"lower": [-config.u_max], "upper": [config.u_max]}},
+                       "layers": [{"weight": [list(gains)]}],
+                       "output_bounds": {"lower": [-u_max], "upper": [u_max]}},
         "region": {"lower": [float(-v) for v in b], "upper": [float(v) for v in b]},
-        "eps1": config.eps1, "eps2": config.eps2,
+        "eps1": eps1, "eps2": eps2,
         "claim": {"kind": "sublevel", "rho": rho},
         "metadata": metadata,
     }

@@ -13,13 +13,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from verifier.compiled.problem import Problem
+from verifier.compiled.problem import CompiledNetwork, Problem
 from verifier.encoding.milp import Expr, Milp, MilpBuilder
 from verifier.encoding.network import Encoder
 from verifier.encoding.operators import EncodingStats, L1Norm, interval_affine
 from verifier.encoding.region_hull import add_graph_facets
+from verifier.encoding.univariate import Univariate, univariate_form
 from verifier.encoding.univariate import encode as encode_univariate
-from verifier.encoding.univariate import univariate_form
 from verifier.options import BoundsMethod, Condition
 from verifier.solvers.highs_backend import HighsSolver
 
@@ -65,6 +65,28 @@ def wants_hull_rows(lower: np.ndarray, upper: np.ndarray, binaries: int) -> bool
     return bool(np.any(lower == upper)) or binaries >= HULL_MIN_BINARIES
 
 
+def encode_copy(
+    enc: Encoder, net: CompiledNetwork, form: Univariate | None, x: Expr, lower: np.ndarray, upper: np.ndarray,
+    name: str, rng: tuple[float, float] | None = None, hull_blocks: list[int] | None = None,
+) -> tuple[Expr, np.ndarray, np.ndarray, tuple[float, float] | None]:
+    """One controller copy ``net(x)`` with its clamp (``controller_outputs``' rules): by its exact graph where
+    ``form`` is given (``rng`` restricts its scalar; the scalar's range is returned), else as a network, with the
+    facets of its graph's hull under ``enc.reductions`` (their block indices into ``hull_blocks``).  Returns
+    ``(u, u_lower, u_upper, scalar range or None)``."""
+    if form is not None:
+        r, (rlo, rhi), z = encode_univariate(enc.builder, form, x, lower, upper, enc.stats, rng)
+        return r, rlo, rhi, z
+    r, (rlo, rhi) = enc.network(net.layers, net.negative_slope, x, lower, upper, name)
+    if net.clamp is not None:
+        r, (rlo, rhi) = net.clamp.encode(enc.builder, r, rlo, rhi, enc.stats, share_phases=enc.reductions)
+    if enc.reductions:
+        first = enc.builder.num_blocks
+        enc.stats.graph_facets += add_graph_facets(enc.builder, net, x, r, lower, upper)
+        if hull_blocks is not None:
+            hull_blocks.extend(range(first, enc.builder.num_blocks))
+    return r, rlo, rhi, None
+
+
 def controller_outputs(
     enc: Encoder, problem: Problem, x: Expr, lower: np.ndarray, upper: np.ndarray,
     zeta: np.ndarray | None = None, hull_blocks: list[int] | None = None,
@@ -84,24 +106,11 @@ def controller_outputs(
     if zeta is not None and form is None:
         raise ValueError("zeta ranges need a controller of one scalar (verifier.encoding.univariate)")
     for j, idx in enumerate(problem.inputs):
-        if form is not None:
-            rng = None if zeta is None else (float(zeta[j, 0]), float(zeta[j, 1]))
-            r, (rlo, rhi), z = encode_univariate(enc.builder, form, x.rows(idx), lower[idx], upper[idx], enc.stats,
-                                                 rng)
+        rng = None if zeta is None else (float(zeta[j, 0]), float(zeta[j, 1]))
+        r, rlo, rhi, z = encode_copy(enc, net, form, x.rows(idx), lower[idx], upper[idx], f"controller[{j}]", rng,
+                                     hull_blocks)
+        if z is not None:
             enc.stats.layer_bounds.append((f"controller[{j}].zeta", np.array([z[0]]), np.array([z[1]])))
-            outs.append(r)
-            los.append(rlo)
-            his.append(rhi)
-            continue
-        r, (rlo, rhi) = enc.network(net.layers, net.negative_slope, x.rows(idx), lower[idx], upper[idx],
-                                    f"controller[{j}]")
-        if net.clamp is not None:
-            r, (rlo, rhi) = net.clamp.encode(enc.builder, r, rlo, rhi, enc.stats, share_phases=enc.reductions)
-        if enc.reductions:
-            first = enc.builder.num_blocks
-            enc.stats.graph_facets += add_graph_facets(enc.builder, net, x.rows(idx), r, lower[idx], upper[idx])
-            if hull_blocks is not None:
-                hull_blocks.extend(range(first, enc.builder.num_blocks))
         outs.append(r)
         los.append(rlo)
         his.append(rhi)

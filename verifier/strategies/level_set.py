@@ -40,12 +40,11 @@ import numpy as np
 
 from verifier.claims.proven import decrease_claim, smallest_nonzero_bound
 from verifier.compiled.problem import CompiledNetwork, Problem
+from verifier.encoding.conditions import encode_copy
 from verifier.encoding.milp import Expr, Milp, MilpBuilder
 from verifier.encoding.network import Encoder
 from verifier.encoding.operators import interval_affine
-from verifier.encoding.region_hull import add_graph_facets
 from verifier.encoding.splitting import SplitPlan
-from verifier.encoding.univariate import encode as encode_univariate
 from verifier.encoding.univariate import univariate_form
 from verifier.options import VerifyOptions
 from verifier.results import ConditionResult, ProvenClaim, Status
@@ -158,18 +157,7 @@ def build_level_milp(loop: ScaledLoop, options: VerifyOptions, deadline: float |
     outs, los, his = [], [], []
     for j, (idx, net) in enumerate(zip(loop.inputs, loop.controllers, strict=True)):
         form = univariate_form(net.layers, net.negative_slope, net.clamp) if enc.reductions else None
-        if form is not None:  # a copy of one scalar: its graph, as in verifier.encoding.conditions.controller_outputs
-            r, (rlo, rhi), _ = encode_univariate(builder, form, x.rows(idx), lo[idx], hi[idx], enc.stats)
-            outs.append(r)
-            los.append(rlo)
-            his.append(rhi)
-            continue
-        r, (rlo, rhi) = enc.network(net.layers, net.negative_slope, x.rows(idx), lo[idx], hi[idx],
-                                    f"controller[{j}]")
-        if net.clamp is not None:
-            r, (rlo, rhi) = net.clamp.encode(builder, r, rlo, rhi, enc.stats, share_phases=enc.reductions)
-        if enc.reductions:
-            enc.stats.graph_facets += add_graph_facets(builder, net, x.rows(idx), r, lo[idx], hi[idx])
+        r, rlo, rhi, _ = encode_copy(enc, net, form, x.rows(idx), lo[idx], hi[idx], f"controller[{j}]")
         outs.append(r)
         los.append(rlo)
         his.append(rhi)

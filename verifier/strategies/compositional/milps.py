@@ -122,7 +122,6 @@ def build_part(problem: SeparableProblem, part: Part, method: str = "lp", reduct
         value = (L1Norm.encode(builder, z, lo, hi, enc.stats).scale(part.scale)
                  + _scalar_net(enc, W, z, lo, hi, "W(z)", -1.0).scale(-1.0))
         return builder.build(value), 2, enc
-    A, Bm = problem.A2, problem.B2[:, None]
     if part.pred is None:
         z = builder.add_vars(lo, hi)
         uz, uzlo, uzhi = _controller(enc, pi, z, lo, hi, "pi(z)")
@@ -136,7 +135,21 @@ def build_part(problem: SeparableProblem, part: Part, method: str = "lp", reduct
         uz, uzlo, uzhi = _controller(enc, pi, z, lo, hi, "pi(z)")
         du, dlo, dhi = uy + uz.scale(-1.0), uylo - uzhi, uyhi - uzlo
         dim = 4
-    nxt = z.affine(A) + du.affine(Bm)
+    value = pair_value(problem, enc, method, z, lo, hi, (du, dlo, dhi), part.q)
+    if part.pred is not None:
+        value = value + _scalar_net(enc, h, y, part.pred[0], part.pred[1], "h(y)", -1.0).scale(-1.0)
+    return builder.build(value), dim, enc
+
+
+def pair_value(problem: SeparableProblem, enc: Encoder, method: str, z: Expr, lo: np.ndarray, hi: np.ndarray,
+               du: tuple[Expr, np.ndarray, np.ndarray], q: float) -> Expr:
+    """``W(z') - (1 - eps2) W(z) + q h(z)`` with ``z' = A z + B du`` (``du``: the expression and its bounds),
+    z in ``[lo, hi]``: the part of a pair's value that reads vehicle i's own state and its input (the
+    predecessor's ``- h(y)`` is added by the caller)."""
+    builder, W, h = enc.builder, problem.W, problem.h
+    d, dlo, dhi = du
+    A, Bm = problem.A2, problem.B2[:, None]
+    nxt = z.affine(A) + d.affine(Bm)
     AB = np.hstack([A, Bm])
     nlo = np.maximum(AB, 0) @ np.concatenate([lo, dlo]) + np.minimum(AB, 0) @ np.concatenate([hi, dhi])
     nhi = np.maximum(AB, 0) @ np.concatenate([hi, dhi]) + np.minimum(AB, 0) @ np.concatenate([lo, dlo])
@@ -145,11 +158,9 @@ def build_part(problem: SeparableProblem, part: Part, method: str = "lp", reduct
         nlo, nhi = np.maximum(nlo, slo), np.minimum(nhi, shi)
     value = _scalar_net(enc, W, nxt, nlo, nhi, "W(z')", 1.0)
     value = value + _scalar_net(enc, W, z, lo, hi, "W(z)", -1.0).scale(-(1.0 - problem.eps2))
-    if part.q > 0.0:
-        value = value + _scalar_net(enc, h, z, lo, hi, "h(z)", 1.0).scale(part.q)
-    if part.pred is not None:
-        value = value + _scalar_net(enc, h, y, part.pred[0], part.pred[1], "h(y)", -1.0).scale(-1.0)
-    return builder.build(value), dim, enc
+    if q > 0.0:
+        value = value + _scalar_net(enc, h, z, lo, hi, "h(z)", 1.0).scale(q)
+    return value
 
 
 def solve_part(problem: SeparableProblem, part: Part, options: VerifyOptions, tol: float,

@@ -62,7 +62,7 @@ from verifier.encoding.network import Encoder
 from verifier.options import VerifyOptions
 from verifier.results import ConditionResult, PartResult, RegionOfAttraction, Status
 from verifier.solvers.highs_backend import MIP_FEASIBILITY_TOL, HighsSolver, SolveOptions, SolveStatus
-from verifier.strategies.compositional.milps import _controller, _scalar_net
+from verifier.strategies.compositional.milps import _controller, pair_value
 
 SAMPLES = 2048
 """Seeded random states of S tried by the counterexample search (besides the leader part's worst point)."""
@@ -127,26 +127,15 @@ def resolution(bound: float) -> float:
 def build_leader_part(problem: SeparableProblem, box: tuple[np.ndarray, np.ndarray], a_max: float, q: float,
                       method: str = "lp", reductions: bool = True) -> Milp:
     """``max P_a(z, a_0)`` over ``z in box``, ``|a_0| <= a_max`` (module doc); columns 0, 1: z, column 2: a_0."""
-    W, h, pi = problem.W, problem.h, problem.controller
+    pi = problem.controller
     builder = MilpBuilder()
     enc = Encoder(builder, method, reductions)  # type: ignore[arg-type]
     lo, hi = box
     x = builder.add_vars(np.append(lo, -a_max), np.append(hi, a_max))
     z, a = x.rows(slice(0, 2)), x.rows(slice(2, 3))
     uz, uzlo, uzhi = _controller(enc, pi, z, lo, hi, "pi(z)")
-    du, dlo, dhi = a + uz.scale(-1.0), -a_max - uzhi, a_max - uzlo
-    A, Bm = problem.A2, problem.B2[:, None]
-    nxt = z.affine(A) + du.affine(Bm)
-    AB = np.hstack([A, Bm])
-    nlo = np.maximum(AB, 0) @ np.concatenate([lo, dlo]) + np.minimum(AB, 0) @ np.concatenate([hi, dhi])
-    nhi = np.maximum(AB, 0) @ np.concatenate([hi, dhi]) + np.minimum(AB, 0) @ np.concatenate([lo, dlo])
-    if method != "ibp":
-        slo, shi = builder.interval(nxt)
-        nlo, nhi = np.maximum(nlo, slo), np.minimum(nhi, shi)
-    value = _scalar_net(enc, W, nxt, nlo, nhi, "W(z')", 1.0)
-    value = value + _scalar_net(enc, W, z, lo, hi, "W(z)", -1.0).scale(-(1.0 - problem.eps2))
-    if q > 0.0:
-        value = value + _scalar_net(enc, h, z, lo, hi, "h(z)", 1.0).scale(q)
+    du = (a + uz.scale(-1.0), -a_max - uzhi, a_max - uzlo)
+    value = pair_value(problem, enc, method, z, lo, hi, du, q)
     return builder.build(value)
 
 
