@@ -12,5 +12,5 @@ loop), ``learning/`` (the learner, the losses, the guide, the robust term, D, sa
 ``run/`` (the one training loop, the oracle, the verdict, ``state.pt``, ``checkpoint.json``, history,
 progress).  At the root: ``config`` (the typed options; the CLI's flags are derived from them) and
 the modules run as ``python -m trainer.<module>``: ``start_set``, ``perf_guide``, ``perf_certify``,
-``perf_separable``, ``robust_set``, ``separable``, ``impulse_storage``.
+``perf_separable``, ``robust_set``, ``robust_product``, ``separable``, ``impulse_storage``.
 """
