@@ -41,7 +41,7 @@ def test_a_linear_loop_polygon_is_invariant_at_its_vertices(k: tuple[float, floa
     b = fixed_point(loop, C, -1.0, 1.0, lam=lam)
     F, B = closed_loop(k)
     V = polygon(C, b)
-    assert np.all(V @ C.T <= b * (1 + 1e-9))  # the vertices are P's
+    assert np.all(b * (1 + 1e-9) >= V @ C.T)  # the vertices are P's
     for w in (-1.0, 1.0):
         img = V @ F.T + w * B
         assert np.all(img @ C.T <= lam * b * (1.0 + 1e-7))  # inside lam * P (up to the iteration's tolerance)
@@ -67,7 +67,7 @@ def test_the_network_support_is_exact_against_sampling() -> None:
     rng = np.random.default_rng(0)
     lo, hi = V.min(axis=0), V.max(axis=0)
     Z = rng.uniform(lo, hi, size=(200000, 2))
-    Z = Z[np.all(Z @ C.T <= b, axis=1)]
+    Z = Z[np.all(b >= Z @ C.T, axis=1)]
     Z = np.vstack([Z, V, 0.7 * V[:-1] + 0.3 * V[1:]])
     raw = VehicleLoop(loop.net, DT, clamp=False)
     h = raw.support(C, b, -1.0, 1.0)
