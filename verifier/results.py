@@ -184,6 +184,23 @@ class LeaderCeiling(BaseModel):
     statement: str
 
 
+class RobustSetGuarantee(BaseModel):
+    """The certificate's ``robust_set`` P in the user's units (``verifier.claims.robust_set``): where the
+    robust guarantee's trajectories stay, per vehicle i = 1..N."""
+
+    model_config = ConfigDict(extra="forbid")
+    facets: int = Field(description="m, the facets of every vehicle's polygon")
+    proven: bool = Field(description="robust_set_invariance and robust_set_in_box both verified")
+    start_scale: float = Field(description="s*: the largest s with s * box inside P (every vehicle at once)")
+    vehicle_start_scales: list[float] = Field(description="per vehicle the largest s with s * its box inside P_i")
+    spacing_min_m: list[float] = Field(description="the smallest spacing error e_p [m] on P_i")
+    spacing_max_m: list[float] = Field(description="the largest spacing error e_p [m] on P_i")
+    speed_error_min_mps: list[float] = Field(description="the smallest velocity error e_v [m/s] on P_i")
+    speed_error_max_mps: list[float] = Field(description="the largest velocity error e_v [m/s] on P_i")
+    min_gap_m: float | None = Field(None, description="headway + min_i spacing_min_m: every gap along every "
+                                                      "trajectory from P (None without a headway)")
+
+
 class Guarantee(BaseModel):
     """What a report guarantees and what the proof assumes (issue 30; built by ``verifier.claims.guarantee``)."""
 
@@ -202,6 +219,9 @@ class Guarantee(BaseModel):
     leader_ceiling: LeaderCeiling | None = Field(
         None, description="a platoon declaring leader_accel_max: the physics ceiling of the linearised loop beside "
                           "the certified a_max (left out of the JSON where None)")
+    robust_set: RobustSetGuarantee | None = Field(
+        None, description="a certificate with robust_set: the product set the robust guarantee keeps, in metres "
+                          "(left out of the JSON where None); start_scale and min_gap_m above are then P's")
 
 
 GUARANTEE_PLATOON_ONLY = ("leader_accel_max", "velocity_disturbance_max", "min_gap_m", "headway_m", "required_gap_m",
@@ -237,6 +257,8 @@ class VerificationReport(BaseModel):
             exclude["guarantee"] = set(GUARANTEE_PLATOON_ONLY)
         if self.guarantee is not None and self.guarantee.leader_ceiling is None:  # today's report where none
             exclude["guarantee"] = exclude.get("guarantee", set()) | {"leader_ceiling"}
+        if self.guarantee is not None and self.guarantee.robust_set is None:
+            exclude["guarantee"] = exclude.get("guarantee", set()) | {"robust_set"}
         return json.loads(self.model_dump_json(exclude=exclude or None))
 
     @property

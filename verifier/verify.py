@@ -13,7 +13,12 @@ guarantees and assumes.  The strategies are peers:
 
 from __future__ import annotations
 
+import dataclasses
+import time
+
 from verifier.claims.guarantee import guarantee
+from verifier.claims.robust_set import RobustSetCheck
+from verifier.claims.robust_set_proof import robust_set_results, summary
 from verifier.claims.stage import settle
 from verifier.compiled.disturbance import from_certificate
 from verifier.compiled.problem import Problem
@@ -38,18 +43,43 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
     return in_own_words(report, cert) if isinstance(cert, Certificate) else report
 
 
+def _with_robust_set(check: RobustSetCheck | None, results: dict, options: VerifyOptions, started: float) -> dict:
+    """``results`` and, where the certificate declares a ``robust_set`` and both conditions were asked for, the
+    product-set claim's two conditions (``verifier.claims.robust_set``), under the request's time limit."""
+    if check is None or set(options.claim.conditions) != {"positivity", "decrease"}:
+        return results
+    limit = options.search.time_limit_s
+    return {**results, **robust_set_results(check, options, None if limit is None else started + limit)}
+
+
+def _robust_summary(check: RobustSetCheck | None, report: VerificationReport, headway: float | None):
+    if check is None:
+        return None
+    from verifier.claims.robust_set import ROBUST_SET_CONDITIONS
+    from verifier.results import Status
+    proven = all(c in report.conditions and report.conditions[c].status is Status.VERIFIED
+                 for c in ROBUST_SET_CONDITIONS)
+    return summary(check, proven, headway)
+
+
 def _verify(cert: Certificate | Problem, options: VerifyOptions) -> VerificationReport:
     strategy = options.search.strategy
+    started = time.perf_counter()
+    check = RobustSetCheck.from_certificate(cert) if isinstance(cert, Certificate) else None
     if isinstance(cert, Certificate) and isinstance(cert.lyapunov, SeparableLyapunov):
         if strategy != "monolithic":
             sp = SeparableProblem.from_certificate(cert)
+            if check is not None:  # the product set replaces the robust claim on {V <= rho}
+                sp = dataclasses.replace(sp, leader_accel_max=0.0)
             outcome = verify_compositional(sp, options)
-            report = settle(sp, {"positivity": sp.eps1, "decrease": sp.eps2}, options, outcome.results,
-                            outcome.region, "compositional")
+            results = _with_robust_set(check, outcome.results, options, started)
+            report = settle(sp, {"positivity": sp.eps1, "decrease": sp.eps2}, options, results,
+                            outcome.region, "compositional", check)
             dist, safety = from_certificate(cert)
+            robust = _robust_summary(check, report, None if safety is None else safety.headway)
             return report.model_copy(update={"guarantee": guarantee(
-                report, sp.lower, sp.dt, dist, safety, None, options, sp.controller, sp.upper)})
-        if cert.system.leader_accel_max:  # type: ignore[union-attr]
+                report, sp.lower, sp.dt, dist, safety, None, options, sp.controller, sp.upper, robust)})
+        if cert.system.leader_accel_max and check is None:  # type: ignore[union-attr]
             raise ValueError("--strategy monolithic on a separable V under the leader's motion (leader_accel_max) "
                              "needs the sublevel claim of an expanded V; the compositional strategy proves the robust "
                              "claim")
@@ -58,8 +88,12 @@ def _verify(cert: Certificate | Problem, options: VerifyOptions) -> Verification
         raise ValueError("--strategy compositional needs a separable V (lyapunov.kind: separable)")
     problem = cert if isinstance(cert, Problem) else Problem.from_certificate(cert)
     results, roa = prove_monolithic(problem, options)
-    report = settle(problem, {"positivity": problem.eps1, "decrease": problem.eps2}, options, results, roa)
+    results = _with_robust_set(check, results, options, started)
+    report = settle(problem, {"positivity": problem.eps1, "decrease": problem.eps2}, options, results, roa,
+                    robust_set=check)
     dt = float(problem.A[0, 1]) if problem.system.startswith("platoon") else None  # A = [[1, dt], [0, 1]] blocks
+    safety = problem.safety
+    robust = _robust_summary(check, report, None if safety is None else safety.headway)
     return report.model_copy(update={"guarantee": guarantee(
-        report, problem.lower, dt, problem.disturbance, problem.safety, problem, options, problem.controller,
-        problem.upper)})
+        report, problem.lower, dt, problem.disturbance, safety, problem, options, problem.controller,
+        problem.upper, robust)})

@@ -28,7 +28,7 @@ from verifier.compiled.scaling import normalised
 from verifier.encoding.milp import MilpBuilder
 from verifier.encoding.network import Encoder
 from verifier.options import VerifyOptions
-from verifier.results import Guarantee, VerificationReport
+from verifier.results import Guarantee, RobustSetGuarantee, StartBox, VerificationReport
 from verifier.solvers.highs_backend import HighsSolver, SolveOptions, SolveStatus
 
 MAX_GAP_MILPS = 20
@@ -66,7 +66,14 @@ def min_spacing_error(problem: Problem, rho: float, options: VerifyOptions) -> f
     return max(math.nextafter(best * c, -math.inf), bound)
 
 
-def _leader_words(dist: Disturbance | None) -> list[str]:
+def _leader_words(dist: Disturbance | None, robust: RobustSetGuarantee | None = None) -> list[str]:
+    if robust is not None:
+        a = 0.0 if dist is None else dist.leader_accel_max
+        lead = "a leader at constant speed (a_0 = 0)" if not a > 0.0 else (
+            f"every leader with |a_0(k)| <= {a:g} m/s^2 at every step (any sequence)")
+        return [f"the product set P of the certificate's robust_set (one polygon per vehicle) is invariant for {lead}: "
+                "trajectories from P (from the start box s* box) stay in P and in the box; they converge to 0 while "
+                "the leader cruises (the box claim's decrease)"]
     if dist is None or not dist.leader_accel_max > 0.0:
         words = ["the leader at constant speed (a_0 = 0 at every step): nothing is claimed for a leader that "
                  "accelerates or brakes"]
@@ -96,39 +103,51 @@ def _gap_words(safety: Safety | None, lower: np.ndarray | None, gap: float | Non
 def guarantee(report: VerificationReport, lower: np.ndarray, dt: float | None,
               dist: Disturbance | None, safety: Safety | None, problem: Problem | None,
               options: VerifyOptions, controller: CompiledNetwork | None = None,
-              upper: np.ndarray | None = None) -> Guarantee:
+              upper: np.ndarray | None = None, robust: RobustSetGuarantee | None = None) -> Guarantee:
     """The report's ``guarantee`` (module doc).  ``lower``: the region's lower bounds (n,); ``dt`` [s] for a
     platoon (None for a linear system); ``problem``: the compiled certificate where the minimum-gap MILP may
     run (None: the box's bound); ``controller`` and ``upper`` (n,): where given for a platoon declaring the
-    leader's bound, the physics ceiling beside it (``verifier.claims.disturbance_gain``)."""
+    leader's bound, the physics ceiling beside it (``verifier.claims.disturbance_gain``); ``robust``: where the
+    certificate declares a ``robust_set``, its summary (``verifier.claims.robust_set_proof.summary``): the start
+    set and the minimum gap are then P's."""
     roa = report.region_of_attraction
     platoon = dt is not None
     gap = None
-    if safety is not None and roa is not None:
+    if robust is not None:
+        gap = robust.min_gap_m if robust.proven and report.verified else None
+    elif safety is not None and roa is not None:
         spacing = float(np.min(lower[safety.spacing]))
         if problem is not None and problem.safety is not None:
             spacing = min_spacing_error(problem, roa.rho, options)
         gap = safety.headway + spacing
-    words = _leader_words(dist) if platoon else ["the linear system as given: no disturbance is modelled"]
+    words = _leader_words(dist, robust) if platoon else ["the linear system as given: no disturbance is modelled"]
     words.append("no sensing noise: every controller reads its exact error state")
     if platoon:
         words.append(f"the nominal model x_i(k+1) = A x_i + B (u_(i-1) - u_i), dt = {dt:g} s (double integrators, "
                      "no actuator lag or delay, u clamped as the certificate says); the guarantee holds at the "
                      "sample times")
         words.append(_gap_words(safety, lower[0::2], gap))
-    if not report.verified or roa is None:
+    certified = report.verified and (roa is not None or (robust is not None and robust.proven))
+    if not certified:
         words.insert(0, "nothing is guaranteed: the certificate is not verified with a certified set")
     ceiling = None
     if platoon and dist is not None and dist.leader_accel_max > 0.0 and controller is not None and upper is not None:
         ceiling = leader_ceiling(controller, dt, lower, upper, dist.leader_accel_max,  # type: ignore[arg-type]
-                                 report.verified and roa is not None)
+                                 certified)
     free = None
     if gap is not None:
         free = gap > 0.0 and (safety is None or safety.min_gap is None or gap >= safety.min_gap)
+    start_scale, start_box = (None, None) if roa is None else (roa.start_scale, roa.start_box)
+    if robust is not None:
+        start_scale = start_box = None
+        if robust.proven and report.verified and upper is not None:
+            s = robust.start_scale
+            start_scale = s
+            start_box = StartBox(lower=[float(v) for v in s * lower], upper=[float(v) for v in s * upper])
     return Guarantee(
         leader_accel_max=0.0 if dist is None else dist.leader_accel_max,
         velocity_disturbance_max=0.0 if dist is None else dist.velocity_max,
-        start_scale=None if roa is None else roa.start_scale, start_box=None if roa is None else roa.start_box,
+        start_scale=start_scale, start_box=start_box, robust_set=robust,
         min_gap_m=gap, headway_m=None if safety is None else safety.headway,
         required_gap_m=None if safety is None else safety.min_gap, collision_free=free, assumptions=words,
         leader_ceiling=ceiling,

@@ -170,7 +170,7 @@ def strategy_error(cert: Certificate, args: argparse.Namespace) -> str | None:
     if args.strategy == "compositional" and not isinstance(cert.lyapunov, SeparableLyapunov):
         return "--strategy compositional needs a separable V (lyapunov.kind: separable); this V is a network"
     if (isinstance(cert.lyapunov, SeparableLyapunov) and args.strategy == "monolithic"
-            and getattr(cert.system, "leader_accel_max", None)):
+            and getattr(cert.system, "leader_accel_max", None) and cert.robust_set is None):
         return ("--strategy monolithic on a separable V under the leader's motion (leader_accel_max) needs the "
                 "sublevel claim of an expanded V; the compositional strategy proves the robust claim")
     return None

@@ -33,6 +33,7 @@ from verifier.model.certificate_systems import STRICT as _STRICT
 from verifier.model.certificate_systems import LinearSystem as LinearSystem
 from verifier.model.certificate_systems import PlatoonSystem as PlatoonSystem
 from verifier.model.certificate_systems import System as System
+from verifier.model.vehicle_polytopes import VehiclePolytopes
 
 FORMAT = "lyapcert/v1"
 
@@ -259,6 +260,10 @@ class Certificate(BaseModel):
     claim: SublevelClaim | None = Field(
         None, description="optional: the sublevel-set claim {kind: sublevel, rho}; absent: the box claim"
     )
+    robust_set: VehiclePolytopes | None = Field(
+        None, description="optional (platoon, box claim): one polygon per vehicle, the product set P that "
+        "verify proves invariant for every leader with |a_0| <= system.leader_accel_max (verifier.claims.robust_set)"
+    )
     metadata: dict[str, Any] | None = Field(
         None, description="Free-form provenance (training command, seed, history); ignored by the verifier."
     )
@@ -298,8 +303,10 @@ class Certificate(BaseModel):
         if separable and isinstance(self.system, PlatoonSystem) and self.system.velocity_disturbance_max:
             raise ValueError("system.velocity_disturbance_max: a separable V's compositional proof takes the leader's "
                              "acceleration only (leader_accel_max); expand V for the monolithic sublevel claim")
+        if self.robust_set is not None:
+            self._robust_set_fits()
         if (isinstance(self.system, PlatoonSystem) and self.system.disturbed and self.claim is None
-                and not separable):  # a separable V: the compositional robust claim on {V <= rho}
+                and not separable and self.robust_set is None):  # separable: the robust claim on {V <= rho}
             field = "leader_accel_max" if self.system.leader_accel_max else "velocity_disturbance_max"
             raise ValueError(f"system.{field}: a disturbed platoon needs the sublevel claim "
                              "(claim: {kind: sublevel, rho}): no box claim holds near 0 under a disturbance")
@@ -327,6 +334,21 @@ class Certificate(BaseModel):
             if got != want:
                 raise ValueError(f"{field}: expected {expected}, got {got}")
         return self
+
+    def _robust_set_fits(self) -> None:
+        """``robust_set`` needs a platoon, one row of offsets per vehicle and the box claim."""
+        assert self.robust_set is not None
+        if not isinstance(self.system, PlatoonSystem):
+            raise ValueError("robust_set: needs a platoon system (one polygon per vehicle)")
+        if self.robust_set.vehicles != self.system.vehicles:
+            raise ValueError(f"robust_set.offsets: expected {self.system.vehicles} rows (one per vehicle), got "
+                             f"{self.robust_set.vehicles}")
+        if self.claim is not None:
+            raise ValueError("robust_set: needs the box claim (no claim field): the nominal decrease must hold on "
+                             "the whole box for trajectories kept in the product set to converge")
+        if self.system.velocity_disturbance_max:
+            raise ValueError("robust_set: takes the leader's acceleration only (leader_accel_max), not "
+                             "velocity_disturbance_max")
 
     @model_validator(mode="after")
     def _magnitudes(self) -> Certificate:

@@ -1,0 +1,225 @@
+"""The product-set robust claim (issue 30): one polygon per vehicle, invariant whatever the leader does.
+
+A platoon certificate with ``robust_set`` (``verifier.model.vehicle_polytopes``) declares
+``P = {x : c_j . x_i <= b_ij for every vehicle i and facet j}`` and claims, for every x in P and every
+leader acceleration ``|a_0| <= a_max`` (``system.leader_accel_max``):
+
+* ``robust_set_in_box``: P lies in the region box (each P_i in vehicle i's box; exact at P_i's vertices,
+  ``verifier.compiled.polygons``);
+* ``robust_set_invariance``: ``f(x, a_0)`` lies in P, i.e. for every i and j, ``c_j . x_i' <= b_ij`` with
+  ``x_i' = A x_i + B (u_(i-1) - pi(x_i))``, ``A = [[1, dt], [0, 1]]``, ``B = (0, dt)``, ``u_0 = a_0`` and
+  ``u_(i-1) = pi(x_(i-1))`` (the clamped controller).
+
+Together a trajectory that starts in P stays in P (and in the box) under every leader with ``|a_0(k)| <=
+a_max``; the certificate's box claim (the nominal decrease on the whole box) makes it converge while the
+leader cruises.  Because P is a product and ``x_i'`` depends on ``x_(i-1)`` only through ``u_(i-1)``,
+
+    max_{x in P} c_j . x_i' = max_{z in P_i} [c_j . A z - (c_j . B) pi(z)] + max_{u in U_(i-1)} (c_j . B) u,
+
+with ``U_0 = [-a_max, a_max]`` and ``U_(i-1) = [min, max]`` of pi over P_(i-1): per vehicle one small MILP per
+facet (2 variables and the controller) and two for pi's range, whatever N is.
+
+**Tolerances.**  Each MILP is solved in units ``z = s y`` (s a power of two at least P_i's half-extent, so y
+is about 1 and the controller's first layer is scaled exactly); HiGHS's bound is widened by its resolution
+(``verifier.strategies.compositional.robust.resolution``) and mapped back.  ``verified`` needs every
+``bound_ij <= b_ij - tolerance s |c_j|`` (``options.claim.tolerance``, 1e-6 by default, of P_i's scale) and
+every vertex ``GEOMETRY_TOL`` of the box's half-width inside the box.  **Counterexamples** are a state x
+strictly inside P (float64: ``C x_i < b_i`` for every i) and a leader acceleration a_0 where ``f(x, a_0)``
+leaves P (or x leaves the box), re-evaluated in float64; the claim stage keeps them only beyond their
+rounding bound (``margin``).  They are searched first (vertices, edge points and seeded samples of every
+P_i; a_0 at +-a_max), then among the MILPs' own points.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from verifier.compiled.polygons import VehicleSets
+from verifier.compiled.problem import CompiledNetwork
+from verifier.compiled.roundoff import SAFETY, UNIT_ROUNDOFF, abs_forward
+from verifier.model.certificate import Certificate, PlatoonSystem
+from verifier.results import ConditionResult, Status
+from verifier.solvers.highs_backend import MIP_FEASIBILITY_TOL
+
+ROBUST_SET_INVARIANCE = "robust_set_invariance"
+ROBUST_SET_IN_BOX = "robust_set_in_box"
+ROBUST_SET_CONDITIONS = (ROBUST_SET_INVARIANCE, ROBUST_SET_IN_BOX)
+GEOMETRY_TOL = 1e-9
+"""How far inside the box every vertex must be, relative to the box's half-width (vertex rounding)."""
+MIN_RESOLUTION = 1e-8
+"""The smallest widening of a HiGHS bound in the normalised units."""
+SHRINK = 1.0 - 2.0 ** -30
+"""Candidate points are pulled this far towards 0, strictly inside P (every offset > 0)."""
+EDGE_POINTS = 8
+SAMPLES = 256
+
+
+@dataclass(frozen=True)
+class RobustSetCheck:
+    """What the claim needs: the sets, the clamped controller, dt [s], a_max [m/s^2] and the region (2N,)."""
+
+    sets: VehicleSets
+    controller: CompiledNetwork
+    dt: float
+    a_max: float
+    lower: np.ndarray
+    upper: np.ndarray
+
+    @classmethod
+    def from_certificate(cls, cert: Certificate) -> RobustSetCheck | None:
+        """None where the certificate declares no ``robust_set``."""
+        if cert.robust_set is None:
+            return None
+        assert isinstance(cert.system, PlatoonSystem)
+        lower, upper = cert.region.arrays()
+        return cls(VehicleSets.from_model(cert.robust_set), CompiledNetwork.from_model(cert.controller),
+                   float(cert.system.dt), float(cert.system.leader_accel_max or 0.0), lower, upper)
+
+    @property
+    def vehicles(self) -> int:
+        return self.sets.vehicles
+
+    def successor(self, X: np.ndarray, a0: np.ndarray) -> np.ndarray:
+        """``f(x, a_0)`` at rows of X (batch, 2N), a0 (batch,) [m/s^2]: (batch, 2N)."""
+        Z = np.atleast_2d(np.asarray(X, dtype=np.float64)).reshape(-1, self.vehicles, 2)
+        u = self.controller(Z.reshape(-1, 2))[:, 0].reshape(Z.shape[0], self.vehicles)
+        prev = np.concatenate([np.asarray(a0, dtype=np.float64).reshape(-1, 1), u[:, :-1]], axis=1)
+        out = np.stack([Z[:, :, 0] + self.dt * Z[:, :, 1], Z[:, :, 1] + self.dt * (prev - u)], axis=2)
+        return out.reshape(Z.shape[0], -1)
+
+    def violation(self, condition: str, X: np.ndarray, a0: np.ndarray) -> np.ndarray:
+        """``max_ij c_j . x_i' - b_ij`` (invariance) or ``max_k max(x_k - upper_k, lower_k - x_k)`` (in the box)
+        at rows of X (batch, 2N): shape (batch,)."""
+        X = np.atleast_2d(np.asarray(X, dtype=np.float64))
+        if condition == ROBUST_SET_IN_BOX:
+            return np.maximum(X - self.upper, self.lower - X).max(axis=1)
+        return self.sets.slack(self.successor(X, a0))
+
+    def inside(self, X: np.ndarray) -> np.ndarray:
+        """Rows of X (batch, 2N) strictly inside P beyond the membership test's rounding: (batch,) bool."""
+        X = np.atleast_2d(np.asarray(X, dtype=np.float64))
+        Z = np.abs(X).reshape(X.shape[0], self.vehicles, 2)
+        mag = np.einsum("bnk,mk->bnm", Z, np.abs(self.sets.C)) + self.sets.b[None]
+        slack = np.einsum("bnk,mk->bnm", X.reshape(Z.shape), self.sets.C) - self.sets.b[None]
+        slack = slack + 4 * UNIT_ROUNDOFF * mag
+        return np.all(slack < 0.0, axis=(1, 2))
+
+    def margin(self, condition: str, x: np.ndarray, a0: float) -> float:
+        """The rounding bound of ``violation`` at one (x, a_0) (``verifier.compiled.roundoff``'s style)."""
+        x = np.asarray(x, dtype=np.float64).reshape(1, -1)
+        if condition == ROBUST_SET_IN_BOX:
+            return 0.0  # a comparison of the state itself: exact
+        Z = np.abs(x).reshape(self.vehicles, 2)
+        u = abs_forward(self.controller, Z)[:, 0]
+        prev = np.concatenate([[abs(a0)], u[:-1]])
+        nxt = np.stack([Z[:, 0] + self.dt * Z[:, 1], Z[:, 1] + self.dt * (prev + u)], axis=1)
+        mag = float((nxt @ np.abs(self.sets.C).T + self.sets.b).max())
+        depth = sum(W.shape[1] + 1 for W, _ in self.controller.layers) + 8
+        nu = depth * UNIT_ROUNDOFF
+        return SAFETY * nu / (1.0 - nu) * mag
+
+
+def _pow2_at_least(v: float) -> float:
+    return 2.0 ** math.ceil(math.log2(max(v, 1e-300)))
+
+
+def _resolution(bound: float) -> float:
+    return max(MIN_RESOLUTION, MIP_FEASIBILITY_TOL * (1.0 + abs(bound)))
+
+
+# ---- candidate points (the attack, and the counterexamples) ----------------------------------------------
+
+def candidates(vertices: np.ndarray, seed: int) -> np.ndarray:
+    """Points of one polygon: its vertices, ``EDGE_POINTS`` per edge and ``SAMPLES`` seeded convex
+    combinations, pulled by ``SHRINK`` towards 0: shape (k, 2)."""
+    rng = np.random.default_rng(seed)
+    nxt = np.roll(vertices, -1, axis=0)
+    t = np.linspace(0.0, 1.0, EDGE_POINTS, endpoint=False)[1:]
+    edges = (vertices[:, None, :] * (1.0 - t)[None, :, None] + nxt[:, None, :] * t[None, :, None]).reshape(-1, 2)
+    w = rng.dirichlet(np.ones(vertices.shape[0]), size=SAMPLES)
+    return np.vstack([vertices, edges, w @ vertices]) * SHRINK
+
+
+@dataclass
+class _VehicleBound:
+    """Per vehicle: the proven (or attacked) parts of every facet's bound and the points attaining them."""
+
+    own: np.ndarray            # (m,) max over P_i of c_j . A z - (c_j . B) pi(z)
+    own_z: np.ndarray          # (m, 2) where
+    u_hi: float                # max of u_(i-1) (a_max for vehicle 1)
+    u_lo: float
+    u_hi_z: np.ndarray | None  # (2,) the predecessor's state attaining it (None for the leader)
+    u_lo_z: np.ndarray | None
+
+
+def _own_values(check: RobustSetCheck, Z: np.ndarray) -> np.ndarray:
+    """``c_j . A z - (c_j . B) pi(z)`` at rows of Z (k, 2): (k, m)."""
+    C, dt = check.sets.C, check.dt
+    u = check.controller(Z)[:, 0]
+    Az = np.stack([Z[:, 0] + dt * Z[:, 1], Z[:, 1]], axis=1)
+    return Az @ C.T - np.outer(u, C[:, 1] * dt)
+
+
+def attack_bounds(check: RobustSetCheck, seed: int = 0) -> list[_VehicleBound]:
+    """The attack's per-vehicle values (module doc): float64 maxima over every P_i's candidate points."""
+    out: list[_VehicleBound] = []
+    pts = [candidates(v, seed + i) for i, v in enumerate(check.sets.vertices)]
+    pis = [check.controller(P)[:, 0] for P in pts]
+    for i, P in enumerate(pts):
+        values = _own_values(check, P)
+        k = np.argmax(values, axis=0)
+        if i == 0:
+            hi, lo, zhi, zlo = check.a_max, -check.a_max, None, None
+        else:
+            u = pis[i - 1]
+            hi, lo = float(u.max()), float(u.min())
+            zhi, zlo = pts[i - 1][int(np.argmax(u))], pts[i - 1][int(np.argmin(u))]
+        out.append(_VehicleBound(values[k, np.arange(values.shape[1])], P[k], hi, lo, zhi, zlo))
+    return out
+
+
+def worst_point(check: RobustSetCheck, bounds: list[_VehicleBound]) -> tuple[np.ndarray, float, float, int]:
+    """From per-vehicle values at real points: ``(x, a_0, float64 violation, vehicle)`` of the largest
+    ``bound_ij - b_ij`` (x: the two vehicles' points, the others at 0)."""
+    best: tuple[np.ndarray, float, float, int] | None = None
+    cB = check.sets.C[:, 1] * check.dt
+    for i, vb in enumerate(bounds):
+        up = cB >= 0.0
+        total = vb.own + np.where(up, cB * vb.u_hi, cB * vb.u_lo) - check.sets.b[i]
+        j = int(np.argmax(total))
+        x = np.zeros(2 * check.vehicles)
+        x[2 * i: 2 * i + 2] = vb.own_z[j]
+        a0 = 0.0
+        if i == 0:
+            a0 = check.a_max if up[j] else -check.a_max
+        else:
+            zp = vb.u_hi_z if up[j] else vb.u_lo_z
+            assert zp is not None
+            x[2 * i - 2: 2 * i] = zp
+        value = float(check.violation(ROBUST_SET_INVARIANCE, x[None], np.array([a0]))[0])
+        if check.inside(x[None])[0] and (best is None or value > best[2]):
+            best = (x, a0, value, i)
+    assert best is not None
+    return best
+
+
+def robust_set_beyond_roundoff(check: RobustSetCheck, condition: str, result: ConditionResult) -> ConditionResult:
+    """Rule 1 of the claim stage for the product set: a ``violated`` result stays so only where its state is
+    strictly inside P and its float64 violation, re-evaluated here, exceeds its rounding bound."""
+    if (result.status is not Status.VIOLATED or result.counterexample is None or result.disturbance is None
+            or result.max_violation is None):
+        return result
+    x = np.asarray(result.counterexample, dtype=np.float64)
+    a0 = float(result.disturbance[0])
+    value = float(check.violation(condition, x[None], np.array([a0]))[0])
+    m = check.margin(condition, x, a0)
+    if value > m and abs(a0) <= check.a_max and bool(check.inside(x[None])[0]):
+        return result
+    return result.model_copy(update={
+        "status": Status.UNKNOWN, "counterexample": None, "worst_point": result.counterexample,
+        "message": (f"the float64 violation {value:.3g} is within its rounding error {m:.3g} (or the point is not "
+                    "strictly inside P): not a counterexample; " + result.message),
+    })
