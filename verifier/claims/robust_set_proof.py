@@ -258,5 +258,5 @@ def summary(check: RobustSetCheck, verified: bool, headway: float | None) -> Rob
         vehicle_start_scales=[float(v) for v in scales],
         spacing_min_m=[float(v) for v in lo[:, 0]], spacing_max_m=[float(v) for v in hi[:, 0]],
         speed_error_min_mps=[float(v) for v in lo[:, 1]], speed_error_max_mps=[float(v) for v in hi[:, 1]],
-        min_gap_m=None if headway is None else float(headway + lo[:, 0].min()),
+        min_gap_m=None if headway is None or not verified else float(headway + lo[:, 0].min()),
     )
