@@ -32,6 +32,7 @@ import numpy as np
 
 from trainer.forms.vehicle_chain import Chain, ChainSpec, build, largest_a_max, largest_start_scale, unit_polygon
 from trainer.forms.vehicle_polytopes import VehicleLoop, directions, polygon
+from verifier.claims.disturbance_gain import linearisation
 from verifier.compiled.problem import CompiledNetwork
 from verifier.model.certificate import Certificate
 from verifier.verify import verify_certificate
@@ -84,9 +85,32 @@ def read_setting(path: Path) -> Setting:
     return Setting(doc, VehicleLoop(net, float(cert.system.dt)), hi)
 
 
-def fitted_directions(setting: Setting, m: int) -> np.ndarray:
-    """The shared directions C (m, 2): m / 2 angles scaled by the followers' box, m / 2 by the extents of
-    the unit polygon on those (parallel duplicates kept once; m a multiple of 8)."""
+def gain_directions(K: np.ndarray, dt: float, terms: int) -> np.ndarray:
+    """``+-K F^t`` (t < terms) and ``+-`` F's real left eigenvectors, unit length (rows), for the gain K
+    (2,) of the linearised loop ``F = A - B K``: with these facets the template telescopes,
+    ``b_(K F^t) = b_(K F^(t+1)) + |K F^t B|``, so the command range over P_unit is the loop's l1 gain
+    ``kappa = sum_t |K F^t B|`` up to the tail, not the template's round-off of it."""
+    F = np.array([[1.0, dt], [0.0, 1.0]]) - np.outer([0.0, dt], K)
+    rows: list[np.ndarray] = []
+    c = np.asarray(K, dtype=np.float64)
+    for _ in range(terms):
+        if np.linalg.norm(c) == 0.0:
+            break
+        rows += [c, -c]
+        c = c @ F
+    eigenvalues, vectors = np.linalg.eig(F.T)
+    for j in range(2):
+        if abs(eigenvalues[j].imag) < 1e-12:
+            rows += [vectors[:, j].real, -vectors[:, j].real]
+    R = np.array(rows)
+    return R / np.linalg.norm(R, axis=1, keepdims=True)
+
+
+def fitted_directions(setting: Setting, m: int, terms: int = 20) -> np.ndarray:
+    """The shared directions C: m / 2 angles scaled by the followers' box, m / 2 by the extents of the unit
+    polygon on those, and ``gain_directions`` of the controller's linearisation
+    (``verifier.claims.disturbance_gain.linearisation``) with ``terms`` terms, scaled to the box's facets
+    (parallel duplicates kept once; m a multiple of 8)."""
     if m < 8 or m % 8:
         raise DesignError(f"--facets must be a multiple of 8, at least 8, got {m}")
     hw = setting.half_widths[-1]
@@ -95,9 +119,13 @@ def fitted_directions(setting: Setting, m: int) -> np.ndarray:
         ext = np.abs(polygon(first, unit_polygon(setting.loop, first))).max(axis=0)
     except ValueError as exc:
         raise DesignError(f"the controller's loop has no invariant polygon: {exc}") from None
-    C = np.vstack([first, directions(m // 2, tuple(ext))])
+    parts = [first, directions(m // 2, tuple(ext))]
+    if terms > 0:
+        K, _ = linearisation(setting.loop.net, hw)
+        parts.append(gain_directions(K, setting.loop.dt, terms) / float(np.min(hw)))
+    C = np.vstack(parts)
     unit = C / np.linalg.norm(C, axis=1, keepdims=True)
-    keep = [j for j in range(len(C)) if not np.any(np.all(np.abs(unit[:j] - unit[j]) < 1e-12, axis=1))]
+    keep = [j for j in range(len(C)) if not np.any(np.all(np.abs(unit[:j] - unit[j]) < 1e-9, axis=1))]
     return C[keep]
 
 
@@ -158,6 +186,8 @@ def parser() -> argparse.ArgumentParser:
     goal.add_argument("--a-max", type=float, help="the leader bound [m/s^2]: find the largest start scale")
     goal.add_argument("--start-scale", type=float, help="the start scale: find the largest leader bound")
     p.add_argument("--facets", type=int, default=32, help="m, the facets shared by every vehicle (multiple of 8)")
+    p.add_argument("--gain-facets", type=int, default=20, metavar="T",
+                   help="add the directions +-K F^t, t < T, of the controller's linearisation (0: none)")
     p.add_argument("--mode", choices=("auto", "per_vehicle", "scaled"), default="auto")
     p.add_argument("--headway", type=float, help="d [m], written into system.headway")
     p.add_argument("--min-gap", type=float, help="g [m], written into system.min_gap (needs --headway)")
@@ -196,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         setting = read_setting(args.certificate)
         mode = choose_mode(setting, args.mode)
-        C = fitted_directions(setting, args.facets)
+        C = fitted_directions(setting, args.facets, args.gain_facets)
         floor = None if args.headway is None else (args.min_gap or 0.0) - args.headway
         spec = ChainSpec(a_max=args.a_max or 0.0, start_scale=args.start_scale or 0.0,
                          half_widths=setting.half_widths, spacing_floor=floor, delta=args.delta, margin=args.margin)
@@ -213,7 +243,8 @@ def main(argv: list[str] | None = None) -> int:
         log.info("design: a_max %.6g m/s^2, start scale %.6g (%.1f s)", a_max, chain.start_scale,
                  time.perf_counter() - started)
         meta = {"command": "python -m trainer.robust_product " + " ".join(sys.argv[1:] if argv is None else argv),
-                "mode": mode, "facets": len(C), "delta": spec.delta, "margin": spec.margin, "lam": spec.lam,
+                "mode": mode, "facets": len(C), "gain_facets": args.gain_facets,
+                "delta": spec.delta, "margin": spec.margin, "lam": spec.lam,
                 "a_max": a_max, "start_scale_design": chain.start_scale, "vehicles": chain_summary(chain)}
         doc = certificate_doc(setting, C, chain, a_max, args.headway, args.min_gap, meta)
         if args.no_verify:

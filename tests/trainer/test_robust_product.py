@@ -139,3 +139,19 @@ def test_bad_input_is_one_line_exit_2(case: str, tmp_path: Path, capsys: pytest.
     assert len(errors) == 1 and errors[0].startswith("error: ") and "\n" not in errors[0]
     assert "Traceback" not in capsys.readouterr().err
     assert not (tmp_path / "out.json").exists()
+
+
+@pytest.mark.slow
+def test_a_designed_certificate_verifies(tmp_path: Path) -> None:
+    """The tool's certificate passes the verifier's product-set claim (robust_set_invariance, _in_box) with
+    the design's start scale (perf_n1's network, N = 2, the scaled chain)."""
+    out = tmp_path / "robust.json"
+    assert main([str(PERF), "--start-scale", "0.01", "--mode", "scaled", "--facets", "16", "--gain-facets", "4",
+                 "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    meta = doc["metadata"]["robust_product"]
+    assert doc["metadata"]["verified"] is True
+    assert meta["verify"]["conditions"]["robust_set_invariance"] == "verified"
+    assert meta["verify"]["conditions"]["robust_set_in_box"] == "verified"
+    assert meta["verify"]["guarantee"]["start_scale"] >= 0.01 * (1 - 1e-6)
+    assert doc["system"]["leader_accel_max"] == meta["a_max"] > 0.0
