@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trainer.forms.vehicle_chain import ChainSpec, build, largest_start_scale, unit_polygon
+from trainer.forms.vehicle_chain import ChainSpec, build, largest_a_max, largest_start_scale, unit_polygon
 from trainer.forms.vehicle_polytopes import VehicleLoop, directions, fixed_point, polygon
 from trainer.robust_product import main, read_setting
 from verifier.compiled.problem import CompiledNetwork
@@ -103,6 +103,18 @@ def test_the_scaled_chain_follows_its_formula_and_matches_per_vehicle() -> None:
     corners = s * np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]]) * 0.45
     for b in chain.offsets:
         assert np.all(corners @ C.T <= b * (1 + 1e-12))
+
+
+@pytest.mark.parametrize("mode", ["per_vehicle", "scaled"])
+def test_the_largest_a_max_at_start_scale_zero(mode: str) -> None:
+    """a_max = s = 0 is the point {0} (no polygon with offsets > 0): the search starts above it; the
+    largest a_max's chain fits and twice it does not."""
+    loop = linear_loop((0.3, 10.0), clamp=5.0)
+    C = directions(16, (1.0, 0.06))
+    spec = ChainSpec(a_max=0.0, start_scale=0.0, half_widths=np.full((2, 2), 0.45))
+    chain = largest_a_max(loop, C, spec, mode)
+    assert chain.fits and chain.spec.a_max > 0.0
+    assert not build(loop, C, ChainSpec(2.0 * chain.spec.a_max, 0.0, spec.half_widths), mode).fits
 
 
 def test_a_chain_that_leaves_the_box_says_so() -> None:

@@ -29,6 +29,8 @@ import numpy as np
 from trainer.forms.vehicle_polytopes import VehicleLoop, fixed_point, polygon
 
 MODES = ("per_vehicle", "scaled")
+TINY = 1e-6
+"""The smallest a_max [m/s^2] or start scale a search tries where the other is 0 (both 0: P = {0})."""
 
 
 @dataclass(frozen=True)
@@ -177,12 +179,13 @@ def largest_start_scale(loop: VehicleLoop, C: np.ndarray, spec: ChainSpec, mode:
     def chain(s: float) -> Chain:
         return build(loop, C, replace(spec, start_scale=s), mode, unit)
 
-    zero = chain(0.0)
+    lo = 0.0 if spec.a_max > 0.0 else TINY  # a_max = s = 0: the point {0}, no polygon with offsets > 0
+    zero = chain(lo)
     if not zero.fits:
         raise ValueError(f"no product set at a_max = {spec.a_max:g} m/s^2: {zero.failure}")
     if chain(1.0).fits:
         return chain(1.0)
-    return chain(_bisect(lambda s: chain(s).fits, 0.0, 1.0, rel))
+    return chain(_bisect(lambda s: chain(s).fits, lo, 1.0, rel))
 
 
 def largest_a_max(loop: VehicleLoop, C: np.ndarray, spec: ChainSpec, mode: str, rel: float = 1e-3,
@@ -192,7 +195,8 @@ def largest_a_max(loop: VehicleLoop, C: np.ndarray, spec: ChainSpec, mode: str, 
     def chain(a: float) -> Chain:
         return build(loop, C, replace(spec, a_max=a), mode, unit)
 
-    zero = chain(0.0)
+    lo = 0.0 if spec.start_scale > 0.0 else TINY  # a_max = s = 0: the point {0}
+    zero = chain(lo)
     if not zero.fits:
         raise ValueError(f"no product set with start scale {spec.start_scale:g}: {zero.failure}")
     hi = 1.0
@@ -200,4 +204,4 @@ def largest_a_max(loop: VehicleLoop, C: np.ndarray, spec: ChainSpec, mode: str, 
         hi *= 2.0
         if hi > 1e4:
             raise ValueError("a_max grows without bound: the chain fits at every leader bound tried")
-    return chain(_bisect(lambda a: chain(a).fits, 0.0, hi, rel))
+    return chain(_bisect(lambda a: chain(a).fits, lo, hi, rel))

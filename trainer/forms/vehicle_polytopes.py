@@ -151,13 +151,18 @@ class VehicleLoop:
     def support(self, C: np.ndarray, b: np.ndarray, w_lo: float, w_hi: float) -> np.ndarray:
         """``h(b)`` of the module doc (m,): the largest ``c_j . z'`` over ``z in P(b)``, ``w in [w_lo, w_hi]``."""
         Z = self.points(C, b)
+        if len(Z) == 0:
+            raise ValueError("the polygon is empty (an offset is not positive)")
         Y = Z @ self.A.T - np.outer(self.pi(Z), self.B)
         cB = C @ self.B
         return (C @ Y.T).max(axis=1) + np.maximum(w_lo * cB, w_hi * cB)
 
     def command_range(self, C: np.ndarray, b: np.ndarray) -> tuple[float, float]:
         """``[min, max]`` of pi over ``P(b)`` [m/s^2] (exact: at the cell vertices)."""
-        u = self.pi(self.points(C, b))
+        Z = self.points(C, b)
+        if len(Z) == 0:
+            raise ValueError("the polygon is empty (an offset is not positive)")
+        u = self.pi(Z)
         return float(u.min()), float(u.max())
 
 
