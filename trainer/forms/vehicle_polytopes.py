@@ -33,8 +33,8 @@ from verifier.compiled.problem import CompiledNetwork
 
 log = logging.getLogger(__name__)
 
-BIG = 1e6
-"""Half-width of the square every polygon is clipped from (P(b) is bounded by its directions)."""
+BIG = 1e3
+"""Half-width of the square every polygon is clipped from, in P's scale (P(b) is bounded by its directions)."""
 
 
 def directions(m: int, half_widths: tuple[float, float]) -> np.ndarray:
@@ -65,8 +65,10 @@ def clip(V: np.ndarray, a: np.ndarray, beta: float) -> np.ndarray:
 
 
 def polygon(C: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The vertices (k, 2), counter-clockwise, of ``{z : C z <= b}`` (clipped from a square of half-width BIG)."""
-    V = BIG * np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    """The vertices (k, 2), counter-clockwise, of ``{z : C z <= b}``, clipped from a square of half-width
+    ``BIG`` times P's own scale ``max |b| / min |c_j|`` (so a polygon of any size keeps its precision)."""
+    scale = float(np.max(np.abs(b))) / float(np.min(np.hypot(C[:, 0], C[:, 1])))
+    V = BIG * max(scale, 1e-300) * np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
     for c, beta in zip(C, b, strict=True):
         V = clip(V, c, float(beta))
     return V
@@ -178,7 +180,7 @@ def fixed_point(loop: VehicleLoop, C: np.ndarray, w_lo: float, w_hi: float, floo
     cB = np.abs(C @ loop.B) * max(abs(w_lo), abs(w_hi))
     scale = float(np.max(cB)) if np.max(cB) > 0 else 1.0
     lo = np.zeros(len(C)) if floor is None else np.asarray(floor, dtype=np.float64)
-    b = np.maximum(lo, cB + 1e-9 * scale)
+    b = np.maximum(lo, cB + 1e-3 * scale)
     prev_d: np.ndarray | None = None
     rhos: list[float] = []
     for it in range(max_iter):
@@ -188,7 +190,7 @@ def fixed_point(loop: VehicleLoop, C: np.ndarray, w_lo: float, w_hi: float, floo
         if size <= tol * float(np.max(np.abs(new))):
             log.debug("fixed point after %d steps", it)
             return new
-        if not np.all(np.isfinite(new)) or np.max(new) > BIG / 10:
+        if not np.all(np.isfinite(new)) or np.max(new) > 1e6 * max(scale, float(np.max(lo))):
             raise ValueError("no invariant polygon: the offsets grow without bound")
         if prev_d is not None:
             prev = float(np.max(np.abs(prev_d)))
