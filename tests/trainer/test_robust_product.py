@@ -167,3 +167,57 @@ def test_a_designed_certificate_verifies(tmp_path: Path) -> None:
     assert meta["verify"]["conditions"]["robust_set_in_box"] == "verified"
     assert meta["verify"]["guarantee"]["start_scale"] >= 0.01 * (1 - 1e-6)
     assert doc["system"]["leader_accel_max"] == meta["a_max"] > 0.0
+
+
+def _controller(doc: dict):
+    """The certificate's controller from its JSON alone (leaky ReLU layers, then the clamp): (k, 2) -> (k,)."""
+    net = doc["controller"]
+    slope = net["activation"]["negative_slope"] if net["activation"]["kind"] == "leaky_relu" else 0.0
+    layers = [(np.array(L["weight"]), np.zeros(len(L["weight"])) if L.get("bias") is None else np.array(L["bias"]))
+              for L in net["layers"]]
+    lo, hi = net["output_bounds"]["lower"][0], net["output_bounds"]["upper"][0]
+
+    def pi(Z: np.ndarray) -> np.ndarray:
+        Y = Z
+        for k, (W, b) in enumerate(layers):
+            Y = Y @ W.T + b
+            if k < len(layers) - 1:
+                Y = np.maximum(Y, slope * Y)
+        return np.clip(Y[:, 0], lo, hi)
+
+    return pi
+
+
+def _sample_polygon(C: np.ndarray, b: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    V = polygon(C, b)
+    Z = rng.uniform(V.min(axis=0), V.max(axis=0), size=(4 * n, 2))
+    Z = Z[np.all(b >= Z @ C.T, axis=1)][:n]
+    t = rng.uniform(size=(n, 1))
+    k = rng.integers(len(V), size=n)
+    return np.vstack([Z, V, t * V[k] + (1 - t) * V[(k + 1) % len(V)]])  # inside, vertices, edges
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["robust_perf_n2", "robust_perf_n3", "robust_perf_n5", "robust_perf_hw5"])
+def test_committed_product_sets_hold_at_samples(name: str) -> None:
+    """Independent of the verifier and of the design code's support: from the JSON alone, sampled states of
+    every P_i (inside, vertices, edges) and sampled predecessor commands (a_0 = +-a_max, pi over P_(i-1))
+    map into P_i, and every P_i lies in its box."""
+    doc = json.loads((ROOT / "checkpoints" / f"{name}.json").read_text())
+    C = np.array(doc["robust_set"]["facets"])
+    offsets = np.array(doc["robust_set"]["offsets"])
+    a_max = doc["system"]["leader_accel_max"]
+    hw = np.array(doc["region"]["upper"]).reshape(-1, 2)
+    pi = _controller(doc)
+    rng = np.random.default_rng(5)
+    A, B = np.array([[1.0, DT], [0.0, 1.0]]), np.array([0.0, DT])
+    prev_u = np.array([-a_max, a_max])
+    for i, b in enumerate(offsets):
+        assert np.all(np.abs(polygon(C, b)) <= hw[i])
+        Z = _sample_polygon(C, b, 20000, rng)
+        u = pi(Z)
+        w = np.concatenate([prev_u[:2], rng.choice(prev_u, size=len(Z))])
+        for ws in (np.full(len(Z), w.min()), np.full(len(Z), w.max()), w[2:]):
+            nxt = Z @ A.T + np.outer(ws - u, B)
+            assert np.max(nxt @ C.T - b) <= 1e-12 * np.max(b), f"{name}: vehicle {i + 1} leaves its polygon"
+        prev_u = np.concatenate([[u.min(), u.max()], rng.choice(u, size=64)])
