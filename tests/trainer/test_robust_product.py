@@ -198,7 +198,8 @@ def _sample_polygon(C: np.ndarray, b: np.ndarray, n: int, rng: np.random.Generat
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["robust_perf_n2", "robust_perf_n3", "robust_perf_n5", "robust_perf_hw5"])
+@pytest.mark.parametrize("name", ["robust_perf_n2", "robust_perf_n3", "robust_perf_n5", "robust_perf_hw5",
+                                  "robust_lin_hw5"])
 def test_committed_product_sets_hold_at_samples(name: str) -> None:
     """Independent of the verifier and of the design code's support: from the JSON alone, sampled states of
     every P_i (inside, vertices, edges) and sampled predecessor commands (a_0 = +-a_max, pi over P_(i-1))
