@@ -27,7 +27,7 @@ from verifier.cli.from_onnx import add_from_onnx_parser, from_onnx_command
 from verifier.compiled.affinity import certificate_affinity
 from verifier.model.certificate_io import CertificateError, json_schema, load_certificate
 from verifier.options import CONDITIONS
-from verifier.results import Status, VerificationReport
+from verifier.results import RobustSetGuarantee, Status, VerificationReport
 from verifier.solvers.ray_executor import ExecutionError
 
 log = logging.getLogger(__name__)
@@ -108,11 +108,24 @@ def _summary(report: VerificationReport) -> str:
         lines.append("guarantee" + ("" if g.min_gap_m is None else f": every gap >= {g.min_gap_m:.4g} m")
                      + ", assuming:")
         lines += [f"  - {a}" for a in g.assumptions]
+        if g.robust_set is not None:  # verifier.claims.robust_set: the product set P in metres
+            lines.append(robust_set_line(g.robust_set))
         if g.leader_ceiling is not None:  # verifier.claims.disturbance_gain: the physics beside the certified a_max
             lines.append(f"leader: {g.leader_ceiling.statement}")
     lines.append(f"strategy: {report.strategy}")
     lines.append("VERIFIED" if report.verified else "NOT VERIFIED")
     return "\n".join(lines)
+
+
+def robust_set_line(r: RobustSetGuarantee) -> str:
+    """The product set P in the user's units: s*, and vehicle 1's and vehicle N's spacing-error ranges."""
+    n = len(r.spacing_min_m)
+    last = "" if n == 1 else (f", vehicle {n} within [{r.spacing_min_m[-1]:.4g}, {r.spacing_max_m[-1]:.4g}] m and "
+                              f"[{r.speed_error_min_mps[-1]:.4g}, {r.speed_error_max_mps[-1]:.4g}] m/s")
+    return (f"robust set ({'proven' if r.proven else 'NOT proven'}; {r.facets} facets per vehicle): start box "
+            f"s* = {r.start_scale:.4g} of the box; in P vehicle 1 stays within [{r.spacing_min_m[0]:.4g}, "
+            f"{r.spacing_max_m[0]:.4g}] m and [{r.speed_error_min_mps[0]:.4g}, {r.speed_error_max_mps[0]:.4g}] m/s"
+            + last)
 
 
 def _fmt(v: list[float] | None) -> str:
