@@ -60,3 +60,24 @@ def test_monolithic_strategy_under_the_leader_is_refused(real_url, client):
     response = client.post(f"{real_url}/verify", json=cert | {"strategy": "monolithic"})
     assert response.status_code == 422, response.text
     assert "sublevel claim of an expanded V" in response.text
+
+
+def test_product_set_claim_and_its_guarantee(real_url, client):
+    """A certificate with ``robust_set`` (verifier.claims.robust_set): the two product-set conditions and
+    ``guarantee.robust_set`` come back as the CLI's --json gives them; a bad offset is a 422 naming the field."""
+    from tests.verifier.test_robust_set import _certificate, _facets, _template, _thresholds
+
+    C = _facets()
+    b = 1.05 * _template(C)
+    cert = json.loads(_certificate([b], C, 0.9 * _thresholds(C, b)[0], headway=5.0).model_dump_json(exclude_none=True))
+    response = client.post(f"{real_url}/verify", json=cert | {"time_limit_s": 20})
+    assert response.status_code == 200, response.text
+    report = response.json()
+    assert report["conditions"]["robust_set_invariance"]["status"] == "verified"
+    assert report["conditions"]["robust_set_in_box"]["status"] == "verified"
+    rs = report["guarantee"]["robust_set"]
+    assert rs["proven"] is True and rs["facets"] == 12 and 0.0 < rs["start_scale"] < 1.0
+    cert["robust_set"]["offsets"][0][3] = 0.0
+    response = client.post(f"{real_url}/verify", json=cert)
+    assert response.status_code == 422, response.text
+    assert "robust_set" in response.text
