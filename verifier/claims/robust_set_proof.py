@@ -26,6 +26,8 @@ from verifier.claims.robust_set import (
     attack_bounds,
     worst_point,
 )
+from verifier.compiled.problem import CompiledNetwork
+from verifier.encoding.conditions import encode_copy
 from verifier.encoding.milp import Expr, Milp, MilpBuilder
 from verifier.encoding.network import Encoder
 from verifier.options import VerifyOptions
@@ -53,9 +55,11 @@ def _vehicle_model(check: RobustSetCheck, i: int, options: VerifyOptions
     y = builder.add_vars(ylo, yhi)
     builder.add_constraints(y.affine(sets.C), -np.inf, sets.b[i] / s)
     layers = ((pi.layers[0][0] * s, pi.layers[0][1]),) + pi.layers[1:]  # pi(s y): exact, s a power of two
-    u, _ = enc.network(layers, pi.negative_slope, y, ylo, yhi, "pi(z)")
-    if pi.clamp is not None:
-        u, _ = pi.clamp.encode(builder, u, *builder.interval(u), enc.stats, share_phases=enc.reductions)
+    scaled = CompiledNetwork(layers, pi.negative_slope, pi.clamp)
+    # the controller copy of every other claim (encode_copy: its clamp and graph-hull rows), as a network: its LP
+    # bounds see the polygon's rows, so a clamp inactive on P_i costs no binary (the univariate graph, whose
+    # breakpoints come from the box, cost one per MILP: 3,400 binaries and 4.8x the time at N = 100)
+    u, _, _, _ = encode_copy(enc, scaled, None, y, ylo, yhi, "pi(z)")
     milp = builder.build(Expr(np.zeros((1, builder.num_cols)), np.zeros(1)))  # objectives set per solve
     n = milp.num_cols
     return milp, y.padded(n), (u.padded(n)[0], float(u.const[0])), s
