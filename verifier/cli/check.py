@@ -124,6 +124,12 @@ def check(args: argparse.Namespace) -> int:
         if "robust_level" in conds:  # the robust claim (verifier.claims.robust)
             note += (f" (robust claim; robust_invariance {conds['robust_invariance'].status.value}, robust_level "
                      f"{conds['robust_level'].status.value})")
+        if "robust_set_invariance" in conds:  # the product-set claim (verifier.claims.robust_set)
+            note = "V's region (leader cruising): " + note
+            g = report.guarantee
+            s = "" if g is None or g.robust_set is None else f", P's s* {g.robust_set.start_scale:.4g}"
+            note += (f" (product set; robust_set_invariance {conds['robust_set_invariance'].status.value}, in box "
+                     f"{conds['robust_set_in_box'].status.value}{s})")
         note += _assumed(report.guarantee)
         print(table.line([str(f), system, conds["positivity"].status.value, conds["decrease"].status.value,
                           f"{time.perf_counter() - t0:.1f}", note]), flush=True)
