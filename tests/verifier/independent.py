@@ -31,6 +31,32 @@ def load(path: str | Path) -> dict:
     return json.loads(Path(path).read_text())
 
 
+NOMINAL_ONLY_SYSTEM = ("leader_accel_max", "headway", "min_gap")
+"""System fields that leave the nominal claim (positivity, decrease, region) unchanged."""
+
+
+def nominal_key(doc: dict) -> str:
+    """The nominal claim of a certificate as text: everything but metadata, ``robust_set`` and the system's
+    leader and safety fields.  Two certificates with the same key make the same nominal claim."""
+    rest = {k: v for k, v in doc.items() if k not in ("metadata", "robust_set")}
+    rest["system"] = {k: v for k, v in doc["system"].items() if k not in NOMINAL_ONLY_SYSTEM}
+    return json.dumps(rest, sort_keys=True)
+
+
+def distinct_nominal(paths: list[Path]) -> list[Path]:
+    """``paths`` less any certificate whose nominal claim (``nominal_key``) an earlier one, or one without a
+    leader bound, already makes: the robust twins of committed certificates are audited once, nominally."""
+    keys = [nominal_key(load(p)) for p in paths]
+    plain = {k for p, k in zip(paths, keys, strict=True) if not load(p)["system"].get("leader_accel_max")}
+    out, seen = [], set()
+    for p, k in zip(paths, keys, strict=True):
+        if k in seen or (k in plain and load(p)["system"].get("leader_accel_max")):
+            continue
+        seen.add(k)
+        out.append(p)
+    return out
+
+
 def forward(net: dict, X: np.ndarray) -> np.ndarray:
     """The network ``net`` (a certificate's network dict) at the rows of X: shape (batch, out)."""
     a = float(net.get("activation", {}).get("negative_slope", 0.0))

@@ -28,6 +28,8 @@ def certificate_paths() -> list[Path]:
 
 
 PATHS = certificate_paths()
+AUDITED = ind.distinct_nominal(PATHS)
+"""The nominal claims sampled: a robust twin's nominal part is its twin's (``independent.distinct_nominal``)."""
 
 
 def _id(p: Path) -> str:
@@ -36,7 +38,7 @@ def _id(p: Path) -> str:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("condition", ["positivity", "decrease"])
-@pytest.mark.parametrize("path", PATHS, ids=_id)
+@pytest.mark.parametrize("path", AUDITED, ids=_id)
 def test_checkpoint_claim_holds_at_samples(path: Path, condition: str) -> None:
     doc = ind.load(path)
     excess, point = ind.search_violation(doc, condition, SAMPLES, seed=1)
@@ -85,3 +87,49 @@ def test_sparse_windows_agree_with_full_states() -> None:
                 fast, _ = ind.sparse_violation(doc, condition, start, Xw)
                 slow, r = ind.violation_and_roundoff(doc, condition, full)
                 np.testing.assert_allclose(fast, slow, rtol=1e-9, atol=float(r.max()))
+
+
+ROBUST_SET_SAMPLES = 20_000
+
+
+def _inside_polygon(C, b, count: int, rng):
+    """``count`` points of ``{C z <= b}``, uniform by rejection from its bounding box (scipy's vertices)."""
+    import numpy as np
+    from scipy.spatial import HalfspaceIntersection
+
+    V = HalfspaceIntersection(np.hstack([C, -b[:, None]]), np.zeros(2)).intersections
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    out = np.zeros((0, 2))
+    while out.shape[0] < count:
+        Z = rng.uniform(lo, hi, size=(4 * count, 2))
+        out = np.vstack([out, Z[np.all(b >= Z @ C.T, axis=1)]])
+    return np.vstack([out[: count - V.shape[0]], V * (1.0 - 1e-9)])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", [p for p in PATHS if "robust_set" in ind.load(p)], ids=_id)
+def test_product_set_is_invariant_at_samples(path: Path) -> None:
+    """The product-set claim (verifier.claims.robust_set) by sampling, with this module's own float64 loop and
+    scipy's polygon vertices: points of every P_i (uniform, and its vertices) paired at random, leaders at
+    -a_max, 0, +a_max and uniform: every P_i in the box and ``f(x, a_0)`` in P."""
+    import numpy as np
+
+    doc = ind.load(path)
+    C = np.asarray(doc["robust_set"]["facets"], dtype=np.float64)
+    b = np.asarray(doc["robust_set"]["offsets"], dtype=np.float64)
+    n, dt = ind.vehicles(doc), float(doc["system"]["dt"])
+    a_max = float(doc["system"].get("leader_accel_max") or 0.0)
+    rng = np.random.default_rng(7)
+    X = np.stack([rng.permutation(_inside_polygon(C, b[i], ROBUST_SET_SAMPLES, rng)) for i in range(n)], axis=1)
+    lower, upper = ind.region_arrays(doc)
+    flat = X.reshape(X.shape[0], -1)
+    assert np.all(flat >= lower) and np.all(flat <= upper), f"{path.name}: a point of P outside the box"
+    u = ind.controller(doc, X.reshape(-1, 2)).reshape(X.shape[0], n)
+    worst = -np.inf
+    for a0 in (-a_max, 0.0, a_max, None):
+        lead = rng.uniform(-a_max, a_max, X.shape[0]) if a0 is None else np.full(X.shape[0], a0)
+        prev = np.concatenate([lead[:, None], u[:, :-1]], axis=1)
+        nxt = np.stack([X[:, :, 0] + dt * X[:, :, 1], X[:, :, 1] + dt * (prev - u)], axis=2)
+        excess = np.einsum("snk,mk->snm", nxt, C) - b[None]
+        worst = max(worst, float((excess / np.abs(b)[None]).max()))
+    assert worst <= 1e-12, f"{path.name}: f(x, a_0) leaves P by {worst:.3g} of an offset at a sample"

@@ -34,7 +34,8 @@ if importlib.util.find_spec("verifier.strategies.compositional.milps") is None:
     pytest.skip("no separable kind on this branch (verifier/strategies/compositional/milps.py, issue "
         "13)", allow_module_level=True)
 
-SEPARABLE = [p for p in PATHS if ind.is_separable(ind.load(p))]
+SEPARABLE = ind.distinct_nominal([p for p in PATHS if ind.is_separable(ind.load(p))])
+"""Separable checkpoints, each nominal claim once (a robust twin's nominal part is its twin's)."""
 SCALES = [1e-8, 3e-7, 1e-4, 1.0, 1e4, 1e8]
 BARELY = 1e-3
 

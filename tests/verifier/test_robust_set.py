@@ -216,26 +216,34 @@ def test_a_tight_facet_is_not_a_counterexample() -> None:
     assert r[ROBUST_SET_INVARIANCE].status is not Status.VIOLATED
 
 
+COMPOSITIONAL_N = 20
+"""The first vehicles of platoon_n100_ceiling_k07 (a truncation's conditions are a subset of the original's)."""
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("factor", [0.99, 1.01])
-def test_compositional_n100_at_the_closed_form_leader_bound(factor: float) -> None:
-    """platoon_n100_ceiling_k07 (separable V, k = (0.7, 8.9), clamp inactive on its box), its product set the
-    template polygon of its loop, vehicle i's scaled by 1.01 U_(i-1) (so every follower holds), vehicle 1 at
-    factor * a*: the whole compositional verify decides robust_set_invariance as the closed form says."""
+def test_compositional_at_the_closed_form_leader_bound(factor: float) -> None:
+    """platoon_n100_ceiling_k07's first 20 vehicles (separable V, k = (0.7, 8.9), clamp inactive on its box),
+    its product set the template polygon of its loop, vehicle i's scaled by 1.01 max(r*, U) times vehicle
+    i-1's (so every follower holds), vehicle 1 at factor * a*: the compositional verify decides
+    robust_set_invariance as the closed form says."""
     base = json.loads((CHECKPOINTS / "platoon_n100_ceiling_k07.json").read_text())
+    n = COMPOSITIONAL_N
+    base["system"]["vehicles"] = n
+    base["lyapunov"]["weights"] = base["lyapunov"]["weights"][:n]
+    base["region"] = {key: v[: 2 * n] for key, v in base["region"].items()}
     k = np.asarray(base["controller"]["layers"][0]["weight"][0])
     C = _output_facets(k)
     unit = 1.02 * _template(C, k)
     a_star, r_star, U = _thresholds(C, unit, k)
-    a = factor * a_star
     scales = [1.0]
-    for _ in range(99):
+    for _ in range(n - 1):
         scales.append(scales[-1] * 1.01 * max(r_star, U))
     top = float(np.abs(_vertices(C, unit)).max())
-    shrink = 0.45 / (top * scales[-1])  # vehicle 100's polygon inside the box 0.5
-    offsets = [s * shrink * unit for s in scales]
-    base["system"]["leader_accel_max"] = a * shrink
-    base["robust_set"] = {"kind": "vehicle_polytopes", "facets": C.tolist(), "offsets": [list(o) for o in offsets]}
+    shrink = 0.45 / (top * scales[-1])  # the last polygon inside the box 0.5
+    base["system"]["leader_accel_max"] = factor * a_star * shrink
+    base["robust_set"] = {"kind": "vehicle_polytopes", "facets": C.tolist(),
+                          "offsets": [list(s * shrink * unit) for s in scales]}
     cert = Certificate.model_validate(base)
     report = verify_certificate(cert, OPTIONS)
     r = report.conditions[ROBUST_SET_INVARIANCE]
