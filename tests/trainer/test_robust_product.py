@@ -222,3 +222,19 @@ def test_committed_product_sets_hold_at_samples(name: str) -> None:
             nxt = Z @ A.T + np.outer(ws - u, B)
             assert np.max(nxt @ C.T - b) <= 1e-12 * np.max(b), f"{name}: vehicle {i + 1} leaves its polygon"
         prev_u = np.concatenate([[u.min(), u.max()], rng.choice(u, size=64)])
+
+
+def test_a_refused_design_is_stepped_down(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Where the verifier refuses, the searched number is lowered by 1%, then 2%, ... and re-verified; the
+    file keeps every try (the verifier stubbed: refuse twice, then accept)."""
+    import trainer.robust_product as rp
+
+    answers = iter([False, False, True])
+    monkeypatch.setattr(rp, "verify_doc", lambda doc: (v := next(answers), {"verified": v}))
+    out = tmp_path / "robust.json"
+    assert main([str(PERF), "--start-scale", "0.01", "--mode", "scaled", "--facets", "16", "--gain-facets", "4",
+                 "--out", str(out)]) == 0
+    meta = json.loads(out.read_text())["metadata"]["robust_product"]
+    a = [t["a_max"] for t in meta["verify_tries"]]
+    assert len(a) == 3 and a[1] == pytest.approx(0.99 * a[0]) and a[2] == pytest.approx(0.98 * a[1])
+    assert meta["a_max"] == a[2] and json.loads(out.read_text())["system"]["leader_accel_max"] == a[2]
