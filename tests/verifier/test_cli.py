@@ -14,6 +14,7 @@ import pytest
 from verifier.model.certificate_io import certificate_to_json
 from verifier.model.known_cases import platoon_case
 
+ROOT = Path(__file__).resolve().parents[2]
 
 def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "verifier", *args], capture_output=True, text=True,
@@ -297,3 +298,18 @@ def test_verified_report_has_no_counterexample(files):
     bad = json.loads(run("verify", str(files["bad"]), "--json", "--condition", "decrease").stdout)
     res = bad["conditions"]["decrease"]
     assert res["status"] == "violated" and res["counterexample"] and res["worst_point"] is None
+
+
+@pytest.mark.slow
+def test_check_jobs_keeps_the_rows_and_their_order() -> None:
+    """``check --jobs 2`` (two processes) prints the same rows, in the files' order, as ``--jobs 1``; only the
+    time column may differ."""
+    files = [str(ROOT / "checkpoints" / n) for n in ("platoon_n1.json", "perf_n1.json", "robust_n1.json")]
+
+    def rows(jobs: str) -> list[list[str]]:
+        r = run("check", *files, "--jobs", jobs, "--quiet")
+        assert r.returncode == 0, r.stdout + r.stderr
+        lines = [line.split() for line in r.stdout.splitlines()[1:-1]]
+        return [cells[:4] + cells[5:] for cells in lines]  # the time column left out
+
+    assert rows("2") == rows("1")

@@ -8,8 +8,10 @@ codes); then a hint (``next:``) per condition left unknown.
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from verifier.cli.flags import (
@@ -78,8 +80,50 @@ def _next_step(path: Path, name: str, r: ConditionResult, args: argparse.Namespa
     return f"{path}: {name} is unknown ({r.message.split(';')[0][:120]}); for the whole message: {command}"
 
 
+def default_jobs() -> int:
+    """``check``'s default ``--jobs``: 1 (one certificate after the other, in this process)."""
+    return 1
+
+
+def _row(f: Path, cert: Certificate, system: str, args: argparse.Namespace
+         ) -> tuple[list[str], list[str], int]:
+    """One certificate verified: ``(table cells, next-step hints, exit code: 0 verified)``."""
+    t0 = time.perf_counter()
+    # the certificate itself: a separable V is proven compositionally
+    report = run_verification(cert, options_from_args(args, CONDITIONS))
+    conds = report.conditions
+    roa = report.region_of_attraction
+    notes = [_why_not(n, r) for n, r in conds.items() if r.status is not Status.VERIFIED]
+    note = "; ".join(notes) if notes else ("-" if roa is None else f"rho {roa.rho:.4g}, {box_share(roa)}")
+    if not notes and roa is not None and roa.start_scale is not None:  # the start set (verifier.claims.start_set)
+        note += f", start set s* {roa.start_scale:.4g}"
+    if "invariance" in conds:  # the sublevel claim (verifier.claims.sublevel)
+        note += f" (sublevel claim; invariance {conds['invariance'].status.value})"
+    if "robust_level" in conds:  # the robust claim (verifier.claims.robust)
+        note += (f" (robust claim; robust_invariance {conds['robust_invariance'].status.value}, robust_level "
+                 f"{conds['robust_level'].status.value})")
+    if "robust_set_invariance" in conds:  # the product-set claim (verifier.claims.robust_set)
+        note = "V's region (leader cruising): " + note
+        g = report.guarantee
+        s = "" if g is None or g.robust_set is None else f", P's s* {g.robust_set.start_scale:.4g}"
+        note += (f" (product set; robust_set_invariance {conds['robust_set_invariance'].status.value}, in box "
+                 f"{conds['robust_set_in_box'].status.value}{s})")
+    note += _assumed(report.guarantee)
+    cells = [str(f), system, conds["positivity"].status.value, conds["decrease"].status.value,
+             f"{time.perf_counter() - t0:.1f}", note]
+    hints = [_next_step(f, n, r, args) for n, r in conds.items() if r.status is Status.UNKNOWN]
+    return cells, hints, 0 if report.verified else report.exit_code
+
+
+def _quiet_row(f: Path, cert: Certificate, system: str, args: argparse.Namespace
+               ) -> tuple[list[str], list[str], int]:
+    """``_row`` in a worker process: no progress output (the parent reports each row as it lands)."""
+    return _row(f, cert, system, argparse.Namespace(**{**vars(args), "quiet": True}))
+
+
 def check(args: argparse.Namespace) -> int:
-    """Verify every certificate under ``args.paths``; one table row per certificate as it finishes."""
+    """Verify every certificate under ``args.paths``; one table row per certificate, in file order, each as
+    soon as it and those before it are done (``--jobs`` certificates at once, in separate processes)."""
     files = _check_files(args.paths)
     if isinstance(files, str):
         print(f"error: {files}", file=sys.stderr)
@@ -95,49 +139,38 @@ def check(args: argparse.Namespace) -> int:
         max(len(str(f)) for f, _ in loaded), max(map(len, systems)), STATUS_WIDTH, STATUS_WIDTH, 8, 0))
     print(table.head(), flush=True)
     plain = not args.quiet and not sys.stderr.isatty()
+    jobs = max(1, int(getattr(args, "jobs", 1) or 1))
+    pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) if jobs > 1 else None
     worst = 0
     hints: list[str] = []
-    for k, ((f, cert), system) in enumerate(zip(loaded, systems, strict=True), start=1):
-        if isinstance(cert, CertificateError):
-            print(table.line([str(f), "-", "bad input", "bad input", "-", "-"]), flush=True)
-            print(f"error: {named_error(f, cert)}", file=sys.stderr)
-            worst = EXIT_BAD_INPUT
-            continue
-        problem_text = strategy_error(cert, args)
-        if problem_text is not None:
-            print(table.line([str(f), system, "bad input", "bad input", "-", problem_text]), flush=True)
-            worst = EXIT_BAD_INPUT
-            continue
-        if plain:
-            print(f"check {k} of {len(loaded)}: {f} ({system})", file=sys.stderr, flush=True)
-        t0 = time.perf_counter()
-        # the certificate itself: a separable V is proven compositionally
-        report = run_verification(cert, options_from_args(args, CONDITIONS))
-        conds = report.conditions
-        roa = report.region_of_attraction
-        notes = [_why_not(n, r) for n, r in conds.items() if r.status is not Status.VERIFIED]
-        note = "; ".join(notes) if notes else ("-" if roa is None else f"rho {roa.rho:.4g}, {box_share(roa)}")
-        if not notes and roa is not None and roa.start_scale is not None:  # the start set (verifier.claims.start_set)
-            note += f", start set s* {roa.start_scale:.4g}"
-        if "invariance" in conds:  # the sublevel claim (verifier.claims.sublevel)
-            note += f" (sublevel claim; invariance {conds['invariance'].status.value})"
-        if "robust_level" in conds:  # the robust claim (verifier.claims.robust)
-            note += (f" (robust claim; robust_invariance {conds['robust_invariance'].status.value}, robust_level "
-                     f"{conds['robust_level'].status.value})")
-        if "robust_set_invariance" in conds:  # the product-set claim (verifier.claims.robust_set)
-            note = "V's region (leader cruising): " + note
-            g = report.guarantee
-            s = "" if g is None or g.robust_set is None else f", P's s* {g.robust_set.start_scale:.4g}"
-            note += (f" (product set; robust_set_invariance {conds['robust_set_invariance'].status.value}, in box "
-                     f"{conds['robust_set_in_box'].status.value}{s})")
-        note += _assumed(report.guarantee)
-        print(table.line([str(f), system, conds["positivity"].status.value, conds["decrease"].status.value,
-                          f"{time.perf_counter() - t0:.1f}", note]), flush=True)
-        hints += [_next_step(f, n, r, args) for n, r in conds.items() if r.status is Status.UNKNOWN]
-        if not report.verified and worst == 0:
-            worst = report.exit_code
+    try:
+        pending = {}
+        if pool is not None:
+            for k, ((f, cert), system) in enumerate(zip(loaded, systems, strict=True)):
+                if isinstance(cert, Certificate) and strategy_error(cert, args) is None:
+                    pending[k] = pool.submit(_quiet_row, f, cert, system, args)
+        for k, ((f, cert), system) in enumerate(zip(loaded, systems, strict=True), start=1):
+            if isinstance(cert, CertificateError):
+                print(table.line([str(f), "-", "bad input", "bad input", "-", "-"]), flush=True)
+                print(f"error: {named_error(f, cert)}", file=sys.stderr)
+                worst = EXIT_BAD_INPUT
+                continue
+            problem_text = strategy_error(cert, args)
+            if problem_text is not None:
+                print(table.line([str(f), system, "bad input", "bad input", "-", problem_text]), flush=True)
+                worst = EXIT_BAD_INPUT
+                continue
+            if plain:
+                print(f"check {k} of {len(loaded)}: {f} ({system})", file=sys.stderr, flush=True)
+            cells, more, code = pending[k - 1].result() if k - 1 in pending else _row(f, cert, system, args)
+            print(table.line(cells), flush=True)
+            hints += more
+            if code and worst == 0:
+                worst = code
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     print("all verified" if worst == 0 else "NOT all verified")
     for hint in hints:
         print(f"next: {hint}")
     return worst
-

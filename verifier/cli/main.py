@@ -13,7 +13,7 @@ import os
 import sys
 from pathlib import Path
 
-from verifier.cli.check import CHECK_TIME_LIMIT_S, check
+from verifier.cli.check import CHECK_TIME_LIMIT_S, check, default_jobs
 from verifier.cli.flags import (
     EXIT_BAD_INPUT,
     add_option_flags,
@@ -51,6 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check", help="verify every *.json certificate under the paths; exit 0 iff all verified")
     c.add_argument("paths", nargs="+", metavar="PATH",
                    help="certificate files, or folders searched for *.json files (recursively)")
+    c.add_argument("--jobs", type=int, default=default_jobs(), metavar="J",
+                   help=f"certificates verified at once, each in its own process (default {default_jobs()}: one "
+                        "after the other, in this process); the rows keep the files' order")
     add_option_flags(c, {"time_limit_s": CHECK_TIME_LIMIT_S})
     sub.add_parser("schema", help="print the lyapcert/v1 JSON Schema")
     add_from_onnx_parser(sub)
