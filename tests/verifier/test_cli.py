@@ -310,6 +310,6 @@ def test_check_jobs_keeps_the_rows_and_their_order() -> None:
         r = run("check", *files, "--jobs", jobs, "--quiet")
         assert r.returncode == 0, r.stdout + r.stderr
         lines = [line.split() for line in r.stdout.splitlines()[1:-1]]
-        return [cells[:4] + cells[5:] for cells in lines]  # the time column left out
+        return [cells[:5] + cells[6:] for cells in lines]  # the time column ("platoon N=1" is two words) left out
 
     assert rows("2") == rows("1")
