@@ -66,3 +66,42 @@ def test_pure_lp_reports_its_optimum_as_the_bound():
     r = HighsSolver().solve(b.build(x.scale(-1.0) + Expr.constant(np.array([-0.5]))), SolveOptions())
     assert r.status is SolveStatus.OPTIMAL
     assert r.objective == pytest.approx(0.5) and r.upper_bound == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("binaries", [0, 1, 3, 5])
+def test_solve_objectives_agrees_with_solve(binaries: int):
+    """Many objectives over one model (re-costed in place; at most ENUMERATE_BINARIES binaries enumerated as
+    LPs, more branched): the same optimum and a point attaining it, objective by objective, as ``solve``."""
+    from dataclasses import replace
+
+    from verifier.solvers.highs_backend import ENUMERATE_BINARIES
+
+    rng = np.random.default_rng(binaries)
+    b = MilpBuilder()
+    lo, hi = -np.ones(binaries + 2), np.ones(binaries + 2)
+    x = b.add_vars(lo, hi)
+    b.add_constraints(x.affine(rng.normal(size=(4, binaries + 2))), -np.inf, 1.0)  # a polytope around 0
+    y = x.rows(slice(0, binaries))
+    t = L1Norm.encode(b, y, lo[:binaries], hi[:binaries], EncodingStats()) if binaries else None
+    n = b.num_cols
+    milp = b.build(Expr(np.zeros((1, n)), np.zeros(1)))
+    assert milp.num_binaries == binaries
+    objectives = []
+    for _ in range(12):
+        c = np.concatenate([rng.normal(size=binaries + 2), np.zeros(n - binaries - 2)])
+        if t is not None:
+            c = c + rng.uniform(0.5, 2.0) * t.padded(n)[0]  # maximising |y| needs the binaries
+        objectives.append((c, float(rng.normal())))
+    many = HighsSolver().solve_objectives(milp, objectives, SolveOptions())
+    for (c, offset), r in zip(objectives, many, strict=True):
+        one = HighsSolver().solve(replace(milp, c=c, offset=offset), SolveOptions())
+        assert r.status is SolveStatus.OPTIMAL and one.status is SolveStatus.OPTIMAL
+        assert r.upper_bound == pytest.approx(one.upper_bound, abs=1e-9)
+        assert float(c @ r.solution + offset) == pytest.approx(r.upper_bound, abs=1e-9)
+    if 0 < binaries <= ENUMERATE_BINARIES:
+        assert all("enumerated" in r.raw_status for r in many)
+
+
+def test_solve_objectives_refuses_a_cutoff():
+    with pytest.raises(ValueError, match="no cutoff"):
+        HighsSolver().solve_objectives(_max_abs_problem(), [(np.ones(2), 0.0)], SolveOptions(cutoff=1.0))

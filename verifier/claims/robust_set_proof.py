@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import replace
 
 import numpy as np
 
@@ -65,22 +64,26 @@ def _vehicle_model(check: RobustSetCheck, i: int, options: VerifyOptions
     return milp, y.padded(n), (u.padded(n)[0], float(u.const[0])), s
 
 
-def _solve(milp: Milp, c: np.ndarray, offset: float, options: VerifyOptions, deadline: float | None,
-           tally: _Tally) -> tuple[float | None, np.ndarray | None]:
-    """``max c . cols + offset`` on ``milp``: (the widened proven bound or None, the solver's point)."""
+def _solve_all(milp: Milp, objectives: list[tuple[np.ndarray, float]], options: VerifyOptions,
+               deadline: float | None, tally: _Tally) -> list[tuple[float | None, np.ndarray | None]]:
+    """``max c . cols + offset`` on ``milp`` for each objective, one model re-costed in place
+    (``HighsSolver.solve_objectives``): per objective (the widened proven bound or None, the solver's point)."""
     left = None if deadline is None else max(deadline - time.perf_counter(), 1e-3)
-    result = HighsSolver(verbose=options.execution.verbose).solve(
-        replace(milp, c=c, offset=offset), SolveOptions(time_limit_s=left, threads=options.execution.threads))
-    tally.solved += 1
-    tally.nodes += result.nodes
-    tally.binaries += milp.num_binaries
-    if result.status is SolveStatus.TIME_LIMIT:
-        tally.ran_out = True
-    bound = None
-    if result.status is SolveStatus.OPTIMAL and result.upper_bound is not None:
-        b = result.upper_bound
-        bound = math.nextafter(b + _resolution(b), math.inf)
-    return bound, result.solution
+    results = HighsSolver(verbose=options.execution.verbose).solve_objectives(
+        milp, objectives, SolveOptions(time_limit_s=left, threads=options.execution.threads))
+    out: list[tuple[float | None, np.ndarray | None]] = []
+    for result in results:
+        tally.solved += 1
+        tally.nodes += result.nodes
+        tally.binaries += milp.num_binaries
+        if result.status is SolveStatus.TIME_LIMIT:
+            tally.ran_out = True
+        bound = None
+        if result.status is SolveStatus.OPTIMAL and result.upper_bound is not None:
+            b = result.upper_bound
+            bound = math.nextafter(b + _resolution(b), math.inf)
+        out.append((bound, result.solution))
+    return out
 
 
 def proven_bounds(check: RobustSetCheck, options: VerifyOptions, deadline: float | None, tally: _Tally
@@ -98,16 +101,16 @@ def proven_bounds(check: RobustSetCheck, options: VerifyOptions, deadline: float
             milp, Ycoef, (ucoef, uconst), s = _vehicle_model(check, i, options)
             own = np.empty(C.shape[0])
             pts: list[np.ndarray] = []
-            ok = True
-            for j in range(C.shape[0]):
-                k = C[j, 1] * dt / s  # (c_j A z - c_jB pi(z)) / s
-                bound, sol = _solve(milp, A_rows[j] @ Ycoef - k * ucoef, -k * uconst, options, deadline, tally)
-                ok = ok and bound is not None
+            k = C[:, 1] * dt / s  # (c_j A z - c_jB pi(z)) / s
+            objectives = [(A_rows[j] @ Ycoef - k[j] * ucoef, -k[j] * uconst) for j in range(C.shape[0])]
+            objectives += [(ucoef, uconst), (-ucoef, -uconst)]
+            answers = _solve_all(milp, objectives, options, deadline, tally)
+            for j, (bound, sol) in enumerate(answers[:-2]):
                 own[j] = math.nextafter(bound * s, math.inf) if bound is not None else np.inf
                 if sol is not None:
                     pts.append(np.clip(sol[:2] * s, sets.vertices[i].min(0), sets.vertices[i].max(0)))
-            hi, sol_hi = _solve(milp, ucoef, uconst, options, deadline, tally)
-            lo, sol_lo = _solve(milp, -ucoef, -uconst, options, deadline, tally)
+            ok = all(bound is not None for bound, _ in answers[:-2])
+            (hi, sol_hi), (lo, sol_lo) = answers[-2:]
             for sol in (sol_hi, sol_lo):
                 if sol is not None:
                     pts.append(sol[:2] * s)

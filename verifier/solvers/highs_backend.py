@@ -17,6 +17,7 @@ fewer nodes than a plain solve).  ``objective_target`` stops at the first incumb
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import logging
 import math
 import os
@@ -96,6 +97,10 @@ STATUS_TABLE: dict[highspy.HighsModelStatus, SolveStatus] = {
 """HiGHS model status -> what it establishes in max space; any status not listed is ``ERROR``."""
 
 ProgressHook = Callable[[float | None, float | None, int, float], None]
+
+ENUMERATE_BINARIES = 4
+"""``solve_objectives`` enumerates the binaries of a model with at most this many (2^4 = 16 LPs per
+objective) instead of branching."""
 
 _banner_lock = threading.Lock()
 _banner_done = False
@@ -257,6 +262,77 @@ class HighsSolver:
             options = dataclasses.replace(options, time_limit_s=max(left, 1e-3))
         second, _ = self._search(tightened.milp, options, on_progress, stop, start)
         return dataclasses.replace(second, nodes=first.nodes + second.nodes)
+
+    def solve_objectives(self, milp: Milp, objectives: list[tuple[np.ndarray, float]], options: SolveOptions
+                         ) -> list[SolveResult]:
+        """Maximise each ``(c, offset)`` of ``objectives`` over ``milp``'s feasible set, one model passed once and
+        re-costed in place (no cutoff, target or start: each answer is ``_read`` as ``solve``'s).  For many
+        small objectives over one model (``verifier.claims.robust_set_proof``'s facets); ``options.time_limit_s``
+        covers all of them."""
+        if options.cutoff is not None or options.target is not None or options.start is not None:
+            raise ValueError("solve_objectives takes no cutoff, target or start")
+        start = time.perf_counter()
+        if 0 < milp.num_binaries <= ENUMERATE_BINARIES:
+            return self._enumerated(milp, objectives, options, start)
+        h = self.to_highs(milp, options=options)
+        idx = np.arange(milp.num_cols, dtype=np.int32)
+        out: list[SolveResult] = []
+        for c, offset in objectives:
+            if options.time_limit_s is not None:
+                left = options.time_limit_s - (time.perf_counter() - start)
+                h.setOptionValue("time_limit", max(left, 1e-3))
+            h.changeColsCost(milp.num_cols, idx, -np.asarray(c, dtype=np.float64))
+            h.changeObjectiveOffset(-float(offset))
+            t0 = time.perf_counter()
+            self.run(h)
+            out.append(self._read(h, milp, options, time.perf_counter() - t0))
+        return out
+
+    def _enumerated(self, milp: Milp, objectives: list[tuple[np.ndarray, float]], options: SolveOptions,
+                    start: float) -> list[SolveResult]:
+        """``solve_objectives`` for a model of at most ``ENUMERATE_BINARIES`` binaries: every assignment of
+        them fixed in the LP (HiGHS's MIP start-up costs about 12 ms even on a 2-binary model; an LP
+        re-solve in place a fraction of that), the maximum over the feasible assignments.  Exact: the
+        binaries are the model's only integer columns."""
+        bins = np.flatnonzero(milp.integrality).astype(np.int32)
+        h = self.to_highs(dataclasses.replace(milp, integrality=np.zeros_like(milp.integrality)), options=options)
+        idx = np.arange(milp.num_cols, dtype=np.int32)
+        best: list[tuple[float, np.ndarray | None]] = [(-math.inf, None)] * len(objectives)
+        failed = [""] * len(objectives)
+        count = 0
+        for bits in itertools.product((0.0, 1.0), repeat=bins.size):
+            lo = np.maximum(milp.col_lower[bins], bits)
+            hi = np.minimum(milp.col_upper[bins], bits)
+            if np.any(lo > hi):
+                continue
+            h.changeColsBounds(bins.size, bins, lo, hi)
+            count += 1
+            for k, (c, offset) in enumerate(objectives):
+                if options.time_limit_s is not None and time.perf_counter() - start > options.time_limit_s:
+                    failed[k] = failed[k] or "time limit"
+                    continue
+                h.changeColsCost(milp.num_cols, idx, -np.asarray(c, dtype=np.float64))
+                h.changeObjectiveOffset(-float(offset))
+                self.run(h)
+                status = h.getModelStatus()
+                if status == S.kInfeasible:
+                    break  # the same feasible set for every objective: the next assignment
+                if status != S.kOptimal:
+                    failed[k] = failed[k] or h.modelStatusToString(status)
+                    continue
+                value = -float(h.getInfo().objective_function_value)
+                if value > best[k][0]:
+                    best[k] = (value, np.asarray(h.getSolution().col_value, dtype=np.float64))
+        elapsed = time.perf_counter() - start
+        out = []
+        for (value, point), why in zip(best, failed, strict=True):
+            if why or point is None:
+                status = SolveStatus.TIME_LIMIT if why == "time limit" else SolveStatus.ERROR
+                out.append(SolveResult(status, None, None, None, count, elapsed, why or "no feasible assignment"))
+            else:
+                out.append(SolveResult(SolveStatus.OPTIMAL, value, value, point, count, elapsed,
+                                       f"optimal ({bins.size} binaries enumerated)"))
+        return out
 
     def _search(self, milp: Milp, options: SolveOptions, on_progress: ProgressHook | None,
                 stop: threading.Event | None, start: float, node_limit: int | None = None
