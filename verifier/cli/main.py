@@ -52,8 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("paths", nargs="+", metavar="PATH",
                    help="certificate files, or folders searched for *.json files (recursively)")
     c.add_argument("--jobs", type=int, default=default_jobs(), metavar="J",
-                   help=f"certificates verified at once, each in its own process (default {default_jobs()}: one "
-                        "after the other, in this process); the rows keep the files' order")
+                   help=f"certificates verified at once, each in its own process (default {default_jobs()}: two where "
+                        "the machine has two cores or more; 1: one after the other, in this process); the rows "
+                        "keep the files' order")
     add_option_flags(c, {"time_limit_s": CHECK_TIME_LIMIT_S})
     sub.add_parser("schema", help="print the lyapcert/v1 JSON Schema")
     add_from_onnx_parser(sub)
