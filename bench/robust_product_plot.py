@@ -38,7 +38,8 @@ def curves(paths: list[str], reports: dict, a_values: list[float],
 
 def figure(path: str, first: tuple, curve: list[dict] | None, reports: dict) -> None:
     """A PNG at ``path``: for the first certificate, vehicles 1, 2 and N's spacing-error envelopes (min, max over
-    the starts) under the leader with the largest ratio for that vehicle, with P_i's spacing bounds and the box's;
+    the starts) under vehicle i's worst-case leaders (both signs) and the leader with the largest ratio for that
+    vehicle, over the grey envelope of every leader, with P_i's spacing bounds and the box's;
     with ``curve`` a second panel (module doc of ``robust_product_sim``)."""
     import matplotlib
 
@@ -52,9 +53,14 @@ def figure(path: str, first: tuple, curve: list[dict] | None, reports: dict) -> 
     t = np.arange(out.envelopes.shape[1]) * loop.dt
     for ax, (k, i) in zip(axes[0], enumerate(tracked), strict=False):
         row = report["per_vehicle"][i]
-        li = names.index(row["at"]["leader"])
-        env = out.envelopes[li, :, k]
-        ax.fill_between(t, env[:, 0], env[:, 1], alpha=0.35, label=f"envelope, {names[li]}")
+        every = out.envelopes[:, :, k]
+        ax.fill_between(t, every[..., 0].min(axis=0), every[..., 1].max(axis=0), color="0.85",
+                        label=f"all {len(names)} leaders")
+        shown = [f"worst-case v{i + 1} (-)", f"worst-case v{i + 1} (+)", row["at"]["leader"]]
+        for n, name in enumerate(dict.fromkeys(v for v in shown if v in names)):
+            env = out.envelopes[names.index(name), :, k]
+            ax.plot(t, env[:, 0], color=f"C{n}", lw=1.0, label=name)
+            ax.plot(t, env[:, 1], color=f"C{n}", lw=1.0)
         lo, hi = row["P_spacing_bounds_m"]
         ax.axhline(lo, color="C3", lw=1.2, label="P_i's spacing bounds")
         ax.axhline(hi, color="C3", lw=1.2)
@@ -62,9 +68,9 @@ def figure(path: str, first: tuple, curve: list[dict] | None, reports: dict) -> 
         ax.axhline(loop.upper[i, 0], color="k", ls=":", lw=1.0)
         ax.set_title(f"vehicle {i + 1}: max (c.x - b)/b = {row['max_ratio']:.3g}", fontsize=9)
         ax.set_xlabel("time [s]")
-        ax.set_ylabel("spacing error e_p [m]")
+        ax.set_ylabel("spacing error e_p [m] (min, max over starts)")
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=6, loc="lower right")
     if curve is not None:
         ax = axes[0][-1]
         for n, c in enumerate(curve):

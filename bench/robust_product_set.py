@@ -148,6 +148,11 @@ class Loop:
     headway: float | None
     min_gap: float | None
 
+    @property
+    def controller_width(self) -> int:
+        """The widest layer of pi (neurons)."""
+        return max(W.shape[0] for W, _ in self.controller.layers)
+
     def step(self, X: np.ndarray, a0: np.ndarray) -> np.ndarray:
         """One step: X (batch, N, 2), a0 (batch,) [m/s^2] -> (batch, N, 2)."""
         batch = X.shape[0]

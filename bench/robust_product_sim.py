@@ -23,10 +23,10 @@ trajectory never left P; a ratio above 1e-9 counts as leaving), the smallest spa
 left P (the message names the vehicle, the step, the leader and the start), 2 on bad input.
 
 ``--figure PNG``: spacing-error envelopes (min and max over the starts) of vehicles 1, 2 and N against time under
-the leader that came closest to P's edge for that vehicle, with P_i's spacing bounds; with ``--curve A ...`` a
-second panel: the simulated limit (the largest s, bisection, such that from the corners of ``s * box`` no
-simulated leader of bound a takes a spacing error outside the box) against a, per controller, beside each CERT's
-claimed ``(a_max, s*)``.
+vehicle i's worst-case leaders and the one that came closest to P's edge, with P_i's spacing bounds; with
+``--curve A ...`` a last panel: the simulated limit (the largest s, bisection, such that from the corners of
+``s * box`` no simulated leader of bound a takes a spacing error outside the box) against a, per controller,
+beside each CERT's claimed ``(a_max, s*)``.
 """
 
 from __future__ import annotations
@@ -54,8 +54,8 @@ CORNER_SAMPLE = 256
 TOL = 1e-9
 """A ratio ``(c . x - b) / b`` above this counts as leaving P (float64 roundoff of a start on P's boundary)."""
 MIN_STEPS, MAX_STEPS, GAIN_SHARE = 600, 6000, 0.999
-CHUNK = 2_000_000
-"""Vehicle evaluations per step and chunk of trajectories (memory: about 100 bytes each)."""
+CHUNK = 4_000_000
+"""Floats in the largest array of a chunk of trajectories (trajectories x N x max(facets, hidden width, 16))."""
 
 
 def spread(vehicles: int, limit: int = 10) -> list[int]:
@@ -154,26 +154,33 @@ class Outcome:
 
 def simulate(loop: Loop, product: ProductSet | None, X0: np.ndarray, seqs: np.ndarray,
              tracked: list[int]) -> Outcome:
-    """Every start X0 (S, N, 2) under every leader ``seqs`` (L, T), vectorised in chunks of leaders; ``product``
-    None: no ratio (``Outcome.ratio`` is -inf)."""
+    """Every start X0 (S, N, 2) under every leader ``seqs`` (L, T), vectorised over chunks of the L * S
+    trajectories (leader-major; at most ``CHUNK`` floats in the largest array); ``product`` None: no ratio
+    (``Outcome.ratio`` is -inf; the ratio counts from step 1, the starts being in P)."""
     S, N = X0.shape[:2]
     L, T = seqs.shape
     ratio, where = np.full(N, -np.inf), np.zeros((N, 3), dtype=np.int64)
     min_sp, out_box, sp_out = np.full(N, np.inf), np.zeros(N, dtype=np.int64), np.zeros(N, dtype=np.int64)
     env = np.empty((L, T + 1, len(tracked), 2))
+    env[..., 0], env[..., 1] = np.inf, -np.inf
     first: tuple[int, int, int, int, float] | None = None
-    per = max(1, CHUNK // max(1, S * N))
+    width = N * max(16, 0 if product is None else len(product.facets), loop.controller_width)
+    per = max(1, CHUNK // width)
     lo_p, hi_p = loop.lower[:, 0], loop.upper[:, 0]
-    for l0 in range(0, L, per):
-        Lc = min(per, L - l0)
-        X = np.broadcast_to(X0, (Lc, S, N, 2)).reshape(Lc * S, N, 2).copy()
-        A0 = np.repeat(seqs[l0:l0 + Lc], S, axis=0)
+    for r0 in range(0, L * S, per):
+        rows = np.arange(r0, min(L * S, r0 + per))
+        lead, start = rows // S, rows % S
+        seg = np.flatnonzero(np.r_[True, lead[1:] != lead[:-1]])  # first row of every leader in the chunk
+        ls = lead[seg]
+        X = X0[start].copy()
+        A0 = seqs[lead]
         for t in range(T + 1):
             if t > 0:
                 X = loop.step(X, A0[:, t - 1])
             ep = X[..., 0]
-            env[l0:l0 + Lc, t] = np.stack([ep[:, tracked].reshape(Lc, S, -1).min(axis=1),
-                                           ep[:, tracked].reshape(Lc, S, -1).max(axis=1)], axis=-1)
+            e = ep[:, tracked]
+            env[ls, t, :, 0] = np.minimum(env[ls, t, :, 0], np.minimum.reduceat(e, seg, axis=0))
+            env[ls, t, :, 1] = np.maximum(env[ls, t, :, 1], np.maximum.reduceat(e, seg, axis=0))
             min_sp = np.minimum(min_sp, ep.min(axis=0))
             out_box += loop.outside_box(X).sum(axis=0)
             sp_out += ((ep < lo_p * (1 + TOL)) | (ep > hi_p * (1 + TOL))).sum(axis=0)
@@ -185,14 +192,15 @@ def simulate(loop: Loop, product: ProductSet | None, X0: np.ndarray, seqs: np.nd
                     raise ValueError(f"a start lies outside P (ratio {float(r.max()):.3g}): s* or P is wrong")
                 continue
             top = r.argmax(axis=0)
-            better = r[top, np.arange(N)] > ratio
+            best = r[top, np.arange(N)]
+            better = best > ratio
             if np.any(better):
-                ratio = np.where(better, r[top, np.arange(N)], ratio)
-                where[better] = np.stack([l0 + top[better] // S, top[better] % S, np.full(int(better.sum()), t)],
+                ratio = np.where(better, best, ratio)
+                where[better] = np.stack([lead[top[better]], start[top[better]], np.full(int(better.sum()), t)],
                                          axis=1)
             if (first is None or t < first[0]) and np.any(r > TOL):
                 row, veh = np.argwhere(r > TOL)[0]
-                first = (t, int(veh), l0 + int(row) // S, int(row) % S, float(r[row, veh]))
+                first = (t, int(veh), int(lead[row]), int(start[row]), float(r[row, veh]))
     return Outcome(ratio, where, min_sp, out_box, sp_out, first, env)
 
 

@@ -3,7 +3,7 @@
 
 Under ``u_i = K x_i`` (clamp inactive on P) vehicle i obeys ``x_i(k+1) = F x_i + B w_i``, ``F = A - B K``,
 ``w_1 = a_0`` with ``|a_0| <= a_max`` and ``w_i = K x_(i-1)`` with ``|w_i| <= W_i = max_{P_(i-1)} |K x|``.  P_i is the
-maximal robust invariant set of that loop inside ``X_i = {box_i, |K x| <= u_max}``::
+maximal robust invariant set of that loop inside ``X_i = {box_i, |K x| <= kappa_i}`` (``product_set``)::
 
     O_0 = X_i,  O_(t+1) = O_t intersect {x : c F x <= b - |c B| W_i for every row (c, b) of O_t}
 
@@ -116,10 +116,10 @@ def invariance_gap(K: tuple[float, float], dt: float, facets: np.ndarray, offset
     return worst
 
 
-def case(base: str | Path, a_max: float, scale: float = 1.0) -> dict:
+def case(base: str | Path, a_max: float, scale: float = 1.0, room: float = 1.1) -> dict:
     """The certificate ``base`` (a platoon certificate whose controller is one linear layer ``K``) with
     ``system.leader_accel_max = a_max`` and the product set of ``product_set`` (every offset times ``scale``:
-    ``scale < 1`` makes a set that is too small) as its ``robust_set``."""
+    ``scale < 1`` makes a set that is too small; ``room``: ``product_set``'s) as its ``robust_set``."""
     doc = json.loads(Path(base).read_text())
     layers = doc["controller"]["layers"]
     if len(layers) != 1 or layers[0].get("bias"):
@@ -128,11 +128,12 @@ def case(base: str | Path, a_max: float, scale: float = 1.0) -> dict:
     N, dt = doc["system"]["vehicles"], doc["system"]["dt"]
     lo, hi = np.asarray(doc["region"]["lower"]), np.asarray(doc["region"]["upper"])
     facets, offsets, _ = product_set(K, dt, N, a_max, np.minimum(-lo, hi).reshape(N, 2),
-                                     float(doc["controller"]["output_bounds"]["upper"][0]))
+                                     float(doc["controller"]["output_bounds"]["upper"][0]), room)
     doc["system"]["leader_accel_max"] = a_max
     doc["robust_set"] = {"kind": "vehicle_polytopes", "facets": facets.tolist(), "offsets": (scale * offsets).tolist()}
     doc.setdefault("metadata", {})["robust_set"] = (
-        f"tests/platoon/robust_product_cases.py {base} --a-max {a_max:g} --scale {scale:g}: the maximal robust "
+        f"tests/platoon/robust_product_cases.py {base} --a-max {a_max:g} --scale {scale:g} --room {room:g}: the "
+        "maximal robust "
         "invariant sets of the linear loop (clamp inactive), invariance re-checked by LPs")
     return doc
 
@@ -142,6 +143,7 @@ if __name__ == "__main__":
     parser.add_argument("base")
     parser.add_argument("--a-max", type=float, default=1.0)
     parser.add_argument("--scale", type=float, default=1.0)
+    parser.add_argument("--room", type=float, default=1.1)
     parser.add_argument("--out", required=True)
     args = parser.parse_args()
-    Path(args.out).write_text(json.dumps(case(args.base, args.a_max, args.scale), indent=1))
+    Path(args.out).write_text(json.dumps(case(args.base, args.a_max, args.scale, args.room), indent=1))

@@ -44,6 +44,14 @@ def test_an_invariant_set_passes_and_the_simulation_reaches_the_lp_worst_step(tm
     assert sim.main([str(path), "--steps", "200"]) == 0
 
 
+def test_chunks_change_nothing(tmp_path, monkeypatch):
+    loaded = load(_write(tmp_path, 2, scale=0.8))
+    whole, *_ = sim.check(loaded, 120, 0)
+    monkeypatch.setattr(sim, "CHUNK", 16 * 2 * 37)  # 37 trajectories a chunk: leaders split across chunks
+    parts, *_ = sim.check(loaded, 120, 0)
+    assert parts == whole and whole["left_P"]
+
+
 def test_a_set_too_small_fails_and_names_vehicle_and_step(tmp_path, capsys):
     path = _write(tmp_path, 1, scale=0.5)
     report, *_ = sim.check(load(path), 200, 0)
