@@ -29,6 +29,9 @@ from verifier.compiled.problem import CompiledNetwork
 from verifier.model.certificate import PlatoonSystem
 from verifier.model.certificate_io import parse_certificate
 
+SYSTEM_NUMBERS = ("leader_accel_max", "velocity_disturbance_max", "headway", "min_gap")
+"""The platoon system's disturbance and safety fields [m/s^2, m/s, m, m], read from the JSON by ``load``."""
+
 
 @dataclass(frozen=True)
 class ProductSet:
@@ -188,17 +191,28 @@ def load(path: str | Path) -> Loaded:
         raise ValueError(f"{path}: a certificate is a JSON object")
     rest = copy.deepcopy(doc)
     raw = rest.pop("robust_set", None)
+    system_doc = rest.get("system")
+    if not isinstance(system_doc, dict) or system_doc.get("kind") != "platoon":
+        raise ValueError(f"{path}: a platoon certificate is needed (system.kind platoon)")
+    # the claim and the disturbance/safety fields are read here, not by the model: its rules for them (which
+    # claim a disturbance needs) are the verifier's business, and the bench must run before and after them
+    numbers = {key: system_doc.pop(key, None) for key in SYSTEM_NUMBERS}
+    rest.pop("claim", None)
     try:
         cert = parse_certificate(rest)
     except Exception as exc:  # pydantic's ValidationError or the io layer's ValueError: one line either way
         raise ValueError(f"{path}: not a valid certificate: {str(exc).splitlines()[0]}") from None
+    for key, value in numbers.items():
+        ok = value is None or (isinstance(value, int | float) and not isinstance(value, bool)
+                               and np.isfinite(value) and value >= 0.0)
+        if not ok:
+            raise ValueError(f"{path}: system.{key} must be a number >= 0, got {value!r}")
     system = cert.system
-    if not isinstance(system, PlatoonSystem):
-        raise ValueError(f"{path}: a platoon certificate is needed (system.kind is {system.kind!r})")
+    assert isinstance(system, PlatoonSystem)
     product = None if raw is None else ProductSet.from_json(raw)
     if product is not None and product.vehicles != system.vehicles:
         raise ValueError(f"{path}: robust_set.offsets has {product.vehicles} rows for {system.vehicles} vehicles")
     lower, upper = (a.reshape(system.vehicles, 2) for a in cert.region.arrays())
     loop = Loop(CompiledNetwork.from_model(cert.controller), system.vehicles, float(system.dt),
-                float(system.leader_accel_max or 0.0), lower, upper, system.headway, system.min_gap)
+                float(numbers["leader_accel_max"] or 0.0), lower, upper, numbers["headway"], numbers["min_gap"])
     return Loaded(loop, product, doc)
