@@ -1,8 +1,8 @@
 """The robust product-set guarantee checked in simulation (issue 30): adversarial leaders never take the platoon
 out of the certificate's ``robust_set``.
 
-``PYTHONPATH=. python bench/robust_product_sim.py CERT [CERT ...] [--steps T] [--json OUT] [--figure PNG]
-[--curve A [A ...]]``
+``PYTHONPATH=. python bench/robust_product_sim.py CERT [CERT ...] [--steps T] [--max-starts M] [--json OUT]
+[--figure PNG] [--curve A [A ...]]``
 
 For every CERT with a ``robust_set`` (``bench/robust_product_set.py``: P, s*, the loop in float64), T steps (default:
 600, 60 s, longer where the linearised loop's impulse response needs more to reach 99.9 % of its l1 norm, at
@@ -11,7 +11,8 @@ most 6000) of the certificate's model from
 * the corners of ``s* box`` (all 2^(2N) for N <= 5; else 256 seeded corners and the 4 corners of one vehicle at a
   time, the others at 0), the vertices of P_i one vehicle at a time (all vehicles for N <= 10, else a spread of
   them) and 64 seeded points whose every vehicle sits on a vertex of its P_i, 200 seeded points uniform in P, the
-  origin;
+  origin; beyond N = 10 (or with ``--max-starts M``) a seeded subsample of 48 (M) of them, every group keeping its
+  share, the origin kept (a trajectory step costs about 70 us at N = 100 with 40 facets);
 * under the leaders constant ``+-a_max``, bang-bang ``+-a_max`` switching every 5, 10, 20, 40, 80 steps (both
   signs), 8 seeded random ``+-a_max`` sequences, and the worst-case sequence of the linearisation for each
   vehicle's spacing error, ``a_0(j) = +-a_max sign(h_i(T - 1 - j))`` (``verifier.claims.disturbance_gain``: it
@@ -54,6 +55,8 @@ CORNER_SAMPLE = 256
 TOL = 1e-9
 """A ratio ``(c . x - b) / b`` above this counts as leaving P (float64 roundoff of a start on P's boundary)."""
 MIN_STEPS, MAX_STEPS, GAIN_SHARE = 600, 6000, 0.999
+LARGE_N_STARTS = 48
+"""The default number of starts beyond N = 10 (``--max-starts``)."""
 CHUNK = 4_000_000
 """Floats in the largest array of a chunk of trajectories (trajectories x N x max(facets, hidden width, 16))."""
 
@@ -204,9 +207,28 @@ def simulate(loop: Loop, product: ProductSet | None, X0: np.ndarray, seqs: np.nd
     return Outcome(ratio, where, min_sp, out_box, sp_out, first, env)
 
 
-def check(loaded: Loaded, steps: int | None, seed: int) -> tuple[dict, Outcome, list[str], list[int]]:
+def subsample(groups: dict[str, np.ndarray], most: int, seed: int) -> dict[str, np.ndarray]:
+    """At most ``most`` starts: the origin and a seeded uniform choice among the others, every group keeping
+    its share (at least one start); ``most`` 0: all."""
+    total = sum(len(g) for g in groups.values())
+    if most <= 0 or total <= most:
+        return groups
+    rng, out = np.random.default_rng(seed + 3), {}
+    for name, g in groups.items():
+        keep = len(g) if name == "origin" else max(1, round(len(g) * (most - 1) / (total - 1)))
+        out[name] = g[np.sort(rng.choice(len(g), size=min(keep, len(g)), replace=False))]
+    return out
+
+
+def default_max_starts(vehicles: int) -> int:
+    """All starts (0) up to N = 10; beyond, ``LARGE_N_STARTS`` (the run stays minutes at N = 100)."""
+    return 0 if vehicles <= 10 else LARGE_N_STARTS
+
+
+def check(loaded: Loaded, steps: int | None, seed: int,
+          max_starts: int | None = None) -> tuple[dict, Outcome, list[str], list[int]]:
     """Simulate one certificate (module doc): its report (a JSON-able dict), the outcome, the leaders' names and
-    the tracked vehicles (0-based)."""
+    the tracked vehicles (0-based); ``max_starts``: ``subsample``'s bound (None: ``default_max_starts``)."""
     loop, product = loaded.loop, loaded.product
     if product is None:
         raise ValueError("the certificate has no robust_set: nothing to check")
@@ -214,7 +236,9 @@ def check(loaded: Loaded, steps: int | None, seed: int) -> tuple[dict, Outcome, 
     lin = impulse(loop)
     T = steps if steps is not None else (MIN_STEPS if lin is None else min(MAX_STEPS, max(MIN_STEPS, lin[2])))
     named = leaders(loop, T, seed, None if lin is None else lin[0])
-    groups = starts(loop, product, s, seed)
+    most = default_max_starts(loop.vehicles) if max_starts is None else max_starts
+    every = starts(loop, product, s, seed)
+    groups = subsample(every, most, seed)
     X0 = np.concatenate(list(groups.values()))
     tracked = sorted({0, min(1, loop.vehicles - 1), loop.vehicles - 1})
     out = simulate(loop, product, X0, np.stack(list(named.values())), tracked)
@@ -236,7 +260,8 @@ def check(loaded: Loaded, steps: int | None, seed: int) -> tuple[dict, Outcome, 
             row["min_gap_m"] = loop.headway + float(out.min_spacing[i])
         rows.append(row)
     report = {"vehicles": loop.vehicles, "a_max": loop.a_max, "start_scale": s, "steps": T, "dt": loop.dt,
-              "starts": {g: len(v) for g, v in groups.items()}, "leaders": len(names),
+              "starts": {g: len(v) for g, v in groups.items()},
+              "starts_before_subsample": sum(map(len, every.values())), "leaders": len(names),
               "trajectories": len(names) * len(X0), "max_ratio": float(out.ratio.max()),
               "left_P": out.first_exit is not None, "min_spacing_error_m": float(out.min_spacing.min()),
               "states_outside_box": int(out.outside_box.sum()), "per_vehicle": rows}
@@ -270,9 +295,10 @@ def simulated_limit(loop: Loop, a_max: float, steps: int, seed: int, bisect: int
 
 def text(path: str, report: dict) -> str:
     """The report in words and a per-vehicle table (vehicles 1, 2, 3, 5, 10, ... and N beyond N = 10)."""
+    starts = ", ".join(f"{k} {v}" for k, v in report["starts"].items())
     head = (f"{path}: N = {report['vehicles']}, a_max = {report['a_max']:g} m/s^2, s* = {report['start_scale']:.4g},"
             f" {report['steps']} steps ({report['steps'] * report['dt']:g} s), {sum(report['starts'].values())} "
-            f"starts ({', '.join(f'{k} {v}' for k, v in report['starts'].items())}), {report['leaders']} leaders, "
+            f"of {report['starts_before_subsample']} starts ({starts}), {report['leaders']} leaders, "
             f"{report['trajectories']} trajectories")
     gap = "headway_m" in report
     lines = [head, "", "| vehicle | max (c.x - b)/b | at (leader, start, step) | min e_p [m] | P_i's e_p range [m] |"
@@ -303,6 +329,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("certs", nargs="+", help="certificates with a robust_set")
     parser.add_argument("--steps", type=int, default=None, help="steps of dt (default: module doc)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--max-starts", type=int, default=None,
+                        help=f"at most this many starts (0: all; default: all up to N = 10, else {LARGE_N_STARTS})")
     parser.add_argument("--json", default=None, help="write the reports here")
     parser.add_argument("--figure", default=None, help="a PNG: envelopes (and the --curve panel)")
     parser.add_argument("--curve", type=float, nargs="+", default=None, help="a_max values [m/s^2] for the limit")
@@ -317,7 +345,7 @@ def main(argv: list[str] | None = None) -> int:
     for path in args.certs:
         try:
             loaded = load(path)
-            report, out, names, tracked = check(loaded, args.steps, args.seed)
+            report, out, names, tracked = check(loaded, args.steps, args.seed, args.max_starts)
         except ValueError as exc:
             print(f"error: {path}: {exc}" if not str(exc).startswith(path) else f"error: {exc}", file=sys.stderr)
             return 2

@@ -144,3 +144,14 @@ def test_figure_and_curve(tmp_path):
     # from the origin a constant leader a settles the spacing error at a / k_p: 3 / 1.2 = 2.5 m > 2 m, so no
     # start scale is safe at a = 3; at a = 0.5 (0.42 m) some is
     assert rows[0][1] > 0.0 and rows[1][1] == 0.0
+
+
+def test_subsample_keeps_the_origin_and_every_group():
+    rng = np.random.default_rng(0)
+    groups = {"corners": rng.normal(size=(100, 3, 2)), "vertices": rng.normal(size=(20, 3, 2)),
+              "origin": np.zeros((1, 3, 2))}
+    few = sim.subsample(groups, 12, 0)
+    assert {k: len(v) for k, v in few.items()} == {"corners": 9, "vertices": 2, "origin": 1}
+    assert all(any(np.array_equal(x, y) for y in groups[k]) for k, v in few.items() for x in v)
+    assert sim.subsample(groups, 0, 0) is groups and sim.default_max_starts(10) == 0
+    assert sim.default_max_starts(100) == sim.LARGE_N_STARTS
