@@ -16,7 +16,8 @@ most 6000) of the certificate's model from
 * under the leaders constant ``+-a_max``, bang-bang ``+-a_max`` switching every 5, 10, 20, 40, 80 steps (both
   signs), 8 seeded random ``+-a_max`` sequences, and the worst-case sequence of the linearisation for each
   vehicle's spacing error, ``a_0(j) = +-a_max sign(h_i(T - 1 - j))`` (``verifier.claims.disturbance_gain``: it
-  drives ``e_p,i(T)`` of the linearised loop to ``+-a_max sum_t |h_i(t)|``; every vehicle for N <= 10, else a spread).
+  drives ``e_p,i(T)`` of the linearised loop to ``+-a_max sum_t |h_i(t)|``; every vehicle for N <= 10 or with
+  ``--worst-all``, else a spread: 1, 2, 3, 5, 10, 20, 50, ..., N).
 
 Reported per vehicle and overall: the largest ``max_j (c_j . x_i - b_ij) / b_ij`` over steps 1..T (<= 0: the
 trajectory never left P; a ratio above 1e-9 counts as leaving), the smallest spacing error [m] (and the gap
@@ -86,8 +87,10 @@ def impulse(loop: Loop) -> tuple[np.ndarray, np.ndarray, int] | None:
     return K, G, T
 
 
-def leaders(loop: Loop, steps: int, seed: int, K: np.ndarray | None) -> dict[str, np.ndarray]:
-    """The module doc's leaders, name -> ``a_0`` sequence (steps,) [m/s^2]."""
+def leaders(loop: Loop, steps: int, seed: int, K: np.ndarray | None,
+            worst: list[int] | None = None) -> dict[str, np.ndarray]:
+    """The module doc's leaders, name -> ``a_0`` sequence (steps,) [m/s^2]; ``worst``: the vehicles (0-based)
+    whose worst-case sequences are added (None: ``spread``), none without the linearisation's gain ``K``."""
     a, k = loop.a_max, np.arange(steps)
     out = {"constant +a": np.full(steps, a), "constant -a": np.full(steps, -a)}
     for p in PERIODS:
@@ -98,7 +101,7 @@ def leaders(loop: Loop, steps: int, seed: int, K: np.ndarray | None) -> dict[str
         out[f"random {r}"] = a * rng.choice([-1.0, 1.0], size=steps)
     if K is not None:
         h = impulse_responses(K, loop.dt, loop.vehicles, steps)
-        for i in spread(loop.vehicles):
+        for i in spread(loop.vehicles) if worst is None else worst:
             out[f"worst-case v{i + 1} (+)"] = a * np.sign(h[::-1, i])
             out[f"worst-case v{i + 1} (-)"] = -out[f"worst-case v{i + 1} (+)"]
     return out
@@ -225,17 +228,19 @@ def default_max_starts(vehicles: int) -> int:
     return 0 if vehicles <= 10 else LARGE_N_STARTS
 
 
-def check(loaded: Loaded, steps: int | None, seed: int,
-          max_starts: int | None = None) -> tuple[dict, Outcome, list[str], list[int]]:
+def check(loaded: Loaded, steps: int | None, seed: int, max_starts: int | None = None,
+          worst_all: bool = False) -> tuple[dict, Outcome, list[str], list[int]]:
     """Simulate one certificate (module doc): its report (a JSON-able dict), the outcome, the leaders' names and
-    the tracked vehicles (0-based); ``max_starts``: ``subsample``'s bound (None: ``default_max_starts``)."""
+    the tracked vehicles (0-based); ``max_starts``: ``subsample``'s bound (None: ``default_max_starts``);
+    ``worst_all``: every vehicle's worst-case sequences (else ``spread``'s)."""
     loop, product = loaded.loop, loaded.product
     if product is None:
         raise ValueError("the certificate has no robust_set: nothing to check")
     s = product.start_scale(loop.lower.ravel(), loop.upper.ravel())
     lin = impulse(loop)
     T = steps if steps is not None else (MIN_STEPS if lin is None else min(MAX_STEPS, max(MIN_STEPS, lin[2])))
-    named = leaders(loop, T, seed, None if lin is None else lin[0])
+    named = leaders(loop, T, seed, None if lin is None else lin[0],
+                    list(range(loop.vehicles)) if worst_all else None)
     most = default_max_starts(loop.vehicles) if max_starts is None else max_starts
     every = starts(loop, product, s, seed)
     groups = subsample(every, most, seed)
@@ -331,6 +336,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-starts", type=int, default=None,
                         help=f"at most this many starts (0: all; default: all up to N = 10, else {LARGE_N_STARTS})")
+    parser.add_argument("--worst-all", action="store_true",
+                        help="the worst-case sequences of every vehicle (default: all up to N = 10, else a spread)")
     parser.add_argument("--json", default=None, help="write the reports here")
     parser.add_argument("--figure", default=None, help="a PNG: envelopes (and the --curve panel)")
     parser.add_argument("--curve", type=float, nargs="+", default=None, help="a_max values [m/s^2] for the limit")
@@ -345,7 +352,7 @@ def main(argv: list[str] | None = None) -> int:
     for path in args.certs:
         try:
             loaded = load(path)
-            report, out, names, tracked = check(loaded, args.steps, args.seed, args.max_starts)
+            report, out, names, tracked = check(loaded, args.steps, args.seed, args.max_starts, args.worst_all)
         except ValueError as exc:
             print(f"error: {path}: {exc}" if not str(exc).startswith(path) else f"error: {exc}", file=sys.stderr)
             return 2

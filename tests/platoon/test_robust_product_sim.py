@@ -13,7 +13,7 @@ import pytest
 
 from bench import robust_product_sim as sim
 from bench.robust_product_set import ProductSet, load
-from tests.platoon.robust_product_cases import case, invariance_gap
+from tests.platoon.robust_product_cases import case, invariance_gap, u_gain
 from verifier.claims.disturbance_gain import gains
 from verifier.compiled.problem import Problem
 from verifier.model.certificate_io import parse_certificate
@@ -155,3 +155,24 @@ def test_subsample_keeps_the_origin_and_every_group():
     assert all(any(np.array_equal(x, y) for y in groups[k]) for k, v in few.items() for x in v)
     assert sim.subsample(groups, 0, 0) is groups and sim.default_max_starts(10) == 0
     assert sim.default_max_starts(100) == sim.LARGE_N_STARTS
+
+
+def test_vertices_and_start_scale_match_the_verifiers_polygons(tmp_path):
+    from verifier.compiled.polygons import polygon_vertices
+
+    # (a P_i that repeats a half-plane, as the pooled facets of N >= 2 here do, makes the verifier's hull solve
+    # 2 x 2 systems of two equal lines: points about 1e-4 outside P_i; reported, not this test's job)
+    rng = np.random.default_rng(5)
+    t = np.sort(rng.uniform(0.0, 2.0 * np.pi, 12)) + np.linspace(0.0, 2.0 * np.pi, 12, endpoint=False)
+    C = np.stack([np.cos(t), 3.0 * np.sin(t)], axis=1)
+    for P in (ProductSet(C, rng.uniform(0.5, 2.0, size=(3, 12))), load(_write(tmp_path, 1)).product):
+        for i in range(P.vehicles):
+            mine = np.unique(np.round(P.vertices(i), 9), axis=0)
+            theirs = np.unique(np.round(polygon_vertices(P.facets, P.offsets[i]), 9), axis=0)
+            assert mine.shape == theirs.shape and np.allclose(mine, theirs, atol=1e-9)
+    loaded = load(_write(tmp_path, 2))
+    p, loop = loaded.product, loaded.loop
+    # s* by hand: P_1 = {|e_p| <= 2, |K x| <= kappa_1 = 1.1 a_max sum_t |K F^t B|} (robust_product_cases), whose
+    # K rows bind on the box (+-2, +-5): s* = kappa_1 / (1.2 * 2 + 8 * 5); vehicle 2 (box +-2, +-2) binds later
+    assert p.start_scale(loop.lower.ravel(), loop.upper.ravel()) == pytest.approx(
+        1.1 * u_gain(np.array(K), 0.1) / 42.4, rel=1e-9)
