@@ -76,12 +76,12 @@ def figure(path: str, first: tuple, curve: list[dict] | None, reports: dict) -> 
         for n, c in enumerate(curve):
             ax.plot([r[0] for r in c["rows"]], [r[1] for r in c["rows"]], "s--", color=f"C{n}",
                     label=f"simulated limit, {c['label']}")
-            for cpath, a, s in c["certified"]:
-                ax.plot([a], [s], "o", color=f"C{n}", ms=7)
-                ax.annotate(cpath.split("/")[-1], (a, s), fontsize=6, xytext=(3, 3), textcoords="offset points")
+            for m, (cpath, a, s) in enumerate(c["certified"]):
+                ax.plot([a], [s], "o^sv"[m % 4], color=f"C{n}", ms=7,
+                        label=f"{cpath.split('/')[-1]}: s* {s:.3g} at {a:g} m/s^2")
         ax.set_xlabel("leader bound a_max [m/s^2]")
         ax.set_ylabel("start scale s")
-        ax.set_title("simulated limit (lines) and robust_set s* (dots)", fontsize=9)
+        ax.set_title("simulated limit (lines) and robust_set s* (markers)", fontsize=9)
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=6)
     fig.suptitle(f"{cert}: a_max = {loop.a_max:g} m/s^2, s* = {report['start_scale']:.3g}", fontsize=10)
