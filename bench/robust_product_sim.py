@@ -325,7 +325,7 @@ def text(path: str, report: dict) -> str:
         tail += f", smallest gap {report['min_gap_m']:.4f} m (headway {report['headway_m']:g} m"
         g = report["declared_min_gap_m"]
         tail += "" if g is None else f", declared minimum gap {g:g} m"
-        tail += ")"
+        tail += ")" + ("" if g is None or report["min_gap_m"] >= g else ": BELOW the declared minimum gap")
     return "\n".join([*lines, "", tail + f"; {report['states_outside_box']} states outside the region box"])
 
 

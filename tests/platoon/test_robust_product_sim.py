@@ -176,3 +176,16 @@ def test_vertices_and_start_scale_match_the_verifiers_polygons(tmp_path):
     # K rows bind on the box (+-2, +-5): s* = kappa_1 / (1.2 * 2 + 8 * 5); vehicle 2 (box +-2, +-2) binds later
     assert p.start_scale(loop.lower.ravel(), loop.upper.ravel()) == pytest.approx(
         1.1 * u_gain(np.array(K), 0.1) / 42.4, rel=1e-9)
+
+
+def test_the_gap_with_a_declared_headway(tmp_path, capsys):
+    path = _write(tmp_path, 1, edit=lambda d: d["system"].update(headway=3.0, min_gap=0.25))
+    report, *_ = sim.check(load(path), 50, 0)
+    assert report["headway_m"] == 3.0 and report["declared_min_gap_m"] == 0.25
+    assert report["min_gap_m"] == pytest.approx(3.0 + report["min_spacing_error_m"])
+    assert report["per_vehicle"][0]["min_gap_m"] == pytest.approx(3.0 - 2.0)  # P_1 reaches e_p = -2 m
+    assert sim.main([str(path), "--steps", "50"]) == 0
+    assert "smallest gap 1.0000 m (headway 3 m, declared minimum gap 0.25 m);" in capsys.readouterr().out
+    path = _write(tmp_path, 1, edit=lambda d: d["system"].update(headway=2.1, min_gap=0.25))
+    assert sim.main([str(path), "--steps", "50"]) == 0  # the exit code is P's: the gap is reported
+    assert "(headway 2.1 m, declared minimum gap 0.25 m): BELOW the declared minimum gap" in capsys.readouterr().out
