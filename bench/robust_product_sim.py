@@ -147,7 +147,8 @@ class Outcome:
     step) indices), the smallest spacing error [m], how many states left the box, and how many
     states had a spacing error outside the box's spacing bounds; ``first_exit``: (step, vehicle, leader, start) of
     the earliest state outside P, or None; ``envelopes``: (leaders, steps + 1, len(tracked), 2) min and max of
-    e_p over the starts."""
+    e_p over the starts; per start (S,) over every leader, step >= 1 and vehicle: ``start_ratio``, the largest
+    ratio, and ``start_spacing``, the smallest e_p [m]."""
 
     ratio: np.ndarray
     where: np.ndarray
@@ -156,6 +157,8 @@ class Outcome:
     spacing_out: np.ndarray
     first_exit: tuple[int, int, int, int, float] | None
     envelopes: np.ndarray
+    start_ratio: np.ndarray
+    start_spacing: np.ndarray
 
 
 def simulate(loop: Loop, product: ProductSet | None, X0: np.ndarray, seqs: np.ndarray,
@@ -170,6 +173,7 @@ def simulate(loop: Loop, product: ProductSet | None, X0: np.ndarray, seqs: np.nd
     env = np.empty((L, T + 1, len(tracked), 2))
     env[..., 0], env[..., 1] = np.inf, -np.inf
     first: tuple[int, int, int, int, float] | None = None
+    s_ratio, s_sp = np.full(S, -np.inf), np.full(S, np.inf)
     width = N * max(16, 0 if product is None else len(product.facets), loop.controller_width)
     per = max(1, CHUNK // width)
     lo_p, hi_p = loop.lower[:, 0], loop.upper[:, 0]
@@ -180,6 +184,7 @@ def simulate(loop: Loop, product: ProductSet | None, X0: np.ndarray, seqs: np.nd
         ls = lead[seg]
         X = X0[start].copy()
         A0 = seqs[lead]
+        row_ratio, row_sp = np.full(len(rows), -np.inf), np.full(len(rows), np.inf)
         for t in range(T + 1):
             if t > 0:
                 X = loop.step(X, A0[:, t - 1])
@@ -190,6 +195,8 @@ def simulate(loop: Loop, product: ProductSet | None, X0: np.ndarray, seqs: np.nd
             min_sp = np.minimum(min_sp, ep.min(axis=0))
             out_box += loop.outside_box(X).sum(axis=0)
             sp_out += ((ep < lo_p * (1 + TOL)) | (ep > hi_p * (1 + TOL))).sum(axis=0)
+            if t > 0:
+                row_sp = np.minimum(row_sp, ep.min(axis=1))
             if product is None:
                 continue
             r = product.ratio(X)
@@ -197,6 +204,7 @@ def simulate(loop: Loop, product: ProductSet | None, X0: np.ndarray, seqs: np.nd
                 if np.any(r > TOL):
                     raise ValueError(f"a start lies outside P (ratio {float(r.max()):.3g}): s* or P is wrong")
                 continue
+            row_ratio = np.maximum(row_ratio, r.max(axis=1))
             top = r.argmax(axis=0)
             best = r[top, np.arange(N)]
             better = best > ratio
@@ -207,7 +215,9 @@ def simulate(loop: Loop, product: ProductSet | None, X0: np.ndarray, seqs: np.nd
             if (first is None or t < first[0]) and np.any(r > TOL):
                 row, veh = np.argwhere(r > TOL)[0]
                 first = (t, int(veh), int(lead[row]), int(start[row]), float(r[row, veh]))
-    return Outcome(ratio, where, min_sp, out_box, sp_out, first, env)
+        np.maximum.at(s_ratio, start, row_ratio)
+        np.minimum.at(s_sp, start, row_sp)
+    return Outcome(ratio, where, min_sp, out_box, sp_out, first, env, s_ratio, s_sp)
 
 
 def subsample(groups: dict[str, np.ndarray], most: int, seed: int) -> dict[str, np.ndarray]:
@@ -264,12 +274,15 @@ def check(loaded: Loaded, steps: int | None, seed: int, max_starts: int | None =
         if loop.headway is not None:
             row["min_gap_m"] = loop.headway + float(out.min_spacing[i])
         rows.append(row)
+    by_group = {g: {"max_ratio": float(out.start_ratio[offset[k]:offset[k + 1]].max()),
+                    "min_spacing_error_m": float(out.start_spacing[offset[k]:offset[k + 1]].min())}
+                for k, g in enumerate(groups)}
     report = {"vehicles": loop.vehicles, "a_max": loop.a_max, "start_scale": s, "steps": T, "dt": loop.dt,
               "starts": {g: len(v) for g, v in groups.items()},
               "starts_before_subsample": sum(map(len, every.values())), "leaders": len(names),
               "trajectories": len(names) * len(X0), "max_ratio": float(out.ratio.max()),
               "left_P": out.first_exit is not None, "min_spacing_error_m": float(out.min_spacing.min()),
-              "states_outside_box": int(out.outside_box.sum()), "per_vehicle": rows}
+              "states_outside_box": int(out.outside_box.sum()), "per_vehicle": rows, "per_start_group": by_group}
     if lin is not None:
         report["linearisation"] = {"K": [float(v) for v in lin[0]], "l1_gain_m_per_ms2": [float(v) for v in lin[1]]}
     if loop.headway is not None:
@@ -326,7 +339,10 @@ def text(path: str, report: dict) -> str:
         g = report["declared_min_gap_m"]
         tail += "" if g is None else f", declared minimum gap {g:g} m"
         tail += ")" + ("" if g is None or report["min_gap_m"] >= g else ": BELOW the declared minimum gap")
-    return "\n".join([*lines, "", tail + f"; {report['states_outside_box']} states outside the region box"])
+    groups = "; ".join(f"{g} {v['max_ratio']:.4g}, {v['min_spacing_error_m']:.4f} m"
+                       for g, v in report["per_start_group"].items())
+    return "\n".join([*lines, "", tail + f"; {report['states_outside_box']} states outside the region box",
+                      f"per start group (largest ratio, smallest e_p after the start): {groups}"])
 
 
 def main(argv: list[str] | None = None) -> int:

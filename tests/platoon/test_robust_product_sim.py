@@ -41,6 +41,9 @@ def test_an_invariant_set_passes_and_the_simulation_reaches_the_lp_worst_step(tm
     assert not report["left_P"] and report["states_outside_box"] == 0
     # the LP's worst one step (over P_i's vertices and |w| <= W_i) is attained from a vertex under +-a_max
     assert report["max_ratio"] == pytest.approx(gap, abs=1e-9)
+    groups = report["per_start_group"]
+    assert max(g["max_ratio"] for g in groups.values()) == report["max_ratio"]
+    assert groups["origin"]["max_ratio"] < report["max_ratio"]  # the origin starts deep inside P
     assert sim.main([str(path), "--steps", "200"]) == 0
 
 
