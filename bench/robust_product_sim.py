@@ -43,8 +43,11 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.robust_product_set import Loaded, Loop, ProductSet, load
-from verifier.claims.disturbance_gain import gains, impulse_responses, linearisation
+if __package__ in (None, ""):  # run as a file: the repository root on the path, for ``bench.*``
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.robust_product_set import Loaded, Loop, ProductSet, load  # noqa: E402
+from verifier.claims.disturbance_gain import gains, impulse_responses, linearisation  # noqa: E402
 
 log = logging.getLogger(__name__)
 
