@@ -192,3 +192,23 @@ def test_the_gap_with_a_declared_headway(tmp_path, capsys):
     path = _write(tmp_path, 1, edit=lambda d: d["system"].update(headway=2.1, min_gap=0.25))
     assert sim.main([str(path), "--steps", "50"]) == 0  # the exit code is P's: the gap is reported
     assert "(headway 2.1 m, declared minimum gap 0.25 m): BELOW the declared minimum gap" in capsys.readouterr().out
+
+
+def test_the_verifier_and_the_simulation_agree_on_a_shrunk_polygon(tmp_path):
+    """main's robust_lin_hw5 (verified) with vehicle 3's offsets x 0.97: the verifier's float64 counterexample
+    and the simulation both name vehicle 3; the file itself never leaves P."""
+    from verifier.model.certificate_io import load_certificate
+    from verifier.options import VerifyOptions
+    from verifier.verify import verify_certificate
+
+    base = ROOT / "checkpoints" / "robust_lin_hw5.json"
+    assert sim.main([str(base), "--steps", "30", "--max-starts", "200"]) == 0
+    doc = json.loads(base.read_text())
+    doc["robust_set"]["offsets"][2] = [0.97 * b for b in doc["robust_set"]["offsets"][2]]
+    path = tmp_path / "shrunk.json"
+    path.write_text(json.dumps(doc))
+    report = verify_certificate(load_certificate(path), VerifyOptions.of(attack_time_s=0.0))
+    inv = report.conditions["robust_set_invariance"]
+    assert not report.verified and inv.status.value == "violated" and "vehicle 3" in inv.message
+    out, *_ = sim.check(load(path), 30, 0, max_starts=200)
+    assert out["left_P"] and out["first_exit"]["vehicle"] == 3
