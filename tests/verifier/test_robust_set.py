@@ -255,3 +255,19 @@ def test_compositional_at_the_closed_form_leader_bound(factor: float) -> None:
     else:
         assert r.status is Status.VIOLATED, r.message
         _by_hand(cert, r, C, k)
+
+
+def test_nearly_repeated_half_planes_give_no_vertex_outside() -> None:
+    """rsim30's polygon (vehicle 3 of a set built for start_n3's loop): facets 6 and 7's points ``c_j / b_j``
+    agree to 2e-12, and the hull's 2 x 2 solve for them gave a vertex 1.27e-4 outside P.  Every vertex is now
+    inside, and scipy's vertices are among them."""
+    C = np.array([[-1.052963715477, -7.019758103179], [-0.923943821759, -6.159625478394],
+                  [-0.810732766209, -5.404885108063], [-0.5, 0.0], [0.5, 0.0],
+                  [0.810732766209, 5.404885108063], [0.923943821759, 6.159625478394],
+                  [1.052963715477, 7.019758103179]])
+    b = np.array([1.2987802631935121, 1.1396404095998485, 0.9999999999991195, 1.0, 1.0, 1.0000000000009188,
+                  1.1396404096002481, 1.2987802631929122])
+    V = polygon_vertices(C, b)
+    assert np.all(V @ C.T - b <= 1e-12)
+    for v in _vertices(C, b):
+        assert np.min(np.abs(V - v).max(axis=1)) < 1e-9

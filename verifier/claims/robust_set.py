@@ -166,7 +166,10 @@ def _own_values(check: RobustSetCheck, Z: np.ndarray) -> np.ndarray:
 def attack_bounds(check: RobustSetCheck, seed: int = 0) -> list[_VehicleBound]:
     """The attack's per-vehicle values (module doc): float64 maxima over every P_i's candidate points."""
     out: list[_VehicleBound] = []
-    pts = [candidates(v, seed + i) for i, v in enumerate(check.sets.vertices)]
+    sets = check.sets
+    pts = [candidates(v, seed + i) for i, v in enumerate(sets.vertices)]
+    # strictly inside P_i only (a vertex is P's up to rounding), the origin always among them
+    pts = [np.vstack([P[np.all(sets.b[i] > P @ sets.C.T, axis=1)], np.zeros((1, 2))]) for i, P in enumerate(pts)]
     pis = [check.controller(P)[:, 0] for P in pts]
     for i, P in enumerate(pts):
         values = _own_values(check, P)

@@ -39,14 +39,42 @@ def _hull(points: np.ndarray) -> np.ndarray:
     return np.array(lower[:-1] + upper[:-1], dtype=np.int64)
 
 
+VERTEX_TOL = 1e-12
+"""A vertex is kept only within this share of the offsets' scale of every facet (float64 rounding)."""
+
+
 def polygon_vertices(C: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The vertices of ``{z : C z <= b}`` (module doc): shape (k, 2), counter-clockwise.  ``C`` (m, 2),
-    ``b`` (m,) > 0, bounded (the model's validators)."""
+    ``b`` (m,) > 0, bounded (the model's validators).  Two facets whose points ``c_j / b_j`` coincide up to
+    rounding (the same half-plane twice) meet in an ill-conditioned 2 x 2 solve; every vertex is therefore
+    checked against every facet, and where one fails the vertices are found by brute force instead (every
+    pair of facets, kept where inside): never a point outside the polygon."""
     hull = _hull(C / b[:, None])
     a, nxt = hull, np.roll(hull, -1)
     M = np.stack([C[a], C[nxt]], axis=1)  # (k, 2, 2): rows c_a, c_b
     rhs = np.stack([b[a], b[nxt]], axis=1)
-    return np.linalg.solve(M, rhs[:, :, None])[:, :, 0]
+    ok = np.abs(np.linalg.det(M)) > 1e-12 * np.abs(M).max(axis=(1, 2)) ** 2
+    V = np.linalg.solve(M[ok], rhs[ok][:, :, None])[:, :, 0]
+    if V.shape[0] >= 3 and _inside(C, b, V).all():
+        return V
+    return _brute_force(C, b)
+
+
+def _inside(C: np.ndarray, b: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """Rows of V (k, 2) inside ``{C z <= b}`` up to ``VERTEX_TOL`` of the scale: (k,) bool."""
+    scale = float(np.abs(b).max()) + float((np.abs(V) @ np.abs(C).T).max(initial=0.0))
+    return np.all(V @ C.T - b <= VERTEX_TOL * scale, axis=1)
+
+
+def _brute_force(C: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Every pair of facets' intersection kept where inside, ordered by angle about their mean: (k, 2)."""
+    i, j = np.triu_indices(C.shape[0], 1)
+    M = np.stack([C[i], C[j]], axis=1)
+    ok = np.abs(np.linalg.det(M)) > 1e-12 * np.abs(M).max(axis=(1, 2)) ** 2
+    V = np.linalg.solve(M[ok], np.stack([b[i][ok], b[j][ok]], axis=1)[:, :, None])[:, :, 0]
+    V = V[_inside(C, b, V)]
+    centre = V.mean(axis=0)
+    return V[np.argsort(np.arctan2(V[:, 1] - centre[1], V[:, 0] - centre[0]))]
 
 
 @dataclass(frozen=True)
