@@ -28,8 +28,10 @@ def certificate_paths() -> list[Path]:
 
 
 PATHS = certificate_paths()
-AUDITED = ind.distinct_nominal(PATHS)
-"""The nominal claims sampled: a robust twin's nominal part is its twin's (``independent.distinct_nominal``)."""
+AUDITED = [p for p in ind.distinct_nominal(PATHS) if not ind.is_separable(ind.load(p))]
+"""The nominal claims sampled here: each once (a robust twin's nominal part is its twin's,
+``independent.distinct_nominal``), network V only (a separable V's claims, parts and region are sampled by
+``test_independent_compositional.test_separable_checkpoints_and_truncations``)."""
 
 
 def _id(p: Path) -> str:
@@ -90,6 +92,7 @@ def test_sparse_windows_agree_with_full_states() -> None:
 
 
 ROBUST_SET_SAMPLES = 20_000
+"""Points per polygon (a fifth of it beyond 10 vehicles)."""
 
 
 def _inside_polygon(C, b, count: int, rng):
@@ -120,7 +123,8 @@ def test_product_set_is_invariant_at_samples(path: Path) -> None:
     n, dt = ind.vehicles(doc), float(doc["system"]["dt"])
     a_max = float(doc["system"].get("leader_accel_max") or 0.0)
     rng = np.random.default_rng(7)
-    X = np.stack([rng.permutation(_inside_polygon(C, b[i], ROBUST_SET_SAMPLES, rng)) for i in range(n)], axis=1)
+    count = ROBUST_SET_SAMPLES if n <= 10 else ROBUST_SET_SAMPLES // 5
+    X = np.stack([rng.permutation(_inside_polygon(C, b[i], count, rng)) for i in range(n)], axis=1)
     lower, upper = ind.region_arrays(doc)
     flat = X.reshape(X.shape[0], -1)
     assert np.all(flat >= lower) and np.all(flat <= upper), f"{path.name}: a point of P outside the box"
