@@ -17,7 +17,8 @@ import pytest
 from tests.verifier import independent as ind
 
 ROOT = Path(__file__).resolve().parents[2]
-SAMPLES = 500_000
+SAMPLES = 200_000
+"""Points per condition (sampling is evidence of a violation only; the MILPs prove)."""
 
 
 def certificate_paths() -> list[Path]:

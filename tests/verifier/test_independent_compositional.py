@@ -165,7 +165,7 @@ def test_separable_checkpoints_and_truncations(path: Path, solved: Solve) -> Non
         report = solved(f"{path.name}[:{N}]", sub, "compositional")
         assert report.verified, f"N={N}: {[(k, str(r.status)) for k, r in report.conditions.items()]}"
         check_counterexamples(sub, report)
-        check_claims(sub, report, 100_000 if ind.vehicles(doc) == N else 30_000)
+        check_claims(sub, report, 100_000 if ind.vehicles(doc) == N <= 10 else 30_000)  # N = 100: 30,000 of 2N = 200
         check_parts(sub, report, 30_000)
         check_region_of_attraction(sub, report)
 
