@@ -304,7 +304,7 @@ def test_verified_report_has_no_counterexample(files):
 def test_check_jobs_keeps_the_rows_and_their_order() -> None:
     """``check --jobs 2`` (two processes) prints the same rows, in the files' order, as ``--jobs 1``; only the
     time column may differ."""
-    files = [str(ROOT / "checkpoints" / n) for n in ("platoon_n1.json", "perf_n1.json")]
+    files = [str(ROOT / "checkpoints" / n) for n in ("platoon_n1.json", "perf_n1.json", "robust_lin_hw5.json")]
 
     def rows(jobs: str) -> list[list[str]]:
         r = run("check", *files, "--jobs", jobs, "--quiet")

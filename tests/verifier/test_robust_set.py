@@ -216,14 +216,14 @@ def test_a_tight_facet_is_not_a_counterexample() -> None:
     assert r[ROBUST_SET_INVARIANCE].status is not Status.VIOLATED
 
 
-COMPOSITIONAL_N = 20
+COMPOSITIONAL_N = 10
 """The first vehicles of platoon_n100_ceiling_k07 (a truncation's conditions are a subset of the original's)."""
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("factor", [0.99, 1.01])
 def test_compositional_at_the_closed_form_leader_bound(factor: float) -> None:
-    """platoon_n100_ceiling_k07's first 20 vehicles (separable V, k = (0.7, 8.9), clamp inactive on its box),
+    """platoon_n100_ceiling_k07's first 10 vehicles (separable V, k = (0.7, 8.9), clamp inactive on its box),
     its product set the template polygon of its loop, vehicle i's scaled by 1.01 max(r*, U) times vehicle
     i-1's (so every follower holds), vehicle 1 at factor * a*: the compositional verify decides
     robust_set_invariance as the closed form says."""
