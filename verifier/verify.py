@@ -17,7 +17,7 @@ import dataclasses
 import time
 
 from verifier.claims.guarantee import guarantee
-from verifier.claims.robust_set import RobustSetCheck
+from verifier.claims.robust_set import ROBUST_SET_CONDITIONS, RobustSetCheck
 from verifier.claims.robust_set_proof import robust_set_results, summary
 from verifier.claims.stage import settle
 from verifier.compiled.disturbance import from_certificate
@@ -26,7 +26,7 @@ from verifier.compiled.separable_problem import SeparableProblem, expand
 from verifier.model.certificate import Certificate, SeparableLyapunov
 from verifier.options import VerifyOptions
 from verifier.report_words import in_own_words
-from verifier.results import VerificationReport
+from verifier.results import ConditionResult, RobustSetGuarantee, Status, VerificationReport
 from verifier.strategies.compositional.strategy import verify_compositional
 from verifier.strategies.monolithic import prove_monolithic
 
@@ -43,7 +43,8 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
     return in_own_words(report, cert) if isinstance(cert, Certificate) else report
 
 
-def _with_robust_set(check: RobustSetCheck | None, results: dict, options: VerifyOptions, started: float) -> dict:
+def _with_robust_set(check: RobustSetCheck | None, results: dict[str, ConditionResult], options: VerifyOptions,
+                     started: float) -> dict[str, ConditionResult]:
     """``results`` and, where the certificate declares a ``robust_set`` and both conditions were asked for, the
     product-set claim's two conditions (``verifier.claims.robust_set``), under the request's time limit."""
     if check is None or set(options.claim.conditions) != {"positivity", "decrease"}:
@@ -52,11 +53,11 @@ def _with_robust_set(check: RobustSetCheck | None, results: dict, options: Verif
     return {**results, **robust_set_results(check, options, None if limit is None else started + limit)}
 
 
-def _robust_summary(check: RobustSetCheck | None, report: VerificationReport, headway: float | None):
+def _robust_summary(check: RobustSetCheck | None, report: VerificationReport, headway: float | None
+                    ) -> RobustSetGuarantee | None:
+    """The product set in metres (``verifier.claims.robust_set_proof.summary``), None without one."""
     if check is None:
         return None
-    from verifier.claims.robust_set import ROBUST_SET_CONDITIONS
-    from verifier.results import Status
     proven = all(c in report.conditions and report.conditions[c].status is Status.VERIFIED
                  for c in ROBUST_SET_CONDITIONS)
     return summary(check, proven, headway)

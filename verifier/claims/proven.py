@@ -25,10 +25,17 @@ import numpy as np
 from verifier.compiled.problem import Problem
 from verifier.encoding.splitting import contains_origin
 from verifier.results import ProvenClaim
+from verifier.solvers.highs_backend import MIP_FEASIBILITY_TOL
 
 MIN_TOLERANCE = 1e-8
 """The tightest tolerance, in units where the box and the value are about 1, that a MILP is asked to prove:
 ten times HiGHS's ``mip_abs_gap``.  A claim that can absorb less than this cannot be proven by HiGHS."""
+
+
+def resolution(bound: float) -> float:
+    """What a proven HiGHS bound (in units where the problem is about 1) is widened by: its resolution
+    ``MIN_TOLERANCE`` or its feasibility tolerance ``MIP_FEASIBILITY_TOL (1 + |bound|)``, the larger."""
+    return max(MIN_TOLERANCE, MIP_FEASIBILITY_TOL * (1.0 + abs(bound)))
 
 
 def div_up(a: float, b: float) -> float:

@@ -21,7 +21,7 @@ facet (2 variables and the controller) and two for pi's range, whatever N is.
 
 **Tolerances.**  Each MILP is solved in units ``z = s y`` (s a power of two at least P_i's half-extent, so y
 is about 1 and the controller's first layer is scaled exactly); HiGHS's bound is widened by its resolution
-(``verifier.strategies.compositional.robust.resolution``) and mapped back.  ``verified`` needs every
+(``verifier.claims.proven.resolution``) and mapped back.  ``verified`` needs every
 ``bound_ij <= b_ij - tolerance s |c_j|`` (``options.claim.tolerance``, 1e-6 by default, of P_i's scale) and
 every vertex ``GEOMETRY_TOL`` of the box's half-width inside the box.  **Counterexamples** are a state x
 strictly inside P (float64: ``C x_i < b_i`` for every i) and a leader acceleration a_0 where ``f(x, a_0)``
@@ -42,15 +42,12 @@ from verifier.compiled.problem import CompiledNetwork
 from verifier.compiled.roundoff import SAFETY, UNIT_ROUNDOFF, abs_forward
 from verifier.model.certificate import Certificate, PlatoonSystem
 from verifier.results import ConditionResult, Status
-from verifier.solvers.highs_backend import MIP_FEASIBILITY_TOL
 
 ROBUST_SET_INVARIANCE = "robust_set_invariance"
 ROBUST_SET_IN_BOX = "robust_set_in_box"
 ROBUST_SET_CONDITIONS = (ROBUST_SET_INVARIANCE, ROBUST_SET_IN_BOX)
 GEOMETRY_TOL = 1e-9
 """How far inside the box every vertex must be, relative to the box's half-width (vertex rounding)."""
-MIN_RESOLUTION = 1e-8
-"""The smallest widening of a HiGHS bound in the normalised units."""
 SHRINK = 1.0 - 2.0 ** -30
 """Candidate points are pulled this far towards 0, strictly inside P (every offset > 0)."""
 EDGE_POINTS = 8
@@ -122,12 +119,9 @@ class RobustSetCheck:
         return SAFETY * nu / (1.0 - nu) * mag
 
 
-def _pow2_at_least(v: float) -> float:
+def pow2_at_least(v: float) -> float:
+    """The smallest power of two >= ``v`` (> 0): P_i's exact scale ``s``."""
     return 2.0 ** math.ceil(math.log2(max(v, 1e-300)))
-
-
-def _resolution(bound: float) -> float:
-    return max(MIN_RESOLUTION, MIP_FEASIBILITY_TOL * (1.0 + abs(bound)))
 
 
 # ---- candidate points (the attack, and the counterexamples) ----------------------------------------------

@@ -13,16 +13,16 @@ import time
 
 import numpy as np
 
+from verifier.claims.proven import resolution
 from verifier.claims.robust_set import (
     GEOMETRY_TOL,
     ROBUST_SET_IN_BOX,
     ROBUST_SET_INVARIANCE,
     RobustSetCheck,
     _own_values,
-    _pow2_at_least,
-    _resolution,
     _VehicleBound,
     attack_bounds,
+    pow2_at_least,
     worst_point,
 )
 from verifier.compiled.problem import CompiledNetwork
@@ -40,15 +40,20 @@ class _Tally:
         self.ran_out = False
 
 
-def _vehicle_model(check: RobustSetCheck, i: int, options: VerifyOptions
+def _scale(lo: np.ndarray, hi: np.ndarray) -> float:
+    """P_i's power-of-two scale from its extent ``lo``, ``hi`` (2,)."""
+    return pow2_at_least(float(np.max(np.maximum(-lo, hi))))
+
+
+def _vehicle_model(check: RobustSetCheck, i: int, options: VerifyOptions, lo: np.ndarray, hi: np.ndarray
                    ) -> tuple[Milp, np.ndarray, tuple[np.ndarray, float], float]:
     """P_i's model in y units: ``(milp with a zero objective, y's coefficients (2, cols), (u's coefficients
     (cols,), u's constant), s)``."""
     sets, pi = check.sets, check.controller
-    lo, hi = sets.extent()
-    s = _pow2_at_least(float(np.max(np.maximum(-lo[i], hi[i]))))
-    pad = 1e-6 * np.maximum(np.abs(lo[i]), np.abs(hi[i])) / s + 1e-12
-    ylo, yhi = lo[i] / s - pad, hi[i] / s + pad
+    lo, hi = lo[i], hi[i]  # every polygon's extent, computed once by the caller
+    s = _scale(lo, hi)
+    pad = 1e-6 * np.maximum(np.abs(lo), np.abs(hi)) / s + 1e-12
+    ylo, yhi = lo / s - pad, hi / s + pad
     builder = MilpBuilder()
     enc = Encoder(builder, options.encoding.bounds, options.encoding.reductions)  # type: ignore[arg-type]
     y = builder.add_vars(ylo, yhi)
@@ -81,7 +86,7 @@ def _solve_all(milp: Milp, objectives: list[tuple[np.ndarray, float]], options: 
         bound = None
         if result.status is SolveStatus.OPTIMAL and result.upper_bound is not None:
             b = result.upper_bound
-            bound = math.nextafter(b + _resolution(b), math.inf)
+            bound = math.nextafter(b + resolution(b), math.inf)
         out.append((bound, result.solution))
     return out
 
@@ -93,12 +98,13 @@ def proven_bounds(check: RobustSetCheck, options: VerifyOptions, deadline: float
     sets, dt = check.sets, check.dt
     C = sets.C
     A_rows = np.stack([C[:, 0], C[:, 0] * dt + C[:, 1]], axis=1)  # c_j . A
+    lo, hi = sets.extent()
     cache: dict[bytes, tuple[np.ndarray | None, float | None, float | None, list[np.ndarray]]] = {}
     per: list[tuple[np.ndarray | None, float | None, float | None, list[np.ndarray]]] = []
     for i in range(check.vehicles):
         key = sets.b[i].tobytes()
         if key not in cache:
-            milp, Ycoef, (ucoef, uconst), s = _vehicle_model(check, i, options)
+            milp, Ycoef, (ucoef, uconst), s = _vehicle_model(check, i, options, lo, hi)
             own = np.empty(C.shape[0])
             pts: list[np.ndarray] = []
             k = C[:, 1] * dt / s  # (c_j A z - c_jB pi(z)) / s
@@ -110,11 +116,11 @@ def proven_bounds(check: RobustSetCheck, options: VerifyOptions, deadline: float
                 if sol is not None:
                     pts.append(np.clip(sol[:2] * s, sets.vertices[i].min(0), sets.vertices[i].max(0)))
             ok = all(bound is not None for bound, _ in answers[:-2])
-            (hi, sol_hi), (lo, sol_lo) = answers[-2:]
+            (u_top, sol_hi), (u_low, sol_lo) = answers[-2:]
             for sol in (sol_hi, sol_lo):
                 if sol is not None:
                     pts.append(sol[:2] * s)
-            cache[key] = (own if ok else None, hi, None if lo is None else -lo, pts)
+            cache[key] = (own if ok else None, u_top, None if u_low is None else -u_low, pts)
         per.append(cache[key])
     out: list[_VehicleBound | None] = []
     for i, (own, _, _, _) in enumerate(per):
@@ -193,7 +199,7 @@ def robust_set_results(check: RobustSetCheck, options: VerifyOptions, deadline: 
         if vb is None:
             failed.append(i)
             continue
-        s = 2.0 ** math.ceil(math.log2(float(np.max(np.maximum(-lo[i], hi[i])))))
+        s = _scale(lo[i], hi[i])
         tol = options.claim.tolerance * s * np.hypot(check.sets.C[:, 0], check.sets.C[:, 1])
         margin = _totals(check, vb, i) + tol
         if float(margin.max()) > worst:

@@ -52,7 +52,7 @@ import time
 
 import numpy as np
 
-from verifier.claims.proven import MIN_TOLERANCE
+from verifier.claims.proven import resolution
 from verifier.claims.robust import ROBUST_INVARIANCE, ROBUST_LEVEL
 from verifier.compiled.roundoff import SAFETY, UNIT_ROUNDOFF, abs_forward
 from verifier.compiled.separable_parts import Part
@@ -61,7 +61,7 @@ from verifier.encoding.milp import Milp, MilpBuilder
 from verifier.encoding.network import Encoder
 from verifier.options import VerifyOptions
 from verifier.results import ConditionResult, PartResult, RegionOfAttraction, Status
-from verifier.solvers.highs_backend import MIP_FEASIBILITY_TOL, HighsSolver, SolveOptions, SolveStatus
+from verifier.solvers.highs_backend import HighsSolver, SolveOptions, SolveStatus
 from verifier.strategies.compositional.milps import _controller, pair_value
 
 SAMPLES = 2048
@@ -116,13 +116,6 @@ def separable_robust_margin(problem: SeparableProblem, condition: str, x: np.nda
 
 
 # ---- the leader part's MILP ------------------------------------------------------------------------------
-
-def resolution(bound: float) -> float:
-    """What a HiGHS bound in the part's units is widened by (module doc): its resolution
-    ``verifier.claims.proven.MIN_TOLERANCE`` or its feasibility tolerance ``MIP_FEASIBILITY_TOL (1 + |bound|)``,
-    the larger."""
-    return max(MIN_TOLERANCE, MIP_FEASIBILITY_TOL * (1.0 + abs(bound)))
-
 
 def build_leader_part(problem: SeparableProblem, box: tuple[np.ndarray, np.ndarray], a_max: float, q: float,
                       method: str = "lp", reductions: bool = True) -> Milp:
