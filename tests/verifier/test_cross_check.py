@@ -42,10 +42,16 @@ def test_native_and_cvxpy_agree_on_random_networks(kwargs, condition):
     assert Problem.from_certificate(cert).violation(condition, ref.x)[0] == pytest.approx(ref.value, abs=1e-6)
 
 
+SPLIT_CASES = [(split, kwargs) for kwargs in CASES for split in ("none", "faces", "auto")
+               if split == "auto" or kwargs["seed"] <= 4]
+"""The default plan (``auto``, which races the other two) on every case; each plan alone on the first four
+(the platoon, mirror and biased cases 5-7 take 1.5 s per plan)."""
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("kwargs", CASES, ids=lambda k: f"seed{k['seed']}")
+@pytest.mark.parametrize(("split", "kwargs"), SPLIT_CASES,
+                         ids=lambda v: v if isinstance(v, str) else f"seed{v['seed']}")
 @pytest.mark.parametrize("condition", ["positivity", "decrease"])
-@pytest.mark.parametrize("split", ["none", "faces", "auto"])
 def test_no_sampled_point_beats_a_proven_bound(kwargs, condition, split, rng):
     cert = random_certificate(**kwargs)
     res = verify_certificate(cert, VerifyOptions.of(conditions=(condition,), mode="worst", split=split)).conditions[

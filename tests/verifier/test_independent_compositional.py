@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import copy
 import importlib.util
+import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -53,6 +54,17 @@ def truncate(doc: dict, N: int) -> dict:
     out["region"] = {k: v[: 2 * N] for k, v in doc["region"].items()}
     if "robust_set" in doc:  # the product set of the first N vehicles: its conditions a subset too
         out["robust_set"]["offsets"] = doc["robust_set"]["offsets"][:N]
+    return out
+
+
+def nominal(doc: dict) -> dict:
+    """The certificate's nominal claim alone: no leader bound, no product set.  This module audits the
+    compositional proof of positivity and decrease; the product set of a robust certificate is proven by
+    `check` (CI) and sampled by ``test_independent_checkpoints.test_product_set_is_invariant_at_samples``,
+    and proving it again here cost about a third of the N = 100 certificate's time."""
+    out = copy.deepcopy(doc)
+    out.pop("robust_set", None)
+    out["system"].pop("leader_accel_max", None)
     return out
 
 
@@ -157,7 +169,7 @@ TRUNCATIONS = (2, 3)  # the first pair and the last vehicle (q_N = 0) at 2; a mi
 @pytest.mark.xdist_group("compositional-reports")  # the module's `solved` cache on one worker
 @pytest.mark.parametrize("path", SEPARABLE, ids=lambda p: p.name)
 def test_separable_checkpoints_and_truncations(path: Path, solved: Solve) -> None:
-    doc = ind.load(path)
+    doc = nominal(ind.load(path))
     for N in sorted({*TRUNCATIONS, ind.vehicles(doc)}):
         if ind.vehicles(doc) < N:
             continue
@@ -232,13 +244,29 @@ def _leader_moves(path: Path) -> bool:
     return float(ind.load(path)["system"].get("leader_accel_max") or 0.0) > 0.0
 
 
+def _one_per_form(paths: list[Path]) -> list[Path]:
+    """The first of ``paths`` for each (controller, W's widths): the monolithic expansion of certificates that
+    share the controller and V's form builds the same MILP structure (perf_n1_sep_n2/_n3/_n5 beside
+    perf_n1_sep_n100, platoon_n100_q beside platoon_n100); each of them is still proven and sampled by
+    test_separable_checkpoints_and_truncations."""
+    out, seen = [], set()
+    for p in paths:
+        doc = ind.load(p)
+        key = (json.dumps(doc["controller"], sort_keys=True),
+               tuple(len(layer["weight"]) for layer in doc["lyapunov"]["layers"]))
+        if key not in seen:
+            seen.add(key)
+            out.append(p)
+    return out
+
+
 def monolithic_cases() -> list[tuple[str, dict]]:
     """The documents of the monolithic cross-check: the truncations to N = 2, 3 (N = 2 only for the ceiling
     certificates, whose 24-unit W makes the monolithic expansion slow, and only ``platoon_n100_ceiling``:
     ``_k07`` differs only in the gains, and its monolithic N = 2 took 18 s; both ceiling files' own N = 100
     and truncations are checked by test_separable_checkpoints_and_truncations), the twins up to N = 3 and
     the controller variants."""
-    docs = [(f"{p.name}[:{N}]", truncate(ind.load(p), N)) for p in SEPARABLE
+    docs = [(f"{p.name}[:{N}]", truncate(ind.load(p), N)) for p in _one_per_form(SEPARABLE)
             if "ceiling_k07" not in p.name and not _leader_moves(p)
             for N in ((2,) if "ceiling" in p.name else TRUNCATIONS) if ind.vehicles(ind.load(p)) >= N]
     docs += [(n, d) for n, d, _ in twin_documents() if ind.vehicles(d) <= 3]

@@ -11,6 +11,10 @@ from verifier.verify import verify_certificate
 
 ray = pytest.importorskip("ray")
 
+# one worker runs the whole module: one local cluster (starting one costs 15-20 s; with the tests spread over
+# both xdist workers each started its own)
+pytestmark = pytest.mark.xdist_group("ray-local-cluster")
+
 
 @pytest.fixture(scope="module")
 def local_cluster():

@@ -245,16 +245,17 @@ def test_compositional_at_the_closed_form_leader_bound(factor: float) -> None:
     base["robust_set"] = {"kind": "vehicle_polytopes", "facets": C.tolist(),
                           "offsets": [list(s * shrink * unit) for s in scales]}
     cert = Certificate.model_validate(base)
-    report = verify_certificate(cert, OPTIONS)
-    r = report.conditions[ROBUST_SET_INVARIANCE]
-    assert report.strategy == "compositional"
-    assert report.conditions[ROBUST_SET_IN_BOX].status is Status.VERIFIED
-    if factor < 1.0:
-        assert r.status is Status.VERIFIED, r.message
+    if factor < 1.0:  # the whole compositional verify: the nominal proof and the product set, the guarantee
+        report = verify_certificate(cert, OPTIONS)
+        assert report.strategy == "compositional"
+        results = report.conditions
+        assert results[ROBUST_SET_INVARIANCE].status is Status.VERIFIED, results[ROBUST_SET_INVARIANCE].message
         assert report.verified and report.guarantee.start_scale == report.guarantee.robust_set.start_scale
-    else:
-        assert r.status is Status.VIOLATED, r.message
-        _by_hand(cert, r, C, k)
+    else:  # the product set's verdict alone (the nominal compositional proof, 10 s, is the 0.99 case's)
+        results = robust_set_results(RobustSetCheck.from_certificate(cert), OPTIONS, None)
+        assert results[ROBUST_SET_INVARIANCE].status is Status.VIOLATED, results[ROBUST_SET_INVARIANCE].message
+        _by_hand(cert, results[ROBUST_SET_INVARIANCE], C, k)
+    assert results[ROBUST_SET_IN_BOX].status is Status.VERIFIED
 
 
 def test_nearly_repeated_half_planes_give_no_vertex_outside() -> None:

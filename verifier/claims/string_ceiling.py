@@ -80,6 +80,24 @@ class ImpulseSum:
         return self.partial + 0.5 * self.tail_bound if self.converges else float("inf")
 
 
+CHUNK = 65_536
+"""The most terms of an orbit computed at once (``_orbit``): 1 MB of float64 per chunk."""
+
+
+def _orbit(G: np.ndarray, x: np.ndarray, n: int) -> np.ndarray:
+    """``G^j x`` for ``j < n``, shape (n, d), by doubling (``log2 n`` matrix products; each row within a
+    few ulps of the step-by-step recurrence)."""
+    X = np.empty((n, x.shape[0]))
+    X[0] = x
+    filled, P = 1, G
+    while filled < n:
+        m = min(filled, n - filled)
+        X[filled:filled + m] = X[:m] @ P.T
+        filled += m
+        P = P @ P
+    return X
+
+
 def _power_norm_sum(G: np.ndarray, max_power: int) -> float | None:
     """An upper bound on ``sum_{j>=0} ||G^j||_inf`` (None when ``||G^P||_inf < 1/2`` for no ``P <= max_power``)."""
     P = np.eye(G.shape[0])
@@ -98,7 +116,9 @@ def impulse_sum(k: tuple[float, float] | np.ndarray, dt: float, eps2: float, rel
     """``sum_k mu^k |K F^k B|`` with a rigorous remainder: for ``k >= M``, ``mu^k |t_k| <= |K|_1
     ||G^(k-M)||_inf ||G^M B||_inf`` with ``G = mu F``, and ``sum_j ||G^j||_inf <= sum_{j<P} ||G^j||_inf /
     (1 - ||G^P||_inf)`` for the first P with ``||G^P||_inf < 1/2``.  Terms are added until the remainder
-    bound is below ``rel_tol`` times the partial sum."""
+    bound is below ``rel_tol`` times the partial sum.  The orbit is computed in chunks of up to ``CHUNK``
+    terms (``_orbit``) and summed in order (a loop over half a million 2-vectors took 7 s; a slowly
+    decaying loop near the ceiling needs that many terms)."""
     mu = rate(eps2)
     K = np.asarray(k, dtype=np.float64).reshape(2)
     _, B, F = loop_matrices(K, dt)
@@ -109,13 +129,18 @@ def impulse_sum(k: tuple[float, float] | np.ndarray, dt: float, eps2: float, rel
     if geo is None:
         return ImpulseSum(float("inf"), float("inf"), 0, False)
     k_norm = float(np.abs(K).sum())
-    partial, x = 0.0, B.copy()
-    for m in range(max_terms):
-        tail = k_norm * float(np.abs(x).max()) * geo
-        if tail <= rel_tol * max(partial, np.finfo(float).tiny):
-            return ImpulseSum(partial, tail, m, True)
-        partial += abs(float(K @ x))
-        x = G @ x
+    tiny = np.finfo(float).tiny
+    partial, x, m, size = 0.0, B.copy(), 0, 64
+    while m < max_terms:
+        X = _orbit(G, x, min(size, max_terms - m))
+        terms = np.abs(X @ K)
+        tails = k_norm * np.abs(X).max(axis=1) * geo
+        before = np.cumsum(np.concatenate([[partial], terms]))  # the partial sum before term j, then after all
+        done = tails <= rel_tol * np.maximum(before[:-1], tiny)
+        if done.any():
+            j = int(np.argmax(done))
+            return ImpulseSum(float(before[j]), float(tails[j]), m + j, True)
+        partial, x, m, size = float(before[-1]), G @ X[-1], m + X.shape[0], min(2 * size, CHUNK)
     return ImpulseSum(partial, k_norm * float(np.abs(x).max()) * geo, max_terms, True)
 
 
