@@ -58,6 +58,22 @@ class SeparableObjective:
         grad += self.pi.vjp(gu, mu).reshape(b, N, 2)
         return Vn - (1.0 - p.eps2) * Vx, grad.reshape(b, 2 * N)
 
+    def values(self, X: np.ndarray) -> np.ndarray:
+        """``L(X)`` without the gradient, the same arithmetic as ``value_and_grad``'s value (the sampling and
+        the coordinate search need no gradient: at N = 100 the vector-Jacobian products were a third of
+        the attack's time)."""
+        p = self.problem
+        b, N = X.shape[0], p.vehicles
+        Vx = self.W.forward(X.reshape(-1, 2))[0][:, 0].reshape(b, N) @ p.weights
+        if self.condition == "positivity":
+            return p.eps1 * np.abs(X).sum(axis=1) - Vx
+        U = self.pi.forward(X.reshape(-1, 2))[0][:, 0].reshape(b, N)
+        du = np.concatenate([np.zeros((b, 1)), U[:, :-1]], axis=1) - U
+        Z = X.reshape(b, N, 2)
+        nxt = np.stack([Z[:, :, 0] + p.dt * Z[:, :, 1], Z[:, :, 1] + p.dt * du], axis=2).reshape(-1, 2)
+        Vn = self.W.forward(nxt)[0][:, 0].reshape(b, N) @ p.weights
+        return Vn - (1.0 - p.eps2) * Vx
+
     def value(self, X: np.ndarray) -> np.ndarray:
         """The reference float64 violation (``SeparableProblem.violation``)."""
         return self.problem.violation(self.condition, X)
