@@ -49,9 +49,9 @@ def test_an_invariant_set_passes_and_the_simulation_reaches_the_lp_worst_step(tm
 
 def test_chunks_change_nothing(tmp_path, monkeypatch):
     loaded = load(_write(tmp_path, 2, scale=0.8))
-    whole, *_ = sim.check(loaded, 120, 0)
+    whole, *_ = sim.check(loaded, 120, 0, max_starts=120)  # 120 of the starts (every group kept): 5 chunks below
     monkeypatch.setattr(sim, "CHUNK", 16 * 2 * 37)  # 37 trajectories a chunk: leaders split across chunks
-    parts, *_ = sim.check(loaded, 120, 0)
+    parts, *_ = sim.check(loaded, 120, 0, max_starts=120)
     assert parts == whole and whole["left_P"]
 
 
