@@ -189,10 +189,13 @@ class RobustSetGuarantee(BaseModel):
     robust guarantee's trajectories stay, per vehicle i = 1..N."""
 
     model_config = ConfigDict(extra="forbid")
-    facets: int = Field(description="m, the facets of every vehicle's polygon")
+    kind: Literal["vehicle_polytopes", "polytope"] = Field(
+        "vehicle_polytopes", description="the robust_set's kind: one polygon per vehicle, or one joint polytope")
+    facets: int = Field(description="m, the facets of every vehicle's polygon (vehicle_polytopes) or of P (polytope)")
     proven: bool = Field(description="robust_set_invariance and robust_set_in_box both verified")
     start_scale: float = Field(description="s*: the largest s with s * box inside P (every vehicle at once)")
-    vehicle_start_scales: list[float] = Field(description="per vehicle the largest s with s * its box inside P_i")
+    vehicle_start_scales: list[float] = Field(description="per vehicle the largest s with s * its box inside P_i "
+                                                          "(polytope: s * its box, the other vehicles at 0, inside P)")
     spacing_min_m: list[float] = Field(description="the smallest spacing error e_p [m] on P_i")
     spacing_max_m: list[float] = Field(description="the largest spacing error e_p [m] on P_i")
     speed_error_min_mps: list[float] = Field(description="the smallest velocity error e_v [m/s] on P_i")

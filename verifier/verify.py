@@ -17,6 +17,8 @@ import dataclasses
 import time
 
 from verifier.claims.guarantee import guarantee
+from verifier.claims.robust_polytope import PolytopeCheck, polytope_summary
+from verifier.claims.robust_polytope_proof import polytope_results
 from verifier.claims.robust_set import ROBUST_SET_CONDITIONS, RobustSetCheck
 from verifier.claims.robust_set_proof import robust_set_results, summary
 from verifier.claims.stage import settle
@@ -43,30 +45,49 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
     return in_own_words(report, cert) if isinstance(cert, Certificate) else report
 
 
-def _with_robust_set(check: RobustSetCheck | None, results: dict[str, ConditionResult], options: VerifyOptions,
+RobustCheck = RobustSetCheck | PolytopeCheck
+"""The certificate's ``robust_set`` compiled: the product set or the joint polytope."""
+
+
+def _robust_check(cert: Certificate | Problem) -> RobustCheck | None:
+    """The compiled ``robust_set`` of either kind, None without one."""
+    if not isinstance(cert, Certificate):
+        return None
+    product = RobustSetCheck.from_certificate(cert)
+    return product if product is not None else PolytopeCheck.from_certificate(cert)
+
+
+def _with_robust_set(check: RobustCheck | None, results: dict[str, ConditionResult], options: VerifyOptions,
                      started: float) -> dict[str, ConditionResult]:
-    """``results`` and, where the certificate declares a ``robust_set`` and both conditions were asked for, the
-    product-set claim's two conditions (``verifier.claims.robust_set``), under the request's time limit."""
+    """``results`` and, where the certificate declares a ``robust_set`` and both conditions were asked for, its
+    claim's two conditions (``verifier.claims.robust_set``, ``verifier.claims.robust_polytope``), under the
+    request's time limit."""
     if check is None or set(options.claim.conditions) != {"positivity", "decrease"}:
         return results
     limit = options.search.time_limit_s
-    return {**results, **robust_set_results(check, options, None if limit is None else started + limit)}
+    deadline = None if limit is None else started + limit
+    if isinstance(check, PolytopeCheck):
+        return {**results, **polytope_results(check, options, deadline)}
+    return {**results, **robust_set_results(check, options, deadline)}
 
 
-def _robust_summary(check: RobustSetCheck | None, report: VerificationReport, headway: float | None
+def _robust_summary(check: RobustCheck | None, report: VerificationReport, headway: float | None
                     ) -> RobustSetGuarantee | None:
-    """The product set in metres (``verifier.claims.robust_set_proof.summary``), None without one."""
+    """The robust set in metres (``verifier.claims.robust_set_proof.summary``,
+    ``verifier.claims.robust_polytope.polytope_summary``), None without one."""
     if check is None:
         return None
     proven = all(c in report.conditions and report.conditions[c].status is Status.VERIFIED
                  for c in ROBUST_SET_CONDITIONS)
+    if isinstance(check, PolytopeCheck):
+        return polytope_summary(check, proven, headway)
     return summary(check, proven, headway)
 
 
 def _verify(cert: Certificate | Problem, options: VerifyOptions) -> VerificationReport:
     strategy = options.search.strategy
     started = time.perf_counter()
-    check = RobustSetCheck.from_certificate(cert) if isinstance(cert, Certificate) else None
+    check = _robust_check(cert)
     if isinstance(cert, Certificate) and isinstance(cert.lyapunov, SeparableLyapunov):
         if strategy != "monolithic":
             sp = SeparableProblem.from_certificate(cert)

@@ -71,7 +71,10 @@ def _leader_words(dist: Disturbance | None, robust: RobustSetGuarantee | None = 
         a = 0.0 if dist is None else dist.leader_accel_max
         lead = "a leader at constant speed (a_0 = 0)" if not a > 0.0 else (
             f"every leader with |a_0(k)| <= {a:g} m/s^2 at every step (any sequence)")
-        return [f"the product set P of the certificate's robust_set (one polygon per vehicle) is invariant for {lead}: "
+        what = ("the product set P of the certificate's robust_set (one polygon per vehicle)" if robust.kind ==
+                "vehicle_polytopes" else "the joint polytope P of the certificate's robust_set (one polytope over "
+                "the whole state)")
+        return [f"{what} is invariant for {lead}: "
                 "trajectories from P (from the start box s* box) stay in P and in the box; they converge to 0 while "
                 "the leader cruises (the box claim's decrease)"]
     if dist is None or not dist.leader_accel_max > 0.0:

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -67,8 +68,8 @@ class RobustSetCheck:
 
     @classmethod
     def from_certificate(cls, cert: Certificate) -> RobustSetCheck | None:
-        """None where the certificate declares no ``robust_set``."""
-        if cert.robust_set is None:
+        """None where the certificate declares no ``robust_set`` of kind ``vehicle_polytopes``."""
+        if cert.robust_set is None or cert.robust_set.kind != "vehicle_polytopes":
             return None
         assert isinstance(cert.system, PlatoonSystem)
         lower, upper = cert.region.arrays()
@@ -203,9 +204,23 @@ def worst_point(check: RobustSetCheck, bounds: list[_VehicleBound]) -> tuple[np.
     return best
 
 
-def robust_set_beyond_roundoff(check: RobustSetCheck, condition: str, result: ConditionResult) -> ConditionResult:
-    """Rule 1 of the claim stage for the product set: a ``violated`` result stays so only where its state is
-    strictly inside P and its float64 violation, re-evaluated here, exceeds its rounding bound."""
+class RobustCheck(Protocol):
+    """What rule 1 reads of a compiled ``robust_set`` (``RobustSetCheck``, the joint polytope's
+    ``verifier.claims.robust_polytope.PolytopeCheck``)."""
+
+    a_max: float
+
+    def violation(self, condition: str, X: np.ndarray, a0: np.ndarray) -> np.ndarray: ...
+
+    def margin(self, condition: str, x: np.ndarray, a0: float) -> float: ...
+
+    def inside(self, X: np.ndarray) -> np.ndarray: ...
+
+
+def robust_set_beyond_roundoff(check: RobustCheck, condition: str, result: ConditionResult) -> ConditionResult:
+    """Rule 1 of the claim stage for the product set and the joint polytope: a ``violated`` result stays so only
+    where its state is strictly inside P and its float64 violation, re-evaluated here, exceeds its rounding
+    bound."""
     if (result.status is not Status.VIOLATED or result.counterexample is None or result.disturbance is None
             or result.max_violation is None):
         return result

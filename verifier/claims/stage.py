@@ -29,6 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from verifier.claims.robust import ROBUST_CONDITIONS, robust_margin
+from verifier.claims.robust_polytope import PolytopeCheck
 from verifier.claims.robust_set import ROBUST_SET_CONDITIONS, RobustSetCheck, robust_set_beyond_roundoff
 from verifier.compiled.problem import Problem
 from verifier.compiled.roundoff import Evaluated, margin
@@ -136,9 +137,11 @@ def _order(condition: str) -> int:
 
 def settle(problem: Problem | Evaluated, eps: dict[str, float], options: VerifyOptions,
            results: dict[str, ConditionResult], region: RegionOfAttraction | None,
-           strategy: str = "monolithic", robust_set: RobustSetCheck | None = None) -> VerificationReport:
+           strategy: str = "monolithic", robust_set: RobustSetCheck | PolytopeCheck | None = None
+           ) -> VerificationReport:
     """The verdicts of every strategy (module doc).  ``eps``: the stated eps1 / eps2 by condition;
-    ``robust_set``: the certificate's product set, where its claim (``verifier.claims.robust_set``) ran."""
+    ``robust_set``: the certificate's product set or joint polytope, where its claim (``verifier.claims.robust_set``,
+    ``verifier.claims.robust_polytope``) ran: one rule 1 for both."""
     out: dict[str, ConditionResult] = {}
     for c in sorted(results, key=_order):  # positivity first: it decides additive_ok for decrease
         if c in ROBUST_SET_CONDITIONS and robust_set is not None:  # rule 1 for (x, a_0) of the product set

@@ -109,7 +109,9 @@ def _row(f: Path, cert: Certificate, system: str, args: argparse.Namespace
         note = "V's region (leader cruising): " + note
         g = report.guarantee
         s = "" if g is None or g.robust_set is None else f", P's s* {g.robust_set.start_scale:.4g}"
-        note += (f" (product set; robust_set_invariance {conds['robust_set_invariance'].status.value}, in box "
+        kind = "product set" if g is None or g.robust_set is None or g.robust_set.kind == "vehicle_polytopes" \
+            else "joint polytope"
+        note += (f" ({kind}; robust_set_invariance {conds['robust_set_invariance'].status.value}, in box "
                  f"{conds['robust_set_in_box'].status.value}{s})")
     note += _assumed(report.guarantee)
     cells = [str(f), system, conds["positivity"].status.value, conds["decrease"].status.value,

@@ -122,11 +122,13 @@ def _summary(report: VerificationReport) -> str:
 
 
 def robust_set_line(r: RobustSetGuarantee) -> str:
-    """The product set P in the user's units: s*, and vehicle 1's and vehicle N's spacing-error ranges."""
+    """The robust set P (product set or joint polytope) in the user's units: s*, and vehicle 1's and vehicle N's
+    spacing-error ranges."""
     n = len(r.spacing_min_m)
     last = "" if n == 1 else (f", vehicle {n} within [{r.spacing_min_m[-1]:.4g}, {r.spacing_max_m[-1]:.4g}] m and "
                               f"[{r.speed_error_min_mps[-1]:.4g}, {r.speed_error_max_mps[-1]:.4g}] m/s")
-    return (f"robust set ({'proven' if r.proven else 'NOT proven'}; {r.facets} facets per vehicle): start box "
+    facets = f"{r.facets} facets per vehicle" if r.kind == "vehicle_polytopes" else f"joint polytope, {r.facets} facets"
+    return (f"robust set ({'proven' if r.proven else 'NOT proven'}; {facets}): start box "
             f"s* = {r.start_scale:.4g} of the box; in P vehicle 1 stays within [{r.spacing_min_m[0]:.4g}, "
             f"{r.spacing_max_m[0]:.4g}] m and [{r.speed_error_min_mps[0]:.4g}, {r.speed_error_max_mps[0]:.4g}] m/s"
             + last)

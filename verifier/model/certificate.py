@@ -33,6 +33,7 @@ from verifier.model.certificate_systems import STRICT as _STRICT
 from verifier.model.certificate_systems import LinearSystem as LinearSystem
 from verifier.model.certificate_systems import PlatoonSystem as PlatoonSystem
 from verifier.model.certificate_systems import System as System
+from verifier.model.joint_polytope import JointPolytope
 from verifier.model.vehicle_polytopes import VehiclePolytopes
 
 FORMAT = "lyapcert/v1"
@@ -260,9 +261,11 @@ class Certificate(BaseModel):
     claim: SublevelClaim | None = Field(
         None, description="optional: the sublevel-set claim {kind: sublevel, rho}; absent: the box claim"
     )
-    robust_set: VehiclePolytopes | None = Field(
-        None, description="optional (platoon, box claim): one polygon per vehicle, the product set P that "
-        "verify proves invariant for every leader with |a_0| <= system.leader_accel_max (verifier.claims.robust_set)"
+    robust_set: Annotated[VehiclePolytopes | JointPolytope, Field(discriminator="kind")] | None = Field(
+        None, description="optional (platoon, box claim): a set P that verify proves invariant for every leader with "
+        "|a_0| <= system.leader_accel_max: kind vehicle_polytopes, one polygon per vehicle (the product set, "
+        "verifier.claims.robust_set), or kind polytope, one polytope over the whole state "
+        "(verifier.claims.robust_polytope)"
     )
     metadata: dict[str, Any] | None = Field(
         None, description="Free-form provenance (training command, seed, history); ignored by the verifier."
@@ -340,6 +343,9 @@ class Certificate(BaseModel):
         assert self.robust_set is not None
         if not isinstance(self.system, PlatoonSystem):
             raise ValueError("robust_set: needs a platoon system (one polygon per vehicle)")
+        if isinstance(self.robust_set, JointPolytope) and self.robust_set.vehicles != self.system.vehicles:
+            raise ValueError(f"robust_set.facets: expected {2 * self.system.vehicles} entries per row (2 per "
+                             f"vehicle), got {2 * self.robust_set.vehicles}")
         if self.robust_set.vehicles != self.system.vehicles:
             raise ValueError(f"robust_set.offsets: expected {self.system.vehicles} rows (one per vehicle), got "
                              f"{self.robust_set.vehicles}")

@@ -1,0 +1,116 @@
+"""The joint-polytope robust claim's proof (``verifier.claims.robust_polytope``): the MILP and the verdicts.
+
+One model in units ``x = s y`` (s: P's power-of-two scale): ``y`` (2N) with ``C y <= b / s`` and its certified
+extents as column bounds, ``a_0`` a column in ``[-a_max, a_max]`` [m/s^2], and the N clamped controller copies
+``u_i = pi(s y_i)`` (``encode_copy``, the first layer scaled exactly by s).  With ``g_ji = dt c_j,(e_v of i) / s``,
+
+    c_j . f(x, a_0) / s = (c_j A) . y + g_j1 a_0 + sum_(i < N) (g_j,i+1 - g_ji) u_i - g_jN u_N,
+
+one objective per facet on the same model (``HighsSolver.solve_objectives``, re-costed in place; a model of at
+most 4 binaries is enumerated by LPs).  HiGHS's bound is widened by its resolution and mapped back by s.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from verifier.claims.robust_polytope import PolytopeCheck, polytope_in_box
+from verifier.claims.robust_set import ROBUST_SET_IN_BOX, ROBUST_SET_INVARIANCE
+from verifier.claims.robust_set_proof import _solve_all, _Tally
+from verifier.compiled.problem import CompiledNetwork
+from verifier.encoding.conditions import encode_copy
+from verifier.encoding.milp import Expr, Milp, MilpBuilder
+from verifier.encoding.network import Encoder
+from verifier.options import VerifyOptions
+from verifier.results import ConditionResult, Status
+
+
+def _model(check: PolytopeCheck, options: VerifyOptions) -> tuple[Milp, list[tuple[np.ndarray, float]], int]:
+    """The model of the module doc with a zero objective, one ``(coefficients, constant)`` objective per facet
+    (``c_j . f / s``), and the column of a_0."""
+    C, b, s, n = check.set.C, check.set.b, check.scale, check.set.C.shape[1]
+    ylo, yhi = check.set.lo / s, check.set.hi / s
+    pad = 1e-6 * np.maximum(np.abs(ylo), np.abs(yhi)) + 1e-12
+    ylo, yhi = ylo - pad, yhi + pad
+    builder = MilpBuilder()
+    enc = Encoder(builder, options.encoding.bounds, options.encoding.reductions)  # type: ignore[arg-type]
+    y = builder.add_vars(ylo, yhi)
+    builder.add_constraints(y.affine(C), -np.inf, b / s)
+    a0 = builder.add_vars(np.array([-check.a_max]), np.array([check.a_max]))
+    pi = check.controller
+    scaled = CompiledNetwork(((pi.layers[0][0] * s, pi.layers[0][1]),) + pi.layers[1:], pi.negative_slope, pi.clamp)
+    us = [encode_copy(enc, scaled, None, y.rows(slice(2 * i, 2 * i + 2)), ylo[2 * i: 2 * i + 2],
+                      yhi[2 * i: 2 * i + 2], f"pi(x_{i + 1})")[0] for i in range(check.vehicles)]
+    milp = builder.build(Expr(np.zeros((1, builder.num_cols)), np.zeros(1)))
+    cols = milp.num_cols
+    U = Expr.concat(us)
+    Y, Ucoef, a0coef = y.padded(cols), U.padded(cols), a0.padded(cols)[0]
+    dt = check.dt
+    A = np.eye(n)
+    A[np.arange(0, n, 2), np.arange(1, n, 2)] = dt
+    G = dt * C[:, 1::2] / s  # (m, N)
+    D = np.hstack([G[:, 1:] - G[:, :-1], -G[:, -1:]])  # u_i's coefficient
+    coef = (C @ A) @ Y + D @ Ucoef + np.outer(G[:, 0], a0coef)
+    const = D @ U.const
+    return milp, [(coef[j], float(const[j])) for j in range(C.shape[0])], int(np.flatnonzero(a0coef)[0])
+
+
+def _violated(check: PolytopeCheck, x: np.ndarray, a0: float, value: float, why: str, common: dict
+              ) -> ConditionResult:
+    return ConditionResult(status=Status.VIOLATED, max_violation=value, counterexample=[float(t) for t in x],
+                           disturbance=[float(a0)] + [0.0] * check.vehicles, **common,
+                           message=f"a state of P and a_0 = {a0:.6g} m/s^2 where f(x, a_0) leaves P by {value:.4g} "
+                                   f"(float64 re-checked; {why})")
+
+
+def polytope_results(check: PolytopeCheck, options: VerifyOptions, deadline: float | None
+                     ) -> dict[str, ConditionResult]:
+    """``robust_set_invariance`` and ``robust_set_in_box`` of the joint polytope (module doc of
+    ``verifier.claims.robust_polytope``)."""
+    started = time.perf_counter()
+    in_box = polytope_in_box(check, options, started)
+    started = time.perf_counter()
+    common: dict = dict(mode=options.claim.mode, tolerance=options.claim.tolerance, scale=1.0,
+                        bounds=options.encoding.bounds)
+    x, a0, value = check.worst(check.attack_points())
+    if value > check.margin(ROBUST_SET_INVARIANCE, x, a0):
+        return {ROBUST_SET_INVARIANCE: _violated(check, x, a0, value, "found by the attack, no MILP solved",
+                                                 dict(common, solve_time_s=time.perf_counter() - started,
+                                                      subproblems=0)),
+                ROBUST_SET_IN_BOX: in_box}
+    tally = _Tally()
+    milp, objectives, a0col = _model(check, options)
+    answers = _solve_all(milp, objectives, options, deadline, tally)
+    s, C, b = check.scale, check.set.C, check.set.b
+    tol = options.claim.tolerance * s * np.linalg.norm(C, axis=1)
+    bound = np.array([np.inf if bd is None else math.nextafter(bd * s, math.inf) for bd, _ in answers])
+    margin = (bound - b) * (1.0 + 8.0 * 2.0 ** -53) + 8.0 * 2.0 ** -53 * np.abs(b) + tol
+    failed = np.flatnonzero(~(margin <= 0.0))
+    worst = float(margin.max())
+    stats = dict(common, solve_time_s=time.perf_counter() - started, nodes=tally.nodes, binaries=milp.num_binaries,
+                 subproblems=tally.solved, ran_out="time_limit" if tally.ran_out and failed.size else None)
+    if not failed.size:
+        j = int(np.argmax(margin))
+        return {ROBUST_SET_INVARIANCE: ConditionResult(
+            status=Status.VERIFIED, upper_bound=worst, **stats,
+            message=(f"{tally.solved} MILPs over P ({check.vehicles} controller copies, {milp.num_binaries} binaries; "
+                     f"|a_0| <= {check.a_max:g} m/s^2): every facet holds with tolerance {options.claim.tolerance:g} "
+                     f"of P's scale {s:g}; closest facet {j} ({-float(margin[j]) / max(abs(float(b[j])), 1e-300):.3g} "
+                     "of its offset inside)")),
+            ROBUST_SET_IN_BOX: in_box}
+    pts = [sol[: C.shape[1]] * s for _, sol in answers if sol is not None]
+    X = check.set.pull_inside(np.array(pts)) if pts else np.zeros((0, C.shape[1]))
+    x, a0, value = check.worst(np.vstack([X, check.attack_points()]))
+    j = int(failed[0])
+    why = (f"facet {j}'s MILP proved nothing in time" if not np.isfinite(bound[j])
+           else f"{failed.size} facet bounds exceed their offsets")
+    if value > check.margin(ROBUST_SET_INVARIANCE, x, a0):
+        result = _violated(check, x, a0, value, why, stats)
+    else:
+        result = ConditionResult(status=Status.UNKNOWN, upper_bound=worst if np.isfinite(worst) else None, **stats,
+                                 message=f"not proven: {why} (tolerance included); no float64 counterexample found")
+    return {ROBUST_SET_INVARIANCE: result, ROBUST_SET_IN_BOX: in_box}
+
