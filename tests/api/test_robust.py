@@ -81,3 +81,33 @@ def test_product_set_claim_and_its_guarantee(real_url, client):
     response = client.post(f"{real_url}/verify", json=cert)
     assert response.status_code == 422, response.text
     assert "robust_set" in response.text
+
+
+def test_joint_polytope_claim_and_its_guarantee(real_url, client):
+    """A certificate with ``robust_set: {kind: polytope}`` (verifier.claims.robust_polytope): the two conditions and
+    ``guarantee.robust_set`` (kind polytope) come back as the CLI's --json gives them; a bad offset and an unbounded
+    P are 422s naming the field."""
+    from tests.verifier.test_robust_polytope import GAINS, _a_star, _contractive, _doc
+
+    k = GAINS["slow"]
+    C, b = _contractive(2, k, 0.99)
+    cert = _doc(C, b, 2, k, 0.9 * _a_star(C, b, 2, k), headway=5.0)
+    response = client.post(f"{real_url}/verify", json=cert | {"time_limit_s": 20})
+    assert response.status_code == 200, response.text
+    report = response.json()
+    assert report["conditions"]["robust_set_invariance"]["status"] == "verified"
+    assert report["conditions"]["robust_set_in_box"]["status"] == "verified"
+    rs = report["guarantee"]["robust_set"]
+    assert rs["kind"] == "polytope" and rs["proven"] is True and rs["facets"] == len(b)
+    assert 0.0 < rs["start_scale"] < 1.0 and len(rs["spacing_min_m"]) == 2
+    bad = json.loads(json.dumps(cert))
+    bad["robust_set"]["offsets"][3] = 0.0
+    response = client.post(f"{real_url}/verify", json=bad)
+    assert response.status_code == 422, response.text
+    assert "robust_set" in response.text and "every offset must be > 0" in response.text
+    bad = json.loads(json.dumps(cert))
+    bad["robust_set"] = {"kind": "polytope", "facets": [[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0],
+                                                          [-1.0, -1.0, -1.0, 0]], "offsets": [1.0] * 5}
+    response = client.post(f"{real_url}/verify", json=bad)
+    assert response.status_code == 422, response.text
+    assert "unbounded" in response.text

@@ -90,7 +90,7 @@ def polytope_results(check: PolytopeCheck, options: VerifyOptions, deadline: flo
     margin = (bound - b) * (1.0 + 8.0 * 2.0 ** -53) + 8.0 * 2.0 ** -53 * np.abs(b) + tol
     failed = np.flatnonzero(~(margin <= 0.0))
     worst = float(margin.max())
-    stats = dict(common, solve_time_s=time.perf_counter() - started, nodes=tally.nodes, binaries=milp.num_binaries,
+    stats = dict(common, solve_time_s=time.perf_counter() - started, nodes=tally.nodes, binaries=tally.binaries,
                  subproblems=tally.solved, ran_out="time_limit" if tally.ran_out and failed.size else None)
     if not failed.size:
         j = int(np.argmax(margin))
