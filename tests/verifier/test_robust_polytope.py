@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,12 +30,14 @@ from verifier.claims.robust_set import ROBUST_SET_IN_BOX, ROBUST_SET_INVARIANCE,
 from verifier.claims.robust_set_proof import robust_set_results
 from verifier.cli import main as cli
 from verifier.model.certificate import Certificate
+from verifier.model.certificate_io import CertificateError, parse_certificate
 from verifier.options import VerifyOptions
 from verifier.results import Status
 from verifier.verify import verify_certificate
 
 DT = 0.1
 OPTIONS = VerifyOptions.of(workers=1, attack_time_s=0.0)
+CHECKPOINTS = Path(__file__).resolve().parents[2] / "checkpoints"
 GAINS = {"slow": np.array([1.2, 8.0]), "fast": np.array([4.0, 6.0])}
 
 
@@ -297,3 +300,44 @@ def test_cli_refuses_in_one_line_and_prints_the_robust_set(sets, tmp_path, capsy
     assert cli.main(["verify", str(bad), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "every offset must be > 0" in err and "Traceback" not in err and len(err.strip().splitlines()) <= 2
+
+
+@pytest.mark.parametrize("factor", [0.97, 1.03])
+def test_separable_certificate_at_the_closed_form_leader_bound(factor: float) -> None:
+    """platoon_n100_ceiling_k07's first 2 vehicles (separable V, k = (0.7, 8.9), clamp inactive on its box), P the
+    lambda-contractive polytope of its loop scaled into the box: the compositional verify decides
+    robust_set_invariance as the closed form says, and a verified report's start set is P's."""
+    base = json.loads((CHECKPOINTS / "platoon_n100_ceiling_k07.json").read_text())
+    n = 2
+    base["system"]["vehicles"] = n
+    base["lyapunov"]["weights"] = base["lyapunov"]["weights"][:n]
+    base["region"] = {key: v[: 2 * n] for key, v in base["region"].items()}
+    k = np.asarray(base["controller"]["layers"][0]["weight"][0])
+    C, b = _contractive(n, k, 0.996)
+    shrink = 0.45 / max(_lp_max(e, C, b) for e in np.vstack([np.eye(2 * n), -np.eye(2 * n)]))
+    base["system"]["leader_accel_max"] = factor * shrink * _a_star(C, b, n, k)
+    base["robust_set"] = {"kind": "polytope", "facets": C.tolist(), "offsets": (shrink * b).tolist()}
+    report = verify_certificate(Certificate.model_validate(base), OPTIONS)
+    r = report.conditions[ROBUST_SET_INVARIANCE]
+    assert report.strategy == "compositional"
+    if factor < 1.0:
+        assert r.status is Status.VERIFIED, r.message
+        assert report.verified and report.guarantee.start_scale == report.guarantee.robust_set.start_scale > 0.0
+    else:
+        assert r.status is Status.VIOLATED, r.message
+        _by_hand(base, r, 5.0)
+
+
+def test_error_paths_name_robust_set_for_both_kinds(sets) -> None:
+    """The union's tags are no field: ``robust_set: offsets[...]`` for the joint polytope and, as before, for the
+    product set."""
+    doc = _base(sets)
+    doc["robust_set"]["offsets"][0] = -1.0
+    with pytest.raises(CertificateError) as err:
+        parse_certificate(doc)
+    assert err.value.errors[0][0] == "robust_set" and err.value.errors[0][1].startswith("offsets[0] = -1")
+    doc = json.loads((CHECKPOINTS / "robust_perf_n2.json").read_text())
+    doc["robust_set"]["offsets"][0][0] = -1.0
+    with pytest.raises(CertificateError) as err:
+        parse_certificate(doc)
+    assert err.value.errors[0][0] == "robust_set" and err.value.errors[0][1].startswith("offsets[0][0] = -1")

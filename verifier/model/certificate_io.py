@@ -26,7 +26,7 @@ class CertificateError(ValueError):
         super().__init__("; ".join(f"{loc}: {msg}" if loc else msg for loc, msg in errors))
 
 
-TAGS = ("platoon", "linear", "network", "separable", "function-after")
+TAGS = ("platoon", "linear", "network", "separable", "function-after", "vehicle_polytopes", "polytope")
 """pydantic location parts that name a union member or validator, not a field."""
 
 
