@@ -124,10 +124,11 @@ def _by_hand(doc: dict, result, clamp: float = 1000.0) -> None:
 
 @pytest.fixture(scope="module")
 def sets() -> dict:
-    return {(n, g): _contractive(n, GAINS[g], 0.97 if g == "fast" else 0.99) for n in (1, 2) for g in GAINS}
+    out = {(n, g): _contractive(n, GAINS[g], 0.97 if g == "fast" else 0.99) for n in (1, 2) for g in GAINS}
+    return out | {(3, "fast"): _contractive(3, GAINS["fast"], 0.97)}
 
 
-@pytest.mark.parametrize("n, gains", [(1, "slow"), (2, "slow"), (2, "fast")])
+@pytest.mark.parametrize("n, gains", [(1, "slow"), (2, "slow"), (2, "fast"), (3, "fast")])
 @pytest.mark.parametrize("factor", [0.97, 0.99, 1.01, 1.03])
 def test_closed_form_leader_bound(sets, n: int, gains: str, factor: float) -> None:
     C, b = sets[n, gains]
@@ -299,7 +300,13 @@ def test_cli_refuses_in_one_line_and_prints_the_robust_set(sets, tmp_path, capsy
     bad.write_text(json.dumps(doc))
     assert cli.main(["verify", str(bad), "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert "every offset must be > 0" in err and "Traceback" not in err and len(err.strip().splitlines()) <= 2
+    assert "every offset must be > 0" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert cli.main(["verify", str(good), "--json"]) == code
+    rs = json.loads(capsys.readouterr().out)["guarantee"]["robust_set"]
+    assert rs["kind"] == "polytope" and rs["proven"] is True
+    bad.unlink()
+    cli.main(["check", str(tmp_path)])
+    assert "(joint polytope; robust_set_invariance verified, in box verified, P's s*" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("factor", [0.97, 1.03])

@@ -41,6 +41,15 @@ def certified_extent(C: np.ndarray, b: np.ndarray, duals: np.ndarray) -> tuple[n
     return -bound[1::2], bound[0::2]
 
 
+def pull_inside(C: np.ndarray, b: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Rows of X (k, n) scaled towards 0 until strictly inside ``{C x <= b}`` (``PULL`` beyond its boundary, the
+    origin interior): (k, n)."""
+    X = np.atleast_2d(np.asarray(X, dtype=np.float64))
+    reach = X @ C.T  # (k, m)
+    ratio = np.where(reach > 0.0, b / np.where(reach > 0.0, reach, 1.0), np.inf).min(axis=1)
+    return X * (np.minimum(ratio, 1.0) * PULL)[:, None]
+
+
 @dataclass(frozen=True)
 class JointSet:
     """The compiled joint polytope: ``C`` (m, n), ``b`` (m,), certified extents ``lo``, ``hi`` (n,), the LPs'
@@ -57,8 +66,7 @@ class JointSet:
         C, b = model.arrays()
         lps = model.lps()
         lo, hi = certified_extent(C, b, lps.duals)
-        out = cls(C, b, lo, hi, np.zeros((0, C.shape[1])))
-        return cls(C, b, lo, hi, out.pull_inside(lps.points))
+        return cls(C, b, lo, hi, pull_inside(C, b, lps.points))
 
     @property
     def vehicles(self) -> int:
@@ -69,11 +77,8 @@ class JointSet:
         return (np.atleast_2d(np.asarray(X, dtype=np.float64)) @ self.C.T - self.b).max(axis=1)
 
     def pull_inside(self, X: np.ndarray) -> np.ndarray:
-        """Rows of X (k, n) scaled towards 0 until strictly inside P (``PULL`` beyond its boundary): (k, n)."""
-        X = np.atleast_2d(np.asarray(X, dtype=np.float64))
-        reach = X @ self.C.T  # (k, m)
-        ratio = np.where(reach > 0.0, self.b / np.where(reach > 0.0, reach, 1.0), np.inf).min(axis=1)
-        return X * (np.minimum(ratio, 1.0) * PULL)[:, None]
+        """``pull_inside`` on this P."""
+        return pull_inside(self.C, self.b, X)
 
     def samples(self, count: int, seed: int, steps: int = 20) -> np.ndarray:
         """``count`` seeded hit-and-run points of P (``steps`` moves of ``count`` chains from 0, each along a
