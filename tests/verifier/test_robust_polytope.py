@@ -187,9 +187,11 @@ def test_a_product_set_as_block_rows_decides_as_the_product_set(factor: float) -
     assert np.allclose(K, doc["controller"]["layers"][0]["weight"][0])
 
 
-def _grid_a_star(C: np.ndarray, b: np.ndarray, k: np.ndarray, clamp: float, points: int = 801) -> float:
+def _grid_a_star(C: np.ndarray, b: np.ndarray, k: np.ndarray, clamp: float, points: int = 801
+                 ) -> tuple[float, np.ndarray]:
     """N = 1: ``min_j (b_j - max c_j f(x, 0)) / |c_j E|`` over a dense grid of P and dense points of its edges
-    (scipy's vertices): every point a real point, so an upper bound on the true threshold, close to it."""
+    (scipy's vertices): every point a real point, so an upper bound on the true threshold, close to it.  Also
+    returns the grid's ``max c_j f(x, 0)`` (m,), a lower bound on the true maxima."""
     lo = np.array([-_lp_max(-e, C, b) for e in np.eye(2)])
     hi = np.array([_lp_max(e, C, b) for e in np.eye(2)])
     g = np.stack(np.meshgrid(*[np.linspace(lo[i], hi[i], points) for i in range(2)]), axis=-1).reshape(-1, 2)
@@ -202,7 +204,7 @@ def _grid_a_star(C: np.ndarray, b: np.ndarray, k: np.ndarray, clamp: float, poin
     nxt = np.stack([g[:, 0] + DT * g[:, 1], g[:, 1] - DT * u], axis=1)
     top = (nxt @ C.T).max(axis=0)
     cE = np.abs(C[:, 1] * DT)
-    return float(np.min((b - top)[cE > 0] / cE[cE > 0]))
+    return float(np.min((b - top)[cE > 0] / cE[cE > 0])), top
 
 
 @pytest.mark.parametrize("factor", [0.97, 1.03])
@@ -213,13 +215,15 @@ def test_clamped_controller_against_a_dense_grid(sets, factor: float) -> None:
     k = GAINS["fast"]
     V = np.array([linprog(-np.sign(s) * k, A_ub=C, b_ub=b, bounds=(None, None), method="highs").x for s in (1, -1)])
     clamp = 0.8 * float(np.abs(V @ k).max())
-    a_grid = _grid_a_star(C, b, k, clamp)
-    assert a_grid > 0.0
+    a_grid, top = _grid_a_star(C, b, k, clamp)
+    assert 0.0 < a_grid < 0.5 * _a_star(C, b, 1, k)  # the clamp matters
     doc = _doc(C, b, 1, k, factor * a_grid, clamp=clamp)
     r = _results(doc)[ROBUST_SET_INVARIANCE]
     if factor < 1.0:
         assert r.status is Status.VERIFIED, r.message
-        assert r.binaries > 0
+        # the proven margin is no smaller than the grid's (real points), and the proof is not loose
+        grid = float(np.max(top + np.abs(C[:, 1] * DT) * factor * a_grid - b))
+        assert grid <= r.upper_bound < grid + 0.02 * float(b.min())
     else:
         assert r.status is Status.VIOLATED, r.message
         _by_hand(doc, r, clamp)
@@ -348,3 +352,14 @@ def test_error_paths_name_robust_set_for_both_kinds(sets) -> None:
     with pytest.raises(CertificateError) as err:
         parse_certificate(doc)
     assert err.value.errors[0][0] == "robust_set" and err.value.errors[0][1].startswith("offsets[0][0] = -1")
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_exactly_at_the_threshold_is_no_counterexample(sets, n: int) -> None:
+    """At a_max = a* a facet is tight at a vertex of P: its float64 violation there is round-off, never reported
+    as violated (and the tolerance rule does not prove it either)."""
+    C, b = sets[n, "slow"]
+    k = GAINS["slow"]
+    doc = _doc(C, b, n, k, _a_star(C, b, n, k))
+    r = verify_certificate(Certificate.model_validate(doc), OPTIONS).conditions[ROBUST_SET_INVARIANCE]
+    assert r.status is Status.UNKNOWN, r.message

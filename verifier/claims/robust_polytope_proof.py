@@ -6,12 +6,15 @@ extents as column bounds, ``a_0`` a column in ``[-a_max, a_max]`` [m/s^2], and t
 
     c_j . f(x, a_0) / s = (c_j A) . y + g_j1 a_0 + sum_(i < N) (g_j,i+1 - g_ji) u_i - g_jN u_N,
 
-one objective per facet on the same model (``HighsSolver.solve_objectives``, re-costed in place; a model of at
-most 4 binaries is enumerated by LPs).  HiGHS's bound is widened by its resolution and mapped back by s.
+one objective per facet on the same model (``HighsSolver.solve_objectives``, re-costed in place).  Every facet
+is first bounded by the model's LP relaxation (which contains every point of the MILP, so its bound is valid);
+only the facets it does not prove are solved as MILPs (a model of at most 4 binaries enumerated by LPs).
+HiGHS's bound is widened by its resolution and mapped back by s.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -58,6 +61,14 @@ def _model(check: PolytopeCheck, options: VerifyOptions) -> tuple[Milp, list[tup
     return milp, [(coef[j], float(const[j])) for j in range(C.shape[0])], int(np.flatnonzero(a0coef)[0])
 
 
+def _margins(answers: list[tuple[float | None, np.ndarray | None]], s: float, b: np.ndarray, tol: np.ndarray
+             ) -> np.ndarray:
+    """Per facet ``bound_j - b_j + tol_j`` (rounded up; inf where a solve proved nothing), bound_j = s times the
+    widened bound in y units."""
+    bound = np.array([np.inf if bd is None else math.nextafter(bd * s, math.inf) for bd, _ in answers])
+    return (bound - b) * (1.0 + 8.0 * 2.0 ** -53) + 8.0 * 2.0 ** -53 * np.abs(b) + tol
+
+
 def _violated(check: PolytopeCheck, x: np.ndarray, a0: float, value: float, why: str, common: dict
               ) -> ConditionResult:
     return ConditionResult(status=Status.VIOLATED, max_violation=value, counterexample=[float(t) for t in x],
@@ -83,12 +94,21 @@ def polytope_results(check: PolytopeCheck, options: VerifyOptions, deadline: flo
                 ROBUST_SET_IN_BOX: in_box}
     tally = _Tally()
     milp, objectives, a0col = _model(check, options)
-    answers = _solve_all(milp, objectives, options, deadline, tally)
     s, C, b = check.scale, check.set.C, check.set.b
     tol = options.claim.tolerance * s * np.linalg.norm(C, axis=1)
-    bound = np.array([np.inf if bd is None else math.nextafter(bd * s, math.inf) for bd, _ in answers])
-    margin = (bound - b) * (1.0 + 8.0 * 2.0 ** -53) + 8.0 * 2.0 ** -53 * np.abs(b) + tol
+    # the LP relaxation first (a valid bound: it contains every MILP point); the MILP only where it is not enough
+    relaxed = dataclasses.replace(milp, integrality=np.zeros_like(milp.integrality))
+    answers = _solve_all(relaxed, objectives, options, deadline, tally)
+    margin = _margins(answers, s, b, tol)
     failed = np.flatnonzero(~(margin <= 0.0))
+    exact_facets = failed.size if milp.num_binaries else 0
+    if exact_facets:
+        exact = _solve_all(milp, [objectives[j] for j in failed], options, deadline, tally)
+        for j, answer in zip(failed, exact, strict=True):
+            answers[j] = answer
+        margin = _margins(answers, s, b, tol)
+        failed = np.flatnonzero(~(margin <= 0.0))
+    bound = np.array([np.inf if bd is None else bd for bd, _ in answers])
     worst = float(margin.max())
     stats = dict(common, solve_time_s=time.perf_counter() - started, nodes=tally.nodes, binaries=tally.binaries,
                  subproblems=tally.solved, ran_out="time_limit" if tally.ran_out and failed.size else None)
@@ -96,8 +116,9 @@ def polytope_results(check: PolytopeCheck, options: VerifyOptions, deadline: flo
         j = int(np.argmax(margin))
         return {ROBUST_SET_INVARIANCE: ConditionResult(
             status=Status.VERIFIED, upper_bound=worst, **stats,
-            message=(f"{tally.solved} MILPs over P ({check.vehicles} controller copies, {milp.num_binaries} binaries; "
-                     f"|a_0| <= {check.a_max:g} m/s^2): every facet holds with tolerance {options.claim.tolerance:g} "
+            message=(f"{C.shape[0]} facets over P ({check.vehicles} controller copies, {milp.num_binaries} binaries; "
+                     f"the LP relaxation, then the MILP for {exact_facets}; |a_0| <= {check.a_max:g} m/s^2): every "
+                     f"facet holds with tolerance {options.claim.tolerance:g} "
                      f"of P's scale {s:g}; closest facet {j} ({-float(margin[j]) / max(abs(float(b[j])), 1e-300):.3g} "
                      "of its offset inside)")),
             ROBUST_SET_IN_BOX: in_box}
@@ -105,7 +126,7 @@ def polytope_results(check: PolytopeCheck, options: VerifyOptions, deadline: flo
     X = check.set.pull_inside(np.array(pts)) if pts else np.zeros((0, C.shape[1]))
     x, a0, value = check.worst(np.vstack([X, check.attack_points()]))
     j = int(failed[0])
-    why = (f"facet {j}'s MILP proved nothing in time" if not np.isfinite(bound[j])
+    why = (f"facet {j}'s MILP proved nothing in time" if bound[j] == np.inf
            else f"{failed.size} facet bounds exceed their offsets")
     if value > check.margin(ROBUST_SET_INVARIANCE, x, a0):
         result = _violated(check, x, a0, value, why, stats)
