@@ -5,6 +5,7 @@
 polygon ``C z <= b_i`` on columns 2i-2, 2i-1; ``verifier.model.joint_polytope``), and both verified
 (``verify_certificate``, one worker, no attack time): verdicts, margins, walls.  The two claims are the same
 mathematical statement on such a set, so their verdicts must agree; the wall is the price of the coupled MILP.
+``--closed-form N ...``: the tests' lambda-contractive polytopes of a linear loop at those N, the claim's wall.
 """
 
 from __future__ import annotations
@@ -16,6 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from verifier.claims.robust_polytope import PolytopeCheck
+from verifier.claims.robust_polytope_proof import polytope_results
+from verifier.claims.robust_set import ROBUST_SET_INVARIANCE
 from verifier.model.certificate import Certificate
 from verifier.options import VerifyOptions
 from verifier.verify import verify_certificate
@@ -47,13 +51,37 @@ def measure(doc: dict, options: VerifyOptions) -> dict:
             "start_scale": None if rs is None else rs.start_scale}
 
 
+def closed_form(n: int, factor: float, options: VerifyOptions) -> dict:
+    """The tests' lambda-contractive P of the linear loop k = (4, 6) at N = n (``tests/verifier/
+    test_robust_polytope.py``), at ``factor`` times its closed-form threshold a*: the claim alone."""
+    from tests.verifier.test_robust_polytope import GAINS, _a_star, _contractive, _doc
+
+    k = GAINS["fast"]
+    t0 = time.perf_counter()
+    C, b = _contractive(n, k, 0.97)
+    built = time.perf_counter() - t0
+    doc = _doc(C, b, n, k, factor * _a_star(C, b, n, k))
+    t0 = time.perf_counter()
+    check = PolytopeCheck.from_certificate(Certificate.model_validate(doc))
+    r = polytope_results(check, options, None)[ROBUST_SET_INVARIANCE]
+    return {"cert": f"closed_form_n{n}", "facets": int(C.shape[0]), "factor": factor, "build_s": built,
+            "claim_s": time.perf_counter() - t0, "invariance": r.status.value, "milps": r.subproblems}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.robust_polytope_walls", description=__doc__.split("\n")[0])
-    parser.add_argument("certs", nargs="+")
+    parser.add_argument("certs", nargs="*")
+    parser.add_argument("--closed-form", type=int, nargs="*", default=[], metavar="N",
+                        help="also the tests' closed-form P at these N, at 0.99 and 1.01 of a* (the claim alone)")
     parser.add_argument("--out", type=Path, default=None, help="write the rows as JSON here")
     args = parser.parse_args(argv)
     options = VerifyOptions.of(workers=1, attack_time_s=0.0)
     rows = []
+    for n in args.closed_form:
+        for factor in (0.99, 1.01):
+            rows.append(closed_form(n, factor, options))
+            print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in rows[-1].items()),
+                  flush=True)
     for path in args.certs:
         doc = json.loads(Path(path).read_text())
         for variant in (doc, block_rows(doc)):
