@@ -25,7 +25,7 @@ from scipy.optimize import linprog
 from scipy.spatial import HalfspaceIntersection
 
 from verifier.claims.robust_polytope import PolytopeCheck
-from verifier.claims.robust_polytope_proof import polytope_results
+from verifier.claims.robust_polytope_proof import _weights, groups, polytope_results
 from verifier.claims.robust_set import ROBUST_SET_IN_BOX, ROBUST_SET_INVARIANCE, RobustSetCheck
 from verifier.claims.robust_set_proof import robust_set_results
 from verifier.cli import main as cli
@@ -363,3 +363,24 @@ def test_exactly_at_the_threshold_is_no_counterexample(sets, n: int) -> None:
     doc = _doc(C, b, n, k, _a_star(C, b, n, k))
     r = verify_certificate(Certificate.model_validate(doc), OPTIONS).conditions[ROBUST_SET_INVARIANCE]
     assert r.status is Status.UNKNOWN, r.message
+
+
+def test_robust_perf_n2_as_block_rows_decides_as_its_product_set() -> None:
+    """robust_perf_n2 (perf_n1's clamped network, 72 facets per vehicle) as a joint polytope of block rows: the
+    network's MILPs give the product set's verdict, margin and s*; each facet's model holds only the copies it
+    reads (vehicle 1's facets one, vehicle 2's two, none for a facet along e_p)."""
+    from bench.robust_polytope_walls import block_rows
+
+    doc = json.loads((CHECKPOINTS / "robust_perf_n2.json").read_text())
+    joint = block_rows(doc)
+    ours = verify_certificate(Certificate.model_validate(joint), OPTIONS)
+    theirs = verify_certificate(Certificate.model_validate(doc), OPTIONS)
+    for c in (ROBUST_SET_INVARIANCE, ROBUST_SET_IN_BOX):
+        assert ours.conditions[c].status is theirs.conditions[c].status is Status.VERIFIED
+    assert ours.conditions[ROBUST_SET_INVARIANCE].upper_bound == pytest.approx(
+        theirs.conditions[ROBUST_SET_INVARIANCE].upper_bound, abs=1e-9)
+    assert ours.guarantee.robust_set.start_scale == pytest.approx(theirs.guarantee.robust_set.start_scale, rel=1e-12)
+    check = PolytopeCheck.from_certificate(Certificate.model_validate(joint))
+    split = groups(_weights(check)[1])
+    # facets along e_p (c_v = 0) read no command at all: one model without a copy
+    assert sorted(split) == [(), (0,), (0, 1)] and sum(len(v) for v in split.values()) == 144

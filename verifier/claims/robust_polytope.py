@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from verifier.claims.robust_set import GEOMETRY_TOL, ROBUST_SET_IN_BOX, pow2_at_least
+from verifier.claims.robust_set import GEOMETRY_TOL, ROBUST_SET_IN_BOX, ROBUST_SET_INVARIANCE, pow2_at_least
 from verifier.compiled.joint_set import JointSet
 from verifier.compiled.problem import CompiledNetwork
 from verifier.compiled.roundoff import SAFETY, UNIT_ROUNDOFF, abs_forward
@@ -118,7 +118,7 @@ class PolytopeCheck:
         X = np.vstack([X[self.inside(X)], np.zeros((1, X.shape[1]))])
         best = (X[-1], 0.0, -np.inf)
         for a in (self.a_max, -self.a_max):
-            v = self.violation("robust_set_invariance", X, np.full(X.shape[0], a))
+            v = self.violation(ROBUST_SET_INVARIANCE, X, np.full(X.shape[0], a))
             k = int(np.argmax(v))
             if v[k] > best[2]:
                 best = (X[k], float(a), float(v[k]))

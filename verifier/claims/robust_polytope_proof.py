@@ -6,10 +6,12 @@ extents as column bounds, ``a_0`` a column in ``[-a_max, a_max]`` [m/s^2], and t
 
     c_j . f(x, a_0) / s = (c_j A) . y + g_j1 a_0 + sum_(i < N) (g_j,i+1 - g_ji) u_i - g_jN u_N,
 
-one objective per facet on the same model (``HighsSolver.solve_objectives``, re-costed in place).  Every facet
-is first bounded by the model's LP relaxation (which contains every point of the MILP, so its bound is valid);
-only the facets it does not prove are solved as MILPs (a model of at most 4 binaries enumerated by LPs).
-HiGHS's bound is widened by its resolution and mapped back by s.
+one objective per facet on the same model (``HighsSolver.solve_objectives``, re-costed in place), one model
+per set of copies the facets read (``groups``: a copy no objective reads is left out; a dense facet reads all
+N, a facet over vehicles i-1 and i two).  Every facet is first bounded by the model's LP relaxation (which
+contains every point of the MILP, so its bound is valid); only the facets it does not prove are solved as
+MILPs (a model of at most 4 binaries enumerated by LPs).  HiGHS's bound is widened by its resolution and mapped
+back by s.
 """
 
 from __future__ import annotations
@@ -31,9 +33,27 @@ from verifier.options import VerifyOptions
 from verifier.results import ConditionResult, Status
 
 
-def _model(check: PolytopeCheck, options: VerifyOptions) -> tuple[Milp, list[tuple[np.ndarray, float]], int]:
-    """The model of the module doc with a zero objective, one ``(coefficients, constant)`` objective per facet
-    (``c_j . f / s``), and the column of a_0."""
+def _weights(check: PolytopeCheck) -> tuple[np.ndarray, np.ndarray]:
+    """``(G, D)``, each (m, N): ``g_ji`` of the module doc (a_0's coefficient is ``G[:, 0]``) and u_i's
+    coefficient ``D[:, i]`` in ``c_j . f / s``."""
+    G = check.dt * check.set.C[:, 1::2] / check.scale
+    return G, np.hstack([G[:, 1:] - G[:, :-1], -G[:, -1:]])
+
+
+def groups(D: np.ndarray) -> dict[tuple[int, ...], np.ndarray]:
+    """The facets (indices) by the controller copies their objective reads (``D[j, i] != 0``).  A copy only
+    defines u_i from x_i (feasible for every x_i in its bounds), so a copy no objective reads changes no maximum
+    and is left out of that group's model: a facet over vehicles i-1, i holds two copies, whatever N is."""
+    out: dict[tuple[int, ...], list[int]] = {}
+    for j, row in enumerate(D != 0.0):
+        out.setdefault(tuple(int(i) for i in np.flatnonzero(row)), []).append(j)
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def _model(check: PolytopeCheck, options: VerifyOptions, copies: tuple[int, ...], facets: np.ndarray
+           ) -> tuple[Milp, list[tuple[np.ndarray, float]]]:
+    """The model of the module doc with only the controller copies ``copies`` (``groups``) and a zero objective,
+    and one ``(coefficients, constant)`` objective (``c_j . f / s``) per facet of ``facets``."""
     C, b, s, n = check.set.C, check.set.b, check.scale, check.set.C.shape[1]
     ylo, yhi = check.set.lo / s, check.set.hi / s
     pad = 1e-6 * np.maximum(np.abs(ylo), np.abs(yhi)) + 1e-12
@@ -46,19 +66,43 @@ def _model(check: PolytopeCheck, options: VerifyOptions) -> tuple[Milp, list[tup
     pi = check.controller
     scaled = CompiledNetwork(((pi.layers[0][0] * s, pi.layers[0][1]),) + pi.layers[1:], pi.negative_slope, pi.clamp)
     us = [encode_copy(enc, scaled, None, y.rows(slice(2 * i, 2 * i + 2)), ylo[2 * i: 2 * i + 2],
-                      yhi[2 * i: 2 * i + 2], f"pi(x_{i + 1})")[0] for i in range(check.vehicles)]
+                      yhi[2 * i: 2 * i + 2], f"pi(x_{i + 1})")[0] for i in copies]
     milp = builder.build(Expr(np.zeros((1, builder.num_cols)), np.zeros(1)))
     cols = milp.num_cols
-    U = Expr.concat(us)
-    Y, Ucoef, a0coef = y.padded(cols), U.padded(cols), a0.padded(cols)[0]
-    dt = check.dt
     A = np.eye(n)
-    A[np.arange(0, n, 2), np.arange(1, n, 2)] = dt
-    G = dt * C[:, 1::2] / s  # (m, N)
-    D = np.hstack([G[:, 1:] - G[:, :-1], -G[:, -1:]])  # u_i's coefficient
-    coef = (C @ A) @ Y + D @ Ucoef + np.outer(G[:, 0], a0coef)
-    const = D @ U.const
-    return milp, [(coef[j], float(const[j])) for j in range(C.shape[0])], int(np.flatnonzero(a0coef)[0])
+    A[np.arange(0, n, 2), np.arange(1, n, 2)] = check.dt
+    G, D = _weights(check)
+    G, D = G[facets], D[facets][:, list(copies)]
+    coef = (C[facets] @ A) @ y.padded(cols) + np.outer(G[:, 0], a0.padded(cols)[0])
+    const = np.zeros(len(facets))
+    if copies:
+        U = Expr.concat(us)
+        coef, const = coef + D @ U.padded(cols), D @ U.const
+    return milp, [(coef[k], float(const[k])) for k in range(len(facets))]
+
+
+def _bounds(check: PolytopeCheck, options: VerifyOptions, deadline: float | None, tally: _Tally, tol: np.ndarray
+            ) -> tuple[list[tuple[float | None, np.ndarray | None]], int, int]:
+    """Per facet (the widened bound in y units or None, the solver's point), by one model per ``groups`` entry:
+    the LP relaxation first (a valid bound: it contains every MILP point), the MILP only for the facets it does
+    not prove.  Also the most binaries of a model and the facets solved as MILPs."""
+    answers: list[tuple[float | None, np.ndarray | None]] = [(None, None)] * check.set.C.shape[0]
+    most = exact = 0
+    for copies, facets in groups(_weights(check)[1]).items():
+        milp, objectives = _model(check, options, copies, facets)
+        most = max(most, milp.num_binaries)
+        relaxed = dataclasses.replace(milp, integrality=np.zeros_like(milp.integrality))
+        for j, answer in zip(facets, _solve_all(relaxed, objectives, options, deadline, tally), strict=True):
+            answers[j] = answer
+        if milp.num_binaries:
+            left = np.flatnonzero(_margins([answers[j] for j in facets], check.scale, check.set.b[facets],
+                                           tol[facets]) > 0.0)
+            exact += left.size
+            if left.size:
+                solved = _solve_all(milp, [objectives[k] for k in left], options, deadline, tally)
+                for k, answer in zip(left, solved, strict=True):
+                    answers[facets[k]] = answer
+    return answers, most, exact
 
 
 def _margins(answers: list[tuple[float | None, np.ndarray | None]], s: float, b: np.ndarray, tol: np.ndarray
@@ -93,21 +137,11 @@ def polytope_results(check: PolytopeCheck, options: VerifyOptions, deadline: flo
                                                       subproblems=0)),
                 ROBUST_SET_IN_BOX: in_box}
     tally = _Tally()
-    milp, objectives, a0col = _model(check, options)
     s, C, b = check.scale, check.set.C, check.set.b
     tol = options.claim.tolerance * s * np.linalg.norm(C, axis=1)
-    # the LP relaxation first (a valid bound: it contains every MILP point); the MILP only where it is not enough
-    relaxed = dataclasses.replace(milp, integrality=np.zeros_like(milp.integrality))
-    answers = _solve_all(relaxed, objectives, options, deadline, tally)
+    answers, most, exact_facets = _bounds(check, options, deadline, tally, tol)
     margin = _margins(answers, s, b, tol)
     failed = np.flatnonzero(~(margin <= 0.0))
-    exact_facets = failed.size if milp.num_binaries else 0
-    if exact_facets:
-        exact = _solve_all(milp, [objectives[j] for j in failed], options, deadline, tally)
-        for j, answer in zip(failed, exact, strict=True):
-            answers[j] = answer
-        margin = _margins(answers, s, b, tol)
-        failed = np.flatnonzero(~(margin <= 0.0))
     bound = np.array([np.inf if bd is None else bd for bd, _ in answers])
     worst = float(margin.max())
     stats = dict(common, solve_time_s=time.perf_counter() - started, nodes=tally.nodes, binaries=tally.binaries,
@@ -116,7 +150,7 @@ def polytope_results(check: PolytopeCheck, options: VerifyOptions, deadline: flo
         j = int(np.argmax(margin))
         return {ROBUST_SET_INVARIANCE: ConditionResult(
             status=Status.VERIFIED, upper_bound=worst, **stats,
-            message=(f"{C.shape[0]} facets over P ({check.vehicles} controller copies, {milp.num_binaries} binaries; "
+            message=(f"{C.shape[0]} facets over P (the controller copies each facet reads, at most {most} binaries; "
                      f"the LP relaxation, then the MILP for {exact_facets}; |a_0| <= {check.a_max:g} m/s^2): every "
                      f"facet holds with tolerance {options.claim.tolerance:g} "
                      f"of P's scale {s:g}; closest facet {j} ({-float(margin[j]) / max(abs(float(b[j])), 1e-300):.3g} "
