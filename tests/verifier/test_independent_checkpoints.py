@@ -111,7 +111,12 @@ def _inside_polygon(C, b, count: int, rng):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("path", [p for p in PATHS if "robust_set" in ind.load(p)], ids=_id)
+def _robust_kind(p: Path) -> str | None:
+    rs = ind.load(p).get("robust_set")
+    return None if rs is None else rs.get("kind")
+
+
+@pytest.mark.parametrize("path", [p for p in PATHS if _robust_kind(p) == "vehicle_polytopes"], ids=_id)
 def test_product_set_is_invariant_at_samples(path: Path) -> None:
     """The product-set claim (verifier.claims.robust_set) by sampling, with this module's own float64 loop and
     scipy's polygon vertices: points of every P_i (uniform, and its vertices) paired at random, leaders at
@@ -137,4 +142,44 @@ def test_product_set_is_invariant_at_samples(path: Path) -> None:
         nxt = np.stack([X[:, :, 0] + dt * X[:, :, 1], X[:, :, 1] + dt * (prev - u)], axis=2)
         excess = np.einsum("snk,mk->snm", nxt, C) - b[None]
         worst = max(worst, float((excess / np.abs(b)[None]).max()))
+    assert worst <= 1e-12, f"{path.name}: f(x, a_0) leaves P by {worst:.3g} of an offset at a sample"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", [p for p in PATHS if _robust_kind(p) == "polytope"], ids=_id)
+def test_joint_polytope_is_invariant_at_samples(path: Path) -> None:
+    """The joint-polytope claim (verifier.claims.robust_polytope) by sampling, with this module's own float64 loop:
+    P's vertices from scipy's linprog in random directions and hit-and-run points of P, leaders at -a_max, 0,
+    +a_max and uniform: every point in the box and ``f(x, a_0)`` in P."""
+    from scipy.optimize import linprog
+
+    doc = ind.load(path)
+    C = np.asarray(doc["robust_set"]["facets"], dtype=np.float64)
+    b = np.asarray(doc["robust_set"]["offsets"], dtype=np.float64)
+    n, dt = ind.vehicles(doc), float(doc["system"]["dt"])
+    a_max = float(doc["system"].get("leader_accel_max") or 0.0)
+    rng = np.random.default_rng(7)
+    vertices = [linprog(-d, A_ub=C, b_ub=b, bounds=(None, None), method="highs").x
+                for d in rng.standard_normal((200, 2 * n))]
+    X = np.zeros((ROBUST_SET_SAMPLES // 4, 2 * n))
+    walk = []
+    for _ in range(30):  # hit-and-run from 0: a uniform point of a random chord
+        D = rng.standard_normal(X.shape)
+        cd, slack = D @ C.T, b - X @ C.T
+        up = np.where(cd > 0, slack / np.where(cd > 0, cd, 1.0), np.inf).min(axis=1)
+        down = np.where(cd < 0, slack / np.where(cd < 0, cd, -1.0), -np.inf).max(axis=1)
+        X = X + (down + (up - down) * rng.random(X.shape[0]))[:, None] * D
+        walk.append(X)
+    X = np.vstack([np.array(vertices) * (1.0 - 1e-9), *walk])
+    X = X[np.all(b >= X @ C.T, axis=1)]
+    lower, upper = ind.region_arrays(doc)
+    assert np.all(lower <= X) and np.all(upper >= X), f"{path.name}: a point of P outside the box"
+    Z = X.reshape(X.shape[0], n, 2)
+    u = ind.controller(doc, Z.reshape(-1, 2)).reshape(X.shape[0], n)
+    worst = -np.inf
+    for a0 in (-a_max, 0.0, a_max, None):
+        lead = rng.uniform(-a_max, a_max, X.shape[0]) if a0 is None else np.full(X.shape[0], a0)
+        prev = np.concatenate([lead[:, None], u[:, :-1]], axis=1)
+        nxt = np.stack([Z[:, :, 0] + dt * Z[:, :, 1], Z[:, :, 1] + dt * (prev - u)], axis=2).reshape(X.shape[0], -1)
+        worst = max(worst, float(((nxt @ C.T - b) / np.abs(b)).max()))
     assert worst <= 1e-12, f"{path.name}: f(x, a_0) leaves P by {worst:.3g} of an offset at a sample"

@@ -85,11 +85,18 @@ def _bounds(check: PolytopeCheck, options: VerifyOptions, deadline: float | None
             ) -> tuple[list[tuple[float | None, np.ndarray | None]], int, int]:
     """Per facet (the widened bound in y units or None, the solver's point), by one model per ``groups`` entry:
     the LP relaxation first (a valid bound: it contains every MILP point), the MILP only for the facets it does
-    not prove.  Also the most binaries of a model and the facets solved as MILPs."""
-    answers: list[tuple[float | None, np.ndarray | None]] = [(None, None)] * check.set.C.shape[0]
+    not prove (a model without binaries is not split: it is one LP per facet).  Also the most binaries of a
+    model and the facets solved as MILPs."""
+    m = check.set.C.shape[0]
+    answers: list[tuple[float | None, np.ndarray | None]] = [(None, None)] * m
     most = exact = 0
-    for copies, facets in groups(_weights(check)[1]).items():
-        milp, objectives = _model(check, options, copies, facets)
+    whole = (tuple(range(check.vehicles)), np.arange(m))
+    first = _model(check, options, *whole)
+    # without binaries (a controller affine on P) every facet is an LP: one model, no split
+    split = groups(_weights(check)[1]) if first[0].num_binaries else dict([whole])
+    for copies, facets in split.items():
+        milp, objectives = first if copies == whole[0] and len(facets) == m else _model(check, options, copies,
+                                                                                          facets)
         most = max(most, milp.num_binaries)
         relaxed = dataclasses.replace(milp, integrality=np.zeros_like(milp.integrality))
         for j, answer in zip(facets, _solve_all(relaxed, objectives, options, deadline, tally), strict=True):
