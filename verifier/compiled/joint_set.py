@@ -88,8 +88,10 @@ class JointSet:
         for _ in range(steps):
             D = rng.standard_normal(X.shape)
             cd, slack = D @ self.C.T, self.b - X @ self.C.T  # (count, m); slack >= 0
-            up = np.where(cd > 0.0, slack / np.where(cd > 0.0, cd, 1.0), np.inf).min(axis=1)
-            down = np.where(cd < 0.0, slack / np.where(cd < 0.0, cd, -1.0), -np.inf).max(axis=1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = slack / cd
+            up = np.where(cd > 0.0, ratio, np.inf).min(axis=1)
+            down = np.where(cd < 0.0, ratio, -np.inf).max(axis=1)
             t = down + (up - down) * rng.random(count)
             X = X + t[:, None] * D
         return self.pull_inside(X)
