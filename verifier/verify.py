@@ -45,11 +45,11 @@ def verify_certificate(cert: Certificate | Problem, options: VerifyOptions | Non
     return in_own_words(report, cert) if isinstance(cert, Certificate) else report
 
 
-RobustCheck = RobustSetCheck | PolytopeCheck
+CompiledRobustSet = RobustSetCheck | PolytopeCheck
 """The certificate's ``robust_set`` compiled: the product set or the joint polytope."""
 
 
-def _robust_check(cert: Certificate | Problem) -> RobustCheck | None:
+def _robust_check(cert: Certificate | Problem) -> CompiledRobustSet | None:
     """The compiled ``robust_set`` of either kind, None without one."""
     if not isinstance(cert, Certificate):
         return None
@@ -57,7 +57,7 @@ def _robust_check(cert: Certificate | Problem) -> RobustCheck | None:
     return product if product is not None else PolytopeCheck.from_certificate(cert)
 
 
-def _with_robust_set(check: RobustCheck | None, results: dict[str, ConditionResult], options: VerifyOptions,
+def _with_robust_set(check: CompiledRobustSet | None, results: dict[str, ConditionResult], options: VerifyOptions,
                      started: float) -> dict[str, ConditionResult]:
     """``results`` and, where the certificate declares a ``robust_set`` and both conditions were asked for, its
     claim's two conditions (``verifier.claims.robust_set``, ``verifier.claims.robust_polytope``), under the
@@ -71,7 +71,7 @@ def _with_robust_set(check: RobustCheck | None, results: dict[str, ConditionResu
     return {**results, **robust_set_results(check, options, deadline)}
 
 
-def _robust_summary(check: RobustCheck | None, report: VerificationReport, headway: float | None
+def _robust_summary(check: CompiledRobustSet | None, report: VerificationReport, headway: float | None
                     ) -> RobustSetGuarantee | None:
     """The robust set in metres (``verifier.claims.robust_set_proof.summary``,
     ``verifier.claims.robust_polytope.polytope_summary``), None without one."""

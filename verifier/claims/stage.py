@@ -29,8 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from verifier.claims.robust import ROBUST_CONDITIONS, robust_margin
-from verifier.claims.robust_polytope import PolytopeCheck
-from verifier.claims.robust_set import ROBUST_SET_CONDITIONS, RobustSetCheck, robust_set_beyond_roundoff
+from verifier.claims.robust_set import ROBUST_SET_CONDITIONS, RobustCheck, robust_set_beyond_roundoff
 from verifier.compiled.problem import Problem
 from verifier.compiled.roundoff import Evaluated, margin
 from verifier.encoding.splitting import origin_off_interior
@@ -137,7 +136,7 @@ def _order(condition: str) -> int:
 
 def settle(problem: Problem | Evaluated, eps: dict[str, float], options: VerifyOptions,
            results: dict[str, ConditionResult], region: RegionOfAttraction | None,
-           strategy: str = "monolithic", robust_set: RobustSetCheck | PolytopeCheck | None = None
+           strategy: str = "monolithic", robust_set: RobustCheck | None = None
            ) -> VerificationReport:
     """The verdicts of every strategy (module doc).  ``eps``: the stated eps1 / eps2 by condition;
     ``robust_set``: the certificate's product set or joint polytope, where its claim (``verifier.claims.robust_set``,
