@@ -208,7 +208,8 @@ class RobustCheck(Protocol):
     """What rule 1 reads of a compiled ``robust_set`` (``RobustSetCheck``, the joint polytope's
     ``verifier.claims.robust_polytope.PolytopeCheck``)."""
 
-    a_max: float
+    @property
+    def a_max(self) -> float: ...
 
     def violation(self, condition: str, X: np.ndarray, a0: np.ndarray) -> np.ndarray: ...
 
