@@ -110,12 +110,12 @@ def _inside_polygon(C, b, count: int, rng):
     return np.vstack([out[: count - V.shape[0]], V * (1.0 - 1e-9)])
 
 
-@pytest.mark.slow
 def _robust_kind(p: Path) -> str | None:
     rs = ind.load(p).get("robust_set")
     return None if rs is None else rs.get("kind")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", [p for p in PATHS if _robust_kind(p) == "vehicle_polytopes"], ids=_id)
 def test_product_set_is_invariant_at_samples(path: Path) -> None:
     """The product-set claim (verifier.claims.robust_set) by sampling, with this module's own float64 loop and
