@@ -32,7 +32,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from verifier.claims.robust_set import GEOMETRY_TOL, ROBUST_SET_IN_BOX, ROBUST_SET_INVARIANCE, pow2_at_least
+from verifier.claims.robust_set import (
+    GEOMETRY_TOL,
+    ROBUST_SET_IN_BOX,
+    ROBUST_SET_INVARIANCE,
+    box_excess,
+    disturbed_successor,
+    pow2_at_least,
+)
 from verifier.compiled.joint_set import JointSet
 from verifier.compiled.problem import CompiledNetwork
 from verifier.compiled.roundoff import SAFETY, UNIT_ROUNDOFF, abs_forward
@@ -77,18 +84,14 @@ class PolytopeCheck:
 
     def successor(self, X: np.ndarray, a0: np.ndarray) -> np.ndarray:
         """``f(x, a_0)`` at rows of X (batch, 2N), a0 (batch,) [m/s^2]: (batch, 2N)."""
-        Z = np.atleast_2d(np.asarray(X, dtype=np.float64)).reshape(-1, self.vehicles, 2)
-        u = self.controller(Z.reshape(-1, 2))[:, 0].reshape(Z.shape[0], self.vehicles)
-        prev = np.concatenate([np.asarray(a0, dtype=np.float64).reshape(-1, 1), u[:, :-1]], axis=1)
-        out = np.stack([Z[:, :, 0] + self.dt * Z[:, :, 1], Z[:, :, 1] + self.dt * (prev - u)], axis=2)
-        return out.reshape(Z.shape[0], -1)
+        return disturbed_successor(self.controller, self.dt, self.vehicles, X, a0)
 
     def violation(self, condition: str, X: np.ndarray, a0: np.ndarray) -> np.ndarray:
         """``max_j c_j . f(x, a_0) - b_j`` (invariance) or ``max_k max(x_k - upper_k, lower_k - x_k)`` (in the
         box) at rows of X (batch, 2N): shape (batch,)."""
         X = np.atleast_2d(np.asarray(X, dtype=np.float64))
         if condition == ROBUST_SET_IN_BOX:
-            return np.maximum(X - self.upper, self.lower - X).max(axis=1)
+            return box_excess(X, self.lower, self.upper)
         return self.set.slack(self.successor(X, a0))
 
     def inside(self, X: np.ndarray) -> np.ndarray:

@@ -55,6 +55,22 @@ EDGE_POINTS = 8
 SAMPLES = 256
 
 
+def disturbed_successor(controller: CompiledNetwork, dt: float, vehicles: int, X: np.ndarray, a0: np.ndarray
+                        ) -> np.ndarray:
+    """The platoon's closed loop under the leader's acceleration, ``f(x, a_0)``, at rows of X (batch, 2N) and
+    a0 (batch,) [m/s^2]: (batch, 2N); vehicle 1's predecessor command is a_0 (both robust-set kinds)."""
+    Z = np.atleast_2d(np.asarray(X, dtype=np.float64)).reshape(-1, vehicles, 2)
+    u = controller(Z.reshape(-1, 2))[:, 0].reshape(Z.shape[0], vehicles)
+    prev = np.concatenate([np.asarray(a0, dtype=np.float64).reshape(-1, 1), u[:, :-1]], axis=1)
+    out = np.stack([Z[:, :, 0] + dt * Z[:, :, 1], Z[:, :, 1] + dt * (prev - u)], axis=2)
+    return out.reshape(Z.shape[0], -1)
+
+
+def box_excess(X: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """``max_k max(x_k - upper_k, lower_k - x_k)`` at rows of X (batch, 2N): > 0 outside the box."""
+    return np.maximum(X - upper, lower - X).max(axis=1)
+
+
 @dataclass(frozen=True)
 class RobustSetCheck:
     """What the claim needs: the sets, the clamped controller, dt [s], a_max [m/s^2] and the region (2N,)."""
@@ -82,18 +98,14 @@ class RobustSetCheck:
 
     def successor(self, X: np.ndarray, a0: np.ndarray) -> np.ndarray:
         """``f(x, a_0)`` at rows of X (batch, 2N), a0 (batch,) [m/s^2]: (batch, 2N)."""
-        Z = np.atleast_2d(np.asarray(X, dtype=np.float64)).reshape(-1, self.vehicles, 2)
-        u = self.controller(Z.reshape(-1, 2))[:, 0].reshape(Z.shape[0], self.vehicles)
-        prev = np.concatenate([np.asarray(a0, dtype=np.float64).reshape(-1, 1), u[:, :-1]], axis=1)
-        out = np.stack([Z[:, :, 0] + self.dt * Z[:, :, 1], Z[:, :, 1] + self.dt * (prev - u)], axis=2)
-        return out.reshape(Z.shape[0], -1)
+        return disturbed_successor(self.controller, self.dt, self.vehicles, X, a0)
 
     def violation(self, condition: str, X: np.ndarray, a0: np.ndarray) -> np.ndarray:
         """``max_ij c_j . x_i' - b_ij`` (invariance) or ``max_k max(x_k - upper_k, lower_k - x_k)`` (in the box)
         at rows of X (batch, 2N): shape (batch,)."""
         X = np.atleast_2d(np.asarray(X, dtype=np.float64))
         if condition == ROBUST_SET_IN_BOX:
-            return np.maximum(X - self.upper, self.lower - X).max(axis=1)
+            return box_excess(X, self.lower, self.upper)
         return self.sets.slack(self.successor(X, a0))
 
     def inside(self, X: np.ndarray) -> np.ndarray:
