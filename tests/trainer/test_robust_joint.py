@@ -1,0 +1,116 @@
+"""trainer.robust_joint, trainer.forms.joint_polytope and joint_oracle (issue 30): coupled robust polytopes,
+checked against independent evidence (scipy LPs of a linear loop, the reachable set's support, simulation)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+from trainer.forms.joint_oracle import JointLoop, extents
+from trainer.forms.joint_polytope import GrowSpec, closed_loop, grow, largest_start_scale, template
+from trainer.robust_joint import exact_check, main
+from verifier.compiled.problem import CompiledNetwork
+from verifier.model.certificate import ControllerNetwork
+
+ROOT = Path(__file__).resolve().parents[2]
+DT = 0.1
+K = (1.0, 4.0)
+
+
+def linear_loop(vehicles: int, a_max: float, clamp: float = 50.0) -> JointLoop:
+    doc = {"layers": [{"weight": [list(K)], "bias": None}], "output_bounds": {"lower": [-clamp], "upper": [clamp]}}
+    return JointLoop(CompiledNetwork.from_model(ControllerNetwork.model_validate(doc)), vehicles, DT, a_max)
+
+
+def lp_max(c: np.ndarray, C: np.ndarray, b: np.ndarray) -> float:
+    res = linprog(-c, A_ub=C, b_ub=b, bounds=[(None, None)] * C.shape[1], method="highs")
+    assert res.status == 0
+    return -float(res.fun)
+
+
+@pytest.mark.parametrize("vehicles", [1, 2])
+def test_a_linear_loop_design_is_invariant_by_an_independent_lp(vehicles: int) -> None:
+    """u = K x_i (clamp far off): every facet's max of c_j F x over P (scipy's LP) plus the leader's share is
+    at most b_j; P contains s * box and lies in the box; each offset is at least the support of the set
+    reachable from s * box (a necessary condition for any invariant P containing it)."""
+    loop = linear_loop(vehicles, 0.2)
+    hw = np.array([2.0, 5.0] + [2.0, 2.0] * (vehicles - 1))
+    C = template(loop, hw, terms=(0, 1, 2, 4, 8, 16), angles=8)
+    s = 0.1
+    design = grow(loop, C, s * np.abs(C) @ hw, hw, GrowSpec(max_rounds=400))
+    assert design.fits, design.failure
+    F, _ = closed_loop(np.array(K), vehicles, DT, loop.matrices)
+    e = loop.matrices[2]
+    b = design.b
+    for c, bj in zip(C, b, strict=True):
+        assert lp_max(c @ F, C, b) + abs(c @ e) * loop.a_max <= bj * (1.0 + 1e-7)
+    assert np.all(s * np.abs(C) @ hw <= b * (1.0 + 1e-12))
+    lo, hi = extents(C, b)
+    assert np.all(np.maximum(-lo, hi) <= hw)
+    # the reachable set from s * box: support max_t [h_box(c F^t) + a_max sum_(k<t) |c F^k e|]
+    reach = s * np.abs(C) @ hw
+    cF, acc = C.copy(), np.zeros(len(C))
+    for _ in range(400):
+        acc += np.abs(cF @ e) * loop.a_max
+        cF = cF @ F
+        reach = np.maximum(reach, s * np.abs(cF) @ hw + acc)
+    assert np.all(b >= reach * (1.0 - 1e-6))
+
+
+def test_simulation_from_the_vertices_never_leaves_p() -> None:
+    """Points of P found by LPs in random directions, driven by adversarial leaders (constant, bang-bang, random
+    +-a_max), stay in P (float64) for 300 steps: clamped linear loop at N = 2, clamp active in P."""
+    loop = linear_loop(2, 0.5, clamp=1.0)
+    hw = np.array([2.0, 5.0, 2.0, 2.0])
+    C = template(loop, hw, terms=(0, 1, 2, 4, 8, 16), angles=8)
+    design = grow(loop, C, 0.1 * np.abs(C) @ hw, hw, GrowSpec(max_rounds=400))
+    assert design.fits, design.failure
+    b = design.b
+    rng = np.random.default_rng(0)
+    X = []
+    for d in rng.normal(size=(40, 4)):
+        res = linprog(-d, A_ub=C, b_ub=b, bounds=[(None, None)] * 4, method="highs")
+        X.append(res.x * (1.0 - 1e-9))
+    X = np.array(X)
+    assert np.max(np.abs(loop.u(X))) >= 1.0 - 1e-12  # the clamp is active somewhere in P
+    T = 300
+    leaders = [np.full(T, 1.0), np.full(T, -1.0), np.sign(np.sin(np.arange(T) / 7.0) + 1e-9),
+               rng.choice([-1.0, 1.0], T)]
+    for a in leaders:
+        Z = X.copy()
+        for t in range(T):
+            Z = loop.step(Z, a[t] * loop.a_max)
+            assert np.all(b * (1.0 + 1e-9) >= Z @ C.T), f"left P at step {t}"
+
+
+def test_bisection_finds_the_largest_start_scale_and_the_exact_check_holds() -> None:
+    """A tiny box: the largest s is found below 1 (s * box inside P inside the box), the MILP check holds,
+    and s a little above fails."""
+    loop = linear_loop(1, 0.3)
+    hw = np.array([0.6, 1.0])
+    C = template(loop, hw, terms=(0, 1, 2, 4, 8), angles=8)
+    spec = GrowSpec(max_rounds=400)
+    s, design = largest_start_scale(loop, C, hw, spec, rel=2e-2)
+    assert 0.05 < s < 1.0
+    check = exact_check(loop, C, design.b, hw, spec.margin)
+    assert check["holds"], check
+    assert not grow(loop, C, min(1.0, s * 1.1) * np.abs(C) @ hw, hw, spec).fits
+
+
+def test_cli_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """One-line errors, exit 2: a missing file, a non-platoon file, bad flags."""
+    out = tmp_path / "o.json"
+    assert main([str(tmp_path / "missing.json"), "--a-max", "1", "--out", str(out)]) == 2
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"system": {"kind": "linear"}}))
+    assert main([str(bad), "--a-max", "1", "--out", str(out)]) == 2
+    cert = str(ROOT / "checkpoints" / "perf_n1.json")
+    assert main([cert, "--a-max", "-1", "--out", str(out)]) == 2
+    assert main([cert, "--a-max", "1", "--angles", "6", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "error:" in err and "Traceback" not in err
+    assert not out.exists()

@@ -1,0 +1,214 @@
+"""The exact oracle of a coupled polytope's design (issue 30): the clamped closed loop's support over P, by HiGHS.
+
+The platoon's error state ``x = (e_p1 [m], e_v1 [m/s], e_p2, e_v2, ...)`` (shape (2N,), the order of
+``verifier.compiled.problem.Problem``: copy i of the controller reads ``x[2i:2i+2]``) moves as
+
+    f(x, a_0) = A x + B u(x) + e a_0,   u_i(x) = pi(x_i) clamped,   e = dt e_(x_12)     (paper eq. 5)
+
+with ``(A, B) = verifier.compiled.linear.platoon_matrices`` and ``|a_0| <= a_max`` [m/s^2].  For a polytope
+``P(b) = {x : C x <= b}`` (C (m, 2N)) the support of the next state in facet direction j is
+
+    h_j(b) = max_{x in P(b)} c_j . (A x + B u(x)) + |c_j . e| a_max                        (``JointLoop.support``).
+
+The maximisation is one model per b: x in P(b) (columns bounded by P's bounding box, ``extents``), the N
+controller copies by ``verifier.encoding.conditions.encode_copy`` (the verifier's own encoding: the clamp,
+the leaky ReLUs with LP bounds over P, the graph-hull rows), re-costed per facet.  ``exact=False`` solves its
+LP relaxation: a sound upper bound of h (a relaxation of the exact encoding), about 15x cheaper than the MILP
+and measured within 1e-8 of it on perf_n1's loop at N = 2 and 5 (the graph-hull rows make the 2-input copies
+nearly exact); ``exact=True`` solves the MILP and widens every proven bound by the solver's resolution
+(``verifier.claims.proven.resolution``), the verifier's rule.  Units: C's rows are kept about unit length and
+P about the box's size (metres), so the solver's absolute tolerances are of P's scale.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import highspy
+import numpy as np
+
+from verifier.claims.proven import resolution
+from verifier.compiled.linear import platoon_matrices
+from verifier.compiled.problem import CompiledNetwork
+from verifier.encoding.conditions import encode_copy
+from verifier.encoding.milp import Expr, Milp, MilpBuilder
+from verifier.encoding.network import Encoder
+from verifier.solvers.highs_backend import HighsSolver, SolveOptions, SolveStatus
+
+LP_GAP = 1e-7
+"""A facet's LP bound within this (relative to its offset) of the exact value at the LP's point is kept."""
+
+
+class OracleError(ValueError):
+    """An LP or MILP of the oracle did not end optimal (P empty or unbounded, or a solver failure)."""
+
+
+@dataclass(frozen=True)
+class Support:
+    """``h`` (m,): the support of the next state per facet (the leader's share included); ``points`` (m, 2N):
+    the state where each facet's maximum was found (the LP's or MILP's x, inside P up to tolerances);
+    ``duals`` (m, m): row j, the LP relaxation's multipliers of P's rows for facet j (``d h_j / d b`` where
+    the LP's active set stays; None for the MILP-only ``exact`` support)."""
+
+    h: np.ndarray
+    points: np.ndarray
+    duals: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One LP pass over P(b): ``lower`` (m,), the largest float64 value of ``c_j . f(x, a_0)`` over the LP's
+    points (states of P: a lower bound of h), and ``upper`` (m,), the LP relaxation's bound (an upper bound)."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+
+
+@dataclass(frozen=True)
+class JointLoop:
+    """The platoon's closed loop of the module doc: the clamped controller (2 inputs, 1 output), N, dt [s]
+    and the leader bound a_max [m/s^2]."""
+
+    net: CompiledNetwork
+    vehicles: int
+    dt: float
+    a_max: float
+
+    @property
+    def matrices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(A (2N, 2N), B (2N, N), e (2N,))``."""
+        A, B = platoon_matrices(self.vehicles, self.dt)
+        e = np.zeros(2 * self.vehicles)
+        e[1] = self.dt
+        return A, B, e
+
+    def u(self, X: np.ndarray) -> np.ndarray:
+        """The commands ``u(X)`` (batch, N) [m/s^2] at the states X (batch, 2N)."""
+        X = np.atleast_2d(X)
+        return np.stack([self.net(X[:, 2 * i: 2 * i + 2])[:, 0] for i in range(self.vehicles)], axis=1)
+
+    def step(self, X: np.ndarray, a0: np.ndarray | float) -> np.ndarray:
+        """``f(X, a_0)`` (batch, 2N) in float64; ``a0`` a scalar or shape (batch,)."""
+        A, B, e = self.matrices
+        X = np.atleast_2d(X)
+        return X @ A.T + self.u(X) @ B.T + np.outer(np.broadcast_to(np.asarray(a0, dtype=np.float64), len(X)), e)
+
+    def leader_share(self, C: np.ndarray) -> np.ndarray:
+        """``|c_j . e| a_max`` (m,): the most the leader adds to facet j."""
+        return np.abs(C @ self.matrices[2]) * self.a_max
+
+    def support(self, C: np.ndarray, b: np.ndarray, exact: bool = False,
+                bounds: tuple[np.ndarray, np.ndarray] | None = None, above: np.ndarray | None = None,
+                lower: bool = False) -> Support:
+        """``h(b)`` of the module doc for every facet; ``bounds``: P(b)'s ``extents`` where already computed.
+        ``exact``: every facet by the MILP; else the LP relaxation first, and the MILP only for the facets where
+        the LP's bound exceeds the float64 value of ``c_j . f`` at the LP's own point by more than ``LP_GAP``
+        (relative to b_j) and, where ``above`` (m,) is given, the LP's bound exceeds ``above_j`` (below it the
+        LP's bound is as good for a caller who asks whether h <= above): on perf_n1's loop the relaxation is
+        within 1e-8 on small sets but 4% loose where the clamp is active.  Either way an upper bound.
+        ``lower``: no MILP; the loose facets get the float64 value at the LP's point (a lower bound of h: the
+        design's cheap rounds far from the fixed point).  Raises ``OracleError`` where P(b) is empty or a
+        solve fails."""
+        lo, hi = extents(C, b) if bounds is None else bounds
+        milp, nxt = self._model(C, b, lo, hi)
+        n, N2 = milp.num_cols, 2 * self.vehicles
+        objectives = [(c @ nxt.padded(n), float(c @ nxt.const)) for c in C]
+        A, B, _ = self.matrices
+        duals = None
+        if exact:
+            values, points = _milp_values(milp, objectives)
+        else:
+            values, points, duals = _lp_values(milp, objectives, len(C))
+            X = points[:, :N2]
+            found = np.einsum("jk,jk->j", C, X @ A.T + self.u(X) @ B.T)
+            share = self.leader_share(C)
+            matters = np.ones(len(C), bool) if above is None else values + share > above
+            loose = np.flatnonzero((values - found > LP_GAP * np.abs(b)) & matters)
+            if loose.size and lower:
+                values[loose] = found[loose]
+            elif loose.size:
+                exact_values, exact_points = _milp_values(milp, [objectives[j] for j in loose])
+                values[loose], points[loose] = exact_values, exact_points
+        return Support(values + self.leader_share(C), points[:, :N2], duals)
+
+    def estimate(self, C: np.ndarray, b: np.ndarray, bounds: tuple[np.ndarray, np.ndarray] | None = None,
+                 extra: np.ndarray | None = None) -> Estimate:
+        """``Estimate`` of h(b) from one LP pass (``extra`` (k, 2N): more states of P to evaluate at)."""
+        lo, hi = extents(C, b) if bounds is None else bounds
+        milp, nxt = self._model(C, b, lo, hi)
+        n, N2 = milp.num_cols, 2 * self.vehicles
+        values, points, _ = _lp_values(milp, [(c @ nxt.padded(n), float(c @ nxt.const)) for c in C], len(C))
+        X = points[:, :N2] if extra is None else np.vstack([points[:, :N2], extra])
+        X = X[np.all(b >= X @ C.T, axis=1)] if len(X) else X
+        lower = (self.step(X, 0.0) @ C.T).max(axis=0) if len(X) else np.full(len(C), -np.inf)
+        share = self.leader_share(C)
+        return Estimate(lower + share, values + share)
+
+    def _model(self, C: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[Milp, Expr]:
+        """The model over ``x in P(b)`` (its first 2N columns) and the expression of ``A x + B u(x)``."""
+        A, B, _ = self.matrices
+        pad = 1e-9 * np.maximum(np.abs(lo), np.abs(hi)) + 1e-12
+        lo, hi = lo - pad, hi + pad
+        builder = MilpBuilder()
+        enc = Encoder(builder, "lp", True)
+        x = builder.add_vars(lo, hi)
+        builder.add_constraints(x.affine(C), -np.inf, b)
+        us = []
+        for i in range(self.vehicles):
+            idx = np.array([2 * i, 2 * i + 1])
+            u, _, _, _ = encode_copy(enc, self.net, None, x.rows(idx), lo[idx], hi[idx], f"pi(x_{i + 1})")
+            us.append(u)
+        nxt = x.affine(A) + Expr.concat(us).affine(B)
+        return builder.build(Expr(np.zeros((1, builder.num_cols)), np.zeros(1))), nxt
+
+
+def extents(C: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """P(b)'s bounding box ``(lo, hi)`` (2N,) by 4N LPs (one model re-costed); raises ``OracleError`` where
+    P is empty or unbounded."""
+    n = C.shape[1]
+    builder = MilpBuilder()
+    x = builder.add_vars(np.full(n, -np.inf), np.full(n, np.inf))
+    builder.add_constraints(x.affine(C), -np.inf, b)
+    lp = HighsSolver().solve_lp(builder.build(Expr(np.zeros((1, n)), np.zeros(1))))
+    lo, hi = np.empty(n), np.empty(n)
+    for k in range(n):
+        for sign, out in ((1.0, lo), (-1.0, hi)):
+            v = lp.minimize(sign * np.eye(n)[k])
+            if v is None:
+                raise OracleError(f"P's extent along x[{k}] has no LP optimum (P empty or unbounded)")
+            out[k] = sign * v
+    return lo, hi
+
+
+def _lp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]], rows: int
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``max c . v + offset`` over the LP relaxation for each objective, the maximisers (k, cols), and the
+    multipliers (k, rows) of the model's first ``rows`` rows (>= 0 on active ``<=`` rows: d value / d rhs)."""
+    solver = HighsSolver()
+    h = solver.to_highs(milp, relax=True)
+    idx = np.arange(milp.num_cols, dtype=np.int32)
+    values, points, duals = [], [], []
+    for c, offset in objectives:
+        h.changeColsCost(milp.num_cols, idx, -np.asarray(c, dtype=np.float64))
+        h.changeObjectiveOffset(-float(offset))
+        solver.run(h)
+        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+            raise OracleError(f"the oracle's LP ended {h.modelStatusToString(h.getModelStatus())}")
+        values.append(-float(h.getInfo().objective_function_value))
+        solution = h.getSolution()
+        points.append(np.asarray(solution.col_value, dtype=np.float64))
+        duals.append(-np.asarray(solution.row_dual, dtype=np.float64)[:rows])
+    return np.array(values), np.array(points), np.array(duals)
+
+
+def _milp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """The proven ``max`` of each objective over the MILP, widened by its resolution and rounded up."""
+    results = HighsSolver().solve_objectives(milp, objectives, SolveOptions())
+    values, points = [], []
+    for r in results:
+        if r.status is not SolveStatus.OPTIMAL or r.upper_bound is None or r.solution is None:
+            raise OracleError(f"the oracle's MILP ended {r.raw_status}")
+        values.append(math.nextafter(r.upper_bound + resolution(r.upper_bound), math.inf))
+        points.append(r.solution)
+    return np.array(values), np.array(points)

@@ -1,0 +1,229 @@
+"""Robust coupled polytopes (issue 30): one polytope over the whole platoon state, invariant under the leader.
+
+``python -m trainer.robust_joint CERT (--a-max A | --start-scale S) [--terms T ...] [--angles M] --out FILE``
+takes a platoon certificate with the box claim (any N, a 2-input controller network with its clamp, a
+symmetric box) and writes the same certificate with ``system.leader_accel_max`` and a top-level
+
+    "robust_set": {"kind": "polytope", "facets": C (m x 2N), "offsets": b (m,)}
+
+``P = {x : C x <= b}``, x = (e_p1 [m], e_v1 [m/s], e_p2, e_v2, ...), robustly invariant for every leader with
+``|a_0| <= a_max`` and inside the box (``trainer.forms.joint_polytope``: the template, the fixed point and the
+bisection; ``trainer.forms.joint_oracle``: the clamped closed loop's support by HiGHS).  With ``--a-max`` it
+finds the largest start scale s* (``s * box`` inside P) at that leader bound; with ``--start-scale`` the
+largest a_max whose P contains ``S * box``.  The design is then checked exactly: every facet's MILP bound
+(widened by the solver's resolution) at most ``b_j - tol s_P |c_j|`` (tol 1e-6, s_P P's power-of-two scale,
+the verifier's rule) and P's extents inside the box; where that check fails, b is raised to the MILP's
+bounds over ``lam`` and checked again (up to ``CHECK_ROUNDS`` times).  Where the verifier knows the
+``polytope`` kind it judges the written file too (``verifier.verify.verify_certificate``); until then the
+exact check above is the evidence, and the metadata says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trainer.forms.joint_oracle import JointLoop, OracleError, extents
+from trainer.forms.joint_polytope import (
+    DEFAULT_TERMS,
+    Design,
+    GrowSpec,
+    box_failure,
+    grow,
+    largest_start_scale,
+    start_scale_of,
+    template,
+    with_loop,
+)
+from trainer.robust_product import DesignError, read_setting
+from verifier.claims.robust_set import pow2_at_least
+from verifier.model.certificate import Certificate
+from verifier.verify import verify_certificate
+
+log = logging.getLogger(__name__)
+
+CHECK_ROUNDS = 4
+TOLERANCE = 1e-6
+"""The exact check's tolerance, relative to P's power-of-two scale (the verifier's ``claim.tolerance``)."""
+
+
+def exact_check(loop: JointLoop, C: np.ndarray, b: np.ndarray, half_widths: np.ndarray, margin: float
+                ) -> dict[str, Any]:
+    """The exact check of the module doc at b: ``{"holds", "worst_margin" (max over facets of bound - b + tol,
+    in P's units; <= 0 holds), "scale", "h" (m,), "box": why P leaves the box or None, "wall_s"}``."""
+    started = time.perf_counter()
+    lo, hi = extents(C, b)
+    box = box_failure(lo, hi, half_widths, margin)
+    scale = pow2_at_least(float(np.max(np.maximum(-lo, hi))))
+    h = loop.support(C, b, exact=True, bounds=(lo, hi)).h
+    tol = TOLERANCE * scale * np.linalg.norm(C, axis=1)
+    worst = float(np.max(h - b + tol))
+    return {"holds": worst <= 0.0 and box is None, "worst_margin": worst, "scale": scale, "h": h, "box": box,
+            "milps": len(C), "wall_s": round(time.perf_counter() - started, 2)}
+
+
+def checked(loop: JointLoop, C: np.ndarray, design: Design, half_widths: np.ndarray, spec: GrowSpec
+            ) -> tuple[np.ndarray, dict[str, Any], list[dict[str, Any]]]:
+    """b after the exact check of the module doc (raised where a facet fails), its last check and every try."""
+    b = design.b
+    tries: list[dict[str, Any]] = []
+    for _ in range(CHECK_ROUNDS):
+        check = exact_check(loop, C, b, half_widths, spec.margin)
+        tries.append({k: v for k, v in check.items() if k != "h"})
+        log.info("exact check: worst facet margin %.3g (<= 0 holds), box %s, %d MILPs in %.1f s",
+                 check["worst_margin"], check["box"] or "ok", check["milps"], check["wall_s"])
+        if check["holds"] or check["box"] is not None:
+            return b, check, tries
+        b = np.maximum(b, check["h"] / spec.lam)
+    return b, check, tries
+
+
+def certificate_doc(doc: dict[str, Any], C: np.ndarray, b: np.ndarray, a_max: float, meta: dict[str, Any]
+                    ) -> dict[str, Any]:
+    """The input certificate with the leader bound and ``robust_set`` of kind ``polytope`` (a JSON dict)."""
+    out = json.loads(json.dumps(doc))
+    out["system"]["leader_accel_max"] = float(a_max)
+    out["robust_set"] = {"kind": "polytope", "facets": C.tolist(), "offsets": b.tolist()}
+    out["metadata"] = {**(out.get("metadata") or {}), "verified": False, "robust_joint": meta}
+    return out
+
+
+def verify_doc(doc: dict[str, Any]) -> tuple[bool | None, dict[str, Any]]:
+    """The verifier's verdict on the written certificate and a summary (None: this verifier does not take
+    the ``polytope`` kind yet, so only the design's exact check stands)."""
+    try:
+        cert = Certificate.model_validate(doc)
+    except ValueError as exc:
+        return None, {"note": "not verified by the verifier (it does not take this robust_set yet: "
+                              f"{str(exc).splitlines()[-1].strip()[:160]}); the design's exact check is the evidence"}
+    started = time.perf_counter()
+    report = verify_certificate(cert)
+    data = report.json_data()
+    return report.verified, {"verified": report.verified, "wall_s": round(time.perf_counter() - started, 2),
+                             "conditions": {k: v["status"] for k, v in data["conditions"].items()},
+                             "guarantee": data.get("guarantee")}
+
+
+def largest_a_max(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: float, spec: GrowSpec,
+                  rel: float = 5e-3) -> tuple[float, Design]:
+    """The largest a_max (to ``rel``) whose least fixed point above ``s * box`` fits, by doubling then bisection."""
+    floor = s * (np.abs(C) @ half_widths)
+
+    def fits(a: float) -> Design:
+        design = grow(with_loop(loop, a), C, floor, half_widths, spec)
+        log.info("a_max %.5g: %s (%d rounds)", a, "fits" if design.fits else design.failure, design.rounds)
+        return design
+
+    lo, best = 0.0, fits(1e-6)
+    if not best.fits:
+        raise DesignError(f"no invariant polytope contains {s:g} * box even at a_max = 1e-6 m/s^2: {best.failure}")
+    hi = 1.0
+    while (d := fits(hi)).fits:
+        lo, best, hi = hi, d, 2.0 * hi
+        if hi > 1e3:
+            raise DesignError("a_max grows without bound: the design fits at every leader bound tried")
+    while hi - lo > rel * hi:
+        mid = 0.5 * (lo + hi)
+        d = fits(mid)
+        lo, hi, best = (mid, hi, d) if d.fits else (lo, mid, best)
+    return lo, best
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m trainer.robust_joint", description=__doc__.splitlines()[0])
+    p.add_argument("certificate", type=Path, help="a platoon lyapcert/v1 file with the box claim")
+    goal = p.add_mutually_exclusive_group(required=True)
+    goal.add_argument("--a-max", type=float, help="the leader bound [m/s^2]: find the largest start scale")
+    goal.add_argument("--start-scale", type=float, help="the start scale: find the largest leader bound")
+    p.add_argument("--terms", type=int, nargs="+", default=list(DEFAULT_TERMS), metavar="T",
+                   help="the powers t of the template's K F^t and e_k F^t rows")
+    p.add_argument("--angles", type=int, default=16, help="uniform angles per vehicle plane (a multiple of 4)")
+    p.add_argument("--no-eigen", action="store_true", help="leave F's left eigenvectors out of the template")
+    p.add_argument("--low", type=float, default=0.0, help="--a-max: the bisection's lowest start scale")
+    p.add_argument("--high", type=float, default=1.0, help="--a-max: the bisection's highest start scale")
+    p.add_argument("--rel", type=float, default=5e-3, help="the bisection's relative precision")
+    p.add_argument("--lam", type=float, default=GrowSpec.lam, help="the iteration's b <- max(b, h(b) / lam)")
+    p.add_argument("--margin", type=float, default=GrowSpec.margin, help="relative margin inside the box")
+    p.add_argument("--no-verify", action="store_true", help="skip the verifier (the exact check still runs)")
+    p.add_argument("--out", type=Path, required=True)
+    return p
+
+
+def _check_flags(args: argparse.Namespace) -> str | None:
+    if args.a_max is not None and not args.a_max > 0.0:
+        return f"--a-max must be > 0, got {args.a_max}"
+    if args.start_scale is not None and not 0.0 < args.start_scale <= 1.0:
+        return f"--start-scale must be in (0, 1], got {args.start_scale}"
+    if args.angles < 4 or args.angles % 4:
+        return f"--angles must be a multiple of 4, at least 4, got {args.angles}"
+    if any(t < 0 for t in args.terms):
+        return f"--terms must be >= 0, got {args.terms}"
+    if not 0.5 < args.lam < 1.0:
+        return f"--lam must be in (0.5, 1), got {args.lam}"
+    if not 0.0 <= args.low < args.high <= 1.0:
+        return f"--low and --high must satisfy 0 <= low < high <= 1, got {args.low}, {args.high}"
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The CLI of the module doc; exit 0 written and proven (the exact check, and the verifier where it takes the
+    file), 1 written but not proven, 2 bad input or no design."""
+    args = parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    bad = _check_flags(args)
+    if bad:
+        log.error("error: %s", bad)
+        return 2
+    started = time.perf_counter()
+    spec = GrowSpec(lam=args.lam, lam_accept=1.0 - 0.5 * (1.0 - args.lam), margin=args.margin)
+    try:
+        setting = read_setting(args.certificate)
+        hw = setting.half_widths.reshape(-1)
+        loop = JointLoop(setting.loop.net, setting.vehicles, setting.loop.dt, args.a_max or 1.0)
+        C = template(loop, hw, tuple(args.terms), not args.no_eigen, args.angles)
+        log.info("N = %d, %d facets; searching the largest %s", setting.vehicles, len(C),
+                 "start scale" if args.a_max is not None else "a_max")
+        if args.a_max is not None:
+            _, design = largest_start_scale(loop, C, hw, spec, args.low, args.high, args.rel)
+        else:
+            a_max, design = largest_a_max(loop, C, hw, args.start_scale, spec, args.rel)
+            loop = with_loop(loop, a_max)
+        design_wall = time.perf_counter() - started
+        b, check, tries = checked(loop, C, design, hw, spec)
+    except (ValueError, OracleError) as exc:
+        log.error("error: %s", exc)
+        return 2
+    s_star = start_scale_of(C, b, hw)
+    meta = {"command": "python -m trainer.robust_joint " + " ".join(sys.argv[1:] if argv is None else argv),
+            "facets": len(C), "terms": list(args.terms), "angles": args.angles, "eigen": not args.no_eigen,
+            "lam": spec.lam, "margin": spec.margin, "a_max": loop.a_max, "start_scale": s_star,
+            "design_rounds": design.rounds, "design_wall_s": round(design_wall, 1),
+            "extents": {"lower": extents(C, b)[0].tolist(), "upper": extents(C, b)[1].tolist()},
+            "exact_check": {"holds": check["holds"], "worst_margin": check["worst_margin"], "scale": check["scale"],
+                            "milps": check["milps"], "wall_s": check["wall_s"], "tries": tries}}
+    doc = certificate_doc(setting.doc, C, b, loop.a_max, meta)
+    verified: bool | None = None
+    if check["holds"] and not args.no_verify:
+        verified, summary = verify_doc(doc)
+        meta["verify"] = summary
+        log.info("verify: %s", json.dumps({k: v for k, v in summary.items() if k != "guarantee"}))
+    meta["wall_time_s"] = round(time.perf_counter() - started, 1)
+    proven = bool(check["holds"]) and verified is not False
+    doc["metadata"]["verified"] = bool(check["holds"]) and verified is True
+    doc["metadata"]["robust_joint"] = meta
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(doc, indent=1) + "\n")
+    log.info("wrote %s: a_max %.6g m/s^2, start scale %.6g, exact check %s, verifier %s (%.1f s)", args.out,
+             loop.a_max, s_star, "holds" if check["holds"] else "FAILS", verified, time.perf_counter() - started)
+    return 0 if proven else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
