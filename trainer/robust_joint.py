@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
 from trainer.forms.joint_oracle import JointLoop, OracleError, extents
 from trainer.forms.joint_polytope import (
@@ -100,9 +101,11 @@ def verify_doc(doc: dict[str, Any]) -> tuple[bool | None, dict[str, Any]]:
     the ``polytope`` kind yet, so only the design's exact check stands)."""
     try:
         cert = Certificate.model_validate(doc)
-    except ValueError as exc:
-        return None, {"note": "not verified by the verifier (it does not take this robust_set yet: "
-                              f"{str(exc).splitlines()[-1].strip()[:160]}); the design's exact check is the evidence"}
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        return None, {"note": f"not verified by the verifier (it does not take this robust_set yet: {where}: "
+                              f"{first['msg']}); the design's exact check is the evidence"}
     started = time.perf_counter()
     report = verify_certificate(cert)
     data = report.json_data()

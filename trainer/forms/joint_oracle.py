@@ -23,6 +23,7 @@ P about the box's size (metres), so the solver's absolute tolerances are of P's 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import highspy
@@ -36,6 +37,8 @@ from verifier.encoding.milp import Expr, Milp, MilpBuilder
 from verifier.encoding.network import Encoder
 from verifier.solvers.highs_backend import HighsSolver, SolveOptions, SolveStatus
 
+ENUMERATE_UP_TO = 6
+"""The most binaries for which ``_milp_values`` enumerates the assignments instead of branching."""
 LP_GAP = 1e-7
 """A facet's LP bound within this (relative to its offset) of the exact value at the LP's point is kept."""
 
@@ -203,8 +206,15 @@ def _lp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]], rows: int
 
 
 def _milp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]]) -> tuple[np.ndarray, np.ndarray]:
-    """The proven ``max`` of each objective over the MILP, widened by its resolution and rounded up."""
-    results = HighsSolver().solve_objectives(milp, objectives, SolveOptions())
+    """The proven ``max`` of each objective over the MILP, widened by its resolution and rounded up.  A model
+    of at most ``ENUMERATE_UP_TO`` binaries is solved by the solver's own enumeration of every assignment (LPs
+    re-solved in place, exact: ``HighsSolver._enumerated``), which on perf_n1's loop at N = 2 (5 binaries) is
+    faster than HiGHS's branch and bound (60 to 85 ms per facet)."""
+    solver = HighsSolver()
+    if 0 < milp.num_binaries <= ENUMERATE_UP_TO:
+        results = solver._enumerated(milp, objectives, SolveOptions(), time.perf_counter())
+    else:
+        results = solver.solve_objectives(milp, objectives, SolveOptions())
     values, points = [], []
     for r in results:
         if r.status is not SolveStatus.OPTIMAL or r.upper_bound is None or r.solution is None:
