@@ -61,22 +61,28 @@ def test_a_linear_loop_design_is_invariant_by_an_independent_lp(vehicles: int) -
     assert np.all(b >= reach * (1.0 - 1e-6))
 
 
+@pytest.mark.slow
 def test_simulation_from_the_vertices_never_leaves_p() -> None:
-    """Points of P found by LPs in random directions, driven by adversarial leaders (constant, bang-bang, random
-    +-a_max), stay in P (float64) for 300 steps: clamped linear loop at N = 2, clamp active in P."""
-    loop = linear_loop(2, 0.5, clamp=1.0)
-    hw = np.array([2.0, 5.0, 2.0, 2.0])
-    C = template(loop, hw, terms=(0, 1, 2, 4, 8, 16), angles=8)
-    design = grow(loop, C, 0.1 * np.abs(C) @ hw, hw, GrowSpec(max_rounds=400))
+    """perf_n1's learned controller (clamp active in P) at N = 1, s = 0.25, a_max = 1: points of P found by LPs
+    in random directions, driven by adversarial leaders (constant, bang-bang, random +-a_max), stay in P
+    (float64) for 300 steps, and the exact MILP check holds."""
+    doc = json.loads((ROOT / "checkpoints" / "perf_n1.json").read_text())
+    net = CompiledNetwork.from_model(ControllerNetwork.model_validate(doc["controller"]))
+    loop = JointLoop(net, 1, DT, 1.0)
+    hw = np.array([2.0, 5.0])
+    C = template(loop, hw, terms=(0, 1, 2, 4, 8, 16, 32), angles=16)
+    spec = GrowSpec()
+    design = grow(loop, C, 0.25 * np.abs(C) @ hw, hw, spec)
     assert design.fits, design.failure
     b = design.b
+    assert exact_check(loop, C, b, hw, spec.margin)["holds"]
     rng = np.random.default_rng(0)
     X = []
-    for d in rng.normal(size=(40, 4)):
-        res = linprog(-d, A_ub=C, b_ub=b, bounds=[(None, None)] * 4, method="highs")
+    for d in rng.normal(size=(60, 2)):
+        res = linprog(-d, A_ub=C, b_ub=b, bounds=[(None, None)] * 2, method="highs")
         X.append(res.x * (1.0 - 1e-9))
     X = np.array(X)
-    assert np.max(np.abs(loop.u(X))) >= 1.0 - 1e-12  # the clamp is active somewhere in P
+    assert np.max(np.abs(loop.u(X))) >= 5.0 - 1e-12  # the clamp is active somewhere in P
     T = 300
     leaders = [np.full(T, 1.0), np.full(T, -1.0), np.sign(np.sin(np.arange(T) / 7.0) + 1e-9),
                rng.choice([-1.0, 1.0], T)]
@@ -84,7 +90,7 @@ def test_simulation_from_the_vertices_never_leaves_p() -> None:
         Z = X.copy()
         for t in range(T):
             Z = loop.step(Z, a[t] * loop.a_max)
-            assert np.all(b * (1.0 + 1e-9) >= Z @ C.T), f"left P at step {t}"
+            assert np.all(Z @ C.T <= b * (1.0 + 1e-9)), f"left P at step {t}"
 
 
 def test_bisection_finds_the_largest_start_scale_and_the_exact_check_holds() -> None:
@@ -101,7 +107,7 @@ def test_bisection_finds_the_largest_start_scale_and_the_exact_check_holds() -> 
     assert not grow(loop, C, min(1.0, s * 1.1) * np.abs(C) @ hw, hw, spec).fits
 
 
-def test_cli_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_bad_input(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     """One-line errors, exit 2: a missing file, a non-platoon file, bad flags."""
     out = tmp_path / "o.json"
     assert main([str(tmp_path / "missing.json"), "--a-max", "1", "--out", str(out)]) == 2
@@ -111,6 +117,5 @@ def test_cli_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> No
     cert = str(ROOT / "checkpoints" / "perf_n1.json")
     assert main([cert, "--a-max", "-1", "--out", str(out)]) == 2
     assert main([cert, "--a-max", "1", "--angles", "6", "--out", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert "error:" in err and "Traceback" not in err
+    assert caplog.text.count("error:") == 4 and "Traceback" not in caplog.text
     assert not out.exists()
