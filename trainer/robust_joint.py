@@ -152,6 +152,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--low", type=float, default=0.0, help="--a-max: the bisection's lowest start scale")
     p.add_argument("--high", type=float, default=1.0, help="--a-max: the bisection's highest start scale")
     p.add_argument("--rel", type=float, default=5e-3, help="the bisection's relative precision")
+    p.add_argument("--budget-s", type=float, help="--a-max: start no bisection trial after this many seconds")
     p.add_argument("--lam", type=float, default=GrowSpec.lam, help="the iteration's b <- max(b, h(b) / lam)")
     p.add_argument("--margin", type=float, default=GrowSpec.margin, help="relative margin inside the box")
     p.add_argument("--no-verify", action="store_true", help="skip the verifier (the exact check still runs)")
@@ -194,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
         log.info("N = %d, %d facets; searching the largest %s", setting.vehicles, len(C),
                  "start scale" if args.a_max is not None else "a_max")
         if args.a_max is not None:
-            _, design = largest_start_scale(loop, C, hw, spec, args.low, args.high, args.rel)
+            _, design = largest_start_scale(loop, C, hw, spec, args.low, args.high, args.rel, args.budget_s)
         else:
             a_max, design = largest_a_max(loop, C, hw, args.start_scale, spec, args.rel)
             loop = with_loop(loop, a_max)

@@ -203,9 +203,11 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
 
 
 def largest_start_scale(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, spec: GrowSpec = GrowSpec(),
-                        low: float = 0.0, high: float = 1.0, rel: float = 5e-3) -> tuple[float, Design]:
+                        low: float = 0.0, high: float = 1.0, rel: float = 5e-3, budget_s: float | None = None
+                        ) -> tuple[float, Design]:
     """``(s, design)``: the largest start scale s in [low, high] (to ``rel * high``) whose least fixed point fits,
-    by bisection (progress logged); raises ``ValueError`` where none fits at ``low``."""
+    by bisection (progress logged; no new trial starts after ``budget_s`` seconds: the best so far); raises
+    ``ValueError`` where none fits at ``low``."""
     hw = np.asarray(half_widths, dtype=np.float64)
     box = np.abs(C) @ hw
     started = time.perf_counter()
@@ -225,6 +227,9 @@ def largest_start_scale(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray,
         raise ValueError(f"no invariant polytope at start scale {low:g}, a_max {loop.a_max:g} m/s^2: {best.failure}")
     s_lo, s_hi = max(low, best.start_scale), high
     while s_hi - s_lo > rel * high:
+        if budget_s is not None and time.perf_counter() - started > budget_s:
+            log.info("the search's budget of %.0f s is spent: s in [%.4f, %.4f)", budget_s, s_lo, s_hi)
+            break
         mid = 0.5 * (s_lo + s_hi)
         design = trial(mid, best.b)
         if design.fits:
