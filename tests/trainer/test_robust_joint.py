@@ -90,7 +90,7 @@ def test_simulation_from_the_vertices_never_leaves_p() -> None:
         Z = X.copy()
         for t in range(T):
             Z = loop.step(Z, a[t] * loop.a_max)
-            assert np.all(Z @ C.T <= b * (1.0 + 1e-9)), f"left P at step {t}"
+            assert np.all(b * (1.0 + 1e-9) >= Z @ C.T), f"left P at step {t}"
 
 
 def test_bisection_finds_the_largest_start_scale_and_the_exact_check_holds() -> None:
