@@ -1,13 +1,13 @@
 """Adversarial leaders against a coupled robust polytope (issue 30): ``python bench/robust_joint_sim.py FILE``.
 
-Run with ``PYTHONPATH=.``.  FILE: a certificate with ``robust_set`` of kind ``polytope``
-(``trainer.robust_joint``).  Starts: every corner of ``s* * box`` (s* = the largest s with ``s * box``
-inside P, recomputed here) and points of P found by LPs in random directions and in every facet's direction (pulled 1e-9 inside).  Leaders, each ``|a_0| <= a_max``:
-constant +-a_max, bang-bang at periods 2, 5, 10, 20, 50 and 100 steps (both signs), seeded random +-a_max,
+Run with ``PYTHONPATH=.``. FILE: a certificate with ``robust_set`` of kind ``polytope`` (``trainer.robust_joint``).
+Starts: every corner of ``s* * box`` (s* = the largest s with ``s * box`` inside P, recomputed here) and points of
+P found by LPs in random directions and in every facet's direction (pulled 1e-9 inside). Leaders, each ``|a_0| <=
+a_max``: constant +-a_max, bang-bang at periods 2, 5, 10, 20, 50 and 100 steps (both signs), seeded random +-a_max,
 and the worst-case sequence of the linearisation for the last vehicle's spacing error
-(``verifier.claims.disturbance_gain.worst_leader``).  The exact clamped loop (float64) for ``--steps`` steps;
-prints the largest ``max_j (c_j . x - b_j) / b_j`` seen (<= 0: never left P), the largest |state| / box
-half-width and the smallest spacing error [m], as a markdown row.
+(``verifier.claims.disturbance_gain.worst_leader``). The exact clamped loop (float64) for ``--steps`` steps; prints
+the largest ``max_j (c_j . x - b_j) / b_j`` seen (<= 0: never left P), the largest |state| / box half-width and the
+smallest spacing error [m], as a markdown row.
 """
 
 from __future__ import annotations
