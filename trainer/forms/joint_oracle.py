@@ -209,10 +209,16 @@ def _milp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]]) -> tupl
     """The proven ``max`` of each objective over the MILP, widened by its resolution and rounded up.  A model
     of at most ``ENUMERATE_UP_TO`` binaries is solved by the solver's own enumeration of every assignment (LPs
     re-solved in place, exact: ``HighsSolver._enumerated``), which on perf_n1's loop at N = 2 (5 binaries) is
-    faster than HiGHS's branch and bound (60 to 85 ms per facet)."""
+    faster than HiGHS's branch and bound (60 to 85 ms per facet); an objective whose enumeration did not end
+    optimal is solved by branch and bound."""
     solver = HighsSolver()
     if 0 < milp.num_binaries <= ENUMERATE_UP_TO:
         results = solver._enumerated(milp, objectives, SolveOptions(), time.perf_counter())
+        failed = [j for j, r in enumerate(results) if r.status is not SolveStatus.OPTIMAL]
+        if failed:  # an LP of the enumeration ended badly (measured once at N = 3: "Solve error"): branch instead
+            again = solver.solve_objectives(milp, [objectives[j] for j in failed], SolveOptions())
+            for j, r in zip(failed, again, strict=True):
+                results[j] = r
     else:
         results = solver.solve_objectives(milp, objectives, SolveOptions())
     values, points = [], []
