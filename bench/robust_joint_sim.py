@@ -63,14 +63,51 @@ def leaders(loop: JointLoop, hw: np.ndarray, steps: int, seed: int) -> list[tupl
     return out
 
 
+def simulated_limit(loop: JointLoop, hw: np.ndarray, steps: int, seed: int, rel: float = 1e-2) -> float:
+    """The largest s (bisection to ``rel``) for which no trajectory from a corner of ``s * box`` (at most 2^12)
+    under ``leaders`` leaves the box: what simulation allows (an upper estimate of any certificate's s*)."""
+    n = 2 * loop.vehicles
+    corners = np.array(list(itertools.product((-1.0, 1.0), repeat=n))[: 2 ** 12]) * hw
+    seqs = [seq for _, seq in leaders(loop, hw, steps, seed)]
+
+    def stays(s: float) -> bool:
+        for seq in seqs:
+            X = corners * s
+            for a0 in seq:
+                X = loop.step(X, a0)
+                if np.any(np.abs(X) > hw):
+                    return False
+        return True
+
+    lo, hi = 0.0, 1.0
+    if stays(hi):
+        return hi
+    while hi - lo > rel:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if stays(mid) else (lo, mid)
+    return lo
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("certificate", type=Path)
     p.add_argument("--steps", type=int, default=600)
     p.add_argument("--directions", type=int, default=200, help="random LP directions for points of P")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--limit", type=float, metavar="A_MAX",
+                   help="instead: the simulated limit of s at this leader bound (any platoon certificate)")
     args = p.parse_args(argv)
     doc = json.loads(args.certificate.read_text())
+    if args.limit is not None:
+        net = CompiledNetwork.from_model(ControllerNetwork.model_validate(doc["controller"]))
+        loop = JointLoop(net, int(doc["system"]["vehicles"]), float(doc["system"]["dt"]), args.limit)
+        hw = np.asarray(doc["region"]["upper"], dtype=np.float64)
+        started = time.perf_counter()
+        s = simulated_limit(loop, hw, args.steps, args.seed)
+        print(f"| {args.certificate.name} | N = {loop.vehicles} | a_max {args.limit:g} | simulated limit of s "
+              f"(corners of s * box, every leader, {args.steps} steps, none leaves the box): {s:.3f} | "
+              f"{time.perf_counter() - started:.1f} s |")
+        return 0
     rs = doc.get("robust_set") or {}
     if rs.get("kind") != "polytope":
         print(f"error: {args.certificate}: no robust_set of kind polytope", file=sys.stderr)
