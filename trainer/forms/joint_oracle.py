@@ -151,7 +151,7 @@ class JointLoop:
     def _model(self, C: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[Milp, Expr]:
         """The model over ``x in P(b)`` (its first 2N columns) and the expression of ``A x + B u(x)``."""
         A, B, _ = self.matrices
-        pad = 1e-9 * np.maximum(np.abs(lo), np.abs(hi)) + 1e-12
+        pad = 1e-6 * np.maximum(np.abs(lo), np.abs(hi)) + 1e-9  # the LP extents' tolerance: no point of P cut off
         lo, hi = lo - pad, hi + pad
         builder = MilpBuilder()
         enc = Encoder(builder, "lp", True)
