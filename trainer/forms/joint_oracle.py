@@ -23,7 +23,6 @@ P about the box's size (metres), so the solver's absolute tolerances are of P's 
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import highspy
@@ -208,12 +207,12 @@ def _lp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]], rows: int
 def _milp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]]) -> tuple[np.ndarray, np.ndarray]:
     """The proven ``max`` of each objective over the MILP, widened by its resolution and rounded up.  A model
     of at most ``ENUMERATE_UP_TO`` binaries is solved by the solver's own enumeration of every assignment (LPs
-    re-solved in place, exact: ``HighsSolver._enumerated``), which on perf_n1's loop at N = 2 (5 binaries) is
+    re-solved in place, exact: ``HighsSolver.solve_enumerated``), which on perf_n1's loop at N = 2 (5 binaries) is
     faster than HiGHS's branch and bound (60 to 85 ms per facet); an objective whose enumeration did not end
     optimal is solved by branch and bound."""
     solver = HighsSolver()
     if 0 < milp.num_binaries <= ENUMERATE_UP_TO:
-        results = solver._enumerated(milp, objectives, SolveOptions(), time.perf_counter())
+        results = solver.solve_enumerated(milp, objectives, SolveOptions())
         failed = [j for j, r in enumerate(results) if r.status is not SolveStatus.OPTIMAL]
         if failed:  # an LP of the enumeration ended badly (measured once at N = 3: "Solve error"): branch instead
             again = solver.solve_objectives(milp, [objectives[j] for j in failed], SolveOptions())

@@ -273,7 +273,7 @@ class HighsSolver:
             raise ValueError("solve_objectives takes no cutoff, target or start")
         start = time.perf_counter()
         if 0 < milp.num_binaries <= ENUMERATE_BINARIES:
-            return self._enumerated(milp, objectives, options, start)
+            return self.solve_enumerated(milp, objectives, options, start)
         h = self.to_highs(milp, options=options)
         idx = np.arange(milp.num_cols, dtype=np.int32)
         out: list[SolveResult] = []
@@ -288,12 +288,14 @@ class HighsSolver:
             out.append(self._read(h, milp, options, time.perf_counter() - t0))
         return out
 
-    def _enumerated(self, milp: Milp, objectives: list[tuple[np.ndarray, float]], options: SolveOptions,
-                    start: float) -> list[SolveResult]:
+    def solve_enumerated(self, milp: Milp, objectives: list[tuple[np.ndarray, float]], options: SolveOptions,
+                         start: float | None = None) -> list[SolveResult]:
         """``solve_objectives`` for a model of at most ``ENUMERATE_BINARIES`` binaries: every assignment of
         them fixed in the LP (HiGHS's MIP start-up costs about 12 ms even on a 2-binary model; an LP
         re-solve in place a fraction of that), the maximum over the feasible assignments.  Exact: the
-        binaries are the model's only integer columns."""
+        binaries are the model's only integer columns.  ``start``: ``time.perf_counter()`` at which
+        ``options.time_limit_s`` began (default now)."""
+        start = time.perf_counter() if start is None else start
         bins = np.flatnonzero(milp.integrality).astype(np.int32)
         h = self.to_highs(dataclasses.replace(milp, integrality=np.zeros_like(milp.integrality)), options=options)
         idx = np.arange(milp.num_cols, dtype=np.int32)
