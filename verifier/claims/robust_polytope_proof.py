@@ -10,7 +10,7 @@ one objective per facet on the same model (``HighsSolver.solve_objectives``, re-
 per set of copies the facets read (``groups``: a copy no objective reads is left out; a dense facet reads all
 N, a facet over vehicles i-1 and i two).  Every facet is first bounded by the model's LP relaxation (which
 contains every point of the MILP, so its bound is valid); only the facets it does not prove are solved as
-MILPs (a model of at most 4 binaries enumerated by LPs).  HiGHS's bound is widened by its resolution and mapped
+MILPs (a model of at most 6 binaries enumerated by LPs).  HiGHS's bound is widened by its resolution and mapped
 back by s.
 """
 
