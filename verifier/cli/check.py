@@ -144,7 +144,10 @@ def check(args: argparse.Namespace) -> int:
         max(len(str(f)) for f, _ in loaded), max(map(len, systems)), STATUS_WIDTH, STATUS_WIDTH, 8, 0))
     print(table.head(), flush=True)
     plain = not args.quiet and not sys.stderr.isatty()
-    jobs = max(1, int(getattr(args, "jobs", 1) or 1))
+    runnable = sum(isinstance(c, Certificate) and strategy_error(c, args) is None for _, c in loaded)
+    # no more processes than certificates to verify: one certificate is verified here (a spawned process
+    # imports the verifier again, about a second)
+    jobs = min(max(1, int(getattr(args, "jobs", 1) or 1)), runnable)
     pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) if jobs > 1 else None
     worst = 0
     hints: list[str] = []
