@@ -99,9 +99,8 @@ STATUS_TABLE: dict[highspy.HighsModelStatus, SolveStatus] = {
 ProgressHook = Callable[[float | None, float | None, int, float], None]
 
 ENUMERATE_BINARIES = 6
-"""``solve_objectives`` enumerates the binaries of a model with at most this many (2^6 = 64 LPs per
-objective) instead of branching (measured on the joint polytopes of issue 30: robust_joint_n2's 144 facets
-with 5 binaries 4.9 s -> 1.7 s, the same bounds to 1e-15; was 4)."""
+"""``solve_objectives`` enumerates the binaries of a model with at most this many (2^6 = 64 LPs per objective)
+instead of branching (was 4; robust_joint_n2's 144 facets of 5 binaries 4.9 s -> 1.7 s, the same bounds)."""
 
 _banner_lock = threading.Lock()
 _banner_done = False
