@@ -23,7 +23,7 @@ import time
 import numpy as np
 
 from verifier.claims.robust_polytope import PolytopeCheck, polytope_in_box
-from verifier.claims.robust_set import ROBUST_SET_IN_BOX, ROBUST_SET_INVARIANCE
+from verifier.claims.robust_set import ROBUST_SET_IN_BOX, ROBUST_SET_INVARIANCE, excess_rounded_up
 from verifier.claims.robust_set_proof import _solve_all, _Tally
 from verifier.compiled.problem import CompiledNetwork
 from verifier.encoding.conditions import encode_copy
@@ -117,7 +117,7 @@ def _margins(answers: list[tuple[float | None, np.ndarray | None]], s: float, b:
     """Per facet ``bound_j - b_j + tol_j`` (rounded up; inf where a solve proved nothing), bound_j = s times the
     widened bound in y units."""
     bound = np.array([np.inf if bd is None else math.nextafter(bd * s, math.inf) for bd, _ in answers])
-    return (bound - b) * (1.0 + 8.0 * 2.0 ** -53) + 8.0 * 2.0 ** -53 * np.abs(b) + tol
+    return excess_rounded_up(bound, b) + tol
 
 
 def _violated(check: PolytopeCheck, x: np.ndarray, a0: float, value: float, why: str, common: dict

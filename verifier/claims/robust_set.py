@@ -132,6 +132,12 @@ class RobustSetCheck:
         return SAFETY * nu / (1.0 - nu) * mag
 
 
+def excess_rounded_up(value: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``value - b`` rounded up past the float64 error of the subtraction and of ``value`` itself (8 ulps of
+    each): a facet's margin as both robust-set kinds judge it."""
+    return (value - b) * (1.0 + 8.0 * 2.0 ** -53) + 8.0 * 2.0 ** -53 * np.abs(b)
+
+
 def pow2_at_least(v: float) -> float:
     """The smallest power of two >= ``v`` (> 0): P_i's exact scale ``s``."""
     return 2.0 ** math.ceil(math.log2(max(v, 1e-300)))

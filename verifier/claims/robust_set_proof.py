@@ -22,6 +22,7 @@ from verifier.claims.robust_set import (
     _own_values,
     _VehicleBound,
     attack_bounds,
+    excess_rounded_up,
     pow2_at_least,
     worst_point,
 )
@@ -139,7 +140,7 @@ def _totals(check: RobustSetCheck, vb: _VehicleBound, i: int) -> np.ndarray:
     """``bound_ij - b_ij`` (rounded up) for every facet j of vehicle i."""
     cB = check.sets.C[:, 1] * check.dt
     total = vb.own + np.where(cB >= 0.0, cB * vb.u_hi, cB * vb.u_lo)
-    return (total - check.sets.b[i]) * (1.0 + 8.0 * 2.0 ** -53) + 8.0 * 2.0 ** -53 * np.abs(check.sets.b[i])
+    return excess_rounded_up(total, check.sets.b[i])
 
 
 def _in_box(check: RobustSetCheck, options: VerifyOptions, started: float) -> ConditionResult:
