@@ -10,7 +10,10 @@ symmetric box) and writes the same certificate with ``system.leader_accel_max`` 
 ``|a_0| <= a_max`` and inside the box (``trainer.forms.joint_polytope``: the template, the fixed point and the
 bisection; ``trainer.forms.joint_oracle``: the clamped closed loop's support by HiGHS).  With ``--a-max`` it
 finds the largest start scale s* (``s * box`` inside P) at that leader bound; with ``--start-scale`` the
-largest a_max whose P contains ``S * box``.  The design is then checked exactly: every facet's MILP bound
+largest a_max whose P contains ``S * box``.  With ``--a-max A --closure S`` it designs one P containing
+``S * box`` whose facets are those of the convex closure of the loop's reachable states
+(``trainer.forms.joint_closure``) beside the template's, no bisection: for a controller far from affine.
+The design is then checked exactly: every facet's MILP bound
 (widened by the solver's resolution) at most ``b_j - tol s_P |c_j|`` (tol 1e-6, s_P P's power-of-two scale,
 the verifier's rule) and P's extents inside the box; where that check fails, b is raised to the MILP's
 bounds over ``lam`` and checked again (up to ``CHECK_ROUNDS`` times).  Where the verifier knows the
@@ -31,6 +34,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
+from trainer.forms.joint_closure import ClosureError, closure
 from trainer.forms.joint_oracle import JointLoop, OracleError, extents
 from trainer.forms.joint_polytope import (
     DEFAULT_TERMS,
@@ -114,6 +118,24 @@ def verify_doc(doc: dict[str, Any]) -> tuple[bool | None, dict[str, Any]]:
                              "guarantee": data.get("guarantee")}
 
 
+def closure_design(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: float, spec: GrowSpec,
+                   rounds: int) -> tuple[Design, np.ndarray]:
+    """One design at start scale s: the template rows C and the closure's facets (``trainer.forms.joint_closure``),
+    the fixed point started from the closure's offsets (a lower bound of it on its own facets); raises
+    ``DesignError`` where it does not fit."""
+    found = closure(loop, half_widths, s, rounds)
+    rows = np.vstack([C, found.C])
+    start = np.max(found.vertices @ rows.T, axis=0)
+    log.info("closure: %d facets after %d rounds (worst image %.4f); %d rows in all", len(found.C), found.rounds,
+             found.worst, len(rows))
+    design = grow(loop, rows, s * (np.abs(rows) @ half_widths), half_widths, spec, start,
+                  lambda k, worst, scale: log.info("  round %d: worst h/b %.5f, P's start scale %.4f", k, worst,
+                                                   scale))
+    if not design.fits:
+        raise DesignError(f"the closure's polytope at start scale {s:g} does not close: {design.failure}")
+    return design, rows
+
+
 def largest_a_max(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: float, spec: GrowSpec,
                   rel: float = 5e-3) -> tuple[float, Design]:
     """The largest a_max (to ``rel``) whose least fixed point above ``s * box`` fits, by doubling then bisection."""
@@ -145,6 +167,10 @@ def parser() -> argparse.ArgumentParser:
     goal = p.add_mutually_exclusive_group(required=True)
     goal.add_argument("--a-max", type=float, help="the leader bound [m/s^2]: find the largest start scale")
     goal.add_argument("--start-scale", type=float, help="the start scale: find the largest leader bound")
+    p.add_argument("--closure", type=float, metavar="S",
+                   help="with --a-max: one design at start scale S whose facets include the convex closure of the "
+                        "loop's reachable states (trainer.forms.joint_closure); no bisection")
+    p.add_argument("--closure-rounds", type=int, default=12, help="--closure: the most closure rounds")
     p.add_argument("--terms", type=int, nargs="+", default=list(DEFAULT_TERMS), metavar="T",
                    help="the powers t of the template's K F^t and e_k F^t rows")
     p.add_argument("--angles", type=int, default=16, help="uniform angles per vehicle plane (a multiple of 4)")
@@ -169,6 +195,10 @@ def _check_flags(args: argparse.Namespace) -> str | None:
         return f"--angles must be a multiple of 4, at least 4, got {args.angles}"
     if any(t < 0 for t in args.terms):
         return f"--terms must be >= 0, got {args.terms}"
+    if args.closure is not None and (args.a_max is None or not 0.0 < args.closure <= 1.0):
+        return f"--closure needs --a-max and a start scale in (0, 1], got {args.closure}"
+    if args.closure_rounds < 1:
+        return f"--closure-rounds must be >= 1, got {args.closure_rounds}"
     if not 0.5 < args.lam < 1.0:
         return f"--lam must be in (0.5, 1), got {args.lam}"
     if not 0.0 <= args.low < args.high <= 1.0:
@@ -192,16 +222,19 @@ def main(argv: list[str] | None = None) -> int:
         hw = setting.half_widths.reshape(-1)
         loop = JointLoop(setting.loop.net, setting.vehicles, setting.loop.dt, args.a_max or 1.0)
         C = template(loop, hw, tuple(args.terms), not args.no_eigen, args.angles)
-        log.info("N = %d, %d facets; searching the largest %s", setting.vehicles, len(C),
-                 "start scale" if args.a_max is not None else "a_max")
-        if args.a_max is not None:
+        goal = (f"one design at start scale {args.closure:g} (the closure)" if args.closure is not None
+                else "searching the largest " + ("start scale" if args.a_max is not None else "a_max"))
+        log.info("N = %d, %d template facets; %s", setting.vehicles, len(C), goal)
+        if args.closure is not None:
+            design, C = closure_design(loop, C, hw, args.closure, spec, args.closure_rounds)
+        elif args.a_max is not None:
             _, design = largest_start_scale(loop, C, hw, spec, args.low, args.high, args.rel, args.budget_s)
         else:
             a_max, design = largest_a_max(loop, C, hw, args.start_scale, spec, args.rel)
             loop = with_loop(loop, a_max)
         design_wall = time.perf_counter() - started
         b, check, tries = checked(loop, C, design, hw, spec)
-    except (ValueError, OracleError) as exc:
+    except (ValueError, OracleError, ClosureError) as exc:
         log.error("error: %s", exc)
         return 2
     s_star = start_scale_of(C, b, hw)

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
+from trainer.forms.joint_closure import LEADERS, ClosureError, closure, leaders
 from trainer.forms.joint_oracle import JointLoop, extents
 from trainer.forms.joint_polytope import GrowSpec, closed_loop, grow, largest_start_scale, template
-from trainer.robust_joint import exact_check, main
+from trainer.robust_joint import closure_design, exact_check, main
 from verifier.compiled.problem import CompiledNetwork
 from verifier.model.certificate import ControllerNetwork
 
@@ -117,5 +118,44 @@ def test_cli_bad_input(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None
     cert = str(ROOT / "checkpoints" / "perf_n1.json")
     assert main([cert, "--a-max", "-1", "--out", str(out)]) == 2
     assert main([cert, "--a-max", "1", "--angles", "6", "--out", str(out)]) == 2
-    assert caplog.text.count("error:") == 4 and "Traceback" not in caplog.text
+    assert main([cert, "--start-scale", "0.1", "--closure", "0.1", "--out", str(out)]) == 2
+    assert caplog.text.count("error:") == 5 and "Traceback" not in caplog.text
     assert not out.exists()
+
+
+def test_the_closure_of_a_linear_loop_lies_inside_its_reachable_hull_and_designs_p() -> None:
+    """u = K x_i: every closure offset is at most the support of the set reachable from s * box (the least
+    convex invariant set containing it, for a linear loop), the closure contains s * box, and the design on
+    its facets fits, contains s * box and passes the exact MILP check."""
+    loop = linear_loop(1, 0.3)
+    hw = np.array([0.6, 1.0])
+    s = 0.3
+    found = closure(loop, hw, s, rounds=3, steps=120)
+    F, _ = closed_loop(np.array(K), 1, DT, loop.matrices)
+    e = loop.matrices[2]
+    reach, cF, acc = s * np.abs(found.C) @ hw, found.C.copy(), np.zeros(len(found.C))
+    for _ in range(600):
+        acc += np.abs(cF @ e) * loop.a_max
+        cF = cF @ F
+        reach = np.maximum(reach, s * np.abs(cF) @ hw + acc)
+    assert np.all(found.b <= reach + 1e-9)
+    assert np.all(found.b >= s * np.abs(found.C) @ hw - 1e-12)
+    spec = GrowSpec(max_rounds=400)
+    C = template(loop, hw, terms=(0, 1, 2, 4), angles=8)
+    design, rows = closure_design(loop, C, hw, s, spec, 3)
+    assert np.array_equal(rows[: len(C)], C) and len(rows) > len(C)
+    assert design.fits and design.start_scale >= s * (1.0 - 1e-12)
+    assert exact_check(loop, rows, design.b, hw, spec.margin)["holds"]
+
+
+def test_the_closure_refuses_a_start_scale_whose_reachable_states_leave_the_box() -> None:
+    """A leader bound the box cannot absorb: a kept state outside the box, named in one message."""
+    loop = linear_loop(1, 3.0)
+    with pytest.raises(ClosureError, match="no invariant set in the box contains 0.5 \\* box"):
+        closure(loop, np.array([0.6, 1.0]), 0.5, rounds=2, steps=60)
+
+
+def test_leader_sequences_are_bounded_and_distinct() -> None:
+    seqs = leaders(200, 0.7)
+    assert seqs.shape == (LEADERS, 200) and np.all(np.abs(seqs) == 0.7)
+    assert len({row.tobytes() for row in seqs}) == LEADERS

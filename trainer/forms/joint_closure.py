@@ -1,0 +1,154 @@
+"""A coupled polytope's facets from the loop's own reachable states (issue 30): the convex closure.
+
+``template`` (``trainer.forms.joint_polytope``) takes its directions from the controller's linearisation; for a
+controller far from affine (perf_n1's: 39% of its range) the template hull wraps the true reachable set badly
+(at N = 2 it left the box at s = 0.14, where simulated trajectories from ``0.3 box`` reach 0.56 of it).  This
+module builds the facets from the loop instead.  Every convex set P that contains ``s box`` and is invariant for
+every ``|a_0| <= a_max`` contains every state reachable from ``s box`` (the set R), hence ``conv(R)``, hence
+``f(conv(R), a_0)``, and so on.  So
+
+    V_0 = vertices of simulated states from the corners of ``s box``,
+    V_(k+1) = vertices of V_k, the images f(x*, +-a_max) of the points x* of conv(V_k) that maximise each facet
+              of conv(V_k) after one step (``JointLoop.support``, LP relaxation: points of conv(V_k)), and the
+              simulated futures of those images (under the first ``IMAGE_LEADERS`` leaders, half the steps)
+
+grows inside the least convex invariant set containing ``s box`` (every point is an image of a point of the
+last hull, or a simulated trajectory from one).  ``closure`` stops where no such image leaves conv(V_k) by more
+than ``accept`` of its facet's offset, or after ``rounds``; the facets of the last hull (qhull, in the box's
+scaled coordinates) are the template, their offsets the start of ``trainer.forms.joint_polytope.grow``.
+Where a kept state leaves the box the round raises ``ClosureError``: no convex invariant set inside the box
+contains ``s box`` (the state is a float64 image of a point of a hull of such states: evidence to re-check,
+not a proof, since the hull's points come from the LP relaxation's solutions within its tolerances).
+
+The leaders simulated: constant ``+-a_max``, bang-bang at ``PERIODS`` steps, and seeded random switching
+sequences (dwell 1 to 60 steps): ``LEADERS`` sequences in all.  Shapes: states (k, 2N) in the order of
+``verifier.compiled.problem.Problem``; units the certificate's (m, m/s, m/s^2).
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from trainer.forms.joint_oracle import JointLoop, OracleError
+
+log = logging.getLogger(__name__)
+
+PERIODS = (2, 5, 10, 20, 50, 100)
+LEADERS = 60
+DIRECTIONS = 2000
+"""Random unit directions whose maximisers stand for a point set's hull vertices (a subset of them)."""
+MAX_CORNERS = 4096
+IMAGE_LEADERS = 16
+"""The leaders (the first of ``leaders``: constants, bang-bangs, two random) that drive the images' futures."""
+
+
+class ClosureError(ValueError):
+    """The closure cannot be built (an image outside the box, or a degenerate hull)."""
+
+
+@dataclass(frozen=True)
+class Closure:
+    """The closure's last hull: rows C (m, 2N) of unit length, offsets b (m,) (``C x <= b`` on every kept
+    state), its vertices (k, 2N), the rounds taken and the last round's largest image ratio ``h / b``."""
+
+    C: np.ndarray
+    b: np.ndarray
+    vertices: np.ndarray
+    rounds: int
+    worst: float
+
+
+def leaders(steps: int, a_max: float, count: int = LEADERS, seed: int = 0) -> np.ndarray:
+    """The leader sequences of the module doc, shape (count, steps) [m/s^2]."""
+    t = np.arange(steps)
+    seqs = [np.full(steps, a_max), np.full(steps, -a_max)]
+    for p in PERIODS:
+        wave = np.where((t // p) % 2 == 0, a_max, -a_max)
+        seqs += [wave, -wave]
+    rng = np.random.default_rng(seed)
+    while len(seqs) < count:
+        dwell = rng.integers(1, 61, size=steps)
+        signs = np.resize([1.0, -1.0], steps) * rng.choice([-1.0, 1.0])
+        seqs.append(np.repeat(signs, dwell)[:steps] * a_max)
+    return np.array(seqs[:count])
+
+
+class Hull:
+    """Hull vertices of point sets by random directions (``DIRECTIONS`` of them, in the box's scaled
+    coordinates): the maximisers are vertices of the hull, and the hull of what is kept approximates the set's."""
+
+    def __init__(self, half_widths: np.ndarray, seed: int = 1) -> None:
+        self.hw = np.asarray(half_widths, dtype=np.float64)
+        D = np.random.default_rng(seed).normal(size=(DIRECTIONS, len(self.hw)))
+        self.D = D / np.linalg.norm(D, axis=1, keepdims=True)
+
+    def vertices(self, X: np.ndarray) -> np.ndarray:
+        Z = X / self.hw
+        idx = np.unique(np.concatenate([np.argmax(Z @ self.D[i: i + 200].T, axis=0)
+                                        for i in range(0, len(self.D), 200)]))
+        return X[idx]
+
+    def facets(self, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(C, b)`` of conv(V): unit rows in x, ``C x <= b``; raises ``ClosureError`` where conv(V) is flat."""
+        try:
+            hull = ConvexHull(V / self.hw)
+        except QhullError as exc:
+            raise ClosureError(f"the reachable states span no full-dimensional hull: {str(exc).splitlines()[0]}"
+                               ) from exc
+        C = hull.equations[:, :-1] / self.hw
+        norm = np.linalg.norm(C, axis=1)
+        return C / norm[:, None], -hull.equations[:, -1] / norm
+
+
+def simulate(loop: JointLoop, X0: np.ndarray, seqs: np.ndarray, hull: Hull) -> np.ndarray:
+    """The hull vertices of every state of the trajectories from each start of X0 (k, 2N) under each leader of
+    ``seqs`` (m, T), starts included."""
+    X = np.repeat(X0, len(seqs), axis=0)
+    A = np.tile(seqs, (len(X0), 1))
+    kept = [hull.vertices(X0)]
+    for k in range(seqs.shape[1]):
+        X = loop.step(X, A[:, k])
+        kept.append(hull.vertices(X))
+    return hull.vertices(np.vstack(kept))
+
+
+def closure(loop: JointLoop, half_widths: np.ndarray, s: float, rounds: int = 12, steps: int = 200,
+            accept: float = 1.01, seed: int = 0) -> Closure:
+    """The closure of the module doc at start scale s (progress logged every round)."""
+    hw = np.asarray(half_widths, dtype=np.float64)
+    n = len(hw)
+    hull = Hull(hw, seed + 1)
+    seqs = leaders(steps, loop.a_max, seed=seed)
+    corners = np.array(list(itertools.islice(itertools.product((-1.0, 1.0), repeat=n), MAX_CORNERS))) * hw * s
+    started = time.perf_counter()
+    V = simulate(loop, corners, seqs, hull)
+    worst = np.inf
+    for k in range(rounds):
+        out = np.max(np.abs(V) / hw, axis=1)
+        if np.any(out > 1.0):
+            j = int(np.argmax(out))
+            raise ClosureError(f"no invariant set in the box contains {s:g} * box: the reachable state "
+                               f"{V[j].tolist()} (a simulated trajectory, or one from a point of the hull of "
+                               "reachable states) leaves the box")
+        C, b = hull.facets(V)
+        try:
+            sup = loop.support(C, b, lower=True)
+        except OracleError as exc:
+            raise ClosureError(f"the oracle failed on the closure's hull: {exc}") from exc
+        worst = float(np.max(sup.h / b))
+        log.info("closure round %d: %d vertices, %d facets, extent / box %s, worst image %.4f of its facet "
+                 "(%.0f s)", k, len(V), len(C), np.round(np.max(np.abs(V), axis=0) / hw, 3).tolist(), worst,
+                 time.perf_counter() - started)
+        if worst <= accept:
+            return Closure(C, b, V, k, worst)
+        X = sup.points[np.max(sup.points @ C.T - b, axis=1) <= 1e-9 * np.maximum(1.0, np.abs(b).max())]
+        images = np.vstack([loop.step(X, a) for a in (-loop.a_max, loop.a_max)])
+        V = hull.vertices(np.vstack([V, simulate(loop, images, seqs[:IMAGE_LEADERS, : steps // 2], hull)]))
+    C, b = hull.facets(V)
+    return Closure(C, b, V, rounds, worst)
