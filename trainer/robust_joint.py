@@ -28,7 +28,6 @@ import json
 import logging
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -47,7 +46,7 @@ from trainer.forms.joint_polytope import (
     template,
     with_loop,
 )
-from trainer.robust_product import DesignError, read_setting
+from trainer.robust_product import DesignError, add_output_flags, design_parser, read_setting
 from verifier.claims.robust_set import pow2_at_least
 from verifier.model.certificate import Certificate
 from verifier.verify import verify_certificate
@@ -162,11 +161,7 @@ def largest_a_max(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: fl
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m trainer.robust_joint", description=__doc__.splitlines()[0])
-    p.add_argument("certificate", type=Path, help="a platoon lyapcert/v1 file with the box claim")
-    goal = p.add_mutually_exclusive_group(required=True)
-    goal.add_argument("--a-max", type=float, help="the leader bound [m/s^2]: find the largest start scale")
-    goal.add_argument("--start-scale", type=float, help="the start scale: find the largest leader bound")
+    p = design_parser("python -m trainer.robust_joint", __doc__.splitlines()[0])
     p.add_argument("--closure", type=float, metavar="S",
                    help="with --a-max: one design at start scale S whose facets include the convex closure of the "
                         "loop's reachable states (trainer.forms.joint_closure); no bisection")
@@ -180,9 +175,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--rel", type=float, default=5e-3, help="the bisection's relative precision")
     p.add_argument("--budget-s", type=float, help="--a-max: start no bisection trial after this many seconds")
     p.add_argument("--lam", type=float, default=GrowSpec.lam, help="the iteration's b <- max(b, h(b) / lam)")
-    p.add_argument("--margin", type=float, default=GrowSpec.margin, help="relative margin inside the box")
-    p.add_argument("--no-verify", action="store_true", help="skip the verifier (the exact check still runs)")
-    p.add_argument("--out", type=Path, required=True)
+    add_output_flags(p, GrowSpec.margin, "skip the verifier (the exact check still runs)")
     return p
 
 

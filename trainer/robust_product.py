@@ -179,12 +179,26 @@ def _design(setting: Setting, C: np.ndarray, spec: ChainSpec, mode: str, search:
     return largest_a_max(setting.loop, C, spec, mode, unit=unit)
 
 
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m trainer.robust_product", description=__doc__.splitlines()[0])
+def design_parser(prog: str, description: str) -> argparse.ArgumentParser:
+    """The flags every robust-set design CLI starts with: the certificate and ``--a-max`` or ``--start-scale``."""
+    p = argparse.ArgumentParser(prog=prog, description=description)
     p.add_argument("certificate", type=Path, help="a platoon lyapcert/v1 file with the box claim")
     goal = p.add_mutually_exclusive_group(required=True)
     goal.add_argument("--a-max", type=float, help="the leader bound [m/s^2]: find the largest start scale")
     goal.add_argument("--start-scale", type=float, help="the start scale: find the largest leader bound")
+    return p
+
+
+def add_output_flags(p: argparse.ArgumentParser, margin: float, verify_help: str) -> None:
+    """The flags every robust-set design CLI ends with: ``--margin`` (default ``margin``), ``--no-verify``,
+    ``--out``."""
+    p.add_argument("--margin", type=float, default=margin, help="relative margin inside the box")
+    p.add_argument("--no-verify", action="store_true", help=verify_help)
+    p.add_argument("--out", type=Path, required=True)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = design_parser("python -m trainer.robust_product", __doc__.splitlines()[0])
     p.add_argument("--facets", type=int, default=32, help="m, the facets shared by every vehicle (multiple of 8)")
     p.add_argument("--gain-facets", type=int, default=20, metavar="T",
                    help="add the directions +-K F^t, t < T, of the controller's linearisation (0: none)")
@@ -192,9 +206,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--headway", type=float, help="d [m], written into system.headway")
     p.add_argument("--min-gap", type=float, help="g [m], written into system.min_gap (needs --headway)")
     p.add_argument("--delta", type=float, default=ChainSpec.delta, help="relative widening of each input range")
-    p.add_argument("--margin", type=float, default=ChainSpec.margin, help="relative margin inside the box")
-    p.add_argument("--no-verify", action="store_true", help="write the design without running the verifier")
-    p.add_argument("--out", type=Path, required=True)
+    add_output_flags(p, ChainSpec.margin, "write the design without running the verifier")
     return p
 
 
