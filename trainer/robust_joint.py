@@ -118,10 +118,10 @@ def verify_doc(doc: dict[str, Any]) -> tuple[bool | None, dict[str, Any]]:
 
 
 def closure_design(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: float, spec: GrowSpec,
-                   rounds: int) -> tuple[Design, np.ndarray]:
+                   rounds: int) -> tuple[Design, np.ndarray, dict[str, Any]]:
     """One design at start scale s: the template rows C and the closure's facets (``trainer.forms.joint_closure``),
     the fixed point started from the closure's offsets (a lower bound of it on its own facets); raises
-    ``DesignError`` where it does not fit."""
+    ``DesignError`` where it does not fit.  Returns the design, the rows and the closure's record (metadata)."""
     found = closure(loop, half_widths, s, rounds)
     rows = np.vstack([C, found.C])
     start = np.max(found.vertices @ rows.T, axis=0)
@@ -132,7 +132,9 @@ def closure_design(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: f
                                                    scale))
     if not design.fits:
         raise DesignError(f"the closure's polytope at start scale {s:g} does not close: {design.failure}")
-    return design, rows
+    record = {"start_scale": s, "facets": len(found.C), "rounds": found.rounds, "worst_image": found.worst,
+              "template_rows": len(C)}
+    return design, rows, record
 
 
 def largest_a_max(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: float, spec: GrowSpec,
@@ -175,6 +177,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--rel", type=float, default=5e-3, help="the bisection's relative precision")
     p.add_argument("--budget-s", type=float, help="--a-max: start no bisection trial after this many seconds")
     p.add_argument("--lam", type=float, default=GrowSpec.lam, help="the iteration's b <- max(b, h(b) / lam)")
+    p.add_argument("--far", type=float, default=GrowSpec.far, metavar="F",
+                   help="after a round whose worst h/b exceeds F, the next round solves no MILP (the LP's points' "
+                        "float64 values for the loose facets: cheap rounds far from the fixed point)")
     add_output_flags(p, GrowSpec.margin, "skip the verifier (the exact check still runs)")
     return p
 
@@ -192,6 +197,8 @@ def _check_flags(args: argparse.Namespace) -> str | None:
         return f"--closure needs --a-max and a start scale in (0, 1], got {args.closure}"
     if args.closure_rounds < 1:
         return f"--closure-rounds must be >= 1, got {args.closure_rounds}"
+    if not args.far > 1.0:
+        return f"--far must be > 1, got {args.far}"
     if not 0.5 < args.lam < 1.0:
         return f"--lam must be in (0.5, 1), got {args.lam}"
     if not 0.0 <= args.low < args.high <= 1.0:
@@ -209,7 +216,8 @@ def main(argv: list[str] | None = None) -> int:
         log.error("error: %s", bad)
         return 2
     started = time.perf_counter()
-    spec = GrowSpec(lam=args.lam, lam_accept=1.0 - 0.5 * (1.0 - args.lam), margin=args.margin)
+    closure_record: dict[str, Any] | None = None
+    spec = GrowSpec(lam=args.lam, lam_accept=1.0 - 0.5 * (1.0 - args.lam), margin=args.margin, far=args.far)
     try:
         setting = read_setting(args.certificate)
         hw = setting.half_widths.reshape(-1)
@@ -219,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
                 else "searching the largest " + ("start scale" if args.a_max is not None else "a_max"))
         log.info("N = %d, %d template facets; %s", setting.vehicles, len(C), goal)
         if args.closure is not None:
-            design, C = closure_design(loop, C, hw, args.closure, spec, args.closure_rounds)
+            design, C, closure_record = closure_design(loop, C, hw, args.closure, spec, args.closure_rounds)
         elif args.a_max is not None:
             _, design = largest_start_scale(loop, C, hw, spec, args.low, args.high, args.rel, args.budget_s)
         else:
@@ -233,7 +241,8 @@ def main(argv: list[str] | None = None) -> int:
     s_star = start_scale_of(C, b, hw)
     meta = {"command": "python -m trainer.robust_joint " + " ".join(sys.argv[1:] if argv is None else argv),
             "facets": len(C), "terms": list(args.terms), "angles": args.angles, "eigen": not args.no_eigen,
-            "lam": spec.lam, "margin": spec.margin, "a_max": loop.a_max, "start_scale": s_star,
+            "lam": spec.lam, "margin": spec.margin, "far": None if np.isinf(spec.far) else spec.far,
+            "a_max": loop.a_max, "start_scale": s_star, "closure": closure_record,
             "design_rounds": design.rounds, "design_wall_s": round(design_wall, 1),
             "extents": {"lower": extents(C, b)[0].tolist(), "upper": extents(C, b)[1].tolist()},
             "exact_check": {"holds": check["holds"], "worst_margin": check["worst_margin"], "scale": check["scale"],

@@ -119,7 +119,8 @@ def test_cli_bad_input(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None
     assert main([cert, "--a-max", "-1", "--out", str(out)]) == 2
     assert main([cert, "--a-max", "1", "--angles", "6", "--out", str(out)]) == 2
     assert main([cert, "--start-scale", "0.1", "--closure", "0.1", "--out", str(out)]) == 2
-    assert caplog.text.count("error:") == 5 and "Traceback" not in caplog.text
+    assert main([cert, "--a-max", "1", "--far", "0.9", "--out", str(out)]) == 2
+    assert caplog.text.count("error:") == 6 and "Traceback" not in caplog.text
     assert not out.exists()
 
 
@@ -142,7 +143,8 @@ def test_the_closure_of_a_linear_loop_lies_inside_its_reachable_hull_and_designs
     assert np.all(found.b >= s * np.abs(found.C) @ hw - 1e-12)
     spec = GrowSpec(max_rounds=400)
     C = template(loop, hw, terms=(0, 1, 2, 4), angles=8)
-    design, rows = closure_design(loop, C, hw, s, spec, 3)
+    design, rows, record = closure_design(loop, C, hw, s, spec, 3)
+    assert record["facets"] == len(rows) - len(C) and record["start_scale"] == s
     assert np.array_equal(rows[: len(C)], C) and len(rows) > len(C)
     assert design.fits and design.start_scale >= s * (1.0 - 1e-12)
     assert exact_check(loop, rows, design.b, hw, spec.margin)["holds"]
