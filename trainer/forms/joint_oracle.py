@@ -195,6 +195,9 @@ def _lp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]], rows: int
         h.changeColsCost(milp.num_cols, idx, -np.asarray(c, dtype=np.float64))
         h.changeObjectiveOffset(-float(offset))
         solver.run(h)
+        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:  # once more from scratch (no warm basis):
+            h.clearSolver()  # measured once, 1,279 rows at N = 2: "Unknown" after hundreds of warm re-solves
+            solver.run(h)
         if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
             raise OracleError(f"the oracle's LP ended {h.modelStatusToString(h.getModelStatus())}")
         values.append(-float(h.getInfo().objective_function_value))
