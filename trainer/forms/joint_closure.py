@@ -16,9 +16,10 @@ grows inside the least convex invariant set containing ``s box`` (every point is
 last hull, or a simulated trajectory from one).  ``closure`` stops where no such image leaves conv(V_k) by more
 than ``accept`` of its facet's offset, or after ``rounds``; the facets of the last hull (qhull, in the box's
 scaled coordinates) are the template, their offsets the start of ``trainer.forms.joint_polytope.grow``.
-Where a kept state leaves the box the round raises ``ClosureError``: no convex invariant set inside the box
-contains ``s box`` (the state is a float64 image of a point of a hull of such states: evidence to re-check,
-not a proof, since the hull's points come from the LP relaxation's solutions within its tolerances).
+Where a kept state leaves the box the round raises ``ClosureError``: in round 0 (simulated trajectories from
+``s box`` only) no invariant set inside the box contains ``s box``; later, no *convex* one does (the state is
+the float64 future of an image of a point of a hull of reachable states: evidence to re-check, not a proof,
+since the hull's points come from the LP relaxation's solutions within its tolerances).
 
 The leaders simulated: constant ``+-a_max``, bang-bang at ``PERIODS`` steps, and seeded random switching
 sequences (dwell 1 to 60 steps): ``LEADERS`` sequences in all.  Shapes: states (k, 2N) in the order of
@@ -133,9 +134,10 @@ def closure(loop: JointLoop, half_widths: np.ndarray, s: float, rounds: int = 12
         out = np.max(np.abs(V) / hw, axis=1)
         if np.any(out > 1.0):
             j = int(np.argmax(out))
-            raise ClosureError(f"no invariant set in the box contains {s:g} * box: the reachable state "
-                               f"{V[j].tolist()} (a simulated trajectory, or one from a point of the hull of "
-                               "reachable states) leaves the box")
+            how = ("a simulated trajectory from it" if k == 0 else  # round 0 keeps simulated states only
+                   "the future of an image of a point of the hull of reachable states")
+            raise ClosureError(f"no {'' if k == 0 else 'convex '}invariant set in the box contains {s:g} * box: "
+                               f"the state {V[j].tolist()} ({how}) leaves the box")
         C, b = hull.facets(V)
         try:
             sup = loop.support(C, b, lower=True)
