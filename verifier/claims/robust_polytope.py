@@ -36,8 +36,7 @@ from verifier.claims.robust_set import (
     GEOMETRY_TOL,
     ROBUST_SET_IN_BOX,
     ROBUST_SET_INVARIANCE,
-    box_excess,
-    disturbed_successor,
+    DisturbedLoop,
     pow2_at_least,
 )
 from verifier.compiled.joint_set import JointSet
@@ -53,7 +52,7 @@ SAMPLES = 512
 
 
 @dataclass(frozen=True)
-class PolytopeCheck:
+class PolytopeCheck(DisturbedLoop):
     """What the claim needs: the set, the clamped controller, dt [s], a_max [m/s^2] and the region (2N,)."""
 
     set: JointSet
@@ -82,17 +81,9 @@ class PolytopeCheck:
         """P's power-of-two scale s: at least its largest |coordinate| (certified extents)."""
         return pow2_at_least(float(np.max(np.maximum(-self.set.lo, self.set.hi))))
 
-    def successor(self, X: np.ndarray, a0: np.ndarray) -> np.ndarray:
-        """``f(x, a_0)`` at rows of X (batch, 2N), a0 (batch,) [m/s^2]: (batch, 2N)."""
-        return disturbed_successor(self.controller, self.dt, self.vehicles, X, a0)
-
-    def violation(self, condition: str, X: np.ndarray, a0: np.ndarray) -> np.ndarray:
-        """``max_j c_j . f(x, a_0) - b_j`` (invariance) or ``max_k max(x_k - upper_k, lower_k - x_k)`` (in the
-        box) at rows of X (batch, 2N): shape (batch,)."""
-        X = np.atleast_2d(np.asarray(X, dtype=np.float64))
-        if condition == ROBUST_SET_IN_BOX:
-            return box_excess(X, self.lower, self.upper)
-        return self.set.slack(self.successor(X, a0))
+    def slack(self, Y: np.ndarray) -> np.ndarray:
+        """``max_j c_j . y - b_j`` at rows of Y (batch, 2N): (batch,)."""
+        return self.set.slack(Y)
 
     def inside(self, X: np.ndarray) -> np.ndarray:
         """Rows of X (batch, 2N) strictly inside P beyond the membership test's rounding: (batch,) bool."""

@@ -71,8 +71,34 @@ def box_excess(X: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarra
     return np.maximum(X - upper, lower - X).max(axis=1)
 
 
+class DisturbedLoop:
+    """The float64 side both robust-set kinds share: a frozen dataclass with ``controller``, ``dt``,
+    ``lower``, ``upper``, ``vehicles`` and its set's ``slack`` (rows of successors outside the set: > 0)."""
+
+    controller: CompiledNetwork
+    dt: float
+    lower: np.ndarray
+    upper: np.ndarray
+    vehicles: int
+
+    def slack(self, Y: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def successor(self, X: np.ndarray, a0: np.ndarray) -> np.ndarray:
+        """``f(x, a_0)`` at rows of X (batch, 2N), a0 (batch,) [m/s^2]: (batch, 2N)."""
+        return disturbed_successor(self.controller, self.dt, self.vehicles, X, a0)
+
+    def violation(self, condition: str, X: np.ndarray, a0: np.ndarray) -> np.ndarray:
+        """The set's ``slack`` at ``f(x, a_0)`` (invariance) or ``max_k max(x_k - upper_k, lower_k - x_k)`` (in
+        the box) at rows of X (batch, 2N): shape (batch,)."""
+        X = np.atleast_2d(np.asarray(X, dtype=np.float64))
+        if condition == ROBUST_SET_IN_BOX:
+            return box_excess(X, self.lower, self.upper)
+        return self.slack(self.successor(X, a0))
+
+
 @dataclass(frozen=True)
-class RobustSetCheck:
+class RobustSetCheck(DisturbedLoop):
     """What the claim needs: the sets, the clamped controller, dt [s], a_max [m/s^2] and the region (2N,)."""
 
     sets: VehicleSets
@@ -96,17 +122,9 @@ class RobustSetCheck:
     def vehicles(self) -> int:
         return self.sets.vehicles
 
-    def successor(self, X: np.ndarray, a0: np.ndarray) -> np.ndarray:
-        """``f(x, a_0)`` at rows of X (batch, 2N), a0 (batch,) [m/s^2]: (batch, 2N)."""
-        return disturbed_successor(self.controller, self.dt, self.vehicles, X, a0)
-
-    def violation(self, condition: str, X: np.ndarray, a0: np.ndarray) -> np.ndarray:
-        """``max_ij c_j . x_i' - b_ij`` (invariance) or ``max_k max(x_k - upper_k, lower_k - x_k)`` (in the box)
-        at rows of X (batch, 2N): shape (batch,)."""
-        X = np.atleast_2d(np.asarray(X, dtype=np.float64))
-        if condition == ROBUST_SET_IN_BOX:
-            return box_excess(X, self.lower, self.upper)
-        return self.sets.slack(self.successor(X, a0))
+    def slack(self, Y: np.ndarray) -> np.ndarray:
+        """``max_ij c_j . y_i - b_ij`` at rows of Y (batch, 2N): (batch,)."""
+        return self.sets.slack(Y)
 
     def inside(self, X: np.ndarray) -> np.ndarray:
         """Rows of X (batch, 2N) strictly inside P beyond the membership test's rounding: (batch,) bool."""
