@@ -118,22 +118,26 @@ def verify_doc(doc: dict[str, Any]) -> tuple[bool | None, dict[str, Any]]:
 
 
 def closure_design(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: float, spec: GrowSpec,
-                   rounds: int) -> tuple[Design, np.ndarray, dict[str, Any]]:
+                   rounds: int, pairs: bool | None = None, merge_deg: float = 0.0
+                   ) -> tuple[Design, np.ndarray, dict[str, Any]]:
     """One design at start scale s: the template rows C and the closure's facets (``trainer.forms.joint_closure``),
     the fixed point started from the closure's offsets (a lower bound of it on its own facets); raises
     ``DesignError`` where it does not fit.  Returns the design, the rows and the closure's record (metadata)."""
-    found = closure(loop, half_widths, s, rounds)
+    found = closure(loop, half_widths, s, rounds, pairs=pairs, merge_deg=merge_deg)
     rows = np.vstack([C, found.C])
     start = np.max(found.vertices @ rows.T, axis=0)
     log.info("closure: %d facets after %d rounds (worst image %.4f); %d rows in all", len(found.C), found.rounds,
              found.worst, len(rows))
+    started = time.perf_counter()
     design = grow(loop, rows, s * (np.abs(rows) @ half_widths), half_widths, spec, start,
-                  lambda k, worst, scale: log.info("  round %d: worst h/b %.5f, P's start scale %.4f", k, worst,
-                                                   scale))
+                  lambda k, worst, scale, reach: log.info("  round %d: worst h/b %.5f, P's start scale %.4f, "
+                                                          "reach %.4f of the box (%.0f s)", k, worst, scale, reach,
+                                                          time.perf_counter() - started))
     if not design.fits:
         raise DesignError(f"the closure's polytope at start scale {s:g} does not close: {design.failure}")
     record = {"start_scale": s, "facets": len(found.C), "rounds": found.rounds, "worst_image": found.worst,
-              "template_rows": len(C)}
+              "template_rows": len(C), "pairs": loop.vehicles >= 3 if pairs is None else pairs,
+              "merge_deg": merge_deg}
     return design, rows, record
 
 
@@ -168,6 +172,11 @@ def parser() -> argparse.ArgumentParser:
                    help="with --a-max: one design at start scale S whose facets include the convex closure of the "
                         "loop's reachable states (trainer.forms.joint_closure); no bisection")
     p.add_argument("--closure-rounds", type=int, default=12, help="--closure: the most closure rounds")
+    p.add_argument("--merge", type=float, default=0.0, metavar="DEG",
+                   help="--closure: drop a closure facet whose normal (box-scaled) is within DEG degrees of one kept")
+    p.add_argument("--full-hull", action="store_true",
+                   help="--closure at N >= 3: the hull in all 2N dimensions (default: the 4-D hulls of each two "
+                        "consecutive vehicles, lifted; a 6-D hull has tens of thousands of facets)")
     p.add_argument("--terms", type=int, nargs="+", default=list(DEFAULT_TERMS), metavar="T",
                    help="the powers t of the template's K F^t and e_k F^t rows")
     p.add_argument("--angles", type=int, default=16, help="uniform angles per vehicle plane (a multiple of 4)")
@@ -180,6 +189,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--far", type=float, default=GrowSpec.far, metavar="F",
                    help="after a round whose worst h/b exceeds F, the next round solves no MILP (the LP's points' "
                         "float64 values for the loose facets: cheap rounds far from the fixed point)")
+    p.add_argument("--boost", type=float, default=GrowSpec.boost, metavar="W",
+                   help="near the fixed point, a round that solves MILPs also takes W - 1 more times the growth since "
+                        "the last such round (extrapolation along the slow mode; 1: none)")
     add_output_flags(p, GrowSpec.margin, "skip the verifier (the exact check still runs)")
     return p
 
@@ -195,10 +207,14 @@ def _check_flags(args: argparse.Namespace) -> str | None:
         return f"--terms must be >= 0, got {args.terms}"
     if args.closure is not None and (args.a_max is None or not 0.0 < args.closure <= 1.0):
         return f"--closure needs --a-max and a start scale in (0, 1], got {args.closure}"
+    if not 0.0 <= args.merge < 45.0:
+        return f"--merge must be in [0, 45) degrees, got {args.merge}"
     if args.closure_rounds < 1:
         return f"--closure-rounds must be >= 1, got {args.closure_rounds}"
     if not args.far > 1.0:
         return f"--far must be > 1, got {args.far}"
+    if not 1.0 <= args.boost <= 1e3:
+        return f"--boost must be in [1, 1000], got {args.boost}"
     if not 0.5 < args.lam < 1.0:
         return f"--lam must be in (0.5, 1), got {args.lam}"
     if not 0.0 <= args.low < args.high <= 1.0:
@@ -217,7 +233,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     started = time.perf_counter()
     closure_record: dict[str, Any] | None = None
-    spec = GrowSpec(lam=args.lam, lam_accept=1.0 - 0.5 * (1.0 - args.lam), margin=args.margin, far=args.far)
+    spec = GrowSpec(lam=args.lam, lam_accept=1.0 - 0.5 * (1.0 - args.lam), margin=args.margin, far=args.far,
+                    boost=args.boost)
     try:
         setting = read_setting(args.certificate)
         hw = setting.half_widths.reshape(-1)
@@ -227,7 +244,8 @@ def main(argv: list[str] | None = None) -> int:
                 else "searching the largest " + ("start scale" if args.a_max is not None else "a_max"))
         log.info("N = %d, %d template facets; %s", setting.vehicles, len(C), goal)
         if args.closure is not None:
-            design, C, closure_record = closure_design(loop, C, hw, args.closure, spec, args.closure_rounds)
+            design, C, closure_record = closure_design(loop, C, hw, args.closure, spec, args.closure_rounds,
+                                                              False if args.full_hull else None, args.merge)
         elif args.a_max is not None:
             _, design = largest_start_scale(loop, C, hw, spec, args.low, args.high, args.rel, args.budget_s)
         else:
@@ -241,7 +259,8 @@ def main(argv: list[str] | None = None) -> int:
     s_star = start_scale_of(C, b, hw)
     meta = {"command": "python -m trainer.robust_joint " + " ".join(sys.argv[1:] if argv is None else argv),
             "facets": len(C), "terms": list(args.terms), "angles": args.angles, "eigen": not args.no_eigen,
-            "lam": spec.lam, "margin": spec.margin, "far": None if np.isinf(spec.far) else spec.far,
+            "lam": spec.lam, "boost": spec.boost, "margin": spec.margin,
+            "far": None if np.isinf(spec.far) else spec.far,
             "a_max": loop.a_max, "start_scale": s_star, "closure": closure_record,
             "design_rounds": design.rounds, "design_wall_s": round(design_wall, 1),
             "extents": {"lower": extents(C, b)[0].tolist(), "upper": extents(C, b)[1].tolist()},

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from trainer.forms.joint_closure import LEADERS, ClosureError, closure, leaders
+from trainer.forms.joint_closure import LEADERS, ClosureError, Hull, closure, leaders
 from trainer.forms.joint_oracle import JointLoop, extents
 from trainer.forms.joint_polytope import GrowSpec, closed_loop, grow, largest_start_scale, template
 from trainer.robust_joint import closure_design, exact_check, main
@@ -161,3 +161,40 @@ def test_leader_sequences_are_bounded_and_distinct() -> None:
     seqs = leaders(200, 0.7)
     assert seqs.shape == (LEADERS, 200) and np.all(np.abs(seqs) == 0.7)
     assert len({row.tobytes() for row in seqs}) == LEADERS
+
+
+def test_pairwise_and_merged_facets_contain_every_state_and_are_fewer() -> None:
+    """``Hull.facets`` on random 6-D states: the full hull, the lifted 4-D hulls of consecutive vehicles and the
+    merged facets all hold every state (C V <= b, each row a supporting plane: some state on it); the pairwise
+    polytope has fewer rows than the 6-D hull, merging fewer still, and no two kept normals are within the angle."""
+    rng = np.random.default_rng(3)
+    hw = np.array([2.0, 5.0, 2.0, 2.0, 2.0, 2.0])
+    V = rng.uniform(-1.0, 1.0, size=(150, 6)) * hw * np.array([1.0, 0.5, 1.0, 0.8, 0.6, 1.0])
+    hull = Hull(hw)
+    full, pairs, merged = hull.facets(V), hull.facets(V, pairs=True), hull.facets(V, pairs=True, merge_deg=20.0)
+    for C, b in (full, pairs, merged):
+        gap = b - np.max(V @ C.T, axis=0)
+        assert np.all(gap >= -1e-9) and np.all(gap <= 1e-9)
+        assert np.allclose(np.linalg.norm(C, axis=1), 1.0)
+    assert len(merged[0]) < len(pairs[0]) < len(full[0])
+    assert np.all(pairs[0][:, [0, 1]].any(axis=1) | pairs[0][:, [4, 5]].any(axis=1))
+    assert not np.any(np.all(pairs[0][:, [0, 1]] != 0, axis=1) & np.all(pairs[0][:, [4, 5]] != 0, axis=1))
+    Z = merged[0] * hw
+    Z /= np.linalg.norm(Z, axis=1, keepdims=True)
+    cos = Z @ Z.T
+    np.fill_diagonal(cos, -1.0)
+    assert cos.max() <= np.cos(np.radians(20.0)) + 1e-12
+
+
+def test_a_merged_closure_design_with_the_boost_passes_the_exact_check() -> None:
+    """A linear loop with merged closure facets and the over-relaxed iteration: fewer rows than the plain
+    closure, the design fits, contains s * box and passes the exact MILP check."""
+    loop = linear_loop(1, 0.3)
+    hw = np.array([0.6, 1.0])
+    C = template(loop, hw, terms=(0, 1, 2, 4), angles=8)
+    spec = GrowSpec(max_rounds=400, boost=4.0)
+    design, rows, record = closure_design(loop, C, hw, 0.3, spec, 3, merge_deg=10.0)
+    plain = closure(loop, hw, 0.3, rounds=3)
+    assert record["merge_deg"] == 10.0 and record["facets"] < len(plain.C)
+    assert design.fits and design.start_scale >= 0.3 * (1.0 - 1e-12)
+    assert exact_check(loop, rows, design.b, hw, spec.margin)["holds"]

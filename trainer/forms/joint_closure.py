@@ -81,8 +81,10 @@ def leaders(steps: int, a_max: float, count: int = LEADERS, seed: int = 0) -> np
 
 
 class Hull:
-    """Hull vertices of point sets by random directions (``DIRECTIONS`` of them, in the box's scaled
-    coordinates): the maximisers are vertices of the hull, and the hull of what is kept approximates the set's."""
+    """Hull vertices and facets of point sets, in the box's scaled coordinates.  ``vertices`` keeps the
+    maximisers of ``DIRECTIONS`` random directions (vertices of the hull: a cheap filter for the many states of
+    simulated trajectories); ``exact_vertices`` keeps every vertex of the hulls ``facets`` builds (qhull), so a
+    point that is a vertex is never lost."""
 
     def __init__(self, half_widths: np.ndarray, seed: int = 1) -> None:
         self.hw = np.asarray(half_widths, dtype=np.float64)
@@ -95,16 +97,70 @@ class Hull:
                                         for i in range(0, len(self.D), 200)]))
         return X[idx]
 
-    def facets(self, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(C, b)`` of conv(V): unit rows in x, ``C x <= b``; raises ``ClosureError`` where conv(V) is flat."""
+    def exact_vertices(self, X: np.ndarray, pairs: bool = False) -> np.ndarray:
+        """The states of X (k, 2N) that are vertices of its hull, or with ``pairs`` of some projection's hull."""
+        keep = np.zeros(len(X), bool)
+        for idx in _groups(X.shape[1], pairs):
+            keep[_qhull(X[:, idx] / self.hw[idx]).vertices] = True
+        return X[keep]
+
+    def facets(self, V: np.ndarray, pairs: bool = False, merge_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """``(C, b)``: unit rows in x, ``C x <= b`` on every state of V (k, 2N), each offset the largest value
+        over V (every row a supporting plane); raises ``ClosureError`` where a hull is flat.  Plain: the facets
+        of conv(V).  ``pairs``: the facets of the 4-D hulls of V's projections on each two consecutive vehicles,
+        lifted (a polytope containing conv(V), with far fewer facets than conv(V) has in 6 or more dimensions).
+        ``merge_deg`` > 0: a facet whose normal (in the box's scaled coordinates) lies within that angle of one
+        kept before it is dropped (a polytope containing the first's, with fewer rows)."""
+        n = V.shape[1]
+        rows = []
+        for idx in _groups(n, pairs):
+            eq = _qhull(V[:, idx] / self.hw[idx]).equations
+            Z = np.zeros((len(eq), n))
+            Z[:, idx] = eq[:, :-1] / np.linalg.norm(eq[:, :-1], axis=1, keepdims=True)
+            rows.append(Z)
+        Z = np.vstack(rows)
+        if merge_deg > 0.0:
+            Z = _spread(Z, float(np.cos(np.radians(merge_deg))))
+        C = Z / self.hw
+        C /= np.linalg.norm(C, axis=1, keepdims=True)
+        return C, np.max(V @ C.T, axis=0)
+
+
+def _groups(n: int, pairs: bool) -> list[np.ndarray]:
+    """The coordinates of each hull: all n, or (n >= 6 and ``pairs``) each two consecutive vehicles'."""
+    return [np.arange(n)] if not pairs or n <= 4 else [np.arange(k, k + 4) for k in range(0, n - 3, 2)]
+
+
+def _qhull(Z: np.ndarray) -> ConvexHull:
+    """qhull's hull of Z; once more with joggled input (``QJ``) after a topology error of nearly coplanar
+    points; ``ClosureError`` where the points span no full-dimensional hull."""
+    try:
+        return ConvexHull(Z)
+    except QhullError:
         try:
-            hull = ConvexHull(V / self.hw)
+            return ConvexHull(Z, qhull_options="QJ")
         except QhullError as exc:
             raise ClosureError(f"the reachable states span no full-dimensional hull: {str(exc).splitlines()[0]}"
                                ) from exc
-        C = hull.equations[:, :-1] / self.hw
-        norm = np.linalg.norm(C, axis=1)
-        return C / norm[:, None], -hull.equations[:, -1] / norm
+
+
+def inside(X: np.ndarray, C: np.ndarray, b: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """X (k, n) pulled towards ``centre`` (a point with ``C centre < b``) just enough to satisfy ``C x <= b``:
+    the LP's points, which may sit outside P by the solver's tolerance, made points of P (up to rounding)."""
+    slack = b - C @ centre
+    over = (X - centre) @ C.T
+    t = np.min(np.where(over > slack, slack / np.maximum(over, 1e-300), 1.0), axis=1)
+    return centre + (X - centre) * np.clip(t, 0.0, 1.0)[:, None]
+
+
+def _spread(Z: np.ndarray, cos_min: float) -> np.ndarray:
+    """The rows of Z (unit, (m, n)) kept greedily in order: one is dropped where its cosine with a kept row
+    exceeds ``cos_min``."""
+    kept: list[int] = []
+    for j in range(len(Z)):
+        if not kept or float(np.max(Z[kept] @ Z[j])) <= cos_min:
+            kept.append(j)
+    return Z[kept]
 
 
 def simulate(loop: JointLoop, X0: np.ndarray, seqs: np.ndarray, hull: Hull) -> np.ndarray:
@@ -120,8 +176,10 @@ def simulate(loop: JointLoop, X0: np.ndarray, seqs: np.ndarray, hull: Hull) -> n
 
 
 def closure(loop: JointLoop, half_widths: np.ndarray, s: float, rounds: int = 12, steps: int = 200,
-            accept: float = 1.01, seed: int = 0) -> Closure:
-    """The closure of the module doc at start scale s (progress logged every round)."""
+            accept: float = 1.01, seed: int = 0, pairs: bool | None = None, merge_deg: float = 0.0) -> Closure:
+    """The closure of the module doc at start scale s (progress logged every round); ``pairs`` (None: for N >= 3)
+    and ``merge_deg``: the polytope of each round from ``Hull.facets`` so (a superset of the hull: a state
+    out of the box after round 0 then says only that this closure fails, not that every convex set does)."""
     hw = np.asarray(half_widths, dtype=np.float64)
     n = len(hw)
     hull = Hull(hw, seed + 1)
@@ -129,16 +187,25 @@ def closure(loop: JointLoop, half_widths: np.ndarray, s: float, rounds: int = 12
     corners = np.array(list(itertools.islice(itertools.product((-1.0, 1.0), repeat=n), MAX_CORNERS))) * hw * s
     started = time.perf_counter()
     V = simulate(loop, corners, seqs, hull)
+    pairs = n >= 6 if pairs is None else pairs
+    V = hull.exact_vertices(V, pairs)
+    exact_hull = not pairs and merge_deg <= 0.0
     worst = np.inf
     for k in range(rounds):
         out = np.max(np.abs(V) / hw, axis=1)
         if np.any(out > 1.0):
             j = int(np.argmax(out))
-            how = ("a simulated trajectory from it" if k == 0 else  # round 0 keeps simulated states only
-                   "the future of an image of a point of the hull of reachable states")
-            raise ClosureError(f"no {'' if k == 0 else 'convex '}invariant set in the box contains {s:g} * box: "
-                               f"the state {V[j].tolist()} ({how}) leaves the box")
-        C, b = hull.facets(V)
+            if k == 0:  # round 0 keeps simulated states only
+                raise ClosureError(f"no invariant set in the box contains {s:g} * box: the state {V[j].tolist()} "
+                                   "(a simulated trajectory from it) leaves the box")
+            if exact_hull:
+                raise ClosureError(f"no convex invariant set in the box contains {s:g} * box: the state "
+                                   f"{V[j].tolist()} (the future of an image of a point of the hull of reachable "
+                                   "states) leaves the box")
+            raise ClosureError(f"the closure at {s:g} * box leaves the box: the state {V[j].tolist()} (the future "
+                               "of an image of a point of a polytope around the reachable states: pairwise hulls or "
+                               "merged facets, so this says nothing of other invariant sets)")
+        C, b = hull.facets(V, pairs, merge_deg)
         try:
             sup = loop.support(C, b, lower=True)
         except OracleError as exc:
@@ -149,8 +216,9 @@ def closure(loop: JointLoop, half_widths: np.ndarray, s: float, rounds: int = 12
                  time.perf_counter() - started)
         if worst <= accept:
             return Closure(C, b, V, k, worst)
-        X = sup.points[np.max(sup.points @ C.T - b, axis=1) <= 1e-9 * np.maximum(1.0, np.abs(b).max())]
+        X = inside(sup.points, C, b, V.mean(axis=0))
         images = np.vstack([loop.step(X, a) for a in (-loop.a_max, loop.a_max)])
-        V = hull.vertices(np.vstack([V, simulate(loop, images, seqs[:IMAGE_LEADERS, : steps // 2], hull)]))
-    C, b = hull.facets(V)
+        futures = simulate(loop, images, seqs[:IMAGE_LEADERS, : steps // 2], hull)
+        V = hull.exact_vertices(np.vstack([V, images, futures]), pairs)
+    C, b = hull.facets(V, pairs, merge_deg)
     return Closure(C, b, V, rounds, worst)

@@ -22,6 +22,7 @@ P about the box's size (metres), so the solver's absolute tolerances are of P's 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -211,18 +212,20 @@ def _milp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]]) -> tupl
     """The proven ``max`` of each objective over the MILP, widened by its resolution and rounded up.  A model
     of at most ``ENUMERATE_UP_TO`` binaries is solved by the solver's own enumeration of every assignment (LPs
     re-solved in place, exact: ``HighsSolver.solve_enumerated``), which on perf_n1's loop at N = 2 (5 binaries) is
-    faster than HiGHS's branch and bound (60 to 85 ms per facet); an objective whose enumeration did not end
-    optimal is solved by branch and bound."""
+    faster than HiGHS's branch and bound (60 to 85 ms per facet); an objective whose solve did not end optimal
+    is solved once more alone, on a fresh model, by branch and bound."""
     solver = HighsSolver()
     if 0 < milp.num_binaries <= ENUMERATE_UP_TO:
         results = solver.solve_enumerated(milp, objectives, SolveOptions())
-        failed = [j for j, r in enumerate(results) if r.status is not SolveStatus.OPTIMAL]
-        if failed:  # an LP of the enumeration ended badly (measured once at N = 3: "Solve error"): branch instead
-            again = solver.solve_objectives(milp, [objectives[j] for j in failed], SolveOptions())
-            for j, r in zip(failed, again, strict=True):
-                results[j] = r
     else:
         results = solver.solve_objectives(milp, objectives, SolveOptions())
+    for j, r in enumerate(results):
+        # An LP of the enumeration or of a re-costed model ended badly (measured at N = 3: "Solve error"; at N = 2,
+        # 1,394 rows: "Unknown"): that objective alone, on a fresh model, by branch and bound.
+        if r.status is not SolveStatus.OPTIMAL:
+            c, offset = objectives[j]
+            results[j] = solver.solve(dataclasses.replace(milp, c=np.asarray(c, dtype=np.float64),
+                                                          offset=float(offset)), SolveOptions())
     values, points = [], []
     for r in results:
         if r.status is not SolveStatus.OPTIMAL or r.upper_bound is None or r.solution is None:

@@ -91,8 +91,9 @@ def template(loop: JointLoop, half_widths: np.ndarray, terms: tuple[int, ...] = 
 @dataclass(frozen=True)
 class GrowSpec:
     """The fixed point's settings: the iteration's ``lam``, the acceptance ``lam_accept``, the box ``margin``
-    (relative), the most rounds, Newton (policy-iteration) steps on or off, and ``far``: rounds after one whose
-    worst ``h / b`` exceeds it solve no MILP (``grow``; inf: every round may)."""
+    (relative), the most rounds, Newton (policy-iteration) steps on or off, ``far``: rounds after one whose
+    worst ``h / b`` exceeds it solve no MILP (``grow``; inf: every round may), and ``boost``: a round with the
+    MILP near the fixed point raises each facet by ``boost`` times its plain step (over-relaxation; 1: none)."""
 
     lam: float = 1.0 - 2e-4
     lam_accept: float = 1.0 - 1e-4
@@ -100,6 +101,7 @@ class GrowSpec:
     max_rounds: int = 600
     newton: bool = False
     far: float = np.inf
+    boost: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -149,21 +151,31 @@ def newton_step(b: np.ndarray, h: np.ndarray, duals: np.ndarray, lam: float) -> 
 
 
 def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndarray, spec: GrowSpec = GrowSpec(),
-         start: np.ndarray | None = None, on_round: Callable[[int, float, float], None] | None = None) -> Design:
-    """The iteration of the module doc from ``max(floor, start)`` (``on_round(k, worst h / b, s)`` after every
-    round); returns the fitting design or the failing one.  Every round is one oracle call
-    (``JointLoop.support`` with ``above = lam_accept b``: the MILP only where the LP is loose and its bound
-    would matter); while the last round's worst ``h / b`` exceeds ``spec.far`` the loose facets take the float64
-    value at the LP's point instead (no MILP; a lower bound).  Each round's new b is the plain step
-    ``max(b, h / lam)``, with the module doc's Aitken steps and, where ``spec.newton``, at least the tangent's
-    fixed point (``newton_step``) capped at ``NEWTON_CAP`` times the plain step, near the fixed point
-    (``NEWTON_BELOW``)."""
+         start: np.ndarray | None = None, on_round: Callable[[int, float, float, float], None] | None = None) -> Design:
+    """The iteration of the module doc from ``max(floor, start)``; returns the fitting design or the failing one.
+
+    ``on_round(k, worst h / b, s, reach)`` after every round (reach: P's largest extent as a share of the box's
+    half-width).  Every round is one oracle call (``JointLoop.support`` with ``above = lam_accept b``: the MILP
+    only where the LP is loose and its bound would matter); while the last round's worst ``h / b`` exceeds
+    ``spec.far`` the loose facets take the float64 value at the LP's point instead (no MILP; a lower bound).
+    Each round's new b is the plain step ``max(b, h / lam)``, with the module doc's Aitken steps and, where
+    ``spec.newton``, at least the tangent's fixed point (``newton_step``) capped at ``NEWTON_CAP`` times the
+    plain step, near the fixed point (``NEWTON_BELOW``).  Where ``spec.boost`` > 1, a round that may solve
+    MILPs near the fixed point (worst ``h / b`` below ``NEWTON_BELOW``) also extrapolates: ``new + (boost - 1)
+    (new - b_last)``, b_last the offsets after the last such round.  With ``far`` the cheap rounds settle every
+    facet the LP's points see, and the MILP rounds correct the few whose maximiser the LP misses; from one MILP
+    round to the next b grows along the iteration's slow mode by a share that falls only slowly (measured on the
+    linear loop (1.2, 8) at N = 2: 1.0055, 1.0044, 1.0040, 1.0035), and the extrapolation takes ``boost - 1``
+    such cycles at once (above the least fixed point along its slow mode, b is invariant with a margin).  A jump
+    that would leave the box is not taken.  Any b the design ends with is judged by the exact check, so the boost
+    changes the design's speed, never what is proven."""
     hw = np.asarray(half_widths, dtype=np.float64)
     b = np.maximum(floor, loop.leader_share(C) * 1e-3 + 1e-9) if start is None else np.maximum(floor, start)
     lo = hi = np.zeros_like(hw)
     worst = np.inf
     prev_d: np.ndarray | None = None
     ratios: list[float] = []
+    last_exact: np.ndarray | None = None
     for k in range(spec.max_rounds):
         try:
             lo, hi = extents(C, b)
@@ -177,10 +189,16 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
         h = sup.h
         worst = float(np.max(h / b))
         if on_round is not None:
-            on_round(k, worst, start_scale_of(C, b, hw))
+            on_round(k, worst, start_scale_of(C, b, hw), float(np.max(np.maximum(hi, -lo) / hw)))
         if worst <= spec.lam_accept and not cheap:
             return Design(b, lo, hi, start_scale_of(C, b, hw), k + 1)
         new = np.maximum(b, h / spec.lam)
+        if spec.boost > 1.0 and not cheap and worst < NEWTON_BELOW:
+            if last_exact is not None:
+                jump = new + (spec.boost - 1.0) * (new - last_exact)
+                if box_failure(*extents(C, jump), hw, spec.margin) is None:
+                    new = jump
+            last_exact = new.copy()
         d = new - b
         if prev_d is not None:
             size, prev = float(np.max(d)), float(np.max(prev_d))
@@ -213,7 +231,7 @@ def largest_start_scale(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray,
     started = time.perf_counter()
 
     def trial(s: float, start: np.ndarray | None) -> Design:
-        def report(k: int, worst: float, scale: float) -> None:
+        def report(k: int, worst: float, scale: float, reach: float) -> None:
             if k % 10 == 0:
                 log.info("  s %.4f round %d: worst h/b %.5f, P's start scale %.4f (%.0f s)", s, k, worst, scale,
                          time.perf_counter() - started)
