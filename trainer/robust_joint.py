@@ -54,6 +54,8 @@ from verifier.verify import verify_certificate
 log = logging.getLogger(__name__)
 
 CHECK_ROUNDS = 4
+AXIS_COS = 0.999
+"""A unit row with a coordinate at least this large counts as that coordinate's axis (``without_axes``)."""
 TOLERANCE = 1e-6
 """The exact check's tolerance, relative to P's power-of-two scale (the verifier's ``claim.tolerance``)."""
 
@@ -117,14 +119,30 @@ def verify_doc(doc: dict[str, Any]) -> tuple[bool | None, dict[str, Any]]:
                              "guarantee": data.get("guarantee")}
 
 
+def follower_velocity_axes(vehicles: int) -> tuple[int, ...]:
+    """The coordinates of the followers' velocity errors e_v2, ..., e_vN (x's order)."""
+    return tuple(2 * i + 1 for i in range(1, vehicles))
+
+
+def without_axes(C: np.ndarray, coords: tuple[int, ...]) -> np.ndarray:
+    """C without its rows along +-e_k for k in ``coords`` (|c_k| >= AXIS_COS of a unit row).  A follower's velocity
+    error is a *neutral* direction where it and its predecessor sit at the same clamp: ``e_vi' = e_vi + dt (u_(i-1)
+    - u_i) = e_vi``, so an axis row's maximiser there maps onto its own face (h = b whatever b is) and the
+    verifier's margin is never reached (measured: N = 2, linear (1.2, 8), s 0.3; without those rows the same design
+    passes the exact check)."""
+    if not coords:
+        return C
+    return C[np.max(np.abs(C[:, list(coords)]), axis=1) < AXIS_COS]
+
+
 def closure_design(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: float, spec: GrowSpec,
-                   rounds: int, pairs: bool | None = None, merge_deg: float = 0.0
+                   rounds: int, pairs: bool | None = None, merge_deg: float = 0.0, drop: tuple[int, ...] = ()
                    ) -> tuple[Design, np.ndarray, dict[str, Any]]:
     """One design at start scale s: the template rows C and the closure's facets (``trainer.forms.joint_closure``),
     the fixed point started from the closure's offsets (a lower bound of it on its own facets); raises
     ``DesignError`` where it does not fit.  Returns the design, the rows and the closure's record (metadata)."""
     found = closure(loop, half_widths, s, rounds, pairs=pairs, merge_deg=merge_deg)
-    rows = np.vstack([C, found.C])
+    rows = np.vstack([C, without_axes(found.C, drop)])
     start = np.max(found.vertices @ rows.T, axis=0)
     log.info("closure: %d facets after %d rounds (worst image %.4f); %d rows in all", len(found.C), found.rounds,
              found.worst, len(rows))
@@ -177,6 +195,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--full-hull", action="store_true",
                    help="--closure at N >= 3: the hull in all 2N dimensions (default: the 4-D hulls of each two "
                         "consecutive vehicles, lifted; a 6-D hull has tens of thousands of facets)")
+    p.add_argument("--no-follower-velocity-axes", action="store_true",
+                   help="leave out the rows along +-e_v2 ... +-e_vN (neutral where a follower and its predecessor "
+                        "are at the same clamp: no margin there)")
     p.add_argument("--terms", type=int, nargs="+", default=list(DEFAULT_TERMS), metavar="T",
                    help="the powers t of the template's K F^t and e_k F^t rows")
     p.add_argument("--angles", type=int, default=16, help="uniform angles per vehicle plane (a multiple of 4)")
@@ -239,13 +260,14 @@ def main(argv: list[str] | None = None) -> int:
         setting = read_setting(args.certificate)
         hw = setting.half_widths.reshape(-1)
         loop = JointLoop(setting.loop.net, setting.vehicles, setting.loop.dt, args.a_max or 1.0)
-        C = template(loop, hw, tuple(args.terms), not args.no_eigen, args.angles)
+        drop = follower_velocity_axes(setting.vehicles) if args.no_follower_velocity_axes else ()
+        C = without_axes(template(loop, hw, tuple(args.terms), not args.no_eigen, args.angles), drop)
         goal = (f"one design at start scale {args.closure:g} (the closure)" if args.closure is not None
                 else "searching the largest " + ("start scale" if args.a_max is not None else "a_max"))
         log.info("N = %d, %d template facets; %s", setting.vehicles, len(C), goal)
         if args.closure is not None:
             design, C, closure_record = closure_design(loop, C, hw, args.closure, spec, args.closure_rounds,
-                                                              False if args.full_hull else None, args.merge)
+                                                              False if args.full_hull else None, args.merge, drop)
         elif args.a_max is not None:
             _, design = largest_start_scale(loop, C, hw, spec, args.low, args.high, args.rel, args.budget_s)
         else:
@@ -258,7 +280,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     s_star = start_scale_of(C, b, hw)
     meta = {"command": "python -m trainer.robust_joint " + " ".join(sys.argv[1:] if argv is None else argv),
-            "facets": len(C), "terms": list(args.terms), "angles": args.angles, "eigen": not args.no_eigen,
+            "facets": len(C), "terms": list(args.terms),
+            "follower_velocity_axes": not args.no_follower_velocity_axes, "angles": args.angles,
+            "eigen": not args.no_eigen,
             "lam": spec.lam, "boost": spec.boost, "margin": spec.margin,
             "far": None if np.isinf(spec.far) else spec.far,
             "a_max": loop.a_max, "start_scale": s_star, "closure": closure_record,

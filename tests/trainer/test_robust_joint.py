@@ -13,7 +13,7 @@ from scipy.optimize import linprog
 from trainer.forms.joint_closure import LEADERS, ClosureError, Hull, closure, leaders
 from trainer.forms.joint_oracle import JointLoop, extents
 from trainer.forms.joint_polytope import GrowSpec, closed_loop, grow, largest_start_scale, template
-from trainer.robust_joint import closure_design, exact_check, main
+from trainer.robust_joint import AXIS_COS, closure_design, exact_check, follower_velocity_axes, main, without_axes
 from verifier.compiled.problem import CompiledNetwork
 from verifier.model.certificate import ControllerNetwork
 
@@ -198,3 +198,22 @@ def test_a_merged_closure_design_with_the_boost_passes_the_exact_check() -> None
     assert record["merge_deg"] == 10.0 and record["facets"] < len(plain.C)
     assert design.fits and design.start_scale >= 0.3 * (1.0 - 1e-12)
     assert exact_check(loop, rows, design.b, hw, spec.margin)["holds"]
+
+
+def test_follower_velocity_axes_are_neutral_at_a_shared_clamp_and_can_be_left_out() -> None:
+    """Where vehicle 1 and 2 are both at the clamp, e_v2 does not move (``JointLoop.step``, every leader), so the
+    row ``e_v2 <= b`` has a maximiser on its own face; ``without_axes`` removes exactly the +-e_v2 rows of a
+    template (and nothing at N = 1)."""
+    loop = linear_loop(2, 1.0, clamp=5.0)
+    x = np.array([[0.5, 1.5, 1.6, 0.9]])  # K = (1, 4): u_1 = 6.5, u_2 = 5.2, both clamped to 5
+    assert np.all(loop.u(x) == 5.0)
+    for a0 in (-1.0, 0.0, 1.0):
+        assert loop.step(x, a0)[0, 3] == x[0, 3]
+    hw = np.array([2.0, 5.0, 2.0, 2.0])
+    C = template(loop, hw, terms=(0, 1, 2), angles=8)
+    axes = follower_velocity_axes(2)
+    kept = without_axes(C, axes)
+    gone = np.max(np.abs(C[:, list(axes)]), axis=1) >= AXIS_COS
+    assert axes == (3,) and gone.sum() == 2 and len(kept) == len(C) - 2
+    assert not np.any(np.all(np.isclose(np.abs(kept), np.eye(4)[3]), axis=1))
+    assert follower_velocity_axes(1) == () and without_axes(C, ()) is C
