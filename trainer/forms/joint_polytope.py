@@ -93,7 +93,8 @@ class GrowSpec:
     """The fixed point's settings: the iteration's ``lam``, the acceptance ``lam_accept``, the box ``margin``
     (relative), the most rounds, Newton (policy-iteration) steps on or off, ``far``: rounds after one whose
     worst ``h / b`` exceeds it solve no MILP (``grow``; inf: every round may), and ``boost``: a round with the
-    MILP near the fixed point raises each facet by ``boost`` times its plain step (over-relaxation; 1: none)."""
+    MILP near the fixed point also takes ``boost - 1`` times the growth since the last such round (``grow``'s
+    extrapolation; 1: none)."""
 
     lam: float = 1.0 - 2e-4
     lam_accept: float = 1.0 - 1e-4

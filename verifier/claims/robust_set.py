@@ -33,6 +33,7 @@ P_i; a_0 at +-a_max), then among the MILPs' own points.
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -71,7 +72,7 @@ def box_excess(X: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarra
     return np.maximum(X - upper, lower - X).max(axis=1)
 
 
-class DisturbedLoop:
+class DisturbedLoop(ABC):
     """The float64 side both robust-set kinds share: a frozen dataclass with ``controller``, ``dt``,
     ``lower``, ``upper``, ``vehicles`` and its set's ``slack`` (rows of successors outside the set: > 0)."""
 
@@ -81,8 +82,9 @@ class DisturbedLoop:
     upper: np.ndarray
     vehicles: int
 
+    @abstractmethod
     def slack(self, Y: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        """How far rows of Y (batch, 2N) lie outside the set, in its units: (batch,), > 0 outside."""
 
     def successor(self, X: np.ndarray, a0: np.ndarray) -> np.ndarray:
         """``f(x, a_0)`` at rows of X (batch, 2N), a0 (batch,) [m/s^2]: (batch, 2N)."""
