@@ -24,6 +24,7 @@ import json
 import logging
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -210,6 +211,21 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def parse_design_args(p: argparse.ArgumentParser, argv: list[str] | None,
+                      check: Callable[[argparse.Namespace], str | None], logger: logging.Logger
+                      ) -> argparse.Namespace | None:
+    """A robust-set design CLI's start: ``argv`` parsed by ``p``, INFO logging of bare messages set up, and the
+    flags judged by ``check`` (a one-line reason, or None); None where it finds one, logged to ``logger`` as
+    ``error: ...`` (the CLI exits 2)."""
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    bad = check(args)
+    if bad:
+        logger.error("error: %s", bad)
+        return None
+    return args
+
+
 def _check_flags(args: argparse.Namespace) -> str | None:
     if args.a_max is not None and not args.a_max >= 0.0:
         return f"--a-max must be >= 0, got {args.a_max}"
@@ -227,11 +243,8 @@ def _check_flags(args: argparse.Namespace) -> str | None:
 def main(argv: list[str] | None = None) -> int:
     """The CLI of the module doc; exit 0 written (and verified where the verifier knows robust_set), 1 written
     but not verified, 2 bad input or no design."""
-    args = parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
-    bad = _check_flags(args)
-    if bad:
-        log.error("error: %s", bad)
+    args = parse_design_args(parser(), argv, _check_flags, log)
+    if args is None:
         return 2
     started = time.perf_counter()
     search = "start_scale" if args.a_max is not None else "a_max"

@@ -62,6 +62,16 @@ def test_monolithic_strategy_under_the_leader_is_refused(real_url, client):
     assert "sublevel claim of an expanded V" in response.text
 
 
+def _robust_set_guarantee(real_url, client, cert: dict) -> dict:
+    """``cert`` posted (20 s limit): both robust-set conditions verified; its report's ``guarantee.robust_set``."""
+    response = client.post(f"{real_url}/verify", json=cert | {"time_limit_s": 20})
+    assert response.status_code == 200, response.text
+    report = response.json()
+    assert report["conditions"]["robust_set_invariance"]["status"] == "verified"
+    assert report["conditions"]["robust_set_in_box"]["status"] == "verified"
+    return report["guarantee"]["robust_set"]
+
+
 def test_product_set_claim_and_its_guarantee(real_url, client):
     """A certificate with ``robust_set`` (verifier.claims.robust_set): the two product-set conditions and
     ``guarantee.robust_set`` come back as the CLI's --json gives them; a bad offset is a 422 naming the field."""
@@ -70,12 +80,7 @@ def test_product_set_claim_and_its_guarantee(real_url, client):
     C = _facets()
     b = 1.05 * _template(C)
     cert = json.loads(_certificate([b], C, 0.9 * _thresholds(C, b)[0], headway=5.0).model_dump_json(exclude_none=True))
-    response = client.post(f"{real_url}/verify", json=cert | {"time_limit_s": 20})
-    assert response.status_code == 200, response.text
-    report = response.json()
-    assert report["conditions"]["robust_set_invariance"]["status"] == "verified"
-    assert report["conditions"]["robust_set_in_box"]["status"] == "verified"
-    rs = report["guarantee"]["robust_set"]
+    rs = _robust_set_guarantee(real_url, client, cert)
     assert rs["proven"] is True and rs["facets"] == 12 and 0.0 < rs["start_scale"] < 1.0
     cert["robust_set"]["offsets"][0][3] = 0.0
     response = client.post(f"{real_url}/verify", json=cert)
@@ -92,12 +97,7 @@ def test_joint_polytope_claim_and_its_guarantee(real_url, client):
     k = GAINS["slow"]
     C, b = _contractive(2, k, 0.99)
     cert = _doc(C, b, 2, k, 0.9 * _a_star(C, b, 2, k), headway=5.0)
-    response = client.post(f"{real_url}/verify", json=cert | {"time_limit_s": 20})
-    assert response.status_code == 200, response.text
-    report = response.json()
-    assert report["conditions"]["robust_set_invariance"]["status"] == "verified"
-    assert report["conditions"]["robust_set_in_box"]["status"] == "verified"
-    rs = report["guarantee"]["robust_set"]
+    rs = _robust_set_guarantee(real_url, client, cert)
     assert rs["kind"] == "polytope" and rs["proven"] is True and rs["facets"] == len(b)
     assert 0.0 < rs["start_scale"] < 1.0 and len(rs["spacing_min_m"]) == 2
     bad = json.loads(json.dumps(cert))

@@ -1,4 +1,4 @@
-"""Random small certificates (seeded) for the verifier tests."""
+"""Small certificates for the verifier tests: random ones (seeded) and linear platoons with a robust set."""
 
 from __future__ import annotations
 
@@ -57,3 +57,23 @@ def random_certificate(
 
 
 LINEAR_2D = {"kind": "linear", "A": [[1.0, 0.1], [-0.05, 0.95]], "B": [[0.0], [0.1]]}
+
+
+def linear_platoon_doc(n: int, k, dt: float, a_max: float, half: list[float], robust_set: dict,
+                       clamp: float = 1000.0, **system: float) -> dict:
+    """A platoon document (N = n, dt [s], leader ``|a_0| <= a_max`` [m/s^2], ``system``'s further fields) with
+    the linear law ``u = k . z`` (k (2,)) clamped to +-clamp [m/s^2], V = ||x||_1 (ReLUs of x and -x summed),
+    eps1 0.5, eps2 0.01, the box ``[-half, half]`` (half (2N,)) and ``robust_set`` as given."""
+    lower = [-v for v in half]
+    return {
+        "system": {"kind": "platoon", "vehicles": n, "dt": dt, "leader_accel_max": a_max, **system},
+        "lyapunov": {"activation": {"kind": "leaky_relu", "negative_slope": 0.0},
+                     "layers": [{"weight": np.vstack([np.eye(2 * n), -np.eye(2 * n)]).tolist(), "bias": None},
+                                {"weight": [[1.0] * (4 * n)], "bias": None}]},
+        "controller": {"activation": {"kind": "leaky_relu", "negative_slope": 0.0},
+                       "layers": [{"weight": [list(k)], "bias": None}],
+                       "output_bounds": {"lower": [-clamp], "upper": [clamp]}},
+        "region": {"lower": lower, "upper": [-v for v in lower]},
+        "eps1": 0.5, "eps2": 0.01,
+        "robust_set": robust_set,
+    }

@@ -115,6 +115,16 @@ def _robust_kind(p: Path) -> str | None:
     return None if rs is None else rs.get("kind")
 
 
+def _robust_set(path: Path) -> tuple[dict, np.ndarray, np.ndarray, int, float, float]:
+    """The certificate at ``path`` and its robust set's loop: ``(doc, facets C, offsets b, N, dt [s], a_max
+    [m/s^2])`` (a_max 0 where undeclared)."""
+    doc = ind.load(path)
+    C = np.asarray(doc["robust_set"]["facets"], dtype=np.float64)
+    b = np.asarray(doc["robust_set"]["offsets"], dtype=np.float64)
+    n, dt = ind.vehicles(doc), float(doc["system"]["dt"])
+    return doc, C, b, n, dt, float(doc["system"].get("leader_accel_max") or 0.0)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("path", [p for p in PATHS if _robust_kind(p) == "vehicle_polytopes"], ids=_id)
 def test_product_set_is_invariant_at_samples(path: Path) -> None:
@@ -123,11 +133,7 @@ def test_product_set_is_invariant_at_samples(path: Path) -> None:
     -a_max, 0, +a_max and uniform: every P_i in the box and ``f(x, a_0)`` in P."""
     import numpy as np
 
-    doc = ind.load(path)
-    C = np.asarray(doc["robust_set"]["facets"], dtype=np.float64)
-    b = np.asarray(doc["robust_set"]["offsets"], dtype=np.float64)
-    n, dt = ind.vehicles(doc), float(doc["system"]["dt"])
-    a_max = float(doc["system"].get("leader_accel_max") or 0.0)
+    doc, C, b, n, dt, a_max = _robust_set(path)
     rng = np.random.default_rng(7)
     count = ROBUST_SET_SAMPLES if n <= 10 else ROBUST_SET_SAMPLES // 5
     X = np.stack([rng.permutation(_inside_polygon(C, b[i], count, rng)) for i in range(n)], axis=1)
@@ -153,11 +159,7 @@ def test_joint_polytope_is_invariant_at_samples(path: Path) -> None:
     +a_max and uniform: every point in the box and ``f(x, a_0)`` in P."""
     from scipy.optimize import linprog
 
-    doc = ind.load(path)
-    C = np.asarray(doc["robust_set"]["facets"], dtype=np.float64)
-    b = np.asarray(doc["robust_set"]["offsets"], dtype=np.float64)
-    n, dt = ind.vehicles(doc), float(doc["system"]["dt"])
-    a_max = float(doc["system"].get("leader_accel_max") or 0.0)
+    doc, C, b, n, dt, a_max = _robust_set(path)
     rng = np.random.default_rng(7)
     vertices = [linprog(-d, A_ub=C, b_ub=b, bounds=(None, None), method="highs").x
                 for d in rng.standard_normal((200, 2 * n))]

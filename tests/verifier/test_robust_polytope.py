@@ -24,6 +24,7 @@ from pydantic import ValidationError
 from scipy.optimize import linprog
 from scipy.spatial import HalfspaceIntersection
 
+from tests.verifier.factories import linear_platoon_doc
 from verifier.claims.robust_polytope import PolytopeCheck
 from verifier.claims.robust_polytope_proof import _weights, groups, polytope_results
 from verifier.claims.robust_set import ROBUST_SET_IN_BOX, ROBUST_SET_INVARIANCE, RobustSetCheck
@@ -89,19 +90,9 @@ def _a_star(C: np.ndarray, b: np.ndarray, n: int, k: np.ndarray) -> float:
 
 def _doc(C: np.ndarray, b: np.ndarray, n: int, k: np.ndarray, a_max: float, box: float | list[float] = 3.0,
          clamp: float = 1000.0, **system: float) -> dict:
-    lower = [-box] * (2 * n) if np.isscalar(box) else [-v for v in box]
-    return {
-        "system": {"kind": "platoon", "vehicles": n, "dt": DT, "leader_accel_max": a_max, **system},
-        "lyapunov": {"activation": {"kind": "leaky_relu", "negative_slope": 0.0},
-                     "layers": [{"weight": np.vstack([np.eye(2 * n), -np.eye(2 * n)]).tolist(), "bias": None},
-                                {"weight": [[1.0] * (4 * n)], "bias": None}]},
-        "controller": {"activation": {"kind": "leaky_relu", "negative_slope": 0.0},
-                       "layers": [{"weight": [list(k)], "bias": None}],
-                       "output_bounds": {"lower": [-clamp], "upper": [clamp]}},
-        "region": {"lower": lower, "upper": [-v for v in lower]},
-        "eps1": 0.5, "eps2": 0.01,
-        "robust_set": {"kind": "polytope", "facets": C.tolist(), "offsets": b.tolist()},
-    }
+    half = [box] * (2 * n) if np.isscalar(box) else list(box)
+    return linear_platoon_doc(n, k, DT, a_max, half, {"kind": "polytope", "facets": C.tolist(), "offsets": b.tolist()},
+                              clamp, **system)
 
 
 def _results(doc: dict) -> dict:

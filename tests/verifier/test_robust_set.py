@@ -23,6 +23,7 @@ import pytest
 from pydantic import ValidationError
 from scipy.spatial import HalfspaceIntersection
 
+from tests.verifier.factories import linear_platoon_doc
 from verifier.claims.robust_set import ROBUST_SET_IN_BOX, ROBUST_SET_INVARIANCE, RobustSetCheck
 from verifier.claims.robust_set_proof import robust_set_results
 from verifier.compiled.polygons import polygon_vertices
@@ -90,18 +91,8 @@ def _certificate(offsets: list[np.ndarray], C: np.ndarray, a_max: float, k: np.n
     n = len(offsets)
     if box is None:
         box = 2.0 * max(float(np.abs(_vertices(C, o)).max()) for o in offsets)
-    doc = {
-        "system": {"kind": "platoon", "vehicles": n, "dt": DT, "leader_accel_max": a_max, **system},
-        "lyapunov": {"activation": {"kind": "leaky_relu", "negative_slope": 0.0},
-                     "layers": [{"weight": np.vstack([np.eye(2 * n), -np.eye(2 * n)]).tolist(), "bias": None},
-                                {"weight": [[1.0] * (4 * n)], "bias": None}]},
-        "controller": {"activation": {"kind": "leaky_relu", "negative_slope": 0.0},
-                       "layers": [{"weight": [list(k)], "bias": None}],
-                       "output_bounds": {"lower": [-1000.0], "upper": [1000.0]}},
-        "region": {"lower": [-box] * (2 * n), "upper": [box] * (2 * n)},
-        "eps1": 0.5, "eps2": 0.01,
-        "robust_set": {"kind": "vehicle_polytopes", "facets": C.tolist(), "offsets": [list(o) for o in offsets]},
-    }
+    doc = linear_platoon_doc(n, k, DT, a_max, [box] * (2 * n), {"kind": "vehicle_polytopes", "facets": C.tolist(),
+                                                                 "offsets": [list(o) for o in offsets]}, **system)
     return Certificate.model_validate(doc)
 
 

@@ -27,25 +27,23 @@ hit-and-run samples of P and 0 (a_0 at +-a_max), then among the MILPs' own point
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from verifier.claims.robust_set import (
-    GEOMETRY_TOL,
     ROBUST_SET_IN_BOX,
     ROBUST_SET_INVARIANCE,
     DisturbedLoop,
+    in_box_result,
     pow2_at_least,
 )
 from verifier.compiled.joint_set import JointSet
-from verifier.compiled.problem import CompiledNetwork
-from verifier.compiled.roundoff import SAFETY, UNIT_ROUNDOFF, abs_forward
-from verifier.model.certificate import Certificate, PlatoonSystem
+from verifier.compiled.roundoff import UNIT_ROUNDOFF
+from verifier.model.certificate import Certificate
 from verifier.model.joint_polytope import JointPolytope
 from verifier.options import VerifyOptions
-from verifier.results import ConditionResult, RobustSetGuarantee, Status
+from verifier.results import ConditionResult, RobustSetGuarantee
 
 SAMPLES = 512
 """Hit-and-run points of P in the attack."""
@@ -56,21 +54,13 @@ class PolytopeCheck(DisturbedLoop):
     """What the claim needs: the set, the clamped controller, dt [s], a_max [m/s^2] and the region (2N,)."""
 
     set: JointSet
-    controller: CompiledNetwork
-    dt: float
-    a_max: float
-    lower: np.ndarray
-    upper: np.ndarray
 
     @classmethod
     def from_certificate(cls, cert: Certificate) -> PolytopeCheck | None:
         """None where the certificate declares no joint polytope."""
         if not isinstance(cert.robust_set, JointPolytope):
             return None
-        assert isinstance(cert.system, PlatoonSystem)
-        lower, upper = cert.region.arrays()
-        return cls(JointSet.from_model(cert.robust_set), CompiledNetwork.from_model(cert.controller),
-                   float(cert.system.dt), float(cert.system.leader_accel_max or 0.0), lower, upper)
+        return cls.of_platoon(cert, set=JointSet.from_model(cert.robust_set))
 
     @property
     def vehicles(self) -> int:
@@ -96,14 +86,8 @@ class PolytopeCheck(DisturbedLoop):
         """The rounding bound of ``violation`` at one (x, a_0) (``verifier.compiled.roundoff``'s style)."""
         if condition == ROBUST_SET_IN_BOX:
             return 0.0  # a comparison of the state itself: exact
-        Z = np.abs(np.asarray(x, dtype=np.float64)).reshape(self.vehicles, 2)
-        u = abs_forward(self.controller, Z)[:, 0]
-        prev = np.concatenate([[abs(a0)], u[:-1]])
-        nxt = np.stack([Z[:, 0] + self.dt * Z[:, 1], Z[:, 1] + self.dt * (prev + u)], axis=1).reshape(-1)
-        mag = float((np.abs(self.set.C) @ nxt + self.set.b).max())
-        depth = sum(W.shape[1] + 1 for W, _ in self.controller.layers) + 8 + nxt.size
-        nu = depth * UNIT_ROUNDOFF
-        return SAFETY * nu / (1.0 - nu) * mag
+        nxt = self.abs_successor(x, a0).reshape(-1)
+        return self.rounding_bound(float((np.abs(self.set.C) @ nxt + self.set.b).max()), nxt.size)
 
     def worst(self, X: np.ndarray) -> tuple[np.ndarray, float, float]:
         """Among rows of X (k, 2N) strictly inside P and a_0 = +-a_max (the facets are linear in a_0): ``(x, a_0,
@@ -127,27 +111,22 @@ def polytope_in_box(check: PolytopeCheck, options: VerifyOptions, started: float
     """``robust_set_in_box`` (module doc): exact by the certified extents; a violation at an LP vertex of P."""
     half = np.maximum(-check.lower, check.upper)
     over = np.maximum(check.set.hi - check.upper, check.lower - check.set.lo) / half  # (2N,)
-    worst = float(over.max())
-    common = dict(mode=options.claim.mode, tolerance=GEOMETRY_TOL, scale=1.0, subproblems=0,
-                  solve_time_s=time.perf_counter() - started, bounds=options.encoding.bounds)
-    if worst <= -GEOMETRY_TOL:
-        return ConditionResult(status=Status.VERIFIED, upper_bound=worst, **common,
-                               message=f"every coordinate's certified LP extent over P lies in the box (closest: "
-                                       f"{-worst:.3g} of the half-width inside)")
+    return in_box_result(over, options, started, check.vehicles, "every coordinate's certified LP extent over P",
+                         f"P's extent along x[{int(np.argmax(over))}]", lambda: _vertex_outside(check))
+
+
+def _vertex_outside(check: PolytopeCheck) -> tuple[np.ndarray, float, str] | None:
+    """The LP vertex of P strictly inside it farthest outside the box (float64): ``(x, excess, message)``, or
+    None where none is outside."""
     X = check.set.points[check.inside(check.set.points)]
-    k = int(np.argmax(over))
-    if X.shape[0]:
-        value = check.violation(ROBUST_SET_IN_BOX, X, np.zeros(X.shape[0]))
-        i = int(np.argmax(value))
-        if value[i] > 0.0:
-            return ConditionResult(status=Status.VIOLATED, max_violation=float(value[i]),
-                                   counterexample=[float(t) for t in X[i]],
-                                   disturbance=[0.0] * (check.vehicles + 1), **common,
-                                   message=f"P reaches {float(value[i]):.4g} beyond the box (a vertex of P from its "
-                                           "coordinate LPs, float64)")
-    return ConditionResult(status=Status.UNKNOWN, upper_bound=worst, **common,
-                           message=f"P's extent along x[{k}] is within {GEOMETRY_TOL:g} of the box's face "
-                                   "(rounding): not proven")
+    if not X.shape[0]:
+        return None
+    value = check.violation(ROBUST_SET_IN_BOX, X, np.zeros(X.shape[0]))
+    i = int(np.argmax(value))
+    if not value[i] > 0.0:
+        return None
+    return X[i], float(value[i]), (f"P reaches {float(value[i]):.4g} beyond the box (a vertex of P from its "
+                                   "coordinate LPs, float64)")
 
 
 def polytope_summary(check: PolytopeCheck, verified: bool, headway: float | None) -> RobustSetGuarantee:

@@ -33,9 +33,11 @@ P_i; a_0 at +-a_max), then among the MILPs' own points.
 from __future__ import annotations
 
 import math
+import time
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, Self
 
 import numpy as np
 
@@ -43,6 +45,7 @@ from verifier.compiled.polygons import VehicleSets
 from verifier.compiled.problem import CompiledNetwork
 from verifier.compiled.roundoff import SAFETY, UNIT_ROUNDOFF, abs_forward
 from verifier.model.certificate import Certificate, PlatoonSystem
+from verifier.options import VerifyOptions
 from verifier.results import ConditionResult, Status
 
 ROBUST_SET_INVARIANCE = "robust_set_invariance"
@@ -72,15 +75,31 @@ def box_excess(X: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarra
     return np.maximum(X - upper, lower - X).max(axis=1)
 
 
+@dataclass(frozen=True)
 class DisturbedLoop(ABC):
-    """The float64 side both robust-set kinds share: a frozen dataclass with ``controller``, ``dt``,
-    ``lower``, ``upper``, ``vehicles`` and its set's ``slack`` (rows of successors outside the set: > 0)."""
+    """The float64 side both robust-set kinds share: the clamped controller, dt [s], a_max [m/s^2] and the
+    region (2N,) (a subclass adds its compiled set as its last field), ``vehicles`` and the set's ``slack``
+    (rows of successors outside the set: > 0)."""
 
     controller: CompiledNetwork
     dt: float
+    a_max: float
     lower: np.ndarray
     upper: np.ndarray
-    vehicles: int
+
+    @classmethod
+    def of_platoon(cls, cert: Certificate, **compiled_set: object) -> Self:
+        """``cls`` of the platoon certificate ``cert`` (a_max 0 where it declares none) and ``compiled_set``,
+        the subclass's set field by name."""
+        assert isinstance(cert.system, PlatoonSystem)
+        lower, upper = cert.region.arrays()
+        return cls(CompiledNetwork.from_model(cert.controller), float(cert.system.dt),
+                   float(cert.system.leader_accel_max or 0.0), lower, upper, **compiled_set)
+
+    @property
+    @abstractmethod
+    def vehicles(self) -> int:
+        """N."""
 
     @abstractmethod
     def slack(self, Y: np.ndarray) -> np.ndarray:
@@ -98,27 +117,34 @@ class DisturbedLoop(ABC):
             return box_excess(X, self.lower, self.upper)
         return self.slack(self.successor(X, a0))
 
+    def abs_successor(self, x: np.ndarray, a0: float) -> np.ndarray:
+        """A bound on ``|f(x, a_0)|`` at one state x (2N,): the loop on ``|x|``, ``|pi|``'s bound
+        (``abs_forward``) and ``|a_0|``, every term added: (N, 2)."""
+        Z = np.abs(np.asarray(x, dtype=np.float64)).reshape(self.vehicles, 2)
+        u = abs_forward(self.controller, Z)[:, 0]
+        prev = np.concatenate([[abs(a0)], u[:-1]])
+        return np.stack([Z[:, 0] + self.dt * Z[:, 1], Z[:, 1] + self.dt * (prev + u)], axis=1)
+
+    def rounding_bound(self, mag: float, terms: int = 0) -> float:
+        """``margin``'s rounding bound of a slack of magnitude ``mag`` (``|c_j| . abs_successor + b_j``): the
+        controller's depth plus 8, plus ``terms`` (the joint polytope's facets sum over all 2N coordinates)."""
+        depth = sum(W.shape[1] + 1 for W, _ in self.controller.layers) + 8 + terms
+        nu = depth * UNIT_ROUNDOFF
+        return SAFETY * nu / (1.0 - nu) * mag
+
 
 @dataclass(frozen=True)
 class RobustSetCheck(DisturbedLoop):
     """What the claim needs: the sets, the clamped controller, dt [s], a_max [m/s^2] and the region (2N,)."""
 
     sets: VehicleSets
-    controller: CompiledNetwork
-    dt: float
-    a_max: float
-    lower: np.ndarray
-    upper: np.ndarray
 
     @classmethod
     def from_certificate(cls, cert: Certificate) -> RobustSetCheck | None:
         """None where the certificate declares no ``robust_set`` of kind ``vehicle_polytopes``."""
         if cert.robust_set is None or cert.robust_set.kind != "vehicle_polytopes":
             return None
-        assert isinstance(cert.system, PlatoonSystem)
-        lower, upper = cert.region.arrays()
-        return cls(VehicleSets.from_model(cert.robust_set), CompiledNetwork.from_model(cert.controller),
-                   float(cert.system.dt), float(cert.system.leader_accel_max or 0.0), lower, upper)
+        return cls.of_platoon(cert, sets=VehicleSets.from_model(cert.robust_set))
 
     @property
     def vehicles(self) -> int:
@@ -139,17 +165,10 @@ class RobustSetCheck(DisturbedLoop):
 
     def margin(self, condition: str, x: np.ndarray, a0: float) -> float:
         """The rounding bound of ``violation`` at one (x, a_0) (``verifier.compiled.roundoff``'s style)."""
-        x = np.asarray(x, dtype=np.float64).reshape(1, -1)
         if condition == ROBUST_SET_IN_BOX:
             return 0.0  # a comparison of the state itself: exact
-        Z = np.abs(x).reshape(self.vehicles, 2)
-        u = abs_forward(self.controller, Z)[:, 0]
-        prev = np.concatenate([[abs(a0)], u[:-1]])
-        nxt = np.stack([Z[:, 0] + self.dt * Z[:, 1], Z[:, 1] + self.dt * (prev + u)], axis=1)
-        mag = float((nxt @ np.abs(self.sets.C).T + self.sets.b).max())
-        depth = sum(W.shape[1] + 1 for W, _ in self.controller.layers) + 8
-        nu = depth * UNIT_ROUNDOFF
-        return SAFETY * nu / (1.0 - nu) * mag
+        nxt = self.abs_successor(x, a0)
+        return self.rounding_bound(float((nxt @ np.abs(self.sets.C).T + self.sets.b).max()))
 
 
 def excess_rounded_up(value: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -161,6 +180,28 @@ def excess_rounded_up(value: np.ndarray, b: np.ndarray) -> np.ndarray:
 def pow2_at_least(v: float) -> float:
     """The smallest power of two >= ``v`` (> 0): P_i's exact scale ``s``."""
     return 2.0 ** math.ceil(math.log2(max(v, 1e-300)))
+
+
+def in_box_result(over: np.ndarray, options: VerifyOptions, started: float, vehicles: int, what: str, near: str,
+                  breach: Callable[[], tuple[np.ndarray, float, str] | None]) -> ConditionResult:
+    """``robust_set_in_box`` of either kind from ``over``, the excess of P's extents over the box relative to its
+    half-width (any shape; no MILP, the time counted from ``started``): ``verified`` where every entry is at most
+    ``-GEOMETRY_TOL`` (``what``: what the message says lies in the box); else ``violated`` where ``breach`` finds
+    a float64 point of P outside the box, ``(x (2N,), its excess, the message)`` (a_0 = 0); else ``unknown``
+    (``near``: what the message says lies within the tolerance of the box's face)."""
+    worst = float(over.max())
+    common = dict(mode=options.claim.mode, tolerance=GEOMETRY_TOL, scale=1.0, subproblems=0,
+                  solve_time_s=time.perf_counter() - started, bounds=options.encoding.bounds)
+    if worst <= -GEOMETRY_TOL:
+        return ConditionResult(status=Status.VERIFIED, upper_bound=worst, **common,
+                               message=f"{what} lies in the box (closest: {-worst:.3g} of the half-width inside)")
+    found = breach()
+    if found is not None:
+        x, value, message = found
+        return ConditionResult(status=Status.VIOLATED, max_violation=value, counterexample=[float(t) for t in x],
+                               disturbance=[0.0] * (vehicles + 1), **common, message=message)
+    return ConditionResult(status=Status.UNKNOWN, upper_bound=worst, **common,
+                           message=f"{near} is within {GEOMETRY_TOL:g} of the box's face (rounding): not proven")
 
 
 # ---- candidate points (the attack, and the counterexamples) ----------------------------------------------

@@ -23,6 +23,7 @@ from verifier.claims.robust_set import (
     _VehicleBound,
     attack_bounds,
     excess_rounded_up,
+    in_box_result,
     pow2_at_least,
     worst_point,
 )
@@ -147,27 +148,23 @@ def _in_box(check: RobustSetCheck, options: VerifyOptions, started: float) -> Co
     lo, hi = check.sets.extent()
     half = np.maximum(-check.lower, check.upper).reshape(-1, 2)
     over = np.maximum(hi - check.upper.reshape(-1, 2), check.lower.reshape(-1, 2) - lo) / half  # (N, 2)
-    worst = float(over.max())
-    common = dict(mode=options.claim.mode, tolerance=GEOMETRY_TOL, scale=1.0, subproblems=0,
-                  solve_time_s=time.perf_counter() - started, bounds=options.encoding.bounds)
-    if worst <= -GEOMETRY_TOL:
-        return ConditionResult(status=Status.VERIFIED, upper_bound=worst, **common,
-                               message=f"every vertex of every P_i lies in the box (closest: {-worst:.3g} of the "
-                                       "half-width inside)")
     i, k = (int(t) for t in np.unravel_index(int(np.argmax(over)), over.shape))
+    return in_box_result(over, options, started, check.vehicles, "every vertex of every P_i",
+                         f"a vertex of vehicle {i + 1}'s polygon", lambda: _vertex_outside(check, i, k))
+
+
+def _vertex_outside(check: RobustSetCheck, i: int, k: int) -> tuple[np.ndarray, float, str] | None:
+    """Vehicle i's vertex (pulled strictly inside) farthest outside the box along coordinate k, the others at 0
+    (float64): ``(x, excess, message)``, or None where it is not outside."""
     V = check.sets.vertices[i] * (1.0 - 2.0 ** -30)
     outside = np.maximum(V[:, k] - check.upper[2 * i + k], check.lower[2 * i + k] - V[:, k])
     x = np.zeros(2 * check.vehicles)
     x[2 * i: 2 * i + 2] = V[int(np.argmax(outside))]
     value = float(check.violation(ROBUST_SET_IN_BOX, x[None], np.zeros(1))[0])
-    if value > 0.0 and check.inside(x[None])[0]:
-        return ConditionResult(status=Status.VIOLATED, max_violation=value, counterexample=[float(t) for t in x],
-                               disturbance=[0.0] * (check.vehicles + 1), **common,
-                               message=f"vehicle {i + 1}'s polygon reaches {value:.4g} beyond the box "
-                                       f"({'e_p' if k == 0 else 'e_v'}; a point of P, float64)")
-    return ConditionResult(status=Status.UNKNOWN, upper_bound=worst, **common,
-                           message=f"a vertex of vehicle {i + 1}'s polygon is within {GEOMETRY_TOL:g} of the box's "
-                                   "face (rounding): not proven")
+    if not (value > 0.0 and check.inside(x[None])[0]):
+        return None
+    return x, value, (f"vehicle {i + 1}'s polygon reaches {value:.4g} beyond the box "
+                      f"({'e_p' if k == 0 else 'e_v'}; a point of P, float64)")
 
 
 def _violated(check: RobustSetCheck, x: np.ndarray, a0: float, value: float, i: int, why: str,
