@@ -46,7 +46,7 @@ from trainer.forms.joint_polytope import (
     template,
     with_loop,
 )
-from trainer.robust_product import DesignError, add_output_flags, design_parser, read_setting
+from trainer.robust_product import DesignError, add_output_flags, design_parser, parse_design_args, read_setting
 from verifier.claims.robust_set import pow2_at_least
 from verifier.model.certificate import Certificate
 from verifier.verify import verify_certificate
@@ -136,12 +136,12 @@ def without_axes(C: np.ndarray, coords: tuple[int, ...]) -> np.ndarray:
 
 
 def closure_design(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: float, spec: GrowSpec,
-                   rounds: int, pairs: bool | None = None, merge_deg: float = 0.0, drop: tuple[int, ...] = ()
-                   ) -> tuple[Design, np.ndarray, dict[str, Any]]:
+                   rounds: int, pairs: bool | None = None, merge_deg: float = 0.0, drop: tuple[int, ...] = (),
+                   span: int = 1) -> tuple[Design, np.ndarray, dict[str, Any]]:
     """One design at start scale s: the template rows C and the closure's facets (``trainer.forms.joint_closure``),
     the fixed point started from the closure's offsets (a lower bound of it on its own facets); raises
     ``DesignError`` where it does not fit.  Returns the design, the rows and the closure's record (metadata)."""
-    found = closure(loop, half_widths, s, rounds, pairs=pairs, merge_deg=merge_deg)
+    found = closure(loop, half_widths, s, rounds, pairs=pairs, merge_deg=merge_deg, span=span)
     rows = np.vstack([C, without_axes(found.C, drop)])
     start = np.max(found.vertices @ rows.T, axis=0)
     log.info("closure: %d facets after %d rounds (worst image %.4f); %d rows in all", len(found.C), found.rounds,
@@ -155,7 +155,7 @@ def closure_design(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: f
         raise DesignError(f"the closure's polytope at start scale {s:g} does not close: {design.failure}")
     record = {"start_scale": s, "facets": len(found.C), "rounds": found.rounds, "worst_image": found.worst,
               "template_rows": len(C), "pairs": loop.vehicles >= 3 if pairs is None else pairs,
-              "merge_deg": merge_deg}
+              "merge_deg": merge_deg, "pair_span": span}
     return design, rows, record
 
 
@@ -195,6 +195,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--full-hull", action="store_true",
                    help="--closure at N >= 3: the hull in all 2N dimensions (default: the 4-D hulls of each two "
                         "consecutive vehicles, lifted; a 6-D hull has tens of thousands of facets)")
+    p.add_argument("--pair-span", type=int, default=1, metavar="K",
+                   help="--closure at N >= 3 without --full-hull: a 4-D hull for each two vehicles at most K apart "
+                        "(1: consecutive; 2 at N = 3: every pair, which ties vehicle 3 to vehicle 1)")
     p.add_argument("--no-follower-velocity-axes", action="store_true",
                    help="leave out the rows along +-e_v2 ... +-e_vN (neutral where a follower and its predecessor "
                         "are at the same clamp: no margin there)")
@@ -232,6 +235,8 @@ def _check_flags(args: argparse.Namespace) -> str | None:
         return f"--merge must be in [0, 45) degrees, got {args.merge}"
     if args.closure_rounds < 1:
         return f"--closure-rounds must be >= 1, got {args.closure_rounds}"
+    if args.pair_span < 1:
+        return f"--pair-span must be >= 1, got {args.pair_span}"
     if not args.far > 1.0:
         return f"--far must be > 1, got {args.far}"
     if not 1.0 <= args.boost <= 1e3:
@@ -246,11 +251,8 @@ def _check_flags(args: argparse.Namespace) -> str | None:
 def main(argv: list[str] | None = None) -> int:
     """The CLI of the module doc; exit 0 written and proven (the exact check, and the verifier where it takes the
     file), 1 written but not proven, 2 bad input or no design."""
-    args = parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
-    bad = _check_flags(args)
-    if bad:
-        log.error("error: %s", bad)
+    args = parse_design_args(parser(), argv, _check_flags, log)
+    if args is None:
         return 2
     started = time.perf_counter()
     closure_record: dict[str, Any] | None = None
@@ -267,7 +269,8 @@ def main(argv: list[str] | None = None) -> int:
         log.info("N = %d, %d template facets; %s", setting.vehicles, len(C), goal)
         if args.closure is not None:
             design, C, closure_record = closure_design(loop, C, hw, args.closure, spec, args.closure_rounds,
-                                                              False if args.full_hull else None, args.merge, drop)
+                                                              False if args.full_hull else None, args.merge, drop,
+                                                              args.pair_span)
         elif args.a_max is not None:
             _, design = largest_start_scale(loop, C, hw, spec, args.low, args.high, args.rel, args.budget_s)
         else:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from trainer.forms.joint_closure import LEADERS, ClosureError, Hull, closure, leaders
+from trainer.forms.joint_closure import LEADERS, ClosureError, Hull, _groups, closure, leaders
 from trainer.forms.joint_oracle import JointLoop, extents
 from trainer.forms.joint_polytope import GrowSpec, closed_loop, grow, largest_start_scale, template
 from trainer.robust_joint import AXIS_COS, closure_design, exact_check, follower_velocity_axes, main, without_axes
@@ -184,6 +184,25 @@ def test_pairwise_and_merged_facets_contain_every_state_and_are_fewer() -> None:
     cos = Z @ Z.T
     np.fill_diagonal(cos, -1.0)
     assert cos.max() <= np.cos(np.radians(20.0)) + 1e-12
+
+
+def test_pair_span_adds_the_hulls_of_vehicles_further_apart() -> None:
+    """``span`` 2 at N = 3 adds the hull of (x_1, x_3) to the consecutive pairs': every row a supporting plane of
+    V, the polytope a subset of the consecutive pairs' one (it keeps their rows), and some row reads x_1 and x_3
+    but not x_2; at N = 5 span 2 makes 7 groups (4 consecutive, 3 two apart)."""
+    rng = np.random.default_rng(4)
+    hw = np.array([2.0, 5.0, 2.0, 2.0, 2.0, 2.0])
+    V = rng.uniform(-1.0, 1.0, size=(150, 6)) * hw
+    hull = Hull(hw)
+    (C1, b1), (C2, b2) = hull.facets(V, pairs=True), hull.facets(V, pairs=True, span=2)
+    gap = b2 - np.max(V @ C2.T, axis=0)
+    assert np.all(np.abs(gap) <= 1e-9)
+    nearest = np.argmin(np.linalg.norm(C1[:, None, :] - C2[None, :, :], axis=2), axis=1)
+    assert len(C2) > len(C1) and np.allclose(C2[nearest], C1) and np.allclose(b2[nearest], b1)
+    far = np.all(C2[:, [2, 3]] == 0, axis=1) & C2[:, [0, 1]].any(axis=1) & C2[:, [4, 5]].any(axis=1)
+    assert far.any() and not (np.all(C1[:, [2, 3]] == 0, axis=1) & C1[:, [0, 1]].any(axis=1)
+                              & C1[:, [4, 5]].any(axis=1)).any()
+    assert len(_groups(10, True, 2)) == 7 and len(_groups(10, True)) == 4 and len(_groups(4, True, 3)) == 1
 
 
 def test_a_merged_closure_design_with_the_boost_passes_the_exact_check() -> None:

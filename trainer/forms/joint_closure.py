@@ -97,23 +97,26 @@ class Hull:
                                         for i in range(0, len(self.D), 200)]))
         return X[idx]
 
-    def exact_vertices(self, X: np.ndarray, pairs: bool = False) -> np.ndarray:
-        """The states of X (k, 2N) that are vertices of its hull, or with ``pairs`` of some projection's hull."""
+    def exact_vertices(self, X: np.ndarray, pairs: bool = False, span: int = 1) -> np.ndarray:
+        """The states of X (k, 2N) that are vertices of its hull, or with ``pairs`` of some projection's hull
+        (``span``: ``_groups``)."""
         keep = np.zeros(len(X), bool)
-        for idx in _groups(X.shape[1], pairs):
+        for idx in _groups(X.shape[1], pairs, span):
             keep[_qhull(X[:, idx] / self.hw[idx]).vertices] = True
         return X[keep]
 
-    def facets(self, V: np.ndarray, pairs: bool = False, merge_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    def facets(self, V: np.ndarray, pairs: bool = False, merge_deg: float = 0.0, span: int = 1
+               ) -> tuple[np.ndarray, np.ndarray]:
         """``(C, b)``: unit rows in x, ``C x <= b`` on every state of V (k, 2N), each offset the largest value
         over V (every row a supporting plane); raises ``ClosureError`` where a hull is flat.  Plain: the facets
-        of conv(V).  ``pairs``: the facets of the 4-D hulls of V's projections on each two consecutive vehicles,
-        lifted (a polytope containing conv(V), with far fewer facets than conv(V) has in 6 or more dimensions).
+        of conv(V).  ``pairs``: the facets of the 4-D hulls of V's projections on each two vehicles at most
+        ``span`` apart (1: consecutive), lifted (a polytope containing conv(V), with far fewer facets than conv(V)
+        has in 6 or more dimensions).
         ``merge_deg`` > 0: a facet whose normal (in the box's scaled coordinates) lies within that angle of one
         kept before it is dropped (a polytope containing the first's, with fewer rows)."""
         n = V.shape[1]
         rows = []
-        for idx in _groups(n, pairs):
+        for idx in _groups(n, pairs, span):
             eq = _qhull(V[:, idx] / self.hw[idx]).equations
             Z = np.zeros((len(eq), n))
             Z[:, idx] = eq[:, :-1] / np.linalg.norm(eq[:, :-1], axis=1, keepdims=True)
@@ -126,9 +129,14 @@ class Hull:
         return C, np.max(V @ C.T, axis=0)
 
 
-def _groups(n: int, pairs: bool) -> list[np.ndarray]:
-    """The coordinates of each hull: all n, or (n >= 6 and ``pairs``) each two consecutive vehicles'."""
-    return [np.arange(n)] if not pairs or n <= 4 else [np.arange(k, k + 4) for k in range(0, n - 3, 2)]
+def _groups(n: int, pairs: bool, span: int = 1) -> list[np.ndarray]:
+    """The coordinates of each hull: all n, or (n >= 6 and ``pairs``) those of each two vehicles i < j with
+    ``j - i <= span`` (1: each two consecutive vehicles)."""
+    if not pairs or n <= 4:
+        return [np.arange(n)]
+    vehicles = n // 2
+    return [np.array([2 * i, 2 * i + 1, 2 * j, 2 * j + 1]) for i in range(vehicles)
+            for j in range(i + 1, min(i + span, vehicles - 1) + 1)]
 
 
 def _qhull(Z: np.ndarray) -> ConvexHull:
@@ -176,9 +184,10 @@ def simulate(loop: JointLoop, X0: np.ndarray, seqs: np.ndarray, hull: Hull) -> n
 
 
 def closure(loop: JointLoop, half_widths: np.ndarray, s: float, rounds: int = 12, steps: int = 200,
-            accept: float = 1.01, seed: int = 0, pairs: bool | None = None, merge_deg: float = 0.0) -> Closure:
-    """The closure of the module doc at start scale s (progress logged every round); ``pairs`` (None: for N >= 3)
-    and ``merge_deg``: the polytope of each round from ``Hull.facets`` so (a superset of the hull: a state
+            accept: float = 1.01, seed: int = 0, pairs: bool | None = None, merge_deg: float = 0.0,
+            span: int = 1) -> Closure:
+    """The closure of the module doc at start scale s (progress logged every round); ``pairs`` (None: for N >= 3),
+    ``span`` and ``merge_deg``: the polytope of each round from ``Hull.facets`` so (a superset of the hull: a state
     out of the box after round 0 then says only that this closure fails, not that every convex set does)."""
     hw = np.asarray(half_widths, dtype=np.float64)
     n = len(hw)
@@ -188,7 +197,7 @@ def closure(loop: JointLoop, half_widths: np.ndarray, s: float, rounds: int = 12
     started = time.perf_counter()
     V = simulate(loop, corners, seqs, hull)
     pairs = n >= 6 if pairs is None else pairs
-    V = hull.exact_vertices(V, pairs)
+    V = hull.exact_vertices(V, pairs, span)
     exact_hull = not pairs and merge_deg <= 0.0
     worst = np.inf
     for k in range(rounds):
@@ -205,7 +214,7 @@ def closure(loop: JointLoop, half_widths: np.ndarray, s: float, rounds: int = 12
             raise ClosureError(f"the closure at {s:g} * box leaves the box: the state {V[j].tolist()} (the future "
                                "of an image of a point of a polytope around the reachable states: pairwise hulls or "
                                "merged facets, so this says nothing of other invariant sets)")
-        C, b = hull.facets(V, pairs, merge_deg)
+        C, b = hull.facets(V, pairs, merge_deg, span)
         try:
             sup = loop.support(C, b, lower=True)
         except OracleError as exc:
@@ -219,6 +228,6 @@ def closure(loop: JointLoop, half_widths: np.ndarray, s: float, rounds: int = 12
         X = inside(sup.points, C, b, V.mean(axis=0))
         images = np.vstack([loop.step(X, a) for a in (-loop.a_max, loop.a_max)])
         futures = simulate(loop, images, seqs[:IMAGE_LEADERS, : steps // 2], hull)
-        V = hull.exact_vertices(np.vstack([V, images, futures]), pairs)
-    C, b = hull.facets(V, pairs, merge_deg)
+        V = hull.exact_vertices(np.vstack([V, images, futures]), pairs, span)
+    C, b = hull.facets(V, pairs, merge_deg, span)
     return Closure(C, b, V, rounds, worst)
