@@ -49,6 +49,7 @@ from trainer.forms.joint_polytope import (
 from trainer.robust_product import DesignError, add_output_flags, design_parser, parse_design_args, read_setting
 from verifier.claims.robust_set import pow2_at_least
 from verifier.model.certificate import Certificate
+from verifier.model.joint_polytope import MAX_FACETS
 from verifier.verify import verify_certificate
 
 log = logging.getLogger(__name__)
@@ -137,11 +138,14 @@ def without_axes(C: np.ndarray, coords: tuple[int, ...]) -> np.ndarray:
 
 def closure_design(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: float, spec: GrowSpec,
                    rounds: int, pairs: bool | None = None, merge_deg: float = 0.0, drop: tuple[int, ...] = (),
-                   span: int = 1) -> tuple[Design, np.ndarray, dict[str, Any]]:
+                   span: int = 1, max_rows: int = MAX_FACETS) -> tuple[Design, np.ndarray, dict[str, Any]]:
     """One design at start scale s: the template rows C and the closure's facets (``trainer.forms.joint_closure``),
     the fixed point started from the closure's offsets (a lower bound of it on its own facets); raises
     ``DesignError`` where it does not fit.  Returns the design, the rows and the closure's record (metadata)."""
-    found = closure(loop, half_widths, s, rounds, pairs=pairs, merge_deg=merge_deg, span=span)
+    if max_rows <= len(C) + 2 * len(half_widths):
+        raise DesignError(f"--max-facets {max_rows} leaves no room for the closure beside {len(C)} template rows")
+    found = closure(loop, half_widths, s, rounds, pairs=pairs, merge_deg=merge_deg, span=span,
+                    most=max_rows - len(C))
     rows = np.vstack([C, without_axes(found.C, drop)])
     start = np.max(found.vertices @ rows.T, axis=0)
     log.info("closure: %d facets after %d rounds (worst image %.4f); %d rows in all", len(found.C), found.rounds,
@@ -155,7 +159,7 @@ def closure_design(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: f
         raise DesignError(f"the closure's polytope at start scale {s:g} does not close: {design.failure}")
     record = {"start_scale": s, "facets": len(found.C), "rounds": found.rounds, "worst_image": found.worst,
               "template_rows": len(C), "pairs": loop.vehicles >= 3 if pairs is None else pairs,
-              "merge_deg": merge_deg, "pair_span": span}
+              "merge_deg": merge_deg, "pair_span": span, "max_rows": max_rows}
     return design, rows, record
 
 
@@ -198,6 +202,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--pair-span", type=int, default=1, metavar="K",
                    help="--closure at N >= 3 without --full-hull: a 4-D hull for each two vehicles at most K apart "
                         "(1: consecutive; 2 at N = 3: every pair, which ties vehicle 3 to vehicle 1)")
+    p.add_argument("--max-facets", type=int, default=MAX_FACETS, metavar="M",
+                   help=f"--closure: the most rows of P in all (template and closure; the closure's merging angle "
+                        f"widens until they fit; at most the claim's {MAX_FACETS})")
     p.add_argument("--no-follower-velocity-axes", action="store_true",
                    help="leave out the rows along +-e_v2 ... +-e_vN (neutral where a follower and its predecessor "
                         "are at the same clamp: no margin there)")
@@ -235,6 +242,8 @@ def _check_flags(args: argparse.Namespace) -> str | None:
         return f"--merge must be in [0, 45) degrees, got {args.merge}"
     if args.closure_rounds < 1:
         return f"--closure-rounds must be >= 1, got {args.closure_rounds}"
+    if not 16 <= args.max_facets <= MAX_FACETS:
+        return f"--max-facets must be in [16, {MAX_FACETS}], got {args.max_facets}"
     if args.pair_span < 1:
         return f"--pair-span must be >= 1, got {args.pair_span}"
     if not args.far > 1.0:
@@ -270,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.closure is not None:
             design, C, closure_record = closure_design(loop, C, hw, args.closure, spec, args.closure_rounds,
                                                               False if args.full_hull else None, args.merge, drop,
-                                                              args.pair_span)
+                                                              args.pair_span, args.max_facets)
         elif args.a_max is not None:
             _, design = largest_start_scale(loop, C, hw, spec, args.low, args.high, args.rel, args.budget_s)
         else:

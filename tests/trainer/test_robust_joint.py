@@ -205,6 +205,20 @@ def test_pair_span_adds_the_hulls_of_vehicles_further_apart() -> None:
     assert len(_groups(10, True, 2)) == 7 and len(_groups(10, True)) == 4 and len(_groups(4, True, 3)) == 1
 
 
+def test_facets_fit_the_most_rows_by_widening_the_merge() -> None:
+    """``most``: the merged rows fit the cap (a wider angle than asked), each still a supporting plane of V and
+    fewer than the plain merge's; a cap above the merged count changes nothing."""
+    rng = np.random.default_rng(5)
+    hw = np.array([2.0, 5.0, 2.0, 2.0])
+    V = rng.uniform(-1.0, 1.0, size=(300, 4)) * hw
+    hull = Hull(hw)
+    merged, capped = hull.facets(V, merge_deg=5.0), hull.facets(V, merge_deg=5.0, most=40)
+    assert len(capped[0]) <= 40 < len(merged[0])
+    assert np.all(np.abs(capped[1] - np.max(V @ capped[0].T, axis=0)) <= 1e-9)
+    same = hull.facets(V, merge_deg=5.0, most=len(merged[0]))
+    assert np.array_equal(same[0], merged[0])
+
+
 def test_a_merged_closure_design_with_the_boost_passes_the_exact_check() -> None:
     """A linear loop with merged closure facets and the over-relaxed iteration: fewer rows than the plain
     closure, the design fits, contains s * box and passes the exact MILP check."""

@@ -45,6 +45,8 @@ LEADERS = 60
 DIRECTIONS = 2000
 """Random unit directions whose maximisers stand for a point set's hull vertices (a subset of them)."""
 MAX_CORNERS = 4096
+MERGE_STEP_DEG = 0.5
+"""The step by which ``Hull.facets`` widens the merging angle until its rows fit ``most``."""
 IMAGE_LEADERS = 16
 """The leaders (the first of ``leaders``: constants, bang-bangs, two random) that drive the images' futures."""
 
@@ -105,15 +107,16 @@ class Hull:
             keep[_qhull(X[:, idx] / self.hw[idx]).vertices] = True
         return X[keep]
 
-    def facets(self, V: np.ndarray, pairs: bool = False, merge_deg: float = 0.0, span: int = 1
-               ) -> tuple[np.ndarray, np.ndarray]:
+    def facets(self, V: np.ndarray, pairs: bool = False, merge_deg: float = 0.0, span: int = 1,
+               most: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(C, b)``: unit rows in x, ``C x <= b`` on every state of V (k, 2N), each offset the largest value
         over V (every row a supporting plane); raises ``ClosureError`` where a hull is flat.  Plain: the facets
         of conv(V).  ``pairs``: the facets of the 4-D hulls of V's projections on each two vehicles at most
         ``span`` apart (1: consecutive), lifted (a polytope containing conv(V), with far fewer facets than conv(V)
         has in 6 or more dimensions).
         ``merge_deg`` > 0: a facet whose normal (in the box's scaled coordinates) lies within that angle of one
-        kept before it is dropped (a polytope containing the first's, with fewer rows)."""
+        kept before it is dropped (a polytope containing the first's, with fewer rows).  ``most``: where more
+        rows than that remain, the angle grows by ``MERGE_STEP_DEG`` until they fit (the claim's facet limit)."""
         n = V.shape[1]
         rows = []
         for idx in _groups(n, pairs, span):
@@ -121,9 +124,13 @@ class Hull:
             Z = np.zeros((len(eq), n))
             Z[:, idx] = eq[:, :-1] / np.linalg.norm(eq[:, :-1], axis=1, keepdims=True)
             rows.append(Z)
-        Z = np.vstack(rows)
-        if merge_deg > 0.0:
-            Z = _spread(Z, float(np.cos(np.radians(merge_deg))))
+        Z = full = np.vstack(rows)
+        deg = merge_deg
+        if deg > 0.0:
+            Z = _spread(full, float(np.cos(np.radians(deg))))
+        while most is not None and len(Z) > most:
+            deg += MERGE_STEP_DEG
+            Z = _spread(full, float(np.cos(np.radians(deg))))
         C = Z / self.hw
         C /= np.linalg.norm(C, axis=1, keepdims=True)
         return C, np.max(V @ C.T, axis=0)
@@ -185,9 +192,10 @@ def simulate(loop: JointLoop, X0: np.ndarray, seqs: np.ndarray, hull: Hull) -> n
 
 def closure(loop: JointLoop, half_widths: np.ndarray, s: float, rounds: int = 12, steps: int = 200,
             accept: float = 1.01, seed: int = 0, pairs: bool | None = None, merge_deg: float = 0.0,
-            span: int = 1) -> Closure:
+            span: int = 1, most: int | None = None) -> Closure:
     """The closure of the module doc at start scale s (progress logged every round); ``pairs`` (None: for N >= 3),
-    ``span`` and ``merge_deg``: the polytope of each round from ``Hull.facets`` so (a superset of the hull: a state
+    ``span``, ``merge_deg`` and ``most`` (the most rows): the polytope of each round from ``Hull.facets`` so (a
+    superset of the hull: a state
     out of the box after round 0 then says only that this closure fails, not that every convex set does)."""
     hw = np.asarray(half_widths, dtype=np.float64)
     n = len(hw)
@@ -214,7 +222,7 @@ def closure(loop: JointLoop, half_widths: np.ndarray, s: float, rounds: int = 12
             raise ClosureError(f"the closure at {s:g} * box leaves the box: the state {V[j].tolist()} (the future "
                                "of an image of a point of a polytope around the reachable states: pairwise hulls or "
                                "merged facets, so this says nothing of other invariant sets)")
-        C, b = hull.facets(V, pairs, merge_deg, span)
+        C, b = hull.facets(V, pairs, merge_deg, span, most)
         try:
             sup = loop.support(C, b, lower=True)
         except OracleError as exc:
@@ -229,5 +237,5 @@ def closure(loop: JointLoop, half_widths: np.ndarray, s: float, rounds: int = 12
         images = np.vstack([loop.step(X, a) for a in (-loop.a_max, loop.a_max)])
         futures = simulate(loop, images, seqs[:IMAGE_LEADERS, : steps // 2], hull)
         V = hull.exact_vertices(np.vstack([V, images, futures]), pairs, span)
-    C, b = hull.facets(V, pairs, merge_deg, span)
+    C, b = hull.facets(V, pairs, merge_deg, span, most)
     return Closure(C, b, V, rounds, worst)
