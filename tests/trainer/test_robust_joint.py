@@ -253,19 +253,3 @@ def test_follower_velocity_axes_are_neutral_at_a_shared_clamp_and_can_be_left_ou
     assert not np.any(np.all(np.isclose(np.abs(kept), np.eye(4)[3]), axis=1))
     assert follower_velocity_axes(1) == () and without_axes(C, ()) is C
 
-
-def test_values_at_the_milp_maximisers_are_the_exact_support() -> None:
-    """``JointLoop.values_at`` (the cheap rounds' witnesses) at the exact oracle's maximisers equals the MILP's
-    support to its resolution, on perf_n1's loop at N = 1 with the clamp active in P (where the LP's own points
-    fall short): a float64 lower bound that is tight where the witness is the maximiser."""
-    doc = json.loads((ROOT / "checkpoints" / "perf_n1.json").read_text())
-    net = CompiledNetwork.from_model(ControllerNetwork.model_validate(doc["controller"]))
-    loop = JointLoop(net, 1, DT, 1.0)
-    hw = np.array([2.0, 5.0])
-    C = template(loop, hw, terms=(0, 1, 2, 4), angles=8)
-    b = 0.5 * np.abs(C) @ hw
-    sup = loop.support(C, b, exact=True)
-    found = loop.values_at(C, sup.points)
-    assert np.all(found <= sup.h + 1e-12) and np.all(found >= sup.h - 1e-6 * b)
-    manual = np.array([c @ loop.step(x[None], 0.0)[0] for c, x in zip(C, sup.points, strict=True)])
-    assert np.allclose(found, manual + np.abs(C @ loop.matrices[2]) * loop.a_max, rtol=0.0, atol=1e-12)

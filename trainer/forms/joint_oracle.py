@@ -97,11 +97,6 @@ class JointLoop:
         X = np.atleast_2d(X)
         return X @ A.T + self.u(X) @ B.T + np.outer(np.broadcast_to(np.asarray(a0, dtype=np.float64), len(X)), e)
 
-    def values_at(self, C: np.ndarray, X: np.ndarray) -> np.ndarray:
-        """``c_j . f(x_j, 0) + |c_j . e| a_max`` (m,) in float64 for row j of C (m, 2N) at state j of X (m, 2N):
-        where x_j is a point of P, a lower bound of facet j's support h_j."""
-        return np.einsum("jk,jk->j", C, self.step(X, 0.0)) + self.leader_share(C)
-
     def leader_share(self, C: np.ndarray) -> np.ndarray:
         """``|c_j . e| a_max`` (m,): the most the leader adds to facet j."""
         return np.abs(C @ self.matrices[2]) * self.a_max

@@ -158,9 +158,7 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
     ``on_round(k, worst h / b, s, reach)`` after every round (reach: P's largest extent as a share of the box's
     half-width).  Every round is one oracle call (``JointLoop.support`` with ``above = lam_accept b``: the MILP
     only where the LP is loose and its bound would matter); while the last round's worst ``h / b`` exceeds
-    ``spec.far`` the loose facets take the float64 value at the LP's point instead (no MILP; a lower bound), and
-    every facet at least its value at its maximiser of the last round that solved MILPs (a point of every later
-    P, since b only grows: a lower bound too, which the LP's point may fall well below where the clamp acts).
+    ``spec.far`` the loose facets take the float64 value at the LP's point instead (no MILP; a lower bound).
     Each round's new b is the plain step ``max(b, h / lam)``, with the module doc's Aitken steps and, where
     ``spec.newton``, at least the tangent's fixed point (``newton_step``) capped at ``NEWTON_CAP`` times the
     plain step, near the fixed point (``NEWTON_BELOW``).  Where ``spec.boost`` > 1, a round that may solve
@@ -179,7 +177,6 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
     prev_d: np.ndarray | None = None
     ratios: list[float] = []
     last_exact: np.ndarray | None = None
-    witness: np.ndarray | None = None  # (m, 2N): each facet's maximiser in the last round that solved MILPs
     for k in range(spec.max_rounds):
         try:
             lo, hi = extents(C, b)
@@ -191,10 +188,6 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
         except OracleError as exc:
             return Design(b, lo, hi, 0.0, k, f"the oracle failed: {exc}")
         h = sup.h
-        if not cheap:
-            witness = sup.points
-        elif witness is not None:
-            h = np.maximum(h, loop.values_at(C, witness))
         worst = float(np.max(h / b))
         if on_round is not None:
             on_round(k, worst, start_scale_of(C, b, hw), float(np.max(np.maximum(hi, -lo) / hw)))
