@@ -27,6 +27,13 @@ def linear_loop(vehicles: int, a_max: float, clamp: float = 50.0) -> JointLoop:
     return JointLoop(CompiledNetwork.from_model(ControllerNetwork.model_validate(doc)), vehicles, DT, a_max)
 
 
+def perf_loop(vehicles: int, a_max: float = 1.0) -> JointLoop:
+    """perf_n1's learned controller (clamp +-5 m/s^2) in the loop of N vehicles."""
+    doc = json.loads((ROOT / "checkpoints" / "perf_n1.json").read_text())
+    net = CompiledNetwork.from_model(ControllerNetwork.model_validate(doc["controller"]))
+    return JointLoop(net, vehicles, DT, a_max)
+
+
 def lp_max(c: np.ndarray, C: np.ndarray, b: np.ndarray) -> float:
     res = linprog(-c, A_ub=C, b_ub=b, bounds=[(None, None)] * C.shape[1], method="highs")
     assert res.status == 0
@@ -253,3 +260,19 @@ def test_follower_velocity_axes_are_neutral_at_a_shared_clamp_and_can_be_left_ou
     assert not np.any(np.all(np.isclose(np.abs(kept), np.eye(4)[3]), axis=1))
     assert follower_velocity_axes(1) == () and without_axes(C, ()) is C
 
+
+
+def test_the_cheap_rounds_witness_follows_the_maximiser_within_its_linear_region() -> None:
+    """``support(lower=True, witness=W)``, W the exact maximisers over a smaller P (perf_n1's loop at N = 2, the
+    clamp active): every facet's value at least the plain cheap value, at most the exact MILP support (to the
+    LP's tolerance: a point of P), and closer to it; some facets gain (their LP point falls short)."""
+    loop = perf_loop(2)
+    hw = np.array([2.0, 5.0, 2.0, 2.0])
+    C = template(loop, hw, terms=(0, 1, 2, 4), angles=8)
+    small, big = 0.4 * np.abs(C) @ hw, 0.45 * np.abs(C) @ hw
+    W = loop.support(C, small, exact=True).points
+    plain = loop.support(C, big, lower=True).h
+    moved = loop.support(C, big, lower=True, witness=W).h
+    exact = loop.support(C, big, exact=True).h
+    assert np.all(moved >= plain) and np.all(moved <= exact + 1e-6 * big)
+    assert np.max(exact - moved) < np.max(exact - plain) and np.any(moved > plain + 1e-9)

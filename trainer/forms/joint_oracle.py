@@ -103,7 +103,7 @@ class JointLoop:
 
     def support(self, C: np.ndarray, b: np.ndarray, exact: bool = False,
                 bounds: tuple[np.ndarray, np.ndarray] | None = None, above: np.ndarray | None = None,
-                lower: bool = False) -> Support:
+                lower: bool = False, witness: np.ndarray | None = None) -> Support:
         """``h(b)`` of the module doc for every facet; ``bounds``: P(b)'s ``extents`` where already computed.
         ``exact``: every facet by the MILP; else the LP relaxation first, and the MILP only for the facets where
         the LP's bound exceeds the float64 value of ``c_j . f`` at the LP's own point by more than ``LP_GAP``
@@ -111,8 +111,11 @@ class JointLoop:
         LP's bound is as good for a caller who asks whether h <= above): on perf_n1's loop the relaxation is
         within 1e-8 on small sets but 4% loose where the clamp is active.  Either way an upper bound.
         ``lower``: no MILP; the loose facets get the float64 value at the LP's point (a lower bound of h: the
-        design's cheap rounds far from the fixed point).  Raises ``OracleError`` where P(b) is empty or a
-        solve fails."""
+        design's cheap rounds far from the fixed point); with ``witness`` (m, 2N), states of P (each facet's
+        point of an earlier round: P only grows), a loose facet also gets the float64 value at the maximiser of
+        the LP with the model's binaries fixed at the witness's pattern (``_pattern_points``: the maximiser
+        within the witness's linear region of the loop, which moves as P grows), where that is larger.  Raises
+        ``OracleError`` where P(b) is empty or a solve fails."""
         lo, hi = extents(C, b) if bounds is None else bounds
         milp, nxt = self._model(C, b, lo, hi)
         n, N2 = milp.num_cols, 2 * self.vehicles
@@ -130,6 +133,12 @@ class JointLoop:
             loose = np.flatnonzero((values - found > LP_GAP * np.abs(b)) & matters)
             if loose.size and lower:
                 values[loose] = found[loose]
+                if witness is not None and milp.num_binaries:
+                    moved = _pattern_points(milp, [objectives[j] for j in loose], witness[loose])
+                    X = moved[:, :N2]
+                    better = np.einsum("jk,jk->j", C[loose], X @ A.T + self.u(X) @ B.T)
+                    take = better > values[loose]
+                    values[loose[take]], points[loose[take]] = better[take], moved[take]
             elif loose.size:
                 exact_values, exact_points = _milp_values(milp, [objectives[j] for j in loose])
                 values[loose], points[loose] = exact_values, exact_points
@@ -206,6 +215,32 @@ def _lp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]], rows: int
         points.append(np.asarray(solution.col_value, dtype=np.float64))
         duals.append(-np.asarray(solution.row_dual, dtype=np.float64)[:rows])
     return np.array(values), np.array(points), np.array(duals)
+
+
+def _pattern_points(milp: Milp, objectives: list[tuple[np.ndarray, float]], witness: np.ndarray) -> np.ndarray:
+    """For each objective and witness state (k, 2N): the maximiser (all columns) of the LP with the model's
+    binaries fixed at their values at the witness (``HighsSolver.complete``), or the completed witness itself
+    where the completion or that LP fails (k, cols).  With the binaries fixed the encoding is exact on that
+    linear region, so each point is a state of P with its network values (up to the LP's tolerances)."""
+    solver = HighsSolver()
+    h = solver.to_highs(milp, relax=True)
+    bins = np.flatnonzero(milp.integrality).astype(np.int32)
+    idx = np.arange(milp.num_cols, dtype=np.int32)
+    lo, hi = milp.col_lower[bins], milp.col_upper[bins]
+    out = np.zeros((len(objectives), milp.num_cols))
+    for j, ((c, offset), x) in enumerate(zip(objectives, witness, strict=True)):
+        full = solver.complete(milp, x)
+        if full is None:
+            out[j, : len(x)] = x
+            continue
+        pattern = np.clip(np.round(full[bins]), lo, hi)
+        h.changeColsBounds(len(bins), bins, pattern, pattern)
+        h.changeColsCost(milp.num_cols, idx, -np.asarray(c, dtype=np.float64))
+        h.changeObjectiveOffset(-float(offset))
+        solver.run(h)
+        ok = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
+        out[j] = np.asarray(h.getSolution().col_value, dtype=np.float64) if ok else full
+    return out
 
 
 def _milp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]]) -> tuple[np.ndarray, np.ndarray]:

@@ -158,7 +158,9 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
     ``on_round(k, worst h / b, s, reach)`` after every round (reach: P's largest extent as a share of the box's
     half-width).  Every round is one oracle call (``JointLoop.support`` with ``above = lam_accept b``: the MILP
     only where the LP is loose and its bound would matter); while the last round's worst ``h / b`` exceeds
-    ``spec.far`` the loose facets take the float64 value at the LP's point instead (no MILP; a lower bound).
+    ``spec.far`` the loose facets take the float64 value at the LP's point instead (no MILP; a lower bound), or
+    where larger the value at their maximiser within the linear region of their last round's point (the LP
+    with the binaries fixed at that point's pattern: a lower bound that follows the maximiser as P grows).
     Each round's new b is the plain step ``max(b, h / lam)``, with the module doc's Aitken steps and, where
     ``spec.newton``, at least the tangent's fixed point (``newton_step``) capped at ``NEWTON_CAP`` times the
     plain step, near the fixed point (``NEWTON_BELOW``).  Where ``spec.boost`` > 1, a round that may solve
@@ -177,6 +179,7 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
     prev_d: np.ndarray | None = None
     ratios: list[float] = []
     last_exact: np.ndarray | None = None
+    witness: np.ndarray | None = None  # (m, 2N): each facet's point of the last round (a state of every later P)
     for k in range(spec.max_rounds):
         try:
             lo, hi = extents(C, b)
@@ -184,10 +187,11 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
             if why is not None:
                 return Design(b, lo, hi, start_scale_of(C, b, hw), k, why)
             cheap = k > 0 and worst > spec.far
-            sup = loop.support(C, b, bounds=(lo, hi), above=spec.lam_accept * b, lower=cheap)
+            sup = loop.support(C, b, bounds=(lo, hi), above=spec.lam_accept * b, lower=cheap, witness=witness)
         except OracleError as exc:
             return Design(b, lo, hi, 0.0, k, f"the oracle failed: {exc}")
         h = sup.h
+        witness = sup.points
         worst = float(np.max(h / b))
         if on_round is not None:
             on_round(k, worst, start_scale_of(C, b, hw), float(np.max(np.maximum(hi, -lo) / hw)))
