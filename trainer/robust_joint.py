@@ -28,12 +28,13 @@ import json
 import logging
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from pydantic import ValidationError
 
-from trainer.forms.joint_closure import ClosureError, closure
+from trainer.forms.joint_closure import ClosureError, closure, load, loop_key, save
 from trainer.forms.joint_oracle import JointLoop, OracleError, extents
 from trainer.forms.joint_polytope import (
     DEFAULT_TERMS,
@@ -138,14 +139,25 @@ def without_axes(C: np.ndarray, coords: tuple[int, ...]) -> np.ndarray:
 
 def closure_design(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: float, spec: GrowSpec,
                    rounds: int, pairs: bool | None = None, merge_deg: float = 0.0, drop: tuple[int, ...] = (),
-                   span: int = 1, max_rows: int = MAX_FACETS) -> tuple[Design, np.ndarray, dict[str, Any]]:
+                   span: int = 1, max_rows: int = MAX_FACETS, cache: Path | None = None
+                   ) -> tuple[Design, np.ndarray, dict[str, Any]]:
     """One design at start scale s: the template rows C and the closure's facets (``trainer.forms.joint_closure``),
     the fixed point started from the closure's offsets (a lower bound of it on its own facets); raises
-    ``DesignError`` where it does not fit.  Returns the design, the rows and the closure's record (metadata)."""
+    ``DesignError`` where it does not fit.  Returns the design, the rows and the closure's record (metadata).
+    ``cache``: a ``.npz`` where the closure is read from if it was made there for this loop and these settings,
+    and written to otherwise (``trainer.forms.joint_closure.save``)."""
     if max_rows <= len(C) + 2 * len(half_widths):
         raise DesignError(f"--max-facets {max_rows} leaves no room for the closure beside {len(C)} template rows")
-    found = closure(loop, half_widths, s, rounds, pairs=pairs, merge_deg=merge_deg, span=span,
-                    most=max_rows - len(C))
+    key = loop_key(loop, s=s, rounds=rounds, pairs=pairs, merge_deg=merge_deg, span=span, most=max_rows - len(C),
+                   half_widths=np.asarray(half_widths, dtype=np.float64).tolist())
+    found = load(cache, key) if cache is not None else None
+    if found is not None:
+        log.info("closure: read from %s", cache)
+    else:
+        found = closure(loop, half_widths, s, rounds, pairs=pairs, merge_deg=merge_deg, span=span,
+                        most=max_rows - len(C))
+        if cache is not None:
+            save(cache, found, key)
     rows = np.vstack([C, without_axes(found.C, drop)])
     start = np.max(found.vertices @ rows.T, axis=0)
     log.info("closure: %d facets after %d rounds (worst image %.4f); %d rows in all", len(found.C), found.rounds,
@@ -205,6 +217,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--max-facets", type=int, default=MAX_FACETS, metavar="M",
                    help=f"--closure: the most rows of P in all (template and closure; the closure's merging angle "
                         f"widens until they fit; at most the claim's {MAX_FACETS})")
+    p.add_argument("--closure-cache", type=Path, metavar="FILE.npz",
+                   help="--closure: read the closure from FILE where it was made for this loop and these settings, "
+                        "else write it there (a rerun of the fixed point skips the closure)")
     p.add_argument("--no-follower-velocity-axes", action="store_true",
                    help="leave out the rows along +-e_v2 ... +-e_vN (neutral where a follower and its predecessor "
                         "are at the same clamp: no margin there)")
@@ -279,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.closure is not None:
             design, C, closure_record = closure_design(loop, C, hw, args.closure, spec, args.closure_rounds,
                                                               False if args.full_hull else None, args.merge, drop,
-                                                              args.pair_span, args.max_facets)
+                                                              args.pair_span, args.max_facets, args.closure_cache)
         elif args.a_max is not None:
             _, design = largest_start_scale(loop, C, hw, spec, args.low, args.high, args.rel, args.budget_s)
         else:

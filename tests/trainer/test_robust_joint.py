@@ -276,3 +276,27 @@ def test_the_cheap_rounds_witness_follows_the_maximiser_within_its_linear_region
     exact = loop.support(C, big, exact=True).h
     assert np.all(moved >= plain) and np.all(moved <= exact + 1e-6 * big)
     assert np.max(exact - moved) < np.max(exact - plain) and np.any(moved > plain + 1e-9)
+
+
+def test_a_cached_closure_is_read_back_for_its_loop_only(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``closure_design(cache=F)``: the first call writes F, the second reads it (the closure is not run again:
+    the same rows and design), and another loop or setting is refused with a message naming F."""
+    loop, hw, s = linear_loop(1, 0.3), np.array([0.6, 1.0]), 0.3
+    C = template(loop, hw, terms=(0, 1, 2, 4), angles=8)
+    spec, cache = GrowSpec(max_rounds=400), tmp_path / "closure.npz"
+    first = closure_design(loop, C, hw, s, spec, 3, cache=cache)
+    assert cache.exists() and not (tmp_path / "closure.npz.part").exists()
+
+    def no_closure(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the closure ran again")
+
+    monkeypatch.setattr("trainer.robust_joint.closure", no_closure)
+    second = closure_design(loop, C, hw, s, spec, 3, cache=cache)
+    assert np.array_equal(first[1], second[1]) and np.array_equal(first[0].b, second[0].b)
+    for other in (dict(loop=linear_loop(1, 0.31)), dict(s=0.29)):
+        args = {"loop": loop, "s": s} | other
+        with pytest.raises(ClosureError, match="closure.npz holds the closure of another loop"):
+            closure_design(args["loop"], C, hw, args["s"], spec, 3, cache=cache)
+    cache.write_text("not an npz")
+    with pytest.raises(ClosureError, match="is not a cached closure"):
+        closure_design(loop, C, hw, s, spec, 3, cache=cache)

@@ -28,10 +28,13 @@ sequences (dwell 1 to 60 steps): ``LEADERS`` sequences in all.  Shapes: states (
 
 from __future__ import annotations
 
+import hashlib
 import itertools
+import json
 import logging
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
@@ -65,6 +68,44 @@ class Closure:
     vertices: np.ndarray
     rounds: int
     worst: float
+
+
+def loop_key(loop: JointLoop, **settings: object) -> str:
+    """A digest of the loop (its controller's arrays and clamp, N, dt, a_max) and ``settings``: what a cached
+    closure (``save`` / ``load``) must match."""
+    h = hashlib.sha256()
+    for W, b in loop.net.layers:
+        h.update(np.ascontiguousarray(W, dtype=np.float64).tobytes())
+        h.update(np.ascontiguousarray(b, dtype=np.float64).tobytes())
+    if loop.net.clamp is not None:
+        h.update(np.concatenate([loop.net.clamp.lower, loop.net.clamp.upper]).astype(np.float64).tobytes())
+    h.update(json.dumps({"vehicles": loop.vehicles, "dt": loop.dt, "a_max": loop.a_max,
+                         "slope": loop.net.negative_slope, **settings}, sort_keys=True, default=str).encode())
+    return h.hexdigest()
+
+
+def save(path: Path, found: Closure, key: str) -> None:
+    """``found`` as a ``.npz`` at ``path`` with ``key`` (``loop_key``), written whole or not at all."""
+    tmp = path.with_name(path.name + ".part")
+    with tmp.open("wb") as f:
+        np.savez(f, C=found.C, b=found.b, vertices=found.vertices, rounds=found.rounds, worst=found.worst,
+                 key=np.array(key))
+    tmp.replace(path)
+
+
+def load(path: Path, key: str) -> Closure | None:
+    """The closure cached at ``path``, or None where there is none; raises ``ClosureError`` where the file is
+    not a cached closure or was made for another loop or other settings (``key``)."""
+    if not path.exists():
+        return None
+    try:
+        with np.load(path) as z:
+            if str(z["key"]) != key:
+                raise ClosureError(f"{path} holds the closure of another loop or other settings: remove it or "
+                                   "give another --closure-cache")
+            return Closure(z["C"], z["b"], z["vertices"], int(z["rounds"]), float(z["worst"]))
+    except (OSError, ValueError, KeyError) as exc:
+        raise ClosureError(f"{path} is not a cached closure: {exc}") from exc
 
 
 def leaders(steps: int, a_max: float, count: int = LEADERS, seed: int = 0) -> np.ndarray:
