@@ -300,3 +300,22 @@ def test_a_cached_closure_is_read_back_for_its_loop_only(tmp_path: Path, monkeyp
     cache.write_text("not an npz")
     with pytest.raises(ClosureError, match="is not a cached closure"):
         closure_design(loop, C, hw, s, spec, 3, cache=cache)
+
+
+def test_the_design_rounds_cutoff_keeps_every_maximum_above_it() -> None:
+    """``support(cutoff=t)`` on perf_n1's loop at N = 2 (the clamp active): where the exact support exceeds
+    t_j the value is the exact one (to the solver's resolution); elsewhere it is at most t_j (a lower bound,
+    the LP point's value); the cutoff sits inside the facets' range, so both cases occur."""
+    loop = perf_loop(2)
+    hw = np.array([2.0, 5.0, 2.0, 2.0])
+    C = template(loop, hw, terms=(0, 1, 2, 4), angles=8)
+    b = 0.45 * np.abs(C) @ hw
+    exact = loop.support(C, b, exact=True).h
+    lp = loop.support(C, b).h
+    t = np.where(np.arange(len(C)) % 2 == 0, 0.999 * exact, 1.001 * exact)
+    cut = loop.support(C, b, cutoff=t).h
+    loose = lp > loop.support(C, b, lower=True).h + 1e-9
+    assert loose.any()
+    above = exact > t
+    assert np.allclose(cut[above], exact[above], rtol=1e-6, atol=1e-9)
+    assert np.all(cut[~above] <= t[~above] + 1e-6) and np.all(cut <= exact + 1e-6)

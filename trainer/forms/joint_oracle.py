@@ -103,7 +103,8 @@ class JointLoop:
 
     def support(self, C: np.ndarray, b: np.ndarray, exact: bool = False,
                 bounds: tuple[np.ndarray, np.ndarray] | None = None, above: np.ndarray | None = None,
-                lower: bool = False, witness: np.ndarray | None = None) -> Support:
+                lower: bool = False, witness: np.ndarray | None = None, cutoff: np.ndarray | None = None
+                ) -> Support:
         """``h(b)`` of the module doc for every facet; ``bounds``: P(b)'s ``extents`` where already computed.
         ``exact``: every facet by the MILP; else the LP relaxation first, and the MILP only for the facets where
         the LP's bound exceeds the float64 value of ``c_j . f`` at the LP's own point by more than ``LP_GAP``
@@ -114,8 +115,11 @@ class JointLoop:
         design's cheap rounds far from the fixed point); with ``witness`` (m, 2N), states of P (each facet's
         point of an earlier round: P only grows), a loose facet also gets the float64 value at the maximiser of
         the LP with the model's binaries fixed at the witness's pattern (``_pattern_points``: the maximiser
-        within the witness's linear region of the loop, which moves as P grows), where that is larger.  Raises
-        ``OracleError`` where P(b) is empty or a solve fails."""
+        within the witness's linear region of the loop, which moves as P grows), where that is larger.
+        ``cutoff`` (m,), h's units: a MILP of the loose facets prunes every node whose bound is at most
+        ``cutoff_j`` (the design's rounds, which need h_j only where it exceeds ``lam b_j``); where it proves
+        ``h_j <= cutoff_j`` the facet keeps the float64 value at the LP's point (a lower bound, and no more an
+        upper one: never for a proof).  Raises ``OracleError`` where P(b) is empty or a solve fails."""
         lo, hi = extents(C, b) if bounds is None else bounds
         milp, nxt = self._model(C, b, lo, hi)
         n, N2 = milp.num_cols, 2 * self.vehicles
@@ -140,7 +144,10 @@ class JointLoop:
                     take = better > values[loose]
                     values[loose[take]], points[loose[take]] = better[take], moved[take]
             elif loose.size:
-                exact_values, exact_points = _milp_values(milp, [objectives[j] for j in loose])
+                cuts = None if cutoff is None else (cutoff - share)[loose]
+                exact_values, exact_points = _milp_values(milp, [objectives[j] for j in loose], cuts)
+                cut = np.isnan(exact_values)
+                exact_values[cut], exact_points[cut] = found[loose][cut], points[loose][cut]
                 values[loose], points[loose] = exact_values, exact_points
         return Support(values + self.leader_share(C), points[:, :N2], duals)
 
@@ -243,13 +250,18 @@ def _pattern_points(milp: Milp, objectives: list[tuple[np.ndarray, float]], witn
     return out
 
 
-def _milp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]]) -> tuple[np.ndarray, np.ndarray]:
-    """The proven ``max`` of each objective over the MILP, widened by its resolution and rounded up.  A model
+def _milp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]], cutoffs: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The proven ``max`` of each objective over the MILP, widened by its resolution and rounded up; with
+    ``cutoffs`` (one per objective) each by branch and bound pruning nodes at most its cutoff, NaN (and a row of
+    NaN for its point) where the maximum is proven at most the cutoff.  A model
     of at most ``ENUMERATE_UP_TO`` binaries is solved by the solver's own enumeration of every assignment (LPs
     re-solved in place, exact: ``HighsSolver.solve_enumerated``), which on perf_n1's loop at N = 2 (5 binaries) is
     faster than HiGHS's branch and bound (60 to 85 ms per facet); an objective whose solve did not end optimal
     is solved once more alone, on a fresh model, by branch and bound."""
     solver = HighsSolver()
+    if cutoffs is not None:
+        return _cut_values(solver, milp, objectives, cutoffs)
     if 0 < milp.num_binaries <= ENUMERATE_UP_TO:
         results = solver.solve_enumerated(milp, objectives, SolveOptions())
     else:
@@ -263,6 +275,24 @@ def _milp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]]) -> tupl
                                                           offset=float(offset)), SolveOptions())
     values, points = [], []
     for r in results:
+        if r.status is not SolveStatus.OPTIMAL or r.upper_bound is None or r.solution is None:
+            raise OracleError(f"the oracle's MILP ended {r.raw_status}")
+        values.append(math.nextafter(r.upper_bound + resolution(r.upper_bound), math.inf))
+        points.append(r.solution)
+    return np.array(values), np.array(points)
+
+
+def _cut_values(solver: HighsSolver, milp: Milp, objectives: list[tuple[np.ndarray, float]], cutoffs: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """``_milp_values`` under per-objective cutoffs: each objective on its own model by ``HighsSolver.solve``."""
+    values, points = [], []
+    for (c, offset), cut in zip(objectives, cutoffs, strict=True):
+        r = solver.solve(dataclasses.replace(milp, c=np.asarray(c, dtype=np.float64), offset=float(offset)),
+                         SolveOptions(cutoff=float(cut)))
+        if r.status is SolveStatus.CUTOFF:
+            values.append(math.nan)
+            points.append(np.full(milp.num_cols, math.nan))
+            continue
         if r.status is not SolveStatus.OPTIMAL or r.upper_bound is None or r.solution is None:
             raise OracleError(f"the oracle's MILP ended {r.raw_status}")
         values.append(math.nextafter(r.upper_bound + resolution(r.upper_bound), math.inf))

@@ -160,7 +160,8 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
     only where the LP is loose and its bound would matter); while the last round's worst ``h / b`` exceeds
     ``spec.far`` the loose facets take the float64 value at the LP's point instead (no MILP; a lower bound), or
     where larger the value at their maximiser within the linear region of their last round's point (the LP
-    with the binaries fixed at that point's pattern: a lower bound that follows the maximiser as P grows).
+    with the binaries fixed at that point's pattern: a lower bound that follows the maximiser as P grows).  The
+    MILPs prune every node whose bound is at most ``lam b_j`` (below it the step leaves b_j as it is).
     Each round's new b is the plain step ``max(b, h / lam)``, with the module doc's Aitken steps and, where
     ``spec.newton``, at least the tangent's fixed point (``newton_step``) capped at ``NEWTON_CAP`` times the
     plain step, near the fixed point (``NEWTON_BELOW``).  Where ``spec.boost`` > 1, a round that may solve
@@ -187,7 +188,8 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
             if why is not None:
                 return Design(b, lo, hi, start_scale_of(C, b, hw), k, why)
             cheap = k > 0 and worst > spec.far
-            sup = loop.support(C, b, bounds=(lo, hi), above=spec.lam_accept * b, lower=cheap, witness=witness)
+            sup = loop.support(C, b, bounds=(lo, hi), above=spec.lam_accept * b, lower=cheap, witness=witness,
+                               cutoff=spec.lam * b)
         except OracleError as exc:
             return Design(b, lo, hi, 0.0, k, f"the oracle failed: {exc}")
         h = sup.h
