@@ -319,3 +319,14 @@ def test_the_design_rounds_cutoff_keeps_every_maximum_above_it() -> None:
     above = exact > t
     assert np.allclose(cut[above], exact[above], rtol=1e-6, atol=1e-9)
     assert np.all(cut[~above] <= t[~above] + 1e-6) and np.all(cut <= exact + 1e-6)
+
+
+def test_the_cutoff_leaves_an_enumerated_model_exact() -> None:
+    """A model of at most ``ENUMERATE_UP_TO`` binaries (the linear law clamped, N = 2, the clamp active) is
+    enumerated whatever the cutoff: every value the exact support's."""
+    loop = linear_loop(2, 1.0, clamp=5.0)
+    hw = np.array([2.0, 5.0, 2.0, 2.0])
+    C = template(loop, hw, terms=(0, 1, 2, 4), angles=8)
+    b = 0.6 * np.abs(C) @ hw
+    exact = loop.support(C, b, exact=True).h
+    assert np.allclose(loop.support(C, b, cutoff=1.001 * exact).h, exact, rtol=1e-7, atol=1e-9)

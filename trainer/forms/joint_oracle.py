@@ -253,14 +253,15 @@ def _pattern_points(milp: Milp, objectives: list[tuple[np.ndarray, float]], witn
 def _milp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]], cutoffs: np.ndarray | None = None
                  ) -> tuple[np.ndarray, np.ndarray]:
     """The proven ``max`` of each objective over the MILP, widened by its resolution and rounded up; with
-    ``cutoffs`` (one per objective) each by branch and bound pruning nodes at most its cutoff, NaN (and a row of
-    NaN for its point) where the maximum is proven at most the cutoff.  A model
+    ``cutoffs`` (one per objective) and more binaries than the enumeration takes, each by branch and bound
+    pruning nodes at most its cutoff, NaN (and a row of NaN for its point) where the maximum is proven at most
+    the cutoff.  A model
     of at most ``ENUMERATE_UP_TO`` binaries is solved by the solver's own enumeration of every assignment (LPs
     re-solved in place, exact: ``HighsSolver.solve_enumerated``), which on perf_n1's loop at N = 2 (5 binaries) is
     faster than HiGHS's branch and bound (60 to 85 ms per facet); an objective whose solve did not end optimal
     is solved once more alone, on a fresh model, by branch and bound."""
     solver = HighsSolver()
-    if cutoffs is not None:
+    if cutoffs is not None and milp.num_binaries > ENUMERATE_UP_TO:  # the enumeration is exact and faster
         return _cut_values(solver, milp, objectives, cutoffs)
     if 0 < milp.num_binaries <= ENUMERATE_UP_TO:
         results = solver.solve_enumerated(milp, objectives, SolveOptions())
