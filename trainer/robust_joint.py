@@ -164,9 +164,9 @@ def closure_design(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: f
              found.worst, len(rows))
     started = time.perf_counter()
     design = grow(loop, rows, s * (np.abs(rows) @ half_widths), half_widths, spec, start,
-                  lambda k, worst, scale, reach: log.info("  round %d: worst h/b %.5f, P's start scale %.4f, "
-                                                          "reach %.4f of the box (%.0f s)", k, worst, scale, reach,
-                                                          time.perf_counter() - started))
+                  lambda k, worst, scale, reach, row: log.info(
+                      "  round %d: worst h/b %.5f (facet %s, box-scaled), P's start scale %.4f, reach %.4f of the "
+                      "box (%.0f s)", k, worst, np.round(row, 2).tolist(), scale, reach, time.perf_counter() - started))
     if not design.fits:
         raise DesignError(f"the closure's polytope at start scale {s:g} does not close: {design.failure}")
     record = {"start_scale": s, "facets": len(found.C), "rounds": found.rounds, "worst_image": found.worst,

@@ -152,11 +152,13 @@ def newton_step(b: np.ndarray, h: np.ndarray, duals: np.ndarray, lam: float) -> 
 
 
 def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndarray, spec: GrowSpec = GrowSpec(),
-         start: np.ndarray | None = None, on_round: Callable[[int, float, float, float], None] | None = None) -> Design:
+         start: np.ndarray | None = None,
+         on_round: Callable[[int, float, float, float, np.ndarray], None] | None = None) -> Design:
     """The iteration of the module doc from ``max(floor, start)``; returns the fitting design or the failing one.
 
-    ``on_round(k, worst h / b, s, reach)`` after every round (reach: P's largest extent as a share of the box's
-    half-width).  Every round is one oracle call (``JointLoop.support`` with ``above = lam_accept b``: the MILP
+    ``on_round(k, worst h / b, s, reach, row)`` after every round (reach: P's largest extent as a share of the box's
+    half-width; row: the worst facet's normal in the box's scaled coordinates, unit length (2N,): which face holds
+    the design back).  Every round is one oracle call (``JointLoop.support`` with ``above = lam_accept b``: the MILP
     only where the LP is loose and its bound would matter); while the last round's worst ``h / b`` exceeds
     ``spec.far`` the loose facets take the float64 value at the LP's point instead (no MILP; a lower bound), or
     where larger the value at their maximiser within the linear region of their last round's point (the LP
@@ -196,7 +198,9 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
         witness = sup.points
         worst = float(np.max(h / b))
         if on_round is not None:
-            on_round(k, worst, start_scale_of(C, b, hw), float(np.max(np.maximum(hi, -lo) / hw)))
+            row = C[int(np.argmax(h / b))] * hw
+            on_round(k, worst, start_scale_of(C, b, hw), float(np.max(np.maximum(hi, -lo) / hw)),
+                     row / np.linalg.norm(row))
         if worst <= spec.lam_accept and not cheap:
             return Design(b, lo, hi, start_scale_of(C, b, hw), k + 1)
         new = np.maximum(b, h / spec.lam)
@@ -238,7 +242,7 @@ def largest_start_scale(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray,
     started = time.perf_counter()
 
     def trial(s: float, start: np.ndarray | None) -> Design:
-        def report(k: int, worst: float, scale: float, reach: float) -> None:
+        def report(k: int, worst: float, scale: float, reach: float, row: np.ndarray) -> None:
             if k % 10 == 0:
                 log.info("  s %.4f round %d: worst h/b %.5f, P's start scale %.4f (%.0f s)", s, k, worst, scale,
                          time.perf_counter() - started)
