@@ -236,8 +236,8 @@ def closure(loop: JointLoop, half_widths: np.ndarray, s: float, rounds: int = 12
             span: int = 1, most: int | None = None) -> Closure:
     """The closure of the module doc at start scale s (progress logged every round); ``pairs`` (None: for N >= 3),
     ``span``, ``merge_deg`` and ``most`` (the most rows): the polytope of each round from ``Hull.facets`` so (a
-    superset of the hull: a state
-    out of the box after round 0 then says only that this closure fails, not that every convex set does)."""
+    superset of the hull: a state out of the box after round 0 then says only that this closure fails, not that
+    every convex set does)."""
     hw = np.asarray(half_widths, dtype=np.float64)
     n = len(hw)
     hull = Hull(hw, seed + 1)

@@ -226,7 +226,7 @@ def _lp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]], rows: int
 
 def _pattern_points(milp: Milp, objectives: list[tuple[np.ndarray, float]], witness: np.ndarray) -> np.ndarray:
     """For each objective and witness state (k, 2N): the maximiser (all columns) of the LP with the model's
-    binaries fixed at their values at the witness (``HighsSolver.complete``), or the completed witness itself
+    binaries fixed at their values at the witness (``HighsSolver.complete_many``), or the completed witness itself
     where the completion or that LP fails (k, cols).  With the binaries fixed the encoding is exact on that
     linear region, so each point is a state of P with its network values (up to the LP's tolerances)."""
     solver = HighsSolver()
@@ -235,8 +235,8 @@ def _pattern_points(milp: Milp, objectives: list[tuple[np.ndarray, float]], witn
     idx = np.arange(milp.num_cols, dtype=np.int32)
     lo, hi = milp.col_lower[bins], milp.col_upper[bins]
     out = np.zeros((len(objectives), milp.num_cols))
-    for j, ((c, offset), x) in enumerate(zip(objectives, witness, strict=True)):
-        full = solver.complete(milp, x)
+    completed = solver.complete_many(milp, witness)
+    for j, ((c, offset), x, full) in enumerate(zip(objectives, witness, completed, strict=True)):
         if full is None:
             out[j, : len(x)] = x
             continue

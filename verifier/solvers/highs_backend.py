@@ -216,28 +216,24 @@ class HighsSolver:
         return HighsLp(self.to_highs(milp, relax=True), milp.num_cols)
 
     def complete(self, milp: Milp, x: np.ndarray, time_limit_s: float = 1.0) -> np.ndarray | None:
-        """Every column's value at the point whose first ``len(x)`` columns are ``x``: the MILP with those
-        columns fixed, solved (milliseconds: the binaries are then determined).  HiGHS's own completion
-        of a partial ``setSolution`` was measured to take seconds, beyond the time limit, and then not be
-        used.  None if the fixed model has no solution within ``time_limit_s``."""
-        k = int(x.shape[0])
-        lower, upper = milp.col_lower.copy(), milp.col_upper.copy()
-        x = np.clip(np.asarray(x, dtype=np.float64), lower[:k], upper[:k])
-        lower[:k] = upper[:k] = x
-        fixed = dataclasses.replace(milp, col_lower=lower, col_upper=upper)
-        h = self.to_highs(fixed, options=SolveOptions(time_limit_s=time_limit_s))
-        self.run(h)
-        if h.getInfo().primal_solution_status != 2:  # kSolutionStatusFeasible
-            return None
-        return np.asarray(h.getSolution().col_value, dtype=np.float64)
+        """Every column's value at the point whose first ``len(x)`` columns are ``x``: the MILP with them fixed,
+        solved (ms; HiGHS's own completion of a partial ``setSolution`` took seconds, beyond the time limit, and
+        went unused).  None if the fixed model has no solution within ``time_limit_s``."""
+        return self.complete_many(milp, np.asarray(x, dtype=np.float64)[None, :], time_limit_s)[0]
 
-    def solve(
-        self,
-        milp: Milp,
-        options: SolveOptions,
-        on_progress: ProgressHook | None = None,
-        stop: threading.Event | None = None,
-    ) -> SolveResult:
+    def complete_many(self, milp: Milp, X: np.ndarray, time_limit_s: float = 1.0) -> list[np.ndarray | None]:
+        """``complete`` at each row of X (m, k), one model passed once (the k columns' bounds changed per row)."""
+        k, h = int(X.shape[1]), self.to_highs(milp, options=SolveOptions(time_limit_s=time_limit_s))
+        out: list[np.ndarray | None] = []
+        for x in np.clip(X, milp.col_lower[:k], milp.col_upper[:k]):
+            h.changeColsBounds(k, np.arange(k, dtype=np.int32), x, x)
+            self.run(h)
+            ok = h.getInfo().primal_solution_status == 2  # kSolutionStatusFeasible
+            out.append(np.asarray(h.getSolution().col_value, dtype=np.float64) if ok else None)
+        return out
+
+    def solve(self, milp: Milp, options: SolveOptions, on_progress: ProgressHook | None = None,
+              stop: threading.Event | None = None) -> SolveResult:
         """Maximise ``milp``.
 
         ``on_progress(best_bound, best_objective, nodes, elapsed_s)`` is called (throttled, max-space
