@@ -28,6 +28,7 @@ import json
 import logging
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +48,7 @@ from trainer.forms.joint_polytope import (
     template,
     with_loop,
 )
+from trainer.forms.offsets_store import load_offsets, offsets_key, save_offsets
 from trainer.robust_product import DesignError, add_output_flags, design_parser, parse_design_args, read_setting
 from verifier.claims.robust_set import pow2_at_least
 from verifier.model.certificate import Certificate
@@ -139,13 +141,15 @@ def without_axes(C: np.ndarray, coords: tuple[int, ...]) -> np.ndarray:
 
 def closure_design(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: float, spec: GrowSpec,
                    rounds: int, pairs: bool | None = None, merge_deg: float = 0.0, drop: tuple[int, ...] = (),
-                   span: int = 1, max_rows: int = MAX_FACETS, cache: Path | None = None
-                   ) -> tuple[Design, np.ndarray, dict[str, Any]]:
+                   span: int = 1, max_rows: int = MAX_FACETS, cache: Path | None = None,
+                   resume: Path | None = None) -> tuple[Design, np.ndarray, dict[str, Any]]:
     """One design at start scale s: the template rows C and the closure's facets (``trainer.forms.joint_closure``),
     the fixed point started from the closure's offsets (a lower bound of it on its own facets); raises
     ``DesignError`` where it does not fit.  Returns the design, the rows and the closure's record (metadata).
     ``cache``: a ``.npz`` where the closure is read from if it was made there for this loop and these settings,
-    and written to otherwise (``trainer.forms.joint_closure.save``)."""
+    and written to otherwise (``trainer.forms.joint_closure.save``).  ``resume``: a ``.npz`` the fixed point's
+    offsets are written to after every round, and started from where it holds this design's (same closure key, rows
+    and ``lam``: ``trainer.forms.offsets_store``)."""
     if max_rows <= len(C) + 2 * len(half_widths):
         raise DesignError(f"--max-facets {max_rows} leaves no room for the closure beside {len(C)} template rows")
     key = loop_key(loop, s=s, rounds=rounds, pairs=pairs, merge_deg=merge_deg, span=span, most=max_rows - len(C),
@@ -160,13 +164,25 @@ def closure_design(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: f
             save(cache, found, key)
     rows = np.vstack([C, without_axes(found.C, drop)])
     start = np.max(found.vertices @ rows.T, axis=0)
+    keep: Callable[[int, np.ndarray], None] | None = None
+    if resume is not None:
+        resume_key = offsets_key(key, rows, spec.lam)
+        kept = load_offsets(resume, resume_key, len(rows))
+        done = 0
+        if kept is not None:
+            start, done = np.maximum(start, kept[0]), kept[1]
+            log.info("fixed point: resumed from %s (%d rounds behind it)", resume, done)
+
+        def keep(k: int, b: np.ndarray) -> None:
+            save_offsets(resume, b, resume_key, done + k + 1)
     log.info("closure: %d facets after %d rounds (worst image %.4f); %d rows in all", len(found.C), found.rounds,
              found.worst, len(rows))
     started = time.perf_counter()
     design = grow(loop, rows, s * (np.abs(rows) @ half_widths), half_widths, spec, start,
                   lambda k, worst, scale, reach, row: log.info(
                       "  round %d: worst h/b %.5f (facet %s, box-scaled), P's start scale %.4f, reach %.4f of the "
-                      "box (%.0f s)", k, worst, np.round(row, 2).tolist(), scale, reach, time.perf_counter() - started))
+                      "box (%.0f s)", k, worst, np.round(row, 2).tolist(), scale, reach, time.perf_counter() - started),
+                  keep)
     if not design.fits:
         raise DesignError(f"the closure's polytope at start scale {s:g} does not close: {design.failure}")
     record = {"start_scale": s, "facets": len(found.C), "rounds": found.rounds, "worst_image": found.worst,
@@ -220,6 +236,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--closure-cache", type=Path, metavar="FILE.npz",
                    help="--closure: read the closure from FILE where it was made for this loop and these settings, "
                         "else write it there (a rerun of the fixed point skips the closure)")
+    p.add_argument("--resume", type=Path, metavar="FILE.npz",
+                   help="--closure: write the fixed point's offsets to FILE after every round, and start from them "
+                        "where FILE holds this design's (the same loop, closure, rows and --lam): a stopped design "
+                        "goes on where it stopped")
     p.add_argument("--no-follower-velocity-axes", action="store_true",
                    help="leave out the rows along +-e_v2 ... +-e_vN (neutral where a follower and its predecessor "
                         "are at the same clamp: no margin there)")
@@ -255,6 +275,8 @@ def _check_flags(args: argparse.Namespace) -> str | None:
         return f"--closure needs --a-max and a start scale in (0, 1], got {args.closure}"
     if not 0.0 <= args.merge < 45.0:
         return f"--merge must be in [0, 45) degrees, got {args.merge}"
+    if args.resume is not None and args.closure is None:
+        return "--resume needs --closure (the bisection's trials have no one fixed point to resume)"
     if args.closure_rounds < 1:
         return f"--closure-rounds must be >= 1, got {args.closure_rounds}"
     if not 16 <= args.max_facets <= MAX_FACETS:
@@ -294,7 +316,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.closure is not None:
             design, C, closure_record = closure_design(loop, C, hw, args.closure, spec, args.closure_rounds,
                                                               False if args.full_hull else None, args.merge, drop,
-                                                              args.pair_span, args.max_facets, args.closure_cache)
+                                                              args.pair_span, args.max_facets, args.closure_cache,
+                                                              args.resume)
         elif args.a_max is not None:
             _, design = largest_start_scale(loop, C, hw, spec, args.low, args.high, args.rel, args.budget_s)
         else:

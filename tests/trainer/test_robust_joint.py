@@ -10,12 +10,15 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from trainer.forms.joint_closure import LEADERS, ClosureError, Hull, _groups, closure, leaders
+from trainer.forms.joint_closure import LEADERS, ClosureError, Hull, _groups, closure, leaders, loop_key
 from trainer.forms.joint_oracle import JointLoop, extents
 from trainer.forms.joint_polytope import GrowSpec, closed_loop, grow, largest_start_scale, template
+from trainer.forms.offsets_store import ResumeError, load_offsets, offsets_key
 from trainer.robust_joint import AXIS_COS, closure_design, exact_check, follower_velocity_axes, main, without_axes
+from trainer.robust_product import DesignError
 from verifier.compiled.problem import CompiledNetwork
 from verifier.model.certificate import ControllerNetwork
+from verifier.model.joint_polytope import MAX_FACETS
 
 ROOT = Path(__file__).resolve().parents[2]
 DT = 0.1
@@ -129,7 +132,8 @@ def test_cli_bad_input(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None
     assert main([cert, "--a-max", "1", "--far", "0.9", "--out", str(out)]) == 2
     assert main([cert, "--a-max", "1", "--closure", "0.1", "--max-facets", "8", "--out", str(out)]) == 2
     assert main([cert, "--a-max", "1", "--closure", "0.1", "--pair-span", "0", "--out", str(out)]) == 2
-    assert caplog.text.count("error:") == 8 and "Traceback" not in caplog.text
+    assert main([cert, "--a-max", "1", "--resume", str(tmp_path / "r.npz"), "--out", str(out)]) == 2
+    assert caplog.text.count("error:") == 9 and "Traceback" not in caplog.text
     assert not out.exists()
 
 
@@ -300,6 +304,37 @@ def test_a_cached_closure_is_read_back_for_its_loop_only(tmp_path: Path, monkeyp
     cache.write_text("not an npz")
     with pytest.raises(ClosureError, match="is not a cached closure"):
         closure_design(loop, C, hw, s, spec, 3, cache=cache)
+
+
+def test_a_stopped_fixed_point_resumes_from_its_kept_offsets(tmp_path: Path) -> None:
+    """``closure_design(resume=F)``: a finished design leaves its accepted offsets in F (a rerun accepts them in one
+    round); a design stopped after 3 rounds leaves its offsets and their rounds, and a rerun starts from them
+    (offsets at least the kept ones) and keeps counting; another ``lam`` or a file that is not one is refused with
+    a message naming F."""
+    loop, hw, s = linear_loop(1, 0.3), np.array([0.6, 1.0]), 0.3
+    C = template(loop, hw, terms=(0, 1, 2, 4), angles=8)
+    done = tmp_path / "done.npz"
+    fresh = closure_design(loop, C, hw, s, GrowSpec(max_rounds=400), 3, resume=done)[0]
+    again = closure_design(loop, C, hw, s, GrowSpec(max_rounds=400), 3, resume=done)[0]
+    assert fresh.rounds > 5 and again.rounds == 1 and np.array_equal(again.b, fresh.b)
+    resume = tmp_path / "offsets.npz"
+    with pytest.raises(DesignError, match="no fixed point after 3 rounds"):
+        closure_design(loop, C, hw, s, GrowSpec(max_rounds=3), 3, resume=resume)
+    rows = closure_design(loop, C, hw, s, GrowSpec(max_rounds=400), 3)[1]
+    key = offsets_key(loop_key(loop, s=s, rounds=3, pairs=None, merge_deg=0.0, span=1, most=MAX_FACETS - len(C),
+                               half_widths=hw.tolist()), rows, GrowSpec.lam)
+    kept = load_offsets(resume, key, len(rows))
+    assert kept is not None and kept[1] == 3 and not (tmp_path / "offsets.npz.part").exists()
+    resumed = closure_design(loop, C, hw, s, GrowSpec(max_rounds=400), 3, resume=resume)[0]
+    assert resumed.fits and np.all(resumed.b >= kept[0])
+    assert load_offsets(resume, key, len(rows))[1] == 3 + resumed.rounds - 1
+    with pytest.raises(ResumeError, match="offsets.npz holds the offsets of another design"):
+        closure_design(loop, C, hw, s, GrowSpec(lam=0.99, max_rounds=400), 3, resume=resume)
+    with pytest.raises(ResumeError, match="not 5 finite positive"):
+        load_offsets(resume, key, 5)
+    resume.write_text("not an npz")
+    with pytest.raises(ResumeError, match="is not a resume file"):
+        closure_design(loop, C, hw, s, GrowSpec(max_rounds=400), 3, resume=resume)
 
 
 def test_the_design_rounds_cutoff_keeps_every_maximum_above_it() -> None:

@@ -153,8 +153,11 @@ def newton_step(b: np.ndarray, h: np.ndarray, duals: np.ndarray, lam: float) -> 
 
 def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndarray, spec: GrowSpec = GrowSpec(),
          start: np.ndarray | None = None,
-         on_round: Callable[[int, float, float, float, np.ndarray], None] | None = None) -> Design:
+         on_round: Callable[[int, float, float, float, np.ndarray], None] | None = None,
+         on_offsets: Callable[[int, np.ndarray], None] | None = None) -> Design:
     """The iteration of the module doc from ``max(floor, start)``; returns the fitting design or the failing one.
+    ``on_offsets(k, b)`` after every round that moved on, with the offsets the next round starts from (to keep
+    them: a rerun from them resumes the iteration, ``trainer.robust_joint --resume``).
 
     ``on_round(k, worst h / b, s, reach, row)`` after every round (reach: P's largest extent as a share of the box's
     half-width; row: the worst facet's normal in the box's scaled coordinates, unit length (2N,): which face holds
@@ -227,6 +230,8 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
             if step is not None:
                 new = np.maximum(new, np.minimum(step, NEWTON_CAP * new))
         b = np.maximum(floor, new)
+        if on_offsets is not None:
+            on_offsets(k, b)
     return Design(b, lo, hi, start_scale_of(C, b, hw), spec.max_rounds,
                   f"no fixed point after {spec.max_rounds} rounds")
 
