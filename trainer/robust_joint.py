@@ -258,6 +258,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--boost", type=float, default=GrowSpec.boost, metavar="W",
                    help="near the fixed point, a round that solves MILPs also takes W - 1 more times the growth since "
                         "the last such round (extrapolation along the slow mode; 1: none)")
+    p.add_argument("--newton", action="store_true",
+                   help="near the fixed point, each round also takes the fixed point of h's tangent (policy "
+                        "iteration; slopes from the LPs with the binaries fixed at each facet's maximiser), capped "
+                        "at 1.05 times the plain step and never out of the box")
     add_output_flags(p, GrowSpec.margin, "skip the verifier (the exact check still runs)")
     return p
 
@@ -303,7 +307,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     closure_record: dict[str, Any] | None = None
     spec = GrowSpec(lam=args.lam, lam_accept=1.0 - 0.5 * (1.0 - args.lam), margin=args.margin, far=args.far,
-                    boost=args.boost)
+                    boost=args.boost, newton=args.newton)
     try:
         setting = read_setting(args.certificate)
         hw = setting.half_widths.reshape(-1)
@@ -333,7 +337,7 @@ def main(argv: list[str] | None = None) -> int:
             "facets": len(C), "terms": list(args.terms),
             "follower_velocity_axes": not args.no_follower_velocity_axes, "angles": args.angles,
             "eigen": not args.no_eigen,
-            "lam": spec.lam, "boost": spec.boost, "margin": spec.margin,
+            "lam": spec.lam, "boost": spec.boost, "newton": spec.newton, "margin": spec.margin,
             "far": None if np.isinf(spec.far) else spec.far,
             "a_max": loop.a_max, "start_scale": s_star, "closure": closure_record,
             "design_rounds": design.rounds, "design_wall_s": round(design_wall, 1),

@@ -282,6 +282,38 @@ def test_the_cheap_rounds_witness_follows_the_maximiser_within_its_linear_region
     assert np.max(exact - moved) < np.max(exact - plain) and np.any(moved > plain + 1e-9)
 
 
+def test_tangent_slopes_are_supergradients_of_a_linear_loop_and_patterned_where_the_clamp_acts() -> None:
+    """``support(tangent=True)``'s ``duals``: on a linear loop (no binaries: the LP is the loop) h is concave in b,
+    so every row is a supergradient, ``h(b + d) <= h(b) + L d`` for every d (checked by exact supports at random
+    d of both signs); on perf_n1's clamped loop at N = 2 they are finite, >= 0 (P's rows only relax as b grows)
+    and differ from the relaxation's multipliers where the clamp acts."""
+    loop, hw = linear_loop(2, 0.3), np.array([0.6, 1.0, 0.6, 1.0])
+    C = template(loop, hw, terms=(0, 1, 2, 4), angles=8)
+    b = 0.45 * np.abs(C) @ hw
+    sup = loop.support(C, b, tangent=True)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        d = 0.05 * b * rng.uniform(-1.0, 1.0, len(b))
+        assert np.all(loop.support(C, b + d, exact=True).h <= sup.h + sup.duals @ d + 1e-7 * b)
+    loop, hw = perf_loop(2), np.array([2.0, 5.0, 2.0, 2.0])
+    C = template(loop, hw, terms=(0, 1, 2, 4), angles=8)
+    b = 0.45 * np.abs(C) @ hw
+    tangent, relaxed = loop.support(C, b, tangent=True).duals, loop.support(C, b).duals
+    assert tangent.shape == relaxed.shape == (len(C), len(C)) and np.all(np.isfinite(tangent))
+    assert np.all(tangent >= -1e-9) and np.max(np.abs(tangent - relaxed)) > 1e-3
+
+
+def test_policy_iteration_steps_design_a_p_that_passes_the_exact_check() -> None:
+    """``GrowSpec(newton=True)`` on perf_n1's loop at N = 1, s 0.3 (the closure's rows): P fits in no more rounds
+    than the plain iteration (measured: 3 against 9) and passes the exact check; it contains ``s * box``."""
+    loop, hw, s = perf_loop(1), np.array([2.0, 5.0]), 0.3
+    C = template(loop, hw, terms=(0, 1, 2, 4), angles=16)
+    plain, rows, _ = closure_design(loop, C, hw, s, GrowSpec(far=1.002), 6, merge_deg=8.0)
+    newton = closure_design(loop, C, hw, s, GrowSpec(far=1.002, newton=True), 6, merge_deg=8.0)[0]
+    assert newton.fits and newton.rounds <= plain.rounds and newton.start_scale >= s - 1e-12
+    assert exact_check(loop, rows, newton.b, hw, GrowSpec.margin)["holds"]
+
+
 def test_a_cached_closure_is_read_back_for_its_loop_only(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """``closure_design(cache=F)``: the first call writes F, the second reads it (the closure is not run again:
     the same rows and design), and another loop or setting is refused with a message naming F."""

@@ -103,8 +103,8 @@ class JointLoop:
 
     def support(self, C: np.ndarray, b: np.ndarray, exact: bool = False,
                 bounds: tuple[np.ndarray, np.ndarray] | None = None, above: np.ndarray | None = None,
-                lower: bool = False, witness: np.ndarray | None = None, cutoff: np.ndarray | None = None
-                ) -> Support:
+                lower: bool = False, witness: np.ndarray | None = None, cutoff: np.ndarray | None = None,
+                tangent: bool = False) -> Support:
         """``h(b)`` of the module doc for every facet; ``bounds``: P(b)'s ``extents`` where already computed.
         ``exact``: every facet by the MILP; else the LP relaxation first, and the MILP only for the facets where
         the LP's bound exceeds the float64 value of ``c_j . f`` at the LP's own point by more than ``LP_GAP``
@@ -119,7 +119,10 @@ class JointLoop:
         ``cutoff`` (m,), h's units: a MILP of the loose facets prunes every node whose bound is at most
         ``cutoff_j`` (the design's rounds, which need h_j only where it exceeds ``lam b_j``); where it proves
         ``h_j <= cutoff_j`` the facet keeps the float64 value at the LP's point (a lower bound, and no more an
-        upper one: never for a proof).  Raises ``OracleError`` where P(b) is empty or a solve fails."""
+        upper one: never for a proof).  ``tangent``: ``duals`` row j are the multipliers of P's rows in the LP with
+        the binaries fixed at the pattern of facet j's point (the slope ``d h_j / d b`` of the linear region where
+        h_j's maximiser lies, which the relaxation's multipliers are not where the clamp is active; the design's
+        policy-iteration steps).  Raises ``OracleError`` where P(b) is empty or a solve fails."""
         lo, hi = extents(C, b) if bounds is None else bounds
         milp, nxt = self._model(C, b, lo, hi)
         n, N2 = milp.num_cols, 2 * self.vehicles
@@ -138,7 +141,7 @@ class JointLoop:
             if loose.size and lower:
                 values[loose] = found[loose]
                 if witness is not None and milp.num_binaries:
-                    moved = _pattern_points(milp, [objectives[j] for j in loose], witness[loose])
+                    moved, _ = _pattern_points(milp, [objectives[j] for j in loose], witness[loose], len(C))
                     X = moved[:, :N2]
                     better = np.einsum("jk,jk->j", C[loose], X @ A.T + self.u(X) @ B.T)
                     take = better > values[loose]
@@ -149,6 +152,8 @@ class JointLoop:
                 cut = np.isnan(exact_values)
                 exact_values[cut], exact_points[cut] = found[loose][cut], points[loose][cut]
                 values[loose], points[loose] = exact_values, exact_points
+        if tangent and not exact and milp.num_binaries:
+            _, duals = _pattern_points(milp, objectives, points[:, :N2], len(C))
         return Support(values + self.leader_share(C), points[:, :N2], duals)
 
     def estimate(self, C: np.ndarray, b: np.ndarray, bounds: tuple[np.ndarray, np.ndarray] | None = None,
@@ -224,17 +229,20 @@ def _lp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]], rows: int
     return np.array(values), np.array(points), np.array(duals)
 
 
-def _pattern_points(milp: Milp, objectives: list[tuple[np.ndarray, float]], witness: np.ndarray) -> np.ndarray:
+def _pattern_points(milp: Milp, objectives: list[tuple[np.ndarray, float]], witness: np.ndarray, rows: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """For each objective and witness state (k, 2N): the maximiser (all columns) of the LP with the model's
     binaries fixed at their values at the witness (``HighsSolver.complete_many``), or the completed witness itself
-    where the completion or that LP fails (k, cols).  With the binaries fixed the encoding is exact on that
-    linear region, so each point is a state of P with its network values (up to the LP's tolerances)."""
+    where the completion or that LP fails (k, cols); and that LP's multipliers of the model's first ``rows`` rows
+    (k, rows; zero where it failed).  With the binaries fixed the encoding is exact on that linear region, so each
+    point is a state of P with its network values (up to the LP's tolerances)."""
     solver = HighsSolver()
     h = solver.to_highs(milp, relax=True)
     bins = np.flatnonzero(milp.integrality).astype(np.int32)
     idx = np.arange(milp.num_cols, dtype=np.int32)
     lo, hi = milp.col_lower[bins], milp.col_upper[bins]
     out = np.zeros((len(objectives), milp.num_cols))
+    duals = np.zeros((len(objectives), rows))
     completed = solver.complete_many(milp, witness)
     for j, ((c, offset), x, full) in enumerate(zip(objectives, witness, completed, strict=True)):
         if full is None:
@@ -246,8 +254,11 @@ def _pattern_points(milp: Milp, objectives: list[tuple[np.ndarray, float]], witn
         h.changeObjectiveOffset(-float(offset))
         solver.run(h)
         ok = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
-        out[j] = np.asarray(h.getSolution().col_value, dtype=np.float64) if ok else full
-    return out
+        solution = h.getSolution()
+        out[j] = np.asarray(solution.col_value, dtype=np.float64) if ok else full
+        if ok:
+            duals[j] = -np.asarray(solution.row_dual, dtype=np.float64)[:rows]
+    return out, duals
 
 
 def _milp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]], cutoffs: np.ndarray | None = None

@@ -194,7 +194,7 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
                 return Design(b, lo, hi, start_scale_of(C, b, hw), k, why)
             cheap = k > 0 and worst > spec.far
             sup = loop.support(C, b, bounds=(lo, hi), above=spec.lam_accept * b, lower=cheap, witness=witness,
-                               cutoff=spec.lam * b)
+                               cutoff=spec.lam * b, tangent=spec.newton and worst < NEWTON_BELOW)
         except OracleError as exc:
             return Design(b, lo, hi, 0.0, k, f"the oracle failed: {exc}")
         h = sup.h
@@ -228,7 +228,9 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
         if spec.newton and sup.duals is not None and worst < NEWTON_BELOW:
             step = newton_step(b, h, sup.duals, spec.lam)
             if step is not None:
-                new = np.maximum(new, np.minimum(step, NEWTON_CAP * new))
+                jump = np.maximum(new, np.minimum(step, NEWTON_CAP * new))
+                if box_failure(*extents(C, jump), hw, spec.margin) is None:
+                    new = jump
         b = np.maximum(floor, new)
         if on_offsets is not None:
             on_offsets(k, b)
