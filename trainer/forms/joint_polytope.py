@@ -186,9 +186,17 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
     ratios: list[float] = []
     last_exact: np.ndarray | None = None
     witness: np.ndarray | None = None  # (m, 2N): each facet's point of the last round (a state of every later P)
+    checked: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}  # the last jump's extents: the next round's, if taken
+
+    def in_box(jump: np.ndarray) -> bool:
+        checked.clear()
+        checked[jump.tobytes()] = found = extents(C, jump)
+        return box_failure(*found, hw, spec.margin) is None
+
     for k in range(spec.max_rounds):
         try:
-            lo, hi = extents(C, b)
+            lo, hi = checked.pop(b.tobytes(), None) or extents(C, b)
+            checked.clear()
             why = box_failure(lo, hi, hw, spec.margin)
             if why is not None:
                 return Design(b, lo, hi, start_scale_of(C, b, hw), k, why)
@@ -210,7 +218,7 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
         if spec.boost > 1.0 and not cheap and worst < NEWTON_BELOW:
             if last_exact is not None:
                 jump = new + (spec.boost - 1.0) * (new - last_exact)
-                if box_failure(*extents(C, jump), hw, spec.margin) is None:
+                if in_box(jump):
                     new = jump
             last_exact = new.copy()
         d = new - b
@@ -222,14 +230,14 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
             r0, r1, r2 = ratios[-3:]
             if 0.0 < r2 < 1.0 and abs(r2 - r1) < 2e-2 and abs(r1 - r0) < 2e-2:
                 jump = new + d * min(r2 / (1.0 - r2), 200.0)
-                if box_failure(*extents(C, jump), hw, spec.margin) is None:
+                if in_box(jump):
                     new, prev_d = jump, None
                     ratios.clear()
         if spec.newton and sup.duals is not None and worst < NEWTON_BELOW:
             step = newton_step(b, h, sup.duals, spec.lam)
             if step is not None:
                 jump = np.maximum(new, np.minimum(step, NEWTON_CAP * new))
-                if box_failure(*extents(C, jump), hw, spec.margin) is None:
+                if in_box(jump):
                     new = jump
         b = np.maximum(floor, new)
         if on_offsets is not None:
