@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from trainer.forms.joint_closure import ClosureError, closure, load, loop_key, save
+from trainer.forms.joint_closure import ClosureError, closure, load, loop_key, save, uses_pairs
 from trainer.forms.joint_oracle import JointLoop, OracleError, extents
 from trainer.forms.joint_polytope import (
     DEFAULT_TERMS,
@@ -186,7 +186,7 @@ def closure_design(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: f
     if not design.fits:
         raise DesignError(f"the closure's polytope at start scale {s:g} does not close: {design.failure}")
     record = {"start_scale": s, "facets": len(found.C), "rounds": found.rounds, "worst_image": found.worst,
-              "template_rows": len(C), "pairs": loop.vehicles >= 3 if pairs is None else pairs,
+              "template_rows": len(C), "pairs": uses_pairs(loop.vehicles, pairs),
               "merge_deg": merge_deg, "pair_span": span, "max_rows": max_rows}
     return design, rows, record
 

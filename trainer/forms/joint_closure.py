@@ -177,6 +177,11 @@ class Hull:
         return C, np.max(V @ C.T, axis=0)
 
 
+def uses_pairs(vehicles: int, pairs: bool | None) -> bool:
+    """Whether the closure's hulls are pairwise (``pairs``; None: the default, pairwise from N = 3 on)."""
+    return vehicles >= 3 if pairs is None else pairs
+
+
 def _groups(n: int, pairs: bool, span: int = 1) -> list[np.ndarray]:
     """The coordinates of each hull: all n, or (n >= 6 and ``pairs``) those of each two vehicles i < j with
     ``j - i <= span`` (1: each two consecutive vehicles)."""
@@ -245,7 +250,7 @@ def closure(loop: JointLoop, half_widths: np.ndarray, s: float, rounds: int = 12
     corners = np.array(list(itertools.islice(itertools.product((-1.0, 1.0), repeat=n), MAX_CORNERS))) * hw * s
     started = time.perf_counter()
     V = simulate(loop, corners, seqs, hull)
-    pairs = n >= 6 if pairs is None else pairs
+    pairs = uses_pairs(loop.vehicles, pairs)
     V = hull.exact_vertices(V, pairs, span)
     exact_hull = not pairs and merge_deg <= 0.0
     worst = np.inf
