@@ -165,10 +165,10 @@ def closure_design(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: f
     rows = np.vstack([C, without_axes(found.C, drop)])
     start = np.max(found.vertices @ rows.T, axis=0)
     keep: Callable[[int, np.ndarray], None] | None = None
+    done = 0
     if resume is not None:
         resume_key = offsets_key(key, rows, spec.lam)
         kept = load_offsets(resume, resume_key, len(rows))
-        done = 0
         if kept is not None:
             start, done = np.maximum(start, kept[0]), kept[1]
             log.info("fixed point: resumed from %s (%d rounds behind it)", resume, done)
@@ -187,7 +187,7 @@ def closure_design(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: f
         raise DesignError(f"the closure's polytope at start scale {s:g} does not close: {design.failure}")
     record = {"start_scale": s, "facets": len(found.C), "rounds": found.rounds, "worst_image": found.worst,
               "template_rows": len(C), "pairs": uses_pairs(loop.vehicles, pairs),
-              "merge_deg": merge_deg, "pair_span": span, "max_rows": max_rows}
+              "merge_deg": merge_deg, "pair_span": span, "max_rows": max_rows, "resumed_after_rounds": done}
     return design, rows, record
 
 

@@ -357,8 +357,8 @@ def test_a_stopped_fixed_point_resumes_from_its_kept_offsets(tmp_path: Path) -> 
                                half_widths=hw.tolist()), rows, GrowSpec.lam)
     kept = load_offsets(resume, key, len(rows))
     assert kept is not None and kept[1] == 3 and not (tmp_path / "offsets.npz.part").exists()
-    resumed = closure_design(loop, C, hw, s, GrowSpec(max_rounds=400), 3, resume=resume)[0]
-    assert resumed.fits and np.all(resumed.b >= kept[0])
+    resumed, _, record = closure_design(loop, C, hw, s, GrowSpec(max_rounds=400), 3, resume=resume)
+    assert resumed.fits and np.all(resumed.b >= kept[0]) and record["resumed_after_rounds"] == 3
     assert load_offsets(resume, key, len(rows))[1] == 3 + resumed.rounds - 1
     with pytest.raises(ResumeError, match="offsets.npz holds the offsets of another design"):
         closure_design(loop, C, hw, s, GrowSpec(lam=0.99, max_rounds=400), 3, resume=resume)
