@@ -148,8 +148,8 @@ def closure_design(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: f
     ``DesignError`` where it does not fit.  Returns the design, the rows and the closure's record (metadata).
     ``cache``: a ``.npz`` where the closure is read from if it was made there for this loop and these settings,
     and written to otherwise (``trainer.forms.joint_closure.save``).  ``resume``: a ``.npz`` the fixed point's
-    offsets are written to after every round, and started from where it holds this design's (same closure key, rows
-    and ``lam``: ``trainer.forms.offsets_store``)."""
+    offsets are written to after every round, and started from where it holds this design's (the same closure key
+    and rows: ``trainer.forms.offsets_store``)."""
     if max_rows <= len(C) + 2 * len(half_widths):
         raise DesignError(f"--max-facets {max_rows} leaves no room for the closure beside {len(C)} template rows")
     key = loop_key(loop, s=s, rounds=rounds, pairs=pairs, merge_deg=merge_deg, span=span, most=max_rows - len(C),
@@ -167,7 +167,7 @@ def closure_design(loop: JointLoop, C: np.ndarray, half_widths: np.ndarray, s: f
     keep: Callable[[int, np.ndarray], None] | None = None
     done = 0
     if resume is not None:
-        resume_key = offsets_key(key, rows, spec.lam)
+        resume_key = offsets_key(key, rows)
         kept = load_offsets(resume, resume_key, len(rows))
         if kept is not None:
             start, done = np.maximum(start, kept[0]), kept[1]
@@ -238,8 +238,8 @@ def parser() -> argparse.ArgumentParser:
                         "else write it there (a rerun of the fixed point skips the closure)")
     p.add_argument("--resume", type=Path, metavar="FILE.npz",
                    help="--closure: write the fixed point's offsets to FILE after every round, and start from them "
-                        "where FILE holds this design's (the same loop, closure, rows and --lam): a stopped design "
-                        "goes on where it stopped")
+                        "where FILE holds this design's (the same loop, closure and rows; the iteration's flags may "
+                        "differ): a stopped design goes on where it stopped")
     p.add_argument("--no-follower-velocity-axes", action="store_true",
                    help="leave out the rows along +-e_v2 ... +-e_vN (neutral where a follower and its predecessor "
                         "are at the same clamp: no margin there)")

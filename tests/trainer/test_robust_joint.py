@@ -341,8 +341,8 @@ def test_a_cached_closure_is_read_back_for_its_loop_only(tmp_path: Path, monkeyp
 def test_a_stopped_fixed_point_resumes_from_its_kept_offsets(tmp_path: Path) -> None:
     """``closure_design(resume=F)``: a finished design leaves its accepted offsets in F (a rerun accepts them in one
     round); a design stopped after 3 rounds leaves its offsets and their rounds, and a rerun starts from them
-    (offsets at least the kept ones) and keeps counting; another ``lam`` or a file that is not one is refused with
-    a message naming F."""
+    (offsets at least the kept ones) and keeps counting, under other iteration settings too (``lam``); another
+    design's file (other rows) or a file that is not one is refused with a message naming F."""
     loop, hw, s = linear_loop(1, 0.3), np.array([0.6, 1.0]), 0.3
     C = template(loop, hw, terms=(0, 1, 2, 4), angles=8)
     done = tmp_path / "done.npz"
@@ -354,14 +354,15 @@ def test_a_stopped_fixed_point_resumes_from_its_kept_offsets(tmp_path: Path) -> 
         closure_design(loop, C, hw, s, GrowSpec(max_rounds=3), 3, resume=resume)
     rows = closure_design(loop, C, hw, s, GrowSpec(max_rounds=400), 3)[1]
     key = offsets_key(loop_key(loop, s=s, rounds=3, pairs=None, merge_deg=0.0, span=1, most=MAX_FACETS - len(C),
-                               half_widths=hw.tolist()), rows, GrowSpec.lam)
+                               half_widths=hw.tolist()), rows)
     kept = load_offsets(resume, key, len(rows))
     assert kept is not None and kept[1] == 3 and not (tmp_path / "offsets.npz.part").exists()
     resumed, _, record = closure_design(loop, C, hw, s, GrowSpec(max_rounds=400), 3, resume=resume)
     assert resumed.fits and np.all(resumed.b >= kept[0]) and record["resumed_after_rounds"] == 3
     assert load_offsets(resume, key, len(rows))[1] == 3 + resumed.rounds - 1
+    assert closure_design(loop, C, hw, s, GrowSpec(lam=0.999, max_rounds=400), 3, resume=resume)[0].fits
     with pytest.raises(ResumeError, match="offsets.npz holds the offsets of another design"):
-        closure_design(loop, C, hw, s, GrowSpec(lam=0.99, max_rounds=400), 3, resume=resume)
+        closure_design(loop, C[:-1], hw, s, GrowSpec(max_rounds=400), 3, resume=resume)
     with pytest.raises(ResumeError, match="not 5 finite positive"):
         load_offsets(resume, key, 5)
     resume.write_text("not an npz")

@@ -2,9 +2,10 @@
 
 A design by ``trainer.robust_joint --closure S --resume FILE.npz`` writes, after every round of the fixed point
 (``trainer.forms.joint_polytope.grow``'s ``on_offsets``), the offsets b (m,) the next round starts from, with a
-digest of what they belong to: the loop and the closure settings (``joint_closure.loop_key``), P's rows C (m, 2N)
-and the iteration's ``lam``.  A rerun with the same digest starts from ``max(its own start, b)``; any b is only a
-starting point (the design is judged by the exact check and the verifier, never by where it started).
+digest of what they belong to: the loop and the closure settings (``joint_closure.loop_key``) and P's rows C
+(m, 2N).  A rerun with the same digest starts from ``max(its own start, b)``, whatever its iteration's settings
+(``--lam``, ``--far``, ``--newton``, ``--boost`` may change between runs); any b is only a starting point (the
+design is judged by the exact check and the verifier, never by where it started).
 """
 
 from __future__ import annotations
@@ -19,13 +20,12 @@ class ResumeError(ValueError):
     """A resume file that is not one, or belongs to another loop, other rows or other settings."""
 
 
-def offsets_key(closure_key: str, rows: np.ndarray, lam: float) -> str:
-    """The digest a resume file must match: the closure's key, the rows (float64 bytes, shape) and ``lam``."""
+def offsets_key(closure_key: str, rows: np.ndarray) -> str:
+    """The digest a resume file must match: the closure's key and the rows (float64 bytes, shape)."""
     h = hashlib.sha256(closure_key.encode())
     C = np.ascontiguousarray(rows, dtype=np.float64)
     h.update(np.array(C.shape, dtype=np.int64).tobytes())
     h.update(C.tobytes())
-    h.update(np.float64(lam).tobytes())
     return h.hexdigest()
 
 
@@ -46,7 +46,7 @@ def load_offsets(path: Path, key: str, count: int) -> tuple[np.ndarray, int] | N
     try:
         with np.load(path) as z:
             if str(z["key"]) != key:
-                raise ResumeError(f"{path} holds the offsets of another design (loop, rows or settings): remove it "
+                raise ResumeError(f"{path} holds the offsets of another design (loop, closure or rows): remove it "
                                   "or give another --resume")
             b = np.asarray(z["b"], dtype=np.float64)
             rounds = int(z["rounds"])
