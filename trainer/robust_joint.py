@@ -260,8 +260,9 @@ def parser() -> argparse.ArgumentParser:
                         "the last such round (extrapolation along the slow mode; 1: none)")
     p.add_argument("--newton", action="store_true",
                    help="near the fixed point, each round also takes the fixed point of h's tangent (policy "
-                        "iteration; slopes from the LPs with the binaries fixed at each facet's maximiser), capped "
-                        "at 1.05 times the plain step and never out of the box")
+                        "iteration; slopes from the LPs with the binaries fixed at each facet's maximiser) after "
+                        "each round that may solve MILPs, capped at 1.05 times the plain step, never out of the "
+                        "box; best from a resumed design near its fixed point")
     add_output_flags(p, GrowSpec.margin, "skip the verifier (the exact check still runs)")
     return p
 

@@ -169,7 +169,9 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
     MILPs prune every node whose bound is at most ``lam b_j`` (below it the step leaves b_j as it is).
     Each round's new b is the plain step ``max(b, h / lam)``, with the module doc's Aitken steps and, where
     ``spec.newton``, at least the tangent's fixed point (``newton_step``) capped at ``NEWTON_CAP`` times the
-    plain step, near the fixed point (``NEWTON_BELOW``).  Where ``spec.boost`` > 1, a round that may solve
+    plain step, after a round that may solve MILPs near the fixed point (``NEWTON_BELOW``; after a cheap round's
+    lower bounds the steps drove perf_n1's P at N = 2, s 0.3, from 0.57 to the box in 25 rounds).  Where
+    ``spec.boost`` > 1, a round that may solve
     MILPs near the fixed point (worst ``h / b`` below ``NEWTON_BELOW``) also extrapolates: ``new + (boost - 1)
     (new - b_last)``, b_last the offsets after the last such round.  With ``far`` the cheap rounds settle every
     facet the LP's points see, and the MILP rounds correct the few whose maximiser the LP misses; from one MILP
@@ -202,7 +204,7 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
                 return Design(b, lo, hi, start_scale_of(C, b, hw), k, why)
             cheap = k > 0 and worst > spec.far
             sup = loop.support(C, b, bounds=(lo, hi), above=spec.lam_accept * b, lower=cheap, witness=witness,
-                               cutoff=spec.lam * b, tangent=spec.newton and worst < NEWTON_BELOW)
+                               cutoff=spec.lam * b, tangent=spec.newton and not cheap and worst < NEWTON_BELOW)
         except OracleError as exc:
             return Design(b, lo, hi, 0.0, k, f"the oracle failed: {exc}")
         h = sup.h
@@ -233,7 +235,7 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
                 if in_box(jump):
                     new, prev_d = jump, None
                     ratios.clear()
-        if spec.newton and sup.duals is not None and worst < NEWTON_BELOW:
+        if spec.newton and not cheap and sup.duals is not None and worst < NEWTON_BELOW:
             step = newton_step(b, h, sup.duals, spec.lam)
             if step is not None:
                 jump = np.maximum(new, np.minimum(step, NEWTON_CAP * new))
