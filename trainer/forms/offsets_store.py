@@ -17,7 +17,7 @@ import numpy as np
 
 
 class ResumeError(ValueError):
-    """A resume file that is not one, or belongs to another loop, other rows or other settings."""
+    """A resume file that is not one, or one written for another loop, closure or rows."""
 
 
 def offsets_key(closure_key: str, rows: np.ndarray) -> str:
@@ -45,15 +45,12 @@ def load_offsets(path: Path, key: str, count: int) -> tuple[np.ndarray, int] | N
         return None
     try:
         with np.load(path) as z:
-            if str(z["key"]) != key:
-                raise ResumeError(f"{path} holds the offsets of another design (loop, closure or rows): remove it "
-                                  "or give another --resume")
-            b = np.asarray(z["b"], dtype=np.float64)
-            rounds = int(z["rounds"])
+            kept, b, rounds = str(z["key"]), np.asarray(z["b"], dtype=np.float64), int(z["rounds"])
     except (OSError, ValueError, KeyError) as exc:
-        if isinstance(exc, ResumeError):
-            raise
         raise ResumeError(f"{path} is not a resume file: {exc}") from exc
+    if kept != key:
+        raise ResumeError(f"{path} holds the offsets of another design (loop, closure or rows): remove it or give "
+                          "another --resume")
     if b.shape != (count,) or not np.all(np.isfinite(b)) or np.any(b <= 0.0):
         raise ResumeError(f"{path} holds {b.shape} offsets, not {count} finite positive ones")
     return b, rounds
