@@ -52,7 +52,8 @@ class Support:
     """``h`` (m,): the support of the next state per facet (the leader's share included); ``points`` (m, 2N):
     the state where each facet's maximum was found (the LP's or MILP's x, inside P up to tolerances);
     ``duals`` (m, m): row j, the LP relaxation's multipliers of P's rows for facet j (``d h_j / d b`` where
-    the LP's active set stays; None for the MILP-only ``exact`` support)."""
+    the LP's active set stays), or with ``support(tangent=True)`` those of the LP with the binaries fixed at
+    facet j's point; None for the MILP-only ``exact`` support."""
 
     h: np.ndarray
     points: np.ndarray

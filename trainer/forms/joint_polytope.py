@@ -188,17 +188,17 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
     ratios: list[float] = []
     last_exact: np.ndarray | None = None
     witness: np.ndarray | None = None  # (m, 2N): each facet's point of the last round (a state of every later P)
-    checked: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}  # the last jump's extents: the next round's, if taken
+    jumped: tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None = None  # the last jump checked, its extents
 
     def in_box(jump: np.ndarray) -> bool:
-        checked.clear()
-        checked[jump.tobytes()] = found = extents(C, jump)
-        return box_failure(*found, hw, spec.margin) is None
+        nonlocal jumped
+        jumped = (jump, extents(C, jump))
+        return box_failure(*jumped[1], hw, spec.margin) is None
 
     for k in range(spec.max_rounds):
         try:
-            lo, hi = checked.pop(b.tobytes(), None) or extents(C, b)
-            checked.clear()
+            lo, hi = jumped[1] if jumped is not None and np.array_equal(jumped[0], b) else extents(C, b)
+            jumped = None
             why = box_failure(lo, hi, hw, spec.margin)
             if why is not None:
                 return Design(b, lo, hi, start_scale_of(C, b, hw), k, why)
