@@ -36,6 +36,7 @@ from trainer.learning.guide import GuideEpisodes, GuideRollout, Policy, rollout
 from trainer.model.export import to_certificate
 from trainer.model.linear_init import controller_layers, l1_lyapunov, lyapunov_layers
 from trainer.model.models import ControllerNet, LyapunovNet
+from trainer.model.soft_core_init import soft_core_layers
 from verifier.model.certificate import Certificate
 from verifier.model.certificate_io import certificate_to_json
 
@@ -98,6 +99,20 @@ def perf_loss(pi: Policy, episodes: GuideEpisodes, scenario: Scenario, target: P
     return perf_terms(rollout(pi, episodes, scenario.headway, scenario.dt), scenario.headway, scenario.dt, target)
 
 
+def pin_zeros(pi: torch.nn.Module) -> int:
+    """Keep every weight and bias entry of ``pi`` that is 0 now at 0 through training (its gradient is
+    masked): the starting network's sparsity pattern is kept.  For the soft core
+    (``trainer.model.soft_core_init``) that keeps every kink of the law on a first-layer neuron's line,
+    the two through the origin there: the law stays positively homogeneous around the origin (exactly
+    linear in a strip about it), which the proofs' rates need.  Returns how many entries are pinned."""
+    pinned = 0
+    for param in pi.parameters():
+        keep = (param.detach() != 0.0).to(param.dtype)
+        pinned += int((keep == 0).sum())
+        param.register_hook(lambda grad, keep=keep: grad * keep)
+    return pinned
+
+
 def train_for_performance(
     pi: torch.nn.Module, scenario: Scenario, target: PerfTarget, steps: int, lr: float = 1e-3,
     episodes: int = 2, noise_seed: int = 1000,
@@ -134,6 +149,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--init-gains", type=float, nargs=2, default=(1.2, 8.0), metavar=("K_P", "K_V"))
     ap.add_argument("--hidden", type=int, default=8)
     ap.add_argument("--no-bias", action="store_true", help="a bias-free controller (positively homogeneous)")
+    ap.add_argument("--init-core", type=float, nargs=2, metavar=("D", "R"),
+                    help="start from the soft-core law u = z - (1 - R) clip(z, -D, D), z = k_p e_p + k_v e_v "
+                         "(D [m/s^2] > 0, 0 < R <= 1; trainer.model.soft_core_init) instead of the linear law")
     ap.add_argument("--u-max", type=float, default=5.0)
     ap.add_argument("--jerk-budget", type=float, default=13.0)
     ap.add_argument("--w-jerk", type=float, default=0.02)
@@ -143,11 +161,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="torch's seed (the noise seeds are 1000 + step)")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
+    if args.init_core is not None and args.no_bias:
+        ap.error("--init-core needs the controller's biases (drop --no-bias)")
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     torch.manual_seed(args.seed)
     scenario = get_scenario(args.scenario)
     pi = ControllerNet(args.hidden, 0.1, not args.no_bias, args.u_max)
-    pi.set_weights(controller_layers(tuple(args.init_gains), args.hidden, 0.1))
+    if args.init_core is None:
+        pi.set_weights(controller_layers(tuple(args.init_gains), args.hidden, 0.1))
+    else:
+        try:
+            pi.set_weights(*soft_core_layers(tuple(args.init_gains), *args.init_core, args.hidden, 0.1))
+        except ValueError as exc:
+            ap.error(str(exc))
+        log.info("soft core D = %g m/s^2, r = %g; %d zero entries pinned (the kinks through the origin stay there)",
+                 *args.init_core, pin_zeros(pi))
     target = PerfTarget(jerk_budget=args.jerk_budget, w_jerk=args.w_jerk)
     start = time.perf_counter()
     history = train_for_performance(pi, scenario, target, args.steps, lr=args.lr, episodes=args.episodes)

@@ -33,10 +33,12 @@ def test_one_vehicle_is_refused(tmp_path):
 
 
 @pytest.mark.parametrize("n", [2, 3, 100])
-def test_committed_files_carry_perf_n1_and_their_decays(n):
-    doc = json.loads((ROOT / "checkpoints" / f"perf_n1_sep_n{n}.json").read_text())
-    perf = json.loads((ROOT / "checkpoints" / "perf_n1.json").read_text())
+@pytest.mark.parametrize(("stem", "source"), [("perf_n1_sep", "perf_n1.json"), ("softcore_sep", "softcore/guide.json")])
+def test_committed_files_carry_their_controller_and_their_decays(n, stem, source):
+    doc = json.loads((ROOT / "checkpoints" / f"{stem}_n{n}.json").read_text())
+    perf = json.loads((ROOT / "checkpoints" / source).read_text())
     assert doc["controller"]["layers"] == perf["controller"]["layers"]
+    assert doc["metadata"]["perf_separable"]["controller_from"] == f"checkpoints/{source}"
     meta = doc["metadata"]
     assert meta["verified"] is True and set(meta["verifier"].values()) == {"verified"}
     q = meta["perf_separable"]["certified_decays"]
