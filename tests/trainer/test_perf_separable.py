@@ -33,7 +33,8 @@ def test_one_vehicle_is_refused(tmp_path):
 
 
 @pytest.mark.parametrize("n", [2, 3, 100])
-@pytest.mark.parametrize(("stem", "source"), [("perf_n1_sep", "perf_n1.json"), ("softcore_sep", "softcore_n1.json"), ("softcore9_sep", "softcore9_n1.json")])
+@pytest.mark.parametrize(("stem", "source"), [("perf_n1_sep", "perf_n1.json"), ("softcore_sep", "softcore_n1.json"),
+                                              ("softcore9_sep", "softcore9_n1.json")])
 def test_committed_files_carry_their_controller_and_their_decays(n, stem, source):
     doc = json.loads((ROOT / "checkpoints" / f"{stem}_n{n}.json").read_text())
     perf = json.loads((ROOT / "checkpoints" / source).read_text())
