@@ -52,7 +52,7 @@ def truncate(doc: dict, N: int) -> dict:
     out["system"]["vehicles"] = N
     out["lyapunov"]["weights"] = doc["lyapunov"]["weights"][:N]
     out["region"] = {k: v[: 2 * N] for k, v in doc["region"].items()}
-    if "robust_set" in doc:  # the product set of the first N vehicles: its conditions a subset too
+    if doc.get("robust_set") is not None:  # the product set of the first N vehicles: its conditions a subset too
         out["robust_set"]["offsets"] = doc["robust_set"]["offsets"][:N]
     return out
 
