@@ -104,7 +104,8 @@ def pin_zeros(pi: torch.nn.Module) -> int:
     masked): the starting network's sparsity pattern is kept.  For the soft core
     (``trainer.model.soft_core_init``) that keeps every kink of the law on a first-layer neuron's line,
     the two through the origin there: the law stays positively homogeneous around the origin (piecewise
-    linear through it, on a strip about 1% of the box wide), which the proofs' rates need.  Returns how many entries are pinned."""
+    linear through it, on a strip about 1% of the box wide), which the proofs' rates need.  Returns how
+    many entries are pinned."""
     pinned = 0
     for param in pi.parameters():
         keep = (param.detach() != 0.0).to(param.dtype)
