@@ -244,6 +244,11 @@ def _leader_moves(path: Path) -> bool:
     return float(ind.load(path)["system"].get("leader_accel_max") or 0.0) > 0.0
 
 
+def _biased_controller(path: Path) -> bool:
+    """Whether the certificate's controller has a non-zero bias (a soft core or a dead zone)."""
+    return any(any(b != 0.0 for b in layer.get("bias") or []) for layer in ind.load(path)["controller"]["layers"])
+
+
 def _one_per_form(paths: list[Path]) -> list[Path]:
     """The first of ``paths`` for each (controller, W's widths): the monolithic expansion of certificates that
     share the controller and V's form builds the same MILP structure (perf_n1_sep_n2/_n3/_n5 beside
@@ -264,11 +269,13 @@ def monolithic_cases() -> list[tuple[str, dict]]:
     """The documents of the monolithic cross-check: the truncations to N = 2, 3 (N = 2 only for the ceiling
     certificates, whose 24-unit W makes the monolithic expansion slow, and only ``platoon_n100_ceiling``:
     ``_k07`` differs only in the gains, and its monolithic N = 2 took 18 s; both ceiling files' own N = 100
-    and truncations are checked by test_separable_checkpoints_and_truncations), the twins up to N = 3 and
-    the controller variants."""
+    and truncations are checked by test_separable_checkpoints_and_truncations; N = 2 only too for a controller
+    with biases, the soft cores of ``softcore_sep_n*``: their monolithic N = 3 ran into its 60 s limit without a
+    verdict, 58 and 61 s each, while N = 2 takes 4 to 5 s), the twins up to N = 3 and the controller variants."""
     docs = [(f"{p.name}[:{N}]", truncate(ind.load(p), N)) for p in _one_per_form(SEPARABLE)
             if "ceiling_k07" not in p.name and not _leader_moves(p)
-            for N in ((2,) if "ceiling" in p.name else TRUNCATIONS) if ind.vehicles(ind.load(p)) >= N]
+            for N in ((2,) if "ceiling" in p.name or _biased_controller(p) else TRUNCATIONS)
+            if ind.vehicles(ind.load(p)) >= N]
     docs += [(n, d) for n, d, _ in twin_documents() if ind.vehicles(d) <= 3]
     return docs + controller_variants()
 
