@@ -31,6 +31,7 @@ from platoon.controllers.linear import LinearFeedback
 from platoon.metrics import evaluate_rollout
 from platoon.scenarios import get_scenario
 from platoon.simulator import simulate
+from trainer.model.soft_core_init import soft_core
 
 BUDGETS = (7.0, 9.0, 11.0, 13.0, 15.0, 20.0, 40.0)
 """RMS jerk budgets [m/s^3] of the printed front."""
@@ -48,8 +49,7 @@ class DeadZoneFeedback(FeedbackController):
         self.name = f"deadzone:{gains[0]:g},{gains[1]:g},{dead:g}" + (f",{core_slope:g}" if core_slope else "")
 
     def accel(self, x: np.ndarray) -> np.ndarray:
-        z = x @ self.gains
-        u = z - (1.0 - self.core_slope) * np.clip(z, -self.dead, self.dead)
+        u = soft_core(x @ self.gains, self.dead, self.core_slope)
         return u if self.bounds is None else np.clip(u, *self.bounds)
 
     @property
@@ -59,7 +59,7 @@ class DeadZoneFeedback(FeedbackController):
 
 def law(kp: float, kv: float, dead: float, bounds: tuple[float, float] | None,
         core_slope: float = 0.0) -> FeedbackController:
-    if dead == 0 or core_slope == 1:
+    if dead == 0:
         return LinearFeedback((kp, kv), bounds=bounds)
     return DeadZoneFeedback((kp, kv), dead, bounds, core_slope)
 
