@@ -103,9 +103,11 @@ def test_check_table_aligns_long_paths_and_explains_an_unknown(tmp_path):
     deep.mkdir()
     ok = platoon_case(1, True)
     (deep / "ok.json").write_text(certificate_to_json(ok.certificate))
-    hard = platoon_case(3, True)
+    # far from a proof in 0.01 s on any machine (bound about 1e3 there on a quiet 2-core one); the N = 3 case
+    # with 0.05 s was proven on a fast quiet machine once, so the test failed there
+    hard = platoon_case(5, True, v_copies=2, c_copies=2)
     (deep / "slow.json").write_text(certificate_to_json(hard.certificate))
-    r = run("check", str(deep), "--time-limit-s", "0.05", "--split", "none", "--attack-time-s", "0")
+    r = run("check", str(deep), "--time-limit-s", "0.01", "--split", "none", "--attack-time-s", "0")
     assert r.returncode == 3, r.stdout + r.stderr
     lines = r.stdout.splitlines()
     table = lines[: 3]
@@ -115,7 +117,7 @@ def test_check_table_aligns_long_paths_and_explains_an_unknown(tmp_path):
     assert "unknown" in slow[2:4] and "time limit reached" in slow[5]
     assert lines[3] == "NOT all verified"
     hint = next(line for line in lines if line.startswith(f"next: {deep / 'slow.json'}: "))
-    assert "ran out of its 0.05 s" in hint and "--condition" in hint and hint.endswith("--time-limit-s 0.1")
+    assert "ran out of its 0.01 s" in hint and "--condition" in hint and hint.endswith("--time-limit-s 0.02")
     # stderr is no terminal here: the check says what it is doing
     assert f"check 1 of 2: {deep / 'ok.json'} (platoon N=1)" in r.stderr and "Traceback" not in r.stderr
 
