@@ -17,7 +17,6 @@ from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, Field, PrivateAttr, model_validator
-from scipy.optimize import linprog
 
 from verifier.model.certificate_systems import STRICT
 
@@ -40,6 +39,8 @@ class CoordinateLps:
 
 def coordinate_lps(C: np.ndarray, b: np.ndarray) -> CoordinateLps | str:
     """The LPs of ``CoordinateLps`` by scipy's HiGHS, or why P is not bounded (a one-line reason)."""
+    from scipy.optimize import linprog  # here, not at import: scipy.optimize costs every CLI start about 0.3 s
+
     n = C.shape[1]
     points, duals = np.zeros((2 * n, n)), np.zeros((2 * n, C.shape[0]))
     for k in range(n):
