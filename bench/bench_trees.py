@@ -114,7 +114,7 @@ def main() -> None:
                     help="also print each condition's solve seconds in the default against its single plan")
     args = ap.parse_args()
     if args.render:
-        render(args.out)
+        render(args.out, args.plan_times)
         return
     if not args.tree:
         ap.error("give one or more --tree LABEL=PATH")
@@ -152,6 +152,7 @@ def main() -> None:
     text = markdown(meta, rows, [label for label, _ in trees])
     if args.plan_times:
         text += "\n" + plan_times(rows, [label for label, _ in trees])
+        text += "\n" + plan_totals(rows, [label for label, _ in trees])
     args.out.with_suffix(".md").write_text(text)
     print(text, flush=True)
 
@@ -174,6 +175,32 @@ def plan_times(rows: list[dict], labels: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def plan_totals(rows: list[dict], labels: list[str]) -> str:
+    """Per certificate and tree: the default's solve seconds over the conditions the single plans also prove,
+    against ``--condition positivity`` plus ``--condition decrease`` (the issue's rule: within 20%).  A
+    compositional proof reports one time for both conditions (their pair MILPs are shared): counted once."""
+    by = {(r["certificate"], r["plan"]): r for r in rows}
+    lines = ["| certificate | tree | default solve s | positivity alone + decrease alone | ratio | decrease nodes, "
+             "default / alone |", "|---|---|---|---|---|---|"]
+    for (cert, plan), r in by.items():
+        single_rows = [by.get((cert, "positivity")), by.get((cert, "decrease"))]
+        if plan != "default" or None in single_rows:
+            continue
+        for label in labels:
+            single = {k: v for s in single_rows for k, v in s[label].get("solve_s", {}).items()}
+            own = {k: v for k, v in r[label].get("solve_s", {}).items() if k in single}
+            if not own:
+                continue
+            values = list(own.values())
+            shared = len(values) > 1 and max(values) - min(values) <= 0.01 * max(values)
+            total = max(values) if shared else sum(values)
+            alone = sum(single[k] for k in own)
+            nodes = (r[label]["nodes"] or {}).get("decrease"), (single_rows[1][label]["nodes"] or {}).get("decrease")
+            lines.append(f"| {cert} | {label} | {total:.2f}{' (one proof)' if shared else ''} | {alone:.2f} | "
+                         f"{total / alone:.2f} | {nodes[0]} / {nodes[1]} |")
+    return "\n".join(lines) + "\n"
+
+
 def markdown(meta: dict, rows: list[dict], labels: list[str]) -> str:
     """The table: per certificate and plan, each tree's nodes (per condition), CPU and wall medians."""
     lines = [f"`python bench/bench_trees.py {meta.get('command', '')}`; trees {meta['commits']}; before: "
@@ -190,11 +217,14 @@ def markdown(meta: dict, rows: list[dict], labels: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def render(path: Path) -> None:
-    """Rewrite ``path``'s ``.md`` from its ``.json`` (``--render``)."""
+def render(path: Path, with_plan_times: bool = False) -> None:
+    """Rewrite ``path``'s ``.md`` from its ``.json`` (``--render``, with ``--plan-times`` the plan tables too)."""
     doc = json.loads(path.with_suffix(".json").read_text())
     labels = list(doc["meta"]["trees"])
-    path.with_suffix(".md").write_text(markdown(doc["meta"], doc["rows"], labels))
+    text = markdown(doc["meta"], doc["rows"], labels)
+    if with_plan_times:
+        text += "\n" + plan_times(doc["rows"], labels) + "\n" + plan_totals(doc["rows"], labels)
+    path.with_suffix(".md").write_text(text)
 
 
 if __name__ == "__main__":
