@@ -8,12 +8,15 @@ as it is (``gurobipy``, the ``bench`` extra; its pip licence is size-limited, en
 tolerance in the same units: the plain maximisation then ends when it has proven ``max <= incumbent +
 1e-6``, the proof the project gives; 1e-9, HiGHS's ``mip_abs_gap``, asks far more of it) and the
 feasibility tolerances of the project's HiGHS (1e-9).  Project: ``verify_certificate(cert,
-conditions=("decrease",), mode="prove")`` with the CLI's defaults, in this process.  The two alternate
+conditions=("decrease",), mode="prove")`` with the CLI's defaults, in this process (``--project-plan default``: the
+default verify, positivity then the decrease, timed whole).  The two alternate
 ``--repeats`` times; printed: each run's wall time, nodes and answer, then the medians and their ratio,
 with ``uptime`` before and after.
 
     pip install -e '.[bench]'
     python bench/bench_gurobi.py --cert checkpoints/platoon_n3.json --repeats 3 --gurobi-limit-s 600
+    python bench/bench_gurobi.py --project-plan default --repeats 1 --project-repeats 5 \
+        --out bench/results/gurobi_default.json
 
 Results: ``bench/results/gurobi.json``.
 """
@@ -82,21 +85,28 @@ def gurobi_solve(milp: Milp, threads: int, limit_s: float, gap_abs: float) -> di
     return out
 
 
-def project_solve(cert_path: Path) -> dict:
+def project_solve(cert_path: Path, plan: str) -> dict:
+    """The project's proof: ``plan`` "decrease" is ``verify --condition decrease`` (the whole-box plan),
+    "default" the default ``verify`` (positivity, then the decrease by the plan it picks: the level-set plan
+    on platoon_n3); the wall covers the whole verify, ``decrease_s`` the decrease's own solve."""
     cert = load_certificate(cert_path)
+    conditions = ("decrease",) if plan == "decrease" else ("positivity", "decrease")
     t = time.perf_counter()
-    res = verify_certificate(cert, VerifyOptions.of(conditions=("decrease",), mode="prove")).conditions["decrease"]
+    res = verify_certificate(cert, VerifyOptions.of(conditions=conditions, mode="prove")).conditions["decrease"]
     return {"status": res.status.value, "wall_s": round(time.perf_counter() - t, 3), "nodes": res.nodes,
-            "binaries": res.binaries}
+            "binaries": res.binaries, "decrease_s": round(res.solve_time_s, 3), "plan": plan}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--cert", type=Path, default=ROOT / "checkpoints" / "platoon_n3.json")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--project-repeats", type=int, default=1, help="project runs before each Gurobi run")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--gurobi-limit-s", type=float, default=600.0)
     ap.add_argument("--gap-abs", type=float, default=1e-6, help="Gurobi's MIPGapAbs (normalised units)")
+    ap.add_argument("--project-plan", choices=("decrease", "default"), default="decrease",
+                    help="the project's run: --condition decrease (default) or the default verify (both conditions)")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "gurobi.json")
     args = ap.parse_args()
     _, problem = normalised(Problem.from_certificate(load_certificate(args.cert)))
@@ -105,13 +115,15 @@ def main() -> None:
     print(f"# {before}", flush=True)
     runs: dict[str, list[dict]] = {"project": [], "gurobi": []}
     for k in range(args.repeats):
-        runs["project"].append(project_solve(args.cert))
-        print(f"run {k} project {runs['project'][-1]}", flush=True)
+        for _ in range(args.project_repeats):
+            runs["project"].append(project_solve(args.cert, args.project_plan))
+            print(f"run {k} project {runs['project'][-1]}", flush=True)
         runs["gurobi"].append(gurobi_solve(paper, args.threads, args.gurobi_limit_s, args.gap_abs))
         print(f"run {k} gurobi  {runs['gurobi'][-1]}", flush=True)
     med = {k: statistics.median(r["wall_s"] for r in v) for k, v in runs.items()}
     after = uptime()
     summary = {"certificate": args.cert.stem, "gap_abs": args.gap_abs, "threads": args.threads,
+               "project_plan": args.project_plan,
                "median_wall_s": med, "ratio": round(med["gurobi"] / med["project"], 2),
                "uptime_before": before, "uptime_after": after, "runs": runs,
                "commit": subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,7 +30,8 @@ from verifier.model.known_cases import (
 )
 from verifier.options import VerifyOptions
 from verifier.results import Status
-from verifier.strategies.level_set import outer_box, power_of_two_below
+from verifier.strategies.level_box import outer_box, outer_boxes
+from verifier.strategies.level_set import power_of_two_below
 from verifier.strategies.level_units import describe_spread, scale_groups
 from verifier.verify import verify_certificate
 
@@ -78,16 +80,23 @@ def _box_inputs(cert: Certificate) -> tuple[Problem, Problem, float, float]:
 
 @pytest.mark.parametrize("name", ["twin-N4", "spread-N3", "spread-N5"])
 def test_outer_box_contains_the_sublevel_set_and_is_tight(name):
-    """Every sampled point of ``{V <= level}`` in H lies in the box; each bound is within [1, 16] (the
-    safety factor, and its growth) times the exact extent from an LP in the certificate's units."""
+    """Every sampled point of ``{V <= level}`` in H lies in the box, and so in the sampled box raced beside it;
+    each bound of the tightened box is within [1, 1.002] times the exact extent from an LP in the
+    certificate's units (``level_box.TIGHT_MARGIN`` 1e-3 over HiGHS's dual bound), the sampled box's within
+    [1, 16] (the safety factor, and its growth)."""
     if name == "twin-N4":
         cert, T = twin_transform(4)
     else:
         cert, T, _ = spread_case(int(name[-1]), True)
     problem, pn, level, level_v = _box_inputs(cert)
-    lo, hi, _ = outer_box(pn, pn.lower, pn.upper, level, VerifyOptions())
+    boxes, _ = outer_boxes(pn, pn.lower, pn.upper, level, VerifyOptions())
+    first = outer_box(pn, pn.lower, pn.upper, level, VerifyOptions())
+    assert np.array_equal(first[0], boxes[0][0]) and np.array_equal(first[1], boxes[0][1])
     x_scale = problem.upper[0] / pn.upper[0]
-    lo, hi = lo * x_scale, hi * x_scale  # back to the certificate's units (exact)
+    boxes = [(b[0] * x_scale, b[1] * x_scale) for b in boxes]  # back to the certificate's units (exact)
+    lo, hi = boxes[0]
+    if len(boxes) == 2:  # the tightened box lies in the sampled one
+        assert np.all(boxes[1][0] <= lo) and np.all(hi <= boxes[1][1])
     assert np.all(lo >= problem.lower) and np.all(hi <= problem.upper)
     n = problem.state_dim
     # sampling: uniform directions, one-vehicle directions and log-uniform block weights, then t in (0, 1]
@@ -106,10 +115,12 @@ def test_outer_box_contains_the_sublevel_set_and_is_tight(name):
     assert y.shape[0] > 5000
     assert np.all(y >= lo) and np.all(y <= hi)
     for j in range(n):
-        for sign, b in ((1.0, hi[j]), (-1.0, -lo[j])):
-            exact = lp_extent(T, level_v, problem.lower, problem.upper, j, sign)
-            h = problem.upper[j] if sign > 0 else -problem.lower[j]
-            assert exact * (1 - 1e-9) <= b <= min(16.0 * exact, h), (j, sign, b, exact)
+        exact = {s: lp_extent(T, level_v, problem.lower, problem.upper, j, s) for s in (1.0, -1.0)}
+        for k, (box_lo, box_hi) in enumerate(boxes):
+            for sign, b in ((1.0, box_hi[j]), (-1.0, -box_lo[j])):
+                h = problem.upper[j] if sign > 0 else -problem.lower[j]
+                factor = 1.002 if k == 0 else 16.0
+                assert exact[sign] * (1 - 1e-9) <= b <= min(factor * exact[sign], h), (k, j, sign, b, exact[sign])
     # informative: the first vehicle's extent is far inside H
     assert hi[0] < 1e-2 * problem.upper[0]
 
@@ -252,3 +263,20 @@ def test_block_box_scales_are_described_without_units():
     text = describe_spread(scales)
     assert text == "24 half-widths, the largest 8.39e+06 times the smallest" and len(text) < 80
     assert describe_spread(np.full(6, 0.5)) == "one half-width for every coordinate"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["platoon_n3", "platoon_n5"])
+def test_raced_boxes_prove_what_the_tight_box_alone_proves(name):
+    """Issue 34: with two workers the level-set MILP is raced in the tightened box and in the sampled box;
+    the verdict and the ``proven`` claim are those of the tightened box alone (one worker), only the tree
+    differs (platoon_n3: 3,193 nodes in the sampled box, 1,002 in the tightened one)."""
+    from verifier.model.certificate_io import load_certificate
+
+    cert = load_certificate(Path(__file__).resolve().parents[2] / "checkpoints" / f"{name}.json")
+    raced = verify_certificate(cert, VerifyOptions.of(workers=2, attack_time_s=0)).conditions["decrease"]
+    alone = verify_certificate(cert, VerifyOptions.of(workers=1, attack_time_s=0)).conditions["decrease"]
+    assert raced.status is Status.VERIFIED and alone.status is Status.VERIFIED
+    assert raced.proven == alone.proven and raced.proven.as_stated
+    assert "raced in the level set's extents and in the sampled box" in raced.message
+    assert "raced in" not in alone.message and "level-set plan" in alone.message

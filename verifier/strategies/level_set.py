@@ -16,10 +16,10 @@ eps2 is lowered by the *relative* bound ``ub''``.
 
 Conditioning: the MILP is solved in units where the level set is about 1 in every block.
 
-1. ``outer_box``: a proven outer bounding box B of ``{x in H : V(x) <= rho}``: a candidate from sampled
-   points of the level set (``BOX_SAFETY`` times their extent), proven by homogeneity: the dual bound of
-   ``min V`` on every face of B inside H must exceed rho (then no point of H outside B has ``V <= rho``);
-   faces that fail move out.  The face MILPs are solved in units where B is about 1 in every block.
+1. ``verifier.strategies.level_box.outer_box``: a proven outer bounding box B of ``{x in H : V(x) <= rho}``:
+   a candidate from sampled points of the level set, proven by homogeneity (the dual bound of ``min V`` on
+   every face of B inside H must exceed rho; faces that fail move out), then moved in to the level set's
+   proven extents and proven again.
 2. ``verifier.strategies.level_units.scaled_loop``: the closed loop in the units ``x = D x'``, ``V'(x') = V(D x') /
    rho``, one power of two ``D_g`` per scale group taken from that box (every weight maps back exactly).
 3. ``build_level_milp``: ``max V'(f'(x')) - (1 - eps2)`` subject to ``V'(x') = 1`` and x' in the scaled box.
@@ -32,6 +32,8 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import os
+import threading
 import time
 from dataclasses import dataclass
 from typing import Protocol
@@ -39,7 +41,7 @@ from typing import Protocol
 import numpy as np
 
 from verifier.claims.proven import decrease_claim, smallest_nonzero_bound
-from verifier.compiled.problem import CompiledNetwork, Problem
+from verifier.compiled.problem import Problem
 from verifier.encoding.conditions import encode_copy
 from verifier.encoding.milp import Expr, Milp, MilpBuilder
 from verifier.encoding.network import Encoder
@@ -50,96 +52,21 @@ from verifier.options import VerifyOptions
 from verifier.results import ConditionResult, ProvenClaim, Status
 from verifier.solvers.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, HighsSolver, SolveOptions, SolveStatus
 from verifier.solvers.subproblem import PROVEN
+from verifier.strategies.level_box import outer_boxes
 from verifier.strategies.level_units import (
     ScaledLoop,
     block_scales,
     describe_spread,
-    level_points,
     scale_groups,
     scaled_loop,
 )
 
 log = logging.getLogger(__name__)
 
-BOX_SAFETY = 2.0
-"""The outer box's candidate is this times the sampled extent of the level set; a face that fails grows by it."""
-FACE_MARGIN = 1e-6
-"""A face of the candidate box counts when its proven min of V' = V / level is > 1 + this (HiGHS's
-tolerances are 1e-9 in these units)."""
-MAX_REFINEMENTS = 8
-"""Rounds of the outer box at most (each moves the failed faces out by ``BOX_SAFETY``)."""
-
-
 def power_of_two_below(value: float) -> float:
     """The largest power of two ``<= value`` (value > 0, finite)."""
     m, e = math.frexp(value)  # value = m 2^e, 0.5 <= m < 1
     return math.ldexp(1.0, e - 1)
-
-
-def _min_v_milp(V: CompiledNetwork, lo: np.ndarray, hi: np.ndarray, options: VerifyOptions,
-                deadline: float | None) -> Milp:
-    """``max -V(x')`` for x' in ``[lo, hi]`` (a face: the caller fixes one column's bounds)."""
-    builder = MilpBuilder()
-    enc = Encoder(builder, options.encoding.bounds, options.encoding.reductions, deadline=deadline)
-    x = builder.add_vars(lo, hi)
-    out, _ = enc.network(V.layers, V.negative_slope, x, lo, hi, "lyapunov(x)", -1.0)
-    return builder.build(out.scale(-1.0))
-
-
-def outer_box(problem: Problem, lower: np.ndarray, upper: np.ndarray, level: float, options: VerifyOptions,
-              deadline: float | None = None) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """A proven outer box B of ``{x in H : V(x) <= level}``, ``H = [lower, upper]`` around 0, V bias-free
-    (module doc, step 1): ``(lo, hi, notes)``, shapes ``(n,)``, in the problem's units.
-
-    Candidate: ``BOX_SAFETY`` times the extent of sampled points of the level set, intersected with H.  It
-    is proven by homogeneity: a point x of H outside B with ``V(x) <= level`` would leave B through a face
-    ``x_j = b_j`` inside H at ``t x``, t < 1, where ``V(t x) = t V(x) < level``; so B is an outer box when
-    the dual bound of ``min V`` on each such face is ``> (1 + FACE_MARGIN) level``.  The face MILPs are
-    solved in units where B is about 1 in every block and ``V = level V'``; a face that fails moves out by
-    ``BOX_SAFETY`` (at most ``MAX_REFINEMENTS`` rounds).  Raises ``ValueError`` when no box is proven."""
-    groups = scale_groups(problem)
-    pts = level_points(problem, lower, upper, level)
-    if not pts.size:
-        raise ValueError("no sampled point of the level set lies in H")
-    tiny = np.finfo(float).tiny
-    box_lo = np.maximum(-BOX_SAFETY * np.abs(pts).max(axis=0), lower)
-    box_hi = np.minimum(BOX_SAFETY * np.abs(pts).max(axis=0), upper)
-    solver = HighsSolver(options.execution.verbose)
-    notes: list[str] = []
-    for round_ in range(MAX_REFINEMENTS):
-        D = block_scales(groups, np.maximum(np.maximum(-box_lo, box_hi), tiny))
-        loop = scaled_loop(problem, box_lo, box_hi, D, level, np.clip(pts, box_lo, box_hi) / D)
-        milp = _min_v_milp(loop.lyapunov, loop.lower, loop.upper, options, deadline)
-        failed: list[tuple[int, float]] = []
-        for j in range(problem.state_dim):
-            for b, h in ((loop.lower[j], lower[j]), (loop.upper[j], upper[j])):
-                if b == 0.0 or b * D[j] == h:  # on H's boundary (or at 0): no point of H leaves B there
-                    continue
-                col_lo, col_hi = milp.col_lower.copy(), milp.col_upper.copy()
-                col_lo[j] = col_hi[j] = b
-                left = None if deadline is None else max(deadline - time.perf_counter(), 1e-3)
-                res = solver.solve(dataclasses.replace(milp, col_lower=col_lo, col_upper=col_hi),
-                                   SolveOptions(time_limit_s=left, threads=options.execution.threads))
-                if res.status not in PROVEN or res.upper_bound is None or not -res.upper_bound > 1.0 + FACE_MARGIN:
-                    failed.append((j, b * D[j]))
-        if not failed:
-            return box_lo, box_hi, notes
-        # a face that failed moves out by BOX_SAFETY^(round + 1), so a level set far more elongated than the
-        # samples show (rows of V differing by 1e-6, issue 19) is reached in a few rounds; in the last round
-        # it moves to H's own bound, where no face is needed (so the plan never fails for want of a box)
-        last = round_ >= MAX_REFINEMENTS - 2
-        notes.append(f"outer box: {len(failed)} face(s) with min V <= the level moved out")
-        grow = BOX_SAFETY ** (round_ + 1)
-        for j, b in failed:
-            if b > 0.0:
-                box_hi[j] = upper[j] if last else min(grow * b, upper[j])
-            else:
-                box_lo[j] = lower[j] if last else max(grow * b, lower[j])
-    raise ValueError(
-        f"no outer box of the level set proven in {MAX_REFINEMENTS} rounds: the face MILPs could not separate the "
-        "level set from a face at HiGHS's resolution (1e-9) in units with one scale per vehicle block (V's rows "
-        "differ too much in scale within a block); a V whose rows differ by less (1e6 is resolved), or a "
-        "separable V proven compositionally, would make it provable")
 
 
 def build_level_milp(loop: ScaledLoop, options: VerifyOptions, deadline: float | None = None) -> Milp:
@@ -193,15 +120,70 @@ class LevelSetOutcome:
     nodes: int
     binaries: int
     notes: tuple[str, ...]
+    race: str = ""  # which box's MILP gave this outcome, where two were raced (``_race``)
 
 
 def prove_level_set(problem: Problem, hole_scale: float, level: float, options: VerifyOptions, tolerance: float,
                     deadline: float | None = None) -> LevelSetOutcome:
     """The level-set plan on ``H = hole_scale * region`` at ``level`` (a power of two <= min V on H's faces);
-    ``tolerance``: the relative bound that counts as proven.  Raises ``ValueError`` where the units are not
-    exact (the caller then reports ``unknown``)."""
-    H_lo, H_hi = hole_scale * problem.lower, hole_scale * problem.upper
-    box_lo, box_hi, notes = outer_box(problem, H_lo, H_hi, level, options, deadline)
+    ``tolerance``: the relative bound that counts as proven.  Where ``outer_boxes`` gives two boxes and more
+    than one worker is allowed, the MILP in each is solved at once (``_race``): the first conclusive answer
+    stops the other.  Raises ``ValueError`` where the units are not exact (the caller then reports ``unknown``)."""
+    H = hole_scale * problem.lower, hole_scale * problem.upper
+    boxes, notes = outer_boxes(problem, H[0], H[1], level, options, deadline)
+    workers = options.execution.workers or (os.cpu_count() or 1)  # 0: one per CPU core
+    if len(boxes) == 1 or workers == 1:
+        return _solve_in_box(problem, H, boxes[0], level, options, tolerance, deadline, None, notes)
+    return _race(problem, H, boxes, level, options, tolerance, deadline, notes)
+
+
+def _race(problem: Problem, H: tuple[np.ndarray, np.ndarray], boxes: list[tuple[np.ndarray, np.ndarray]],
+          level: float, options: VerifyOptions, tolerance: float, deadline: float | None, notes: list[str]
+          ) -> LevelSetOutcome:
+    """``_solve_in_box`` in the tightened box and in the sampled box, one thread each; the first outcome that
+    is proven or found a violation stops the other (else the tighter bound is kept).  Both are sound: the
+    same claim either way, only the tree differs."""
+    names = ("the level set's extents", "the sampled box")
+    stops = [threading.Event() for _ in boxes]
+    outcomes: dict[int, LevelSetOutcome] = {}
+    errors: dict[int, Exception] = {}
+    order: list[int] = []
+    lock = threading.Lock()
+
+    def go(i: int) -> None:
+        try:
+            out = _solve_in_box(problem, H, boxes[i], level, options, tolerance, deadline, stops[i], list(notes))
+        except ValueError as e:  # units not exact in this box: the other may still be solved
+            errors[i] = e
+            return
+        with lock:
+            outcomes[i] = out
+            order.append(i)
+            if out.proven or (out.violation is not None and out.violation > 0.0):
+                for j, stop in enumerate(stops):
+                    if j != i:
+                        stop.set()
+
+    threads = [threading.Thread(target=go, args=(i,), daemon=True) for i in range(len(boxes))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if not outcomes:
+        raise next(iter(errors.values()))
+    conclusive = [i for i in order if outcomes[i].proven or (outcomes[i].violation or 0.0) > 0.0]
+    bound = {i: np.inf if outcomes[i].upper_bound is None else outcomes[i].upper_bound for i in outcomes}
+    win = conclusive[0] if conclusive else min(bound, key=bound.__getitem__)
+    out = outcomes[win]
+    how = "finished first" if conclusive else "had the tighter bound"
+    return dataclasses.replace(out, race=f"raced in the level set's extents and in the sampled box: {names[win]} {how}")
+
+
+def _solve_in_box(problem: Problem, H: tuple[np.ndarray, np.ndarray], box: tuple[np.ndarray, np.ndarray],
+                  level: float, options: VerifyOptions, tolerance: float, deadline: float | None,
+                  stop: threading.Event | None, notes: list[str]) -> LevelSetOutcome:
+    """The level-set MILP in the proven outer box ``box`` (module doc, steps 2 and 3); ``stop`` interrupts it."""
+    (H_lo, H_hi), (box_lo, box_hi) = H, box
     D = block_scales(scale_groups(problem), np.maximum(np.maximum(-box_lo, box_hi), np.finfo(float).tiny))
     loop = scaled_loop(problem, box_lo, box_hi, D, level)
     milp = build_level_milp(loop, options, deadline)
@@ -210,7 +192,8 @@ def prove_level_set(problem: Problem, hole_scale: float, level: float, options: 
     for _ in range(2):
         left = None if deadline is None else max(deadline - time.perf_counter(), 1e-3)
         res = HighsSolver(options.execution.verbose).solve(milp, SolveOptions(
-            cutoff=0.0 if prove else None, target=target, time_limit_s=left, threads=options.execution.threads))
+            cutoff=0.0 if prove else None, target=target, time_limit_s=left, threads=options.execution.threads),
+            stop=stop)
         x = None if res.solution is None else np.clip(res.solution[: problem.state_dim] * D, box_lo, box_hi)
         if res.status is not SolveStatus.TARGET or (x is not None and problem.violation("decrease", x)[0] > 0.0):
             break
@@ -318,7 +301,8 @@ def level_set_result(original: Problem, problem: Problem, x_scale: float, v_scal
         f"level-set plan on {{V = {level * v_scale:.3g}}} inside the homogeneous hole {plan.scale:.4g} * region: "
         f"relative bound {_fmt(out.upper_bound)} <= {rel_tol:g} needed (HiGHS mip_abs_gap {MIP_ABS_GAP:g}, "
         f"feasibility tolerance {MIP_FEASIBILITY_TOL:g}, in units where the level set is about 1 in every block; "
-        f"outer box: {describe_spread(out.scales)}, {out.binaries} binaries, {out.nodes} nodes)"]
+        f"outer box: {describe_spread(out.scales)}, {out.binaries} binaries, {out.nodes} nodes"
+        f"{'; ' + out.race if out.race else ''})"]
     if has_outside:
         parts.append(f"outside the hole, {plan.kind} ({plan.reason}): bound {_fmt(out_ub)} <= {claim.tolerance:g} "
                      f"x V's scale {v_scale:g} needed")
