@@ -280,3 +280,28 @@ def test_raced_boxes_prove_what_the_tight_box_alone_proves(name):
     assert raced.proven == alone.proven and raced.proven.as_stated
     assert "raced in the level set's extents and in the sampled box" in raced.message
     assert "raced in" not in alone.message and "level-set plan" in alone.message
+
+
+@pytest.mark.parametrize("wrong", ["none", "half", "raises"])
+def test_a_wrong_or_missing_extent_never_shrinks_the_box_unproven(wrong, monkeypatch):
+    """The tightened box is proven by the face MILPs, not trusted from the extents: extents that are missing,
+    half the true ones (a box that would cut the level set) or that raise leave the sampled box alone, and
+    the note says so."""
+    import verifier.strategies.level_box as level_box
+
+    cert, _, _ = spread_case(3, True)
+    _, pn, level, _ = _box_inputs(cert)
+    (tight, sampled), _ = outer_boxes(pn, pn.lower, pn.upper, level, VerifyOptions())
+    real = level_box.extents
+
+    def fake(*args, **kwargs):
+        if wrong == "raises":
+            raise ValueError("the box is not exact in these units")
+        ext = real(*args, **kwargs)
+        return None if wrong == "none" else (0.5 * ext[0], 0.5 * ext[1])
+
+    monkeypatch.setattr(level_box, "extents", fake)
+    boxes, notes = outer_boxes(pn, pn.lower, pn.upper, level, VerifyOptions())
+    assert len(boxes) == 1 and np.array_equal(boxes[0][0], sampled[0]) and np.array_equal(boxes[0][1], sampled[1])
+    assert any("sampled box kept" in n for n in notes)
+    assert np.all(tight[1] <= sampled[1])  # where the extents are right, the box is the tighter one

@@ -166,14 +166,18 @@ def _tightened(problem: Problem, lower: np.ndarray, upper: np.ndarray, box: tupl
                ) -> tuple[np.ndarray, np.ndarray]:
     """``box`` (proven) moved in to ``1 + TIGHT_MARGIN`` times the level set's proven extents, if that box is
     proven too (module doc, step 2); else ``box``.  Says which in ``notes``."""
-    ext = extents(problem, box, level, pts, options, deadline)
-    if ext is None:
-        notes.append("outer box: the level set's extents not proven; the sampled box kept")
-        return box
-    # a face at 0 inside H could not be proven by homogeneity: keep the box's face where an extent is 0
-    lo = np.where(ext[0] < 0.0, np.maximum(box[0], (1.0 + TIGHT_MARGIN) * ext[0]), box[0])
-    hi = np.where(ext[1] > 0.0, np.minimum(box[1], (1.0 + TIGHT_MARGIN) * ext[1]), box[1])
-    if failed_faces(problem, lower, upper, (lo, hi), level, pts, options, deadline):
-        notes.append("outer box: the box at the level set's extents not proven; the sampled box kept")
+    try:
+        ext = extents(problem, box, level, pts, options, deadline)
+        if ext is None:
+            notes.append("outer box: the level set's extents not proven; the sampled box kept")
+            return box
+        # a face at 0 inside H could not be proven by homogeneity: keep the box's face where an extent is 0
+        lo = np.where(ext[0] < 0.0, np.maximum(box[0], (1.0 + TIGHT_MARGIN) * ext[0]), box[0])
+        hi = np.where(ext[1] > 0.0, np.minimum(box[1], (1.0 + TIGHT_MARGIN) * ext[1]), box[1])
+        if failed_faces(problem, lower, upper, (lo, hi), level, pts, options, deadline):
+            notes.append("outer box: the box at the level set's extents not proven; the sampled box kept")
+            return box
+    except ValueError as exc:  # the tighter box's units not exact (scaled_loop): the proven box stands
+        notes.append(f"outer box: the level set's extents not used ({exc}); the sampled box kept")
         return box
     return lo, hi
