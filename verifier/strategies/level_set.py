@@ -153,8 +153,8 @@ def _race(problem: Problem, H: tuple[np.ndarray, np.ndarray], boxes: list[tuple[
     def go(i: int) -> None:
         try:
             out = _solve_in_box(problem, H, boxes[i], level, options, tolerance, deadline, stops[i], list(notes))
-        except ValueError as e:  # units not exact in this box: the other may still be solved
-            errors[i] = e
+        except Exception as e:  # noqa: BLE001 - re-raised below unless the other box gave an outcome
+            errors[i] = e  # (a ValueError: the units are not exact in this box; the other may still be)
             return
         with lock:
             outcomes[i] = out
@@ -170,7 +170,7 @@ def _race(problem: Problem, H: tuple[np.ndarray, np.ndarray], boxes: list[tuple[
     for t in threads:
         t.join()
     if not outcomes:
-        raise next(iter(errors.values()))
+        raise errors[min(errors)]
     conclusive = [i for i in order if outcomes[i].proven or (outcomes[i].violation or 0.0) > 0.0]
     bound = {i: np.inf if outcomes[i].upper_bound is None else outcomes[i].upper_bound for i in outcomes}
     win = conclusive[0] if conclusive else min(bound, key=bound.__getitem__)
