@@ -14,6 +14,7 @@ boolean ``cutoff`` the pair ``--cutoff/--no-cutoff``; each field's ``metadata["h
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -107,6 +108,11 @@ class ExecutionOptions:
     ray_connect_timeout_s: float = _opt(10.0, "seconds to reach the Ray cluster before giving up (exit 4)")
     verbose: bool = _opt(False, "print HiGHS's solver log on stderr (default: HiGHS prints nothing)")
     progress: ProgressCallback | None = _opt(None, "progress callback", flag=False)
+
+    @property
+    def worker_count(self) -> int:
+        """``workers`` resolved: 0 is one per CPU core (at least 1)."""
+        return self.workers or (os.cpu_count() or 1)
 
 
 GROUPS = {"claim": ClaimOptions, "encoding": EncodingOptions, "search": SearchOptions, "execution": ExecutionOptions}

@@ -20,7 +20,7 @@ from verifier.compiled.scaling import normalised
 from verifier.compiled.separable_problem import expand
 from verifier.encoding.splitting import homogeneous_scale
 from verifier.model.certificate import Certificate
-from verifier.model.certificate_io import certificate_to_json
+from verifier.model.certificate_io import certificate_to_json, load_certificate
 from verifier.model.known_cases import (
     induced_l1,
     platoon_case,
@@ -271,8 +271,6 @@ def test_raced_boxes_prove_what_the_tight_box_alone_proves(name):
     """Issue 34: with two workers the level-set MILP is raced in the tightened box and in the sampled box;
     the verdict and the ``proven`` claim are those of the tightened box alone (one worker), only the tree
     differs (platoon_n3: 3,193 nodes in the sampled box, 1,002 in the tightened one)."""
-    from verifier.model.certificate_io import load_certificate
-
     cert = load_certificate(Path(__file__).resolve().parents[2] / "checkpoints" / f"{name}.json")
     raced = verify_certificate(cert, VerifyOptions.of(workers=2, attack_time_s=0)).conditions["decrease"]
     alone = verify_certificate(cert, VerifyOptions.of(workers=1, attack_time_s=0)).conditions["decrease"]

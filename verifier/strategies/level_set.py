@@ -32,7 +32,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-import os
 import threading
 import time
 from dataclasses import dataclass
@@ -131,8 +130,7 @@ def prove_level_set(problem: Problem, hole_scale: float, level: float, options: 
     stops the other.  Raises ``ValueError`` where the units are not exact (the caller then reports ``unknown``)."""
     H = hole_scale * problem.lower, hole_scale * problem.upper
     boxes, notes = outer_boxes(problem, H[0], H[1], level, options, deadline)
-    workers = options.execution.workers or (os.cpu_count() or 1)  # 0: one per CPU core
-    if len(boxes) == 1 or workers == 1:
+    if len(boxes) == 1 or options.execution.worker_count == 1:
         return _solve_in_box(problem, H, boxes[0], level, options, tolerance, deadline, None, notes)
     return _race(problem, H, boxes, level, options, tolerance, deadline, notes)
 
@@ -155,6 +153,8 @@ def _race(problem: Problem, H: tuple[np.ndarray, np.ndarray], boxes: list[tuple[
             out = _solve_in_box(problem, H, boxes[i], level, options, tolerance, deadline, stops[i], list(notes))
         except Exception as e:  # noqa: BLE001 - re-raised below unless the other box gave an outcome
             errors[i] = e  # (a ValueError: the units are not exact in this box; the other may still be)
+            if not isinstance(e, ValueError):
+                log.warning("the level-set MILP in %s failed: %r", names[i], e)
             return
         with lock:
             outcomes[i] = out

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import time
 
 import numpy as np
@@ -165,7 +164,7 @@ def verify_condition(problem: Problem, condition: Condition, options: VerifyOpti
     if tolerance < claim.tolerance:
         options = options.replace(tolerance=tolerance)
         claim = options.claim
-    workers = execution.workers or (os.cpu_count() or 1)
+    workers = execution.worker_count
     cap = rate_cap(original, condition, options, units, plan.scale, None)
     if condition == "positivity" and plan.kind == "faces" and cap is not None and 0.0 < cap < MIN_TOLERANCE:
         result, delta = positivity_result(problem, options, started)

@@ -30,7 +30,6 @@ point in float64.  Everything here reads the compiled ``SeparableProblem``, neve
 from __future__ import annotations
 
 import logging
-import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
@@ -258,6 +257,6 @@ def solve_parts(problem: SeparableProblem, todo: list[int], tolerances: tuple[fl
         log.info("%s: %s (%.2f s, %d binaries)", res.name, res.status.value, res.solve_time_s, res.binaries)
         return res
 
-    workers = max(1, min(len(todo), options.execution.workers or (os.cpu_count() or 1)))
+    workers = max(1, min(len(todo), options.execution.worker_count))
     with ThreadPoolExecutor(max_workers=workers) as pool:
         return dict(zip(todo, pool.map(run, todo), strict=True))
