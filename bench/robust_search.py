@@ -21,6 +21,11 @@ headway).  ``--start-scale``: the s* a ``verify`` run reported (default: verify 
 ``python bench/robust_search.py figure --vehicles N --gains KP KV --out PNG``: certified s* (the construction,
 then the verifier) and the simulated limit against a_max (0.25 to 2.5 m/s^2), one figure.
 
+``python bench/robust_search.py ultimate CERT --rate R [--lo L --hi H --steps K]``: the smallest inner level (a
+share of CERT's rho, bisection) at which the verifier proves the ultimate bound ``claim.ultimate: {level, rate: R}``
+(``verifier.claims.guarantee``); then the adversarial leaders below from the proven s* box for ``k* + 600`` steps,
+and V's largest value after step ``k*`` against U's level ``rho_u``.  ``--out FILE``: the certificate at that level.
+
 ``python bench/robust_search.py limit CERT``: the simulated physics limit: the largest s (bisection) from which
 none of those leaders drives a start (the corners of ``s * box`` and 200 random points) out of the box.
 """
@@ -75,9 +80,10 @@ def _bisect(lo: float, hi: float, steps: int, make, options: VerifyOptions, what
     return lo
 
 
-def simulate(cert: Certificate, steps: int, start_scale: float | None = None) -> dict:
+def simulate(cert: Certificate, steps: int, start_scale: float | None = None, tail_from: int | None = None) -> dict:
     """The adversarial leaders of the module doc from the proven s* box (``start_scale``: s* as a ``verify``
-    run reported it, None: verify here first); returns the worst numbers."""
+    run reported it, None: verify here first); returns the worst numbers (``tail_from``: also V's largest value
+    and the largest |spacing error| from that step on)."""
     problem = Problem.from_certificate(cert)
     gap = None
     if start_scale is None:
@@ -105,20 +111,25 @@ def simulate(cert: Certificate, steps: int, start_scale: float | None = None) ->
     for r in range(RANDOM_LEADERS):
         leaders[f"random {r}"] = a * rng.choice([-1.0, 1.0], size=steps)
     p_dim = 1 if problem.disturbance is None else problem.disturbance.bound.shape[0]
-    worst_ratio, left, min_spacing = 0.0, 0, np.inf
+    worst_ratio, left, min_spacing, tail_V, tail_spacing = 0.0, 0, np.inf, 0.0, 0.0
     lower, upper = problem.lower, problem.upper
     for seq in leaders.values():
         X = starts.copy()
-        for a0 in seq:
+        for step, a0 in enumerate(seq, start=1):
             D = np.zeros((len(X), p_dim))
             D[:, 0] = a0
             X = problem.f_disturbed(X, D)
             worst_ratio = max(worst_ratio, float(problem.V(X).max() / rho))
+            if tail_from is not None and step >= tail_from:
+                tail_V = max(tail_V, float(problem.V(X).max()))
+                tail_spacing = max(tail_spacing, float(np.abs(X[:, 0::2]).max()))
             left += int(np.sum(~np.all(np.logical_and(lower <= X, upper >= X), axis=1)))
             min_spacing = min(min_spacing, float(X[:, 0::2].min()))
     out = {"start_scale": s, "rho": rho, "a_max": a, "starts": len(starts), "leaders": len(leaders),
            "steps": steps, "max_V_over_rho": worst_ratio, "states_outside_box": left,
            "min_spacing_error_m": min_spacing}
+    if tail_from is not None:
+        out |= {"tail_from_step": tail_from, "max_V_after": tail_V, "max_abs_spacing_error_after_m": tail_spacing}
     if cert.system.headway is not None:
         out["min_gap_m"] = cert.system.headway + min_spacing
         out["guaranteed_min_gap_m"] = gap
@@ -170,6 +181,48 @@ def figure(vehicles: int, gains: tuple[float, float], a_values: list[float], out
     print(json.dumps({"vehicles": vehicles, "gains": gains, "rows": rows}))
 
 
+def _with_ultimate(cert: Certificate, share: float, rate: float) -> Certificate:
+    assert cert.claim is not None
+    doc = json.loads(cert.model_dump_json(exclude_none=True))
+    doc["claim"]["ultimate"] = {"level": share * cert.claim.rho, "rate": rate}
+    return parse_certificate(doc)
+
+
+def ultimate(cert: Certificate, rate: float, lo: float, hi: float, steps: int, out: str | None,
+             options: VerifyOptions) -> int:
+    """The ``ultimate`` search of the module doc: bisection on the level's share of rho, then the simulation."""
+    best = None
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        t0 = time.perf_counter()
+        report = verify_certificate(_with_ultimate(cert, mid, rate), options)
+        u = None if report.guarantee is None else report.guarantee.ultimate
+        ok = report.verified and u is not None and u.proven
+        print(f"level = {mid:.6g} rho: {'verified' if ok else 'NOT verified'}"
+              + (f", rho_u {u.rho_u:.4g}, {u.time_s:.4g} s, spacing [{min(u.spacing_min_m):.4g}, "
+                 f"{max(u.spacing_max_m):.4g}] m" if ok and u is not None else "")
+              + f" ({time.perf_counter() - t0:.1f} s)", flush=True)
+        lo, hi = (lo, mid) if ok else (mid, hi)
+        if ok:
+            best = (mid, report)
+    if best is None:
+        print(f"no ultimate bound at rate {rate:g} verified in ({lo:g}, {hi:g}) rho", file=sys.stderr)
+        return 1
+    share, report = best
+    u, roa = report.guarantee.ultimate, report.region_of_attraction  # type: ignore[union-attr]
+    assert u is not None and u.steps is not None and roa is not None and roa.start_scale
+    print(f"smallest certified level: {share:.6g} rho at rate {rate:g}")
+    certified = _with_ultimate(cert, share, rate)
+    sim = simulate(certified, u.steps + 600, roa.start_scale, tail_from=u.steps)
+    print(json.dumps(sim | {"rho_u": u.rho_u, "max_V_after_over_rho_u": sim["max_V_after"] / u.rho_u,
+                            "certified_spacing_m": [min(u.spacing_min_m), max(u.spacing_max_m)]}, indent=1))
+    if out is not None:
+        with open(out, "w") as fh:
+            fh.write(certified.model_dump_json(exclude_none=True, indent=1) + "\n")
+        print(f"wrote {out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python bench/robust_search.py", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -194,6 +247,13 @@ def main(argv: list[str] | None = None) -> int:
     si.add_argument("cert")
     si.add_argument("--steps", type=int, default=600)
     si.add_argument("--start-scale", type=float, default=None, help="s* from a verify run (default: verify here)")
+    ul = sub.add_parser("ultimate")
+    ul.add_argument("cert")
+    ul.add_argument("--rate", type=float, required=True)
+    ul.add_argument("--lo", type=float, default=0.0, help="the level's lowest share of rho")
+    ul.add_argument("--hi", type=float, default=1.0, help="the level's highest share of rho")
+    ul.add_argument("--steps", type=int, default=6)
+    ul.add_argument("--out", default=None)
     li = sub.add_parser("limit")
     li.add_argument("cert")
     li.add_argument("--steps", type=int, default=600)
@@ -234,6 +294,8 @@ def main(argv: list[str] | None = None) -> int:
     if cert.claim is None:
         print("error: the search needs a sublevel certificate (claim: {kind: sublevel, rho})", file=sys.stderr)
         return 2
+    if args.command == "ultimate":
+        return ultimate(cert, args.rate, args.lo, args.hi, args.steps, args.out, options)
     if args.command == "level":
         hi = cert.claim.rho if args.hi is None else args.hi
         _bisect(args.lo, hi, args.steps, lambda r: _with(cert, args.a_max, r), options, "rho")

@@ -204,6 +204,23 @@ class RobustSetGuarantee(BaseModel):
                                                       "trajectory from P (None without a headway)")
 
 
+class UltimateGuarantee(BaseModel):
+    """The ultimate bound in the user's units (``verifier.claims.guarantee``): every trajectory from the certified
+    set enters ``U = {V <= rho_u}`` within ``time_s`` and stays in it, for every admissible disturbance."""
+
+    model_config = ConfigDict(extra="forbid")
+    level: float = Field(description="the claim's inner level (V's units)")
+    rate: float = Field(description="the decrease rate proven on level <= V <= rho under every disturbance")
+    rho_u: float = Field(description="U's level (V's units): the most V reaches one step after {V <= level}")
+    steps: int | None = Field(description="steps after which every trajectory from S is in U (None: not proven)")
+    time_s: float | None = Field(description="steps * dt [s]")
+    proven: bool = Field(description="rho_u's MILP proven (else the errors below are the region's)")
+    spacing_min_m: list[float] = Field(description="per vehicle, the smallest spacing error e_p [m] on U")
+    spacing_max_m: list[float] = Field(description="per vehicle, the largest spacing error e_p [m] on U")
+    speed_error_min_mps: list[float] = Field(description="per vehicle, the smallest velocity error [m/s] on U")
+    speed_error_max_mps: list[float] = Field(description="per vehicle, the largest velocity error [m/s] on U")
+
+
 class Guarantee(BaseModel):
     """What a report guarantees and what the proof assumes (issue 30; built by ``verifier.claims.guarantee``)."""
 
@@ -225,6 +242,9 @@ class Guarantee(BaseModel):
     robust_set: RobustSetGuarantee | None = Field(
         None, description="a certificate with robust_set: the product set the robust guarantee keeps, in metres "
                           "(left out of the JSON where None); start_scale and min_gap_m above are then P's")
+    ultimate: UltimateGuarantee | None = Field(
+        None, description="a claim with ultimate: where every trajectory ends up, in metres, and how soon (left out "
+                          "of the JSON where None)")
 
 
 GUARANTEE_PLATOON_ONLY = ("leader_accel_max", "velocity_disturbance_max", "min_gap_m", "headway_m", "required_gap_m",
@@ -262,6 +282,8 @@ class VerificationReport(BaseModel):
             exclude["guarantee"] = exclude.get("guarantee", set()) | {"leader_ceiling"}
         if self.guarantee is not None and self.guarantee.robust_set is None:
             exclude["guarantee"] = exclude.get("guarantee", set()) | {"robust_set"}
+        if self.guarantee is not None and self.guarantee.ultimate is None:
+            exclude["guarantee"] = exclude.get("guarantee", set()) | {"ultimate"}
         return json.loads(self.model_dump_json(exclude=exclude or None))
 
     @property

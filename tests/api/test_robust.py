@@ -111,3 +111,19 @@ def test_joint_polytope_claim_and_its_guarantee(real_url, client):
     response = client.post(f"{real_url}/verify", json=bad)
     assert response.status_code == 422, response.text
     assert "unbounded" in response.text
+
+
+def test_ultimate_bound_comes_back_in_metres(real_url, client):
+    """A claim with ``ultimate`` (verifier.claims.guarantee): robust_decrease and guarantee.ultimate come back."""
+    cert = json.loads((REPO_ROOT / "checkpoints" / "robust_ultimate_n1.json").read_text())
+    response = client.post(f"{real_url}/verify", json=cert | {"time_limit_s": 20})
+    assert response.status_code == 200, response.text
+    report = response.json()
+    assert report["verified"] is True and report["conditions"]["robust_decrease"]["status"] == "verified"
+    u = report["guarantee"]["ultimate"]
+    assert u["proven"] is True and 0.0 < u["time_s"] < 600.0
+    assert 0.8 < u["spacing_max_m"][0] < 2.0 and u["spacing_min_m"][0] < -0.8
+    assert any(a.startswith("ultimately:") for a in report["guarantee"]["assumptions"])
+    cert["claim"]["ultimate"]["level"] = 2.0  # above rho
+    response = client.post(f"{real_url}/verify", json=cert)
+    assert response.status_code == 422 and "ultimate" in response.text, response.text

@@ -13,28 +13,134 @@ model, and the headway d: only with a headway does "in the box" become a gap in 
 ``min_gap_m = d + min_i min_S x_i1`` [m] is a proven lower bound on every gap at every sample time of every
 trajectory from S.  Where the MILP is not run (compositional proofs, no level) the box's own spacing bound
 ``d + min_i lower_i1`` is used: trajectories from S stay in the box.
+
+**The ultimate bound** (issue 30): where every trajectory ends up while the leader drives, in metres and seconds.
+
+A certificate whose sublevel claim declares ``ultimate: {level, rate: r}`` has, once ``robust_invariance``,
+``robust_level`` and ``robust_decrease`` are verified (``verifier.claims.robust``), for every x in
+``S = {x in region : V(x) <= rho}`` and every admissible d: ``f(x, d)`` in S, and ``V(f(x, d)) <= (1 - r) V(x)``
+where ``V(x) >= level``.  Let
+
+    rho_u = max(level, sup {V(f(x, d)) : x in the region, V(x) <= level, d admissible})    (capped at rho)
+
+(bounded above by one MILP, ``verifier.claims.robust.build_robust_level`` with ``level`` as the level: HiGHS's
+dual bound widened by the claim's tolerance).  Then ``U = {x in region : V(x) <= rho_u}`` is robustly
+invariant (a point of U above ``level`` decreases, one at most ``level`` maps to V <= rho_u, and f stays in the
+region because U lies in S), and along every trajectory from S, by induction, ``V_k <= max((1 - r)^k rho,
+rho_u)``: every trajectory is in U after at most ``k* = ceil(ln(rho_u / rho) / ln(1 - r))`` steps, ``k* dt``
+seconds, and stays there whatever the leader does within its bound.
+
+**In the user's units** U's spacing and speed errors are bounded per vehicle by MILP (``coordinate_bound``, as
+the minimum gap: ``max +-x_j`` s.t. x in the region, ``V(x) <= rho_u``, the dual bound widened by the
+tolerance; at most ``MAX_GAP_MILPS`` vehicles, the region's bounds for the rest), so the report says: after at
+most ``k* dt`` s every spacing error stays within ``[spacing_min_m, spacing_max_m]``.  Everything is solved in
+the normalised units (``verifier.compiled.scaling``) and returned in the certificate's.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 
 from verifier.claims.disturbance_gain import leader_ceiling
+from verifier.claims.robust import ROBUST_CONDITIONS, build_robust_level
 from verifier.compiled.disturbance import Disturbance, Safety
 from verifier.compiled.problem import CompiledNetwork, Problem
 from verifier.compiled.scaling import normalised
-from verifier.encoding.milp import MilpBuilder
+from verifier.encoding.milp import Milp, MilpBuilder
 from verifier.encoding.network import Encoder
 from verifier.options import VerifyOptions
-from verifier.results import Guarantee, RobustSetGuarantee, StartBox, VerificationReport
+from verifier.results import Guarantee, RobustSetGuarantee, StartBox, Status, UltimateGuarantee, VerificationReport
 from verifier.solvers.highs_backend import HighsSolver, SolveOptions, SolveStatus
 
 MAX_GAP_MILPS = 20
-"""Vehicles whose smallest spacing error is bounded by MILP (the first ones; the box's bound for the rest)."""
-GAP_TIME_LIMIT_S = 60.0
-"""Seconds per minimum-gap MILP."""
+"""Vehicles whose smallest spacing error (and whose errors on U) are bounded by MILP (the first ones; the box's
+bounds for the rest)."""
+MILP_TIME_LIMIT_S = 60.0
+"""Seconds per MILP of this module."""
+
+
+def _max_bound(milp: Milp, options: VerifyOptions) -> float | None:
+    """HiGHS's proven upper bound on ``milp``'s max (no cutoff), or None where it is not proven in time."""
+    result = HighsSolver(options.execution.verbose).solve(
+        milp, SolveOptions(time_limit_s=MILP_TIME_LIMIT_S, threads=options.execution.threads))
+    if result.status is not SolveStatus.OPTIMAL or result.upper_bound is None:
+        return None
+    return float(result.upper_bound)
+
+
+def coordinate_bound(normal: Problem, level: float, j: int, upper_side: bool, options: VerifyOptions) -> float:
+    """A proven bound on ``x_j`` over ``{x in region : V(x) <= level}`` (``normal`` in normalised units, ``level``
+    in its V's units): the largest (``upper_side``) or the smallest value, HiGHS's dual bound widened by the
+    claim's tolerance, never beyond the region's own bound (which is returned where the MILP is not proven)."""
+    edge = float(normal.upper[j] if upper_side else normal.lower[j])
+    builder = MilpBuilder()
+    enc = Encoder(builder, options.encoding.bounds, options.encoding.reductions)  # type: ignore[arg-type]
+    x = builder.add_vars(normal.lower, normal.upper)
+    V = normal.lyapunov
+    Vx, _ = enc.network(V.layers, V.negative_slope, x, normal.lower, normal.upper, "lyapunov(x)", -1.0)
+    builder.add_constraints(Vx, -np.inf, level)
+    row = x.rows(np.array([j]))
+    bound = _max_bound(builder.build(row if upper_side else row.scale(-1.0)), options)
+    if bound is None:
+        return edge
+    bound += options.claim.tolerance
+    return min(bound, edge) if upper_side else max(-bound, edge)
+
+
+def _rho_u(normal: Problem, options: VerifyOptions) -> float | None:
+    """``rho_u`` of the module doc (normalised V units), or None where its MILP is not proven."""
+    assert normal.ultimate is not None and normal.level is not None
+    inner = dataclasses.replace(normal, level=normal.ultimate[0])
+    bound = _max_bound(build_robust_level(inner, options.encoding.bounds, options.encoding.reductions).milp, options)
+    if bound is None:
+        return None
+    return min(normal.level, normal.ultimate[0] + max(0.0, bound + options.claim.tolerance))
+
+
+def ultimate_bound(problem: Problem, report: VerificationReport, dt: float, options: VerifyOptions
+                   ) -> UltimateGuarantee | None:
+    """The ultimate set U of the module doc in the user's units, for a verified report whose problem declares an
+    ultimate bound; None otherwise.  ``proven`` is False (and the errors are the region's) where rho_u's MILP
+    is not proven."""
+    if problem.ultimate is None or problem.level is None or not report.verified:
+        return None
+    if not all(c in report.conditions and report.conditions[c].status is Status.VERIFIED for c in ROBUST_CONDITIONS):
+        return None
+    units, normal = normalised(problem)
+    level, rate = problem.ultimate
+    rho_n = _rho_u(normal, options)
+    vehicles = problem.state_dim // 2
+    c = units.x_scale
+    if rho_n is None:
+        lo, hi = problem.lower, problem.upper
+        rho_u, steps = problem.level, None
+    else:
+        rho_u = min(problem.level, rho_n * units.v_scale)
+        steps = max(0, math.ceil(math.log(rho_u / problem.level) / math.log(1.0 - rate)))
+        lo, hi = problem.lower.copy(), problem.upper.copy()
+        for j in range(2 * min(vehicles, MAX_GAP_MILPS)):
+            lo[j] = math.nextafter(coordinate_bound(normal, rho_n, j, False, options) * c, -math.inf)
+            hi[j] = math.nextafter(coordinate_bound(normal, rho_n, j, True, options) * c, math.inf)
+    return UltimateGuarantee(
+        level=level, rate=rate, rho_u=rho_u, steps=steps, time_s=None if steps is None else steps * dt,
+        proven=rho_n is not None,
+        spacing_min_m=[float(v) for v in lo[0::2]], spacing_max_m=[float(v) for v in hi[0::2]],
+        speed_error_min_mps=[float(v) for v in lo[1::2]], speed_error_max_mps=[float(v) for v in hi[1::2]])
+
+
+def ultimate_words(u: UltimateGuarantee) -> str:
+    """The ultimate bound in one sentence, in metres and seconds."""
+    if not u.proven or u.time_s is None:
+        return (f"the decrease at rate {u.rate:g} above V = {u.level:g} is proven, but the ultimate set's level was "
+                "not bounded in time: no ultimate bound in metres")
+    worst = max(max(-v for v in u.spacing_min_m), max(u.spacing_max_m))
+    lo, hi = min(u.spacing_min_m), max(u.spacing_max_m)
+    return (f"ultimately: every trajectory from the certified set is, after at most {u.time_s:.4g} s ({u.steps} "
+            f"steps), in U = {{V <= {u.rho_u:.4g}}} and stays there: every spacing error within [{lo:.4g}, "
+            f"{hi:.4g}] m (|e_p| <= {worst:.4g} m), for every leader within the bound")
 
 
 def min_spacing_error(problem: Problem, rho: float, options: VerifyOptions) -> float:
@@ -45,22 +151,7 @@ def min_spacing_error(problem: Problem, rho: float, options: VerifyOptions) -> f
     bound = float(np.min(problem.lower[idx]))
     units, normal = normalised(problem)
     c, level = units.x_scale, rho / units.v_scale
-    tol = options.claim.tolerance
-    best = np.inf
-    for j in idx[:MAX_GAP_MILPS]:
-        builder = MilpBuilder()
-        enc = Encoder(builder, options.encoding.bounds, options.encoding.reductions)
-        x = builder.add_vars(normal.lower, normal.upper)
-        V = normal.lyapunov
-        Vx, _ = enc.network(V.layers, V.negative_slope, x, normal.lower, normal.upper, "lyapunov(x)", -1.0)
-        builder.add_constraints(Vx, -np.inf, level)
-        result = HighsSolver(options.execution.verbose).solve(
-            builder.build(x.rows(np.array([j])).scale(-1.0)),
-            SolveOptions(time_limit_s=GAP_TIME_LIMIT_S, threads=options.execution.threads))
-        if result.status is not SolveStatus.OPTIMAL or result.upper_bound is None:
-            best = min(best, float(normal.lower[j]))  # not proven: the box's bound
-            continue
-        best = min(best, max(-(result.upper_bound + tol), float(normal.lower[j])))
+    best = min((coordinate_bound(normal, level, j, False, options) for j in idx[:MAX_GAP_MILPS]), default=np.inf)
     if len(idx) > MAX_GAP_MILPS:
         best = min(best, float(np.min(normal.lower[idx[MAX_GAP_MILPS:]])))
     return max(math.nextafter(best * c, -math.inf), bound)
@@ -147,11 +238,16 @@ def guarantee(report: VerificationReport, lower: np.ndarray, dt: float | None,
             s = robust.start_scale
             start_scale = s
             start_box = StartBox(lower=[float(v) for v in s * lower], upper=[float(v) for v in s * upper])
+    ultimate = None
+    if certified and platoon and problem is not None and problem.ultimate is not None:
+        ultimate = ultimate_bound(problem, report, dt, options)  # type: ignore[arg-type]
+        if ultimate is not None:
+            words.insert(1, ultimate_words(ultimate))
     return Guarantee(
         leader_accel_max=0.0 if dist is None else dist.leader_accel_max,
         velocity_disturbance_max=0.0 if dist is None else dist.velocity_max,
         start_scale=start_scale, start_box=start_box, robust_set=robust,
         min_gap_m=gap, headway_m=None if safety is None else safety.headway,
         required_gap_m=None if safety is None else safety.min_gap, collision_free=free, assumptions=words,
-        leader_ceiling=ceiling,
+        leader_ceiling=ceiling, ultimate=ultimate,
     )

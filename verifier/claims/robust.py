@@ -8,11 +8,16 @@ convergence while the leader cruises), for every x in S and every admissible d:
 * ``robust_invariance``: ``f(x, d)`` in the region      2n MILPs ``max f_j(x, d) - upper_j``, ``max lower_j -
                                                         f_j(x, d)`` over x in S, d in the disturbance box
 * ``robust_level``:      ``V(f(x, d)) <= rho``            one MILP ``max V(f(x, d)) - rho`` over the same
+* ``robust_decrease``:   ``V(f(x, d)) <= (1 - r) V(x)``   only with the claim's ``ultimate: {level, rate: r}``: one
+                         where ``level <= V(x) <= rho``   MILP ``max V(f(x, d)) - (1 - r) V(x)`` over x in the region
+                                                          with ``level <= V(x) <= rho`` (V(x) encoded exactly: both
+                                                          rows need it) and d in its box
 
 Together: ``f(x, d)`` is in S, so S is robustly invariant: a trajectory that starts in S stays in S (and in
-the box) under every leader with ``|a_0(k)| <= a_max``.  d is a bounded MILP variable: ``f`` is affine in d
-(``f(x, d) = A x + B u(x) + E d``), and ``V(f(x, d))`` is not convex in d in general, so the MILP searches the
-whole box of d, not its corners.
+the box) under every leader with ``|a_0(k)| <= a_max``; with ``robust_decrease`` every such trajectory also
+enters the ultimate set ``U`` in bounded time and stays there (``verifier.claims.guarantee``).  d is a bounded
+MILP variable: ``f`` is affine in d (``f(x, d) = A x + B u(x) + E d``), and ``V(f(x, d))`` is not convex in d
+in general, so the MILP searches the whole box of d, not its corners.
 
 **Verdicts** (as the sublevel claim's invariance): solved in the normalised units (``verifier.compiled.scaling``:
 the box and V about 1, d divided by the state's unit); ``verified`` only where HiGHS proves every max to be
@@ -47,7 +52,9 @@ ROBUST_INVARIANCE = "robust_invariance"
 """The report's key for ``f(x, d)`` in the region for x in S and every admissible d."""
 ROBUST_LEVEL = "robust_level"
 """The report's key for ``V(f(x, d)) <= rho`` for x in S and every admissible d."""
-ROBUST_CONDITIONS = (ROBUST_INVARIANCE, ROBUST_LEVEL)
+ROBUST_DECREASE = "robust_decrease"
+"""The report's key for ``V(f(x, d)) <= (1 - rate) V(x)`` on ``level <= V(x) <= rho`` (the claim's ``ultimate``)."""
+ROBUST_CONDITIONS = (ROBUST_INVARIANCE, ROBUST_LEVEL, ROBUST_DECREASE)
 
 
 @dataclass(frozen=True)
@@ -60,13 +67,30 @@ class RobustMilp:
     d_cols: np.ndarray
 
 
-def _disturbed_successor(problem: Problem, method: str, reductions: bool, deadline: float | None
-                         ) -> tuple[MilpBuilder, Encoder, Expr, np.ndarray, np.ndarray, np.ndarray]:
-    """The builder with x in S, d in its box and ``f(x, d)``: ``(builder, enc, f(x, d), lo, hi, d_cols)``."""
+def _shell_x(problem: Problem, method: str, reductions: bool, deadline: float | None
+             ) -> tuple[MilpBuilder, Encoder, Expr, Expr]:
+    """The builder with x in the region, V(x) encoded exactly and the rows ``level <= V(x) <= rho`` (the
+    claim's ultimate level): ``(builder, enc, x, V(x))``."""
+    if problem.ultimate is None or problem.level is None:
+        raise ValueError("the problem has no ultimate bound (claim.ultimate)")
+    builder = MilpBuilder()
+    enc = Encoder(builder, method, reductions, deadline=deadline)  # type: ignore[arg-type]
+    x = builder.add_vars(problem.lower, problem.upper)
+    V = problem.lyapunov
+    Vx, _ = enc.network(V.layers, V.negative_slope, x, problem.lower, problem.upper, "lyapunov(x)", None)
+    builder.add_constraints(Vx, problem.ultimate[0], problem.level)
+    return builder, enc, x, Vx
+
+
+def _disturbed_successor(problem: Problem, method: str, reductions: bool, deadline: float | None,
+                         shell: bool = False
+                         ) -> tuple[MilpBuilder, Encoder, Expr, np.ndarray, np.ndarray, np.ndarray, Expr]:
+    """The builder with x in S (``shell``: in ``level <= V(x) <= rho``), d in its box and ``f(x, d)``:
+    ``(builder, enc, f(x, d), lo, hi, d_cols, V(x))``."""
     dist = problem.disturbance
     if dist is None:
         raise ValueError("the problem declares no disturbance (system.leader_accel_max)")
-    builder, enc, x, _ = _sublevel_x(problem, method, reductions, deadline)
+    builder, enc, x, Vx = (_shell_x if shell else _sublevel_x)(problem, method, reductions, deadline)
     x_nom, nlo, nhi = _successor(enc, problem, x, method)
     first = builder.num_cols
     d = builder.add_vars(-dist.bound, dist.bound)
@@ -76,13 +100,13 @@ def _disturbed_successor(problem: Problem, method: str, reductions: bool, deadli
     if method != "ibp":
         slo, shi = builder.interval(x_next)
         nlo, nhi = np.maximum(nlo, slo), np.minimum(nhi, shi)
-    return builder, enc, x_next, nlo, nhi, np.arange(first, first + dist.bound.shape[0])
+    return builder, enc, x_next, nlo, nhi, np.arange(first, first + dist.bound.shape[0]), Vx
 
 
 def build_robust_level(problem: Problem, method: str = "lp", reductions: bool = True,
                        deadline: float | None = None) -> RobustMilp:
     """``max V(f(x, d)) - rho`` over x in S and d in the disturbance box."""
-    builder, enc, x_next, nlo, nhi, cols = _disturbed_successor(problem, method, reductions, deadline)
+    builder, enc, x_next, nlo, nhi, cols, _ = _disturbed_successor(problem, method, reductions, deadline)
     V = problem.lyapunov
     V_next, _ = enc.network(V.layers, V.negative_slope, x_next, nlo, nhi, "lyapunov(f(x, d))", 1.0)
     assert problem.level is not None
@@ -90,10 +114,22 @@ def build_robust_level(problem: Problem, method: str = "lp", reductions: bool = 
     return RobustMilp(ROBUST_LEVEL, builder.build(objective), problem.state_dim, cols)
 
 
+def build_robust_decrease(problem: Problem, method: str = "lp", reductions: bool = True,
+                          deadline: float | None = None) -> RobustMilp:
+    """``max V(f(x, d)) - (1 - rate) V(x)`` over x in the region with ``level <= V(x) <= rho`` and d in the
+    disturbance box (the claim's ultimate bound)."""
+    builder, enc, x_next, nlo, nhi, cols, Vx = _disturbed_successor(problem, method, reductions, deadline, True)
+    V = problem.lyapunov
+    V_next, _ = enc.network(V.layers, V.negative_slope, x_next, nlo, nhi, "lyapunov(f(x, d))", 1.0)
+    assert problem.ultimate is not None
+    objective = V_next + Vx.scale(-(1.0 - problem.ultimate[1]))
+    return RobustMilp(ROBUST_DECREASE, builder.build(objective), problem.state_dim, cols)
+
+
 def build_robust_invariance(problem: Problem, coordinate: int, upper_side: bool, method: str = "lp",
                             reductions: bool = True, deadline: float | None = None) -> RobustMilp:
     """``max f_j(x, d) - upper_j`` (``upper_side``) or ``max lower_j - f_j(x, d)``, j = ``coordinate``."""
-    builder, _, x_next, _, _, cols = _disturbed_successor(problem, method, reductions, deadline)
+    builder, _, x_next, _, _, cols, _ = _disturbed_successor(problem, method, reductions, deadline)
     row = x_next.rows(np.array([coordinate]))
     if upper_side:
         objective = row + Expr.constant(np.array([-problem.upper[coordinate]]))
@@ -105,11 +141,15 @@ def build_robust_invariance(problem: Problem, coordinate: int, upper_side: bool,
 
 def robust_violation(problem: Problem, condition: str, X: np.ndarray, D: np.ndarray) -> np.ndarray:
     """The float64 violation at the pairs ``(X[k], D[k])`` (shapes ``(batch, n)``, ``(batch, p)``): ``V(f(x, d))
-    - rho`` (``robust_level``, V's units) or ``max_j max(f_j - upper_j, lower_j - f_j)`` (state units)."""
+    - rho`` (``robust_level``, V's units), ``V(f(x, d)) - (1 - rate) V(x)`` (``robust_decrease``, V's units) or
+    ``max_j max(f_j - upper_j, lower_j - f_j)`` (state units)."""
     F = problem.f_disturbed(X, D)
     if condition == ROBUST_LEVEL:
         assert problem.level is not None
         return problem.V(F) - problem.level
+    if condition == ROBUST_DECREASE:
+        assert problem.ultimate is not None
+        return problem.V(F) - (1.0 - problem.ultimate[1]) * problem.V(X)
     return np.maximum(F - problem.upper, problem.lower - F).max(axis=1)
 
 
@@ -122,10 +162,22 @@ def robust_margin(problem: Problem, condition: str, X: np.ndarray, D: np.ndarray
     nxt = np.abs(X) @ np.abs(problem.A).T + absU @ np.abs(problem.B).T + np.abs(D) @ np.abs(problem.disturbance.E).T
     if condition == ROBUST_LEVEL:
         mag = abs_forward(problem.lyapunov, nxt)[:, 0] + abs(problem.level)
+    elif condition == ROBUST_DECREASE:
+        mag = abs_forward(problem.lyapunov, nxt)[:, 0] + abs_forward(problem.lyapunov, np.abs(X))[:, 0]
     else:
         mag = (nxt + np.maximum(np.abs(problem.lower), np.abs(problem.upper))).max(axis=1)
     nu = (problem_depth(problem) + D.shape[1]) * UNIT_ROUNDOFF
     return SAFETY * nu / (1.0 - nu) * mag
+
+
+def _in_domain(problem: Problem, condition: str, X: np.ndarray) -> np.ndarray:
+    """Which rows of ``X`` (``(batch, n)``) lie where ``condition`` is claimed: S, or S's shell ``V >= level``
+    for ``robust_decrease`` (float64): shape ``(batch,)``."""
+    inside = in_sublevel(problem, X)
+    if condition == ROBUST_DECREASE:
+        assert problem.ultimate is not None
+        inside = inside & (problem.V(X) >= problem.ultimate[0])
+    return inside
 
 
 @dataclass
@@ -137,8 +189,9 @@ class _Tally(SolveTally):
     notes: list[str] = field(default_factory=list)
 
     def offer(self, problem: Problem, condition: str, x: np.ndarray, d: np.ndarray) -> None:
-        """Keep ``(x, d)`` if x lies in S (float64) and its violation beats the best so far."""
-        if not in_sublevel(problem, x)[0]:
+        """Keep ``(x, d)`` if x lies in S (float64; for ``robust_decrease`` with ``V(x) >= level``) and its
+        violation beats the best so far."""
+        if not _in_domain(problem, condition, x[None, :])[0]:
             return
         value = float(robust_violation(problem, condition, x[None, :], d[None, :])[0])
         if value > self.best:
@@ -169,11 +222,11 @@ def _result(condition: str, tally: _Tally, original: Problem, units: Units, tol:
             elapsed: float, note: str) -> ConditionResult:
     """The verdict in the certificate's units: (x, d) re-evaluated in float64 on ``original``."""
     c = units.x_scale
-    scale = units.v_scale if condition == ROBUST_LEVEL else c
+    scale = c if condition == ROBUST_INVARIANCE else units.v_scale
     x = d = value = None
     if tally.point is not None:
         x, d = tally.point[0] * c, tally.point[1] * c
-        if in_sublevel(original, x)[0]:
+        if _in_domain(original, condition, x[None, :])[0]:
             value = float(robust_violation(original, condition, x[None, :], d[None, :])[0])
     violated = value is not None and value > 0.0
     bound = None if not np.isfinite(tally.bound) else float(tally.bound) * scale
@@ -183,15 +236,19 @@ def _result(condition: str, tally: _Tally, original: Problem, units: Units, tol:
                   solve_time_s=elapsed, max_violation=value, upper_bound=bound,
                   counterexample=listed if violated else None, worst_point=None if violated else listed,
                   disturbance=None if d is None or value is None else [float(v) for v in d])
-    what = ("f(x, d) leaves the region" if condition == ROBUST_INVARIANCE else "V(f(x, d)) exceeds rho")
+    what, proven, where = {
+        ROBUST_INVARIANCE: ("f(x, d) leaves the region",
+                            "f(x, d) - upper and lower - f(x, d) <= -tolerance for every coordinate", "V(x) <= rho"),
+        ROBUST_LEVEL: ("V(f(x, d)) exceeds rho", "V(f(x, d)) - rho <= -tolerance", "V(x) <= rho"),
+        ROBUST_DECREASE: ("V(f(x, d)) exceeds (1 - rate) V(x)", "V(f(x, d)) - (1 - rate) V(x) <= -tolerance",
+                          "level <= V(x) <= rho"),
+    }[condition]
     if violated:
-        return ConditionResult(status=Status.VIOLATED, message=f"a point x of the sublevel set and a disturbance "
-                               f"d = (a_0, w) in its bounds where {what}; {note}", **common)
+        return ConditionResult(status=Status.VIOLATED, message=f"a point x of {{x in region : {where}}} and a "
+                               f"disturbance d = (a_0, w) in its bounds where {what}; {note}", **common)
     if tally.proven and np.isfinite(tally.bound) and tally.bound <= -tol:
-        proven = ("f(x, d) - upper and lower - f(x, d) <= -tolerance for every coordinate"
-                  if condition == ROBUST_INVARIANCE else "V(f(x, d)) - rho <= -tolerance")
         return ConditionResult(status=Status.VERIFIED, message=f"proven {proven} for every x in {{x in region : "
-                               f"V(x) <= rho}} and every admissible d; {note}", **common)
+                               f"{where}}} and every admissible d; {note}", **common)
     why = "time limit reached" if tally.ran_out else "not proven"
     return ConditionResult(status=Status.UNKNOWN, message=f"{why} for every admissible d; {note}",
                            ran_out="time_limit" if tally.ran_out else None, **common)
@@ -209,19 +266,25 @@ def robust_conditions(problem: Problem, units: Units, options: VerifyOptions) ->
     samples = sample_sublevel(normal)
     D = grid(dist)
     results: dict[str, ConditionResult] = {}
-    for condition in (ROBUST_INVARIANCE, ROBUST_LEVEL):
+    conditions = ROBUST_CONDITIONS if normal.ultimate is not None else (ROBUST_INVARIANCE, ROBUST_LEVEL)
+    for condition in conditions:
         started = time.perf_counter()
         deadline = None if limit is None else started + limit
         tally = _Tally()
-        for d in D if len(samples) else ():  # one disturbance at a time: memory of one batch of samples
-            values = robust_violation(normal, condition, samples, np.tile(d, (len(samples), 1)))
-            tally.offer(normal, condition, samples[int(np.argmax(values))], d)
-        note = f"{len(samples)} sampled points of S x {len(D)} disturbances checked first"
+        points = samples[_in_domain(normal, condition, samples)] if len(samples) else samples
+        for d in D if len(points) else ():  # one disturbance at a time: memory of one batch of samples
+            values = robust_violation(normal, condition, points, np.tile(d, (len(points), 1)))
+            tally.offer(normal, condition, points[int(np.argmax(values))], d)
+        what = "S" if condition != ROBUST_DECREASE else "S with V >= level"
+        note = f"{len(points)} sampled points of {what} x {len(D)} disturbances checked first"
         if prove and tally.refuted:
             note = "found by sampling (no MILP solved)"
         elif condition == ROBUST_LEVEL:
             _solve(build_robust_level(normal, method, red, deadline), normal, condition, -tol, options, deadline,
                    tally)
+        elif condition == ROBUST_DECREASE:
+            _solve(build_robust_decrease(normal, method, red, deadline), normal, condition, -tol, options,
+                   deadline, tally)
         else:
             for j in range(normal.state_dim):
                 for side in (True, False):

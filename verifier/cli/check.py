@@ -103,8 +103,14 @@ def _row(f: Path, cert: Certificate, system: str, args: argparse.Namespace
     if "invariance" in conds:  # the sublevel claim (verifier.claims.sublevel)
         note += f" (sublevel claim; invariance {conds['invariance'].status.value})"
     if "robust_level" in conds:  # the robust claim (verifier.claims.robust)
+        ultimate = "" if "robust_decrease" not in conds else (
+            f", robust_decrease {conds['robust_decrease'].status.value}")
+        u = None if report.guarantee is None else report.guarantee.ultimate
+        if u is not None and u.proven and u.time_s is not None:
+            worst = max(max(u.spacing_max_m), -min(u.spacing_min_m))
+            ultimate += f"; ultimately |e_p| <= {worst:.4g} m after {u.time_s:.4g} s"
         note += (f" (robust claim; robust_invariance {conds['robust_invariance'].status.value}, robust_level "
-                 f"{conds['robust_level'].status.value})")
+                 f"{conds['robust_level'].status.value}{ultimate})")
     if "robust_set_invariance" in conds:  # the product-set claim (verifier.claims.robust_set)
         note = "V's region (leader cruising): " + note
         g = report.guarantee

@@ -122,7 +122,8 @@ class Problem:
     """A compiled certificate.  ``A`` (n, n), ``B`` (n, m_total); ``inputs``: per controller copy the state
     indices it reads; ``lower``/``upper`` (n,): the region; ``eps1``, ``eps2``: the claim (paper eq. 7);
     ``level``: the sublevel claim's rho in V's units (``Certificate.claim``; None: the box claim);
-    ``disturbance``/``safety``: the platoon's declared disturbance and safe set (``verifier.compiled.disturbance``)."""
+    ``disturbance``/``safety``: the platoon's declared disturbance and safe set (``verifier.compiled.disturbance``);
+    ``ultimate``: the claim's ultimate bound ``(level, rate)``, level in V's units (``UltimateBound``; None: none)."""
 
     lyapunov: CompiledNetwork
     controller: CompiledNetwork
@@ -137,6 +138,7 @@ class Problem:
     level: float | None = None
     disturbance: Disturbance | None = None
     safety: Safety | None = None
+    ultimate: tuple[float, float] | None = None
 
     @classmethod
     def from_certificate(cls, cert: Certificate) -> Problem:
@@ -155,9 +157,11 @@ class Problem:
         V = (separable_network(CompiledNetwork.from_model(lyap.network), np.asarray(lyap.weights, dtype=np.float64))
              if isinstance(lyap, SeparableLyapunov) else CompiledNetwork.from_model(lyap))
         level = None if cert.claim is None else float(cert.claim.rho)
+        inner = None if cert.claim is None else cert.claim.ultimate
+        ultimate = None if inner is None else (float(inner.level), float(inner.rate))
         return cls(V, CompiledNetwork.from_model(cert.controller),
                    A, B, inputs, lower, upper, float(cert.eps1), float(cert.eps2), label, level,
-                   *from_certificate(cert))
+                   *from_certificate(cert), ultimate=ultimate)
 
     @property
     def state_dim(self) -> int:

@@ -130,8 +130,9 @@ def normalise(problem: Problem, units: Units) -> Problem:
             and eps1 * s / c == problem.eps1 and (level is None or level * s == problem.level)):
         raise ValueError(f"the units x = {c:g} y, V = {s:g} V_n are not exact for the region, eps1 or rho")
     disturbance = None if problem.disturbance is None else problem.disturbance.scaled(c)  # d enters like x
+    ultimate = None if problem.ultimate is None else (problem.ultimate[0] / s, problem.ultimate[1])  # level like V
     return dataclasses.replace(problem, lyapunov=lyap, controller=ctrl, lower=lower, upper=upper, eps1=eps1,
-                               level=level, disturbance=disturbance)
+                               level=level, disturbance=disturbance, ultimate=ultimate)
 
 
 def normalised(problem: Problem) -> tuple[Units, Problem]:

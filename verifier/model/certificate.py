@@ -28,6 +28,8 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, Discriminator, Field, Tag, field_validator, model_validator
 
+from verifier.model.certificate_claim import SublevelClaim as SublevelClaim
+from verifier.model.certificate_claim import UltimateBound as UltimateBound
 from verifier.model.certificate_limits import MAX_METADATA_DEPTH, interval_error, json_depth, magnitude_error
 from verifier.model.certificate_systems import STRICT as _STRICT
 from verifier.model.certificate_systems import LinearSystem as LinearSystem
@@ -233,20 +235,6 @@ class Region(BaseModel):
         return np.asarray(self.lower, dtype=np.float64), np.asarray(self.upper, dtype=np.float64)
 
 
-class SublevelClaim(BaseModel):
-    """The opt-in sublevel-set claim (issue 22): the conditions are claimed on ``{x in region : V(x) <= rho}``.
-
-    With it the certificate claims positivity ``V(x) >= eps1 ||x||_1`` on the whole region, and, for every x in
-    the region with ``V(x) <= rho``, the decrease ``V(f(x)) <= (1 - eps2) V(x)`` and ``f(x)`` in the region.
-    Then ``{x in region : V(x) <= rho}`` is forward invariant and every trajectory from it converges to 0.
-    ``rho`` is in V's units (it scales with V).  Absent: the box claim (both conditions on the whole region).
-    """
-
-    model_config = _STRICT
-    kind: Literal["sublevel"]
-    rho: float = Field(gt=0.0, description="the level, in V's units: the claim holds on {x in region : V(x) <= rho}")
-
-
 class Certificate(BaseModel):
     """A ``lyapcert/v1`` claim: the closed loop is exponentially stable on ``region`` (see module doc)."""
 
@@ -313,6 +301,10 @@ class Certificate(BaseModel):
             field = "leader_accel_max" if self.system.leader_accel_max else "velocity_disturbance_max"
             raise ValueError(f"system.{field}: a disturbed platoon needs the sublevel claim "
                              "(claim: {kind: sublevel, rho}): no box claim holds near 0 under a disturbance")
+        if self.claim is not None and self.claim.ultimate is not None and not (
+                isinstance(self.system, PlatoonSystem) and self.system.disturbed):
+            raise ValueError("claim.ultimate: an ultimate bound needs a disturbed platoon (system.leader_accel_max "
+                             "or velocity_disturbance_max above 0): without a disturbance V converges to 0")
         if self.claim is not None and isinstance(self.lyapunov, SeparableLyapunov):
             raise ValueError("claim: the sublevel claim needs lyapunov kind network (expand a separable V first)")
         if isinstance(self.system, PlatoonSystem):
@@ -361,6 +353,8 @@ class Certificate(BaseModel):
         numbers: list[tuple[Any, str]] = [(self.eps1, "eps1")]
         if self.claim is not None:
             numbers.append((self.claim.rho, "claim.rho"))
+            if self.claim.ultimate is not None:
+                numbers.append((self.claim.ultimate.level, "claim.ultimate.level"))
         nets: list[tuple[str, Network]] = [("lyapunov", self.lyapunov), ("controller", self.controller)]
         if isinstance(self.lyapunov, SeparableLyapunov):  # W and h, each on one vehicle's state
             nets[0:1] = [("lyapunov", self.lyapunov.network), ("lyapunov.supply", self.lyapunov.supply)]
