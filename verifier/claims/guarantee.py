@@ -140,7 +140,7 @@ def ultimate_words(u: UltimateGuarantee) -> str:
     lo, hi = min(u.spacing_min_m), max(u.spacing_max_m)
     return (f"ultimately: every trajectory from the certified set is, after at most {u.time_s:.4g} s ({u.steps} "
             f"steps), in U = {{V <= {u.rho_u:.4g}}} and stays there: every spacing error within [{lo:.4g}, "
-            f"{hi:.4g}] m (|e_p| <= {worst:.4g} m), for every leader within the bound")
+            f"{hi:.4g}] m (|e_p| <= {worst:.4g} m), whatever the disturbance does within its bounds above")
 
 
 def min_spacing_error(problem: Problem, rho: float, options: VerifyOptions) -> float:
@@ -215,6 +215,7 @@ def guarantee(report: VerificationReport, lower: np.ndarray, dt: float | None,
             spacing = min_spacing_error(problem, roa.rho, options)
         gap = safety.headway + spacing
     words = _leader_words(dist, robust) if platoon else ["the linear system as given: no disturbance is modelled"]
+    disturbance_words = len(words)
     words.append("no sensing noise: every controller reads its exact error state")
     if platoon:
         words.append(f"the nominal model x_i(k+1) = A x_i + B (u_(i-1) - u_i), dt = {dt:g} s (double integrators, "
@@ -242,7 +243,7 @@ def guarantee(report: VerificationReport, lower: np.ndarray, dt: float | None,
     if certified and platoon and problem is not None and problem.ultimate is not None:
         ultimate = ultimate_bound(problem, report, dt, options)  # type: ignore[arg-type]
         if ultimate is not None:
-            words.insert(1, ultimate_words(ultimate))
+            words.insert(disturbance_words, ultimate_words(ultimate))  # after what it assumes of d
     return Guarantee(
         leader_accel_max=0.0 if dist is None else dist.leader_accel_max,
         velocity_disturbance_max=0.0 if dist is None else dist.velocity_max,
