@@ -43,7 +43,7 @@ from trainer.robust_set import RobustSetConfig, robust_forms, start_scale_of
 from trainer.robust_set import certificate as robust_certificate
 from verifier.compiled.problem import Problem
 from verifier.model.certificate import Certificate
-from verifier.model.certificate_io import load_certificate, parse_certificate
+from verifier.model.certificate_io import CertificateError, load_certificate, parse_certificate
 from verifier.options import VerifyOptions
 from verifier.verify import verify_certificate
 
@@ -295,7 +295,14 @@ def main(argv: list[str] | None = None) -> int:
         print("error: the search needs a sublevel certificate (claim: {kind: sublevel, rho})", file=sys.stderr)
         return 2
     if args.command == "ultimate":
-        return ultimate(cert, args.rate, args.lo, args.hi, args.steps, args.out, options)
+        if not 0.0 < args.rate < 1.0 or not 0.0 <= args.lo < args.hi <= 1.0:
+            print("error: --rate must lie in (0, 1) and 0 <= --lo < --hi <= 1 (shares of rho)", file=sys.stderr)
+            return 2
+        try:
+            return ultimate(cert, args.rate, args.lo, args.hi, args.steps, args.out, options)
+        except CertificateError as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
     if args.command == "level":
         hi = cert.claim.rho if args.hi is None else args.hi
         _bisect(args.lo, hi, args.steps, lambda r: _with(cert, args.a_max, r), options, "rho")
