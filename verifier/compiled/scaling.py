@@ -126,11 +126,13 @@ def normalise(problem: Problem, units: Units) -> Problem:
     ctrl = _rescaled(problem.controller, c, c, np.vstack([Y[:, idx] for idx in problem.inputs]))
     lower, upper, eps1 = problem.lower / c, problem.upper / c, problem.eps1 * c / s
     level = None if problem.level is None else problem.level / s  # the sublevel claim's rho scales with V
-    if not (np.array_equal(lower * c, problem.lower) and np.array_equal(upper * c, problem.upper)
-            and eps1 * s / c == problem.eps1 and (level is None or level * s == problem.level)):
-        raise ValueError(f"the units x = {c:g} y, V = {s:g} V_n are not exact for the region, eps1 or rho")
-    disturbance = None if problem.disturbance is None else problem.disturbance.scaled(c)  # d enters like x
     ultimate = None if problem.ultimate is None else (problem.ultimate[0] / s, problem.ultimate[1])  # level like V
+    if not (np.array_equal(lower * c, problem.lower) and np.array_equal(upper * c, problem.upper)
+            and eps1 * s / c == problem.eps1 and (level is None or level * s == problem.level)
+            and (ultimate is None or ultimate[0] * s == problem.ultimate[0])):  # type: ignore[index]
+        raise ValueError(f"the units x = {c:g} y, V = {s:g} V_n are not exact for the region, eps1, rho or the "
+                         "ultimate level")
+    disturbance = None if problem.disturbance is None else problem.disturbance.scaled(c)  # d enters like x
     return dataclasses.replace(problem, lyapunov=lyap, controller=ctrl, lower=lower, upper=upper, eps1=eps1,
                                level=level, disturbance=disturbance, ultimate=ultimate)
 
