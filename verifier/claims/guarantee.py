@@ -30,7 +30,7 @@ region because U lies in S), and along every trajectory from S, by induction, ``
 rho_u)``: every trajectory is in U after at most ``k* = ceil(ln(rho_u / rho) / ln(1 - r))`` steps, ``k* dt``
 seconds, and stays there whatever the leader does within its bound.
 
-**In the user's units** U's spacing and speed errors are bounded per vehicle by MILP (``coordinate_bound``, as
+**In the user's units** U's spacing and speed errors are bounded per vehicle by MILP (``coordinate_bounds``, as
 the minimum gap: ``max +-x_j`` s.t. x in the region, ``V(x) <= rho_u``, the dual bound widened by the
 tolerance; at most ``MAX_GAP_MILPS`` vehicles, the region's bounds for the rest), so the report says: after at
 most ``k* dt`` s every spacing error stays within ``[spacing_min_m, spacing_max_m]``.  Everything is solved in
@@ -71,23 +71,37 @@ def _max_bound(milp: Milp, options: VerifyOptions) -> float | None:
     return float(result.upper_bound)
 
 
-def coordinate_bound(normal: Problem, level: float, j: int, upper_side: bool, options: VerifyOptions) -> float:
-    """A proven bound on ``x_j`` over ``{x in region : V(x) <= level}`` (``normal`` in normalised units, ``level``
-    in its V's units): the largest (``upper_side``) or the smallest value, HiGHS's dual bound widened by the
-    claim's tolerance, never beyond the region's own bound (which is returned where the MILP is not proven)."""
-    edge = float(normal.upper[j] if upper_side else normal.lower[j])
+def coordinate_bounds(normal: Problem, level: float, coords: list[tuple[int, bool]], options: VerifyOptions
+                      ) -> list[float]:
+    """Proven bounds on ``x_j`` over ``{x in region : V(x) <= level}`` (``normal`` in normalised units, ``level``
+    in its V's units), one per ``(j, upper_side)`` of ``coords``: the largest (``upper_side``) or the smallest
+    value, HiGHS's dual bound widened by the claim's tolerance, never beyond the region's own bound (returned
+    where a bound is not proven).  One model, re-costed per coordinate (``HighsSolver.solve_objectives``); V's
+    neurons that only raise V are relaxed, which keeps the feasible x exactly the level set."""
     builder = MilpBuilder()
     enc = Encoder(builder, options.encoding.bounds, options.encoding.reductions)  # type: ignore[arg-type]
     x = builder.add_vars(normal.lower, normal.upper)
     V = normal.lyapunov
     Vx, _ = enc.network(V.layers, V.negative_slope, x, normal.lower, normal.upper, "lyapunov(x)", -1.0)
     builder.add_constraints(Vx, -np.inf, level)
-    row = x.rows(np.array([j]))
-    bound = _max_bound(builder.build(row if upper_side else row.scale(-1.0)), options)
-    if bound is None:
-        return edge
-    bound += options.claim.tolerance
-    return min(bound, edge) if upper_side else max(-bound, edge)
+    milp = builder.build(Vx.scale(0.0))  # re-costed below
+    objectives = []
+    for j, upper_side in coords:
+        c = np.zeros(milp.num_cols)
+        c[j] = 1.0 if upper_side else -1.0
+        objectives.append((c, 0.0))
+    results = HighsSolver(options.execution.verbose).solve_objectives(
+        milp, objectives, SolveOptions(time_limit_s=MILP_TIME_LIMIT_S * len(coords),
+                                       threads=options.execution.threads))
+    out = []
+    for (j, upper_side), r in zip(coords, results, strict=True):
+        edge = float(normal.upper[j] if upper_side else normal.lower[j])
+        if r.status is not SolveStatus.OPTIMAL or r.upper_bound is None:
+            out.append(edge)
+            continue
+        bound = float(r.upper_bound) + options.claim.tolerance
+        out.append(min(bound, edge) if upper_side else max(-bound, edge))
+    return out
 
 
 def _rho_u(normal: Problem, options: VerifyOptions) -> float | None:
@@ -121,9 +135,12 @@ def ultimate_bound(problem: Problem, report: VerificationReport, dt: float, opti
         rho_u = min(problem.level, rho_n * units.v_scale)
         steps = max(0, math.ceil(math.log(rho_u / problem.level) / math.log(1.0 - rate)))
         lo, hi = problem.lower.copy(), problem.upper.copy()
-        for j in range(2 * min(vehicles, MAX_GAP_MILPS)):
-            lo[j] = math.nextafter(coordinate_bound(normal, rho_n, j, False, options) * c, -math.inf)
-            hi[j] = math.nextafter(coordinate_bound(normal, rho_n, j, True, options) * c, math.inf)
+        coords = [(j, side) for j in range(2 * min(vehicles, MAX_GAP_MILPS)) for side in (False, True)]
+        for (j, side), b in zip(coords, coordinate_bounds(normal, rho_n, coords, options), strict=True):
+            if side:
+                hi[j] = math.nextafter(b * c, math.inf)
+            else:
+                lo[j] = math.nextafter(b * c, -math.inf)
     return UltimateGuarantee(
         level=level, rate=rate, rho_u=rho_u, steps=steps, time_s=None if steps is None else steps * dt,
         proven=rho_n is not None,
@@ -151,7 +168,8 @@ def min_spacing_error(problem: Problem, rho: float, options: VerifyOptions) -> f
     bound = float(np.min(problem.lower[idx]))
     units, normal = normalised(problem)
     c, level = units.x_scale, rho / units.v_scale
-    best = min((coordinate_bound(normal, level, j, False, options) for j in idx[:MAX_GAP_MILPS]), default=np.inf)
+    coords = [(int(j), False) for j in idx[:MAX_GAP_MILPS]]
+    best = min(coordinate_bounds(normal, level, coords, options), default=np.inf) if coords else np.inf
     if len(idx) > MAX_GAP_MILPS:
         best = min(best, float(np.min(normal.lower[idx[MAX_GAP_MILPS:]])))
     return max(math.nextafter(best * c, -math.inf), bound)

@@ -67,21 +67,6 @@ class RobustMilp:
     d_cols: np.ndarray
 
 
-def _shell_x(problem: Problem, method: str, reductions: bool, deadline: float | None
-             ) -> tuple[MilpBuilder, Encoder, Expr, Expr]:
-    """The builder with x in the region, V(x) encoded exactly and the rows ``level <= V(x) <= rho`` (the
-    claim's ultimate level): ``(builder, enc, x, V(x))``."""
-    if problem.ultimate is None or problem.level is None:
-        raise ValueError("the problem has no ultimate bound (claim.ultimate)")
-    builder = MilpBuilder()
-    enc = Encoder(builder, method, reductions, deadline=deadline)  # type: ignore[arg-type]
-    x = builder.add_vars(problem.lower, problem.upper)
-    V = problem.lyapunov
-    Vx, _ = enc.network(V.layers, V.negative_slope, x, problem.lower, problem.upper, "lyapunov(x)", None)
-    builder.add_constraints(Vx, problem.ultimate[0], problem.level)
-    return builder, enc, x, Vx
-
-
 def _disturbed_successor(problem: Problem, method: str, reductions: bool, deadline: float | None,
                          shell: bool = False
                          ) -> tuple[MilpBuilder, Encoder, Expr, np.ndarray, np.ndarray, np.ndarray, Expr]:
@@ -90,7 +75,10 @@ def _disturbed_successor(problem: Problem, method: str, reductions: bool, deadli
     dist = problem.disturbance
     if dist is None:
         raise ValueError("the problem declares no disturbance (system.leader_accel_max)")
-    builder, enc, x, Vx = (_shell_x if shell else _sublevel_x)(problem, method, reductions, deadline)
+    if shell and problem.ultimate is None:
+        raise ValueError("the problem has no ultimate bound (claim.ultimate)")
+    floor = problem.ultimate[0] if shell and problem.ultimate is not None else None
+    builder, enc, x, Vx = _sublevel_x(problem, method, reductions, deadline, floor=floor)
     x_nom, nlo, nhi = _successor(enc, problem, x, method)
     first = builder.num_cols
     d = builder.add_vars(-dist.bound, dist.bound)

@@ -85,10 +85,11 @@ class SublevelMilp:
     stats: EncodingStats
 
 
-def _sublevel_x(problem: Problem, method: str, reductions: bool, deadline: float | None, domain: Box | None = None
-                ) -> tuple[MilpBuilder, Encoder, Expr, Expr]:
+def _sublevel_x(problem: Problem, method: str, reductions: bool, deadline: float | None, domain: Box | None = None,
+                floor: float | None = None) -> tuple[MilpBuilder, Encoder, Expr, Expr]:
     """The builder with x in ``domain`` (default: the region; any box that contains S), V(x) encoded and the
-    row ``V(x) <= rho``: ``(builder, enc, x, V(x))``."""
+    row ``V(x) <= rho``: ``(builder, enc, x, V(x))``.  ``floor``: the row ``floor <= V(x) <= rho`` instead,
+    with V(x) encoded exactly (a lower row needs the true V, not the relaxation that only bounds it below)."""
     if problem.level is None:
         raise ValueError("the problem has no sublevel claim (level)")
     lower, upper = (problem.lower, problem.upper) if domain is None else domain
@@ -96,8 +97,8 @@ def _sublevel_x(problem: Problem, method: str, reductions: bool, deadline: float
     enc = Encoder(builder, method, reductions, deadline=deadline)  # type: ignore[arg-type]
     x = builder.add_vars(lower, upper)
     V = problem.lyapunov
-    Vx, _ = enc.network(V.layers, V.negative_slope, x, lower, upper, "lyapunov(x)", -1.0)
-    builder.add_constraints(Vx, -np.inf, problem.level)
+    Vx, _ = enc.network(V.layers, V.negative_slope, x, lower, upper, "lyapunov(x)", -1.0 if floor is None else None)
+    builder.add_constraints(Vx, -np.inf if floor is None else floor, problem.level)
     return builder, enc, x, Vx
 
 
