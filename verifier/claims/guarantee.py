@@ -49,8 +49,8 @@ from verifier.claims.robust import ROBUST_CONDITIONS, build_robust_level
 from verifier.compiled.disturbance import Disturbance, Safety
 from verifier.compiled.problem import CompiledNetwork, Problem
 from verifier.compiled.scaling import normalised
-from verifier.encoding.milp import Milp, MilpBuilder
-from verifier.encoding.network import Encoder
+from verifier.encoding.milp import Milp
+from verifier.encoding.sublevel_model import coordinate_extremes, sublevel_milp
 from verifier.options import VerifyOptions
 from verifier.results import Guarantee, RobustSetGuarantee, StartBox, Status, UltimateGuarantee, VerificationReport
 from verifier.solvers.highs_backend import HighsSolver, SolveOptions, SolveStatus
@@ -78,21 +78,10 @@ def coordinate_bounds(normal: Problem, level: float, coords: list[tuple[int, boo
     value, HiGHS's dual bound widened by the claim's tolerance, never beyond the region's own bound (returned
     where a bound is not proven).  One model, re-costed per coordinate (``HighsSolver.solve_objectives``); V's
     neurons that only raise V are relaxed, which keeps the feasible x exactly the level set."""
-    builder = MilpBuilder()
-    enc = Encoder(builder, options.encoding.bounds, options.encoding.reductions)  # type: ignore[arg-type]
-    x = builder.add_vars(normal.lower, normal.upper)
-    V = normal.lyapunov
-    Vx, _ = enc.network(V.layers, V.negative_slope, x, normal.lower, normal.upper, "lyapunov(x)", -1.0)
-    builder.add_constraints(Vx, -np.inf, level)
-    milp = builder.build(Vx.scale(0.0))  # re-costed below
-    objectives = []
-    for j, upper_side in coords:
-        c = np.zeros(milp.num_cols)
-        c[j] = 1.0 if upper_side else -1.0
-        objectives.append((c, 0.0))
-    results = HighsSolver(options.execution.verbose).solve_objectives(
-        milp, objectives, SolveOptions(time_limit_s=MILP_TIME_LIMIT_S * len(coords),
-                                       threads=options.execution.threads))
+    milp = sublevel_milp(normal.lyapunov, normal.lower, normal.upper, options.encoding, at_most=level)
+    results = coordinate_extremes(milp, coords, HighsSolver(options.execution.verbose),
+                                  SolveOptions(time_limit_s=MILP_TIME_LIMIT_S * len(coords),
+                                               threads=options.execution.threads))
     out = []
     for (j, upper_side), r in zip(coords, results, strict=True):
         edge = float(normal.upper[j] if upper_side else normal.lower[j])

@@ -30,9 +30,8 @@ import time
 
 import numpy as np
 
-from verifier.compiled.problem import CompiledNetwork, Problem
-from verifier.encoding.milp import Milp, MilpBuilder
-from verifier.encoding.network import Encoder
+from verifier.compiled.problem import Problem
+from verifier.encoding.sublevel_model import coordinate_extremes, sublevel_milp
 from verifier.options import VerifyOptions
 from verifier.solvers.highs_backend import HighsSolver, SolveOptions
 from verifier.solvers.subproblem import PROVEN
@@ -49,21 +48,6 @@ TIGHT_MARGIN = 1e-3
 """The tightened box's faces sit this far (relative) beyond the proven extents of the level set."""
 
 
-def _v_milp(V: CompiledNetwork, lo: np.ndarray, hi: np.ndarray, options: VerifyOptions, deadline: float | None,
-            at_most: float | None = None) -> Milp:
-    """``max -V(x')`` for x' in ``[lo, hi]`` (a face: the caller fixes one column's bounds); with ``at_most``
-    the row ``V(x') <= at_most`` too (the caller re-costs the model for the extents).  V's neurons in which V
-    is non-decreasing are relaxed (``Encoder.network``'s ``objective_sign`` -1): every relaxed point has a V
-    no smaller than the true one at its x, so neither the minimum nor the feasible x change."""
-    builder = MilpBuilder()
-    enc = Encoder(builder, options.encoding.bounds, options.encoding.reductions, deadline=deadline)
-    x = builder.add_vars(lo, hi)
-    out, _ = enc.network(V.layers, V.negative_slope, x, lo, hi, "lyapunov(x)", -1.0)
-    if at_most is not None:
-        builder.add_constraints(out, -np.inf, at_most)
-    return builder.build(out.scale(-1.0))
-
-
 def _units(problem: Problem, groups: list[np.ndarray], box_lo: np.ndarray, box_hi: np.ndarray, level: float,
            pts: np.ndarray) -> tuple[np.ndarray, ScaledLoop]:
     """The powers of two ``D`` of the box ``[box_lo, box_hi]`` and the loop in those units."""
@@ -77,7 +61,7 @@ def failed_faces(problem: Problem, lower: np.ndarray, upper: np.ndarray, box: tu
     """The faces ``(j, b_j)`` of ``box`` inside ``H = [lower, upper]`` (not at 0) where ``min V > (1 +
     FACE_MARGIN) level`` is not proven; an empty list proves ``box`` an outer box of the level set."""
     D, loop = _units(problem, scale_groups(problem), box[0], box[1], level, pts)
-    milp = _v_milp(loop.lyapunov, loop.lower, loop.upper, options, deadline)
+    milp = sublevel_milp(loop.lyapunov, loop.lower, loop.upper, options.encoding, deadline)
     solver = HighsSolver(options.execution.verbose)
     failed: list[tuple[int, float]] = []
     for j in range(problem.state_dim):
@@ -100,16 +84,11 @@ def extents(problem: Problem, box: tuple[np.ndarray, np.ndarray], level: float, 
     dual bounds of one re-costed MILP, in the problem's units; None where one is not proven."""
     n = problem.state_dim
     D, loop = _units(problem, scale_groups(problem), box[0], box[1], level, pts)
-    milp = _v_milp(loop.lyapunov, loop.lower, loop.upper, options, deadline, at_most=1.0)
+    milp = sublevel_milp(loop.lyapunov, loop.lower, loop.upper, options.encoding, deadline, at_most=1.0)
     left = None if deadline is None else max(deadline - time.perf_counter(), 1e-3)
-    objectives = []
-    for j in range(n):
-        for sign in (1.0, -1.0):
-            c = np.zeros(milp.num_cols)
-            c[j] = sign
-            objectives.append((c, 0.0))
-    results = HighsSolver(options.execution.verbose).solve_objectives(
-        milp, objectives, SolveOptions(time_limit_s=left, threads=options.execution.threads))
+    results = coordinate_extremes(milp, [(j, side) for j in range(n) for side in (True, False)],
+                                  HighsSolver(options.execution.verbose),
+                                  SolveOptions(time_limit_s=left, threads=options.execution.threads))
     bounds = np.array([np.nan if r.status not in PROVEN or r.upper_bound is None else r.upper_bound
                        for r in results]).reshape(n, 2)
     if not np.all(np.isfinite(bounds)) or np.any(bounds < 0.0):  # x = 0 is feasible: both bounds >= 0
