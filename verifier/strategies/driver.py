@@ -3,15 +3,19 @@
 A ``Driver`` owns one condition's best violation, cutoffs, bounds and verdict inputs; ``run_threads``
 solves its tasks (``verifier.solvers.subproblem.solve_box``) in threads (HiGHS releases the GIL),
 ``verifier.solvers.ray_executor.run_ray`` on a Ray cluster, and ``race`` runs the whole box against the
-faces/slabs.  ``ProgressReporter`` is what the user hears meanwhile.  The verdict is drawn from a
+faces/slabs (``first_conclusive``: the thread race, also the level-set plan's between its two outer boxes).
+``ProgressReporter`` is what the user hears meanwhile.  The verdict is drawn from a
 driver by ``verifier.strategies.monolithic``.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from typing import TypeVar
 
 import numpy as np
 
@@ -22,6 +26,9 @@ from verifier.progress import Progress
 from verifier.solvers.highs_backend import ProgressHook
 from verifier.solvers.subproblem import BoxOutcome, BoxTask, solve_box
 from verifier.strategies.attack import AttackResult
+
+T = TypeVar("T")
+log = logging.getLogger(__name__)
 
 
 class ProgressReporter:
@@ -200,6 +207,46 @@ def conclusive(driver: Driver) -> bool:
     )
 
 
+def first_conclusive(sides: dict[str, tuple[threading.Event, Callable[[], T]]], conclusive: Callable[[T], bool],
+                     bound: Callable[[T], float], on_error: Callable[[str, Exception], None] | None = None
+                     ) -> tuple[str, T, bool]:
+    """Run every side's call at once, one thread each (HiGHS releases the GIL); the first side whose answer is
+    ``conclusive`` sets every other side's stop event.  Returns ``(name, answer, concluded)``: the first conclusive
+    side, else the one with the smallest ``bound`` (``concluded`` False).  A side that raises gives no answer
+    (``on_error(name, exception)`` is told); where no side answered, the first side's exception is re-raised."""
+    answers: dict[str, T] = {}
+    errors: dict[str, Exception] = {}
+    order: list[str] = []
+    lock = threading.Lock()
+
+    def go(name: str) -> None:
+        try:
+            answer = sides[name][1]()
+        except Exception as e:  # noqa: BLE001 - kept, and re-raised below unless another side answered
+            errors[name] = e
+            if on_error is not None:
+                on_error(name, e)
+            return
+        with lock:
+            answers[name] = answer
+            order.append(name)
+            if conclusive(answer):
+                for other, (stop, _) in sides.items():
+                    if other != name:
+                        stop.set()
+
+    threads = [threading.Thread(target=go, args=(name,), daemon=True) for name in sides]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if not answers:
+        raise errors[next(iter(sides))]
+    won = [n for n in order if conclusive(answers[n])]
+    name = won[0] if won else min(answers, key=lambda n: bound(answers[n]))
+    return name, answers[name], bool(won)
+
+
 def race(
     problem: Problem, condition: Condition, options: VerifyOptions, started: float, tasks: list[BoxTask],
     whole: BoxTask, workers: int, reporter: ProgressReporter, found: AttackResult | None,
@@ -207,28 +254,17 @@ def race(
     """Solve the whole box (one thread) and the faces/slabs (the other threads) at once; the first
     conclusive side stops the other.  Measured: neither dominates (the whole box won on l1-structured
     networks after the binary reductions, the faces on the trained 8-neuron pairs of issue 6)."""
-    sides = {"whole box": (Driver(problem, condition, options, started, reporter, found), [whole], 1),
-             "faces/slabs": (Driver(problem, condition, options, started, reporter, found), tasks,
-                             max(1, workers - 1))}
-    finished: list[str] = []
-    lock = threading.Lock()
+    whole_driver = Driver(problem, condition, options, started, reporter, found)
+    faces_driver = Driver(problem, condition, options, started, reporter, found)
 
-    def go(name: str) -> None:
-        driver, side_tasks, w = sides[name]
-        run_threads(driver, side_tasks, w)
-        with lock:
-            finished.append(name)
-            if conclusive(driver):
-                for other, (d, _, _) in sides.items():
-                    if other != name:
-                        d.stop.set()
+    def solved(driver: Driver, side_tasks: list[BoxTask], w: int) -> Callable[[], Driver]:
+        def run() -> Driver:
+            run_threads(driver, side_tasks, w)
+            return driver
+        return run
 
-    threads = [threading.Thread(target=go, args=(name,), daemon=True) for name in sides]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    winner = next((n for n in finished if conclusive(sides[n][0])), None)
-    if winner is None:  # neither side concluded: keep the one with the tighter valid bound
-        winner = min(sides, key=lambda n: sides[n][0].condition_bound())
-    return sides[winner][0], winner
+    sides = {"whole box": (whole_driver.stop, solved(whole_driver, [whole], 1)),
+             "faces/slabs": (faces_driver.stop, solved(faces_driver, tasks, max(1, workers - 1)))}
+    winner, driver, _ = first_conclusive(sides, conclusive, Driver.condition_bound,
+                                         lambda name, e: log.warning("the %s side failed: %r", name, e))
+    return driver, winner

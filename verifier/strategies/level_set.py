@@ -34,6 +34,7 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -51,6 +52,7 @@ from verifier.options import VerifyOptions
 from verifier.results import ConditionResult, ProvenClaim, Status
 from verifier.solvers.highs_backend import MIP_ABS_GAP, MIP_FEASIBILITY_TOL, HighsSolver, SolveOptions, SolveStatus
 from verifier.solvers.subproblem import PROVEN
+from verifier.strategies.driver import first_conclusive
 from verifier.strategies.level_box import outer_boxes
 from verifier.strategies.level_units import (
     ScaledLoop,
@@ -143,40 +145,20 @@ def _race(problem: Problem, H: tuple[np.ndarray, np.ndarray], boxes: list[tuple[
     same claim either way, only the tree differs."""
     names = ("the level set's extents", "the sampled box")
     stops = [threading.Event() for _ in boxes]
-    outcomes: dict[int, LevelSetOutcome] = {}
-    errors: dict[int, Exception] = {}
-    order: list[int] = []
-    lock = threading.Lock()
 
-    def go(i: int) -> None:
-        try:
-            out = _solve_in_box(problem, H, boxes[i], level, options, tolerance, deadline, stops[i], list(notes))
-        except Exception as e:  # noqa: BLE001 - re-raised below unless the other box gave an outcome
-            errors[i] = e  # (a ValueError: the units are not exact in this box; the other may still be)
-            if not isinstance(e, ValueError):
-                log.warning("the level-set MILP in %s failed: %r", names[i], e)
-            return
-        with lock:
-            outcomes[i] = out
-            order.append(i)
-            if out.proven or (out.violation is not None and out.violation > 0.0):
-                for j, stop in enumerate(stops):
-                    if j != i:
-                        stop.set()
+    def solve(i: int) -> Callable[[], LevelSetOutcome]:
+        return lambda: _solve_in_box(problem, H, boxes[i], level, options, tolerance, deadline, stops[i], list(notes))
 
-    threads = [threading.Thread(target=go, args=(i,), daemon=True) for i in range(len(boxes))]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    if not outcomes:
-        raise errors[min(errors)]
-    conclusive = [i for i in order if outcomes[i].proven or (outcomes[i].violation or 0.0) > 0.0]
-    bound = {i: np.inf if outcomes[i].upper_bound is None else outcomes[i].upper_bound for i in outcomes}
-    win = conclusive[0] if conclusive else min(bound, key=bound.__getitem__)
-    out = outcomes[win]
-    how = "finished first" if conclusive else "had the tighter bound"
-    return dataclasses.replace(out, race=f"raced in the level set's extents and in the sampled box: {names[win]} {how}")
+    def failed(name: str, e: Exception) -> None:  # a ValueError: the units are not exact in this box (expected)
+        if not isinstance(e, ValueError):
+            log.warning("the level-set MILP in %s failed: %r", name, e)
+
+    name, out, concluded = first_conclusive(
+        {names[i]: (stops[i], solve(i)) for i in range(len(boxes))},
+        lambda o: o.proven or (o.violation or 0.0) > 0.0,
+        lambda o: np.inf if o.upper_bound is None else o.upper_bound, failed)
+    how = "finished first" if concluded else "had the tighter bound"
+    return dataclasses.replace(out, race=f"raced in the level set's extents and in the sampled box: {name} {how}")
 
 
 def _solve_in_box(problem: Problem, H: tuple[np.ndarray, np.ndarray], box: tuple[np.ndarray, np.ndarray],
