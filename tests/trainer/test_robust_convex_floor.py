@@ -1,0 +1,79 @@
+"""bench/robust_convex_floor.py (issue 30): the floor of every convex robust invariant set containing s * box,
+against independent evidence: a committed robust polytope contains it, a linear loop's closed-form support bounds
+it, and a start scale past the box leaves it."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+from bench import robust_convex_floor as cf
+from trainer.forms.joint_oracle import JointLoop
+from trainer.robust_product import read_setting
+from verifier.compiled.problem import CompiledNetwork
+from verifier.model.certificate import ControllerNetwork
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_a_committed_robust_polytope_contains_the_floor_at_its_start_scale() -> None:
+    """robust_closure_lin_n2 (P invariant for |a_0| <= 1, s* 0.3, proven by CI's check): every floor point is in
+    every convex robust invariant set containing 0.3 * box, so the floor's reach is within P's extents."""
+    path = ROOT / "checkpoints" / "robust_closure_lin_n2.json"
+    doc = json.loads(path.read_text())
+    setting = read_setting(path)
+    hw = setting.half_widths.reshape(-1)
+    loop = JointLoop(setting.loop.net, setting.vehicles, setting.loop.dt, 1.0)
+    ext, left = cf.floor(loop, hw, 0.3, rounds=8, directions=800)
+    assert not left
+    C = np.asarray(doc["robust_set"]["facets"], dtype=np.float64)
+    b = np.asarray(doc["robust_set"]["offsets"], dtype=np.float64)
+    for j in range(hw.shape[0]):
+        c = np.zeros(hw.shape[0])
+        c[j] = 1.0
+        reach = -linprog(-c, A_ub=C, b_ub=b, bounds=[(None, None)] * C.shape[1], method="highs").fun / hw[j]
+        assert ext[j] <= reach * (1 + 1e-9), f"coordinate {j}: the floor {ext[j]:.4f} beyond P's {reach:.4f}"
+    assert ext[0] >= 0.3  # the start box's corners are kept
+
+
+def _linear(vehicles: int, a_max: float) -> JointLoop:
+    doc = {"layers": [{"weight": [[1.2, 8.0]], "bias": None}], "output_bounds": {"lower": [-1e6], "upper": [1e6]}}
+    return JointLoop(CompiledNetwork.from_model(ControllerNetwork.model_validate(doc)), vehicles, 0.1, a_max)
+
+
+def test_a_linear_loops_floor_stays_below_its_closed_form_support_and_nears_it() -> None:
+    """u = 1.2 e_p + 8 e_v unclamped, N = 1, a start box of 1e-6 of the box: the smallest convex robust invariant set
+    is the minimal RPI set, whose reach along e_p is ``a_max sum_t |e_p^T F^t e|`` (F the closed loop, e the
+    leader's column). The floor never exceeds it and, with long rounds, comes within 1% of it (0.4164 against 0.4167 m)."""
+    a_max, hw = 0.5, np.array([2.0, 5.0])
+    loop = _linear(1, a_max)
+    A, B, e = loop.matrices
+    F = A + B @ np.array([[1.2, 8.0]])
+    v, total = e.copy(), 0.0
+    for _ in range(4000):
+        total += abs(v[0])
+        v = F @ v
+    ext, left = cf.floor(loop, hw, 1e-6, rounds=12, steps=40, directions=400)
+    assert not left
+    assert ext[0] * hw[0] <= a_max * total * (1 + 1e-9)
+    assert ext[0] * hw[0] >= 0.99 * a_max * total
+
+
+@pytest.mark.parametrize("s, leaves", [(0.6, True), (0.2, False)])
+def test_the_cli_says_whether_the_floor_leaves_the_box(s: float, leaves: bool, capsys) -> None:
+    assert cf.main([str(ROOT / "checkpoints" / "robust_closure_lin_n2.json"), "--a-max", "1", "--start-scale", str(s),
+                    "--rounds", "4", "--directions", "300"]) == 0
+    out = capsys.readouterr().out
+    assert ("LEAVES the box" in out) is leaves
+
+
+def test_bad_flags_are_one_line_and_exit_2(capsys, tmp_path: Path) -> None:
+    cert = str(ROOT / "checkpoints" / "robust_closure_lin_n2.json")
+    assert cf.main([cert, "--a-max", "1"]) == 2  # neither --start-scale nor --bisect
+    assert cf.main([str(tmp_path / "missing.json"), "--a-max", "1", "--start-scale", "0.3"]) == 2
+    err = capsys.readouterr().err
+    assert "exactly one of" in err and "cannot read" in err
