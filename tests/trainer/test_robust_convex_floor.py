@@ -48,7 +48,8 @@ def _linear(vehicles: int, a_max: float) -> JointLoop:
 def test_a_linear_loops_floor_stays_below_its_closed_form_support_and_nears_it() -> None:
     """u = 1.2 e_p + 8 e_v unclamped, N = 1, a start box of 1e-6 of the box: the smallest convex robust invariant set
     is the minimal RPI set, whose reach along e_p is ``a_max sum_t |e_p^T F^t e|`` (F the closed loop, e the
-    leader's column). The floor never exceeds it and, with long rounds, comes within 1% of it (0.4164 against 0.4167 m)."""
+    leader's column). The floor never exceeds it and, with long rounds, comes within 1% of it (0.4164 against
+    0.4167 m)."""
     a_max, hw = 0.5, np.array([2.0, 5.0])
     loop = _linear(1, a_max)
     A, B, e = loop.matrices

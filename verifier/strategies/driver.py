@@ -223,7 +223,8 @@ def first_conclusive(sides: dict[str, tuple[threading.Event, Callable[[], T]]], 
         try:
             answer = sides[name][1]()
         except Exception as e:  # noqa: BLE001 - kept, and re-raised below unless another side answered
-            errors[name] = e
+            with lock:
+                errors[name] = e
             if on_error is not None:
                 on_error(name, e)
             return
