@@ -175,7 +175,7 @@ def test_joint_polytope_is_invariant_at_samples(path: Path) -> None:
         X = X + (down + (up - down) * rng.random(X.shape[0]))[:, None] * D
         walk.append(X)
     X = np.vstack([np.array(vertices) * (1.0 - 1e-9), *walk])
-    X = X[_largest_excess(X, C, b, per_point=True) <= 0.0]
+    X = X[_excess(X, C, b) <= 0.0]
     lower, upper = ind.region_arrays(doc)
     assert np.all(lower <= X) and np.all(upper >= X), f"{path.name}: a point of P outside the box"
     Z = X.reshape(X.shape[0], n, 2)
@@ -185,14 +185,12 @@ def test_joint_polytope_is_invariant_at_samples(path: Path) -> None:
         lead = rng.uniform(-a_max, a_max, X.shape[0]) if a0 is None else np.full(X.shape[0], a0)
         prev = np.concatenate([lead[:, None], u[:, :-1]], axis=1)
         nxt = np.stack([Z[:, :, 0] + dt * Z[:, :, 1], Z[:, :, 1] + dt * (prev - u)], axis=2).reshape(X.shape[0], -1)
-        worst = max(worst, _largest_excess(nxt, C, b))
+        worst = max(worst, float(_excess(nxt, C, b).max()))
     assert worst <= 1e-12, f"{path.name}: f(x, a_0) leaves P by {worst:.3g} of an offset at a sample"
 
 
-def _largest_excess(Y: np.ndarray, C: np.ndarray, b: np.ndarray, rows: int = 2048, per_point: bool = False):
-    """``max_{k,j} (C_j . Y_k - b_j) / |b_j|`` over the points Y (K, 2N) (``per_point``: the max over j for each
-    point, (K,)), in blocks of ``rows`` points: the whole K x m array at once is gigabytes for a polytope of a
-    thousand facets."""
+def _excess(Y: np.ndarray, C: np.ndarray, b: np.ndarray, rows: int = 2048) -> np.ndarray:
+    """``max_j (C_j . Y_k - b_j) / |b_j|`` for every point Y_k (Y: (K, 2N); returns (K,)), in blocks of ``rows``
+    points: the whole K x m array at once is gigabytes for a polytope of a thousand facets."""
     scale = np.abs(b)
-    worst = np.concatenate([((Y[k:k + rows] @ C.T - b) / scale).max(axis=1) for k in range(0, Y.shape[0], rows)])
-    return worst if per_point else float(worst.max())
+    return np.concatenate([((Y[k:k + rows] @ C.T - b) / scale).max(axis=1) for k in range(0, Y.shape[0], rows)])

@@ -158,7 +158,7 @@ def min_spacing_error(problem: Problem, rho: float, options: VerifyOptions) -> f
     units, normal = normalised(problem)
     c, level = units.x_scale, rho / units.v_scale
     coords = [(int(j), False) for j in idx[:MAX_GAP_MILPS]]
-    best = min(coordinate_bounds(normal, level, coords, options), default=np.inf) if coords else np.inf
+    best = min(coordinate_bounds(normal, level, coords, options)) if coords else np.inf
     if len(idx) > MAX_GAP_MILPS:
         best = min(best, float(np.min(normal.lower[idx[MAX_GAP_MILPS:]])))
     return max(math.nextafter(best * c, -math.inf), bound)

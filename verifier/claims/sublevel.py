@@ -54,6 +54,7 @@ from verifier.encoding.milp import Expr, Milp, MilpBuilder
 from verifier.encoding.network import Encoder
 from verifier.encoding.operators import EncodingStats, interval_affine
 from verifier.encoding.splitting import homogeneous_scale
+from verifier.encoding.sublevel_model import sublevel_rows
 from verifier.options import VerifyOptions
 from verifier.progress import Progress
 from verifier.results import ConditionResult, ProvenClaim, RegionOfAttraction, Status
@@ -93,13 +94,7 @@ def _sublevel_x(problem: Problem, method: str, reductions: bool, deadline: float
     if problem.level is None:
         raise ValueError("the problem has no sublevel claim (level)")
     lower, upper = (problem.lower, problem.upper) if domain is None else domain
-    builder = MilpBuilder()
-    enc = Encoder(builder, method, reductions, deadline=deadline)  # type: ignore[arg-type]
-    x = builder.add_vars(lower, upper)
-    V = problem.lyapunov
-    Vx, _ = enc.network(V.layers, V.negative_slope, x, lower, upper, "lyapunov(x)", -1.0 if floor is None else None)
-    builder.add_constraints(Vx, -np.inf if floor is None else floor, problem.level)
-    return builder, enc, x, Vx
+    return sublevel_rows(problem.lyapunov, lower, upper, method, reductions, deadline, problem.level, floor)
 
 
 def _successor(enc: Encoder, problem: Problem, x: Expr, method: str, domain: Box | None = None
