@@ -14,7 +14,14 @@ It prints, per round, how far the floor reaches along each coordinate (a share o
 beyond the box (a share above 1) means no convex robust invariant set inside the box contains ``s * box``: the
 largest s* that any convex certificate can reach is below s (up to float64 rounding of the points, about 1e-15 of
 the box).  A floor inside the box proves nothing either way: the smallest such S may still reach further (the
-floor only holds points it has built).  ``--bisect K``: K bisection steps on s in ``[--low, --high]`` for the
+floor only holds points it has built).  ``--exact R``: after the sampled rounds, R rounds that ask HiGHS for the
+worst convex combination instead of sampling one: for each of ``--exact-directions`` directions d (the axes and
+random ones, box-scaled) the MILP ``max d . f(x, a_0)`` over ``x = sum_k lam_k v_k`` (lam >= 0, sum 1: the convex
+hull of the kept points v_k, no facets needed), the clamp and the network by the verifier's encoding
+(``verifier.encoding.conditions.encode_copy``); its lam is clipped to >= 0 and renormalised, x recomputed and mapped
+in float64, and the image kept.  The solver's optimality is not needed for the floor: any convex combination of
+kept points lies in S, so its image does too; the MILP only finds the combinations that sampling misses.
+``--bisect K``: K bisection steps on s in ``[--low, --high]`` for the
 largest s whose floor stays inside the box (an upper bound of every convex certificate's s* where the upper end's
 floor leaves the box).
 """
@@ -30,16 +37,23 @@ import numpy as np
 
 from trainer.forms.joint_oracle import JointLoop
 from trainer.robust_product import DesignError, read_setting
+from verifier.encoding.conditions import encode_copy
+from verifier.encoding.milp import Expr, MilpBuilder
+from verifier.encoding.network import Encoder
+from verifier.solvers.highs_backend import HighsSolver, SolveOptions, SolveStatus
 
 ROUNDS = 30
 STEPS = 3
 DIRECTIONS = 4000
+EXACT_DIRECTIONS = 64
 
 
 def floor(loop: JointLoop, half_widths: np.ndarray, s: float, rounds: int = ROUNDS, steps: int = STEPS,
-          directions: int = DIRECTIONS, seed: int = 0, report=None) -> tuple[np.ndarray, bool]:
+          directions: int = DIRECTIONS, seed: int = 0, report=None, exact: int = 0,
+          exact_directions: int = EXACT_DIRECTIONS) -> tuple[np.ndarray, bool]:
     """The floor of the module doc: ``(extents (2N,) as shares of half_widths, left the box)``; ``report(round,
-    kept points, extents)`` after every round (None: silent).  Stops at the first round that leaves the box."""
+    kept points, extents)`` after every round (None: silent); ``exact`` rounds of the worst convex combination
+    after the sampled ones.  Stops at the first round that leaves the box."""
     n = half_widths.shape[0]
     rng = np.random.default_rng(seed)
     kept = np.array(np.meshgrid(*[[-1.0, 1.0]] * n, indexing="ij")).reshape(n, -1).T * s * half_widths
@@ -64,7 +78,57 @@ def floor(loop: JointLoop, half_widths: np.ndarray, s: float, rounds: int = ROUN
             report(k, len(kept), ext)
         if ext.max() > 1.0:
             return ext, True
+    for k in range(exact):
+        D = rng.standard_normal((exact_directions, n))
+        D = np.vstack([np.eye(n), -np.eye(n), D / np.linalg.norm(D, axis=1, keepdims=True)])
+        images = hull_images(loop, kept, D / half_widths)
+        W = np.vstack([kept, images])
+        R = rng.standard_normal((directions, n))
+        R = np.vstack([R / np.linalg.norm(R, axis=1, keepdims=True), D])
+        kept = W[np.unique(np.argmax((W / half_widths) @ R.T, axis=0))]
+        ext = np.abs(kept / half_widths).max(axis=0)
+        if report is not None:
+            report(rounds + k, len(kept), ext)
+        if ext.max() > 1.0:
+            return ext, True
     return ext, False
+
+
+def hull_images(loop: JointLoop, V: np.ndarray, D: np.ndarray) -> np.ndarray:
+    """For each direction d (rows of D, (m, 2N)): the image ``f(x, a_0)`` (float64) of the convex combination x
+    of the rows of V (k, 2N) that HiGHS finds maximising ``d . f(x, a_0)`` (a_0 at the sign of d's leader share),
+    (m', 2N): directions whose solve did not end optimal are skipped.  Every image is that of a convex combination
+    of V's rows, whatever the solver's tolerances (module doc)."""
+    A, B, e = loop.matrices
+    k, n = V.shape
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    pad = 1e-9 * np.maximum(np.abs(lo), np.abs(hi)) + 1e-12
+    builder = MilpBuilder()
+    x = builder.add_vars(lo - pad, hi + pad)
+    lam = builder.add_vars(np.zeros(k), np.ones(k))
+    builder.add_constraints(x + lam.affine(V.T).scale(-1.0), 0.0, 0.0)
+    builder.add_constraints(lam.affine(np.ones((1, k))), 1.0, 1.0)
+    enc = Encoder(builder, "lp", True)
+    us = []
+    for i in range(loop.vehicles):
+        idx = np.array([2 * i, 2 * i + 1])
+        u, _, _, _ = encode_copy(enc, loop.net, None, x.rows(idx), lo[idx] - pad[idx], hi[idx] + pad[idx], f"pi{i}")
+        us.append(u)
+    nxt = x.affine(A) + Expr.concat(us).affine(B)
+    milp = builder.build(Expr(np.zeros((1, builder.num_cols)), np.zeros(1)))
+    cols = milp.num_cols
+    results = HighsSolver().solve_objectives(milp, [(d @ nxt.padded(cols), float(d @ nxt.const)) for d in D],
+                                             SolveOptions())
+    out = []
+    for d, r in zip(D, results, strict=True):
+        if r.status is not SolveStatus.OPTIMAL or r.solution is None:
+            continue
+        w = np.clip(r.solution[n:n + k], 0.0, None)
+        if not w.sum() > 0.0:
+            continue
+        point = (w / w.sum()) @ V
+        out.append(loop.step(point, loop.a_max if d @ e >= 0.0 else -loop.a_max)[0])
+    return np.array(out).reshape(-1, n)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -79,6 +143,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=STEPS, help="steps of the loop per round")
     p.add_argument("--directions", type=int, default=DIRECTIONS)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--exact", type=int, default=0, help="rounds of the worst convex combination by HiGHS (module doc)")
+    p.add_argument("--exact-directions", type=int, default=EXACT_DIRECTIONS,
+                   help="random directions per exact round (beside the axes)")
     return p
 
 
@@ -104,7 +171,8 @@ def main(argv: list[str] | None = None) -> int:
                 reach = ", ".join(f"{a} {v:.3f}" for a, v in zip(names, ext, strict=True))
                 print(f"round {k}: {count} points, reach {reach}", flush=True)
 
-        ext, left = floor(loop, hw, s, args.rounds, args.steps, args.directions, args.seed, report)
+        ext, left = floor(loop, hw, s, args.rounds, args.steps, args.directions, args.seed, report, args.exact,
+                          args.exact_directions)
         print(f"s = {s:.4g}: floor reaches {ext.max():.4f} of the box ({names[int(np.argmax(ext))]}) in "
               f"{time.perf_counter() - started:.1f} s: " + ("LEAVES the box: no convex robust invariant set inside "
                                                              "the box contains s * box" if left else

@@ -78,3 +78,44 @@ def test_bad_flags_are_one_line_and_exit_2(capsys, tmp_path: Path) -> None:
     assert cf.main([str(tmp_path / "missing.json"), "--a-max", "1", "--start-scale", "0.3"]) == 2
     err = capsys.readouterr().err
     assert "exactly one of" in err and "cannot read" in err
+
+
+def test_the_hull_images_of_a_linear_loop_are_its_best_vertex_images() -> None:
+    """u = 1.2 e_p + 8 e_v unclamped, N = 2: f is affine, so over the hull of V the maximum of ``d . f(x, a_0)``
+    lies at a vertex; the MILP's image must reach the best vertex image in every direction (within the LP's
+    tolerance) and never exceed it (it is the image of a convex combination)."""
+    loop = _linear(2, 1.0)
+    rng = np.random.default_rng(3)
+    V = rng.uniform(-1.0, 1.0, (40, 4)) * np.array([0.6, 1.5, 0.6, 1.5])
+    D = rng.standard_normal((30, 4))
+    images = cf.hull_images(loop, V, D)
+    assert images.shape == (30, 4)
+    _, _, e = loop.matrices
+    best = np.array([max((loop.step(V, np.sign(d @ e) * 1.0) @ d).max(), (loop.step(V, -np.sign(d @ e)) @ d).max())
+                     for d in D])
+    got = np.einsum("ij,ij->i", images, D)
+    scale = np.abs(D) @ np.abs(V).max(axis=0)
+    assert np.all(got <= best + 1e-12 * scale)
+    assert np.all(got >= best - 1e-7 * scale)
+
+
+def test_the_exact_rounds_keep_the_sampled_floor() -> None:
+    """robust_closure_lin_n2's loop (clamped) at s 0.3: exact rounds only add points (the reach never falls
+    below the sampled floor's) and stay inside the committed P (every point is in every convex robust invariant
+    set containing 0.3 * box, P among them)."""
+    path = ROOT / "checkpoints" / "robust_closure_lin_n2.json"
+    doc = json.loads(path.read_text())
+    setting = read_setting(path)
+    hw = setting.half_widths.reshape(-1)
+    loop = JointLoop(setting.loop.net, setting.vehicles, setting.loop.dt, 1.0)
+    sampled, _ = cf.floor(loop, hw, 0.3, rounds=4, directions=400)
+    exact, left = cf.floor(loop, hw, 0.3, rounds=4, directions=400, exact=2, exact_directions=16)
+    assert not left
+    assert np.all(exact >= sampled * (1 - 1e-12))
+    C = np.asarray(doc["robust_set"]["facets"], dtype=np.float64)
+    b = np.asarray(doc["robust_set"]["offsets"], dtype=np.float64)
+    for j in range(hw.shape[0]):
+        c = np.zeros(hw.shape[0])
+        c[j] = 1.0
+        reach = -linprog(-c, A_ub=C, b_ub=b, bounds=[(None, None)] * C.shape[1], method="highs").fun / hw[j]
+        assert exact[j] <= reach * (1 + 1e-9)
