@@ -68,13 +68,13 @@ def test_pure_lp_reports_its_optimum_as_the_bound():
     assert r.objective == pytest.approx(0.5) and r.upper_bound == pytest.approx(0.5)
 
 
-@pytest.mark.parametrize("binaries", [0, 1, 3, 5])
+@pytest.mark.parametrize("binaries", [0, 1, 3, 5, 7, 8, 9])
 def test_solve_objectives_agrees_with_solve(binaries: int):
-    """Many objectives over one model (re-costed in place; at most ENUMERATE_BINARIES binaries enumerated as
-    LPs, more branched): the same optimum and a point attaining it, objective by objective, as ``solve``."""
+    """Many objectives over one model (re-costed in place; few binaries enumerated as LPs (``enumerates``), more
+    branched): the same optimum and a point attaining it, objective by objective, as ``solve``."""
     from dataclasses import replace
 
-    from verifier.solvers.highs_backend import ENUMERATE_BINARIES
+    from verifier.solvers.enumeration import enumerates
 
     rng = np.random.default_rng(binaries)
     b = MilpBuilder()
@@ -98,8 +98,23 @@ def test_solve_objectives_agrees_with_solve(binaries: int):
         assert r.status is SolveStatus.OPTIMAL and one.status is SolveStatus.OPTIMAL
         assert r.upper_bound == pytest.approx(one.upper_bound, abs=1e-9)
         assert float(c @ r.solution + offset) == pytest.approx(r.upper_bound, abs=1e-9)
-    if 0 < binaries <= ENUMERATE_BINARIES:
-        assert all("enumerated" in r.raw_status for r in many)
+    assert all(("enumerated" in r.raw_status) is enumerates(milp) for r in many)
+    assert enumerates(milp) is (0 < binaries <= 8)  # 4 + binaries rows: every model here up to 8 is small
+
+
+def test_a_large_model_of_eight_binaries_is_branched():
+    """The rule's work bound: 8 binaries over more than 40,000 / 256 = 156 rows are branched, 6 always enumerated."""
+    from verifier.solvers.enumeration import enumerates
+
+    def model(binaries: int, rows: int):
+        b = MilpBuilder()
+        x = b.add_vars(-np.ones(binaries), np.ones(binaries))
+        b.add_constraints(x.affine(np.ones((rows, binaries))), -np.inf, 1.0)
+        b.add_binaries(binaries)
+        return b.build(Expr(np.zeros((1, b.num_cols)), np.zeros(1)))
+
+    assert enumerates(model(8, 150)) and not enumerates(model(8, 200))
+    assert enumerates(model(6, 2000)) and not enumerates(model(9, 10)) and not enumerates(model(0, 10))
 
 
 def test_solve_objectives_refuses_a_cutoff():

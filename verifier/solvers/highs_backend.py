@@ -17,7 +17,6 @@ fewer nodes than a plain solve).  ``objective_target`` stops at the first incumb
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import logging
 import math
 import os
@@ -34,6 +33,7 @@ import numpy as np
 
 from verifier.encoding.cutoff_bounds import tighten_under_cutoff
 from verifier.encoding.milp import Milp
+from verifier.solvers.enumeration import enumerate_assignments, enumerates
 
 log = logging.getLogger(__name__)
 
@@ -97,10 +97,6 @@ STATUS_TABLE: dict[highspy.HighsModelStatus, SolveStatus] = {
 """HiGHS model status -> what it establishes in max space; any status not listed is ``ERROR``."""
 
 ProgressHook = Callable[[float | None, float | None, int, float], None]
-
-ENUMERATE_BINARIES = 6
-"""``solve_objectives`` enumerates the binaries of a model with at most this many (2^6 = 64 LPs per objective)
-instead of branching (was 4; robust_joint_n2's 144 facets of 5 binaries 4.9 s -> 1.7 s, the same bounds)."""
 
 _banner_lock = threading.Lock()
 _banner_done = False
@@ -268,7 +264,7 @@ class HighsSolver:
         if options.cutoff is not None or options.target is not None or options.start is not None:
             raise ValueError("solve_objectives takes no cutoff, target or start")
         start = time.perf_counter()
-        if 0 < milp.num_binaries <= ENUMERATE_BINARIES:
+        if enumerates(milp):
             return self.solve_enumerated(milp, objectives, options, start)
         h = self.to_highs(milp, options=options)
         idx = np.arange(milp.num_cols, dtype=np.int32)
@@ -286,50 +282,20 @@ class HighsSolver:
 
     def solve_enumerated(self, milp: Milp, objectives: list[tuple[np.ndarray, float]], options: SolveOptions,
                          start: float | None = None) -> list[SolveResult]:
-        """``solve_objectives`` for a model of at most ``ENUMERATE_BINARIES`` binaries: every assignment of
-        them fixed in the LP (HiGHS's MIP start-up costs about 12 ms even on a 2-binary model; an LP
-        re-solve in place a fraction of that), the maximum over the feasible assignments.  Exact: the
-        binaries are the model's only integer columns.  ``start``: ``time.perf_counter()`` at which
-        ``options.time_limit_s`` began (default now)."""
+        """``solve_objectives`` for a model of few binaries, every assignment enumerated
+        (``verifier.solvers.enumeration``).  ``start``: ``time.perf_counter()`` at which ``options.time_limit_s``
+        began (default now)."""
         start = time.perf_counter() if start is None else start
-        bins = np.flatnonzero(milp.integrality).astype(np.int32)
         h = self.to_highs(dataclasses.replace(milp, integrality=np.zeros_like(milp.integrality)), options=options)
-        idx = np.arange(milp.num_cols, dtype=np.int32)
-        best: list[tuple[float, np.ndarray | None]] = [(-math.inf, None)] * len(objectives)
-        failed = [""] * len(objectives)
-        count = 0
-        for bits in itertools.product((0.0, 1.0), repeat=bins.size):
-            lo = np.maximum(milp.col_lower[bins], bits)
-            hi = np.minimum(milp.col_upper[bins], bits)
-            if np.any(lo > hi):
-                continue
-            h.changeColsBounds(bins.size, bins, lo, hi)
-            count += 1
-            for k, (c, offset) in enumerate(objectives):
-                if options.time_limit_s is not None and time.perf_counter() - start > options.time_limit_s:
-                    failed[k] = failed[k] or "time limit"
-                    continue
-                h.changeColsCost(milp.num_cols, idx, -np.asarray(c, dtype=np.float64))
-                h.changeObjectiveOffset(-float(offset))
-                self.run(h)
-                status = h.getModelStatus()
-                if status == S.kInfeasible:
-                    break  # the same feasible set for every objective: the next assignment
-                if status != S.kOptimal:
-                    failed[k] = failed[k] or h.modelStatusToString(status)
-                    continue
-                value = -float(h.getInfo().objective_function_value)
-                if value > best[k][0]:
-                    best[k] = (value, np.asarray(h.getSolution().col_value, dtype=np.float64))
-        elapsed = time.perf_counter() - start
-        out = []
-        for (value, point), why in zip(best, failed, strict=True):
+        found = enumerate_assignments(h, milp, objectives, self.run, options.time_limit_s, start)
+        elapsed, count, out = time.perf_counter() - start, found.assignments, []
+        for (value, point), why in zip(found.best, found.failed, strict=True):
             if why or point is None:
                 status = SolveStatus.TIME_LIMIT if why == "time limit" else SolveStatus.ERROR
                 out.append(SolveResult(status, None, None, None, count, elapsed, why or "no feasible assignment"))
             else:
                 out.append(SolveResult(SolveStatus.OPTIMAL, value, value, point, count, elapsed,
-                                       f"optimal ({bins.size} binaries enumerated)"))
+                                       f"optimal ({milp.num_binaries} binaries enumerated)"))
         return out
 
     def _search(self, milp: Milp, options: SolveOptions, on_progress: ProgressHook | None,
