@@ -398,3 +398,27 @@ def test_the_cutoff_leaves_an_enumerated_model_exact() -> None:
     b = 0.6 * np.abs(C) @ hw
     exact = loop.support(C, b, exact=True).h
     assert np.allclose(loop.support(C, b, cutoff=1.001 * exact).h, exact, rtol=1e-7, atol=1e-9)
+
+
+def test_grouped_milps_give_the_full_models_maxima_and_hold_fewer_binaries() -> None:
+    """The linear law clamped to +-5 at N = 4, the clamp active on P: each facet's MILP holds only the copies its
+    objective reads; the maxima equal those of the model with all four copies (``_milp_values`` on it), and a
+    facet over one vehicle's state reads at most two copies (4 binaries, not 8)."""
+    from trainer.forms.joint_oracle import _milp_values
+
+    loop = linear_loop(4, 1.0, clamp=5.0)
+    hw = np.tile([2.0, 5.0], 4)
+    rng = np.random.default_rng(5)
+    C = np.vstack([np.eye(8), -np.eye(8), rng.standard_normal((6, 8))])
+    b = 0.6 * np.abs(C) @ hw
+    lo, hi = extents(C, b)
+    grouped = loop.support(C, b, exact=True, bounds=(lo, hi))
+    milp, nxt = loop._model(C, b, lo, hi)
+    n = milp.num_cols
+    full, _ = _milp_values(milp, [(c @ nxt.padded(n), float(c @ nxt.const)) for c in C])
+    assert np.allclose(grouped.h, full + loop.leader_share(C), rtol=1e-9, atol=1e-9)
+    assert np.all(grouped.points @ C.T - b <= 1e-6)  # every point in P
+    one, _ = loop._model(C, b, lo, hi, (1, 2))
+    assert milp.num_binaries == 8 and one.num_binaries == 4
+    ev3 = 5  # e_v3's row reads u_2 and u_3 only
+    assert set(np.flatnonzero(C[ev3] @ loop.matrices[1])) == {1, 2}

@@ -131,10 +131,11 @@ class JointLoop:
         A, B, _ = self.matrices
         duals = None
         if exact:
-            values, points = _milp_values(milp, objectives)
+            values, points = self._grouped_milp_values(C, b, lo, hi, np.arange(len(C)))
         else:
             values, points, duals = _lp_values(milp, objectives, len(C))
-            X = points[:, :N2]
+            points = points[:, :N2]
+            X = points
             found = np.einsum("jk,jk->j", C, X @ A.T + self.u(X) @ B.T)
             share = self.leader_share(C)
             matters = np.ones(len(C), bool) if above is None else values + share > above
@@ -146,16 +147,16 @@ class JointLoop:
                     X = moved[:, :N2]
                     better = np.einsum("jk,jk->j", C[loose], X @ A.T + self.u(X) @ B.T)
                     take = better > values[loose]
-                    values[loose[take]], points[loose[take]] = better[take], moved[take]
+                    values[loose[take]], points[loose[take]] = better[take], X[take]
             elif loose.size:
                 cuts = None if cutoff is None else (cutoff - share)[loose]
-                exact_values, exact_points = _milp_values(milp, [objectives[j] for j in loose], cuts)
+                exact_values, exact_points = self._grouped_milp_values(C, b, lo, hi, loose, cuts)
                 cut = np.isnan(exact_values)
                 exact_values[cut], exact_points[cut] = found[loose][cut], points[loose][cut]
                 values[loose], points[loose] = exact_values, exact_points
         if tangent and not exact and milp.num_binaries:
-            _, duals = _pattern_points(milp, objectives, points[:, :N2], len(C))
-        return Support(values + self.leader_share(C), points[:, :N2], duals)
+            _, duals = _pattern_points(milp, objectives, points, len(C))
+        return Support(values + self.leader_share(C), points, duals)
 
     def estimate(self, C: np.ndarray, b: np.ndarray, bounds: tuple[np.ndarray, np.ndarray] | None = None,
                  extra: np.ndarray | None = None) -> Estimate:
@@ -170,9 +171,30 @@ class JointLoop:
         share = self.leader_share(C)
         return Estimate(lower + share, values + share)
 
-    def _model(self, C: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[Milp, Expr]:
-        """The model over ``x in P(b)`` (its first 2N columns) and the expression of ``A x + B u(x)``."""
+    def _grouped_milp_values(self, C: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray, facets: np.ndarray,
+                             cutoffs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``_milp_values`` of ``facets`` (indices into C), each on a model holding only the controller copies
+        its objective reads (``c_j B`` nonzero; the verifier's ``robust_polytope_proof.groups``): a copy only
+        defines u_i from x_i, feasible for every x in P, so leaving an unread one out changes no maximum, and a
+        facet over two adjacent vehicles costs 3 copies' binaries, not N's.  ``(values, points (k, 2N))``."""
+        B = self.matrices[1]
+        values, points = np.empty(len(facets)), np.empty((len(facets), C.shape[1]))
+        reads = (C[facets] @ B) != 0.0
+        for pattern in {tuple(np.flatnonzero(r)) for r in reads}:
+            rows = np.flatnonzero(np.all(reads == np.isin(np.arange(self.vehicles), pattern), axis=1))
+            milp, nxt = self._model(C, b, lo, hi, pattern)
+            n = milp.num_cols
+            objectives = [(c @ nxt.padded(n), float(c @ nxt.const)) for c in C[facets[rows]]]
+            v, pts = _milp_values(milp, objectives, None if cutoffs is None else cutoffs[rows])
+            values[rows], points[rows] = v, pts[:, :C.shape[1]]
+        return values, points
+
+    def _model(self, C: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+               copies: tuple[int, ...] | None = None) -> tuple[Milp, Expr]:
+        """The model over ``x in P(b)`` (its first 2N columns) and the expression of ``A x + B u(x)``, with the
+        controller copies ``copies`` only (None: all; a left-out copy's u counts as 0)."""
         A, B, _ = self.matrices
+        copies = tuple(range(self.vehicles)) if copies is None else copies
         pad = 1e-6 * np.maximum(np.abs(lo), np.abs(hi)) + 1e-9  # the LP extents' tolerance: no point of P cut off
         lo, hi = lo - pad, hi + pad
         builder = MilpBuilder()
@@ -180,11 +202,11 @@ class JointLoop:
         x = builder.add_vars(lo, hi)
         builder.add_constraints(x.affine(C), -np.inf, b)
         us = []
-        for i in range(self.vehicles):
+        for i in copies:
             idx = np.array([2 * i, 2 * i + 1])
             u, _, _, _ = encode_copy(enc, self.net, None, x.rows(idx), lo[idx], hi[idx], f"pi(x_{i + 1})")
             us.append(u)
-        nxt = x.affine(A) + Expr.concat(us).affine(B)
+        nxt = x.affine(A) if not copies else x.affine(A) + Expr.concat(us).affine(B[:, list(copies)])
         return builder.build(Expr(np.zeros((1, builder.num_cols)), np.zeros(1))), nxt
 
 
