@@ -20,23 +20,34 @@ from verifier.model.certificate import ControllerNetwork
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_a_committed_robust_polytope_contains_the_floor_at_its_start_scale() -> None:
-    """robust_closure_lin_n2 (P invariant for |a_0| <= 1, s* 0.3, proven by CI's check): every floor point is in
-    every convex robust invariant set containing 0.3 * box, so the floor's reach is within P's extents."""
-    path = ROOT / "checkpoints" / "robust_closure_lin_n2.json"
-    doc = json.loads(path.read_text())
-    setting = read_setting(path)
-    hw = setting.half_widths.reshape(-1)
-    loop = JointLoop(setting.loop.net, setting.vehicles, setting.loop.dt, 1.0)
-    ext, left = cf.floor(loop, hw, 0.3, rounds=8, directions=800)
-    assert not left
+COMMITTED = ROOT / "checkpoints" / "robust_closure_lin_n2.json"
+"""P invariant for |a_0| <= 1 at s* 0.3 (proven by CI's check): every floor point at 0.3 must lie in it."""
+
+
+def _committed_loop() -> tuple[JointLoop, np.ndarray]:
+    """COMMITTED's clamped loop under |a_0| <= 1 and its box's half-widths (2N,)."""
+    setting = read_setting(COMMITTED)
+    return JointLoop(setting.loop.net, setting.vehicles, setting.loop.dt, 1.0), setting.half_widths.reshape(-1)
+
+
+def _committed_reach() -> np.ndarray:
+    """COMMITTED's P: its extent along every coordinate as a share of the half-widths (2N,), by scipy LPs."""
+    doc = json.loads(COMMITTED.read_text())
     C = np.asarray(doc["robust_set"]["facets"], dtype=np.float64)
     b = np.asarray(doc["robust_set"]["offsets"], dtype=np.float64)
-    for j in range(hw.shape[0]):
-        c = np.zeros(hw.shape[0])
-        c[j] = 1.0
-        reach = -linprog(-c, A_ub=C, b_ub=b, bounds=[(None, None)] * C.shape[1], method="highs").fun / hw[j]
-        assert ext[j] <= reach * (1 + 1e-9), f"coordinate {j}: the floor {ext[j]:.4f} beyond P's {reach:.4f}"
+    _, hw = _committed_loop()
+    return np.array([-linprog(-c, A_ub=C, b_ub=b, bounds=[(None, None)] * C.shape[1], method="highs").fun
+                     for c in np.eye(C.shape[1])]) / hw
+
+
+def test_a_committed_robust_polytope_contains_the_floor_at_its_start_scale() -> None:
+    """Every floor point is in every convex robust invariant set containing 0.3 * box, so the floor's reach is
+    within COMMITTED's extents."""
+    loop, hw = _committed_loop()
+    ext, left = cf.floor(loop, hw, 0.3, rounds=8, directions=800)
+    assert not left
+    reach = _committed_reach()
+    assert np.all(ext <= reach * (1 + 1e-9)), f"the floor {ext} beyond P's {reach}"
     assert ext[0] >= 0.3  # the start box's corners are kept
 
 
@@ -66,14 +77,14 @@ def test_a_linear_loops_floor_stays_below_its_closed_form_support_and_nears_it()
 
 @pytest.mark.parametrize("s, leaves", [(0.6, True), (0.2, False)])
 def test_the_cli_says_whether_the_floor_leaves_the_box(s: float, leaves: bool, capsys) -> None:
-    assert cf.main([str(ROOT / "checkpoints" / "robust_closure_lin_n2.json"), "--a-max", "1", "--start-scale", str(s),
+    assert cf.main([str(COMMITTED), "--a-max", "1", "--start-scale", str(s),
                     "--rounds", "4", "--directions", "300"]) == 0
     out = capsys.readouterr().out
     assert ("LEAVES the box" in out) is leaves
 
 
 def test_bad_flags_are_one_line_and_exit_2(capsys, tmp_path: Path) -> None:
-    cert = str(ROOT / "checkpoints" / "robust_closure_lin_n2.json")
+    cert = str(COMMITTED)
     assert cf.main([cert, "--a-max", "1"]) == 2  # neither --start-scale nor --bisect
     assert cf.main([str(tmp_path / "missing.json"), "--a-max", "1", "--start-scale", "0.3"]) == 2
     err = capsys.readouterr().err
@@ -100,22 +111,12 @@ def test_the_hull_images_of_a_linear_loop_are_its_best_vertex_images() -> None:
 
 
 def test_the_exact_rounds_keep_the_sampled_floor() -> None:
-    """robust_closure_lin_n2's loop (clamped) at s 0.3: exact rounds only add points (the reach never falls
-    below the sampled floor's) and stay inside the committed P (every point is in every convex robust invariant
-    set containing 0.3 * box, P among them)."""
-    path = ROOT / "checkpoints" / "robust_closure_lin_n2.json"
-    doc = json.loads(path.read_text())
-    setting = read_setting(path)
-    hw = setting.half_widths.reshape(-1)
-    loop = JointLoop(setting.loop.net, setting.vehicles, setting.loop.dt, 1.0)
+    """COMMITTED's loop (clamped) at s 0.3: exact rounds only add points (the reach never falls below the sampled
+    floor's) and stay inside COMMITTED's P (every point is in every convex robust invariant set containing
+    0.3 * box, P among them)."""
+    loop, hw = _committed_loop()
     sampled, _ = cf.floor(loop, hw, 0.3, rounds=4, directions=400)
     exact, left = cf.floor(loop, hw, 0.3, rounds=4, directions=400, exact=2, exact_directions=16)
     assert not left
     assert np.all(exact >= sampled * (1 - 1e-12))
-    C = np.asarray(doc["robust_set"]["facets"], dtype=np.float64)
-    b = np.asarray(doc["robust_set"]["offsets"], dtype=np.float64)
-    for j in range(hw.shape[0]):
-        c = np.zeros(hw.shape[0])
-        c[j] = 1.0
-        reach = -linprog(-c, A_ub=C, b_ub=b, bounds=[(None, None)] * C.shape[1], method="highs").fun / hw[j]
-        assert exact[j] <= reach * (1 + 1e-9)
+    assert np.all(exact <= _committed_reach() * (1 + 1e-9))
