@@ -24,7 +24,7 @@ ENUMERATE_BINARIES = 6
 instead of branching (was 4; robust_joint_n2's 144 facets of 5 binaries 4.9 s -> 1.7 s, the same bounds)."""
 ENUMERATE_MORE, ENUMERATE_WORK = 8, 40_000
 """Up to 8 binaries are enumerated too where ``2^binaries * rows <= 40,000``: robust_softcore_n5's polygons (8, 120
-rows) 0.44 s against 2.4 to 3.2 s branched (bounds within 4e-14); robust_joint_n5's (8, 377 rows) 2.8x slower."""
+rows) 0.44 s against 2.4 to 3.2 s branched (bounds within 4e-14); robust_joint_n5's (8, 377 rows) ~2.7x slower."""
 
 
 def enumerates(milp: Milp) -> bool:
