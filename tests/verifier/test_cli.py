@@ -59,10 +59,11 @@ def test_verify_json_violated_worst(files):
 
 
 @pytest.mark.slow
-def test_verify_unknown_on_time_limit(tmp_path):
-    case = platoon_case(3, True)
-    p = tmp_path / "n3.json"
-    p.write_text(certificate_to_json(case.certificate))
+def test_verify_unknown_on_time_limit():
+    """A proof that cannot end in the limit is unknown (exit 3), not verified.  platoon_n3's decrease, one whole
+    MILP: 2,909 nodes in 1.47 s on the 2-core machine (2026-12-25), 30x the 0.05 s limit; the generated N = 3
+    case used before ended in 1 node and 0.049 s on a fast run, a verdict inside the limit."""
+    p = ROOT / "checkpoints" / "platoon_n3.json"
     r = run("verify", str(p), "--json", "--condition", "decrease", "--time-limit", "0.05", "--split", "none")
     assert r.returncode == 3, r.stdout
     assert json.loads(r.stdout)["conditions"]["decrease"]["status"] == "unknown"
