@@ -30,6 +30,7 @@ import highspy
 import numpy as np
 
 from verifier.claims.proven import resolution
+from verifier.claims.robust_polytope_proof import groups
 from verifier.compiled.linear import platoon_matrices
 from verifier.compiled.problem import CompiledNetwork
 from verifier.encoding.conditions import encode_copy
@@ -125,38 +126,36 @@ class JointLoop:
         h_j's maximiser lies, which the relaxation's multipliers are not where the clamp is active; the design's
         policy-iteration steps).  Raises ``OracleError`` where P(b) is empty or a solve fails."""
         lo, hi = extents(C, b) if bounds is None else bounds
+        share = self.leader_share(C)
+        if exact:  # no LP pass: every facet on its own group's model
+            values, points = self._grouped_milp_values(C, b, lo, hi, np.arange(len(C)))
+            return Support(values + share, points)
         milp, nxt = self._model(C, b, lo, hi)
         n, N2 = milp.num_cols, 2 * self.vehicles
         objectives = [(c @ nxt.padded(n), float(c @ nxt.const)) for c in C]
         A, B, _ = self.matrices
-        duals = None
-        if exact:
-            values, points = self._grouped_milp_values(C, b, lo, hi, np.arange(len(C)))
-        else:
-            values, points, duals = _lp_values(milp, objectives, len(C))
-            points = points[:, :N2]
-            X = points
-            found = np.einsum("jk,jk->j", C, X @ A.T + self.u(X) @ B.T)
-            share = self.leader_share(C)
-            matters = np.ones(len(C), bool) if above is None else values + share > above
-            loose = np.flatnonzero((values - found > LP_GAP * np.abs(b)) & matters)
-            if loose.size and lower:
-                values[loose] = found[loose]
-                if witness is not None and milp.num_binaries:
-                    moved, _ = _pattern_points(milp, [objectives[j] for j in loose], witness[loose], len(C))
-                    X = moved[:, :N2]
-                    better = np.einsum("jk,jk->j", C[loose], X @ A.T + self.u(X) @ B.T)
-                    take = better > values[loose]
-                    values[loose[take]], points[loose[take]] = better[take], X[take]
-            elif loose.size:
-                cuts = None if cutoff is None else (cutoff - share)[loose]
-                exact_values, exact_points = self._grouped_milp_values(C, b, lo, hi, loose, cuts)
-                cut = np.isnan(exact_values)
-                exact_values[cut], exact_points[cut] = found[loose][cut], points[loose][cut]
-                values[loose], points[loose] = exact_values, exact_points
-        if tangent and not exact and milp.num_binaries:
+        values, points, duals = _lp_values(milp, objectives, len(C))
+        points = points[:, :N2]
+        found = np.einsum("jk,jk->j", C, points @ A.T + self.u(points) @ B.T)
+        matters = np.ones(len(C), bool) if above is None else values + share > above
+        loose = np.flatnonzero((values - found > LP_GAP * np.abs(b)) & matters)
+        if loose.size and lower:
+            values[loose] = found[loose]
+            if witness is not None and milp.num_binaries:
+                moved, _ = _pattern_points(milp, [objectives[j] for j in loose], witness[loose], len(C))
+                X = moved[:, :N2]
+                better = np.einsum("jk,jk->j", C[loose], X @ A.T + self.u(X) @ B.T)
+                take = better > values[loose]
+                values[loose[take]], points[loose[take]] = better[take], X[take]
+        elif loose.size:
+            cuts = None if cutoff is None else (cutoff - share)[loose]
+            exact_values, exact_points = self._grouped_milp_values(C, b, lo, hi, loose, cuts)
+            cut = np.isnan(exact_values)
+            exact_values[cut], exact_points[cut] = found[loose][cut], points[loose][cut]
+            values[loose], points[loose] = exact_values, exact_points
+        if tangent and milp.num_binaries:
             _, duals = _pattern_points(milp, objectives, points, len(C))
-        return Support(values + self.leader_share(C), points, duals)
+        return Support(values + share, points, duals)
 
     def estimate(self, C: np.ndarray, b: np.ndarray, bounds: tuple[np.ndarray, np.ndarray] | None = None,
                  extra: np.ndarray | None = None) -> Estimate:
@@ -174,14 +173,12 @@ class JointLoop:
     def _grouped_milp_values(self, C: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray, facets: np.ndarray,
                              cutoffs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``_milp_values`` of ``facets`` (indices into C), each on a model holding only the controller copies
-        its objective reads (``c_j B`` nonzero; the verifier's ``robust_polytope_proof.groups``): a copy only
-        defines u_i from x_i, feasible for every x in P, so leaving an unread one out changes no maximum, and a
-        facet over two adjacent vehicles costs 3 copies' binaries, not N's.  ``(values, points (k, 2N))``."""
-        B = self.matrices[1]
+        its objective reads (``c_j B`` nonzero, grouped by the verifier's ``robust_polytope_proof.groups``): a
+        copy only defines u_i from x_i, feasible for every x in P, so leaving an unread one out changes no
+        maximum, and a facet over two adjacent vehicles costs 3 copies' binaries, not N's.  ``(values, points
+        (k, 2N))``."""
         values, points = np.empty(len(facets)), np.empty((len(facets), C.shape[1]))
-        reads = (C[facets] @ B) != 0.0
-        for pattern in {tuple(np.flatnonzero(r)) for r in reads}:
-            rows = np.flatnonzero(np.all(reads == np.isin(np.arange(self.vehicles), pattern), axis=1))
+        for pattern, rows in groups(C[facets] @ self.matrices[1]).items():
             milp, nxt = self._model(C, b, lo, hi, pattern)
             n = milp.num_cols
             objectives = [(c @ nxt.padded(n), float(c @ nxt.const)) for c in C[facets[rows]]]
