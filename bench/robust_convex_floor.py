@@ -37,9 +37,7 @@ import numpy as np
 
 from trainer.forms.joint_oracle import JointLoop
 from trainer.robust_product import DesignError, read_setting
-from verifier.encoding.conditions import encode_copy
 from verifier.encoding.milp import Expr, MilpBuilder
-from verifier.encoding.network import Encoder
 from verifier.solvers.highs_backend import HighsSolver, SolveOptions, SolveStatus
 
 ROUNDS = 30
@@ -99,7 +97,7 @@ def hull_images(loop: JointLoop, V: np.ndarray, D: np.ndarray) -> np.ndarray:
     of the rows of V (k, 2N) that HiGHS finds maximising ``d . f(x, a_0)`` (a_0 at the sign of d's leader share),
     (m', 2N): directions whose solve did not end optimal are skipped.  Every image is that of a convex combination
     of V's rows, whatever the solver's tolerances (module doc)."""
-    A, B, e = loop.matrices
+    e = loop.matrices[2]
     k, n = V.shape
     lo, hi = V.min(axis=0), V.max(axis=0)
     pad = 1e-9 * np.maximum(np.abs(lo), np.abs(hi)) + 1e-12
@@ -108,13 +106,7 @@ def hull_images(loop: JointLoop, V: np.ndarray, D: np.ndarray) -> np.ndarray:
     lam = builder.add_vars(np.zeros(k), np.ones(k))
     builder.add_constraints(x + lam.affine(V.T).scale(-1.0), 0.0, 0.0)
     builder.add_constraints(lam.affine(np.ones((1, k))), 1.0, 1.0)
-    enc = Encoder(builder, "lp", True)
-    us = []
-    for i in range(loop.vehicles):
-        idx = np.array([2 * i, 2 * i + 1])
-        u, _, _, _ = encode_copy(enc, loop.net, None, x.rows(idx), lo[idx] - pad[idx], hi[idx] + pad[idx], f"pi{i}")
-        us.append(u)
-    nxt = x.affine(A) + Expr.concat(us).affine(B)
+    nxt = loop.encode_next(builder, x, lo - pad, hi + pad)
     milp = builder.build(Expr(np.zeros((1, builder.num_cols)), np.zeros(1)))
     cols = milp.num_cols
     results = HighsSolver().solve_objectives(milp, [(d @ nxt.padded(cols), float(d @ nxt.const)) for d in D],

@@ -190,21 +190,28 @@ class JointLoop:
                copies: tuple[int, ...] | None = None) -> tuple[Milp, Expr]:
         """The model over ``x in P(b)`` (its first 2N columns) and the expression of ``A x + B u(x)``, with the
         controller copies ``copies`` only (None: all; a left-out copy's u counts as 0)."""
-        A, B, _ = self.matrices
-        copies = tuple(range(self.vehicles)) if copies is None else copies
         pad = 1e-6 * np.maximum(np.abs(lo), np.abs(hi)) + 1e-9  # the LP extents' tolerance: no point of P cut off
         lo, hi = lo - pad, hi + pad
         builder = MilpBuilder()
-        enc = Encoder(builder, "lp", True)
         x = builder.add_vars(lo, hi)
         builder.add_constraints(x.affine(C), -np.inf, b)
+        nxt = self.encode_next(builder, x, lo, hi, copies)
+        return builder.build(Expr(np.zeros((1, builder.num_cols)), np.zeros(1))), nxt
+
+    def encode_next(self, builder: MilpBuilder, x: Expr, lo: np.ndarray, hi: np.ndarray,
+                    copies: tuple[int, ...] | None = None) -> Expr:
+        """The expression of ``A x + B u(x)`` (2N rows, no leader share) for the state ``x`` (2N rows of
+        ``builder``, bounded by ``[lo, hi]``), with the controller copies ``copies`` (None: all; a left-out copy's
+        u counts as 0) encoded by the verifier's ``encode_copy`` (LP bounds, graph-hull rows)."""
+        A, B, _ = self.matrices
+        copies = tuple(range(self.vehicles)) if copies is None else copies
+        enc = Encoder(builder, "lp", True)
         us = []
         for i in copies:
             idx = np.array([2 * i, 2 * i + 1])
             u, _, _, _ = encode_copy(enc, self.net, None, x.rows(idx), lo[idx], hi[idx], f"pi(x_{i + 1})")
             us.append(u)
-        nxt = x.affine(A) if not copies else x.affine(A) + Expr.concat(us).affine(B[:, list(copies)])
-        return builder.build(Expr(np.zeros((1, builder.num_cols)), np.zeros(1))), nxt
+        return x.affine(A) if not copies else x.affine(A) + Expr.concat(us).affine(B[:, list(copies)])
 
 
 def extents(C: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
