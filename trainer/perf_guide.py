@@ -36,7 +36,7 @@ from trainer.learning.guide import GuideEpisodes, GuideRollout, Policy, rollout
 from trainer.model.export import to_certificate
 from trainer.model.linear_init import controller_layers, l1_lyapunov, lyapunov_layers
 from trainer.model.models import ControllerNet, LyapunovNet
-from trainer.model.soft_core_init import soft_core_layers
+from trainer.model.soft_core_init import ridge_core_layers, soft_core_layers
 from verifier.model.certificate import Certificate
 from verifier.model.certificate_io import certificate_to_json
 
@@ -153,6 +153,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--init-core", type=float, nargs=2, metavar=("D", "R"),
                     help="start from the soft-core law u = z - (1 - R) clip(z, -D, D), z = k_p e_p + k_v e_v "
                          "(D [m/s^2] > 0, 0 < R <= 1; trainer.model.soft_core_init) instead of the linear law")
+    ap.add_argument("--init-ridge", type=float, nargs=4, metavar=("W_P", "W_V", "D", "C"),
+                    help="start from the ridge core u = k_p e_p + k_v e_v - C clip(W_P e_p + W_V e_v, -D, D) "
+                         "(D [m/s^2] > 0, C >= 0, small-signal gains k - C w both positive; "
+                         "trainer.model.soft_core_init) instead of the linear law")
     ap.add_argument("--u-max", type=float, default=5.0)
     ap.add_argument("--jerk-budget", type=float, default=13.0)
     ap.add_argument("--w-jerk", type=float, default=0.02)
@@ -162,21 +166,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="torch's seed (the noise seeds are 1000 + step)")
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args(argv)
-    if args.init_core is not None and args.no_bias:
-        ap.error("--init-core needs the controller's biases (drop --no-bias)")
+    if args.init_core is not None and args.init_ridge is not None:
+        ap.error("--init-core and --init-ridge are two starting laws: give one")
+    core = "--init-core" if args.init_core is not None else "--init-ridge" if args.init_ridge is not None else None
+    if core is not None and args.no_bias:
+        ap.error(f"{core} needs the controller's biases (drop --no-bias)")
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     torch.manual_seed(args.seed)
     scenario = get_scenario(args.scenario)
     pi = ControllerNet(args.hidden, 0.1, not args.no_bias, args.u_max)
-    if args.init_core is None:
+    if core is None:
         pi.set_weights(controller_layers(tuple(args.init_gains), args.hidden, 0.1))
     else:
         try:
-            pi.set_weights(*soft_core_layers(tuple(args.init_gains), *args.init_core, args.hidden, 0.1))
+            if args.init_core is not None:
+                pi.set_weights(*soft_core_layers(tuple(args.init_gains), *args.init_core, args.hidden, 0.1))
+                shape = "soft core D = {:g} m/s^2, r = {:g}".format(*args.init_core)
+            else:
+                w_p, w_v, dead, weight = args.init_ridge
+                pi.set_weights(*ridge_core_layers(tuple(args.init_gains), (w_p, w_v), dead, weight, args.hidden,
+                                                  0.1))
+                shape = "ridge core w = ({:g}, {:g}), D = {:g} m/s^2, C = {:g}".format(*args.init_ridge)
         except ValueError as exc:
             ap.error(str(exc))
-        log.info("soft core D = %g m/s^2, r = %g; %d zero entries pinned (the kinks through the origin stay there)",
-                 *args.init_core, pin_zeros(pi))
+        log.info("%s; %d zero entries pinned (the kinks through the origin stay there)", shape, pin_zeros(pi))
     target = PerfTarget(jerk_budget=args.jerk_budget, w_jerk=args.w_jerk)
     start = time.perf_counter()
     history = train_for_performance(pi, scenario, target, args.steps, lr=args.lr, episodes=args.episodes)

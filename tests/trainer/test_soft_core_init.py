@@ -8,7 +8,7 @@ import torch
 
 from platoon.scenarios import get_scenario
 from trainer.model.models import ControllerNet
-from trainer.model.soft_core_init import soft_core, soft_core_layers
+from trainer.model.soft_core_init import ridge_core, ridge_core_layers, soft_core, soft_core_layers
 from trainer.perf_guide import PerfTarget, main, pin_zeros, train_for_performance
 
 
@@ -66,3 +66,54 @@ def test_init_core_without_biases_is_refused(tmp_path):
     with pytest.raises(SystemExit):
         main(["--init-core", "0.6", "0", "--steps", "1", "--out", str(tmp_path / "o.json")])
     assert not (tmp_path / "o.json").exists()
+
+
+RIDGE = dict(k=(1.2391, 8.1586), ridge=(0.30344, 0.95285), dead=0.1389, weight=3.9733)
+"""checkpoints/ridge_n1.json's law (bench/ridge_search.py), rounded."""
+
+
+@pytest.mark.parametrize("law", [RIDGE, dict(k=(1.0, 10.0), ridge=(1.0, 10.0), dead=0.6, weight=0.7),
+                                 dict(k=(2.0, 3.0), ridge=(-0.6, 0.8), dead=0.3, weight=0.5)])
+def test_the_ridge_network_is_the_closed_form_law(law):
+    pi = ControllerNet(8, 0.1, True, 5.0)
+    pi.set_weights(*ridge_core_layers(law["k"], law["ridge"], law["dead"], law["weight"], 8, 0.1))
+    x = np.random.default_rng(1).uniform(-1.0, 1.0, (4000, 2)) * [2.0, 5.0]
+    w = np.asarray(law["ridge"])
+    kinks = np.outer([law["dead"], -law["dead"]], w / (w @ w))  # the two ridge kinks themselves
+    x = np.vstack([x, np.zeros((1, 2)), kinks])
+    expected = np.clip(ridge_core(x, law["k"], law["ridge"], law["dead"], law["weight"]), -5.0, 5.0)
+    with torch.no_grad():
+        got = pi(torch.as_tensor(x)).numpy()
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
+
+
+def test_the_ridge_core_by_hand():
+    # inside the band the small-signal gains k - C w, outside the full gains shifted by C D towards 0
+    k, w, d, c = RIDGE["k"], RIDGE["ridge"], RIDGE["dead"], RIDGE["weight"]
+    small = np.asarray(k) - c * np.asarray(w)
+    x = np.array([0.01, 0.02])
+    assert ridge_core(x, k, w, d, c) == pytest.approx(small @ x)
+    x = np.array([2.0, 0.0])  # w . x = 0.607 > D
+    assert ridge_core(x, k, w, d, c) == pytest.approx(k[0] * 2.0 - c * d)
+    # the soft core is the ridge core along k
+    z = np.random.default_rng(2).uniform(-1, 1, (50, 2))
+    np.testing.assert_allclose(ridge_core(z, (1.0, 10.0), (1.0, 10.0), 0.6, 0.7),
+                               soft_core(z @ np.array([1.0, 10.0]), 0.6, 0.3), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize(("ridge", "dead", "weight", "match"),
+                         [((0.3, 0.95), 0.1, -1.0, "C must be >= 0"), ((0.3, 0.95), 0.0, 1.0, "positive"),
+                          ((0.3, 0.95), 0.1, 5.0, "small-signal gains"), ((0.0, 1.0), 0.1, 9.0, "small-signal")])
+def test_bad_ridges_are_refused(ridge, dead, weight, match):
+    with pytest.raises(ValueError, match=match):
+        ridge_core_layers((1.2, 8.0), ridge, dead, weight, 8, 0.1)
+
+
+def test_init_ridge_flags(tmp_path):
+    out = tmp_path / "o.json"
+    for bad in (["--init-ridge", "0.3", "0.95", "0.1", "1", "--init-core", "0.6", "0.3"],
+                ["--init-ridge", "0.3", "0.95", "0.1", "1", "--no-bias"],
+                ["--init-ridge", "0.3", "0.95", "0.1", "5"]):  # small-signal position gain 1.2 - 1.5 < 0
+        with pytest.raises(SystemExit):
+            main(bad + ["--steps", "1", "--out", str(out)])
+    assert not out.exists()
