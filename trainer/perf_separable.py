@@ -33,6 +33,7 @@ from trainer.separable import (
 )
 from verifier.model.certificate import Certificate
 from verifier.model.certificate_io import certificate_to_json
+from verifier.model.known_cases import l1_lyapunov_layers, modal_transform
 
 log = logging.getLogger(__name__)
 
@@ -50,19 +51,43 @@ def controller_of(path: Path) -> dict:
     return doc["controller"]
 
 
+def lyapunov_of(path: Path) -> dict:
+    """The network V of a lyapcert/v1 file for N = 1 (``--w-from``): 2 inputs, bias-free (a positively homogeneous
+    W, as the pair proofs' rates need); raises ``ValueError`` with one line otherwise."""
+    try:
+        doc = json.loads(path.read_text())
+        V = doc["lyapunov"]
+        layers, slope = V["layers"], float(V["activation"]["negative_slope"])
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: no network V to use as W ({exc})") from None
+    if V.get("kind", "network") != "network" or len(layers[0]["weight"][0]) != 2:
+        raise ValueError(f"{path}: W must be a network V of one vehicle (2 inputs)")
+    if any(layer.get("bias") is not None and any(layer["bias"]) for layer in layers):
+        raise ValueError(f"{path}: W must be bias-free (positively homogeneous)")
+    return {"layers": layers, "slope": slope}
+
+
 def build(vehicles: int, controller: dict, k: tuple[float, float], w_modes: tuple[float, float],
           h_modes: tuple[float, float], box: tuple[list[float], list[float]], eps2: float,
-          margin: float = 0.02) -> tuple[dict, dict[tuple[int, ...], float]]:
-    """The module doc's document for ``vehicles`` and the probe's certified decays per pair group."""
+          margin: float = 0.02, w_from: dict | None = None) -> tuple[dict, dict[tuple[int, ...], float]]:
+    """The module doc's document for ``vehicles`` and the probe's certified decays per pair group; ``w_from``
+    (``lyapunov_of``): W is that network instead of the modal one, h stays modal (the same activation)."""
     w_layers, h_layers = modal_start(k, w_modes, h_modes)
-    probe = separable_doc(3, w_layers, h_layers, np.ones(3), controller, box, 1e-3, eps2)
+    slope = 0.0
+    if w_from is not None:
+        slope, w_layers = w_from["slope"], w_from["layers"]
+        h_layers = l1_lyapunov_layers(np.diag(h_modes) @ modal_transform(0.1, k), slope)
+    probe = separable_doc(3, w_layers, h_layers, np.ones(3), controller, box, 1e-3, eps2, slope)
     groups3 = decays(probe)
     by_vehicle = {i: q for members, q in groups3.items() for i in members}
     if min(by_vehicle[1], by_vehicle[2]) <= 0.0 or (vehicles > 2 and by_vehicle[3] <= 0.0):
         raise ValueError(f"the pair MILPs certify no positive decay for these W, h: {groups3}")
     groups = {(i,): by_vehicle[min(i, 3)] for i in range(1, vehicles + 1)}
     c = weights_from_decays(vehicles, groups, margin)
-    doc = separable_doc(vehicles, w_layers, h_layers, c, controller, box, 1e-3, eps2)
+    if not np.all(c > 0.0):
+        raise ValueError(f"the weights c_(i+1) = (1 - margin) Q c_i underflow before vehicle {vehicles} (decays "
+                         f"{groups3}): too small for this N")
+    doc = separable_doc(vehicles, w_layers, h_layers, c, controller, box, 1e-3, eps2, slope)
     doc["eps1"] = positivity_eps1(doc)
     return doc, groups3
 
@@ -74,6 +99,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--gains", type=float, nargs=2, default=(1.23, 8.867), metavar=("KP", "KV"),
                    help="the linear law whose modal coordinates W and h use (near the controller's slopes)")
     p.add_argument("--w-modes", type=float, nargs=2, default=(1.0, 2.0), metavar=("SLOW", "FAST"))
+    p.add_argument("--w-from", type=Path, metavar="FILE",
+                   help="W: this N = 1 certificate's network V (bias-free) instead of the modal one")
     p.add_argument("--h-modes", type=float, nargs=2, default=(0.1, 5.0), metavar=("SLOW", "FAST"))
     p.add_argument("--box", default="paper", help="'paper' or a half-width for every vehicle")
     p.add_argument("--eps2", type=float, default=0.001)
@@ -86,8 +113,9 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     try:
         controller = controller_of(args.controller)
+        w_from = None if args.w_from is None else lyapunov_of(args.w_from)
         doc, groups = build(args.vehicles, controller, tuple(args.gains), tuple(args.w_modes), tuple(args.h_modes),
-                            box_from_flags(args.box, None), args.eps2, args.margin)
+                            box_from_flags(args.box, None), args.eps2, args.margin, w_from)
     except ValueError as exc:
         log.error("error: %s", exc)
         return 2
@@ -96,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         "controller_from": str(args.controller),
         "certified_decays": {",".join(map(str, v)): q for v, q in groups.items()},
         "gains": list(args.gains), "w_modes": list(args.w_modes), "h_modes": list(args.h_modes),
+        "w_from": None if args.w_from is None else str(args.w_from),
         "margin": args.margin, "wall_time_s": time.perf_counter() - started}}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(certificate_to_json(Certificate.model_validate(doc)) + "\n")

@@ -86,25 +86,46 @@ def linear_controller(k: tuple[float, float], clamp: float | None) -> dict:
     return out
 
 
+SMALLEST_DECAY = 1e-9
+"""``certified_decay`` looks no lower for a pair decay (below it the weights ``c_i`` of a long platoon underflow)."""
+
+
 def certified_decay(problem: SeparableProblem, part: Part, options: VerifyOptions, tol: float | None = None,
                     steps: int = 11, hi: float = 1.0, lo: float | None = None) -> float:
     """The largest q in ``[lo, hi]`` (to ``(hi - lo) / 2^steps``) whose pair MILP for ``part``'s boxes is
     proven within ``tol`` (W's units; default ``1e-6`` times the part's scale, the verifier's relative
     default: an absolute tolerance below HiGHS's resolution in the part's units proves nothing, issue 19).
     ``lo``: a decay already proven (None: 0 is tried first, and 0 is returned when even q = 0 fails: then
-    the pair condition cannot hold for this W, h, pi)."""
+    the pair condition cannot hold for this W, h, pi).  Where q = 0 holds but no q of the bisection does (the
+    decay is below its resolution), q is halved from there down to ``SMALLEST_DECAY`` and the first q proven is
+    refined by ``steps`` bisection steps in ``[q, 2 q]``: measured, ``ridge_n1``'s V as W certifies 8.4e-5 where
+    the bisection alone said 0."""
     if tol is None:
         tol = relative_tolerance(problem, part)
+
+    def holds(q: float) -> bool:
+        return solve_part(problem, Part("pair", part.vehicles, part.pred, part.box, q=q), options, tol, None,
+                          cutoff=True).status is Status.VERIFIED
+
     if lo is None:
-        probe = Part("pair", part.vehicles, part.pred, part.box, q=0.0)
-        if solve_part(problem, probe, options, tol, None, cutoff=True).status is not Status.VERIFIED:
+        if not holds(0.0):
             return 0.0
         lo = 0.0
+    top = hi
     for _ in range(steps):
         q = 0.5 * (lo + hi)
-        res = solve_part(problem, Part("pair", part.vehicles, part.pred, part.box, q=q), options, tol, None,
-                         cutoff=True)
-        lo, hi = (q, hi) if res.status is Status.VERIFIED else (lo, q)
+        lo, hi = (q, hi) if holds(q) else (lo, q)
+    if lo > 0.0:
+        return lo
+    q = 0.5 * hi  # hi itself failed in the bisection
+    while q > SMALLEST_DECAY and not holds(q):
+        q *= 0.5
+    if q <= SMALLEST_DECAY:
+        return 0.0
+    lo, hi = q, min(2.0 * q, top)
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if holds(mid) else (lo, mid)
     return lo
 
 

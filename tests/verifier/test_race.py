@@ -52,3 +52,32 @@ def test_when_every_side_fails_the_first_sides_error_is_raised():
     sides = {"first": (threading.Event(), fail("first")), "second": (threading.Event(), fail("second"))}
     with pytest.raises(ValueError, match="^first$"):
         first_conclusive(sides, lambda a: True, lambda a: a)
+
+
+def test_a_side_without_tasks_yet_gives_no_bound():
+    """The race's progress (``ProgressReporter``): a side that has registered no task yet proves nothing, so the
+    reported bound is the other side's, never -inf (measured under load before the fix: ``best_bound = -inf``
+    beside a confirmed violation of 8e-4, tests/verifier/test_progress.py)."""
+    import time
+
+    import numpy as np
+
+    from verifier.compiled.problem import Problem
+    from verifier.model.known_cases import platoon_case
+    from verifier.options import VerifyOptions
+    from verifier.solvers.subproblem import BoxTask
+    from verifier.strategies.driver import Driver, ProgressReporter
+
+    problem = Problem.from_certificate(platoon_case(1, False).certificate)
+    seen = []
+    reporter = ProgressReporter("decrease", time.perf_counter(), seen.append)
+    started = Driver(problem, "decrease", VerifyOptions(), time.perf_counter(), reporter)
+    waiting = Driver(problem, "decrease", VerifyOptions(), time.perf_counter(), reporter)
+    assert waiting.condition_bound() == np.inf
+    reporter.report()  # no side has a task: nothing known
+    assert seen[-1].best_bound is None
+    task = BoxTask(problem.lower, problem.upper)
+    started.register([task])
+    reporter.report()
+    interval = problem.violation_bound("decrease", problem.lower, problem.upper)
+    assert seen[-1].best_bound == interval and np.isfinite(interval)

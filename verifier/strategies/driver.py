@@ -51,7 +51,8 @@ class ProgressReporter:
             return
         with self.lock:
             bound = min(d.condition_bound() for d in self.drivers)
-            self.best_bound = bound if self.best_bound is None else min(self.best_bound, bound)
+            if bound < np.inf:  # inf: no side has a task yet (nothing is known)
+                self.best_bound = bound if self.best_bound is None else min(self.best_bound, bound)
             violation = max(d.best_violation for d in self.drivers)
             nodes = sum(d.nodes + d.nodes_in_flight() for d in self.drivers)
             progress = Progress(self.condition, time.perf_counter() - self.started, self.best_bound,
@@ -96,9 +97,11 @@ class Driver:
                 self.open[id(t)] = b if inherited is None else min(b, inherited)
 
     def condition_bound(self) -> float:
-        """An upper bound on the violation over the whole region: max over closed and open sub-problems."""
+        """An upper bound on the violation over the whole region: max over closed and open sub-problems; inf
+        before any task is registered (a race's side that has not started yet proves nothing: with -inf there,
+        measured under load, the progress reported ``best_bound = -inf`` beside a confirmed violation of 8e-4)."""
         with self.lock:
-            return max([*self.bounds, *self.open.values()], default=-np.inf)
+            return max([*self.bounds, *self.open.values()], default=np.inf)
 
     def nodes_in_flight(self) -> int:
         with self.lock:
