@@ -143,6 +143,19 @@ def controller_document(pi: ControllerNet, gains: tuple[float, float], dt: float
                           metadata={"verified": False, **metadata})
 
 
+def origin_slopes(pi: ControllerNet, step: float = 1e-6) -> dict[str, float]:
+    """The one-sided slopes of ``pi`` at the origin [m/s^2 per m or per m/s] along +e_p, -e_p, +e_v, -e_v
+    (``(pi(h d) - pi(0)) / h`` for the unit d, so a law with feedback at the origin has all four > 0).  A slope
+    <= 0 leaves states near 0 with no restoring command: no Lyapunov function with a rate certifies it (measured:
+    30 gradient steps from ridge_n1's law moved its +e_p slope to -0.008)."""
+    X = torch.tensor([[0.0, 0.0], [step, 0.0], [-step, 0.0], [0.0, step], [0.0, -step]], dtype=torch.float64)
+    with torch.no_grad():
+        u = pi(X).reshape(-1).double().numpy()
+    names = ("+e_p", "-e_p", "+e_v", "-e_v")
+    signs = (1.0, -1.0, 1.0, -1.0)
+    return {n: float(sg * (u[k + 1] - u[0]) / step) for k, (n, sg) in enumerate(zip(names, signs, strict=True))}
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m trainer.perf_guide``: train a controller for a scenario's table (module doc)."""
     ap = argparse.ArgumentParser(prog="python -m trainer.perf_guide", description=__doc__.splitlines()[0])
@@ -193,9 +206,16 @@ def main(argv: list[str] | None = None) -> int:
     target = PerfTarget(jerk_budget=args.jerk_budget, w_jerk=args.w_jerk)
     start = time.perf_counter()
     history = train_for_performance(pi, scenario, target, args.steps, lr=args.lr, episodes=args.episodes)
+    slopes = origin_slopes(pi)
+    if min(slopes.values()) <= 0.0:
+        log.warning("warning: the trained law has no restoring command at the origin along %s (slopes %s): no "
+                    "certificate with a rate can hold for it; fewer steps or a smaller --lr keep the start's core",
+                    ", ".join(k for k, v in slopes.items() if v <= 0.0),
+                    {k: round(v, 6) for k, v in slopes.items()})
     cert = controller_document(pi, tuple(args.init_gains), scenario.dt, {"perf_guide": {
         "command": "python -m trainer.perf_guide " + " ".join(sys.argv[1:] if argv is None else argv),
-        "wall_seconds": time.perf_counter() - start, "first": history[0], "last": history[-1]}})
+        "wall_seconds": time.perf_counter() - start, "first": history[0], "last": history[-1],
+        "origin_slopes": slopes}})
     args.out.write_text(certificate_to_json(cert) + "\n")
     return 0
 

@@ -117,3 +117,19 @@ def test_init_ridge_flags(tmp_path):
         with pytest.raises(SystemExit):
             main(bad + ["--steps", "1", "--out", str(out)])
     assert not out.exists()
+
+
+def test_origin_slopes_are_the_core_gains_and_catch_a_lost_core():
+    from trainer.perf_guide import origin_slopes
+    pi = ControllerNet(8, 0.1, True, 5.0)
+    pi.set_weights(*ridge_core_layers(RIDGE["k"], RIDGE["ridge"], RIDGE["dead"], RIDGE["weight"], 8, 0.1))
+    small = np.asarray(RIDGE["k"]) - RIDGE["weight"] * np.asarray(RIDGE["ridge"])
+    got = origin_slopes(pi)
+    assert got["+e_p"] == pytest.approx(small[0], rel=1e-6) and got["-e_p"] == pytest.approx(small[0], rel=1e-6)
+    assert got["+e_v"] == pytest.approx(small[1], rel=1e-6) and got["-e_v"] == pytest.approx(small[1], rel=1e-6)
+    # a heavier band (C larger than the position gain allows) leaves no position feedback at 0
+    bad = ControllerNet(8, 0.1, True, 5.0)
+    bad.set_weights(*ridge_core_layers(RIDGE["k"], RIDGE["ridge"], RIDGE["dead"], RIDGE["weight"], 8, 0.1))
+    with torch.no_grad():
+        bad.layers[-1].weight[0, 4:8] *= 1.2  # the band's output weights: C 20% larger
+    assert min(origin_slopes(bad).values()) < 0.0
