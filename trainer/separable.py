@@ -87,7 +87,8 @@ def linear_controller(k: tuple[float, float], clamp: float | None) -> dict:
 
 
 SMALLEST_DECAY = 1e-9
-"""``certified_decay`` looks no lower for a pair decay (below it the weights ``c_i`` of a long platoon underflow)."""
+"""``certified_decay`` looks no lower for a pair decay (the weights ``c_(i+1) = Q c_i`` would vanish within a few
+vehicles)."""
 
 
 def certified_decay(problem: SeparableProblem, part: Part, options: VerifyOptions, tol: float | None = None,
