@@ -111,8 +111,13 @@ def main(argv: list[str] | None = None) -> int:
                     help="random-pulse leaders every kept law must survive without collision (none: no guard)")
     ap.add_argument("--guard-min-gap", type=float, default=0.0, metavar="G",
                     help="with --guard-leader-seeds: every gap under them above G [m] (default 0)")
+    ap.add_argument("--kp-range", type=float, nargs=2, default=RANGES[0], metavar=("LO", "HI"),
+                    help="the random stage's large-signal k_p range (default %(default)s)")
+    ap.add_argument("--kv-range", type=float, nargs=2, default=RANGES[1], metavar=("LO", "HI"),
+                    help="the random stage's large-signal k_v range (default %(default)s)")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
+    ranges = (tuple(args.kp_range), tuple(args.kv_range)) + RANGES[2:]
     lo, hi = args.core_kp
     if not 0.0 < lo <= hi or args.draws < 1 or args.local < 0:
         ap.error("--core-kp needs 0 < LO <= HI, --draws >= 1 and --local >= 0")
@@ -121,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     drawn = []
     for _ in range(args.draws):
         while True:
-            p = np.array([rng.uniform(a, b) for a, b in RANGES])
+            p = np.array([rng.uniform(a, b) for a, b in ranges])
             kp, kv = core_gains(p)
             if lo <= kp <= hi and kv >= 2.0:
                 break
