@@ -390,8 +390,8 @@ def test_the_design_rounds_cutoff_keeps_every_maximum_above_it() -> None:
 
 
 def test_the_cutoff_leaves_an_enumerated_model_exact() -> None:
-    """A model of at most ``ENUMERATE_UP_TO`` binaries (the linear law clamped, N = 2, the clamp active) is
-    enumerated whatever the cutoff: every value the exact support's."""
+    """A model the solver enumerates (``verifier.solvers.enumeration.enumerates``; the linear law clamped, N = 2,
+    the clamp active) is enumerated whatever the cutoff: every value the exact support's."""
     loop = linear_loop(2, 1.0, clamp=5.0)
     hw = np.array([2.0, 5.0, 2.0, 2.0])
     C = template(loop, hw, terms=(0, 1, 2, 4), angles=8)

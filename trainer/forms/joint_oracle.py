@@ -36,10 +36,9 @@ from verifier.compiled.problem import CompiledNetwork
 from verifier.encoding.conditions import encode_copy
 from verifier.encoding.milp import Expr, Milp, MilpBuilder
 from verifier.encoding.network import Encoder
+from verifier.solvers.enumeration import enumerates
 from verifier.solvers.highs_backend import HighsSolver, SolveOptions, SolveStatus
 
-ENUMERATE_UP_TO = 6
-"""The most binaries for which ``_milp_values`` enumerates the assignments instead of branching."""
 LP_GAP = 1e-7
 """A facet's LP bound within this (relative to its offset) of the exact value at the LP's point is kept."""
 
@@ -291,20 +290,16 @@ def _pattern_points(milp: Milp, objectives: list[tuple[np.ndarray, float]], witn
 def _milp_values(milp: Milp, objectives: list[tuple[np.ndarray, float]], cutoffs: np.ndarray | None = None
                  ) -> tuple[np.ndarray, np.ndarray]:
     """The proven ``max`` of each objective over the MILP, widened by its resolution and rounded up; with
-    ``cutoffs`` (one per objective) and more binaries than the enumeration takes, each by branch and bound
+    ``cutoffs`` (one per objective) and a model the solver does not enumerate, each by branch and bound
     pruning nodes at most its cutoff, NaN (and a row of NaN for its point) where the maximum is proven at most
-    the cutoff.  A model
-    of at most ``ENUMERATE_UP_TO`` binaries is solved by the solver's own enumeration of every assignment (LPs
-    re-solved in place, exact: ``HighsSolver.solve_enumerated``), which on perf_n1's loop at N = 2 (5 binaries) is
-    faster than HiGHS's branch and bound (60 to 85 ms per facet); an objective whose solve did not end optimal
-    is solved once more alone, on a fresh model, by branch and bound."""
+    the cutoff.  A model the solver's rule enumerates (``verifier.solvers.enumeration.enumerates``) is solved by
+    ``HighsSolver.solve_objectives``'s enumeration of every assignment (LPs re-solved in place, exact), which on
+    perf_n1's loop at N = 2 (5 binaries) is faster than HiGHS's branch and bound (60 to 85 ms per facet); an
+    objective whose solve did not end optimal is solved once more alone, on a fresh model, by branch and bound."""
     solver = HighsSolver()
-    if cutoffs is not None and milp.num_binaries > ENUMERATE_UP_TO:  # the enumeration is exact and faster
+    if cutoffs is not None and milp.num_binaries and not enumerates(milp):  # the enumeration is exact and faster
         return _cut_values(solver, milp, objectives, cutoffs)
-    if 0 < milp.num_binaries <= ENUMERATE_UP_TO:
-        results = solver.solve_enumerated(milp, objectives, SolveOptions())
-    else:
-        results = solver.solve_objectives(milp, objectives, SolveOptions())
+    results = solver.solve_objectives(milp, objectives, SolveOptions())
     for j, r in enumerate(results):
         # An LP of the enumeration or of a re-costed model ended badly (measured at N = 3: "Solve error"; at N = 2,
         # 1,394 rows: "Unknown"): that objective alone, on a fresh model, by branch and bound.
