@@ -38,12 +38,17 @@ from verifier.model.known_cases import l1_lyapunov_layers, modal_transform
 log = logging.getLogger(__name__)
 
 
-def controller_of(path: Path) -> dict:
-    """The ``controller`` network of a lyapcert/v1 file (raises ``ValueError`` with one line if it has none)."""
+def _read(path: Path) -> dict | list | str | float | None:
+    """The JSON document at ``path`` (raises ``ValueError`` with one line where it cannot be read)."""
     try:
-        doc = json.loads(path.read_text())
+        return json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise ValueError(f"cannot read {path}: {exc}") from None
+
+
+def controller_of(path: Path) -> dict:
+    """The ``controller`` network of a lyapcert/v1 file (raises ``ValueError`` with one line if it has none)."""
+    doc = _read(path)
     if not isinstance(doc, dict) or "controller" not in doc:
         raise ValueError(f"{path} has no controller")
     if doc.get("system", {}).get("dt", 0.1) != 0.1:
@@ -54,11 +59,11 @@ def controller_of(path: Path) -> dict:
 def lyapunov_of(path: Path) -> dict:
     """The network V of a lyapcert/v1 file for N = 1 (``--w-from``): 2 inputs, bias-free (a positively homogeneous
     W, as the pair proofs' rates need); raises ``ValueError`` with one line otherwise."""
+    doc = _read(path)
     try:
-        doc = json.loads(path.read_text())
         V = doc["lyapunov"]
         layers, slope = V["layers"], float(V["activation"]["negative_slope"])
-    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{path}: no network V to use as W ({exc})") from None
     if V.get("kind", "network") != "network" or len(layers[0]["weight"][0]) != 2:
         raise ValueError(f"{path}: W must be a network V of one vehicle (2 inputs)")
