@@ -10,7 +10,9 @@ do not read vehicle 1 shifted by 1, ..., N - M vehicles along the platoon (the f
 length, parallel duplicates once.  The fixed point (``trainer.forms.joint_polytope.grow``) starts from SMALL's
 offsets on its rows (the floor of ``S * box`` elsewhere), then ``trainer.robust_joint``'s exact check, the
 certificate with ``system.leader_accel_max`` and ``robust_set``, and the verifier.  ``--resume FILE.npy``: the
-offsets after every round are written there, and a rerun with the same rows starts from them.
+offsets after every round are written there, and a rerun with the same rows starts from them.  ``--boost W`` and
+``--newton``: the fixed point's extrapolation and tangent steps, as ``trainer.robust_joint`` has them (the speed of
+the design, never what is proven: the exact check judges the offsets it ends with).
 
 Measured (BENCHMARKS.md, "Other gains, and rows borrowed from the closed N = 2 and N = 3 designs").  Exit 0 written
 and proven, 1 written but not proven or no fixed point, 2 bad input.
@@ -84,6 +86,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--start-scale", type=float, required=True, help="S: P contains S * box")
     p.add_argument("--lam", type=float, default=GrowSpec.lam)
     p.add_argument("--far", type=float, default=1.002)
+    p.add_argument("--boost", type=float, default=GrowSpec.boost, metavar="W",
+                   help="extrapolate the slow mode W - 1 cycles at once (trainer.robust_joint --boost; 1: none)")
+    p.add_argument("--newton", action="store_true",
+                   help="the tangent's fixed point steps (trainer.robust_joint --newton)")
     p.add_argument("--resume", type=Path, metavar="FILE.npy")
     p.add_argument("--no-verify", action="store_true", help="skip the verifier (the exact check still runs)")
     p.add_argument("--out", type=Path, required=True)
@@ -93,8 +99,10 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     args = parser().parse_args(argv)
-    if not (args.a_max > 0.0 and 0.0 < args.start_scale <= 1.0 and 0.5 < args.lam < 1.0 and args.far > 1.0):
-        log.error("error: needs --a-max > 0, --start-scale in (0, 1], --lam in (0.5, 1) and --far > 1")
+    if not (args.a_max > 0.0 and 0.0 < args.start_scale <= 1.0 and 0.5 < args.lam < 1.0 and args.far > 1.0
+            and 1.0 <= args.boost <= 1e3):
+        log.error("error: needs --a-max > 0, --start-scale in (0, 1], --lam in (0.5, 1), --far > 1 and --boost "
+                  "in [1, 1000]")
         return 2
     started = time.perf_counter()
     try:
@@ -113,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
             log.info("resumed from %s", args.resume)
     log.info("N = %d, %d rows (template and %s's), start scale %g", loop.vehicles, len(C), args.rows_from.name,
              args.start_scale)
-    spec = GrowSpec(lam=args.lam, lam_accept=1.0 - 0.5 * (1.0 - args.lam), far=args.far)
+    spec = GrowSpec(lam=args.lam, lam_accept=1.0 - 0.5 * (1.0 - args.lam), far=args.far, boost=args.boost,
+                    newton=args.newton)
 
     def report(k: int, worst: float, scale: float, reach: float, row: np.ndarray) -> None:
         log.info("round %d: worst h/b %.5f (facet %s, box-scaled), reach %.4f of the box (%.0f s)", k, worst,
@@ -135,6 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"command": "PYTHONPATH=. python bench/robust_borrowed_rows.py " + " ".join(
                 sys.argv[1:] if argv is None else argv),
             "rows_from": args.rows_from.name, "facets": len(C), "lam": spec.lam, "far": spec.far,
+            "boost": spec.boost, "newton": spec.newton,
             "a_max": args.a_max, "start_scale": start_scale_of(C, b, hw), "design_rounds": design.rounds,
             "extents": {"lower": extents(C, b)[0].tolist(), "upper": extents(C, b)[1].tolist()},
             "exact_check": {k: check[k] for k in ("holds", "worst_margin", "scale", "milps", "wall_s")} | {

@@ -64,6 +64,8 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, caplog):
     assert br.main([str(SMALL), "--rows-from", str(bad), "--a-max", "1", *common]) == 2
     assert "Expecting property name" in caplog.records[-1].getMessage()
     assert br.main([str(SMALL), "--rows-from", str(SMALL), "--a-max", "0", *common]) == 2
+    assert br.main([str(SMALL), "--rows-from", str(SMALL), "--a-max", "1", "--boost", "0.5", *common]) == 2
+    assert "--boost in [1, 1000]" in caplog.records[-1].getMessage()
     assert br.main([str(SMALL), "--rows-from", str(SMALL), "--a-max", "1", *common]) == 2  # N = 2 from N = 2
     assert "fewer than 2 vehicles" in caplog.records[-1].getMessage()
     assert not out.exists()
