@@ -422,3 +422,44 @@ def test_grouped_milps_give_the_full_models_maxima_and_hold_fewer_binaries() -> 
     assert milp.num_binaries == 8 and one.num_binaries == 4
     ev3 = 5  # e_v3's row reads u_2 and u_3 only
     assert set(np.flatnonzero(C[ev3] @ loop.matrices[1])) == {1, 2}
+
+
+class _ScalarLoop:
+    """A stand-in for ``JointLoop`` whose support is one function of each facet's own offset, ``h_j = g(b_j)``
+    (monotone), so that the fixed point and where an Aitken step lands are known by hand."""
+
+    def __init__(self, g) -> None:
+        self.g = g
+
+    def leader_share(self, C: np.ndarray) -> np.ndarray:
+        return np.zeros(C.shape[0])
+
+    def support(self, C: np.ndarray, b: np.ndarray, **_: object) -> object:
+        from types import SimpleNamespace
+
+        return SimpleNamespace(h=self.g(np.asarray(b, dtype=np.float64)), points=None, duals=None)
+
+
+def test_an_overshooting_aitken_step_is_undone_and_a_good_one_kept(caplog: pytest.LogCaptureFixture) -> None:
+    """h = 0.02 + 0.98 b (the steps' ratio 0.98 / lam from the start) lets the Aitken step after round 7 jump to
+    the affine fixed point b = 0.02 / (lam - 0.98) at once; where h flattens at b 0.2 (true fixed point
+    0.216 / lam) and turns to 1.3 b above 0.5, that same jump (to about 1) lands where every facet's image grows:
+    it must be undone, and the plain steps then reach the fixed point, which the design accepts."""
+    C = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    hw = np.array([2.0, 2.0])
+    floor = np.full(4, 0.02)
+    spec = GrowSpec(max_rounds=400)
+
+    affine = grow(_ScalarLoop(lambda b: 0.02 + 0.98 * b), C, floor, hw, spec)
+    assert affine.fits and affine.rounds <= 12  # the plain iteration alone needs hundreds of rounds
+    assert np.allclose(affine.b, 0.02 / (spec.lam - 0.98), rtol=1e-3)
+
+    def bent(b: np.ndarray) -> np.ndarray:
+        return np.where(b > 0.5, 1.3 * b, 0.02 + 0.98 * np.minimum(b, 0.2))
+
+    with caplog.at_level("INFO", logger="trainer.forms.joint_polytope"):
+        design = grow(_ScalarLoop(bent), C, floor, hw, spec)
+    assert any("undone" in r.getMessage() for r in caplog.records)
+    assert design.fits, design.failure
+    assert np.all(design.b < 0.5) and np.all(bent(design.b) <= spec.lam_accept * design.b)
+    assert np.allclose(design.b, 0.216 / spec.lam, rtol=1e-3)

@@ -38,6 +38,9 @@ from verifier.claims.disturbance_gain import linearisation
 log = logging.getLogger(__name__)
 
 AITKEN_EVERY = 8
+AITKEN_CAP = 200.0
+"""The most multiples of the last step that an Aitken step adds; after an undone step (``grow``) the cap is a
+quarter of the factor undone."""
 NEWTON_CAP = 1.05
 NEWTON_BELOW = 1.03
 """Newton steps only after a round whose worst ``h / b`` is below ``NEWTON_BELOW`` (near the fixed point, where
@@ -178,8 +181,14 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
     round to the next b grows along the iteration's slow mode by a share that falls only slowly (measured on the
     linear loop (1.2, 8) at N = 2: 1.0055, 1.0044, 1.0040, 1.0035), and the extrapolation takes ``boost - 1``
     such cycles at once (above the least fixed point along its slow mode, b is invariant with a margin).  A jump
-    that would leave the box is not taken.  Any b the design ends with is judged by the exact check, so the boost
-    changes the design's speed, never what is proven."""
+    that would leave the box is not taken.  An Aitken step is undone where the round after it finds a worst
+    ``h / b`` above the round's before it: it overshot the least fixed point across a face whose image then grows
+    (the plain steps never pass the least fixed point of ``b = max(b, h(b) / lam)``, since h is monotone and each
+    round's h is attained at a state of P, up to the MILP's gap, or a lower bound; from above it the iteration
+    cannot come back: at N = 5, s 0.2, one such step took P's reach 0.694 -> 0.857 of the box and the design
+    drifted to the box); the iteration goes on from the offsets before the jump, and later Aitken steps take at
+    most a quarter of the factor undone.  Any b the design ends with is judged by the exact check, so the boost
+    and the Aitken steps change the design's speed, never what is proven."""
     hw = np.asarray(half_widths, dtype=np.float64)
     b = np.maximum(floor, loop.leader_share(C) * 1e-3 + 1e-9) if start is None else np.maximum(floor, start)
     lo = hi = np.zeros_like(hw)
@@ -189,6 +198,9 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
     last_exact: np.ndarray | None = None
     witness: np.ndarray | None = None  # (m, 2N): each facet's point of the last round (a state of every later P)
     jumped: tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None = None  # the last jump checked, its extents
+    aitken_cap = AITKEN_CAP
+    undo: tuple[np.ndarray, float, np.ndarray | None, float] | None = None  # before the last Aitken step: the
+    # plain step's offsets, that round's worst h / b, its points and the factor taken
 
     def in_box(jump: np.ndarray) -> bool:
         nonlocal jumped
@@ -216,6 +228,18 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
                      row / np.linalg.norm(row))
         if worst <= spec.lam_accept and not cheap:
             return Design(b, lo, hi, start_scale_of(C, b, hw), k + 1)
+        if undo is not None:
+            plain, before, points, factor = undo
+            undo = None
+            if worst > before:  # the Aitken step overshot: back to the plain step before it
+                log.info("  round %d: the Aitken step (x%.3g) raised the worst h/b %.5f -> %.5f; undone", k, factor,
+                         before, worst)
+                b, worst, witness, aitken_cap = plain, before, points, factor / 4.0
+                prev_d = None
+                ratios.clear()
+                if on_offsets is not None:
+                    on_offsets(k, b)
+                continue
         new = np.maximum(b, h / spec.lam)
         if spec.boost > 1.0 and not cheap and worst < NEWTON_BELOW:
             if last_exact is not None:
@@ -231,8 +255,10 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
         if len(ratios) >= 3 and k % AITKEN_EVERY == AITKEN_EVERY - 1:
             r0, r1, r2 = ratios[-3:]
             if 0.0 < r2 < 1.0 and abs(r2 - r1) < 2e-2 and abs(r1 - r0) < 2e-2:
-                jump = new + d * min(r2 / (1.0 - r2), 200.0)
+                factor = min(r2 / (1.0 - r2), aitken_cap)
+                jump = new + d * factor
                 if in_box(jump):
+                    undo = (np.maximum(floor, new), worst, witness, factor)
                     new, prev_d = jump, None
                     ratios.clear()
         if spec.newton and not cheap and sup.duals is not None and worst < NEWTON_BELOW:
