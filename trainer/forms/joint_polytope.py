@@ -258,6 +258,7 @@ def grow(loop: JointLoop, C: np.ndarray, floor: np.ndarray, half_widths: np.ndar
                 factor = min(r2 / (1.0 - r2), aitken_cap)
                 jump = new + d * factor
                 if in_box(jump):
+                    log.info("  round %d: an Aitken step (x%.3g the last step)", k, factor)
                     undo = (np.maximum(floor, new), worst, witness, factor)
                     new, prev_d = jump, None
                     ratios.clear()
