@@ -11,7 +11,7 @@ import pytest
 from scipy.optimize import linprog
 
 from trainer.forms.joint_closure import LEADERS, ClosureError, Hull, _groups, closure, leaders, loop_key
-from trainer.forms.joint_oracle import JointLoop, extents
+from trainer.forms.joint_oracle import JointLoop, Support, extents
 from trainer.forms.joint_polytope import GrowSpec, closed_loop, grow, largest_start_scale, template
 from trainer.forms.offsets_store import ResumeError, load_offsets, offsets_key
 from trainer.robust_joint import AXIS_COS, closure_design, exact_check, follower_velocity_axes, main, without_axes
@@ -434,10 +434,8 @@ class _ScalarLoop:
     def leader_share(self, C: np.ndarray) -> np.ndarray:
         return np.zeros(C.shape[0])
 
-    def support(self, C: np.ndarray, b: np.ndarray, **_: object) -> object:
-        from types import SimpleNamespace
-
-        return SimpleNamespace(h=self.g(np.asarray(b, dtype=np.float64)), points=None, duals=None)
+    def support(self, C: np.ndarray, b: np.ndarray, **_: object) -> Support:
+        return Support(self.g(np.asarray(b, dtype=np.float64)), np.zeros((C.shape[0], 2)))
 
 
 def test_an_overshooting_aitken_step_is_undone_and_a_good_one_kept(caplog: pytest.LogCaptureFixture) -> None:
